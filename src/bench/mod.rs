@@ -1,0 +1,1 @@
+//! Benchmarks printing tables of medians (never timed assertions).

@@ -1,0 +1,6 @@
+//! Neural-network description: the graph IR shared by inference and training, model builders
+//! and weight files.
+
+pub mod graph;
+
+pub use graph::{Activation, Graph, NodeId, Op};
