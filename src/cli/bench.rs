@@ -1,12 +1,64 @@
-//! `fusionseg bench`.
+//! `fusionseg bench ops|models|fusion|all`.
 
-use crate::error::{Error, Result};
+use crate::bench;
+use crate::error::Result;
+use clap::Subcommand;
 
 /// Arguments of `fusionseg bench`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    which: Which,
+}
+
+#[derive(Subcommand)]
+enum Which {
+    /// Single ops: conv2d 3×3, depthwise, pointwise, 5×5 stride 2.
+    Ops(BenchOptions),
+    /// Whole models: ToolNet-C, WNet-S, UNet-S, LNSeg-S.
+    Models(BenchOptions),
+    /// Particle likelihoods and filter steps.
+    Fusion(BenchOptions),
+    /// Everything above plus end-to-end frames per second.
+    All(BenchOptions),
+}
+
+/// Options every benchmark family takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct BenchOptions {
+    /// `cpu`, `gpu`, or `all` (every backend available).
+    #[arg(long, default_value = "all")]
+    pub backend: String,
+    /// Timed runs per case (after warm-up); the median is reported.
+    #[arg(long, default_value_t = 10)]
+    pub runs: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Runs `fusionseg bench`.
-pub fn run(_args: Args) -> Result<()> {
-    Err(Error::Invalid("`bench` is not built yet".into()))
+pub fn run(args: Args) -> Result<()> {
+    let (opts, rows) = match args.which {
+        Which::Ops(o) => {
+            let r = bench::ops::run(&o)?;
+            (o, r)
+        }
+        Which::Models(o) => {
+            let r = bench::models::run(&o)?;
+            (o, r)
+        }
+        Which::Fusion(o) => {
+            let r = bench::fusion::run(&o)?;
+            (o, r)
+        }
+        Which::All(o) => {
+            let mut r = bench::ops::run(&o)?;
+            r.extend(bench::models::run(&o)?);
+            r.extend(bench::fusion::run(&o)?);
+            (o, r)
+        }
+    };
+    bench::print_rows(&rows, opts.json);
+    Ok(())
 }

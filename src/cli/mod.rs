@@ -3,6 +3,7 @@
 
 mod align;
 mod bench;
+pub use bench::BenchOptions;
 mod boxes;
 mod calibrate;
 mod demo;

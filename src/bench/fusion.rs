@@ -1,0 +1,12 @@
+//! `fusionseg bench fusion`.
+
+use super::Row;
+use crate::error::{Error, Result};
+
+/// Options shared by the benchmark families.
+pub use crate::cli::BenchOptions as Options;
+
+/// Runs the `fusion` benchmarks and returns their rows.
+pub fn run(_opts: &Options) -> Result<Vec<Row>> {
+    Err(Error::Invalid("`bench fusion` is not built yet".into()))
+}
