@@ -1,1 +1,8 @@
-//! Detection from segmentation masks (seed 001 §5.2): connected components and boxes scored by mean confidence.
+//! Object detection from a segmentation: connected components of the thresholded mask, one
+//! box per component, scored by the component's mean confidence (seed 001 §5.2).
+
+pub mod boxes;
+pub mod components;
+
+pub use boxes::{boxes_from_confidence, Detection};
+pub use components::{label_components, Component, Labels};

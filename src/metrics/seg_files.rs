@@ -1,0 +1,173 @@
+//! Loading segmentation predictions and ground truths from folders for `eval seg`.
+//!
+//! Predictions: `.npy` confidence maps (`[h, w]`, `[1, 1, h, w]`, or `[1, 2, h, w]` whose
+//! channel 1 is the foreground confidence S(I)₂) or grey PNGs (8-bit /255, 16-bit /65535).
+//! Ground truths: PNG masks (foreground where the grey value is at least half the range) or
+//! `.npy` (foreground > 0.5). Files pair by stem after dropping one of the suffixes
+//! `_mask`, `_gt`, `_pred`, `_conf`, `_prob` (so `0007_pred.npy` pairs with `0007_mask.png`).
+
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A loaded prediction/ground-truth pair.
+#[derive(Debug, Clone)]
+pub struct SegPair {
+    /// Pairing key (stem without suffix).
+    pub name: String,
+    /// Foreground confidence, row-major.
+    pub confidence: Vec<f32>,
+    /// Ground-truth foreground, row-major.
+    pub ground_truth: Vec<bool>,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+}
+
+const SUFFIXES: [&str; 5] = ["_mask", "_gt", "_pred", "_conf", "_prob"];
+
+/// The pairing key of a file name.
+pub fn pairing_key(path: &Path) -> Option<String> {
+    let stem = path.file_stem()?.to_str()?;
+    for s in SUFFIXES {
+        if let Some(k) = stem.strip_suffix(s) {
+            return Some(k.to_string());
+        }
+    }
+    Some(stem.to_string())
+}
+
+/// `.npy` and `.png` files of a folder by pairing key; two files with one key are an error.
+fn list(dir: &Path) -> Result<BTreeMap<String, PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut out = BTreeMap::new();
+    for entry in rd {
+        let path = entry.map_err(|e| Error::io(dir, e))?.path();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        if !matches!(ext.as_deref(), Some("npy") | Some("png")) {
+            continue;
+        }
+        if let Some(k) = pairing_key(&path) {
+            if let Some(prev) = out.insert(k.clone(), path.clone()) {
+                return Err(Error::Invalid(format!(
+                    "{} and {} both pair under the name {k:?}",
+                    prev.display(),
+                    path.display()
+                )));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Reads a confidence map: returns (values, width, height).
+pub fn read_confidence(path: &Path) -> Result<(Vec<f32>, usize, usize)> {
+    if is_npy(path) {
+        let t = Tensor::read_npy(path)?;
+        let (n, c, h, w) = (t.n(), t.c(), t.h(), t.w());
+        if n != 1 || !(c == 1 || c == 2) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "confidence map shape {:?}: expected [h, w], [1, 1, h, w] or [1, 2, h, w]",
+                    t.shape()
+                ),
+            ));
+        }
+        Ok((t.plane(0, c - 1).to_vec(), w, h))
+    } else {
+        let img = image::open(path).map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            msg: e.to_string(),
+        })?;
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        Ok((img.to_luma32f().into_raw(), w, h))
+    }
+}
+
+/// Reads a ground-truth mask: returns (mask, width, height).
+pub fn read_mask(path: &Path) -> Result<(Vec<bool>, usize, usize)> {
+    let (v, w, h) = if is_npy(path) {
+        let t = Tensor::read_npy(path)?;
+        if t.n() != 1 || t.c() != 1 {
+            return Err(Error::format(
+                path,
+                format!(
+                    "mask shape {:?}: expected [h, w] or [1, 1, h, w]",
+                    t.shape()
+                ),
+            ));
+        }
+        (t.plane(0, 0).to_vec(), t.w(), t.h())
+    } else {
+        read_confidence(path)?
+    };
+    Ok((v.iter().map(|&p| p >= 0.5).collect(), w, h))
+}
+
+fn is_npy(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("npy"))
+}
+
+/// Loads every prediction of `pred_dir` with its ground truth from `gt_dir`. Every
+/// prediction needs a ground truth of the same size; ground truths without a prediction are
+/// an error too (an evaluation that silently skips frames is misleading).
+pub fn load_pairs(pred_dir: &Path, gt_dir: &Path) -> Result<Vec<SegPair>> {
+    let preds = list(pred_dir)?;
+    let gts = list(gt_dir)?;
+    if preds.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no .npy or .png predictions",
+            pred_dir.display()
+        )));
+    }
+    if let Some(k) = gts.keys().find(|k| !preds.contains_key(*k)) {
+        return Err(Error::Invalid(format!(
+            "ground truth {} has no prediction in {}",
+            gts[k].display(),
+            pred_dir.display()
+        )));
+    }
+    let items: Vec<(String, PathBuf, PathBuf)> = preds
+        .into_iter()
+        .map(|(k, p)| {
+            let g = gts.get(&k).cloned().ok_or_else(|| {
+                Error::Invalid(format!(
+                    "prediction {} has no ground truth in {}",
+                    p.display(),
+                    gt_dir.display()
+                ))
+            })?;
+            Ok((k, p, g))
+        })
+        .collect::<Result<_>>()?;
+    items
+        .par_iter()
+        .map(|(k, p, g)| {
+            let (conf, w, h) = read_confidence(p)?;
+            let (mask, gw, gh) = read_mask(g)?;
+            if (w, h) != (gw, gh) {
+                return Err(Error::Shape(format!(
+                    "{} is {w}×{h} but its ground truth {} is {gw}×{gh}",
+                    p.display(),
+                    g.display()
+                )));
+            }
+            Ok(SegPair {
+                name: k.clone(),
+                confidence: conf,
+                ground_truth: mask,
+                width: w,
+                height: h,
+            })
+        })
+        .collect()
+}
