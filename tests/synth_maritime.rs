@@ -1,0 +1,189 @@
+//! Maritime generator: determinism, ground truth consistent with the rendered frames, and
+//! the documented calibration/residual convention.
+
+use fusionseg::synth::maritime_calib::apply_homography;
+use fusionseg::synth::maritime_scene::ObjectKind;
+use fusionseg::synth::{MaritimeConfig, MaritimeGenerator};
+
+fn small(seed: u64) -> MaritimeGenerator {
+    MaritimeGenerator::new(MaritimeConfig {
+        seed,
+        trips: 2,
+        frames: 2,
+        scale: 0.3,
+        night_fraction: 0.5,
+    })
+    .unwrap()
+}
+
+#[test]
+fn same_seed_same_data_other_seed_other_data() {
+    let a = small(11).render(0, 1).unwrap();
+    let b = small(11).render(0, 1).unwrap();
+    assert_eq!(a.rgb, b.rgb);
+    assert_eq!(a.thermal, b.thermal);
+    assert_eq!(a.mask, b.mask);
+    assert_eq!(a.thermal_boxes, b.thermal_boxes);
+    let c = small(12).render(0, 1).unwrap();
+    assert_ne!(a.thermal, c.thermal);
+}
+
+#[test]
+fn boxes_are_tight_around_the_mask() {
+    let g = small(5);
+    let mut objects = 0;
+    for trip in 0..2 {
+        let f = g.render(trip, 0).unwrap();
+        let (w, h) = f.mask.dimensions();
+        let mut covered = vec![false; (w * h) as usize];
+        let mut area_sum = 0.0;
+        for b in &f.thermal_boxes {
+            objects += 1;
+            let [x, y, bw, bh] = b.bbox.map(|v| v as u32);
+            area_sum += b.area;
+            // Every edge row/column of the box holds a mask pixel (tight box).
+            let has = |xx: u32, yy: u32| f.mask.get_pixel(xx, yy).0[0] == 255;
+            assert!((x..x + bw).any(|xx| has(xx, y)), "top edge of {b:?}");
+            assert!(
+                (x..x + bw).any(|xx| has(xx, y + bh - 1)),
+                "bottom edge of {b:?}"
+            );
+            assert!((y..y + bh).any(|yy| has(x, yy)), "left edge of {b:?}");
+            assert!(
+                (y..y + bh).any(|yy| has(x + bw - 1, yy)),
+                "right edge of {b:?}"
+            );
+            for yy in y..y + bh {
+                for xx in x..x + bw {
+                    covered[(yy * w + xx) as usize] = true;
+                }
+            }
+        }
+        // Every mask pixel lies in some box and the areas add up to the mask (objects are
+        // drawn nearest-first, so each pixel belongs to exactly one object).
+        let mask_px = f.mask.pixels().filter(|p| p.0[0] == 255).count();
+        assert_eq!(area_sum as usize, mask_px);
+        for (i, p) in f.mask.pixels().enumerate() {
+            if p.0[0] == 255 {
+                assert!(covered[i], "mask pixel {i} outside every box");
+            }
+        }
+    }
+    assert!(objects > 0, "no objects rendered at all");
+}
+
+#[test]
+fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
+    // Same object, two frames of reference: its RGB box centre mapped by A · H_R→T lands
+    // within a few pixels of its thermal box centre (boxes are pixel-quantised).
+    let g = MaritimeGenerator::new(MaritimeConfig {
+        seed: 21,
+        trips: 1,
+        frames: 1,
+        scale: 0.5,
+        night_fraction: 0.0,
+    })
+    .unwrap();
+    let f = g.render(0, 0).unwrap();
+    let h = g.trips[0].residual * g.calibration.rgb_to_thermal();
+    let mut checked = 0;
+    for rb in &f.rgb_boxes {
+        let Some(tb) = f.thermal_boxes.iter().find(|t| t.object_id == rb.object_id) else {
+            continue;
+        };
+        let (tw, th) = (
+            g.calibration.thermal.width as f64,
+            g.calibration.thermal.height as f64,
+        );
+        let inside = |b: &[f64; 4], w: f64, hh: f64| {
+            b[0] > 0.0 && b[1] > 0.0 && b[0] + b[2] < w - 1.0 && b[1] + b[3] < hh - 1.0
+        };
+        let rcal = g.calibration.rgb;
+        // Sail boats' thin masts are sampled differently by the two cameras: skip them.
+        let obj = &g.trips[0].objects[rb.object_id as usize - 1];
+        let mast = obj.kind == ObjectKind::Boat && obj.shape[1] > 0.6;
+        if mast
+            || tb.area < 30.0
+            || !inside(&tb.bbox, tw, th)
+            || !inside(&rb.bbox, rcal.width as f64, rcal.height as f64)
+        {
+            continue;
+        }
+        let (cx, cy) = (
+            rb.bbox[0] + (rb.bbox[2] - 1.0) / 2.0,
+            rb.bbox[1] + (rb.bbox[3] - 1.0) / 2.0,
+        );
+        let (mx, my) = apply_homography(&h, cx, cy);
+        let (tx, ty) = (
+            tb.bbox[0] + (tb.bbox[2] - 1.0) / 2.0,
+            tb.bbox[1] + (tb.bbox[3] - 1.0) / 2.0,
+        );
+        assert!(
+            (mx - tx).abs() < 2.0 && (my - ty).abs() < 2.0,
+            "object {}: RGB centre maps to ({mx:.1}, {my:.1}), thermal centre ({tx:.1}, {ty:.1})",
+            rb.object_id
+        );
+        checked += 1;
+    }
+    assert!(
+        checked > 0,
+        "no object large enough in both frames to check"
+    );
+}
+
+#[test]
+fn bad_configuration_is_an_error() {
+    let e = MaritimeGenerator::new(MaritimeConfig {
+        scale: 0.0,
+        ..MaritimeConfig::default()
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("scale"));
+    assert!(MaritimeGenerator::new(MaritimeConfig {
+        frames: 0,
+        ..MaritimeConfig::default()
+    })
+    .is_err());
+}
+
+#[test]
+fn coco_ground_truth_is_valid() {
+    let g = small(3);
+    let frames = g.generate_all().unwrap();
+    let gt = g.coco(&frames, true);
+    gt.validate().unwrap();
+    assert_eq!(gt.images.len(), 4);
+    let gr = g.coco(&frames, false);
+    gr.validate().unwrap();
+    assert_eq!(gr.images[0].width, g.calibration.rgb.width);
+}
+
+#[test]
+fn objects_change_the_thermal_image_exactly_inside_the_mask() {
+    // The same frame rendered without objects has identical noise, so the two thermal
+    // images differ only where objects were drawn — which must be exactly the mask.
+    let g = small(8);
+    let with = g.render(0, 0).unwrap();
+    let mut empty = g.clone();
+    empty.trips[0].objects.clear();
+    let without = empty.render(0, 0).unwrap();
+    let (mut inside, mut inside_changed) = (0, 0);
+    for ((m, a), b) in with
+        .mask
+        .pixels()
+        .zip(with.thermal.pixels())
+        .zip(without.thermal.pixels())
+    {
+        if m.0[0] == 255 {
+            inside += 1;
+            inside_changed += (a != b) as usize;
+        } else {
+            assert_eq!(a, b, "a pixel outside the mask changed");
+        }
+    }
+    assert!(inside > 0);
+    assert!(
+        inside_changed * 10 >= inside * 9,
+        "{inside_changed} of {inside} changed"
+    );
+}
