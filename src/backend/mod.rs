@@ -4,6 +4,7 @@
 //! Both backends implement the same op semantics; the CPU one is the fallback when no adapter
 //! exists and the reference the GPU is tested against.
 
+pub mod compare;
 pub mod cpu;
 pub mod gpu;
 

@@ -1,1 +1,39 @@
-//! CPU backend.
+//! CPU backend: the op set on the host, multi-threaded with rayon, convolutions on the `gemm`
+//! crate. It needs no adapter, and it is the reference the GPU backend is tested against.
+//!
+//! [`CpuBackend::compile`] folds a graph for inference, infers its shapes and returns a
+//! [`CpuPlan`] that owns every intermediate buffer (allocated once, reused after each value's
+//! last reader) and runs the nodes in order.
+
+mod conv;
+pub mod ops;
+mod plan;
+
+pub use conv::ConvScratch;
+pub use plan::CpuPlan;
+
+use crate::backend::{Backend, Plan};
+use crate::error::Result;
+use crate::nn::graph::Graph;
+use crate::tensor::Shape;
+
+/// The CPU backend (uses rayon's global thread pool).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CpuBackend;
+
+impl CpuBackend {
+    /// A CPU backend on rayon's global thread pool.
+    pub fn new() -> Self {
+        Self
+    }
+}
+
+impl Backend for CpuBackend {
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+
+    fn compile(&self, graph: &Graph, input_shapes: &[Shape]) -> Result<Box<dyn Plan>> {
+        Ok(Box::new(CpuPlan::new(graph, input_shapes)?))
+    }
+}

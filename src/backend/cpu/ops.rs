@@ -1,0 +1,455 @@
+//! The op set of the CPU backend, multi-threaded with rayon.
+//!
+//! Every op has a checked public form that takes and returns [`Tensor`]s (used by the trainer,
+//! the tests and the GPU parity checks) and an unchecked `*_into` kernel writing into a
+//! caller-provided buffer (used by [`super::CpuPlan`], which validates shapes once at compile
+//! time). Semantics follow PyTorch; the GPU backend implements the same ones.
+
+use super::conv::{self, ConvScratch};
+use crate::error::{Error, Result};
+use crate::nn::graph::{Activation, BatchNorm, Conv2d, ConvTranspose2d, ResizeMode};
+use crate::tensor::{Shape, Tensor};
+use rayon::prelude::*;
+
+/// Elements per rayon task for element-wise work.
+const CHUNK: usize = 16 * 1024;
+
+fn shape_err(op: &str, msg: String) -> Error {
+    Error::Shape(format!("{op}: {msg}"))
+}
+
+/// Errors when `s` has a zero dimension.
+fn nonzero(op: &str, what: &str, s: Shape) -> Result<()> {
+    if s.contains(&0) {
+        Err(shape_err(op, format!("zero-sized {what} {s:?}")))
+    } else {
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shape checks (shared with the plan and available to other backends).
+// ---------------------------------------------------------------------------------------------
+
+/// Output shape of [`conv2d`] for an input of shape `xs`, checking weight, groups, bias,
+/// stride and kernel fit.
+pub fn conv2d_output_shape(xs: Shape, conv: &Conv2d) -> Result<Shape> {
+    const OP: &str = "conv2d";
+    nonzero(OP, "input", xs)?;
+    let ws = conv.weight.shape();
+    nonzero(OP, "weight", ws)?;
+    let g = conv.groups;
+    if g == 0 || xs[1] != ws[1] * g || !ws[0].is_multiple_of(g) {
+        return Err(shape_err(
+            OP,
+            format!(
+                "weight {ws:?} with groups {g} does not fit input {xs:?} \
+                 (needs input channels = weight[1]·groups, out channels divisible by groups)"
+            ),
+        ));
+    }
+    if let Some(b) = &conv.bias {
+        if b.len() != ws[0] {
+            return Err(shape_err(
+                OP,
+                format!("bias has {} values for weight {ws:?}", b.len()),
+            ));
+        }
+    }
+    let (oh, ow) = conv.output_hw(xs[2], xs[3]).map_err(|e| match e {
+        Error::Shape(m) => shape_err(OP, format!("input {xs:?}, weight {ws:?}: {m}")),
+        other => other,
+    })?;
+    Ok([xs[0], ws[0], oh, ow])
+}
+
+/// Output shape of [`conv_transpose2d`] for an input of shape `xs`.
+pub fn conv_transpose2d_output_shape(xs: Shape, conv: &ConvTranspose2d) -> Result<Shape> {
+    const OP: &str = "conv_transpose2d";
+    nonzero(OP, "input", xs)?;
+    let ws = conv.weight.shape();
+    nonzero(OP, "weight", ws)?;
+    if xs[1] != ws[0] {
+        return Err(shape_err(
+            OP,
+            format!("weight {ws:?} (in_ch first) does not fit input {xs:?}"),
+        ));
+    }
+    if conv.stride == 0 {
+        return Err(shape_err(OP, "stride 0".into()));
+    }
+    if let Some(b) = &conv.bias {
+        if b.len() != ws[1] {
+            return Err(shape_err(
+                OP,
+                format!("bias has {} values for weight {ws:?}", b.len()),
+            ));
+        }
+    }
+    let (oh, ow) = conv.output_hw(xs[2], xs[3]).map_err(|e| match e {
+        Error::Shape(m) => shape_err(OP, format!("input {xs:?}, weight {ws:?}: {m}")),
+        other => other,
+    })?;
+    Ok([xs[0], ws[1], oh, ow])
+}
+
+/// Checks that `bn` has one value per channel of `xs`.
+pub fn batch_norm_check(xs: Shape, bn: &BatchNorm) -> Result<()> {
+    const OP: &str = "batch_norm";
+    nonzero(OP, "input", xs)?;
+    let c = xs[1];
+    let lens = [
+        bn.gamma.len(),
+        bn.beta.len(),
+        bn.running_mean.len(),
+        bn.running_var.len(),
+    ];
+    if lens.iter().any(|&l| l != c) {
+        return Err(shape_err(
+            OP,
+            format!("input {xs:?} has {c} channels but gamma/beta/mean/var have {lens:?} values"),
+        ));
+    }
+    Ok(())
+}
+
+/// Output shape of [`max_pool2x2`] (`floor(h/2) × floor(w/2)`).
+pub fn max_pool2x2_output_shape(xs: Shape) -> Result<Shape> {
+    nonzero("max_pool2x2", "input", xs)?;
+    if xs[2] < 2 || xs[3] < 2 {
+        return Err(shape_err(
+            "max_pool2x2",
+            format!("input {xs:?} smaller than 2×2"),
+        ));
+    }
+    Ok([xs[0], xs[1], xs[2] / 2, xs[3] / 2])
+}
+
+/// Output shape of [`resize`] to `out_h × out_w`.
+pub fn resize_output_shape(xs: Shape, out_h: usize, out_w: usize) -> Result<Shape> {
+    nonzero("resize", "input", xs)?;
+    let os = [xs[0], xs[1], out_h, out_w];
+    nonzero("resize", "target", os)?;
+    Ok(os)
+}
+
+/// Output shape of [`concat`] over inputs of shapes `shapes` (same n, h, w).
+pub fn concat_output_shape(shapes: &[Shape]) -> Result<Shape> {
+    let first = *shapes
+        .first()
+        .ok_or_else(|| shape_err("concat", "no inputs".into()))?;
+    for &s in shapes {
+        nonzero("concat", "input", s)?;
+        if s[0] != first[0] || s[2] != first[2] || s[3] != first[3] {
+            return Err(shape_err(
+                "concat",
+                format!("inputs differ in n/h/w: {shapes:?}"),
+            ));
+        }
+    }
+    Ok([
+        first[0],
+        shapes.iter().map(|s| s[1]).sum(),
+        first[2],
+        first[3],
+    ])
+}
+
+/// Checks that [`add`]'s operands have the same shape.
+pub fn add_check(a: Shape, b: Shape) -> Result<()> {
+    if a != b {
+        return Err(shape_err("add", format!("shapes differ: {a:?} vs {b:?}")));
+    }
+    nonzero("add", "input", a)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Checked public ops.
+// ---------------------------------------------------------------------------------------------
+
+/// 2-D convolution (PyTorch `Conv2d`: cross-correlation, zero padding, stride, groups —
+/// depthwise and pointwise are the same op) with bias and the fused `conv.activation` epilogue.
+pub fn conv2d(x: &Tensor, conv: &Conv2d) -> Result<Tensor> {
+    let os = conv2d_output_shape(x.shape(), conv)?;
+    let mut out = Tensor::zeros(os);
+    let mut scratch = ConvScratch::new();
+    conv::conv2d_into(x.data(), x.shape(), conv, out.data_mut(), &mut scratch);
+    Ok(out)
+}
+
+/// Transposed convolution (PyTorch `ConvTranspose2d`, groups 1): output size
+/// `(h − 1)·stride − 2·padding + kh + output_padding`; bias and fused activation.
+pub fn conv_transpose2d(x: &Tensor, conv: &ConvTranspose2d) -> Result<Tensor> {
+    let os = conv_transpose2d_output_shape(x.shape(), conv)?;
+    let mut out = Tensor::zeros(os);
+    let mut scratch = ConvScratch::new();
+    conv::conv_transpose2d_into(x.data(), x.shape(), conv, out.data_mut(), &mut scratch);
+    Ok(out)
+}
+
+/// Eval-mode BatchNorm2d: `y = γ·(x − μ)/√(σ² + ε) + β` per channel (running statistics).
+pub fn batch_norm_eval(x: &Tensor, bn: &BatchNorm) -> Result<Tensor> {
+    batch_norm_check(x.shape(), bn)?;
+    let mut out = Tensor::zeros(x.shape());
+    batch_norm_into(x.data(), x.shape(), bn, out.data_mut());
+    Ok(out)
+}
+
+/// Point-wise activation.
+pub fn activation(x: &Tensor, a: Activation) -> Tensor {
+    let mut out = Tensor::zeros(x.shape());
+    activation_into(x.data(), a, out.data_mut());
+    out
+}
+
+/// `y = scale·x + shift` on every element.
+pub fn affine(x: &Tensor, scale: f32, shift: f32) -> Tensor {
+    let mut out = Tensor::zeros(x.shape());
+    affine_into(x.data(), scale, shift, out.data_mut());
+    out
+}
+
+/// 2×2 max-pool, stride 2; an odd trailing row/column is dropped (PyTorch floor mode).
+pub fn max_pool2x2(x: &Tensor) -> Result<Tensor> {
+    let os = max_pool2x2_output_shape(x.shape())?;
+    let mut out = Tensor::zeros(os);
+    max_pool2x2_into(x.data(), x.shape(), out.data_mut());
+    Ok(out)
+}
+
+/// Spatial resize to `out_h × out_w` with PyTorch `F.interpolate(size=…)` semantics:
+/// `Nearest` uses `src = floor(dst·in/out)` (see [`nearest_source`]), `Bilinear` uses
+/// `align_corners=False` half-pixel centres with the source clamped at 0 (see
+/// [`bilinear_source`]).
+pub fn resize(x: &Tensor, mode: ResizeMode, out_h: usize, out_w: usize) -> Result<Tensor> {
+    let os = resize_output_shape(x.shape(), out_h, out_w)?;
+    let mut out = Tensor::zeros(os);
+    resize_into(x.data(), x.shape(), mode, out.data_mut(), os);
+    Ok(out)
+}
+
+/// Channel concatenation of tensors with equal n, h, w.
+pub fn concat(xs: &[&Tensor]) -> Result<Tensor> {
+    let shapes: Vec<Shape> = xs.iter().map(|t| t.shape()).collect();
+    let os = concat_output_shape(&shapes)?;
+    let mut out = Tensor::zeros(os);
+    let parts: Vec<(&[f32], Shape)> = xs.iter().map(|t| (t.data(), t.shape())).collect();
+    concat_into(&parts, out.data_mut());
+    Ok(out)
+}
+
+/// Element-wise sum of two tensors of equal shape.
+pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    add_check(a.shape(), b.shape())?;
+    let mut out = Tensor::zeros(a.shape());
+    add_into(a.data(), b.data(), out.data_mut());
+    Ok(out)
+}
+
+/// Softmax over the channel dimension at every pixel, numerically stable (the channel maximum
+/// is subtracted before exponentiating).
+pub fn softmax_channels(x: &Tensor) -> Tensor {
+    let mut out = Tensor::zeros(x.shape());
+    softmax_channels_into(x.data(), x.shape(), out.data_mut());
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Resize index maths (PyTorch's, in f32, so GPU kernels given the same f32 scale agree exactly).
+// ---------------------------------------------------------------------------------------------
+
+/// The f32 scale `in/out` PyTorch uses for `F.interpolate(size=…)`.
+pub fn resize_scale(in_size: usize, out_size: usize) -> f32 {
+    in_size as f32 / out_size as f32
+}
+
+/// Source index of output index `dst` for nearest resize: PyTorch's `nearest_idx` — identity
+/// when sizes match, `dst/2` for exact 2× upsampling, else `min(floor(dst·scale), in − 1)` with
+/// the f32 `scale = in/out`.
+pub fn nearest_source(dst: usize, in_size: usize, out_size: usize) -> usize {
+    if out_size == in_size {
+        dst
+    } else if out_size == 2 * in_size {
+        dst >> 1
+    } else {
+        ((dst as f32 * resize_scale(in_size, out_size)).floor() as usize).min(in_size - 1)
+    }
+}
+
+/// Bilinear source for output index `dst` (`align_corners=False`):
+/// `src = max(scale·(dst + 0.5) − 0.5, 0)`; returns `(i0, i1, λ1)` with `i1 = min(i0 + 1,
+/// in − 1)` and the output `(1 − λ1)·x[i0] + λ1·x[i1]`.
+pub fn bilinear_source(dst: usize, in_size: usize, out_size: usize) -> (usize, usize, f32) {
+    let scale = resize_scale(in_size, out_size);
+    let src = (scale * (dst as f32 + 0.5) - 0.5).max(0.0);
+    let i0 = (src.floor() as usize).min(in_size - 1);
+    let lambda = (src - i0 as f32).clamp(0.0, 1.0);
+    let i1 = if i0 < in_size - 1 { i0 + 1 } else { i0 };
+    (i0, i1, lambda)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Unchecked kernels (shapes validated by the caller).
+// ---------------------------------------------------------------------------------------------
+
+/// Eval-mode BatchNorm of `x` (shape `xs`) into `out`.
+pub(crate) fn batch_norm_into(x: &[f32], xs: Shape, bn: &BatchNorm, out: &mut [f32]) {
+    let affine = bn.affine();
+    let c = xs[1];
+    let plane = xs[2] * xs[3];
+    out.par_chunks_mut(plane)
+        .zip(x.par_chunks(plane))
+        .enumerate()
+        .for_each(|(i, (o, xi))| {
+            let (s, t) = affine[i % c];
+            for (d, &v) in o.iter_mut().zip(xi) {
+                *d = s * v + t;
+            }
+        });
+}
+
+/// Activation of `x` into `out` (same length).
+pub(crate) fn activation_into(x: &[f32], a: Activation, out: &mut [f32]) {
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(o, xi)| {
+            for (d, &v) in o.iter_mut().zip(xi) {
+                *d = a.apply(v);
+            }
+        });
+}
+
+/// `scale·x + shift` into `out`.
+pub(crate) fn affine_into(x: &[f32], scale: f32, shift: f32, out: &mut [f32]) {
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(o, xi)| {
+            for (d, &v) in o.iter_mut().zip(xi) {
+                *d = scale * v + shift;
+            }
+        });
+}
+
+/// 2×2 max-pool of `x` (shape `xs`) into `out`.
+pub(crate) fn max_pool2x2_into(x: &[f32], xs: Shape, out: &mut [f32]) {
+    let [_, _, h, w] = xs;
+    let (oh, ow) = (h / 2, w / 2);
+    out.par_chunks_mut(oh * ow)
+        .zip(x.par_chunks(h * w))
+        .for_each(|(o, p)| {
+            for oy in 0..oh {
+                let r0 = &p[2 * oy * w..2 * oy * w + w];
+                let r1 = &p[(2 * oy + 1) * w..(2 * oy + 1) * w + w];
+                for (ox, d) in o[oy * ow..(oy + 1) * ow].iter_mut().enumerate() {
+                    let (a, b) = (2 * ox, 2 * ox + 1);
+                    *d = r0[a].max(r0[b]).max(r1[a].max(r1[b]));
+                }
+            }
+        });
+}
+
+/// Resize of `x` (shape `xs`) into `out` (shape `os`).
+pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32], os: Shape) {
+    let [_, _, h, w] = xs;
+    let [_, _, oh, ow] = os;
+    match mode {
+        ResizeMode::Nearest => {
+            let ys: Vec<usize> = (0..oh).map(|d| nearest_source(d, h, oh)).collect();
+            let xs_: Vec<usize> = (0..ow).map(|d| nearest_source(d, w, ow)).collect();
+            out.par_chunks_mut(oh * ow)
+                .zip(x.par_chunks(h * w))
+                .for_each(|(o, p)| {
+                    for (oy, &sy) in ys.iter().enumerate() {
+                        let src = &p[sy * w..(sy + 1) * w];
+                        for (d, &sx) in o[oy * ow..(oy + 1) * ow].iter_mut().zip(&xs_) {
+                            *d = src[sx];
+                        }
+                    }
+                });
+        }
+        ResizeMode::Bilinear => {
+            let ys: Vec<(usize, usize, f32)> = (0..oh).map(|d| bilinear_source(d, h, oh)).collect();
+            let xs_: Vec<(usize, usize, f32)> =
+                (0..ow).map(|d| bilinear_source(d, w, ow)).collect();
+            out.par_chunks_mut(oh * ow)
+                .zip(x.par_chunks(h * w))
+                .for_each(|(o, p)| {
+                    for (oy, &(y0, y1, ly)) in ys.iter().enumerate() {
+                        let r0 = &p[y0 * w..(y0 + 1) * w];
+                        let r1 = &p[y1 * w..(y1 + 1) * w];
+                        for (d, &(x0, x1, lx)) in o[oy * ow..(oy + 1) * ow].iter_mut().zip(&xs_) {
+                            let top = (1.0 - lx) * r0[x0] + lx * r0[x1];
+                            let bot = (1.0 - lx) * r1[x0] + lx * r1[x1];
+                            *d = (1.0 - ly) * top + ly * bot;
+                        }
+                    }
+                });
+        }
+    }
+}
+
+/// Channel concatenation of `parts` (data, shape) into `out`.
+pub(crate) fn concat_into(parts: &[(&[f32], Shape)], out: &mut [f32]) {
+    let [n, _, h, w] = parts[0].1;
+    let plane = h * w;
+    let total_c: usize = parts.iter().map(|p| p.1[1]).sum();
+    out.par_chunks_mut(total_c * plane)
+        .enumerate()
+        .take(n)
+        .for_each(|(b, o)| {
+            let mut off = 0;
+            for (data, s) in parts {
+                let len = s[1] * plane;
+                o[off..off + len].copy_from_slice(&data[b * len..(b + 1) * len]);
+                off += len;
+            }
+        });
+}
+
+/// `a + b` into `out`.
+pub(crate) fn add_into(a: &[f32], b: &[f32], out: &mut [f32]) {
+    out.par_chunks_mut(CHUNK)
+        .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
+        .for_each(|(o, (ai, bi))| {
+            for ((d, &u), &v) in o.iter_mut().zip(ai).zip(bi) {
+                *d = u + v;
+            }
+        });
+}
+
+/// Channel softmax of `x` (shape `xs`) into `out`.
+pub(crate) fn softmax_channels_into(x: &[f32], xs: Shape, out: &mut [f32]) {
+    let [_, c, h, w] = xs;
+    let plane = h * w;
+    if c == 0 || plane == 0 {
+        return;
+    }
+    out.par_chunks_mut(c * plane)
+        .zip(x.par_chunks(c * plane))
+        .for_each(|(o, xi)| {
+            let mut max = xi[..plane].to_vec();
+            for ch in 1..c {
+                for (m, &v) in max.iter_mut().zip(&xi[ch * plane..(ch + 1) * plane]) {
+                    *m = m.max(v);
+                }
+            }
+            let mut sum = vec![0.0f32; plane];
+            for ch in 0..c {
+                let src = &xi[ch * plane..(ch + 1) * plane];
+                let dst = &mut o[ch * plane..(ch + 1) * plane];
+                for ((d, &v), (&m, s)) in dst.iter_mut().zip(src).zip(max.iter().zip(&mut sum)) {
+                    let e = (v - m).exp();
+                    *d = e;
+                    *s += e;
+                }
+            }
+            for s in &mut sum {
+                *s = 1.0 / *s;
+            }
+            for ch in 0..c {
+                for (d, &inv) in o[ch * plane..(ch + 1) * plane].iter_mut().zip(&sum) {
+                    *d *= inv;
+                }
+            }
+        });
+}

@@ -1,0 +1,278 @@
+//! [`CpuPlan`]: a graph compiled for the CPU backend and fixed input shapes.
+//!
+//! Compilation folds the graph for inference (BatchNorm into convs, activations into conv
+//! epilogues, dropout removed), infers and checks every node's shape, and assigns each node's
+//! output to a buffer slot with a liveness pass: a slot is returned to the free list after the
+//! last node that reads it, and later nodes reuse free slots (best fit, grown at compile time).
+//! Every slot and the convolution scratch are allocated once, at compile time.
+
+use super::conv::{self, ConvScratch};
+use super::ops;
+use crate::backend::Plan;
+use crate::error::{Error, Result};
+use crate::nn::graph::{Graph, Op};
+use crate::tensor::{Shape, Tensor};
+
+/// A compiled graph for the CPU backend.
+#[derive(Debug)]
+pub struct CpuPlan {
+    graph: Graph,
+    shapes: Vec<Shape>,
+    input_shapes: Vec<Shape>,
+    output_shapes: Vec<Shape>,
+    /// Buffer slot of each node's output (`usize::MAX` for graph inputs, read in place).
+    slot: Vec<usize>,
+    buffers: Vec<Vec<f32>>,
+    scratch: ConvScratch,
+}
+
+/// Marks nodes that own no slot.
+const NO_SLOT: usize = usize::MAX;
+
+impl CpuPlan {
+    /// Compiles `graph` (training or inference form) for inputs of exactly `input_shapes`.
+    pub fn new(graph: &Graph, input_shapes: &[Shape]) -> Result<Self> {
+        let graph = graph.fold_for_inference();
+        let shapes = graph.infer_shapes(input_shapes)?;
+        for (id, node) in graph.nodes.iter().enumerate() {
+            check_node(&graph, &shapes, id).map_err(|e| match e {
+                Error::Shape(m) => Error::Shape(format!("node {id} '{}': {m}", node.name)),
+                other => other,
+            })?;
+        }
+        let n = graph.nodes.len();
+        // Last node reading each value; graph outputs live to the end.
+        let mut last_use: Vec<usize> = (0..n).collect();
+        for (id, node) in graph.nodes.iter().enumerate() {
+            for &i in &node.inputs {
+                last_use[i] = last_use[i].max(id);
+            }
+        }
+        for &o in &graph.outputs {
+            last_use[o] = usize::MAX;
+        }
+        let mut slot = vec![NO_SLOT; n];
+        let mut sizes: Vec<usize> = Vec::new();
+        let mut free: Vec<usize> = Vec::new();
+        for (id, node) in graph.nodes.iter().enumerate() {
+            if !matches!(node.op, Op::Input { .. }) {
+                let need: usize = shapes[id].iter().product();
+                // Best fit: the smallest free slot that is large enough, else the largest.
+                let pick = free
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &s)| sizes[s] >= need)
+                    .min_by_key(|&(_, &s)| sizes[s])
+                    .or_else(|| free.iter().enumerate().max_by_key(|&(_, &s)| sizes[s]))
+                    .map(|(k, _)| k);
+                let s = match pick {
+                    Some(k) => free.swap_remove(k),
+                    None => {
+                        sizes.push(0);
+                        sizes.len() - 1
+                    }
+                };
+                sizes[s] = sizes[s].max(need);
+                slot[id] = s;
+            }
+            // Release the slots whose last reader is this node (and dead values at once).
+            let mut done: Vec<usize> = node.inputs.clone();
+            done.push(id);
+            done.sort_unstable();
+            done.dedup();
+            for j in done {
+                if last_use[j] == id && slot[j] != NO_SLOT {
+                    free.push(slot[j]);
+                }
+            }
+        }
+        let buffers = sizes.iter().map(|&s| vec![0.0f32; s]).collect();
+        let mut scratch = ConvScratch::new();
+        for node in &graph.nodes {
+            let xs = node.inputs.first().map(|&i| shapes[i]);
+            match (&node.op, xs) {
+                (Op::Conv2d(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
+                (Op::ConvTranspose2d(c), Some(xs)) => scratch.reserve_conv_transpose2d(xs, c),
+                _ => {}
+            }
+        }
+        let output_shapes = graph.outputs.iter().map(|&o| shapes[o]).collect();
+        Ok(Self {
+            input_shapes: input_shapes.to_vec(),
+            output_shapes,
+            graph,
+            shapes,
+            slot,
+            buffers,
+            scratch,
+        })
+    }
+
+    /// The folded (inference-form) graph the plan runs.
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    /// Number of intermediate buffers (fewer than nodes when liveness lets them be reused).
+    pub fn buffer_count(&self) -> usize {
+        self.buffers.len()
+    }
+
+    /// Total `f32`s held by the intermediate buffers.
+    pub fn buffer_floats(&self) -> usize {
+        self.buffers.iter().map(Vec::len).sum()
+    }
+
+    /// Total `f32`s held by the convolution scratch (im2col) buffers.
+    pub fn scratch_floats(&self) -> usize {
+        self.scratch.capacity()
+    }
+}
+
+/// Checks the op-specific constraints of node `id` beyond [`Graph::infer_shapes`].
+fn check_node(graph: &Graph, shapes: &[Shape], id: usize) -> Result<()> {
+    let node = &graph.nodes[id];
+    let ins: Vec<Shape> = node.inputs.iter().map(|&i| shapes[i]).collect();
+    match &node.op {
+        Op::Conv2d(c) => ops::conv2d_output_shape(ins[0], c).map(|_| ()),
+        Op::ConvTranspose2d(c) => ops::conv_transpose2d_output_shape(ins[0], c).map(|_| ()),
+        Op::BatchNorm(b) => ops::batch_norm_check(ins[0], b),
+        Op::MaxPool2x2 => ops::max_pool2x2_output_shape(ins[0]).map(|_| ()),
+        Op::Resize { .. } => {
+            ops::resize_output_shape(ins[0], shapes[id][2], shapes[id][3]).map(|_| ())
+        }
+        Op::Concat => ops::concat_output_shape(&ins).map(|_| ()),
+        Op::Add => ops::add_check(ins[0], ins[1]),
+        Op::Input { .. }
+        | Op::Activation(_)
+        | Op::Affine { .. }
+        | Op::Softmax
+        | Op::Dropout { .. } => Ok(()),
+    }
+}
+
+impl Plan for CpuPlan {
+    fn input_shapes(&self) -> &[Shape] {
+        &self.input_shapes
+    }
+
+    fn output_shapes(&self) -> &[Shape] {
+        &self.output_shapes
+    }
+
+    fn run(&mut self, inputs: &[&Tensor]) -> Result<Vec<Tensor>> {
+        if inputs.len() != self.input_shapes.len() {
+            return Err(Error::Shape(format!(
+                "plan run: {} inputs given, the plan was compiled for {} ({:?})",
+                inputs.len(),
+                self.input_shapes.len(),
+                self.input_shapes
+            )));
+        }
+        for (k, (t, &want)) in inputs.iter().zip(&self.input_shapes).enumerate() {
+            if t.shape() != want {
+                let name = &self.graph.nodes[self.graph.inputs[k]].name;
+                return Err(Error::Shape(format!(
+                    "plan run: input {k} ('{name}') has shape {:?}, the plan was compiled for {want:?}",
+                    t.shape()
+                )));
+            }
+        }
+        let mut scratch = std::mem::take(&mut self.scratch);
+        for id in 0..self.graph.nodes.len() {
+            if self.slot[id] == NO_SLOT {
+                continue;
+            }
+            // The output slot is taken out so the node can read the other slots meanwhile;
+            // liveness guarantees it is none of the node's inputs.
+            let mut out = std::mem::take(&mut self.buffers[self.slot[id]]);
+            let len: usize = self.shapes[id].iter().product();
+            self.exec(id, inputs, &mut out[..len], &mut scratch);
+            self.buffers[self.slot[id]] = out;
+        }
+        self.scratch = scratch;
+        Ok(self
+            .graph
+            .outputs
+            .iter()
+            .map(|&o| {
+                let len: usize = self.shapes[o].iter().product();
+                let data = self.value(o, inputs)[..len].to_vec();
+                Tensor::new(self.shapes[o], data).expect("output length matches its shape")
+            })
+            .collect())
+    }
+}
+
+impl CpuPlan {
+    /// The current value of node `id` (a graph input or an intermediate buffer).
+    fn value<'a>(&'a self, id: usize, inputs: &[&'a Tensor]) -> &'a [f32] {
+        if self.slot[id] == NO_SLOT {
+            let k = self
+                .graph
+                .inputs
+                .iter()
+                .position(|&i| i == id)
+                .expect("slot-less nodes are graph inputs");
+            inputs[k].data()
+        } else {
+            let len: usize = self.shapes[id].iter().product();
+            &self.buffers[self.slot[id]][..len]
+        }
+    }
+
+    /// Runs node `id` into `out` (its output buffer, taken out of `self.buffers`).
+    fn exec(&self, id: usize, inputs: &[&Tensor], out: &mut [f32], scratch: &mut ConvScratch) {
+        let node = &self.graph.nodes[id];
+        let src = node.inputs.first().copied();
+        let xs = src.map(|i| self.shapes[i]);
+        match &node.op {
+            Op::Input { .. } => {}
+            Op::Conv2d(c) => {
+                let x = self.value(src.unwrap(), inputs);
+                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
+            }
+            Op::ConvTranspose2d(c) => {
+                let x = self.value(src.unwrap(), inputs);
+                conv::conv_transpose2d_into(x, xs.unwrap(), c, out, scratch);
+            }
+            Op::BatchNorm(bn) => {
+                ops::batch_norm_into(self.value(src.unwrap(), inputs), xs.unwrap(), bn, out)
+            }
+            Op::Activation(a) => ops::activation_into(self.value(src.unwrap(), inputs), *a, out),
+            Op::Affine { scale, shift } => {
+                ops::affine_into(self.value(src.unwrap(), inputs), *scale, *shift, out)
+            }
+            Op::MaxPool2x2 => {
+                ops::max_pool2x2_into(self.value(src.unwrap(), inputs), xs.unwrap(), out)
+            }
+            Op::Resize { mode, .. } => {
+                let os = self.shapes[id];
+                ops::resize_into(
+                    self.value(src.unwrap(), inputs),
+                    xs.unwrap(),
+                    *mode,
+                    out,
+                    os,
+                )
+            }
+            Op::Concat => {
+                let parts: Vec<(&[f32], Shape)> = node
+                    .inputs
+                    .iter()
+                    .map(|&i| (self.value(i, inputs), self.shapes[i]))
+                    .collect();
+                ops::concat_into(&parts, out);
+            }
+            Op::Add => {
+                let a = self.value(node.inputs[0], inputs);
+                let b = self.value(node.inputs[1], inputs);
+                ops::add_into(a, b, out);
+            }
+            Op::Softmax => {
+                ops::softmax_channels_into(self.value(src.unwrap(), inputs), xs.unwrap(), out)
+            }
+            Op::Dropout { .. } => out.copy_from_slice(self.value(src.unwrap(), inputs)),
+        }
+    }
+}
