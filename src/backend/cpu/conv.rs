@@ -42,17 +42,13 @@ impl ConvScratch {
 
     /// Grows the buffers so [`conv2d_into`] on an input of shape `xs` allocates nothing.
     pub fn reserve_conv2d(&mut self, xs: Shape, conv: &Conv2d) {
-        let s = Strategy::of(xs, conv, self.bufs.len());
-        match s {
-            Strategy::Depthwise => {}
-            Strategy::Gemm { im2col, tile, .. } => {
-                if im2col {
-                    let need = s.k() * tile;
-                    for b in &mut self.bufs {
-                        grow(b, need);
-                    }
-                }
-            }
+        let need = Strategy::of(xs, conv, self.bufs.len()).scratch_floats();
+        let workers = match Strategy::of(xs, conv, self.bufs.len()) {
+            Strategy::Gemm { tiled: true, .. } => self.bufs.len(),
+            _ => 1,
+        };
+        for b in &mut self.bufs[..workers] {
+            grow(b, need);
         }
     }
 
@@ -79,15 +75,20 @@ fn grow(b: &mut Vec<f32>, need: usize) {
 enum Strategy {
     /// One input channel per group: direct loop.
     Depthwise,
-    /// im2col (unless 1×1 stride-1 unpadded) + GEMM.
+    /// im2col + GEMM.
     Gemm {
-        /// Whether an im2col buffer is needed.
-        im2col: bool,
+        /// 1×1, stride 1, unpadded: the input planes are the im2col matrix.
+        direct: bool,
         /// Column-tile width.
         tile: usize,
         /// Rows of the im2col matrix (`icg·kh·kw`).
         k: usize,
-        /// Tiles run in parallel (GEMM single-threaded) rather than one GEMM using all threads.
+        /// Output channels per group (rows of the GEMM result).
+        m: usize,
+        /// Tiles run in parallel, each with a single-threaded GEMM that reads a contiguous
+        /// im2col tile and writes a contiguous staging tile (copied out by the epilogue: far
+        /// fewer cache/TLB conflicts than strided plane rows); otherwise one multi-threaded
+        /// GEMM per image and group writes the output directly.
         tiled: bool,
     },
 }
@@ -95,39 +96,49 @@ enum Strategy {
 impl Strategy {
     fn of(xs: Shape, conv: &Conv2d, workers: usize) -> Self {
         let [n, _, _, _] = xs;
-        let [_, icg, kh, kw] = conv.weight.shape();
+        let [oc, icg, kh, kw] = conv.weight.shape();
         if icg == 1 {
             return Strategy::Depthwise;
         }
         let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let ohw = oh * ow;
         let k = icg * kh * kw;
-        let im2col = !(kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0);
-        let tile = (TILE_FLOATS / k)
+        let m = oc / conv.groups.max(1);
+        let direct = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0;
+        let tile = (TILE_FLOATS / (k + m))
             .next_multiple_of(16)
             .clamp(MIN_TILE_COLS, MAX_TILE_COLS);
         let tiles = n * conv.groups * ohw.div_ceil(tile);
-        if tiles >= 2 * workers || workers == 1 {
-            Strategy::Gemm {
-                im2col,
-                tile: tile.min(ohw),
-                k,
-                tiled: true,
-            }
-        } else {
-            Strategy::Gemm {
-                im2col,
-                tile: ohw,
-                k,
-                tiled: false,
-            }
+        let tiled = tiles >= 2 * workers || workers == 1;
+        Strategy::Gemm {
+            direct,
+            tile: if tiled { tile.min(ohw) } else { ohw },
+            k,
+            m,
+            tiled,
         }
     }
 
-    fn k(&self) -> usize {
+    /// Floats of scratch one worker needs.
+    fn scratch_floats(&self) -> usize {
         match *self {
             Strategy::Depthwise => 0,
-            Strategy::Gemm { k, .. } => k,
+            Strategy::Gemm {
+                tiled: true,
+                tile,
+                k,
+                m,
+                ..
+            } => (k + m) * tile,
+            Strategy::Gemm {
+                direct, tile, k, ..
+            } => {
+                if direct {
+                    0
+                } else {
+                    k * tile
+                }
+            }
         }
     }
 }
@@ -224,19 +235,28 @@ fn epilogue(row: &mut [f32], bias: f32, act: Activation) {
     }
 }
 
+/// Writes `act(src + bias)` into `dst`.
+#[inline]
+fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
+    let it = dst.iter_mut().zip(src);
+    match act {
+        Activation::None => it.for_each(|(d, &v)| *d = v + bias),
+        Activation::Relu => it.for_each(|(d, &v)| *d = (v + bias).max(0.0)),
+        Activation::LeakyRelu(a) => it.for_each(|(d, &v)| {
+            let t = v + bias;
+            *d = if t >= 0.0 { t } else { a * t };
+        }),
+        Activation::Sigmoid => it.for_each(|(d, &v)| *d = 1.0 / (1.0 + (-(v + bias)).exp())),
+    }
+}
+
+/// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width.
+type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize);
+
 /// Fills `col[k × cols]` (row-major) with the im2col patches of output columns
 /// `col0 .. col0 + cols` of one image/group; `x` holds the group's `icg` input planes.
-#[allow(clippy::too_many_arguments)]
-fn im2col_tile(
-    x: &[f32],
-    (h, w): (usize, usize),
-    (kh, kw): (usize, usize),
-    (stride, pad): (usize, usize),
-    ow: usize,
-    col0: usize,
-    cols: usize,
-    col: &mut [f32],
-) {
+fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
+    let ((h, w), (kh, kw), (stride, pad), ow) = geom;
     let icg = x.len() / (h * w);
     for ci in 0..icg {
         let plane = &x[ci * h * w..(ci + 1) * h * w];
@@ -301,89 +321,115 @@ pub fn conv2d_into(
     debug_assert_eq!(out.len(), n * oc * ohw);
 
     let strategy = Strategy::of(xs, conv, scratch.bufs.len());
-    let (im2col, tile, k, tiled) = match strategy {
+    let (direct, tile, k, tiled) = match strategy {
         Strategy::Depthwise => {
             depthwise_into(x, xs, conv, (oh, ow), out);
             return;
         }
         Strategy::Gemm {
-            im2col,
+            direct,
             tile,
             k,
             tiled,
-        } => (im2col, tile, k, tiled),
+            ..
+        } => (direct, tile, k, tiled),
     };
     scratch.reserve_conv2d(xs, conv);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
-    let out_ptr = SharedMut(out.as_mut_ptr());
-
-    // Runs tile `t` with `buf` as its im2col buffer, GEMM parallelism `par`.
-    let run_tile = |t: usize, buf: &mut [f32], par: Parallelism| {
-        let (ng, ti) = (t / tiles_per_plane, t % tiles_per_plane);
-        let (b, gi) = (ng / g, ng % g);
-        let col0 = ti * tile;
-        let cols = tile.min(ohw - col0);
-        let xg = &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
-        let (rhs, rhs_rs) = if im2col {
-            im2col_tile(
-                xg,
-                (h, w),
-                (kh, kw),
-                (conv.stride, conv.padding),
-                ow,
-                col0,
-                cols,
-                &mut buf[..k * cols],
-            );
-            (buf.as_ptr(), cols)
-        } else {
-            (xg[col0..].as_ptr(), h * w)
-        };
-        let dst_off = (b * oc + gi * ocg) * ohw + col0;
-        // SAFETY: tile t writes rows gi·ocg..(gi+1)·ocg of image b, columns col0..col0+cols —
-        // a region no other tile touches; lhs/rhs extents follow from the validated shapes.
-        unsafe {
-            let dst = out_ptr.get().add(dst_off);
-            sgemm(
-                ocg,
-                cols,
-                k,
-                dst,
-                ohw,
-                wt[gi * ocg * k..].as_ptr(),
-                k,
-                1,
-                rhs,
-                rhs_rs,
-                par,
-            );
-            for o in 0..ocg {
-                let row = std::slice::from_raw_parts_mut(dst.add(o * ohw), cols);
-                epilogue(row, bias(gi * ocg + o), act);
-            }
-        }
-    };
+    let geom = ((h, w), (kh, kw), (conv.stride, conv.padding), ow);
+    let group_input =
+        |b: usize, gi: usize| &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
 
     if tiled {
+        let out_ptr = SharedMut(out.as_mut_ptr());
         let next = AtomicUsize::new(0);
         scratch.bufs.par_iter_mut().for_each(|buf| loop {
             let t = next.fetch_add(1, Ordering::Relaxed);
             if t >= total {
                 break;
             }
-            run_tile(t, buf, Parallelism::None);
+            let (ng, ti) = (t / tiles_per_plane, t % tiles_per_plane);
+            let (b, gi) = (ng / g, ng % g);
+            let col0 = ti * tile;
+            let cols = tile.min(ohw - col0);
+            let xg = group_input(b, gi);
+            let (col, stage) = buf.split_at_mut(k * tile);
+            let col = &mut col[..k * cols];
+            if direct {
+                for (ci, row) in col.chunks_exact_mut(cols).enumerate() {
+                    row.copy_from_slice(&xg[ci * h * w + col0..ci * h * w + col0 + cols]);
+                }
+            } else {
+                im2col_tile(xg, geom, col0, cols, col);
+            }
+            let stage = &mut stage[..ocg * cols];
+            // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
+            // dst the [ocg × cols] staging tile; all in bounds and disjoint.
+            unsafe {
+                sgemm(
+                    ocg,
+                    cols,
+                    k,
+                    stage.as_mut_ptr(),
+                    cols,
+                    wt[gi * ocg * k..].as_ptr(),
+                    k,
+                    1,
+                    col.as_ptr(),
+                    cols,
+                    Parallelism::None,
+                );
+            }
+            for (o, src) in stage.chunks_exact(cols).enumerate() {
+                let oc_idx = gi * ocg + o;
+                let off = (b * oc + oc_idx) * ohw + col0;
+                // SAFETY: tile t alone writes columns col0..col0+cols of the output planes of
+                // image b, group gi; the range lies inside `out`.
+                let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
+                epilogue_copy(dst, src, bias(oc_idx), act);
+            }
         });
     } else {
         let threads = rayon::current_num_threads();
         let buf = &mut scratch.bufs[0];
-        for t in 0..total {
-            run_tile(t, buf, Parallelism::Rayon(threads));
+        for ng in 0..n * g {
+            let (b, gi) = (ng / g, ng % g);
+            let xg = group_input(b, gi);
+            let rhs = if direct {
+                xg
+            } else {
+                im2col_tile(xg, geom, 0, ohw, &mut buf[..k * ohw]);
+                &buf[..k * ohw]
+            };
+            let dst = &mut out[(b * oc + gi * ocg) * ohw..(b * oc + (gi + 1) * ocg) * ohw];
+            // SAFETY: lhs [ocg × k], rhs [k × ohw], dst [ocg × ohw]: in bounds, disjoint.
+            unsafe {
+                sgemm(
+                    ocg,
+                    ohw,
+                    k,
+                    dst.as_mut_ptr(),
+                    ohw,
+                    wt[gi * ocg * k..].as_ptr(),
+                    k,
+                    1,
+                    rhs.as_ptr(),
+                    ohw,
+                    Parallelism::Rayon(threads),
+                );
+            }
+            for (o, row) in dst.chunks_exact_mut(ohw).enumerate() {
+                epilogue(row, bias(gi * ocg + o), act);
+            }
         }
     }
 }
 
-/// Depthwise (one input channel per group, `ocg` outputs per group) direct convolution.
+/// Depthwise (one input channel per group, `ocg` outputs per group) direct convolution, one
+/// output row at a time (the row stays in L1 through accumulation and epilogue). Rows of a
+/// 3×3 stride-1 conv whose three source rows all exist take a fused 9-tap path over their
+/// interior columns; everything else accumulates tap by tap over each tap's valid range.
 fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize), out: &mut [f32]) {
     let [_, ic, h, w] = xs;
     let oc = conv.out_channels();
@@ -392,6 +438,13 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
     let (s, p) = (conv.stride, conv.padding);
     let wt = conv.weight.data();
     let act = conv.activation;
+    let ranges: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(ow, w, s, kx, p)).collect();
+    // Columns where every tap is inside the row.
+    let inner = (
+        ranges.iter().map(|r| r.0).max().unwrap_or(0),
+        ranges.iter().map(|r| r.1).min().unwrap_or(0),
+    );
+    let fast3 = kh == 3 && kw == 3 && s == 1 && inner.0 < inner.1;
     out.par_chunks_mut(oh * ow)
         .enumerate()
         .for_each(|(plane_idx, dst)| {
@@ -399,35 +452,86 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
             let ci = o / ocg;
             let src = &x[(b * ic + ci) * h * w..(b * ic + ci + 1) * h * w];
             let wo = &wt[o * kh * kw..(o + 1) * kh * kw];
-            dst.fill(0.0);
-            let ranges: Vec<(usize, usize)> =
-                (0..kw).map(|kx| valid_range(ow, w, s, kx, p)).collect();
+            let bias = conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
             for oy in 0..oh {
                 let drow = &mut dst[oy * ow..(oy + 1) * ow];
-                for ky in 0..kh {
-                    let iy = (oy * s + ky) as isize - p as isize;
-                    if iy < 0 || iy >= h as isize {
-                        continue;
-                    }
-                    let srow = &src[iy as usize * w..(iy as usize + 1) * w];
-                    for (kx, &(lo, hi)) in ranges.iter().enumerate() {
-                        let wv = wo[ky * kw + kx];
-                        let base = kx as isize - p as isize;
-                        if s == 1 {
-                            let s0 = (lo as isize + base) as usize;
-                            for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo]) {
-                                *d += wv * v;
-                            }
-                        } else {
-                            for (i, d) in drow[lo..hi].iter_mut().enumerate() {
-                                *d += wv * srow[(((lo + i) * s) as isize + base) as usize];
+                let iy0 = (oy * s) as isize - p as isize;
+                if fast3 && iy0 >= 0 && iy0 + 2 < h as isize {
+                    let iy0 = iy0 as usize;
+                    depthwise3_row(drow, &src[iy0 * w..(iy0 + 3) * w], w, wo, p, inner);
+                } else {
+                    drow.fill(0.0);
+                    for ky in 0..kh {
+                        let iy = iy0 + ky as isize;
+                        if iy < 0 || iy >= h as isize {
+                            continue;
+                        }
+                        let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                        for (kx, &(lo, hi)) in ranges.iter().enumerate() {
+                            let wv = wo[ky * kw + kx];
+                            let base = kx as isize - p as isize;
+                            if s == 1 {
+                                let s0 = (lo as isize + base) as usize;
+                                for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo])
+                                {
+                                    *d += wv * v;
+                                }
+                            } else {
+                                for (i, d) in drow[lo..hi].iter_mut().enumerate() {
+                                    *d += wv * srow[(((lo + i) * s) as isize + base) as usize];
+                                }
                             }
                         }
                     }
                 }
+                epilogue(drow, bias, act);
             }
-            epilogue(dst, conv.bias.as_ref().map_or(0.0, |bv| bv[o]), act);
         });
+}
+
+/// One output row of a 3×3 stride-1 depthwise conv from its three source rows `rows`
+/// (`3·w` values); columns `inner.0..inner.1` have all nine taps inside the row.
+fn depthwise3_row(
+    drow: &mut [f32],
+    rows: &[f32],
+    w: usize,
+    wk: &[f32],
+    p: usize,
+    inner: (usize, usize),
+) {
+    let (lo, hi) = inner;
+    let n = hi - lo;
+    let base = lo - p;
+    let tap = |r: usize, k: usize| &rows[r * w + base + k..r * w + base + k + n];
+    let (a0, a1, a2) = (tap(0, 0), tap(0, 1), tap(0, 2));
+    let (b0, b1, b2) = (tap(1, 0), tap(1, 1), tap(1, 2));
+    let (c0, c1, c2) = (tap(2, 0), tap(2, 1), tap(2, 2));
+    let d = &mut drow[lo..hi];
+    for i in 0..n {
+        d[i] = wk[0] * a0[i]
+            + wk[1] * a1[i]
+            + wk[2] * a2[i]
+            + wk[3] * b0[i]
+            + wk[4] * b1[i]
+            + wk[5] * b2[i]
+            + wk[6] * c0[i]
+            + wk[7] * c1[i]
+            + wk[8] * c2[i];
+    }
+    // Edge columns: taps outside the row are zero padding.
+    for ox in (0..lo).chain(hi..drow.len()) {
+        let mut acc = 0.0;
+        for kx in 0..3 {
+            let ix = (ox + kx) as isize - p as isize;
+            if ix < 0 || ix >= w as isize {
+                continue;
+            }
+            for r in 0..3 {
+                acc += wk[r * 3 + kx] * rows[r * w + ix as usize];
+            }
+        }
+        drow[ox] = acc;
+    }
 }
 
 /// Transposed convolution (PyTorch `ConvTranspose2d`, groups 1) of `x` (shape `xs`, validated)

@@ -4,7 +4,9 @@
 //! epilogues, dropout removed), infers and checks every node's shape, and assigns each node's
 //! output to a buffer slot with a liveness pass: a slot is returned to the free list after the
 //! last node that reads it, and later nodes reuse free slots (best fit, grown at compile time).
-//! Every slot and the convolution scratch are allocated once, at compile time.
+//! Every slot and the convolution scratch are allocated once, at compile time. Graph outputs
+//! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
+//! inputs are read in place.
 
 use super::conv::{self, ConvScratch};
 use super::ops;
@@ -20,14 +22,24 @@ pub struct CpuPlan {
     shapes: Vec<Shape>,
     input_shapes: Vec<Shape>,
     output_shapes: Vec<Shape>,
-    /// Buffer slot of each node's output (`usize::MAX` for graph inputs, read in place).
-    slot: Vec<usize>,
+    /// Where each node's output lives.
+    storage: Vec<Storage>,
+    /// Number of distinct computed graph-output nodes.
+    fresh_count: usize,
     buffers: Vec<Vec<f32>>,
     scratch: ConvScratch,
 }
 
-/// Marks nodes that own no slot.
-const NO_SLOT: usize = usize::MAX;
+/// Where a node's value lives during a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Storage {
+    /// Graph input `k`, read in place from the caller's tensor.
+    Input(usize),
+    /// Intermediate buffer slot `s`, shared over time with other nodes.
+    Slot(usize),
+    /// Graph output: a fresh buffer per run (index `j`), handed to the caller.
+    Output(usize),
+}
 
 impl CpuPlan {
     /// Compiles `graph` (training or inference form) for inputs of exactly `input_shapes`.
@@ -51,11 +63,20 @@ impl CpuPlan {
         for &o in &graph.outputs {
             last_use[o] = usize::MAX;
         }
-        let mut slot = vec![NO_SLOT; n];
+        let mut storage: Vec<Storage> = Vec::with_capacity(n);
+        let mut fresh_count = 0;
         let mut sizes: Vec<usize> = Vec::new();
         let mut free: Vec<usize> = Vec::new();
         for (id, node) in graph.nodes.iter().enumerate() {
-            if !matches!(node.op, Op::Input { .. }) {
+            if matches!(node.op, Op::Input { .. }) {
+                let k = graph.inputs.iter().position(|&i| i == id).ok_or_else(|| {
+                    Error::Invalid(format!("input node {id} '{}' not a graph input", node.name))
+                })?;
+                storage.push(Storage::Input(k));
+            } else if graph.outputs.contains(&id) {
+                storage.push(Storage::Output(fresh_count));
+                fresh_count += 1;
+            } else {
                 let need: usize = shapes[id].iter().product();
                 // Best fit: the smallest free slot that is large enough, else the largest.
                 let pick = free
@@ -73,7 +94,7 @@ impl CpuPlan {
                     }
                 };
                 sizes[s] = sizes[s].max(need);
-                slot[id] = s;
+                storage.push(Storage::Slot(s));
             }
             // Release the slots whose last reader is this node (and dead values at once).
             let mut done: Vec<usize> = node.inputs.clone();
@@ -81,8 +102,8 @@ impl CpuPlan {
             done.sort_unstable();
             done.dedup();
             for j in done {
-                if last_use[j] == id && slot[j] != NO_SLOT {
-                    free.push(slot[j]);
+                if let (true, Storage::Slot(s)) = (last_use[j] == id, storage[j]) {
+                    free.push(s);
                 }
             }
         }
@@ -102,7 +123,8 @@ impl CpuPlan {
             output_shapes,
             graph,
             shapes,
-            slot,
+            storage,
+            fresh_count,
             buffers,
             scratch,
         })
@@ -179,100 +201,108 @@ impl Plan for CpuPlan {
             }
         }
         let mut scratch = std::mem::take(&mut self.scratch);
+        let mut fresh: Vec<Vec<f32>> = Vec::with_capacity(self.fresh_count);
         for id in 0..self.graph.nodes.len() {
-            if self.slot[id] == NO_SLOT {
-                continue;
-            }
-            // The output slot is taken out so the node can read the other slots meanwhile;
-            // liveness guarantees it is none of the node's inputs.
-            let mut out = std::mem::take(&mut self.buffers[self.slot[id]]);
             let len: usize = self.shapes[id].iter().product();
-            self.exec(id, inputs, &mut out[..len], &mut scratch);
-            self.buffers[self.slot[id]] = out;
+            match self.storage[id] {
+                Storage::Input(_) => {}
+                Storage::Slot(s) => {
+                    // The slot is taken out so the node can read the other slots meanwhile;
+                    // liveness guarantees it is none of the node's inputs.
+                    let mut out = std::mem::take(&mut self.buffers[s]);
+                    self.exec(id, inputs, &fresh, &mut out[..len], &mut scratch);
+                    self.buffers[s] = out;
+                }
+                Storage::Output(j) => {
+                    debug_assert_eq!(j, fresh.len());
+                    let mut out = vec![0.0f32; len];
+                    self.exec(id, inputs, &fresh, &mut out, &mut scratch);
+                    fresh.push(out);
+                }
+            }
         }
         self.scratch = scratch;
-        Ok(self
-            .graph
-            .outputs
-            .iter()
-            .map(|&o| {
-                let len: usize = self.shapes[o].iter().product();
-                let data = self.value(o, inputs)[..len].to_vec();
-                Tensor::new(self.shapes[o], data).expect("output length matches its shape")
-            })
-            .collect())
+        let mut fresh: Vec<Option<Vec<f32>>> = fresh.into_iter().map(Some).collect();
+        let mut result = Vec::with_capacity(self.graph.outputs.len());
+        for &o in &self.graph.outputs {
+            let data = match self.storage[o] {
+                Storage::Output(j) => match fresh[j].take() {
+                    Some(v) => v,
+                    // The same node listed twice among the outputs.
+                    None => result
+                        .iter()
+                        .zip(&self.graph.outputs)
+                        .find(|&(_, &prev)| prev == o)
+                        .map(|(t, _): (&Tensor, _)| t.data().to_vec())
+                        .expect("an earlier output holds this node"),
+                },
+                _ => self.value(o, inputs, &[]).to_vec(),
+            };
+            result.push(Tensor::new(self.shapes[o], data)?);
+        }
+        Ok(result)
     }
 }
 
 impl CpuPlan {
     /// The current value of node `id` (a graph input or an intermediate buffer).
-    fn value<'a>(&'a self, id: usize, inputs: &[&'a Tensor]) -> &'a [f32] {
-        if self.slot[id] == NO_SLOT {
-            let k = self
-                .graph
-                .inputs
-                .iter()
-                .position(|&i| i == id)
-                .expect("slot-less nodes are graph inputs");
-            inputs[k].data()
-        } else {
-            let len: usize = self.shapes[id].iter().product();
-            &self.buffers[self.slot[id]][..len]
+    fn value<'a>(&'a self, id: usize, inputs: &[&'a Tensor], fresh: &'a [Vec<f32>]) -> &'a [f32] {
+        let len: usize = self.shapes[id].iter().product();
+        match self.storage[id] {
+            Storage::Input(k) => inputs[k].data(),
+            Storage::Slot(s) => &self.buffers[s][..len],
+            Storage::Output(j) => &fresh[j],
         }
     }
 
     /// Runs node `id` into `out` (its output buffer, taken out of `self.buffers`).
-    fn exec(&self, id: usize, inputs: &[&Tensor], out: &mut [f32], scratch: &mut ConvScratch) {
+    fn exec(
+        &self,
+        id: usize,
+        inputs: &[&Tensor],
+        fresh: &[Vec<f32>],
+        out: &mut [f32],
+        scratch: &mut ConvScratch,
+    ) {
+        let value = |i: usize| self.value(i, inputs, fresh);
         let node = &self.graph.nodes[id];
         let src = node.inputs.first().copied();
         let xs = src.map(|i| self.shapes[i]);
         match &node.op {
             Op::Input { .. } => {}
             Op::Conv2d(c) => {
-                let x = self.value(src.unwrap(), inputs);
+                let x = value(src.unwrap());
                 conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
             }
             Op::ConvTranspose2d(c) => {
-                let x = self.value(src.unwrap(), inputs);
+                let x = value(src.unwrap());
                 conv::conv_transpose2d_into(x, xs.unwrap(), c, out, scratch);
             }
-            Op::BatchNorm(bn) => {
-                ops::batch_norm_into(self.value(src.unwrap(), inputs), xs.unwrap(), bn, out)
-            }
-            Op::Activation(a) => ops::activation_into(self.value(src.unwrap(), inputs), *a, out),
+            Op::BatchNorm(bn) => ops::batch_norm_into(value(src.unwrap()), xs.unwrap(), bn, out),
+            Op::Activation(a) => ops::activation_into(value(src.unwrap()), *a, out),
             Op::Affine { scale, shift } => {
-                ops::affine_into(self.value(src.unwrap(), inputs), *scale, *shift, out)
+                ops::affine_into(value(src.unwrap()), *scale, *shift, out)
             }
-            Op::MaxPool2x2 => {
-                ops::max_pool2x2_into(self.value(src.unwrap(), inputs), xs.unwrap(), out)
-            }
+            Op::MaxPool2x2 => ops::max_pool2x2_into(value(src.unwrap()), xs.unwrap(), out),
             Op::Resize { mode, .. } => {
                 let os = self.shapes[id];
-                ops::resize_into(
-                    self.value(src.unwrap(), inputs),
-                    xs.unwrap(),
-                    *mode,
-                    out,
-                    os,
-                )
+                ops::resize_into(value(src.unwrap()), xs.unwrap(), *mode, out, os)
             }
             Op::Concat => {
                 let parts: Vec<(&[f32], Shape)> = node
                     .inputs
                     .iter()
-                    .map(|&i| (self.value(i, inputs), self.shapes[i]))
+                    .map(|&i| (value(i), self.shapes[i]))
                     .collect();
                 ops::concat_into(&parts, out);
             }
             Op::Add => {
-                let a = self.value(node.inputs[0], inputs);
-                let b = self.value(node.inputs[1], inputs);
+                let a = value(node.inputs[0]);
+                let b = value(node.inputs[1]);
                 ops::add_into(a, b, out);
             }
-            Op::Softmax => {
-                ops::softmax_channels_into(self.value(src.unwrap(), inputs), xs.unwrap(), out)
-            }
-            Op::Dropout { .. } => out.copy_from_slice(self.value(src.unwrap(), inputs)),
+            Op::Softmax => ops::softmax_channels_into(value(src.unwrap()), xs.unwrap(), out),
+            Op::Dropout { .. } => out.copy_from_slice(value(src.unwrap())),
         }
     }
 }
