@@ -344,6 +344,8 @@ fn conv_transpose2d_matches_reference() {
         ([2, 3, 5, 6], 5, 4, 2, 1, 0, Activation::Relu),
         ([1, 5, 9, 7], 2, 2, 2, 0, 0, Activation::LeakyRelu(0.2)),
         ([1, 3, 8, 11], 4, 3, 1, 1, 0, Activation::None),
+        // Wide enough that the GEMM runs in several bands of input rows.
+        ([1, 3, 30, 40], 64, 4, 2, 1, 0, Activation::Relu),
     ];
     for (i, (xs, oc, k, s, p, op, act)) in cases.into_iter().enumerate() {
         let x = Tensor::random(xs, 300 + i as u64, -1.0, 1.0);
@@ -538,7 +540,11 @@ fn concat_add_softmax_match_reference() {
     check("add", &got, a.shape(), &want);
 
     // Large logits check stability (a naive exp would overflow).
-    for (xs, lo, hi) in [([1, 3, 17, 23], -5.0, 5.0), ([2, 5, 9, 31], 80.0, 200.0)] {
+    for (xs, lo, hi) in [
+        ([1, 3, 17, 23], -5.0, 5.0),
+        ([2, 5, 9, 31], 80.0, 200.0),
+        ([2, 3, 70, 61], -20.0, 20.0), // several pixel chunks per image, the last partial
+    ] {
         let x = Tensor::random(xs, 1004, lo, hi);
         let got = ops::softmax_channels(&x);
         let mut want = vec![0.0; x.len()];
@@ -682,9 +688,10 @@ fn plan_equals_ops_one_by_one() {
     assert!(cpu_plan.buffer_floats() < all_floats);
 }
 
-/// A plan whose conv outputs are large enough for the tiled GEMM path, with a transposed conv.
+/// A plan with a strided conv and a transposed conv;
+/// an output that later nodes also read, and one node listed twice among the outputs.
 #[test]
-fn plan_runs_transposed_conv_and_tiled_convs() {
+fn plan_runs_transposed_conv_with_repeated_outputs() {
     let xs: Shape = [1, 4, 33, 41];
     let mut g = Graph::new();
     let x = g.input("x", 4);
@@ -700,6 +707,8 @@ fn plan_runs_transposed_conv_and_tiled_convs() {
     };
     let n2 = g.push("up", Op::ConvTranspose2d(ct.clone()), vec![n1]);
     let n3 = g.push("skip", Op::Add, vec![n2, x]);
+    g.output(n3);
+    g.output(n1);
     g.output(n3);
     let input = Tensor::random(xs, 1220, -1.0, 1.0);
     let want = ops::add(

@@ -55,7 +55,8 @@ impl ConvScratch {
     /// Grows the first buffer so [`conv_transpose2d_into`] on `xs` allocates nothing.
     pub fn reserve_conv_transpose2d(&mut self, xs: Shape, conv: &ConvTranspose2d) {
         let [_, oc, kh, kw] = conv.weight.shape();
-        grow(&mut self.bufs[0], oc * kh * kw * xs[2] * xs[3]);
+        let band = transpose_band_rows(xs, conv);
+        grow(&mut self.bufs[0], oc * kh * kw * band * xs[3]);
     }
 
     /// Floats held across all buffers.
@@ -534,8 +535,21 @@ fn depthwise3_row(
     }
 }
 
+/// Largest transposed-conv `col` band, in `f32`s (the band covers whole input rows).
+const BAND_FLOATS: usize = 1 << 20;
+
+/// Input rows per band of [`conv_transpose2d_into`].
+fn transpose_band_rows(xs: Shape, conv: &ConvTranspose2d) -> usize {
+    let [_, oc, kh, kw] = conv.weight.shape();
+    (BAND_FLOATS / (oc * kh * kw * xs[3]).max(1)).clamp(1, xs[2].max(1))
+}
+
 /// Transposed convolution (PyTorch `ConvTranspose2d`, groups 1) of `x` (shape `xs`, validated)
 /// into `out` (`[n, oc, oh, ow]`), with bias and fused activation.
+///
+/// `out[o, iy·s − p + ky, ix·s − p + kx] += Σ_i x[i, iy, ix] · w[i, o, ky, kx]`: per band of
+/// input rows, one GEMM gives `col[(o, ky, kx) × pixels] = Wᵀ · x`, which is scatter-added into
+/// the output planes (in parallel over output channels).
 pub fn conv_transpose2d_into(
     x: &[f32],
     xs: Shape,
@@ -551,56 +565,118 @@ pub fn conv_transpose2d_into(
     let (s, p) = (conv.stride, conv.padding);
     let hw = h * w;
     let rows = oc * kh * kw;
+    let band = transpose_band_rows(xs, conv);
     scratch.reserve_conv_transpose2d(xs, conv);
-    let col = &mut scratch.bufs[0][..rows * hw];
     let threads = rayon::current_num_threads();
+    // Input columns whose output column is inside the plane, per kx.
+    let xr: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(w, ow, s, kx, p)).collect();
+    out.fill(0.0);
     for b in 0..n {
         let xb = &x[b * ic * hw..(b + 1) * ic * hw];
-        // col[rows × hw] = Wᵀ · x_b, W viewed as [ic × rows] row-major.
-        // SAFETY: col holds rows·hw floats, the weight ic·rows, xb ic·hw; no overlap.
-        unsafe {
-            sgemm(
-                rows,
-                hw,
-                ic,
-                col.as_mut_ptr(),
-                hw,
-                conv.weight.data().as_ptr(),
-                1,
-                rows,
-                xb.as_ptr(),
-                hw,
-                Parallelism::Rayon(threads),
-            );
-        }
-        let col = &*col;
-        out[b * oc * oh * ow..(b + 1) * oc * oh * ow]
-            .par_chunks_mut(oh * ow)
-            .enumerate()
-            .for_each(|(o, dst)| {
-                let bias = conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
-                for oy in 0..oh {
-                    for ox in 0..ow {
-                        let mut acc = 0.0f32;
-                        for ky in 0..kh {
-                            let ty = oy + p;
-                            if ty < ky || (ty - ky) % s != 0 || (ty - ky) / s >= h {
+        let ob = &mut out[b * oc * oh * ow..(b + 1) * oc * oh * ow];
+        for y0 in (0..h).step_by(band) {
+            let y1 = (y0 + band).min(h);
+            let cols = (y1 - y0) * w;
+            let col = &mut scratch.bufs[0][..rows * cols];
+            // col[rows × cols] = Wᵀ · x_b[:, y0..y1], W viewed as [ic × rows] row-major.
+            // SAFETY: col holds rows·cols floats, the weight ic·rows, and x_b's band ic rows
+            // of `cols` values at stride hw; no overlap.
+            unsafe {
+                sgemm(
+                    rows,
+                    cols,
+                    ic,
+                    col.as_mut_ptr(),
+                    cols,
+                    conv.weight.data().as_ptr(),
+                    1,
+                    rows,
+                    xb[y0 * w..].as_ptr(),
+                    hw,
+                    Parallelism::Rayon(threads),
+                );
+            }
+            let col = &*col;
+            ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
+                for ky in 0..kh {
+                    for (kx, &(lo, hi)) in xr.iter().enumerate() {
+                        let r = (o * kh + ky) * kw + kx;
+                        let src = &col[r * cols..(r + 1) * cols];
+                        for iy in y0..y1 {
+                            let oy = (iy * s + ky) as isize - p as isize;
+                            if oy < 0 || oy >= oh as isize {
                                 continue;
                             }
-                            let iy = (ty - ky) / s;
-                            for kx in 0..kw {
-                                let tx = ox + p;
-                                if tx < kx || (tx - kx) % s != 0 || (tx - kx) / s >= w {
-                                    continue;
-                                }
-                                let ix = (tx - kx) / s;
-                                acc += col[((o * kh + ky) * kw + kx) * hw + iy * w + ix];
+                            let drow = &mut dst[oy as usize * ow..(oy as usize + 1) * ow];
+                            let srow = &src[(iy - y0) * w..(iy - y0 + 1) * w];
+                            for ix in lo..hi {
+                                drow[ix * s + kx - p] += srow[ix];
                             }
                         }
-                        dst[oy * ow + ox] = acc;
                     }
                 }
-                epilogue(dst, bias, conv.activation);
             });
+        }
+        ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
+            epilogue(
+                dst,
+                conv.bias.as_ref().map_or(0.0, |bv| bv[o]),
+                conv.activation,
+            );
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::compare::compare;
+    use crate::tensor::Tensor;
+
+    /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
+    /// by a scratch with more workers than tiles) agree, whatever the machine's thread count.
+    #[test]
+    fn tiled_and_whole_plane_gemm_paths_agree() {
+        // (input, oc, k, stride, padding, groups)
+        let cases: [(Shape, usize, usize, usize, usize, usize); 4] = [
+            ([2, 8, 40, 50], 6, 3, 1, 1, 1),
+            ([1, 9, 41, 37], 5, 1, 1, 0, 1),
+            ([1, 6, 33, 45], 8, 3, 2, 1, 2),
+            ([2, 3, 45, 61], 16, 5, 2, 2, 1),
+        ];
+        for (i, (xs, oc, k, s, p, g)) in cases.into_iter().enumerate() {
+            let x = Tensor::random(xs, 10 + i as u64, -1.0, 1.0);
+            let conv = Conv2d {
+                weight: Tensor::random([oc, xs[1] / g, k, k], 20 + i as u64, -1.0, 1.0),
+                bias: Some((0..oc).map(|o| o as f32 * 0.1).collect()),
+                stride: s,
+                padding: p,
+                groups: g,
+                activation: Activation::LeakyRelu(0.1),
+            };
+            let tiled = ConvScratch {
+                bufs: vec![Vec::new()],
+            };
+            let whole = ConvScratch {
+                bufs: vec![Vec::new(); 1 << 12],
+            };
+            assert!(matches!(
+                Strategy::of(xs, &conv, 1),
+                Strategy::Gemm { tiled: true, .. }
+            ));
+            assert!(matches!(
+                Strategy::of(xs, &conv, 1 << 12),
+                Strategy::Gemm { tiled: false, .. }
+            ));
+            let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
+            let os = [xs[0], oc, oh, ow];
+            let mut outs = Vec::new();
+            for mut scratch in [tiled, whole] {
+                let mut out = vec![f32::NAN; os.iter().product()];
+                conv2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
+                outs.push(out);
+            }
+            compare("conv2d tiled vs whole", &os, &outs[0], &outs[1], 1e-5, 1e-4).unwrap();
+        }
     }
 }

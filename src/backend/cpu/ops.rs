@@ -388,22 +388,24 @@ pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32
     }
 }
 
-/// Channel concatenation of `parts` (data, shape) into `out`.
+/// Channel concatenation of `parts` (data, shape) into `out`, in parallel over output planes.
 pub(crate) fn concat_into(parts: &[(&[f32], Shape)], out: &mut [f32]) {
-    let [n, _, h, w] = parts[0].1;
+    let [_, _, h, w] = parts[0].1;
     let plane = h * w;
     let total_c: usize = parts.iter().map(|p| p.1[1]).sum();
-    out.par_chunks_mut(total_c * plane)
+    // (part, channel within part) of every output channel.
+    let source: Vec<(usize, usize)> = parts
+        .iter()
         .enumerate()
-        .take(n)
-        .for_each(|(b, o)| {
-            let mut off = 0;
-            for (data, s) in parts {
-                let len = s[1] * plane;
-                o[off..off + len].copy_from_slice(&data[b * len..(b + 1) * len]);
-                off += len;
-            }
-        });
+        .flat_map(|(k, p)| (0..p.1[1]).map(move |c| (k, c)))
+        .collect();
+    out.par_chunks_mut(plane).enumerate().for_each(|(i, o)| {
+        let (b, ch) = (i / total_c, i % total_c);
+        let (k, c) = source[ch];
+        let (data, s) = parts[k];
+        let start = (b * s[1] + c) * plane;
+        o.copy_from_slice(&data[start..start + plane]);
+    });
 }
 
 /// `a + b` into `out`.
@@ -417,39 +419,55 @@ pub(crate) fn add_into(a: &[f32], b: &[f32], out: &mut [f32]) {
         });
 }
 
-/// Channel softmax of `x` (shape `xs`) into `out`.
+/// Channel softmax of `x` (shape `xs`) into `out`: a parallel pass over pixel chunks finds
+/// each pixel's channel maximum `m` and `1/Σ exp(x − m)`, a second pass over output planes
+/// writes `exp(x − m)/Σ`.
 pub(crate) fn softmax_channels_into(x: &[f32], xs: Shape, out: &mut [f32]) {
-    let [_, c, h, w] = xs;
+    let [n, c, h, w] = xs;
     let plane = h * w;
-    if c == 0 || plane == 0 {
+    if n * c * plane == 0 {
         return;
     }
-    out.par_chunks_mut(c * plane)
-        .zip(x.par_chunks(c * plane))
-        .for_each(|(o, xi)| {
-            let mut max = xi[..plane].to_vec();
+    const PIX: usize = 4096;
+    // (max, 1/sum) per pixel of every image.
+    let mut stats = vec![(0.0f32, 0.0f32); n * plane];
+    stats
+        .par_chunks_mut(plane)
+        .enumerate()
+        .flat_map(|(b, st)| {
+            st.par_chunks_mut(PIX)
+                .enumerate()
+                .map(move |(k, s)| (b, k, s))
+        })
+        .for_each(|(b, k, st)| {
+            let p0 = k * PIX;
+            let img = &x[b * c * plane..(b + 1) * c * plane];
+            let len = st.len();
+            let px = |ch: usize| &img[ch * plane + p0..ch * plane + p0 + len];
+            for (s, &v) in st.iter_mut().zip(px(0)) {
+                *s = (v, 0.0);
+            }
             for ch in 1..c {
-                for (m, &v) in max.iter_mut().zip(&xi[ch * plane..(ch + 1) * plane]) {
-                    *m = m.max(v);
+                for (s, &v) in st.iter_mut().zip(px(ch)) {
+                    s.0 = s.0.max(v);
                 }
-            }
-            let mut sum = vec![0.0f32; plane];
-            for ch in 0..c {
-                let src = &xi[ch * plane..(ch + 1) * plane];
-                let dst = &mut o[ch * plane..(ch + 1) * plane];
-                for ((d, &v), (&m, s)) in dst.iter_mut().zip(src).zip(max.iter().zip(&mut sum)) {
-                    let e = (v - m).exp();
-                    *d = e;
-                    *s += e;
-                }
-            }
-            for s in &mut sum {
-                *s = 1.0 / *s;
             }
             for ch in 0..c {
-                for (d, &inv) in o[ch * plane..(ch + 1) * plane].iter_mut().zip(&sum) {
-                    *d *= inv;
+                for (s, &v) in st.iter_mut().zip(px(ch)) {
+                    s.1 += (v - s.0).exp();
                 }
+            }
+            for s in st.iter_mut() {
+                s.1 = 1.0 / s.1;
+            }
+        });
+    out.par_chunks_mut(plane)
+        .zip(x.par_chunks(plane))
+        .enumerate()
+        .for_each(|(i, (o, xi))| {
+            let st = &stats[(i / c) * plane..(i / c + 1) * plane];
+            for ((d, &v), &(m, inv)) in o.iter_mut().zip(xi).zip(st) {
+                *d = (v - m).exp() * inv;
             }
         });
 }
