@@ -308,15 +308,24 @@ pub(crate) fn batch_norm_into(x: &[f32], xs: Shape, bn: &BatchNorm, out: &mut [f
         });
 }
 
-/// Activation of `x` into `out` (same length).
+/// Activation of `x` into `out` (same length); the match is outside the loop so each arm
+/// vectorises (branch-free selects instead of data-dependent branches).
 pub(crate) fn activation_into(x: &[f32], a: Activation, out: &mut [f32]) {
-    out.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK))
-        .for_each(|(o, xi)| {
-            for (d, &v) in o.iter_mut().zip(xi) {
-                *d = a.apply(v);
-            }
-        });
+    fn map(x: &[f32], out: &mut [f32], f: impl Fn(f32) -> f32 + Sync) {
+        out.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK))
+            .for_each(|(o, xi)| {
+                for (d, &v) in o.iter_mut().zip(xi) {
+                    *d = f(v);
+                }
+            });
+    }
+    match a {
+        Activation::None => map(x, out, |v| v),
+        Activation::Relu => map(x, out, |v| v.max(0.0)),
+        Activation::LeakyRelu(al) => map(x, out, move |v| if v >= 0.0 { v } else { al * v }),
+        Activation::Sigmoid => map(x, out, |v| 1.0 / (1.0 + (-v).exp())),
+    }
 }
 
 /// `scale·x + shift` into `out`.
