@@ -12,6 +12,7 @@
 
 pub mod align;
 pub mod backend;
+pub mod batch;
 pub mod bench;
 pub mod cli;
 pub mod detect;
