@@ -1,0 +1,93 @@
+// Dense (groups = 1) 2-D convolution, register-blocked: each thread computes OCB output
+// channels × XB horizontally adjacent output pixels, reading OCB weights as vec4s from a
+// weight tensor re-laid out on the host as [ic, kh, kw, oc_padded] (oc padded to OCB).
+// Bias and activation fused in the epilogue. Used for the 3×3 / 5×5 convs (any stride and
+// padding). CPU twin: backend::cpu::ops::conv2d.
+//
+// Dispatch: x = ceil(ceil(ow / XB) / WGX), y = ceil(oh / WGY), z = n · ceil(oc / OCB).
+// OCB, XB, WGX, WGY are the tiling constants; the host may substitute them
+// (backend::gpu::kernels::Tiling).
+
+struct Conv {
+    n: u32, ic: u32, ih: u32, iw: u32,
+    oc: u32, oh: u32, ow: u32, kh: u32,
+    kw: u32, stride: u32, pad: u32, groups: u32,
+    icg: u32, ocg: u32, act: u32, alpha: f32,
+}
+
+const OCB: u32 = 8u;   // output channels per thread (multiple of 4)
+const XB: u32 = 4u;    // output pixels per thread along x
+const WGX: u32 = 8u;
+const WGY: u32 = 8u;
+const OCV: u32 = OCB / 4u;
+
+@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;  // [ic, kh, kw, ocp / 4]
+@group(0) @binding(3) var<storage, read> bias: array<f32>;     // [oc]
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+fn activate(v: f32, act: u32, alpha: f32) -> f32 {
+    switch act {
+        case 1u: { return max(v, 0.0); }
+        case 2u: { return select(alpha * v, v, v >= 0.0); }
+        case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WGX, WGY, 1)
+fn conv2d_dense(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let ox0 = gid.x * XB;
+    let oy = gid.y;
+    let ocb_count = (p.oc + OCB - 1u) / OCB;
+    let b = gid.z / ocb_count;
+    let oc0 = (gid.z % ocb_count) * OCB;
+    if ox0 >= p.ow || oy >= p.oh || b >= p.n { return; }
+    let ocv_total = (ocb_count * OCB) / 4u;
+    let vbase = oc0 / 4u;
+
+    var acc: array<vec4<f32>, XB * OCV>;
+    for (var k = 0u; k < XB * OCV; k++) {
+        acc[k] = vec4<f32>(0.0);
+    }
+    let ix_base = i32(ox0 * p.stride) - i32(p.pad);
+    for (var ci = 0u; ci < p.ic; ci++) {
+        let xplane = (b * p.ic + ci) * p.ih;
+        for (var ky = 0u; ky < p.kh; ky++) {
+            let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            if iy < 0 || iy >= i32(p.ih) { continue; }
+            let xrow = (xplane + u32(iy)) * p.iw;
+            let wrow = (ci * p.kh + ky) * p.kw;
+            for (var kx = 0u; kx < p.kw; kx++) {
+                var xv: array<f32, XB>;
+                for (var j = 0u; j < XB; j++) {
+                    let ix = ix_base + i32(j * p.stride + kx);
+                    let inside = ix >= 0 && ix < i32(p.iw);
+                    let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
+                    xv[j] = select(0.0, v, inside);
+                }
+                let wi = (wrow + kx) * ocv_total + vbase;
+                for (var q = 0u; q < OCV; q++) {
+                    let wq = w[wi + q];
+                    for (var j = 0u; j < XB; j++) {
+                        acc[j * OCV + q] += wq * xv[j];
+                    }
+                }
+            }
+        }
+    }
+    for (var q = 0u; q < OCV; q++) {
+        for (var l = 0u; l < 4u; l++) {
+            let o = oc0 + 4u * q + l;
+            if o >= p.oc { continue; }
+            let bo = bias[o];
+            let ybase = ((b * p.oc + o) * p.oh + oy) * p.ow;
+            for (var j = 0u; j < XB; j++) {
+                if ox0 + j < p.ow {
+                    y[ybase + ox0 + j] = activate(acc[j * OCV + q][l] + bo, p.act, p.alpha);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,68 @@
+// Depthwise 2-D convolution (groups = ic = oc), direct: each thread computes XB horizontally
+// adjacent outputs of one channel. Any kernel size, stride and padding; bias and activation
+// fused. CPU twin: backend::cpu::ops::conv2d.
+//
+// Dispatch: x = ceil(ceil(ow / XB) / WGX), y = ceil(oh / WGY), z = n · c.
+
+struct Conv {
+    n: u32, ic: u32, ih: u32, iw: u32,
+    oc: u32, oh: u32, ow: u32, kh: u32,
+    kw: u32, stride: u32, pad: u32, groups: u32,
+    icg: u32, ocg: u32, act: u32, alpha: f32,
+}
+
+const XB: u32 = 4u;
+const WGX: u32 = 8u;
+const WGY: u32 = 8u;
+
+@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<f32>;   // [c, 1, kh, kw]
+@group(0) @binding(3) var<storage, read> bias: array<f32>; // [c]
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+fn activate(v: f32, act: u32, alpha: f32) -> f32 {
+    switch act {
+        case 1u: { return max(v, 0.0); }
+        case 2u: { return select(alpha * v, v, v >= 0.0); }
+        case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WGX, WGY, 1)
+fn conv2d_depthwise(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let ox0 = gid.x * XB;
+    let oy = gid.y;
+    let c = gid.z % p.oc;
+    let b = gid.z / p.oc;
+    if ox0 >= p.ow || oy >= p.oh || b >= p.n { return; }
+    var acc: array<f32, XB>;
+    let bc = bias[c];
+    for (var j = 0u; j < XB; j++) {
+        acc[j] = bc;
+    }
+    let xplane = (b * p.ic + c) * p.ih;
+    let wbase = c * p.kh * p.kw;
+    let ix_base = i32(ox0 * p.stride) - i32(p.pad);
+    for (var ky = 0u; ky < p.kh; ky++) {
+        let iy = i32(oy * p.stride + ky) - i32(p.pad);
+        if iy < 0 || iy >= i32(p.ih) { continue; }
+        let xrow = (xplane + u32(iy)) * p.iw;
+        for (var kx = 0u; kx < p.kw; kx++) {
+            let wv = w[wbase + ky * p.kw + kx];
+            for (var j = 0u; j < XB; j++) {
+                let ix = ix_base + i32(j * p.stride + kx);
+                let inside = ix >= 0 && ix < i32(p.iw);
+                let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
+                acc[j] += select(0.0, wv * v, inside);
+            }
+        }
+    }
+    let ybase = ((b * p.oc + c) * p.oh + oy) * p.ow;
+    for (var j = 0u; j < XB; j++) {
+        if ox0 + j < p.ow {
+            y[ybase + ox0 + j] = activate(acc[j], p.act, p.alpha);
+        }
+    }
+}

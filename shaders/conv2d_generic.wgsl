@@ -1,0 +1,57 @@
+// Generic 2-D convolution (PyTorch cross-correlation, zero padding, any stride, groups),
+// bias and fused activation; one thread per output element, 2-D dispatch.
+// The fallback for shapes the fast paths (conv2d_dense, conv2d_pointwise, conv2d_depthwise)
+// do not cover, e.g. grouped convs that are not depthwise. CPU twin: backend::cpu::ops::conv2d.
+
+struct Conv {
+    n: u32, ic: u32, ih: u32, iw: u32,
+    oc: u32, oh: u32, ow: u32, kh: u32,
+    kw: u32, stride: u32, pad: u32, groups: u32,
+    icg: u32, ocg: u32, act: u32, alpha: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<f32>;   // [oc, icg, kh, kw]
+@group(0) @binding(3) var<storage, read> bias: array<f32>; // [oc]
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+const WG: u32 = 64u;
+
+fn activate(v: f32, act: u32, alpha: f32) -> f32 {
+    switch act {
+        case 1u: { return max(v, 0.0); }
+        case 2u: { return select(alpha * v, v, v >= 0.0); }
+        case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn conv2d_generic(@builtin(global_invocation_id) gid: vec3<u32>,
+                  @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    if i >= p.n * p.oc * p.oh * p.ow { return; }
+    let ox = i % p.ow;
+    let oy = (i / p.ow) % p.oh;
+    let o = (i / (p.ow * p.oh)) % p.oc;
+    let b = i / (p.ow * p.oh * p.oc);
+    let g = o / p.ocg;
+    var acc = bias[o];
+    for (var cl = 0u; cl < p.icg; cl++) {
+        let ci = g * p.icg + cl;
+        let xplane = (b * p.ic + ci) * p.ih;
+        let wbase = (o * p.icg + cl) * p.kh * p.kw;
+        for (var ky = 0u; ky < p.kh; ky++) {
+            let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            if iy < 0 || iy >= i32(p.ih) { continue; }
+            let xrow = (xplane + u32(iy)) * p.iw;
+            for (var kx = 0u; kx < p.kw; kx++) {
+                let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                if ix < 0 || ix >= i32(p.iw) { continue; }
+                acc += w[wbase + ky * p.kw + kx] * x[xrow + u32(ix)];
+            }
+        }
+    }
+    y[i] = activate(acc, p.act, p.alpha);
+}

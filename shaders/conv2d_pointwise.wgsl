@@ -1,0 +1,94 @@
+// Pointwise (1×1, stride 1, no padding, groups = 1) convolution as a register-blocked GEMM:
+// Y[b] (oc × hw) = Wᵀ (oc × ic) · X[b] (ic × hw). Each thread computes OCB output channels ×
+// PB pixels, weights re-laid out on the host as [ic, oc_padded] and read as vec4s, pixels
+// accumulated in vec4s. Bias and activation fused. CPU twin: backend::cpu::ops::conv2d.
+//
+// Dispatch: x = ceil(ceil(hw / PB) / WG), y = ceil(oc / OCB), z = n.
+
+struct Conv {
+    n: u32, ic: u32, ih: u32, iw: u32,
+    oc: u32, oh: u32, ow: u32, kh: u32,
+    kw: u32, stride: u32, pad: u32, groups: u32,
+    icg: u32, ocg: u32, act: u32, alpha: f32,
+}
+
+const OCB: u32 = 8u;   // output channels per thread (multiple of 4)
+const PB: u32 = 8u;    // pixels per thread (multiple of 4)
+const WG: u32 = 64u;
+const OCV: u32 = OCB / 4u;
+const PV: u32 = PB / 4u;
+
+@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;  // [ic, ocp / 4]
+@group(0) @binding(3) var<storage, read> bias: array<f32>;     // [oc]
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+fn activate(v: f32, act: u32, alpha: f32) -> f32 {
+    switch act {
+        case 1u: { return max(v, 0.0); }
+        case 2u: { return select(alpha * v, v, v >= 0.0); }
+        case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn conv2d_pointwise(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let hw = p.oh * p.ow;
+    let p0 = gid.x * PB;
+    let oc0 = gid.y * OCB;
+    let b = gid.z;
+    if p0 >= hw || oc0 >= p.oc || b >= p.n { return; }
+    let ocv_total = ((p.oc + OCB - 1u) / OCB) * OCV;
+    let vbase = oc0 / 4u;
+    let full = p0 + PB <= hw;
+
+    // acc[o * PV + v][lane] = output channel oc0 + o, pixel p0 + 4v + lane.
+    var acc: array<vec4<f32>, OCB * PV>;
+    for (var k = 0u; k < OCB * PV; k++) {
+        acc[k] = vec4<f32>(0.0);
+    }
+    for (var ci = 0u; ci < p.ic; ci++) {
+        let xb = (b * p.ic + ci) * hw + p0;
+        var xv: array<vec4<f32>, PV>;
+        if full {
+            for (var v = 0u; v < PV; v++) {
+                let e = xb + 4u * v;
+                xv[v] = vec4<f32>(x[e], x[e + 1u], x[e + 2u], x[e + 3u]);
+            }
+        } else {
+            for (var v = 0u; v < PV; v++) {
+                var t = vec4<f32>(0.0);
+                for (var l = 0u; l < 4u; l++) {
+                    let q = p0 + 4u * v + l;
+                    t[l] = select(0.0, x[min(xb + 4u * v + l, xb - p0 + hw - 1u)], q < hw);
+                }
+                xv[v] = t;
+            }
+        }
+        let wi = ci * ocv_total + vbase;
+        for (var q = 0u; q < OCV; q++) {
+            let wq = w[wi + q];
+            for (var l = 0u; l < 4u; l++) {
+                let o = 4u * q + l;
+                for (var v = 0u; v < PV; v++) {
+                    acc[o * PV + v] += wq[l] * xv[v];
+                }
+            }
+        }
+    }
+    for (var o = 0u; o < OCB; o++) {
+        let oc = oc0 + o;
+        if oc >= p.oc { break; }
+        let bo = bias[oc];
+        let ybase = (b * p.oc + oc) * hw + p0;
+        for (var v = 0u; v < PV; v++) {
+            for (var l = 0u; l < 4u; l++) {
+                if p0 + 4u * v + l < hw {
+                    y[ybase + 4u * v + l] = activate(acc[o * PV + v][l] + bo, p.act, p.alpha);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,58 @@
+// Transposed 2-D convolution (PyTorch nn.ConvTranspose2d, groups = 1) as a gather: output
+// (o, y, x) sums in[i, iy, ix] · w[i, o, ky, kx] over iy·s − pad + ky = y (same for x).
+// Bias and activation fused; one thread per output element, 2-D dispatch.
+// CPU twin: backend::cpu::ops::conv_transpose2d.
+
+struct Params {
+    n: u32, ic: u32, ih: u32, iw: u32,
+    oc: u32, oh: u32, ow: u32, kh: u32,
+    kw: u32, stride: u32, pad: u32, act: u32,
+    alpha: f32, _p0: u32, _p1: u32, _p2: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<f32>;   // [ic, oc, kh, kw]
+@group(0) @binding(3) var<storage, read> bias: array<f32>; // [oc]
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+const WG: u32 = 64u;
+
+fn activate(v: f32, act: u32, alpha: f32) -> f32 {
+    switch act {
+        case 1u: { return max(v, 0.0); }
+        case 2u: { return select(alpha * v, v, v >= 0.0); }
+        case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn conv_transpose2d(@builtin(global_invocation_id) gid: vec3<u32>,
+                    @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    if i >= p.n * p.oc * p.oh * p.ow { return; }
+    let ox = i % p.ow;
+    let oy = (i / p.ow) % p.oh;
+    let o = (i / (p.ow * p.oh)) % p.oc;
+    let b = i / (p.ow * p.oh * p.oc);
+    var acc = bias[o];
+    for (var ky = 0u; ky < p.kh; ky++) {
+        let ty = i32(oy + p.pad) - i32(ky);
+        if ty < 0 || ty % i32(p.stride) != 0 { continue; }
+        let iy = u32(ty) / p.stride;
+        if iy >= p.ih { continue; }
+        for (var kx = 0u; kx < p.kw; kx++) {
+            let tx = i32(ox + p.pad) - i32(kx);
+            if tx < 0 || tx % i32(p.stride) != 0 { continue; }
+            let ix = u32(tx) / p.stride;
+            if ix >= p.iw { continue; }
+            for (var ci = 0u; ci < p.ic; ci++) {
+                let xv = x[((b * p.ic + ci) * p.ih + iy) * p.iw + ix];
+                let wv = w[((ci * p.oc + o) * p.kh + ky) * p.kw + kx];
+                acc += xv * wv;
+            }
+        }
+    }
+    y[i] = activate(acc, p.act, p.alpha);
+}

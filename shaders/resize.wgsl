@@ -1,0 +1,58 @@
+// Spatial resize with PyTorch `F.interpolate` semantics, align_corners = False.
+// nearest:  src = floor(dst · in / out) (exact integer arithmetic).
+// bilinear: src = max((dst + 0.5) · in / out − 0.5, 0), neighbours clamped to the edge.
+// CPU twin: backend::cpu::ops::resize. One thread per output element, 2-D dispatch.
+
+struct Params {
+    len: u32,   // output elements (planes · oh · ow)
+    ih: u32,
+    iw: u32,
+    oh: u32,
+    ow: u32,
+    mode: u32,  // 0 nearest, 1 bilinear
+    _p0: u32,
+    _p1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+
+const WG: u32 = 64u;
+
+// Source coordinate, lower index, upper index and weight of the upper one along one axis.
+fn axis(d: u32, n_in: u32, n_out: u32) -> vec3<f32> {
+    let scale = f32(n_in) / f32(n_out);
+    let s = max((f32(d) + 0.5) * scale - 0.5, 0.0);
+    let lo = min(u32(floor(s)), n_in - 1u);
+    let hi = min(lo + 1u, n_in - 1u);
+    return vec3<f32>(f32(lo), f32(hi), s - f32(lo));
+}
+
+@compute @workgroup_size(WG)
+fn resize(@builtin(global_invocation_id) gid: vec3<u32>,
+          @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    if i >= p.len { return; }
+    let ox = i % p.ow;
+    let oy = (i / p.ow) % p.oh;
+    let plane = i / (p.ow * p.oh);
+    let base = plane * p.ih * p.iw;
+    if p.mode == 0u {
+        let sy = min(oy * p.ih / p.oh, p.ih - 1u);
+        let sx = min(ox * p.iw / p.ow, p.iw - 1u);
+        dst[i] = src[base + sy * p.iw + sx];
+        return;
+    }
+    let ay = axis(oy, p.ih, p.oh);
+    let ax = axis(ox, p.iw, p.ow);
+    let y0 = u32(ay.x);
+    let y1 = u32(ay.y);
+    let x0 = u32(ax.x);
+    let x1 = u32(ax.y);
+    let ly = ay.z;
+    let lx = ax.z;
+    let top = (1.0 - lx) * src[base + y0 * p.iw + x0] + lx * src[base + y0 * p.iw + x1];
+    let bot = (1.0 - lx) * src[base + y1 * p.iw + x0] + lx * src[base + y1 * p.iw + x1];
+    dst[i] = (1.0 - ly) * top + ly * bot;
+}
