@@ -3,10 +3,17 @@
 //! * [`GpuContext`]: the device, its pipeline cache and buffer pool (shareable, or built from a
 //!   caller's own `wgpu::Device` for embedding).
 //! * [`list_adapters`]: what `fusionseg info` prints.
+//! * [`GpuBackend`] / [`GpuPlan`]: graphs compiled once (buffers, pipelines, bind groups), run
+//!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]).
+//! * [`kernels`]: the WGSL sources and the [`Tiling`] that parameterises them.
 
 mod context;
+pub mod kernels;
+mod plan;
 
 pub use context::{
     choose_adapter, list_adapters, requested_limits, AdapterSummary, GpuContext, PoolStats,
     ADAPTER_ENV,
 };
+pub use kernels::{ConvPath, Tiling};
+pub use plan::{relayout_oc_last, GpuBackend, GpuPlan};

@@ -1,0 +1,788 @@
+//! [`GpuBackend`] and [`GpuPlan`]: a graph compiled for the GPU with every buffer, pipeline and
+//! bind group created once; a run is one upload per input, one command submission for the whole
+//! graph, and a readback of the outputs only.
+
+use super::context::GpuContext;
+use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use crate::backend::{Backend, Plan};
+use crate::error::{Error, Result};
+use crate::nn::graph::{Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode};
+use crate::tensor::{Shape, Tensor};
+use std::num::NonZeroU64;
+use std::sync::Arc;
+
+/// The GPU backend: compiles graphs into [`GpuPlan`]s on one [`GpuContext`].
+#[derive(Clone, Debug)]
+pub struct GpuBackend {
+    ctx: GpuContext,
+    tiling: Tiling,
+    generic_convs: bool,
+}
+
+impl GpuBackend {
+    /// A backend on the adapter [`GpuContext::new`] selects.
+    pub fn new() -> Result<Self> {
+        Ok(Self::from_context(GpuContext::new()?))
+    }
+
+    /// A backend on an existing context (shared device, or a caller's own wgpu device).
+    pub fn from_context(ctx: GpuContext) -> Self {
+        Self {
+            ctx,
+            tiling: Tiling::default(),
+            generic_convs: false,
+        }
+    }
+
+    /// Uses `tiling` for the conv kernels of plans compiled from now on.
+    pub fn with_tiling(mut self, tiling: Tiling) -> Result<Self> {
+        tiling.validate()?;
+        self.tiling = tiling;
+        Ok(self)
+    }
+
+    /// Runs every conv on the generic one-output-per-thread kernel (tests compare the fast
+    /// paths against it and against the CPU).
+    pub fn with_generic_convs(mut self, on: bool) -> Self {
+        self.generic_convs = on;
+        self
+    }
+
+    /// The context plans run on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Compiles `graph` for `input_shapes` into a concrete [`GpuPlan`].
+    pub fn compile_gpu(&self, graph: &Graph, input_shapes: &[Shape]) -> Result<GpuPlan> {
+        Compiler::new(self)?.compile(graph, input_shapes)
+    }
+}
+
+impl Backend for GpuBackend {
+    fn name(&self) -> String {
+        format!("gpu: {}", self.ctx.describe())
+    }
+
+    fn compile(&self, graph: &Graph, input_shapes: &[Shape]) -> Result<Box<dyn Plan>> {
+        Ok(Box::new(self.compile_gpu(graph, input_shapes)?))
+    }
+}
+
+/// One dispatch of the plan.
+struct Step {
+    pipeline: Arc<wgpu::ComputePipeline>,
+    bind_group: wgpu::BindGroup,
+    grid: (u32, u32, u32),
+}
+
+/// A graph compiled for the GPU. Dropping it returns its buffers to the context's pool.
+pub struct GpuPlan {
+    ctx: GpuContext,
+    input_shapes: Vec<Shape>,
+    output_shapes: Vec<Shape>,
+    /// Pooled activation buffers (inputs, intermediates, outputs), shared between nodes whose
+    /// lifetimes do not overlap.
+    bufs: Vec<wgpu::Buffer>,
+    /// `bufs` index of each graph input.
+    input_bufs: Vec<usize>,
+    /// `bufs` index of each graph output.
+    output_bufs: Vec<usize>,
+    /// Readback buffers, one per output.
+    staging: Vec<wgpu::Buffer>,
+    steps: Vec<Step>,
+    /// Weights, biases and uniforms (kept alive with the bind groups that use them).
+    _constants: Vec<wgpu::Buffer>,
+    conv_paths: Vec<(String, ConvPath)>,
+}
+
+impl std::fmt::Debug for GpuPlan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuPlan")
+            .field("inputs", &self.input_shapes)
+            .field("outputs", &self.output_shapes)
+            .field("dispatches", &self.steps.len())
+            .field("buffers", &self.bufs.len())
+            .finish()
+    }
+}
+
+impl GpuPlan {
+    /// The context the plan runs on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Number of compute dispatches per run.
+    pub fn dispatch_count(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Number of activation buffers the plan holds (intermediates share buffers).
+    pub fn buffer_count(&self) -> usize {
+        self.bufs.len()
+    }
+
+    /// The kernel each conv node runs on, by node name.
+    pub fn conv_paths(&self) -> &[(String, ConvPath)] {
+        &self.conv_paths
+    }
+
+    /// Fills every activation buffer of the plan with `value` (tests poison with NaN so any
+    /// element a kernel fails to write shows up).
+    pub fn poison(&self, value: f32) {
+        for b in &self.bufs {
+            self.ctx.fill_f32(b, (b.size() / 4) as usize, value);
+        }
+    }
+
+    /// The GPU buffer holding output `i` after [`GpuPlan::run_on_device`] (or `run`): NCHW
+    /// `f32`, tightly packed, `output_shapes()[i]` elements from offset 0 (the buffer may be
+    /// larger). Panics when `i` is not an output index.
+    pub fn output_buffer(&self, i: usize) -> &wgpu::Buffer {
+        &self.bufs[self.output_bufs[i]]
+    }
+
+    /// Uploads `inputs` and submits the whole graph, leaving the outputs on the GPU (read them
+    /// with [`GpuPlan::output_buffer`] in a later submission on the same queue).
+    pub fn run_on_device(&mut self, inputs: &[&Tensor]) -> Result<()> {
+        self.submit(inputs, false)
+    }
+
+    fn submit(&self, inputs: &[&Tensor], readback: bool) -> Result<()> {
+        if inputs.len() != self.input_shapes.len() {
+            return Err(Error::Shape(format!(
+                "plan expects {} inputs, got {}",
+                self.input_shapes.len(),
+                inputs.len()
+            )));
+        }
+        for (i, (t, want)) in inputs.iter().zip(&self.input_shapes).enumerate() {
+            if t.shape() != *want {
+                return Err(Error::Shape(format!(
+                    "input {i}: plan compiled for {want:?}, got {:?}",
+                    t.shape()
+                )));
+            }
+        }
+        let ctx = &self.ctx;
+        ctx.scoped("running the plan", || {
+            for (t, &b) in inputs.iter().zip(&self.input_bufs) {
+                ctx.upload_f32(&self.bufs[b], t.data());
+            }
+            let mut enc = ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("plan"),
+                });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("plan"),
+                    timestamp_writes: None,
+                });
+                for s in &self.steps {
+                    pass.set_pipeline(&s.pipeline);
+                    pass.set_bind_group(0, &s.bind_group, &[]);
+                    pass.dispatch_workgroups(s.grid.0, s.grid.1, s.grid.2);
+                }
+            }
+            if readback {
+                for (k, (&b, shape)) in self.output_bufs.iter().zip(&self.output_shapes).enumerate()
+                {
+                    let bytes = numel(shape) as u64 * 4;
+                    enc.copy_buffer_to_buffer(&self.bufs[b], 0, &self.staging[k], 0, bytes);
+                }
+            }
+            ctx.queue().submit([enc.finish()]);
+        })
+    }
+}
+
+impl Plan for GpuPlan {
+    fn input_shapes(&self) -> &[Shape] {
+        &self.input_shapes
+    }
+
+    fn output_shapes(&self) -> &[Shape] {
+        &self.output_shapes
+    }
+
+    fn run(&mut self, inputs: &[&Tensor]) -> Result<Vec<Tensor>> {
+        self.submit(inputs, true)?;
+        let mut outs: Vec<Vec<f32>> = self
+            .output_shapes
+            .iter()
+            .map(|s| vec![0.0; numel(s)])
+            .collect();
+        let mut targets: Vec<(&wgpu::Buffer, &mut [f32])> = self
+            .staging
+            .iter()
+            .zip(outs.iter_mut())
+            .map(|(b, o)| (b, &mut o[..]))
+            .collect();
+        self.ctx.read_mapped(&mut targets)?;
+        outs.into_iter()
+            .zip(&self.output_shapes)
+            .map(|(d, s)| Tensor::new(*s, d))
+            .collect()
+    }
+}
+
+impl Drop for GpuPlan {
+    fn drop(&mut self) {
+        for b in self.bufs.drain(..) {
+            self.ctx.release_buffer(b);
+        }
+    }
+}
+
+fn numel(s: &Shape) -> usize {
+    s.iter().product()
+}
+
+/// Builds a [`GpuPlan`] node by node.
+struct Compiler<'a> {
+    backend: &'a GpuBackend,
+    ctx: &'a GpuContext,
+    max_dim: u32,
+    bufs: Vec<wgpu::Buffer>,
+    /// `bufs` indices free for reuse by later nodes of this plan.
+    free: Vec<usize>,
+    steps: Vec<Step>,
+    constants: Vec<wgpu::Buffer>,
+    conv_paths: Vec<(String, ConvPath)>,
+}
+
+/// A bind-group entry: binding index, buffer, bytes bound from offset 0.
+type Binding<'b> = (u32, &'b wgpu::Buffer, u64);
+
+impl<'a> Compiler<'a> {
+    fn new(backend: &'a GpuBackend) -> Result<Self> {
+        backend.tiling.validate()?;
+        let ctx = &backend.ctx;
+        Ok(Self {
+            backend,
+            ctx,
+            max_dim: ctx.limits().max_compute_workgroups_per_dimension,
+            bufs: Vec::new(),
+            free: Vec::new(),
+            steps: Vec::new(),
+            constants: Vec::new(),
+            conv_paths: Vec::new(),
+        })
+    }
+
+    fn compile(mut self, graph: &Graph, input_shapes: &[Shape]) -> Result<GpuPlan> {
+        let g = graph.fold_for_inference();
+        let shapes = g.infer_shapes(input_shapes)?;
+        for (id, s) in shapes.iter().enumerate() {
+            if numel(s) > (u32::MAX / 4) as usize {
+                return Err(Error::Shape(format!(
+                    "{} '{}': tensor {s:?} too large for 32-bit GPU indexing",
+                    g.nodes[id].op.kind(),
+                    g.nodes[id].name
+                )));
+            }
+        }
+        // Last node reading each value; inputs and outputs stay live for the whole plan.
+        let mut last_use: Vec<usize> = (0..g.nodes.len()).collect();
+        for (id, node) in g.nodes.iter().enumerate() {
+            for &i in &node.inputs {
+                last_use[i] = last_use[i].max(id);
+            }
+        }
+        for &o in g.outputs.iter().chain(&g.inputs) {
+            last_use[o] = usize::MAX;
+        }
+        let mut node_buf: Vec<usize> = Vec::with_capacity(g.nodes.len());
+        for (id, node) in g.nodes.iter().enumerate() {
+            let what = format!("{} '{}'", node.op.kind(), node.name);
+            let out = self.alloc(numel(&shapes[id]) as u64 * 4, &what)?;
+            node_buf.push(out);
+            let ins: Vec<(usize, Shape)> = node
+                .inputs
+                .iter()
+                .map(|&i| (node_buf[i], shapes[i]))
+                .collect();
+            self.node(&g, id, &what, &ins, (out, shapes[id]))?;
+            let mut freed: Vec<NodeId> = node.inputs.clone();
+            freed.push(id);
+            freed.sort_unstable();
+            freed.dedup();
+            for i in freed {
+                if last_use[i] == id {
+                    self.free.push(node_buf[i]);
+                }
+            }
+        }
+        let input_bufs = g.inputs.iter().map(|&i| node_buf[i]).collect();
+        let output_bufs: Vec<usize> = g.outputs.iter().map(|&o| node_buf[o]).collect();
+        let output_shapes: Vec<Shape> = g.outputs.iter().map(|&o| shapes[o]).collect();
+        let staging = output_shapes
+            .iter()
+            .map(|s| {
+                self.ctx.device().create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("plan readback"),
+                    size: (numel(s) as u64 * 4).max(4),
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            })
+            .collect();
+        Ok(GpuPlan {
+            ctx: self.ctx.clone(),
+            input_shapes: input_shapes.to_vec(),
+            output_shapes,
+            bufs: std::mem::take(&mut self.bufs),
+            input_bufs,
+            output_bufs,
+            staging,
+            steps: std::mem::take(&mut self.steps),
+            _constants: std::mem::take(&mut self.constants),
+            conv_paths: std::mem::take(&mut self.conv_paths),
+        })
+    }
+
+    /// A buffer of at least `bytes` for a node's output: a free one of this plan when one fits
+    /// (no more than twice the size), else a new one from the context's pool.
+    fn alloc(&mut self, bytes: u64, what: &str) -> Result<usize> {
+        let need = bytes.max(4);
+        let best = self
+            .free
+            .iter()
+            .enumerate()
+            .filter(|(_, &b)| self.bufs[b].size() >= need && self.bufs[b].size() <= 2 * need + 256)
+            .min_by_key(|(_, &b)| self.bufs[b].size())
+            .map(|(k, _)| k);
+        if let Some(k) = best {
+            return Ok(self.free.swap_remove(k));
+        }
+        self.bufs.push(self.ctx.acquire_buffer(need, what)?);
+        Ok(self.bufs.len() - 1)
+    }
+
+    /// A pipeline for `entry` of `src` with its `const`s specialised to `values`.
+    fn pipeline(
+        &self,
+        name: &str,
+        src: &str,
+        entry: &str,
+        values: &[(&str, u32)],
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let key: Vec<String> = values.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        let key = format!("{name}[{}]", key.join(","));
+        let src = specialise(name, src, values)?;
+        self.ctx.pipeline(&key, &src, entry)
+    }
+
+    fn uniform(&mut self, words: &[u32]) -> usize {
+        let b = self.ctx.buffer_init(
+            "params",
+            &kernels::uniform_bytes(words),
+            wgpu::BufferUsages::UNIFORM,
+        );
+        self.constants.push(b);
+        self.constants.len() - 1
+    }
+
+    fn constant(&mut self, what: &str, data: &[f32]) -> usize {
+        let b = self.ctx.storage_f32(what, data);
+        self.constants.push(b);
+        self.constants.len() - 1
+    }
+
+    /// Records a dispatch; `uniform` and `consts` index `self.constants`, `acts` (binding,
+    /// activation buffer, element count) index `self.bufs`.
+    fn step(
+        &mut self,
+        what: &str,
+        pipeline: Arc<wgpu::ComputePipeline>,
+        uniform: usize,
+        consts: &[(u32, usize)],
+        acts: &[(u32, usize, usize)],
+        grid: (u32, u32, u32),
+    ) -> Result<()> {
+        let grid = check_grid(what, grid, self.max_dim)?;
+        let mut entries: Vec<Binding> = vec![(0, &self.constants[uniform], 0)];
+        for &(binding, c) in consts {
+            entries.push((binding, &self.constants[c], 0));
+        }
+        for &(binding, b, len) in acts {
+            entries.push((binding, &self.bufs[b], len as u64 * 4));
+        }
+        let layout = pipeline.get_bind_group_layout(0);
+        let bind_group = self.ctx.scoped(&format!("bind group for {what}"), || {
+            let e: Vec<wgpu::BindGroupEntry> = entries
+                .iter()
+                .map(|&(binding, buffer, bytes)| wgpu::BindGroupEntry {
+                    binding,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer,
+                        offset: 0,
+                        size: NonZeroU64::new(bytes),
+                    }),
+                })
+                .collect();
+            self.ctx
+                .device()
+                .create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(what),
+                    layout: &layout,
+                    entries: &e,
+                })
+        })?;
+        self.steps.push(Step {
+            pipeline,
+            bind_group,
+            grid,
+        });
+        Ok(())
+    }
+
+    fn grid(&self, threads: usize) -> Result<(u32, u32, u32)> {
+        grid_1d(threads as u64, self.backend.tiling.wg_1d, self.max_dim)
+    }
+
+    /// Records the dispatches of node `id`.
+    fn node(
+        &mut self,
+        g: &Graph,
+        id: NodeId,
+        what: &str,
+        ins: &[(usize, Shape)],
+        out: (usize, Shape),
+    ) -> Result<()> {
+        let wg = self.backend.tiling.wg_1d;
+        let (ob, oshape) = out;
+        let len = numel(&oshape);
+        let [_, c, h, w] = oshape;
+        let ew = |s: &Self, entry: &str| {
+            s.pipeline("elementwise", kernels::ELEMENTWISE, entry, &[("WG", wg)])
+        };
+        match &g.nodes[id].op {
+            Op::Input { .. } => Ok(()),
+            Op::Conv2d(conv) => self.conv2d(&g.nodes[id].name, what, conv, ins[0], out),
+            Op::ConvTranspose2d(conv) => self.conv_transpose(what, conv, ins[0], out),
+            Op::BatchNorm(bn) => {
+                let pairs: Vec<f32> = bn.affine().iter().flat_map(|&(s, t)| [s, t]).collect();
+                let u = self.uniform(&[len as u32, (h * w) as u32, c as u32, 0, 0, 0, 0, 0]);
+                let k = self.constant("batch norm affine", &pairs);
+                let p = ew(self, "batch_norm")?;
+                let grid = self.grid(len)?;
+                self.step(
+                    what,
+                    p,
+                    u,
+                    &[(3, k)],
+                    &[(1, ins[0].0, len), (2, ob, len)],
+                    grid,
+                )
+            }
+            Op::Activation(a) => self.activation(what, *a, ins[0].0, ob, oshape),
+            Op::Dropout { .. } => self.activation(
+                what,
+                crate::nn::graph::Activation::None,
+                ins[0].0,
+                ob,
+                oshape,
+            ),
+            Op::Affine { scale, shift } => {
+                let u = self.uniform(&[
+                    len as u32,
+                    (h * w) as u32,
+                    c as u32,
+                    0,
+                    0,
+                    scale.to_bits(),
+                    shift.to_bits(),
+                    0,
+                ]);
+                let p = ew(self, "affine")?;
+                let grid = self.grid(len)?;
+                self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
+            }
+            Op::Add => {
+                let u = self.uniform(&[len as u32, (h * w) as u32, c as u32, 0, 0, 0, 0, 0]);
+                let p = ew(self, "add")?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, len), (2, ob, len), (3, ins[1].0, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            Op::MaxPool2x2 => {
+                let [_, _, ih, iw] = ins[0].1;
+                let u = self.uniform(&[len as u32, ih as u32, iw as u32, h as u32, w as u32]);
+                let p =
+                    self.pipeline("max_pool", kernels::MAX_POOL, "max_pool2x2", &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            Op::Resize { mode, .. } => {
+                let [_, _, ih, iw] = ins[0].1;
+                let m = match mode {
+                    ResizeMode::Nearest => 0,
+                    ResizeMode::Bilinear => 1,
+                };
+                let u = self.uniform(&[len as u32, ih as u32, iw as u32, h as u32, w as u32, m]);
+                let p = self.pipeline("resize", kernels::RESIZE, "resize", &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            Op::Concat => {
+                let hw = h * w;
+                let mut offset = 0;
+                for &(ib, ishape) in ins {
+                    let ilen = numel(&ishape);
+                    let u = self.uniform(&[
+                        ilen as u32,
+                        (ishape[1] * hw) as u32,
+                        (c * hw) as u32,
+                        (offset * hw) as u32,
+                    ]);
+                    let p =
+                        self.pipeline("concat", kernels::CONCAT, "concat_copy", &[("WG", wg)])?;
+                    let grid = self.grid(ilen)?;
+                    self.step(what, p, u, &[], &[(1, ib, ilen), (2, ob, len)], grid)?;
+                    offset += ishape[1];
+                }
+                Ok(())
+            }
+            Op::Softmax => {
+                let n = oshape[0];
+                let u = self.uniform(&[(n * h * w) as u32, c as u32, (h * w) as u32, 0]);
+                let p = self.pipeline(
+                    "softmax",
+                    kernels::SOFTMAX,
+                    "softmax_channels",
+                    &[("WG", wg)],
+                )?;
+                let grid = self.grid(n * h * w)?;
+                self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
+            }
+        }
+    }
+
+    fn activation(
+        &mut self,
+        what: &str,
+        a: crate::nn::graph::Activation,
+        src: usize,
+        dst: usize,
+        shape: Shape,
+    ) -> Result<()> {
+        let len = numel(&shape);
+        let (code, alpha) = activation_code(a);
+        let u = self.uniform(&[
+            len as u32,
+            (shape[2] * shape[3]) as u32,
+            shape[1] as u32,
+            code,
+            alpha.to_bits(),
+            0,
+            0,
+            0,
+        ]);
+        let p = self.pipeline(
+            "elementwise",
+            kernels::ELEMENTWISE,
+            "activation",
+            &[("WG", self.backend.tiling.wg_1d)],
+        )?;
+        let grid = self.grid(len)?;
+        self.step(what, p, u, &[], &[(1, src, len), (2, dst, len)], grid)
+    }
+
+    fn conv2d(
+        &mut self,
+        name: &str,
+        what: &str,
+        conv: &Conv2d,
+        (ib, ishape): (usize, Shape),
+        (ob, oshape): (usize, Shape),
+    ) -> Result<()> {
+        let t = self.backend.tiling;
+        let [n, ic, ih, iw] = ishape;
+        let [_, oc, oh, ow] = oshape;
+        let (kh, kw) = conv.kernel();
+        let groups = conv.groups;
+        let path = if self.backend.generic_convs {
+            ConvPath::Generic
+        } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
+            ConvPath::Pointwise
+        } else if groups == ic && groups == oc {
+            ConvPath::Depthwise
+        } else if groups == 1 {
+            ConvPath::Dense
+        } else {
+            ConvPath::Generic
+        };
+        self.conv_paths.push((name.to_string(), path));
+        let (code, alpha) = activation_code(conv.activation);
+        let u = self.uniform(&[
+            n as u32,
+            ic as u32,
+            ih as u32,
+            iw as u32,
+            oc as u32,
+            oh as u32,
+            ow as u32,
+            kh as u32,
+            kw as u32,
+            conv.stride as u32,
+            conv.padding as u32,
+            groups as u32,
+            (ic / groups) as u32,
+            (oc / groups) as u32,
+            code,
+            alpha.to_bits(),
+        ]);
+        let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
+        let bk = self.constant(&format!("{what} bias"), &bias);
+        let (wk, pipeline, grid) = match path {
+            ConvPath::Generic => {
+                let wk = self.constant(&format!("{what} weight"), conv.weight.data());
+                let p = self.pipeline(
+                    "conv2d_generic",
+                    kernels::CONV_GENERIC,
+                    "conv2d_generic",
+                    &[("WG", t.wg_1d)],
+                )?;
+                (wk, p, self.grid(n * oc * oh * ow)?)
+            }
+            ConvPath::Dense => {
+                let wt = relayout_oc_last(conv, t.dense_ocb as usize);
+                let wk = self.constant(&format!("{what} weight"), &wt);
+                let p = self.pipeline(
+                    "conv2d_dense",
+                    kernels::CONV_DENSE,
+                    "conv2d_dense",
+                    &[
+                        ("OCB", t.dense_ocb),
+                        ("XB", t.dense_xb),
+                        ("WGX", t.dense_wg.0),
+                        ("WGY", t.dense_wg.1),
+                    ],
+                )?;
+                let gx = ow
+                    .div_ceil(t.dense_xb as usize)
+                    .div_ceil(t.dense_wg.0 as usize);
+                let gy = oh.div_ceil(t.dense_wg.1 as usize);
+                let gz = n * oc.div_ceil(t.dense_ocb as usize);
+                (wk, p, (gx as u32, gy as u32, gz as u32))
+            }
+            ConvPath::Pointwise => {
+                let wt = relayout_oc_last(conv, t.pw_ocb as usize);
+                let wk = self.constant(&format!("{what} weight"), &wt);
+                let p = self.pipeline(
+                    "conv2d_pointwise",
+                    kernels::CONV_POINTWISE,
+                    "conv2d_pointwise",
+                    &[("OCB", t.pw_ocb), ("PB", t.pw_pb), ("WG", t.pw_wg)],
+                )?;
+                let gx = (oh * ow)
+                    .div_ceil(t.pw_pb as usize)
+                    .div_ceil(t.pw_wg as usize);
+                let gy = oc.div_ceil(t.pw_ocb as usize);
+                (wk, p, (gx as u32, gy as u32, n as u32))
+            }
+            ConvPath::Depthwise => {
+                let wk = self.constant(&format!("{what} weight"), conv.weight.data());
+                let p = self.pipeline(
+                    "conv2d_depthwise",
+                    kernels::CONV_DEPTHWISE,
+                    "conv2d_depthwise",
+                    &[("XB", t.dw_xb), ("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
+                )?;
+                let gx = ow.div_ceil(t.dw_xb as usize).div_ceil(t.dw_wg.0 as usize);
+                let gy = oh.div_ceil(t.dw_wg.1 as usize);
+                (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
+            }
+        };
+        let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
+        self.step(what, pipeline, u, &[(2, wk), (3, bk)], &acts, grid)
+    }
+
+    fn conv_transpose(
+        &mut self,
+        what: &str,
+        conv: &ConvTranspose2d,
+        (ib, ishape): (usize, Shape),
+        (ob, oshape): (usize, Shape),
+    ) -> Result<()> {
+        let [n, ic, ih, iw] = ishape;
+        let [_, oc, oh, ow] = oshape;
+        let [_, _, kh, kw] = conv.weight.shape();
+        let (code, alpha) = activation_code(conv.activation);
+        let u = self.uniform(&[
+            n as u32,
+            ic as u32,
+            ih as u32,
+            iw as u32,
+            oc as u32,
+            oh as u32,
+            ow as u32,
+            kh as u32,
+            kw as u32,
+            conv.stride as u32,
+            conv.padding as u32,
+            code,
+            alpha.to_bits(),
+        ]);
+        let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
+        let bk = self.constant(&format!("{what} bias"), &bias);
+        let wk = self.constant(&format!("{what} weight"), conv.weight.data());
+        let p = self.pipeline(
+            "conv_transpose2d",
+            kernels::CONV_TRANSPOSE,
+            "conv_transpose2d",
+            &[("WG", self.backend.tiling.wg_1d)],
+        )?;
+        let grid = self.grid(numel(&oshape))?;
+        let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
+        self.step(what, p, u, &[(2, wk), (3, bk)], &acts, grid)
+    }
+}
+
+/// Re-lays a groups = 1 conv weight `[oc, ic, kh, kw]` out as `[ic, kh, kw, oc_padded]`, the
+/// output channels padded with zeros to a multiple of `ocb`, so a thread reads its `ocb`
+/// weights of one tap as `ocb / 4` vec4s.
+pub fn relayout_oc_last(conv: &Conv2d, ocb: usize) -> Vec<f32> {
+    let [oc, ic, kh, kw] = conv.weight.shape();
+    let ocp = oc.div_ceil(ocb) * ocb;
+    let src = conv.weight.data();
+    let mut out = vec![0.0; ic * kh * kw * ocp];
+    for o in 0..oc {
+        for ci in 0..ic {
+            for k in 0..kh * kw {
+                out[(ci * kh * kw + k) * ocp + o] = src[(o * ic + ci) * kh * kw + k];
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::graph::Activation;
+
+    #[test]
+    fn relayout_puts_output_channels_last_and_pads() {
+        let weight = Tensor::new([3, 2, 1, 2], (0..12).map(|v| v as f32).collect()).unwrap();
+        let conv = Conv2d {
+            weight,
+            bias: None,
+            stride: 1,
+            padding: 0,
+            groups: 1,
+            activation: Activation::None,
+        };
+        let r = relayout_oc_last(&conv, 4);
+        assert_eq!(r.len(), 2 * 2 * 4);
+        // [ci=0,k=0] row: w[o,0,0,0] for o = 0..3, then padding.
+        assert_eq!(&r[..4], &[0.0, 4.0, 8.0, 0.0]);
+        // [ci=1,k=1]: w[o,1,0,1] = o·4 + 3.
+        assert_eq!(&r[12..16], &[3.0, 7.0, 11.0, 0.0]);
+    }
+}
