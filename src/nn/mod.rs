@@ -2,5 +2,7 @@
 //! and weight files.
 
 pub mod graph;
+pub mod models;
+pub mod weights;
 
 pub use graph::{Activation, Graph, NodeId, Op};

@@ -1,0 +1,493 @@
+//! Model builders and their registry.
+//!
+//! Every builder emits the **training form** of its [`Graph`] (conv → BatchNorm → activation
+//! as separate nodes, dropout nodes where the seed has dropout) with node names equal to the
+//! PyTorch `state_dict` module paths, so that `nn::weights` can save/load PyTorch-named
+//! safetensors and the trainer can walk the same nodes. Backends fold the graph for inference.
+//!
+//! | kind | seed | inputs (order) | output |
+//! |---|---|---|---|
+//! | `toolnet-c` | 000 §III.A | `rgb` 3 ch in [0,255] | softmax, 2 ch at ⌈h/2⌉×⌈w/2⌉; ch 1 = instrument |
+//! | `unet-s` / `-s3` / `-s4` | 001 §4.1.1 | `thermal` 1 / `rgb` 3 / `rgbt` 4 (R,G,B,T) in [0,1] | 1 logit ch, full size |
+//! | `lnseg-s` / `-s3` / `-s4` | 001 §4.1.2 | as UNet | 1 logit ch, full size |
+//! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//!
+//! `docs/models.md` lists every model's parameter names and the choices made.
+
+pub mod layers;
+pub mod lnseg;
+pub mod receptive_field;
+pub mod toolnet_c;
+pub mod unet;
+pub mod wnet;
+
+pub use receptive_field::receptive_field;
+
+use crate::error::{Error, Result};
+use crate::nn::graph::Graph;
+use crate::tensor::Shape;
+use layers::ConvKind;
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+/// Every architecture fusionseg builds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ModelKind {
+    /// ToolNet-C (seed 000): instrument segmentation, 2-class softmax at half resolution.
+    ToolNetC,
+    /// UNet-S: thermal (1 channel), separable convs.
+    UNetS,
+    /// UNet-S3: RGB (3 channels).
+    UNetS3,
+    /// UNet-S4: input fusion, 4 channels R, G, B, thermal.
+    UNetS4,
+    /// LNSeg-S: thermal.
+    LNSegS,
+    /// LNSeg-S3: RGB.
+    LNSegS3,
+    /// LNSeg-S4: R, G, B, thermal.
+    LNSegS4,
+    /// WNet-S: thermal + RGB encoders fused by addition, separable convs.
+    WNetS,
+    /// WNet-NS: WNet with dense convs.
+    WNetNS,
+    /// WNet-S-DP: deeper WNet-S, widths {32, 64, 128, 256, 512}.
+    WNetSDP,
+}
+
+/// What a model's single output holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputKind {
+    /// Per-class probabilities (softmax already applied in the graph); channel 1 is the
+    /// foreground.
+    Softmax,
+    /// One raw logit channel; `sigmoid` gives the confidence.
+    Logit,
+}
+
+/// Options of [`ModelKind::build`].
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ModelConfig {
+    /// Channel widths; `None` takes [`ModelKind::default_widths`]. ToolNet-C takes 4 (the
+    /// extractor's), the UNet family 5 (one per encoder level).
+    pub widths: Option<Vec<usize>>,
+    /// Seed of the random initialisation.
+    pub seed: u64,
+}
+
+impl ModelConfig {
+    /// Default widths with initialisation seed `seed`.
+    pub fn seeded(seed: u64) -> Self {
+        Self { widths: None, seed }
+    }
+}
+
+impl ModelKind {
+    /// Every architecture, in the order `fusionseg models` lists them.
+    pub const ALL: [ModelKind; 10] = [
+        ModelKind::ToolNetC,
+        ModelKind::UNetS,
+        ModelKind::UNetS3,
+        ModelKind::UNetS4,
+        ModelKind::LNSegS,
+        ModelKind::LNSegS3,
+        ModelKind::LNSegS4,
+        ModelKind::WNetS,
+        ModelKind::WNetNS,
+        ModelKind::WNetSDP,
+    ];
+
+    /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::ToolNetC => "toolnet-c",
+            ModelKind::UNetS => "unet-s",
+            ModelKind::UNetS3 => "unet-s3",
+            ModelKind::UNetS4 => "unet-s4",
+            ModelKind::LNSegS => "lnseg-s",
+            ModelKind::LNSegS3 => "lnseg-s3",
+            ModelKind::LNSegS4 => "lnseg-s4",
+            ModelKind::WNetS => "wnet-s",
+            ModelKind::WNetNS => "wnet-ns",
+            ModelKind::WNetSDP => "wnet-s-dp",
+        }
+    }
+
+    /// The name as the seeds print it (`ToolNet-C`, `WNet-S-DP`, …).
+    pub fn display_name(self) -> &'static str {
+        match self {
+            ModelKind::ToolNetC => "ToolNet-C",
+            ModelKind::UNetS => "UNet-S",
+            ModelKind::UNetS3 => "UNet-S3",
+            ModelKind::UNetS4 => "UNet-S4",
+            ModelKind::LNSegS => "LNSeg-S",
+            ModelKind::LNSegS3 => "LNSeg-S3",
+            ModelKind::LNSegS4 => "LNSeg-S4",
+            ModelKind::WNetS => "WNet-S",
+            ModelKind::WNetNS => "WNet-NS",
+            ModelKind::WNetSDP => "WNet-S-DP",
+        }
+    }
+
+    /// Parses a model name, case-insensitively, with `-`, `_` or nothing between the parts
+    /// (`toolnet-c`, `ToolNetC`, `wnet_s_dp`).
+    pub fn parse(name: &str) -> Result<Self> {
+        let key: String = name
+            .chars()
+            .filter(|c| *c != '-' && *c != '_')
+            .flat_map(char::to_lowercase)
+            .collect();
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name().replace('-', "") == key)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+                Error::Invalid(format!(
+                    "unknown model '{name}'; known models: {}",
+                    names.join(", ")
+                ))
+            })
+    }
+
+    /// Channels of each graph input, in graph-input order.
+    pub fn input_channels(self) -> &'static [usize] {
+        match self {
+            ModelKind::ToolNetC | ModelKind::UNetS3 | ModelKind::LNSegS3 => &[3],
+            ModelKind::UNetS | ModelKind::LNSegS => &[1],
+            ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
+            ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
+        }
+    }
+
+    /// Names of the graph inputs, in order (`rgb`, `thermal`, `rgbt` = R, G, B, thermal).
+    pub fn input_names(self) -> &'static [&'static str] {
+        match self {
+            ModelKind::ToolNetC | ModelKind::UNetS3 | ModelKind::LNSegS3 => &["rgb"],
+            ModelKind::UNetS | ModelKind::LNSegS => &["thermal"],
+            ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
+            ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
+        }
+    }
+
+    /// The value range the inputs are expected in: `255` for ToolNet-C (its graph scales
+    /// [0,255] → [−1,1]), `1` for the seed-001 models (trained on [0,1] images).
+    pub fn input_max(self) -> f32 {
+        match self {
+            ModelKind::ToolNetC => 255.0,
+            _ => 1.0,
+        }
+    }
+
+    /// What the single output holds.
+    pub fn output_kind(self) -> OutputKind {
+        match self {
+            ModelKind::ToolNetC => OutputKind::Softmax,
+            _ => OutputKind::Logit,
+        }
+    }
+
+    /// Default channel widths (seed 000: DCGAN's 64-128-256-512; seed 001: {32, 64, 64, 128,
+    /// 256}, WNet-S-DP {32, 64, 128, 256, 512}).
+    pub fn default_widths(self) -> Vec<usize> {
+        match self {
+            ModelKind::ToolNetC => vec![64, 128, 256, 512],
+            ModelKind::WNetSDP => vec![32, 64, 128, 256, 512],
+            _ => vec![32, 64, 64, 128, 256],
+        }
+    }
+
+    /// Parameter count (millions) reported by seed 001 Table 5.1, where it has one.
+    pub fn reference_params_m(self) -> Option<f64> {
+        match self {
+            ModelKind::ToolNetC => None,
+            ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some(0.29),
+            ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some(0.35),
+            ModelKind::WNetS => Some(0.62),
+            ModelKind::WNetNS => Some(5.17),
+            ModelKind::WNetSDP => Some(2.25),
+        }
+    }
+
+    /// Smallest input height and width the architecture accepts (16: four halvings leave at
+    /// least one pixel at the deepest level). No divisibility is required: upsampling
+    /// resizes to the exact size of the map it merges with.
+    pub fn min_size(self) -> usize {
+        16
+    }
+
+    /// Checks input shapes (count, channels, size, equal batch and size across inputs) and
+    /// names the model, input and rule at fault.
+    pub fn check_inputs(self, shapes: &[Shape]) -> Result<()> {
+        let names = self.input_names();
+        let chans = self.input_channels();
+        if shapes.len() != chans.len() {
+            return Err(Error::Shape(format!(
+                "{} takes {} input(s) ({}), {} given",
+                self.name(),
+                chans.len(),
+                names.join(", "),
+                shapes.len()
+            )));
+        }
+        let min = self.min_size();
+        for ((s, &c), name) in shapes.iter().zip(chans).zip(names) {
+            if s[1] != c {
+                return Err(Error::Shape(format!(
+                    "{}: input '{name}' must have {c} channel(s), got shape {s:?}",
+                    self.name()
+                )));
+            }
+            if s[0] == 0 || s[2] < min || s[3] < min {
+                return Err(Error::Shape(format!(
+                    "{}: input '{name}' of shape {s:?} is too small; height and width must be \
+                     at least {min} and the batch at least 1",
+                    self.name()
+                )));
+            }
+            if [s[0], s[2], s[3]] != [shapes[0][0], shapes[0][2], shapes[0][3]] {
+                return Err(Error::Shape(format!(
+                    "{}: inputs must share batch and size; '{}' is {:?}, '{name}' is {s:?}",
+                    self.name(),
+                    names[0],
+                    shapes[0]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Output shape for inputs of `n × h × w`.
+    pub fn output_shape(self, n: usize, h: usize, w: usize) -> Shape {
+        match self {
+            ModelKind::ToolNetC => [n, 2, h.div_ceil(2), w.div_ceil(2)],
+            _ => [n, 1, h, w],
+        }
+    }
+
+    /// The widths `cfg` asks for, checked against this architecture.
+    pub fn widths(self, cfg: &ModelConfig) -> Result<Vec<usize>> {
+        let widths = cfg.widths.clone().unwrap_or_else(|| self.default_widths());
+        let want = self.default_widths().len();
+        if widths.len() != want || widths.contains(&0) {
+            return Err(Error::Invalid(format!(
+                "{}: widths must be {want} positive channel counts (default {:?}), got {widths:?}",
+                self.name(),
+                self.default_widths()
+            )));
+        }
+        Ok(widths)
+    }
+
+    /// Builds the training-form graph with seeded random initialisation (Kaiming-normal
+    /// convs, BatchNorm statistics away from the identity; see [`layers`]).
+    pub fn build(self, cfg: &ModelConfig) -> Result<Graph> {
+        let w = self.widths(cfg)?;
+        let seed = cfg.seed;
+        Ok(match self {
+            ModelKind::ToolNetC => toolnet_c::build(&w, seed),
+            ModelKind::UNetS => unet::build("thermal", 1, &w, seed),
+            ModelKind::UNetS3 => unet::build("rgb", 3, &w, seed),
+            ModelKind::UNetS4 => unet::build("rgbt", 4, &w, seed),
+            ModelKind::LNSegS => lnseg::build("thermal", 1, &w, seed),
+            ModelKind::LNSegS3 => lnseg::build("rgb", 3, &w, seed),
+            ModelKind::LNSegS4 => lnseg::build("rgbt", 4, &w, seed),
+            ModelKind::WNetS | ModelKind::WNetSDP => wnet::build(ConvKind::Separable, &w, seed),
+            ModelKind::WNetNS => wnet::build(ConvKind::Normal, &w, seed),
+        })
+    }
+}
+
+/// Builds the graph of the model stored in the weight file `path` and loads its weights.
+///
+/// The file's `__metadata__` decides the model and widths when present (`model`, `widths`;
+/// written by `fusionseg weights init` and [`crate::nn::weights::save`] callers using
+/// [`crate::nn::weights::model_metadata`]). `expect` is the model the caller asks for: a file
+/// naming another model is an error; a file without metadata (e.g. exported from PyTorch) is
+/// taken to be `expect` with default widths. Returns the model kind and its loaded graph.
+pub fn load_model(path: &Path, expect: Option<ModelKind>) -> Result<(ModelKind, Graph)> {
+    use crate::nn::weights;
+    let meta = weights::read_metadata(path)?;
+    let kind = match (meta.get(weights::META_MODEL), expect) {
+        (Some(name), expect) => {
+            let found = ModelKind::parse(name).map_err(|e| {
+                Error::format(path, format!("metadata names an unknown model: {e}"))
+            })?;
+            if let Some(k) = expect.filter(|&k| k != found) {
+                return Err(Error::format(
+                    path,
+                    format!("weights are for model '{found}', not '{k}'"),
+                ));
+            }
+            found
+        }
+        (None, Some(k)) => k,
+        (None, None) => {
+            return Err(Error::format(
+                path,
+                "no 'model' in the safetensors metadata; name the model explicitly",
+            ))
+        }
+    };
+    let widths = meta
+        .get(weights::META_WIDTHS)
+        .map(|w| weights::parse_widths(w))
+        .transpose()
+        .map_err(|e| Error::format(path, e.to_string()))?;
+    let mut graph = kind.build(&ModelConfig { widths, seed: 0 })?;
+    weights::load(&mut graph, path)?;
+    Ok((kind, graph))
+}
+
+impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for ModelKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::parse(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::graph::Op;
+
+    #[test]
+    fn names_round_trip_and_aliases_parse() {
+        for k in ModelKind::ALL {
+            assert_eq!(ModelKind::parse(k.name()).unwrap(), k);
+            assert_eq!(ModelKind::parse(k.display_name()).unwrap(), k);
+        }
+        assert_eq!(ModelKind::parse("WNet_S_DP").unwrap(), ModelKind::WNetSDP);
+        let err = ModelKind::parse("resnet").unwrap_err().to_string();
+        assert!(err.contains("resnet") && err.contains("wnet-s-dp"), "{err}");
+    }
+
+    #[test]
+    fn parameter_counts_match_seed_table_5_1() {
+        for k in ModelKind::ALL {
+            let g = k.build(&ModelConfig::seeded(1)).unwrap();
+            let p = g.parameter_count() as f64 / 1e6;
+            if let Some(r) = k.reference_params_m() {
+                assert!(
+                    (p - r).abs() <= 0.1 * r,
+                    "{}: {p:.3}M params, Table 5.1 says {r}M",
+                    k.name()
+                );
+            }
+        }
+        let exact = |k: ModelKind| k.build(&ModelConfig::seeded(0)).unwrap().parameter_count();
+        assert_eq!(exact(ModelKind::UNetS), 286_241);
+        assert_eq!(exact(ModelKind::LNSegS), 377_153);
+        assert_eq!(exact(ModelKind::WNetS), 622_529);
+        assert_eq!(exact(ModelKind::WNetNS), 5_207_105);
+        assert_eq!(exact(ModelKind::WNetSDP), 2_255_297);
+    }
+
+    #[test]
+    fn toolnet_c_receptive_field_is_93() {
+        let g = ModelKind::ToolNetC.build(&ModelConfig::seeded(2)).unwrap();
+        let id = g
+            .nodes
+            .iter()
+            .position(|n| n.name == "segmentor.3.reduce_act")
+            .unwrap();
+        let (rh, rw) = receptive_field(&g, id, &[[1, 3, 256, 256]]).unwrap();
+        assert_eq!((rh, rw), (93.0, 93.0));
+        // 𝓗₁,₂ (stride 2, field 5 + 2·2) for contrast.
+        let id0 = g
+            .nodes
+            .iter()
+            .position(|n| n.name == "segmentor.0.reduce_act")
+            .unwrap();
+        assert_eq!(
+            receptive_field(&g, id0, &[[1, 3, 256, 256]]).unwrap().0,
+            9.0
+        );
+    }
+
+    #[test]
+    fn builds_are_seeded() {
+        let a = ModelKind::UNetS.build(&ModelConfig::seeded(5)).unwrap();
+        let b = ModelKind::UNetS.build(&ModelConfig::seeded(5)).unwrap();
+        let c = ModelKind::UNetS.build(&ModelConfig::seeded(6)).unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn shapes_at_even_and_odd_sizes() {
+        for k in ModelKind::ALL {
+            let g = k.build(&ModelConfig::seeded(3)).unwrap();
+            for (h, w) in [(48, 64), (40, 56), (17, 23)] {
+                let shapes: Vec<Shape> = k.input_channels().iter().map(|&c| [2, c, h, w]).collect();
+                k.check_inputs(&shapes).unwrap();
+                let out = g.infer_shapes(&shapes).unwrap();
+                assert_eq!(
+                    out[g.outputs[0]],
+                    k.output_shape(2, h, w),
+                    "{} {h}×{w}",
+                    k.name()
+                );
+                let folded = g.fold_for_inference();
+                let out = folded.infer_shapes(&shapes).unwrap();
+                assert_eq!(out[folded.outputs[0]], k.output_shape(2, h, w));
+            }
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_named() {
+        let k = ModelKind::WNetS;
+        let e = k
+            .check_inputs(&[[1, 1, 12, 64], [1, 3, 12, 64]])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("too small") && e.contains("thermal") && e.contains("16"),
+            "{e}"
+        );
+        let e = k
+            .check_inputs(&[[1, 3, 32, 32], [1, 1, 32, 32]])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("'thermal' must have 1 channel"), "{e}");
+        let e = k.check_inputs(&[[1, 1, 32, 32]]).unwrap_err().to_string();
+        assert!(e.contains("takes 2 input"), "{e}");
+        let e = k
+            .check_inputs(&[[1, 1, 32, 32], [1, 3, 32, 48]])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("share batch and size"), "{e}");
+        let e = ModelKind::ToolNetC
+            .build(&ModelConfig {
+                widths: Some(vec![8, 8]),
+                seed: 0,
+            })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("4 positive"), "{e}");
+    }
+
+    #[test]
+    fn training_form_has_separate_bn_and_dropout() {
+        let g = ModelKind::ToolNetC.build(&ModelConfig::seeded(0)).unwrap();
+        let count = |f: fn(&Op) -> bool| g.nodes.iter().filter(|n| f(&n.op)).count();
+        assert_eq!(count(|o| matches!(o, Op::BatchNorm(_))), 4);
+        assert_eq!(count(|o| matches!(o, Op::Dropout { .. })), 1);
+        assert_eq!(count(|o| matches!(o, Op::Affine { .. })), 1);
+        let folded = g.fold_for_inference();
+        assert!(folded.nodes.iter().all(|n| !matches!(
+            n.op,
+            Op::BatchNorm(_) | Op::Dropout { .. } | Op::Activation(_)
+        )));
+        let names: std::collections::HashSet<&str> =
+            g.nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(names.len(), g.nodes.len(), "node names are unique");
+    }
+}
