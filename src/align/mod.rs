@@ -1,1 +1,17 @@
-//! RGB–thermal alignment (seed 001 §3): calibration homography, preprocessing, phase correlation, log-polar, features + RANSAC, trip accumulation.
+//! RGB–thermal alignment (seed 001 §3.2–3.4, §3.6): calibration homography, undistortion,
+//! warping and box propagation, preprocessing, FFT phase correlation, log-polar rotation and
+//! scale, features + RANSAC, and accumulation of correspondences over a trip.
+//!
+//! Pixel convention: pixel centres at integer coordinates (`x` = column, `y` = row); every
+//! homography maps such coordinates. Fine alignment estimates `H_F` from the pre-warped RGB
+//! image (moving) to the thermal image (fixed), and the full map is `H^F = H_F·H_R→T` (eq. 3.10).
+
+pub mod calibration;
+pub mod homography;
+pub mod raster;
+pub mod undistort;
+pub mod warp;
+
+pub use calibration::{Calibration, CameraParams};
+pub use homography::{Decomposition, Homography};
+pub use raster::{Plane, Raster};
