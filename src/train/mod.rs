@@ -1,1 +1,14 @@
-//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor and WNet-family trainers.
+//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor
+//! and WNet-family trainers.
+
+pub mod autograd;
+mod conv;
+mod gemm;
+mod layers;
+pub mod params;
+
+pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
+pub use params::Gradients;
+
+#[cfg(test)]
+mod gradcheck_tests;

@@ -1,0 +1,368 @@
+//! Reverse-mode automatic differentiation over the graph IR.
+//!
+//! [`forward`] runs a training-form [`Graph`] and records, per node, what its backward needs
+//! (BatchNorm's `x̂` and `1/σ`, max-pool argmax, dropout masks, conv pre-activations); it also
+//! updates BatchNorm running statistics in place. [`backward`] then walks the nodes in reverse
+//! from the gradients of the chosen outputs and returns the gradients of every non-frozen
+//! parameter (and, on request, of the graph inputs). Frozen nodes keep their parameters, run
+//! BatchNorm with the running statistics, and gradients are not propagated into parts of the
+//! graph that contain nothing trainable.
+
+use super::conv::{
+    conv2d_backward, conv2d_forward, conv_transpose2d_backward, conv_transpose2d_forward,
+};
+use super::layers::{self, BnCache};
+use super::params::{has_params, Gradients};
+use crate::error::{Error, Result};
+use crate::nn::graph::{Activation, Graph, NodeId, Op};
+use crate::tensor::Tensor;
+
+/// How to run the forward pass.
+#[derive(Clone, Debug, Default)]
+pub struct ForwardOptions {
+    /// Training mode: batch statistics in non-frozen BatchNorm (running statistics updated),
+    /// dropout active. Otherwise eval mode throughout.
+    pub training: bool,
+    /// Per node, true when its parameters must not change (shorter vectors: the rest trainable).
+    pub frozen: Vec<bool>,
+    /// Seed of the dropout masks of this pass (each dropout node derives its own stream).
+    pub seed: u64,
+    /// Also compute gradients with respect to the graph inputs (gradient checks).
+    pub input_grads: bool,
+}
+
+impl ForwardOptions {
+    /// Training mode with nothing frozen.
+    pub fn train(seed: u64) -> Self {
+        Self {
+            training: true,
+            seed,
+            ..Self::default()
+        }
+    }
+    /// Eval mode.
+    pub fn eval() -> Self {
+        Self::default()
+    }
+    fn is_frozen(&self, id: NodeId) -> bool {
+        self.frozen.get(id).copied().unwrap_or(false)
+    }
+}
+
+/// Per-node state kept for the backward pass.
+#[derive(Clone, Debug)]
+enum Cache {
+    None,
+    /// Conv output before its fused epilogue activation.
+    PreActivation(Tensor),
+    BatchNorm(BnCache),
+    MaxPool(Vec<u32>),
+    Dropout(Vec<f32>),
+}
+
+/// The recorded forward pass.
+#[derive(Clone, Debug)]
+pub struct Tape {
+    /// Output of every node.
+    pub values: Vec<Tensor>,
+    caches: Vec<Cache>,
+    /// Per node: does its output need a gradient?
+    needs_grad: Vec<bool>,
+    /// Per node: are its parameters trained?
+    trainable: Vec<bool>,
+}
+
+impl Tape {
+    /// The output tensors of the graph, in `graph.outputs` order.
+    pub fn outputs(&self, graph: &Graph) -> Vec<Tensor> {
+        graph
+            .outputs
+            .iter()
+            .map(|&o| self.values[o].clone())
+            .collect()
+    }
+}
+
+/// Runs `graph` on `inputs`, recording what [`backward`] needs. BatchNorm running statistics of
+/// non-frozen nodes are updated in place when `opts.training`.
+pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> Result<Tape> {
+    let in_shapes: Vec<_> = inputs.iter().map(|t| t.shape()).collect();
+    let shapes = graph.infer_shapes(&in_shapes)?;
+    let count = graph.nodes.len();
+    let mut values: Vec<Tensor> = Vec::with_capacity(count);
+    let mut caches = Vec::with_capacity(count);
+    let mut needs_grad = vec![false; count];
+    let mut trainable = vec![false; count];
+    for id in 0..count {
+        let node = &graph.nodes[id];
+        trainable[id] = has_params(&node.op) && !opts.is_frozen(id);
+        needs_grad[id] = trainable[id]
+            || (opts.input_grads && matches!(node.op, Op::Input { .. }))
+            || node.inputs.iter().any(|&i| needs_grad[i]);
+        let train_here = opts.training && !opts.is_frozen(id);
+        let inputs_of = node.inputs.clone();
+        let name = node.name.clone();
+        let x = |k: usize| &values[inputs_of[k]];
+        let (value, cache) = match &mut graph.nodes[id].op {
+            Op::Input { .. } => {
+                let pos = graph.inputs.iter().position(|&i| i == id).unwrap_or(0);
+                (inputs[pos].clone(), Cache::None)
+            }
+            Op::Conv2d(c) => {
+                let pre = conv2d_forward(c, x(0), shapes[id]);
+                activate(c.activation, pre)
+            }
+            Op::ConvTranspose2d(c) => {
+                let pre = conv_transpose2d_forward(c, x(0), shapes[id]);
+                activate(c.activation, pre)
+            }
+            Op::BatchNorm(bn) => {
+                let (y, cache) = layers::batch_norm_forward(bn, x(0), train_here);
+                (y, Cache::BatchNorm(cache))
+            }
+            Op::Activation(a) => (map(x(0), |v| a.apply(v)), Cache::None),
+            Op::Affine { scale, shift } => {
+                let (s, t) = (*scale, *shift);
+                (map(x(0), |v| s * v + t), Cache::None)
+            }
+            Op::MaxPool2x2 => {
+                let (y, arg) = layers::max_pool_forward(x(0));
+                (y, Cache::MaxPool(arg))
+            }
+            Op::Resize { mode, .. } => {
+                let [_, _, oh, ow] = shapes[id];
+                (layers::resize_forward(*mode, x(0), oh, ow), Cache::None)
+            }
+            Op::Concat => (
+                concat(
+                    &inputs_of.iter().map(|&i| &values[i]).collect::<Vec<_>>(),
+                    shapes[id],
+                ),
+                Cache::None,
+            ),
+            Op::Add => {
+                let data = x(0)
+                    .data()
+                    .iter()
+                    .zip(x(1).data())
+                    .map(|(a, b)| a + b)
+                    .collect();
+                (Tensor::new(shapes[id], data)?, Cache::None)
+            }
+            Op::Softmax => (layers::softmax_forward(x(0)), Cache::None),
+            Op::Dropout { keep } => {
+                if opts.training && *keep < 1.0 {
+                    if !(*keep > 0.0) {
+                        return Err(Error::Invalid(format!(
+                            "dropout '{name}': keep probability {keep} must be in (0, 1]"
+                        )));
+                    }
+                    let seed = opts.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(id as u64 + 1));
+                    let mask = layers::dropout_mask(x(0).len(), *keep, seed);
+                    (layers::mul_mask(x(0), &mask), Cache::Dropout(mask))
+                } else {
+                    (x(0).clone(), Cache::None)
+                }
+            }
+        };
+        values.push(value);
+        caches.push(cache);
+    }
+    Ok(Tape {
+        values,
+        caches,
+        needs_grad,
+        trainable,
+    })
+}
+
+/// Applies a fused epilogue activation, keeping the pre-activation when it is not the identity.
+fn activate(act: Activation, pre: Tensor) -> (Tensor, Cache) {
+    if act == Activation::None {
+        (pre, Cache::None)
+    } else {
+        (map(&pre, |v| act.apply(v)), Cache::PreActivation(pre))
+    }
+}
+
+fn map(x: &Tensor, f: impl Fn(f32) -> f32) -> Tensor {
+    Tensor::new(x.shape(), x.data().iter().map(|&v| f(v)).collect()).expect("same shape")
+}
+
+fn concat(parts: &[&Tensor], shape: [usize; 4]) -> Tensor {
+    let [n, c, h, w] = shape;
+    let mut out = Vec::with_capacity(n * c * h * w);
+    for b in 0..n {
+        for p in parts {
+            let len = p.c() * h * w;
+            out.extend_from_slice(&p.data()[b * len..(b + 1) * len]);
+        }
+    }
+    Tensor::new(shape, out).expect("concat shape")
+}
+
+/// Gradients of the whole recorded pass.
+#[derive(Clone, Debug)]
+pub struct Backward {
+    /// Gradients of every trainable parameter.
+    pub params: Gradients,
+    /// Gradients of the graph inputs (when requested with `input_grads`), in input order.
+    pub inputs: Vec<Option<Tensor>>,
+}
+
+/// Back-propagates `seeds` (pairs of an output node and `∂L/∂output`) through the tape.
+pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Result<Backward> {
+    let count = graph.nodes.len();
+    if tape.values.len() != count {
+        return Err(Error::Invalid(format!(
+            "tape has {} nodes, graph {count}",
+            tape.values.len()
+        )));
+    }
+    let frozen: Vec<bool> = (0..count)
+        .map(|i| has_params(&graph.nodes[i].op) && !tape.trainable[i])
+        .collect();
+    let mut params = Gradients::zeros(graph, &frozen);
+    let mut grads: Vec<Option<Tensor>> = vec![None; count];
+    for (id, g) in seeds {
+        let v = tape.values.get(*id).ok_or_else(|| {
+            Error::Invalid(format!(
+                "gradient seed for node {id}, graph has {count} nodes"
+            ))
+        })?;
+        if g.shape() != v.shape() {
+            return Err(Error::Shape(format!(
+                "gradient for node '{}' has shape {:?}, the node's output {:?}",
+                graph.nodes[*id].name,
+                g.shape(),
+                v.shape()
+            )));
+        }
+        accumulate(&mut grads[*id], g.clone());
+    }
+    for id in (0..count).rev() {
+        let Some(dy) = grads[id].take() else { continue };
+        if !tape.needs_grad[id] {
+            continue;
+        }
+        let node = &graph.nodes[id];
+        let want = |k: usize| tape.needs_grad[node.inputs[k]];
+        let x = |k: usize| &tape.values[node.inputs[k]];
+        let mut slot_grads = std::mem::take(&mut params.per_node[id]);
+        let mut input_grads: Vec<Option<Tensor>> = vec![None; node.inputs.len()];
+        match &node.op {
+            Op::Input { .. } => {
+                grads[id] = Some(dy);
+                continue;
+            }
+            Op::Conv2d(c) => {
+                let dy = through_epilogue(c.activation, &tape.caches[id], &tape.values[id], dy);
+                let (dw, db) = split_slots(&mut slot_grads);
+                input_grads[0] = conv2d_backward(c, x(0), &dy, want(0), dw, db);
+            }
+            Op::ConvTranspose2d(c) => {
+                let dy = through_epilogue(c.activation, &tape.caches[id], &tape.values[id], dy);
+                let (dw, db) = split_slots(&mut slot_grads);
+                input_grads[0] = conv_transpose2d_backward(c, x(0), &dy, want(0), dw, db);
+            }
+            Op::BatchNorm(bn) => {
+                let Cache::BatchNorm(cache) = &tape.caches[id] else {
+                    return Err(missing(node));
+                };
+                let dp = match split_slots(&mut slot_grads) {
+                    (Some(g), Some(b)) => Some((g, b)),
+                    _ => None,
+                };
+                input_grads[0] = Some(layers::batch_norm_backward(bn, cache, &dy, dp));
+            }
+            Op::Activation(a) => {
+                input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], &dy));
+            }
+            Op::Affine { scale, .. } => input_grads[0] = Some(map(&dy, |v| v * scale)),
+            Op::MaxPool2x2 => {
+                let Cache::MaxPool(arg) = &tape.caches[id] else {
+                    return Err(missing(node));
+                };
+                input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
+            }
+            Op::Resize { mode, .. } => {
+                input_grads[0] = Some(layers::resize_backward(*mode, &dy, x(0).shape()));
+            }
+            Op::Concat => {
+                let [n, _, h, w] = dy.shape();
+                let total = dy.c() * h * w;
+                let mut off = 0;
+                for (k, &i) in node.inputs.iter().enumerate() {
+                    let c = tape.values[i].c();
+                    if want(k) {
+                        let mut part = Vec::with_capacity(n * c * h * w);
+                        for b in 0..n {
+                            part.extend_from_slice(&dy.data()[b * total + off..][..c * h * w]);
+                        }
+                        input_grads[k] = Some(Tensor::new([n, c, h, w], part)?);
+                    }
+                    off += c * h * w;
+                }
+            }
+            Op::Add => {
+                input_grads[0] = Some(dy.clone());
+                input_grads[1] = Some(dy);
+            }
+            Op::Softmax => {
+                input_grads[0] = Some(layers::softmax_backward(&tape.values[id], &dy));
+            }
+            Op::Dropout { .. } => {
+                input_grads[0] = Some(match &tape.caches[id] {
+                    Cache::Dropout(mask) => layers::mul_mask(&dy, mask),
+                    _ => dy,
+                });
+            }
+        }
+        params.per_node[id] = slot_grads;
+        for (k, g) in input_grads.into_iter().enumerate() {
+            if let Some(g) = g {
+                if want(k) {
+                    accumulate(&mut grads[node.inputs[k]], g);
+                }
+            }
+        }
+    }
+    let inputs = graph.inputs.iter().map(|&i| grads[i].take()).collect();
+    Ok(Backward { params, inputs })
+}
+
+fn missing(node: &crate::nn::graph::Node) -> Error {
+    Error::Invalid(format!(
+        "{} '{}': tape lacks the state its backward needs",
+        node.op.kind(),
+        node.name
+    ))
+}
+
+/// `(weight, bias)` gradient slices of a conv node, `None` when not tracked (frozen).
+fn split_slots(slots: &mut [Vec<f32>]) -> (Option<&mut [f32]>, Option<&mut [f32]>) {
+    match slots {
+        [w, b, ..] => (Some(w.as_mut_slice()), Some(b.as_mut_slice())),
+        [w] => (Some(w.as_mut_slice()), None),
+        [] => (None, None),
+    }
+}
+
+/// Gradient through a conv's fused epilogue.
+fn through_epilogue(act: Activation, cache: &Cache, y: &Tensor, dy: Tensor) -> Tensor {
+    match cache {
+        Cache::PreActivation(pre) => layers::activation_backward(act, pre, y, &dy),
+        _ => dy,
+    }
+}
+
+fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
+    match slot {
+        Some(acc) => {
+            for (a, b) in acc.data_mut().iter_mut().zip(g.data()) {
+                *a += b;
+            }
+        }
+        None => *slot = Some(g),
+    }
+}

@@ -1,0 +1,316 @@
+//! Forward passes with the state their gradients need, and the reverse-mode gradients, of the
+//! non-convolution ops: BatchNorm (training and eval mode), activations, 2×2 max-pool,
+//! nearest/bilinear resize, channel softmax and inverted dropout.
+
+use crate::nn::graph::{Activation, BatchNorm, ResizeMode};
+use crate::tensor::Tensor;
+use rand::{Rng, SeedableRng};
+
+/// What a training-mode BatchNorm keeps for its backward pass.
+#[derive(Clone, Debug)]
+pub(crate) struct BnCache {
+    /// Normalised input `x̂`.
+    pub xhat: Vec<f32>,
+    /// Per-channel `1/√(σ²+ε)` that was applied.
+    pub inv_std: Vec<f32>,
+    /// True when batch statistics were used (training mode).
+    pub batch_stats: bool,
+}
+
+/// BatchNorm forward. In training mode (`batch_stats`) it normalises with the batch mean and
+/// biased variance over `(n, h, w)` and updates the running statistics with `momentum`
+/// (`r ← (1−m)·r + m·s`, running variance from the unbiased estimate, as PyTorch); otherwise it
+/// uses the running statistics.
+pub(crate) fn batch_norm_forward(
+    bn: &mut BatchNorm,
+    x: &Tensor,
+    batch_stats: bool,
+) -> (Tensor, BnCache) {
+    let [n, c, h, w] = x.shape();
+    let hw = h * w;
+    let count = (n * hw) as f64;
+    let mut inv_std = vec![0.0f32; c];
+    let mut mean = vec![0.0f32; c];
+    for ch in 0..c {
+        if batch_stats {
+            let (mut s, mut s2) = (0.0f64, 0.0f64);
+            for b in 0..n {
+                for &v in x.plane(b, ch) {
+                    s += v as f64;
+                    s2 += (v as f64) * (v as f64);
+                }
+            }
+            let m = s / count;
+            let var = (s2 / count - m * m).max(0.0);
+            mean[ch] = m as f32;
+            inv_std[ch] = (1.0 / (var + bn.eps as f64).sqrt()) as f32;
+            let unbiased = if count > 1.0 {
+                var * count / (count - 1.0)
+            } else {
+                var
+            };
+            let mo = bn.momentum;
+            bn.running_mean[ch] = (1.0 - mo) * bn.running_mean[ch] + mo * m as f32;
+            bn.running_var[ch] = (1.0 - mo) * bn.running_var[ch] + mo * unbiased as f32;
+        } else {
+            mean[ch] = bn.running_mean[ch];
+            inv_std[ch] = 1.0 / (bn.running_var[ch] + bn.eps).sqrt();
+        }
+    }
+    let mut y = Tensor::zeros(x.shape());
+    let mut xhat = vec![0.0f32; x.len()];
+    for b in 0..n {
+        for ch in 0..c {
+            let off = (b * c + ch) * hw;
+            for i in off..off + hw {
+                let xh = (x.data()[i] - mean[ch]) * inv_std[ch];
+                xhat[i] = xh;
+                y.data_mut()[i] = bn.gamma[ch] * xh + bn.beta[ch];
+            }
+        }
+    }
+    (
+        y,
+        BnCache {
+            xhat,
+            inv_std,
+            batch_stats,
+        },
+    )
+}
+
+/// BatchNorm gradients: returns `dx` and adds `dγ = Σ dy·x̂`, `dβ = Σ dy` into `dparams`.
+/// In training mode `dx = γ/σ · (dy − mean(dy) − x̂·mean(dy·x̂))`; in eval mode `dx = γ/σ · dy`.
+pub(crate) fn batch_norm_backward(
+    bn: &BatchNorm,
+    cache: &BnCache,
+    dy: &Tensor,
+    dparams: Option<(&mut [f32], &mut [f32])>,
+) -> Tensor {
+    let [n, c, h, w] = dy.shape();
+    let hw = h * w;
+    let count = (n * hw) as f64;
+    let mut sum_dy = vec![0.0f64; c];
+    let mut sum_dyx = vec![0.0f64; c];
+    for b in 0..n {
+        for ch in 0..c {
+            let off = (b * c + ch) * hw;
+            for i in off..off + hw {
+                sum_dy[ch] += dy.data()[i] as f64;
+                sum_dyx[ch] += (dy.data()[i] * cache.xhat[i]) as f64;
+            }
+        }
+    }
+    if let Some((dg, dbeta)) = dparams {
+        for ch in 0..c {
+            dg[ch] += sum_dyx[ch] as f32;
+            dbeta[ch] += sum_dy[ch] as f32;
+        }
+    }
+    let mut dx = Tensor::zeros(dy.shape());
+    for b in 0..n {
+        for ch in 0..c {
+            let k = bn.gamma[ch] * cache.inv_std[ch];
+            let (mdy, mdyx) = ((sum_dy[ch] / count) as f32, (sum_dyx[ch] / count) as f32);
+            let off = (b * c + ch) * hw;
+            for i in off..off + hw {
+                dx.data_mut()[i] = if cache.batch_stats {
+                    k * (dy.data()[i] - mdy - cache.xhat[i] * mdyx)
+                } else {
+                    k * dy.data()[i]
+                };
+            }
+        }
+    }
+    dx
+}
+
+/// Derivative of `act` at input `x` with output `y`.
+#[inline]
+fn activation_derivative(act: Activation, x: f32, y: f32) -> f32 {
+    match act {
+        Activation::None => 1.0,
+        Activation::Relu => (x > 0.0) as u8 as f32,
+        Activation::LeakyRelu(a) => {
+            if x >= 0.0 {
+                1.0
+            } else {
+                a
+            }
+        }
+        Activation::Sigmoid => y * (1.0 - y),
+    }
+}
+
+/// `dx = dy · act'(x)` given the forward input `x` and output `y`.
+pub(crate) fn activation_backward(act: Activation, x: &Tensor, y: &Tensor, dy: &Tensor) -> Tensor {
+    let data = x
+        .data()
+        .iter()
+        .zip(y.data())
+        .zip(dy.data())
+        .map(|((&xv, &yv), &g)| g * activation_derivative(act, xv, yv))
+        .collect();
+    Tensor::new(x.shape(), data).expect("same shape")
+}
+
+/// 2×2 / stride-2 max-pool; returns the output and, per output element, the flat input index
+/// of the maximum (first one on ties, as PyTorch).
+pub(crate) fn max_pool_forward(x: &Tensor) -> (Tensor, Vec<u32>) {
+    let [n, c, h, w] = x.shape();
+    let (oh, ow) = (h / 2, w / 2);
+    let mut y = Tensor::zeros([n, c, oh, ow]);
+    let mut arg = vec![0u32; n * c * oh * ow];
+    for p in 0..n * c {
+        let base = p * h * w;
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut best = base + 2 * oy * w + 2 * ox;
+                for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
+                    let i = base + (2 * oy + dy) * w + 2 * ox + dx;
+                    if x.data()[i] > x.data()[best] {
+                        best = i;
+                    }
+                }
+                let o = (p * oh + oy) * ow + ox;
+                y.data_mut()[o] = x.data()[best];
+                arg[o] = best as u32;
+            }
+        }
+    }
+    (y, arg)
+}
+
+/// Max-pool gradient: each output gradient goes to its argmax.
+pub(crate) fn max_pool_backward(arg: &[u32], dy: &Tensor, x_shape: [usize; 4]) -> Tensor {
+    let mut dx = Tensor::zeros(x_shape);
+    for (o, &i) in arg.iter().enumerate() {
+        dx.data_mut()[i as usize] += dy.data()[o];
+    }
+    dx
+}
+
+/// Source taps of a 1-D resize from `len_in` to `len_out`: per output index, up to two
+/// `(input index, weight)` pairs (PyTorch `align_corners=False`).
+fn resize_taps(mode: ResizeMode, len_in: usize, len_out: usize) -> Vec<[(usize, f32); 2]> {
+    let ratio = len_in as f64 / len_out as f64;
+    (0..len_out)
+        .map(|d| match mode {
+            ResizeMode::Nearest => {
+                let s = ((d as f64 * ratio).floor() as usize).min(len_in - 1);
+                [(s, 1.0), (s, 0.0)]
+            }
+            ResizeMode::Bilinear => {
+                let src = ((d as f64 + 0.5) * ratio - 0.5).max(0.0);
+                let i0 = (src.floor() as usize).min(len_in - 1);
+                let i1 = (i0 + 1).min(len_in - 1);
+                let l = (src - i0 as f64) as f32;
+                [(i0, 1.0 - l), (i1, l)]
+            }
+        })
+        .collect()
+}
+
+/// Resize forward to `(oh, ow)`.
+pub(crate) fn resize_forward(mode: ResizeMode, x: &Tensor, oh: usize, ow: usize) -> Tensor {
+    let [n, c, h, w] = x.shape();
+    let ty = resize_taps(mode, h, oh);
+    let tx = resize_taps(mode, w, ow);
+    let mut y = Tensor::zeros([n, c, oh, ow]);
+    for p in 0..n * c {
+        let src = &x.data()[p * h * w..][..h * w];
+        let dst = &mut y.data_mut()[p * oh * ow..][..oh * ow];
+        for (oy, ry) in ty.iter().enumerate() {
+            for (ox, rx) in tx.iter().enumerate() {
+                let mut v = 0.0;
+                for &(iy, wy) in ry {
+                    for &(ix, wx) in rx {
+                        v += wy * wx * src[iy * w + ix];
+                    }
+                }
+                dst[oy * ow + ox] = v;
+            }
+        }
+    }
+    y
+}
+
+/// Resize gradient: the adjoint scatter of [`resize_forward`].
+pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]) -> Tensor {
+    let [n, c, h, w] = x_shape;
+    let [_, _, oh, ow] = dy.shape();
+    let ty = resize_taps(mode, h, oh);
+    let tx = resize_taps(mode, w, ow);
+    let mut dx = Tensor::zeros(x_shape);
+    for p in 0..n * c {
+        let g = &dy.data()[p * oh * ow..][..oh * ow];
+        let dst = &mut dx.data_mut()[p * h * w..][..h * w];
+        for (oy, ry) in ty.iter().enumerate() {
+            for (ox, rx) in tx.iter().enumerate() {
+                let gv = g[oy * ow + ox];
+                for &(iy, wy) in ry {
+                    for &(ix, wx) in rx {
+                        dst[iy * w + ix] += wy * wx * gv;
+                    }
+                }
+            }
+        }
+    }
+    dx
+}
+
+/// Softmax over channels (max-subtracted).
+pub(crate) fn softmax_forward(x: &Tensor) -> Tensor {
+    let [n, c, h, w] = x.shape();
+    let hw = h * w;
+    let mut y = Tensor::zeros(x.shape());
+    for b in 0..n {
+        for i in 0..hw {
+            let at = |ch: usize| (b * c + ch) * hw + i;
+            let m = (0..c).map(|ch| x.data()[at(ch)]).fold(f32::MIN, f32::max);
+            let s: f32 = (0..c).map(|ch| (x.data()[at(ch)] - m).exp()).sum();
+            for ch in 0..c {
+                y.data_mut()[at(ch)] = (x.data()[at(ch)] - m).exp() / s;
+            }
+        }
+    }
+    y
+}
+
+/// Softmax gradient `dx_c = y_c · (dy_c − Σ_k y_k·dy_k)`.
+pub(crate) fn softmax_backward(y: &Tensor, dy: &Tensor) -> Tensor {
+    let [n, c, h, w] = y.shape();
+    let hw = h * w;
+    let mut dx = Tensor::zeros(y.shape());
+    for b in 0..n {
+        for i in 0..hw {
+            let at = |ch: usize| (b * c + ch) * hw + i;
+            let dot: f32 = (0..c).map(|ch| y.data()[at(ch)] * dy.data()[at(ch)]).sum();
+            for ch in 0..c {
+                dx.data_mut()[at(ch)] = y.data()[at(ch)] * (dy.data()[at(ch)] - dot);
+            }
+        }
+    }
+    dx
+}
+
+/// Inverted-dropout mask: each element kept with probability `keep` and scaled by `1/keep`.
+pub(crate) fn dropout_mask(len: usize, keep: f32, seed: u64) -> Vec<f32> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let scale = 1.0 / keep;
+    (0..len)
+        .map(|_| {
+            if rng.random::<f32>() < keep {
+                scale
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// Element-wise product of a tensor with a mask of the same length.
+pub(crate) fn mul_mask(x: &Tensor, mask: &[f32]) -> Tensor {
+    let data = x.data().iter().zip(mask).map(|(a, b)| a * b).collect();
+    Tensor::new(x.shape(), data).expect("same shape")
+}
