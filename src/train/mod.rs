@@ -1,10 +1,13 @@
 //! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor
 //! and WNet-family trainers.
 
+pub mod augment;
 pub mod autograd;
 mod conv;
 mod gemm;
 mod layers;
+pub mod loss;
+pub mod optim;
 pub mod params;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};

@@ -1,0 +1,193 @@
+//! Seeded geometric augmentation applied identically to every tensor of a sample: horizontal
+//! flip, scale and rotation (seed 000 §VI.C, feature learning) and the random affine of seed
+//! 001 §4.2 (scale, rotation, shear, translation). Images are resampled bilinearly, masks with
+//! nearest neighbour; pixels mapped from outside the frame take the value 0.
+
+use crate::tensor::Tensor;
+use rand::{Rng, RngCore};
+
+/// Ranges of the random transform.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AugmentConfig {
+    /// Probability of a horizontal flip.
+    pub flip_prob: f32,
+    /// Scale factor drawn uniformly from `[1 − scale, 1 + scale]`.
+    pub scale: f32,
+    /// Rotation in degrees drawn uniformly from `[−rotate_deg, rotate_deg]`.
+    pub rotate_deg: f32,
+    /// Shear in degrees drawn uniformly from `[−shear_deg, shear_deg]`.
+    pub shear_deg: f32,
+    /// Translation as a fraction of the size, uniformly in `[−translate, translate]`.
+    pub translate: f32,
+}
+
+impl AugmentConfig {
+    /// Seed 000 feature learning: random flip, scaling and rotation.
+    pub fn flip_scale_rotate() -> Self {
+        Self {
+            flip_prob: 0.5,
+            scale: 0.1,
+            rotate_deg: 10.0,
+            shear_deg: 0.0,
+            translate: 0.0,
+        }
+    }
+    /// Seed 001: horizontal flip + Albumentations-style random affine.
+    pub fn flip_affine() -> Self {
+        Self {
+            flip_prob: 0.5,
+            scale: 0.1,
+            rotate_deg: 10.0,
+            shear_deg: 5.0,
+            translate: 0.05,
+        }
+    }
+    /// No augmentation (seed 000's segmentor training).
+    pub fn none() -> Self {
+        Self {
+            flip_prob: 0.0,
+            scale: 0.0,
+            rotate_deg: 0.0,
+            shear_deg: 0.0,
+            translate: 0.0,
+        }
+    }
+}
+
+/// One drawn transform: the map from output pixel centre to source position
+/// `src = A·(dst − centre) + centre + t`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transform {
+    /// Row-major 2×2 matrix acting on `(x, y)` offsets from the image centre.
+    pub a: [f32; 4],
+    /// Source offset in pixels `(tx, ty)`.
+    pub t: [f32; 2],
+}
+
+impl Transform {
+    /// The identity.
+    pub fn identity() -> Self {
+        Self {
+            a: [1.0, 0.0, 0.0, 1.0],
+            t: [0.0, 0.0],
+        }
+    }
+
+    /// Draws a transform for a `w×h` frame.
+    pub fn random(cfg: &AugmentConfig, w: usize, h: usize, rng: &mut dyn RngCore) -> Self {
+        let mut uni = |r: f32| {
+            if r > 0.0 {
+                rng.random_range(-r..r)
+            } else {
+                0.0
+            }
+        };
+        let s = 1.0 + uni(cfg.scale);
+        let th = uni(cfg.rotate_deg).to_radians();
+        let sh = uni(cfg.shear_deg).to_radians().tan();
+        let tx = uni(cfg.translate) * w as f32;
+        let ty = uni(cfg.translate) * h as f32;
+        let flip = cfg.flip_prob > 0.0 && rng.random::<f32>() < cfg.flip_prob;
+        // Forward map F = R(θ)·Sh·S·Flip; the source lookup uses F⁻¹.
+        let (c, sn) = (th.cos(), th.sin());
+        let f = if flip { -1.0 } else { 1.0 };
+        // R·Sh = [[c, c·sh − sn], [sn, sn·sh + c]]; times s·diag(f, 1).
+        let m = [s * f * c, s * (c * sh - sn), s * f * sn, s * (sn * sh + c)];
+        let det = m[0] * m[3] - m[1] * m[2];
+        let inv = [m[3] / det, -m[1] / det, -m[2] / det, m[0] / det];
+        Self {
+            a: inv,
+            t: [-(inv[0] * tx + inv[1] * ty), -(inv[2] * tx + inv[3] * ty)],
+        }
+    }
+
+    /// Resamples every channel of every image of `x` (bilinear when `smooth`, else nearest).
+    pub fn apply(&self, x: &Tensor, smooth: bool) -> Tensor {
+        if *self == Self::identity() {
+            return x.clone();
+        }
+        let [n, c, h, w] = x.shape();
+        let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+        let mut out = Tensor::zeros(x.shape());
+        for p in 0..n * c {
+            let src = &x.data()[p * h * w..][..h * w];
+            let dst = &mut out.data_mut()[p * h * w..][..h * w];
+            for y in 0..h {
+                for xx in 0..w {
+                    let (dx, dy) = (xx as f32 - cx, y as f32 - cy);
+                    let sx = self.a[0] * dx + self.a[1] * dy + cx + self.t[0];
+                    let sy = self.a[2] * dx + self.a[3] * dy + cy + self.t[1];
+                    dst[y * w + xx] = if smooth {
+                        bilinear(src, w, h, sx, sy)
+                    } else {
+                        let (ix, iy) = (sx.round(), sy.round());
+                        if ix >= 0.0 && iy >= 0.0 && (ix as usize) < w && (iy as usize) < h {
+                            src[iy as usize * w + ix as usize]
+                        } else {
+                            0.0
+                        }
+                    };
+                }
+            }
+        }
+        out
+    }
+}
+
+fn bilinear(src: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let at = |xi: f32, yi: f32| -> f32 {
+        if xi < 0.0 || yi < 0.0 || xi as usize >= w || yi as usize >= h {
+            0.0
+        } else {
+            src[yi as usize * w + xi as usize]
+        }
+    };
+    (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x0 + 1.0, y0))
+        + fy * ((1.0 - fx) * at(x0, y0 + 1.0) + fx * at(x0 + 1.0, y0 + 1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn flip_only_mirrors_exactly() {
+        let cfg = AugmentConfig {
+            flip_prob: 1.0,
+            ..AugmentConfig::none()
+        };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let t = Transform::random(&cfg, 5, 3, &mut rng);
+        let x = Tensor::random([1, 2, 3, 5], 2, 0.0, 1.0);
+        let y = t.apply(&x, true);
+        for c in 0..2 {
+            for r in 0..3 {
+                for col in 0..5 {
+                    assert!((y.at(0, c, r, col) - x.at(0, c, r, 4 - col)).abs() < 1e-5);
+                }
+            }
+        }
+        assert_eq!(t.apply(&x, false), y);
+    }
+
+    #[test]
+    fn same_seed_same_transform_and_masks_stay_binary() {
+        let cfg = AugmentConfig::flip_affine();
+        let a = Transform::random(&cfg, 40, 30, &mut rand::rngs::StdRng::seed_from_u64(7));
+        let b = Transform::random(&cfg, 40, 30, &mut rand::rngs::StdRng::seed_from_u64(7));
+        assert_eq!(a, b);
+        let mut m = Tensor::zeros([1, 1, 30, 40]);
+        for y in 10..20 {
+            for x in 10..25 {
+                m.data_mut()[y * 40 + x] = 1.0;
+            }
+        }
+        let w = a.apply(&m, false);
+        assert!(w.data().iter().all(|&v| v == 0.0 || v == 1.0));
+        let area = w.data().iter().sum::<f32>();
+        assert!((area - 150.0).abs() < 60.0, "area {area}");
+    }
+}
