@@ -3,7 +3,9 @@
 
 pub mod augment;
 pub mod autograd;
+pub mod checkpoint;
 mod conv;
+pub mod curves;
 mod gemm;
 mod layers;
 pub mod loss;
