@@ -294,7 +294,31 @@ impl GpuContext {
         entry_point: &str,
         constants: &[(&str, f64)],
     ) -> Result<Arc<wgpu::ComputePipeline>> {
-        let mut pkey = format!("{key}::{entry_point}");
+        self.cached_pipeline(key, wgsl_source, entry_point, constants, false)
+    }
+
+    /// A pipeline of one of the engine's own audited NN kernels: compiled without naga's
+    /// runtime bounds checks and loop bounding (3–4× faster on lavapipe), unless the
+    /// environment sets `FUSIONSEG_GPU_CHECKS=1`.
+    pub(crate) fn audited_pipeline(
+        &self,
+        key: &str,
+        wgsl_source: &str,
+        entry_point: &str,
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let checks = std::env::var("FUSIONSEG_GPU_CHECKS").is_ok_and(|v| v == "1");
+        self.cached_pipeline(key, wgsl_source, entry_point, &[], !checks)
+    }
+
+    fn cached_pipeline(
+        &self,
+        key: &str,
+        wgsl_source: &str,
+        entry_point: &str,
+        constants: &[(&str, f64)],
+        audited: bool,
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut pkey = format!("{key}::{entry_point}{}", if audited { "#audited" } else { "" });
         for (k, v) in constants {
             pkey.push_str(&format!(";{k}={v}"));
         }
@@ -307,7 +331,7 @@ impl GpuContext {
         {
             return Ok(p.clone());
         }
-        let module = self.module(key, wgsl_source)?;
+        let module = self.module(key, wgsl_source, audited)?;
         let pipeline = self.scoped(&format!("pipeline {pkey}"), || {
             self.device()
                 .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -332,22 +356,38 @@ impl GpuContext {
     }
 
     /// The shader module `key`, compiled once from `wgsl_source`.
-    fn module(&self, key: &str, wgsl_source: &str) -> Result<wgpu::ShaderModule> {
-        if let Some(m) = self.inner.modules.lock().expect("module cache").get(key) {
+    fn module(&self, key: &str, wgsl_source: &str, audited: bool) -> Result<wgpu::ShaderModule> {
+        let cache_key = format!("{key}{}", if audited { "#audited" } else { "" });
+        if let Some(m) = self.inner.modules.lock().expect("module cache").get(&cache_key) {
             return Ok(m.clone());
         }
         let module = self.scoped(&format!("shader module '{key}'"), || {
-            self.device()
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(key),
-                    source: wgpu::ShaderSource::Wgsl(wgsl_source.into()),
-                })
+            let desc = wgpu::ShaderModuleDescriptor {
+                label: Some(key),
+                source: wgpu::ShaderSource::Wgsl(wgsl_source.into()),
+            };
+            if audited {
+                // SAFETY: only the engine's own NN kernels come here (`audited_pipeline`). Every
+                // storage access in them is in bounds by construction: reads use indices clamped
+                // to the tensor (or guarded by the same bounds the plan compiler checked against
+                // the buffer sizes it binds), writes are guarded by the output extent, and every
+                // loop is bounded by uniform shape constants. The parity tests run each kernel
+                // with poisoned outputs on odd shapes; FUSIONSEG_GPU_CHECKS=1 restores checks.
+                unsafe {
+                    self.device().create_shader_module_trusted(
+                        desc,
+                        wgpu::ShaderRuntimeChecks::unchecked(),
+                    )
+                }
+            } else {
+                self.device().create_shader_module(desc)
+            }
         })?;
         self.inner
             .modules
             .lock()
             .expect("module cache")
-            .insert(key.to_string(), module.clone());
+            .insert(cache_key, module.clone());
         Ok(module)
     }
 

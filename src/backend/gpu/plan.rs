@@ -372,7 +372,7 @@ impl<'a> Compiler<'a> {
         let key: Vec<String> = values.iter().map(|(k, v)| format!("{k}={v}")).collect();
         let key = format!("{name}[{}]", key.join(","));
         let src = specialise(name, src, values)?;
-        self.ctx.pipeline(&key, &src, entry)
+        self.ctx.audited_pipeline(&key, &src, entry)
     }
 
     fn uniform(&mut self, words: &[u32]) -> usize {
