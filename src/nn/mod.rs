@@ -2,6 +2,7 @@
 //! and weight files.
 
 pub mod graph;
+pub mod image_input;
 pub mod models;
 pub mod weights;
 
