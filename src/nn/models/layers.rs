@@ -3,7 +3,10 @@
 //! initialisation, naming every node by the PyTorch module path its parameters would have.
 //!
 //! Initialisation (every draw from one seeded `StdRng`, so a seed fixes the whole model):
-//! * conv weights: Kaiming normal, `N(0, 2 / fan_in)` with `fan_in = in/groups · kh · kw`;
+//! * conv weights: Kaiming normal, `N(0, gain / fan_in)` with `fan_in = in/groups · kh · kw`,
+//!   gain 2 for a conv whose output reaches a ReLU (`2/(1+α²)` for LeakyReLU(α)) and 1 for a
+//!   linear one (the depthwise half of a separable conv, heads), so activations keep their
+//!   scale through deep stacks (CPU/GPU parity at `rtol 1e-4` needs outputs of order one);
 //! * conv biases: uniform in `±1/√fan_in` (PyTorch's default bias init);
 //! * BatchNorm: `γ ∈ U(0.6, 1.4)`, `β ∈ U(−0.2, 0.2)`, running mean `∈ U(−0.2, 0.2)`, running
 //!   variance `∈ U(0.5, 1.5)`: deliberately away from the identity so that folding BatchNorm
@@ -19,6 +22,18 @@ use rand_distr::{Distribution, Normal};
 pub const BN_EPS: f32 = 1e-5;
 /// BatchNorm running-statistics momentum (PyTorch default).
 pub const BN_MOMENTUM: f32 = 0.1;
+
+/// Kaiming gain of a conv followed by a ReLU.
+pub const RELU_GAIN: f32 = 2.0;
+
+/// Kaiming gain for a conv followed by activation `a`.
+pub fn gain(a: Activation) -> f32 {
+    match a {
+        Activation::Relu => RELU_GAIN,
+        Activation::LeakyRelu(s) => 2.0 / (1.0 + s * s),
+        Activation::None | Activation::Sigmoid => 1.0,
+    }
+}
 
 /// Convolution flavour of a 3×3 "conv unit".
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,7 +71,8 @@ impl Builder {
         self.graph.push(name, op, inputs)
     }
 
-    /// A `k×k` conv `in_ch → out_ch` (Kaiming-normal weights), named `name`.
+    /// A `k×k` conv `in_ch → out_ch` (Kaiming-normal weights with variance `gain / fan_in`),
+    /// named `name`.
     #[allow(clippy::too_many_arguments)]
     pub fn conv(
         &mut self,
@@ -68,9 +84,10 @@ impl Builder {
         stride: usize,
         groups: usize,
         bias: bool,
+        gain: f32,
     ) -> NodeId {
         let fan_in = in_ch / groups * k * k;
-        let std = (2.0 / fan_in as f32).sqrt();
+        let std = (gain / fan_in as f32).sqrt();
         let normal = Normal::new(0.0f32, std).expect("positive std");
         let data: Vec<f32> = (0..out_ch * fan_in)
             .map(|_| normal.sample(&mut self.rng))
@@ -127,7 +144,17 @@ impl Builder {
         stride: usize,
         a: Activation,
     ) -> NodeId {
-        let c = self.conv(&format!("{p}.conv"), x, in_ch, out_ch, k, stride, 1, false);
+        let c = self.conv(
+            &format!("{p}.conv"),
+            x,
+            in_ch,
+            out_ch,
+            k,
+            stride,
+            1,
+            false,
+            gain(a),
+        );
         let b = self.batch_norm(&format!("{p}.bn"), c, out_ch);
         self.act(&format!("{p}.act"), b, a)
     }
@@ -146,8 +173,28 @@ impl Builder {
         match kind {
             ConvKind::Normal => self.conv_bn_act(p, x, in_ch, out_ch, 3, stride, Activation::Relu),
             ConvKind::Separable => {
-                let dw = self.conv(&format!("{p}.dw"), x, in_ch, in_ch, 3, stride, in_ch, false);
-                let pw = self.conv(&format!("{p}.pw"), dw, in_ch, out_ch, 1, 1, 1, false);
+                let dw = self.conv(
+                    &format!("{p}.dw"),
+                    x,
+                    in_ch,
+                    in_ch,
+                    3,
+                    stride,
+                    in_ch,
+                    false,
+                    1.0,
+                );
+                let pw = self.conv(
+                    &format!("{p}.pw"),
+                    dw,
+                    in_ch,
+                    out_ch,
+                    1,
+                    1,
+                    1,
+                    false,
+                    RELU_GAIN,
+                );
                 let b = self.batch_norm(&format!("{p}.bn"), pw, out_ch);
                 self.act(&format!("{p}.act"), b, Activation::Relu)
             }

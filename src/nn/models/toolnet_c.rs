@@ -29,7 +29,7 @@
 //! * The receptive field of 𝓗₄,₂ is 93×93 (61 after the four 5×5 stride-2 convs, +2·16 for the
 //!   3×3 conv on a stride-16 map), which `receptive_field` recomputes from the graph in a test.
 
-use super::layers::Builder;
+use super::layers::{Builder, RELU_GAIN};
 use crate::nn::graph::{Activation, Graph, Op, ResizeMode};
 
 /// Channels every segmentor branch reduces to (𝓗ᵢ,₂).
@@ -69,9 +69,19 @@ pub fn build(widths: &[usize], seed: u64) -> Graph {
     let mut branches = Vec::with_capacity(features.len());
     for (i, &(f, w)) in features.iter().enumerate() {
         let p = format!("segmentor.{i}");
-        let c = b.conv(&format!("{p}.cross"), f, w, w, 1, 1, 1, true);
+        let c = b.conv(&format!("{p}.cross"), f, w, w, 1, 1, 1, true, RELU_GAIN);
         let c = b.act(&format!("{p}.cross_act"), c, Activation::Relu);
-        let r = b.conv(&format!("{p}.reduce"), c, w, BRANCH_CHANNELS, 3, 1, 1, true);
+        let r = b.conv(
+            &format!("{p}.reduce"),
+            c,
+            w,
+            BRANCH_CHANNELS,
+            3,
+            1,
+            1,
+            true,
+            RELU_GAIN,
+        );
         let r = b.act(&format!("{p}.reduce_act"), r, Activation::Relu);
         let r = match branches.first() {
             Some(&first) => b.resize_like(&format!("{p}.resize"), r, first, ResizeMode::Nearest),
@@ -86,7 +96,7 @@ pub fn build(widths: &[usize], seed: u64) -> Graph {
         vec![cat],
     );
     let agg = BRANCH_CHANNELS * branches.len();
-    let logits = b.conv("segmentor.classifier", drop, agg, 2, 3, 1, 1, true);
+    let logits = b.conv("segmentor.classifier", drop, agg, 2, 3, 1, 1, true, 1.0);
     let out = b.op("segmentor.softmax", Op::Softmax, vec![logits]);
     b.finish(&[out])
 }

@@ -164,7 +164,7 @@ pub fn decoder(
 
 /// Appends the 1×1 `head` conv (`in_ch → 1`, with bias) producing the logit channel.
 pub fn head(b: &mut Builder, x: NodeId, in_ch: usize) -> NodeId {
-    b.conv("head", x, in_ch, 1, 1, 1, 1, true)
+    b.conv("head", x, in_ch, 1, 1, 1, 1, true, 1.0)
 }
 
 /// Builds a UNet-S variant with `in_ch` input channels named `input_name`.

@@ -1,0 +1,211 @@
+//! Model-level tests: every architecture built, saved, loaded and run through the backends.
+//!
+//! * weights round-trip: init → save → load into a differently seeded graph → identical
+//!   outputs through the CPU backend (f32), close outputs from an f16 file;
+//! * a file with a missing, an extra and a mis-shaped tensor → one error naming all three;
+//! * `load_model` honours the file's metadata and refuses a file for another model;
+//! * per model, CPU vs GPU (lavapipe) at 1×C×48×64 and 1×C×40×56 within
+//!   `1e-5 + 1e-4·|y|` (skipped with a message when no adapter exists, unless
+//!   `FUSIONSEG_REQUIRE_GPU` is set).
+
+use fusionseg::backend::compare::compare;
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::GpuBackend;
+use fusionseg::backend::Backend;
+use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
+use fusionseg::nn::weights::{self, NamedTensor, Precision};
+use fusionseg::{Error, Shape, Tensor};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+fn tmp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fusionseg-models-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Seeded inputs of `n×h×w` for `kind`, in its value range.
+fn inputs(kind: ModelKind, n: usize, h: usize, w: usize, seed: u64) -> Vec<Tensor> {
+    kind.input_channels()
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| Tensor::random([n, c, h, w], seed + i as u64, 0.0, kind.input_max()))
+        .collect()
+}
+
+fn shapes(xs: &[Tensor]) -> Vec<Shape> {
+    xs.iter().map(Tensor::shape).collect()
+}
+
+fn run(backend: &dyn Backend, g: &fusionseg::nn::Graph, xs: &[Tensor]) -> Tensor {
+    let mut plan = backend.compile(g, &shapes(xs)).unwrap();
+    let refs: Vec<&Tensor> = xs.iter().collect();
+    plan.run(&refs).unwrap().remove(0)
+}
+
+/// Small widths keep the CPU round-trip tests fast; architecture wiring is unchanged.
+fn small(kind: ModelKind) -> ModelConfig {
+    let widths = match kind {
+        ModelKind::ToolNetC => vec![8, 12, 16, 20],
+        _ => vec![4, 8, 8, 12, 16],
+    };
+    ModelConfig {
+        widths: Some(widths),
+        seed: 11,
+    }
+}
+
+#[test]
+fn weights_round_trip_gives_identical_outputs() {
+    let dir = tmp_dir("roundtrip");
+    for kind in ModelKind::ALL {
+        let cfg = small(kind);
+        let g = kind.build(&cfg).unwrap();
+        let path = dir.join(format!("{}.safetensors", kind.name()));
+        let meta = weights::model_metadata(kind.name(), &kind.widths(&cfg).unwrap());
+        weights::save(&g, &path, &meta, Precision::F32).unwrap();
+        let (k, loaded) = load_model(&path, Some(kind)).unwrap();
+        assert_eq!(k, kind);
+        assert_eq!(loaded, g, "{}", kind.name());
+        let xs = inputs(kind, 1, 32, 40, 7);
+        let a = run(&CpuBackend::new(), &g, &xs);
+        let b = run(&CpuBackend::new(), &loaded, &xs);
+        assert_eq!(a.shape(), kind.output_shape(1, 32, 40));
+        assert_eq!(a, b, "{}: outputs differ after the round trip", kind.name());
+        assert!(a.data().iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn f16_weights_load_widened() {
+    let dir = tmp_dir("f16");
+    let kind = ModelKind::WNetS;
+    let cfg = small(kind);
+    let g = kind.build(&cfg).unwrap();
+    let path = dir.join("wnet.safetensors");
+    let meta = weights::model_metadata(kind.name(), &kind.widths(&cfg).unwrap());
+    weights::save(&g, &path, &meta, Precision::F16).unwrap();
+    let (_, loaded) = load_model(&path, None).unwrap();
+    let xs = inputs(kind, 2, 32, 32, 3);
+    let a = run(&CpuBackend::new(), &g, &xs);
+    let b = run(&CpuBackend::new(), &loaded, &xs);
+    let scale = a.data().iter().fold(0f32, |m, v| m.max(v.abs()));
+    compare(
+        "wnet-s f16 weights",
+        &a.shape(),
+        b.data(),
+        a.data(),
+        2e-2 * scale,
+        2e-2,
+    )
+    .unwrap();
+}
+
+#[test]
+fn bad_file_reports_every_problem_at_once() {
+    let dir = tmp_dir("bad");
+    let kind = ModelKind::UNetS;
+    let cfg = small(kind);
+    let g = kind.build(&cfg).unwrap();
+    let mut ts = weights::named_tensors(&g);
+    ts.retain(|t| t.name != "dec.1.up.bn.running_var");
+    let t = ts.iter_mut().find(|t| t.name == "head.weight").unwrap();
+    *t = NamedTensor {
+        name: t.name.clone(),
+        shape: vec![2, 4, 1, 1],
+        data: vec![0.0; 8],
+    };
+    ts.push(NamedTensor {
+        name: "enc.9.convs.0.conv.weight".into(),
+        shape: vec![1, 1, 1, 1],
+        data: vec![1.0],
+    });
+    let meta = weights::model_metadata(kind.name(), &kind.widths(&cfg).unwrap());
+    let bytes = weights::tensors_to_bytes(&ts, &meta, Precision::F32).unwrap();
+    let path = dir.join("bad.safetensors");
+    std::fs::write(&path, bytes).unwrap();
+    let err = load_model(&path, Some(kind)).unwrap_err();
+    assert!(matches!(err, Error::Weights(_)), "{err}");
+    let msg = err.to_string();
+    for needle in [
+        "bad.safetensors",
+        "missing tensor 'dec.1.up.bn.running_var'",
+        "'head.weight' has shape [2, 4, 1, 1], the model expects [1, 4, 1, 1]",
+        "unexpected tensor 'enc.9.convs.0.conv.weight'",
+    ] {
+        assert!(msg.contains(needle), "'{needle}' not in:\n{msg}");
+    }
+}
+
+#[test]
+fn metadata_names_the_model() {
+    let dir = tmp_dir("meta");
+    let g = ModelKind::LNSegS.build(&small(ModelKind::LNSegS)).unwrap();
+    let path = dir.join("lnseg.safetensors");
+    let meta = weights::model_metadata("lnseg-s", &[4, 8, 8, 12, 16]);
+    weights::save(&g, &path, &meta, Precision::F32).unwrap();
+    let err = load_model(&path, Some(ModelKind::UNetS))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("for model 'lnseg-s', not 'unet-s'"), "{err}");
+    // Without metadata the caller's model (default widths) is assumed: shapes then mismatch.
+    weights::save(&g, &path, &BTreeMap::new(), Precision::F32).unwrap();
+    let err = load_model(&path, Some(ModelKind::LNSegS))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("has shape"), "{err}");
+    let err = load_model(&path, None).unwrap_err().to_string();
+    assert!(err.contains("name the model"), "{err}");
+}
+
+/// The GPU backend, or `None` (with a message) when no adapter exists and
+/// `FUSIONSEG_REQUIRE_GPU` is unset.
+fn gpu() -> Option<GpuBackend> {
+    match GpuBackend::new() {
+        Ok(b) => Some(b),
+        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
+            eprintln!("skipping GPU parity: {e} (set FUSIONSEG_REQUIRE_GPU=1 to fail instead)");
+            None
+        }
+        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU backend: {e}"),
+    }
+}
+
+fn parity(kind: ModelKind) {
+    let Some(gpu) = gpu() else { return };
+    let g = kind.build(&ModelConfig::seeded(21)).unwrap();
+    for (h, w) in [(48, 64), (40, 56)] {
+        let xs = inputs(kind, 1, h, w, 5);
+        let want = run(&CpuBackend::new(), &g, &xs);
+        let got = run(&gpu, &g, &xs);
+        assert_eq!(got.shape(), kind.output_shape(1, h, w));
+        compare(
+            &format!("{} on {}", kind.name(), gpu.name()),
+            &want.shape(),
+            got.data(),
+            want.data(),
+            1e-5,
+            1e-4,
+        )
+        .unwrap();
+    }
+}
+
+macro_rules! parity_tests {
+    ($($name:ident => $kind:expr),* $(,)?) => {
+        $(#[test] fn $name() { parity($kind); })*
+    };
+}
+
+parity_tests! {
+    gpu_parity_toolnet_c => ModelKind::ToolNetC,
+    gpu_parity_unet_s => ModelKind::UNetS,
+    gpu_parity_unet_s3 => ModelKind::UNetS3,
+    gpu_parity_unet_s4 => ModelKind::UNetS4,
+    gpu_parity_lnseg_s => ModelKind::LNSegS,
+    gpu_parity_lnseg_s3 => ModelKind::LNSegS3,
+    gpu_parity_lnseg_s4 => ModelKind::LNSegS4,
+    gpu_parity_wnet_s => ModelKind::WNetS,
+    gpu_parity_wnet_ns => ModelKind::WNetNS,
+    gpu_parity_wnet_s_dp => ModelKind::WNetSDP,
+}
