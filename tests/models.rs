@@ -209,3 +209,85 @@ parity_tests! {
     gpu_parity_wnet_ns => ModelKind::WNetNS,
     gpu_parity_wnet_s_dp => ModelKind::WNetSDP,
 }
+
+/// `fusionseg weights init` then `fusionseg infer` on a batch of two `.npy` inputs.
+#[test]
+fn cli_weights_init_and_infer() {
+    let dir = tmp_dir("cli");
+    let exe = env!("CARGO_BIN_EXE_fusionseg");
+    let w = dir.join("unet.safetensors");
+    let status = std::process::Command::new(exe)
+        .args([
+            "weights",
+            "init",
+            "--model",
+            "unet-s4",
+            "--widths",
+            "4,8,8,12,16",
+        ])
+        .args(["--seed", "4", "--f16", "--out"])
+        .arg(&w)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{status:?}");
+    assert_eq!(weights::read_metadata(&w).unwrap()["widths"], "4,8,8,12,16");
+    let rgb = dir.join("rgb.npy");
+    let t = dir.join("t.npy");
+    Tensor::random([2, 3, 24, 20], 1, 0.0, 1.0)
+        .write_npy(&rgb)
+        .unwrap();
+    Tensor::random([2, 1, 24, 20], 2, 0.0, 1.0)
+        .write_npy(&t)
+        .unwrap();
+    let y = dir.join("y.npy");
+    let out = std::process::Command::new(exe)
+        .args([
+            "infer",
+            "--model",
+            "UNet-S4",
+            "--backend",
+            "cpu",
+            "--weights",
+        ])
+        .arg(&w)
+        .arg("--input")
+        .arg(&rgb)
+        .arg("--thermal")
+        .arg(&t)
+        .arg("--out")
+        .arg(&y)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let y = Tensor::read_npy(&y).unwrap();
+    assert_eq!(y.shape(), [2, 1, 24, 20]);
+    assert!(
+        y.data().iter().all(|v| (0.0..=1.0).contains(v)),
+        "sigmoid applied"
+    );
+
+    let out = std::process::Command::new(exe)
+        .args([
+            "infer",
+            "--model",
+            "wnet-s",
+            "--backend",
+            "cpu",
+            "--weights",
+        ])
+        .arg(&w)
+        .arg("--input")
+        .arg(&rgb)
+        .arg("--out")
+        .arg(dir.join("never.npy"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("for model 'unet-s4', not 'wnet-s'"), "{err}");
+    assert!(!dir.join("never.npy").exists());
+}

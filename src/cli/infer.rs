@@ -1,12 +1,93 @@
-//! `fusionseg infer`.
+//! `fusionseg infer`: run a model from its weight file on `.npy` tensors or images.
+//!
+//! Inputs (see `nn::image_input::model_inputs`): `--input` is the RGB image for ToolNet-C,
+//! the `-S3` models and WNet, the thermal image for UNet-S / LNSeg-S, and for the `-S4`
+//! models a 4-channel `.npy` (R, G, B, thermal) or the RGB part with `--thermal`. `.npy`
+//! inputs are NCHW float32 with any batch N ≥ 1 (already in the model's value range: [0,255]
+//! for ToolNet-C, [0,1] otherwise); images are scaled to that range. The output `.npy` is the
+//! confidence: ToolNet-C's softmax `[N, 2, ⌈H/2⌉, ⌈W/2⌉]` (channel 1 = instrument), the UNet
+//! family's `sigmoid(logit)` `[N, 1, H, W]` (`--logits` keeps the raw logit). Written
+//! atomically.
 
+use crate::backend::cpu::CpuBackend;
+use crate::backend::gpu::GpuBackend;
+use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::nn::image_input::model_inputs;
+use crate::nn::models::{load_model, ModelKind};
+use crate::tensor::Tensor;
+use std::path::PathBuf;
+use std::time::Instant;
 
 /// Arguments of `fusionseg infer`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Model name (`fusionseg models` lists them).
+    #[arg(long)]
+    pub model: String,
+    /// Weight file (`.safetensors`, PyTorch state_dict names).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// `cpu`, `gpu`, or `auto` (GPU when an adapter exists, else CPU).
+    #[arg(long, default_value = "auto")]
+    pub backend: String,
+    /// Primary input: `.npy` (NCHW float32) or an image (PNG, JPEG, 16-bit PNG, TIFF).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Thermal input for WNet (required) and the `-S4` models (optional).
+    #[arg(long)]
+    pub thermal: Option<PathBuf>,
+    /// Write the raw logit instead of the sigmoid confidence (UNet family).
+    #[arg(long)]
+    pub logits: bool,
+    /// Output `.npy`.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Opens the backend named `name` (`cpu`, `gpu`, `auto`).
+pub fn open_backend(name: &str) -> Result<Box<dyn Backend>> {
+    match name {
+        "cpu" => Ok(Box::new(CpuBackend::new())),
+        "gpu" => Ok(Box::new(GpuBackend::new()?)),
+        "auto" => Ok(match GpuBackend::new() {
+            Ok(g) => Box::new(g),
+            Err(_) => Box::new(CpuBackend::new()),
+        }),
+        other => Err(Error::Invalid(format!(
+            "unknown backend '{other}'; expected cpu, gpu or auto"
+        ))),
+    }
+}
 
 /// Runs `fusionseg infer`.
-pub fn run(_args: Args) -> Result<()> {
-    Err(Error::Invalid("`infer` is not built yet".into()))
+pub fn run(args: Args) -> Result<()> {
+    let kind = ModelKind::parse(&args.model)?;
+    let (kind, graph) = load_model(&args.weights, Some(kind))?;
+    let inputs = model_inputs(kind, &args.input, args.thermal.as_deref())?;
+    let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
+    kind.check_inputs(&shapes)?;
+    let backend = open_backend(&args.backend)?;
+    let t0 = Instant::now();
+    let mut plan = backend.compile(&graph, &shapes)?;
+    let compiled = t0.elapsed();
+    let refs: Vec<&Tensor> = inputs.iter().collect();
+    let t1 = Instant::now();
+    let out = plan.run(&refs)?.remove(0);
+    let ran = t1.elapsed();
+    let out = if args.logits {
+        out
+    } else {
+        kind.confidence(out)
+    };
+    out.write_npy(&args.out)?;
+    eprintln!(
+        "{kind} on {}: inputs {shapes:?} → {:?} in {:.1} ms (compile {:.1} ms) → {}",
+        backend.name(),
+        out.shape(),
+        ran.as_secs_f64() * 1e3,
+        compiled.as_secs_f64() * 1e3,
+        args.out.display()
+    );
+    Ok(())
 }

@@ -8,6 +8,7 @@
 //! 3-channel request replicates grey to RGB; alpha is dropped.
 
 use crate::error::{Error, Result};
+use crate::nn::models::ModelKind;
 use crate::tensor::Tensor;
 use std::path::Path;
 
@@ -66,6 +67,41 @@ pub fn load_input(path: impl AsRef<Path>, channels: usize, max: f32) -> Result<T
         Tensor::read_npy(path)
     } else {
         load_image(path, channels, max)
+    }
+}
+
+/// Loads the graph inputs of `kind` from files, in graph-input order.
+///
+/// `input` is the model's primary image: RGB for ToolNet-C, the `-S3` models and WNet; the
+/// thermal image for UNet-S / LNSeg-S; for the `-S4` models either a 4-channel `.npy`
+/// (R, G, B, thermal) or, with `thermal` given, the RGB part. `thermal` is required by WNet
+/// and accepted by the `-S4` models only. Images are scaled to `[0, kind.input_max()]`.
+pub fn model_inputs(kind: ModelKind, input: &Path, thermal: Option<&Path>) -> Result<Vec<Tensor>> {
+    let max = kind.input_max();
+    let names = kind.input_names();
+    match (kind.input_channels(), thermal) {
+        (&[1, 3], Some(t)) => Ok(vec![load_input(t, 1, max)?, load_input(input, 3, max)?]),
+        (&[1, 3], None) => Err(Error::Invalid(format!(
+            "{kind} needs a thermal input (--thermal) besides the RGB --input"
+        ))),
+        (&[4], Some(t)) => Ok(vec![concat_channels(
+            &load_input(input, 3, max)?,
+            &load_input(t, 1, max)?,
+        )?]),
+        (&[4], None) if is_npy(input) => Ok(vec![Tensor::read_npy(input)?]),
+        (&[4], None) => Err(Error::Invalid(format!(
+            "{kind} takes R, G, B, thermal: give a 4-channel .npy, or the RGB --input with \
+             --thermal"
+        ))),
+        (&[c], None) => Ok(vec![load_input(input, c, max)?]),
+        (_, Some(t)) => Err(Error::Invalid(format!(
+            "{kind} takes only '{}'; a thermal input ({}) is not used by it",
+            names.join(", "),
+            t.display()
+        ))),
+        (chans, None) => Err(Error::Invalid(format!(
+            "{kind}: unsupported input layout {chans:?}"
+        ))),
     }
 }
 

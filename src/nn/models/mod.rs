@@ -24,8 +24,9 @@ pub mod wnet;
 pub use receptive_field::receptive_field;
 
 use crate::error::{Error, Result};
+use crate::nn::graph::Activation;
 use crate::nn::graph::Graph;
-use crate::tensor::Shape;
+use crate::tensor::{Shape, Tensor};
 use layers::ConvKind;
 use std::fmt;
 use std::path::Path;
@@ -263,6 +264,17 @@ impl ModelKind {
             ModelKind::ToolNetC => [n, 2, h.div_ceil(2), w.div_ceil(2)],
             _ => [n, 1, h, w],
         }
+    }
+
+    /// The confidence map from the graph output: a sigmoid on the logit channel (seed 001
+    /// trains with BCE-with-logits) for the UNet family; ToolNet-C's softmax output unchanged.
+    pub fn confidence(self, mut output: Tensor) -> Tensor {
+        if self.output_kind() == OutputKind::Logit {
+            for v in output.data_mut() {
+                *v = Activation::Sigmoid.apply(*v);
+            }
+        }
+        output
     }
 
     /// The widths `cfg` asks for, checked against this architecture.
