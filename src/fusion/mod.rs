@@ -1,1 +1,12 @@
-//! Fusion of CNN confidence and projected silhouettes (seed 000 §V): likelihood eq. (4), particle filter (Algorithm 1), template-matching baseline.
+//! Fusion of the CNN confidence map with projected silhouettes (seed 000 §V): the shape-matching
+//! likelihood of eq. (4) (literal reference, fast CPU path, GPU kernel), the particle filter of
+//! Algorithm 1 with weight suppression eq. (5), and the template-matching baseline [21].
+
+pub mod filter;
+pub mod likelihood;
+pub mod template;
+pub mod tracker;
+
+pub use filter::{FilterConfig, FrameEstimate, ParticleFilter};
+pub use likelihood::{ConfidenceMap, LikelihoodTerms, ParticleScene, DEFAULT_KERNEL};
+pub use template::{TemplateMatch, TemplateMatcher};

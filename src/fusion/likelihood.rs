@@ -1,0 +1,463 @@
+//! The shape-matching likelihood of eq. (4) (seed 000 §V):
+//!
+//! p(I, P, v | e) = Σ(S₂ ∘ M) / Σ M − Σ(S₂ ∘ M_c ∘ (M ⊕ κ − M)) / Σ(M_c ∘ (M ⊕ κ − M))
+//!
+//! with M = M(P + e, v) the silhouette already clipped by the field of view M_c, κ a k × k square
+//! (k = 25 by default) and S₂ the foreground confidence map at half the input resolution.
+//!
+//! Edge cases (defined here, tested below):
+//! * **empty silhouette** (Σ M = 0: the particle projects outside the view or behind the
+//!   camera): the likelihood is **0** — no evidence either way (eq. (4) would be 0/0).
+//! * **empty ring** (Σ M_c ∘ (M ⊕ κ − M) = 0: the silhouette covers all of M_c near it): the
+//!   second term is taken as **0**, so the likelihood is the mean confidence inside M.
+//!
+//! Two CPU implementations:
+//! * [`literal_terms`]: the definition — per-pixel polygon test, per-pixel M_c test, square
+//!   dilation by the separable max filter (exactly the k × k dilation), dense masked sums.
+//! * [`LikelihoodContext::terms`]: row spans. M is convex and so is M ∩ M_c; each row is one span.
+//!   Its dilation by a square is then per row the hull of the spans of the k rows around it,
+//!   widened by ⌊k/2⌋ on each side (the Minkowski sum of a row-convex set with the square —
+//!   exact as long as the union of those k spans is an interval, which holds for the digitised
+//!   convex silhouettes used here). Masked sums come from per-row prefix sums: O(rows · k) per
+//!   particle instead of O(pixels · k).
+
+use crate::error::{Error, Result};
+use crate::geometry::projection::PosedInstrument;
+use crate::geometry::{Camera, Mask, RowSpans};
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// Default structuring-element size κ (25 × 25, seed 000 §V).
+pub const DEFAULT_KERNEL: usize = 25;
+
+/// A borrowed foreground confidence map S(I)₂ (row-major `height × width`).
+#[derive(Clone, Copy, Debug)]
+pub struct ConfidenceMap<'a> {
+    /// Map width.
+    pub width: u32,
+    /// Map height.
+    pub height: u32,
+    /// `width × height` confidences in [0, 1].
+    pub data: &'a [f32],
+}
+
+impl<'a> ConfidenceMap<'a> {
+    /// Wraps `data`, checking its length; `what` names the map in errors.
+    pub fn new(width: u32, height: u32, data: &'a [f32], what: &str) -> Result<Self> {
+        if data.len() != width as usize * height as usize {
+            return Err(Error::Shape(format!(
+                "{what}: confidence map needs {width}×{height} = {} values, got {}",
+                width as usize * height as usize,
+                data.len()
+            )));
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// Foreground channel (index 1) of an NCHW `[1, 2, h, w]` CNN output, checked against the
+    /// expected `width × height` (the camera scaled to half resolution).
+    pub fn from_cnn_output(
+        t: &'a crate::Tensor,
+        width: u32,
+        height: u32,
+        what: &str,
+    ) -> Result<Self> {
+        let s = t.shape();
+        if s[0] != 1 || s[1] < 2 || s[2] != height as usize || s[3] != width as usize {
+            return Err(Error::Shape(format!(
+                "{what}: confidence tensor has shape {s:?}, expected [1, 2, {height}, {width}] \
+                 (half the camera resolution)"
+            )));
+        }
+        Self::new(width, height, t.plane(0, 1), what)
+    }
+}
+
+/// The four masked sums of eq. (4).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LikelihoodTerms {
+    /// Σ S₂ ∘ M.
+    pub sum_in: f64,
+    /// Σ M.
+    pub count_in: u64,
+    /// Σ S₂ ∘ M_c ∘ (M ⊕ κ − M).
+    pub sum_ring: f64,
+    /// Σ M_c ∘ (M ⊕ κ − M).
+    pub count_ring: u64,
+}
+
+impl LikelihoodTerms {
+    /// Eq. (4) with the edge cases of the module docs.
+    pub fn likelihood(&self) -> f64 {
+        if self.count_in == 0 {
+            return 0.0;
+        }
+        let inside = self.sum_in / self.count_in as f64;
+        let ring = if self.count_ring == 0 {
+            0.0
+        } else {
+            self.sum_ring / self.count_ring as f64
+        };
+        inside - ring
+    }
+}
+
+/// Literal eq. (4) for a silhouette polygon on `map`, with M_c from `camera` (which must have
+/// the map's size).
+pub fn literal_terms(
+    polygon: &[glam::DVec2],
+    camera: &Camera,
+    map: &ConfidenceMap,
+    kernel: usize,
+) -> LikelihoodTerms {
+    let (w, h) = (map.width, map.height);
+    let mut m = Mask::from_polygon_literal(polygon, w, h);
+    for y in 0..h as i32 {
+        for x in 0..w as i32 {
+            if !camera.in_fov(x, y) {
+                m.data[(y as u32 * w + x as u32) as usize] = 0;
+            }
+        }
+    }
+    // Separable max filter = dilation with the k × k square.
+    let r = (kernel / 2) as i64;
+    let mut rows = Mask::new(w, h);
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            rows.data[(y * w as i64 + x) as usize] = (-r..=r).any(|d| m.get(x + d, y) != 0) as u8;
+        }
+    }
+    let mut dil = Mask::new(w, h);
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            dil.data[(y * w as i64 + x) as usize] = (-r..=r).any(|d| rows.get(x, y + d) != 0) as u8;
+        }
+    }
+    let mut t = LikelihoodTerms::default();
+    for y in 0..h as i32 {
+        for x in 0..w as i32 {
+            let i = (y as u32 * w + x as u32) as usize;
+            let s = map.data[i] as f64;
+            if m.data[i] != 0 {
+                t.sum_in += s;
+                t.count_in += 1;
+            } else if dil.data[i] != 0 && camera.in_fov(x, y) {
+                t.sum_ring += s;
+                t.count_ring += 1;
+            }
+        }
+    }
+    t
+}
+
+/// Per-map state of the fast path: row prefix sums of S₂ and the M_c spans.
+#[derive(Clone, Debug)]
+pub struct LikelihoodContext {
+    width: u32,
+    height: u32,
+    kernel: usize,
+    /// `height × (width + 1)` prefix sums (f64).
+    prefix: Vec<f64>,
+    fov: Vec<(i32, i32)>,
+}
+
+impl LikelihoodContext {
+    /// Builds prefix sums for `map` and M_c from `camera` (which must match the map's size).
+    pub fn new(map: &ConfidenceMap, camera: &Camera, kernel: usize) -> Result<Self> {
+        if camera.width != map.width || camera.height != map.height {
+            return Err(Error::Shape(format!(
+                "confidence map is {}×{} but the likelihood camera is {}×{}",
+                map.width, map.height, camera.width, camera.height
+            )));
+        }
+        if kernel.is_multiple_of(2) {
+            return Err(Error::Invalid(format!(
+                "likelihood kernel size must be odd and ≥ 1, got {kernel}"
+            )));
+        }
+        let w = map.width as usize;
+        let mut prefix = vec![0.0; map.height as usize * (w + 1)];
+        for y in 0..map.height as usize {
+            let mut acc = 0.0;
+            for x in 0..w {
+                acc += map.data[y * w + x] as f64;
+                prefix[y * (w + 1) + x + 1] = acc;
+            }
+        }
+        Ok(Self {
+            width: map.width,
+            height: map.height,
+            kernel,
+            prefix,
+            fov: camera.fov_spans(),
+        })
+    }
+
+    /// M_c's row spans.
+    pub fn fov_spans(&self) -> &[(i32, i32)] {
+        &self.fov
+    }
+
+    fn row_sum(&self, y: usize, s: i32, e: i32) -> f64 {
+        let base = y * (self.width as usize + 1);
+        self.prefix[base + e as usize] - self.prefix[base + s as usize]
+    }
+
+    /// Eq. (4)'s sums for a silhouette given as raw (unclipped) row spans.
+    pub fn terms(&self, raw: &RowSpans) -> LikelihoodTerms {
+        let h = self.height as usize;
+        let w = self.width as i32;
+        let r = (self.kernel / 2) as i32;
+        let m = raw.intersect(&self.fov);
+        let rows: Vec<usize> = (0..h).filter(|&y| m.spans[y].1 > m.spans[y].0).collect();
+        let mut t = LikelihoodTerms::default();
+        let (Some(&first), Some(&last)) = (rows.first(), rows.last()) else {
+            return t;
+        };
+        for &y in &rows {
+            let (s, e) = m.spans[y];
+            t.sum_in += self.row_sum(y, s, e);
+            t.count_in += (e - s) as u64;
+        }
+        let y0 = first.saturating_sub(r as usize);
+        let y1 = (last + r as usize).min(h - 1);
+        for y in y0..=y1 {
+            let lo = y.saturating_sub(r as usize).max(first);
+            let hi = (y + r as usize).min(last);
+            let (mut ds, mut de) = (i32::MAX, i32::MIN);
+            for yy in lo..=hi {
+                let (s, e) = m.spans[yy];
+                if e > s {
+                    ds = ds.min(s);
+                    de = de.max(e);
+                }
+            }
+            if de <= ds {
+                continue;
+            }
+            let (fs, fe) = self.fov[y];
+            let s = (ds - r).max(0).max(fs);
+            let e = (de + r).min(w).min(fe);
+            if e <= s {
+                continue;
+            }
+            let (ms, me) = m.spans[y];
+            let mut sum = self.row_sum(y, s, e);
+            let mut cnt = (e - s) as u64;
+            if me > ms {
+                sum -= self.row_sum(y, ms, me);
+                cnt -= (me - ms) as u64;
+            }
+            t.sum_ring += sum;
+            t.count_ring += cnt;
+        }
+        t
+    }
+}
+
+/// One frame's particle-scoring problem: the instrument at the kinematic pose, the camera
+/// scaled to the confidence map, and the map's fast-path context.
+pub struct ParticleScene {
+    /// Camera at the map's resolution.
+    pub camera: Camera,
+    /// Instrument profile rings in the camera frame at the kinematic pose.
+    pub posed: PosedInstrument,
+    /// Prefix sums and M_c spans.
+    pub context: LikelihoodContext,
+}
+
+impl ParticleScene {
+    /// Builds the scene; `camera` must already be scaled to the map's size.
+    pub fn new(
+        camera: Camera,
+        posed: PosedInstrument,
+        map: &ConfidenceMap,
+        kernel: usize,
+    ) -> Result<Self> {
+        let context = LikelihoodContext::new(map, &camera, kernel)?;
+        Ok(Self {
+            camera,
+            posed,
+            context,
+        })
+    }
+
+    /// The raw silhouette spans of the instrument shifted by `offset`.
+    pub fn spans(&self, offset: DVec3) -> RowSpans {
+        let s = self.posed.silhouette(&self.camera, offset);
+        RowSpans::from_convex_polygon(&s.polygon, self.camera.width, self.camera.height)
+    }
+
+    /// Fast-path eq. (4) for every offset (rayon over particles).
+    pub fn likelihoods(&self, offsets: &[DVec3]) -> Vec<f64> {
+        offsets
+            .par_iter()
+            .map(|&e| self.context.terms(&self.spans(e)).likelihood())
+            .collect()
+    }
+
+    /// Literal eq. (4) for every offset (the reference; slow).
+    pub fn likelihoods_literal(&self, map: &ConfidenceMap, offsets: &[DVec3]) -> Vec<f64> {
+        let k = self.context.kernel;
+        offsets
+            .par_iter()
+            .map(|&e| {
+                let s = self.posed.silhouette(&self.camera, e);
+                literal_terms(&s.polygon, &self.camera, map, k).likelihood()
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::geometry::{FieldOfView, Instrument, RigidTransform};
+    use glam::{DMat3, DQuat, DVec2};
+    use rand::{Rng, SeedableRng};
+
+    /// A random-ish instrument pose looking into a half-resolution camera of odd size.
+    pub fn random_scene(seed: u64, w: u32, h: u32) -> (Camera, RigidTransform, Vec<f32>) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut cam = Camera::pinhole(
+            w,
+            h,
+            0.9 * w as f64,
+            0.9 * w as f64,
+            w as f64 / 2.0 - 0.3,
+            h as f64 / 2.0 + 0.2,
+        );
+        cam.fov = Some(FieldOfView {
+            cx: w as f64 / 2.0,
+            cy: h as f64 / 2.0,
+            radius: 0.48 * w.min(h) as f64,
+        });
+        let q = DQuat::from_euler(
+            glam::EulerRot::XYZ,
+            rng.random_range(-1.2..1.2),
+            rng.random_range(1.0..2.2),
+            rng.random_range(-3.0..3.0),
+        );
+        let pose = RigidTransform::new(
+            DMat3::from_quat(q),
+            DVec3::new(
+                rng.random_range(-8.0..8.0),
+                rng.random_range(-6.0..6.0),
+                rng.random_range(25.0..60.0),
+            ),
+            "pose",
+        )
+        .unwrap();
+        let map: Vec<f32> = (0..w * h).map(|_| rng.random_range(0.0..1.0)).collect();
+        (cam, pose, map)
+    }
+
+    #[test]
+    fn fast_agrees_with_literal_on_random_poses_and_odd_sizes() {
+        let grid = Instrument::debrider().surface_grid();
+        let mut checked_nonempty = 0;
+        for (seed, (w, h)) in [
+            (1u64, (161u32, 119u32)),
+            (2, (97, 83)),
+            (3, (160, 120)),
+            (4, (45, 37)),
+        ] {
+            let (cam, pose, map) = random_scene(seed, w, h);
+            let map = ConfidenceMap::new(w, h, &map, "random").unwrap();
+            let posed = PosedInstrument::new(&grid, &pose);
+            for kernel in [25usize, 7] {
+                let scene = ParticleScene::new(cam.clone(), posed.clone(), &map, kernel).unwrap();
+                let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 100);
+                let offsets: Vec<DVec3> = (0..12)
+                    .map(|_| {
+                        DVec3::new(
+                            rng.random_range(-4.0..4.0),
+                            rng.random_range(-4.0..4.0),
+                            rng.random_range(-5.0..5.0),
+                        )
+                    })
+                    .collect();
+                for &e in &offsets {
+                    let s = scene.posed.silhouette(&cam, e);
+                    let lit = literal_terms(&s.polygon, &cam, &map, kernel);
+                    let fast = scene.context.terms(&scene.spans(e));
+                    assert_eq!(
+                        (lit.count_in, lit.count_ring),
+                        (fast.count_in, fast.count_ring),
+                        "{w}×{h} k{kernel} e={e:?}"
+                    );
+                    assert!((lit.likelihood() - fast.likelihood()).abs() < 1e-3);
+                    checked_nonempty += (lit.count_in > 0) as usize;
+                }
+            }
+        }
+        assert!(
+            checked_nonempty > 40,
+            "only {checked_nonempty} non-empty silhouettes checked"
+        );
+    }
+
+    #[test]
+    fn edge_cases_empty_silhouette_and_empty_ring() {
+        let cam = Camera::pinhole(21, 17, 20.0, 20.0, 10.0, 8.0);
+        let ones = vec![0.8f32; 21 * 17];
+        let map = ConfidenceMap::new(21, 17, &ones, "m").unwrap();
+        let ctx = LikelihoodContext::new(&map, &cam, 25).unwrap();
+        // Empty silhouette → 0.
+        let t = ctx.terms(&RowSpans::empty(21, 17));
+        assert_eq!(t.count_in, 0);
+        assert_eq!(t.likelihood(), 0.0);
+        // Silhouette covering the whole map → empty ring → mean inside.
+        let all = [
+            DVec2::new(-5.0, -5.0),
+            DVec2::new(30.0, -5.0),
+            DVec2::new(30.0, 30.0),
+            DVec2::new(-5.0, 30.0),
+        ];
+        let t = ctx.terms(&RowSpans::from_convex_polygon(&all, 21, 17));
+        assert_eq!((t.count_in, t.count_ring), (21 * 17, 0));
+        assert!((t.likelihood() - 0.8).abs() < 1e-6);
+        let lit = literal_terms(&all, &cam, &map, 25);
+        assert_eq!(lit, t);
+        // A perfect match scores 1: foreground exactly under the silhouette, zero around.
+        let sq = [
+            DVec2::new(7.5, 5.5),
+            DVec2::new(12.5, 5.5),
+            DVec2::new(12.5, 10.5),
+            DVec2::new(7.5, 10.5),
+        ];
+        let spans = RowSpans::from_convex_polygon(&sq, 21, 17);
+        let m = spans.to_mask();
+        let data: Vec<f32> = m.data.iter().map(|&v| v as f32).collect();
+        let map = ConfidenceMap::new(21, 17, &data, "m").unwrap();
+        let ctx = LikelihoodContext::new(&map, &cam, 5).unwrap();
+        assert!((ctx.terms(&spans).likelihood() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrong_map_size_is_an_error() {
+        let cam = Camera::pinhole(20, 10, 20.0, 20.0, 10.0, 5.0);
+        assert!(ConfidenceMap::new(20, 10, &[0.0; 199], "frame 7")
+            .unwrap_err()
+            .to_string()
+            .contains("frame 7"));
+        let d = vec![0.0; 100];
+        let map = ConfidenceMap::new(10, 10, &d, "m").unwrap();
+        assert!(LikelihoodContext::new(&map, &cam, 25).is_err());
+        assert!(LikelihoodContext::new(
+            &ConfidenceMap::new(20, 5, &d, "m").unwrap(),
+            &Camera::pinhole(20, 5, 1.0, 1.0, 0.0, 0.0),
+            4
+        )
+        .is_err());
+        let t = crate::Tensor::zeros([1, 2, 12, 20]);
+        assert!(ConfidenceMap::from_cnn_output(&t, 20, 10, "cnn frame 3")
+            .unwrap_err()
+            .to_string()
+            .contains("[1, 2, 10, 20]"));
+    }
+}

@@ -1,0 +1,274 @@
+//! Per-frame tracking: kinematic pose + confidence map → refined pose and the final mask M* at
+//! full input resolution (seed 000 §V: "the refined position P + e* determines M*"), for the four
+//! modes `fusionseg track` offers: particle filter, template matching [21], raw silhouette
+//! projection, raw CNN.
+
+use super::filter::{FilterConfig, FrameEstimate, ParticleFilter};
+use super::likelihood::{ConfidenceMap, ParticleScene, DEFAULT_KERNEL};
+use super::template::{TemplateMatch, TemplateMatcher};
+use crate::error::{Error, Result};
+use crate::geometry::projection::PosedInstrument;
+use crate::geometry::{Camera, Instrument, Mask, PoseInput, RigidTransform, RowSpans, SurfaceGrid};
+use glam::{DVec2, DVec3};
+use serde::Serialize;
+
+/// Fusion mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Particle filter (Algorithm 1).
+    Pf,
+    /// Template matching baseline [21].
+    Template,
+    /// The projected silhouette at the raw kinematic pose.
+    Silhouette,
+    /// The CNN map thresholded (0.7, seed 000 §VI.D) and upsampled (nearest).
+    Cnn,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pf" => Ok(Mode::Pf),
+            "template" => Ok(Mode::Template),
+            "silhouette" => Ok(Mode::Silhouette),
+            "cnn" => Ok(Mode::Cnn),
+            _ => Err(Error::Invalid(format!(
+                "unknown mode {s:?} (pf, template, silhouette, cnn)"
+            ))),
+        }
+    }
+}
+
+/// Scores particle offsets with eq. (4) on some backend.
+pub trait LikelihoodEvaluator {
+    /// Backend name for reports.
+    fn name(&self) -> String;
+    /// One likelihood per offset for `scene` on `map` (the same map `scene` was built from).
+    fn evaluate(
+        &mut self,
+        scene: &ParticleScene,
+        map: &ConfidenceMap,
+        offsets: &[DVec3],
+    ) -> Result<Vec<f64>>;
+}
+
+/// The fast CPU path (rayon over particles).
+pub struct CpuEvaluator;
+
+impl LikelihoodEvaluator for CpuEvaluator {
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+    fn evaluate(
+        &mut self,
+        scene: &ParticleScene,
+        _map: &ConfidenceMap,
+        offsets: &[DVec3],
+    ) -> Result<Vec<f64>> {
+        Ok(scene.likelihoods(offsets))
+    }
+}
+
+/// Tracker settings.
+#[derive(Clone, Debug)]
+pub struct TrackerConfig {
+    /// Fusion mode.
+    pub mode: Mode,
+    /// Particle-filter parameters.
+    pub filter: FilterConfig,
+    /// κ size for eq. (4).
+    pub kernel: usize,
+    /// Template-matching search.
+    pub template: TemplateMatcher,
+    /// Binarisation threshold of the CNN mode.
+    pub cnn_threshold: f32,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Pf,
+            filter: FilterConfig::default(),
+            kernel: DEFAULT_KERNEL,
+            template: TemplateMatcher::default(),
+            cnn_threshold: 0.7,
+        }
+    }
+}
+
+/// One frame's result record (written to the CSV/JSON of `fusionseg track`).
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameRecord {
+    /// Frame index.
+    pub frame: u64,
+    /// Mode that produced it.
+    pub mode: Mode,
+    /// Estimated position error e* (mm, camera frame); zero outside the pf mode.
+    pub error_mm: [f64; 3],
+    /// Refined instrument position P + e* (mm, camera frame).
+    pub position_mm: [f64; 3],
+    /// Refined pose ᶜT_I (row-major 4×4) with the translation corrected by e*.
+    pub pose: [[f64; 4]; 4],
+    /// Filter details (pf mode).
+    pub filter: Option<FrameEstimate>,
+    /// Template correction (template mode, when the prior is in view).
+    pub template: Option<TemplateMatch>,
+    /// Pixels in the final mask.
+    pub mask_pixels: u64,
+}
+
+/// The per-sequence tracker.
+pub struct Tracker {
+    cfg: TrackerConfig,
+    camera: Camera,
+    grid: SurfaceGrid,
+    tracker_from_instrument: RigidTransform,
+    camera_from_endoscope: Option<RigidTransform>,
+    filter: ParticleFilter,
+    evaluator: Box<dyn LikelihoodEvaluator>,
+}
+
+impl Tracker {
+    /// A tracker for `camera` (full input resolution) and `instrument`.
+    pub fn new(
+        cfg: TrackerConfig,
+        camera: Camera,
+        instrument: &Instrument,
+        evaluator: Box<dyn LikelihoodEvaluator>,
+    ) -> Result<Self> {
+        camera.validate("camera")?;
+        instrument.validate("instrument")?;
+        let filter = ParticleFilter::new(cfg.filter.clone())?;
+        Ok(Self {
+            camera_from_endoscope: camera.camera_from_endoscope()?,
+            tracker_from_instrument: instrument.tracker_from_instrument()?,
+            grid: instrument.surface_grid(),
+            camera,
+            cfg,
+            filter,
+            evaluator,
+        })
+    }
+
+    /// The likelihood backend's name.
+    pub fn backend_name(&self) -> String {
+        self.evaluator.name()
+    }
+
+    /// The map-resolution camera for a `w × h` confidence map; the map must be half the input
+    /// size (rounded either way).
+    pub fn map_camera(&self, w: u32, h: u32) -> Result<Camera> {
+        let ok = |m: u32, full: u32| (2 * m as i64 - full as i64).abs() <= 1 && m > 0;
+        if !ok(w, self.camera.width) || !ok(h, self.camera.height) {
+            return Err(Error::Shape(format!(
+                "confidence map is {w}×{h}, expected half the camera's {}×{} (≈{}×{})",
+                self.camera.width,
+                self.camera.height,
+                self.camera.width / 2,
+                self.camera.height / 2
+            )));
+        }
+        Ok(self.camera.scaled_to(w, h))
+    }
+
+    /// Processes one frame: `pose` is the raw kinematic pose, `map` the foreground confidence
+    /// S(I)₂ at half resolution. Errors (bad map size, instrument wholly behind the camera) leave
+    /// the filter state untouched so the caller can report and skip the frame.
+    pub fn process(
+        &mut self,
+        frame: u64,
+        pose: &PoseInput,
+        map: &ConfidenceMap,
+    ) -> Result<(Mask, FrameRecord)> {
+        let c_t_i = pose.camera_from_instrument(
+            self.camera_from_endoscope.as_ref(),
+            &self.tracker_from_instrument,
+        )?;
+        c_t_i.validate(&format!("frame {frame}: ᶜT_I"))?;
+        let map_cam = self.map_camera(map.width, map.height)?;
+        let posed_full = PosedInstrument::new(&self.grid, &c_t_i);
+        if !posed_full.any_in_front(&self.camera, DVec3::ZERO) {
+            return Err(Error::Invalid(format!(
+                "frame {frame}: the instrument lies entirely behind the camera's near plane ({} mm) at pose t = {:?}",
+                self.camera.near_mm, c_t_i.translation
+            )));
+        }
+        let fov_full = self.camera.fov_spans();
+        let mut template = None;
+        let mut filter = None;
+        let mut error = DVec3::ZERO;
+        let mask = match self.cfg.mode {
+            Mode::Pf => {
+                let scene = ParticleScene::new(map_cam, posed_full.clone(), map, self.cfg.kernel)?;
+                let ev = &mut self.evaluator;
+                let est = self
+                    .filter
+                    .step(|offsets| ev.evaluate(&scene, map, offsets))?;
+                error = DVec3::from_array(est.error_mm);
+                filter = Some(est);
+                posed_full
+                    .silhouette(&self.camera, error)
+                    .mask_spans(&self.camera, &fov_full)
+                    .to_mask()
+            }
+            Mode::Silhouette => posed_full
+                .silhouette(&self.camera, DVec3::ZERO)
+                .mask_spans(&self.camera, &fov_full)
+                .to_mask(),
+            Mode::Template => {
+                let prior = posed_full.silhouette(&map_cam, DVec3::ZERO);
+                let full_prior = posed_full.silhouette(&self.camera, DVec3::ZERO);
+                match self.cfg.template.find(&prior.polygon, &map_cam, map) {
+                    None => full_prior.mask_spans(&self.camera, &fov_full).to_mask(),
+                    Some(tm) => {
+                        template = Some(tm);
+                        let (sx, sy) = (
+                            self.camera.width as f64 / map.width as f64,
+                            self.camera.height as f64 / map.height as f64,
+                        );
+                        let up: Vec<DVec2> = tm
+                            .apply(&prior.polygon)
+                            .iter()
+                            .map(|p| DVec2::new((p.x + 0.5) * sx - 0.5, (p.y + 0.5) * sy - 0.5))
+                            .collect();
+                        RowSpans::from_convex_polygon(&up, self.camera.width, self.camera.height)
+                            .intersect(&fov_full)
+                            .to_mask()
+                    }
+                }
+            }
+            Mode::Cnn => {
+                let mut m = Mask::new(self.camera.width, self.camera.height);
+                for y in 0..m.height as usize {
+                    let my =
+                        (y * map.height as usize / m.height as usize).min(map.height as usize - 1);
+                    for x in 0..m.width as usize {
+                        let mx =
+                            (x * map.width as usize / m.width as usize).min(map.width as usize - 1);
+                        m.data[y * m.width as usize + x] = (map.data[my * map.width as usize + mx]
+                            >= self.cfg.cnn_threshold)
+                            as u8;
+                    }
+                }
+                m
+            }
+        };
+        let refined = RigidTransform {
+            rotation: c_t_i.rotation,
+            translation: c_t_i.translation + error,
+        };
+        let record = FrameRecord {
+            frame,
+            mode: self.cfg.mode,
+            error_mm: error.to_array(),
+            position_mm: refined.translation.to_array(),
+            pose: refined.to_rows(),
+            filter,
+            template,
+            mask_pixels: mask.count(),
+        };
+        Ok((mask, record))
+    }
+}
