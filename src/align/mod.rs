@@ -15,3 +15,7 @@ pub mod warp;
 pub use calibration::{Calibration, CameraParams};
 pub use homography::{Decomposition, Homography};
 pub use raster::{Plane, Raster};
+pub mod fft;
+pub mod phase;
+pub mod preprocess;
+pub mod synthetic;
