@@ -16,6 +16,7 @@ pub use calibration::{Calibration, CameraParams};
 pub use homography::{Decomposition, Homography};
 pub use raster::{Plane, Raster};
 pub mod fft;
+pub mod logpolar;
 pub mod phase;
 pub mod preprocess;
 pub mod synthetic;
