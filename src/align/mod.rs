@@ -19,4 +19,5 @@ pub mod fft;
 pub mod logpolar;
 pub mod phase;
 pub mod preprocess;
+pub mod ransac;
 pub mod synthetic;
