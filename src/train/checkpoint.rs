@@ -191,14 +191,22 @@ pub fn read_safetensors(
     Ok((out, meta.metadata().clone().unwrap_or_default()))
 }
 
-/// Writes a resumable checkpoint atomically.
+/// Prefix of the best-so-far model's tensors inside a checkpoint.
+pub const BEST_PREFIX: &str = "best.";
+
+/// Writes a resumable checkpoint atomically: the current model, the best-so-far model (under
+/// [`BEST_PREFIX`]), the optimiser state and the progress record.
 pub fn save_checkpoint(
     path: &Path,
     graph: &Graph,
+    best: &Graph,
     opt: &Optimizer,
     progress: &Progress,
 ) -> Result<()> {
     let mut tensors = state_dict(graph);
+    for (name, shape, v) in state_dict(best) {
+        tensors.push((format!("{BEST_PREFIX}{name}"), shape, v));
+    }
     for (prefix, map) in [("optim.m.", &opt.m), ("optim.v.", &opt.v)] {
         for (k, v) in map {
             tensors.push((format!("{prefix}{k}"), vec![v.len()], v.clone()));
@@ -239,6 +247,16 @@ pub fn load_checkpoint(path: &Path, graph: &mut Graph, opt: &mut Optimizer) -> R
         }
     }
     Ok(progress)
+}
+
+/// Loads the best-so-far model stored in a checkpoint into `graph`.
+pub fn load_best(path: &Path, graph: &mut Graph) -> Result<()> {
+    let (tensors, _) = read_safetensors(path)?;
+    let best: HashMap<String, Vec<f32>> = tensors
+        .into_iter()
+        .filter_map(|(k, v)| k.strip_prefix(BEST_PREFIX).map(|n| (n.to_string(), v)))
+        .collect();
+    load_state_dict(graph, &best, path)
 }
 
 /// Writes the model's `state_dict` as a weight file (for inference) with string metadata.

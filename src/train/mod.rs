@@ -6,6 +6,8 @@ pub mod autograd;
 pub mod checkpoint;
 mod conv;
 pub mod curves;
+pub mod data;
+pub mod fit;
 mod gemm;
 mod layers;
 pub mod loss;

@@ -1,0 +1,197 @@
+//! In-memory training sets: samples of one or more input tensors and a target, grouped (a
+//! video or a trip) so that train/validation splits never share a group.
+
+use super::augment::{AugmentConfig, Transform};
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+use rand::RngCore;
+
+/// One training example.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    /// The network inputs, each `[1, c, h, w]` with the same `h×w`.
+    pub inputs: Vec<Tensor>,
+    /// The target, `[1, c, h, w]` at the inputs' size: a binary mask, or an image to
+    /// reconstruct.
+    pub target: Tensor,
+    /// Group id (trip or video); splits keep whole groups together.
+    pub group: usize,
+}
+
+/// A set of samples of equal shapes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Dataset {
+    /// Where the samples come from (for messages).
+    pub name: String,
+    /// The samples.
+    pub samples: Vec<Sample>,
+    /// True when the target is a mask (nearest-neighbour augmentation), false for images.
+    pub target_is_mask: bool,
+}
+
+impl Dataset {
+    /// Builds a dataset and checks that every sample has the same input count, channels and
+    /// size, and a target of that size; errors name the sample and shapes at fault.
+    pub fn new(name: &str, samples: Vec<Sample>, target_is_mask: bool) -> Result<Self> {
+        let first = samples
+            .first()
+            .ok_or_else(|| Error::Invalid(format!("data set '{name}' has no samples")))?;
+        let in_shapes: Vec<_> = first.inputs.iter().map(Tensor::shape).collect();
+        let t_shape = first.target.shape();
+        for (i, s) in samples.iter().enumerate() {
+            let shapes: Vec<_> = s.inputs.iter().map(Tensor::shape).collect();
+            if shapes != in_shapes || s.target.shape() != t_shape {
+                return Err(Error::Shape(format!(
+                    "data set '{name}': sample {i} has inputs {shapes:?} and target {:?}; \
+                     sample 0 has {in_shapes:?} and {t_shape:?}",
+                    s.target.shape()
+                )));
+            }
+            for (k, x) in s.inputs.iter().enumerate() {
+                if x.n() != 1 || x.h() != t_shape[2] || x.w() != t_shape[3] || t_shape[0] != 1 {
+                    return Err(Error::Shape(format!(
+                        "data set '{name}': sample {i} input {k} {:?} does not match its \
+                         target {:?} (one image per sample, same height and width)",
+                        x.shape(),
+                        s.target.shape()
+                    )));
+                }
+            }
+        }
+        Ok(Self {
+            name: name.to_string(),
+            samples,
+            target_is_mask,
+        })
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// True when there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// Shapes of one sample's inputs.
+    pub fn input_shapes(&self) -> Vec<[usize; 4]> {
+        self.samples
+            .first()
+            .map(|s| s.inputs.iter().map(Tensor::shape).collect())
+            .unwrap_or_default()
+    }
+
+    /// Stacks the samples `idx` into batched inputs and target, each sample transformed by
+    /// its own random augmentation when `augment` is given.
+    pub fn batch(
+        &self,
+        idx: &[usize],
+        augment: Option<(&AugmentConfig, &mut dyn RngCore)>,
+    ) -> (Vec<Tensor>, Tensor) {
+        let s0 = &self.samples[idx[0]];
+        let mut inputs: Vec<Vec<f32>> = vec![Vec::new(); s0.inputs.len()];
+        let mut target = Vec::new();
+        let (h, w) = (s0.target.h(), s0.target.w());
+        let mut augment = augment;
+        for &i in idx {
+            let s = &self.samples[i];
+            let t = match augment.as_mut() {
+                Some((cfg, rng)) => Transform::random(cfg, w, h, &mut **rng),
+                None => Transform::identity(),
+            };
+            for (k, x) in s.inputs.iter().enumerate() {
+                inputs[k].extend_from_slice(t.apply(x, true).data());
+            }
+            target.extend_from_slice(t.apply(&s.target, !self.target_is_mask).data());
+        }
+        let b = idx.len();
+        let inputs = s0
+            .inputs
+            .iter()
+            .zip(inputs)
+            .map(|(x, d)| Tensor::new([b, x.c(), h, w], d).expect("stacked shape"))
+            .collect();
+        let target = Tensor::new([b, s0.target.c(), h, w], target).expect("stacked shape");
+        (inputs, target)
+    }
+
+    /// Splits by whole groups (seed 001 §4.2: whole trips to train or validation): groups are
+    /// taken in order of id and the last ones, holding about `val_fraction` of the samples,
+    /// go to validation. Errors when either side would be empty.
+    pub fn split_by_group(&self, val_fraction: f64) -> Result<(Dataset, Dataset)> {
+        let mut groups: Vec<usize> = self.samples.iter().map(|s| s.group).collect();
+        groups.sort_unstable();
+        groups.dedup();
+        if groups.len() < 2 {
+            return Err(Error::Invalid(format!(
+                "data set '{}' has {} group(s); a split by whole groups needs at least 2",
+                self.name,
+                groups.len()
+            )));
+        }
+        let want = (self.len() as f64 * val_fraction).round().max(1.0) as usize;
+        let mut val_groups = Vec::new();
+        let mut count = 0;
+        for &g in groups.iter().rev() {
+            if count >= want || val_groups.len() + 1 == groups.len() {
+                break;
+            }
+            count += self.samples.iter().filter(|s| s.group == g).count();
+            val_groups.push(g);
+        }
+        let part = |val: bool, suffix: &str| Dataset {
+            name: format!("{} ({suffix})", self.name),
+            samples: self
+                .samples
+                .iter()
+                .filter(|s| val_groups.contains(&s.group) == val)
+                .cloned()
+                .collect(),
+            target_is_mask: self.target_is_mask,
+        };
+        Ok((part(false, "train"), part(true, "validation")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(group: usize, h: usize, w: usize) -> Sample {
+        Sample {
+            inputs: vec![Tensor::random([1, 3, h, w], group as u64, 0.0, 1.0)],
+            target: Tensor::zeros([1, 1, h, w]),
+            group,
+        }
+    }
+
+    #[test]
+    fn mismatched_mask_size_is_a_clear_error() {
+        let mut bad = sample(0, 8, 8);
+        bad.target = Tensor::zeros([1, 1, 8, 9]);
+        let e = Dataset::new("t", vec![bad], true).unwrap_err().to_string();
+        assert!(e.contains("sample 0") && e.contains("[1, 1, 8, 9]"), "{e}");
+        let e = Dataset::new("t", vec![sample(0, 8, 8), sample(1, 8, 9)], true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sample 1"), "{e}");
+        assert!(Dataset::new("t", vec![], true).is_err());
+    }
+
+    #[test]
+    fn split_keeps_groups_whole_and_batches_stack() {
+        let samples = (0..12).map(|i| sample(i / 3, 6, 5)).collect();
+        let d = Dataset::new("t", samples, true).unwrap();
+        let (tr, va) = d.split_by_group(0.25).unwrap();
+        assert_eq!((tr.len(), va.len()), (9, 3));
+        assert!(va.samples.iter().all(|s| s.group == 3));
+        let (x, t) = d.batch(&[0, 4], None);
+        assert_eq!(x[0].shape(), [2, 3, 6, 5]);
+        assert_eq!(t.shape(), [2, 1, 6, 5]);
+        assert_eq!(&x[0].data()[90..], d.samples[4].inputs[0].data());
+        let one = Dataset::new("t", vec![sample(0, 6, 5)], true).unwrap();
+        assert!(one.split_by_group(0.25).is_err());
+    }
+}
