@@ -1,6 +1,7 @@
 //! Reverse-mode automatic differentiation over the graph IR.
 //!
-//! [`forward`] runs a training-form [`Graph`] and records, per node, what its backward needs
+//! [`forward`] runs a training-form [`Graph`] with the CPU backend's ops (plus the
+//! training-only forms: BatchNorm on batch statistics, dropout) and records, per node, what its backward needs
 //! (BatchNorm's `x̂` and `1/σ`, max-pool argmax, dropout masks, conv pre-activations); it also
 //! updates BatchNorm running statistics in place. [`backward`] then walks the nodes in reverse
 //! from the gradients of the chosen outputs and returns the gradients of every non-frozen
@@ -8,13 +9,12 @@
 //! BatchNorm with the running statistics, and gradients are not propagated into parts of the
 //! graph that contain nothing trainable.
 
-use super::conv::{
-    conv2d_backward, conv2d_forward, conv_transpose2d_backward, conv_transpose2d_forward,
-};
+use super::conv::{conv2d_backward, conv_transpose2d_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
+use crate::backend::cpu::ops;
 use crate::error::{Error, Result};
-use crate::nn::graph::{Activation, Graph, NodeId, Op};
+use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;
 
 /// How to run the forward pass.
@@ -109,47 +109,47 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                 (inputs[pos].clone(), Cache::None)
             }
             Op::Conv2d(c) => {
-                let pre = conv2d_forward(c, x(0), shapes[id]);
-                activate(c.activation, pre)
+                if c.activation == Activation::None {
+                    (ops::conv2d(x(0), c)?, Cache::None)
+                } else {
+                    let linear = Conv2d {
+                        activation: Activation::None,
+                        ..c.clone()
+                    };
+                    activate(c.activation, ops::conv2d(x(0), &linear)?)
+                }
             }
             Op::ConvTranspose2d(c) => {
-                let pre = conv_transpose2d_forward(c, x(0), shapes[id]);
-                activate(c.activation, pre)
+                if c.activation == Activation::None {
+                    (ops::conv_transpose2d(x(0), c)?, Cache::None)
+                } else {
+                    let linear = ConvTranspose2d {
+                        activation: Activation::None,
+                        ..c.clone()
+                    };
+                    activate(c.activation, ops::conv_transpose2d(x(0), &linear)?)
+                }
             }
             Op::BatchNorm(bn) => {
                 let (y, cache) = layers::batch_norm_forward(bn, x(0), train_here);
                 (y, Cache::BatchNorm(cache))
             }
-            Op::Activation(a) => (map(x(0), |v| a.apply(v)), Cache::None),
-            Op::Affine { scale, shift } => {
-                let (s, t) = (*scale, *shift);
-                (map(x(0), |v| s * v + t), Cache::None)
-            }
+            Op::Activation(a) => (ops::activation(x(0), *a), Cache::None),
+            Op::Affine { scale, shift } => (ops::affine(x(0), *scale, *shift), Cache::None),
             Op::MaxPool2x2 => {
                 let (y, arg) = layers::max_pool_forward(x(0));
                 (y, Cache::MaxPool(arg))
             }
             Op::Resize { mode, .. } => {
                 let [_, _, oh, ow] = shapes[id];
-                (layers::resize_forward(*mode, x(0), oh, ow), Cache::None)
+                (ops::resize(x(0), *mode, oh, ow)?, Cache::None)
             }
-            Op::Concat => (
-                concat(
-                    &inputs_of.iter().map(|&i| &values[i]).collect::<Vec<_>>(),
-                    shapes[id],
-                ),
-                Cache::None,
-            ),
-            Op::Add => {
-                let data = x(0)
-                    .data()
-                    .iter()
-                    .zip(x(1).data())
-                    .map(|(a, b)| a + b)
-                    .collect();
-                (Tensor::new(shapes[id], data)?, Cache::None)
+            Op::Concat => {
+                let parts: Vec<&Tensor> = inputs_of.iter().map(|&i| &values[i]).collect();
+                (ops::concat(&parts)?, Cache::None)
             }
-            Op::Softmax => (layers::softmax_forward(x(0)), Cache::None),
+            Op::Add => (ops::add(x(0), x(1))?, Cache::None),
+            Op::Softmax => (ops::softmax_channels(x(0)), Cache::None),
             Op::Dropout { keep } => {
                 if opts.training && *keep < 1.0 {
                     if !(*keep > 0.0) {
@@ -181,24 +181,12 @@ fn activate(act: Activation, pre: Tensor) -> (Tensor, Cache) {
     if act == Activation::None {
         (pre, Cache::None)
     } else {
-        (map(&pre, |v| act.apply(v)), Cache::PreActivation(pre))
+        (ops::activation(&pre, act), Cache::PreActivation(pre))
     }
 }
 
 fn map(x: &Tensor, f: impl Fn(f32) -> f32) -> Tensor {
     Tensor::new(x.shape(), x.data().iter().map(|&v| f(v)).collect()).expect("same shape")
-}
-
-fn concat(parts: &[&Tensor], shape: [usize; 4]) -> Tensor {
-    let [n, c, h, w] = shape;
-    let mut out = Vec::with_capacity(n * c * h * w);
-    for b in 0..n {
-        for p in parts {
-            let len = p.c() * h * w;
-            out.extend_from_slice(&p.data()[b * len..(b + 1) * len]);
-        }
-    }
-    Tensor::new(shape, out).expect("concat shape")
 }
 
 /// Gradients of the whole recorded pass.

@@ -6,10 +6,11 @@
 
 use super::curves::CurveRow;
 use super::optim::Optimizer;
-use super::params::{slot_names, slots};
+use super::params::slot_names;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
-use safetensors::tensor::{Dtype, TensorView};
+use crate::nn::weights::{self, NamedTensor, Precision};
+use safetensors::tensor::Dtype;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -33,36 +34,10 @@ pub struct Progress {
     pub config: serde_json::Value,
 }
 
-/// One named tensor of a `state_dict`: name, shape, values.
-pub type NamedTensor = (String, Vec<usize>, Vec<f32>);
-
-/// The model's `state_dict`: every learnable slot plus BatchNorm running statistics.
+/// The model's `state_dict` (every learnable slot plus BatchNorm running statistics), as the
+/// weight files of `crate::nn::weights` name it.
 pub fn state_dict(graph: &Graph) -> Vec<NamedTensor> {
-    let mut out = Vec::new();
-    for node in &graph.nodes {
-        for (slot, (name, values)) in slot_names(&node.op).iter().zip(slots(&node.op)).enumerate() {
-            let shape = match (&node.op, slot) {
-                (Op::Conv2d(c), 0) => c.weight.shape().to_vec(),
-                (Op::ConvTranspose2d(c), 0) => c.weight.shape().to_vec(),
-                _ => vec![values.len()],
-            };
-            out.push((format!("{}.{name}", node.name), shape, values.to_vec()));
-        }
-        if let Op::BatchNorm(b) = &node.op {
-            let c = b.running_mean.len();
-            out.push((
-                format!("{}.running_mean", node.name),
-                vec![c],
-                b.running_mean.clone(),
-            ));
-            out.push((
-                format!("{}.running_var", node.name),
-                vec![c],
-                b.running_var.clone(),
-            ));
-        }
-    }
-    out
+    weights::named_tensors(graph)
 }
 
 /// Loads `tensors` (by `state_dict` name) into `graph`; every tensor of the graph must be
@@ -115,45 +90,6 @@ fn copy_into(
     }
 }
 
-/// Storage precision of a weight file.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Precision {
-    /// 32-bit floats.
-    F32,
-    /// 16-bit floats (half the size; used for the committed default weights).
-    F16,
-}
-
-/// Serialises named tensors and string metadata into safetensors bytes.
-pub fn to_safetensors(
-    tensors: &[NamedTensor],
-    precision: Precision,
-    metadata: HashMap<String, String>,
-) -> Result<Vec<u8>> {
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, v)| match precision {
-            Precision::F32 => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-            Precision::F16 => v
-                .iter()
-                .flat_map(|x| half::f16::from_f32(*x).to_le_bytes())
-                .collect(),
-        })
-        .collect();
-    let dtype = match precision {
-        Precision::F32 => Dtype::F32,
-        Precision::F16 => Dtype::F16,
-    };
-    let mut views = BTreeMap::new();
-    for ((name, shape, _), b) in tensors.iter().zip(&bytes) {
-        let view = TensorView::new(dtype, shape.clone(), b)
-            .map_err(|e| Error::Invalid(format!("tensor '{name}': {e}")))?;
-        views.insert(name.clone(), view);
-    }
-    safetensors::serialize(views, Some(metadata))
-        .map_err(|e| Error::Invalid(format!("safetensors serialisation: {e}")))
-}
-
 /// Reads every tensor of a safetensors file as f32 (F32, F16 or BF16 storage) and its metadata.
 pub fn read_safetensors(
     path: &Path,
@@ -204,20 +140,27 @@ pub fn save_checkpoint(
     progress: &Progress,
 ) -> Result<()> {
     let mut tensors = state_dict(graph);
-    for (name, shape, v) in state_dict(best) {
-        tensors.push((format!("{BEST_PREFIX}{name}"), shape, v));
+    for t in state_dict(best) {
+        tensors.push(NamedTensor {
+            name: format!("{BEST_PREFIX}{}", t.name),
+            ..t
+        });
     }
     for (prefix, map) in [("optim.m.", &opt.m), ("optim.v.", &opt.v)] {
         for (k, v) in map {
-            tensors.push((format!("{prefix}{k}"), vec![v.len()], v.clone()));
+            tensors.push(NamedTensor {
+                name: format!("{prefix}{k}"),
+                shape: vec![v.len()],
+                data: v.clone(),
+            });
         }
     }
     let record = serde_json::json!({
         "progress": progress,
         "optimizer": { "kind": opt.kind, "step": opt.step },
     });
-    let meta = HashMap::from([(META_KEY.to_string(), record.to_string())]);
-    let bytes = to_safetensors(&tensors, Precision::F32, meta)?;
+    let meta = BTreeMap::from([(META_KEY.to_string(), record.to_string())]);
+    let bytes = weights::tensors_to_bytes(&tensors, &meta, Precision::F32)?;
     crate::io::write_atomic(path, &bytes)
 }
 
@@ -257,23 +200,4 @@ pub fn load_best(path: &Path, graph: &mut Graph) -> Result<()> {
         .filter_map(|(k, v)| k.strip_prefix(BEST_PREFIX).map(|n| (n.to_string(), v)))
         .collect();
     load_state_dict(graph, &best, path)
-}
-
-/// Writes the model's `state_dict` as a weight file (for inference) with string metadata.
-pub fn save_weights(
-    path: &Path,
-    graph: &Graph,
-    precision: Precision,
-    metadata: HashMap<String, String>,
-) -> Result<()> {
-    let bytes = to_safetensors(&state_dict(graph), precision, metadata)?;
-    crate::io::write_atomic(path, &bytes)
-}
-
-/// Loads a weight file written by [`save_weights`] (or any safetensors `state_dict` with the
-/// same names) into `graph`.
-pub fn load_weights(path: &Path, graph: &mut Graph) -> Result<HashMap<String, String>> {
-    let (tensors, meta) = read_safetensors(path)?;
-    load_state_dict(graph, &tensors, path)?;
-    Ok(meta)
 }

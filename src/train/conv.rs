@@ -1,5 +1,6 @@
-//! Convolution and transposed convolution for training: forward and reverse-mode gradients,
-//! lowered to matrix products with `im2col` / `col2im` (PyTorch semantics, zero padding).
+//! Reverse-mode gradients of convolution and transposed convolution, lowered to matrix
+//! products with `im2col` / `col2im` (PyTorch semantics, zero padding). The forward passes are
+//! the CPU backend's.
 
 use super::gemm::{matmul, Layout};
 use crate::nn::graph::{Conv2d, ConvTranspose2d};
@@ -95,47 +96,7 @@ fn conv_window(conv: &Conv2d, h: usize, w: usize, oh: usize, ow: usize) -> Windo
     }
 }
 
-/// Forward conv (`y = W ⋆ x + b`, no epilogue) of `x` into a tensor of shape `out_shape`.
-pub(crate) fn conv2d_forward(conv: &Conv2d, x: &Tensor, out_shape: [usize; 4]) -> Tensor {
-    let [n, cin, h, w] = x.shape();
-    let [_, oc, oh, ow] = out_shape;
-    let g = conv_window(conv, h, w, oh, ow);
-    let groups = conv.groups;
-    let ocg = oc / groups;
-    let (k, p) = (g.rows(), g.cols());
-    let mut y = Tensor::zeros(out_shape);
-    let mut cols = vec![0.0; k * p];
-    let wdata = conv.weight.data();
-    for b in 0..n {
-        for gi in 0..groups {
-            let xin = &x.data()[(b * cin + gi * g.c) * h * w..][..g.c * h * w];
-            im2col(xin, &g, &mut cols);
-            let yout = &mut y.data_mut()[(b * oc + gi * ocg) * p..][..ocg * p];
-            let wg = &wdata[gi * ocg * k..][..ocg * k];
-            matmul(
-                ocg,
-                p,
-                k,
-                wg,
-                Layout::Normal,
-                &cols,
-                Layout::Normal,
-                yout,
-                false,
-            );
-        }
-        if let Some(bias) = &conv.bias {
-            for (o, &bv) in bias.iter().enumerate() {
-                for v in &mut y.data_mut()[(b * oc + o) * p..][..p] {
-                    *v += bv;
-                }
-            }
-        }
-    }
-    y
-}
-
-/// Gradients of [`conv2d_forward`]: returns `dx` when `want_dx`, and adds `dW`, `db` into
+/// Gradients of a conv (without its epilogue): returns `dx` when `want_dx`, and adds `dW`, `db` into
 /// `dw` / `db` when given.
 pub(crate) fn conv2d_backward(
     conv: &Conv2d,
@@ -216,45 +177,7 @@ fn convt_window(ct: &ConvTranspose2d, ih: usize, iw: usize, oh: usize, ow: usize
     }
 }
 
-/// Forward transposed conv of `x` into a tensor of shape `out_shape` (no epilogue).
-pub(crate) fn conv_transpose2d_forward(
-    ct: &ConvTranspose2d,
-    x: &Tensor,
-    out_shape: [usize; 4],
-) -> Tensor {
-    let [n, ic, ih, iw] = x.shape();
-    let [_, oc, oh, ow] = out_shape;
-    let g = convt_window(ct, ih, iw, oh, ow);
-    let (k, p) = (g.rows(), g.cols());
-    let mut y = Tensor::zeros(out_shape);
-    let mut cols = vec![0.0; k * p];
-    for b in 0..n {
-        let xb = &x.data()[b * ic * p..][..ic * p];
-        matmul(
-            k,
-            p,
-            ic,
-            ct.weight.data(),
-            Layout::Transposed,
-            xb,
-            Layout::Normal,
-            &mut cols,
-            false,
-        );
-        let yb = &mut y.data_mut()[b * oc * oh * ow..][..oc * oh * ow];
-        col2im(&cols, &g, yb);
-        if let Some(bias) = &ct.bias {
-            for (o, &bv) in bias.iter().enumerate() {
-                for v in &mut yb[o * oh * ow..][..oh * ow] {
-                    *v += bv;
-                }
-            }
-        }
-    }
-    y
-}
-
-/// Gradients of [`conv_transpose2d_forward`] (see [`conv2d_backward`] for the arguments).
+/// Gradients of a transposed conv (see [`conv2d_backward`] for the arguments).
 pub(crate) fn conv_transpose2d_backward(
     ct: &ConvTranspose2d,
     x: &Tensor,

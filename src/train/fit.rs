@@ -8,10 +8,10 @@ use super::autograd::{backward, forward, ForwardOptions};
 use super::checkpoint::{self, Progress};
 use super::curves::CurveRow;
 use super::data::Dataset;
-use super::layers;
 use super::loss;
 use super::optim::{apply_max_norm, MultiStepLr, Optimizer, OptimizerKind};
 use super::params::nodes_under;
+use crate::backend::cpu::ops;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, ResizeMode};
 use crate::tensor::Tensor;
@@ -105,7 +105,7 @@ pub fn evaluate(
         let y = &tape.values[out];
         let (l, _) = objective_loss(objective, y, &target)?;
         loss_sum += l as f64 * chunk.len() as f64;
-        score_sum += objective_score(objective, y, &target, l) * chunk.len() as f64;
+        score_sum += objective_score(objective, y, &target, l)? * chunk.len() as f64;
         count += chunk.len();
     }
     Ok((loss_sum / count as f64, score_sum / count as f64))
@@ -135,7 +135,7 @@ fn one_hot_at(mask: &Tensor, like: &Tensor) -> Result<Tensor> {
             mask.shape()
         )));
     }
-    let m = layers::resize_forward(ResizeMode::Nearest, mask, like.h(), like.w());
+    let m = ops::resize(mask, ResizeMode::Nearest, like.h(), like.w())?;
     let [n, _, h, w] = like.shape();
     let mut out = Vec::with_capacity(like.len());
     for b in 0..n {
@@ -148,11 +148,11 @@ fn one_hot_at(mask: &Tensor, like: &Tensor) -> Result<Tensor> {
 }
 
 /// Mean per-image score of a batch.
-fn objective_score(objective: &Objective, y: &Tensor, target: &Tensor, loss: f32) -> f64 {
-    match *objective {
+fn objective_score(objective: &Objective, y: &Tensor, target: &Tensor, loss: f32) -> Result<f64> {
+    Ok(match *objective {
         Objective::Reconstruction { .. } => -(loss as f64),
         Objective::SoftmaxL2 { threshold } => {
-            let m = layers::resize_forward(ResizeMode::Nearest, target, y.h(), y.w());
+            let m = ops::resize(target, ResizeMode::Nearest, y.h(), y.w())?;
             let n = y.n();
             (0..n)
                 .map(|b| {
@@ -178,7 +178,7 @@ fn objective_score(objective: &Objective, y: &Tensor, target: &Tensor, loss: f32
                 .sum::<f64>()
                 / n as f64
         }
-    }
+    })
 }
 
 /// `|A∩B| / |A∪B|`, 1 when both are empty.

@@ -1,7 +1,9 @@
-//! Forward passes with the state their gradients need, and the reverse-mode gradients, of the
-//! non-convolution ops: BatchNorm (training and eval mode), activations, 2×2 max-pool,
-//! nearest/bilinear resize, channel softmax and inverted dropout.
+//! Reverse-mode gradients of the non-convolution ops (BatchNorm, activations, 2×2 max-pool,
+//! nearest/bilinear resize, channel softmax, dropout) and the forward passes that only
+//! training has: BatchNorm with batch statistics, max-pool with its argmax, dropout masks.
+//! Every other forward is the CPU backend's (`crate::backend::cpu::ops`).
 
+use crate::backend::cpu::ops;
 use crate::nn::graph::{Activation, BatchNorm, ResizeMode};
 use crate::tensor::Tensor;
 use rand::{Rng, SeedableRng};
@@ -191,48 +193,18 @@ pub(crate) fn max_pool_backward(arg: &[u32], dy: &Tensor, x_shape: [usize; 4]) -
 }
 
 /// Source taps of a 1-D resize from `len_in` to `len_out`: per output index, up to two
-/// `(input index, weight)` pairs (PyTorch `align_corners=False`).
+/// `(input index, weight)` pairs, from the CPU backend's index maths so the gradient is the
+/// exact adjoint of the forward resize it runs.
 fn resize_taps(mode: ResizeMode, len_in: usize, len_out: usize) -> Vec<[(usize, f32); 2]> {
-    let ratio = len_in as f64 / len_out as f64;
     (0..len_out)
         .map(|d| match mode {
-            ResizeMode::Nearest => {
-                let s = ((d as f64 * ratio).floor() as usize).min(len_in - 1);
-                [(s, 1.0), (s, 0.0)]
-            }
+            ResizeMode::Nearest => [(ops::nearest_source(d, len_in, len_out), 1.0), (0, 0.0)],
             ResizeMode::Bilinear => {
-                let src = ((d as f64 + 0.5) * ratio - 0.5).max(0.0);
-                let i0 = (src.floor() as usize).min(len_in - 1);
-                let i1 = (i0 + 1).min(len_in - 1);
-                let l = (src - i0 as f64) as f32;
+                let (i0, i1, l) = ops::bilinear_source(d, len_in, len_out);
                 [(i0, 1.0 - l), (i1, l)]
             }
         })
         .collect()
-}
-
-/// Resize forward to `(oh, ow)`.
-pub(crate) fn resize_forward(mode: ResizeMode, x: &Tensor, oh: usize, ow: usize) -> Tensor {
-    let [n, c, h, w] = x.shape();
-    let ty = resize_taps(mode, h, oh);
-    let tx = resize_taps(mode, w, ow);
-    let mut y = Tensor::zeros([n, c, oh, ow]);
-    for p in 0..n * c {
-        let src = &x.data()[p * h * w..][..h * w];
-        let dst = &mut y.data_mut()[p * oh * ow..][..oh * ow];
-        for (oy, ry) in ty.iter().enumerate() {
-            for (ox, rx) in tx.iter().enumerate() {
-                let mut v = 0.0;
-                for &(iy, wy) in ry {
-                    for &(ix, wx) in rx {
-                        v += wy * wx * src[iy * w + ix];
-                    }
-                }
-                dst[oy * ow + ox] = v;
-            }
-        }
-    }
-    y
 }
 
 /// Resize gradient: the adjoint scatter of [`resize_forward`].
@@ -257,24 +229,6 @@ pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]
         }
     }
     dx
-}
-
-/// Softmax over channels (max-subtracted).
-pub(crate) fn softmax_forward(x: &Tensor) -> Tensor {
-    let [n, c, h, w] = x.shape();
-    let hw = h * w;
-    let mut y = Tensor::zeros(x.shape());
-    for b in 0..n {
-        for i in 0..hw {
-            let at = |ch: usize| (b * c + ch) * hw + i;
-            let m = (0..c).map(|ch| x.data()[at(ch)]).fold(f32::MIN, f32::max);
-            let s: f32 = (0..c).map(|ch| (x.data()[at(ch)] - m).exp()).sum();
-            for ch in 0..c {
-                y.data_mut()[at(ch)] = (x.data()[at(ch)] - m).exp() / s;
-            }
-        }
-    }
-    y
 }
 
 /// Softmax gradient `dx_c = y_c · (dy_c − Σ_k y_k·dy_k)`.

@@ -7,6 +7,7 @@ pub mod checkpoint;
 mod conv;
 pub mod curves;
 pub mod data;
+pub mod fcae;
 pub mod fit;
 mod gemm;
 mod layers;
