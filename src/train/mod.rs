@@ -1,1 +1,22 @@
-//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor and WNet-family trainers.
+//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor
+//! and WNet-family trainers.
+
+pub mod augment;
+pub mod autograd;
+pub mod checkpoint;
+mod conv;
+pub mod curves;
+pub mod data;
+pub mod fcae;
+pub mod fit;
+mod gemm;
+mod layers;
+pub mod loss;
+pub mod optim;
+pub mod params;
+
+pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
+pub use params::Gradients;
+
+#[cfg(test)]
+mod gradcheck_tests;
