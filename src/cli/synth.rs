@@ -1,7 +1,7 @@
 //! `fusionseg synth endoscope|maritime`: deterministic synthetic data sets with ground truth.
 
 use crate::error::Result;
-use crate::synth::{MaritimeConfig, MaritimeGenerator};
+use crate::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -15,6 +15,8 @@ pub struct Args {
 
 #[derive(Subcommand)]
 enum Which {
+    /// Endoscope sequences (seed 000 §VI.B): unlabelled video, 50 labelled frames, test video.
+    Endoscope(EndoscopeArgs),
     /// Maritime RGB–thermal trips (seed 001 §3): calib.json, trip_XXX/…, gt_*.json.
     Maritime(MaritimeArgs),
 }
@@ -41,6 +43,25 @@ struct MaritimeArgs {
     out: PathBuf,
 }
 
+#[derive(clap::Args)]
+struct EndoscopeArgs {
+    /// Seed: the same seed gives the same data set.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frames of the unlabelled video 1 (the 50 labelled frames are drawn from it).
+    #[arg(long, default_value_t = 300)]
+    frames: u64,
+    /// Frames of the test video 2 (default: half of --frames).
+    #[arg(long)]
+    test_frames: Option<u64>,
+    /// Difficulty of motion, occlusion, light and pose errors.
+    #[arg(long, value_enum, default_value = "normal")]
+    difficulty: Difficulty,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
 fn progress(total: u64) -> ProgressBar {
     let pb = ProgressBar::new(total);
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed}") {
@@ -52,6 +73,18 @@ fn progress(total: u64) -> ProgressBar {
 /// Runs `fusionseg synth`.
 pub fn run(args: Args) -> Result<()> {
     match args.which {
+        Which::Endoscope(a) => {
+            let test = a.test_frames.unwrap_or(a.frames.div_ceil(2));
+            let pb = progress(a.frames + test);
+            write_endoscope_dataset(a.seed, a.frames, test, a.difficulty, &a.out, &|| pb.inc(1))?;
+            pb.finish_and_clear();
+            eprintln!(
+                "video 1: {} frames (50 labelled), test video: {test} frames → {}",
+                a.frames,
+                a.out.display()
+            );
+            Ok(())
+        }
         Which::Maritime(a) => {
             let g = MaritimeGenerator::new(MaritimeConfig {
                 seed: a.seed,

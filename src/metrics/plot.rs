@@ -12,8 +12,10 @@ use std::sync::Once;
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSansMono.ttf");
 static REGISTER: Once = Once::new();
 
-/// Registers the embedded font under the family name "sans-serif" (once per process).
-fn register_font() {
+/// Registers the embedded font under the family name "sans-serif" (once per process). Any
+/// plotters drawing with text must call this first: the crate uses plotters' `ab_glyph` text
+/// backend, which knows no system fonts.
+pub fn register_font() {
     REGISTER.call_once(|| {
         // The embedded font is a valid TrueType file, so registration cannot fail; if it did,
         // text drawing would report the error below.

@@ -2,10 +2,16 @@
 //! maritime RGB–thermal trips (seed 001). Every generator takes a seed; the same seed gives
 //! the same data, bit for bit, whatever the thread count.
 
+pub mod endoscope;
+pub mod endoscope_dataset;
+pub mod endoscope_kinematics;
+pub mod endoscope_tissue;
 pub mod maritime;
 pub mod maritime_calib;
 pub mod maritime_scene;
 pub mod noise;
 
+pub use endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};
+pub use endoscope_dataset::{endoscope_sequence, write_endoscope_dataset};
 pub use maritime::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
 pub use maritime_calib::{CameraCalib, MaritimeCalibration};

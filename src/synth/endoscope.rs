@@ -1,0 +1,441 @@
+//! Synthetic endoscope sequences with ground truth (seed 000 §VI.A–B): 320×240 frames at
+//! 30 fps through the tracking code's camera model (`geometry::Camera`, circular field of view
+//! with a black border), procedural tissue samples, the Ø4 mm instrument rendered from its
+//! true pose with metallic shading and specular highlights, and the paper's difficulties:
+//! instrument–tissue contact with partial occlusion, slow and fast motion (motion blur),
+//! brightness changes, mirror reflections and highlights on the tissue, large scale changes.
+//!
+//! Ground truth: the mask is the geometry's silhouette raster of the true pose (∩ M_c), minus
+//! pixels hidden by tissue; under motion blur (several sub-exposure poses) a pixel belongs to
+//! the mask when the instrument covers it in at least half of the sub-exposures — exactly the
+//! pixels whose colour is more instrument than tissue.
+
+use super::endoscope_kinematics::{PoseErrorModel, Trajectory, Wave};
+use super::endoscope_tissue::{TissueCanvas, TissueSample, TISSUE_SAMPLES};
+use super::noise::{gauss, hash4, mix64};
+use crate::error::{Error, Result};
+use crate::geometry::projection::PosedInstrument;
+use crate::geometry::{convex_hull, Camera, Instrument, RigidTransform, RowSpans, SurfaceGrid};
+use glam::{DVec2, DVec3};
+use image::{GrayImage, Luma, RgbImage};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// Frame rate of the endoscope (seed 000 §VI.A).
+pub const ENDOSCOPE_FPS: f64 = 30.0;
+
+/// The default endoscope camera (the geometry asset), compiled in.
+pub const DEFAULT_CAMERA_JSON: &str = include_str!("../../assets/camera/endoscope_320x240.json");
+
+/// How hard the sequence is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Difficulty {
+    /// Slow motion, steady light, small pose errors, no occlusion.
+    Easy,
+    /// The paper's mix.
+    Normal,
+    /// Frequent fast motion, occlusion, strong light changes, large pose errors.
+    Hard,
+}
+
+impl Difficulty {
+    /// (fast-motion scale, occlusion share, brightness swing, pose-error magnitude, reflections)
+    fn knobs(self) -> (f64, f64, f64, f64, f64) {
+        match self {
+            Difficulty::Easy => (0.0, 0.0, 0.1, 0.5, 0.0),
+            Difficulty::Normal => (1.0, 0.15, 0.35, 1.0, 0.5),
+            Difficulty::Hard => (2.0, 0.3, 0.6, 1.8, 1.0),
+        }
+    }
+}
+
+/// What to generate for one sequence.
+#[derive(Debug, Clone)]
+pub struct EndoscopeConfig {
+    /// Seed (the same seed and sequence index give the same frames).
+    pub seed: u64,
+    /// Sequence index: 0 = video 1 (unlabelled + labelled), 1 = video 2 (test); each uses a
+    /// different tissue sample and trajectory.
+    pub sequence: u32,
+    /// Difficulty.
+    pub difficulty: Difficulty,
+    /// Camera (defaults to [`DEFAULT_CAMERA_JSON`]).
+    pub camera: Camera,
+    /// Instrument (defaults to the Ø4 mm debrider).
+    pub instrument: Instrument,
+}
+
+impl EndoscopeConfig {
+    /// The default camera and instrument.
+    pub fn new(seed: u64, sequence: u32, difficulty: Difficulty) -> Result<Self> {
+        let camera: Camera = serde_json::from_str(DEFAULT_CAMERA_JSON)
+            .map_err(|e| Error::format("assets/camera/endoscope_320x240.json", e.to_string()))?;
+        Ok(EndoscopeConfig {
+            seed,
+            sequence,
+            difficulty,
+            camera,
+            instrument: Instrument::debrider(),
+        })
+    }
+}
+
+/// One rendered frame with its ground truth.
+#[derive(Debug, Clone)]
+pub struct EndoscopeFrame {
+    /// Frame index in the sequence.
+    pub index: u64,
+    /// The endoscopic image.
+    pub image: RgbImage,
+    /// Ground-truth instrument mask (255 instrument, 0 background).
+    pub mask: GrayImage,
+    /// True pose ᶜT_I.
+    pub true_pose: RigidTransform,
+    /// Measured (kinematic) pose ᶜT_I with bias, drift, lag and jitter.
+    pub measured_pose: RigidTransform,
+    /// Whether tissue occluded part of the instrument in this frame.
+    pub occluded: bool,
+    /// Number of sub-exposures (1 = no motion blur).
+    pub exposures: u32,
+}
+
+/// A deterministic endoscope sequence: everything is drawn up front and every frame can be
+/// rendered independently (in parallel, in any order).
+#[derive(Debug, Clone)]
+pub struct EndoscopeGenerator {
+    /// The configuration.
+    pub config: EndoscopeConfig,
+    /// The tissue sample of this sequence.
+    pub tissue: TissueSample,
+    /// The true trajectory.
+    pub trajectory: Trajectory,
+    /// The kinematic error model.
+    pub errors: PoseErrorModel,
+    canvas: TissueCanvas,
+    grid: SurfaceGrid,
+    fov_spans: Vec<(i32, i32)>,
+    pan: (Wave, Wave),
+    brightness: Wave,
+    light_jump: Wave,
+    occlusion: Wave,
+    occluder: (f64, f64, f64),
+    reflection: Wave,
+    noise_seed: u64,
+}
+
+impl EndoscopeGenerator {
+    /// Draws the sequence from the configuration.
+    pub fn new(config: EndoscopeConfig) -> Result<Self> {
+        config.camera.validate("endoscope camera")?;
+        config.instrument.validate("instrument")?;
+        let seq_seed = mix64(config.seed.wrapping_mul(0x9E37) ^ (config.sequence as u64 + 101));
+        let mut rng = StdRng::seed_from_u64(seq_seed);
+        let (fast, _, swing, err, _) = config.difficulty.knobs();
+        let tissue_id =
+            (mix64(config.seed) as usize + config.sequence as usize * 2) % TISSUE_SAMPLES;
+        let tissue = TissueSample::preset(tissue_id);
+        let (w, h) = (config.camera.width as usize, config.camera.height as usize);
+        let canvas = TissueCanvas::new(&tissue, seq_seed ^ 0x7155, w * 2, h * 2);
+        let trajectory = Trajectory::random(&mut rng, fast, 14.0);
+        let errors = PoseErrorModel::random(&mut rng, err, seq_seed ^ 0xE770);
+        Ok(EndoscopeGenerator {
+            grid: config.instrument.surface_grid(),
+            fov_spans: config.camera.fov_spans(),
+            tissue,
+            trajectory,
+            errors,
+            canvas,
+            pan: (
+                Wave::random(&mut rng, &[w as f64 * 0.3, w as f64 * 0.1], (0.05, 0.3)),
+                Wave::random(&mut rng, &[h as f64 * 0.3, h as f64 * 0.1], (0.05, 0.3)),
+            ),
+            brightness: Wave::random(&mut rng, &[swing * 0.6, swing * 0.4], (0.1, 0.8)),
+            light_jump: Wave::random(&mut rng, &[1.0], (0.05, 0.15)),
+            occlusion: Wave::random(&mut rng, &[1.0], (0.1, 0.25)),
+            occluder: (
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                rng.random_range(0.7..1.3),
+            ),
+            reflection: Wave::random(&mut rng, &[1.0], (0.1, 0.3)),
+            noise_seed: seq_seed ^ 0x4015E,
+            config,
+        })
+    }
+
+    /// The true pose of frame `frame`.
+    pub fn true_pose(&self, frame: u64) -> RigidTransform {
+        self.trajectory.pose(frame as f64 / ENDOSCOPE_FPS)
+    }
+
+    /// The measured pose of frame `frame`.
+    pub fn measured_pose(&self, frame: u64) -> RigidTransform {
+        self.errors.measured(&self.trajectory, frame, ENDOSCOPE_FPS)
+    }
+
+    /// Pixel position of the distal end at time `t`.
+    fn tip_pixel(&self, t: f64) -> Option<DVec2> {
+        self.config
+            .camera
+            .project(self.trajectory.pose(t).translation)
+    }
+
+    /// Renders frame `frame`.
+    pub fn render(&self, frame: u64) -> EndoscopeFrame {
+        let cam = &self.config.camera;
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let t = frame as f64 / ENDOSCOPE_FPS;
+        let (fast, occ_share, swing, _, refl_share) = self.config.difficulty.knobs();
+        // Motion blur: sub-exposures spread over one frame interval when the tip moves fast.
+        let speed = match (
+            self.tip_pixel(t - 0.5 / ENDOSCOPE_FPS),
+            self.tip_pixel(t + 0.5 / ENDOSCOPE_FPS),
+        ) {
+            (Some(a), Some(b)) => (b - a).length(),
+            _ => 0.0,
+        };
+        let exposures = if fast > 0.0 && speed > 3.0 {
+            ((speed / 1.5).ceil() as u32).clamp(3, 9)
+        } else {
+            1
+        };
+        let mut coverage = vec![0u32; w * h];
+        let mut inst_rgb = vec![[0.0f64; 3]; w * h];
+        for s in 0..exposures {
+            let ts = if exposures == 1 {
+                t
+            } else {
+                t + (s as f64 / (exposures - 1) as f64 - 0.5) / ENDOSCOPE_FPS
+            };
+            let pose = self.trajectory.pose(ts);
+            let posed = PosedInstrument::new(&self.grid, &pose);
+            let spans = posed
+                .silhouette(cam, DVec3::ZERO)
+                .mask_spans(cam, &self.fov_spans);
+            for (y, &(x0, x1)) in spans.spans.iter().enumerate() {
+                for x in x0.max(0)..x1.min(w as i32) {
+                    let i = y * w + x as usize;
+                    coverage[i] += 1;
+                    let c =
+                        shade_instrument(cam, &self.config.instrument, &pose, x as f64, y as f64);
+                    for ch in 0..3 {
+                        inst_rgb[i][ch] += c[ch];
+                    }
+                }
+            }
+        }
+        // Tissue contact: a fold of tissue over the tip in occlusion windows.
+        let occluding = occ_share > 0.0 && self.occlusion.at(t) > 1.0 - 2.0 * occ_share;
+        let occluder = if occluding {
+            self.tip_pixel(t).map(|p| {
+                let r = 14.0 * self.occluder.2 * (40.0 / self.true_pose(frame).translation.z);
+                (p + DVec2::new(self.occluder.0, self.occluder.1) * r, r)
+            })
+        } else {
+            None
+        };
+        // Mirror reflection of the instrument on the wet tissue (a distractor, not in the GT).
+        let reflection = if refl_share > 0.0 && self.reflection.at(t) > 1.0 - 1.4 * refl_share {
+            Some(self.reflection_spans(&self.true_pose(frame)))
+        } else {
+            None
+        };
+        let pan = (
+            self.pan.0.at(t) + w as f64 * 0.5,
+            self.pan.1.at(t) + h as f64 * 0.5,
+        );
+        let jump = if swing > 0.3 && self.light_jump.at(t) > 0.6 {
+            1.7
+        } else {
+            1.0
+        };
+        let gain = (1.0 + self.brightness.at(t)).max(0.25) * jump;
+        let fov = cam.fov;
+        let mut image = RgbImage::new(cam.width, cam.height);
+        let mut mask = GrayImage::new(cam.width, cam.height);
+        let mut any_hidden = false;
+        for y in 0..h {
+            let (rx0, rx1) = reflection.as_ref().map(|r| r.spans[y]).unwrap_or((0, 0));
+            for x in 0..w {
+                let i = y * w + x;
+                if !cam.in_fov(x as i32, y as i32) {
+                    continue; // black border outside M_c
+                }
+                let (mut tissue, wet) = self.canvas.sample(
+                    pan.0 + x as f64 * 0.5 + w as f64 * 0.25,
+                    pan.1 + y as f64 * 0.5 + h as f64 * 0.25,
+                );
+                // Wet specular highlights (they shimmer as the scope moves).
+                let sparkle = wet * (0.6 + 0.4 * (t * 3.0 + x as f64 * 0.05).sin());
+                for c in tissue.iter_mut() {
+                    *c += sparkle * 1.2;
+                }
+                if (x as i32) >= rx0 && (x as i32) < rx1 && coverage[i] == 0 {
+                    for c in tissue.iter_mut() {
+                        *c = *c * 0.75 + 0.28;
+                    }
+                }
+                let hidden = occluder.is_some_and(|(c, r)| {
+                    let d = DVec2::new(x as f64, y as f64) - c;
+                    d.length()
+                        < r * (1.0 + 0.15 * (d.y.atan2(d.x) * 3.0 + self.occluder.0 * 9.0).sin())
+                });
+                let n = exposures as f64;
+                let cov = if hidden { 0 } else { coverage[i] };
+                any_hidden |= hidden && coverage[i] > 0;
+                let mut col = [0.0; 3];
+                for ch in 0..3 {
+                    let inst = if coverage[i] > 0 {
+                        inst_rgb[i][ch] / coverage[i] as f64
+                    } else {
+                        0.0
+                    };
+                    col[ch] = (inst * cov as f64 + tissue[ch] * (n - cov as f64)) / n;
+                }
+                if hidden {
+                    // A darker rim where the fold meets the instrument.
+                    for c in col.iter_mut() {
+                        *c *= 0.85;
+                    }
+                }
+                // Vignetting of the scope's light towards the FoV border.
+                let vig = match fov {
+                    Some(f) => {
+                        let r = ((x as f64 - f.cx).powi(2) + (y as f64 - f.cy).powi(2)).sqrt()
+                            / f.radius;
+                        1.0 - 0.45 * r * r
+                    }
+                    None => 1.0,
+                };
+                let mut px = [0u8; 3];
+                for ch in 0..3 {
+                    let lin = (col[ch] * gain * vig).max(0.0);
+                    let srgb = 255.0 * (lin / (1.0 + 0.25 * lin)).powf(1.0 / 2.2);
+                    let noise = 2.0
+                        * gauss(hash4(
+                            self.noise_seed,
+                            x as u64,
+                            y as u64,
+                            (frame << 2) | ch as u64,
+                        ));
+                    px[ch] = (srgb + noise).round().clamp(0.0, 255.0) as u8;
+                }
+                image.put_pixel(x as u32, y as u32, image::Rgb(px));
+                if 2 * cov >= exposures && cov > 0 {
+                    mask.put_pixel(x as u32, y as u32, Luma([255]));
+                }
+            }
+        }
+        EndoscopeFrame {
+            index: frame,
+            image,
+            mask,
+            true_pose: self.true_pose(frame),
+            measured_pose: self.measured_pose(frame),
+            occluded: any_hidden,
+            exposures,
+        }
+    }
+
+    /// Row spans of the instrument mirrored in a tissue plane a little behind its tip.
+    fn reflection_spans(&self, pose: &RigidTransform) -> RowSpans {
+        let cam = &self.config.camera;
+        let plane_z = pose.translation.z + 6.0;
+        let pts: Vec<DVec2> = self
+            .grid
+            .profile
+            .iter()
+            .flat_map(|&k| self.grid.rings[k].iter())
+            .filter_map(|&p| {
+                let q = pose.apply(p);
+                let m = DVec3::new(q.x, q.y, 2.0 * plane_z - q.z);
+                cam.project(m)
+            })
+            .collect();
+        if pts.len() < 3 {
+            return RowSpans::empty(cam.width, cam.height);
+        }
+        RowSpans::from_convex_polygon(&convex_hull(&pts), cam.width, cam.height)
+    }
+
+    /// Renders frames `range` (in parallel).
+    pub fn render_range(&self, range: std::ops::Range<u64>) -> Vec<EndoscopeFrame> {
+        use rayon::prelude::*;
+        range.into_par_iter().map(|f| self.render(f)).collect()
+    }
+}
+
+/// Metallic shading of the instrument at pixel (x, y) for pose ᶜT_I: ray-cast against the
+/// shaft cylinder and the tip cap; light from the scope (co-located with the camera), Blinn
+/// specular, a darker cutting window near the tip, and 1/depth falloff of the scope light.
+fn shade_instrument(
+    cam: &Camera,
+    ins: &Instrument,
+    pose: &RigidTransform,
+    x: f64,
+    y: f64,
+) -> [f64; 3] {
+    let n2 = cam.pixel_to_normalised(DVec2::new(x, y));
+    let d = DVec3::new(n2.x, n2.y, 1.0).normalize();
+    let a = pose.rotation.col(2);
+    let o = pose.translation;
+    let r = ins.shaft_radius_mm;
+    let dp = d - a * d.dot(a);
+    let wp = -o - a * (-o).dot(a);
+    let qa = dp.dot(dp);
+    let qb = dp.dot(wp);
+    let qc = wp.dot(wp) - r * r;
+    let disc = qb * qb - qa * qc;
+    let mut hit: Option<(DVec3, DVec3, f64)> = None; // point, normal, axial z
+    if disc >= 0.0 && qa > 1e-12 {
+        let s = (-qb - disc.sqrt()) / qa;
+        let p = d * s;
+        let z = (p - o).dot(a);
+        if s > 0.0 && (0.0..=ins.visible_length_mm).contains(&z) {
+            hit = Some((p, (p - o - a * z) / r, z));
+        }
+    }
+    if hit.is_none() {
+        // Tip cap (sphere of the shaft radius about the distal centre).
+        let b = d.dot(-o);
+        let c = o.dot(o) - r * r;
+        let disc = b * b - c;
+        if disc >= 0.0 {
+            let s = -b - disc.sqrt();
+            if s > 0.0 {
+                let p = d * s;
+                hit = Some((p, (p - o) / r, (p - o).dot(a)));
+            }
+        }
+    }
+    let (p, n, z) = hit.unwrap_or_else(|| {
+        // Silhouette rim (hull pixels the exact surface just misses): grazing normal.
+        let s = (o.dot(d)).max(1.0);
+        let p = d * s;
+        let z = (p - o).dot(a).clamp(0.0, ins.visible_length_mm);
+        let radial = p - o - a * z;
+        (p, radial.normalize_or_zero(), z)
+    });
+    let v = -d;
+    let ndv = n.dot(v).clamp(0.0, 1.0);
+    let falloff = (35.0 / p.length().max(5.0)).powf(1.2).min(2.5);
+    let ux = pose.rotation.col(0);
+    let uy = pose.rotation.col(1);
+    let around = n.dot(uy).atan2(n.dot(ux));
+    let window = z < 4.5 && z > 0.5 && around.abs() < 0.9;
+    let base = if window {
+        [0.08, 0.07, 0.07]
+    } else {
+        [0.55, 0.57, 0.6]
+    };
+    // Brushed-metal streaks along the axis.
+    let streak = 0.9 + 0.1 * (around * 23.0).sin();
+    let spec = ndv.powi(40) * 1.6 + ndv.powi(6) * 0.2;
+    let mut c = [0.0; 3];
+    for i in 0..3 {
+        c[i] = (base[i] * (0.12 + 0.75 * ndv) * streak + spec * if window { 0.2 } else { 1.0 })
+            * falloff;
+    }
+    c
+}

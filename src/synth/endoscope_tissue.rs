@@ -1,0 +1,162 @@
+//! Procedural tissue for the synthetic endoscope (seed 000 §VI.B: "different tissue
+//! samples"): a colour palette, a multi-octave texture, branching vessels and wet specular
+//! highlights, precomputed once per sequence on a canvas larger than the frame so the
+//! endoscope can pan over it.
+
+use super::noise::{fbm, value_noise};
+
+/// One tissue sample's look.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TissueSample {
+    /// Index of the preset.
+    pub id: usize,
+    /// Dark and light base colours (linear RGB).
+    pub base: ([f64; 3], [f64; 3]),
+    /// Vessel colour.
+    pub vessel: [f64; 3],
+    /// Texture scale (pixels per noise cell).
+    pub scale: f64,
+    /// Vessel density in [0, 1].
+    pub vessels: f64,
+}
+
+/// The tissue presets: pink mucosa, inflamed red, pale/yellowish, dark red, bloody.
+pub const TISSUE_SAMPLES: usize = 5;
+
+impl TissueSample {
+    /// Preset `id` (taken modulo [`TISSUE_SAMPLES`]).
+    pub fn preset(id: usize) -> Self {
+        let id = id % TISSUE_SAMPLES;
+        let (base, vessel, scale, vessels) = match id {
+            0 => (
+                ([0.45, 0.16, 0.13], [0.85, 0.45, 0.4]),
+                [0.35, 0.03, 0.04],
+                38.0,
+                0.6,
+            ),
+            1 => (
+                ([0.5, 0.08, 0.06], [0.8, 0.28, 0.2]),
+                [0.3, 0.01, 0.02],
+                30.0,
+                0.8,
+            ),
+            2 => (
+                ([0.55, 0.35, 0.22], [0.9, 0.75, 0.55]),
+                [0.45, 0.1, 0.08],
+                48.0,
+                0.4,
+            ),
+            3 => (
+                ([0.3, 0.05, 0.05], [0.62, 0.2, 0.16]),
+                [0.18, 0.01, 0.02],
+                26.0,
+                0.7,
+            ),
+            _ => (
+                ([0.42, 0.06, 0.05], [0.75, 0.35, 0.3]),
+                [0.25, 0.0, 0.01],
+                34.0,
+                1.0,
+            ),
+        };
+        TissueSample {
+            id,
+            base,
+            vessel,
+            scale,
+            vessels,
+        }
+    }
+}
+
+/// A precomputed tissue canvas: linear RGB albedo and a specular-highlight strength map.
+#[derive(Debug, Clone)]
+pub struct TissueCanvas {
+    /// Canvas width.
+    pub width: usize,
+    /// Canvas height.
+    pub height: usize,
+    /// Albedo per pixel.
+    pub albedo: Vec<[f32; 3]>,
+    /// Wetness (highlight strength 0–1) per pixel.
+    pub wet: Vec<f32>,
+}
+
+impl TissueCanvas {
+    /// Renders the canvas for `sample` with noise seed `seed`.
+    pub fn new(sample: &TissueSample, seed: u64, width: usize, height: usize) -> Self {
+        let n = width * height;
+        let mut albedo = vec![[0.0f32; 3]; n];
+        let mut wet = vec![0.0f32; n];
+        use rayon::prelude::*;
+        albedo
+            .par_chunks_mut(width)
+            .zip(wet.par_chunks_mut(width))
+            .enumerate()
+            .for_each(|(y, (arow, wrow))| {
+                for x in 0..width {
+                    let (fx, fy) = (x as f64 / sample.scale, y as f64 / sample.scale);
+                    let t = fbm(seed, fx, fy, 4, 0.55);
+                    let fold = fbm(seed ^ 0xF01D, fx * 0.3, fy * 0.3, 2, 0.5);
+                    let mut c = [0.0f64; 3];
+                    for (i, ci) in c.iter_mut().enumerate() {
+                        *ci = sample.base.0[i] + (sample.base.1[i] - sample.base.0[i]) * t;
+                        *ci *= 0.7 + 0.6 * fold;
+                    }
+                    // Vessels: thin ridges of two noise fields at different scales.
+                    for (k, s) in [(0u64, 1.6), (1, 0.7)] {
+                        let v = fbm(seed ^ (0xBE55 + k), fx * s, fy * s, 3, 0.5);
+                        let ridge = 1.0 - (2.0 * v - 1.0).abs();
+                        let width = 0.965 - 0.03 * k as f64;
+                        if ridge > width {
+                            let a = ((ridge - width) / (1.0 - width)).min(1.0)
+                                * sample.vessels
+                                * (0.6 + 0.4 * value_noise(seed ^ 0x77, fx * 0.5, fy * 0.5));
+                            for (ci, vi) in c.iter_mut().zip(sample.vessel) {
+                                *ci += (vi - *ci) * a;
+                            }
+                        }
+                    }
+                    arow[x] = [c[0] as f32, c[1] as f32, c[2] as f32];
+                    // Rotated, two-octave field so highlights are blobs, not lattice squares.
+                    let (rx, ry) = (0.8 * fx + 0.6 * fy, -0.6 * fx + 0.8 * fy);
+                    let h = fbm(seed ^ 0x3E7, rx * 2.5, ry * 2.5, 2, 0.6);
+                    wrow[x] = (((h - 0.78) / 0.12).clamp(0.0, 1.0)).powi(2) as f32;
+                }
+            });
+        TissueCanvas {
+            width,
+            height,
+            albedo,
+            wet,
+        }
+    }
+
+    /// Bilinear sample of albedo and wetness at canvas coordinates (clamped to the canvas).
+    pub fn sample(&self, x: f64, y: f64) -> ([f64; 3], f64) {
+        let x = x.clamp(0.0, (self.width - 1) as f64 - 1e-9);
+        let y = y.clamp(0.0, (self.height - 1) as f64 - 1e-9);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let i = |xx: usize, yy: usize| yy * self.width + xx;
+        let (a, b, c, d) = (i(x0, y0), i(x0 + 1, y0), i(x0, y0 + 1), i(x0 + 1, y0 + 1));
+        let w = [
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        ];
+        let mut col = [0.0; 3];
+        for (ch, cv) in col.iter_mut().enumerate() {
+            *cv = w[0] * self.albedo[a][ch] as f64
+                + w[1] * self.albedo[b][ch] as f64
+                + w[2] * self.albedo[c][ch] as f64
+                + w[3] * self.albedo[d][ch] as f64;
+        }
+        let wet = w[0] * self.wet[a] as f64
+            + w[1] * self.wet[b] as f64
+            + w[2] * self.wet[c] as f64
+            + w[3] * self.wet[d] as f64;
+        (col, wet)
+    }
+}

@@ -1,0 +1,127 @@
+//! Endoscope generator: determinism, ground truth consistent with the rendered frame and the
+//! geometry's silhouette, pose error model, data-set layout.
+
+use fusionseg::geometry::project_silhouette;
+use fusionseg::synth::{endoscope_sequence, Difficulty, EndoscopeConfig, EndoscopeGenerator};
+use glam::DVec3;
+
+#[test]
+fn same_seed_same_frames() {
+    let (_, a) = endoscope_sequence(4, 1, 3, Difficulty::Hard).unwrap();
+    let (_, b) = endoscope_sequence(4, 1, 3, Difficulty::Hard).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.image, y.image);
+        assert_eq!(x.mask, y.mask);
+        assert_eq!(x.measured_pose, y.measured_pose);
+    }
+    let (_, c) = endoscope_sequence(5, 1, 1, Difficulty::Hard).unwrap();
+    assert_ne!(a[0].image, c[0].image);
+}
+
+#[test]
+fn easy_mask_is_the_geometry_silhouette_of_the_true_pose() {
+    // Easy: no blur, no occlusion, so the mask equals the silhouette raster ∩ M_c exactly.
+    let g = EndoscopeGenerator::new(EndoscopeConfig::new(2, 0, Difficulty::Easy).unwrap()).unwrap();
+    let cam = &g.config.camera;
+    let grid = g.config.instrument.surface_grid();
+    for frame in [0u64, 17, 45] {
+        let f = g.render(frame);
+        assert_eq!(f.exposures, 1);
+        let spans = project_silhouette(cam, &grid, &f.true_pose, DVec3::ZERO)
+            .mask_spans(cam, &cam.fov_spans());
+        let mut expected = image::GrayImage::new(cam.width, cam.height);
+        for (y, &(x0, x1)) in spans.spans.iter().enumerate() {
+            for x in x0.max(0)..x1.min(cam.width as i32) {
+                expected.put_pixel(x as u32, y as u32, image::Luma([255]));
+            }
+        }
+        assert_eq!(f.mask, expected, "frame {frame}");
+        assert!(
+            f.mask.pixels().any(|p| p.0[0] == 255),
+            "instrument not visible"
+        );
+    }
+}
+
+#[test]
+fn mask_pixels_look_like_metal_and_the_border_is_black() {
+    let g =
+        EndoscopeGenerator::new(EndoscopeConfig::new(3, 0, Difficulty::Normal).unwrap()).unwrap();
+    let cam = g.config.camera.clone();
+    let f = g.render(10);
+    let (mut grey_in, mut n_in) = (0.0, 0.0);
+    for (x, y, p) in f.image.enumerate_pixels() {
+        if !cam.in_fov(x as i32, y as i32) {
+            assert_eq!(p.0, [0, 0, 0], "pixel ({x}, {y}) outside M_c is not black");
+            assert_eq!(f.mask.get_pixel(x, y).0[0], 0);
+        }
+        if f.mask.get_pixel(x, y).0[0] == 255 {
+            // Instrument pixels are nearly grey (metal); tissue is red.
+            let [r, g_, b] = p.0.map(|v| v as f64);
+            grey_in += (r - b).abs() / (r + g_ + b + 1.0);
+            n_in += 1.0;
+        }
+    }
+    assert!(n_in > 50.0);
+    assert!(
+        grey_in / n_in < 0.12,
+        "instrument colour too saturated: {}",
+        grey_in / n_in
+    );
+}
+
+#[test]
+fn measured_poses_carry_bias_lag_and_jitter() {
+    let g =
+        EndoscopeGenerator::new(EndoscopeConfig::new(7, 1, Difficulty::Normal).unwrap()).unwrap();
+    let e = &g.errors;
+    assert!((2..=4).contains(&e.lag_frames));
+    let errs: Vec<DVec3> = (0..60)
+        .map(|f| g.measured_pose(f).translation - g.true_pose(f).translation)
+        .collect();
+    let mean = errs.iter().copied().sum::<DVec3>() / errs.len() as f64;
+    // A few millimetres of systematic error: not ignorable against the Ø4 mm tip (§V).
+    assert!(
+        mean.length() > 0.5 && mean.length() < 8.0,
+        "mean error {mean:?}"
+    );
+    // Consecutive errors differ (jitter) but stay close (drift is slow).
+    let steps: f64 = errs.windows(2).map(|w| (w[1] - w[0]).length()).sum::<f64>() / 59.0;
+    assert!(steps > 0.01 && steps < 3.0, "mean step {steps}");
+}
+
+#[test]
+fn hard_sequences_contain_the_difficulties() {
+    let (g, frames) = endoscope_sequence(1, 0, 90, Difficulty::Hard).unwrap();
+    assert!(
+        frames.iter().any(|f| f.occluded),
+        "no occlusion in 90 hard frames"
+    );
+    assert!(
+        frames.iter().any(|f| f.exposures > 1),
+        "no motion blur in 90 hard frames"
+    );
+    // Large scale change: over 30 s the distal end's depth (hence the instrument's image
+    // size, ∝ 1/depth) varies by more than a factor 1.5.
+    let depths: Vec<f64> = (0..900).map(|f| g.true_pose(f).translation.z).collect();
+    let lo = depths.iter().copied().fold(f64::MAX, f64::min);
+    let hi = depths.iter().copied().fold(f64::MIN, f64::max);
+    assert!(hi > 1.5 * lo, "depth {lo:.1}..{hi:.1} mm");
+}
+
+#[test]
+fn dataset_layout_on_disk() {
+    let dir = std::env::temp_dir().join(format!("fusionseg-endo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, &dir, &|| {}).unwrap();
+    let count = |p: &str| std::fs::read_dir(dir.join(p)).unwrap().count();
+    assert_eq!(count("unlabelled/images"), 60);
+    assert_eq!(count("labelled/train/images"), 30);
+    assert_eq!(count("labelled/val/masks"), 20);
+    assert_eq!(count("test/images"), 8);
+    assert_eq!(count("test/masks"), 8);
+    let poses = fusionseg::geometry::load_poses(&dir.join("test/poses_measured.json")).unwrap();
+    assert_eq!(poses.frames.len(), 8);
+    fusionseg::geometry::Camera::load(&dir.join("camera.json")).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
