@@ -23,6 +23,8 @@ const TILE_FLOATS: usize = 96 * 1024;
 /// Smallest and largest column-tile widths.
 const MIN_TILE_COLS: usize = 64;
 const MAX_TILE_COLS: usize = 2048;
+/// Largest im2col matrix (in `f32`s) of the one-GEMM-per-plane path.
+const WHOLE_MAX: usize = 4 << 20;
 
 /// Per-worker im2col / col2im buffers, allocated once (by a plan at compile time) and reused.
 #[derive(Debug, Default)]
@@ -110,7 +112,9 @@ impl Strategy {
             .next_multiple_of(16)
             .clamp(MIN_TILE_COLS, MAX_TILE_COLS);
         let tiles = n * conv.groups * ohw.div_ceil(tile);
-        let tiled = tiles >= 2 * workers || workers == 1;
+        // Whole-plane GEMMs only pay off with too few tiles to feed every worker, and only
+        // while their im2col matrix stays modest.
+        let tiled = tiles >= 2 * workers || workers == 1 || (!direct && k * ohw > WHOLE_MAX);
         Strategy::Gemm {
             direct,
             tile: if tiled { tile.min(ohw) } else { ohw },
