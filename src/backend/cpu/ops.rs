@@ -255,25 +255,19 @@ pub fn softmax_channels(x: &Tensor) -> Tensor {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Resize index maths (PyTorch's, in f32, so GPU kernels given the same f32 scale agree exactly).
+// Resize index maths (shared with the GPU kernels' formulas).
 // ---------------------------------------------------------------------------------------------
 
-/// The f32 scale `in/out` PyTorch uses for `F.interpolate(size=…)`.
+/// The f32 scale `in/out` PyTorch uses for `F.interpolate(size=…)` (bilinear source maths).
 pub fn resize_scale(in_size: usize, out_size: usize) -> f32 {
     in_size as f32 / out_size as f32
 }
 
-/// Source index of output index `dst` for nearest resize: PyTorch's `nearest_idx` — identity
-/// when sizes match, `dst/2` for exact 2× upsampling, else `min(floor(dst·scale), in − 1)` with
-/// the f32 `scale = in/out`.
+/// Source index of output index `dst` for nearest resize: `floor(dst·in/out)` in exact
+/// integer arithmetic (the GPU kernel uses the same formula). PyTorch's `nearest` computes the
+/// product with an f32 scale; the two agree except where f32 rounding crosses an integer.
 pub fn nearest_source(dst: usize, in_size: usize, out_size: usize) -> usize {
-    if out_size == in_size {
-        dst
-    } else if out_size == 2 * in_size {
-        dst >> 1
-    } else {
-        ((dst as f32 * resize_scale(in_size, out_size)).floor() as usize).min(in_size - 1)
-    }
+    (dst * in_size / out_size).min(in_size - 1)
 }
 
 /// Bilinear source for output index `dst` (`align_corners=False`):
