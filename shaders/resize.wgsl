@@ -1,6 +1,8 @@
 // Spatial resize with PyTorch `F.interpolate` semantics, align_corners = False.
-// nearest:  src = floor(dst · in / out) (exact integer arithmetic).
-// bilinear: src = max((dst + 0.5) · in / out − 0.5, 0), neighbours clamped to the edge.
+// The scales in/out come from the host as f32 (backend::cpu::ops::resize_scale), so both
+// backends compute identical source indices.
+// nearest:  src = min(floor(dst · scale), in − 1); identity for equal sizes, dst / 2 for 2×.
+// bilinear: src = max((dst + 0.5) · scale − 0.5, 0), neighbours clamped to the edge.
 // CPU twin: backend::cpu::ops::resize. One thread per output element, 2-D dispatch.
 
 struct Params {
@@ -9,9 +11,9 @@ struct Params {
     iw: u32,
     oh: u32,
     ow: u32,
-    mode: u32,  // 0 nearest, 1 bilinear
-    _p0: u32,
-    _p1: u32,
+    mode: u32,      // 0 nearest, 1 bilinear
+    scale_h: f32,   // ih / oh
+    scale_w: f32,   // iw / ow
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -21,12 +23,17 @@ struct Params {
 const WG: u32 = 64u;
 
 // Source coordinate, lower index, upper index and weight of the upper one along one axis.
-fn axis(d: u32, n_in: u32, n_out: u32) -> vec3<f32> {
-    let scale = f32(n_in) / f32(n_out);
+fn axis(d: u32, n_in: u32, scale: f32) -> vec3<f32> {
     let s = max((f32(d) + 0.5) * scale - 0.5, 0.0);
     let lo = min(u32(floor(s)), n_in - 1u);
     let hi = min(lo + 1u, n_in - 1u);
-    return vec3<f32>(f32(lo), f32(hi), s - f32(lo));
+    return vec3<f32>(f32(lo), f32(hi), clamp(s - f32(lo), 0.0, 1.0));
+}
+
+fn nearest(d: u32, n_in: u32, n_out: u32, scale: f32) -> u32 {
+    if n_out == n_in { return d; }
+    if n_out == 2u * n_in { return d >> 1u; }
+    return min(u32(floor(f32(d) * scale)), n_in - 1u);
 }
 
 @compute @workgroup_size(WG)
@@ -39,13 +46,13 @@ fn resize(@builtin(global_invocation_id) gid: vec3<u32>,
     let plane = i / (p.ow * p.oh);
     let base = plane * p.ih * p.iw;
     if p.mode == 0u {
-        let sy = min(oy * p.ih / p.oh, p.ih - 1u);
-        let sx = min(ox * p.iw / p.ow, p.iw - 1u);
+        let sy = nearest(oy, p.ih, p.oh, p.scale_h);
+        let sx = nearest(ox, p.iw, p.ow, p.scale_w);
         dst[i] = src[base + sy * p.iw + sx];
         return;
     }
-    let ay = axis(oy, p.ih, p.oh);
-    let ax = axis(ox, p.iw, p.ow);
+    let ay = axis(oy, p.ih, p.scale_h);
+    let ax = axis(ox, p.iw, p.scale_w);
     let y0 = u32(ay.x);
     let y1 = u32(ay.y);
     let x0 = u32(ax.x);

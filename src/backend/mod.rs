@@ -7,6 +7,7 @@
 pub mod compare;
 pub mod cpu;
 pub mod gpu;
+pub mod select;
 
 use crate::error::Result;
 use crate::nn::graph::Graph;

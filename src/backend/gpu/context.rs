@@ -318,7 +318,10 @@ impl GpuContext {
         constants: &[(&str, f64)],
         audited: bool,
     ) -> Result<Arc<wgpu::ComputePipeline>> {
-        let mut pkey = format!("{key}::{entry_point}{}", if audited { "#audited" } else { "" });
+        let mut pkey = format!(
+            "{key}::{entry_point}{}",
+            if audited { "#audited" } else { "" }
+        );
         for (k, v) in constants {
             pkey.push_str(&format!(";{k}={v}"));
         }
@@ -358,7 +361,13 @@ impl GpuContext {
     /// The shader module `key`, compiled once from `wgsl_source`.
     fn module(&self, key: &str, wgsl_source: &str, audited: bool) -> Result<wgpu::ShaderModule> {
         let cache_key = format!("{key}{}", if audited { "#audited" } else { "" });
-        if let Some(m) = self.inner.modules.lock().expect("module cache").get(&cache_key) {
+        if let Some(m) = self
+            .inner
+            .modules
+            .lock()
+            .expect("module cache")
+            .get(&cache_key)
+        {
             return Ok(m.clone());
         }
         let module = self.scoped(&format!("shader module '{key}'"), || {
@@ -374,10 +383,8 @@ impl GpuContext {
                 // loop is bounded by uniform shape constants. The parity tests run each kernel
                 // with poisoned outputs on odd shapes; FUSIONSEG_GPU_CHECKS=1 restores checks.
                 unsafe {
-                    self.device().create_shader_module_trusted(
-                        desc,
-                        wgpu::ShaderRuntimeChecks::unchecked(),
-                    )
+                    self.device()
+                        .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
                 }
             } else {
                 self.device().create_shader_module(desc)

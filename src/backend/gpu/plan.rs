@@ -4,6 +4,7 @@
 
 use super::context::GpuContext;
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use crate::backend::cpu::ops::resize_scale;
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode};
@@ -523,7 +524,17 @@ impl<'a> Compiler<'a> {
                     ResizeMode::Nearest => 0,
                     ResizeMode::Bilinear => 1,
                 };
-                let u = self.uniform(&[len as u32, ih as u32, iw as u32, h as u32, w as u32, m]);
+                let (sh, sw) = (resize_scale(ih, h), resize_scale(iw, w));
+                let u = self.uniform(&[
+                    len as u32,
+                    ih as u32,
+                    iw as u32,
+                    h as u32,
+                    w as u32,
+                    m,
+                    sh.to_bits(),
+                    sw.to_bits(),
+                ]);
                 let p = self.pipeline("resize", kernels::RESIZE, "resize", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];

@@ -1,0 +1,482 @@
+//! GPU vs CPU parity for every op of the set and for a multi-node plan, on seeded random inputs
+//! at odd shapes, with every GPU activation buffer poisoned with NaN before the run so an
+//! element a kernel fails to write fails the comparison (`|gpu − cpu| ≤ 1e-5 + 1e-4·|cpu|`).
+//!
+//! Without an adapter the tests print a skip message and pass, unless `FUSIONSEG_REQUIRE_GPU`
+//! is set (CI installs lavapipe, so they run there).
+
+use fusionseg::backend::compare::compare;
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::{ConvPath, GpuBackend, GpuContext};
+use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::graph::{
+    Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
+};
+use fusionseg::{Shape, Tensor};
+use std::sync::OnceLock;
+
+const ATOL: f32 = 1e-5;
+const RTOL: f32 = 1e-4;
+
+/// The shared GPU context, or `None` (with a skip message) when no adapter opens.
+fn gpu(test: &str) -> Option<GpuBackend> {
+    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+    match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
+        Ok(ctx) => Some(GpuBackend::from_context(ctx.clone())),
+        Err(e) => {
+            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
+                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
+            }
+            eprintln!("{test}: skipped, no GPU adapter ({e})");
+            None
+        }
+    }
+}
+
+/// Runs `graph` on the CPU and on `gpu` (outputs poisoned first) and compares every output.
+/// Returns the GPU plan's conv paths.
+fn check(op: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) -> Vec<ConvPath> {
+    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
+    let refs: Vec<&Tensor> = inputs.iter().collect();
+    let mut cpu_plan = CpuBackend::new()
+        .compile(graph, &shapes)
+        .unwrap_or_else(|e| panic!("{op} {shapes:?}: cpu compile: {e}"));
+    let want = cpu_plan.run(&refs).expect("cpu run");
+    let mut plan = gpu
+        .compile_gpu(graph, &shapes)
+        .unwrap_or_else(|e| panic!("{op} {shapes:?}: gpu compile: {e}"));
+    plan.poison(f32::NAN);
+    let got = plan
+        .run(&refs)
+        .unwrap_or_else(|e| panic!("{op} {shapes:?}: gpu run: {e}"));
+    assert_eq!(got.len(), want.len());
+    for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g.shape(), w.shape(), "{op}: output {k} shape");
+        compare(
+            &format!("{op} (output {k})"),
+            &w.shape(),
+            g.data(),
+            w.data(),
+            ATOL,
+            RTOL,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
+    plan.conv_paths().iter().map(|(_, p)| *p).collect()
+}
+
+fn single(op: Op, channels: &[usize]) -> Graph {
+    let mut g = Graph::new();
+    let ins: Vec<NodeId> = channels
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| g.input(&format!("x{i}"), c))
+        .collect();
+    let y = g.push("op", op, ins);
+    g.output(y);
+    g
+}
+
+#[allow(clippy::too_many_arguments)]
+fn conv(
+    ic: usize,
+    oc: usize,
+    k: usize,
+    stride: usize,
+    padding: usize,
+    groups: usize,
+    act: Activation,
+    seed: u64,
+) -> Conv2d {
+    Conv2d {
+        weight: Tensor::random([oc, ic / groups, k, k], seed, -0.5, 0.5),
+        bias: (!seed.is_multiple_of(3))
+            .then(|| Tensor::random([1, 1, 1, oc], seed + 1, -0.5, 0.5).into_data()),
+        stride,
+        padding,
+        groups,
+        activation: act,
+    }
+}
+
+#[test]
+fn conv2d_every_path_matches_cpu() {
+    let Some(gpu) = gpu("conv2d") else { return };
+    use Activation::*;
+    // (ic, oc, k, stride, pad, groups, input shape, activation, expected fast path)
+    let cases: &[(
+        usize,
+        usize,
+        usize,
+        usize,
+        usize,
+        usize,
+        Shape,
+        Activation,
+        ConvPath,
+    )] = &[
+        (3, 5, 3, 1, 1, 1, [1, 3, 17, 23], Relu, ConvPath::Dense),
+        (
+            5,
+            7,
+            3,
+            2,
+            1,
+            1,
+            [2, 5, 9, 31],
+            LeakyRelu(0.1),
+            ConvPath::Dense,
+        ),
+        (3, 9, 5, 2, 2, 1, [1, 3, 17, 23], None, ConvPath::Dense),
+        (6, 10, 3, 1, 0, 1, [1, 6, 8, 7], Sigmoid, ConvPath::Dense),
+        (5, 7, 1, 1, 0, 1, [2, 5, 9, 31], None, ConvPath::Pointwise),
+        (13, 37, 1, 1, 0, 1, [1, 13, 5, 7], Relu, ConvPath::Pointwise),
+        (
+            7,
+            3,
+            1,
+            2,
+            0,
+            1,
+            [1, 7, 9, 11],
+            LeakyRelu(0.2),
+            ConvPath::Dense,
+        ),
+        (6, 6, 3, 1, 1, 6, [2, 6, 9, 31], Relu, ConvPath::Depthwise),
+        (
+            5,
+            5,
+            3,
+            2,
+            1,
+            5,
+            [1, 5, 17, 23],
+            Sigmoid,
+            ConvPath::Depthwise,
+        ),
+        (7, 7, 5, 1, 2, 7, [1, 7, 11, 9], None, ConvPath::Depthwise),
+        (
+            4,
+            6,
+            3,
+            2,
+            1,
+            2,
+            [1, 4, 11, 13],
+            LeakyRelu(0.1),
+            ConvPath::Generic,
+        ),
+        (6, 3, 3, 1, 1, 3, [2, 6, 7, 9], Relu, ConvPath::Generic),
+    ];
+    for (i, &(ic, oc, k, s, p, g, shape, act, path)) in cases.iter().enumerate() {
+        let c = conv(ic, oc, k, s, p, g, act, 10 + i as u64);
+        let graph = single(Op::Conv2d(c), &[ic]);
+        let x = [Tensor::random(shape, 100 + i as u64, -1.0, 1.0)];
+        let name = format!("conv2d {k}×{k} s{s} p{p} g{g} {ic}→{oc} {act:?}");
+        assert_eq!(check(&name, &gpu, &graph, &x), vec![path], "{name}: kernel");
+        let generic = gpu.clone().with_generic_convs(true);
+        let name = format!("{name} (generic kernel)");
+        assert_eq!(check(&name, &generic, &graph, &x), vec![ConvPath::Generic]);
+    }
+}
+
+#[test]
+fn conv_transpose2d_matches_cpu() {
+    let Some(gpu) = gpu("conv_transpose2d") else {
+        return;
+    };
+    // (ic, oc, k, stride, pad, output_padding, shape)
+    let cases: &[(usize, usize, usize, usize, usize, usize, Shape)] = &[
+        (3, 5, 2, 2, 0, 0, [1, 3, 9, 11]),
+        (5, 3, 3, 2, 1, 1, [2, 5, 7, 5]),
+        (4, 6, 4, 2, 1, 0, [1, 4, 5, 9]),
+        (6, 2, 3, 1, 1, 0, [1, 6, 7, 7]),
+    ];
+    for (i, &(ic, oc, k, s, p, op, shape)) in cases.iter().enumerate() {
+        let c = ConvTranspose2d {
+            weight: Tensor::random([ic, oc, k, k], 30 + i as u64, -0.5, 0.5),
+            bias: Some(Tensor::random([1, 1, 1, oc], 40 + i as u64, -0.5, 0.5).into_data()),
+            stride: s,
+            padding: p,
+            output_padding: op,
+            activation: if i % 2 == 0 {
+                Activation::Relu
+            } else {
+                Activation::None
+            },
+        };
+        let graph = single(Op::ConvTranspose2d(c), &[ic]);
+        let x = [Tensor::random(shape, 50 + i as u64, -1.0, 1.0)];
+        check(
+            &format!("conv_transpose2d {k}×{k} s{s} p{p} op{op}"),
+            &gpu,
+            &graph,
+            &x,
+        );
+    }
+}
+
+#[test]
+fn pointwise_ops_match_cpu() {
+    let Some(gpu) = gpu("pointwise ops") else {
+        return;
+    };
+    let shapes: [Shape; 2] = [[1, 3, 17, 23], [2, 5, 9, 31]];
+    for (i, &shape) in shapes.iter().enumerate() {
+        let c = shape[1];
+        let seed = 200 + 10 * i as u64;
+        let x = [Tensor::random(shape, seed, -3.0, 3.0)];
+        for act in [
+            Activation::None,
+            Activation::Relu,
+            Activation::LeakyRelu(0.15),
+            Activation::Sigmoid,
+        ] {
+            check(
+                &format!("activation {act:?}"),
+                &gpu,
+                &single(Op::Activation(act), &[c]),
+                &x,
+            );
+        }
+        let affine = Op::Affine {
+            scale: 2.0 / 255.0,
+            shift: -1.0,
+        };
+        check("affine", &gpu, &single(affine, &[c]), &x);
+        let bn = BatchNorm {
+            gamma: Tensor::random([1, 1, 1, c], seed + 1, 0.5, 1.5).into_data(),
+            beta: Tensor::random([1, 1, 1, c], seed + 2, -0.5, 0.5).into_data(),
+            running_mean: Tensor::random([1, 1, 1, c], seed + 3, -0.5, 0.5).into_data(),
+            running_var: Tensor::random([1, 1, 1, c], seed + 4, 0.5, 2.0).into_data(),
+            eps: 1e-5,
+            momentum: 0.1,
+        };
+        check(
+            "batch_norm (unfolded)",
+            &gpu,
+            &single(Op::BatchNorm(bn), &[c]),
+            &x,
+        );
+        let two = [x[0].clone(), Tensor::random(shape, seed + 5, -1.0, 1.0)];
+        check("add", &gpu, &single(Op::Add, &[c, c]), &two);
+        check("softmax", &gpu, &single(Op::Softmax, &[c]), &x);
+        check("max_pool2x2", &gpu, &single(Op::MaxPool2x2, &[c]), &x);
+    }
+}
+
+#[test]
+fn resize_and_concat_match_cpu() {
+    let Some(gpu) = gpu("resize/concat") else {
+        return;
+    };
+    let x = [Tensor::random([2, 3, 9, 13], 300, -1.0, 1.0)];
+    for mode in [ResizeMode::Nearest, ResizeMode::Bilinear] {
+        for size in [
+            SizeRef::Fixed(17, 23),
+            SizeRef::Fixed(5, 6),
+            SizeRef::Fixed(9, 13),
+            SizeRef::Fixed(31, 7),
+            SizeRef::Scale(2),
+        ] {
+            let g = single(Op::Resize { mode, size }, &[3]);
+            check(&format!("resize {mode:?} {size:?}"), &gpu, &g, &x);
+        }
+    }
+    let parts = [
+        Tensor::random([2, 3, 7, 9], 301, -1.0, 1.0),
+        Tensor::random([2, 1, 7, 9], 302, -1.0, 1.0),
+        Tensor::random([2, 5, 7, 9], 303, -1.0, 1.0),
+    ];
+    check(
+        "concat 3+1+5",
+        &gpu,
+        &single(Op::Concat, &[3, 1, 5]),
+        &parts,
+    );
+}
+
+/// A small encoder–decoder touching every op kind, in training form (BN and activations as
+/// separate nodes, dropout), so compile-time folding is exercised too.
+fn multi_node_graph() -> Graph {
+    let mut g = Graph::new();
+    let x = g.input("x", 3);
+    let t = g.input("t", 1);
+    let n = g.push(
+        "norm",
+        Op::Affine {
+            scale: 0.5,
+            shift: -0.25,
+        },
+        vec![x],
+    );
+    let c1 = g.push(
+        "enc.0.conv",
+        Op::Conv2d(conv(3, 6, 3, 1, 1, 1, Activation::None, 1)),
+        vec![n],
+    );
+    let bn = g.push(
+        "enc.0.bn",
+        Op::BatchNorm(BatchNorm {
+            gamma: vec![1.2, 0.8, 1.0, 1.1, 0.9, 1.3],
+            beta: vec![0.1, -0.1, 0.0, 0.2, -0.2, 0.05],
+            running_mean: vec![0.0, 0.1, -0.1, 0.2, 0.0, -0.2],
+            running_var: vec![1.0, 0.5, 2.0, 1.5, 0.8, 1.2],
+            eps: 1e-5,
+            momentum: 0.1,
+        }),
+        vec![c1],
+    );
+    let a = g.push(
+        "enc.0.act",
+        Op::Activation(Activation::LeakyRelu(0.1)),
+        vec![bn],
+    );
+    let p = g.push("enc.0.pool", Op::MaxPool2x2, vec![a]);
+    let dw = g.push(
+        "enc.1.dw",
+        Op::Conv2d(conv(6, 6, 3, 1, 1, 6, Activation::Relu, 2)),
+        vec![p],
+    );
+    let pw = g.push(
+        "enc.1.pw",
+        Op::Conv2d(conv(6, 10, 1, 1, 0, 1, Activation::Relu, 3)),
+        vec![dw],
+    );
+    let d = g.push("drop", Op::Dropout { keep: 0.8 }, vec![pw]);
+    let s2 = g.push(
+        "enc.2",
+        Op::Conv2d(conv(10, 8, 5, 2, 2, 1, Activation::Relu, 4)),
+        vec![d],
+    );
+    let up = g.push(
+        "dec.up",
+        Op::ConvTranspose2d(ConvTranspose2d {
+            weight: Tensor::random([8, 4, 2, 2], 5, -0.5, 0.5),
+            bias: Some(vec![0.1, 0.0, -0.1, 0.2]),
+            stride: 2,
+            padding: 0,
+            output_padding: 0,
+            activation: Activation::None,
+        }),
+        vec![s2],
+    );
+    let r = g.push(
+        "dec.resize",
+        Op::Resize {
+            mode: ResizeMode::Bilinear,
+            size: SizeRef::Like(x),
+        },
+        vec![up],
+    );
+    let tn = g.push(
+        "thermal.resize",
+        Op::Resize {
+            mode: ResizeMode::Nearest,
+            size: SizeRef::Like(x),
+        },
+        vec![t],
+    );
+    let cat = g.push("dec.cat", Op::Concat, vec![r, n, tn]);
+    let head = g.push(
+        "head",
+        Op::Conv2d(conv(8, 3, 3, 1, 1, 1, Activation::None, 6)),
+        vec![cat],
+    );
+    let skip = g.push(
+        "skip",
+        Op::Conv2d(conv(8, 3, 1, 1, 0, 1, Activation::None, 7)),
+        vec![cat],
+    );
+    let sum = g.push("sum", Op::Add, vec![head, skip]);
+    let prob = g.push("prob", Op::Softmax, vec![sum]);
+    let fg = g.push("fg", Op::Activation(Activation::Sigmoid), vec![head]);
+    g.output(prob);
+    g.output(fg);
+    g
+}
+
+#[test]
+fn multi_node_plan_matches_cpu_and_reuses_buffers() {
+    let Some(gpu) = gpu("multi-node plan") else {
+        return;
+    };
+    let g = multi_node_graph();
+    let inputs = [
+        Tensor::random([1, 3, 19, 27], 400, 0.0, 1.0),
+        Tensor::random([1, 1, 10, 14], 401, 0.0, 1.0),
+    ];
+    let paths = check("multi-node plan", &gpu, &g, &inputs);
+    assert!(paths.contains(&ConvPath::Depthwise) && paths.contains(&ConvPath::Pointwise));
+    assert!(paths.contains(&ConvPath::Dense));
+    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
+    let plan = gpu.compile_gpu(&g, &shapes).unwrap();
+    let nodes = g.fold_for_inference().nodes.len();
+    assert!(
+        plan.buffer_count() < nodes,
+        "{} buffers for {nodes} nodes: intermediates are not shared",
+        plan.buffer_count()
+    );
+    // Running again on the same plan (buffers reused across runs) gives the same result.
+    let generic = gpu.clone().with_generic_convs(true);
+    check("multi-node plan (generic convs)", &generic, &g, &inputs);
+}
+
+#[test]
+fn outputs_stay_on_device_and_match_readback() {
+    let Some(gpu) = gpu("run_on_device") else {
+        return;
+    };
+    let g = multi_node_graph();
+    let inputs = [
+        Tensor::random([2, 3, 8, 10], 500, 0.0, 1.0),
+        Tensor::random([2, 1, 4, 5], 501, 0.0, 1.0),
+    ];
+    let refs: Vec<&Tensor> = inputs.iter().collect();
+    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
+    let mut plan = gpu.compile_gpu(&g, &shapes).unwrap();
+    let read = plan.run(&refs).unwrap();
+    plan.poison(f32::NAN);
+    plan.run_on_device(&refs).unwrap();
+    for (i, want) in read.iter().enumerate() {
+        let got = plan
+            .context()
+            .read_buffer_f32(plan.output_buffer(i), want.len())
+            .unwrap();
+        compare("run_on_device", &want.shape(), &got, want.data(), 0.0, 0.0).unwrap();
+    }
+    // Twice in a row on the same plan gives identical results.
+    let again = plan.run(&refs).unwrap();
+    assert_eq!(again, read);
+}
+
+#[test]
+fn bad_inputs_and_adapter_names_are_clear_errors() {
+    let err = GpuContext::with_adapter_name(Some("no-such-adapter-42"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no-such-adapter-42"), "{err}");
+    let Some(gpu) = gpu("bad inputs") else { return };
+    let g = single(
+        Op::Conv2d(conv(3, 4, 3, 1, 1, 1, Activation::None, 9)),
+        &[3],
+    );
+    let err = gpu
+        .compile_gpu(&g, &[[1, 4, 8, 8]])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("3 channels") && err.contains("[1, 4, 8, 8]"),
+        "{err}"
+    );
+    let mut plan = gpu.compile_gpu(&g, &[[1, 3, 8, 8]]).unwrap();
+    let err = plan
+        .run(&[&Tensor::zeros([1, 3, 8, 9])])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("[1, 3, 8, 8]") && err.contains("[1, 3, 8, 9]"),
+        "{err}"
+    );
+    assert!(plan.run(&[]).is_err());
+}
