@@ -1,12 +1,221 @@
-//! `fusionseg bench ops`.
+//! `fusionseg bench ops`: the four convolution shapes the engine's models are built from, timed
+//! on each backend asked for (median ms after warm-up, achieved GFLOP/s at 2 FLOP per MAC).
+//! GPU timings include the input upload and wait for the queue to finish; outputs stay on the
+//! device (as in the fusion loop).
 
-use super::Row;
+use super::{median_ms, Row};
+use crate::backend::cpu::CpuBackend;
+use crate::backend::gpu::GpuBackend;
+use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::nn::graph::{Activation, Conv2d, Graph, Op};
+use crate::tensor::{Shape, Tensor};
 
 /// Options shared by the benchmark families.
 pub use crate::cli::BenchOptions as Options;
 
-/// Runs the `ops` benchmarks and returns their rows.
-pub fn run(_opts: &Options) -> Result<Vec<Row>> {
-    Err(Error::Invalid("`bench ops` is not built yet".into()))
+/// Warm-up runs before timing.
+const WARMUP: usize = 2;
+
+/// One benchmarked convolution.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvCase {
+    /// Row name, e.g. `conv3x3 64→64 160×128`.
+    pub name: &'static str,
+    /// Input channels.
+    pub ic: usize,
+    /// Output channels.
+    pub oc: usize,
+    /// Square kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding.
+    pub padding: usize,
+    /// Groups (`ic` for depthwise).
+    pub groups: usize,
+    /// Input width × height.
+    pub wh: (usize, usize),
+}
+
+/// The cases of issue 2: conv 3×3 64→64 at 160×128, depthwise 3×3 64 at 320×256, pointwise
+/// 64→128 at 160×128, 5×5 stride 2 3→64 at 320×240.
+pub const CASES: [ConvCase; 4] = [
+    ConvCase {
+        name: "conv3x3 64→64 160×128",
+        ic: 64,
+        oc: 64,
+        k: 3,
+        stride: 1,
+        padding: 1,
+        groups: 1,
+        wh: (160, 128),
+    },
+    ConvCase {
+        name: "depthwise3x3 64 320×256",
+        ic: 64,
+        oc: 64,
+        k: 3,
+        stride: 1,
+        padding: 1,
+        groups: 64,
+        wh: (320, 256),
+    },
+    ConvCase {
+        name: "pointwise 64→128 160×128",
+        ic: 64,
+        oc: 128,
+        k: 1,
+        stride: 1,
+        padding: 0,
+        groups: 1,
+        wh: (160, 128),
+    },
+    ConvCase {
+        name: "conv5x5/2 3→64 320×240",
+        ic: 3,
+        oc: 64,
+        k: 5,
+        stride: 2,
+        padding: 2,
+        groups: 1,
+        wh: (320, 240),
+    },
+];
+
+impl ConvCase {
+    /// A one-conv graph (bias, fused ReLU) with seeded weights, and its input shape.
+    pub fn graph(&self) -> (Graph, Shape) {
+        let mut g = Graph::new();
+        let x = g.input("x", self.ic);
+        let conv = Conv2d {
+            weight: Tensor::random(
+                [self.oc, self.ic / self.groups, self.k, self.k],
+                7,
+                -0.1,
+                0.1,
+            ),
+            bias: Some(vec![0.01; self.oc]),
+            stride: self.stride,
+            padding: self.padding,
+            groups: self.groups,
+            activation: Activation::Relu,
+        };
+        let y = g.push("conv", Op::Conv2d(conv), vec![x]);
+        g.output(y);
+        (g, [1, self.ic, self.wh.1, self.wh.0])
+    }
+}
+
+/// Runs the `ops` benchmarks on `opts.backend` (`cpu`, `gpu`, or `all`: the CPU plus the GPU
+/// when an adapter opens) and returns their rows.
+pub fn run(opts: &Options) -> Result<Vec<Row>> {
+    let (cpu, gpu) = match opts.backend.trim().to_ascii_lowercase().as_str() {
+        "cpu" => (true, Some(false)),
+        "gpu" => (false, Some(true)),
+        "all" | "auto" => (true, None),
+        other => {
+            return Err(Error::Invalid(format!(
+                "--backend '{other}': expected cpu, gpu or all"
+            )))
+        }
+    };
+    let runs = opts.runs.max(1);
+    let mut rows = Vec::new();
+    if cpu {
+        rows.extend(bench_cpu(runs)?);
+    }
+    match gpu {
+        Some(false) => {}
+        Some(true) => rows.extend(bench_gpu(&GpuBackend::new()?, runs)?),
+        None => match GpuBackend::new() {
+            Ok(b) => rows.extend(bench_gpu(&b, runs)?),
+            Err(e) => eprintln!("bench ops: GPU skipped: {e}"),
+        },
+    }
+    Ok(rows)
+}
+
+fn row(case: &ConvCase, backend: String, ms: f64, flops: u64, note: String) -> Row {
+    Row {
+        group: "ops".into(),
+        name: case.name.into(),
+        backend,
+        median_ms: ms,
+        gflops: Some(flops as f64 / (ms * 1e6)),
+        note,
+    }
+}
+
+/// Times every case on the CPU backend.
+pub fn bench_cpu(runs: usize) -> Result<Vec<Row>> {
+    let be = CpuBackend::new();
+    let mut rows = Vec::new();
+    for case in &CASES {
+        let (g, shape) = case.graph();
+        let flops = g.flops(&[shape])?;
+        let x = Tensor::random(shape, 1, -1.0, 1.0);
+        let mut plan = be.compile(&g, &[shape])?;
+        let mut err = None;
+        let ms = median_ms(WARMUP, runs, || {
+            if let Err(e) = plan.run(&[&x]) {
+                err = Some(e);
+            }
+        });
+        if let Some(e) = err {
+            return Err(e);
+        }
+        rows.push(row(case, "cpu".into(), ms, flops, be.name()));
+    }
+    Ok(rows)
+}
+
+/// Times every case on `be`, waiting for the queue after each run.
+pub fn bench_gpu(be: &GpuBackend, runs: usize) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    for case in &CASES {
+        let (g, shape) = case.graph();
+        let flops = g.flops(&[shape])?;
+        let x = Tensor::random(shape, 1, -1.0, 1.0);
+        let mut plan = be.compile_gpu(&g, &[shape])?;
+        let path = plan
+            .conv_paths()
+            .first()
+            .map_or("-".to_string(), |(_, p)| format!("{p:?} kernel"));
+        let ctx = plan.context().clone();
+        let mut err = None;
+        let ms = median_ms(WARMUP, runs, || {
+            if let Err(e) = plan.run_on_device(&[&x]).and_then(|()| ctx.wait_idle()) {
+                err = Some(e);
+            }
+        });
+        if let Some(e) = err {
+            return Err(e);
+        }
+        rows.push(row(case, ctx.info().name.clone(), ms, flops, path));
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cases_have_the_issue_flop_counts() {
+        let (g, s) = CASES[0].graph();
+        assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 64 * 9 * 160 * 128);
+        let (g, s) = CASES[3].graph();
+        assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 3 * 25 * 160 * 120);
+    }
+
+    #[test]
+    fn unknown_backend_is_rejected() {
+        let opts = Options {
+            backend: "tpu".into(),
+            runs: 1,
+            json: false,
+        };
+        assert!(run(&opts).is_err());
+    }
 }
