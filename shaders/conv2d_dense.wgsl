@@ -1,12 +1,14 @@
 // Dense (groups = 1) 2-D convolution, register-blocked: each thread computes OCB output
 // channels × XB horizontally adjacent output pixels, reading OCB weights as vec4s from a
 // weight tensor re-laid out on the host as [ic, kh, kw, oc_padded] (oc padded to OCB).
-// Bias and activation fused in the epilogue. Used for the 3×3 / 5×5 convs (any stride and
-// padding). CPU twin: backend::cpu::ops::conv2d.
+// The kernel width KW and horizontal stride SX are compile-time constants (one pipeline per
+// pair), so the row segment a thread needs for one kernel row, (XB − 1)·SX + KW inputs, is
+// loaded once into registers and every tap reads it at a constant index. Bias and activation
+// fused in the epilogue. Used for the 3×3 / 5×5 convs. CPU twin: backend::cpu::ops::conv2d.
 //
 // Dispatch: x = ceil(ceil(ow / XB) / WGX), y = ceil(oh / WGY), z = n · ceil(oc / OCB).
-// OCB, XB, WGX, WGY are the tiling constants; the host may substitute them
-// (backend::gpu::kernels::Tiling).
+// OCB, XB, WGX, WGY are the tiling constants (backend::gpu::kernels::Tiling), KW and SX the
+// node's kernel width and stride; the host substitutes all of them.
 
 struct Conv {
     n: u32, ic: u32, ih: u32, iw: u32,
@@ -19,7 +21,10 @@ const OCB: u32 = 8u;   // output channels per thread (multiple of 4)
 const XB: u32 = 4u;    // output pixels per thread along x
 const WGX: u32 = 8u;
 const WGY: u32 = 8u;
+const KW: u32 = 3u;    // kernel width (= p.kw)
+const SX: u32 = 1u;    // stride (= p.stride)
 const OCV: u32 = OCB / 4u;
+const SEG: u32 = (XB - 1u) * SX + KW;
 
 @group(0) @binding(0) var<uniform> p: Conv;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
@@ -58,20 +63,19 @@ fn conv2d_dense(@builtin(global_invocation_id) gid: vec3<u32>) {
             let iy = i32(oy * p.stride + ky) - i32(p.pad);
             if iy < 0 || iy >= i32(p.ih) { continue; }
             let xrow = (xplane + u32(iy)) * p.iw;
-            let wrow = (ci * p.kh + ky) * p.kw;
-            for (var kx = 0u; kx < p.kw; kx++) {
-                var xv: array<f32, XB>;
-                for (var j = 0u; j < XB; j++) {
-                    let ix = ix_base + i32(j * p.stride + kx);
-                    let inside = ix >= 0 && ix < i32(p.iw);
-                    let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
-                    xv[j] = select(0.0, v, inside);
-                }
+            var seg: array<f32, SEG>;
+            for (var t = 0u; t < SEG; t++) {
+                let ix = ix_base + i32(t);
+                let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
+                seg[t] = select(0.0, v, ix >= 0 && ix < i32(p.iw));
+            }
+            let wrow = (ci * p.kh + ky) * KW;
+            for (var kx = 0u; kx < KW; kx++) {
                 let wi = (wrow + kx) * ocv_total + vbase;
                 for (var q = 0u; q < OCV; q++) {
                     let wq = w[wi + q];
                     for (var j = 0u; j < XB; j++) {
-                        acc[j * OCV + q] += wq * xv[j];
+                        acc[j * OCV + q] += wq * seg[j * SX + kx];
                     }
                 }
             }

@@ -1,6 +1,8 @@
 // Depthwise 2-D convolution (groups = ic = oc), direct: each thread computes XB horizontally
-// adjacent outputs of one channel. Any kernel size, stride and padding; bias and activation
-// fused. CPU twin: backend::cpu::ops::conv2d.
+// adjacent outputs of one channel. The kernel width KW and stride SX are compile-time
+// constants (the host substitutes them per node), so each kernel row's (XB − 1)·SX + KW inputs
+// are loaded once into registers and reused by every tap. Bias and activation fused.
+// CPU twin: backend::cpu::ops::conv2d.
 //
 // Dispatch: x = ceil(ceil(ow / XB) / WGX), y = ceil(oh / WGY), z = n · c.
 
@@ -11,9 +13,12 @@ struct Conv {
     icg: u32, ocg: u32, act: u32, alpha: f32,
 }
 
-const XB: u32 = 4u;
+const XB: u32 = 8u;
 const WGX: u32 = 8u;
 const WGY: u32 = 8u;
+const KW: u32 = 3u;    // kernel width (= p.kw)
+const SX: u32 = 1u;    // stride (= p.stride)
+const SEG: u32 = (XB - 1u) * SX + KW;
 
 @group(0) @binding(0) var<uniform> p: Conv;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
@@ -49,13 +54,16 @@ fn conv2d_depthwise(@builtin(global_invocation_id) gid: vec3<u32>) {
         let iy = i32(oy * p.stride + ky) - i32(p.pad);
         if iy < 0 || iy >= i32(p.ih) { continue; }
         let xrow = (xplane + u32(iy)) * p.iw;
-        for (var kx = 0u; kx < p.kw; kx++) {
-            let wv = w[wbase + ky * p.kw + kx];
+        var seg: array<f32, SEG>;
+        for (var t = 0u; t < SEG; t++) {
+            let ix = ix_base + i32(t);
+            let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
+            seg[t] = select(0.0, v, ix >= 0 && ix < i32(p.iw));
+        }
+        for (var kx = 0u; kx < KW; kx++) {
+            let wv = w[wbase + ky * KW + kx];
             for (var j = 0u; j < XB; j++) {
-                let ix = ix_base + i32(j * p.stride + kx);
-                let inside = ix >= 0 && ix < i32(p.iw);
-                let v = x[xrow + u32(clamp(ix, 0, i32(p.iw) - 1))];
-                acc[j] += select(0.0, wv * v, inside);
+                acc[j] += wv * seg[j * SX + kx];
             }
         }
     }

@@ -12,8 +12,8 @@ struct Conv {
     icg: u32, ocg: u32, act: u32, alpha: f32,
 }
 
-const OCB: u32 = 8u;   // output channels per thread (multiple of 4)
-const PB: u32 = 8u;    // pixels per thread (multiple of 4)
+const OCB: u32 = 32u;  // output channels per thread (multiple of 4)
+const PB: u32 = 4u;    // pixels per thread (multiple of 4)
 const WG: u32 = 64u;
 const OCV: u32 = OCB / 4u;
 const PV: u32 = PB / 4u;

@@ -480,3 +480,28 @@ fn bad_inputs_and_adapter_names_are_clear_errors() {
     );
     assert!(plan.run(&[]).is_err());
 }
+
+#[test]
+fn dropped_plans_return_buffers_to_the_pool() {
+    let Some(gpu) = gpu("buffer pool") else {
+        return;
+    };
+    // A private context so other tests' plans do not disturb the counters.
+    let gpu = GpuBackend::from_context(GpuContext::new().expect("context opened above"));
+    let g = multi_node_graph();
+    let shapes = [[1, 3, 12, 16], [1, 1, 6, 8]];
+    let plan = gpu.compile_gpu(&g, &shapes).unwrap();
+    let held = plan.buffer_count();
+    let after_first = gpu.context().pool_stats();
+    assert_eq!(after_first.free, 0);
+    drop(plan);
+    assert_eq!(gpu.context().pool_stats().free, held);
+    let again = gpu.compile_gpu(&g, &shapes).unwrap();
+    let stats = gpu.context().pool_stats();
+    assert_eq!(
+        stats.created, after_first.created,
+        "second plan allocated new buffers"
+    );
+    assert_eq!(stats.free, 0);
+    drop(again);
+}

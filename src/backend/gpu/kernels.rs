@@ -60,7 +60,7 @@ impl Default for Tiling {
             pw_ocb: 32,
             pw_pb: 4,
             pw_wg: 64,
-            dw_xb: 4,
+            dw_xb: 8,
             dw_wg: (8, 8),
         }
     }
@@ -91,16 +91,22 @@ impl Tiling {
     }
 }
 
+/// Widest kernel the dense and depthwise paths specialise for (its row segment is unrolled in registers).
+pub const DENSE_MAX_KW: usize = 7;
+/// Largest stride the dense and depthwise paths specialise for.
+pub const DENSE_MAX_STRIDE: usize = 4;
+
 /// Which conv kernel a node runs on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvPath {
     /// One output per thread; any groups.
     Generic,
-    /// Register-blocked, groups = 1.
+    /// Register-blocked, groups = 1, kernel width ≤ [`DENSE_MAX_KW`], stride ≤
+    /// [`DENSE_MAX_STRIDE`].
     Dense,
     /// 1×1 stride 1 no padding groups = 1, as a GEMM.
     Pointwise,
-    /// groups = in = out channels.
+    /// groups = in = out channels, same kernel and stride bounds as [`ConvPath::Dense`].
     Depthwise,
 }
 

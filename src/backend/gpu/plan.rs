@@ -621,9 +621,16 @@ impl<'a> Compiler<'a> {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
             ConvPath::Pointwise
-        } else if groups == ic && groups == oc {
+        } else if groups == ic
+            && groups == oc
+            && kw <= kernels::DENSE_MAX_KW
+            && conv.stride <= kernels::DENSE_MAX_STRIDE
+        {
             ConvPath::Depthwise
-        } else if groups == 1 {
+        } else if groups == 1
+            && kw <= kernels::DENSE_MAX_KW
+            && conv.stride <= kernels::DENSE_MAX_STRIDE
+        {
             ConvPath::Dense
         } else {
             ConvPath::Generic
@@ -673,6 +680,8 @@ impl<'a> Compiler<'a> {
                         ("XB", t.dense_xb),
                         ("WGX", t.dense_wg.0),
                         ("WGY", t.dense_wg.1),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
                     ],
                 )?;
                 let gx = ow
@@ -703,7 +712,13 @@ impl<'a> Compiler<'a> {
                     "conv2d_depthwise",
                     kernels::CONV_DEPTHWISE,
                     "conv2d_depthwise",
-                    &[("XB", t.dw_xb), ("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
+                    &[
+                        ("XB", t.dw_xb),
+                        ("WGX", t.dw_wg.0),
+                        ("WGY", t.dw_wg.1),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
+                    ],
                 )?;
                 let gx = ow.div_ceil(t.dw_xb as usize).div_ceil(t.dw_wg.0 as usize);
                 let gy = oh.div_ceil(t.dw_wg.1 as usize);
