@@ -99,22 +99,25 @@ fn conv(
     }
 }
 
+/// (ic, oc, k, stride, pad, groups, input shape, activation, expected fast path)
+type ConvCase = (
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    Shape,
+    Activation,
+    ConvPath,
+);
+
 #[test]
 fn conv2d_every_path_matches_cpu() {
     let Some(gpu) = gpu("conv2d") else { return };
     use Activation::*;
     // (ic, oc, k, stride, pad, groups, input shape, activation, expected fast path)
-    let cases: &[(
-        usize,
-        usize,
-        usize,
-        usize,
-        usize,
-        usize,
-        Shape,
-        Activation,
-        ConvPath,
-    )] = &[
+    let cases: &[ConvCase] = &[
         (3, 5, 3, 1, 1, 1, [1, 3, 17, 23], Relu, ConvPath::Dense),
         (
             5,
@@ -483,9 +486,9 @@ fn bad_inputs_and_adapter_names_are_clear_errors() {
 
 #[test]
 fn dropped_plans_return_buffers_to_the_pool() {
-    let Some(gpu) = gpu("buffer pool") else {
+    if gpu("buffer pool").is_none() {
         return;
-    };
+    }
     // A private context so other tests' plans do not disturb the counters.
     let gpu = GpuBackend::from_context(GpuContext::new().expect("context opened above"));
     let g = multi_node_graph();
