@@ -7,7 +7,7 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{ConvPath, GpuBackend, GpuContext};
+use fusionseg::backend::gpu::{ConvPath, GpuBackend, GpuContext, Tiling};
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
@@ -178,8 +178,29 @@ fn conv2d_every_path_matches_cpu() {
         let name = format!("conv2d {k}×{k} s{s} p{p} g{g} {ic}→{oc} {act:?}");
         assert_eq!(check(&name, &gpu, &graph, &x), vec![path], "{name}: kernel");
         let generic = gpu.clone().with_generic_convs(true);
-        let name = format!("{name} (generic kernel)");
-        assert_eq!(check(&name, &generic, &graph, &x), vec![ConvPath::Generic]);
+        let generic_name = format!("{name} (generic kernel)");
+        assert_eq!(
+            check(&generic_name, &generic, &graph, &x),
+            vec![ConvPath::Generic]
+        );
+        // Another tiling (as a real GPU might prefer) computes the same thing.
+        let tiled = gpu.clone().with_tiling(other_tiling()).unwrap();
+        check(&format!("{name} (other tiling)"), &tiled, &graph, &x);
+    }
+}
+
+/// A tiling unlike the lavapipe defaults in every field.
+fn other_tiling() -> Tiling {
+    Tiling {
+        wg_1d: 32,
+        dense_ocb: 4,
+        dense_xb: 3,
+        dense_wg: (4, 16),
+        pw_ocb: 8,
+        pw_pb: 8,
+        pw_wg: 32,
+        dw_xb: 3,
+        dw_wg: (16, 2),
     }
 }
 
