@@ -4,6 +4,7 @@
 
 use super::context::GpuContext;
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use crate::backend::cpu::ops::resize_scale;
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode};
@@ -523,7 +524,17 @@ impl<'a> Compiler<'a> {
                     ResizeMode::Nearest => 0,
                     ResizeMode::Bilinear => 1,
                 };
-                let u = self.uniform(&[len as u32, ih as u32, iw as u32, h as u32, w as u32, m]);
+                let (sh, sw) = (resize_scale(ih, h), resize_scale(iw, w));
+                let u = self.uniform(&[
+                    len as u32,
+                    ih as u32,
+                    iw as u32,
+                    h as u32,
+                    w as u32,
+                    m,
+                    sh.to_bits(),
+                    sw.to_bits(),
+                ]);
                 let p = self.pipeline("resize", kernels::RESIZE, "resize", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
@@ -610,9 +621,16 @@ impl<'a> Compiler<'a> {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
             ConvPath::Pointwise
-        } else if groups == ic && groups == oc {
+        } else if groups == ic
+            && groups == oc
+            && kw <= kernels::DENSE_MAX_KW
+            && conv.stride <= kernels::DENSE_MAX_STRIDE
+        {
             ConvPath::Depthwise
-        } else if groups == 1 {
+        } else if groups == 1
+            && kw <= kernels::DENSE_MAX_KW
+            && conv.stride <= kernels::DENSE_MAX_STRIDE
+        {
             ConvPath::Dense
         } else {
             ConvPath::Generic
@@ -662,6 +680,8 @@ impl<'a> Compiler<'a> {
                         ("XB", t.dense_xb),
                         ("WGX", t.dense_wg.0),
                         ("WGY", t.dense_wg.1),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
                     ],
                 )?;
                 let gx = ow
@@ -692,7 +712,13 @@ impl<'a> Compiler<'a> {
                     "conv2d_depthwise",
                     kernels::CONV_DEPTHWISE,
                     "conv2d_depthwise",
-                    &[("XB", t.dw_xb), ("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
+                    &[
+                        ("XB", t.dw_xb),
+                        ("WGX", t.dw_wg.0),
+                        ("WGY", t.dw_wg.1),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
+                    ],
                 )?;
                 let gx = ow.div_ceil(t.dw_xb as usize).div_ceil(t.dw_wg.0 as usize);
                 let gy = oh.div_ceil(t.dw_wg.1 as usize);
