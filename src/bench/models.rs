@@ -1,12 +1,192 @@
-//! `fusionseg bench models`.
+//! `fusionseg bench models`: whole-model inference timings.
+//!
+//! Cases: ToolNet-C at 320×240 and WNet-S, UNet-S, LNSeg-S at 640×512, each at batch 1 and 8,
+//! on every requested backend. Each case compiles one plan (seeded random weights and inputs,
+//! default widths), then reports the median of `--runs` timed runs after one warm-up; GFLOP/s
+//! counts 2 FLOPs per convolution multiply-accumulate ([`crate::nn::Graph::flops`]). The note
+//! column carries the onnxruntime reference measured on this project's 2-core CPU for the
+//! CPU rows (WNet-S-like 640×512: 93 ms; ToolNet-C-like 320×240: 35 ms; batch 1).
+//!
+//! On a software adapter (lavapipe: device type `Cpu`) the GPU rows use at most 3 timed runs
+//! so the table finishes in minutes; the note says so.
 
-use super::Row;
+use super::{median_ms, Row};
+use crate::backend::cpu::CpuBackend;
+use crate::backend::gpu::GpuBackend;
+use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::nn::models::{ModelConfig, ModelKind};
+use crate::tensor::Tensor;
 
 /// Options shared by the benchmark families.
 pub use crate::cli::BenchOptions as Options;
 
+/// One benchmark case: a model at a size and batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Case {
+    /// The architecture.
+    pub kind: ModelKind,
+    /// Input height.
+    pub height: usize,
+    /// Input width.
+    pub width: usize,
+    /// Batch size.
+    pub batch: usize,
+}
+
+/// The cases `bench models` runs, in table order.
+pub fn cases() -> Vec<Case> {
+    let sized = [
+        (ModelKind::ToolNetC, 240, 320),
+        (ModelKind::WNetS, 512, 640),
+        (ModelKind::UNetS, 512, 640),
+        (ModelKind::LNSegS, 512, 640),
+    ];
+    let mut out = Vec::new();
+    for (kind, height, width) in sized {
+        for batch in [1, 8] {
+            out.push(Case {
+                kind,
+                height,
+                width,
+                batch,
+            });
+        }
+    }
+    out
+}
+
+/// onnxruntime (2 threads) reference in ms for a case on this project's CPU, where measured.
+pub fn onnxruntime_reference_ms(case: &Case) -> Option<f64> {
+    match (case.kind, case.batch) {
+        (ModelKind::WNetS, 1) => Some(93.0),
+        (ModelKind::ToolNetC, 1) => Some(35.0),
+        _ => None,
+    }
+}
+
+/// Times one case on `backend`, with `runs` timed runs.
+pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row> {
+    let graph = case.kind.build(&ModelConfig::seeded(1))?;
+    let inputs: Vec<Tensor> = case
+        .kind
+        .input_channels()
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            Tensor::random(
+                [case.batch, c, case.height, case.width],
+                100 + i as u64,
+                0.0,
+                case.kind.input_max(),
+            )
+        })
+        .collect();
+    let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
+    let flops = graph.flops(&shapes)?;
+    let mut plan = backend.compile(&graph, &shapes)?;
+    let refs: Vec<&Tensor> = inputs.iter().collect();
+    let mut failure = None;
+    let ms = median_ms(1, runs, || {
+        if let Err(e) = plan.run(&refs) {
+            failure.get_or_insert(e);
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    Ok(Row {
+        group: "models".into(),
+        name: format!(
+            "{} {}×{} b{}",
+            case.kind.display_name(),
+            case.width,
+            case.height,
+            case.batch
+        ),
+        backend: backend.name(),
+        median_ms: ms,
+        gflops: Some(flops as f64 / 1e9 / (ms / 1e3)),
+        note: format!("{:.2} GFLOP", flops as f64 / 1e9),
+    })
+}
+
 /// Runs the `models` benchmarks and returns their rows.
-pub fn run(_opts: &Options) -> Result<Vec<Row>> {
-    Err(Error::Invalid("`bench models` is not built yet".into()))
+pub fn run(opts: &Options) -> Result<Vec<Row>> {
+    let mut backends: Vec<(Box<dyn Backend>, usize)> = Vec::new();
+    let want_cpu = matches!(opts.backend.as_str(), "cpu" | "all");
+    let want_gpu = matches!(opts.backend.as_str(), "gpu" | "all");
+    if !want_cpu && !want_gpu {
+        return Err(Error::Invalid(format!(
+            "unknown backend '{}'; expected cpu, gpu or all",
+            opts.backend
+        )));
+    }
+    if want_cpu {
+        backends.push((Box::new(CpuBackend::new()), opts.runs));
+    }
+    if want_gpu {
+        match GpuBackend::new() {
+            Ok(g) => {
+                let software = g.context().info().device_type == wgpu::DeviceType::Cpu;
+                let runs = if software {
+                    opts.runs.min(3)
+                } else {
+                    opts.runs
+                };
+                backends.push((Box::new(g), runs));
+            }
+            Err(e) if opts.backend == "all" => eprintln!("bench models: no GPU rows ({e})"),
+            Err(e) => return Err(e),
+        }
+    }
+    let mut rows = Vec::new();
+    for case in cases() {
+        for (backend, runs) in &backends {
+            let mut row = time_case(backend.as_ref(), &case, *runs)?;
+            if *runs < opts.runs {
+                row.note
+                    .push_str(&format!("; software adapter: {runs} runs"));
+            }
+            if backend.name().starts_with("cpu") {
+                if let Some(r) = onnxruntime_reference_ms(&case) {
+                    row.note
+                        .push_str(&format!("; onnxruntime {r} ms → ×{:.2}", row.median_ms / r));
+                }
+            }
+            rows.push(row);
+        }
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cases_cover_the_issue_table() {
+        let c = cases();
+        assert_eq!(c.len(), 8);
+        assert!(c.contains(&Case {
+            kind: ModelKind::ToolNetC,
+            height: 240,
+            width: 320,
+            batch: 8
+        }));
+        assert_eq!(onnxruntime_reference_ms(&c[2]), Some(93.0));
+    }
+
+    #[test]
+    fn a_small_case_times_on_the_cpu() {
+        let case = Case {
+            kind: ModelKind::LNSegS,
+            height: 32,
+            width: 48,
+            batch: 2,
+        };
+        let row = time_case(&CpuBackend::new(), &case, 1).unwrap();
+        assert!(row.median_ms > 0.0 && row.gflops.unwrap() > 0.0);
+        assert!(row.name.contains("LNSeg-S 48×32 b2"), "{}", row.name);
+    }
 }
