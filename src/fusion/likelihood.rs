@@ -197,6 +197,11 @@ impl LikelihoodContext {
         })
     }
 
+    /// The structuring-element size k.
+    pub fn kernel(&self) -> usize {
+        self.kernel
+    }
+
     /// M_c's row spans.
     pub fn fov_spans(&self) -> &[(i32, i32)] {
         &self.fov

@@ -3,6 +3,7 @@
 //! Algorithm 1 with weight suppression eq. (5), and the template-matching baseline [21].
 
 pub mod filter;
+pub mod gpu_likelihood;
 pub mod likelihood;
 pub mod template;
 pub mod tracker;
