@@ -159,8 +159,15 @@ pub fn fit_model(model: Model, src: &[Point], dst: &[Point]) -> Result<Homograph
             src.len()
         )));
     }
-    if src.iter().chain(dst).any(|p| !(p.0.is_finite() && p.1.is_finite())) {
-        return Err(Error::Invalid(format!("fit {}: non-finite point", model.name())));
+    if src
+        .iter()
+        .chain(dst)
+        .any(|p| !(p.0.is_finite() && p.1.is_finite()))
+    {
+        return Err(Error::Invalid(format!(
+            "fit {}: non-finite point",
+            model.name()
+        )));
     }
     if is_degenerate(model, src) || is_degenerate(model, dst) {
         return Err(Error::Invalid(format!(
@@ -174,7 +181,10 @@ pub fn fit_model(model: Model, src: &[Point], dst: &[Point]) -> Result<Homograph
         Model::Homography => fit_homography(src, dst)?,
     };
     if !h.is_finite() {
-        return Err(Error::Invalid(format!("fit {}: non-finite solution", model.name())));
+        return Err(Error::Invalid(format!(
+            "fit {}: non-finite solution",
+            model.name()
+        )));
     }
     Ok(h)
 }
@@ -209,7 +219,11 @@ fn fit_similarity(src: &[Point], dst: &[Point], with_scale: bool) -> Homography 
 /// Solves the small dense system `a·x = b` by Gaussian elimination with partial pivoting.
 fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
     let n = b.len();
-    let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    let scale = a
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()))
+        .max(1e-300);
     for c in 0..n {
         let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
         if a[p][c].abs() < 1e-12 * scale {
@@ -220,8 +234,9 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
         for r in c + 1..n {
             let f = a[r][c] / a[c][c];
             if f != 0.0 {
-                for k in c..n {
-                    a[r][k] -= f * a[c][k];
+                let pivot_row = a[c].clone();
+                for (x, p) in a[r][c..].iter_mut().zip(&pivot_row[c..]) {
+                    *x -= f * p;
                 }
                 b[r] -= f * b[c];
             }
@@ -239,14 +254,20 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
 fn normalizer(p: &[Point]) -> Homography {
     let c = centroid(p);
     let d = p.iter().map(|q| (q.0 - c.0).hypot(q.1 - c.1)).sum::<f64>() / p.len() as f64;
-    let s = if d > 0.0 { std::f64::consts::SQRT_2 / d } else { 1.0 };
+    let s = if d > 0.0 {
+        std::f64::consts::SQRT_2 / d
+    } else {
+        1.0
+    };
     Homography {
         m: [[s, 0.0, -s * c.0], [0.0, s, -s * c.1], [0.0, 0.0, 1.0]],
     }
 }
 
 fn apply_all(h: &Homography, p: &[Point]) -> Vec<Point> {
-    p.iter().map(|q| h.apply(q.0, q.1).unwrap_or((f64::NAN, f64::NAN))).collect()
+    p.iter()
+        .map(|q| h.apply(q.0, q.1).unwrap_or((f64::NAN, f64::NAN)))
+        .collect()
 }
 
 /// Least-squares affine fit on normalised points (normal equations, 3×3 per output row).
@@ -444,15 +465,34 @@ mod tests {
     #[test]
     fn minimal_solvers_are_exact() {
         let truth = [
-            (Model::Rigid, Homography::similarity_about(1.0, 7.0, 10.0, 20.0, 3.0, -2.0)),
-            (Model::Similarity, Homography::similarity_about(1.2, -5.0, 0.0, 0.0, 1.0, 4.0)),
-            (Model::Affine, Homography { m: [[1.1, 0.05, 3.0], [-0.02, 0.95, -1.0], [0.0, 0.0, 1.0]] }),
-            (Model::Homography, Homography { m: [[1.02, 0.03, 5.0], [-0.01, 0.98, 2.0], [1e-4, -2e-4, 1.0]] }),
+            (
+                Model::Rigid,
+                Homography::similarity_about(1.0, 7.0, 10.0, 20.0, 3.0, -2.0),
+            ),
+            (
+                Model::Similarity,
+                Homography::similarity_about(1.2, -5.0, 0.0, 0.0, 1.0, 4.0),
+            ),
+            (
+                Model::Affine,
+                Homography {
+                    m: [[1.1, 0.05, 3.0], [-0.02, 0.95, -1.0], [0.0, 0.0, 1.0]],
+                },
+            ),
+            (
+                Model::Homography,
+                Homography {
+                    m: [[1.02, 0.03, 5.0], [-0.01, 0.98, 2.0], [1e-4, -2e-4, 1.0]],
+                },
+            ),
         ];
         let pts = [(10.0, 12.0), (200.0, 30.0), (180.0, 150.0), (25.0, 170.0)];
         for (model, h) in truth {
             let k = model.sample_size();
-            let dst: Vec<Point> = pts[..k].iter().map(|p| h.apply(p.0, p.1).unwrap()).collect();
+            let dst: Vec<Point> = pts[..k]
+                .iter()
+                .map(|p| h.apply(p.0, p.1).unwrap())
+                .collect();
             let e = fit_model(model, &pts[..k], &dst).unwrap();
             assert!(e.mean_corner_error(&h, 256, 256) < 1e-6, "{model:?}");
         }
@@ -464,13 +504,23 @@ mod tests {
         for model in [Model::Affine, Model::Homography] {
             let e = fit_model(model, &line, &line).unwrap_err().to_string();
             assert!(e.contains("degenerate"), "{e}");
-            let e = ransac(&line, &line, &RansacOptions { model, ..Default::default() })
-                .unwrap_err()
-                .to_string();
+            let e = ransac(
+                &line,
+                &line,
+                &RansacOptions {
+                    model,
+                    ..Default::default()
+                },
+            )
+            .unwrap_err()
+            .to_string();
             assert!(e.contains("degenerate"), "{e}");
         }
         let same = [(5.0, 5.0), (5.0, 5.0)];
         assert!(fit_model(Model::Similarity, &same, &same).is_err());
-        assert!(is_degenerate(Model::Homography, &[(0.0, 0.0), (100.0, 0.0), (50.0, 0.0), (30.0, 80.0)]));
+        assert!(is_degenerate(
+            Model::Homography,
+            &[(0.0, 0.0), (100.0, 0.0), (50.0, 0.0), (30.0, 80.0)]
+        ));
     }
 }
