@@ -23,5 +23,7 @@ pub mod phase;
 pub mod preprocess;
 pub mod ransac;
 pub mod synthetic;
+pub mod trip;
 pub use pair::{align_pair, AlignOptions, Alignment, Gates, Method};
 pub use ransac::Model;
+pub use trip::{TripAligner, TripAlignment, TripOptions};

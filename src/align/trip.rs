@@ -1,0 +1,278 @@
+//! Trip accumulation (seed 001 §3.4.2 end, §3.6): correspondences are collected over the pairs
+//! of one trip until at least N (default 3500) are spread over the image, `H_F` is estimated
+//! once from all of them, and `H^F = H_F·H_R→T` (eq. 3.10) aligns every frame of the trip —
+//! including frames that have no usable features of their own.
+
+use crate::align::homography::{Decomposition, Homography};
+use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
+use crate::align::ransac::{ransac, Point, RansacOptions};
+use crate::align::raster::Raster;
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Options of a [`TripAligner`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TripOptions {
+    /// Correspondences to collect before estimating (default 3500, §3.6).
+    pub min_correspondences: usize,
+    /// The image is divided into `grid × grid` cells to measure the spread (default 4).
+    pub grid: usize,
+    /// Fraction of cells that must hold correspondences (default 0.75).
+    pub min_coverage: f64,
+    /// Fewest per-pair RANSAC inliers for a pair's correspondences to be collected (default 12).
+    pub min_pair_inliers: usize,
+}
+
+impl Default for TripOptions {
+    fn default() -> Self {
+        TripOptions {
+            min_correspondences: 3500,
+            grid: 4,
+            min_coverage: 0.75,
+            min_pair_inliers: 12,
+        }
+    }
+}
+
+/// What one pair contributed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameReport {
+    /// Tentative matches.
+    pub matches: usize,
+    /// Per-pair RANSAC inliers collected (0 when the pair was too weak).
+    pub collected: usize,
+}
+
+/// The trip's alignment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TripAlignment {
+    /// `H_R→T` from the calibration (identity without one).
+    pub prealign: Homography,
+    /// `H_F` estimated from the accumulated correspondences (identity when rejected).
+    pub fine: Homography,
+    /// `H^F = H_F·H_R→T`, eq. (3.10): RGB → thermal pixels for every frame of the trip.
+    pub full: Homography,
+    /// Decomposition of the estimated `H_F` (eq. 3.9), before gating.
+    pub decomposition: Decomposition,
+    /// Correspondences used.
+    pub correspondences: usize,
+    /// Of which inliers of the final fit.
+    pub inliers: usize,
+    /// Fraction of grid cells holding correspondences.
+    pub coverage: f64,
+    /// Pairs added / pairs that contributed.
+    pub frames_added: usize,
+    /// Pairs whose correspondences were collected.
+    pub frames_contributing: usize,
+    /// Whether the estimate passed the gates and was used.
+    pub accepted: bool,
+    /// Why not, if rejected.
+    pub reason: Option<String>,
+}
+
+/// Accumulates correspondences over a trip; see the module doc.
+pub struct TripAligner {
+    align: AlignOptions,
+    trip: TripOptions,
+    src: Vec<Point>,
+    dst: Vec<Point>,
+    size: Option<(usize, usize)>,
+    prealign: Homography,
+    frames_added: usize,
+    frames_contributing: usize,
+}
+
+impl TripAligner {
+    /// A new, empty accumulator. `align` gives calibration, preprocessing, features, the model
+    /// (affine by default, as §3.6), the RANSAC threshold and the gates.
+    pub fn new(align: AlignOptions, trip: TripOptions) -> Self {
+        TripAligner {
+            align,
+            trip,
+            src: Vec::new(),
+            dst: Vec::new(),
+            size: None,
+            prealign: Homography::identity(),
+            frames_added: 0,
+            frames_contributing: 0,
+        }
+    }
+
+    /// Matches one pair and collects its per-pair RANSAC inliers (pre-aligned RGB → thermal).
+    pub fn add_pair(&mut self, rgb: &Raster, thermal: &Raster) -> Result<FrameReport> {
+        if let Some((w, h)) = self.size {
+            if (thermal.width, thermal.height) != (w, h) {
+                return Err(Error::Shape(format!(
+                    "trip: thermal frame is {}x{} but earlier frames were {w}x{h}",
+                    thermal.width, thermal.height
+                )));
+            }
+        }
+        let p = prepare_pair(rgb, thermal, &self.align)?;
+        self.size = Some((thermal.width, thermal.height));
+        self.prealign = p.prealign;
+        self.frames_added += 1;
+        let m = pair_matches(&p, &self.align)?;
+        let (src, dst): (Vec<Point>, Vec<Point>) = m.iter().copied().unzip();
+        let ro = RansacOptions {
+            model: self.align.model,
+            seed: self
+                .align
+                .ransac
+                .seed
+                .wrapping_add(self.frames_added as u64),
+            ..self.align.ransac
+        };
+        let collected = match ransac(&src, &dst, &ro) {
+            Ok(r) if r.n_inliers >= self.trip.min_pair_inliers => {
+                for (i, _) in r.inliers.iter().enumerate().filter(|(_, &b)| b) {
+                    self.src.push(src[i]);
+                    self.dst.push(dst[i]);
+                }
+                self.frames_contributing += 1;
+                r.n_inliers
+            }
+            _ => 0,
+        };
+        Ok(FrameReport {
+            matches: m.len(),
+            collected,
+        })
+    }
+
+    /// Correspondences collected so far.
+    pub fn len(&self) -> usize {
+        self.src.len()
+    }
+
+    /// Whether nothing has been collected.
+    pub fn is_empty(&self) -> bool {
+        self.src.is_empty()
+    }
+
+    /// Fraction of the `grid × grid` cells of the thermal image holding a correspondence.
+    pub fn coverage(&self) -> f64 {
+        let Some((w, h)) = self.size else { return 0.0 };
+        let g = self.trip.grid.max(1);
+        let mut cells = vec![false; g * g];
+        for q in &self.dst {
+            let cx = ((q.0 / w as f64 * g as f64) as usize).min(g - 1);
+            let cy = ((q.1 / h as f64 * g as f64) as usize).min(g - 1);
+            cells[cy * g + cx] = true;
+        }
+        cells.iter().filter(|&&c| c).count() as f64 / (g * g) as f64
+    }
+
+    /// Whether enough, well-spread correspondences have been collected.
+    pub fn is_ready(&self) -> bool {
+        self.len() >= self.trip.min_correspondences && self.coverage() >= self.trip.min_coverage
+    }
+
+    /// Estimates `H_F` from everything collected (RANSAC + least-squares refit), gates it and
+    /// composes eq. (3.10). Works before [`Self::is_ready`] too (the caller decides).
+    pub fn estimate(&self) -> Result<TripAlignment> {
+        let Some((w, h)) = self.size else {
+            return Err(Error::Invalid("trip: no pairs were added".into()));
+        };
+        let ro = RansacOptions {
+            model: self.align.model,
+            ..self.align.ransac
+        };
+        let base = TripAlignment {
+            prealign: self.prealign,
+            fine: Homography::identity(),
+            full: self.prealign,
+            decomposition: Homography::identity().decompose(),
+            correspondences: self.len(),
+            inliers: 0,
+            coverage: self.coverage(),
+            frames_added: self.frames_added,
+            frames_contributing: self.frames_contributing,
+            accepted: false,
+            reason: None,
+        };
+        let r = match ransac(&self.src, &self.dst, &ro) {
+            Ok(r) => r,
+            Err(e) => {
+                return Ok(TripAlignment {
+                    reason: Some(format!(
+                        "no estimate from {} correspondences: {e}",
+                        self.len()
+                    )),
+                    ..base
+                })
+            }
+        };
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let reason = self.align.gates.check(&r.homography, cx, cy).err();
+        let accepted = reason.is_none();
+        let fine = if accepted {
+            r.homography
+        } else {
+            Homography::identity()
+        };
+        Ok(TripAlignment {
+            fine,
+            full: fine.compose(&self.prealign),
+            decomposition: r.homography.decompose(),
+            inliers: r.n_inliers,
+            accepted,
+            reason,
+            ..base
+        })
+    }
+}
+
+/// The `(rgb, thermal)` image paths of a trip directory: files `NNNN_rgb.png` with a matching
+/// `NNNN_thermal.png`, sorted by name.
+pub fn list_trip_frames(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut frames = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if let Some(stem) = name.strip_suffix("_rgb.png") {
+            let th = dir.join(format!("{stem}_thermal.png"));
+            if th.exists() {
+                frames.push((entry.path(), th));
+            }
+        }
+    }
+    frames.sort();
+    Ok(frames)
+}
+
+/// Runs a [`TripAligner`] over a trip directory's frames in order until it is ready (or the
+/// frames run out), then estimates. Errors on a directory without frames.
+pub fn align_trip_dir(
+    dir: &Path,
+    align: &AlignOptions,
+    trip: &TripOptions,
+) -> Result<TripAlignment> {
+    let frames = list_trip_frames(dir)?;
+    if frames.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no NNNN_rgb.png / NNNN_thermal.png pairs",
+            dir.display()
+        )));
+    }
+    let mut acc = TripAligner::new(align.clone(), *trip);
+    for (rgb, th) in &frames {
+        let (r, t) = (Raster::load(rgb)?, Raster::load(th)?);
+        acc.add_pair(&r, &t)?;
+        if acc.is_ready() {
+            break;
+        }
+    }
+    let mut out = acc.estimate()?;
+    if !acc.is_ready() && out.accepted {
+        out.reason = Some(format!(
+            "only {} correspondences (coverage {:.2}) after all {} frames; estimate used anyway",
+            acc.len(),
+            acc.coverage(),
+            frames.len()
+        ));
+    }
+    Ok(out)
+}
