@@ -14,6 +14,8 @@ mod layers;
 pub mod loss;
 pub mod optim;
 pub mod params;
+pub mod toolnet;
+pub mod wnet;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
 pub use params::Gradients;

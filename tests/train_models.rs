@@ -1,0 +1,133 @@
+//! The real architectures train: a few steps of the FCAE, the ToolNet-C segmentor (extractor
+//! frozen) and WNet-S / UNet-S4 on tiny inputs, each asserting that the loss falls.
+
+use fusionseg::nn::graph::Op;
+use fusionseg::nn::models::{ModelConfig, ModelKind};
+use fusionseg::train::fcae::EXTRACTOR;
+use fusionseg::train::fit::{fit, FitIo};
+use fusionseg::train::toolnet;
+use fusionseg::train::wnet::{self, AlignedPair};
+use fusionseg::Tensor;
+
+/// A bright disc (the "instrument") on a darker textured background.
+fn frame(i: u64, h: usize, w: usize) -> (Tensor, Tensor) {
+    let mut x = Tensor::random([1, 3, h, w], i, 20.0, 90.0);
+    let mut m = Tensor::zeros([1, 1, h, w]);
+    let (cy, cx, r) = (
+        (h / 2) as f32 + (i % 5) as f32 - 2.0,
+        (w / 3) as f32 + (i % 7) as f32,
+        h as f32 / 4.0,
+    );
+    for y in 0..h {
+        for xx in 0..w {
+            if ((y as f32 - cy).powi(2) + (xx as f32 - cx).powi(2)).sqrt() < r {
+                m.data_mut()[y * w + xx] = 1.0;
+                for c in 0..3 {
+                    x.data_mut()[(c * h + y) * w + xx] += 120.0 + 10.0 * c as f32;
+                }
+            }
+        }
+    }
+    (x, m)
+}
+
+fn small_toolnet(seed: u64) -> fusionseg::nn::Graph {
+    ModelKind::ToolNetC
+        .build(&ModelConfig {
+            widths: Some(vec![4, 6, 8, 8]),
+            seed,
+        })
+        .unwrap()
+}
+
+#[test]
+fn fcae_then_segmentor_losses_fall_with_the_extractor_frozen() {
+    let frames: Vec<Tensor> = (0..8).map(|i| frame(i, 32, 32).0).collect();
+    let data = toolnet::unlabelled("frames", frames).unwrap();
+    let cfg = toolnet::fcae_config(4, 4, 5e-3, 1);
+    let t = small_toolnet(1);
+    let fcae = toolnet::train_fcae(&t, &data, None, &cfg, &FitIo::default(), 2).unwrap();
+    let h = &fcae.progress.history;
+    assert!(
+        h.last().unwrap().train_loss < h[0].train_loss,
+        "FCAE loss did not fall: {h:?}"
+    );
+
+    let lab: Vec<_> = (10..16).map(|i| frame(i, 32, 32)).collect();
+    let val: Vec<_> = (20..23).map(|i| frame(i, 32, 32)).collect();
+    let train = toolnet::labelled("train", lab).unwrap();
+    let val = toolnet::labelled("val", val).unwrap();
+    let cfg = toolnet::segmentor_config(4, 3e-3, 3);
+    let out =
+        toolnet::train_segmentor(t, &fcae.best, &train, &val, &cfg, &FitIo::default()).unwrap();
+    let h = &out.progress.history;
+    assert!(
+        h.last().unwrap().train_loss < h[0].train_loss,
+        "segmentor loss did not fall: {h:?}"
+    );
+    // The extractor is exactly the FCAE's (frozen: weights and BatchNorm statistics).
+    for n in out
+        .last
+        .nodes
+        .iter()
+        .filter(|n| n.name.starts_with(EXTRACTOR))
+    {
+        let src = fcae.best.nodes.iter().find(|m| m.name == n.name).unwrap();
+        assert_eq!(n.op, src.op, "{} changed while frozen", n.name);
+    }
+    // Max-norm holds on the classifier filters.
+    let cls = out
+        .last
+        .nodes
+        .iter()
+        .find(|n| n.name == toolnet::CLASSIFIER)
+        .unwrap();
+    let Op::Conv2d(c) = &cls.op else { panic!() };
+    let per = c.weight.len() / c.out_channels();
+    for f in c.weight.data().chunks(per) {
+        assert!(f.iter().map(|v| v * v).sum::<f32>().sqrt() <= toolnet::MAX_NORM + 1e-4);
+    }
+}
+
+#[test]
+fn wnet_s_and_unet_s4_losses_fall() {
+    let pairs: Vec<AlignedPair> = (0..8)
+        .map(|i| {
+            let (x, m) = frame(100 + i, 32, 32);
+            let rgb = Tensor::new(x.shape(), x.data().iter().map(|v| v / 255.0).collect()).unwrap();
+            let thermal = Tensor::new(
+                m.shape(),
+                m.data()
+                    .iter()
+                    .zip(rgb.data())
+                    .map(|(m, r)| 0.2 + 0.5 * m + 0.2 * r)
+                    .collect(),
+            )
+            .unwrap();
+            AlignedPair {
+                rgb,
+                thermal,
+                mask: m,
+                trip: i as usize / 2,
+            }
+        })
+        .collect();
+    for kind in [ModelKind::WNetS, ModelKind::UNetS4] {
+        let data = wnet::dataset(kind, "pairs", &pairs).unwrap();
+        let (train, val) = data.split_by_group(0.25).unwrap();
+        let g = kind
+            .build(&ModelConfig {
+                widths: Some(vec![4, 4, 8, 8, 8]),
+                seed: 4,
+            })
+            .unwrap();
+        let cfg = wnet::config(kind, 4, 2, 5e-3, wnet::scaled_milestones(4), 5);
+        let out = fit(g, &train, Some(&val), &cfg, &FitIo::default()).unwrap();
+        let h = &out.progress.history;
+        assert!(
+            h.last().unwrap().train_loss < h[0].train_loss,
+            "{kind:?} loss did not fall: {h:?}"
+        );
+        assert!(h.iter().all(|r| (0.0..=1.0).contains(&r.val_miou)));
+    }
+}
