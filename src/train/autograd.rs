@@ -152,7 +152,7 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             Op::Softmax => (ops::softmax_channels(x(0)), Cache::None),
             Op::Dropout { keep } => {
                 if opts.training && *keep < 1.0 {
-                    if !(*keep > 0.0) {
+                    if keep.is_nan() || *keep <= 0.0 {
                         return Err(Error::Invalid(format!(
                             "dropout '{name}': keep probability {keep} must be in (0, 1]"
                         )));

@@ -90,10 +90,11 @@ fn copy_into(
     }
 }
 
+/// Tensors by name, widened to f32.
+pub type TensorMap = HashMap<String, Vec<f32>>;
+
 /// Reads every tensor of a safetensors file as f32 (F32, F16 or BF16 storage) and its metadata.
-pub fn read_safetensors(
-    path: &Path,
-) -> Result<(HashMap<String, Vec<f32>>, HashMap<String, String>)> {
+pub fn read_safetensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| Error::format(path, format!("not a safetensors file: {e}")))?;

@@ -76,7 +76,8 @@ pub fn write_png(path: &Path, title: &str, rows: &[CurveRow]) -> Result<()> {
             .x_desc("epoch")
             .draw()
             .map_err(|e| fail(e.to_string()))?;
-        let series: [(&str, RGBColor, fn(&CurveRow) -> f64); 3] = [
+        type Series = (&'static str, RGBColor, fn(&CurveRow) -> f64);
+        let series: [Series; 3] = [
             ("train loss", BLUE, |r| r.train_loss),
             ("val loss", RED, |r| r.val_loss),
             ("val mIoU", GREEN, |r| r.val_miou),

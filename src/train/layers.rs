@@ -64,10 +64,11 @@ pub(crate) fn batch_norm_forward(
     for b in 0..n {
         for ch in 0..c {
             let off = (b * c + ch) * hw;
-            for i in off..off + hw {
-                let xh = (x.data()[i] - mean[ch]) * inv_std[ch];
-                xhat[i] = xh;
-                y.data_mut()[i] = bn.gamma[ch] * xh + bn.beta[ch];
+            let xs = &x.data()[off..off + hw];
+            let ys = &mut y.data_mut()[off..off + hw];
+            for ((xh, yv), &xv) in xhat[off..off + hw].iter_mut().zip(ys).zip(xs) {
+                *xh = (xv - mean[ch]) * inv_std[ch];
+                *yv = bn.gamma[ch] * *xh + bn.beta[ch];
             }
         }
     }
