@@ -42,12 +42,15 @@ fn activate(v: f32, act: u32, alpha: f32) -> f32 {
 }
 
 @compute @workgroup_size(WGX, WGY, 1)
-fn conv2d_dense(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn conv2d_dense(@builtin(global_invocation_id) gid: vec3<u32>,
+                @builtin(workgroup_id) wid: vec3<u32>) {
     let ox0 = gid.x * XB;
     let oy = gid.y;
+    // Batch and channel block come from the workgroup id (the workgroup is 1 deep in z), so
+    // the compiler sees the weight addresses as uniform and issues scalar loads, not gathers.
     let ocb_count = (p.oc + OCB - 1u) / OCB;
-    let b = gid.z / ocb_count;
-    let oc0 = (gid.z % ocb_count) * OCB;
+    let b = wid.z / ocb_count;
+    let oc0 = (wid.z % ocb_count) * OCB;
     if ox0 >= p.ow || oy >= p.oh || b >= p.n { return; }
     let ocv_total = (ocb_count * OCB) / 4u;
     let vbase = oc0 / 4u;

@@ -36,11 +36,13 @@ fn activate(v: f32, act: u32, alpha: f32) -> f32 {
 }
 
 @compute @workgroup_size(WGX, WGY, 1)
-fn conv2d_depthwise(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn conv2d_depthwise(@builtin(global_invocation_id) gid: vec3<u32>,
+                    @builtin(workgroup_id) wid: vec3<u32>) {
     let ox0 = gid.x * XB;
     let oy = gid.y;
-    let c = gid.z % p.oc;
-    let b = gid.z / p.oc;
+    // Channel and batch from the workgroup id (1 deep in z): uniform weight addresses.
+    let c = wid.z % p.oc;
+    let b = wid.z / p.oc;
     if ox0 >= p.ow || oy >= p.oh || b >= p.n { return; }
     var acc: array<f32, XB>;
     let bc = bias[c];

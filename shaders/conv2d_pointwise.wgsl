@@ -34,11 +34,14 @@ fn activate(v: f32, act: u32, alpha: f32) -> f32 {
 }
 
 @compute @workgroup_size(WG)
-fn conv2d_pointwise(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn conv2d_pointwise(@builtin(global_invocation_id) gid: vec3<u32>,
+                    @builtin(workgroup_id) wid: vec3<u32>) {
     let hw = p.oh * p.ow;
     let p0 = gid.x * PB;
-    let oc0 = gid.y * OCB;
-    let b = gid.z;
+    // Channel block and batch from the workgroup id (the workgroup is 1 × 1 in y, z): uniform
+    // weight addresses, so scalar loads rather than gathers.
+    let oc0 = wid.y * OCB;
+    let b = wid.z;
     if p0 >= hw || oc0 >= p.oc || b >= p.n { return; }
     let ocv_total = ((p.oc + OCB - 1u) / OCB) * OCV;
     let vbase = oc0 / 4u;

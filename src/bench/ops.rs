@@ -2,6 +2,10 @@
 //! on each backend asked for (median ms after warm-up, achieved GFLOP/s at 2 FLOP per MAC).
 //! GPU timings include the input upload and wait for the queue to finish; outputs stay on the
 //! device (as in the fusion loop).
+//!
+//! On Linux each row's note also gives the work per CPU-second the process spent (lavapipe's
+//! and rayon's worker threads included): on a shared, oversubscribed machine wall-clock
+//! GFLOP/s mostly measure the neighbours, while GFLOP per CPU-second stays comparable.
 
 use super::{median_ms, Row};
 use crate::backend::cpu::CpuBackend;
@@ -136,6 +140,37 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// CPU time (user + system, all threads) this process has used, in seconds, from
+/// `/proc/self/stat` (Linux reports it in USER_HZ = 100 ticks per second); `None` elsewhere.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let rest = stat.rsplit(')').next()?;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// Times `f` like [`median_ms`] and also returns the CPU seconds per timed run, when known.
+fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
+    let before = process_cpu_seconds();
+    let ms = median_ms(WARMUP, runs, f);
+    let cpu = match (before, process_cpu_seconds()) {
+        (Some(a), Some(b)) => Some((b - a) / (runs + WARMUP) as f64),
+        _ => None,
+    };
+    (ms, cpu)
+}
+
+/// `"<what>; 5.4 GFLOP per CPU-s"` (or just `what` when CPU time is unknown or too small to
+/// resolve at 10 ms ticks).
+fn note(what: &str, flops: u64, cpu_s: Option<f64>) -> String {
+    match cpu_s {
+        Some(c) if c >= 0.02 => format!("{what}; {:.2} GFLOP per CPU-s", flops as f64 / c / 1e9),
+        _ => what.to_string(),
+    }
+}
+
 fn row(case: &ConvCase, backend: String, ms: f64, flops: u64, note: String) -> Row {
     Row {
         group: "ops".into(),
@@ -157,7 +192,7 @@ pub fn bench_cpu(runs: usize) -> Result<Vec<Row>> {
         let x = Tensor::random(shape, 1, -1.0, 1.0);
         let mut plan = be.compile(&g, &[shape])?;
         let mut err = None;
-        let ms = median_ms(WARMUP, runs, || {
+        let (ms, cpu_s) = timed(runs, || {
             if let Err(e) = plan.run(&[&x]) {
                 err = Some(e);
             }
@@ -165,7 +200,8 @@ pub fn bench_cpu(runs: usize) -> Result<Vec<Row>> {
         if let Some(e) = err {
             return Err(e);
         }
-        rows.push(row(case, "cpu".into(), ms, flops, be.name()));
+        let n = note(&be.name(), flops, cpu_s);
+        rows.push(row(case, "cpu".into(), ms, flops, n));
     }
     Ok(rows)
 }
@@ -184,7 +220,7 @@ pub fn bench_gpu(be: &GpuBackend, runs: usize) -> Result<Vec<Row>> {
             .map_or("-".to_string(), |(_, p)| format!("{p:?} kernel"));
         let ctx = plan.context().clone();
         let mut err = None;
-        let ms = median_ms(WARMUP, runs, || {
+        let (ms, cpu_s) = timed(runs, || {
             if let Err(e) = plan.run_on_device(&[&x]).and_then(|()| ctx.wait_idle()) {
                 err = Some(e);
             }
@@ -192,7 +228,8 @@ pub fn bench_gpu(be: &GpuBackend, runs: usize) -> Result<Vec<Row>> {
         if let Some(e) = err {
             return Err(e);
         }
-        rows.push(row(case, ctx.info().name.clone(), ms, flops, path));
+        let n = note(&path, flops, cpu_s);
+        rows.push(row(case, ctx.info().name.clone(), ms, flops, n));
     }
     Ok(rows)
 }
@@ -207,6 +244,24 @@ mod tests {
         assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 64 * 9 * 160 * 128);
         let (g, s) = CASES[3].graph();
         assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 3 * 25 * 160 * 120);
+    }
+
+    #[test]
+    fn process_cpu_time_is_monotonic_where_available() {
+        if let Some(a) = process_cpu_seconds() {
+            let mut v = 0u64;
+            for i in 0..5_000_000u64 {
+                v = v.wrapping_mul(31).wrapping_add(std::hint::black_box(i));
+            }
+            std::hint::black_box(v);
+            let b = process_cpu_seconds().unwrap();
+            assert!(b >= a && a >= 0.0);
+        }
+        assert_eq!(note("k", 10, None), "k");
+        assert_eq!(
+            note("k", 2_000_000_000, Some(1.0)),
+            "k; 2.00 GFLOP per CPU-s"
+        );
     }
 
     #[test]
