@@ -2,12 +2,12 @@
 //! the model, run [`fit`](super::fit::fit), write the weights (with their training
 //! configuration in the safetensors metadata) and the loss curves.
 
+use super::curves;
 use super::fcae;
 use super::fit::{evaluate, FitConfig, FitIo, FitOutcome, Objective};
 use super::sources::{self, Source};
 use super::toolnet;
 use super::wnet;
-use super::curves;
 use crate::error::{Error, Result};
 use crate::nn::graph::Graph;
 use crate::nn::models::{ModelConfig, ModelKind};
@@ -58,7 +58,11 @@ pub struct JobReport {
 
 fn curve_prefix(o: &JobOutput) -> PathBuf {
     o.curves.clone().unwrap_or_else(|| {
-        let stem = o.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = o
+            .out
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let stem = stem.trim_end_matches(".safetensors").to_string();
         o.out.with_file_name(format!("{stem}.curves"))
     })
@@ -154,9 +158,16 @@ pub fn load_fcae(path: &Path) -> Result<(Graph, Vec<usize>)> {
     if meta.get(weights::META_MODEL).map(String::as_str) != Some(FCAE_MODEL) {
         return Err(Error::format(path, format!("not an FCAE weight file (metadata 'model' should be '{FCAE_MODEL}'; write one with `fusionseg train fcae`)")));
     }
-    let widths = weights::parse_widths(meta.get(weights::META_WIDTHS).map(String::as_str).unwrap_or(""))
-        .map_err(|e| Error::format(path, e.to_string()))?;
-    let t = ModelKind::ToolNetC.build(&ModelConfig { widths: Some(widths.clone()), seed: 0 })?;
+    let widths = weights::parse_widths(
+        meta.get(weights::META_WIDTHS)
+            .map(String::as_str)
+            .unwrap_or(""),
+    )
+    .map_err(|e| Error::format(path, e.to_string()))?;
+    let t = ModelKind::ToolNetC.build(&ModelConfig {
+        widths: Some(widths.clone()),
+        seed: 0,
+    })?;
     let mut g = fcae::build(&t, 0)?;
     weights::load(&mut g, path)?;
     Ok((g, widths))
@@ -194,7 +205,10 @@ pub fn run_segmentor(job: &SegmentorJob, o: &JobOutput) -> Result<JobReport> {
     let val = frames.split_off(job.train_frames);
     let train = toolnet::labelled("labelled (train)", frames)?;
     let val = toolnet::labelled("labelled (validation)", val)?;
-    let graph = ModelKind::ToolNetC.build(&ModelConfig { widths: Some(widths.clone()), seed: job.seed })?;
+    let graph = ModelKind::ToolNetC.build(&ModelConfig {
+        widths: Some(widths.clone()),
+        seed: job.seed,
+    })?;
     let cfg = toolnet::segmentor_config(job.epochs, job.lr, job.seed);
     let outcome = toolnet::train_segmentor(graph, &fcae_graph, &train, &val, &cfg, &o.io)?;
     let mut best = outcome.best.clone();
@@ -203,7 +217,9 @@ pub fn run_segmentor(job: &SegmentorJob, o: &JobOutput) -> Result<JobReport> {
     } else {
         let test = toolnet::labelled("labelled (test)", test)?;
         let (loss, miou) = evaluate(&mut best, &test, &cfg.objective, 4)?;
-        Some(serde_json::json!({"frames": test.len(), "l2_loss": loss, "miou_2class": miou, "threshold": toolnet::THRESHOLD}))
+        Some(
+            serde_json::json!({"frames": test.len(), "l2_loss": loss, "miou_2class": miou, "threshold": toolnet::THRESHOLD}),
+        )
     };
     let meta = weights::model_metadata(ModelKind::ToolNetC.name(), &widths);
     let extra = serde_json::json!({"source": job.source.describe(), "fcae": job.fcae, "train_frames": job.train_frames, "val_frames": job.val_frames, "size": [job.size.0, job.size.1]});
@@ -242,15 +258,35 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
     let kind = job.model;
     let _ = kind.input_channels();
     if kind == ModelKind::ToolNetC {
-        return Err(Error::Invalid("train wnet: toolnet-c is trained with `train fcae` and `train segmentor`".into()));
+        return Err(Error::Invalid(
+            "train wnet: toolnet-c is trained with `train fcae` and `train segmentor`".into(),
+        ));
     }
-    let pairs = sources::maritime_pairs(&job.source, job.trips + job.test_trips, job.frames, job.size)?;
+    let pairs = sources::maritime_pairs(
+        &job.source,
+        job.trips + job.test_trips,
+        job.frames,
+        job.size,
+    )?;
     let (trainval, test): (Vec<_>, Vec<_>) = pairs.into_iter().partition(|p| p.trip < job.trips);
     let data = wnet::dataset(kind, "maritime trips", &trainval)?;
     let (train, val) = data.split_by_group(0.25)?;
-    let widths = kind.widths(&ModelConfig { widths: job.widths.clone(), seed: job.seed })?;
-    let graph = kind.build(&ModelConfig { widths: Some(widths.clone()), seed: job.seed })?;
-    let cfg = wnet::config(kind, job.epochs, job.batch, job.lr, wnet::scaled_milestones(job.epochs), job.seed);
+    let widths = kind.widths(&ModelConfig {
+        widths: job.widths.clone(),
+        seed: job.seed,
+    })?;
+    let graph = kind.build(&ModelConfig {
+        widths: Some(widths.clone()),
+        seed: job.seed,
+    })?;
+    let cfg = wnet::config(
+        kind,
+        job.epochs,
+        job.batch,
+        job.lr,
+        wnet::scaled_milestones(job.epochs),
+        job.seed,
+    );
     let outcome = super::fit::fit(graph, &train, Some(&val), &cfg, &o.io)?;
     let mut best = outcome.best.clone();
     let test_metric = if test.is_empty() {
@@ -259,10 +295,23 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         let test = wnet::dataset(kind, "maritime trips (test)", &test)?;
         let mut rows = Vec::new();
         for thr in [0.1f32, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7] {
-            let (loss, miou) = evaluate(&mut best, &test, &Objective::BceLogits { threshold: thr }, 4)?;
+            let (loss, miou) = evaluate(
+                &mut best,
+                &test,
+                &Objective::BceLogits { threshold: thr },
+                4,
+            )?;
             rows.push(serde_json::json!({"threshold": thr, "miou": miou, "bce": loss}));
         }
-        let best_row = rows.iter().max_by(|a, b| a["miou"].as_f64().unwrap_or(0.0).total_cmp(&b["miou"].as_f64().unwrap_or(0.0))).cloned();
+        let best_row = rows
+            .iter()
+            .max_by(|a, b| {
+                a["miou"]
+                    .as_f64()
+                    .unwrap_or(0.0)
+                    .total_cmp(&b["miou"].as_f64().unwrap_or(0.0))
+            })
+            .cloned();
         Some(serde_json::json!({"frames": test.len(), "best": best_row, "sweep": rows}))
     };
     let meta = weights::model_metadata(kind.name(), &widths);

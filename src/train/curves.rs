@@ -2,6 +2,21 @@
 
 use crate::error::{Error, Result};
 use std::path::Path;
+use std::sync::Once;
+
+/// The font compiled into the binary (the one `metrics::plot` uses), so plots need no system
+/// fonts.
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSansMono.ttf");
+static REGISTER: Once = Once::new();
+
+/// Registers the embedded font as "sans-serif" once per process.
+fn register_font() {
+    REGISTER.call_once(|| {
+        // A valid TrueType file cannot fail to register; if it did, drawing text reports it.
+        let _ =
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT);
+    });
+}
 
 /// One epoch of a training run.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -41,6 +56,7 @@ pub fn write_csv(path: &Path, rows: &[CurveRow]) -> Result<()> {
 /// into a 640×400 PNG, written atomically.
 pub fn write_png(path: &Path, title: &str, rows: &[CurveRow]) -> Result<()> {
     use plotters::prelude::*;
+    register_font();
     if rows.is_empty() {
         return Err(Error::Invalid(format!(
             "{}: no epochs to plot",

@@ -66,7 +66,10 @@ fn resized(t: Tensor, mode: ResizeMode, (w, h): (usize, usize)) -> Result<Tensor
 fn mask_tensor(r: &Raster, size: (usize, usize)) -> Result<Tensor> {
     let m = raster_tensor(r, 1.0);
     let m = resized(m, ResizeMode::Nearest, size)?;
-    Ok(Tensor::new(m.shape(), m.data().iter().map(|&v| (v > 0.5) as u8 as f32).collect())?)
+    Ok(Tensor::new(
+        m.shape(),
+        m.data().iter().map(|&v| (v > 0.5) as u8 as f32).collect(),
+    )?)
 }
 
 /// Percentile stretch of a thermal plane to [0, 1].
@@ -76,16 +79,31 @@ fn normalise_thermal(t: &Tensor) -> Tensor {
     let lo = v[v.len() / 100];
     let hi = v[(v.len() * 99 / 100).min(v.len() - 1)];
     let span = (hi - lo).max(1e-6);
-    Tensor::new(t.shape(), t.data().iter().map(|&x| ((x - lo) / span).clamp(0.0, 1.0)).collect())
-        .expect("same shape")
+    Tensor::new(
+        t.shape(),
+        t.data()
+            .iter()
+            .map(|&x| ((x - lo) / span).clamp(0.0, 1.0))
+            .collect(),
+    )
+    .expect("same shape")
 }
 
 fn to_homography(m: &glam::DMat3) -> Homography {
-    Homography { m: crate::synth::maritime_calib::to_rows(m) }
+    Homography {
+        m: crate::synth::maritime_calib::to_rows(m),
+    }
 }
 
 /// One aligned pair from decoded images and the RGB→thermal map.
-fn align_pair(rgb: &Raster, thermal: &Raster, mask: &Raster, h_rt: &Homography, trip: usize, size: (usize, usize)) -> Result<AlignedPair> {
+fn align_pair(
+    rgb: &Raster,
+    thermal: &Raster,
+    mask: &Raster,
+    h_rt: &Homography,
+    trip: usize,
+    size: (usize, usize),
+) -> Result<AlignedPair> {
     let (tw, th) = (thermal.width, thermal.height);
     if mask.width != tw || mask.height != th {
         return Err(Error::Shape(format!(
@@ -95,7 +113,11 @@ fn align_pair(rgb: &Raster, thermal: &Raster, mask: &Raster, h_rt: &Homography, 
     }
     let warped = warp_image(rgb, h_rt, tw, th)?;
     let rgb_t = resized(raster_tensor(&warped, 1.0), ResizeMode::Bilinear, size)?;
-    let thermal_t = resized(normalise_thermal(&raster_tensor(thermal, 1.0)), ResizeMode::Bilinear, size)?;
+    let thermal_t = resized(
+        normalise_thermal(&raster_tensor(thermal, 1.0)),
+        ResizeMode::Bilinear,
+        size,
+    )?;
     Ok(AlignedPair {
         rgb: rgb_t,
         thermal: thermal_t,
@@ -105,7 +127,12 @@ fn align_pair(rgb: &Raster, thermal: &Raster, mask: &Raster, h_rt: &Homography, 
 }
 
 /// `trips × frames` aligned maritime pairs at `size` (`(width, height)`, thermal frame).
-pub fn maritime_pairs(src: &Source, trips: usize, frames: usize, size: (usize, usize)) -> Result<Vec<AlignedPair>> {
+pub fn maritime_pairs(
+    src: &Source,
+    trips: usize,
+    frames: usize,
+    size: (usize, usize),
+) -> Result<Vec<AlignedPair>> {
     if trips == 0 || frames == 0 || size.0 < 16 || size.1 < 16 {
         return Err(Error::Invalid(format!(
             "maritime data: need ≥ 1 trip ({trips}), ≥ 1 frame ({frames}) and a size of at least 16×16 ({}×{})",
@@ -128,7 +155,8 @@ pub fn maritime_pairs(src: &Source, trips: usize, frames: usize, size: (usize, u
                 for f in 0..frames {
                     let fr = gen.render(t, f)?;
                     let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(fr.rgb));
-                    let thermal = Raster::from_dynamic(&image::DynamicImage::ImageLuma16(fr.thermal));
+                    let thermal =
+                        Raster::from_dynamic(&image::DynamicImage::ImageLuma16(fr.thermal));
                     let mask = Raster::from_dynamic(&image::DynamicImage::ImageLuma8(fr.mask));
                     out.push(align_pair(&rgb, &thermal, &mask, &h, t, size)?);
                 }
@@ -143,7 +171,9 @@ pub fn maritime_pairs(src: &Source, trips: usize, frames: usize, size: (usize, u
                 let tdir = dir.join(format!("trip_{t:03}"));
                 let residual: serde_json::Value = read_json(&tdir.join("residual.json"))?;
                 let rows: [[f64; 3]; 3] = serde_json::from_value(residual["homography"].clone())
-                    .map_err(|e| Error::format(tdir.join("residual.json"), format!("bad 'homography': {e}")))?;
+                    .map_err(|e| {
+                        Error::format(tdir.join("residual.json"), format!("bad 'homography': {e}"))
+                    })?;
                 let r = glam::DMat3::from_cols_array_2d(&rows).transpose();
                 let h = to_homography(&(r * base));
                 for f in 0..frames {
