@@ -2,7 +2,7 @@
 //! adapter opens, else the CPU).
 
 use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::GpuBackend;
+use crate::backend::gpu::{GpuBackend, GpuContext};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 
@@ -14,6 +14,9 @@ pub struct Selection {
     pub kind: &'static str,
     /// Why this backend was chosen (e.g. `auto: no GPU adapter (…); using the CPU`).
     pub reason: String,
+    /// The GPU context when the GPU was chosen, so other kernels (the particle likelihood)
+    /// share the device the plans run on.
+    pub context: Option<GpuContext>,
 }
 
 impl std::fmt::Debug for Selection {
@@ -39,11 +42,13 @@ pub fn select_with_reason(kind: &str) -> Result<Selection> {
             backend: Box::new(CpuBackend::new()),
             kind: "cpu",
             reason: "--backend cpu".into(),
+            context: None,
         }),
         "gpu" => {
             let gpu = GpuBackend::new()?;
             let reason = format!("--backend gpu: {}", gpu.context().describe());
             Ok(Selection {
+                context: Some(gpu.context().clone()),
                 backend: Box::new(gpu),
                 kind: "gpu",
                 reason,
@@ -53,6 +58,7 @@ pub fn select_with_reason(kind: &str) -> Result<Selection> {
             Ok(gpu) => {
                 let reason = format!("auto: GPU adapter {}", gpu.context().describe());
                 Selection {
+                    context: Some(gpu.context().clone()),
                     backend: Box::new(gpu),
                     kind: "gpu",
                     reason,
@@ -62,6 +68,7 @@ pub fn select_with_reason(kind: &str) -> Result<Selection> {
                 backend: Box::new(CpuBackend::new()),
                 kind: "cpu",
                 reason: format!("auto: {e}; using the CPU"),
+                context: None,
             },
         }),
         other => Err(Error::Invalid(format!(

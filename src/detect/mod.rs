@@ -3,6 +3,7 @@
 
 pub mod boxes;
 pub mod components;
+pub mod rgbt_input;
 
 pub use boxes::{boxes_from_confidence, Detection};
 pub use components::{label_components, Component, Labels};

@@ -162,8 +162,13 @@ pub fn save(
 pub fn read_metadata(path: impl AsRef<Path>) -> Result<BTreeMap<String, String>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes)
-        .map_err(|e| Error::format(path, format!("not a safetensors file: {e}")))?;
+    metadata_from_bytes(&bytes).map_err(|e| Error::format(path, e.to_string()))
+}
+
+/// The `__metadata__` map of safetensors `bytes` (empty when it has none).
+pub fn metadata_from_bytes(bytes: &[u8]) -> Result<BTreeMap<String, String>> {
+    let (_, meta) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| Error::Invalid(format!("not a safetensors file: {e}")))?;
     Ok(meta
         .metadata()
         .clone()

@@ -318,16 +318,34 @@ impl ModelKind {
 /// naming another model is an error; a file without metadata (e.g. exported from PyTorch) is
 /// taken to be `expect` with default widths. Returns the model kind and its loaded graph.
 pub fn load_model(path: &Path, expect: Option<ModelKind>) -> Result<(ModelKind, Graph)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    load_model_bytes(&bytes, path, expect).map_err(|e| match e {
+        Error::Weights(mut list) => {
+            list.insert(0, format!("in {}:", path.display()));
+            Error::Weights(list)
+        }
+        Error::Invalid(msg) => Error::format(path, msg),
+        other => other,
+    })
+}
+
+/// [`load_model`] from the bytes of a safetensors file (e.g. weights embedded in the binary);
+/// `origin` names the file in errors.
+pub fn load_model_bytes(
+    bytes: &[u8],
+    origin: &Path,
+    expect: Option<ModelKind>,
+) -> Result<(ModelKind, Graph)> {
     use crate::nn::weights;
-    let meta = weights::read_metadata(path)?;
+    let meta = weights::metadata_from_bytes(bytes)?;
     let kind = match (meta.get(weights::META_MODEL), expect) {
         (Some(name), expect) => {
             let found = ModelKind::parse(name).map_err(|e| {
-                Error::format(path, format!("metadata names an unknown model: {e}"))
+                Error::format(origin, format!("metadata names an unknown model: {e}"))
             })?;
             if let Some(k) = expect.filter(|&k| k != found) {
                 return Err(Error::format(
-                    path,
+                    origin,
                     format!("weights are for model '{found}', not '{k}'"),
                 ));
             }
@@ -336,7 +354,7 @@ pub fn load_model(path: &Path, expect: Option<ModelKind>) -> Result<(ModelKind, 
         (None, Some(k)) => k,
         (None, None) => {
             return Err(Error::format(
-                path,
+                origin,
                 "no 'model' in the safetensors metadata; name the model explicitly",
             ))
         }
@@ -345,9 +363,9 @@ pub fn load_model(path: &Path, expect: Option<ModelKind>) -> Result<(ModelKind, 
         .get(weights::META_WIDTHS)
         .map(|w| weights::parse_widths(w))
         .transpose()
-        .map_err(|e| Error::format(path, e.to_string()))?;
+        .map_err(|e| Error::format(origin, e.to_string()))?;
     let mut graph = kind.build(&ModelConfig { widths, seed: 0 })?;
-    weights::load(&mut graph, path)?;
+    weights::load_bytes(&mut graph, bytes)?;
     Ok((kind, graph))
 }
 
