@@ -186,14 +186,18 @@ impl Homography {
     }
 
     /// Reads a homography from JSON: either a bare `[[..],[..],[..]]` array or an object with a
-    /// `"homography"` (or `"m"`) field holding one.
+    /// `"homography"` (or `"residual"`, or `"m"`) field holding one.
     pub fn load_json(path: &Path) -> Result<Homography> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let v: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))?;
         let arr = if v.is_array() {
             &v
-        } else if let Some(a) = v.get("homography").or_else(|| v.get("m")) {
+        } else if let Some(a) = v
+            .get("homography")
+            .or_else(|| v.get("residual"))
+            .or_else(|| v.get("m"))
+        {
             a
         } else {
             return Err(Error::format(

@@ -231,6 +231,35 @@ impl Raster {
         }
     }
 
+    /// Saves a one-channel raster as a 16-bit grey PNG (values clamped to `[0, 1]`), atomically.
+    pub fn save_png16(&self, path: &Path) -> Result<()> {
+        if self.channels != 1 {
+            return Err(Error::Invalid(format!(
+                "{}: 16-bit PNG output needs one channel, got {}",
+                path.display(),
+                self.channels
+            )));
+        }
+        let vals: Vec<u16> = self
+            .data
+            .iter()
+            .map(|&v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
+            .collect();
+        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+            self.width as u32,
+            self.height as u32,
+            vals,
+        )
+        .ok_or_else(|| Error::Shape(format!("{}: raster size mismatch", path.display())))?;
+        crate::io::with_atomic_file(path, |tmp| {
+            buf.save_with_format(tmp, image::ImageFormat::Png)
+                .map_err(|e| Error::Image {
+                    path: path.to_path_buf(),
+                    msg: e.to_string(),
+                })
+        })
+    }
+
     /// Saves as an 8-bit PNG (values clamped to `[0, 1]`), atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
         let bytes: Vec<u8> = self

@@ -239,6 +239,23 @@ impl SyntheticTrip {
             .residual
             .compose(&self.calibration.homography_rgb_to_thermal()?))
     }
+
+    /// Writes the trip in the data-set layout: `root/calib.json`,
+    /// `root/trip_dir/{NNNN_rgb.png, NNNN_thermal.png (16-bit)}` and
+    /// `root/trip_dir/residual.json` (`{"residual": 3×3}`).
+    pub fn write(&self, root: &std::path::Path, trip_dir: &str) -> crate::error::Result<()> {
+        self.calibration.save(&root.join("calib.json"))?;
+        let dir = root.join(trip_dir);
+        for (i, f) in self.frames.iter().enumerate() {
+            f.rgb.save_png(&dir.join(format!("{i:04}_rgb.png")))?;
+            f.thermal
+                .save_png16(&dir.join(format!("{i:04}_thermal.png")))?;
+        }
+        let text =
+            serde_json::to_string_pretty(&serde_json::json!({ "residual": self.residual.m }))
+                .map_err(|e| crate::error::Error::Invalid(e.to_string()))?;
+        crate::io::write_atomic(&dir.join("residual.json"), text.as_bytes())
+    }
 }
 
 /// A cross-modal maritime-like trip: a 160×128 thermal and a 200×150 RGB camera (different

@@ -1,12 +1,79 @@
-//! `fusionseg warp`.
+//! `fusionseg warp`: warp an image by a homography, optionally writing an overlay with a
+//! reference image (Figs 3.3–3.6 of seed 001).
 
+use crate::align::homography::Homography;
+use crate::align::raster::Raster;
+use crate::align::warp::{overlay, warp_image_with_mask};
 use crate::error::{Error, Result};
+use std::path::PathBuf;
 
 /// Arguments of `fusionseg warp`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Image to warp.
+    #[arg(long)]
+    image: PathBuf,
+    /// Homography JSON: a 3×3 array or `{"homography": [[..],[..],[..]]}` mapping input
+    /// pixels to output pixels.
+    #[arg(long)]
+    homography: PathBuf,
+    /// Output PNG (written atomically; 16-bit when the input is 16-bit grey).
+    #[arg(long)]
+    out: PathBuf,
+    /// Image of the target frame: sets the output size and is blended into the overlay.
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Write an overlay PNG here (reference in red, warped image in cyan); needs --reference.
+    #[arg(long)]
+    overlay: Option<PathBuf>,
+    /// Output width (default: the reference's, else the input's).
+    #[arg(long)]
+    width: Option<usize>,
+    /// Output height (default: the reference's, else the input's).
+    #[arg(long)]
+    height: Option<usize>,
+}
 
 /// Runs `fusionseg warp`.
-pub fn run(_args: Args) -> Result<()> {
-    Err(Error::Invalid("`warp` is not built yet".into()))
+pub fn run(a: Args) -> Result<()> {
+    let dynamic = image::open(&a.image).map_err(|e| Error::Image {
+        path: a.image.clone(),
+        msg: e.to_string(),
+    })?;
+    let is16 = dynamic.color() == image::ColorType::L16;
+    let img = Raster::from_dynamic(&dynamic);
+    let h = Homography::load_json(&a.homography)?;
+    let reference = a.reference.as_deref().map(Raster::load).transpose()?;
+    let (dw, dh) = reference
+        .as_ref()
+        .map(|r| (r.width, r.height))
+        .unwrap_or((img.width, img.height));
+    let (w, ht) = (a.width.unwrap_or(dw), a.height.unwrap_or(dh));
+    let (warped, valid) = warp_image_with_mask(&img, &h, w, ht)?;
+    if is16 {
+        warped.save_png16(&a.out)?;
+    } else {
+        warped.save_png(&a.out)?;
+    }
+    if let Some(ov) = &a.overlay {
+        let r = reference.ok_or_else(|| {
+            Error::Invalid("--overlay needs --reference (the image to blend with)".into())
+        })?;
+        if (r.width, r.height) != (w, ht) {
+            return Err(Error::Shape(format!(
+                "overlay: reference is {}x{} but the output is {w}x{ht}",
+                r.width, r.height
+            )));
+        }
+        overlay(&r.to_gray(), &warped.to_gray(), &valid)?.save_png(ov)?;
+    }
+    println!(
+        "wrote {} ({w}x{ht}){}",
+        a.out.display(),
+        a.overlay
+            .as_ref()
+            .map(|o| format!(" and overlay {}", o.display()))
+            .unwrap_or_default()
+    );
+    Ok(())
 }

@@ -1,0 +1,112 @@
+//! The `align pair`, `align trip` and `warp` commands on a synthetic trip written in the
+//! data-set layout (calib.json, trip_000/NNNN_{rgb,thermal}.png, residual.json).
+
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fusionseg"))
+}
+
+#[test]
+fn align_and_warp_commands() {
+    let root = std::env::temp_dir().join(format!("fusionseg_align_cli_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let trip = fusionseg::align::synthetic::cross_modal_trip(5, 6, 3);
+    trip.write(&root, "trip_000").unwrap();
+    let t = root.join("trip_000");
+
+    let out = bin()
+        .args(["align", "trip", "--dir"])
+        .arg(&root)
+        .args(["--min-correspondences", "400", "--json", "--write"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let err = v[0]["corner_error_px"].as_f64().unwrap();
+    assert!(err < 0.5, "trip corner error {err}");
+    assert!(t.join("alignment.json").exists());
+
+    let hfile = root.join("h.json");
+    let out = bin()
+        .args(["align", "pair", "--rgb"])
+        .arg(t.join("0000_rgb.png"))
+        .arg("--thermal")
+        .arg(t.join("0000_thermal.png"))
+        .arg("--calib")
+        .arg(root.join("calib.json"))
+        .args([
+            "--method",
+            "features",
+            "--model",
+            "similarity",
+            "--json",
+            "--out",
+        ])
+        .arg(&hfile)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["inliers"].as_u64().unwrap() > 12 && v["accepted"].as_bool().unwrap());
+
+    let out = bin()
+        .args(["warp", "--image"])
+        .arg(t.join("0000_rgb.png"))
+        .arg("--homography")
+        .arg(&hfile)
+        .arg("--reference")
+        .arg(t.join("0000_thermal.png"))
+        .arg("--out")
+        .arg(root.join("warped.png"))
+        .arg("--overlay")
+        .arg(root.join("overlay.png"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let w = image::open(root.join("warped.png")).unwrap();
+    assert_eq!((w.width(), w.height()), (160, 128));
+    assert!(root.join("overlay.png").exists());
+
+    // bad input: NaN in the calibration, and mismatched sizes without one
+    let bad = std::fs::read_to_string(root.join("calib.json"))
+        .unwrap()
+        .replacen("\"fx\": 190.0", "\"fx\": NaN", 1);
+    std::fs::write(root.join("bad.json"), bad).unwrap();
+    let out = bin()
+        .args(["align", "pair", "--rgb"])
+        .arg(t.join("0000_rgb.png"))
+        .arg("--thermal")
+        .arg(t.join("0000_thermal.png"))
+        .arg("--calib")
+        .arg(root.join("bad.json"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("bad.json") && e.contains("non-finite"),
+        "{e}"
+    );
+    let out = bin()
+        .args(["align", "pair", "--rgb"])
+        .arg(t.join("0000_rgb.png"))
+        .arg("--thermal")
+        .arg(t.join("0000_thermal.png"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("one size"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
