@@ -22,7 +22,7 @@ pub struct LogPolarOptions {
     pub n_angles: usize,
     /// Log-radius samples between `r_min` and `r_max`; default 256.
     pub n_radii: usize,
-    /// Smallest radius sampled, cycles/pixel (default 0.02).
+    /// Smallest radius sampled, cycles/pixel (default 0.05).
     pub r_min: f64,
     /// Largest radius sampled, cycles/pixel (default 0.45).
     pub r_max: f64,
@@ -39,7 +39,7 @@ impl Default for LogPolarOptions {
         LogPolarOptions {
             n_angles: 720,
             n_radii: 256,
-            r_min: 0.02,
+            r_min: 0.05,
             r_max: 0.45,
             max_rotation_deg: 15.0,
             max_scale_change: 0.15,
