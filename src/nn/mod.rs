@@ -2,5 +2,8 @@
 //! and weight files.
 
 pub mod graph;
+pub mod image_input;
+pub mod models;
+pub mod weights;
 
 pub use graph::{Activation, Graph, NodeId, Op};
