@@ -6,11 +6,16 @@ pub mod autograd;
 pub mod checkpoint;
 mod conv;
 pub mod curves;
+pub mod data;
+pub mod fcae;
+pub mod fit;
 mod gemm;
 mod layers;
 pub mod loss;
 pub mod optim;
 pub mod params;
+pub mod toolnet;
+pub mod wnet;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
 pub use params::Gradients;
