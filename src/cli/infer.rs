@@ -9,10 +9,8 @@
 //! family's `sigmoid(logit)` `[N, 1, H, W]` (`--logits` keeps the raw logit). Written
 //! atomically.
 
-use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::GpuBackend;
-use crate::backend::Backend;
-use crate::error::{Error, Result};
+use crate::backend::select::select;
+use crate::error::Result;
 use crate::nn::image_input::model_inputs;
 use crate::nn::models::{load_model, ModelKind};
 use crate::tensor::Tensor;
@@ -45,21 +43,6 @@ pub struct Args {
     pub out: PathBuf,
 }
 
-/// Opens the backend named `name` (`cpu`, `gpu`, `auto`).
-pub fn open_backend(name: &str) -> Result<Box<dyn Backend>> {
-    match name {
-        "cpu" => Ok(Box::new(CpuBackend::new())),
-        "gpu" => Ok(Box::new(GpuBackend::new()?)),
-        "auto" => Ok(match GpuBackend::new() {
-            Ok(g) => Box::new(g),
-            Err(_) => Box::new(CpuBackend::new()),
-        }),
-        other => Err(Error::Invalid(format!(
-            "unknown backend '{other}'; expected cpu, gpu or auto"
-        ))),
-    }
-}
-
 /// Runs `fusionseg infer`.
 pub fn run(args: Args) -> Result<()> {
     let kind = ModelKind::parse(&args.model)?;
@@ -67,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
     let inputs = model_inputs(kind, &args.input, args.thermal.as_deref())?;
     let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
     kind.check_inputs(&shapes)?;
-    let backend = open_backend(&args.backend)?;
+    let backend = select(&args.backend)?;
     let t0 = Instant::now();
     let mut plan = backend.compile(&graph, &shapes)?;
     let compiled = t0.elapsed();
