@@ -119,7 +119,7 @@ fn grow(
         return Ok(());
     }
     let lim = ctx.limits();
-    if bytes > lim.max_storage_buffer_binding_size as u64 {
+    if bytes > lim.max_storage_buffer_binding_size {
         return Err(Error::Gpu(format!(
             "{what}: {bytes} bytes exceed the storage binding limit {}",
             lim.max_storage_buffer_binding_size

@@ -216,46 +216,87 @@ impl LikelihoodContext {
     pub fn terms(&self, raw: &RowSpans) -> LikelihoodTerms {
         let h = self.height as usize;
         let w = self.width as i32;
-        let r = (self.kernel / 2) as i32;
-        let m = raw.intersect(&self.fov);
-        let rows: Vec<usize> = (0..h).filter(|&y| m.spans[y].1 > m.spans[y].0).collect();
+        let r = self.kernel / 2;
         let mut t = LikelihoodTerms::default();
-        let (Some(&first), Some(&last)) = (rows.first(), rows.last()) else {
-            return t;
-        };
-        for &y in &rows {
-            let (s, e) = m.spans[y];
-            t.sum_in += self.row_sum(y, s, e);
-            t.count_in += (e - s) as u64;
-        }
-        let y0 = first.saturating_sub(r as usize);
-        let y1 = (last + r as usize).min(h - 1);
-        for y in y0..=y1 {
-            let lo = y.saturating_sub(r as usize).max(first);
-            let hi = (y + r as usize).min(last);
-            let (mut ds, mut de) = (i32::MAX, i32::MIN);
-            for yy in lo..=hi {
-                let (s, e) = m.spans[yy];
-                if e > s {
-                    ds = ds.min(s);
-                    de = de.max(e);
-                }
+        // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them.
+        let mut first = usize::MAX;
+        let mut last = 0;
+        let mut ms = vec![i32::MAX; h];
+        let mut me = vec![i32::MIN; h];
+        for y in 0..h {
+            let (a, b) = raw.spans[y];
+            let (c, d) = self.fov[y];
+            let (s, e) = (a.max(c), b.min(d));
+            if e > s {
+                ms[y] = s;
+                me[y] = e;
+                first = first.min(y);
+                last = y;
+                t.sum_in += self.row_sum(y, s, e);
+                t.count_in += (e - s) as u64;
             }
+        }
+        if first == usize::MAX {
+            return t;
+        }
+        // Window min of starts / max of ends over rows [y − r, y + r] (van Herk–Gil-Werman on
+        // the rows [first − r, last + r]).
+        let y0 = first.saturating_sub(r);
+        let y1 = (last + r).min(h - 1);
+        let k = 2 * r + 1;
+        let len = y1 - y0 + 1 + 2 * r;
+        let get = |a: &[i32], i: usize, empty: i32| -> i32 {
+            // padded index i ↦ row y0 − r + i
+            let y = (y0 + i) as isize - r as isize;
+            if y < 0 || y as usize >= h {
+                empty
+            } else {
+                a[y as usize]
+            }
+        };
+        let mut pre_s = vec![0; len];
+        let mut suf_s = vec![0; len];
+        let mut pre_e = vec![0; len];
+        let mut suf_e = vec![0; len];
+        for i in 0..len {
+            let (s, e) = (get(&ms, i, i32::MAX), get(&me, i, i32::MIN));
+            if i % k == 0 {
+                pre_s[i] = s;
+                pre_e[i] = e;
+            } else {
+                pre_s[i] = pre_s[i - 1].min(s);
+                pre_e[i] = pre_e[i - 1].max(e);
+            }
+        }
+        for i in (0..len).rev() {
+            let (s, e) = (get(&ms, i, i32::MAX), get(&me, i, i32::MIN));
+            if i % k == k - 1 || i == len - 1 {
+                suf_s[i] = s;
+                suf_e[i] = e;
+            } else {
+                suf_s[i] = suf_s[i + 1].min(s);
+                suf_e[i] = suf_e[i + 1].max(e);
+            }
+        }
+        for y in y0..=y1 {
+            // Window over padded indices [y − y0, y − y0 + 2r].
+            let i = y - y0;
+            let ds = suf_s[i].min(pre_s[i + 2 * r]);
+            let de = suf_e[i].max(pre_e[i + 2 * r]);
             if de <= ds {
                 continue;
             }
             let (fs, fe) = self.fov[y];
-            let s = (ds - r).max(0).max(fs);
-            let e = (de + r).min(w).min(fe);
+            let s = (ds - r as i32).max(0).max(fs);
+            let e = (de + r as i32).min(w).min(fe);
             if e <= s {
                 continue;
             }
-            let (ms, me) = m.spans[y];
             let mut sum = self.row_sum(y, s, e);
             let mut cnt = (e - s) as u64;
-            if me > ms {
-                sum -= self.row_sum(y, ms, me);
-                cnt -= (me - ms) as u64;
+            if me[y] > ms[y] {
+                sum -= self.row_sum(y, ms[y], me[y]);
+                cnt -= (me[y] - ms[y]) as u64;
             }
             t.sum_ring += sum;
             t.count_ring += cnt;

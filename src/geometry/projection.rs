@@ -80,15 +80,23 @@ impl PosedInstrument {
         };
         for (k, ring) in self.rings.iter().enumerate() {
             let n = ring.len();
-            for j in 0..n {
-                let a = ring[j] + offset;
-                if a.z >= near {
-                    in_front = true;
-                    pts.push(camera.normalised_to_pixel(DVec2::new(a.x / a.z, a.y / a.z)));
+            let next = self.rings.get(k + 1);
+            // Generators join point j of this ring to point j of the next (a one-point apex
+            // ring joins every point of the next ring).
+            let m = next.map_or(n, |r| r.len().max(n));
+            for j in 0..m {
+                let a = ring[j.min(n - 1)] + offset;
+                if j < n {
+                    if a.z >= near {
+                        in_front = true;
+                        pts.push(camera.normalised_to_pixel(DVec2::new(a.x / a.z, a.y / a.z)));
+                    }
+                    if n > 1 {
+                        cut(a, ring[(j + 1) % n] + offset, &mut pts, &mut clipped);
+                    }
                 }
-                cut(a, ring[(j + 1) % n] + offset, &mut pts, &mut clipped);
-                if k + 1 < self.rings.len() {
-                    cut(a, self.rings[k + 1][j] + offset, &mut pts, &mut clipped);
+                if let Some(r) = next {
+                    cut(a, r[j.min(r.len() - 1)] + offset, &mut pts, &mut clipped);
                 }
             }
         }
