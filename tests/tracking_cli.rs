@@ -1,0 +1,140 @@
+//! `fusionseg track` and `fusionseg calibrate pnp` end to end on a tiny synthetic sequence:
+//! outputs written, bad frames reported and skipped, a poses file with a gap rejected.
+
+use fusionseg::geometry::pnp::Correspondence;
+use fusionseg::geometry::projection::PosedInstrument;
+use fusionseg::geometry::{Camera, Instrument, PoseInput, PoseSequence, RigidTransform};
+use fusionseg::Tensor;
+use glam::{DMat3, DQuat, DVec3};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fusionseg-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn assets() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
+}
+
+fn pose(t: usize) -> RigidTransform {
+    let q = DQuat::from_rotation_y(0.9) * DQuat::from_rotation_x(-0.6);
+    RigidTransform::new(DMat3::from_quat(q), DVec3::new(-3.0 + 0.05 * t as f64, 2.0, 45.0), "p").unwrap()
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fusionseg"))
+}
+
+#[test]
+fn track_writes_outputs_and_skips_bad_frames() {
+    let d = dir("track");
+    let cam = Camera::load(&assets().join("camera/endoscope_320x240.json")).unwrap();
+    let ins = Instrument::load(&assets().join("instrument/debrider_4mm.json")).unwrap();
+    let half = cam.scaled_to(160, 120);
+    let conf = d.join("conf");
+    std::fs::create_dir_all(&conf).unwrap();
+    let mut frames = Vec::new();
+    for t in 0..6usize {
+        let truth = pose(t);
+        let kin = RigidTransform { translation: truth.translation + DVec3::new(1.0, -0.7, 0.0), ..truth };
+        frames.push((t as u64, PoseInput::Camera(kin)));
+        let m = PosedInstrument::new(&ins.surface_grid(), &truth).silhouette(&half, DVec3::ZERO).mask_spans(&half, &half.fov_spans()).to_mask();
+        let mut fg: Vec<f32> = m.data.iter().map(|&v| v as f32).collect();
+        let mut data: Vec<f32> = fg.iter().map(|v| 1.0 - v).collect();
+        data.append(&mut fg);
+        match t {
+            4 => {} // missing map
+            3 => Tensor::zeros([1, 2, 100, 80]).write_npy(conf.join("frame_000003.npy")).unwrap(),
+            _ => Tensor::new([1, 2, 120, 160], data).unwrap().write_npy(conf.join(format!("frame_{t:06}.npy"))).unwrap(),
+        }
+    }
+    let poses = d.join("poses.csv");
+    PoseSequence::new(frames, &poses).unwrap().save_csv(&poses).unwrap();
+    let out = d.join("out");
+    let run = bin()
+        .args(["track", "--backend", "cpu", "--seed", "3"])
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--camera")
+        .arg(assets().join("camera/endoscope_320x240.json"))
+        .arg("--instrument")
+        .arg(assets().join("instrument/debrider_4mm.json"))
+        .arg("--confidence")
+        .arg(&conf)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("tracked 4 frame(s), skipped 2"), "{stdout}");
+    assert!(stdout.contains("skipped frame 3") && stdout.contains("100") && stdout.contains("skipped frame 4"), "{stdout}");
+    for t in [0, 1, 2, 5] {
+        let img = image::open(out.join(format!("masks/frame_{t:06}.png"))).unwrap();
+        assert_eq!((img.width(), img.height()), (320, 240));
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(csv.starts_with("frame,mode,err_x_mm"));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["frames"].as_array().unwrap().len(), 4);
+    assert_eq!(json["skipped"].as_array().unwrap().len(), 2);
+
+    // A poses file with a gap is rejected with the missing frame named.
+    std::fs::write(&poses, "frame,tx,ty,tz,qw,qx,qy,qz\n0,0,0,40,1,0,0,0\n2,0,0,40,1,0,0,0\n").unwrap();
+    let run = bin()
+        .args(["track", "--backend", "cpu"])
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--camera")
+        .arg(assets().join("camera/endoscope_320x240.json"))
+        .arg("--instrument")
+        .arg(assets().join("instrument/debrider_4mm.json"))
+        .arg("--confidence")
+        .arg(&conf)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("missing") && err.contains("1"), "{err}");
+}
+
+#[test]
+fn calibrate_pnp_reports_pose_and_error() {
+    let d = dir("pnp");
+    let cam = Camera::load(&assets().join("camera/endoscope_320x240.json")).unwrap();
+    let truth = RigidTransform::from_quat(DQuat::from_rotation_x(0.3), DVec3::new(5.0, -3.0, 150.0), "t").unwrap();
+    let obj = [
+        DVec3::new(0.0, 0.0, 0.0),
+        DVec3::new(40.0, 0.0, 0.0),
+        DVec3::new(0.0, 35.0, 0.0),
+        DVec3::new(45.0, 40.0, 0.0),
+        DVec3::new(20.0, 10.0, 0.0),
+    ];
+    let points: Vec<Correspondence> = obj
+        .iter()
+        .map(|p| Correspondence { object: p.to_array(), pixel: cam.project(truth.apply(*p)).unwrap().to_array() })
+        .collect();
+    std::fs::copy(assets().join("camera/endoscope_320x240.json"), d.join("cam.json")).unwrap();
+    let file = d.join("points.json");
+    std::fs::write(&file, serde_json::json!({"camera_file": "cam.json", "points": points}).to_string()).unwrap();
+    let out_cam = d.join("calibrated.json");
+    let run = bin().args(["calibrate", "pnp", "--json"]).arg("--points").arg(&file).arg("--write-camera").arg(&out_cam).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert!(v["rms_px"].as_f64().unwrap() < 1e-4, "{v}");
+    let t = v["camera_from_object"][2][3].as_f64().unwrap();
+    assert!((t - 150.0).abs() < 1e-3, "{v}");
+    let c = Camera::load(&out_cam).unwrap();
+    let e = c.camera_from_endoscope().unwrap().unwrap();
+    assert!((e.translation - truth.translation).length() < 1e-3);
+    // Too few points → a clear error.
+    std::fs::write(&file, serde_json::json!({"camera_file": "cam.json", "points": &points[..3]}).to_string()).unwrap();
+    let run = bin().args(["calibrate", "pnp"]).arg("--points").arg(&file).output().unwrap();
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("at least 4"));
+}
