@@ -138,3 +138,50 @@ fn calibrate_pnp_reports_pose_and_error() {
     let run = bin().args(["calibrate", "pnp"]).arg("--points").arg(&file).output().unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("at least 4"));
 }
+
+/// `--weights`: ToolNet-C (tiny widths, seeded weights) runs through `crate::backend` on each
+/// frame image and feeds the filter.
+#[test]
+fn track_with_toolnet_weights() {
+    use fusionseg::nn::models::{ModelConfig, ModelKind};
+    use fusionseg::nn::weights;
+    let d = dir("weights");
+    let widths = vec![4, 4, 4, 4];
+    let graph = ModelKind::ToolNetC.build(&ModelConfig { widths: Some(widths.clone()), seed: 1 }).unwrap();
+    let wfile = d.join("toolnet.safetensors");
+    weights::save(&graph, &wfile, &weights::model_metadata(ModelKind::ToolNetC.name(), &widths), weights::Precision::F32).unwrap();
+    let mut cam = Camera::pinhole(48, 36, 42.0, 42.0, 23.5, 17.5);
+    cam.fov = Some(fusionseg::geometry::FieldOfView { cx: 23.5, cy: 17.5, radius: 17.0 });
+    cam.save(&d.join("cam.json")).unwrap();
+    let frames = d.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    let mut poses = Vec::new();
+    for t in 0..3u64 {
+        let img = image::RgbImage::from_fn(48, 36, |x, y| image::Rgb([(x * 5) as u8, (y * 7) as u8, 128]));
+        img.save(frames.join(format!("img{t:04}.png"))).unwrap();
+        poses.push((t, PoseInput::Camera(pose(t as usize))));
+    }
+    let pfile = d.join("poses.json");
+    PoseSequence::new(poses, &pfile).unwrap().save_json(&pfile).unwrap();
+    let out = d.join("out");
+    let run = bin()
+        .args(["track", "--backend", "cpu", "--mode", "pf"])
+        .arg("--poses")
+        .arg(&pfile)
+        .arg("--camera")
+        .arg(d.join("cam.json"))
+        .arg("--instrument")
+        .arg(assets().join("instrument/debrider_4mm.json"))
+        .arg("--weights")
+        .arg(&wfile)
+        .arg("--frames")
+        .arg(&frames)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("tracked 3 frame(s), skipped 0"), "{stdout}");
+    assert!(out.join("masks/frame_000002.png").exists());
+}
