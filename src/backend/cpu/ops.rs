@@ -255,25 +255,19 @@ pub fn softmax_channels(x: &Tensor) -> Tensor {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Resize index maths (PyTorch's, in f32, so GPU kernels given the same f32 scale agree exactly).
+// Resize index maths (shared with the GPU kernels' formulas).
 // ---------------------------------------------------------------------------------------------
 
-/// The f32 scale `in/out` PyTorch uses for `F.interpolate(size=…)`.
+/// The f32 scale `in/out` PyTorch uses for `F.interpolate(size=…)` (bilinear source maths).
 pub fn resize_scale(in_size: usize, out_size: usize) -> f32 {
     in_size as f32 / out_size as f32
 }
 
-/// Source index of output index `dst` for nearest resize: PyTorch's `nearest_idx` — identity
-/// when sizes match, `dst/2` for exact 2× upsampling, else `min(floor(dst·scale), in − 1)` with
-/// the f32 `scale = in/out`.
+/// Source index of output index `dst` for nearest resize: `floor(dst·in/out)` in exact
+/// integer arithmetic (the GPU kernel uses the same formula). PyTorch's `nearest` computes the
+/// product with an f32 scale; the two agree except where f32 rounding crosses an integer.
 pub fn nearest_source(dst: usize, in_size: usize, out_size: usize) -> usize {
-    if out_size == in_size {
-        dst
-    } else if out_size == 2 * in_size {
-        dst >> 1
-    } else {
-        ((dst as f32 * resize_scale(in_size, out_size)).floor() as usize).min(in_size - 1)
-    }
+    (dst * in_size / out_size).min(in_size - 1)
 }
 
 /// Bilinear source for output index `dst` (`align_corners=False`):
@@ -308,15 +302,24 @@ pub(crate) fn batch_norm_into(x: &[f32], xs: Shape, bn: &BatchNorm, out: &mut [f
         });
 }
 
-/// Activation of `x` into `out` (same length).
+/// Activation of `x` into `out` (same length); the match is outside the loop so each arm
+/// vectorises (branch-free selects instead of data-dependent branches).
 pub(crate) fn activation_into(x: &[f32], a: Activation, out: &mut [f32]) {
-    out.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK))
-        .for_each(|(o, xi)| {
-            for (d, &v) in o.iter_mut().zip(xi) {
-                *d = a.apply(v);
-            }
-        });
+    fn map(x: &[f32], out: &mut [f32], f: impl Fn(f32) -> f32 + Sync) {
+        out.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK))
+            .for_each(|(o, xi)| {
+                for (d, &v) in o.iter_mut().zip(xi) {
+                    *d = f(v);
+                }
+            });
+    }
+    match a {
+        Activation::None => map(x, out, |v| v),
+        Activation::Relu => map(x, out, |v| v.max(0.0)),
+        Activation::LeakyRelu(al) => map(x, out, move |v| if v >= 0.0 { v } else { al * v }),
+        Activation::Sigmoid => map(x, out, |v| 1.0 / (1.0 + (-v).exp())),
+    }
 }
 
 /// `scale·x + shift` into `out`.
@@ -388,22 +391,24 @@ pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32
     }
 }
 
-/// Channel concatenation of `parts` (data, shape) into `out`.
+/// Channel concatenation of `parts` (data, shape) into `out`, in parallel over output planes.
 pub(crate) fn concat_into(parts: &[(&[f32], Shape)], out: &mut [f32]) {
-    let [n, _, h, w] = parts[0].1;
+    let [_, _, h, w] = parts[0].1;
     let plane = h * w;
     let total_c: usize = parts.iter().map(|p| p.1[1]).sum();
-    out.par_chunks_mut(total_c * plane)
+    // (part, channel within part) of every output channel.
+    let source: Vec<(usize, usize)> = parts
+        .iter()
         .enumerate()
-        .take(n)
-        .for_each(|(b, o)| {
-            let mut off = 0;
-            for (data, s) in parts {
-                let len = s[1] * plane;
-                o[off..off + len].copy_from_slice(&data[b * len..(b + 1) * len]);
-                off += len;
-            }
-        });
+        .flat_map(|(k, p)| (0..p.1[1]).map(move |c| (k, c)))
+        .collect();
+    out.par_chunks_mut(plane).enumerate().for_each(|(i, o)| {
+        let (b, ch) = (i / total_c, i % total_c);
+        let (k, c) = source[ch];
+        let (data, s) = parts[k];
+        let start = (b * s[1] + c) * plane;
+        o.copy_from_slice(&data[start..start + plane]);
+    });
 }
 
 /// `a + b` into `out`.
@@ -417,39 +422,55 @@ pub(crate) fn add_into(a: &[f32], b: &[f32], out: &mut [f32]) {
         });
 }
 
-/// Channel softmax of `x` (shape `xs`) into `out`.
+/// Channel softmax of `x` (shape `xs`) into `out`: a parallel pass over pixel chunks finds
+/// each pixel's channel maximum `m` and `1/Σ exp(x − m)`, a second pass over output planes
+/// writes `exp(x − m)/Σ`.
 pub(crate) fn softmax_channels_into(x: &[f32], xs: Shape, out: &mut [f32]) {
-    let [_, c, h, w] = xs;
+    let [n, c, h, w] = xs;
     let plane = h * w;
-    if c == 0 || plane == 0 {
+    if n * c * plane == 0 {
         return;
     }
-    out.par_chunks_mut(c * plane)
-        .zip(x.par_chunks(c * plane))
-        .for_each(|(o, xi)| {
-            let mut max = xi[..plane].to_vec();
+    const PIX: usize = 4096;
+    // (max, 1/sum) per pixel of every image.
+    let mut stats = vec![(0.0f32, 0.0f32); n * plane];
+    stats
+        .par_chunks_mut(plane)
+        .enumerate()
+        .flat_map(|(b, st)| {
+            st.par_chunks_mut(PIX)
+                .enumerate()
+                .map(move |(k, s)| (b, k, s))
+        })
+        .for_each(|(b, k, st)| {
+            let p0 = k * PIX;
+            let img = &x[b * c * plane..(b + 1) * c * plane];
+            let len = st.len();
+            let px = |ch: usize| &img[ch * plane + p0..ch * plane + p0 + len];
+            for (s, &v) in st.iter_mut().zip(px(0)) {
+                *s = (v, 0.0);
+            }
             for ch in 1..c {
-                for (m, &v) in max.iter_mut().zip(&xi[ch * plane..(ch + 1) * plane]) {
-                    *m = m.max(v);
+                for (s, &v) in st.iter_mut().zip(px(ch)) {
+                    s.0 = s.0.max(v);
                 }
-            }
-            let mut sum = vec![0.0f32; plane];
-            for ch in 0..c {
-                let src = &xi[ch * plane..(ch + 1) * plane];
-                let dst = &mut o[ch * plane..(ch + 1) * plane];
-                for ((d, &v), (&m, s)) in dst.iter_mut().zip(src).zip(max.iter().zip(&mut sum)) {
-                    let e = (v - m).exp();
-                    *d = e;
-                    *s += e;
-                }
-            }
-            for s in &mut sum {
-                *s = 1.0 / *s;
             }
             for ch in 0..c {
-                for (d, &inv) in o[ch * plane..(ch + 1) * plane].iter_mut().zip(&sum) {
-                    *d *= inv;
+                for (s, &v) in st.iter_mut().zip(px(ch)) {
+                    s.1 += (v - s.0).exp();
                 }
+            }
+            for s in st.iter_mut() {
+                s.1 = 1.0 / s.1;
+            }
+        });
+    out.par_chunks_mut(plane)
+        .zip(x.par_chunks(plane))
+        .enumerate()
+        .for_each(|(i, (o, xi))| {
+            let st = &stats[(i / c) * plane..(i / c + 1) * plane];
+            for ((d, &v), &(m, inv)) in o.iter_mut().zip(xi).zip(st) {
+                *d = (v - m).exp() * inv;
             }
         });
 }
