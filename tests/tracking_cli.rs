@@ -22,7 +22,12 @@ fn assets() -> PathBuf {
 
 fn pose(t: usize) -> RigidTransform {
     let q = DQuat::from_rotation_y(0.9) * DQuat::from_rotation_x(-0.6);
-    RigidTransform::new(DMat3::from_quat(q), DVec3::new(-3.0 + 0.05 * t as f64, 2.0, 45.0), "p").unwrap()
+    RigidTransform::new(
+        DMat3::from_quat(q),
+        DVec3::new(-3.0 + 0.05 * t as f64, 2.0, 45.0),
+        "p",
+    )
+    .unwrap()
 }
 
 fn bin() -> Command {
@@ -40,20 +45,34 @@ fn track_writes_outputs_and_skips_bad_frames() {
     let mut frames = Vec::new();
     for t in 0..6usize {
         let truth = pose(t);
-        let kin = RigidTransform { translation: truth.translation + DVec3::new(1.0, -0.7, 0.0), ..truth };
+        let kin = RigidTransform {
+            translation: truth.translation + DVec3::new(1.0, -0.7, 0.0),
+            ..truth
+        };
         frames.push((t as u64, PoseInput::Camera(kin)));
-        let m = PosedInstrument::new(&ins.surface_grid(), &truth).silhouette(&half, DVec3::ZERO).mask_spans(&half, &half.fov_spans()).to_mask();
+        let m = PosedInstrument::new(&ins.surface_grid(), &truth)
+            .silhouette(&half, DVec3::ZERO)
+            .mask_spans(&half, &half.fov_spans())
+            .to_mask();
         let mut fg: Vec<f32> = m.data.iter().map(|&v| v as f32).collect();
         let mut data: Vec<f32> = fg.iter().map(|v| 1.0 - v).collect();
         data.append(&mut fg);
         match t {
             4 => {} // missing map
-            3 => Tensor::zeros([1, 2, 100, 80]).write_npy(conf.join("frame_000003.npy")).unwrap(),
-            _ => Tensor::new([1, 2, 120, 160], data).unwrap().write_npy(conf.join(format!("frame_{t:06}.npy"))).unwrap(),
+            3 => Tensor::zeros([1, 2, 100, 80])
+                .write_npy(conf.join("frame_000003.npy"))
+                .unwrap(),
+            _ => Tensor::new([1, 2, 120, 160], data)
+                .unwrap()
+                .write_npy(conf.join(format!("frame_{t:06}.npy")))
+                .unwrap(),
         }
     }
     let poses = d.join("poses.csv");
-    PoseSequence::new(frames, &poses).unwrap().save_csv(&poses).unwrap();
+    PoseSequence::new(frames, &poses)
+        .unwrap()
+        .save_csv(&poses)
+        .unwrap();
     let out = d.join("out");
     let run = bin()
         .args(["track", "--backend", "cpu", "--seed", "3"])
@@ -70,9 +89,18 @@ fn track_writes_outputs_and_skips_bad_frames() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     assert!(stdout.contains("tracked 4 frame(s), skipped 2"), "{stdout}");
-    assert!(stdout.contains("skipped frame 3") && stdout.contains("100") && stdout.contains("skipped frame 4"), "{stdout}");
+    assert!(
+        stdout.contains("skipped frame 3")
+            && stdout.contains("100")
+            && stdout.contains("skipped frame 4"),
+        "{stdout}"
+    );
     for t in [0, 1, 2, 5] {
         let img = image::open(out.join(format!("masks/frame_{t:06}.png"))).unwrap();
         assert_eq!((img.width(), img.height()), (320, 240));
@@ -80,12 +108,17 @@ fn track_writes_outputs_and_skips_bad_frames() {
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 5);
     assert!(csv.starts_with("frame,mode,err_x_mm"));
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["frames"].as_array().unwrap().len(), 4);
     assert_eq!(json["skipped"].as_array().unwrap().len(), 2);
 
     // A poses file with a gap is rejected with the missing frame named.
-    std::fs::write(&poses, "frame,tx,ty,tz,qw,qx,qy,qz\n0,0,0,40,1,0,0,0\n2,0,0,40,1,0,0,0\n").unwrap();
+    std::fs::write(
+        &poses,
+        "frame,tx,ty,tz,qw,qx,qy,qz\n0,0,0,40,1,0,0,0\n2,0,0,40,1,0,0,0\n",
+    )
+    .unwrap();
     let run = bin()
         .args(["track", "--backend", "cpu"])
         .arg("--poses")
@@ -101,14 +134,22 @@ fn track_writes_outputs_and_skips_bad_frames() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success() && err.contains("missing") && err.contains("1"), "{err}");
+    assert!(
+        !run.status.success() && err.contains("missing") && err.contains("1"),
+        "{err}"
+    );
 }
 
 #[test]
 fn calibrate_pnp_reports_pose_and_error() {
     let d = dir("pnp");
     let cam = Camera::load(&assets().join("camera/endoscope_320x240.json")).unwrap();
-    let truth = RigidTransform::from_quat(DQuat::from_rotation_x(0.3), DVec3::new(5.0, -3.0, 150.0), "t").unwrap();
+    let truth = RigidTransform::from_quat(
+        DQuat::from_rotation_x(0.3),
+        DVec3::new(5.0, -3.0, 150.0),
+        "t",
+    )
+    .unwrap();
     let obj = [
         DVec3::new(0.0, 0.0, 0.0),
         DVec3::new(40.0, 0.0, 0.0),
@@ -118,14 +159,36 @@ fn calibrate_pnp_reports_pose_and_error() {
     ];
     let points: Vec<Correspondence> = obj
         .iter()
-        .map(|p| Correspondence { object: p.to_array(), pixel: cam.project(truth.apply(*p)).unwrap().to_array() })
+        .map(|p| Correspondence {
+            object: p.to_array(),
+            pixel: cam.project(truth.apply(*p)).unwrap().to_array(),
+        })
         .collect();
-    std::fs::copy(assets().join("camera/endoscope_320x240.json"), d.join("cam.json")).unwrap();
+    std::fs::copy(
+        assets().join("camera/endoscope_320x240.json"),
+        d.join("cam.json"),
+    )
+    .unwrap();
     let file = d.join("points.json");
-    std::fs::write(&file, serde_json::json!({"camera_file": "cam.json", "points": points}).to_string()).unwrap();
+    std::fs::write(
+        &file,
+        serde_json::json!({"camera_file": "cam.json", "points": points}).to_string(),
+    )
+    .unwrap();
     let out_cam = d.join("calibrated.json");
-    let run = bin().args(["calibrate", "pnp", "--json"]).arg("--points").arg(&file).arg("--write-camera").arg(&out_cam).output().unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let run = bin()
+        .args(["calibrate", "pnp", "--json"])
+        .arg("--points")
+        .arg(&file)
+        .arg("--write-camera")
+        .arg(&out_cam)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert!(v["rms_px"].as_f64().unwrap() < 1e-4, "{v}");
     let t = v["camera_from_object"][2][3].as_f64().unwrap();
@@ -134,8 +197,17 @@ fn calibrate_pnp_reports_pose_and_error() {
     let e = c.camera_from_endoscope().unwrap().unwrap();
     assert!((e.translation - truth.translation).length() < 1e-3);
     // Too few points → a clear error.
-    std::fs::write(&file, serde_json::json!({"camera_file": "cam.json", "points": &points[..3]}).to_string()).unwrap();
-    let run = bin().args(["calibrate", "pnp"]).arg("--points").arg(&file).output().unwrap();
+    std::fs::write(
+        &file,
+        serde_json::json!({"camera_file": "cam.json", "points": &points[..3]}).to_string(),
+    )
+    .unwrap();
+    let run = bin()
+        .args(["calibrate", "pnp"])
+        .arg("--points")
+        .arg(&file)
+        .output()
+        .unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("at least 4"));
 }
 
@@ -147,22 +219,42 @@ fn track_with_toolnet_weights() {
     use fusionseg::nn::weights;
     let d = dir("weights");
     let widths = vec![4, 4, 4, 4];
-    let graph = ModelKind::ToolNetC.build(&ModelConfig { widths: Some(widths.clone()), seed: 1 }).unwrap();
+    let graph = ModelKind::ToolNetC
+        .build(&ModelConfig {
+            widths: Some(widths.clone()),
+            seed: 1,
+        })
+        .unwrap();
     let wfile = d.join("toolnet.safetensors");
-    weights::save(&graph, &wfile, &weights::model_metadata(ModelKind::ToolNetC.name(), &widths), weights::Precision::F32).unwrap();
+    weights::save(
+        &graph,
+        &wfile,
+        &weights::model_metadata(ModelKind::ToolNetC.name(), &widths),
+        weights::Precision::F32,
+    )
+    .unwrap();
     let mut cam = Camera::pinhole(48, 36, 42.0, 42.0, 23.5, 17.5);
-    cam.fov = Some(fusionseg::geometry::FieldOfView { cx: 23.5, cy: 17.5, radius: 17.0 });
+    cam.fov = Some(fusionseg::geometry::FieldOfView {
+        cx: 23.5,
+        cy: 17.5,
+        radius: 17.0,
+    });
     cam.save(&d.join("cam.json")).unwrap();
     let frames = d.join("frames");
     std::fs::create_dir_all(&frames).unwrap();
     let mut poses = Vec::new();
     for t in 0..3u64 {
-        let img = image::RgbImage::from_fn(48, 36, |x, y| image::Rgb([(x * 5) as u8, (y * 7) as u8, 128]));
+        let img = image::RgbImage::from_fn(48, 36, |x, y| {
+            image::Rgb([(x * 5) as u8, (y * 7) as u8, 128])
+        });
         img.save(frames.join(format!("img{t:04}.png"))).unwrap();
         poses.push((t, PoseInput::Camera(pose(t as usize))));
     }
     let pfile = d.join("poses.json");
-    PoseSequence::new(poses, &pfile).unwrap().save_json(&pfile).unwrap();
+    PoseSequence::new(poses, &pfile)
+        .unwrap()
+        .save_json(&pfile)
+        .unwrap();
     let out = d.join("out");
     let run = bin()
         .args(["track", "--backend", "cpu", "--mode", "pf"])
@@ -181,7 +273,11 @@ fn track_with_toolnet_weights() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     assert!(stdout.contains("tracked 3 frame(s), skipped 0"), "{stdout}");
     assert!(out.join("masks/frame_000002.png").exists());
 }

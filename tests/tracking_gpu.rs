@@ -185,27 +185,56 @@ fn likelihood_on_the_cnn_plan_output_buffer() {
     use fusionseg::backend::Plan;
     use fusionseg::nn::models::{ModelConfig, ModelKind};
     let Some(ctx) = context() else { return };
-    let graph = ModelKind::ToolNetC.build(&ModelConfig { widths: Some(vec![4, 4, 4, 4]), seed: 2 }).unwrap();
+    let graph = ModelKind::ToolNetC
+        .build(&ModelConfig {
+            widths: Some(vec![4, 4, 4, 4]),
+            seed: 2,
+        })
+        .unwrap();
     let (w, h) = (41usize, 33usize);
-    let mut plan = GpuBackend::from_context(ctx.clone()).compile_gpu(&graph, &[[1, 3, h, w]]).unwrap();
+    let mut plan = GpuBackend::from_context(ctx.clone())
+        .compile_gpu(&graph, &[[1, 3, h, w]])
+        .unwrap();
     let rgb = fusionseg::Tensor::random([1, 3, h, w], 9, 0.0, 255.0);
     let host = plan.run(&[&rgb]).unwrap().remove(0);
     let [_, _, mh, mw] = host.shape();
     plan.run_on_device(&[&rgb]).unwrap();
     let gm = GpuMap::nchw_channel(plan.output_buffer(0), host.shape(), 0, 1).unwrap();
     let mut cam = Camera::pinhole(w as u32, h as u32, 40.0, 40.0, 20.0, 16.0);
-    cam.fov = Some(FieldOfView { cx: 20.0, cy: 16.0, radius: 16.0 });
+    cam.fov = Some(FieldOfView {
+        cx: 20.0,
+        cy: 16.0,
+        radius: 16.0,
+    });
     let half = cam.scaled_to(mw as u32, mh as u32);
     let map = ConfidenceMap::new(mw as u32, mh as u32, host.plane(0, 1), "cnn").unwrap();
-    let pose = RigidTransform::new(DMat3::from_quat(DQuat::from_rotation_y(1.0)), DVec3::new(-2.0, 0.5, 40.0), "p").unwrap();
-    let sc = ParticleScene::new(half, PosedInstrument::new(&Instrument::debrider().surface_grid(), &pose), &map, 7).unwrap();
-    let offsets: Vec<DVec3> = (0..9).map(|i| DVec3::new(0.3 * i as f64 - 1.2, 0.1 * i as f64, 0.0)).collect();
+    let pose = RigidTransform::new(
+        DMat3::from_quat(DQuat::from_rotation_y(1.0)),
+        DVec3::new(-2.0, 0.5, 40.0),
+        "p",
+    )
+    .unwrap();
+    let sc = ParticleScene::new(
+        half,
+        PosedInstrument::new(&Instrument::debrider().surface_grid(), &pose),
+        &map,
+        7,
+    )
+    .unwrap();
+    let offsets: Vec<DVec3> = (0..9)
+        .map(|i| DVec3::new(0.3 * i as f64 - 1.2, 0.1 * i as f64, 0.0))
+        .collect();
     let mut gpu = GpuLikelihood::new(ctx).unwrap();
     gpu.poison = Some(f32::NAN);
     let g = gpu.score(gm, &sc, &offsets).unwrap();
     let c = sc.likelihoods(&offsets);
     for i in 0..offsets.len() {
-        assert!((g[i] - c[i]).abs() < 1e-3, "particle {i}: gpu {} cpu {}", g[i], c[i]);
+        assert!(
+            (g[i] - c[i]).abs() < 1e-3,
+            "particle {i}: gpu {} cpu {}",
+            g[i],
+            c[i]
+        );
     }
     assert!(c.iter().any(|&v| v != 0.0));
 }
