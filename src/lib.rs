@@ -15,6 +15,7 @@ pub mod backend;
 pub mod batch;
 pub mod bench;
 pub mod cli;
+pub mod demo;
 pub mod detect;
 pub mod error;
 pub mod fusion;

@@ -1,6 +1,7 @@
 //! Object detection from a segmentation: connected components of the thresholded mask, one
 //! box per component, scored by the component's mean confidence (seed 001 §5.2).
 
+pub mod batch;
 pub mod boxes;
 pub mod components;
 pub mod rgbt_input;

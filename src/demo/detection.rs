@@ -1,0 +1,274 @@
+//! Demo part 2, RGB–thermal detection (seed 001): synthetic maritime trips are aligned by trip
+//! accumulation (§3.6), segmented by WNet-S and the single-modality baselines, thresholded at
+//! the threshold of maximum mean IoU (§5.1), turned into boxes (§5.2) and scored with COCO AP,
+//! as Tables 5.1–5.3 do.
+
+use super::overlay::{draw_box, draw_contour, gray_to_rgb, side_by_side, GROUND_TRUTH, PREDICTION};
+use super::Stopwatch;
+use crate::align::calibration::Calibration;
+use crate::align::homography::Homography;
+use crate::align::pair::AlignOptions;
+use crate::align::raster::Raster;
+use crate::align::trip::{TripAligner, TripOptions};
+use crate::align::warp::{overlay, warp_image_with_mask};
+use crate::backend::Backend;
+use crate::detect::boxes_from_confidence;
+use crate::detect::rgbt_input::{model_inputs, prepare, RgbtTensors};
+use crate::error::{Error, Result};
+use crate::metrics::coco::{AreaRanges, CocoDetection};
+use crate::metrics::coco_eval::{evaluate_bbox, CocoSummary};
+use crate::metrics::plot::write_sweep_png;
+use crate::metrics::segmentation::{Protocol, SegImage};
+use crate::metrics::sweep::{default_thresholds, sweep};
+use crate::nn::graph::Graph;
+use crate::nn::models::ModelKind;
+use crate::synth::maritime_calib::to_rows;
+use crate::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
+use serde::Serialize;
+use std::path::Path;
+
+/// Alignment of one trip against the generator's true transform.
+#[derive(Clone, Debug, Serialize)]
+pub struct TripAlignmentScore {
+    /// Trip index.
+    pub trip: usize,
+    /// Night trip (RGB nearly dark).
+    pub night: bool,
+    /// Mean corner error of the calibration pre-alignment alone (thermal px).
+    pub prealign_error_px: f64,
+    /// Mean corner error after trip accumulation (thermal px).
+    pub aligned_error_px: f64,
+    /// Correspondences accumulated.
+    pub correspondences: usize,
+    /// Whether the fine estimate passed the gates (else the pre-alignment is kept).
+    pub accepted: bool,
+}
+
+/// One model's row of Tables 5.1–5.3.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelScores {
+    /// Model name as the thesis prints it.
+    pub model: String,
+    /// Parameters (millions).
+    pub params_m: f64,
+    /// Threshold of maximum mean IoU.
+    pub threshold: f32,
+    /// Mean IoU, Dice, Matthews, precision, recall at that threshold (percent).
+    pub iou: f64,
+    pub dice: f64,
+    pub matthews: f64,
+    pub precision: f64,
+    pub recall: f64,
+    /// Median ms per frame pair (inference only).
+    pub ms_per_frame: f64,
+    /// COCO evaluation of the boxes (thesis area ranges).
+    pub coco: CocoSummary,
+}
+
+/// What the detection part measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct DetectionReport {
+    /// Frame pairs evaluated.
+    pub frames: usize,
+    /// Thermal resolution used.
+    pub size: (usize, usize),
+    /// Per-trip alignment.
+    pub alignment: Vec<TripAlignmentScore>,
+    /// One entry per model, WNet-S first.
+    pub models: Vec<ModelScores>,
+}
+
+/// Settings of the detection part.
+#[derive(Clone, Copy, Debug)]
+pub struct DetectionSettings {
+    pub seed: u64,
+    pub trips: usize,
+    pub frames: usize,
+    /// Resolution scale of the synthetic cameras (1 = thermal 640×512).
+    pub scale: f64,
+}
+
+/// Runs the detection part with `models` (kind and loaded graph) and writes overlays, the
+/// threshold-sweep CSV and plot to `out`.
+pub fn run(
+    backend: &dyn Backend,
+    models: &[(ModelKind, Graph)],
+    s: DetectionSettings,
+    out: &Path,
+    tick: &dyn Fn(),
+) -> Result<DetectionReport> {
+    let gen = MaritimeGenerator::new(MaritimeConfig {
+        seed: s.seed,
+        trips: s.trips,
+        frames: s.frames,
+        scale: s.scale,
+        night_fraction: 0.5,
+    })?;
+    let calib_json = serde_json::to_string(&gen.calibration)
+        .map_err(|e| Error::Invalid(format!("calibration does not serialise: {e}")))?;
+    let calib = Calibration::from_json(&calib_json, Path::new("calib.json"))?;
+    let prealign = calib.homography_rgb_to_thermal()?;
+
+    let mut frames: Vec<Vec<MaritimeFrame>> = Vec::new();
+    let mut alignment = Vec::new();
+    let mut inputs: Vec<(u64, RgbtTensors, Vec<bool>)> = Vec::new();
+    for (t, spec) in gen.trips.iter().enumerate() {
+        let trip: Vec<MaritimeFrame> = (0..s.frames)
+            .map(|f| gen.render(t, f))
+            .collect::<Result<_>>()?;
+        let rasters: Vec<(Raster, Raster)> = trip.iter().map(to_rasters).collect();
+        let (tw, th) = (rasters[0].1.width, rasters[0].1.height);
+        let mut aligner = TripAligner::new(
+            AlignOptions {
+                calibration: Some(calib.clone()),
+                ..AlignOptions::default()
+            },
+            TripOptions {
+                // The demo's frames are small: scale the thesis' 3500 by the pixel count.
+                min_correspondences: ((3500.0 * s.scale * s.scale) as usize).max(200),
+                ..TripOptions::default()
+            },
+        );
+        for (rgb, thermal) in &rasters {
+            aligner.add_pair(rgb, thermal)?;
+        }
+        let est = aligner.estimate()?;
+        let truth = Homography {
+            m: to_rows(&(spec.residual * gen.calibration.rgb_to_thermal())),
+        };
+        alignment.push(TripAlignmentScore {
+            trip: t,
+            night: spec.sea.night,
+            prealign_error_px: prealign.mean_corner_error(&truth, tw, th),
+            aligned_error_px: est.full.mean_corner_error(&truth, tw, th),
+            correspondences: est.correspondences,
+            accepted: est.accepted,
+        });
+        for (f, ((rgb, thermal), frame)) in rasters.iter().zip(&trip).enumerate() {
+            let prepared = prepare(rgb, thermal, &est.full, (tw, th))?;
+            let gt: Vec<bool> = frame.mask.as_raw().iter().map(|&v| v > 127).collect();
+            inputs.push((gen.image_id(t, f), prepared, gt));
+        }
+        if t == 0 {
+            let first = &rasters[0];
+            let (warped, valid) = warp_image_with_mask(&first.0, &est.full, tw, th)?;
+            let overlay = overlay(&first.1.to_gray(), &warped.to_gray(), &valid)?;
+            overlay.save_png(&out.join("alignment_overlay.png"))?;
+        }
+        frames.push(trip);
+        tick();
+    }
+    let (w, h) = (inputs[0].1.thermal.w(), inputs[0].1.thermal.h());
+    let gt_coco = gen.coco(&frames, true);
+
+    let mut rows = Vec::new();
+    for (kind, graph) in models {
+        let shapes: Vec<_> = model_inputs(*kind, &inputs[0].1)?
+            .iter()
+            .map(|t| t.shape())
+            .collect();
+        let mut plan = backend.compile(graph, &shapes)?;
+        let mut watch = Stopwatch::default();
+        let mut confidences = Vec::with_capacity(inputs.len());
+        for (_, prepared, _) in &inputs {
+            let x = model_inputs(*kind, prepared)?;
+            let refs: Vec<_> = x.iter().collect();
+            let y = watch.time(|| plan.run(&refs))?;
+            let conf = kind.confidence(y.into_iter().next().expect("one output"));
+            confidences.push(conf.into_data());
+        }
+        let images: Vec<SegImage> = confidences
+            .iter()
+            .zip(&inputs)
+            .map(|(c, (_, _, gt))| SegImage {
+                confidence: c,
+                ground_truth: gt,
+                width: w,
+                height: h,
+            })
+            .collect();
+        let names: Vec<String> = inputs
+            .iter()
+            .map(|(id, _, _)| format!("image {id}"))
+            .collect();
+        let sw = sweep(&images, &names, &default_thresholds(), Protocol::Seed001)?;
+        let best = sw.best_means().to_vec();
+        let threshold = sw.best_threshold();
+        if *kind == ModelKind::WNetS {
+            sw.write_csv(&out.join("wnet_s_threshold_sweep.csv"))?;
+            write_sweep_png(&sw, &out.join("wnet_s_threshold_sweep.png"))?;
+        }
+        let mut dets: Vec<CocoDetection> = Vec::new();
+        for (c, (id, _, _)) in confidences.iter().zip(&inputs) {
+            for d in boxes_from_confidence(c, w, h, threshold, 1)? {
+                dets.push(d.to_coco(*id, 1));
+            }
+        }
+        if *kind == ModelKind::WNetS {
+            write_detection_overlays(
+                &inputs,
+                &confidences,
+                &dets,
+                &gt_coco,
+                threshold,
+                (w, h),
+                out,
+            )?;
+        }
+        rows.push(ModelScores {
+            model: kind.display_name().to_string(),
+            params_m: graph.parameter_count() as f64 / 1e6,
+            threshold,
+            iou: 100.0 * best[0],
+            dice: 100.0 * best[1],
+            matthews: 100.0 * best[2],
+            precision: 100.0 * best[3],
+            recall: 100.0 * best[4],
+            ms_per_frame: watch.median_ms(),
+            coco: evaluate_bbox(&gt_coco, &dets, AreaRanges::Thesis),
+        });
+        tick();
+    }
+    Ok(DetectionReport {
+        frames: inputs.len(),
+        size: (w, h),
+        alignment,
+        models: rows,
+    })
+}
+
+/// RGB and thermal of a generated frame as rasters in [0, 1].
+fn to_rasters(f: &MaritimeFrame) -> (Raster, Raster) {
+    (
+        Raster::from_dynamic(&image::DynamicImage::ImageRgb8(f.rgb.clone())),
+        Raster::from_dynamic(&image::DynamicImage::ImageLuma16(f.thermal.clone())),
+    )
+}
+
+/// Thermal frames with the ground-truth mask contour and boxes (magenta) and WNet-S's
+/// thresholded contour and boxes (green), for the first frames of the set (as Figs 5.4/5.8).
+fn write_detection_overlays(
+    inputs: &[(u64, RgbtTensors, Vec<bool>)],
+    confidences: &[Vec<f32>],
+    dets: &[CocoDetection],
+    gt: &crate::metrics::coco::CocoGroundTruth,
+    threshold: f32,
+    (w, h): (usize, usize),
+    out: &Path,
+) -> Result<()> {
+    let mut panels = Vec::new();
+    for ((id, prepared, mask), conf) in inputs.iter().zip(confidences).take(3) {
+        let mut img = gray_to_rgb(prepared.thermal.data(), w as u32, h as u32);
+        let pred: Vec<bool> = conf.iter().map(|&p| p > threshold).collect();
+        draw_contour(&mut img, mask, w, h, GROUND_TRUTH);
+        draw_contour(&mut img, &pred, w, h, PREDICTION);
+        for a in gt.annotations.iter().filter(|a| a.image_id == *id) {
+            draw_box(&mut img, a.bbox, GROUND_TRUTH);
+        }
+        for d in dets.iter().filter(|d| d.image_id == *id) {
+            draw_box(&mut img, d.bbox, PREDICTION);
+        }
+        panels.push(img);
+    }
+    super::save_png(&side_by_side(&panels), &out.join("detection_wnet_s.png"))
+}

@@ -1,0 +1,187 @@
+//! `fusionseg demo`, the main job on embedded defaults: instrument tracking (seed 000) and
+//! RGB–thermal detection (seed 001) on freshly synthesised data with the weights committed under
+//! `assets/models/`, printing the results in the seeds' table layouts and writing overlays and
+//! the metric-vs-threshold plot. Every number printed is computed in the run.
+
+pub mod detection;
+pub mod embedded;
+pub mod overlay;
+pub mod tables;
+pub mod tracking;
+
+use crate::backend::select::select_with_reason;
+use crate::error::{Error, Result};
+use crate::nn::models::ModelKind;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What the demo runs.
+#[derive(Clone, Debug)]
+pub struct DemoConfig {
+    /// Where overlays, plots and the JSON report go.
+    pub out_dir: PathBuf,
+    /// `cpu`, `gpu` or `auto`.
+    pub backend: String,
+    /// Seed of the synthetic data and the particle filter.
+    pub seed: u64,
+    /// Endoscope test frames (seed 000 part).
+    pub tracking_frames: u64,
+    /// Maritime trips (seed 001 part); every second one is a night trip.
+    pub trips: usize,
+    /// Frame pairs per trip.
+    pub frames_per_trip: usize,
+    /// Resolution scale of the maritime cameras (1 = thermal 640×512).
+    pub maritime_scale: f64,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for DemoConfig {
+    fn default() -> Self {
+        Self {
+            out_dir: PathBuf::from("out/demo"),
+            backend: "auto".into(),
+            seed: 7,
+            tracking_frames: 60,
+            trips: 2,
+            frames_per_trip: 8,
+            maritime_scale: 0.125,
+            progress: true,
+        }
+    }
+}
+
+/// Everything the demo measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoReport {
+    /// Backend the networks ran on, and why.
+    pub backend: String,
+    /// Seed 000 part.
+    pub tracking: tracking::TrackingReport,
+    /// Seed 001 part.
+    pub detection: detection::DetectionReport,
+    /// Wall time of the whole run (s).
+    pub seconds: f64,
+    /// Files written.
+    pub outputs: Vec<PathBuf>,
+}
+
+/// Median-of-samples wall-clock timer for per-frame costs.
+#[derive(Clone, Debug, Default)]
+pub struct Stopwatch {
+    samples: Vec<f64>,
+}
+
+impl Stopwatch {
+    /// Runs `f`, recording its wall time.
+    pub fn time<T>(&mut self, f: impl FnOnce() -> T) -> T {
+        let t = Instant::now();
+        let out = f();
+        self.samples.push(t.elapsed().as_secs_f64() * 1e3);
+        out
+    }
+    /// Median of the recorded times in ms (0 when none).
+    pub fn median_ms(&self) -> f64 {
+        let mut s = self.samples.clone();
+        s.sort_by(f64::total_cmp);
+        match s.len() {
+            0 => 0.0,
+            n if n % 2 == 1 => s[n / 2],
+            n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+        }
+    }
+}
+
+/// Saves an RGB image as PNG atomically.
+pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
+    crate::io::with_atomic_file(path, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| Error::Image {
+                path: path.to_path_buf(),
+                msg: e.to_string(),
+            })
+    })
+}
+
+/// Runs both parts and writes `report.json` beside the figures.
+pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
+    let start = Instant::now();
+    if cfg.tracking_frames == 0 || cfg.trips == 0 || cfg.frames_per_trip == 0 {
+        return Err(Error::Invalid(
+            "demo: tracking frames, trips and frames per trip must all be at least 1".into(),
+        ));
+    }
+    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| Error::io(&cfg.out_dir, e))?;
+    let selection = select_with_reason(&cfg.backend)?;
+    let backend_line = format!("{} ({})", selection.backend.name(), selection.reason);
+
+    let toolnet = embedded::load(ModelKind::ToolNetC)?;
+    let rgbt_models: Vec<_> = [
+        ModelKind::WNetS,
+        ModelKind::UNetS4,
+        ModelKind::UNetS,
+        ModelKind::UNetS3,
+    ]
+    .into_iter()
+    .map(|k| Ok((k, embedded::load(k)?)))
+    .collect::<Result<_>>()?;
+
+    let steps = cfg.tracking_frames + cfg.trips as u64 + rgbt_models.len() as u64;
+    let bar = if cfg.progress {
+        ProgressBar::new(steps)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("demo [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("instrument tracking");
+    let tick = || bar.inc(1);
+    let tracking = tracking::run(
+        selection.backend.as_ref(),
+        selection.context.as_ref(),
+        &toolnet,
+        cfg.tracking_frames,
+        cfg.seed,
+        &cfg.out_dir,
+        &tick,
+    )?;
+    bar.set_message("RGB–thermal detection");
+    let detection = detection::run(
+        selection.backend.as_ref(),
+        &rgbt_models,
+        detection::DetectionSettings {
+            seed: cfg.seed,
+            trips: cfg.trips,
+            frames: cfg.frames_per_trip,
+            scale: cfg.maritime_scale,
+        },
+        &cfg.out_dir,
+        &tick,
+    )?;
+    bar.finish_and_clear();
+
+    let mut outputs: Vec<PathBuf> = std::fs::read_dir(&cfg.out_dir)
+        .map_err(|e| Error::io(&cfg.out_dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png" || x == "csv"))
+        .collect();
+    outputs.sort();
+    let report_path = cfg.out_dir.join("report.json");
+    outputs.push(report_path.clone());
+    let report = DemoReport {
+        backend: backend_line,
+        tracking,
+        detection,
+        seconds: start.elapsed().as_secs_f64(),
+        outputs,
+    };
+    let json = serde_json::to_vec_pretty(&report)
+        .map_err(|e| Error::Invalid(format!("report does not serialise: {e}")))?;
+    crate::io::write_atomic(&report_path, &json)?;
+    Ok(report)
+}
