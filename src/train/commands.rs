@@ -199,10 +199,13 @@ pub struct SegmentorJob {
 /// Trains ToolNet-C's segmentor on few labels with 𝔽 frozen and saves ToolNet-C.
 pub fn run_segmentor(job: &SegmentorJob, o: &JobOutput) -> Result<JobReport> {
     let (fcae_graph, widths) = load_fcae(&job.fcae)?;
-    let total = job.train_frames + job.val_frames + job.test_frames;
-    let mut frames = sources::endoscope_labelled(&job.source, total, job.size)?;
-    let test = frames.split_off(job.train_frames + job.val_frames);
-    let val = frames.split_off(job.train_frames);
+    let (frames, val, test) = sources::endoscope_labelled(
+        &job.source,
+        job.train_frames,
+        job.val_frames,
+        job.test_frames,
+        job.size,
+    )?;
     let train = toolnet::labelled("labelled (train)", frames)?;
     let val = toolnet::labelled("labelled (validation)", val)?;
     let graph = ModelKind::ToolNetC.build(&ModelConfig {

@@ -4,6 +4,7 @@
 pub mod augment;
 pub mod autograd;
 pub mod checkpoint;
+pub mod commands;
 mod conv;
 pub mod curves;
 pub mod data;
@@ -14,6 +15,7 @@ mod layers;
 pub mod loss;
 pub mod optim;
 pub mod params;
+pub mod sources;
 pub mod toolnet;
 pub mod wnet;
 

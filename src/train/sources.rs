@@ -2,23 +2,24 @@
 //! from a seed or read from a directory written by `fusionseg synth …` (layout in
 //! `docs/datasets.md`), converted to the tensors the trainers take.
 //!
-//! * Maritime trips → [`AlignedPair`]s in the thermal frame: thermal counts normalised per
-//!   frame to [0, 1] (1st–99th percentile stretch, the 8-bit-like input seed 001 trains on),
-//!   RGB warped onto the thermal frame with the rig's ground-truth alignment (residual ·
-//!   H_R→T) and scaled to [0, 1], the thermal-frame object mask; all resized to the requested
-//!   size (bilinear images, nearest masks).
+//! * Maritime trips → [`AlignedPair`]s in the thermal frame, prepared exactly as `detect` and
+//!   the demo prepare inference inputs (`detect::rgbt_input::prepare`: thermal stretched per
+//!   frame to [0, 1], RGB warped onto the thermal frame — here with the rig's ground-truth
+//!   alignment residual · H_R→T — bilinear resize), plus the thermal-frame object mask (nearest).
 //! * Endoscope sequences → RGB frames in [0, 255] (and instrument masks in {0, 1}) resized to
 //!   the requested size.
 
 use super::wnet::AlignedPair;
 use crate::align::homography::Homography;
 use crate::align::raster::Raster;
-use crate::align::warp::warp_image;
-use crate::backend::cpu::ops;
+use crate::detect::rgbt_input::{prepare, raster_tensor, resized};
 use crate::error::{Error, Result};
 use crate::nn::graph::ResizeMode;
+use crate::synth::endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};
+use crate::synth::endoscope_dataset::labelled_frames;
 use crate::synth::{MaritimeCalibration, MaritimeConfig, MaritimeGenerator};
 use crate::tensor::Tensor;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Where training data comes from.
@@ -40,28 +41,6 @@ impl Source {
     }
 }
 
-/// `[1, c, h, w]` from an interleaved raster, scaled by `k`.
-fn raster_tensor(r: &Raster, k: f32) -> Tensor {
-    let (w, h, c) = (r.width, r.height, r.channels);
-    let mut d = vec![0.0; w * h * c];
-    for y in 0..h {
-        for x in 0..w {
-            for ch in 0..c {
-                d[(ch * h + y) * w + x] = k * r.data[(y * w + x) * c + ch];
-            }
-        }
-    }
-    Tensor::new([1, c, h, w], d).expect("raster shape")
-}
-
-fn resized(t: Tensor, mode: ResizeMode, (w, h): (usize, usize)) -> Result<Tensor> {
-    if t.h() == h && t.w() == w {
-        Ok(t)
-    } else {
-        ops::resize(&t, mode, h, w)
-    }
-}
-
 /// Binary `{0, 1}` mask from a grey image (> half of full scale is foreground), resized.
 fn mask_tensor(r: &Raster, size: (usize, usize)) -> Result<Tensor> {
     let m = raster_tensor(r, 1.0);
@@ -70,23 +49,6 @@ fn mask_tensor(r: &Raster, size: (usize, usize)) -> Result<Tensor> {
         m.shape(),
         m.data().iter().map(|&v| (v > 0.5) as u8 as f32).collect(),
     )?)
-}
-
-/// Percentile stretch of a thermal plane to [0, 1].
-fn normalise_thermal(t: &Tensor) -> Tensor {
-    let mut v: Vec<f32> = t.data().to_vec();
-    v.sort_by(f32::total_cmp);
-    let lo = v[v.len() / 100];
-    let hi = v[(v.len() * 99 / 100).min(v.len() - 1)];
-    let span = (hi - lo).max(1e-6);
-    Tensor::new(
-        t.shape(),
-        t.data()
-            .iter()
-            .map(|&x| ((x - lo) / span).clamp(0.0, 1.0))
-            .collect(),
-    )
-    .expect("same shape")
 }
 
 fn to_homography(m: &glam::DMat3) -> Homography {
@@ -111,16 +73,10 @@ fn align_pair(
             mask.width, mask.height
         )));
     }
-    let warped = warp_image(rgb, h_rt, tw, th)?;
-    let rgb_t = resized(raster_tensor(&warped, 1.0), ResizeMode::Bilinear, size)?;
-    let thermal_t = resized(
-        normalise_thermal(&raster_tensor(thermal, 1.0)),
-        ResizeMode::Bilinear,
-        size,
-    )?;
+    let t = prepare(rgb, thermal, h_rt, size)?;
     Ok(AlignedPair {
-        rgb: rgb_t,
-        thermal: thermal_t,
+        rgb: t.rgb,
+        thermal: t.thermal,
         mask: mask_tensor(mask, size)?,
         trip,
     })
@@ -192,4 +148,169 @@ pub fn maritime_pairs(
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     serde_json::from_str(&text).map_err(|e| Error::format(path, format!("bad JSON: {e}")))
+}
+
+/// `[1, 3, h, w]` in [0, 255] from an RGB raster in [0, 1], resized to `size`.
+fn rgb255(r: &Raster, size: (usize, usize)) -> Result<Tensor> {
+    if r.channels != 3 {
+        return Err(Error::Shape(format!(
+            "endoscope frame has {} channel(s), expected RGB",
+            r.channels
+        )));
+    }
+    resized(raster_tensor(r, 255.0), ResizeMode::Bilinear, size)
+}
+
+/// PNG files of `dir`, sorted by name.
+fn pngs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// Labelled frames of `<dir>/<split>`: `images/NNNNN.png` with `masks/NNNNN_mask.png`.
+fn labelled_dir(dir: &Path, count: usize, size: (usize, usize)) -> Result<Vec<(Tensor, Tensor)>> {
+    if count == 0 {
+        return Ok(vec![]);
+    }
+    let images = pngs(&dir.join("images"))?;
+    if images.len() < count {
+        return Err(Error::Invalid(format!(
+            "{}: {} labelled frames, {count} needed",
+            dir.display(),
+            images.len()
+        )));
+    }
+    images
+        .iter()
+        .take(count)
+        .map(|img| {
+            let stem = img.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+            let mask = dir.join("masks").join(format!("{stem}_mask.png"));
+            let r = Raster::load(img)?;
+            let m = Raster::load(&mask)?;
+            if (m.width, m.height) != (r.width, r.height) {
+                return Err(Error::Shape(format!(
+                    "{}: mask is {}×{}, its image {} is {}×{}",
+                    mask.display(),
+                    m.width,
+                    m.height,
+                    img.display(),
+                    r.width,
+                    r.height
+                )));
+            }
+            Ok((rgb255(&r, size)?, mask_tensor(&m, size)?))
+        })
+        .collect()
+}
+
+/// Frames of the in-memory video 1 (one minute at 30 fps) that unlabelled and labelled frames
+/// are spread over.
+pub const VIDEO1_FRAMES: u64 = 1800;
+
+/// `count` evenly spread indices of `0..total`.
+fn spread(count: usize, total: u64) -> Vec<u64> {
+    let n = count as u64;
+    (0..n).map(|i| i * total / n.max(1)).collect()
+}
+
+fn endoscope_tensors(f: &EndoscopeFrame, size: (usize, usize)) -> Result<(Tensor, Tensor)> {
+    let r = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(f.image.clone()));
+    let m = Raster::from_dynamic(&image::DynamicImage::ImageLuma8(f.mask.clone()));
+    Ok((rgb255(&r, size)?, mask_tensor(&m, size)?))
+}
+
+fn video(seed: u64, sequence: u32) -> Result<EndoscopeGenerator> {
+    EndoscopeGenerator::new(EndoscopeConfig::new(seed, sequence, Difficulty::Normal)?)
+}
+
+/// `count` unlabelled RGB frames of video 1 (`[1, 3, h, w]`, [0, 255]) at `size`.
+pub fn endoscope_unlabelled(
+    src: &Source,
+    count: usize,
+    size: (usize, usize),
+) -> Result<Vec<Tensor>> {
+    if count == 0 {
+        return Err(Error::Invalid(
+            "endoscope data: need at least 1 unlabelled frame".into(),
+        ));
+    }
+    match src {
+        Source::Synth { seed } => {
+            let g = video(*seed, 0)?;
+            spread(count, VIDEO1_FRAMES)
+                .into_par_iter()
+                .map(|i| Ok(endoscope_tensors(&g.render(i), size)?.0))
+                .collect()
+        }
+        Source::Dir(dir) => {
+            let d = dir.join("unlabelled").join("images");
+            let files = pngs(&d)?;
+            if files.len() < count {
+                return Err(Error::Invalid(format!(
+                    "{}: {} frames, {count} needed",
+                    d.display(),
+                    files.len()
+                )));
+            }
+            let step = files.len() / count;
+            (0..count)
+                .map(|i| rgb255(&Raster::load(&files[i * step])?, size))
+                .collect()
+        }
+    }
+}
+
+/// Labelled endoscope frames (RGB in [0, 255], masks in {0, 1}) at `size`: `train` and `val`
+/// from video 1's labelled set (seed 000 𝔻_S: 30 + 20), `test` from video 2 (𝔻_T).
+pub type Labelled = Vec<(Tensor, Tensor)>;
+
+/// See [`Labelled`]; errors when the source has fewer frames than asked.
+pub fn endoscope_labelled(
+    src: &Source,
+    train: usize,
+    val: usize,
+    test: usize,
+    size: (usize, usize),
+) -> Result<(Labelled, Labelled, Labelled)> {
+    match src {
+        Source::Synth { seed } => {
+            let g1 = video(*seed, 0)?;
+            let mut idx = labelled_frames(VIDEO1_FRAMES);
+            if idx.len() < train + val {
+                idx = spread(train + val, VIDEO1_FRAMES);
+            }
+            let render = |g: &EndoscopeGenerator, ids: Vec<u64>| -> Result<Labelled> {
+                ids.into_par_iter()
+                    .map(|i| endoscope_tensors(&g.render(i), size))
+                    .collect()
+            };
+            let tr = render(&g1, idx[..train].to_vec())?;
+            let va = render(&g1, idx[train..train + val].to_vec())?;
+            let te = if test > 0 {
+                render(&video(*seed, 1)?, spread(test, VIDEO1_FRAMES / 2))?
+            } else {
+                vec![]
+            };
+            Ok((tr, va, te))
+        }
+        Source::Dir(dir) => {
+            let lab = dir.join("labelled");
+            let te = if test > 0 {
+                labelled_dir(&dir.join("test"), test, size)?
+            } else {
+                vec![]
+            };
+            Ok((
+                labelled_dir(&lab.join("train"), train, size)?,
+                labelled_dir(&lab.join("val"), val, size)?,
+                te,
+            ))
+        }
+    }
 }

@@ -7,7 +7,7 @@ use super::augment::AugmentConfig;
 use super::data::{Dataset, Sample};
 use super::fit::{FitConfig, Objective};
 use super::optim::{MultiStepLr, OptimizerKind};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::nn::models::ModelKind;
 use crate::tensor::Tensor;
 
@@ -28,25 +28,17 @@ pub struct AlignedPair {
     pub trip: usize,
 }
 
-/// The graph inputs of `kind` for one pair, in graph-input order (WNet: thermal, RGB; UNet-S:
-/// thermal; UNet-S3: RGB; UNet-S4 / LNSeg-S4: R, G, B, thermal).
+/// The graph inputs of `kind` for one pair, in graph-input order (the shared
+/// `detect::rgbt_input::model_inputs`: WNet thermal + RGB, UNet-S thermal, UNet-S3 RGB,
+/// UNet-S4 / LNSeg-S4 R, G, B, thermal).
 pub fn model_inputs(kind: ModelKind, p: &AlignedPair) -> Result<Vec<Tensor>> {
-    Ok(match kind.input_names() {
-        ["thermal", "rgb"] => vec![p.thermal.clone(), p.rgb.clone()],
-        ["thermal"] => vec![p.thermal.clone()],
-        ["rgb"] => vec![p.rgb.clone()],
-        ["rgbt"] => {
-            let mut d = p.rgb.data().to_vec();
-            d.extend_from_slice(p.thermal.data());
-            vec![Tensor::new([1, 4, p.rgb.h(), p.rgb.w()], d)?]
-        }
-        other => {
-            return Err(Error::Invalid(format!(
-                "{}: not an RGB–thermal segmentation model (inputs {other:?})",
-                kind.name()
-            )))
-        }
-    })
+    crate::detect::rgbt_input::model_inputs(
+        kind,
+        &crate::detect::rgbt_input::RgbtTensors {
+            rgb: p.rgb.clone(),
+            thermal: p.thermal.clone(),
+        },
+    )
 }
 
 /// A data set of `kind`'s inputs from aligned pairs, grouped by trip.
