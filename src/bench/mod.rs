@@ -1,10 +1,15 @@
 //! Benchmarks printing tables of medians (never timed assertions: these machines are shared and
 //! noisy). Each family lives in its own file and returns [`Row`]s; [`print_rows`] renders them.
 
+pub mod e2e;
 pub mod fusion;
 pub mod models;
 pub mod ops;
 
+use crate::backend::cpu::CpuBackend;
+use crate::backend::gpu::{GpuBackend, GpuContext};
+use crate::backend::Backend;
+use crate::error::{Error, Result};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -23,6 +28,56 @@ pub struct Row {
     pub gflops: Option<f64>,
     /// Free-form extra figure (e.g. `frames/s 31.2`).
     pub note: String,
+}
+
+/// A backend to benchmark, with its GPU context (for the fusion kernels) and run count.
+pub struct BenchBackend {
+    /// The backend plans compile on.
+    pub backend: Box<dyn Backend>,
+    /// The GPU context, for GPU backends.
+    pub context: Option<GpuContext>,
+    /// Timed runs (capped at 3 on a software adapter such as lavapipe).
+    pub runs: usize,
+}
+
+/// The backends `opts.backend` asks for (`cpu`, `gpu` or `all`); with `all` a missing GPU is
+/// reported on stderr (prefixed by `what`) and skipped.
+pub fn backends(opts: &crate::cli::BenchOptions, what: &str) -> Result<Vec<BenchBackend>> {
+    let want_cpu = matches!(opts.backend.as_str(), "cpu" | "all");
+    let want_gpu = matches!(opts.backend.as_str(), "gpu" | "all");
+    if !want_cpu && !want_gpu {
+        return Err(Error::Invalid(format!(
+            "unknown backend '{}'; expected cpu, gpu or all",
+            opts.backend
+        )));
+    }
+    let mut out = Vec::new();
+    if want_cpu {
+        out.push(BenchBackend {
+            backend: Box::new(CpuBackend::new()),
+            context: None,
+            runs: opts.runs,
+        });
+    }
+    if want_gpu {
+        match GpuBackend::new() {
+            Ok(g) => {
+                let software = g.context().info().device_type == wgpu::DeviceType::Cpu;
+                out.push(BenchBackend {
+                    context: Some(g.context().clone()),
+                    backend: Box::new(g),
+                    runs: if software {
+                        opts.runs.min(3)
+                    } else {
+                        opts.runs
+                    },
+                });
+            }
+            Err(e) if opts.backend == "all" => eprintln!("{what}: no GPU rows ({e})"),
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(out)
 }
 
 /// Runs `f` `warmup` times, then `runs` times, and returns the median wall time in ms. `f` must

@@ -11,10 +11,8 @@
 //! so the table finishes in minutes; the note says so.
 
 use super::{median_ms, Row};
-use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::GpuBackend;
 use crate::backend::Backend;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::nn::models::{ModelConfig, ModelKind};
 use crate::tensor::Tensor;
 
@@ -113,33 +111,10 @@ pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row>
 
 /// Runs the `models` benchmarks and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
-    let mut backends: Vec<(Box<dyn Backend>, usize)> = Vec::new();
-    let want_cpu = matches!(opts.backend.as_str(), "cpu" | "all");
-    let want_gpu = matches!(opts.backend.as_str(), "gpu" | "all");
-    if !want_cpu && !want_gpu {
-        return Err(Error::Invalid(format!(
-            "unknown backend '{}'; expected cpu, gpu or all",
-            opts.backend
-        )));
-    }
-    if want_cpu {
-        backends.push((Box::new(CpuBackend::new()), opts.runs));
-    }
-    if want_gpu {
-        match GpuBackend::new() {
-            Ok(g) => {
-                let software = g.context().info().device_type == wgpu::DeviceType::Cpu;
-                let runs = if software {
-                    opts.runs.min(3)
-                } else {
-                    opts.runs
-                };
-                backends.push((Box::new(g), runs));
-            }
-            Err(e) if opts.backend == "all" => eprintln!("bench models: no GPU rows ({e})"),
-            Err(e) => return Err(e),
-        }
-    }
+    let backends: Vec<(Box<dyn Backend>, usize)> = super::backends(opts, "bench models")?
+        .into_iter()
+        .map(|b| (b.backend, b.runs))
+        .collect();
     let mut rows = Vec::new();
     for case in cases() {
         for (backend, runs) in &backends {

@@ -19,7 +19,7 @@ enum Which {
     Models(BenchOptions),
     /// Particle likelihoods and filter steps.
     Fusion(BenchOptions),
-    /// Everything above plus end-to-end frames per second.
+    /// Everything above plus end-to-end frames per second (tracking and detection).
     All(BenchOptions),
 }
 
@@ -56,6 +56,7 @@ pub fn run(args: Args) -> Result<()> {
             let mut r = bench::ops::run(&o)?;
             r.extend(bench::models::run(&o)?);
             r.extend(bench::fusion::run(&o)?);
+            r.extend(bench::e2e::run(&o)?);
             (o, r)
         }
     };

@@ -1,0 +1,123 @@
+//! End-to-end frames per second (part of `fusionseg bench all`): one instrument-tracking frame
+//! (ToolNet-C at 320×240 + the particle filter with N_p = 50, seed 000's per-frame loop) and one
+//! RGB–thermal detection frame (warp onto the thermal frame + WNet-S at 640×512 + boxes), with
+//! the embedded default weights on every requested backend.
+
+use super::{backends, median_ms, Row};
+use crate::align::homography::Homography;
+use crate::align::raster::Raster;
+use crate::demo::embedded;
+use crate::demo::tracking::rgb_tensor;
+use crate::detect::boxes_from_confidence;
+use crate::detect::rgbt_input::{model_inputs, prepare};
+use crate::error::Result;
+use crate::fusion::gpu_likelihood::GpuEvaluator;
+use crate::fusion::likelihood::ConfidenceMap;
+use crate::fusion::tracker::{CpuEvaluator, LikelihoodEvaluator, Tracker, TrackerConfig};
+use crate::geometry::PoseInput;
+use crate::nn::models::ModelKind;
+use crate::synth::maritime_calib::to_rows;
+use crate::synth::{endoscope_sequence, Difficulty, MaritimeConfig, MaritimeGenerator};
+
+/// Options shared by the benchmark families.
+pub use crate::cli::BenchOptions as Options;
+
+/// Runs the end-to-end benchmarks and returns their rows.
+pub fn run(opts: &Options) -> Result<Vec<Row>> {
+    let (gen, frames) = endoscope_sequence(11, 1, 8, Difficulty::Normal)?;
+    let toolnet = embedded::load(ModelKind::ToolNetC)?;
+    let wnet = embedded::load(ModelKind::WNetS)?;
+    let mgen = MaritimeGenerator::new(MaritimeConfig {
+        seed: 11,
+        trips: 1,
+        frames: 2,
+        scale: 1.0,
+        night_fraction: 0.0,
+    })?;
+    let pair = mgen.render(0, 0)?;
+    let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(pair.rgb));
+    let thermal = Raster::from_dynamic(&image::DynamicImage::ImageLuma16(pair.thermal));
+    let h_rt = Homography {
+        m: to_rows(&(mgen.trips[0].residual * mgen.calibration.rgb_to_thermal())),
+    };
+    let size = (thermal.width, thermal.height);
+
+    let mut rows = Vec::new();
+    for b in backends(opts, "bench all")? {
+        let camera = gen.config.camera.clone();
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut plan = b.backend.compile(&toolnet, &[[1, 3, h, w]])?;
+        let [_, _, mh, mw] = plan.output_shapes()[0];
+        let evaluator: Box<dyn LikelihoodEvaluator> = match &b.context {
+            Some(ctx) => Box::new(GpuEvaluator::new(ctx.clone())?),
+            None => Box::new(CpuEvaluator),
+        };
+        let mut tracker = Tracker::new(
+            TrackerConfig::default(),
+            camera,
+            &gen.config.instrument,
+            evaluator,
+        )?;
+        let inputs: Vec<_> = frames.iter().map(|f| rgb_tensor(&f.image)).collect();
+        let mut i = 0usize;
+        let mut failure = None;
+        let ms = median_ms(2, b.runs, || {
+            let k = i % frames.len();
+            i += 1;
+            let mut step = || -> Result<()> {
+                let y = plan.run(&[&inputs[k]])?;
+                let map = ConfidenceMap::from_cnn_output(&y[0], mw as u32, mh as u32, "ToolNet-C")?;
+                let pose = PoseInput::Camera(frames[k].measured_pose);
+                tracker.process(frames[k].index, &pose, &map)?;
+                Ok(())
+            };
+            if let Err(e) = step() {
+                failure = Some(e);
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        rows.push(Row {
+            group: "e2e".into(),
+            name: "track: ToolNet-C 320×240 + PF N_p=50".into(),
+            backend: b.backend.name(),
+            median_ms: ms,
+            gflops: None,
+            note: format!("{:.1} frames/s", 1e3 / ms),
+        });
+
+        let prepared = prepare(&rgb, &thermal, &h_rt, size)?;
+        let shapes: Vec<_> = model_inputs(ModelKind::WNetS, &prepared)?
+            .iter()
+            .map(|t| t.shape())
+            .collect();
+        let mut plan = b.backend.compile(&wnet, &shapes)?;
+        let mut failure = None;
+        let ms = median_ms(1, b.runs, || {
+            let mut step = || -> Result<()> {
+                let p = prepare(&rgb, &thermal, &h_rt, size)?;
+                let x = model_inputs(ModelKind::WNetS, &p)?;
+                let y = plan.run(&[&x[0], &x[1]])?;
+                let conf = ModelKind::WNetS.confidence(y.into_iter().next().expect("one output"));
+                boxes_from_confidence(conf.data(), conf.w(), conf.h(), 0.5, 2)?;
+                Ok(())
+            };
+            if let Err(e) = step() {
+                failure = Some(e);
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        rows.push(Row {
+            group: "e2e".into(),
+            name: "detect: warp + WNet-S 640×512 + boxes".into(),
+            backend: b.backend.name(),
+            median_ms: ms,
+            gflops: None,
+            note: format!("{:.1} frames/s", 1e3 / ms),
+        });
+    }
+    Ok(rows)
+}
