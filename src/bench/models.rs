@@ -160,7 +160,7 @@ mod tests {
             width: 48,
             batch: 2,
         };
-        let row = time_case(&CpuBackend::new(), &case, 1).unwrap();
+        let row = time_case(&crate::backend::cpu::CpuBackend::new(), &case, 1).unwrap();
         assert!(row.median_ms > 0.0 && row.gflops.unwrap() > 0.0);
         assert!(row.name.contains("LNSeg-S 48×32 b2"), "{}", row.name);
     }

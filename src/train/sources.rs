@@ -45,10 +45,10 @@ impl Source {
 fn mask_tensor(r: &Raster, size: (usize, usize)) -> Result<Tensor> {
     let m = raster_tensor(r, 1.0);
     let m = resized(m, ResizeMode::Nearest, size)?;
-    Ok(Tensor::new(
+    Tensor::new(
         m.shape(),
         m.data().iter().map(|&v| (v > 0.5) as u8 as f32).collect(),
-    )?)
+    )
 }
 
 fn to_homography(m: &glam::DMat3) -> Homography {
