@@ -3,7 +3,7 @@
 //! RGB–thermal detection frame (warp onto the thermal frame + WNet-S at 640×512 + boxes), with
 //! the embedded default weights on every requested backend.
 
-use super::{backends, median_ms, Row};
+use super::{backends, try_median_ms, Row};
 use crate::align::homography::Homography;
 use crate::align::raster::Raster;
 use crate::demo::embedded;
@@ -60,24 +60,15 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         )?;
         let inputs: Vec<_> = frames.iter().map(|f| rgb_tensor(&f.image)).collect();
         let mut i = 0usize;
-        let mut failure = None;
-        let ms = median_ms(2, b.runs, || {
+        let ms = try_median_ms(2, b.runs, || {
             let k = i % frames.len();
             i += 1;
-            let mut step = || -> Result<()> {
-                let y = plan.run(&[&inputs[k]])?;
-                let map = ConfidenceMap::from_cnn_output(&y[0], mw as u32, mh as u32, "ToolNet-C")?;
-                let pose = PoseInput::Camera(frames[k].measured_pose);
-                tracker.process(frames[k].index, &pose, &map)?;
-                Ok(())
-            };
-            if let Err(e) = step() {
-                failure = Some(e);
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
+            let y = plan.run(&[&inputs[k]])?;
+            let map = ConfidenceMap::from_cnn_output(&y[0], mw as u32, mh as u32, "ToolNet-C")?;
+            let pose = PoseInput::Camera(frames[k].measured_pose);
+            tracker.process(frames[k].index, &pose, &map)?;
+            Ok(())
+        })?;
         rows.push(Row {
             group: "e2e".into(),
             name: "track: ToolNet-C 320×240 + PF N_p=50".into(),
@@ -93,23 +84,14 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             .map(|t| t.shape())
             .collect();
         let mut plan = b.backend.compile(&wnet, &shapes)?;
-        let mut failure = None;
-        let ms = median_ms(1, b.runs, || {
-            let mut step = || -> Result<()> {
-                let p = prepare(&rgb, &thermal, &h_rt, size)?;
-                let x = model_inputs(ModelKind::WNetS, &p)?;
-                let y = plan.run(&[&x[0], &x[1]])?;
-                let conf = ModelKind::WNetS.confidence(y.into_iter().next().expect("one output"));
-                boxes_from_confidence(conf.data(), conf.w(), conf.h(), 0.5, 2)?;
-                Ok(())
-            };
-            if let Err(e) = step() {
-                failure = Some(e);
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
+        let ms = try_median_ms(1, b.runs, || {
+            let p = prepare(&rgb, &thermal, &h_rt, size)?;
+            let x = model_inputs(ModelKind::WNetS, &p)?;
+            let y = plan.run(&[&x[0], &x[1]])?;
+            let conf = ModelKind::WNetS.confidence(y.into_iter().next().expect("one output"));
+            boxes_from_confidence(conf.data(), conf.w(), conf.h(), 0.5, 2)?;
+            Ok(())
+        })?;
         rows.push(Row {
             group: "e2e".into(),
             name: "detect: warp + WNet-S 640×512 + boxes".into(),

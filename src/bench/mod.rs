@@ -102,6 +102,19 @@ pub fn median_ms(warmup: usize, runs: usize, mut f: impl FnMut()) -> f64 {
     }
 }
 
+/// [`median_ms`] for work that can fail: the first error stops the timing and is returned.
+pub fn try_median_ms(warmup: usize, runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let mut failure = None;
+    let ms = median_ms(warmup, runs, || {
+        if failure.is_none() {
+            if let Err(e) = f() {
+                failure = Some(e);
+            }
+        }
+    });
+    failure.map_or(Ok(ms), Err)
+}
+
 /// Prints rows as an aligned table, or as JSON when `json` is set.
 pub fn print_rows(rows: &[Row], json: bool) {
     if json {
