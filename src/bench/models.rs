@@ -10,9 +10,9 @@
 //! On a software adapter (lavapipe: device type `Cpu`) the GPU rows use at most 3 timed runs
 //! so the table finishes in minutes; the note says so.
 
-use super::{median_ms, Row};
+use super::Row;
 use crate::backend::Backend;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::nn::models::{ModelConfig, ModelKind};
 use crate::tensor::Tensor;
 
@@ -63,6 +63,17 @@ pub fn onnxruntime_reference_ms(case: &Case) -> Option<f64> {
     }
 }
 
+/// `WNet-S 640×512 b8`.
+fn case_label(case: &Case) -> String {
+    format!(
+        "{} {}×{} b{}",
+        case.kind.display_name(),
+        case.width,
+        case.height,
+        case.batch
+    )
+}
+
 /// Times one case on `backend`, with `runs` timed runs.
 pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row> {
     let graph = case.kind.build(&ModelConfig::seeded(1))?;
@@ -84,24 +95,10 @@ pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row>
     let flops = graph.flops(&shapes)?;
     let mut plan = backend.compile(&graph, &shapes)?;
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    let mut failure = None;
-    let ms = median_ms(1, runs, || {
-        if let Err(e) = plan.run(&refs) {
-            failure.get_or_insert(e);
-        }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    let ms = super::try_median_ms(1, runs, || plan.run(&refs).map(drop))?;
     Ok(Row {
         group: "models".into(),
-        name: format!(
-            "{} {}×{} b{}",
-            case.kind.display_name(),
-            case.width,
-            case.height,
-            case.batch
-        ),
+        name: case_label(case),
         backend: backend.name(),
         median_ms: ms,
         gflops: Some(flops as f64 / 1e9 / (ms / 1e3)),
@@ -118,7 +115,20 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
     for case in cases() {
         for (backend, runs) in &backends {
-            let mut row = time_case(backend.as_ref(), &case, *runs)?;
+            let mut row = match time_case(backend.as_ref(), &case, *runs) {
+                Ok(row) => row,
+                // A case too large for this device (e.g. lavapipe's 128 MiB storage binding
+                // limit at batch 8) is reported and skipped; the rest of the table still runs.
+                Err(e @ Error::Gpu(_)) => {
+                    eprintln!(
+                        "bench models: {} skipped on {}: {e}",
+                        case_label(&case),
+                        backend.name()
+                    );
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             if *runs < opts.runs {
                 row.note
                     .push_str(&format!("; software adapter: {runs} runs"));
