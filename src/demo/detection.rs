@@ -102,7 +102,7 @@ pub fn run(
         trips: s.trips,
         frames: s.frames,
         scale: s.scale,
-        night_fraction: 0.5,
+        night_fraction: 0.3,
     })?;
     let calib_json = serde_json::to_string(&gen.calibration)
         .map_err(|e| Error::Invalid(format!("calibration does not serialise: {e}")))?;

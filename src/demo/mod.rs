@@ -28,7 +28,7 @@ pub struct DemoConfig {
     pub seed: u64,
     /// Endoscope test frames (seed 000 part).
     pub tracking_frames: u64,
-    /// Maritime trips (seed 001 part); every second one is a night trip.
+    /// Maritime trips (seed 001 part); the second one is a night trip.
     pub trips: usize,
     /// Frame pairs per trip.
     pub frames_per_trip: usize,
