@@ -155,18 +155,18 @@ pub fn process_cpu_seconds() -> Option<f64> {
 fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
     let before = process_cpu_seconds();
     let ms = median_ms(WARMUP, runs, f);
+    // At 10 ms ticks, fewer than 10 ticks in total is too coarse to report.
     let cpu = match (before, process_cpu_seconds()) {
-        (Some(a), Some(b)) => Some((b - a) / (runs + WARMUP) as f64),
+        (Some(a), Some(b)) if b - a >= 0.1 => Some((b - a) / (runs + WARMUP) as f64),
         _ => None,
     };
     (ms, cpu)
 }
 
-/// `"<what>; 5.4 GFLOP per CPU-s"` (or just `what` when CPU time is unknown or too small to
-/// resolve at 10 ms ticks).
+/// `"<what>; 5.4 GFLOP per CPU-s"` (or just `what` when CPU time is unknown).
 fn note(what: &str, flops: u64, cpu_s: Option<f64>) -> String {
     match cpu_s {
-        Some(c) if c >= 0.02 => format!("{what}; {:.2} GFLOP per CPU-s", flops as f64 / c / 1e9),
+        Some(c) if c > 0.0 => format!("{what}; {:.2} GFLOP per CPU-s", flops as f64 / c / 1e9),
         _ => what.to_string(),
     }
 }
