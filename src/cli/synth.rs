@@ -17,7 +17,7 @@ pub struct Args {
 enum Which {
     /// Endoscope sequences (seed 000 §VI.B): unlabelled video, 50 labelled frames, test video.
     Endoscope(EndoscopeArgs),
-    /// Maritime RGB–thermal trips (seed 001 §3): calib.json, trip_XXX/…, gt_*.json.
+    /// Maritime RGB–thermal trips (seed 001 §3): calib.json, trip_000/…, gt_*.json.
     Maritime(MaritimeArgs),
 }
 
