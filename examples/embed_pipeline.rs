@@ -3,14 +3,12 @@
 //!
 //! Run: `cargo run --release --example embed_pipeline`
 
-use fusionseg::align::homography::Homography;
 use fusionseg::align::raster::Raster;
 use fusionseg::backend::select::select_with_reason;
 use fusionseg::demo::embedded;
 use fusionseg::detect::boxes_from_confidence;
 use fusionseg::detect::rgbt_input::{model_inputs, prepare};
 use fusionseg::nn::models::ModelKind;
-use fusionseg::synth::maritime_calib::to_rows;
 use fusionseg::synth::{MaritimeConfig, MaritimeGenerator};
 
 fn main() -> fusionseg::Result<()> {
@@ -23,9 +21,7 @@ fn main() -> fusionseg::Result<()> {
         night_fraction: 0.0,
     };
     let rig = MaritimeGenerator::new(cfg)?;
-    let h = Homography {
-        m: to_rows(&(rig.trips[0].residual * rig.calibration.rgb_to_thermal())),
-    };
+    let h = rig.true_rgb_to_thermal(0);
 
     // The backend (GPU when an adapter exists) and the model, compiled once for the frame size.
     let sel = select_with_reason("auto")?;

@@ -4,7 +4,6 @@
 //! the embedded default weights on every requested backend.
 
 use super::{backends, try_median_ms, Row};
-use crate::align::homography::Homography;
 use crate::align::raster::Raster;
 use crate::demo::embedded;
 use crate::demo::tracking::rgb_tensor;
@@ -16,7 +15,6 @@ use crate::fusion::likelihood::ConfidenceMap;
 use crate::fusion::tracker::{CpuEvaluator, LikelihoodEvaluator, Tracker, TrackerConfig};
 use crate::geometry::PoseInput;
 use crate::nn::models::ModelKind;
-use crate::synth::maritime_calib::to_rows;
 use crate::synth::{endoscope_sequence, Difficulty, MaritimeConfig, MaritimeGenerator};
 
 /// Options shared by the benchmark families.
@@ -37,9 +35,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let pair = mgen.render(0, 0)?;
     let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(pair.rgb));
     let thermal = Raster::from_dynamic(&image::DynamicImage::ImageLuma16(pair.thermal));
-    let h_rt = Homography {
-        m: to_rows(&(mgen.trips[0].residual * mgen.calibration.rgb_to_thermal())),
-    };
+    let h_rt = mgen.true_rgb_to_thermal(0);
     let size = (thermal.width, thermal.height);
 
     let mut rows = Vec::new();

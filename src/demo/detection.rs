@@ -6,7 +6,6 @@
 use super::overlay::{draw_box, draw_contour, gray_to_rgb, side_by_side, GROUND_TRUTH, PREDICTION};
 use super::Stopwatch;
 use crate::align::calibration::Calibration;
-use crate::align::homography::Homography;
 use crate::align::pair::AlignOptions;
 use crate::align::raster::Raster;
 use crate::align::trip::{TripAligner, TripOptions};
@@ -22,7 +21,6 @@ use crate::metrics::segmentation::{Protocol, SegImage};
 use crate::metrics::sweep::{default_thresholds, sweep};
 use crate::nn::graph::Graph;
 use crate::nn::models::ModelKind;
-use crate::synth::maritime_calib::to_rows;
 use crate::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
 use serde::Serialize;
 use std::path::Path;
@@ -133,9 +131,7 @@ pub fn run(
             aligner.add_pair(rgb, thermal)?;
         }
         let est = aligner.estimate()?;
-        let truth = Homography {
-            m: to_rows(&(spec.residual * gen.calibration.rgb_to_thermal())),
-        };
+        let truth = gen.true_rgb_to_thermal(t);
         alignment.push(TripAlignmentScore {
             trip: t,
             night: spec.sea.night,

@@ -297,6 +297,14 @@ impl MaritimeGenerator {
             .collect()
     }
 
+    /// The true RGB→thermal pixel map of `trip`: its residual applied after the calibration
+    /// homography, `A·H_R→T` (what the alignment must recover; `residual.json` × calibration).
+    pub fn true_rgb_to_thermal(&self, trip: usize) -> crate::align::homography::Homography {
+        crate::align::homography::Homography {
+            m: to_rows(&(self.trips[trip].residual * self.calibration.rgb_to_thermal())),
+        }
+    }
+
     /// COCO image id of a frame: `trip · frames + frame + 1`.
     pub fn image_id(&self, trip: usize, frame: usize) -> u64 {
         (trip * self.config.frames + frame + 1) as u64

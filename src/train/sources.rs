@@ -104,10 +104,9 @@ pub fn maritime_pairs(
                 scale: size.0 as f64 / 640.0,
                 ..MaritimeConfig::default()
             })?;
-            let base = gen.calibration.rgb_to_thermal();
             let mut out = Vec::with_capacity(trips * frames);
-            for (t, spec) in gen.trips.iter().enumerate() {
-                let h = to_homography(&(spec.residual * base));
+            for t in 0..gen.trips.len() {
+                let h = gen.true_rgb_to_thermal(t);
                 for f in 0..frames {
                     let fr = gen.render(t, f)?;
                     let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(fr.rgb));
