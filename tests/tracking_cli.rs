@@ -140,6 +140,125 @@ fn track_writes_outputs_and_skips_bad_frames() {
     );
 }
 
+/// A sequence directory for batch mode: `confidence/` maps from the true silhouette and a
+/// `poses.csv` with a constant kinematic offset. Frame `corrupt`, if any, gets a map that is
+/// not a `.npy` file.
+fn write_sequence(dir: &Path, frames: usize, corrupt: Option<usize>) {
+    let cam = Camera::load(&assets().join("camera/endoscope_320x240.json")).unwrap();
+    let ins = Instrument::load(&assets().join("instrument/debrider_4mm.json")).unwrap();
+    let half = cam.scaled_to(160, 120);
+    let conf = dir.join("confidence");
+    std::fs::create_dir_all(&conf).unwrap();
+    let mut poses = Vec::new();
+    for t in 0..frames {
+        let truth = pose(t);
+        let kin = RigidTransform {
+            translation: truth.translation + DVec3::new(0.8, -0.5, 0.0),
+            ..truth
+        };
+        poses.push((t as u64, PoseInput::Camera(kin)));
+        let file = conf.join(format!("frame_{t:06}.npy"));
+        if corrupt == Some(t) {
+            std::fs::write(&file, b"not a numpy file").unwrap();
+            continue;
+        }
+        let m = PosedInstrument::new(&ins.surface_grid(), &truth)
+            .silhouette(&half, DVec3::ZERO)
+            .mask_spans(&half, &half.fov_spans())
+            .to_mask();
+        let data: Vec<f32> = m.data.iter().map(|&v| v as f32).collect();
+        Tensor::new([1, 1, 120, 160], data)
+            .unwrap()
+            .write_npy(&file)
+            .unwrap();
+    }
+    let file = dir.join("poses.csv");
+    PoseSequence::new(poses, &file)
+        .unwrap()
+        .save_csv(&file)
+        .unwrap();
+}
+
+#[test]
+fn track_batch_shards_resumes_and_reports_bad_sequences() {
+    let d = dir("track-batch");
+    let root = d.join("sequences");
+    std::fs::create_dir_all(&root).unwrap();
+    std::fs::copy(
+        assets().join("camera/endoscope_320x240.json"),
+        root.join("camera.json"),
+    )
+    .unwrap();
+    write_sequence(&root.join("a_good"), 4, None);
+    write_sequence(&root.join("b_corrupt_frame"), 4, Some(2));
+    write_sequence(&root.join("c_bad_camera"), 3, None);
+    std::fs::write(root.join("c_bad_camera/camera.json"), "{ not json").unwrap();
+    std::fs::create_dir_all(root.join("not_a_sequence")).unwrap();
+    let out = d.join("out");
+    let track = |shard: &str| {
+        let run = bin()
+            .args(["track", "--backend", "cpu", "--shard", shard])
+            .arg("--sequences")
+            .arg(&root)
+            .arg("--instrument")
+            .arg(assets().join("instrument/debrider_4mm.json"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+        assert!(
+            run.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        stdout
+    };
+    // Shard 1/2 of [a, b, c] is b alone; its corrupt frame is skipped and named.
+    let first = track("1/2");
+    assert!(
+        first.contains("1 processed") && first.contains("2 left to other shards"),
+        "{first}"
+    );
+    assert!(
+        first.contains("b_corrupt_frame: skipped frame 2"),
+        "{first}"
+    );
+    assert!(out.join("b_corrupt_frame/results.json").is_file());
+    assert!(!out.join("a_good").exists());
+    let b_json = std::fs::read_to_string(out.join("b_corrupt_frame/results.json")).unwrap();
+    let before = std::fs::metadata(out.join("b_corrupt_frame/results.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+
+    // The whole set: b is already done, a is tracked, c fails with its camera file named.
+    let all = track("0/1");
+    assert!(
+        all.contains("1 processed, 1 already done (skipped), 1 failed"),
+        "{all}"
+    );
+    assert!(
+        all.contains("c_bad_camera") && all.contains("camera.json"),
+        "{all}"
+    );
+    for t in 0..4 {
+        assert!(out.join(format!("a_good/masks/frame_{t:06}.png")).is_file());
+    }
+    let csv = std::fs::read_to_string(out.join("a_good/results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(!out.join("c_bad_camera/results.json").exists());
+    assert_eq!(
+        std::fs::read_to_string(out.join("b_corrupt_frame/results.json")).unwrap(),
+        b_json
+    );
+    let after = std::fs::metadata(out.join("b_corrupt_frame/results.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(before, after, "a finished sequence is not redone");
+}
+
 #[test]
 fn calibrate_pnp_reports_pose_and_error() {
     let d = dir("pnp");

@@ -1,11 +1,15 @@
-//! `fusionseg track`: instrument tracking over a frame sequence (seed 000 §IV–V).
+//! `fusionseg track`: instrument tracking over a frame sequence (seed 000 §IV–V), or over every
+//! sequence of a directory (`--sequences DIR`, with `--shard i/n` and resume).
 //!
 //! Per frame (the frames the poses file lists): the foreground confidence map — from ToolNet-C
 //! run through `crate::backend` on the frame image (`--weights`), or a `.npy` map
 //! (`--confidence DIR`) — and the kinematic pose give the final mask at the input resolution
 //! (`masks/frame_NNNNNN.png`) and a result record (`results.csv`, `results.json`). A bad frame
 //! (missing or unreadable file, wrong map size, instrument behind the camera) is reported and
-//! skipped (the filter keeps its state); the summary lists every skip. Outputs are atomic.
+//! skipped (the filter keeps its state); the summary lists every skip. Outputs are atomic, and
+//! `results.json` is written last: in batch mode its presence marks a finished sequence, and a
+//! sequence that fails as a whole (bad camera file, no trackable frame) is reported and the run
+//! goes on with the next.
 
 use crate::backend::gpu::GpuContext;
 use crate::backend::Backend;
@@ -25,24 +29,31 @@ use std::path::{Path, PathBuf};
 #[derive(clap::Args)]
 pub struct Args {
     /// Directory of frame images (`*NNN.png|jpg`, the trailing digits are the frame index);
-    /// needed with `--weights`.
-    #[arg(long)]
+    /// needed with `--weights` for one sequence.
+    #[arg(long, conflicts_with = "sequences")]
     frames: Option<PathBuf>,
-    /// Pose file (`.json` or `.csv`, see docs/tracking.md).
+    /// Pose file (`.json` or `.csv`, see docs/tracking.md) of one sequence.
+    #[arg(long, conflicts_with = "sequences")]
+    poses: Option<PathBuf>,
+    /// Batch mode: every subdirectory of DIR holding a pose file (`poses_measured.json`,
+    /// `poses.json` or `poses.csv`) is one sequence, with its images in `images/` (or the
+    /// subdirectory itself) and, without `--weights`, its maps in `confidence/`. Outputs go to
+    /// `OUT/<name>/`; sequences whose `results.json` exists are skipped (resume).
     #[arg(long)]
-    poses: PathBuf,
-    /// Camera JSON.
+    sequences: Option<PathBuf>,
+    /// Camera JSON (batch mode: the default for sequences without their own `camera.json`;
+    /// `DIR/camera.json` is used when neither exists).
     #[arg(long)]
-    camera: PathBuf,
-    /// Instrument JSON.
+    camera: Option<PathBuf>,
+    /// Instrument JSON (batch mode: as `--camera`, for `instrument.json`).
     #[arg(long)]
-    instrument: PathBuf,
+    instrument: Option<PathBuf>,
     /// ToolNet-C safetensors weights: run the CNN on each frame.
     #[arg(long, conflicts_with = "confidence")]
     weights: Option<PathBuf>,
     /// Directory of `.npy` confidence maps (`[1,2,h,w]` → channel 1, `[h,w]`/`[1,1,h,w]` → the
     /// map), named with the frame index as trailing digits.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "sequences")]
     confidence: Option<PathBuf>,
     /// `pf`, `template`, `silhouette` or `cnn`.
     #[arg(long, default_value = "pf")]
@@ -65,6 +76,9 @@ pub struct Args {
     /// κ size (odd).
     #[arg(long, default_value_t = 25)]
     kernel: usize,
+    /// Batch mode: process only slice i of n (`i/n`, 0-based) of the sequences.
+    #[arg(long, default_value = "0/1")]
+    shard: String,
     /// `cpu`, `gpu` or `auto` (GPU when an adapter opens) for the CNN and the likelihood.
     #[arg(long, default_value = "auto")]
     backend: String,
@@ -188,13 +202,236 @@ fn records_csv(records: &[FrameRecord]) -> String {
     s
 }
 
+/// Where the confidence maps of a sequence come from.
+enum MapSource {
+    /// `.npy` maps in a directory.
+    Npy(PathBuf),
+    /// ToolNet-C on the images of a directory.
+    Cnn(PathBuf),
+}
+
+/// One sequence to track: its inputs and the directory its outputs go to.
+struct SequenceSpec {
+    poses: PathBuf,
+    camera: PathBuf,
+    instrument: PathBuf,
+    maps: MapSource,
+    out: PathBuf,
+}
+
+/// What is shared by every sequence of a run: the tracker settings, the backend, the CNN (its
+/// plans compiled once per camera size) and the likelihood evaluator's device.
+struct Session {
+    cfg: TrackerConfig,
+    gpu: Option<GpuContext>,
+    cnn: Option<crate::nn::graph::Graph>,
+    plans: BTreeMap<(u32, u32), Box<dyn crate::backend::Plan>>,
+}
+
+/// What one sequence gave.
+struct SequenceOutcome {
+    tracked: usize,
+    skipped: Vec<(u64, String)>,
+    unreliable: usize,
+    backend: String,
+}
+
+impl Session {
+    fn plan(&mut self, (w, h): (u32, u32)) -> Result<&mut Box<dyn crate::backend::Plan>> {
+        let graph = self.cnn.as_ref().ok_or_else(|| {
+            Error::Invalid("images given but no --weights to run ToolNet-C".into())
+        })?;
+        if !self.plans.contains_key(&(w, h)) {
+            let shape = [1, 3, h as usize, w as usize];
+            let plan = match &self.gpu {
+                Some(ctx) => crate::backend::gpu::GpuBackend::from_context(ctx.clone())
+                    .compile(graph, &[shape])?,
+                None => crate::backend::cpu::CpuBackend::new().compile(graph, &[shape])?,
+            };
+            self.plans.insert((w, h), plan);
+        }
+        Ok(self.plans.get_mut(&(w, h)).expect("inserted above"))
+    }
+
+    /// Tracks one sequence: per-frame masks, then `results.csv` and `results.json` (written
+    /// last, so its presence marks the sequence finished). Bad frames are reported and skipped.
+    fn track(
+        &mut self,
+        spec: &SequenceSpec,
+        bar: &indicatif::ProgressBar,
+    ) -> Result<SequenceOutcome> {
+        let camera = Camera::load(&spec.camera)?;
+        let instrument = Instrument::load(&spec.instrument)?;
+        let poses = load_poses(&spec.poses)?;
+        let evaluator: Box<dyn LikelihoodEvaluator> = match &self.gpu {
+            Some(ctx) => Box::new(GpuEvaluator::new(ctx.clone())?),
+            None => Box::new(CpuEvaluator),
+        };
+        let cam_size = (camera.width, camera.height);
+        let files = match &spec.maps {
+            MapSource::Npy(d) => index_dir(d, &["npy"])?,
+            MapSource::Cnn(d) => index_dir(d, &["png", "jpg", "jpeg", "tif", "tiff"])?,
+        };
+        let mut tracker = Tracker::new(self.cfg.clone(), camera, &instrument, evaluator)?;
+        let masks = spec.out.join("masks");
+        std::fs::create_dir_all(&masks).map_err(|e| Error::io(&masks, e))?;
+        let mut records = Vec::new();
+        let mut skipped: Vec<(u64, String)> = Vec::new();
+        for (frame, pose) in &poses.frames {
+            let result = (|| -> Result<FrameRecord> {
+                let (w, h, data) = match &spec.maps {
+                    MapSource::Npy(_) => {
+                        let p = files.get(frame).ok_or_else(|| {
+                            Error::Invalid(format!("no confidence map for frame {frame}"))
+                        })?;
+                        map_from_npy(p)?
+                    }
+                    MapSource::Cnn(_) => {
+                        let p = files
+                            .get(frame)
+                            .ok_or_else(|| Error::Invalid(format!("no image for frame {frame}")))?;
+                        let rgb = load_rgb(p, cam_size)?;
+                        let out = self.plan(cam_size)?.run(&[&rgb])?;
+                        let s = out[0].shape();
+                        (s[3] as u32, s[2] as u32, out[0].plane(0, 1).to_vec())
+                    }
+                };
+                let map = ConfidenceMap::new(w, h, &data, &format!("frame {frame}"))?;
+                let (mask, rec) = tracker.process(*frame, pose, &map)?;
+                mask.write_png(&masks.join(format!("frame_{frame:06}.png")))?;
+                Ok(rec)
+            })();
+            match result {
+                Ok(r) => records.push(r),
+                Err(e) => {
+                    bar.suspend(|| eprintln!("frame {frame}: skipped: {e}"));
+                    skipped.push((*frame, e.to_string()));
+                }
+            }
+            bar.inc(1);
+        }
+        if records.is_empty() {
+            return Err(Error::Invalid(format!(
+                "no frame could be tracked ({} skipped; first: {})",
+                skipped.len(),
+                skipped.first().map(|s| s.1.as_str()).unwrap_or("no frames")
+            )));
+        }
+        crate::io::write_atomic(
+            &spec.out.join("results.csv"),
+            records_csv(&records).as_bytes(),
+        )?;
+        let json = serde_json::json!({
+            "mode": self.cfg.mode,
+            "backend": tracker.backend_name(),
+            "frames": records,
+            "skipped": skipped.iter().map(|(f, e)| serde_json::json!({"frame": f, "error": e})).collect::<Vec<_>>(),
+        });
+        crate::io::write_atomic(
+            &spec.out.join("results.json"),
+            serde_json::to_string_pretty(&json)
+                .map_err(|e| Error::Invalid(e.to_string()))?
+                .as_bytes(),
+        )?;
+        let unreliable = records
+            .iter()
+            .filter(|r| r.filter.as_ref().is_some_and(|f| f.unreliable))
+            .count();
+        Ok(SequenceOutcome {
+            tracked: records.len(),
+            skipped,
+            unreliable,
+            backend: tracker.backend_name(),
+        })
+    }
+}
+
+/// The first of `names` that exists in `dir`.
+fn first_existing(dir: &Path, names: &[&str]) -> Option<PathBuf> {
+    names.iter().map(|n| dir.join(n)).find(|p| p.is_file())
+}
+
+/// The sequences of a batch directory, sorted by name (a stable order for `--shard`).
+fn list_sequences(
+    root: &Path,
+    args: &Args,
+    out: &Path,
+) -> Result<Vec<crate::batch::Item<Result<SequenceSpec>>>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .map_err(|e| Error::io(root, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    let shared =
+        |flag: &Option<PathBuf>, name: &str| flag.clone().or_else(|| first_existing(root, &[name]));
+    let (camera, instrument) = (
+        shared(&args.camera, "camera.json"),
+        shared(&args.instrument, "instrument.json"),
+    );
+    let mut items = Vec::new();
+    for dir in dirs {
+        let Some(poses) = first_existing(&dir, &["poses_measured.json", "poses.json", "poses.csv"])
+        else {
+            continue;
+        };
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let seq_out = out.join(&name);
+        let spec = (|| -> Result<SequenceSpec> {
+            let pick = |own: &str, fallback: &Option<PathBuf>, flag: &str| {
+                first_existing(&dir, &[own])
+                    .or_else(|| fallback.clone())
+                    .ok_or_else(|| {
+                        Error::Invalid(format!(
+                            "no {own} in {} or {}, and no {flag}",
+                            dir.display(),
+                            root.display()
+                        ))
+                    })
+            };
+            let maps = if args.weights.is_some() {
+                let images = dir.join("images");
+                MapSource::Cnn(if images.is_dir() { images } else { dir.clone() })
+            } else {
+                MapSource::Npy(dir.join("confidence"))
+            };
+            Ok(SequenceSpec {
+                poses,
+                camera: pick("camera.json", &camera, "--camera")?,
+                instrument: pick("instrument.json", &instrument, "--instrument")?,
+                maps,
+                out: seq_out.clone(),
+            })
+        })();
+        items.push(crate::batch::Item {
+            name,
+            outputs: vec![seq_out.join("results.json")],
+            payload: spec,
+        });
+    }
+    if items.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no subdirectory holds a pose file (poses_measured.json, poses.json or poses.csv)",
+            root.display()
+        )));
+    }
+    Ok(items)
+}
+
 /// Runs `fusionseg track`.
 pub fn run(args: Args) -> Result<()> {
     let mode: Mode = args.mode.parse()?;
-    let camera = Camera::load(&args.camera)?;
-    let instrument = Instrument::load(&args.instrument)?;
-    let poses = load_poses(&args.poses)?;
-    let use_gpu = match args.backend.as_str() {
+    let shard: crate::batch::Shard = args.shard.parse()?;
+    if args.sequences.is_none() && shard != crate::batch::Shard::ALL {
+        return Err(Error::Invalid(
+            "--shard splits the sequences of --sequences DIR; one sequence is tracked in order"
+                .into(),
+        ));
+    }
+    let gpu = match args.backend.as_str() {
         "cpu" => None,
         "gpu" => Some(GpuContext::new()?),
         "auto" => GpuContext::new().ok(),
@@ -204,43 +441,11 @@ pub fn run(args: Args) -> Result<()> {
             )))
         }
     };
-    // Map source.
-    enum Source {
-        Npy(BTreeMap<u64, PathBuf>),
-        Cnn {
-            frames: BTreeMap<u64, PathBuf>,
-            plan: Box<dyn crate::backend::Plan>,
-        },
-    }
-    let source = match (&args.weights, &args.confidence) {
-        (Some(w), None) => {
-            let dir = args
-                .frames
-                .as_ref()
-                .ok_or_else(|| Error::Invalid("--weights needs --frames DIR".into()))?;
-            let (_, graph) =
-                crate::nn::models::load_model(w, Some(crate::nn::models::ModelKind::ToolNetC))?;
-            let shape = [1, 3, camera.height as usize, camera.width as usize];
-            let plan = match &use_gpu {
-                Some(ctx) => crate::backend::gpu::GpuBackend::from_context(ctx.clone())
-                    .compile(&graph, &[shape])?,
-                None => crate::backend::cpu::CpuBackend::new().compile(&graph, &[shape])?,
-            };
-            Source::Cnn {
-                frames: index_dir(dir, &["png", "jpg", "jpeg", "tif", "tiff"])?,
-                plan,
-            }
+    let cnn = match &args.weights {
+        Some(w) => {
+            Some(crate::nn::models::load_model(w, Some(crate::nn::models::ModelKind::ToolNetC))?.1)
         }
-        (None, Some(d)) => Source::Npy(index_dir(d, &["npy"])?),
-        _ => {
-            return Err(Error::Invalid(
-                "give exactly one of --weights FILE or --confidence DIR".into(),
-            ))
-        }
-    };
-    let evaluator: Box<dyn LikelihoodEvaluator> = match &use_gpu {
-        Some(ctx) => Box::new(GpuEvaluator::new(ctx.clone())?),
-        None => Box::new(CpuEvaluator),
+        None => None,
     };
     let mut cfg = TrackerConfig {
         mode,
@@ -252,87 +457,118 @@ pub fn run(args: Args) -> Result<()> {
     cfg.filter.discount = args.discount;
     cfg.filter.threshold = args.threshold;
     cfg.filter.covariance = DMat3::from_diagonal(DVec3::splat(args.covariance));
-    let cam_size = (camera.width, camera.height);
-    let mut tracker = Tracker::new(cfg, camera, &instrument, evaluator)?;
-    eprintln!(
-        "track: {} frames, mode {}, likelihood on {}",
-        poses.frames.len(),
-        args.mode,
-        tracker.backend_name()
-    );
-
-    let masks = args.out.join("masks");
-    std::fs::create_dir_all(&masks).map_err(|e| Error::io(&masks, e))?;
-    let bar = indicatif::ProgressBar::new(poses.frames.len() as u64);
-    let mut source = source;
-    let mut records = Vec::new();
-    let mut skipped: Vec<(u64, String)> = Vec::new();
-    for (frame, pose) in &poses.frames {
-        bar.inc(1);
-        let result = (|| -> Result<FrameRecord> {
-            let (w, h, data) = match &mut source {
-                Source::Npy(files) => {
-                    let p = files.get(frame).ok_or_else(|| {
-                        Error::Invalid(format!("no confidence map for frame {frame}"))
-                    })?;
-                    map_from_npy(p)?
-                }
-                Source::Cnn { frames, plan } => {
-                    let p = frames
-                        .get(frame)
-                        .ok_or_else(|| Error::Invalid(format!("no image for frame {frame}")))?;
-                    let rgb = load_rgb(p, cam_size)?;
-                    let out = plan.run(&[&rgb])?;
-                    let s = out[0].shape();
-                    (s[3] as u32, s[2] as u32, out[0].plane(0, 1).to_vec())
-                }
-            };
-            let map = ConfidenceMap::new(w, h, &data, &format!("frame {frame}"))?;
-            let (mask, rec) = tracker.process(*frame, pose, &map)?;
-            mask.write_png(&masks.join(format!("frame_{frame:06}.png")))?;
-            Ok(rec)
-        })();
-        match result {
-            Ok(r) => records.push(r),
-            Err(e) => {
-                bar.suspend(|| eprintln!("frame {frame}: skipped: {e}"));
-                skipped.push((*frame, e.to_string()));
-            }
-        }
+    cfg.filter.validate()?;
+    let mut session = Session {
+        cfg,
+        gpu,
+        cnn,
+        plans: BTreeMap::new(),
+    };
+    let likelihood_on = if session.gpu.is_some() { "gpu" } else { "cpu" };
+    match &args.sequences {
+        None => run_one(&args, &mut session, likelihood_on),
+        Some(root) => run_batch(root, &args, shard, &mut session, likelihood_on),
     }
+}
+
+/// One sequence from the flags.
+fn run_one(args: &Args, session: &mut Session, likelihood_on: &str) -> Result<()> {
+    let need = |v: &Option<PathBuf>, flag: &str| {
+        v.clone()
+            .ok_or_else(|| Error::Invalid(format!("{flag} is required (or use --sequences DIR)")))
+    };
+    let maps = match (&args.weights, &args.confidence) {
+        (Some(_), None) => MapSource::Cnn(
+            args.frames
+                .clone()
+                .ok_or_else(|| Error::Invalid("--weights needs --frames DIR".into()))?,
+        ),
+        (None, Some(d)) => MapSource::Npy(d.clone()),
+        _ => {
+            return Err(Error::Invalid(
+                "give exactly one of --weights FILE or --confidence DIR".into(),
+            ))
+        }
+    };
+    let spec = SequenceSpec {
+        poses: need(&args.poses, "--poses")?,
+        camera: need(&args.camera, "--camera")?,
+        instrument: need(&args.instrument, "--instrument")?,
+        maps,
+        out: args.out.clone(),
+    };
+    let frames = load_poses(&spec.poses)?.frames.len();
+    eprintln!(
+        "track: {frames} frames, mode {}, likelihood on {likelihood_on}",
+        args.mode
+    );
+    let bar = indicatif::ProgressBar::new(frames as u64);
+    let outcome = session.track(&spec, &bar);
     bar.finish_and_clear();
-    crate::io::write_atomic(
-        &args.out.join("results.csv"),
-        records_csv(&records).as_bytes(),
-    )?;
-    let json = serde_json::json!({
-        "mode": args.mode,
-        "backend": tracker.backend_name(),
-        "frames": records,
-        "skipped": skipped.iter().map(|(f, e)| serde_json::json!({"frame": f, "error": e})).collect::<Vec<_>>(),
-    });
-    crate::io::write_atomic(
-        &args.out.join("results.json"),
-        serde_json::to_string_pretty(&json)
-            .map_err(|e| Error::Invalid(e.to_string()))?
-            .as_bytes(),
-    )?;
-    let reinit = records
-        .iter()
-        .filter(|r| r.filter.as_ref().is_some_and(|f| f.unreliable))
-        .count();
+    let outcome = outcome?;
     println!(
-        "tracked {} frame(s), skipped {}, {} unreliable (re-initialised); outputs in {}",
-        records.len(),
-        skipped.len(),
-        reinit,
+        "tracked {} frame(s), skipped {}, {} unreliable (re-initialised); likelihood on {}; outputs in {}",
+        outcome.tracked,
+        outcome.skipped.len(),
+        outcome.unreliable,
+        outcome.backend,
         args.out.display()
     );
-    for (f, e) in &skipped {
+    for (f, e) in &outcome.skipped {
         println!("  skipped frame {f}: {e}");
     }
-    if records.is_empty() {
-        return Err(Error::Invalid("no frame could be tracked".into()));
+    Ok(())
+}
+
+/// Every sequence of `root` in this shard; failures are collected, never fatal.
+fn run_batch(
+    root: &Path,
+    args: &Args,
+    shard: crate::batch::Shard,
+    session: &mut Session,
+    likelihood_on: &str,
+) -> Result<()> {
+    if args.confidence.is_some() || args.frames.is_some() {
+        return Err(Error::Invalid(
+            "--sequences reads each sequence's own images/ or confidence/ directory".into(),
+        ));
+    }
+    let items = list_sequences(root, args, &args.out)?;
+    eprintln!(
+        "track: {} sequence(s) in {}, shard {shard}, mode {}, likelihood on {likelihood_on}",
+        items.len(),
+        root.display(),
+        args.mode
+    );
+    let mut frame_skips: Vec<(String, u64, String)> = Vec::new();
+    let mut tracked = 0usize;
+    let hidden = indicatif::ProgressBar::hidden();
+    let summary = crate::batch::run(items, shard, "track", true, |item| {
+        let spec = item
+            .payload
+            .as_ref()
+            .map_err(|e| Error::Invalid(e.to_string()))?;
+        let outcome = session.track(spec, &hidden)?;
+        tracked += outcome.tracked;
+        frame_skips.extend(
+            outcome
+                .skipped
+                .into_iter()
+                .map(|(f, e)| (item.name.clone(), f, e)),
+        );
+        Ok(())
+    });
+    println!(
+        "track: sequences: {summary}
+tracked {tracked} frame(s) in this run, skipped {} frame(s); outputs in {}",
+        frame_skips.len(),
+        args.out.display()
+    );
+    for (seq, f, e) in &frame_skips {
+        println!("  {seq}: skipped frame {f}: {e}");
+    }
+    if summary.done == 0 && summary.skipped_existing == 0 && !summary.failed.is_empty() {
+        return Err(Error::Invalid("no sequence could be tracked".into()));
     }
     Ok(())
 }
