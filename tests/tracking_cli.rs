@@ -259,6 +259,43 @@ fn track_batch_shards_resumes_and_reports_bad_sequences() {
     assert_eq!(before, after, "a finished sequence is not redone");
 }
 
+/// The silhouette mode projects the kinematic pose alone: no map source is needed, and the
+/// other modes say which flags they miss.
+#[test]
+fn silhouette_mode_needs_no_maps() {
+    let d = dir("track-silhouette");
+    write_sequence(&d, 3, None);
+    let args = |mode: &str, out: &Path| {
+        let mut c = bin();
+        c.args(["track", "--backend", "cpu", "--mode", mode])
+            .arg("--poses")
+            .arg(d.join("poses.csv"))
+            .arg("--camera")
+            .arg(assets().join("camera/endoscope_320x240.json"))
+            .arg("--instrument")
+            .arg(assets().join("instrument/debrider_4mm.json"))
+            .arg("--out")
+            .arg(out);
+        c.output().unwrap()
+    };
+    let run = args("silhouette", &d.join("out"));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for t in 0..3 {
+        let m = image::open(d.join(format!("out/masks/frame_{t:06}.png"))).unwrap();
+        assert!(m.to_luma8().pixels().any(|p| p[0] == 255));
+    }
+    let run = args("pf", &d.join("out-pf"));
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("--confidence"),
+        "{err}"
+    );
+}
+
 #[test]
 fn calibrate_pnp_reports_pose_and_error() {
     let d = dir("pnp");

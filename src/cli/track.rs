@@ -73,6 +73,10 @@ pub struct Args {
     /// Diagonal of the proposal covariance C (mm²).
     #[arg(long, default_value_t = 0.1)]
     covariance: f64,
+    /// ρ, persistence of the error model: 1 = Algorithm 1's random walk, < 1 = a bounded,
+    /// stationary kinematic error (see docs/tracking.md).
+    #[arg(long, default_value_t = 1.0)]
+    persistence: f64,
     /// κ size (odd).
     #[arg(long, default_value_t = 25)]
     kernel: usize,
@@ -208,6 +212,8 @@ enum MapSource {
     Npy(PathBuf),
     /// ToolNet-C on the images of a directory.
     Cnn(PathBuf),
+    /// No map: the silhouette mode projects the kinematic pose alone.
+    Nothing,
 }
 
 /// One sequence to track: its inputs and the directory its outputs go to.
@@ -271,6 +277,7 @@ impl Session {
         let files = match &spec.maps {
             MapSource::Npy(d) => index_dir(d, &["npy"])?,
             MapSource::Cnn(d) => index_dir(d, &["png", "jpg", "jpeg", "tif", "tiff"])?,
+            MapSource::Nothing => BTreeMap::new(),
         };
         let mut tracker = Tracker::new(self.cfg.clone(), camera, &instrument, evaluator)?;
         let masks = spec.out.join("masks");
@@ -294,6 +301,10 @@ impl Session {
                         let out = self.plan(cam_size)?.run(&[&rgb])?;
                         let s = out[0].shape();
                         (s[3] as u32, s[2] as u32, out[0].plane(0, 1).to_vec())
+                    }
+                    MapSource::Nothing => {
+                        let (w, h) = (cam_size.0.div_ceil(2), cam_size.1.div_ceil(2));
+                        (w, h, vec![0.0; (w * h) as usize])
                     }
                 };
                 let map = ConfidenceMap::new(w, h, &data, &format!("frame {frame}"))?;
@@ -395,6 +406,8 @@ fn list_sequences(
             let maps = if args.weights.is_some() {
                 let images = dir.join("images");
                 MapSource::Cnn(if images.is_dir() { images } else { dir.clone() })
+            } else if args.mode == "silhouette" {
+                MapSource::Nothing
             } else {
                 MapSource::Npy(dir.join("confidence"))
             };
@@ -457,6 +470,7 @@ pub fn run(args: Args) -> Result<()> {
     cfg.filter.discount = args.discount;
     cfg.filter.threshold = args.threshold;
     cfg.filter.covariance = DMat3::from_diagonal(DVec3::splat(args.covariance));
+    cfg.filter.persistence = args.persistence;
     cfg.filter.validate()?;
     let mut session = Session {
         cfg,
@@ -484,9 +498,10 @@ fn run_one(args: &Args, session: &mut Session, likelihood_on: &str) -> Result<()
                 .ok_or_else(|| Error::Invalid("--weights needs --frames DIR".into()))?,
         ),
         (None, Some(d)) => MapSource::Npy(d.clone()),
+        (None, None) if session.cfg.mode == Mode::Silhouette => MapSource::Nothing,
         _ => {
             return Err(Error::Invalid(
-                "give exactly one of --weights FILE or --confidence DIR".into(),
+                "give exactly one of --weights FILE or --confidence DIR (only --mode silhouette needs neither)".into(),
             ))
         }
     };

@@ -47,7 +47,7 @@ impl Default for DemoConfig {
             tracking_frames: 60,
             trips: 2,
             frames_per_trip: 8,
-            maritime_scale: 0.125,
+            maritime_scale: 0.25,
             progress: true,
         }
     }

@@ -5,7 +5,8 @@
 //!   Algorithm 1 neither weights nor outputs anything on such a frame. *Choice:* the output is
 //!   held, e*ₜ = e*ₜ₋₁ (e*₋₁ = 0) — after an unreliable frame that is the already-discounted
 //!   σ·e*; the likelihood is not evaluated (the record's `max_weight` is `None`).
-//! * **update frame**: eᵢ ~ N(eᵢₜ₋₁, C); wᵢ = eq. (4). If max wᵢ < τ the observation is
+//! * **update frame**: eᵢ ~ N(ρ·eᵢₜ₋₁, C) (ρ = 1 is Algorithm 1's random walk; ρ < 1 models the
+//!   kinematic error as a stationary process, see [`FilterConfig::persistence`]); wᵢ = eq. (4). If max wᵢ < τ the observation is
 //!   unreliable: e*ₜ = σ e*ₜ₋₁ and flag_init ← 0 (re-initialise next frame). Otherwise weight
 //!   suppression eq. (5) wᵢ* = max(0, wᵢ − mean w), normalisation, posterior mean e*ₜ = Σ wᵢ eᵢ,
 //!   systematic resampling. *Choice:* if every suppressed weight is 0 (all wᵢ equal) the
@@ -30,6 +31,11 @@ pub struct FilterConfig {
     pub threshold: f64,
     /// C, proposal covariance in mm² (diag(0.1)).
     pub covariance: DMat3,
+    /// ρ in eᵢₜ ~ N(ρ·eᵢₜ₋₁, C). 1 (the default) is Algorithm 1 exactly: a random walk, which
+    /// drifts without bound along directions eq. (4) barely observes (depth, the shaft axis).
+    /// ρ < 1 is a first-order Gauss–Markov error model whose stationary spread is
+    /// √(C / (1 − ρ²)) per axis: the kinematic error is assumed bounded.
+    pub persistence: f64,
     /// Seed of the particle RNG.
     pub seed: u64,
 }
@@ -41,6 +47,7 @@ impl Default for FilterConfig {
             discount: 0.7,
             threshold: 0.3,
             covariance: DMat3::from_diagonal(DVec3::splat(0.1)),
+            persistence: 1.0,
             seed: 0,
         }
     }
@@ -58,6 +65,12 @@ impl FilterConfig {
             return Err(Error::Invalid(format!(
                 "particle filter: discount σ must be in [0, 1], got {}",
                 self.discount
+            )));
+        }
+        if !(self.persistence > 0.0 && self.persistence <= 1.0) {
+            return Err(Error::Invalid(format!(
+                "particle filter: persistence ρ must be in (0, 1], got {}",
+                self.persistence
             )));
         }
         if !self.threshold.is_finite() {
@@ -190,7 +203,7 @@ impl ParticleFilter {
         }
         for i in 0..self.particles.len() {
             let g = self.gaussian();
-            self.particles[i] += g;
+            self.particles[i] = self.particles[i] * self.cfg.persistence + g;
         }
         let w = likelihood(&self.particles)?;
         if w.len() != self.particles.len() {
@@ -338,6 +351,55 @@ mod tests {
         assert!(next.initialised);
         assert_eq!(next.error_mm, bad.error_mm);
         assert!(f.particles().iter().all(|p| p.length() < 2.0));
+    }
+
+    /// Under a flat likelihood, with ρ < 1 the particle spread settles at the stationary
+    /// √(C / (1 − ρ²)) and the estimate stays near 0 (a random walk, ρ = 1, would not).
+    #[test]
+    fn persistence_bounds_the_spread_under_a_flat_likelihood() {
+        let spread = |persistence: f64| {
+            let mut f = ParticleFilter::new(FilterConfig {
+                persistence,
+                particles: 400,
+                ..Default::default()
+            })
+            .unwrap();
+            for _ in 0..400 {
+                f.step(|ps| Ok(vec![1.0; ps.len()])).unwrap();
+            }
+            let n = f.particles().len() as f64;
+            let mean: DVec3 = f.particles().iter().sum::<DVec3>() / n;
+            (f.particles()
+                .iter()
+                .map(|p| (*p - mean).length_squared())
+                .sum::<f64>()
+                / (3.0 * n))
+                .sqrt()
+        };
+        let stationary = (0.1f64 / (1.0 - 0.9 * 0.9)).sqrt();
+        let bounded = spread(0.9);
+        assert!(
+            (bounded - stationary).abs() < 0.25 * stationary,
+            "{bounded} vs {stationary}"
+        );
+        let mut g = ParticleFilter::new(FilterConfig {
+            persistence: 0.9,
+            ..Default::default()
+        })
+        .unwrap();
+        for _ in 0..400 {
+            g.step(|ps| Ok(vec![1.0; ps.len()])).unwrap();
+        }
+        assert!(
+            g.estimate().length() < 3.0 * stationary,
+            "{:?}",
+            g.estimate()
+        );
+        assert!(ParticleFilter::new(FilterConfig {
+            persistence: 1.5,
+            ..Default::default()
+        })
+        .is_err());
     }
 
     #[test]

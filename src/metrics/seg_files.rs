@@ -4,7 +4,9 @@
 //! channel 1 is the foreground confidence S(I)₂) or grey PNGs (8-bit /255, 16-bit /65535).
 //! Ground truths: PNG masks (foreground where the grey value is at least half the range) or
 //! `.npy` (foreground > 0.5). Files pair by stem after dropping one of the suffixes
-//! `_mask`, `_gt`, `_pred`, `_conf`, `_prob` (so `0007_pred.npy` pairs with `0007_mask.png`).
+//! `_mask`, `_gt`, `_pred`, `_conf`, `_prob`; a stem ending in digits pairs by that frame
+//! number (so `0007_pred.npy`, `frame_000007.png` from `fusionseg track` and `00007_mask.png`
+//! from `fusionseg synth` all pair).
 
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
@@ -29,15 +31,19 @@ pub struct SegPair {
 
 const SUFFIXES: [&str; 5] = ["_mask", "_gt", "_pred", "_conf", "_prob"];
 
-/// The pairing key of a file name.
+/// The pairing key of a file name: the frame number when the stem (without suffix) ends in
+/// digits, else the stem.
 pub fn pairing_key(path: &Path) -> Option<String> {
     let stem = path.file_stem()?.to_str()?;
-    for s in SUFFIXES {
-        if let Some(k) = stem.strip_suffix(s) {
-            return Some(k.to_string());
-        }
+    let stem = SUFFIXES
+        .iter()
+        .find_map(|s| stem.strip_suffix(s))
+        .unwrap_or(stem);
+    let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
+    match stem[stem.len() - digits..].parse::<u64>() {
+        Ok(n) if digits > 0 => Some(n.to_string()),
+        _ => Some(stem.to_string()),
     }
-    Some(stem.to_string())
 }
 
 /// `.npy` and `.png` files of a folder by pairing key; two files with one key are an error.
@@ -170,4 +176,19 @@ pub fn load_pairs(pred_dir: &Path, gt_dir: &Path) -> Result<Vec<SegPair>> {
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pairing_key;
+    use std::path::Path;
+
+    #[test]
+    fn keys_pair_by_frame_number_or_stem() {
+        let key = |p: &str| pairing_key(Path::new(p)).unwrap();
+        assert_eq!(key("a/frame_000007.png"), key("b/00007_mask.png"));
+        assert_eq!(key("0007_pred.npy"), "7");
+        assert_eq!(key("left_gt.png"), "left");
+        assert_ne!(key("frame_000008.png"), key("00007_mask.png"));
+    }
 }
