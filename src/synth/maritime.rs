@@ -188,7 +188,7 @@ impl MaritimeGenerator {
                 let half_fov = (32.0f64 / 2.0).to_radians();
                 let n = trng.random_range(3..9);
                 let objects = (0..n)
-                    .map(|k| random_object(&mut trng, k as u32 + 1, half_fov, night))
+                    .map(|k| random_object(&mut trng, k as u32 + 1, half_fov, &sea))
                     .collect();
                 TripSpec {
                     index: i,

@@ -323,7 +323,14 @@ pub fn hazed(sea: &SeaState, dist: f64, thermal: f64, rgb: [f64; 3]) -> (f64, [f
 
 /// A random floating object at a log-uniform distance within the thermal field of view
 /// (`half_fov` radians, with a small overshoot so some objects are cut by the border).
-pub fn random_object(rng: &mut impl Rng, id: u32, half_fov: f64, night: bool) -> FloatingObject {
+///
+/// Boats (engines) and swimmers are warm. Buoys and debris are passive: they sit near the
+/// temperature of the water they float in (`sea.water_temp`), a few degrees above it when the
+/// sun heats them by day and within about a degree of it at night (thermal crossover), so some
+/// of them are barely visible in thermal and only RGB shows them — the case dual-encoder fusion
+/// exists for (seed 001 §3: features "available in only one of the channels").
+pub fn random_object(rng: &mut impl Rng, id: u32, half_fov: f64, sea: &SeaState) -> FloatingObject {
+    let night = sea.night;
     let r: f64 = rng.random();
     let kind = if r < 0.4 {
         ObjectKind::Boat
@@ -373,9 +380,12 @@ pub fn random_object(rng: &mut impl Rng, id: u32, half_fov: f64, night: bool) ->
     let shape = [rng.random(), rng.random(), rng.random(), rng.random()];
     let temperature = match kind {
         ObjectKind::Boat => (rng.random_range(14.0..26.0), rng.random_range(30.0..55.0)),
-        ObjectKind::Buoy => (rng.random_range(15.0..24.0), rng.random_range(16.0..28.0)),
         ObjectKind::Swimmer => (rng.random_range(24.0..30.0), rng.random_range(31.0..35.0)),
-        ObjectKind::Debris => (rng.random_range(22.0..28.0), rng.random_range(22.0..28.0)),
+        ObjectKind::Buoy | ObjectKind::Debris => {
+            let (lo, hi) = if night { (-1.0, 1.5) } else { (0.0, 5.0) };
+            let body = sea.water_temp + rng.random_range(lo..hi);
+            (body, body + rng.random_range(0.0..1.5))
+        }
     };
     let palette: &[[f64; 3]] = match kind {
         ObjectKind::Boat => &[
