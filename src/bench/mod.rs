@@ -5,6 +5,7 @@ pub mod e2e;
 pub mod fusion;
 pub mod models;
 pub mod ops;
+pub mod train;
 
 use crate::backend::cpu::CpuBackend;
 use crate::backend::gpu::{GpuBackend, GpuContext};

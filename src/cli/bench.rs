@@ -1,4 +1,4 @@
-//! `fusionseg bench ops|models|fusion|all`.
+//! `fusionseg bench ops|models|fusion|train|all`.
 
 use crate::bench;
 use crate::error::Result;
@@ -19,6 +19,8 @@ enum Which {
     Models(BenchOptions),
     /// Particle likelihoods and filter steps.
     Fusion(BenchOptions),
+    /// CPU training steps of the three `train` jobs, extrapolated to whole runs.
+    Train(BenchOptions),
     /// Everything above plus end-to-end frames per second (tracking and detection).
     All(BenchOptions),
 }
@@ -52,11 +54,16 @@ pub fn run(args: Args) -> Result<()> {
             let r = bench::fusion::run(&o)?;
             (o, r)
         }
+        Which::Train(o) => {
+            let r = bench::train::run(&o)?;
+            (o, r)
+        }
         Which::All(o) => {
             let mut r = bench::ops::run(&o)?;
             r.extend(bench::models::run(&o)?);
             r.extend(bench::fusion::run(&o)?);
             r.extend(bench::e2e::run(&o)?);
+            r.extend(bench::train::run(&o)?);
             (o, r)
         }
     };

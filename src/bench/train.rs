@@ -1,0 +1,180 @@
+//! `fusionseg bench train`: the CPU trainer's step times for the three jobs of
+//! `fusionseg train`, extrapolated to whole runs and set against issue #7's budgets on this
+//! machine (segmentor on 30 frames ≤ 5 min, FCAE ≤ 30 min, WNet-S ≤ 60 min).
+//!
+//! A step is one mini-batch through [`crate::train::fit::fit`] itself (augmentation, training
+//! forward, loss, backward, optimiser, max-norm), timed over a one-epoch fit on random data of
+//! the job's shapes; a validation pass is [`crate::train::fit::evaluate`] on one sample. The
+//! full-run estimate multiplies them by the step and validation counts of the configuration
+//! named in the row (the seed's epochs, or those of the default weights' commands in
+//! docs/training.md).
+
+use super::{try_median_ms, Row};
+use crate::error::Result;
+use crate::nn::graph::Graph;
+use crate::nn::models::{ModelConfig, ModelKind};
+use crate::tensor::Tensor;
+use crate::train::data::{Dataset, Sample};
+use crate::train::fit::{evaluate, fit, FitConfig, FitIo};
+use crate::train::{fcae, toolnet, wnet};
+use rand::{Rng, SeedableRng};
+
+/// Steps timed per measurement.
+const STEPS: usize = 3;
+
+/// One training job to time and the run it extrapolates to.
+struct Job {
+    name: String,
+    graph: Graph,
+    config: FitConfig,
+    /// One sample's inputs and target.
+    sample: fn(&mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor),
+    /// The target is a mask (else an image to reconstruct).
+    target_is_mask: bool,
+    /// Steps of the full run.
+    run_steps: usize,
+    /// Validation samples evaluated over the full run.
+    run_val_samples: usize,
+    /// What the full run is.
+    run: &'static str,
+    /// Budget in minutes.
+    budget_min: f64,
+}
+
+fn uniform(rng: &mut rand::rngs::StdRng, shape: [usize; 4], scale: f32) -> Tensor {
+    let n = shape.iter().product();
+    let data = (0..n).map(|_| rng.random_range(0.0..scale)).collect();
+    Tensor::new(shape, data).expect("shape and data agree")
+}
+
+fn mask(rng: &mut rand::rngs::StdRng, shape: [usize; 4]) -> Tensor {
+    let n = shape.iter().product();
+    let data = (0..n)
+        .map(|_| (rng.random_range(0.0..1.0f32) < 0.1) as u8 as f32)
+        .collect();
+    Tensor::new(shape, data).expect("shape and data agree")
+}
+
+fn frame_320(rng: &mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor) {
+    let f = uniform(rng, [1, 3, 240, 320], 255.0);
+    (vec![f.clone()], f)
+}
+
+fn labelled_320(rng: &mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor) {
+    (
+        vec![uniform(rng, [1, 3, 240, 320], 255.0)],
+        mask(rng, [1, 1, 240, 320]),
+    )
+}
+
+fn pair_160(rng: &mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor) {
+    (
+        vec![
+            uniform(rng, [1, 1, 128, 160], 1.0),
+            uniform(rng, [1, 3, 128, 160], 1.0),
+        ],
+        mask(rng, [1, 1, 128, 160]),
+    )
+}
+
+fn jobs() -> Result<Vec<Job>> {
+    let small = ModelConfig {
+        widths: Some(vec![16, 32, 64, 128]),
+        seed: 0,
+    };
+    let toolnet_graph = ModelKind::ToolNetC.build(&small)?;
+    let fcae_graph = fcae::build(&toolnet_graph, 0)?;
+    let wnet_graph = ModelKind::WNetS.build(&ModelConfig::seeded(0))?;
+    // WNet-S on the default weights' trips: 8 trips × 10 frames, ~75 % for training.
+    let wnet_train = 60usize;
+    Ok(vec![
+        Job {
+            name: "segmentor step 320×240 b1 (𝔽 frozen)".into(),
+            graph: toolnet_graph,
+            config: toolnet::segmentor_config(1, 1e-3, 0),
+            sample: labelled_320,
+            target_is_mask: true,
+            run_steps: 30 * 50,
+            run_val_samples: 20 * 50,
+            run: "30 frames × 50 epochs, 20 val",
+            budget_min: 5.0,
+        },
+        Job {
+            name: "FCAE step 320×240 b8".into(),
+            graph: fcae_graph,
+            config: toolnet::fcae_config(1, 8, 2e-3, 0),
+            sample: frame_320,
+            target_is_mask: false,
+            run_steps: 96usize.div_ceil(8) * 3,
+            run_val_samples: 0,
+            run: "96 frames × 3 epochs",
+            budget_min: 30.0,
+        },
+        Job {
+            name: "WNet-S step 160×128 b4".into(),
+            graph: wnet_graph,
+            config: wnet::config(ModelKind::WNetS, 1, 4, 2e-3, vec![], 0),
+            sample: pair_160,
+            target_is_mask: true,
+            run_steps: wnet_train.div_ceil(4) * 30,
+            run_val_samples: 20 * 30,
+            run: "60 pairs × 30 epochs, 20 val",
+            budget_min: 60.0,
+        },
+    ])
+}
+
+/// Runs the `train` benchmarks (always on the CPU: the trainer is CPU-only).
+pub fn run(opts: &crate::cli::BenchOptions) -> Result<Vec<Row>> {
+    let runs = opts.runs.clamp(1, 3);
+    let threads = rayon::current_num_threads();
+    let mut rows = Vec::new();
+    for job in jobs()? {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let samples: Vec<Sample> = (0..STEPS * job.config.batch_size)
+            .map(|i| {
+                let (inputs, target) = (job.sample)(&mut rng);
+                Sample {
+                    inputs,
+                    target,
+                    group: i,
+                }
+            })
+            .collect();
+        let one = Dataset::new(&job.name, samples[..1].to_vec(), job.target_is_mask)?;
+        let data = Dataset::new(&job.name, samples, job.target_is_mask)?;
+        let io = FitIo::default();
+        let total_ms = try_median_ms(0, runs, || {
+            fit(job.graph.clone(), &data, None, &job.config, &io).map(|_| ())
+        })?;
+        let step_ms = total_ms / STEPS as f64;
+        let val_ms = if job.run_val_samples > 0 {
+            let mut g = job.graph.clone();
+            try_median_ms(1, runs, || {
+                evaluate(&mut g, &one, &job.config.objective, 1).map(|_| ())
+            })?
+        } else {
+            0.0
+        };
+        let run_min =
+            (job.run_steps as f64 * step_ms + job.run_val_samples as f64 * val_ms) / 60_000.0;
+        rows.push(Row {
+            group: "train".into(),
+            name: job.name,
+            backend: format!("cpu ({threads} threads)"),
+            median_ms: step_ms,
+            gflops: None,
+            note: format!(
+                "{}: ≈ {run_min:.1} min (budget {} min{})",
+                job.run,
+                job.budget_min,
+                if run_min <= job.budget_min {
+                    ""
+                } else {
+                    ", over"
+                }
+            ),
+        });
+    }
+    Ok(rows)
+}
