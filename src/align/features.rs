@@ -95,7 +95,7 @@ fn brief_pattern() -> &'static [(f64, f64, f64, f64); 256] {
 }
 
 /// Resamples `p` so that level pixel `i` lies at level-0 coordinate `i·f`.
-fn downscale(p: &Plane, f: f64) -> Plane {
+pub(crate) fn downscale(p: &Plane, f: f64) -> Plane {
     let blurred = gaussian_blur(p, (0.5 * (f * f - 1.0)).sqrt() as f32);
     let (w, h) = (
         ((p.width - 1) as f64 / f).floor() as usize + 1,

@@ -9,6 +9,7 @@ use crate::align::features::{
 };
 use crate::align::homography::{Decomposition, Homography};
 use crate::align::logpolar::{log_polar_register, LogPolarOptions};
+use crate::align::patches::{patch_align, PatchAlignment, PatchOptions};
 use crate::align::phase::{phase_correlate, PhaseOptions};
 use crate::align::preprocess::Preprocess;
 use crate::align::ransac::{ransac, Model, Point, RansacOptions};
@@ -28,6 +29,9 @@ pub enum Method {
     Logpolar,
     /// Features + RANSAC (§3.4.2).
     Features,
+    /// Local patch correlation of contrast-invariant gradient orientation, robust
+    /// direction-weighted fit ([`crate::align::patches`]).
+    Patches,
 }
 
 /// Magnitude gates of §3.4.2 on the decomposition of eq. (3.9): an estimate beyond them is
@@ -120,8 +124,11 @@ pub struct AlignOptions {
     pub ransac: RansacOptions,
     /// Magnitude gates of eq. (3.9).
     pub gates: Gates,
-    /// Fewest RANSAC inliers for a features estimate to count (default 12).
+    /// Fewest RANSAC inliers for a features estimate to count (default 12); also the fewest
+    /// inlier patches for a patches estimate.
     pub min_inliers: usize,
+    /// Patch-correlation options (method `patches` and trip accumulation).
+    pub patches: PatchOptions,
 }
 
 impl Default for AlignOptions {
@@ -139,6 +146,7 @@ impl Default for AlignOptions {
             ransac: RansacOptions::default(),
             gates: Gates::default(),
             min_inliers: 12,
+            patches: PatchOptions::default(),
         }
     }
 }
@@ -195,6 +203,10 @@ pub struct PreparedPair {
     pub rgb: Plane,
     /// 1 where the warped RGB saw the input.
     pub valid: Plane,
+    /// Thermal grey image without preprocessing (for [`crate::align::patches`]).
+    pub thermal_gray: Plane,
+    /// RGB grey image without preprocessing, pre-warped into the thermal frame (0 unseen).
+    pub rgb_gray: Plane,
 }
 
 /// Checks sizes, undistorts, preprocesses and pre-warps a pair (see [`PreparedPair`]).
@@ -232,8 +244,11 @@ pub fn prepare_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Resu
             (img, cal.homography_rgb_to_thermal()?)
         }
     };
-    let g_rgb = opts.rgb_preprocess.apply(&rgb_img.to_gray())?;
-    let g_th = opts.thermal_preprocess.apply(&thermal.to_gray())?;
+    let raw_rgb = rgb_img.to_gray();
+    let raw_th = thermal.to_gray();
+    let g_rgb = opts.rgb_preprocess.apply(&raw_rgb)?;
+    let g_th = opts.thermal_preprocess.apply(&raw_th)?;
+    let (rgb_gray, _) = warp_image_with_mask(&raw_rgb.to_raster(), &prealign, tw, th)?;
     let (warped, valid) = warp_image_with_mask(&g_rgb.to_raster(), &prealign, tw, th)?;
     let n_valid = valid.data.iter().filter(|&&v| v > 0.5).count();
     if n_valid < tw * th / 4 {
@@ -261,6 +276,8 @@ pub fn prepare_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Resu
         thermal: g_th,
         rgb: Plane::from_vec(tw, th, data)?,
         valid,
+        thermal_gray: raw_th,
+        rgb_gray: Plane::from_vec(tw, th, rgb_gray.data)?,
     })
 }
 
@@ -303,6 +320,20 @@ pub fn pair_matches(p: &PreparedPair, opts: &AlignOptions) -> Result<Vec<(Point,
         .collect())
 }
 
+/// Patch correspondences of a prepared pair ([`crate::align::patches`]), with the model, the
+/// RANSAC threshold and the translation gate of `opts`.
+pub fn pair_patches(p: &PreparedPair, opts: &AlignOptions) -> Result<PatchAlignment> {
+    patch_align(
+        &p.thermal_gray,
+        &p.rgb_gray,
+        &p.valid,
+        opts.model,
+        opts.ransac.threshold_px,
+        opts.gates.max_translation_px,
+        &opts.patches,
+    )
+}
+
 /// Aligns one pair (see the module doc). `rgb` is the moving image, `thermal` the fixed one.
 pub fn align_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Result<Alignment> {
     let p = prepare_pair(rgb, thermal, opts)?;
@@ -333,6 +364,57 @@ pub fn align_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Result
                 vec![],
                 None,
             )
+        }
+        Method::Patches => {
+            let pa = pair_patches(&p, opts)?;
+            let n = pa.constraints.len();
+            match pa.fit {
+                Some(f)
+                    if f.n_inliers >= opts.min_inliers
+                        && f.corner_sigma_px <= opts.patches.max_corner_sigma_px =>
+                {
+                    let corr = pa
+                        .constraints
+                        .iter()
+                        .zip(&f.inliers)
+                        .filter(|(c, &i)| i && c.is_pointlike())
+                        .map(|(c, _)| (c.src, c.dst))
+                        .collect();
+                    (
+                        f.homography,
+                        opts.model.name().to_string(),
+                        n,
+                        f.n_inliers,
+                        f.n_inliers as f64 / n as f64,
+                        corr,
+                        None,
+                    )
+                }
+                Some(f) => (
+                    f.homography,
+                    opts.model.name().to_string(),
+                    n,
+                    f.n_inliers,
+                    0.0,
+                    vec![],
+                    Some(format!(
+                        "{} inlier patches (need {}), predicted corner error ±{:.2} px (need ≤ {})",
+                        f.n_inliers,
+                        opts.min_inliers,
+                        f.corner_sigma_px,
+                        opts.patches.max_corner_sigma_px
+                    )),
+                ),
+                None => (
+                    Homography::identity(),
+                    opts.model.name().to_string(),
+                    n,
+                    0,
+                    0.0,
+                    vec![],
+                    Some(format!("no estimate from {n} patch correspondences")),
+                ),
+            }
         }
         Method::Features => {
             let m = pair_matches(&p, opts)?;

@@ -2,9 +2,17 @@
 //! of one trip until at least N (default 3500) are spread over the image, `H_F` is estimated
 //! once from all of them, and `H^F = H_F·H_R→T` (eq. 3.10) aligns every frame of the trip —
 //! including frames that have no usable features of their own.
+//!
+//! Two correspondence sources feed it: feature matches that pass the pair's RANSAC (§3.4.2),
+//! and patch correlations of gradient orientation ([`crate::align::patches`]), which also work
+//! across modalities where descriptors do not. Patch correspondences carry a direction weight
+//! (a patch of horizon fixes only the vertical), so `H_F` is fitted by the robust,
+//! direction-weighted least squares of [`fit_constraints`], started from the RANSAC estimate of
+//! the feature points where there are enough.
 
 use crate::align::homography::{Decomposition, Homography};
-use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
+use crate::align::pair::{pair_matches, pair_patches, prepare_pair, AlignOptions};
+use crate::align::patches::{fit_constraints, Constraint};
 use crate::align::ransac::{ransac, Point, RansacOptions};
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
@@ -20,8 +28,18 @@ pub struct TripOptions {
     pub grid: usize,
     /// Fraction of cells that must hold correspondences (default 0.75).
     pub min_coverage: f64,
-    /// Fewest per-pair RANSAC inliers for a pair's correspondences to be collected (default 12).
+    /// Fewest per-pair RANSAC inliers for a pair's correspondences to be collected (default 12);
+    /// the same bound applies to a pair's inlier patches.
     pub min_pair_inliers: usize,
+    /// Collect feature matches (default true).
+    pub use_features: bool,
+    /// Collect patch correspondences ([`crate::align::patches`]; default false: on the synthetic
+    /// maritime trips they were measured not to help yet, see docs/calibration.md).
+    pub use_patches: bool,
+    /// With patch correspondences, reject a trip estimate whose predicted mean corner standard
+    /// error exceeds this, thermal pixels (default 1): parameters that the collected
+    /// constraints leave undetermined must not move the pre-alignment.
+    pub max_corner_sigma_px: f64,
 }
 
 impl Default for TripOptions {
@@ -31,6 +49,9 @@ impl Default for TripOptions {
             grid: 4,
             min_coverage: 0.75,
             min_pair_inliers: 12,
+            use_features: true,
+            use_patches: false,
+            max_corner_sigma_px: 1.0,
         }
     }
 }
@@ -42,6 +63,10 @@ pub struct FrameReport {
     pub matches: usize,
     /// Per-pair RANSAC inliers collected (0 when the pair was too weak).
     pub collected: usize,
+    /// Patch correspondences found.
+    pub patches: usize,
+    /// Of which collected (inliers of the pair's fit; 0 when too few).
+    pub patches_collected: usize,
 }
 
 /// The trip's alignment.
@@ -55,8 +80,13 @@ pub struct TripAlignment {
     pub full: Homography,
     /// Decomposition of the estimated `H_F` (eq. 3.9), before gating.
     pub decomposition: Decomposition,
-    /// Correspondences used.
+    /// Correspondences used (feature points and patches).
     pub correspondences: usize,
+    /// Of which patch correspondences.
+    pub patch_correspondences: usize,
+    /// Predicted standard error of the mapped corners from the final fit, thermal pixels
+    /// (infinite when no fit).
+    pub corner_sigma_px: f64,
     /// Of which inliers of the final fit.
     pub inliers: usize,
     /// Fraction of grid cells holding correspondences.
@@ -75,8 +105,8 @@ pub struct TripAlignment {
 pub struct TripAligner {
     align: AlignOptions,
     trip: TripOptions,
-    src: Vec<Point>,
-    dst: Vec<Point>,
+    cons: Vec<Constraint>,
+    n_patches: usize,
     size: Option<(usize, usize)>,
     prealign: Homography,
     frames_added: usize,
@@ -90,8 +120,8 @@ impl TripAligner {
         TripAligner {
             align,
             trip,
-            src: Vec::new(),
-            dst: Vec::new(),
+            cons: Vec::new(),
+            n_patches: 0,
             size: None,
             prealign: Homography::identity(),
             frames_added: 0,
@@ -99,7 +129,8 @@ impl TripAligner {
         }
     }
 
-    /// Matches one pair and collects its per-pair RANSAC inliers (pre-aligned RGB → thermal).
+    /// Matches one pair and collects its per-pair RANSAC inliers and inlier patch
+    /// correspondences (pre-aligned RGB → thermal).
     pub fn add_pair(&mut self, rgb: &Raster, thermal: &Raster) -> Result<FrameReport> {
         if let Some((w, h)) = self.size {
             if (thermal.width, thermal.height) != (w, h) {
@@ -113,7 +144,12 @@ impl TripAligner {
         self.size = Some((thermal.width, thermal.height));
         self.prealign = p.prealign;
         self.frames_added += 1;
-        let m = pair_matches(&p, &self.align)?;
+        let m = if self.trip.use_features {
+            // a pair too small or flat for descriptors still gives patches
+            pair_matches(&p, &self.align).unwrap_or_default()
+        } else {
+            Vec::new()
+        };
         let (src, dst): (Vec<Point>, Vec<Point>) = m.iter().copied().unzip();
         let ro = RansacOptions {
             model: self.align.model,
@@ -127,28 +163,51 @@ impl TripAligner {
         let collected = match ransac(&src, &dst, &ro) {
             Ok(r) if r.n_inliers >= self.trip.min_pair_inliers => {
                 for (i, _) in r.inliers.iter().enumerate().filter(|(_, &b)| b) {
-                    self.src.push(src[i]);
-                    self.dst.push(dst[i]);
+                    self.cons.push(Constraint::point(src[i], dst[i]));
                 }
-                self.frames_contributing += 1;
                 r.n_inliers
             }
             _ => 0,
         };
+        let (mut n_patches, mut patches_collected) = (0, 0);
+        if self.trip.use_patches {
+            if let Ok(pa) = pair_patches(&p, &self.align) {
+                n_patches = pa.constraints.len();
+                if let Some(f) = pa.fit {
+                    if f.n_inliers >= self.trip.min_pair_inliers {
+                        for (c, _) in pa.constraints.iter().zip(&f.inliers).filter(|(_, &i)| i) {
+                            self.cons.push(*c);
+                        }
+                        patches_collected = f.n_inliers;
+                        self.n_patches += f.n_inliers;
+                    }
+                }
+            }
+        }
+        if collected > 0 || patches_collected > 0 {
+            self.frames_contributing += 1;
+        }
         Ok(FrameReport {
             matches: m.len(),
             collected,
+            patches: n_patches,
+            patches_collected,
         })
     }
 
     /// Correspondences collected so far.
     pub fn len(&self) -> usize {
-        self.src.len()
+        self.cons.len()
     }
 
     /// Whether nothing has been collected.
     pub fn is_empty(&self) -> bool {
-        self.src.is_empty()
+        self.cons.is_empty()
+    }
+
+    /// The collected correspondences (feature points have `Ω = I`).
+    pub fn constraints(&self) -> &[Constraint] {
+        &self.cons
     }
 
     /// Fraction of the `grid × grid` cells of the thermal image holding a correspondence.
@@ -156,7 +215,7 @@ impl TripAligner {
         let Some((w, h)) = self.size else { return 0.0 };
         let g = self.trip.grid.max(1);
         let mut cells = vec![false; g * g];
-        for q in &self.dst {
+        for q in self.cons.iter().map(|c| &c.dst) {
             let cx = ((q.0 / w as f64 * g as f64) as usize).min(g - 1);
             let cy = ((q.1 / h as f64 * g as f64) as usize).min(g - 1);
             cells[cy * g + cx] = true;
@@ -169,8 +228,11 @@ impl TripAligner {
         self.len() >= self.trip.min_correspondences && self.coverage() >= self.trip.min_coverage
     }
 
-    /// Estimates `H_F` from everything collected (RANSAC + least-squares refit), gates it and
-    /// composes eq. (3.10). Works before [`Self::is_ready`] too (the caller decides).
+    /// Estimates `H_F` from everything collected, gates it and composes eq. (3.10). With only
+    /// feature points: RANSAC + least-squares refit. With patch correspondences: the robust
+    /// direction-weighted fit of [`fit_constraints`] over all of them, started from the RANSAC
+    /// estimate of the feature points when that exists and passes the gates, else from the
+    /// identity (the pre-alignment). Works before [`Self::is_ready`] too (the caller decides).
     pub fn estimate(&self) -> Result<TripAlignment> {
         let Some((w, h)) = self.size else {
             return Err(Error::Invalid("trip: no pairs were added".into()));
@@ -185,6 +247,8 @@ impl TripAligner {
             full: self.prealign,
             decomposition: Homography::identity().decompose(),
             correspondences: self.len(),
+            patch_correspondences: self.n_patches,
+            corner_sigma_px: f64::INFINITY,
             inliers: 0,
             coverage: self.coverage(),
             frames_added: self.frames_added,
@@ -192,31 +256,72 @@ impl TripAligner {
             accepted: false,
             reason: None,
         };
-        let r = match ransac(&self.src, &self.dst, &ro) {
-            Ok(r) => r,
-            Err(e) => {
-                return Ok(TripAlignment {
-                    reason: Some(format!(
-                        "no estimate from {} correspondences: {e}",
-                        self.len()
-                    )),
-                    ..base
-                })
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let (src, dst): (Vec<Point>, Vec<Point>) = self
+            .cons
+            .iter()
+            .filter(|c| c.info == [1.0, 0.0, 1.0])
+            .map(|c| (c.src, c.dst))
+            .unzip();
+        let rs = ransac(&src, &dst, &ro);
+        let (est, n_inliers, sigma) = if self.n_patches == 0 {
+            match rs {
+                Ok(r) => (r.homography, r.n_inliers, f64::INFINITY),
+                Err(e) => {
+                    return Ok(TripAlignment {
+                        reason: Some(format!(
+                            "no estimate from {} correspondences: {e}",
+                            self.len()
+                        )),
+                        ..base
+                    })
+                }
+            }
+        } else {
+            let init = match &rs {
+                Ok(r) if self.align.gates.check(&r.homography, cx, cy).is_ok() => r.homography,
+                _ => Homography::identity(),
+            };
+            match fit_constraints(
+                self.align.model,
+                &self.cons,
+                &init,
+                self.align.ransac.threshold_px,
+                w,
+                h,
+            ) {
+                Ok(f) => (f.homography, f.n_inliers, f.corner_sigma_px),
+                Err(e) => {
+                    return Ok(TripAlignment {
+                        reason: Some(format!(
+                            "no estimate from {} correspondences: {e}",
+                            self.len()
+                        )),
+                        ..base
+                    })
+                }
             }
         };
-        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-        let reason = self.align.gates.check(&r.homography, cx, cy).err();
+        let reason = self.align.gates.check(&est, cx, cy).err().or_else(|| {
+            (self.n_patches > 0 && !(sigma <= self.trip.max_corner_sigma_px)).then(|| {
+                format!(
+                    "predicted corner error ±{sigma:.2} px exceeds {} px: the correspondences do not determine H_F",
+                    self.trip.max_corner_sigma_px
+                )
+            })
+        });
         let accepted = reason.is_none();
         let fine = if accepted {
-            r.homography
+            est
         } else {
             Homography::identity()
         };
         Ok(TripAlignment {
             fine,
             full: fine.compose(&self.prealign),
-            decomposition: r.homography.decompose(),
-            inliers: r.n_inliers,
+            decomposition: est.decompose(),
+            inliers: n_inliers,
+            corner_sigma_px: sigma,
             accepted,
             reason,
             ..base

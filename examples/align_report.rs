@@ -1,0 +1,178 @@
+//! Measures RGB–thermal alignment on synthetic maritime trips against the generator's ground
+//! truth (`MaritimeGenerator::true_rgb_to_thermal`): per trip the mean corner error of the
+//! calibration pre-alignment and of trip accumulation (features only, and features + patch
+//! correspondences), and per method the single-pair success rate (accepted and mean corner
+//! error < 1 px at thermal resolution). Corner errors are measured at the thermal image's
+//! corners: `mean |H·H_true⁻¹(c) − c|`.
+//!
+//! ```text
+//! cargo run --release --example align_report -- [SCALE] [FRAMES] [SEED] [TRIPS]
+//! cargo run --release --example align_report -- 0.125 8 7 2     # the demo's trips (80×64)
+//! ```
+
+use fusionseg::align::calibration::Calibration;
+use fusionseg::align::homography::Homography;
+use fusionseg::align::raster::Raster;
+use fusionseg::align::{
+    align_pair, AlignOptions, Method, PatchOptions, PatchRepresentation, TripAligner,
+    TripOptions,
+};
+use fusionseg::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
+use std::path::Path;
+
+fn to_rasters(f: &MaritimeFrame) -> (Raster, Raster) {
+    (
+        Raster::from_dynamic(&image::DynamicImage::ImageRgb8(f.rgb.clone())),
+        Raster::from_dynamic(&image::DynamicImage::ImageLuma16(f.thermal.clone())),
+    )
+}
+
+fn arg<T: std::str::FromStr>(i: usize, default: T) -> T {
+    std::env::args()
+        .nth(i)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() -> fusionseg::Result<()> {
+    let (scale, frames, seed, trips) = (arg(1, 0.125), arg(2, 8usize), arg(3, 7u64), arg(4, 2));
+    let gen = MaritimeGenerator::new(MaritimeConfig {
+        seed,
+        trips,
+        frames,
+        scale,
+        night_fraction: 0.3,
+    })?;
+    let cal = Calibration::from_json(
+        &serde_json::to_string(&gen.calibration).expect("calibration serialises"),
+        Path::new("calib.json"),
+    )?;
+    let pre = cal.homography_rgb_to_thermal()?;
+    let (tw, th) = (
+        gen.calibration.thermal.width as usize,
+        gen.calibration.thermal.height as usize,
+    );
+    println!("synthetic maritime: seed {seed}, {trips} trips × {frames} frames, thermal {tw}×{th}");
+    let methods = [
+        Method::Phase,
+        Method::Logpolar,
+        Method::Features,
+        Method::Patches,
+    ];
+    let mut ok = [0usize; 4];
+    let mut total = 0usize;
+    for t in 0..gen.trips.len() {
+        let truth = gen.true_rgb_to_thermal(t);
+        let truth_inv = truth.inverse()?;
+        let err = |h: &Homography| {
+            h.compose(&truth_inv)
+                .mean_corner_error(&Homography::identity(), tw, th)
+        };
+        let pairs: Vec<(Raster, Raster)> = (0..frames)
+            .map(|f| gen.render(t, f).map(|fr| to_rasters(&fr)))
+            .collect::<fusionseg::Result<_>>()?;
+        let base = AlignOptions {
+            calibration: Some(cal.clone()),
+            ..AlignOptions::default()
+        };
+        let min_corr = ((3500.0 * scale * scale) as usize).max(200);
+        let variants: [(&str, AlignOptions, TripOptions); 3] = [
+            (
+                "features (default)",
+                base.clone(),
+                TripOptions {
+                    min_correspondences: min_corr,
+                    ..TripOptions::default()
+                },
+            ),
+            (
+                "features + orientation patches",
+                base.clone(),
+                TripOptions {
+                    min_correspondences: min_corr,
+                    use_patches: true,
+                    ..TripOptions::default()
+                },
+            ),
+            (
+                "features + intensity patches",
+                AlignOptions {
+                    patches: PatchOptions {
+                        representation: PatchRepresentation::Intensity,
+                        ..PatchOptions::default()
+                    },
+                    ..base.clone()
+                },
+                TripOptions {
+                    min_correspondences: min_corr,
+                    use_patches: true,
+                    ..TripOptions::default()
+                },
+            ),
+        ];
+        println!(
+            "trip {t} ({}): pre-alignment corner error {:.3} px",
+            if gen.trips[t].sea.night {
+                "night"
+            } else {
+                "day"
+            },
+            err(&pre)
+        );
+        for (name, ao, to) in &variants {
+            let mut acc = TripAligner::new(ao.clone(), *to);
+            let mut per_pair = Vec::new();
+            for (r, th_) in &pairs {
+                let rep = acc.add_pair(r, th_)?;
+                per_pair.push(format!(
+                    "{}m/{}i/{}p",
+                    rep.matches, rep.collected, rep.patches_collected
+                ));
+            }
+            let est = acc.estimate()?;
+            println!(
+                "  trip accumulation, {name}: {:.3} px (accepted {}, {} correspondences, {} patches, {} inliers{}); per pair matches/collected inliers/collected patches: {}",
+                err(&est.full),
+                est.accepted,
+                est.correspondences,
+                est.patch_correspondences,
+                est.inliers,
+                est.reason.as_deref().map(|r| format!("; {r}")).unwrap_or_default(),
+                per_pair.join(" ")
+            );
+        }
+        for (k, method) in methods.iter().enumerate() {
+            let o = AlignOptions {
+                method: *method,
+                ..base.clone()
+            };
+            let mut errs = Vec::new();
+            for (r, th_) in &pairs {
+                match align_pair(r, th_, &o) {
+                    Ok(al) => {
+                        let e = err(&al.full);
+                        if al.accepted && e < 1.0 {
+                            ok[k] += 1;
+                        }
+                        errs.push(format!("{e:.2}{}", if al.accepted { "" } else { "r" }));
+                    }
+                    Err(_) => errs.push("err".into()),
+                }
+            }
+            println!(
+                "  single pairs, {method:?}: corner errors [{}] (r = rejected, pre-alignment kept)",
+                errs.join(" ")
+            );
+        }
+        total += pairs.len();
+    }
+    println!("single-pair success (accepted and < 1 px) over {total} pairs:");
+    for (k, m) in methods.iter().enumerate() {
+        println!(
+            "  {m:?}: {}/{total} = {:.0}%",
+            ok[k],
+            100.0 * ok[k] as f64 / total as f64
+        );
+    }
+    Ok(())
+}
