@@ -14,8 +14,7 @@ use fusionseg::align::calibration::Calibration;
 use fusionseg::align::homography::Homography;
 use fusionseg::align::raster::Raster;
 use fusionseg::align::{
-    align_pair, AlignOptions, Method, PatchOptions, PatchRepresentation, TripAligner,
-    TripOptions,
+    align_pair, AlignOptions, Method, PatchOptions, PatchRepresentation, TripAligner, TripOptions,
 };
 use fusionseg::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
 use std::path::Path;
@@ -36,6 +35,12 @@ fn arg<T: std::str::FromStr>(i: usize, default: T) -> T {
 
 fn main() -> fusionseg::Result<()> {
     let (scale, frames, seed, trips) = (arg(1, 0.125), arg(2, 8usize), arg(3, 7u64), arg(4, 2));
+    let popts = PatchOptions {
+        min_score: arg(5, PatchOptions::default().min_score),
+        sigma: arg(6, PatchOptions::default().sigma),
+        ambiguity_ratio: arg(8, PatchOptions::default().ambiguity_ratio),
+        ..PatchOptions::default()
+    };
     let gen = MaritimeGenerator::new(MaritimeConfig {
         seed,
         trips,
@@ -73,8 +78,11 @@ fn main() -> fusionseg::Result<()> {
             .collect::<fusionseg::Result<_>>()?;
         let base = AlignOptions {
             calibration: Some(cal.clone()),
+            patches: popts,
             ..AlignOptions::default()
         };
+        // the fine map the correspondences should follow: pre-aligned RGB → thermal
+        let fine_truth = truth.compose(&pre.inverse()?);
         let min_corr = ((3500.0 * scale * scale) as usize).max(200);
         let variants: [(&str, AlignOptions, TripOptions); 3] = [
             (
@@ -91,6 +99,7 @@ fn main() -> fusionseg::Result<()> {
                 TripOptions {
                     min_correspondences: min_corr,
                     use_patches: true,
+                    max_corner_sigma_px: arg(7, 1.0),
                     ..TripOptions::default()
                 },
             ),
@@ -99,7 +108,7 @@ fn main() -> fusionseg::Result<()> {
                 AlignOptions {
                     patches: PatchOptions {
                         representation: PatchRepresentation::Intensity,
-                        ..PatchOptions::default()
+                        ..popts
                     },
                     ..base.clone()
                 },
@@ -126,12 +135,23 @@ fn main() -> fusionseg::Result<()> {
                 let rep = acc.add_pair(r, th_)?;
                 per_pair.push(format!(
                     "{}m/{}i/{}p",
-                    rep.matches, rep.collected, rep.patches_collected
+                    rep.matches, rep.collected, rep.patches
                 ));
             }
             let est = acc.estimate()?;
+            let res: Vec<f64> = acc
+                .constraints()
+                .iter()
+                .map(|c| c.residual(&fine_truth))
+                .collect();
+            let good = res.iter().filter(|&&r| r < 0.5).count();
+            let xinfo = acc.constraints().iter().filter(|c| c.info[0] > 0.3).count();
             println!(
-                "  trip accumulation, {name}: {:.3} px (accepted {}, {} correspondences, {} patches, {} inliers{}); per pair matches/collected inliers/collected patches: {}",
+                "    collected correspondences within 0.5 px of the truth: {good}/{} ({xinfo} with x information)",
+                res.len()
+            );
+            println!(
+                "  trip accumulation, {name}: {:.3} px (accepted {}, {} correspondences, {} patches, {} inliers{}); per pair matches/collected inliers/stacked patches: {}",
                 err(&est.full),
                 est.accepted,
                 est.correspondences,

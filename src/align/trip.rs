@@ -11,8 +11,8 @@
 //! the feature points where there are enough.
 
 use crate::align::homography::{Decomposition, Homography};
-use crate::align::pair::{pair_matches, pair_patches, prepare_pair, AlignOptions};
-use crate::align::patches::{fit_constraints, Constraint};
+use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
+use crate::align::patches::{fit_constraints, Constraint, SurfaceStack};
 use crate::align::ransac::{ransac, Point, RansacOptions};
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
@@ -40,6 +40,11 @@ pub struct TripOptions {
     /// error exceeds this, thermal pixels (default 1): parameters that the collected
     /// constraints leave undetermined must not move the pre-alignment.
     pub max_corner_sigma_px: f64,
+    /// Model of the fit when patch correspondences are used (default similarity: the residual
+    /// after pre-alignment is a scale, rotation and translation, eq. 3.9 — with line-like patch
+    /// correspondences a general affine map would leave the first row undetermined where only
+    /// horizontal structure (horizon, waves) is seen).
+    pub patch_model: crate::align::ransac::Model,
 }
 
 impl Default for TripOptions {
@@ -52,6 +57,7 @@ impl Default for TripOptions {
             use_features: true,
             use_patches: false,
             max_corner_sigma_px: 1.0,
+            patch_model: crate::align::ransac::Model::Similarity,
         }
     }
 }
@@ -63,10 +69,9 @@ pub struct FrameReport {
     pub matches: usize,
     /// Per-pair RANSAC inliers collected (0 when the pair was too weak).
     pub collected: usize,
-    /// Patch correspondences found.
+    /// Patch correlation surfaces the pair added to the trip's stack
+    /// ([`crate::align::patches::SurfaceStack`]).
     pub patches: usize,
-    /// Of which collected (inliers of the pair's fit; 0 when too few).
-    pub patches_collected: usize,
 }
 
 /// The trip's alignment.
@@ -106,7 +111,7 @@ pub struct TripAligner {
     align: AlignOptions,
     trip: TripOptions,
     cons: Vec<Constraint>,
-    n_patches: usize,
+    stack: SurfaceStack,
     size: Option<(usize, usize)>,
     prealign: Homography,
     frames_added: usize,
@@ -121,7 +126,7 @@ impl TripAligner {
             align,
             trip,
             cons: Vec::new(),
-            n_patches: 0,
+            stack: SurfaceStack::new(),
             size: None,
             prealign: Homography::identity(),
             frames_added: 0,
@@ -169,45 +174,38 @@ impl TripAligner {
             }
             _ => 0,
         };
-        let (mut n_patches, mut patches_collected) = (0, 0);
-        if self.trip.use_patches {
-            if let Ok(pa) = pair_patches(&p, &self.align) {
-                n_patches = pa.constraints.len();
-                if let Some(f) = pa.fit {
-                    if f.n_inliers >= self.trip.min_pair_inliers {
-                        for (c, _) in pa.constraints.iter().zip(&f.inliers).filter(|(_, &i)| i) {
-                            self.cons.push(*c);
-                        }
-                        patches_collected = f.n_inliers;
-                        self.n_patches += f.n_inliers;
-                    }
-                }
-            }
-        }
-        if collected > 0 || patches_collected > 0 {
+        let patches = if self.trip.use_patches {
+            self.stack
+                .add(&p.thermal_gray, &p.rgb_gray, &p.valid, &self.align.patches)?
+        } else {
+            0
+        };
+        if collected > 0 || patches > 0 {
             self.frames_contributing += 1;
         }
         Ok(FrameReport {
             matches: m.len(),
             collected,
-            patches: n_patches,
-            patches_collected,
+            patches,
         })
     }
 
     /// Correspondences collected so far.
     pub fn len(&self) -> usize {
-        self.cons.len()
+        self.cons.len() + self.stack.observations()
     }
 
     /// Whether nothing has been collected.
     pub fn is_empty(&self) -> bool {
-        self.cons.is_empty()
+        self.len() == 0
     }
 
-    /// The collected correspondences (feature points have `Ω = I`).
-    pub fn constraints(&self) -> &[Constraint] {
-        &self.cons
+    /// The correspondences an estimate would use now: the collected feature points (`Ω = I`)
+    /// and one direction-weighted correspondence per place of the stacked patch surfaces.
+    pub fn constraints(&self) -> Vec<Constraint> {
+        let mut all = self.cons.clone();
+        all.extend(self.stack.constraints(&self.align.patches));
+        all
     }
 
     /// Fraction of the `grid × grid` cells of the thermal image holding a correspondence.
@@ -215,7 +213,8 @@ impl TripAligner {
         let Some((w, h)) = self.size else { return 0.0 };
         let g = self.trip.grid.max(1);
         let mut cells = vec![false; g * g];
-        for q in self.cons.iter().map(|c| &c.dst) {
+        let centres = self.stack.centres();
+        for q in self.cons.iter().map(|c| &c.dst).chain(&centres) {
             let cx = ((q.0 / w as f64 * g as f64) as usize).min(g - 1);
             let cy = ((q.1 / h as f64 * g as f64) as usize).min(g - 1);
             cells[cy * g + cx] = true;
@@ -247,7 +246,7 @@ impl TripAligner {
             full: self.prealign,
             decomposition: Homography::identity().decompose(),
             correspondences: self.len(),
-            patch_correspondences: self.n_patches,
+            patch_correspondences: 0,
             corner_sigma_px: f64::INFINITY,
             inliers: 0,
             coverage: self.coverage(),
@@ -257,6 +256,8 @@ impl TripAligner {
             reason: None,
         };
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let cons = self.constraints();
+        let n_patches = cons.len() - self.cons.len();
         let (src, dst): (Vec<Point>, Vec<Point>) = self
             .cons
             .iter()
@@ -264,7 +265,7 @@ impl TripAligner {
             .map(|c| (c.src, c.dst))
             .unzip();
         let rs = ransac(&src, &dst, &ro);
-        let (est, n_inliers, sigma) = if self.n_patches == 0 {
+        let (est, n_inliers, sigma) = if n_patches == 0 {
             match rs {
                 Ok(r) => (r.homography, r.n_inliers, f64::INFINITY),
                 Err(e) => {
@@ -283,10 +284,11 @@ impl TripAligner {
                 _ => Homography::identity(),
             };
             match fit_constraints(
-                self.align.model,
-                &self.cons,
+                self.trip.patch_model,
+                &cons,
                 &init,
                 self.align.ransac.threshold_px,
+                Some(self.align.patches.prior_sigma_px),
                 w,
                 h,
             ) {
@@ -303,7 +305,7 @@ impl TripAligner {
             }
         };
         let reason = self.align.gates.check(&est, cx, cy).err().or_else(|| {
-            (self.n_patches > 0 && !(sigma <= self.trip.max_corner_sigma_px)).then(|| {
+            (n_patches > 0 && !(sigma <= self.trip.max_corner_sigma_px)).then(|| {
                 format!(
                     "predicted corner error ±{sigma:.2} px exceeds {} px: the correspondences do not determine H_F",
                     self.trip.max_corner_sigma_px
@@ -322,6 +324,8 @@ impl TripAligner {
             decomposition: est.decompose(),
             inliers: n_inliers,
             corner_sigma_px: sigma,
+            correspondences: cons.len(),
+            patch_correspondences: n_patches,
             accepted,
             reason,
             ..base
