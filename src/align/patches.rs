@@ -217,6 +217,7 @@ fn identity_params(model: Model) -> [f64; 6] {
 
 /// Solves the symmetric positive definite `n × n` system `a·x = b` (Cholesky); `None` when not
 /// positive definite.
+#[allow(clippy::needless_range_loop)] // dense index arithmetic reads best
 fn solve_spd(a: &[[f64; 6]; 6], b: &[f64; 6], n: usize) -> Option<[f64; 6]> {
     let mut l = [[0.0; 6]; 6];
     for i in 0..n {
@@ -341,6 +342,7 @@ impl Frame {
 /// family and `Rigid` as a similarity whose scale is then set to 1 (the residual after
 /// pre-alignment being affine, §3.4). `(width, height)` is the frame whose corners the
 /// reported uncertainty refers to.
+#[allow(clippy::needless_range_loop)] // normal equations by index
 pub fn fit_constraints(
     model: Model,
     cons: &[Constraint],
@@ -812,6 +814,7 @@ fn patch_surfaces(
 /// a quadratic fit, with the curvature as information (module doc); `None` when the peak is
 /// weak, ambiguous or undetermined. `hinv` maps thermal to pre-aligned RGB (level pixels) and
 /// `b` is the patch size.
+#[allow(clippy::needless_range_loop)] // 3×3 stencil by index
 fn peak_constraint(
     sf: &PatchSurface,
     radius: usize,
@@ -859,7 +862,7 @@ fn peak_constraint(
             i > 0 && j > 0 && i + 1 < side && j + 1 < side
         })
         .max_by(|a, b| a.1.total_cmp(b.1))?;
-    if !(s0 >= o.min_score) {
+    if s0.is_nan() || s0 < o.min_score {
         return None;
     }
     let (px, py) = ((bi % side) as i64, (bi / side) as i64);
@@ -889,7 +892,7 @@ fn peak_constraint(
     // curvature A = −Hessian
     let cur = [-hxx, -hxy, -hyy];
     let (l1, l2, e1) = eig2(cur);
-    if !(l1 > 1e-9) {
+    if l1.is_nan() || l1 <= 1e-9 {
         return None;
     }
     let e2 = (-e1.1, e1.0);

@@ -305,7 +305,7 @@ impl TripAligner {
             }
         };
         let reason = self.align.gates.check(&est, cx, cy).err().or_else(|| {
-            (n_patches > 0 && !(sigma <= self.trip.max_corner_sigma_px)).then(|| {
+            (n_patches > 0 && (sigma.is_nan() || sigma > self.trip.max_corner_sigma_px)).then(|| {
                 format!(
                     "predicted corner error ±{sigma:.2} px exceeds {} px: the correspondences do not determine H_F",
                     self.trip.max_corner_sigma_px
