@@ -73,6 +73,10 @@ pub struct PatchOptions {
     pub refine_radius: usize,
     /// Least normalised correlation at the peak for a patch to count (default 0.3).
     pub min_score: f64,
+    /// Least stacked ZNCC at the peak for a place of a [`SurfaceStack`] to count (default
+    /// 0.15: stacking over frames lowers the correlation of modality-specific content while the
+    /// peak of the shared structure stays put).
+    pub stack_min_score: f64,
     /// Least mean `|D|²` in both patches (default 0.25; ≈ 1 for structure well above the noise,
     /// ≈ 0.1 for pure noise): flat or noise-only patches carry no correspondence.
     pub min_energy: f64,
@@ -97,6 +101,7 @@ impl Default for PatchOptions {
             search_radius: 4,
             refine_radius: 2,
             min_score: 0.3,
+            stack_min_score: 0.15,
             min_energy: 0.25,
             ambiguity_ratio: 0.85,
             max_corner_sigma_px: 0.5,
@@ -181,8 +186,9 @@ pub struct ConstraintFit {
     /// Weighted RMS residual of the inliers, pixels.
     pub rms_px: f64,
     /// Predicted standard error of the mapped image corners (mean over the four corners of the
-    /// `width × height` frame), pixels, from the parameter covariance `σ²·N⁻¹`; large where the
-    /// constraints leave a parameter undetermined.
+    /// `width × height` frame), pixels, from the posterior covariance `(N/σ² + I/σ_p²)⁻¹`
+    /// (data information with the residual variance σ², and the prior): about σ_p, or
+    /// unbounded without a prior, where the constraints leave a parameter undetermined.
     pub corner_sigma_px: f64,
 }
 
@@ -429,6 +435,9 @@ pub fn fit_constraints(
                 .fold(0.0, f64::max);
             theta = next;
             normal = a;
+            for r in 0..np {
+                normal[r][r] -= lambda; // the data part only
+            }
             h = fr.homography(model, &theta);
             if moved * fr.s < 1e-4 {
                 break;
@@ -456,14 +465,27 @@ pub fn fit_constraints(
         }
     }
     let rms = if sw > 0.0 { (swd2 / sw).sqrt() } else { 0.0 };
-    // covariance σ²·N⁻¹ (σ² from the weighted residuals, one pixel floor-free)
+    // posterior covariance in pixels: information N/σ² from the data (σ² from the weighted
+    // residuals, floored at (0.1 px)²) plus 1/σ_p² from the prior, so that a parameter the
+    // data leave undetermined keeps the prior's σ_p (and no prior: unbounded)
     let dof = (n_in as f64 - np as f64 / 2.0).max(1.0);
     let sigma2 = if sw > 0.0 {
-        swd2 / sw * n_in as f64 / dof
+        (swd2 / sw * n_in as f64 / dof).max(0.01)
     } else {
         f64::INFINITY
     };
-    let corner_sigma_px = match inverse_spd(&normal, np) {
+    let prior_info = match prior_sigma_px {
+        Some(sp) if sp > 0.0 => 1.0 / (sp * sp),
+        _ => 1e-12,
+    };
+    let mut post = [[0.0; 6]; 6];
+    for r in 0..np {
+        for c in 0..np {
+            post[r][c] = normal[r][c] / sigma2;
+        }
+        post[r][r] += prior_info;
+    }
+    let corner_sigma_px = match inverse_spd(&post, np) {
         Some(cov) => {
             let (w, hh) = ((width.max(2) - 1) as f64, (height.max(2) - 1) as f64);
             let corners = [(0.0, 0.0), (w, 0.0), (w, hh), (0.0, hh)];
@@ -478,7 +500,7 @@ pub fn fit_constraints(
                             var += (jx[r] * jx[s] + jy[r] * jy[s]) * cov[r][s];
                         }
                     }
-                    (sigma2 * var.max(0.0)).sqrt()
+                    var.max(0.0).sqrt()
                 })
                 .sum::<f64>()
                 / 4.0
@@ -1089,10 +1111,14 @@ impl SurfaceStack {
     /// pre-aligned RGB → thermal).
     pub fn constraints(&self, o: &PatchOptions) -> Vec<Constraint> {
         let f = self.factor;
+        let o = PatchOptions {
+            min_score: o.stack_min_score,
+            ..*o
+        };
         self.cells
             .values()
             .filter_map(|sf| {
-                peak_constraint(sf, o.search_radius, self.b, &Homography::identity(), o)
+                peak_constraint(sf, o.search_radius, self.b, &Homography::identity(), &o)
             })
             .map(|c| Constraint {
                 src: (c.src.0 * f, c.src.1 * f),

@@ -271,8 +271,9 @@ impl TripAligner {
                 Err(e) => {
                     return Ok(TripAlignment {
                         reason: Some(format!(
-                            "no estimate from {} correspondences: {e}",
-                            self.len()
+                            "no estimate from {} feature correspondences ({} patch observations, none with a clear stacked peak): {e}",
+                            self.cons.len(),
+                            self.stack.observations()
                         )),
                         ..base
                     })
