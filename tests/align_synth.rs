@@ -5,7 +5,7 @@
 //! What holds today, and is asserted: trip accumulation never makes a trip worse than the
 //! calibration pre-alignment (an estimate the correspondences do not support is rejected by
 //! the gates and the determinedness check, and the pre-alignment kept), with features only and
-//! with the stacked patch correspondences.
+//! with the stacked patch correspondences (the default).
 //!
 //! What does not hold yet (issue 6's target, < 0.5 px mean corner error at thermal resolution):
 //! `trip_accumulation_reaches_half_a_pixel` is ignored; run it with `--ignored` to see the

@@ -76,7 +76,12 @@ fn trip_accumulation_aligns_every_frame() {
 fn single_pair_success_rates_per_method() {
     let trip = cross_modal_trip(23, 8, 0);
     let truth = trip.truth().unwrap();
-    for method in [Method::Phase, Method::Logpolar, Method::Features] {
+    for method in [
+        Method::Phase,
+        Method::Logpolar,
+        Method::Features,
+        Method::Patches,
+    ] {
         let opts = AlignOptions {
             calibration: Some(trip.calibration.clone()),
             method,
@@ -103,4 +108,35 @@ fn single_pair_success_rates_per_method() {
             );
         }
     }
+}
+
+#[test]
+fn stacked_patches_alone_align_a_cross_modal_trip() {
+    // the patch source without features, on a trip whose modalities share structure with
+    // opposite contrast (and with textureless frames)
+    let trip = cross_modal_trip(11, 8, 4);
+    let truth = trip.truth().unwrap();
+    let opts = AlignOptions {
+        calibration: Some(trip.calibration.clone()),
+        ..Default::default()
+    };
+    let mut acc = TripAligner::new(
+        opts,
+        TripOptions {
+            use_features: false,
+            use_patches: true,
+            ..Default::default()
+        },
+    );
+    for f in &trip.frames {
+        acc.add_pair(&f.rgb, &f.thermal).unwrap();
+    }
+    let est = acc.estimate().unwrap();
+    let err = thermal_corner_error(&est.full, &truth);
+    println!(
+        "stacked patches: {} correspondences, {} inliers, predicted ±{:.3} px; corner error {err:.3} px",
+        est.patch_correspondences, est.inliers, est.corner_sigma_px
+    );
+    assert!(est.accepted, "{:?}", est.reason);
+    assert!(err < 0.5, "corner error {err}");
 }

@@ -33,8 +33,8 @@ pub struct TripOptions {
     pub min_pair_inliers: usize,
     /// Collect feature matches (default true).
     pub use_features: bool,
-    /// Collect patch correspondences ([`crate::align::patches`]; default false: on the synthetic
-    /// maritime trips they were measured not to help yet, see docs/calibration.md).
+    /// Stack patch correlation surfaces over the trip ([`crate::align::patches::SurfaceStack`];
+    /// default true).
     pub use_patches: bool,
     /// With patch correspondences, reject a trip estimate whose predicted mean corner standard
     /// error exceeds this, thermal pixels (default 1): parameters that the collected
@@ -55,7 +55,7 @@ impl Default for TripOptions {
             min_coverage: 0.75,
             min_pair_inliers: 12,
             use_features: true,
-            use_patches: false,
+            use_patches: true,
             max_corner_sigma_px: 1.0,
             patch_model: crate::align::ransac::Model::Similarity,
         }
