@@ -1,14 +1,20 @@
 //! Measures RGB–thermal alignment on synthetic maritime trips against the generator's ground
 //! truth (`MaritimeGenerator::true_rgb_to_thermal`): per trip the mean corner error of the
-//! calibration pre-alignment and of trip accumulation (features only, and features + patch
-//! correspondences), and per method the single-pair success rate (accepted and mean corner
-//! error < 1 px at thermal resolution). Corner errors are measured at the thermal image's
-//! corners: `mean |H·H_true⁻¹(c) − c|`.
+//! calibration pre-alignment and of trip accumulation (features only; features + stacked
+//! orientation patches, the default; features + stacked intensity patches), how many of the
+//! collected correspondences lie within 0.5 px of the truth, and per method the single-pair
+//! success rate (accepted and mean corner error < 1 px at thermal resolution). Corner errors are
+//! measured at the thermal image's corners: `mean |H·H_true⁻¹(c) − c|`.
 //!
 //! ```text
-//! cargo run --release --example align_report -- [SCALE] [FRAMES] [SEED] [TRIPS]
+//! cargo run --release --example align_report -- [SCALE] [FRAMES] [SEED] [TRIPS] \
+//!     [MIN_SCORE] [SIGMA] [MAX_CORNER_SIGMA] [AMBIGUITY]
 //! cargo run --release --example align_report -- 0.125 8 7 2     # the demo's trips (80×64)
 //! ```
+//!
+//! The optional arguments override `PatchOptions::{min_score, sigma, ambiguity_ratio}` and, for
+//! the default variant, `TripOptions::max_corner_sigma_px` (e.g. `1e9` accepts fits that
+//! leave parameters at the prior).
 
 use fusionseg::align::calibration::Calibration;
 use fusionseg::align::homography::Homography;
@@ -86,15 +92,16 @@ fn main() -> fusionseg::Result<()> {
         let min_corr = ((3500.0 * scale * scale) as usize).max(200);
         let variants: [(&str, AlignOptions, TripOptions); 3] = [
             (
-                "features (default)",
+                "features only",
                 base.clone(),
                 TripOptions {
                     min_correspondences: min_corr,
+                    use_patches: false,
                     ..TripOptions::default()
                 },
             ),
             (
-                "features + orientation patches",
+                "features + stacked orientation patches (default)",
                 base.clone(),
                 TripOptions {
                     min_correspondences: min_corr,
@@ -104,7 +111,7 @@ fn main() -> fusionseg::Result<()> {
                 },
             ),
             (
-                "features + intensity patches",
+                "features + stacked intensity patches",
                 AlignOptions {
                     patches: PatchOptions {
                         representation: PatchRepresentation::Intensity,

@@ -270,11 +270,15 @@ impl TripAligner {
                 Ok(r) => (r.homography, r.n_inliers, f64::INFINITY),
                 Err(e) => {
                     return Ok(TripAlignment {
-                        reason: Some(format!(
-                            "no estimate from {} feature correspondences ({} patch observations, none with a clear stacked peak): {e}",
-                            self.cons.len(),
-                            self.stack.observations()
-                        )),
+                        reason: Some(if self.stack.observations() > 0 {
+                            format!(
+                                "no estimate from {} feature correspondences ({} patch observations, none with a clear stacked peak): {e}",
+                                self.cons.len(),
+                                self.stack.observations()
+                            )
+                        } else {
+                            format!("no estimate from {} correspondences: {e}", self.cons.len())
+                        }),
                         ..base
                     })
                 }
