@@ -90,7 +90,7 @@ pub struct TripAlignment {
     /// Of which patch correspondences.
     pub patch_correspondences: usize,
     /// Predicted standard error of the mapped corners from the final fit, thermal pixels
-    /// (infinite when no fit).
+    /// (infinite, `null` in JSON, without patch correspondences or without a fit).
     pub corner_sigma_px: f64,
     /// Of which inliers of the final fit.
     pub inliers: usize,
