@@ -67,7 +67,8 @@ pub struct PatchOptions {
     pub noise_factor: f64,
     /// The coarsest pyramid level is the first at most this wide (default 200 px).
     pub max_level_width: usize,
-    /// Search radius of the first matching pass on the coarsest level, level pixels (default 4).
+    /// Search radius of the first matching pass on the coarsest level, and of a
+    /// [`SurfaceStack`]'s window, level pixels (default 4).
     pub search_radius: usize,
     /// Search radius of the later passes, level pixels (default 2).
     pub refine_radius: usize,
