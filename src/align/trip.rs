@@ -2,9 +2,17 @@
 //! of one trip until at least N (default 3500) are spread over the image, `H_F` is estimated
 //! once from all of them, and `H^F = H_F·H_R→T` (eq. 3.10) aligns every frame of the trip —
 //! including frames that have no usable features of their own.
+//!
+//! Two correspondence sources feed it: feature matches that pass the pair's RANSAC (§3.4.2),
+//! and patch correlations of gradient orientation ([`crate::align::patches`]), which also work
+//! across modalities where descriptors do not. Patch correspondences carry a direction weight
+//! (a patch of horizon fixes only the vertical), so `H_F` is fitted by the robust,
+//! direction-weighted least squares of [`fit_constraints`], started from the RANSAC estimate of
+//! the feature points where there are enough.
 
 use crate::align::homography::{Decomposition, Homography};
 use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
+use crate::align::patches::{fit_constraints, Constraint, SurfaceStack};
 use crate::align::ransac::{ransac, Point, RansacOptions};
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
@@ -20,8 +28,23 @@ pub struct TripOptions {
     pub grid: usize,
     /// Fraction of cells that must hold correspondences (default 0.75).
     pub min_coverage: f64,
-    /// Fewest per-pair RANSAC inliers for a pair's correspondences to be collected (default 12).
+    /// Fewest per-pair RANSAC inliers for a pair's correspondences to be collected (default 12);
+    /// the same bound applies to a pair's inlier patches.
     pub min_pair_inliers: usize,
+    /// Collect feature matches (default true).
+    pub use_features: bool,
+    /// Stack patch correlation surfaces over the trip ([`crate::align::patches::SurfaceStack`];
+    /// default true).
+    pub use_patches: bool,
+    /// With patch correspondences, reject a trip estimate whose predicted mean corner standard
+    /// error exceeds this, thermal pixels (default 1): parameters that the collected
+    /// constraints leave undetermined must not move the pre-alignment.
+    pub max_corner_sigma_px: f64,
+    /// Model of the fit when patch correspondences are used (default similarity: the residual
+    /// after pre-alignment is a scale, rotation and translation, eq. 3.9 — with line-like patch
+    /// correspondences a general affine map would leave the first row undetermined where only
+    /// horizontal structure (horizon, waves) is seen).
+    pub patch_model: crate::align::ransac::Model,
 }
 
 impl Default for TripOptions {
@@ -31,6 +54,10 @@ impl Default for TripOptions {
             grid: 4,
             min_coverage: 0.75,
             min_pair_inliers: 12,
+            use_features: true,
+            use_patches: true,
+            max_corner_sigma_px: 1.0,
+            patch_model: crate::align::ransac::Model::Similarity,
         }
     }
 }
@@ -42,6 +69,9 @@ pub struct FrameReport {
     pub matches: usize,
     /// Per-pair RANSAC inliers collected (0 when the pair was too weak).
     pub collected: usize,
+    /// Patch correlation surfaces the pair added to the trip's stack
+    /// ([`crate::align::patches::SurfaceStack`]).
+    pub patches: usize,
 }
 
 /// The trip's alignment.
@@ -55,8 +85,13 @@ pub struct TripAlignment {
     pub full: Homography,
     /// Decomposition of the estimated `H_F` (eq. 3.9), before gating.
     pub decomposition: Decomposition,
-    /// Correspondences used.
+    /// Correspondences used (feature points and patches).
     pub correspondences: usize,
+    /// Of which patch correspondences.
+    pub patch_correspondences: usize,
+    /// Predicted standard error of the mapped corners from the final fit, thermal pixels
+    /// (infinite, `null` in JSON, without patch correspondences or without a fit).
+    pub corner_sigma_px: f64,
     /// Of which inliers of the final fit.
     pub inliers: usize,
     /// Fraction of grid cells holding correspondences.
@@ -75,8 +110,8 @@ pub struct TripAlignment {
 pub struct TripAligner {
     align: AlignOptions,
     trip: TripOptions,
-    src: Vec<Point>,
-    dst: Vec<Point>,
+    cons: Vec<Constraint>,
+    stack: SurfaceStack,
     size: Option<(usize, usize)>,
     prealign: Homography,
     frames_added: usize,
@@ -90,8 +125,8 @@ impl TripAligner {
         TripAligner {
             align,
             trip,
-            src: Vec::new(),
-            dst: Vec::new(),
+            cons: Vec::new(),
+            stack: SurfaceStack::new(),
             size: None,
             prealign: Homography::identity(),
             frames_added: 0,
@@ -99,7 +134,8 @@ impl TripAligner {
         }
     }
 
-    /// Matches one pair and collects its per-pair RANSAC inliers (pre-aligned RGB → thermal).
+    /// Matches one pair and collects its per-pair RANSAC inliers and inlier patch
+    /// correspondences (pre-aligned RGB → thermal).
     pub fn add_pair(&mut self, rgb: &Raster, thermal: &Raster) -> Result<FrameReport> {
         if let Some((w, h)) = self.size {
             if (thermal.width, thermal.height) != (w, h) {
@@ -113,7 +149,12 @@ impl TripAligner {
         self.size = Some((thermal.width, thermal.height));
         self.prealign = p.prealign;
         self.frames_added += 1;
-        let m = pair_matches(&p, &self.align)?;
+        let m = if self.trip.use_features {
+            // a pair too small or flat for descriptors still gives patches
+            pair_matches(&p, &self.align).unwrap_or_default()
+        } else {
+            Vec::new()
+        };
         let (src, dst): (Vec<Point>, Vec<Point>) = m.iter().copied().unzip();
         let ro = RansacOptions {
             model: self.align.model,
@@ -127,28 +168,44 @@ impl TripAligner {
         let collected = match ransac(&src, &dst, &ro) {
             Ok(r) if r.n_inliers >= self.trip.min_pair_inliers => {
                 for (i, _) in r.inliers.iter().enumerate().filter(|(_, &b)| b) {
-                    self.src.push(src[i]);
-                    self.dst.push(dst[i]);
+                    self.cons.push(Constraint::point(src[i], dst[i]));
                 }
-                self.frames_contributing += 1;
                 r.n_inliers
             }
             _ => 0,
         };
+        let patches = if self.trip.use_patches {
+            self.stack
+                .add(&p.thermal_gray, &p.rgb_gray, &p.valid, &self.align.patches)?
+        } else {
+            0
+        };
+        if collected > 0 || patches > 0 {
+            self.frames_contributing += 1;
+        }
         Ok(FrameReport {
             matches: m.len(),
             collected,
+            patches,
         })
     }
 
     /// Correspondences collected so far.
     pub fn len(&self) -> usize {
-        self.src.len()
+        self.cons.len() + self.stack.observations()
     }
 
     /// Whether nothing has been collected.
     pub fn is_empty(&self) -> bool {
-        self.src.is_empty()
+        self.len() == 0
+    }
+
+    /// The correspondences an estimate would use now: the collected feature points (`Ω = I`)
+    /// and one direction-weighted correspondence per place of the stacked patch surfaces.
+    pub fn constraints(&self) -> Vec<Constraint> {
+        let mut all = self.cons.clone();
+        all.extend(self.stack.constraints(&self.align.patches));
+        all
     }
 
     /// Fraction of the `grid × grid` cells of the thermal image holding a correspondence.
@@ -156,7 +213,8 @@ impl TripAligner {
         let Some((w, h)) = self.size else { return 0.0 };
         let g = self.trip.grid.max(1);
         let mut cells = vec![false; g * g];
-        for q in &self.dst {
+        let centres = self.stack.centres();
+        for q in self.cons.iter().map(|c| &c.dst).chain(&centres) {
             let cx = ((q.0 / w as f64 * g as f64) as usize).min(g - 1);
             let cy = ((q.1 / h as f64 * g as f64) as usize).min(g - 1);
             cells[cy * g + cx] = true;
@@ -169,8 +227,11 @@ impl TripAligner {
         self.len() >= self.trip.min_correspondences && self.coverage() >= self.trip.min_coverage
     }
 
-    /// Estimates `H_F` from everything collected (RANSAC + least-squares refit), gates it and
-    /// composes eq. (3.10). Works before [`Self::is_ready`] too (the caller decides).
+    /// Estimates `H_F` from everything collected, gates it and composes eq. (3.10). With only
+    /// feature points: RANSAC + least-squares refit. With patch correspondences: the robust
+    /// direction-weighted fit of [`fit_constraints`] over all of them, started from the RANSAC
+    /// estimate of the feature points when that exists and passes the gates, else from the
+    /// identity (the pre-alignment). Works before [`Self::is_ready`] too (the caller decides).
     pub fn estimate(&self) -> Result<TripAlignment> {
         let Some((w, h)) = self.size else {
             return Err(Error::Invalid("trip: no pairs were added".into()));
@@ -185,6 +246,8 @@ impl TripAligner {
             full: self.prealign,
             decomposition: Homography::identity().decompose(),
             correspondences: self.len(),
+            patch_correspondences: 0,
+            corner_sigma_px: f64::INFINITY,
             inliers: 0,
             coverage: self.coverage(),
             frames_added: self.frames_added,
@@ -192,31 +255,82 @@ impl TripAligner {
             accepted: false,
             reason: None,
         };
-        let r = match ransac(&self.src, &self.dst, &ro) {
-            Ok(r) => r,
-            Err(e) => {
-                return Ok(TripAlignment {
-                    reason: Some(format!(
-                        "no estimate from {} correspondences: {e}",
-                        self.len()
-                    )),
-                    ..base
-                })
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let cons = self.constraints();
+        let n_patches = cons.len() - self.cons.len();
+        let (src, dst): (Vec<Point>, Vec<Point>) = self
+            .cons
+            .iter()
+            .filter(|c| c.info == [1.0, 0.0, 1.0])
+            .map(|c| (c.src, c.dst))
+            .unzip();
+        let rs = ransac(&src, &dst, &ro);
+        let (est, n_inliers, sigma) = if n_patches == 0 {
+            match rs {
+                Ok(r) => (r.homography, r.n_inliers, f64::INFINITY),
+                Err(e) => {
+                    return Ok(TripAlignment {
+                        reason: Some(if self.stack.observations() > 0 {
+                            format!(
+                                "no estimate from {} feature correspondences ({} patch observations, none with a clear stacked peak): {e}",
+                                self.cons.len(),
+                                self.stack.observations()
+                            )
+                        } else {
+                            format!("no estimate from {} correspondences: {e}", self.cons.len())
+                        }),
+                        ..base
+                    })
+                }
+            }
+        } else {
+            let init = match &rs {
+                Ok(r) if self.align.gates.check(&r.homography, cx, cy).is_ok() => r.homography,
+                _ => Homography::identity(),
+            };
+            match fit_constraints(
+                self.trip.patch_model,
+                &cons,
+                &init,
+                self.align.ransac.threshold_px,
+                Some(self.align.patches.prior_sigma_px),
+                w,
+                h,
+            ) {
+                Ok(f) => (f.homography, f.n_inliers, f.corner_sigma_px),
+                Err(e) => {
+                    return Ok(TripAlignment {
+                        reason: Some(format!(
+                            "no estimate from {} correspondences: {e}",
+                            self.len()
+                        )),
+                        ..base
+                    })
+                }
             }
         };
-        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-        let reason = self.align.gates.check(&r.homography, cx, cy).err();
+        let reason = self.align.gates.check(&est, cx, cy).err().or_else(|| {
+            (n_patches > 0 && (sigma.is_nan() || sigma > self.trip.max_corner_sigma_px)).then(|| {
+                format!(
+                    "predicted corner error ±{sigma:.2} px exceeds {} px: the correspondences do not determine H_F",
+                    self.trip.max_corner_sigma_px
+                )
+            })
+        });
         let accepted = reason.is_none();
         let fine = if accepted {
-            r.homography
+            est
         } else {
             Homography::identity()
         };
         Ok(TripAlignment {
             fine,
             full: fine.compose(&self.prealign),
-            decomposition: r.homography.decompose(),
-            inliers: r.n_inliers,
+            decomposition: est.decompose(),
+            inliers: n_inliers,
+            corner_sigma_px: sigma,
+            correspondences: cons.len(),
+            patch_correspondences: n_patches,
             accepted,
             reason,
             ..base
