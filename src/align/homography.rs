@@ -185,6 +185,22 @@ impl Homography {
             / 4.0
     }
 
+    /// The mean corner error in the *target* frame: how far `self` puts the source points that
+    /// `truth` maps to the corners of the `width × height` target image (for RGB→thermal maps:
+    /// the error at thermal resolution). `None` if `truth` is singular.
+    pub fn target_corner_error(
+        &self,
+        truth: &Homography,
+        width: usize,
+        height: usize,
+    ) -> Option<f64> {
+        Some(self.compose(&truth.inverse().ok()?).mean_corner_error(
+            &Homography::identity(),
+            width,
+            height,
+        ))
+    }
+
     /// Reads a homography from JSON: either a bare `[[..],[..],[..]]` array or an object with a
     /// `"homography"` (or `"residual"`, or `"m"`) field holding one.
     pub fn load_json(path: &Path) -> Result<Homography> {
@@ -225,6 +241,17 @@ impl Homography {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn target_corner_error_is_measured_in_the_target_frame() {
+        // A truth that halves the image: an estimate off by 2 px in the source is off by 1 px
+        // in the target.
+        let truth = Homography::similarity_about(0.5, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let est = truth.compose(&Homography::translation(2.0, 0.0));
+        let e = est.target_corner_error(&truth, 40, 30).unwrap();
+        assert!((e - 1.0).abs() < 1e-9, "{e}");
+        assert!(truth.target_corner_error(&truth, 40, 30).unwrap() < 1e-12);
+    }
 
     #[test]
     fn inverse_compose_and_decomposition() {

@@ -132,11 +132,16 @@ pub fn run(
         }
         let est = aligner.estimate()?;
         let truth = gen.true_rgb_to_thermal(t);
+        let error = |h: &crate::align::homography::Homography| {
+            h.target_corner_error(&truth, tw, th).ok_or_else(|| {
+                Error::Invalid(format!("trip {t}: the true RGB→thermal map is singular"))
+            })
+        };
         alignment.push(TripAlignmentScore {
             trip: t,
             night: spec.sea.night,
-            prealign_error_px: prealign.mean_corner_error(&truth, tw, th),
-            aligned_error_px: est.full.mean_corner_error(&truth, tw, th),
+            prealign_error_px: error(&prealign)?,
+            aligned_error_px: error(&est.full)?,
             correspondences: est.correspondences,
             accepted: est.accepted,
         });
