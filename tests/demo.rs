@@ -46,6 +46,12 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             m.model
         );
     }
+    let e = &report.detection.end_to_end;
+    let line = format!("IoU {:.2}, Dice {:.2}", e.iou, e.dice);
+    assert!(
+        e.model.starts_with("WNet-S") && text.contains(&line),
+        "no end-to-end line {line}\n{text}"
+    );
     // The CNN is trained: it must beat chance clearly on the instrument frames.
     assert!(report.tracking.single_sources[0].dsc > 60.0, "{text}");
     for f in [

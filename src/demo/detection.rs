@@ -1,7 +1,12 @@
 //! Demo part 2, RGB–thermal detection (seed 001): synthetic maritime trips are aligned by trip
-//! accumulation (§3.6), segmented by WNet-S and the single-modality baselines, thresholded at
-//! the threshold of maximum mean IoU (§5.1), turned into boxes (§5.2) and scored with COCO AP,
-//! as Tables 5.1–5.3 do.
+//! accumulation (§3.6) and scored against the generator's true alignment; WNet-S and the
+//! single-modality baselines segment the pairs, are thresholded at the threshold of maximum
+//! mean IoU (§5.1), turned into boxes (§5.2) and scored with COCO AP, as Tables 5.1–5.3 do.
+//!
+//! Tables 5.1–5.3 compare the models on the data set's alignment (the true one here; the
+//! thesis builds its data set's ground truth with its alignment pipeline), so that the
+//! comparison is of the networks. The end-to-end row runs WNet-S on the pairs as `detect`
+//! aligns them (the trip estimate, or the calibration when the estimate is rejected).
 
 use super::overlay::{draw_box, draw_contour, gray_to_rgb, side_by_side, GROUND_TRUTH, PREDICTION};
 use super::Stopwatch;
@@ -72,8 +77,10 @@ pub struct DetectionReport {
     pub size: (usize, usize),
     /// Per-trip alignment.
     pub alignment: Vec<TripAlignmentScore>,
-    /// One entry per model, WNet-S first.
+    /// One entry per model, WNet-S first, on the data set's (true) alignment.
     pub models: Vec<ModelScores>,
+    /// WNet-S on the pairs as aligned by trip accumulation (what `detect` would do).
+    pub end_to_end: ModelScores,
 }
 
 /// Settings of the detection part.
@@ -110,6 +117,7 @@ pub fn run(
     let mut frames: Vec<Vec<MaritimeFrame>> = Vec::new();
     let mut alignment = Vec::new();
     let mut inputs: Vec<(u64, RgbtTensors, Vec<bool>)> = Vec::new();
+    let mut estimated: Vec<(u64, RgbtTensors, Vec<bool>)> = Vec::new();
     for (t, spec) in gen.trips.iter().enumerate() {
         let trip: Vec<MaritimeFrame> = (0..s.frames)
             .map(|f| gen.render(t, f))
@@ -146,9 +154,10 @@ pub fn run(
             accepted: est.accepted,
         });
         for (f, ((rgb, thermal), frame)) in rasters.iter().zip(&trip).enumerate() {
-            let prepared = prepare(rgb, thermal, &est.full, (tw, th))?;
             let gt: Vec<bool> = frame.mask.as_raw().iter().map(|&v| v > 127).collect();
-            inputs.push((gen.image_id(t, f), prepared, gt));
+            let id = gen.image_id(t, f);
+            inputs.push((id, prepare(rgb, thermal, &truth, (tw, th))?, gt.clone()));
+            estimated.push((id, prepare(rgb, thermal, &est.full, (tw, th))?, gt));
         }
         if t == 0 {
             let first = &rasters[0];
@@ -164,77 +173,95 @@ pub fn run(
 
     let mut rows = Vec::new();
     for (kind, graph) in models {
-        let shapes: Vec<_> = model_inputs(*kind, &inputs[0].1)?
-            .iter()
-            .map(|t| t.shape())
-            .collect();
-        let mut plan = backend.compile(graph, &shapes)?;
-        let mut watch = Stopwatch::default();
-        let mut confidences = Vec::with_capacity(inputs.len());
-        for (_, prepared, _) in &inputs {
-            let x = model_inputs(*kind, prepared)?;
-            let refs: Vec<_> = x.iter().collect();
-            let y = watch.time(|| plan.run(&refs))?;
-            let conf = kind.confidence(y.into_iter().next().expect("one output"));
-            confidences.push(conf.into_data());
-        }
-        let images: Vec<SegImage> = confidences
-            .iter()
-            .zip(&inputs)
-            .map(|(c, (_, _, gt))| SegImage {
-                confidence: c,
-                ground_truth: gt,
-                width: w,
-                height: h,
-            })
-            .collect();
-        let names: Vec<String> = inputs
-            .iter()
-            .map(|(id, _, _)| format!("image {id}"))
-            .collect();
-        let sw = sweep(&images, &names, &default_thresholds(), Protocol::Seed001)?;
-        let best = sw.best_means().to_vec();
-        let threshold = sw.best_threshold();
-        if *kind == ModelKind::WNetS {
-            sw.write_csv(&out.join("wnet_s_threshold_sweep.csv"))?;
-            write_sweep_png(&sw, &out.join("wnet_s_threshold_sweep.png"))?;
-        }
-        let mut dets: Vec<CocoDetection> = Vec::new();
-        for (c, (id, _, _)) in confidences.iter().zip(&inputs) {
-            for d in boxes_from_confidence(c, w, h, threshold, 1)? {
-                dets.push(d.to_coco(*id, 1));
-            }
-        }
-        if *kind == ModelKind::WNetS {
-            write_detection_overlays(
-                &inputs,
-                &confidences,
-                &dets,
-                &gt_coco,
-                threshold,
-                (w, h),
-                out,
-            )?;
-        }
-        rows.push(ModelScores {
-            model: kind.display_name().to_string(),
-            params_m: graph.parameter_count() as f64 / 1e6,
-            threshold,
-            iou: 100.0 * best[0],
-            dice: 100.0 * best[1],
-            matthews: 100.0 * best[2],
-            precision: 100.0 * best[3],
-            recall: 100.0 * best[4],
-            ms_per_frame: watch.median_ms(),
-            coco: evaluate_bbox(&gt_coco, &dets, AreaRanges::Thesis),
-        });
+        rows.push(score_model(
+            backend,
+            *kind,
+            graph,
+            &inputs,
+            &gt_coco,
+            (*kind == ModelKind::WNetS).then_some(out),
+        )?);
         tick();
     }
+    let (kind, graph) = models
+        .iter()
+        .find(|(k, _)| *k == ModelKind::WNetS)
+        .ok_or_else(|| Error::Invalid("the detection demo needs WNet-S".into()))?;
+    let mut end_to_end = score_model(backend, *kind, graph, &estimated, &gt_coco, None)?;
+    end_to_end.model = format!("{} (estimated alignment)", end_to_end.model);
     Ok(DetectionReport {
         frames: inputs.len(),
         size: (w, h),
         alignment,
         models: rows,
+        end_to_end,
+    })
+}
+
+/// Runs one model on `inputs`, sweeps the threshold, makes boxes and scores them; with
+/// `figures`, writes the threshold sweep (CSV, PNG) and the detection overlays there.
+fn score_model(
+    backend: &dyn Backend,
+    kind: ModelKind,
+    graph: &Graph,
+    inputs: &[(u64, RgbtTensors, Vec<bool>)],
+    gt_coco: &crate::metrics::coco::CocoGroundTruth,
+    figures: Option<&Path>,
+) -> Result<ModelScores> {
+    let (w, h) = (inputs[0].1.thermal.w(), inputs[0].1.thermal.h());
+    let shapes: Vec<_> = model_inputs(kind, &inputs[0].1)?
+        .iter()
+        .map(|t| t.shape())
+        .collect();
+    let mut plan = backend.compile(graph, &shapes)?;
+    let mut watch = Stopwatch::default();
+    let mut confidences = Vec::with_capacity(inputs.len());
+    for (_, prepared, _) in inputs {
+        let x = model_inputs(kind, prepared)?;
+        let refs: Vec<_> = x.iter().collect();
+        let y = watch.time(|| plan.run(&refs))?;
+        let conf = kind.confidence(y.into_iter().next().expect("one output"));
+        confidences.push(conf.into_data());
+    }
+    let images: Vec<SegImage> = confidences
+        .iter()
+        .zip(inputs)
+        .map(|(c, (_, _, gt))| SegImage {
+            confidence: c,
+            ground_truth: gt,
+            width: w,
+            height: h,
+        })
+        .collect();
+    let names: Vec<String> = inputs
+        .iter()
+        .map(|(id, _, _)| format!("image {id}"))
+        .collect();
+    let sw = sweep(&images, &names, &default_thresholds(), Protocol::Seed001)?;
+    let best = sw.best_means().to_vec();
+    let threshold = sw.best_threshold();
+    let mut dets: Vec<CocoDetection> = Vec::new();
+    for (c, (id, _, _)) in confidences.iter().zip(inputs) {
+        for d in boxes_from_confidence(c, w, h, threshold, 1)? {
+            dets.push(d.to_coco(*id, 1));
+        }
+    }
+    if let Some(out) = figures {
+        sw.write_csv(&out.join("wnet_s_threshold_sweep.csv"))?;
+        write_sweep_png(&sw, &out.join("wnet_s_threshold_sweep.png"))?;
+        write_detection_overlays(inputs, &confidences, &dets, gt_coco, threshold, (w, h), out)?;
+    }
+    Ok(ModelScores {
+        model: kind.display_name().to_string(),
+        params_m: graph.parameter_count() as f64 / 1e6,
+        threshold,
+        iou: 100.0 * best[0],
+        dice: 100.0 * best[1],
+        matthews: 100.0 * best[2],
+        precision: 100.0 * best[3],
+        recall: 100.0 * best[4],
+        ms_per_frame: watch.median_ms(),
+        coco: evaluate_bbox(gt_coco, &dets, AreaRanges::Thesis),
     })
 }
 

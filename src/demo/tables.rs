@@ -72,7 +72,7 @@ pub fn detection_tables(d: &DetectionReport) -> String {
     }
     let _ = writeln!(
         s,
-        "\nTable 5.1 — segmentation on {} synthetic frame pairs (%, threshold of max mean IoU)",
+        "\nTable 5.1 — segmentation on {} synthetic frame pairs, data-set (true) alignment (%, threshold of max mean IoU)",
         d.frames
     );
     let _ = writeln!(
@@ -95,6 +95,16 @@ pub fn detection_tables(d: &DetectionReport) -> String {
             m.ms_per_frame
         );
     }
+    let e = &d.end_to_end;
+    let _ = writeln!(
+        s,
+        "  end to end, {}: IoU {:.2}, Dice {:.2}, box AP {:.2} (thr {:.2})",
+        e.model,
+        e.iou,
+        e.dice,
+        100.0 * e.coco.stats[0].max(0.0),
+        e.threshold
+    );
     let _ = writeln!(s, "\nTable 5.2 — COCO box AP (%, thesis area ranges)");
     let _ = writeln!(
         s,
