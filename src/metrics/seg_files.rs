@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 /// A loaded prediction/ground-truth pair.
 #[derive(Debug, Clone)]
 pub struct SegPair {
-    /// Pairing key (stem without suffix).
+    /// The prediction's stem without its pairing suffix.
     pub name: String,
     /// Foreground confidence, row-major.
     pub confidence: Vec<f32>,
@@ -34,16 +34,25 @@ const SUFFIXES: [&str; 5] = ["_mask", "_gt", "_pred", "_conf", "_prob"];
 /// The pairing key of a file name: the frame number when the stem (without suffix) ends in
 /// digits, else the stem.
 pub fn pairing_key(path: &Path) -> Option<String> {
-    let stem = path.file_stem()?.to_str()?;
-    let stem = SUFFIXES
-        .iter()
-        .find_map(|s| stem.strip_suffix(s))
-        .unwrap_or(stem);
+    let stem = display_name(path)?;
+    let stem = stem.as_str();
     let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
     match stem[stem.len() - digits..].parse::<u64>() {
         Ok(n) if digits > 0 => Some(n.to_string()),
         _ => Some(stem.to_string()),
     }
+}
+
+/// A prediction's stem without its pairing suffix (`0007_pred.npy` → `0007`), for messages.
+fn display_name(path: &Path) -> Option<String> {
+    let stem = path.file_stem()?.to_str()?;
+    Some(
+        SUFFIXES
+            .iter()
+            .find_map(|s| stem.strip_suffix(s))
+            .unwrap_or(stem)
+            .to_string(),
+    )
 }
 
 /// `.npy` and `.png` files of a folder by pairing key; two files with one key are an error.
@@ -168,7 +177,7 @@ pub fn load_pairs(pred_dir: &Path, gt_dir: &Path) -> Result<Vec<SegPair>> {
                 )));
             }
             Ok(SegPair {
-                name: k.clone(),
+                name: display_name(p).unwrap_or_else(|| k.clone()),
                 confidence: conf,
                 ground_truth: mask,
                 width: w,
