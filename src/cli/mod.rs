@@ -14,6 +14,7 @@ mod info;
 mod models;
 mod synth;
 mod track;
+mod track_session;
 mod train;
 mod warp;
 mod weights;
