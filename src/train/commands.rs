@@ -297,7 +297,7 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
     } else {
         let test = wnet::dataset(kind, "maritime trips (test)", &test)?;
         let mut rows = Vec::new();
-        for thr in [0.1f32, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7] {
+        for thr in (1..10).map(|i| i as f32 / 10.0) {
             let (loss, miou) = evaluate(
                 &mut best,
                 &test,
