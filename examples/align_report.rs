@@ -74,10 +74,9 @@ fn main() -> fusionseg::Result<()> {
     let mut total = 0usize;
     for t in 0..gen.trips.len() {
         let truth = gen.true_rgb_to_thermal(t);
-        let truth_inv = truth.inverse()?;
         let err = |h: &Homography| {
-            h.compose(&truth_inv)
-                .mean_corner_error(&Homography::identity(), tw, th)
+            h.target_corner_error(&truth, tw, th)
+                .unwrap_or(f64::INFINITY)
         };
         let pairs: Vec<(Raster, Raster)> = (0..frames)
             .map(|f| gen.render(t, f).map(|fr| to_rasters(&fr)))

@@ -40,11 +40,8 @@ fn run(use_patches: bool) -> Vec<(bool, f64, f64)> {
     );
     (0..gen.trips.len())
         .map(|t| {
-            let truth_inv = gen.true_rgb_to_thermal(t).inverse().unwrap();
-            let err = |h: &Homography| {
-                h.compose(&truth_inv)
-                    .mean_corner_error(&Homography::identity(), tw, th)
-            };
+            let truth = gen.true_rgb_to_thermal(t);
+            let err = |h: &Homography| h.target_corner_error(&truth, tw, th).unwrap();
             let mut acc = TripAligner::new(
                 AlignOptions {
                     calibration: Some(cal.clone()),

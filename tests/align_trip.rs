@@ -7,8 +7,7 @@ use fusionseg::align::{align_pair, AlignOptions, Method, Model, TripAligner, Tri
 
 /// Mean distance, in thermal pixels at the thermal image corners, between `h` and the truth.
 fn thermal_corner_error(h: &Homography, truth: &Homography) -> f64 {
-    h.compose(&truth.inverse().unwrap())
-        .mean_corner_error(&Homography::identity(), 160, 128)
+    h.target_corner_error(truth, 160, 128).unwrap()
 }
 
 #[test]
