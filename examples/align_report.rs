@@ -16,14 +16,12 @@
 //! the default variant, `TripOptions::max_corner_sigma_px` (e.g. `1e9` accepts fits that
 //! leave parameters at the prior).
 
-use fusionseg::align::calibration::Calibration;
 use fusionseg::align::homography::Homography;
 use fusionseg::align::raster::Raster;
 use fusionseg::align::{
     align_pair, AlignOptions, Method, PatchOptions, PatchRepresentation, TripAligner, TripOptions,
 };
 use fusionseg::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
-use std::path::Path;
 
 fn to_rasters(f: &MaritimeFrame) -> (Raster, Raster) {
     (
@@ -54,10 +52,7 @@ fn main() -> fusionseg::Result<()> {
         scale,
         night_fraction: 0.3,
     })?;
-    let cal = Calibration::from_json(
-        &serde_json::to_string(&gen.calibration).expect("calibration serialises"),
-        Path::new("calib.json"),
-    )?;
+    let cal = gen.calibration.clone();
     let pre = cal.homography_rgb_to_thermal()?;
     let (tw, th) = (
         gen.calibration.thermal.width as usize,

@@ -11,12 +11,10 @@
 //! `trip_accumulation_reaches_half_a_pixel` is ignored; run it with `--ignored` to see the
 //! figures (docs/calibration.md, "Synthetic maritime trips").
 
-use fusionseg::align::calibration::Calibration;
 use fusionseg::align::homography::Homography;
 use fusionseg::align::raster::Raster;
 use fusionseg::align::{AlignOptions, TripAligner, TripOptions};
 use fusionseg::synth::{MaritimeConfig, MaritimeGenerator};
-use std::path::Path;
 
 /// Per trip: (night, pre-alignment error, trip estimate error), thermal-corner errors in px.
 fn run(use_patches: bool) -> Vec<(bool, f64, f64)> {
@@ -28,11 +26,7 @@ fn run(use_patches: bool) -> Vec<(bool, f64, f64)> {
         night_fraction: 0.3,
     })
     .unwrap();
-    let cal = Calibration::from_json(
-        &serde_json::to_string(&gen.calibration).unwrap(),
-        Path::new("calib.json"),
-    )
-    .unwrap();
+    let cal = gen.calibration.clone();
     let pre = cal.homography_rgb_to_thermal().unwrap();
     let (tw, th) = (
         gen.calibration.thermal.width as usize,

@@ -1,7 +1,7 @@
 //! Maritime generator: determinism, ground truth consistent with the rendered frames, and
 //! the documented calibration/residual convention.
 
-use fusionseg::synth::maritime_calib::apply_homography;
+use fusionseg::synth::maritime_calib::{apply_homography, rgb_to_thermal};
 use fusionseg::synth::maritime_scene::ObjectKind;
 use fusionseg::synth::{MaritimeConfig, MaritimeGenerator};
 
@@ -85,7 +85,7 @@ fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
     })
     .unwrap();
     let f = g.render(0, 0).unwrap();
-    let h = g.trips[0].residual * g.calibration.rgb_to_thermal();
+    let h = g.trips[0].residual * rgb_to_thermal(&g.calibration);
     let mut checked = 0;
     for rb in &f.rgb_boxes {
         let Some(tb) = f.thermal_boxes.iter().find(|t| t.object_id == rb.object_id) else {
@@ -98,7 +98,7 @@ fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
         let inside = |b: &[f64; 4], w: f64, hh: f64| {
             b[0] > 0.0 && b[1] > 0.0 && b[0] + b[2] < w - 1.0 && b[1] + b[3] < hh - 1.0
         };
-        let rcal = g.calibration.rgb;
+        let rcal = &g.calibration.rgb;
         // Sail boats' thin masts are sampled differently by the two cameras: skip them.
         let obj = &g.trips[0].objects[rb.object_id as usize - 1];
         let mast = obj.kind == ObjectKind::Boat && obj.shape[1] > 0.6;

@@ -10,7 +10,6 @@
 
 use super::overlay::{draw_box, draw_contour, gray_to_rgb, side_by_side, GROUND_TRUTH, PREDICTION};
 use super::Stopwatch;
-use crate::align::calibration::Calibration;
 use crate::align::pair::AlignOptions;
 use crate::align::raster::Raster;
 use crate::align::trip::{TripAligner, TripOptions};
@@ -109,9 +108,7 @@ pub fn run(
         scale: s.scale,
         night_fraction: 0.3,
     })?;
-    let calib_json = serde_json::to_string(&gen.calibration)
-        .map_err(|e| Error::Invalid(format!("calibration does not serialise: {e}")))?;
-    let calib = Calibration::from_json(&calib_json, Path::new("calib.json"))?;
+    let calib = gen.calibration.clone();
     let prealign = calib.homography_rgb_to_thermal()?;
 
     let mut frames: Vec<Vec<MaritimeFrame>> = Vec::new();

@@ -10,12 +10,15 @@
 //! `M_R = (A · H_R→T)⁻¹ · M_T` with `H_R→T` from the calibration (eq. (3.3)) and `A` the trip's
 //! residual, so warping the RGB image by `H_R→T` and then `A` lands it on the thermal frame.
 
-use super::maritime_calib::{residual_affine, to_rows, CameraCalib, MaritimeCalibration};
+use super::maritime_calib::{
+    camera_from_fov, k_matrix, residual_affine, rgb_to_thermal, rotation_matrix, to_rows,
+};
 use super::maritime_scene::{
     background, column_offset, hazed, object_radiance, pixel_noise, random_object, FloatingObject,
     ObjectKind, SeaState,
 };
 use super::noise::mix64;
+use crate::align::calibration::{Calibration, CameraParams};
 use crate::error::{Error, Result};
 use crate::metrics::coco::{CocoAnnotation, CocoCategory, CocoGroundTruth, CocoImage};
 use glam::{DMat3, DVec3};
@@ -117,7 +120,7 @@ pub struct MaritimeGenerator {
     /// The configuration.
     pub config: MaritimeConfig,
     /// The rig calibration (what `calib.json` holds).
-    pub calibration: MaritimeCalibration,
+    pub calibration: Calibration,
     /// The trips.
     pub trips: Vec<TripSpec>,
 }
@@ -145,7 +148,7 @@ impl MaritimeGenerator {
         let rw = ((960.0 * s).round() as u32).max(16);
         let rh = ((540.0 * s).round() as u32).max(16);
         let mut rng = StdRng::seed_from_u64(mix64(config.seed ^ 0x4D41_5249));
-        let thermal = CameraCalib::from_fov(
+        let thermal = camera_from_fov(
             tw,
             th,
             32.0,
@@ -155,7 +158,7 @@ impl MaritimeGenerator {
                 rng.random_range(-0.5..0.5),
             ],
         );
-        let mut rgb = CameraCalib::from_fov(
+        let mut rgb = camera_from_fov(
             rw,
             rh,
             46.0,
@@ -169,7 +172,7 @@ impl MaritimeGenerator {
         rgb.cx += rng.random_range(-4.0..4.0) * s;
         rgb.cy += rng.random_range(-3.0..3.0) * s;
         rgb.fy *= rng.random_range(0.995..1.005);
-        let calibration = MaritimeCalibration { thermal, rgb };
+        let calibration = Calibration { thermal, rgb };
         let trips = (0..config.trips)
             .map(|i| {
                 let night = config.night_fraction > 0.0
@@ -221,7 +224,7 @@ impl MaritimeGenerator {
             pa * (w * 0.7 * t + ph * 0.5).sin(),
             ra * (w * t + ph).sin(),
         );
-        self.calibration.thermal.k() * self.calibration.thermal.rotation() * rig
+        k_matrix(&self.calibration.thermal) * rotation_matrix(&self.calibration.thermal) * rig
     }
 
     /// Renders frame `frame` of trip `trip`.
@@ -231,7 +234,7 @@ impl MaritimeGenerator {
         })?;
         let t = frame as f64 / MARITIME_FPS;
         let m_t = self.thermal_map(spec, t);
-        let m_r = (spec.residual * self.calibration.rgb_to_thermal()).inverse() * m_t;
+        let m_r = (spec.residual * rgb_to_thermal(&self.calibration)).inverse() * m_t;
         let cal = &self.calibration;
         let pa_t = 1.0 / cal.thermal.fx;
         let pa_r = 1.0 / cal.rgb.fx;
@@ -301,7 +304,7 @@ impl MaritimeGenerator {
     /// homography, `A·H_R→T` (what the alignment must recover; `residual.json` × calibration).
     pub fn true_rgb_to_thermal(&self, trip: usize) -> crate::align::homography::Homography {
         crate::align::homography::Homography {
-            m: to_rows(&(self.trips[trip].residual * self.calibration.rgb_to_thermal())),
+            m: to_rows(&(self.trips[trip].residual * rgb_to_thermal(&self.calibration))),
         }
     }
 
@@ -350,14 +353,14 @@ impl MaritimeGenerator {
                 add_image(
                     &mut gt_t,
                     id,
-                    cal.thermal,
+                    &cal.thermal,
                     format!("trip_{:03}/{f:04}_thermal.png", spec.index),
                     tb,
                 );
                 add_image(
                     &mut gt_r,
                     id,
-                    cal.rgb,
+                    &cal.rgb,
                     format!("trip_{:03}/{f:04}_rgb.png", spec.index),
                     rb,
                 );
@@ -374,9 +377,9 @@ impl MaritimeGenerator {
         for (tr, trip) in frames.iter().enumerate() {
             for (f, fr) in trip.iter().enumerate() {
                 let (cam, name, boxes) = if thermal {
-                    (self.calibration.thermal, "thermal", &fr.thermal_boxes)
+                    (&self.calibration.thermal, "thermal", &fr.thermal_boxes)
                 } else {
-                    (self.calibration.rgb, "rgb", &fr.rgb_boxes)
+                    (&self.calibration.rgb, "rgb", &fr.rgb_boxes)
                 };
                 add_image(
                     &mut gt,
@@ -406,7 +409,7 @@ fn coco_skeleton() -> CocoGroundTruth {
 fn add_image(
     gt: &mut CocoGroundTruth,
     id: u64,
-    cam: CameraCalib,
+    cam: &CameraParams,
     file: String,
     boxes: &[ObjectBox],
 ) {

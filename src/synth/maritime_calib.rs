@@ -11,106 +11,54 @@
 //! * `H_R→T = K_T · R_T · R_R⁻¹ · K_R⁻¹` (eq. (3.3)) maps RGB pixels to thermal pixels. The
 //!   true mapping of the synthetic rig is `A · H_R→T`, `A` the trip's residual (thermal pixels).
 
+use crate::align::calibration::{rot_x, rot_y, rot_z, Calibration, CameraParams, Mat3};
 use glam::{DMat3, DVec3};
-use serde::{Deserialize, Serialize};
 
-/// One camera of the rig: pinhole intrinsics and orientation (the `calib.json` fields).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct CameraCalib {
-    /// Image width in pixels.
-    pub width: u32,
-    /// Image height in pixels.
-    pub height: u32,
-    /// Focal length in pixels along x.
-    pub fx: f64,
-    /// Focal length in pixels along y.
-    pub fy: f64,
-    /// Principal point x (pixel-centre coordinates).
-    pub cx: f64,
-    /// Principal point y.
-    pub cy: f64,
-    /// Yaw in degrees (rotation about the y axis).
-    pub yaw_deg: f64,
-    /// Pitch in degrees (rotation about the x axis).
-    pub pitch_deg: f64,
-    /// Roll in degrees (rotation about the z axis).
-    pub roll_deg: f64,
-}
-
-impl CameraCalib {
-    /// A camera with horizontal field of view `hfov_deg`, square pixels, centred principal
-    /// point and the given orientation.
-    pub fn from_fov(width: u32, height: u32, hfov_deg: f64, ypr_deg: [f64; 3]) -> Self {
-        let fx = (width as f64 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
-        CameraCalib {
-            width,
-            height,
-            fx,
-            fy: fx,
-            cx: (width as f64 - 1.0) / 2.0,
-            cy: (height as f64 - 1.0) / 2.0,
-            yaw_deg: ypr_deg[0],
-            pitch_deg: ypr_deg[1],
-            roll_deg: ypr_deg[2],
-        }
-    }
-
-    /// The intrinsic matrix K (eq. (3.1)).
-    pub fn k(&self) -> DMat3 {
-        DMat3::from_cols(
-            DVec3::new(self.fx, 0.0, 0.0),
-            DVec3::new(0.0, self.fy, 0.0),
-            DVec3::new(self.cx, self.cy, 1.0),
-        )
-    }
-
-    /// The rotation R = R_yaw · R_pitch · R_roll (eq. (3.2)).
-    pub fn rotation(&self) -> DMat3 {
-        rotation_ypr(self.yaw_deg, self.pitch_deg, self.roll_deg)
+/// A pinhole camera (no distortion) with horizontal field of view `hfov_deg`, square pixels,
+/// centred principal point and orientation `ypr_deg` = (yaw, pitch, roll) in degrees.
+pub fn camera_from_fov(width: u32, height: u32, hfov_deg: f64, ypr_deg: [f64; 3]) -> CameraParams {
+    let fx = (width as f64 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
+    CameraParams {
+        width,
+        height,
+        fx,
+        fy: fx,
+        cx: (width as f64 - 1.0) / 2.0,
+        cy: (height as f64 - 1.0) / 2.0,
+        yaw_deg: ypr_deg[0],
+        pitch_deg: ypr_deg[1],
+        roll_deg: ypr_deg[2],
+        dist: None,
     }
 }
 
-/// R = R_yaw · R_pitch · R_roll (eq. (3.2)), angles in degrees, axes as in the module docs.
+/// A row-major 3×3 matrix as a glam matrix.
+fn from_rows(m: &Mat3) -> DMat3 {
+    DMat3::from_cols_array_2d(m).transpose()
+}
+
+/// R = R_yaw · R_pitch · R_roll (eq. (3.2)), angles in degrees, axes as in the module docs
+/// (the rotations of [`crate::align::calibration`]).
 pub fn rotation_ypr(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> DMat3 {
-    let (sy, cy) = yaw_deg.to_radians().sin_cos();
-    let (sp, cp) = pitch_deg.to_radians().sin_cos();
-    let (sr, cr) = roll_deg.to_radians().sin_cos();
-    // glam matrices are column-major: from_cols takes columns.
-    let r_yaw = DMat3::from_cols(
-        DVec3::new(cy, 0.0, -sy),
-        DVec3::new(0.0, 1.0, 0.0),
-        DVec3::new(sy, 0.0, cy),
-    );
-    let r_pitch = DMat3::from_cols(
-        DVec3::new(1.0, 0.0, 0.0),
-        DVec3::new(0.0, cp, sp),
-        DVec3::new(0.0, -sp, cp),
-    );
-    let r_roll = DMat3::from_cols(
-        DVec3::new(cr, sr, 0.0),
-        DVec3::new(-sr, cr, 0.0),
-        DVec3::new(0.0, 0.0, 1.0),
-    );
-    r_yaw * r_pitch * r_roll
+    from_rows(&rot_y(yaw_deg)) * from_rows(&rot_x(pitch_deg)) * from_rows(&rot_z(roll_deg))
 }
 
-/// The rig calibration written to `calib.json`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct MaritimeCalibration {
-    /// The thermal camera.
-    pub thermal: CameraCalib,
-    /// The RGB camera.
-    pub rgb: CameraCalib,
+/// A camera's K (eq. (3.1)) as a glam matrix.
+pub fn k_matrix(c: &CameraParams) -> DMat3 {
+    from_rows(&c.k())
 }
 
-impl MaritimeCalibration {
-    /// H_R→T = K_T · R_T · R_R⁻¹ · K_R⁻¹ (eq. (3.3)).
-    pub fn rgb_to_thermal(&self) -> DMat3 {
-        self.thermal.k()
-            * self.thermal.rotation()
-            * self.rgb.rotation().transpose()
-            * self.rgb.k().inverse()
-    }
+/// A camera's R (eq. (3.2)) as a glam matrix.
+pub fn rotation_matrix(c: &CameraParams) -> DMat3 {
+    rotation_ypr(c.yaw_deg, c.pitch_deg, c.roll_deg)
+}
+
+/// H_R→T = K_T · R_T · R_R⁻¹ · K_R⁻¹ (eq. (3.3)) of an undistorted rig, as a glam matrix.
+pub fn rgb_to_thermal(cal: &Calibration) -> DMat3 {
+    k_matrix(&cal.thermal)
+        * rotation_matrix(&cal.thermal)
+        * rotation_matrix(&cal.rgb).transpose()
+        * k_matrix(&cal.rgb).inverse()
 }
 
 /// Applies a homography to a pixel (homogeneous division).
@@ -167,13 +115,13 @@ mod tests {
 
     #[test]
     fn homography_maps_a_world_direction_consistently() {
-        let t = CameraCalib::from_fov(640, 512, 32.0, [0.4, -1.0, 0.3]);
-        let r = CameraCalib::from_fov(960, 540, 46.0, [-0.6, 0.5, -0.2]);
-        let cal = MaritimeCalibration { thermal: t, rgb: r };
+        let t = camera_from_fov(640, 512, 32.0, [0.4, -1.0, 0.3]);
+        let r = camera_from_fov(960, 540, 46.0, [-0.6, 0.5, -0.2]);
         let d = DVec3::new(0.05, 0.02, 1.0);
-        let pt = t.k() * t.rotation() * d;
-        let pr = r.k() * r.rotation() * d;
-        let (x, y) = apply_homography(&cal.rgb_to_thermal(), pr.x / pr.z, pr.y / pr.z);
+        let pt = k_matrix(&t) * rotation_matrix(&t) * d;
+        let pr = k_matrix(&r) * rotation_matrix(&r) * d;
+        let cal = Calibration { thermal: t, rgb: r };
+        let (x, y) = apply_homography(&rgb_to_thermal(&cal), pr.x / pr.z, pr.y / pr.z);
         assert!((x - pt.x / pt.z).abs() < 1e-9 && (y - pt.y / pt.z).abs() < 1e-9);
     }
 

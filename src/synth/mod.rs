@@ -14,4 +14,3 @@ pub mod noise;
 pub use endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};
 pub use endoscope_dataset::{endoscope_sequence, write_endoscope_dataset};
 pub use maritime::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
-pub use maritime_calib::{CameraCalib, MaritimeCalibration};

@@ -10,6 +10,7 @@
 //!   the requested size.
 
 use super::wnet::AlignedPair;
+use crate::align::calibration::Calibration;
 use crate::align::homography::Homography;
 use crate::align::raster::Raster;
 use crate::detect::rgbt_input::{prepare, raster_tensor, resized};
@@ -17,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::nn::graph::ResizeMode;
 use crate::synth::endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};
 use crate::synth::endoscope_dataset::labelled_frames;
-use crate::synth::{MaritimeCalibration, MaritimeConfig, MaritimeGenerator};
+use crate::synth::{MaritimeConfig, MaritimeGenerator};
 use crate::tensor::Tensor;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -119,8 +120,8 @@ pub fn maritime_pairs(
             Ok(out)
         }
         Source::Dir(dir) => {
-            let calib: MaritimeCalibration = read_json(&dir.join("calib.json"))?;
-            let base = calib.rgb_to_thermal();
+            let calib = Calibration::load(&dir.join("calib.json"))?;
+            let base = crate::synth::maritime_calib::rgb_to_thermal(&calib);
             let mut out = Vec::new();
             for t in 0..trips {
                 let tdir = dir.join(format!("trip_{t:03}"));
