@@ -8,13 +8,14 @@
 //!
 //! ```text
 //! cargo run --release --example align_report -- [SCALE] [FRAMES] [SEED] [TRIPS] \
-//!     [MIN_SCORE] [SIGMA] [MAX_CORNER_SIGMA] [AMBIGUITY]
+//!     [MIN_SCORE] [SIGMA] [MAX_CORNER_SIGMA] [AMBIGUITY] [COAST_FRACTION] [PATCH_SIZE]
 //! cargo run --release --example align_report -- 0.125 8 7 2     # the demo's trips (80×64)
 //! ```
 //!
-//! The optional arguments override `PatchOptions::{min_score, sigma, ambiguity_ratio}` and, for
+//! The optional arguments override `PatchOptions::{min_score, sigma, ambiguity_ratio, patch_size}` and, for
 //! the default variant, `TripOptions::max_corner_sigma_px` (e.g. `1e9` accepts fits that
-//! leave parameters at the prior).
+//! leave parameters at the prior); `COAST_FRACTION` sets `MaritimeConfig::coast_fraction`
+//! (0: open sea only, 1: every trip along a coast).
 
 use fusionseg::align::homography::Homography;
 use fusionseg::align::raster::Raster;
@@ -43,6 +44,7 @@ fn main() -> fusionseg::Result<()> {
         min_score: arg(5, PatchOptions::default().min_score),
         sigma: arg(6, PatchOptions::default().sigma),
         ambiguity_ratio: arg(8, PatchOptions::default().ambiguity_ratio),
+        patch_size: arg(10, PatchOptions::default().patch_size),
         ..PatchOptions::default()
     };
     let gen = MaritimeGenerator::new(MaritimeConfig {
@@ -51,6 +53,7 @@ fn main() -> fusionseg::Result<()> {
         frames,
         scale,
         night_fraction: 0.3,
+        coast_fraction: arg(9, MaritimeConfig::default().coast_fraction),
     })?;
     let cal = gen.calibration.clone();
     let pre = cal.homography_rgb_to_thermal()?;
@@ -120,13 +123,21 @@ fn main() -> fusionseg::Result<()> {
                 },
             ),
         ];
+        let sea = &gen.trips[t].sea;
+        let coast = sea.coast.as_ref().map_or("open sea".to_string(), |c| {
+            format!(
+                "coast at {:.1} km over azimuths {:.1}°..{:.1}°, ridge {:.0} m, {} buildings",
+                c.distance / 1000.0,
+                c.azimuth.0.to_degrees(),
+                c.azimuth.1.to_degrees(),
+                c.ridge,
+                c.buildings.len()
+            )
+        });
         println!(
-            "trip {t} ({}): pre-alignment corner error {:.3} px",
-            if gen.trips[t].sea.night {
-                "night"
-            } else {
-                "day"
-            },
+            "trip {t} ({}, visibility {:.1} km, {coast}): pre-alignment corner error {:.3} px",
+            if sea.night { "night" } else { "day" },
+            sea.visibility / 1000.0,
             err(&pre)
         );
         for (name, ao, to) in &variants {
@@ -150,6 +161,11 @@ fn main() -> fusionseg::Result<()> {
             println!(
                 "    collected correspondences within 0.5 px of the truth: {good}/{} ({xinfo} with x information)",
                 res.len()
+            );
+            let (e, tr) = (est.fine.decompose(), fine_truth.decompose());
+            println!(
+                "    fine estimate: scale {:.4} rot {:.3}° t ({:.2}, {:.2}); truth: scale {:.4} rot {:.3}° t ({:.2}, {:.2})",
+                e.scale, e.rotation_deg, e.tx, e.ty, tr.scale, tr.rotation_deg, tr.tx, tr.ty
             );
             println!(
                 "  trip accumulation, {name}: {:.3} px (accepted {}, {} correspondences, {} patches, {} inliers{}); per pair matches/collected inliers/stacked patches: {}",

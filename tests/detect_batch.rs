@@ -36,6 +36,7 @@ fn corrupt_and_unpaired_files_are_reported_and_runs_resume() {
         frames: 3,
         scale: 0.1,
         night_fraction: 0.0,
+        coast_fraction: 0.7,
     })
     .unwrap();
     gen.write(&data, &|| ()).unwrap();

@@ -12,6 +12,7 @@ fn small(seed: u64) -> MaritimeGenerator {
         frames: 2,
         scale: 0.3,
         night_fraction: 0.5,
+        coast_fraction: 0.7,
     })
     .unwrap()
 }
@@ -82,6 +83,7 @@ fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
         frames: 1,
         scale: 0.5,
         night_fraction: 0.0,
+        coast_fraction: 0.7,
     })
     .unwrap();
     let f = g.render(0, 0).unwrap();
@@ -132,6 +134,37 @@ fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
 }
 
 #[test]
+fn coast_fraction_chooses_coastal_trips_and_leaves_the_rest_of_a_trip_alone() {
+    let with = |coast_fraction| {
+        MaritimeGenerator::new(MaritimeConfig {
+            seed: 4,
+            trips: 6,
+            frames: 1,
+            scale: 0.25,
+            night_fraction: 0.3,
+            coast_fraction,
+        })
+        .unwrap()
+    };
+    let (all, none, some) = (with(1.0), with(0.0), with(0.5));
+    assert!(all.trips.iter().all(|t| t.sea.coast.is_some()));
+    assert!(none.trips.iter().all(|t| t.sea.coast.is_none()));
+    assert!(some.trips[0].sea.coast.is_some(), "trip 0 has a coast");
+    // The coast draws from its own stream: objects, residual and sea are the same.
+    for (a, b) in all.trips.iter().zip(&none.trips) {
+        assert_eq!(a.residual_params, b.residual_params);
+        assert_eq!(a.objects.len(), b.objects.len());
+        assert_eq!(a.sea.water_temp, b.sea.water_temp);
+    }
+    // Land shows in both cameras, so the frames differ from the open-sea ones; the object
+    // masks (the ground truth) are the same, every object standing in front of the land.
+    let (fa, fb) = (all.render(0, 0).unwrap(), none.render(0, 0).unwrap());
+    assert_ne!(fa.rgb, fb.rgb);
+    assert_ne!(fa.thermal, fb.thermal);
+    assert_eq!(fa.mask, fb.mask);
+}
+
+#[test]
 fn bad_configuration_is_an_error() {
     let e = MaritimeGenerator::new(MaritimeConfig {
         scale: 0.0,
@@ -144,6 +177,12 @@ fn bad_configuration_is_an_error() {
         ..MaritimeConfig::default()
     })
     .is_err());
+    let e = MaritimeGenerator::new(MaritimeConfig {
+        coast_fraction: 1.5,
+        ..MaritimeConfig::default()
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("coast_fraction"), "{e}");
 }
 
 #[test]

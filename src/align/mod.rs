@@ -19,6 +19,7 @@ pub mod features;
 pub mod fft;
 pub mod logpolar;
 pub mod pair;
+pub mod patch_stack;
 pub mod patches;
 pub mod phase;
 pub mod preprocess;

@@ -60,7 +60,9 @@ pub enum PatchRepresentation {
 pub struct PatchOptions {
     /// What is correlated (default orientation).
     pub representation: PatchRepresentation,
-    /// Gaussian smoothing before the gradient, pixels of each pyramid level (default 1.5).
+    /// Gaussian smoothing before the gradient, pixels of each pyramid level (default 0.8: a
+    /// wider blur merges nearby edges whose strengths differ between the modalities, such as a
+    /// coastline's skyline and waterline, and biases the peak).
     pub sigma: f64,
     /// Edge strength, in gradient-noise standard deviations, at which the orientation weight
     /// reaches ½ (`ε = k·σ_g`; default 3).
@@ -68,19 +70,24 @@ pub struct PatchOptions {
     /// The coarsest pyramid level is the first at most this wide (default 200 px).
     pub max_level_width: usize,
     /// Search radius of the first matching pass on the coarsest level, and of a
-    /// [`SurfaceStack`]'s window, level pixels (default 4).
+    /// [`crate::align::patch_stack::SurfaceStack`]'s window, level pixels (default 4).
     pub search_radius: usize,
     /// Search radius of the later passes, level pixels (default 2).
     pub refine_radius: usize,
     /// Least normalised correlation at the peak for a patch to count (default 0.3).
     pub min_score: f64,
-    /// Least stacked ZNCC at the peak for a place of a [`SurfaceStack`] to count (default
+    /// Least stacked ZNCC at the peak for a place of a [`crate::align::patch_stack::SurfaceStack`] to count (default
     /// 0.15: stacking over frames lowers the correlation of modality-specific content while the
     /// peak of the shared structure stays put).
     pub stack_min_score: f64,
     /// Least mean `|D|²` in both patches (default 0.25; ≈ 1 for structure well above the noise,
     /// ≈ 0.1 for pure noise): flat or noise-only patches carry no correspondence.
     pub min_energy: f64,
+    /// Side of the square patches, pixels of the level they are matched on (default 16;
+    /// at most a quarter of the level's smaller side is used). Patches overlap by half.
+    /// Small patches keep structures of different kinds (a coastline, the waves below it)
+    /// apart, so each measures its own displacement.
+    pub patch_size: usize,
     /// A patch is ambiguous, and dropped, when a shift at least 1.5 px away from the peak (in
     /// the peak's information metric) scores at least this fraction of it (default 0.85).
     pub ambiguity_ratio: f64,
@@ -96,7 +103,7 @@ impl Default for PatchOptions {
     fn default() -> Self {
         PatchOptions {
             representation: PatchRepresentation::Orientation,
-            sigma: 1.5,
+            sigma: 0.8,
             noise_factor: 3.0,
             max_level_width: 200,
             search_radius: 4,
@@ -104,6 +111,7 @@ impl Default for PatchOptions {
             min_score: 0.3,
             stack_min_score: 0.15,
             min_energy: 0.25,
+            patch_size: 16,
             ambiguity_ratio: 0.85,
             max_corner_sigma_px: 0.5,
             prior_sigma_px: 3.0,
@@ -691,7 +699,8 @@ fn global_shift(t: &(Plane, Plane), m: &(Plane, Plane), max_shift: f64) -> (f64,
 }
 
 /// One pyramid level: the thermal field, the pre-aligned RGB grey image and its validity.
-struct Level {
+#[derive(Debug)]
+pub(crate) struct Level {
     factor: f64,
     thermal: (Plane, Plane),
     rgb: Plane,
@@ -717,14 +726,14 @@ pub struct PatchSurface {
 }
 
 /// Everything patch matching needs about the moving (RGB) side at one level and warp.
-struct MovingSide {
-    hinv: Homography,
-    b: usize,
+pub(crate) struct MovingSide {
+    pub(crate) hinv: Homography,
+    pub(crate) b: usize,
 }
 
 /// Surfaces of all usable patches of the thermal field against the RGB field warped by `h`
 /// (level pixels, pre-aligned RGB → thermal).
-fn patch_surfaces(
+pub(crate) fn patch_surfaces(
     lev: &Level,
     h: &Homography,
     radius: usize,
@@ -743,7 +752,7 @@ fn patch_surfaces(
     let m = field(&warped, Some(&valid), o);
     let imode = o.representation == PatchRepresentation::Intensity;
     let t = &lev.thermal;
-    let b = ((w.min(hh) / 4).clamp(16, 48) / 2) * 2;
+    let b = (o.patch_size.min(w.min(hh) / 4).max(8) / 2) * 2;
     let step = b / 2;
     let r = radius as i64;
     let lo = radius + 1;
@@ -838,7 +847,7 @@ fn patch_surfaces(
 /// weak, ambiguous or undetermined. `hinv` maps thermal to pre-aligned RGB (level pixels) and
 /// `b` is the patch size.
 #[allow(clippy::needless_range_loop)] // 3×3 stencil by index
-fn peak_constraint(
+pub(crate) fn peak_constraint(
     sf: &PatchSurface,
     radius: usize,
     b: usize,
@@ -986,7 +995,7 @@ pub struct PatchAlignment {
 
 /// The factor `2^l` of the coarsest pyramid level: the first at most `max_level_width` wide
 /// (and at least 48 px high).
-fn coarsest_factor(w: usize, h: usize, o: &PatchOptions) -> f64 {
+pub(crate) fn coarsest_factor(w: usize, h: usize, o: &PatchOptions) -> f64 {
     let mut f = 1.0;
     while (w as f64 / f) > o.max_level_width as f64 && (h as f64 / (2.0 * f)) >= 48.0 {
         f *= 2.0;
@@ -995,7 +1004,13 @@ fn coarsest_factor(w: usize, h: usize, o: &PatchOptions) -> f64 {
 }
 
 /// One pyramid level at factor `f` (thermal field, RGB grey image, validity).
-fn make_level(thermal: &Plane, rgb: &Plane, valid: &Plane, f: f64, o: &PatchOptions) -> Level {
+pub(crate) fn make_level(
+    thermal: &Plane,
+    rgb: &Plane,
+    valid: &Plane,
+    f: f64,
+    o: &PatchOptions,
+) -> Level {
     let (t, r, v) = if f == 1.0 {
         (thermal.clone(), rgb.clone(), valid.clone())
     } else {
@@ -1013,125 +1028,8 @@ fn make_level(thermal: &Plane, rgb: &Plane, valid: &Plane, f: f64, o: &PatchOpti
     }
 }
 
-/// Patch correlation surfaces stacked over the frames of a trip (seed 001 §3.4.2 end, §3.6).
-///
-/// Both cameras are fixed on the rig, so after the pre-alignment the residual displacement at
-/// each place of the thermal frame is the same in every frame of a trip. Instead of demanding a
-/// clear peak from every frame's patch, the correlation sums of each patch (at the pyramid's
-/// coarsest level, around the pre-alignment) are added over the frames — the ZNCC of the patch
-/// stacked over time — and each place yields one direction-weighted correspondence from the
-/// peak of its stacked surface. Frames without structure add (almost) nothing; faint but
-/// consistent structure (a hazy horizon, a faint wave pattern) adds up over the trip.
-#[derive(Clone, Debug, Default)]
-pub struct SurfaceStack {
-    factor: f64,
-    size: Option<(usize, usize)>,
-    b: usize,
-    cells: std::collections::BTreeMap<(usize, usize), PatchSurface>,
-    observations: usize,
-}
-
-impl SurfaceStack {
-    /// An empty stack.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Adds one pair (thermal grey, pre-aligned RGB grey and its validity, thermal frame);
-    /// returns how many patch surfaces it contributed. Errors on a size change.
-    pub fn add(
-        &mut self,
-        thermal: &Plane,
-        rgb: &Plane,
-        valid: &Plane,
-        o: &PatchOptions,
-    ) -> Result<usize> {
-        let (w, h) = (thermal.width, thermal.height);
-        if (rgb.width, rgb.height) != (w, h) || (valid.width, valid.height) != (w, h) {
-            return Err(Error::Shape(format!(
-                "patch stack: thermal {w}x{h}, rgb {}x{}, mask {}x{} differ",
-                rgb.width, rgb.height, valid.width, valid.height
-            )));
-        }
-        if let Some(sz) = self.size {
-            if sz != (w, h) {
-                return Err(Error::Shape(format!(
-                    "patch stack: frame {w}x{h} after {}x{} frames",
-                    sz.0, sz.1
-                )));
-            }
-        }
-        let f = coarsest_factor(w, h, o);
-        let lev = make_level(thermal, rgb, valid, f, o);
-        let Some((side, surfaces)) =
-            patch_surfaces(&lev, &Homography::identity(), o.search_radius, o)
-        else {
-            return Ok(0);
-        };
-        self.size = Some((w, h));
-        self.factor = f;
-        self.b = side.b;
-        let n = surfaces.len();
-        for sf in surfaces {
-            let e = self
-                .cells
-                .entry((sf.x0, sf.y0))
-                .or_insert_with(|| PatchSurface {
-                    num: vec![0.0; sf.num.len()],
-                    et: vec![0.0; sf.et.len()],
-                    em: 0.0,
-                    ..sf.clone()
-                });
-            for k in 0..sf.num.len() {
-                if sf.num[k].is_finite() {
-                    e.num[k] += sf.num[k];
-                    e.et[k] += sf.et[k];
-                }
-            }
-            e.em += sf.em;
-        }
-        self.observations += n;
-        Ok(n)
-    }
-
-    /// Patch observations added so far (patches × frames).
-    pub fn observations(&self) -> usize {
-        self.observations
-    }
-
-    /// Thermal-frame centres of the places observed so far (level-0 pixels).
-    pub fn centres(&self) -> Vec<Point> {
-        let c = (self.b as f64 - 1.0) / 2.0;
-        self.cells
-            .keys()
-            .map(|&(x, y)| ((x as f64 + c) * self.factor, (y as f64 + c) * self.factor))
-            .collect()
-    }
-
-    /// One correspondence per place whose stacked surface has a clear peak (level-0 pixels,
-    /// pre-aligned RGB → thermal).
-    pub fn constraints(&self, o: &PatchOptions) -> Vec<Constraint> {
-        let f = self.factor;
-        let o = PatchOptions {
-            min_score: o.stack_min_score,
-            ..*o
-        };
-        self.cells
-            .values()
-            .filter_map(|sf| {
-                peak_constraint(sf, o.search_radius, self.b, &Homography::identity(), &o)
-            })
-            .map(|c| Constraint {
-                src: (c.src.0 * f, c.src.1 * f),
-                dst: (c.dst.0 * f, c.dst.1 * f),
-                ..c
-            })
-            .collect()
-    }
-}
-
 /// Scales a level-0 homography to level coordinates (`x_l = x_0 / f`).
-fn to_level(h: &Homography, f: f64) -> Homography {
+pub(crate) fn to_level(h: &Homography, f: f64) -> Homography {
     let s = Homography {
         m: [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, 1.0]],
     };

@@ -12,7 +12,8 @@
 
 use crate::align::homography::{Decomposition, Homography};
 use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
-use crate::align::patches::{fit_constraints, Constraint, SurfaceStack};
+use crate::align::patch_stack::SurfaceStack;
+use crate::align::patches::{fit_constraints, Constraint};
 use crate::align::ransac::{ransac, Point, RansacOptions};
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
@@ -33,7 +34,7 @@ pub struct TripOptions {
     pub min_pair_inliers: usize,
     /// Collect feature matches (default true).
     pub use_features: bool,
-    /// Stack patch correlation surfaces over the trip ([`crate::align::patches::SurfaceStack`];
+    /// Stack patch correlation surfaces over the trip ([`crate::align::patch_stack::SurfaceStack`];
     /// default true).
     pub use_patches: bool,
     /// With patch correspondences, reject a trip estimate whose predicted mean corner standard
@@ -45,6 +46,9 @@ pub struct TripOptions {
     /// correspondences a general affine map would leave the first row undetermined where only
     /// horizontal structure (horizon, waves) is seen).
     pub patch_model: crate::align::ransac::Model,
+    /// With patch correspondences, how many times the kept frames are stacked again around
+    /// the current estimate and refitted (default 2; [`SurfaceStack::constraints_at`]).
+    pub refine_passes: usize,
 }
 
 impl Default for TripOptions {
@@ -58,6 +62,7 @@ impl Default for TripOptions {
             use_patches: true,
             max_corner_sigma_px: 1.0,
             patch_model: crate::align::ransac::Model::Similarity,
+            refine_passes: 2,
         }
     }
 }
@@ -70,7 +75,7 @@ pub struct FrameReport {
     /// Per-pair RANSAC inliers collected (0 when the pair was too weak).
     pub collected: usize,
     /// Patch correlation surfaces the pair added to the trip's stack
-    /// ([`crate::align::patches::SurfaceStack`]).
+    /// ([`crate::align::patch_stack::SurfaceStack`]).
     pub patches: usize,
 }
 
@@ -85,7 +90,8 @@ pub struct TripAlignment {
     pub full: Homography,
     /// Decomposition of the estimated `H_F` (eq. 3.9), before gating.
     pub decomposition: Decomposition,
-    /// Correspondences used (feature points and patches).
+    /// Correspondences of the final fit (feature points and patches; with refinement passes,
+    /// those of the last pass).
     pub correspondences: usize,
     /// Of which patch correspondences.
     pub patch_correspondences: usize,
@@ -208,6 +214,15 @@ impl TripAligner {
         all
     }
 
+    /// The correspondences of a refinement pass around `fine` (pre-aligned RGB → thermal): the
+    /// collected feature points and the kept frames' patches stacked again with the RGB side
+    /// warped by `fine` ([`SurfaceStack::constraints_at`]).
+    pub fn constraints_around(&self, fine: &Homography) -> Vec<Constraint> {
+        let mut all = self.cons.clone();
+        all.extend(self.stack.constraints_at(fine, &self.align.patches));
+        all
+    }
+
     /// Fraction of the `grid × grid` cells of the thermal image holding a correspondence.
     pub fn coverage(&self) -> f64 {
         let Some((w, h)) = self.size else { return 0.0 };
@@ -231,7 +246,9 @@ impl TripAligner {
     /// feature points: RANSAC + least-squares refit. With patch correspondences: the robust
     /// direction-weighted fit of [`fit_constraints`] over all of them, started from the RANSAC
     /// estimate of the feature points when that exists and passes the gates, else from the
-    /// identity (the pre-alignment). Works before [`Self::is_ready`] too (the caller decides).
+    /// identity (the pre-alignment), then refined `refine_passes` times on the kept frames
+    /// stacked again around the estimate. Works before [`Self::is_ready`] too (the caller
+    /// decides).
     pub fn estimate(&self) -> Result<TripAlignment> {
         let Some((w, h)) = self.size else {
             return Err(Error::Invalid("trip: no pairs were added".into()));
@@ -265,9 +282,10 @@ impl TripAligner {
             .map(|c| (c.src, c.dst))
             .unzip();
         let rs = ransac(&src, &dst, &ro);
-        let (est, n_inliers, sigma) = if n_patches == 0 {
+        // (estimate, inliers, predicted corner σ, correspondences of the final fit)
+        let (est, n_inliers, sigma, n_used) = if n_patches == 0 {
             match rs {
-                Ok(r) => (r.homography, r.n_inliers, f64::INFINITY),
+                Ok(r) => (r.homography, r.n_inliers, f64::INFINITY, cons.len()),
                 Err(e) => {
                     return Ok(TripAlignment {
                         reason: Some(if self.stack.observations() > 0 {
@@ -288,16 +306,19 @@ impl TripAligner {
                 Ok(r) if self.align.gates.check(&r.homography, cx, cy).is_ok() => r.homography,
                 _ => Homography::identity(),
             };
-            match fit_constraints(
-                self.trip.patch_model,
-                &cons,
-                &init,
-                self.align.ransac.threshold_px,
-                Some(self.align.patches.prior_sigma_px),
-                w,
-                h,
-            ) {
-                Ok(f) => (f.homography, f.n_inliers, f.corner_sigma_px),
+            let fit = |cons: &[Constraint], init: &Homography| {
+                fit_constraints(
+                    self.trip.patch_model,
+                    cons,
+                    init,
+                    self.align.ransac.threshold_px,
+                    Some(self.align.patches.prior_sigma_px),
+                    w,
+                    h,
+                )
+            };
+            let mut cur = match fit(&cons, &init) {
+                Ok(f) => (f.homography, f.n_inliers, f.corner_sigma_px, cons.len()),
                 Err(e) => {
                     return Ok(TripAlignment {
                         reason: Some(format!(
@@ -307,7 +328,22 @@ impl TripAligner {
                         ..base
                     })
                 }
+            };
+            // Coarse to fine over the trip: stack the kept frames again around the estimate,
+            // so the peaks are measured near zero shift, and refit.
+            for _ in 0..self.trip.refine_passes {
+                if self.align.gates.check(&cur.0, cx, cy).is_err() {
+                    break;
+                }
+                let refined = self.constraints_around(&cur.0);
+                match fit(&refined, &cur.0) {
+                    Ok(f) if refined.len() > self.cons.len() => {
+                        cur = (f.homography, f.n_inliers, f.corner_sigma_px, refined.len())
+                    }
+                    _ => break,
+                }
             }
+            cur
         };
         let reason = self.align.gates.check(&est, cx, cy).err().or_else(|| {
             (n_patches > 0 && (sigma.is_nan() || sigma > self.trip.max_corner_sigma_px)).then(|| {
@@ -329,8 +365,8 @@ impl TripAligner {
             decomposition: est.decompose(),
             inliers: n_inliers,
             corner_sigma_px: sigma,
-            correspondences: cons.len(),
-            patch_correspondences: n_patches,
+            correspondences: n_used,
+            patch_correspondences: n_used - self.cons.len(),
             accepted,
             reason,
             ..base

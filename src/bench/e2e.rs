@@ -31,6 +31,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         frames: 2,
         scale: 1.0,
         night_fraction: 0.0,
+        coast_fraction: 0.7,
     })?;
     let pair = mgen.render(0, 0)?;
     let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(pair.rgb));

@@ -38,6 +38,9 @@ struct MaritimeArgs {
     /// Fraction of night trips.
     #[arg(long, default_value_t = 0.3)]
     night_fraction: f64,
+    /// Fraction of trips along a coast (land on the horizon); the rest are on the open sea.
+    #[arg(long, default_value_t = 0.7)]
+    coast_fraction: f64,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -92,6 +95,7 @@ pub fn run(args: Args) -> Result<()> {
                 frames: a.frames,
                 scale: a.scale,
                 night_fraction: a.night_fraction,
+                coast_fraction: a.coast_fraction,
             })?;
             let pb = progress((a.trips * a.frames) as u64);
             g.write(&a.out, &|| pb.inc(1))?;

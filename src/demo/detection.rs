@@ -107,6 +107,7 @@ pub fn run(
         frames: s.frames,
         scale: s.scale,
         night_fraction: 0.3,
+        coast_fraction: 0.7,
     })?;
     let calib = gen.calibration.clone();
     let prealign = calib.homography_rgb_to_thermal()?;

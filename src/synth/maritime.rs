@@ -2,7 +2,8 @@
 //! (640×512 at scale 1) and an RGB camera with another resolution, aspect and field of view
 //! on one rig; calibration (K, yaw/pitch/roll per camera) plus a per-trip residual similarity
 //! that the alignment must recover; sky, waves, horizon, haze; boats, buoys, swimmers and
-//! debris from a few pixels to large, hot in thermal and variously visible in RGB; night trips
+//! debris from a few pixels to large, hot in thermal and variously visible in RGB; a coastline
+//! with hills and a harbour town on the horizon of most trips; night trips
 //! with an almost dark RGB image; objects drift and waves move from frame to frame.
 //!
 //! Rendering: each camera is a 3×3 map `M` from world directions to its pixels. The thermal
@@ -13,6 +14,7 @@
 use super::maritime_calib::{
     camera_from_fov, k_matrix, residual_affine, rgb_to_thermal, rotation_matrix, to_rows,
 };
+use super::maritime_coast::Coastline;
 use super::maritime_scene::{
     background, column_offset, hazed, object_radiance, pixel_noise, random_object, FloatingObject,
     ObjectKind, SeaState,
@@ -52,6 +54,9 @@ pub struct MaritimeConfig {
     pub scale: f64,
     /// Fraction of night trips (trip 1 of 2+ is always a night trip when this is > 0).
     pub night_fraction: f64,
+    /// Fraction of trips along a coast, with land on the horizon (trip 0 always runs along
+    /// one when this is > 0); the others are on the open sea.
+    pub coast_fraction: f64,
 }
 
 impl Default for MaritimeConfig {
@@ -62,6 +67,7 @@ impl Default for MaritimeConfig {
             frames: 10,
             scale: 1.0,
             night_fraction: 0.3,
+            coast_fraction: 0.7,
         }
     }
 }
@@ -137,6 +143,16 @@ impl MaritimeGenerator {
                 config.scale
             )));
         }
+        for (name, f) in [
+            ("night_fraction", config.night_fraction),
+            ("coast_fraction", config.coast_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&f) {
+                return Err(Error::Invalid(format!(
+                    "maritime: {name} {f} is outside [0, 1]"
+                )));
+            }
+        }
         if config.trips == 0 || config.frames == 0 {
             return Err(Error::Invalid(
                 "maritime: need at least one trip and one frame".into(),
@@ -187,8 +203,21 @@ impl MaritimeGenerator {
                     trng.random_range(-9.0..9.0) * s,
                 );
                 let centre = ((tw as f64 - 1.0) / 2.0, (th as f64 - 1.0) / 2.0);
-                let sea = SeaState::random(&mut trng, night, trip_seed);
+                let mut sea = SeaState::random(&mut trng, night, trip_seed);
                 let half_fov = (32.0f64 / 2.0).to_radians();
+                // The coast comes from its own stream, so the rest of the trip is the same
+                // with or without one.
+                let mut crng = StdRng::seed_from_u64(mix64(trip_seed ^ 0xC0A57));
+                let coast = config.coast_fraction > 0.0
+                    && (i == 0 || crng.random::<f64>() < config.coast_fraction);
+                if coast {
+                    sea.coast = Some(Coastline::random(
+                        &mut crng,
+                        half_fov,
+                        sea.visibility,
+                        night,
+                    ));
+                }
                 let n = trng.random_range(3..9);
                 let objects = (0..n)
                     .map(|k| random_object(&mut trng, k as u32 + 1, half_fov, &sea))

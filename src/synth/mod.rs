@@ -8,6 +8,7 @@ pub mod endoscope_kinematics;
 pub mod endoscope_tissue;
 pub mod maritime;
 pub mod maritime_calib;
+pub mod maritime_coast;
 pub mod maritime_scene;
 pub mod noise;
 
