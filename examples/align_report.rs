@@ -9,7 +9,7 @@
 //! ```text
 //! cargo run --release --example align_report -- [SCALE] [FRAMES] [SEED] [TRIPS] \
 //!     [MIN_SCORE] [SIGMA] [MAX_CORNER_SIGMA] [AMBIGUITY] [COAST_FRACTION] [PATCH_SIZE]
-//! cargo run --release --example align_report -- 0.125 8 7 2     # the demo's trips (80×64)
+//! cargo run --release --example align_report -- 0.25 16 7 8     # 8 trips at the demo's 160×128
 //! ```
 //!
 //! The optional arguments override `PatchOptions::{min_score, sigma, ambiguity_ratio, patch_size}` and, for
