@@ -55,3 +55,40 @@ fn mismatched_sizes_and_missing_ground_truth_are_errors() {
     assert!(e.contains("b.npy") && e.contains("no ground truth"), "{e}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+#[test]
+fn detect_and_synth_folders_are_read_for_their_role_files() {
+    let root = temp_dir("roles");
+    let (pred, gt) = (root.join("pred"), root.join("gt"));
+    std::fs::create_dir_all(&pred).unwrap();
+    std::fs::create_dir_all(&gt).unwrap();
+    // `detect` writes a confidence map and a binary mask per frame …
+    let conf = Tensor::new([1, 1, 2, 2], vec![0.9, 0.1, 0.2, 0.8]).unwrap();
+    conf.write_npy(pred.join("0003_conf.npy")).unwrap();
+    image::GrayImage::new(2, 2)
+        .save(pred.join("0003_mask.png"))
+        .unwrap();
+    // … and `synth maritime` the inputs beside the ground-truth mask.
+    let mask = image::GrayImage::from_fn(2, 2, |x, y| image::Luma([if x == y { 255 } else { 0 }]));
+    mask.save(gt.join("0003_mask.png")).unwrap();
+    image::RgbImage::new(3, 2)
+        .save(gt.join("0003_rgb.png"))
+        .unwrap();
+    image::GrayImage::new(2, 2)
+        .save(gt.join("0003_thermal.png"))
+        .unwrap();
+    let pairs = load_pairs(&pred, &gt).unwrap();
+    assert_eq!(pairs.len(), 1);
+    assert_eq!(pairs[0].confidence, vec![0.9, 0.1, 0.2, 0.8]);
+    assert_eq!(pairs[0].ground_truth, vec![true, false, false, true]);
+    // Without role names, two files under one frame number stay an error.
+    let plain = root.join("plain");
+    std::fs::create_dir_all(&plain).unwrap();
+    conf.write_npy(plain.join("0003.npy")).unwrap();
+    image::GrayImage::new(2, 2)
+        .save(plain.join("frame_3.png"))
+        .unwrap();
+    let e = load_pairs(&plain, &gt).unwrap_err().to_string();
+    assert!(e.contains("both pair"), "{e}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

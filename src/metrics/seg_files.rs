@@ -6,7 +6,11 @@
 //! `.npy` (foreground > 0.5). Files pair by stem after dropping one of the suffixes
 //! `_mask`, `_gt`, `_pred`, `_conf`, `_prob`; a stem ending in digits pairs by that frame
 //! number (so `0007_pred.npy`, `frame_000007.png` from `fusionseg track` and `00007_mask.png`
-//! from `fusionseg synth` all pair).
+//! from `fusionseg synth` all pair). A folder that holds files named for their role is read
+//! for those only: predictions `_conf`, `_prob`, `_pred`; ground truths `_mask`, `_gt` — so a
+//! `fusionseg detect` output folder (`_conf.npy` beside `_mask.png`) and a `fusionseg synth
+//! maritime` trip folder (`_mask.png` beside `_rgb.png` and `_thermal.png`) can be passed as
+//! they are.
 
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
@@ -30,6 +34,12 @@ pub struct SegPair {
 }
 
 const SUFFIXES: [&str; 5] = ["_mask", "_gt", "_pred", "_conf", "_prob"];
+
+/// Suffixes naming a prediction.
+const PREDICTION_SUFFIXES: [&str; 3] = ["_conf", "_prob", "_pred"];
+
+/// Suffixes naming a ground truth.
+const GROUND_TRUTH_SUFFIXES: [&str; 2] = ["_mask", "_gt"];
 
 /// The pairing key of a file name: the frame number when the stem (without suffix) ends in
 /// digits, else the stem.
@@ -55,19 +65,33 @@ fn display_name(path: &Path) -> Option<String> {
     )
 }
 
-/// `.npy` and `.png` files of a folder by pairing key; two files with one key are an error.
-fn list(dir: &Path) -> Result<BTreeMap<String, PathBuf>> {
+/// Whether the file's stem ends in one of `suffixes`.
+fn has_suffix(path: &Path, suffixes: &[&str]) -> bool {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .is_some_and(|s| suffixes.iter().any(|x| s.ends_with(x)))
+}
+
+/// `.npy` and `.png` files of a folder by pairing key — only those named for their `role`
+/// (`role` suffixes) when there are any; two files with one key are an error.
+fn list(dir: &Path, role: &[&str]) -> Result<BTreeMap<String, PathBuf>> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut out = BTreeMap::new();
+    let mut files = Vec::new();
     for entry in rd {
         let path = entry.map_err(|e| Error::io(dir, e))?.path();
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase);
-        if !matches!(ext.as_deref(), Some("npy") | Some("png")) {
-            continue;
+        if matches!(ext.as_deref(), Some("npy") | Some("png")) {
+            files.push(path);
         }
+    }
+    if files.iter().any(|p| has_suffix(p, role)) {
+        files.retain(|p| has_suffix(p, role));
+    }
+    let mut out = BTreeMap::new();
+    for path in files {
         if let Some(k) = pairing_key(&path) {
             if let Some(prev) = out.insert(k.clone(), path.clone()) {
                 return Err(Error::Invalid(format!(
@@ -136,8 +160,8 @@ fn is_npy(path: &Path) -> bool {
 /// prediction needs a ground truth of the same size; ground truths without a prediction are
 /// an error too (an evaluation that silently skips frames is misleading).
 pub fn load_pairs(pred_dir: &Path, gt_dir: &Path) -> Result<Vec<SegPair>> {
-    let preds = list(pred_dir)?;
-    let gts = list(gt_dir)?;
+    let preds = list(pred_dir, &PREDICTION_SUFFIXES)?;
+    let gts = list(gt_dir, &GROUND_TRUTH_SUFFIXES)?;
     if preds.is_empty() {
         return Err(Error::Invalid(format!(
             "{}: no .npy or .png predictions",
