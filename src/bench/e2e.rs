@@ -1,10 +1,13 @@
 //! End-to-end frames per second (part of `fusionseg bench all`): one instrument-tracking frame
 //! (ToolNet-C at 320×240 + the particle filter with N_p = 50, seed 000's per-frame loop) and one
 //! RGB–thermal detection frame (warp onto the thermal frame + WNet-S at 640×512 + boxes), with
-//! the embedded default weights on every requested backend.
+//! the embedded default weights on every requested backend; and the trip alignment of one
+//! coastal maritime trip (8 pairs at the demo's 160×128, features + stacked patches with their
+//! refinement passes), which runs on the CPU.
 
 use super::{backends, try_median_ms, Row};
 use crate::align::raster::Raster;
+use crate::align::{AlignOptions, TripAligner, TripOptions};
 use crate::demo::embedded;
 use crate::demo::tracking::rgb_tensor;
 use crate::detect::boxes_from_confidence;
@@ -98,5 +101,49 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             note: format!("{:.1} frames/s", 1e3 / ms),
         });
     }
+    rows.push(trip_alignment_row(opts.runs)?);
     Ok(rows)
+}
+
+/// `TripAligner` over one coastal trip of 8 pairs at 160×128 (every pair added, then the
+/// estimate with its refinement passes).
+fn trip_alignment_row(runs: usize) -> Result<Row> {
+    const PAIRS: usize = 8;
+    let gen = MaritimeGenerator::new(MaritimeConfig {
+        seed: 7,
+        trips: 1,
+        frames: PAIRS,
+        scale: 0.25,
+        night_fraction: 0.0,
+        coast_fraction: 1.0,
+    })?;
+    let pairs: Vec<(Raster, Raster)> = (0..PAIRS)
+        .map(|f| {
+            let fr = gen.render(0, f)?;
+            Ok((
+                Raster::from_dynamic(&image::DynamicImage::ImageRgb8(fr.rgb)),
+                Raster::from_dynamic(&image::DynamicImage::ImageLuma16(fr.thermal)),
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let options = AlignOptions {
+        calibration: Some(gen.calibration.clone()),
+        ..AlignOptions::default()
+    };
+    let ms = try_median_ms(1, runs, || {
+        let mut acc = TripAligner::new(options.clone(), TripOptions::default());
+        for (rgb, thermal) in &pairs {
+            acc.add_pair(rgb, thermal)?;
+        }
+        acc.estimate()?;
+        Ok(())
+    })?;
+    Ok(Row {
+        group: "e2e".into(),
+        name: format!("align trip: {PAIRS} pairs 160×128, features + stacked patches"),
+        backend: format!("cpu ({} threads)", rayon::current_num_threads()),
+        median_ms: ms,
+        gflops: None,
+        note: format!("{:.1} ms/pair", ms / PAIRS as f64),
+    })
 }
