@@ -11,12 +11,18 @@ fn temp_dir(name: &str) -> PathBuf {
     d
 }
 
-#[test]
-fn pairs_npy_predictions_with_png_masks() {
-    let root = temp_dir("pairs");
+/// A fresh temporary root with empty `pred` and `gt` folders: (root, pred, gt).
+fn pred_and_gt_dirs(name: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let root = temp_dir(name);
     let (pred, gt) = (root.join("pred"), root.join("gt"));
     std::fs::create_dir_all(&pred).unwrap();
     std::fs::create_dir_all(&gt).unwrap();
+    (root, pred, gt)
+}
+
+#[test]
+fn pairs_npy_predictions_with_png_masks() {
+    let (root, pred, gt) = pred_and_gt_dirs("pairs");
     let conf = Tensor::new([1, 2, 2, 3], (0..12).map(|i| i as f32 / 12.0).collect()).unwrap();
     conf.write_npy(pred.join("0001_pred.npy")).unwrap();
     let mask = image::GrayImage::from_fn(3, 2, |x, _| image::Luma([if x == 0 { 255 } else { 0 }]));
@@ -35,10 +41,7 @@ fn pairs_npy_predictions_with_png_masks() {
 
 #[test]
 fn mismatched_sizes_and_missing_ground_truth_are_errors() {
-    let root = temp_dir("mismatch");
-    let (pred, gt) = (root.join("pred"), root.join("gt"));
-    std::fs::create_dir_all(&pred).unwrap();
-    std::fs::create_dir_all(&gt).unwrap();
+    let (root, pred, gt) = pred_and_gt_dirs("mismatch");
     Tensor::zeros([1, 1, 4, 4])
         .write_npy(pred.join("a.npy"))
         .unwrap();
@@ -58,10 +61,7 @@ fn mismatched_sizes_and_missing_ground_truth_are_errors() {
 
 #[test]
 fn detect_and_synth_folders_are_read_for_their_role_files() {
-    let root = temp_dir("roles");
-    let (pred, gt) = (root.join("pred"), root.join("gt"));
-    std::fs::create_dir_all(&pred).unwrap();
-    std::fs::create_dir_all(&gt).unwrap();
+    let (root, pred, gt) = pred_and_gt_dirs("roles");
     // `detect` writes a confidence map and a binary mask per frame …
     let conf = Tensor::new([1, 1, 2, 2], vec![0.9, 0.1, 0.2, 0.8]).unwrap();
     conf.write_npy(pred.join("0003_conf.npy")).unwrap();
