@@ -1159,16 +1159,20 @@ mod tests {
                 weight: 1.0,
             });
         }
-        let fit = fit_constraints(
-            Model::Affine,
-            &cons,
-            &Homography::identity(),
-            1.0,
-            None,
-            160,
-            128,
-        )
-        .unwrap();
+        // an unregularised affine fit over the 160×128 frame, from the identity
+        let affine_fit = |cons: &[Constraint]| {
+            fit_constraints(
+                Model::Affine,
+                cons,
+                &Homography::identity(),
+                1.0,
+                None,
+                160,
+                128,
+            )
+            .unwrap()
+        };
+        let fit = affine_fit(&cons);
         let e = fit.homography.mean_corner_error(&truth, 160, 128);
         assert!(e < 0.01, "corner error {e}");
         assert!(
@@ -1190,16 +1194,7 @@ mod tests {
                 }
             })
             .collect();
-        let fit = fit_constraints(
-            Model::Affine,
-            &horiz,
-            &Homography::identity(),
-            1.0,
-            None,
-            160,
-            128,
-        )
-        .unwrap();
+        let fit = affine_fit(&horiz);
         assert!(fit.corner_sigma_px.is_finite());
         let (_, y) = fit.homography.apply(10.0, 100.0).unwrap();
         assert!((y - truth.apply(10.0, 100.0).unwrap().1).abs() < 1e-3);
