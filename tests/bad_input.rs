@@ -116,7 +116,7 @@ fn zero_sized_tensors_are_errors() {
     }
     let x = Tensor::zeros([1, 2, 4, 4]);
     let m = shape_msg(ops::resize(&x, ResizeMode::Nearest, 0, 3));
-    assert!(m.contains("resize: zero-sized target [1, 2, 0, 3]"), "{m}");
+    assert!(m.contains("resize: zero-sized target 0×3"), "{m}");
     let ct = ConvTranspose2d {
         weight: Tensor::zeros([4, 2, 3, 3]),
         bias: None,

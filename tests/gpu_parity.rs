@@ -435,7 +435,7 @@ fn multi_node_plan_matches_cpu_and_reuses_buffers() {
     assert!(paths.contains(&ConvPath::Dense));
     let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
     let plan = gpu.compile_gpu(&g, &shapes).unwrap();
-    let nodes = g.fold_for_inference().nodes.len();
+    let nodes = g.fold_for_inference().unwrap().nodes.len();
     assert!(
         plan.buffer_count() < nodes,
         "{} buffers for {nodes} nodes: intermediates are not shared",

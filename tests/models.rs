@@ -148,12 +148,11 @@ fn metadata_names_the_model() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("for model 'lnseg-s', not 'unet-s'"), "{err}");
-    // Without metadata the caller's model (default widths) is assumed: shapes then mismatch.
+    // Without metadata (a state dict saved from PyTorch) the caller names the model and the
+    // widths are read off the tensor shapes.
     weights::save(&g, &path, &BTreeMap::new(), Precision::F32).unwrap();
-    let err = load_model(&path, Some(ModelKind::LNSegS))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("has shape"), "{err}");
+    let (kind, back) = load_model(&path, Some(ModelKind::LNSegS)).unwrap();
+    assert_eq!((kind, &back), (ModelKind::LNSegS, &g));
     let err = load_model(&path, None).unwrap_err().to_string();
     assert!(err.contains("name the model"), "{err}");
 }

@@ -3,7 +3,9 @@
 
 pub mod graph;
 pub mod image_input;
+pub mod liveness;
 pub mod models;
+pub mod op;
 pub mod weights;
 
 pub use graph::{Activation, Graph, NodeId, Op};

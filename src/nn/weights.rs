@@ -16,7 +16,7 @@
 //! when they compile the graph.
 
 use crate::error::{Error, Result};
-use crate::nn::graph::{Graph, Op};
+use crate::nn::graph::Graph;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -47,50 +47,20 @@ pub struct NamedTensor {
     pub data: Vec<f32>,
 }
 
-/// Every parameter (and BatchNorm running statistic) of `graph`, in node order.
+/// Every parameter (and BatchNorm running statistic) of `graph`, in node order, as the ops
+/// name their slots ([`crate::nn::op::Op::slots`]).
 pub fn named_tensors(graph: &Graph) -> Vec<NamedTensor> {
-    let mut out = Vec::new();
-    let mut push = |name: String, shape: Vec<usize>, data: &[f32]| {
-        out.push(NamedTensor {
-            name,
-            shape,
-            data: data.to_vec(),
+    graph
+        .nodes
+        .iter()
+        .flat_map(|node| {
+            node.op.slots().into_iter().map(move |slot| NamedTensor {
+                name: format!("{}.{}", node.name, slot.suffix),
+                shape: slot.shape,
+                data: slot.data.to_vec(),
+            })
         })
-    };
-    for node in &graph.nodes {
-        let p = &node.name;
-        match &node.op {
-            Op::Conv2d(c) => {
-                push(
-                    format!("{p}.weight"),
-                    c.weight.shape().to_vec(),
-                    c.weight.data(),
-                );
-                if let Some(b) = &c.bias {
-                    push(format!("{p}.bias"), vec![b.len()], b);
-                }
-            }
-            Op::ConvTranspose2d(c) => {
-                push(
-                    format!("{p}.weight"),
-                    c.weight.shape().to_vec(),
-                    c.weight.data(),
-                );
-                if let Some(b) = &c.bias {
-                    push(format!("{p}.bias"), vec![b.len()], b);
-                }
-            }
-            Op::BatchNorm(b) => {
-                let n = b.gamma.len();
-                push(format!("{p}.weight"), vec![n], &b.gamma);
-                push(format!("{p}.bias"), vec![n], &b.beta);
-                push(format!("{p}.running_mean"), vec![n], &b.running_mean);
-                push(format!("{p}.running_var"), vec![n], &b.running_var);
-            }
-            _ => {}
-        }
-    }
-    out
+        .collect()
 }
 
 /// Serialises `graph`'s parameters to safetensors bytes with `metadata` as `__metadata__`.
@@ -143,8 +113,35 @@ pub fn tensors_to_bytes(
         })
         .collect::<Result<Vec<_>>>()?;
     let meta: HashMap<String, String> = metadata.clone().into_iter().collect();
-    safetensors::serialize(views, (!meta.is_empty()).then_some(meta))
-        .map_err(|e| Error::Invalid(format!("safetensors serialisation failed: {e}")))
+    let bytes = safetensors::serialize(views, (!meta.is_empty()).then_some(meta))
+        .map_err(|e| Error::Invalid(format!("safetensors serialisation failed: {e}")))?;
+    Ok(with_sorted_header(bytes))
+}
+
+/// Rewrites a safetensors header with its JSON keys sorted, so the same tensors and metadata
+/// always give the same bytes (the crate writes metadata from a `HashMap`). Reordering keys
+/// keeps the header's length, hence every data offset.
+fn with_sorted_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let Some(len) = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+    else {
+        return bytes;
+    };
+    let Some(header) = bytes.get(8..8 + len) else {
+        return bytes;
+    };
+    let text = String::from_utf8_lossy(header);
+    let trimmed = text.trim_end();
+    // serde_json's `Value` map is ordered by key.
+    let sorted = match serde_json::from_str::<serde_json::Value>(trimmed) {
+        Ok(v) => v.to_string(),
+        Err(_) => return bytes,
+    };
+    if sorted.len() == trimmed.len() {
+        bytes[8..8 + sorted.len()].copy_from_slice(sorted.as_bytes());
+    }
+    bytes
 }
 
 /// Saves `graph`'s parameters to `path` (atomically: temp file + rename).
@@ -192,10 +189,50 @@ pub fn load(graph: &mut Graph, path: impl AsRef<Path>) -> Result<BTreeMap<String
     })
 }
 
-/// Loads safetensors `bytes` into `graph`: every tensor of [`named_tensors`] must be present
-/// with dtype F32 or F16 and the graph's shape; tensors the graph does not have are errors
-/// (`*.num_batches_tracked` excepted). All problems are reported together as
-/// [`Error::Weights`]; on error the graph is unchanged.
+/// Decodes one safetensors tensor to f32: F32, F16 or BF16 storage, checked against
+/// `expected_shape` when given, every value finite. The message names the problem; callers add
+/// the tensor and file names.
+pub fn decode_tensor(
+    view: &TensorView<'_>,
+    expected_shape: Option<&[usize]>,
+) -> std::result::Result<Vec<f32>, String> {
+    if let Some(want) = expected_shape {
+        if view.shape() != want {
+            return Err(format!(
+                "has shape {:?}, the model expects {want:?}",
+                view.shape()
+            ));
+        }
+    }
+    let d = view.data();
+    let values: Vec<f32> = match view.dtype() {
+        Dtype::F32 => d
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
+        Dtype::F16 => d
+            .chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect(),
+        Dtype::BF16 => d
+            .chunks_exact(2)
+            .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect(),
+        other => return Err(format!("has dtype {other:?}; expected F32, F16 or BF16")),
+    };
+    if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+        return Err(format!(
+            "holds a non-finite value ({} at flat index {k})",
+            values[k]
+        ));
+    }
+    Ok(values)
+}
+
+/// Loads safetensors `bytes` into `graph`: every slot of every op ([`crate::nn::op::Op::slots`])
+/// must be present with its shape, stored as F32, F16 or BF16, all values finite; tensors the
+/// graph does not have are errors (`*.num_batches_tracked` excepted). All problems are
+/// reported together as [`Error::Weights`]; on error the graph is unchanged.
 pub fn load_bytes(graph: &mut Graph, bytes: &[u8]) -> Result<BTreeMap<String, String>> {
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| Error::Invalid(format!("not a safetensors file: {e}")))?;
@@ -212,35 +249,12 @@ pub fn load_bytes(graph: &mut Graph, bytes: &[u8]) -> Result<BTreeMap<String, St
                 continue;
             }
         };
-        if view.shape() != t.shape.as_slice() {
-            problems.push(format!(
-                "tensor '{}' has shape {:?}, the model expects {:?}",
-                t.name,
-                view.shape(),
-                t.shape
-            ));
-            continue;
-        }
-        let data: Vec<f32> = match view.dtype() {
-            Dtype::F32 => view
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
-            Dtype::F16 => view
-                .data()
-                .chunks_exact(2)
-                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            other => {
-                problems.push(format!(
-                    "tensor '{}' has dtype {other:?}; expected F32 or F16",
-                    t.name
-                ));
-                continue;
+        match decode_tensor(&view, Some(&t.shape)) {
+            Ok(data) => {
+                values.insert(t.name.clone(), data);
             }
-        };
-        values.insert(t.name.clone(), data);
+            Err(m) => problems.push(format!("tensor '{}' {m}", t.name)),
+        }
     }
     let known: std::collections::HashSet<&str> = expected.iter().map(|t| t.name.as_str()).collect();
     let mut extra: Vec<String> = st
@@ -257,33 +271,12 @@ pub fn load_bytes(graph: &mut Graph, bytes: &[u8]) -> Result<BTreeMap<String, St
     if !problems.is_empty() {
         return Err(Error::Weights(problems));
     }
-    let mut take = |name: String| values.remove(&name).expect("checked present above");
     for node in &mut graph.nodes {
-        let p = node.name.clone();
-        match &mut node.op {
-            Op::Conv2d(c) => {
-                c.weight
-                    .data_mut()
-                    .copy_from_slice(&take(format!("{p}.weight")));
-                if c.bias.is_some() {
-                    c.bias = Some(take(format!("{p}.bias")));
-                }
-            }
-            Op::ConvTranspose2d(c) => {
-                c.weight
-                    .data_mut()
-                    .copy_from_slice(&take(format!("{p}.weight")));
-                if c.bias.is_some() {
-                    c.bias = Some(take(format!("{p}.bias")));
-                }
-            }
-            Op::BatchNorm(b) => {
-                b.gamma = take(format!("{p}.weight"));
-                b.beta = take(format!("{p}.bias"));
-                b.running_mean = take(format!("{p}.running_mean"));
-                b.running_var = take(format!("{p}.running_var"));
-            }
-            _ => {}
+        let prefix = node.name.clone();
+        for slot in node.op.slots_mut() {
+            let name = format!("{prefix}.{}", slot.suffix);
+            let v = values.remove(&name).expect("checked present above");
+            slot.data.copy_from_slice(&v);
         }
     }
     Ok(meta
@@ -425,5 +418,79 @@ mod tests {
     fn rejects_non_safetensors() {
         let e = load_bytes(&mut graph(), b"not a file at all").unwrap_err();
         assert!(e.to_string().contains("not a safetensors"), "{e}");
+    }
+
+    #[test]
+    fn refuses_non_finite_values_naming_the_tensor() {
+        let g = graph();
+        let mut ts = named_tensors(&g);
+        let t = ts
+            .iter_mut()
+            .find(|t| t.name == "segmentor.classifier.weight")
+            .unwrap();
+        t.data[1] = f32::NAN;
+        let bytes = tensors_to_bytes(&ts, &BTreeMap::new(), Precision::F32).unwrap();
+        let mut h = graph();
+        let e = load_bytes(&mut h, &bytes).unwrap_err().to_string();
+        assert!(
+            e.contains("tensor 'segmentor.classifier.weight' holds a non-finite value (NaN at flat index 1)"),
+            "{e}"
+        );
+        assert_eq!(h, graph(), "graph untouched on error");
+    }
+
+    #[test]
+    fn accepts_bf16_storage() {
+        let g = graph();
+        let tensors = named_tensors(&g);
+        let encoded: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+            .iter()
+            .map(|t| {
+                let bytes = t
+                    .data
+                    .iter()
+                    .flat_map(|&v| half::bf16::from_f32(v).to_le_bytes())
+                    .collect();
+                (t.name.clone(), t.shape.clone(), bytes)
+            })
+            .collect();
+        let views: Vec<(String, TensorView)> = encoded
+            .iter()
+            .map(|(n, s, b)| {
+                (
+                    n.clone(),
+                    TensorView::new(Dtype::BF16, s.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        let bytes = safetensors::serialize(views, None).unwrap();
+        let mut h = graph();
+        load_bytes(&mut h, &bytes).unwrap();
+        for (a, b) in tensors.iter().zip(named_tensors(&h)) {
+            for (x, y) in a.data.iter().zip(&b.data) {
+                assert!(
+                    (x - y).abs() <= 1e-2 * x.abs().max(1e-2),
+                    "{}: {x} vs {y}",
+                    a.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn same_weights_and_metadata_give_the_same_bytes() {
+        let g = graph();
+        let meta: BTreeMap<String, String> = (0..12)
+            .map(|k| (format!("key{k:02}"), format!("value {k}")))
+            .collect();
+        let first = to_bytes(&g, &meta, Precision::F32).unwrap();
+        for _ in 0..8 {
+            assert_eq!(to_bytes(&g, &meta, Precision::F32).unwrap(), first);
+        }
+        let back = metadata_from_bytes(&first).unwrap();
+        assert_eq!(back, meta);
+        let header = String::from_utf8_lossy(&first[8..]);
+        let (k3, k4) = (header.find("key03").unwrap(), header.find("key04").unwrap());
+        assert!(k3 < k4, "metadata keys are written in sorted order");
     }
 }

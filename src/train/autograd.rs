@@ -101,7 +101,6 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             || node.inputs.iter().any(|&i| needs_grad[i]);
         let train_here = opts.training && !opts.is_frozen(id);
         let inputs_of = node.inputs.clone();
-        let name = node.name.clone();
         let x = |k: usize| &values[inputs_of[k]];
         let (value, cache) = match &mut graph.nodes[id].op {
             Op::Input { .. } => {
@@ -151,12 +150,8 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             Op::Add => (ops::add(x(0), x(1))?, Cache::None),
             Op::Softmax => (ops::softmax_channels(x(0)), Cache::None),
             Op::Dropout { keep } => {
+                // `Graph::infer_shapes` has checked `keep ∈ (0, 1]`.
                 if opts.training && *keep < 1.0 {
-                    if keep.is_nan() || *keep <= 0.0 {
-                        return Err(Error::Invalid(format!(
-                            "dropout '{name}': keep probability {keep} must be in (0, 1]"
-                        )));
-                    }
                     let seed = opts.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(id as u64 + 1));
                     let mask = layers::dropout_mask(x(0).len(), *keep, seed);
                     (layers::mul_mask(x(0), &mask), Cache::Dropout(mask))

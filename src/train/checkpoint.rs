@@ -6,11 +6,9 @@
 
 use super::curves::CurveRow;
 use super::optim::Optimizer;
-use super::params::slot_names;
 use crate::error::{Error, Result};
-use crate::nn::graph::{Graph, Op};
+use crate::nn::graph::Graph;
 use crate::nn::weights::{self, NamedTensor, Precision};
-use safetensors::tensor::Dtype;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -40,8 +38,9 @@ pub fn state_dict(graph: &Graph) -> Vec<NamedTensor> {
     weights::named_tensors(graph)
 }
 
-/// Loads `tensors` (by `state_dict` name) into `graph`; every tensor of the graph must be
-/// present with its exact element count. `source` names the file in errors.
+/// Loads `tensors` (by `state_dict` name) into `graph`; every slot of every op (learnable and
+/// running statistics, [`crate::nn::op::Op::slots`]) must be present with its exact element
+/// count. `source` names the file in errors.
 pub fn load_state_dict(
     graph: &mut Graph,
     tensors: &HashMap<String, Vec<f32>>,
@@ -49,20 +48,10 @@ pub fn load_state_dict(
 ) -> Result<()> {
     let mut problems = Vec::new();
     for node in &mut graph.nodes {
-        let names: Vec<String> = slot_names(&node.op)
-            .iter()
-            .map(|s| format!("{}.{s}", node.name))
-            .collect();
-        for (name, dst) in names.iter().zip(super::params::slots_mut(&mut node.op)) {
-            copy_into(tensors, name, dst, &mut problems);
-        }
-        if let Op::BatchNorm(b) = &mut node.op {
-            let (m, v) = (
-                format!("{}.running_mean", node.name),
-                format!("{}.running_var", node.name),
-            );
-            copy_into(tensors, &m, &mut b.running_mean, &mut problems);
-            copy_into(tensors, &v, &mut b.running_var, &mut problems);
+        let prefix = node.name.clone();
+        for slot in node.op.slots_mut() {
+            let name = format!("{prefix}.{}", slot.suffix);
+            copy_into(tensors, &name, slot.data, &mut problems);
         }
     }
     if problems.is_empty() {
@@ -102,27 +91,8 @@ pub fn read_safetensors(path: &Path) -> Result<(TensorMap, HashMap<String, Strin
         .map_err(|e| Error::format(path, format!("bad safetensors header: {e}")))?;
     let mut out = HashMap::new();
     for (name, view) in st.tensors() {
-        let d = view.data();
-        let values: Vec<f32> = match view.dtype() {
-            Dtype::F32 => d
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
-            Dtype::F16 => d
-                .chunks_exact(2)
-                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            Dtype::BF16 => d
-                .chunks_exact(2)
-                .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            other => {
-                return Err(Error::format(
-                    path,
-                    format!("tensor '{name}' has dtype {other:?}; expected F32/F16/BF16"),
-                ))
-            }
-        };
+        let values = weights::decode_tensor(&view, None)
+            .map_err(|m| Error::format(path, format!("tensor '{name}' {m}")))?;
         out.insert(name, values);
     }
     Ok((out, meta.metadata().clone().unwrap_or_default()))

@@ -1,4 +1,8 @@
-//! Row-major matrix products for the training kernels, on the `gemm` crate.
+//! Row-major matrix products for the training kernels, on the `gemm` crate (multi-threaded
+//! with rayon when the product is large enough to pay for it).
+
+/// Multiply-accumulates above which a product is split over rayon's threads.
+const PARALLEL_MACS: usize = 1 << 18;
 
 /// How an operand is stored relative to the product `C = A·B`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -65,7 +69,11 @@ pub fn matmul(
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            if m * n * k >= PARALLEL_MACS {
+                gemm::Parallelism::Rayon(0)
+            } else {
+                gemm::Parallelism::None
+            },
         );
     }
 }

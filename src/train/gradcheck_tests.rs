@@ -161,6 +161,27 @@ fn conv2d_grouped_and_depthwise() {
 }
 
 #[test]
+fn depthwise_stride1_with_channel_multiplier_and_dense_with_uneven_remainders() {
+    // Two outputs per input channel, stride 1: the direct depthwise kernel's contiguous path.
+    let g = single(conv(6, 1, 3, 1, 1, 3, 11), 3);
+    check(
+        "depthwise conv2d ×2 multiplier",
+        g,
+        vec![Tensor::random([2, 3, 6, 9], 12, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+    // 8 rows leave a remainder under stride 2 and 7 columns do not: the adjoint transposed
+    // conv is computed one row longer and cropped.
+    let g = single(conv(4, 3, 5, 2, 2, 1, 13), 3);
+    check(
+        "conv2d 5×5/2 on 8×7",
+        g,
+        vec![Tensor::random([1, 3, 8, 7], 14, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+}
+
+#[test]
 fn conv2d_pointwise_with_fused_leaky_relu() {
     let mut op = conv(5, 3, 1, 1, 0, 1, 7);
     if let Op::Conv2d(c) = &mut op {

@@ -7,6 +7,10 @@ use crate::backend::cpu::ops;
 use crate::nn::graph::{Activation, BatchNorm, ResizeMode};
 use crate::tensor::Tensor;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+/// Elements per rayon task for element-wise work.
+const CHUNK: usize = 16 * 1024;
 
 /// What a training-mode BatchNorm keeps for its backward pass.
 #[derive(Clone, Debug)]
@@ -31,19 +35,27 @@ pub(crate) fn batch_norm_forward(
     let [n, c, h, w] = x.shape();
     let hw = h * w;
     let count = (n * hw) as f64;
+    // Per channel (in parallel): the batch mean and biased variance, or None in eval mode.
+    let stats: Vec<Option<(f64, f64)>> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            batch_stats.then(|| {
+                let (mut s, mut s2) = (0.0f64, 0.0f64);
+                for b in 0..n {
+                    for &v in x.plane(b, ch) {
+                        s += v as f64;
+                        s2 += (v as f64) * (v as f64);
+                    }
+                }
+                let m = s / count;
+                (m, (s2 / count - m * m).max(0.0))
+            })
+        })
+        .collect();
     let mut inv_std = vec![0.0f32; c];
     let mut mean = vec![0.0f32; c];
-    for ch in 0..c {
-        if batch_stats {
-            let (mut s, mut s2) = (0.0f64, 0.0f64);
-            for b in 0..n {
-                for &v in x.plane(b, ch) {
-                    s += v as f64;
-                    s2 += (v as f64) * (v as f64);
-                }
-            }
-            let m = s / count;
-            let var = (s2 / count - m * m).max(0.0);
+    for (ch, st) in stats.iter().enumerate() {
+        if let Some((m, var)) = *st {
             mean[ch] = m as f32;
             inv_std[ch] = (1.0 / (var + bn.eps as f64).sqrt()) as f32;
             let unbiased = if count > 1.0 {
@@ -61,17 +73,18 @@ pub(crate) fn batch_norm_forward(
     }
     let mut y = Tensor::zeros(x.shape());
     let mut xhat = vec![0.0f32; x.len()];
-    for b in 0..n {
-        for ch in 0..c {
-            let off = (b * c + ch) * hw;
-            let xs = &x.data()[off..off + hw];
-            let ys = &mut y.data_mut()[off..off + hw];
-            for ((xh, yv), &xv) in xhat[off..off + hw].iter_mut().zip(ys).zip(xs) {
+    y.data_mut()
+        .par_chunks_mut(hw)
+        .zip(xhat.par_chunks_mut(hw))
+        .zip(x.data().par_chunks(hw))
+        .enumerate()
+        .for_each(|(plane, ((ys, xh), xs))| {
+            let ch = plane % c;
+            for ((xh, yv), &xv) in xh.iter_mut().zip(ys).zip(xs) {
                 *xh = (xv - mean[ch]) * inv_std[ch];
                 *yv = bn.gamma[ch] * *xh + bn.beta[ch];
             }
-        }
-    }
+        });
     (
         y,
         BnCache {
@@ -93,38 +106,44 @@ pub(crate) fn batch_norm_backward(
     let [n, c, h, w] = dy.shape();
     let hw = h * w;
     let count = (n * hw) as f64;
-    let mut sum_dy = vec![0.0f64; c];
-    let mut sum_dyx = vec![0.0f64; c];
-    for b in 0..n {
-        for ch in 0..c {
-            let off = (b * c + ch) * hw;
-            for i in off..off + hw {
-                sum_dy[ch] += dy.data()[i] as f64;
-                sum_dyx[ch] += (dy.data()[i] * cache.xhat[i]) as f64;
+    let sums: Vec<(f64, f64)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let (mut sdy, mut sdyx) = (0.0f64, 0.0f64);
+            for b in 0..n {
+                let off = (b * c + ch) * hw;
+                for i in off..off + hw {
+                    sdy += dy.data()[i] as f64;
+                    sdyx += (dy.data()[i] * cache.xhat[i]) as f64;
+                }
             }
-        }
-    }
+            (sdy, sdyx)
+        })
+        .collect();
     if let Some((dg, dbeta)) = dparams {
-        for ch in 0..c {
-            dg[ch] += sum_dyx[ch] as f32;
-            dbeta[ch] += sum_dy[ch] as f32;
+        for (ch, &(sdy, sdyx)) in sums.iter().enumerate() {
+            dg[ch] += sdyx as f32;
+            dbeta[ch] += sdy as f32;
         }
     }
     let mut dx = Tensor::zeros(dy.shape());
-    for b in 0..n {
-        for ch in 0..c {
+    dx.data_mut()
+        .par_chunks_mut(hw)
+        .zip(dy.data().par_chunks(hw))
+        .zip(cache.xhat.par_chunks(hw))
+        .enumerate()
+        .for_each(|(plane, ((dxs, dys), xh))| {
+            let ch = plane % c;
             let k = bn.gamma[ch] * cache.inv_std[ch];
-            let (mdy, mdyx) = ((sum_dy[ch] / count) as f32, (sum_dyx[ch] / count) as f32);
-            let off = (b * c + ch) * hw;
-            for i in off..off + hw {
-                dx.data_mut()[i] = if cache.batch_stats {
-                    k * (dy.data()[i] - mdy - cache.xhat[i] * mdyx)
+            let (mdy, mdyx) = ((sums[ch].0 / count) as f32, (sums[ch].1 / count) as f32);
+            for ((d, &g), &xv) in dxs.iter_mut().zip(dys).zip(xh) {
+                *d = if cache.batch_stats {
+                    k * (g - mdy - xv * mdyx)
                 } else {
-                    k * dy.data()[i]
+                    k * g
                 };
             }
-        }
-    }
+        });
     dx
 }
 
@@ -149,9 +168,10 @@ fn activation_derivative(act: Activation, x: f32, y: f32) -> f32 {
 pub(crate) fn activation_backward(act: Activation, x: &Tensor, y: &Tensor, dy: &Tensor) -> Tensor {
     let data = x
         .data()
-        .iter()
+        .par_iter()
         .zip(y.data())
         .zip(dy.data())
+        .with_min_len(CHUNK)
         .map(|((&xv, &yv), &g)| g * activation_derivative(act, xv, yv))
         .collect();
     Tensor::new(x.shape(), data).expect("same shape")
@@ -164,32 +184,46 @@ pub(crate) fn max_pool_forward(x: &Tensor) -> (Tensor, Vec<u32>) {
     let (oh, ow) = (h / 2, w / 2);
     let mut y = Tensor::zeros([n, c, oh, ow]);
     let mut arg = vec![0u32; n * c * oh * ow];
-    for p in 0..n * c {
-        let base = p * h * w;
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let mut best = base + 2 * oy * w + 2 * ox;
-                for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
-                    let i = base + (2 * oy + dy) * w + 2 * ox + dx;
-                    if x.data()[i] > x.data()[best] {
-                        best = i;
+    y.data_mut()
+        .par_chunks_mut(oh * ow)
+        .zip(arg.par_chunks_mut(oh * ow))
+        .enumerate()
+        .for_each(|(p, (ys, args))| {
+            let base = p * h * w;
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut best = base + 2 * oy * w + 2 * ox;
+                    for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
+                        let i = base + (2 * oy + dy) * w + 2 * ox + dx;
+                        if x.data()[i] > x.data()[best] {
+                            best = i;
+                        }
                     }
+                    ys[oy * ow + ox] = x.data()[best];
+                    args[oy * ow + ox] = best as u32;
                 }
-                let o = (p * oh + oy) * ow + ox;
-                y.data_mut()[o] = x.data()[best];
-                arg[o] = best as u32;
             }
-        }
-    }
+        });
     (y, arg)
 }
 
 /// Max-pool gradient: each output gradient goes to its argmax.
 pub(crate) fn max_pool_backward(arg: &[u32], dy: &Tensor, x_shape: [usize; 4]) -> Tensor {
+    let [_, _, h, w] = x_shape;
+    let [_, _, oh, ow] = dy.shape();
     let mut dx = Tensor::zeros(x_shape);
-    for (o, &i) in arg.iter().enumerate() {
-        dx.data_mut()[i as usize] += dy.data()[o];
-    }
+    // Every argmax of an output plane lies in the matching input plane.
+    dx.data_mut()
+        .par_chunks_mut(h * w)
+        .zip(arg.par_chunks(oh * ow))
+        .zip(dy.data().par_chunks(oh * ow))
+        .enumerate()
+        .for_each(|(p, ((dst, args), g))| {
+            let base = p * h * w;
+            for (&i, &gv) in args.iter().zip(g) {
+                dst[i as usize - base] += gv;
+            }
+        });
     dx
 }
 
@@ -215,9 +249,12 @@ pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]
     let ty = resize_taps(mode, h, oh);
     let tx = resize_taps(mode, w, ow);
     let mut dx = Tensor::zeros(x_shape);
-    for p in 0..n * c {
-        let g = &dy.data()[p * oh * ow..][..oh * ow];
-        let dst = &mut dx.data_mut()[p * h * w..][..h * w];
+    debug_assert_eq!(dx.len(), n * c * h * w);
+    let planes = dx
+        .data_mut()
+        .par_chunks_mut(h * w)
+        .zip(dy.data().par_chunks(oh * ow));
+    planes.for_each(|(dst, g)| {
         for (oy, ry) in ty.iter().enumerate() {
             for (ox, rx) in tx.iter().enumerate() {
                 let gv = g[oy * ow + ox];
@@ -228,7 +265,7 @@ pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]
                 }
             }
         }
-    }
+    });
     dx
 }
 

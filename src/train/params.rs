@@ -3,65 +3,22 @@
 
 use crate::nn::graph::{Graph, NodeId, Op};
 
-/// Names of a node's learnable slots in order: conv/transposed-conv `weight` then `bias` (when
-/// present); BatchNorm `weight` (γ) then `bias` (β).
-pub fn slot_names(op: &Op) -> &'static [&'static str] {
-    match op {
-        Op::Conv2d(c) if c.bias.is_some() => &["weight", "bias"],
-        Op::ConvTranspose2d(c) if c.bias.is_some() => &["weight", "bias"],
-        Op::Conv2d(_) | Op::ConvTranspose2d(_) => &["weight"],
-        Op::BatchNorm(_) => &["weight", "bias"],
-        _ => &[],
-    }
-}
-
-/// Mutable views of a node's learnable slots, in [`slot_names`] order.
+/// Mutable views of a node's learnable slots, in [`crate::nn::op::Op::learnable_slots`] order.
 pub fn slots_mut(op: &mut Op) -> Vec<&mut [f32]> {
-    match op {
-        Op::Conv2d(c) => {
-            let mut v = vec![c.weight.data_mut()];
-            if let Some(b) = c.bias.as_mut() {
-                v.push(b.as_mut_slice());
-            }
-            v
-        }
-        Op::ConvTranspose2d(c) => {
-            let mut v = vec![c.weight.data_mut()];
-            if let Some(b) = c.bias.as_mut() {
-                v.push(b.as_mut_slice());
-            }
-            v
-        }
-        Op::BatchNorm(b) => vec![b.gamma.as_mut_slice(), b.beta.as_mut_slice()],
-        _ => vec![],
-    }
+    op.learnable_slots_mut()
+        .into_iter()
+        .map(|s| s.data)
+        .collect()
 }
 
-/// Read-only views of a node's learnable slots, in [`slot_names`] order.
+/// Read-only views of a node's learnable slots, in [`crate::nn::op::Op::learnable_slots`] order.
 pub fn slots(op: &Op) -> Vec<&[f32]> {
-    match op {
-        Op::Conv2d(c) => {
-            let mut v = vec![c.weight.data()];
-            if let Some(b) = c.bias.as_ref() {
-                v.push(b.as_slice());
-            }
-            v
-        }
-        Op::ConvTranspose2d(c) => {
-            let mut v = vec![c.weight.data()];
-            if let Some(b) = c.bias.as_ref() {
-                v.push(b.as_slice());
-            }
-            v
-        }
-        Op::BatchNorm(b) => vec![b.gamma.as_slice(), b.beta.as_slice()],
-        _ => vec![],
-    }
+    op.learnable_slots().into_iter().map(|s| s.data).collect()
 }
 
 /// True when the op has learnable parameters.
 pub fn has_params(op: &Op) -> bool {
-    !slot_names(op).is_empty()
+    !op.learnable_slots().is_empty()
 }
 
 /// Gradients of the learnable parameters: per node, one vector per slot (empty for nodes that
@@ -128,7 +85,7 @@ impl Gradients {
 /// The `state_dict` key of slot `slot` of node `id`.
 pub fn param_name(graph: &Graph, id: NodeId, slot: usize) -> String {
     let node = &graph.nodes[id];
-    format!("{}.{}", node.name, slot_names(&node.op)[slot])
+    format!("{}.{}", node.name, node.op.learnable_slots()[slot].suffix)
 }
 
 /// Node ids whose name equals `prefix` or starts with `prefix.` — the way a module subtree

@@ -7,7 +7,9 @@
 
 use super::conv::{self, ConvScratch};
 use crate::error::{Error, Result};
-use crate::nn::graph::{Activation, BatchNorm, Conv2d, ConvTranspose2d, ResizeMode};
+use crate::nn::graph::{
+    Activation, Arity, BatchNorm, Conv2d, ConvTranspose2d, Op, ResizeMode, SizeRef,
+};
 use crate::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 
@@ -31,136 +33,66 @@ fn nonzero(op: &str, what: &str, s: Shape) -> Result<()> {
 // Shape checks (shared with the plan and available to other backends).
 // ---------------------------------------------------------------------------------------------
 
-/// Output shape of [`conv2d`] for an input of shape `xs`, checking weight, groups, bias,
-/// stride and kernel fit.
+/// Output shape of [`conv2d`] for an input of shape `xs` ([`Conv2d::output_shape`]).
 pub fn conv2d_output_shape(xs: Shape, conv: &Conv2d) -> Result<Shape> {
-    const OP: &str = "conv2d";
-    nonzero(OP, "input", xs)?;
-    let ws = conv.weight.shape();
-    nonzero(OP, "weight", ws)?;
-    let g = conv.groups;
-    if g == 0 || xs[1] != ws[1] * g || !ws[0].is_multiple_of(g) {
-        return Err(shape_err(
-            OP,
-            format!(
-                "weight {ws:?} with groups {g} does not fit input {xs:?} \
-                 (needs input channels = weight[1]·groups, out channels divisible by groups)"
-            ),
-        ));
-    }
-    if let Some(b) = &conv.bias {
-        if b.len() != ws[0] {
-            return Err(shape_err(
-                OP,
-                format!("bias has {} values for weight {ws:?}", b.len()),
-            ));
-        }
-    }
-    let (oh, ow) = conv.output_hw(xs[2], xs[3]).map_err(|e| match e {
-        Error::Shape(m) => shape_err(OP, format!("input {xs:?}, weight {ws:?}: {m}")),
-        other => other,
-    })?;
-    Ok([xs[0], ws[0], oh, ow])
+    conv.output_shape(xs)
 }
 
-/// Output shape of [`conv_transpose2d`] for an input of shape `xs`.
+/// Output shape of [`conv_transpose2d`] for an input of shape `xs`
+/// ([`ConvTranspose2d::output_shape`]).
 pub fn conv_transpose2d_output_shape(xs: Shape, conv: &ConvTranspose2d) -> Result<Shape> {
-    const OP: &str = "conv_transpose2d";
-    nonzero(OP, "input", xs)?;
-    let ws = conv.weight.shape();
-    nonzero(OP, "weight", ws)?;
-    if xs[1] != ws[0] {
-        return Err(shape_err(
-            OP,
-            format!("weight {ws:?} (in_ch first) does not fit input {xs:?}"),
-        ));
+    conv.output_shape(xs)
+}
+
+/// Output shape of `op` on inputs of shapes `ins` by the op's own rules
+/// ([`Op::validate`], [`Op::output_shape`]), refusing zero-sized inputs.
+fn op_output_shape(op: &Op, ins: &[Shape]) -> Result<Shape> {
+    for &s in ins {
+        nonzero(op.kind(), "input", s)?;
     }
-    if conv.stride == 0 {
-        return Err(shape_err(OP, "stride 0".into()));
-    }
-    if let Some(b) = &conv.bias {
-        if b.len() != ws[1] {
+    op.validate().map_err(|m| shape_err(op.kind(), m))?;
+    match op.arity() {
+        Arity::Exactly(k) if ins.len() != k => {
             return Err(shape_err(
-                OP,
-                format!("bias has {} values for weight {ws:?}", b.len()),
-            ));
+                op.kind(),
+                format!("{} inputs given, expects {k}", ins.len()),
+            ))
         }
+        Arity::AtLeastOne if ins.is_empty() => {
+            return Err(shape_err(op.kind(), "no inputs".into()))
+        }
+        _ => {}
     }
-    let (oh, ow) = conv.output_hw(xs[2], xs[3]).map_err(|e| match e {
-        Error::Shape(m) => shape_err(OP, format!("input {xs:?}, weight {ws:?}: {m}")),
-        other => other,
-    })?;
-    Ok([xs[0], ws[1], oh, ow])
+    op.output_shape(ins, None)
 }
 
 /// Checks that `bn` has one value per channel of `xs`.
 pub fn batch_norm_check(xs: Shape, bn: &BatchNorm) -> Result<()> {
-    const OP: &str = "batch_norm";
-    nonzero(OP, "input", xs)?;
-    let c = xs[1];
-    let lens = [
-        bn.gamma.len(),
-        bn.beta.len(),
-        bn.running_mean.len(),
-        bn.running_var.len(),
-    ];
-    if lens.iter().any(|&l| l != c) {
-        return Err(shape_err(
-            OP,
-            format!("input {xs:?} has {c} channels but gamma/beta/mean/var have {lens:?} values"),
-        ));
-    }
-    Ok(())
+    op_output_shape(&Op::BatchNorm(bn.clone()), &[xs]).map(|_| ())
 }
 
 /// Output shape of [`max_pool2x2`] (`floor(h/2) × floor(w/2)`).
 pub fn max_pool2x2_output_shape(xs: Shape) -> Result<Shape> {
-    nonzero("max_pool2x2", "input", xs)?;
-    if xs[2] < 2 || xs[3] < 2 {
-        return Err(shape_err(
-            "max_pool2x2",
-            format!("input {xs:?} smaller than 2×2"),
-        ));
-    }
-    Ok([xs[0], xs[1], xs[2] / 2, xs[3] / 2])
+    op_output_shape(&Op::MaxPool2x2, &[xs])
 }
 
 /// Output shape of [`resize`] to `out_h × out_w`.
 pub fn resize_output_shape(xs: Shape, out_h: usize, out_w: usize) -> Result<Shape> {
-    nonzero("resize", "input", xs)?;
-    let os = [xs[0], xs[1], out_h, out_w];
-    nonzero("resize", "target", os)?;
-    Ok(os)
+    let op = Op::Resize {
+        mode: ResizeMode::Nearest,
+        size: SizeRef::Fixed(out_h, out_w),
+    };
+    op_output_shape(&op, &[xs])
 }
 
 /// Output shape of [`concat`] over inputs of shapes `shapes` (same n, h, w).
 pub fn concat_output_shape(shapes: &[Shape]) -> Result<Shape> {
-    let first = *shapes
-        .first()
-        .ok_or_else(|| shape_err("concat", "no inputs".into()))?;
-    for &s in shapes {
-        nonzero("concat", "input", s)?;
-        if s[0] != first[0] || s[2] != first[2] || s[3] != first[3] {
-            return Err(shape_err(
-                "concat",
-                format!("inputs differ in n/h/w: {shapes:?}"),
-            ));
-        }
-    }
-    Ok([
-        first[0],
-        shapes.iter().map(|s| s[1]).sum(),
-        first[2],
-        first[3],
-    ])
+    op_output_shape(&Op::Concat, shapes)
 }
 
 /// Checks that [`add`]'s operands have the same shape.
 pub fn add_check(a: Shape, b: Shape) -> Result<()> {
-    if a != b {
-        return Err(shape_err("add", format!("shapes differ: {a:?} vs {b:?}")));
-    }
-    nonzero("add", "input", a)
+    op_output_shape(&Op::Add, &[a, b]).map(|_| ())
 }
 
 // ---------------------------------------------------------------------------------------------

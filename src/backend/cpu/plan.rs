@@ -1,8 +1,9 @@
 //! [`CpuPlan`]: a graph compiled for the CPU backend and fixed input shapes.
 //!
-//! Compilation folds the graph for inference (BatchNorm into convs, activations into conv
-//! epilogues, dropout removed), infers and checks every node's shape, and assigns each node's
-//! output to a buffer slot with a liveness pass: a slot is returned to the free list after the
+//! Compilation validates the graph and its shapes ([`Graph::infer_shapes`]), folds it for
+//! inference (BatchNorm into convs, activations into conv epilogues, dropout removed), and
+//! assigns each node's output to a buffer slot with the shared liveness pass
+//! ([`Liveness`]): a slot is returned to the free list after the
 //! last node that reads it, and later nodes reuse free slots (best fit, grown at compile time).
 //! Every slot and the convolution scratch are allocated once, at compile time. Graph outputs
 //! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
@@ -13,6 +14,7 @@ use super::ops;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
+use crate::nn::liveness::Liveness;
 use crate::tensor::{Shape, Tensor};
 
 /// A compiled graph for the CPU backend.
@@ -44,25 +46,12 @@ enum Storage {
 impl CpuPlan {
     /// Compiles `graph` (training or inference form) for inputs of exactly `input_shapes`.
     pub fn new(graph: &Graph, input_shapes: &[Shape]) -> Result<Self> {
-        let graph = graph.fold_for_inference();
+        // The training form is checked first, so a malformed graph is refused before folding.
+        graph.infer_shapes(input_shapes)?;
+        let graph = graph.fold_for_inference()?;
         let shapes = graph.infer_shapes(input_shapes)?;
-        for (id, node) in graph.nodes.iter().enumerate() {
-            check_node(&graph, &shapes, id).map_err(|e| match e {
-                Error::Shape(m) => Error::Shape(format!("node {id} '{}': {m}", node.name)),
-                other => other,
-            })?;
-        }
         let n = graph.nodes.len();
-        // Last node reading each value; graph outputs live to the end.
-        let mut last_use: Vec<usize> = (0..n).collect();
-        for (id, node) in graph.nodes.iter().enumerate() {
-            for &i in &node.inputs {
-                last_use[i] = last_use[i].max(id);
-            }
-        }
-        for &o in &graph.outputs {
-            last_use[o] = usize::MAX;
-        }
+        let liveness = Liveness::new(&graph, false);
         let mut storage: Vec<Storage> = Vec::with_capacity(n);
         let mut fresh_count = 0;
         let mut sizes: Vec<usize> = Vec::new();
@@ -97,12 +86,8 @@ impl CpuPlan {
                 storage.push(Storage::Slot(s));
             }
             // Release the slots whose last reader is this node (and dead values at once).
-            let mut done: Vec<usize> = node.inputs.clone();
-            done.push(id);
-            done.sort_unstable();
-            done.dedup();
-            for j in done {
-                if let (true, Storage::Slot(s)) = (last_use[j] == id, storage[j]) {
+            for &j in liveness.released_after(id) {
+                if let Storage::Slot(s) = storage[j] {
                     free.push(s);
                 }
             }
@@ -148,28 +133,6 @@ impl CpuPlan {
     /// Total `f32`s held by the convolution scratch (im2col) buffers.
     pub fn scratch_floats(&self) -> usize {
         self.scratch.capacity()
-    }
-}
-
-/// Checks the op-specific constraints of node `id` beyond [`Graph::infer_shapes`].
-fn check_node(graph: &Graph, shapes: &[Shape], id: usize) -> Result<()> {
-    let node = &graph.nodes[id];
-    let ins: Vec<Shape> = node.inputs.iter().map(|&i| shapes[i]).collect();
-    match &node.op {
-        Op::Conv2d(c) => ops::conv2d_output_shape(ins[0], c).map(|_| ()),
-        Op::ConvTranspose2d(c) => ops::conv_transpose2d_output_shape(ins[0], c).map(|_| ()),
-        Op::BatchNorm(b) => ops::batch_norm_check(ins[0], b),
-        Op::MaxPool2x2 => ops::max_pool2x2_output_shape(ins[0]).map(|_| ()),
-        Op::Resize { .. } => {
-            ops::resize_output_shape(ins[0], shapes[id][2], shapes[id][3]).map(|_| ())
-        }
-        Op::Concat => ops::concat_output_shape(&ins).map(|_| ()),
-        Op::Add => ops::add_check(ins[0], ins[1]),
-        Op::Input { .. }
-        | Op::Activation(_)
-        | Op::Affine { .. }
-        | Op::Softmax
-        | Op::Dropout { .. } => Ok(()),
     }
 }
 

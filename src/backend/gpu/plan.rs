@@ -8,6 +8,7 @@ use crate::backend::cpu::ops::resize_scale;
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode};
+use crate::nn::liveness::Liveness;
 use crate::tensor::{Shape, Tensor};
 use std::num::NonZeroU64;
 use std::sync::Arc;
@@ -274,7 +275,9 @@ impl<'a> Compiler<'a> {
     }
 
     fn compile(mut self, graph: &Graph, input_shapes: &[Shape]) -> Result<GpuPlan> {
-        let g = graph.fold_for_inference();
+        // The training form is checked first, so a malformed graph is refused before folding.
+        graph.infer_shapes(input_shapes)?;
+        let g = graph.fold_for_inference()?;
         let shapes = g.infer_shapes(input_shapes)?;
         for (id, s) in shapes.iter().enumerate() {
             if numel(s) > (u32::MAX / 4) as usize {
@@ -285,16 +288,8 @@ impl<'a> Compiler<'a> {
                 )));
             }
         }
-        // Last node reading each value; inputs and outputs stay live for the whole plan.
-        let mut last_use: Vec<usize> = (0..g.nodes.len()).collect();
-        for (id, node) in g.nodes.iter().enumerate() {
-            for &i in &node.inputs {
-                last_use[i] = last_use[i].max(id);
-            }
-        }
-        for &o in g.outputs.iter().chain(&g.inputs) {
-            last_use[o] = usize::MAX;
-        }
+        // Inputs (uploaded once per run) and outputs stay live for the whole plan.
+        let liveness = Liveness::new(&g, true);
         let mut node_buf: Vec<usize> = Vec::with_capacity(g.nodes.len());
         for (id, node) in g.nodes.iter().enumerate() {
             let what = format!("{} '{}'", node.op.kind(), node.name);
@@ -306,14 +301,8 @@ impl<'a> Compiler<'a> {
                 .map(|&i| (node_buf[i], shapes[i]))
                 .collect();
             self.node(&g, id, &what, &ins, (out, shapes[id]))?;
-            let mut freed: Vec<NodeId> = node.inputs.clone();
-            freed.push(id);
-            freed.sort_unstable();
-            freed.dedup();
-            for i in freed {
-                if last_use[i] == id {
-                    self.free.push(node_buf[i]);
-                }
+            for &i in liveness.released_after(id) {
+                self.free.push(node_buf[i]);
             }
         }
         let input_bufs = g.inputs.iter().map(|&i| node_buf[i]).collect();

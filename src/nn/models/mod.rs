@@ -19,6 +19,7 @@ pub mod lnseg;
 pub mod receptive_field;
 pub mod toolnet_c;
 pub mod unet;
+pub mod width_inference;
 pub mod wnet;
 
 pub use receptive_field::receptive_field;
@@ -359,11 +360,12 @@ pub fn load_model_bytes(
             ))
         }
     };
-    let widths = meta
-        .get(weights::META_WIDTHS)
-        .map(|w| weights::parse_widths(w))
-        .transpose()
-        .map_err(|e| Error::format(origin, e.to_string()))?;
+    // Files without `widths` metadata (saved from PyTorch) are read for their tensor shapes.
+    let widths = match meta.get(weights::META_WIDTHS) {
+        Some(w) => weights::parse_widths(w).map_err(|e| Error::format(origin, e.to_string()))?,
+        None => width_inference::infer_widths(kind, bytes)?,
+    };
+    let widths = Some(widths);
     let mut graph = kind.build(&ModelConfig { widths, seed: 0 })?;
     weights::load_bytes(&mut graph, bytes)?;
     Ok((kind, graph))
@@ -464,7 +466,7 @@ mod tests {
                     "{} {h}×{w}",
                     k.name()
                 );
-                let folded = g.fold_for_inference();
+                let folded = g.fold_for_inference().unwrap();
                 let out = folded.infer_shapes(&shapes).unwrap();
                 assert_eq!(out[folded.outputs[0]], k.output_shape(2, h, w));
             }
@@ -511,7 +513,7 @@ mod tests {
         assert_eq!(count(|o| matches!(o, Op::BatchNorm(_))), 4);
         assert_eq!(count(|o| matches!(o, Op::Dropout { .. })), 1);
         assert_eq!(count(|o| matches!(o, Op::Affine { .. })), 1);
-        let folded = g.fold_for_inference();
+        let folded = g.fold_for_inference().unwrap();
         assert!(folded.nodes.iter().all(|n| !matches!(
             n.op,
             Op::BatchNorm(_) | Op::Dropout { .. } | Op::Activation(_)

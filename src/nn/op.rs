@@ -1,0 +1,740 @@
+//! The ops of the model graph and, for each, the one definition of its rules: how many inputs
+//! it takes, which parameter values are valid, the shape it produces, the parameter slots it
+//! owns (with their PyTorch `state_dict` names) and the FLOPs it costs.
+//!
+//! Everything else — graph validation and shape inference ([`super::graph`]), weight files
+//! ([`super::weights`]), the trainer's parameter views and checkpoints, both backends' plan
+//! compilers — reads these rules instead of restating them. Every `match` on [`Op`] here is
+//! exhaustive, so adding an op means answering each question once, in this file.
+
+use crate::error::{Error, Result};
+use crate::tensor::{Shape, Tensor};
+
+/// Index of a node in its graph.
+pub type NodeId = usize;
+
+/// Point-wise activation, used on its own or fused into a conv epilogue.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activation {
+    /// Identity.
+    None,
+    /// `max(x, 0)`.
+    Relu,
+    /// `x` for `x ≥ 0`, `α·x` otherwise.
+    LeakyRelu(f32),
+    /// `1 / (1 + e^{−x})`.
+    Sigmoid,
+}
+
+impl Activation {
+    /// Applies the activation to one value.
+    #[inline]
+    pub fn apply(self, x: f32) -> f32 {
+        match self {
+            Activation::None => x,
+            Activation::Relu => x.max(0.0),
+            Activation::LeakyRelu(a) => {
+                if x >= 0.0 {
+                    x
+                } else {
+                    a * x
+                }
+            }
+            Activation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+        }
+    }
+
+    fn validate(self) -> std::result::Result<(), String> {
+        match self {
+            Activation::LeakyRelu(a) if !a.is_finite() => {
+                Err(format!("leaky ReLU slope {a} is not finite"))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// 2-D convolution with PyTorch semantics (cross-correlation, zero padding).
+///
+/// `weight` has shape `[out_ch, in_ch / groups, kh, kw]`; `groups == in_ch == out_ch` is a
+/// depthwise conv, `kh == kw == 1` a pointwise one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Conv2d {
+    pub weight: Tensor,
+    pub bias: Option<Vec<f32>>,
+    pub stride: usize,
+    pub padding: usize,
+    pub groups: usize,
+    /// Fused epilogue (set by [`super::Graph::fold_for_inference`], or directly by hand-built
+    /// graphs).
+    pub activation: Activation,
+}
+
+impl Conv2d {
+    /// Output channels.
+    pub fn out_channels(&self) -> usize {
+        self.weight.shape()[0]
+    }
+    /// Input channels (`groups · weight.shape[1]`).
+    pub fn in_channels(&self) -> usize {
+        self.weight.shape()[1] * self.groups
+    }
+    /// Kernel `(kh, kw)`.
+    pub fn kernel(&self) -> (usize, usize) {
+        (self.weight.shape()[2], self.weight.shape()[3])
+    }
+
+    /// Checks the conv's own parameters: a non-empty weight, groups ≥ 1 dividing the output
+    /// channels, stride ≥ 1, one bias value per output channel.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let ws = self.weight.shape();
+        if ws.contains(&0) {
+            return Err(format!("zero-sized weight {ws:?}"));
+        }
+        if self.groups == 0 || !ws[0].is_multiple_of(self.groups) {
+            return Err(format!(
+                "groups {} must be ≥ 1 and divide the {} output channels of weight {ws:?}",
+                self.groups, ws[0]
+            ));
+        }
+        if self.stride == 0 {
+            return Err("stride 0".into());
+        }
+        check_bias(self.bias.as_deref(), ws[0], ws)?;
+        self.activation.validate()
+    }
+
+    /// Output spatial size for an `h×w` input, or an error when the kernel does not fit.
+    pub fn output_hw(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let (kh, kw) = self.kernel();
+        let pad = self.padding.checked_mul(2);
+        let (ph, pw) = match pad.map(|p| (h.checked_add(p), w.checked_add(p))) {
+            Some((Some(ph), Some(pw))) => (ph, pw),
+            _ => {
+                return Err(Error::Shape(format!(
+                    "conv2d: padding {} overflows",
+                    self.padding
+                )))
+            }
+        };
+        if ph < kh || pw < kw || self.stride == 0 {
+            return Err(Error::Shape(format!(
+                "conv2d: {kh}×{kw} kernel (padding {}, stride {}) does not fit a {h}×{w} input",
+                self.padding, self.stride
+            )));
+        }
+        Ok(((ph - kh) / self.stride + 1, (pw - kw) / self.stride + 1))
+    }
+
+    /// Output shape for an input of shape `xs` (validates the conv and the fit).
+    pub fn output_shape(&self, xs: Shape) -> Result<Shape> {
+        let err = |m: String| Error::Shape(format!("conv2d: {m}"));
+        self.validate().map_err(err)?;
+        nonzero_input(xs).map_err(err)?;
+        let ws = self.weight.shape();
+        if xs[1] != self.in_channels() {
+            return Err(err(format!(
+                "weight {ws:?} with groups {} does not fit input {xs:?} \
+                 (needs input channels = weight[1]·groups)",
+                self.groups
+            )));
+        }
+        let (oh, ow) = self.output_hw(xs[2], xs[3]).map_err(|e| match e {
+            Error::Shape(m) => err(format!("input {xs:?}, weight {ws:?}: {m}")),
+            other => other,
+        })?;
+        Ok([xs[0], ws[0], oh, ow])
+    }
+}
+
+/// Transposed 2-D convolution with PyTorch semantics (`nn.ConvTranspose2d`, groups = 1).
+///
+/// `weight` has shape `[in_ch, out_ch, kh, kw]`; output size is
+/// `(h − 1)·stride − 2·padding + kh + output_padding`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvTranspose2d {
+    pub weight: Tensor,
+    pub bias: Option<Vec<f32>>,
+    pub stride: usize,
+    pub padding: usize,
+    pub output_padding: usize,
+    pub activation: Activation,
+}
+
+impl ConvTranspose2d {
+    /// Checks the layer's own parameters: a non-empty weight, stride ≥ 1, output padding
+    /// smaller than the stride (as PyTorch requires), one bias value per output channel.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let ws = self.weight.shape();
+        if ws.contains(&0) {
+            return Err(format!("zero-sized weight {ws:?}"));
+        }
+        if self.stride == 0 {
+            return Err("stride 0".into());
+        }
+        if self.output_padding >= self.stride {
+            return Err(format!(
+                "output padding {} must be smaller than the stride {}",
+                self.output_padding, self.stride
+            ));
+        }
+        check_bias(self.bias.as_deref(), ws[1], ws)?;
+        self.activation.validate()
+    }
+
+    /// Output spatial size for an `h×w` input.
+    pub fn output_hw(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        let [_, _, kh, kw] = self.weight.shape();
+        let side = |x: usize, k: usize| {
+            x.checked_sub(1)?
+                .checked_mul(self.stride)?
+                .checked_add(k + self.output_padding)?
+                .checked_sub(self.padding.checked_mul(2)?)
+        };
+        match (side(h, kh), side(w, kw)) {
+            (Some(oh), Some(ow)) if oh > 0 && ow > 0 => Ok((oh, ow)),
+            _ => Err(Error::Shape(format!(
+                "conv_transpose2d: padding {} too large for a {h}×{w} input",
+                self.padding
+            ))),
+        }
+    }
+
+    /// Output shape for an input of shape `xs` (validates the layer and the fit).
+    pub fn output_shape(&self, xs: Shape) -> Result<Shape> {
+        let err = |m: String| Error::Shape(format!("conv_transpose2d: {m}"));
+        self.validate().map_err(err)?;
+        nonzero_input(xs).map_err(err)?;
+        let ws = self.weight.shape();
+        if xs[1] != ws[0] {
+            return Err(err(format!(
+                "weight {ws:?} (in_ch first) does not fit input {xs:?}"
+            )));
+        }
+        let (oh, ow) = self.output_hw(xs[2], xs[3]).map_err(|e| match e {
+            Error::Shape(m) => err(format!("input {xs:?}, weight {ws:?}: {m}")),
+            other => other,
+        })?;
+        Ok([xs[0], ws[1], oh, ow])
+    }
+}
+
+/// BatchNorm2d parameters (eval mode uses the running statistics).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BatchNorm {
+    pub gamma: Vec<f32>,
+    pub beta: Vec<f32>,
+    pub running_mean: Vec<f32>,
+    pub running_var: Vec<f32>,
+    pub eps: f32,
+    pub momentum: f32,
+}
+
+impl BatchNorm {
+    /// Number of channels the statistics are for.
+    pub fn channels(&self) -> usize {
+        self.gamma.len()
+    }
+
+    /// Checks that γ, β, mean and variance have one value per channel and that ε > 0.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let lens = [
+            self.gamma.len(),
+            self.beta.len(),
+            self.running_mean.len(),
+            self.running_var.len(),
+        ];
+        if lens[0] == 0 || lens.iter().any(|&l| l != lens[0]) {
+            return Err(format!(
+                "gamma/beta/mean/var must have the same, non-zero length; they have {lens:?}"
+            ));
+        }
+        if !(self.eps > 0.0 && self.eps.is_finite()) {
+            return Err(format!("eps {} must be positive and finite", self.eps));
+        }
+        Ok(())
+    }
+
+    /// Per-channel `(scale, shift)` of the eval-mode affine map `y = scale·x + shift`.
+    pub fn affine(&self) -> Vec<(f32, f32)> {
+        (0..self.gamma.len())
+            .map(|c| {
+                let s = self.gamma[c] / (self.running_var[c] + self.eps).sqrt();
+                (s, self.beta[c] - s * self.running_mean[c])
+            })
+            .collect()
+    }
+}
+
+/// Interpolation mode of [`Op::Resize`] (PyTorch `F.interpolate`, `align_corners=False`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResizeMode {
+    /// `src = floor(dst · in / out)` (PyTorch's `nearest`).
+    Nearest,
+    /// Half-pixel centres, `src = (dst + 0.5)·in/out − 0.5`, clamped at 0.
+    Bilinear,
+}
+
+/// Target spatial size of a resize.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SizeRef {
+    /// An explicit `(h, w)`.
+    Fixed(usize, usize),
+    /// The spatial size of another node's output (e.g. the network input).
+    Like(NodeId),
+    /// Integer upscaling factor.
+    Scale(usize),
+}
+
+/// One operation of the graph.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Op {
+    /// A graph input with a fixed channel count; batch and spatial size are set at compile time.
+    Input { channels: usize },
+    /// Convolution (see [`Conv2d`]).
+    Conv2d(Conv2d),
+    /// Transposed convolution (see [`ConvTranspose2d`]).
+    ConvTranspose2d(ConvTranspose2d),
+    /// BatchNorm2d; folded into the preceding conv for inference.
+    BatchNorm(BatchNorm),
+    /// Point-wise activation.
+    Activation(Activation),
+    /// `y = scale·x + shift` on every element (input normalisation such as [0,255] → [−1,1]).
+    Affine { scale: f32, shift: f32 },
+    /// 2×2 max-pool with stride 2 (odd trailing row/column dropped, as PyTorch).
+    MaxPool2x2,
+    /// Spatial resize.
+    Resize { mode: ResizeMode, size: SizeRef },
+    /// Channel concatenation of all inputs (same n, h, w).
+    Concat,
+    /// Element-wise sum of two inputs of equal shape.
+    Add,
+    /// Softmax over the channel dimension.
+    Softmax,
+    /// Inverted dropout with keep probability `keep`; identity at inference.
+    Dropout { keep: f32 },
+}
+
+/// How many inputs an op reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Arity {
+    /// Exactly this many.
+    Exactly(usize),
+    /// At least one.
+    AtLeastOne,
+}
+
+/// What a parameter slot holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SlotRole {
+    /// Learned by the optimiser (conv weight and bias, BatchNorm γ and β).
+    Learnable,
+    /// Saved with the model but not learned by gradient (BatchNorm running statistics).
+    Statistic,
+}
+
+/// One parameter tensor of a node: `<node name>.<suffix>` in a PyTorch `state_dict`.
+#[derive(Debug)]
+pub struct Slot<T> {
+    /// Key suffix (`weight`, `bias`, `running_mean`, `running_var`).
+    pub suffix: &'static str,
+    /// Shape as PyTorch stores it (4-D for conv weights, 1-D otherwise).
+    pub shape: Vec<usize>,
+    /// Learnable or statistic.
+    pub role: SlotRole,
+    /// The values (`&[f32]` or `&mut [f32]`).
+    pub data: T,
+}
+
+/// A read-only parameter slot.
+pub type SlotRef<'a> = Slot<&'a [f32]>;
+/// A mutable parameter slot.
+pub type SlotMut<'a> = Slot<&'a mut [f32]>;
+
+impl Op {
+    /// Short op name for messages.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Op::Input { .. } => "input",
+            Op::Conv2d(_) => "conv2d",
+            Op::ConvTranspose2d(_) => "conv_transpose2d",
+            Op::BatchNorm(_) => "batch_norm",
+            Op::Activation(_) => "activation",
+            Op::Affine { .. } => "affine",
+            Op::MaxPool2x2 => "max_pool2x2",
+            Op::Resize { .. } => "resize",
+            Op::Concat => "concat",
+            Op::Add => "add",
+            Op::Softmax => "softmax",
+            Op::Dropout { .. } => "dropout",
+        }
+    }
+
+    /// How many inputs the op reads.
+    pub fn arity(&self) -> Arity {
+        match self {
+            Op::Input { .. } => Arity::Exactly(0),
+            Op::Conv2d(_)
+            | Op::ConvTranspose2d(_)
+            | Op::BatchNorm(_)
+            | Op::Activation(_)
+            | Op::Affine { .. }
+            | Op::MaxPool2x2
+            | Op::Resize { .. }
+            | Op::Softmax
+            | Op::Dropout { .. } => Arity::Exactly(1),
+            Op::Concat => Arity::AtLeastOne,
+            Op::Add => Arity::Exactly(2),
+        }
+    }
+
+    /// Checks the op's own parameters (no input shapes needed): the message says what is wrong.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        match self {
+            Op::Input { channels } if *channels == 0 => Err("0 channels".into()),
+            Op::Input { .. } => Ok(()),
+            Op::Conv2d(c) => c.validate(),
+            Op::ConvTranspose2d(c) => c.validate(),
+            Op::BatchNorm(b) => b.validate(),
+            Op::Activation(a) => a.validate(),
+            Op::Affine { scale, shift } if !(scale.is_finite() && shift.is_finite()) => {
+                Err(format!("scale {scale} and shift {shift} must be finite"))
+            }
+            Op::Affine { .. } => Ok(()),
+            Op::Resize { size, .. } => match *size {
+                SizeRef::Fixed(h, w) if h == 0 || w == 0 => {
+                    Err(format!("zero-sized target {h}×{w}"))
+                }
+                SizeRef::Scale(0) => Err("scale factor 0".into()),
+                _ => Ok(()),
+            },
+            Op::Dropout { keep } if !(*keep > 0.0 && *keep <= 1.0) => {
+                Err(format!("keep probability {keep} must be in (0, 1]"))
+            }
+            Op::Dropout { .. } | Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => Ok(()),
+        }
+    }
+
+    /// Output shape for inputs of shapes `ins`. `like` is the shape of the node a
+    /// [`SizeRef::Like`] resize refers to; [`Op::Input`] is shaped by the graph, not here.
+    /// Assumes [`Op::validate`] passed and `ins` has the op's arity.
+    pub fn output_shape(&self, ins: &[Shape], like: Option<Shape>) -> Result<Shape> {
+        let shape = match self {
+            Op::Input { .. } => {
+                return Err(Error::Invalid(
+                    "an input's shape comes from the graph inputs".into(),
+                ))
+            }
+            Op::Conv2d(c) => c.output_shape(ins[0])?,
+            Op::ConvTranspose2d(c) => c.output_shape(ins[0])?,
+            Op::BatchNorm(b) => {
+                if b.channels() != ins[0][1] {
+                    return Err(Error::Shape(format!(
+                        "batch_norm: {} channels of statistics for an input of {} channels {:?}",
+                        b.channels(),
+                        ins[0][1],
+                        ins[0]
+                    )));
+                }
+                ins[0]
+            }
+            Op::Activation(_) | Op::Affine { .. } | Op::Softmax | Op::Dropout { .. } => ins[0],
+            Op::MaxPool2x2 => {
+                let [n, c, h, w] = ins[0];
+                if h < 2 || w < 2 {
+                    return Err(Error::Shape(format!(
+                        "max_pool2x2: input {:?} smaller than 2×2",
+                        ins[0]
+                    )));
+                }
+                [n, c, h / 2, w / 2]
+            }
+            Op::Resize { size, .. } => {
+                let [n, c, h, w] = ins[0];
+                let (oh, ow) = match *size {
+                    SizeRef::Fixed(oh, ow) => (oh, ow),
+                    SizeRef::Like(_) => {
+                        let s = like.ok_or_else(|| {
+                            Error::Invalid("resize: the reference node's shape is unknown".into())
+                        })?;
+                        (s[2], s[3])
+                    }
+                    SizeRef::Scale(f) => match (h.checked_mul(f), w.checked_mul(f)) {
+                        (Some(oh), Some(ow)) => (oh, ow),
+                        _ => {
+                            return Err(Error::Shape(format!(
+                                "resize: {h}×{w} scaled by {f} overflows"
+                            )))
+                        }
+                    },
+                };
+                [n, c, oh, ow]
+            }
+            Op::Concat => {
+                let [n, _, h, w] = ins[0];
+                if ins.iter().any(|s| s[0] != n || s[2] != h || s[3] != w) {
+                    return Err(Error::Shape(format!(
+                        "concat: inputs differ in n/h/w: {ins:?}"
+                    )));
+                }
+                let c = ins
+                    .iter()
+                    .try_fold(0usize, |acc, s| acc.checked_add(s[1]))
+                    .ok_or_else(|| Error::Shape("concat: channel count overflows".into()))?;
+                [n, c, h, w]
+            }
+            Op::Add => {
+                if ins[0] != ins[1] {
+                    return Err(Error::Shape(format!(
+                        "add: shapes differ: {:?} vs {:?}",
+                        ins[0], ins[1]
+                    )));
+                }
+                ins[0]
+            }
+        };
+        if shape.contains(&0) {
+            return Err(Error::Shape(format!(
+                "{}: zero-sized output {shape:?}",
+                self.kind()
+            )));
+        }
+        Ok(shape)
+    }
+
+    /// FLOPs of the op (2 per multiply-accumulate of a convolution; other ops count 0), or
+    /// `None` when the count overflows 64 bits.
+    pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
+        let product = |dims: &[usize]| {
+            dims.iter()
+                .try_fold(2u64, |acc, &d| acc.checked_mul(u64::try_from(d).ok()?))
+        };
+        match self {
+            Op::Conv2d(c) => {
+                let [b, oc, oh, ow] = out;
+                let [_, icg, kh, kw] = c.weight.shape();
+                product(&[b, oc, oh, ow, icg, kh, kw])
+            }
+            Op::ConvTranspose2d(c) => {
+                let [b, _, ih, iw] = ins[0];
+                let [ic, oc, kh, kw] = c.weight.shape();
+                product(&[b, ic, ih, iw, oc, kh, kw])
+            }
+            Op::Input { .. }
+            | Op::BatchNorm(_)
+            | Op::Activation(_)
+            | Op::Affine { .. }
+            | Op::MaxPool2x2
+            | Op::Resize { .. }
+            | Op::Concat
+            | Op::Add
+            | Op::Softmax
+            | Op::Dropout { .. } => Some(0),
+        }
+    }
+
+    /// The node's parameter tensors in `state_dict` order: conv / transposed conv `weight`,
+    /// then `bias` when present; BatchNorm `weight` (γ), `bias` (β), `running_mean`,
+    /// `running_var`.
+    pub fn slots(&self) -> Vec<SlotRef<'_>> {
+        match self {
+            Op::Conv2d(Conv2d { weight, bias, .. })
+            | Op::ConvTranspose2d(ConvTranspose2d { weight, bias, .. }) => {
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape: weight.shape().to_vec(),
+                    role: SlotRole::Learnable,
+                    data: weight.data(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::BatchNorm(b) => vec![
+                vector_slot("weight", SlotRole::Learnable, &b.gamma),
+                vector_slot("bias", SlotRole::Learnable, &b.beta),
+                vector_slot("running_mean", SlotRole::Statistic, &b.running_mean),
+                vector_slot("running_var", SlotRole::Statistic, &b.running_var),
+            ],
+            Op::Input { .. }
+            | Op::Activation(_)
+            | Op::Affine { .. }
+            | Op::MaxPool2x2
+            | Op::Resize { .. }
+            | Op::Concat
+            | Op::Add
+            | Op::Softmax
+            | Op::Dropout { .. } => vec![],
+        }
+    }
+
+    /// Mutable views of the same slots as [`Op::slots`], in the same order.
+    pub fn slots_mut(&mut self) -> Vec<SlotMut<'_>> {
+        match self {
+            Op::Conv2d(Conv2d { weight, bias, .. })
+            | Op::ConvTranspose2d(ConvTranspose2d { weight, bias, .. }) => {
+                let shape = weight.shape().to_vec();
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape,
+                    role: SlotRole::Learnable,
+                    data: weight.data_mut(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot_mut("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::BatchNorm(b) => vec![
+                vector_slot_mut("weight", SlotRole::Learnable, &mut b.gamma),
+                vector_slot_mut("bias", SlotRole::Learnable, &mut b.beta),
+                vector_slot_mut("running_mean", SlotRole::Statistic, &mut b.running_mean),
+                vector_slot_mut("running_var", SlotRole::Statistic, &mut b.running_var),
+            ],
+            Op::Input { .. }
+            | Op::Activation(_)
+            | Op::Affine { .. }
+            | Op::MaxPool2x2
+            | Op::Resize { .. }
+            | Op::Concat
+            | Op::Add
+            | Op::Softmax
+            | Op::Dropout { .. } => vec![],
+        }
+    }
+
+    /// The learnable slots only (what the optimiser updates), in [`Op::slots`] order.
+    pub fn learnable_slots(&self) -> Vec<SlotRef<'_>> {
+        let mut v = self.slots();
+        v.retain(|s| s.role == SlotRole::Learnable);
+        v
+    }
+
+    /// Mutable learnable slots, in [`Op::learnable_slots`] order.
+    pub fn learnable_slots_mut(&mut self) -> Vec<SlotMut<'_>> {
+        let mut v = self.slots_mut();
+        v.retain(|s| s.role == SlotRole::Learnable);
+        v
+    }
+}
+
+fn vector_slot<'a>(suffix: &'static str, role: SlotRole, v: &'a [f32]) -> SlotRef<'a> {
+    Slot {
+        suffix,
+        shape: vec![v.len()],
+        role,
+        data: v,
+    }
+}
+
+fn vector_slot_mut<'a>(suffix: &'static str, role: SlotRole, v: &'a mut [f32]) -> SlotMut<'a> {
+    Slot {
+        suffix,
+        shape: vec![v.len()],
+        role,
+        data: v,
+    }
+}
+
+fn check_bias(
+    bias: Option<&[f32]>,
+    out_channels: usize,
+    ws: Shape,
+) -> std::result::Result<(), String> {
+    match bias {
+        Some(b) if b.len() != out_channels => Err(format!(
+            "bias has {} values for the {out_channels} output channels of weight {ws:?}",
+            b.len()
+        )),
+        _ => Ok(()),
+    }
+}
+
+fn nonzero_input(xs: Shape) -> std::result::Result<(), String> {
+    if xs.contains(&0) {
+        Err(format!("zero-sized input {xs:?}"))
+    } else {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn conv_t(stride: usize, bias: Option<Vec<f32>>) -> ConvTranspose2d {
+        ConvTranspose2d {
+            weight: Tensor::zeros([2, 3, 2, 2]),
+            bias,
+            stride,
+            padding: 0,
+            output_padding: 0,
+            activation: Activation::None,
+        }
+    }
+
+    #[test]
+    fn conv_transpose_rules_catch_stride_zero_and_bias_length() {
+        assert!(conv_t(2, Some(vec![0.0; 3])).validate().is_ok());
+        assert!(conv_t(0, None).validate().unwrap_err().contains("stride 0"));
+        let e = conv_t(2, Some(vec![0.0; 2])).validate().unwrap_err();
+        assert!(e.contains("bias has 2 values"), "{e}");
+        assert_eq!(
+            conv_t(2, None).output_shape([1, 2, 5, 7]).unwrap(),
+            [1, 3, 10, 14]
+        );
+    }
+
+    #[test]
+    fn slots_name_pytorch_keys_and_roles() {
+        let bn = Op::BatchNorm(BatchNorm {
+            gamma: vec![1.0; 3],
+            beta: vec![0.0; 3],
+            running_mean: vec![0.0; 3],
+            running_var: vec![1.0; 3],
+            eps: 1e-5,
+            momentum: 0.1,
+        });
+        let names: Vec<_> = bn.slots().iter().map(|s| s.suffix).collect();
+        assert_eq!(names, ["weight", "bias", "running_mean", "running_var"]);
+        assert_eq!(bn.learnable_slots().len(), 2);
+        let conv = Op::ConvTranspose2d(conv_t(2, Some(vec![0.5; 3])));
+        let s = conv.slots();
+        assert_eq!(
+            (s[0].shape.as_slice(), s[1].shape.as_slice()),
+            (&[2, 3, 2, 2][..], &[3][..])
+        );
+        assert!(Op::Add.slots().is_empty());
+    }
+
+    #[test]
+    fn batch_norm_lengths_must_agree() {
+        let bn = BatchNorm {
+            gamma: vec![1.0; 3],
+            beta: vec![0.0; 2],
+            running_mean: vec![0.0; 3],
+            running_var: vec![1.0; 3],
+            eps: 1e-5,
+            momentum: 0.1,
+        };
+        assert!(bn.validate().unwrap_err().contains("[3, 2, 3, 3]"));
+    }
+
+    #[test]
+    fn flops_do_not_wrap() {
+        let c = Conv2d {
+            weight: Tensor::zeros([64, 64, 3, 3]),
+            bias: None,
+            stride: 1,
+            padding: 1,
+            groups: 1,
+            activation: Activation::None,
+        };
+        let op = Op::Conv2d(c);
+        let huge = [1, 64, 100_000_000, 100_000_000];
+        assert_eq!(op.flops(&[huge], huge), None);
+        let s = [1, 64, 8, 8];
+        assert_eq!(op.flops(&[s], s), Some(2 * 64 * 64 * 9 * 64));
+    }
+}
