@@ -1,6 +1,7 @@
-//! `fusionseg bench train`: the CPU trainer's step times for the three jobs of
-//! `fusionseg train`, extrapolated to whole runs and set against issue #7's budgets on this
-//! machine (segmentor on 30 frames ≤ 5 min, FCAE ≤ 30 min, WNet-S ≤ 60 min).
+//! `fusionseg bench train`: the CPU trainer's step times for the jobs of `fusionseg train`
+//! (the ToolNet-C segmentor, the FCAE, UNet-S and WNet-S), extrapolated to whole runs and set
+//! against the training budgets on a 2-core machine (segmentor on 30 frames ≤ 5 min, FCAE ≤
+//! 30 min, the seed-001 models ≤ 60 min), with the peak resident memory of each job.
 //!
 //! A step is one mini-batch through [`crate::train::fit::fit`] itself (augmentation, training
 //! forward, loss, backward, optimiser, max-norm), timed over a one-epoch fit on random data of
@@ -77,6 +78,27 @@ fn pair_160(rng: &mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor) {
     )
 }
 
+fn thermal_160(rng: &mut rand::rngs::StdRng) -> (Vec<Tensor>, Tensor) {
+    (
+        vec![uniform(rng, [1, 1, 128, 160], 1.0)],
+        mask(rng, [1, 1, 128, 160]),
+    )
+}
+
+/// Resets the process's peak resident set (Linux `clear_refs` 5) so the next [`peak_rss_mib`]
+/// reads the peak of what runs in between; false where the platform cannot.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// Peak resident set (`VmHWM`) since the last reset, in MiB, where the platform reports it.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
 fn jobs() -> Result<Vec<Job>> {
     let small = ModelConfig {
         widths: Some(vec![16, 32, 64, 128]),
@@ -111,6 +133,17 @@ fn jobs() -> Result<Vec<Job>> {
             budget_min: 30.0,
         },
         Job {
+            name: "UNet-S step 160×128 b4".into(),
+            graph: ModelKind::UNetS.build(&ModelConfig::seeded(0))?,
+            config: wnet::config(ModelKind::UNetS, 1, 4, 2e-3, vec![], 0),
+            sample: thermal_160,
+            target_is_mask: true,
+            run_steps: wnet_train.div_ceil(4) * 30,
+            run_val_samples: 20 * 30,
+            run: "60 frames × 30 epochs, 20 val",
+            budget_min: 60.0,
+        },
+        Job {
             name: "WNet-S step 160×128 b4".into(),
             graph: wnet_graph,
             config: wnet::config(ModelKind::WNetS, 1, 4, 2e-3, vec![], 0),
@@ -122,6 +155,30 @@ fn jobs() -> Result<Vec<Job>> {
             budget_min: 60.0,
         },
     ])
+}
+
+/// Writes, per training job, `<n>.json` into `dir`: the job's name, graph structure
+/// ([`Graph::describe`]), fit configuration (loss, optimiser, learning rate, frozen modules,
+/// max-norm), and one sample's input and target shapes — what the PyTorch training peer
+/// (`benches/peer_torch_train.py`) needs to time the same steps.
+pub fn describe_jobs(dir: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| crate::error::Error::io(dir, e))?;
+    for (k, job) in jobs()?.into_iter().enumerate() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let (inputs, target) = (job.sample)(&mut rng);
+        let value = serde_json::json!({
+            "name": job.name,
+            "graph": job.graph.describe(),
+            "config": job.config,
+            "input_shapes": inputs.iter().map(|t| t.shape()).collect::<Vec<_>>(),
+            "target_shape": target.shape(),
+            "target_is_mask": job.target_is_mask,
+        });
+        let path = dir.join(format!("{k}.json"));
+        let text = serde_json::to_string_pretty(&value).expect("job description serialises");
+        crate::io::write_atomic(&path, text.as_bytes())?;
+    }
+    Ok(())
 }
 
 /// Runs the `train` benchmarks (always on the CPU: the trainer is CPU-only).
@@ -144,9 +201,11 @@ pub fn run(opts: &crate::cli::BenchOptions) -> Result<Vec<Row>> {
         let one = Dataset::new(&job.name, samples[..1].to_vec(), job.target_is_mask)?;
         let data = Dataset::new(&job.name, samples, job.target_is_mask)?;
         let io = FitIo::default();
+        let reset = reset_peak_rss();
         let total_ms = try_median_ms(0, runs, || {
             fit(job.graph.clone(), &data, None, &job.config, &io).map(|_| ())
         })?;
+        let peak = peak_rss_mib().filter(|_| reset);
         let step_ms = total_ms / STEPS as f64;
         let val_ms = if job.run_val_samples > 0 {
             let mut g = job.graph.clone();
@@ -165,14 +224,15 @@ pub fn run(opts: &crate::cli::BenchOptions) -> Result<Vec<Row>> {
             median_ms: step_ms,
             gflops: None,
             note: format!(
-                "{}: ≈ {run_min:.1} min (budget {} min{})",
+                "{}: ≈ {run_min:.1} min (budget {} min{}); peak RSS {}",
                 job.run,
                 job.budget_min,
                 if run_min <= job.budget_min {
                     ""
                 } else {
                     ", over"
-                }
+                },
+                peak.map_or("n/a".into(), |m| format!("{m:.0} MiB"))
             ),
         });
     }

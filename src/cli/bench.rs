@@ -19,10 +19,21 @@ enum Which {
     Models(BenchOptions),
     /// Particle likelihoods and filter steps.
     Fusion(BenchOptions),
-    /// CPU training steps of the three `train` jobs, extrapolated to whole runs.
-    Train(BenchOptions),
+    /// CPU training steps of the `train` jobs, extrapolated to whole runs, with peak memory.
+    Train(TrainArgs),
     /// Everything above plus end-to-end frames per second (tracking and detection).
     All(BenchOptions),
+}
+
+/// Arguments of `bench train`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    options: BenchOptions,
+    /// Instead of timing, write each job's graph, configuration and shapes as JSON into this
+    /// folder (the input of `benches/peer_torch_train.py`).
+    #[arg(long)]
+    describe: Option<std::path::PathBuf>,
 }
 
 /// Options every benchmark family takes.
@@ -54,7 +65,11 @@ pub fn run(args: Args) -> Result<()> {
             let r = bench::fusion::run(&o)?;
             (o, r)
         }
-        Which::Train(o) => {
+        Which::Train(TrainArgs {
+            describe: Some(dir),
+            ..
+        }) => return bench::train::describe_jobs(&dir),
+        Which::Train(TrainArgs { options: o, .. }) => {
             let r = bench::train::run(&o)?;
             (o, r)
         }

@@ -2,6 +2,7 @@
 //! and weight files.
 
 pub mod graph;
+pub mod graph_describe;
 pub mod image_input;
 pub mod liveness;
 pub mod models;
