@@ -55,6 +55,22 @@ pub struct Item<T> {
     pub payload: T,
 }
 
+/// Why an item was not finished: a bad item is reported and skipped; anything else (an output
+/// that cannot be written: a full disk) stops the run, since every later item would fail too.
+#[derive(Debug)]
+pub enum ItemError {
+    /// The item is bad: reported in the summary, the run goes on.
+    Skip(Error),
+    /// The run cannot go on: reported in the summary, no further item is tried.
+    Abort(Error),
+}
+
+impl From<Error> for ItemError {
+    fn from(e: Error) -> Self {
+        ItemError::Skip(e)
+    }
+}
+
 /// What happened to the items of one run.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Summary {
@@ -66,6 +82,8 @@ pub struct Summary {
     pub other_shards: usize,
     /// Items that failed: `(name, error message)`.
     pub failed: Vec<(String, String)>,
+    /// The error that stopped the run early, if one did: `(item name, error message)`.
+    pub aborted: Option<(String, String)>,
 }
 
 impl fmt::Display for Summary {
@@ -83,19 +101,23 @@ impl fmt::Display for Summary {
         for (name, err) in &self.failed {
             write!(f, "\n  {name}: {err}")?;
         }
+        if let Some((name, err)) = &self.aborted {
+            write!(f, "\n  stopped at {name}: {err}")?;
+        }
         Ok(())
     }
 }
 
 /// Runs `process` on every item of `shard` whose outputs do not all exist yet. Errors from
-/// `process` are collected in the summary, not propagated; `process` must write its outputs
-/// atomically so an interrupted run never leaves a file that looks finished.
+/// `process` are collected in the summary, not propagated; an [`ItemError::Abort`] stops the
+/// run. `process` must write its outputs atomically so an interrupted run never leaves a file
+/// that looks finished.
 pub fn run<T>(
     items: Vec<Item<T>>,
     shard: Shard,
     label: &str,
     show_progress: bool,
-    mut process: impl FnMut(&Item<T>) -> Result<()>,
+    mut process: impl FnMut(&Item<T>) -> std::result::Result<(), ItemError>,
 ) -> Summary {
     let mut summary = Summary::default();
     let mine: Vec<Item<T>> = items
@@ -128,7 +150,11 @@ pub fn run<T>(
             bar.set_message(item.name.clone());
             match process(item) {
                 Ok(()) => summary.done += 1,
-                Err(e) => summary.failed.push((item.name.clone(), e.to_string())),
+                Err(ItemError::Skip(e)) => summary.failed.push((item.name.clone(), e.to_string())),
+                Err(ItemError::Abort(e)) => {
+                    summary.aborted = Some((item.name.clone(), e.to_string()));
+                    break;
+                }
             }
         }
         bar.inc(1);
@@ -169,7 +195,7 @@ mod tests {
         let summary = run(items, Shard::ALL, "test", false, |item| {
             seen.push(item.payload);
             if item.name == "c" {
-                Err(Error::Invalid("corrupt".into()))
+                Err(Error::Invalid("corrupt".into()).into())
             } else {
                 Ok(())
             }

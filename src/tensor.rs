@@ -6,6 +6,34 @@ use std::path::Path;
 /// A 4-D shape `[n, c, h, w]`.
 pub type Shape = [usize; 4];
 
+/// Most elements a tensor read from a file or sized by a flag may have: 2³¹ (8 GiB of `f32`).
+pub const MAX_ELEMENTS: usize = 1 << 31;
+
+/// Most pixels an image sized by a flag or a file may have: 2²⁸ (16384 × 16384).
+pub const MAX_PIXELS: usize = 1 << 28;
+
+/// The element count of `shape`, or `None` when the product overflows `usize`.
+pub fn element_count(shape: &[usize]) -> Option<usize> {
+    shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d))
+}
+
+/// Checks an image size given by `what` (a flag or a file): both sides ≥ 1 and at most
+/// [`MAX_PIXELS`] pixels in all.
+pub fn check_image_size(what: &str, width: usize, height: usize) -> Result<()> {
+    if width == 0 || height == 0 {
+        return Err(Error::Invalid(format!(
+            "{what}: image size {width}×{height} is empty; both sides must be ≥ 1"
+        )));
+    }
+    match width.checked_mul(height) {
+        Some(n) if n <= MAX_PIXELS => Ok(()),
+        _ => Err(Error::Invalid(format!(
+            "{what}: image size {width}×{height} exceeds the limit of {MAX_PIXELS} pixels \
+             (16384×16384)"
+        ))),
+    }
+}
+
 /// Dense NCHW `f32` tensor stored on the host.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tensor {
@@ -16,7 +44,8 @@ pub struct Tensor {
 impl Tensor {
     /// Wraps `data` as a tensor of `shape`; errors when the lengths disagree.
     pub fn new(shape: Shape, data: Vec<f32>) -> Result<Self> {
-        let len: usize = shape.iter().product();
+        let len = element_count(&shape)
+            .ok_or_else(|| Error::Shape(format!("tensor shape {shape:?} overflows")))?;
         if len != data.len() {
             return Err(Error::Shape(format!(
                 "tensor of shape {shape:?} needs {len} elements, got {}",
@@ -145,7 +174,7 @@ impl Tensor {
             return Err("not a .npy file (bad magic)".into());
         }
         let (header_len, start) = match bytes[6] {
-            1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+            1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10usize),
             2 | 3 => {
                 if bytes.len() < 12 {
                     return Err("truncated .npy header".into());
@@ -158,7 +187,7 @@ impl Tensor {
             v => return Err(format!("unsupported .npy version {v}")),
         };
         let header = bytes
-            .get(start..start + header_len)
+            .get(start..start.saturating_add(header_len))
             .ok_or("truncated .npy header")?;
         let header = std::str::from_utf8(header).map_err(|_| "non-UTF-8 .npy header")?;
         let descr = header_value(header, "descr").ok_or("header has no 'descr'")?;
@@ -189,7 +218,11 @@ impl Tensor {
         }
         let mut shape = [1usize; 4];
         shape[4 - dims.len()..].copy_from_slice(&dims);
-        let count: usize = shape.iter().product();
+        let count = element_count(&shape)
+            .filter(|&n| n <= MAX_ELEMENTS)
+            .ok_or_else(|| {
+                format!("shape {dims:?} exceeds the limit of {MAX_ELEMENTS} elements")
+            })?;
         let body = &bytes[start + header_len..];
         let data: Vec<f32> = match descr {
             "<f4" | "|f4" => {

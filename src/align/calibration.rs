@@ -105,15 +105,16 @@ impl CameraParams {
                 )));
             }
         }
-        if self.width == 0 || self.height == 0 {
+        crate::tensor::check_image_size(
+            &format!("calibration {what}"),
+            self.width as usize,
+            self.height as usize,
+        )?;
+        // The same rule as the tracking camera (`geometry::Camera::validate`): focal lengths are
+        // positive; a mirrored camera is not a calibration this pipeline can use.
+        if self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(Error::Invalid(format!(
-                "calibration {what}: image size {}x{} is empty",
-                self.width, self.height
-            )));
-        }
-        if self.fx.abs() < 1e-9 || self.fy.abs() < 1e-9 {
-            return Err(Error::Invalid(format!(
-                "calibration {what}: K is singular (fx = {}, fy = {})",
+                "calibration {what}: focal lengths must be > 0 (fx = {}, fy = {})",
                 self.fx, self.fy
             )));
         }
@@ -313,7 +314,7 @@ mod tests {
     }
 
     #[test]
-    fn nan_and_singular_k_are_errors() {
+    fn nan_negative_focal_and_absurd_sizes_are_errors() {
         let good = Calibration {
             thermal: cam(640, 512, 700.0, 0.0, 0.0, 0.0),
             rgb: cam(640, 512, 700.0, 0.0, 0.0, 0.0),
@@ -327,7 +328,16 @@ mod tests {
         let mut bad = good.clone();
         bad.rgb.fy = 0.0;
         let e = bad.homography_rgb_to_thermal().unwrap_err().to_string();
-        assert!(e.contains("rgb") && e.contains("singular"), "{e}");
+        assert!(e.contains("rgb") && e.contains("fy = 0"), "{e}");
+        let mut bad = good.clone();
+        bad.thermal.fx = -700.0;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("thermal") && e.contains("> 0"), "{e}");
+        let mut bad = good.clone();
+        bad.rgb.width = 1_000_000;
+        bad.rgb.height = 1_000_000;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("rgb") && e.contains("1000000×1000000"), "{e}");
         let mut bad = good;
         bad.thermal.dist = Some(vec![0.1, 0.0]);
         assert!(bad.validate().unwrap_err().to_string().contains("dist"));

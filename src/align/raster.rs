@@ -245,19 +245,13 @@ impl Raster {
             .iter()
             .map(|&v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
             .collect();
-        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
-            self.width as u32,
-            self.height as u32,
-            vals,
+        crate::io::write_png(
+            path,
+            bytemuck::cast_slice(&vals),
+            self.width,
+            self.height,
+            image::ExtendedColorType::L16,
         )
-        .ok_or_else(|| Error::Shape(format!("{}: raster size mismatch", path.display())))?;
-        crate::io::with_atomic_file(path, |tmp| {
-            buf.save_with_format(tmp, image::ImageFormat::Png)
-                .map_err(|e| Error::Image {
-                    path: path.to_path_buf(),
-                    msg: e.to_string(),
-                })
-        })
     }
 
     /// Saves as an 8-bit PNG (values clamped to `[0, 1]`), atomically.
@@ -278,19 +272,6 @@ impl Raster {
                 )))
             }
         };
-        crate::io::with_atomic_file(path, |tmp| {
-            image::save_buffer_with_format(
-                tmp,
-                &bytes,
-                self.width as u32,
-                self.height as u32,
-                color,
-                image::ImageFormat::Png,
-            )
-            .map_err(|e| Error::Image {
-                path: path.to_path_buf(),
-                msg: e.to_string(),
-            })
-        })
+        crate::io::write_png(path, &bytes, self.width, self.height, color)
     }
 }

@@ -51,6 +51,12 @@ pub fn run(args: Args) -> Result<()> {
                 format!("shape {:?}: expected 1 or 2 channels", t.shape()),
             ));
         }
+        if let Some(v) = t.data().iter().find(|v| !v.is_finite()) {
+            return Err(Error::format(
+                &args.conf,
+                format!("confidence map holds a non-finite value ({v})"),
+            ));
+        }
         for n in 0..t.n() {
             maps.push((t.plane(n, t.c() - 1).to_vec(), t.w(), t.h()));
         }

@@ -60,6 +60,10 @@ pub fn run(a: Args) -> Result<()> {
     }
     let expect = a.model.as_deref().map(ModelKind::parse).transpose()?;
     let (kind, graph) = load_model(&a.weights, expect)?;
+    crate::detect::rgbt_input::check_model(kind).map_err(|e| match e {
+        Error::Invalid(m) => Error::format(&a.weights, m),
+        other => other,
+    })?;
     let calibration = Calibration::load(&a.calib)?;
     let listing = list_pairs(&a.pairs)?;
     let sel = select_with_reason(&a.backend)?;
@@ -108,6 +112,18 @@ pub fn run(a: Args) -> Result<()> {
             outcome.detections,
             a.out.join("detections.json").display()
         );
+    }
+    let s = &outcome.summary;
+    if let Some((pair, e)) = &s.aborted {
+        return Err(Error::Invalid(format!("detect stopped at {pair}: {e}")));
+    }
+    if s.done == 0 && s.skipped_existing == 0 && !s.failed.is_empty() {
+        return Err(Error::Invalid(format!(
+            "detect: every one of the {} pair(s) failed (first: {}: {})",
+            s.failed.len(),
+            s.failed[0].0,
+            s.failed[0].1
+        )));
     }
     Ok(())
 }

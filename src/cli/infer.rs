@@ -10,9 +10,9 @@
 //! atomically.
 
 use crate::backend::select::select;
-use crate::error::Result;
-use crate::nn::image_input::model_inputs;
-use crate::nn::models::{load_model, ModelKind};
+use crate::error::{Error, Result};
+use crate::nn::image_input::{is_npy, model_inputs};
+use crate::nn::models::{load_model, ModelKind, OutputKind};
 use crate::tensor::Tensor;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -43,11 +43,41 @@ pub struct Args {
     pub out: PathBuf,
 }
 
+/// Refuses inputs holding NaN or ±∞, naming the file they came from.
+fn check_finite(inputs: &[Tensor], args: &Args) -> Result<()> {
+    let Some((i, v)) = inputs
+        .iter()
+        .flat_map(|t| t.data().iter().copied().enumerate())
+        .find(|(_, v)| !v.is_finite())
+    else {
+        return Ok(());
+    };
+    let has_non_finite = |p: &&PathBuf| {
+        is_npy(p)
+            && Tensor::read_npy(p).is_ok_and(|t| t.data().iter().any(|v| !v.is_finite()))
+    };
+    let file = [Some(&args.input), args.thermal.as_ref()]
+        .into_iter()
+        .flatten()
+        .find(has_non_finite)
+        .unwrap_or(&args.input);
+    Err(Error::format(
+        file,
+        format!("input holds a non-finite value ({v}, element {i}); inputs must be finite"),
+    ))
+}
+
 /// Runs `fusionseg infer`.
 pub fn run(args: Args) -> Result<()> {
     let kind = ModelKind::parse(&args.model)?;
+    if args.logits && kind.output_kind() == OutputKind::Softmax {
+        return Err(Error::Invalid(format!(
+            "--logits: {kind} ends in a softmax and has no logit output; drop the flag"
+        )));
+    }
     let (kind, graph) = load_model(&args.weights, Some(kind))?;
     let inputs = model_inputs(kind, &args.input, args.thermal.as_deref())?;
+    check_finite(&inputs, &args)?;
     let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
     kind.check_inputs(&shapes)?;
     let backend = select(&args.backend)?;

@@ -11,6 +11,7 @@ mod detect;
 mod eval;
 mod infer;
 mod info;
+mod merge;
 mod models;
 mod synth;
 mod track;
@@ -19,7 +20,7 @@ mod train;
 mod warp;
 mod weights;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 /// Sensor-fusion segmentation on wgpu compute shaders.
@@ -62,11 +63,28 @@ enum Command {
     Demo(demo::Args),
     /// Batch detection over a directory of RGB–thermal pairs.
     Detect(detect::Args),
+    /// Join the output folders of a sharded `detect` (overlaps and gaps refused).
+    Merge(merge::Args),
+}
+
+/// Lets every (sub)command take negative numbers as flag values (`--threshold -5`), so that
+/// they reach the flag's own check instead of being read as unknown flags.
+fn with_negative_numbers(cmd: clap::Command) -> clap::Command {
+    cmd.allow_negative_numbers(true)
+        .mut_subcommands(with_negative_numbers)
 }
 
 /// Parses the command line, runs the subcommand and reports errors without panicking.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    // A closed pipe (`fusionseg eval seg --json | head`) ends the process quietly, as it does
+    // any Unix tool, instead of a panic in `println!`.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let matches = with_negative_numbers(Cli::command()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let result = match cli.command {
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a),
@@ -83,6 +101,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Detect(a) => detect::run(a),
+        Command::Merge(a) => merge::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

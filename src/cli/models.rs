@@ -36,6 +36,7 @@ struct Entry {
 
 /// Runs `fusionseg models`.
 pub fn run(args: Args) -> Result<()> {
+    crate::tensor::check_image_size("--width/--height", args.width, args.height)?;
     let mut entries = Vec::new();
     for kind in ModelKind::ALL {
         let shapes: Vec<_> = kind

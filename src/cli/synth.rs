@@ -51,7 +51,8 @@ struct EndoscopeArgs {
     /// Seed: the same seed gives the same data set.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Frames of the unlabelled video 1 (the 50 labelled frames are drawn from it).
+    /// Frames of the unlabelled video 1 (the labelled frames, 50 or all when fewer, are drawn
+    /// from it).
     #[arg(long, default_value_t = 300)]
     frames: u64,
     /// Frames of the test video 2 (default: half of --frames).
@@ -82,8 +83,9 @@ pub fn run(args: Args) -> Result<()> {
             write_endoscope_dataset(a.seed, a.frames, test, a.difficulty, &a.out, &|| pb.inc(1))?;
             pb.finish_and_clear();
             eprintln!(
-                "video 1: {} frames (50 labelled), test video: {test} frames → {}",
+                "video 1: {} frames ({} labelled), test video: {test} frames → {}",
                 a.frames,
+                crate::synth::endoscope_dataset::labelled_frames(a.frames).len(),
                 a.out.display()
             );
             Ok(())

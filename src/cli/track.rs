@@ -46,14 +46,15 @@ pub struct Args {
     /// ToolNet-C safetensors weights: run the CNN on each frame.
     #[arg(long, conflicts_with = "confidence")]
     weights: Option<PathBuf>,
-    /// Directory of `.npy` confidence maps (`[1,2,h,w]` → channel 1, `[h,w]`/`[1,1,h,w]` → the
-    /// map), named with the frame index as trailing digits.
+    /// Directory of confidence maps named with the frame index as trailing digits: `.npy`
+    /// (`[1,2,h,w]` → channel 1, `[h,w]`/`[1,1,h,w]` → the map) or 8-/16-bit grey PNG (scaled
+    /// to [0, 1]).
     #[arg(long, conflicts_with = "sequences")]
     confidence: Option<PathBuf>,
     /// `pf`, `template`, `silhouette` or `cnn`.
     #[arg(long, default_value = "pf")]
     mode: String,
-    /// N_p.
+    /// N_p (at most 100000).
     #[arg(long, default_value_t = 50)]
     particles: usize,
     /// Particle RNG seed.
@@ -85,6 +86,9 @@ pub struct Args {
     #[arg(long)]
     out: PathBuf,
 }
+
+/// Most particles `--particles` accepts (the likelihood of each is evaluated every frame).
+const MAX_PARTICLES: usize = 100_000;
 
 /// The first of `names` that exists in `dir`.
 fn first_existing(dir: &Path, names: &[&str]) -> Option<PathBuf> {
@@ -166,6 +170,19 @@ fn list_sequences(
 /// Runs `fusionseg track`.
 pub fn run(args: Args) -> Result<()> {
     let mode: Mode = args.mode.parse()?;
+    // Checked before any model is loaded or frame read.
+    if args.particles == 0 || args.particles > MAX_PARTICLES {
+        return Err(Error::Invalid(format!(
+            "--particles {}: expected 1 to {MAX_PARTICLES}",
+            args.particles
+        )));
+    }
+    if args.kernel.is_multiple_of(2) {
+        return Err(Error::Invalid(format!(
+            "--kernel {}: the likelihood kernel κ must be odd and ≥ 1",
+            args.kernel
+        )));
+    }
     let shard: crate::batch::Shard = args.shard.parse()?;
     if args.sequences.is_none() && shard != crate::batch::Shard::ALL {
         return Err(Error::Invalid(
@@ -208,6 +225,8 @@ pub fn run(args: Args) -> Result<()> {
         plans: BTreeMap::new(),
     };
     let likelihood_on = if session.gpu.is_some() { "gpu" } else { "cpu" };
+    // Temporary files of a killed earlier run into the same folder.
+    crate::io::remove_stale_partials(&args.out)?;
     match &args.sequences {
         None => run_one(&args, &mut session, likelihood_on),
         Some(root) => run_batch(root, &args, shard, &mut session, likelihood_on),
@@ -292,7 +311,14 @@ fn run_batch(
             .payload
             .as_ref()
             .map_err(|e| Error::Invalid(e.to_string()))?;
-        let outcome = session.track(spec, &hidden)?;
+        let outcome = session.track(spec, &hidden).map_err(|e| match e {
+            // An output that cannot be written (full disk) stops the run; a bad input file
+            // only fails its sequence.
+            Error::Io { path, source } if path.starts_with(&args.out) => {
+                crate::batch::ItemError::Abort(Error::Io { path, source })
+            }
+            e => crate::batch::ItemError::Skip(e),
+        })?;
         tracked += outcome.tracked;
         frame_skips.extend(
             outcome
@@ -310,6 +336,9 @@ tracked {tracked} frame(s) in this run, skipped {} frame(s); outputs in {}",
     );
     for (seq, f, e) in &frame_skips {
         println!("  {seq}: skipped frame {f}: {e}");
+    }
+    if let Some((seq, e)) = &summary.aborted {
+        return Err(Error::Invalid(format!("track stopped at {seq}: {e}")));
     }
     if summary.done == 0 && summary.skipped_existing == 0 && !summary.failed.is_empty() {
         return Err(Error::Invalid("no sequence could be tracked".into()));

@@ -11,6 +11,7 @@ use crate::fusion::tracker::{
     CpuEvaluator, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
 };
 use crate::geometry::{load_poses, Camera, Instrument};
+use crate::metrics::seg_files::read_confidence;
 use crate::tensor::Tensor;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,8 +30,9 @@ fn frame_index(path: &Path) -> Option<u64> {
     digits.parse().ok()
 }
 
-/// Files of `dir` with one of `exts`, keyed by frame index (duplicates are an error).
-fn index_dir(dir: &Path, exts: &[&str]) -> Result<BTreeMap<u64, PathBuf>> {
+/// Files of `dir` with one of `exts`, keyed by frame index (duplicates are an error, and so is
+/// a directory without any such file: `what` names the files sought).
+fn index_dir(dir: &Path, exts: &[&str], what: &str) -> Result<BTreeMap<u64, PathBuf>> {
     let mut out = BTreeMap::new();
     for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
         let p = entry.map_err(|e| Error::io(dir, e))?.path();
@@ -51,23 +53,13 @@ fn index_dir(dir: &Path, exts: &[&str]) -> Result<BTreeMap<u64, PathBuf>> {
             }
         }
     }
+    if out.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no {what} named with a frame index",
+            dir.display()
+        )));
+    }
     Ok(out)
-}
-
-fn map_from_npy(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
-    let t = Tensor::read_npy(path)?;
-    let s = t.shape();
-    let c = match (s[0], s[1]) {
-        (1, 2) => 1,
-        (1, 1) => 0,
-        _ => {
-            return Err(Error::format(
-                path,
-                format!("confidence map of shape {s:?}: expected [1,2,h,w], [1,1,h,w] or [h,w]"),
-            ))
-        }
-    };
-    Ok((s[3] as u32, s[2] as u32, t.plane(0, c).to_vec()))
 }
 
 fn load_rgb(path: &Path, (cw, ch): (u32, u32)) -> Result<Tensor> {
@@ -199,8 +191,12 @@ impl Session {
         };
         let cam_size = (camera.width, camera.height);
         let files = match &spec.maps {
-            MapSource::Npy(d) => index_dir(d, &["npy"])?,
-            MapSource::Cnn(d) => index_dir(d, &["png", "jpg", "jpeg", "tif", "tiff"])?,
+            MapSource::Npy(d) => index_dir(d, &["npy", "png"], "confidence maps (.npy, .png)")?,
+            MapSource::Cnn(d) => index_dir(
+                d,
+                &["png", "jpg", "jpeg", "tif", "tiff"],
+                "images (.png, .jpg, .tif)",
+            )?,
             MapSource::Nothing => BTreeMap::new(),
         };
         let mut tracker = Tracker::new(self.cfg.clone(), camera, &instrument, evaluator)?;
@@ -209,18 +205,22 @@ impl Session {
         let mut records = Vec::new();
         let mut skipped: Vec<(u64, String)> = Vec::new();
         for (frame, pose) in &poses.frames {
-            let result = (|| -> Result<FrameRecord> {
+            let result = (|| -> Result<(crate::geometry::Mask, FrameRecord)> {
                 let (w, h, data) = match &spec.maps {
-                    MapSource::Npy(_) => {
+                    MapSource::Npy(d) => {
                         let p = files.get(frame).ok_or_else(|| {
-                            Error::Invalid(format!("no confidence map for frame {frame}"))
+                            Error::Invalid(format!(
+                                "no confidence map for frame {frame} in {}",
+                                d.display()
+                            ))
                         })?;
-                        map_from_npy(p)?
+                        let (v, w, h) = read_confidence(p)?;
+                        (w as u32, h as u32, v)
                     }
-                    MapSource::Cnn(_) => {
-                        let p = files
-                            .get(frame)
-                            .ok_or_else(|| Error::Invalid(format!("no image for frame {frame}")))?;
+                    MapSource::Cnn(d) => {
+                        let p = files.get(frame).ok_or_else(|| {
+                            Error::Invalid(format!("no image for frame {frame} in {}", d.display()))
+                        })?;
                         let rgb = load_rgb(p, cam_size)?;
                         let out = self.plan(cam_size)?.run(&[&rgb])?;
                         let s = out[0].shape();
@@ -232,12 +232,14 @@ impl Session {
                     }
                 };
                 let map = ConfidenceMap::new(w, h, &data, &format!("frame {frame}"))?;
-                let (mask, rec) = tracker.process(*frame, pose, &map)?;
-                mask.write_png(&masks.join(format!("frame_{frame:06}.png")))?;
-                Ok(rec)
+                tracker.process(*frame, pose, &map)
             })();
             match result {
-                Ok(r) => records.push(r),
+                // A mask that cannot be written (full disk) ends the sequence: it is no bad frame.
+                Ok((mask, r)) => {
+                    mask.write_png(&masks.join(format!("frame_{frame:06}.png")))?;
+                    records.push(r)
+                }
                 Err(e) => {
                     bar.suspend(|| eprintln!("frame {frame}: skipped: {e}"));
                     skipped.push((*frame, e.to_string()));

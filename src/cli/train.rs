@@ -159,8 +159,18 @@ fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
             .parse::<usize>()
             .map_err(|_| format!("bad size '{s}'"))
     };
-    Ok((p(w)?, p(h)?))
+    let (w, h) = (p(w)?, p(h)?);
+    if w == 0 || h == 0 || w.saturating_mul(h) > MAX_TRAIN_PIXELS {
+        return Err(format!(
+            "{w}×{h}: both sides must be ≥ 1 and the frame at most {MAX_TRAIN_PIXELS} pixels \
+             (2048×2048)"
+        ));
+    }
+    Ok((w, h))
 }
+
+/// Largest training frame (`--size`), in pixels: every frame of the set is held in memory.
+const MAX_TRAIN_PIXELS: usize = 1 << 22;
 
 fn parse_widths(s: &str) -> Result<Vec<usize>> {
     crate::nn::weights::parse_widths(s).map_err(|e| Error::Invalid(format!("--widths: {e}")))

@@ -34,8 +34,21 @@ pub struct Args {
     height: Option<usize>,
 }
 
-/// Runs `fusionseg warp`.
+/// Runs `fusionseg warp`. Every flag is checked before anything is written.
 pub fn run(a: Args) -> Result<()> {
+    if a.overlay.is_some() && a.reference.is_none() {
+        return Err(Error::Invalid(
+            "--overlay needs --reference (the image to blend with)".into(),
+        ));
+    }
+    for (flag, p) in [("--out", Some(&a.out)), ("--overlay", a.overlay.as_ref())] {
+        if let Some(p) = p.filter(|p| p.is_dir()) {
+            return Err(Error::Invalid(format!(
+                "{flag} {} is an existing directory; give a file name",
+                p.display()
+            )));
+        }
+    }
     let dynamic = image::open(&a.image).map_err(|e| Error::Image {
         path: a.image.clone(),
         msg: e.to_string(),
@@ -49,23 +62,27 @@ pub fn run(a: Args) -> Result<()> {
         .map(|r| (r.width, r.height))
         .unwrap_or((img.width, img.height));
     let (w, ht) = (a.width.unwrap_or(dw), a.height.unwrap_or(dh));
+    crate::tensor::check_image_size("--width/--height (the output size)", w, ht)?;
+    if let (Some(_), Some(r)) = (&a.overlay, &reference) {
+        if (r.width, r.height) != (w, ht) {
+            return Err(Error::Shape(format!(
+                "--overlay: the reference is {}x{} but the output is {w}x{ht}",
+                r.width, r.height
+            )));
+        }
+    }
     let (warped, valid) = warp_image_with_mask(&img, &h, w, ht)?;
+    let overlay_img = match (&a.overlay, &reference) {
+        (Some(_), Some(r)) => Some(overlay(&r.to_gray(), &warped.to_gray(), &valid)?),
+        _ => None,
+    };
     if is16 {
         warped.save_png16(&a.out)?;
     } else {
         warped.save_png(&a.out)?;
     }
-    if let Some(ov) = &a.overlay {
-        let r = reference.ok_or_else(|| {
-            Error::Invalid("--overlay needs --reference (the image to blend with)".into())
-        })?;
-        if (r.width, r.height) != (w, ht) {
-            return Err(Error::Shape(format!(
-                "overlay: reference is {}x{} but the output is {w}x{ht}",
-                r.width, r.height
-            )));
-        }
-        overlay(&r.to_gray(), &warped.to_gray(), &valid)?.save_png(ov)?;
+    if let (Some(ov), Some(img)) = (&a.overlay, overlay_img) {
+        img.save_png(ov)?;
     }
     println!(
         "wrote {} ({w}x{ht}){}",

@@ -1,7 +1,7 @@
 //! `fusionseg weights init`: seeded random weights for an architecture, saved as
 //! PyTorch-named safetensors with `model`/`widths` metadata.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::nn::models::{ModelConfig, ModelKind};
 use crate::nn::weights::{self, Precision};
 use clap::Subcommand;
@@ -54,7 +54,12 @@ fn init(a: InitArgs) -> Result<()> {
         widths: a.widths,
         seed: a.seed,
     };
-    let widths = kind.widths(&cfg)?;
+    let widths = kind
+        .widths(&cfg)
+        .map_err(|e| match e {
+            Error::Invalid(m) => Error::Invalid(format!("--widths: {m}")),
+            other => other,
+        })?;
     let graph = kind.build(&cfg)?;
     let precision = if a.f16 {
         Precision::F16

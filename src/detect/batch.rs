@@ -3,7 +3,8 @@
 //! then warped into the thermal frame, segmented, thresholded and turned into boxes (§5.2).
 //! Outputs per pair: `<trip>/<stem>_mask.png`, `<trip>/<stem>_conf.npy` and
 //! `<trip>/<stem>_dets.json`; at the end every pair's boxes are gathered into
-//! `detections.json` (COCO results) with `images.json` mapping image ids to files.
+//! `detections.json` (COCO results) with `images.json` mapping image ids to files, and
+//! `shard.json` recording the slice (`fusionseg merge` joins the folders of separate shards).
 //! Unreadable images and unpaired files are reported and skipped; finished pairs are skipped
 //! on a rerun; `--shard i/n` splits the pairs across machines.
 
@@ -63,15 +64,27 @@ pub fn list_pairs(input: &Path) -> Result<PairListing> {
     subdirs.sort();
     dirs.extend(subdirs);
     for dir in dirs {
-        let trip = dir
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "trip".into());
-        let files = read_dir_sorted(&dir)?;
-        let names: std::collections::BTreeSet<String> = files
-            .iter()
-            .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
-            .collect();
+        let Some(trip) = dir.file_name().map_or(Some("trip"), |n| n.to_str()) else {
+            listing.unpaired.push((
+                dir.to_string_lossy().into_owned(),
+                "directory name is not valid UTF-8; rename it".into(),
+            ));
+            continue;
+        };
+        let trip = trip.to_string();
+        let mut names = std::collections::BTreeSet::new();
+        for p in read_dir_sorted(&dir)? {
+            match p.file_name().map(|n| n.to_str()) {
+                Some(Some(n)) => {
+                    names.insert(n.to_string());
+                }
+                Some(None) => listing.unpaired.push((
+                    p.to_string_lossy().into_owned(),
+                    "file name is not valid UTF-8; rename it".into(),
+                )),
+                None => {}
+            }
+        }
         for name in &names {
             let (stem, other) = if let Some(s) = name.strip_suffix("_rgb.png") {
                 (s, format!("{s}_thermal.png"))
@@ -101,6 +114,40 @@ pub fn list_pairs(input: &Path) -> Result<PairListing> {
             input.display()
         )));
     }
+    checked(listing, input)
+}
+
+/// Refuses a listing without any complete pair (naming what was wrong with the first files) or
+/// with two pairs that would write the same outputs (same trip and stem).
+fn checked(listing: PairListing, input: &Path) -> Result<PairListing> {
+    if listing.pairs.is_empty() {
+        let why: Vec<String> = listing
+            .unpaired
+            .iter()
+            .take(3)
+            .map(|(f, w)| format!("{f}: {w}"))
+            .collect();
+        return Err(Error::Invalid(format!(
+            "{}: no complete RGB–thermal pair ({} problem(s); {}{})",
+            input.display(),
+            listing.unpaired.len(),
+            why.join("; "),
+            if listing.unpaired.len() > 3 { "; …" } else { "" }
+        )));
+    }
+    let mut seen: BTreeMap<(&str, &str), &PairFiles> = BTreeMap::new();
+    for p in &listing.pairs {
+        if let Some(first) = seen.insert((&p.trip, &p.stem), p) {
+            return Err(Error::Invalid(format!(
+                "{}: {} and {} would both write trip {}, stem {} (rename one)",
+                input.display(),
+                first.rgb.display(),
+                p.rgb.display(),
+                p.trip,
+                p.stem
+            )));
+        }
+    }
     Ok(listing)
 }
 
@@ -114,7 +161,15 @@ fn read_dir_sorted(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 fn list_manifest(path: &Path) -> Result<PairListing> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8(bytes).map_err(|_| {
+        Error::format(
+            path,
+            "--pairs is neither a directory nor a text manifest (the file is not UTF-8 text); \
+             give a directory of NNNN_rgb.png / NNNN_thermal.png pairs or a manifest of \
+             'trip,rgb_path,thermal_path' lines",
+        )
+    })?;
     let base = path.parent().unwrap_or(Path::new("."));
     let mut listing = PairListing::default();
     for (i, line) in text.lines().enumerate() {
@@ -129,6 +184,16 @@ fn list_manifest(path: &Path) -> Result<PairListing> {
                 format!(
                     "line {}: expected 'trip,rgb_path,thermal_path', got '{line}'",
                     i + 1
+                ),
+            ));
+        }
+        if f[0] == "." || f[0] == ".." || f[0].contains(['/', '\\']) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "line {}: trip '{}' must be a plain name (it names an output folder)",
+                    i + 1,
+                    f[0]
                 ),
             ));
         }
@@ -157,7 +222,13 @@ fn list_manifest(path: &Path) -> Result<PairListing> {
             thermal,
         });
     }
-    Ok(listing)
+    if listing.pairs.is_empty() && listing.unpaired.is_empty() {
+        return Err(Error::format(
+            path,
+            "the manifest lists no pair (expected 'trip,rgb_path,thermal_path' lines)",
+        ));
+    }
+    checked(listing, path)
 }
 
 /// Settings of a batch detection run.
@@ -199,7 +270,10 @@ pub fn run(
     s: &DetectSettings,
     out: &Path,
 ) -> Result<DetectOutcome> {
+    super::rgbt_input::check_model(kind)?;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    crate::io::remove_stale_partials(out)?;
+    RunConfig::new(kind, model, s).check_or_store(out)?;
     let mut by_trip: BTreeMap<&str, Vec<&PairFiles>> = BTreeMap::new();
     for p in &listing.pairs {
         by_trip.entry(&p.trip).or_default().push(p);
@@ -232,6 +306,8 @@ pub fn run(
         let p = item.payload;
         let rgb = Raster::load(&p.rgb)?;
         let thermal = Raster::load(&p.thermal)?;
+        check_camera_size(&p.rgb, &rgb, &s.calibration.rgb, "rgb")?;
+        check_camera_size(&p.thermal, &thermal, &s.calibration.thermal, "thermal")?;
         let h = &alignments[&p.trip];
         let size = (thermal.width, thermal.height);
         let prepared = prepare(&rgb, &thermal, h, size)?;
@@ -249,33 +325,129 @@ pub fn run(
         let (w, hh) = (conf.w(), conf.h());
         let boxes = boxes_from_confidence(conf.data(), w, hh, s.threshold, s.min_pixels)?;
         let [mask_path, conf_path, dets_path] = outputs_of(out, p);
+        // From here on only writes: an error is no bad pair but a full disk or the like.
+        let abort = batch::ItemError::Abort;
         let mask: Vec<u8> = conf
             .data()
             .iter()
             .map(|&v| if v > s.threshold { 255 } else { 0 })
             .collect();
-        let img =
-            image::GrayImage::from_raw(w as u32, hh as u32, mask).expect("mask dimensions match");
-        crate::io::with_atomic_file(&mask_path, |tmp| {
-            img.save_with_format(tmp, image::ImageFormat::Png)
-                .map_err(|e| Error::Image {
-                    path: mask_path.clone(),
-                    msg: e.to_string(),
-                })
-        })?;
-        conf.write_npy(&conf_path)?;
+        crate::io::write_png(&mask_path, &mask, w, hh, image::ExtendedColorType::L8)
+            .map_err(abort)?;
+        conf.write_npy(&conf_path).map_err(abort)?;
         // The dets file is written last: its presence marks the pair finished.
         let json = serde_json::to_vec(&boxes.iter().map(|b| (b.bbox, b.score)).collect::<Vec<_>>())
             .map_err(|e| Error::Invalid(format!("detections do not serialise: {e}")))?;
-        crate::io::write_atomic(&dets_path, &json)
+        crate::io::write_atomic(&dets_path, &json).map_err(abort)
     });
-    let detections = gather(listing, out)?;
+    let detections = gather(listing, s.shard, out)?;
     Ok(DetectOutcome {
         summary,
         unpaired: listing.unpaired.clone(),
         alignment_failures,
         detections,
     })
+}
+
+/// The settings that shape a run's outputs, stored as `<out>/detect_config.json` by the first
+/// run into a folder; a later run (a resume, another shard) with other settings is refused so
+/// that one folder never mixes results of different models or thresholds.
+#[derive(Serialize)]
+struct RunConfig {
+    model: String,
+    /// CRC-32 of the parameters' names, shapes and values.
+    weights_crc32: String,
+    threshold: f32,
+    min_pixels: u64,
+    min_correspondences: usize,
+    calibration: Calibration,
+}
+
+impl RunConfig {
+    fn new(kind: ModelKind, model: &Graph, s: &DetectSettings) -> Self {
+        let mut crc = crc32fast::Hasher::new();
+        for t in crate::nn::weights::named_tensors(model) {
+            crc.update(t.name.as_bytes());
+            for d in &t.shape {
+                crc.update(&(*d as u64).to_le_bytes());
+            }
+            for v in &t.data {
+                crc.update(&v.to_le_bytes());
+            }
+        }
+        Self {
+            model: kind.name().to_string(),
+            weights_crc32: format!("{:08x}", crc.finalize()),
+            threshold: s.threshold,
+            min_pixels: s.min_pixels,
+            min_correspondences: s.trip.min_correspondences,
+            calibration: s.calibration.clone(),
+        }
+    }
+
+    /// Stores the configuration in `out`, or checks it against the one stored there.
+    fn check_or_store(&self, out: &Path) -> Result<()> {
+        let path = out.join("detect_config.json");
+        let mine = serde_json::to_value(self)
+            .map_err(|e| Error::Invalid(format!("run configuration does not serialise: {e}")))?;
+        if !path.exists() {
+            let text = serde_json::to_vec_pretty(&mine)
+                .map_err(|e| Error::Invalid(format!("run configuration: {e}")))?;
+            return crate::io::write_atomic(&path, &text);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let stored: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| Error::format(&path, format!("bad run configuration: {e}")))?;
+        let differ: Vec<String> = mine
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter(|(k, v)| stored.get(k.as_str()) != Some(v))
+            .map(|(k, v)| {
+                let was = stored.get(k.as_str()).map_or("nothing".into(), |s| short(s));
+                format!("{k}: {was} there, {} now", short(v))
+            })
+            .collect();
+        if differ.is_empty() {
+            return Ok(());
+        }
+        Err(Error::format(
+            &path,
+            format!(
+                "this output folder was made with other settings ({}); give a new --out, or \
+                 the settings it was made with",
+                differ.join("; ")
+            ),
+        ))
+    }
+}
+
+/// A JSON value for a message: numbers and strings as they are, objects as `{…}`.
+fn short(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Object(_) => "{…}".into(),
+        other => other.to_string(),
+    }
+}
+
+/// Refuses an image whose size is not the one the calibration gives its camera.
+fn check_camera_size(
+    path: &Path,
+    img: &Raster,
+    cam: &crate::align::calibration::CameraParams,
+    which: &str,
+) -> Result<()> {
+    if (img.width, img.height) != (cam.width as usize, cam.height as usize) {
+        return Err(Error::Shape(format!(
+            "{}: image is {}×{} but the calibration's {which} camera is {}×{}",
+            path.display(),
+            img.width,
+            img.height,
+            cam.width,
+            cam.height
+        )));
+    }
+    Ok(())
 }
 
 /// `[mask.png, conf.npy, dets.json]` of a pair.
@@ -307,17 +479,25 @@ fn trip_alignment(
         },
         s.trip,
     );
+    // Unreadable pairs are also reported by the per-pair pass; here they add nothing, but the
+    // first reason is kept for the message when no pair could be used.
+    let mut first_error: Option<String> = None;
     for p in pairs {
-        // Unreadable pairs are reported by the per-pair pass; here they just add nothing.
-        if let (Ok(rgb), Ok(thermal)) = (Raster::load(&p.rgb), Raster::load(&p.thermal)) {
-            if aligner.add_pair(&rgb, &thermal).is_ok() && aligner.is_ready() {
-                break;
+        let added = Raster::load(&p.rgb)
+            .and_then(|rgb| Ok((rgb, Raster::load(&p.thermal)?)))
+            .and_then(|(rgb, thermal)| aligner.add_pair(&rgb, &thermal));
+        match added {
+            Ok(_) if aligner.is_ready() => break,
+            Ok(_) => {}
+            Err(e) => {
+                first_error.get_or_insert_with(|| format!("{}: {e}", p.stem));
             }
         }
     }
     if aligner.is_empty() {
         return Err(Error::Invalid(format!(
-            "trip {trip}: no readable pair to align on"
+            "trip {trip}: no pair could be aligned (first problem: {})",
+            first_error.as_deref().unwrap_or("no pairs")
         )));
     }
     let est = aligner.estimate()?;
@@ -325,9 +505,22 @@ fn trip_alignment(
     Ok(est.full)
 }
 
+/// What `shard.json` records of a run, for `fusionseg merge`: which slice of how many pairs
+/// this folder was asked for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    /// The `--shard` of the run (`i/n`).
+    pub shard: String,
+    /// Pairs in the whole listing (image ids are `0..pairs_total`).
+    pub pairs_total: usize,
+    /// The image ids this shard is responsible for.
+    pub image_ids: Vec<u64>,
+}
+
 /// Gathers every finished pair's boxes into `detections.json` (COCO results, image ids in
-/// listing order) and `images.json` (id → files); returns the number of detections.
-fn gather(listing: &PairListing, out: &Path) -> Result<usize> {
+/// listing order) and `images.json` (id → files), and records the shard in `shard.json`;
+/// returns the number of detections.
+fn gather(listing: &PairListing, shard: Shard, out: &Path) -> Result<usize> {
     let mut dets = Vec::new();
     let mut images = Vec::new();
     for (id, p) in listing.pairs.iter().enumerate() {
@@ -354,5 +547,16 @@ fn gather(listing: &PairListing, out: &Path) -> Result<usize> {
     let json = serde_json::to_vec_pretty(&images)
         .map_err(|e| Error::Invalid(format!("image list does not serialise: {e}")))?;
     crate::io::write_atomic(&out.join("images.json"), &json)?;
+    let record = ShardRecord {
+        shard: shard.to_string(),
+        pairs_total: listing.pairs.len(),
+        image_ids: (0..listing.pairs.len())
+            .filter(|&i| shard.contains(i))
+            .map(|i| i as u64)
+            .collect(),
+    };
+    let json = serde_json::to_vec_pretty(&record)
+        .map_err(|e| Error::Invalid(format!("shard record does not serialise: {e}")))?;
+    crate::io::write_atomic(&out.join("shard.json"), &json)?;
     Ok(dets.len())
 }

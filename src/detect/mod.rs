@@ -4,6 +4,7 @@
 pub mod batch;
 pub mod boxes;
 pub mod components;
+pub mod merge;
 pub mod rgbt_input;
 
 pub use boxes::{boxes_from_confidence, Detection};

@@ -91,9 +91,23 @@ pub fn prepare(
     })
 }
 
+/// Checks that `kind` is one of the RGB–thermal segmentation models of seed 001 (UNet-S*,
+/// LNSeg-S*, WNet-*), which `detect` and the demo feed from a pair.
+pub fn check_model(kind: ModelKind) -> Result<()> {
+    if kind == ModelKind::ToolNetC {
+        return Err(Error::Invalid(format!(
+            "{}: the instrument model of seed 000 does not segment RGB–thermal pairs; \
+             give weights of unet-s*, lnseg-s* or wnet-*",
+            kind.name()
+        )));
+    }
+    Ok(())
+}
+
 /// The graph inputs of `kind` in graph-input order (WNet: thermal, RGB; UNet-S: thermal;
 /// UNet-S3: RGB; UNet-S4 / LNSeg-S4: R, G, B, thermal).
 pub fn model_inputs(kind: ModelKind, p: &RgbtTensors) -> Result<Vec<Tensor>> {
+    check_model(kind)?;
     Ok(match kind.input_names() {
         ["thermal", "rgb"] => vec![p.thermal.clone(), p.rgb.clone()],
         ["thermal"] => vec![p.thermal.clone()],

@@ -131,12 +131,7 @@ impl Camera {
     /// Checks every field (finite, positive sizes and focal lengths, near plane > 0, rigid ᶜT_E).
     pub fn validate(&self, what: &str) -> Result<()> {
         let bad = |m: String| Err(Error::Invalid(format!("{what}: {m}")));
-        if self.width == 0 || self.height == 0 {
-            return bad(format!(
-                "image size {}×{} is empty",
-                self.width, self.height
-            ));
-        }
+        crate::tensor::check_image_size(what, self.width as usize, self.height as usize)?;
         for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("`{name}` must be finite and > 0, got {v}"));

@@ -46,7 +46,8 @@ impl PoseSequence {
             return Err(Error::format(source, "no poses"));
         }
         frames.sort_by_key(|f| f.0);
-        let mut missing = Vec::new();
+        // Only the count and the first ten missing frames are kept: a gap may be ~2⁶⁴ long.
+        let (mut missing, mut first_missing) = (0u64, Vec::new());
         for w in frames.windows(2) {
             if w[0].0 == w[1].0 {
                 return Err(Error::format(
@@ -54,19 +55,21 @@ impl PoseSequence {
                     format!("frame {} appears twice", w[0].0),
                 ));
             }
-            missing.extend(w[0].0 + 1..w[1].0);
+            let gap = w[1].0 - w[0].0 - 1;
+            missing = missing.saturating_add(gap);
+            let room = 10 - first_missing.len() as u64;
+            first_missing.extend(w[0].0 + 1..w[0].0 + 1 + gap.min(room));
         }
-        if !missing.is_empty() {
-            let list: Vec<String> = missing.iter().take(10).map(|f| f.to_string()).collect();
+        if missing > 0 {
+            let list: Vec<String> = first_missing.iter().map(|f| f.to_string()).collect();
             return Err(Error::format(
                 source,
                 format!(
-                    "{} frame(s) missing between {} and {}: {}{}",
-                    missing.len(),
+                    "{missing} frame(s) missing between {} and {}: {}{}",
                     frames[0].0,
                     frames.last().unwrap().0,
                     list.join(", "),
-                    if missing.len() > 10 { ", …" } else { "" }
+                    if missing > 10 { ", …" } else { "" }
                 ),
             ));
         }

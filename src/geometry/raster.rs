@@ -6,7 +6,7 @@
 //! convex polygon each row is then one span `[start, end)` with `start = ⌈x_left⌉`,
 //! `end = ⌈x_right⌉`.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use glam::DVec2;
 use std::path::Path;
 
@@ -205,25 +205,18 @@ impl Mask {
 
     /// Writes the mask as an 8-bit grayscale PNG (0 / 255), atomically.
     pub fn write_png(&self, path: &Path) -> Result<()> {
-        let img = image::GrayImage::from_raw(
-            self.width,
-            self.height,
-            self.data
-                .iter()
-                .map(|&v| if v != 0 { 255 } else { 0 })
-                .collect(),
+        let bytes: Vec<u8> = self
+            .data
+            .iter()
+            .map(|&v| if v != 0 { 255 } else { 0 })
+            .collect();
+        crate::io::write_png(
+            path,
+            &bytes,
+            self.width as usize,
+            self.height as usize,
+            image::ExtendedColorType::L8,
         )
-        .ok_or_else(|| Error::Image {
-            path: path.into(),
-            msg: "mask buffer size mismatch".into(),
-        })?;
-        crate::io::with_atomic_file(path, |tmp| {
-            img.save_with_format(tmp, image::ImageFormat::Png)
-                .map_err(|e| Error::Image {
-                    path: path.into(),
-                    msg: e.to_string(),
-                })
-        })
     }
 }
 

@@ -15,7 +15,8 @@ pub struct CocoImage {
     pub width: u32,
     /// Height in pixels.
     pub height: u32,
-    /// File name, relative to the data set folder.
+    /// File name, relative to the data set folder (optional, as in pycocotools).
+    #[serde(default)]
     pub file_name: String,
 }
 

@@ -116,76 +116,50 @@ impl CocoSummary {
     /// A human-readable table in the style of `COCOeval.summarize()` plus the counts.
     pub fn to_text(&self) -> String {
         let mut s = String::new();
-        let a0 = &self.areas[0].label;
+        let a0 = self.areas[0].label.as_str();
+        let all = "0.50:0.95";
+        // (AP or AR, IoU, area, maxDets, value) in `COCOeval.summarize()`'s order.
         let lines = [
-            (
-                "Average Precision",
-                "0.50:0.95",
-                a0.as_str(),
-                100,
-                self.stats[0],
-            ),
-            ("Average Precision", "0.50     ", a0, 100, self.stats[1]),
-            ("Average Precision", "0.75     ", a0, 100, self.stats[2]),
-            (
-                "Average Precision",
-                "0.50:0.95",
-                "small",
-                100,
-                self.stats[3],
-            ),
-            (
-                "Average Precision",
-                "0.50:0.95",
-                "medium",
-                100,
-                self.stats[4],
-            ),
-            (
-                "Average Precision",
-                "0.50:0.95",
-                "large",
-                100,
-                self.stats[5],
-            ),
-            ("Average Recall   ", "0.50:0.95", a0, 1, self.stats[6]),
-            ("Average Recall   ", "0.50:0.95", a0, 10, self.stats[7]),
-            ("Average Recall   ", "0.50:0.95", a0, 100, self.stats[8]),
-            (
-                "Average Recall   ",
-                "0.50:0.95",
-                "small",
-                100,
-                self.stats[9],
-            ),
-            (
-                "Average Recall   ",
-                "0.50:0.95",
-                "medium",
-                100,
-                self.stats[10],
-            ),
-            (
-                "Average Recall   ",
-                "0.50:0.95",
-                "large",
-                100,
-                self.stats[11],
-            ),
+            (true, all, a0, 100, self.stats[0]),
+            (true, "0.50", a0, 100, self.stats[1]),
+            (true, "0.75", a0, 100, self.stats[2]),
+            (true, all, "small", 100, self.stats[3]),
+            (true, all, "medium", 100, self.stats[4]),
+            (true, all, "large", 100, self.stats[5]),
+            (false, all, a0, 1, self.stats[6]),
+            (false, all, a0, 10, self.stats[7]),
+            (false, all, a0, 100, self.stats[8]),
+            (false, all, "small", 100, self.stats[9]),
+            (false, all, "medium", 100, self.stats[10]),
+            (false, all, "large", 100, self.stats[11]),
         ];
-        for (what, iou, area, md, v) in lines {
+        for (ap, iou, area, md, v) in lines {
+            // pycocotools' iStr: ' {:<18} {} @[ IoU={:<9} | area={:>6s} | maxDets={:>3d} ] = {:0.3f}'
+            let (title, kind) = if ap {
+                ("Average Precision", "(AP)")
+            } else {
+                ("Average Recall", "(AR)")
+            };
             s.push_str(&format!(
-                " {what} (AP) @[ IoU={iou} | area={area:>6} | maxDets={md:>3} ] = {v:.3}\n"
+                " {title:<18} {kind} @[ IoU={iou:<9} | area={area:>6} | maxDets={md:>3} ] = {v:.3}\n"
             ));
         }
         s.push_str("\nsize     AP50    AP      TP     FP     FN   prec   rec    F1   (IoU 0.5)\n");
         for a in &self.areas {
             let c = &a.counts;
+            // AP is undefined (−1) for a size class without ground truth: shown as "-".
+            let pct = |v: f64| {
+                if v < 0.0 {
+                    "-".to_string()
+                } else {
+                    format!("{:.2}", 100.0 * v)
+                }
+            };
             s.push_str(&format!(
-                "{:<7} {:>6.2} {:>6.2} {:>6} {:>6} {:>6} {:>6.2} {:>6.2} {:>6.2}\n",
+                "{:<7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6.2} {:>6.2} {:>6.2}\n",
                 a.label,
-                100.0 * a.ap50,
-                100.0 * a.ap,
+                pct(a.ap50),
+                pct(a.ap),
                 c.tp,
                 c.fp,
                 c.fn_,

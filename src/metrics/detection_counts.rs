@@ -8,7 +8,8 @@ pub struct DetectionCounts {
     pub tp: u64,
     /// Non-ignored detections matched to nothing.
     pub fp: u64,
-    /// Non-ignored ground truths matched by nothing.
+    /// Non-ignored ground truths matched by nothing (`"fn"` in JSON).
+    #[serde(rename = "fn")]
     pub fn_: u64,
     /// TP / (TP + FP) (eq. (5.4)); 0 when there are no detections.
     pub precision: f64,

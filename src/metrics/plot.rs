@@ -119,15 +119,13 @@ pub fn render_sweep(sweep: &SweepResult, width: u32, height: u32) -> Result<Vec<
 pub fn write_sweep_png(sweep: &SweepResult, path: &Path) -> Result<()> {
     let (w, h) = (800, 500);
     let buf = render_sweep(sweep, w, h)?;
-    let img = image::RgbImage::from_raw(w, h, buf)
-        .ok_or_else(|| Error::Invalid("plot buffer has the wrong size".into()))?;
-    crate::io::with_atomic_file(path, |tmp| {
-        img.save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::Image {
-                path: path.to_path_buf(),
-                msg: e.to_string(),
-            })
-    })
+    crate::io::write_png(
+        path,
+        &buf,
+        w as usize,
+        h as usize,
+        image::ExtendedColorType::Rgb8,
+    )
 }
 
 #[cfg(test)]

@@ -105,8 +105,25 @@ fn list(dir: &Path, role: &[&str]) -> Result<BTreeMap<String, PathBuf>> {
     Ok(out)
 }
 
-/// Reads a confidence map: returns (values, width, height).
+/// Reads a confidence map (`.npy`, or an 8- or 16-bit grey image scaled to [0, 1]): returns
+/// (values, width, height). A map holding NaN or ±∞ is refused, naming the file.
 pub fn read_confidence(path: &Path) -> Result<(Vec<f32>, usize, usize)> {
+    let (v, w, h) = read_confidence_values(path)?;
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(Error::format(
+            path,
+            format!(
+                "confidence map holds a non-finite value ({}) at pixel ({}, {})",
+                v[i],
+                i % w.max(1),
+                i / w.max(1)
+            ),
+        ));
+    }
+    Ok((v, w, h))
+}
+
+fn read_confidence_values(path: &Path) -> Result<(Vec<f32>, usize, usize)> {
     if is_npy(path) {
         let t = Tensor::read_npy(path)?;
         let (n, c, h, w) = (t.n(), t.c(), t.h(), t.w());

@@ -49,9 +49,10 @@ impl SweepResult {
     }
 }
 
-/// The default sweep grid: 0.02, 0.04, …, 0.98.
+/// The default sweep grid: 0.02, 0.04, …, 0.98, each the `f32` nearest to i/50 (the division
+/// is correctly rounded), i.e. the value `--threshold 0.2` parses to.
 pub fn default_thresholds() -> Vec<f32> {
-    (1..50).map(|i| i as f32 * 0.02).collect()
+    (1..50).map(|i| i as f32 / 50.0).collect()
 }
 
 /// Evaluates `images` at every threshold (ascending, in [0, 1]) and averages per-image
@@ -119,6 +120,17 @@ pub fn sweep(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn grid_values_are_the_thresholds_the_flag_parses_to() {
+        let grid = default_thresholds();
+        assert_eq!(grid.len(), 49);
+        for (i, t) in grid.iter().enumerate() {
+            let text = format!("{:.2}", (i + 1) as f64 / 50.0);
+            assert_eq!(*t, text.parse::<f32>().unwrap(), "{text}");
+        }
+        assert_eq!(grid[9], 0.2f32);
+    }
 
     #[test]
     fn best_threshold_maximises_mean_iou() {

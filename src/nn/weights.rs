@@ -143,8 +143,25 @@ pub fn tensors_to_bytes(
         })
         .collect::<Result<Vec<_>>>()?;
     let meta: HashMap<String, String> = metadata.clone().into_iter().collect();
-    safetensors::serialize(views, (!meta.is_empty()).then_some(meta))
-        .map_err(|e| Error::Invalid(format!("safetensors serialisation failed: {e}")))
+    let bytes = safetensors::serialize(views, (!meta.is_empty()).then_some(meta))
+        .map_err(|e| Error::Invalid(format!("safetensors serialisation failed: {e}")))?;
+    Ok(sorted_header(bytes))
+}
+
+/// Rewrites the JSON header with its keys sorted (the metadata comes from a `HashMap`), padded
+/// to the same length, so that the same tensors and metadata always give the same bytes.
+fn sorted_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length")) as usize;
+    let header = &bytes[8..8 + n];
+    let sorted = serde_json::from_slice::<serde_json::Value>(header)
+        .ok()
+        .and_then(|v| serde_json::to_vec(&v).ok())
+        .filter(|s| s.len() <= n);
+    if let Some(mut s) = sorted {
+        s.resize(n, b' ');
+        bytes[8..8 + n].copy_from_slice(&s);
+    }
+    bytes
 }
 
 /// Saves `graph`'s parameters to `path` (atomically: temp file + rename).

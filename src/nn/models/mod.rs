@@ -84,6 +84,9 @@ impl ModelConfig {
     }
 }
 
+/// Largest channel width a model may be built with (from `--widths` or weight metadata).
+pub const MAX_WIDTH: usize = 4096;
+
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
     pub const ALL: [ModelKind; 10] = [
@@ -281,9 +284,9 @@ impl ModelKind {
     pub fn widths(self, cfg: &ModelConfig) -> Result<Vec<usize>> {
         let widths = cfg.widths.clone().unwrap_or_else(|| self.default_widths());
         let want = self.default_widths().len();
-        if widths.len() != want || widths.contains(&0) {
+        if widths.len() != want || widths.iter().any(|&w| w == 0 || w > MAX_WIDTH) {
             return Err(Error::Invalid(format!(
-                "{}: widths must be {want} positive channel counts (default {:?}), got {widths:?}",
+                "{}: widths must be {want} channel counts in 1..={MAX_WIDTH} (default {:?}), got {widths:?}",
                 self.name(),
                 self.default_widths()
             )));
