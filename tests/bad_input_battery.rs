@@ -48,6 +48,17 @@ macro_rules! args {
     ($($a:expr),* $(,)?) => { vec![$(arg(&$a)),*] };
 }
 
+/// `base` followed by `extra`; a `--backend` in `extra` replaces the one in `base`.
+fn with_extra(mut base: Vec<String>, extra: &[&str]) -> Vec<String> {
+    if extra.contains(&"--backend") {
+        if let Some(i) = base.iter().position(|a| a == "--backend") {
+            base.drain(i..i + 2);
+        }
+    }
+    base.extend(extra.iter().map(|s| s.to_string()));
+    base
+}
+
 /// A case: the arguments and the strings its error message must contain.
 fn case(args: Vec<String>, want: &[&str]) -> Case {
     Case {
@@ -278,10 +289,9 @@ fn weights_and_infer_refuse_bad_files_and_flags() {
     std::fs::create_dir(&out_dir).unwrap();
     let missing = d.join("missing.npy");
     let infer = |w: &Path, model: &str, x: &Path, extra: &[&str], o: &Path, want: &[&str]| {
-        let mut a = args!["infer", "--backend", "cpu", "--model", model, "--weights", w,
-                          "--input", x, "--out", o];
-        a.extend(extra.iter().map(|s| s.to_string()));
-        case(a, want).absent(&out)
+        let a = args!["infer", "--backend", "cpu", "--model", model, "--weights", w,
+                      "--input", x, "--out", o];
+        case(with_extra(a, extra), want).absent(&out)
     };
     let init = |model: &str, extra: &[&str], o: &Path, want: &[&str]| {
         let mut a = args!["weights", "init", "--model", model, "--out", o];
@@ -360,10 +370,9 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
     let out = d.join("out");
     let results = out.join("results.json");
     let track = |cam: &Path, poses: &Path, maps: &Path, extra: &[&str], want: &[&str]| {
-        let mut a = args!["track", "--backend", "cpu", "--camera", cam, "--instrument", ins,
-                          "--poses", poses, "--confidence", maps, "--out", out];
-        a.extend(extra.iter().map(|s| s.to_string()));
-        case(a, want).absent(&results)
+        let a = args!["track", "--backend", "cpu", "--camera", cam, "--instrument", ins,
+                      "--poses", poses, "--confidence", maps, "--out", out];
+        case(with_extra(a, extra), want).absent(&results)
     };
     let flags = |extra: &[&str], want: &[&str]| track(&cam, &poses, &conf, extra, want);
     let mut cases = vec![
@@ -463,14 +472,15 @@ fn detect_refuses_bad_pairs_calibrations_weights_and_flags() {
     rgb_png(&unpaired.join("0000_rgb.png"), 32, 24);
     let empty_dir = d.join("empty_dir");
     std::fs::create_dir_all(&empty_dir).unwrap();
-    let out = d.join("out");
     let out_file = file(&d, "out_file", "x");
-    let dets = out.join("detections.json");
+    // Each case writes into a folder of its own.
+    let runs = std::cell::Cell::new(0);
     let detect = |pairs: &Path, calib: &Path, w: &Path, extra: &[&str], want: &[&str]| {
-        let mut a = args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib,
-                          "--weights", w, "--min-correspondences", "50", "--out", out];
-        a.extend(extra.iter().map(|s| s.to_string()));
-        case(a, want).absent(&dets)
+        runs.set(runs.get() + 1);
+        let out = d.join(format!("out{}", runs.get()));
+        let a = args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib,
+                      "--weights", w, "--min-correspondences", "50", "--out", out];
+        case(with_extra(a, extra), want).absent(&out.join("detections.json"))
     };
     let cases = vec![
         detect(&rgb, &calib, &w, &[], &["0000_rgb.png", "--pairs"]),
@@ -766,7 +776,7 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
         case(args!["merge", s0, s0, "--out", out], &["s0", "overlap"]).absent(&dets),
         case(args!["merge", s0, s1b, "--out", out], &["s1_other", "settings"]).absent(&dets),
         case(args!["merge", s0, all, "--out", out], &["all", "0/1"]).absent(&dets),
-        case(args!["merge", gap, s1, "--out", out], &["image id", "2 (shard 0/2)"]).absent(&dets),
+        case(args!["merge", gap, s1, "--out", out], &["no results", "2 (shard 0/2)"]).absent(&dets),
         case(args!["merge", s0, d.join("nowhere"), "--out", out], &["nowhere", "shard.json"]).absent(&dets),
         case(args!["merge", pairs, "--out", out], &["pairs", "shard.json"]).absent(&dets),
         case(args!["merge", "--out", out], &["SHARDS"]).absent(&dets),

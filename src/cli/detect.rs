@@ -113,17 +113,5 @@ pub fn run(a: Args) -> Result<()> {
             a.out.join("detections.json").display()
         );
     }
-    let s = &outcome.summary;
-    if let Some((pair, e)) = &s.aborted {
-        return Err(Error::Invalid(format!("detect stopped at {pair}: {e}")));
-    }
-    if s.done == 0 && s.skipped_existing == 0 && !s.failed.is_empty() {
-        return Err(Error::Invalid(format!(
-            "detect: every one of the {} pair(s) failed (first: {}: {})",
-            s.failed.len(),
-            s.failed[0].0,
-            s.failed[0].1
-        )));
-    }
     Ok(())
 }

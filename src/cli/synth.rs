@@ -1,6 +1,6 @@
 //! `fusionseg synth endoscope|maritime`: deterministic synthetic data sets with ground truth.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -91,6 +91,23 @@ pub fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Which::Maritime(a) => {
+            for (flag, v) in [("--trips", a.trips), ("--frames", a.frames)] {
+                if v == 0 {
+                    return Err(Error::Invalid(format!("{flag} 0: expected at least 1")));
+                }
+            }
+            // The RGB frame (960×540 at scale 1) is the larger of the two.
+            let side = |base: f64| (base * a.scale).round();
+            if !(a.scale.is_finite() && a.scale > 0.0)
+                || side(960.0) * side(540.0) > crate::tensor::MAX_PIXELS as f64
+            {
+                return Err(Error::Invalid(format!(
+                    "--scale {}: expected a positive scale whose 960×540 RGB frame stays within \
+                     {} pixels",
+                    a.scale,
+                    crate::tensor::MAX_PIXELS
+                )));
+            }
             let g = MaritimeGenerator::new(MaritimeConfig {
                 seed: a.seed,
                 trips: a.trips,
@@ -99,7 +116,7 @@ pub fn run(args: Args) -> Result<()> {
                 night_fraction: a.night_fraction,
                 coast_fraction: a.coast_fraction,
             })?;
-            let pb = progress((a.trips * a.frames) as u64);
+            let pb = progress(a.trips.saturating_mul(a.frames) as u64);
             g.write(&a.out, &|| pb.inc(1))?;
             pb.finish_and_clear();
             eprintln!(

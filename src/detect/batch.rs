@@ -340,6 +340,18 @@ pub fn run(
             .map_err(|e| Error::Invalid(format!("detections do not serialise: {e}")))?;
         crate::io::write_atomic(&dets_path, &json).map_err(abort)
     });
+    // A run that stopped, or in which every pair failed, leaves the gathered files as they were.
+    if let Some((pair, e)) = &summary.aborted {
+        return Err(Error::Invalid(format!("detect stopped at {pair}: {e}")));
+    }
+    if summary.done == 0 && summary.skipped_existing == 0 && !summary.failed.is_empty() {
+        return Err(Error::Invalid(format!(
+            "detect: every one of the {} pair(s) failed; first: {}: {}",
+            summary.failed.len(),
+            summary.failed[0].0,
+            summary.failed[0].1
+        )));
+    }
     let detections = gather(listing, s.shard, out)?;
     Ok(DetectOutcome {
         summary,
