@@ -37,6 +37,16 @@ pub fn write_png(
         u32::try_from(width).map_err(|_| too_wide(path, width, height))?,
         u32::try_from(height).map_err(|_| too_wide(path, width, height))?,
     );
+    let want = (color.bits_per_pixel() as usize / 8)
+        .checked_mul(width)
+        .and_then(|n| n.checked_mul(height));
+    if want != Some(data.len()) {
+        return Err(Error::Shape(format!(
+            "{}: {} bytes of {color:?} samples do not make a {width}×{height} image",
+            path.display(),
+            data.len()
+        )));
+    }
     let mut png = Vec::new();
     image::codecs::png::PngEncoder::new(&mut png)
         .write_image(data, w, h, color)

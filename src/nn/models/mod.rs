@@ -286,7 +286,7 @@ impl ModelKind {
         let want = self.default_widths().len();
         if widths.len() != want || widths.iter().any(|&w| w == 0 || w > MAX_WIDTH) {
             return Err(Error::Invalid(format!(
-                "{}: widths must be {want} channel counts in 1..={MAX_WIDTH} (default {:?}), got {widths:?}",
+                "{}: widths must be {want} positive channel counts of at most {MAX_WIDTH} (default {:?}), got {widths:?}",
                 self.name(),
                 self.default_widths()
             )));
