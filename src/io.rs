@@ -85,7 +85,8 @@ pub fn with_atomic_file(path: &Path, write: impl FnOnce(&Path) -> Result<()>) ->
     tmp_name.push(name);
     tmp_name.push(format!(".{}{PARTIAL}{ext}", std::process::id()));
     let tmp = path.with_file_name(tmp_name);
-    let result = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    let result =
+        write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
@@ -195,7 +196,14 @@ mod tests {
     fn png_round_trips_through_memory_encoding() {
         let d = scratch("png");
         let p = d.join("m.png");
-        write_png(&p, &[0, 255, 7, 9, 1, 2], 3, 2, image::ExtendedColorType::L8).unwrap();
+        write_png(
+            &p,
+            &[0, 255, 7, 9, 1, 2],
+            3,
+            2,
+            image::ExtendedColorType::L8,
+        )
+        .unwrap();
         let back = image::open(&p).unwrap().to_luma8();
         assert_eq!(back.into_raw(), vec![0, 255, 7, 9, 1, 2]);
         assert!(write_png(&p, &[0; 5], 3, 2, image::ExtendedColorType::L8).is_err());

@@ -180,7 +180,11 @@ fn gray_png(path: &Path, w: u32, h: u32) {
 
 fn rgb_png(path: &Path, w: u32, h: u32) {
     let img = image::RgbImage::from_fn(w, h, |x, y| {
-        image::Rgb([(x * 5 % 256) as u8, (y * 9 % 256) as u8, ((x + y) % 256) as u8])
+        image::Rgb([
+            (x * 5 % 256) as u8,
+            (y * 9 % 256) as u8,
+            ((x + y) % 256) as u8,
+        ])
     });
     img.save(path).unwrap();
 }
@@ -200,29 +204,42 @@ fn bad_npys(d: &Path) -> Vec<PathBuf> {
         make(&p);
         v.push(p);
     };
-    add("overflow64.npy", &|p| npy(p, &f4("(1, 1, 4294967296, 4294967296)"), 64));
-    add("overflow32.npy", &|p| npy(p, &f4("(1, 1, 2147483648, 2147483648)"), 64));
+    add("overflow64.npy", &|p| {
+        npy(p, &f4("(1, 1, 4294967296, 4294967296)"), 64)
+    });
+    add("overflow32.npy", &|p| {
+        npy(p, &f4("(1, 1, 2147483648, 2147483648)"), 64)
+    });
     add("huge.npy", &|p| npy(p, &f4("(65536, 65536)"), 64));
     add("truncated.npy", &|p| npy(p, &f4("(1, 1, 8, 8)"), 100));
     add("int.npy", &|p| {
-        npy(p, "{'descr': '<i4', 'fortran_order': False, 'shape': (8, 8), }", 256)
+        npy(
+            p,
+            "{'descr': '<i4', 'fortran_order': False, 'shape': (8, 8), }",
+            256,
+        )
     });
     add("fortran.npy", &|p| {
-        npy(p, "{'descr': '<f4', 'fortran_order': True, 'shape': (8, 8), }", 256)
+        npy(
+            p,
+            "{'descr': '<f4', 'fortran_order': True, 'shape': (8, 8), }",
+            256,
+        )
     });
     add("rank5.npy", &|p| npy(p, &f4("(1, 1, 1, 8, 8)"), 256));
     add("baddim.npy", &|p| npy(p, &f4("(8, -8)"), 256));
     add("noshape.npy", &|p| {
         npy(p, "{'descr': '<f4', 'fortran_order': False, }", 256)
     });
-    add("magic.npy", &|p| std::fs::write(p, b"PNG not a numpy file").unwrap());
+    add("magic.npy", &|p| {
+        std::fs::write(p, b"PNG not a numpy file").unwrap()
+    });
     add("empty.npy", &|p| std::fs::write(p, b"").unwrap());
     add("header.npy", &|p| {
         std::fs::write(p, b"\x93NUMPY\x01\x00\xff\x00{'descr'").unwrap()
     });
     v
 }
-
 
 fn name(p: &Path) -> String {
     p.file_name().unwrap().to_string_lossy().into_owned()
@@ -239,8 +256,19 @@ fn npy_inputs_are_refused_with_the_file_named() {
         let n = name(&bad);
         cases.push(
             case(
-                args!["infer", "--model", "unet-s", "--backend", "cpu", "--weights", w,
-                      "--input", bad, "--out", out],
+                args![
+                    "infer",
+                    "--model",
+                    "unet-s",
+                    "--backend",
+                    "cpu",
+                    "--weights",
+                    w,
+                    "--input",
+                    bad,
+                    "--out",
+                    out
+                ],
                 &[&n],
             )
             .absent(&out),
@@ -273,7 +301,9 @@ fn weights_and_infer_refuse_bad_files_and_flags() {
     let meta = weights::model_metadata("unet-s", &[200_000; 5]);
     weights::save(&graph, &wide, &meta, Precision::F32).unwrap();
     let x = d.join("x.npy");
-    Tensor::random([1, 1, 16, 16], 1, 0.0, 1.0).write_npy(&x).unwrap();
+    Tensor::random([1, 1, 16, 16], 1, 0.0, 1.0)
+        .write_npy(&x)
+        .unwrap();
     let nan = d.join("nan.npy");
     let mut t = Tensor::random([1, 1, 16, 16], 1, 0.0, 1.0);
     t.data_mut()[17] = f32::NAN;
@@ -289,8 +319,19 @@ fn weights_and_infer_refuse_bad_files_and_flags() {
     std::fs::create_dir(&out_dir).unwrap();
     let missing = d.join("missing.npy");
     let infer = |w: &Path, model: &str, x: &Path, extra: &[&str], o: &Path, want: &[&str]| {
-        let a = args!["infer", "--backend", "cpu", "--model", model, "--weights", w,
-                      "--input", x, "--out", o];
+        let a = args![
+            "infer",
+            "--backend",
+            "cpu",
+            "--model",
+            model,
+            "--weights",
+            w,
+            "--input",
+            x,
+            "--out",
+            o
+        ];
         case(with_extra(a, extra), want).absent(&out)
     };
     let init = |model: &str, extra: &[&str], o: &Path, want: &[&str]| {
@@ -300,27 +341,79 @@ fn weights_and_infer_refuse_bad_files_and_flags() {
     };
     let cases = vec![
         infer(&garbage, "unet-s", &x, &[], &out, &["garbage.safetensors"]),
-        infer(&truncated, "unet-s", &x, &[], &out, &["truncated.safetensors"]),
+        infer(
+            &truncated,
+            "unet-s",
+            &x,
+            &[],
+            &out,
+            &["truncated.safetensors"],
+        ),
         infer(&missing, "unet-s", &x, &[], &out, &["missing.npy"]),
-        infer(&toolnet, "unet-s", &x, &[], &out, &["toolnet.safetensors", "toolnet-c"]),
-        infer(&wide, "unet-s", &x, &[], &out, &["wide.safetensors", "4096"]),
+        infer(
+            &toolnet,
+            "unet-s",
+            &x,
+            &[],
+            &out,
+            &["toolnet.safetensors", "toolnet-c"],
+        ),
+        infer(
+            &wide,
+            "unet-s",
+            &x,
+            &[],
+            &out,
+            &["wide.safetensors", "4096"],
+        ),
         infer(&good, "unet-x", &x, &[], &out, &["unet-x"]),
         infer(&good, "unet-s", &missing, &[], &out, &["missing.npy"]),
         infer(&good, "unet-s", &nan, &[], &out, &["nan.npy", "non-finite"]),
         infer(&good, "unet-s", &inf, &[], &out, &["inf.npy", "non-finite"]),
         infer(&good, "unet-s", &three, &[], &out, &["[1, 3, 16, 16]"]),
         infer(&good, "unet-s", &corrupt, &[], &out, &["corrupt.png"]),
-        infer(&good, "unet-s", &x, &["--thermal", "t.png"], &out, &["t.png"]),
-        infer(&good, "unet-s", &x, &[], &out_dir, &["outdir.npy", "directory"]),
+        infer(
+            &good,
+            "unet-s",
+            &x,
+            &["--thermal", "t.png"],
+            &out,
+            &["t.png"],
+        ),
+        infer(
+            &good,
+            "unet-s",
+            &x,
+            &[],
+            &out_dir,
+            &["outdir.npy", "directory"],
+        ),
         infer(&good, "unet-s", &x, &["--backend", "tpu"], &out, &["tpu"]),
-        infer(&toolnet, "toolnet-c", &x, &["--logits"], &out, &["--logits"]),
+        infer(
+            &toolnet,
+            "toolnet-c",
+            &x,
+            &["--logits"],
+            &out,
+            &["--logits"],
+        ),
         infer(&good, "wnet-s", &x, &[], &out, &["unet-s", "wnet-s"]),
-        init("toolnet-c", &["--widths", "200000,8,8,8"], &out, &["--widths", "4096"]),
+        init(
+            "toolnet-c",
+            &["--widths", "200000,8,8,8"],
+            &out,
+            &["--widths", "4096"],
+        ),
         init("toolnet-c", &["--widths", "8,8,8"], &out, &["--widths"]),
         init("toolnet-c", &["--widths", "8,0,8,8"], &out, &["--widths"]),
         init("toolnet-c", &["--widths", "8,x,8,8"], &out, &["--widths"]),
         init("resnet", &[], &out, &["resnet"]),
-        init("toolnet-c", &["--widths", "4,4,4,4"], &out_dir, &["outdir.npy", "directory"]),
+        init(
+            "toolnet-c",
+            &["--widths", "4,4,4,4"],
+            &out_dir,
+            &["outdir.npy", "directory"],
+        ),
         init("toolnet-c", &["--seed", "-3"], &out, &["--seed"]),
     ];
     check_all(&d, cases);
@@ -333,16 +426,36 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
     let cam = assets().join("camera/endoscope_320x240.json");
     let ins = assets().join("instrument/debrider_4mm.json");
     let cam_text = std::fs::read_to_string(&cam).unwrap();
-    let huge_cam = file(&d, "huge_cam.json", &cam_text
-        .replace("\"width\": 320", "\"width\": 1000000")
-        .replace("\"height\": 240", "\"height\": 1000000"));
-    let neg_cam = file(&d, "neg_cam.json", &cam_text.replace("\"fx\": 280.0", "\"fx\": -280.0"));
+    let huge_cam = file(
+        &d,
+        "huge_cam.json",
+        &cam_text
+            .replace("\"width\": 320", "\"width\": 1000000")
+            .replace("\"height\": 240", "\"height\": 1000000"),
+    );
+    let neg_cam = file(
+        &d,
+        "neg_cam.json",
+        &cam_text.replace("\"fx\": 280.0", "\"fx\": -280.0"),
+    );
     let bad_json = file(&d, "bad_cam.json", "{\"width\": 320,");
     let row = "0,40,0,0,1,0,0,0";
     let header = fusionseg::geometry::poses_file::CAM_HEADER;
-    let poses = file(&d, "poses.csv", &format!("{header}\n{row}\n1,40,0,0,1,0,0,0\n"));
-    let gap = file(&d, "poses_gap.csv", &format!("{header}\n{row}\n1000000000000000000,40,0,0,1,0,0,0\n"));
-    let nan = file(&d, "poses_nan.csv", &format!("{header}\n0,NaN,0,0,1,0,0,0\n"));
+    let poses = file(
+        &d,
+        "poses.csv",
+        &format!("{header}\n{row}\n1,40,0,0,1,0,0,0\n"),
+    );
+    let gap = file(
+        &d,
+        "poses_gap.csv",
+        &format!("{header}\n{row}\n1000000000000000000,40,0,0,1,0,0,0\n"),
+    );
+    let nan = file(
+        &d,
+        "poses_nan.csv",
+        &format!("{header}\n0,NaN,0,0,1,0,0,0\n"),
+    );
     let twice = file(&d, "poses_twice.csv", &format!("{header}\n{row}\n{row}\n"));
     let empty = file(&d, "poses_empty.csv", &format!("{header}\n"));
     let short = file(&d, "poses_short.csv", &format!("{header}\n0,1,2\n"));
@@ -358,7 +471,8 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
             .unwrap();
         let mut t = Tensor::full([1, 1, 120, 160], 0.5);
         t.data_mut()[5] = f32::NAN;
-        t.write_npy(nan_maps.join(format!("frame_{f:06}.npy"))).unwrap();
+        t.write_npy(nan_maps.join(format!("frame_{f:06}.npy")))
+            .unwrap();
         Tensor::full([1, 1, 12, 16], 0.5)
             .write_npy(small_maps.join(format!("frame_{f:06}.npy")))
             .unwrap();
@@ -370,8 +484,21 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
     let out = d.join("out");
     let results = out.join("results.json");
     let track = |cam: &Path, poses: &Path, maps: &Path, extra: &[&str], want: &[&str]| {
-        let a = args!["track", "--backend", "cpu", "--camera", cam, "--instrument", ins,
-                      "--poses", poses, "--confidence", maps, "--out", out];
+        let a = args![
+            "track",
+            "--backend",
+            "cpu",
+            "--camera",
+            cam,
+            "--instrument",
+            ins,
+            "--poses",
+            poses,
+            "--confidence",
+            maps,
+            "--out",
+            out
+        ];
         case(with_extra(a, extra), want).absent(&results)
     };
     let flags = |extra: &[&str], want: &[&str]| track(&cam, &poses, &conf, extra, want);
@@ -391,40 +518,105 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
         flags(&["--shard", "1/2"], &["--shard"]),
         flags(&["--backend", "tpu"], &["tpu"]),
         flags(&["--particles", "many"], &["--particles"]),
-        track(&huge_cam, &poses, &conf, &[], &["huge_cam.json", "1000000×1000000"]),
+        track(
+            &huge_cam,
+            &poses,
+            &conf,
+            &[],
+            &["huge_cam.json", "1000000×1000000"],
+        ),
         track(&neg_cam, &poses, &conf, &[], &["neg_cam.json", "fx"]),
         track(&bad_json, &poses, &conf, &[], &["bad_cam.json"]),
         track(&d.join("nocam.json"), &poses, &conf, &[], &["nocam.json"]),
-        track(&cam, &gap, &conf, &[], &["poses_gap.csv", "missing", "999999999999999999"]),
+        track(
+            &cam,
+            &gap,
+            &conf,
+            &[],
+            &["poses_gap.csv", "missing", "999999999999999999"],
+        ),
         track(&cam, &nan, &conf, &[], &["poses_nan.csv", "frame 0"]),
         track(&cam, &twice, &conf, &[], &["poses_twice.csv", "twice"]),
         track(&cam, &empty, &conf, &[], &["poses_empty.csv"]),
         track(&cam, &short, &conf, &[], &["poses_short.csv", "line 2"]),
         track(&cam, &d.join("nope.csv"), &conf, &[], &["nope.csv"]),
-        track(&cam, &poses, &empty_dir, &[], &["empty", "no confidence maps"]),
+        track(
+            &cam,
+            &poses,
+            &empty_dir,
+            &[],
+            &["empty", "no confidence maps"],
+        ),
         track(&cam, &poses, &d.join("nodir"), &[], &["nodir"]),
         track(&cam, &poses, &nan_maps, &[], &["nan_maps", "non-finite"]),
         track(&cam, &poses, &small_maps, &[], &["frame 0", "16"]),
     ];
     let with_weights = |extra: Vec<String>, want: &[&str]| {
-        let mut a = args!["track", "--backend", "cpu", "--camera", cam, "--instrument", ins,
-                          "--poses", poses, "--weights", w, "--out", out];
+        let mut a = args![
+            "track",
+            "--backend",
+            "cpu",
+            "--camera",
+            cam,
+            "--instrument",
+            ins,
+            "--poses",
+            poses,
+            "--weights",
+            w,
+            "--out",
+            out
+        ];
         a.extend(extra);
         case(a, want).absent(&results)
     };
-    cases.push(with_weights(args!["--frames", empty_dir], &["empty", "no images"]));
+    cases.push(with_weights(
+        args!["--frames", empty_dir],
+        &["empty", "no images"],
+    ));
     cases.push(with_weights(vec![], &["--frames"]));
-    cases.push(with_weights(args!["--frames", empty_dir, "--kernel", "2"], &["--kernel"]));
+    cases.push(with_weights(
+        args!["--frames", empty_dir, "--kernel", "2"],
+        &["--kernel"],
+    ));
     cases.push(case(
-        args!["track", "--camera", cam, "--instrument", ins, "--poses", poses, "--out", out],
+        args![
+            "track",
+            "--camera",
+            cam,
+            "--instrument",
+            ins,
+            "--poses",
+            poses,
+            "--out",
+            out
+        ],
         &["--weights", "--confidence"],
     ));
     cases.push(case(
-        args!["track", "--backend", "cpu", "--sequences", empty_dir, "--out", out],
+        args![
+            "track",
+            "--backend",
+            "cpu",
+            "--sequences",
+            empty_dir,
+            "--out",
+            out
+        ],
         &["empty", "pose file"],
     ));
     cases.push(case(
-        args!["track", "--backend", "cpu", "--sequences", empty_dir, "--shard", "2/2", "--out", out],
+        args![
+            "track",
+            "--backend",
+            "cpu",
+            "--sequences",
+            empty_dir,
+            "--shard",
+            "2/2",
+            "--out",
+            out
+        ],
         &["--shard"],
     ));
     check_all(&d, cases);
@@ -446,14 +638,36 @@ fn detect_refuses_bad_pairs_calibrations_weights_and_flags() {
     let d = scratch("detect");
     let pairs = pairs_dir(&d, 32, 24);
     let calib = d.join("calib.json");
-    write_calib(&calib, camera_params(32, 24, 40.0), camera_params(32, 24, 40.0));
+    write_calib(
+        &calib,
+        camera_params(32, 24, 40.0),
+        camera_params(32, 24, 40.0),
+    );
     let neg = d.join("neg_calib.json");
-    write_calib(&neg, camera_params(32, 24, 40.0), camera_params(32, 24, -40.0));
+    write_calib(
+        &neg,
+        camera_params(32, 24, 40.0),
+        camera_params(32, 24, -40.0),
+    );
     let huge = d.join("huge_calib.json");
-    write_calib(&huge, camera_params(1_000_000, 1_000_000, 40.0), camera_params(32, 24, 40.0));
+    write_calib(
+        &huge,
+        camera_params(1_000_000, 1_000_000, 40.0),
+        camera_params(32, 24, 40.0),
+    );
     let other = d.join("other_calib.json");
-    write_calib(&other, camera_params(64, 48, 40.0), camera_params(64, 48, 40.0));
-    let nan_calib = file(&d, "nan_calib.json", &std::fs::read_to_string(&calib).unwrap().replacen("40.0", "NaN", 1));
+    write_calib(
+        &other,
+        camera_params(64, 48, 40.0),
+        camera_params(64, 48, 40.0),
+    );
+    let nan_calib = file(
+        &d,
+        "nan_calib.json",
+        &std::fs::read_to_string(&calib)
+            .unwrap()
+            .replacen("40.0", "NaN", 1),
+    );
     let broken_calib = file(&d, "broken_calib.json", "{\"thermal\": {");
     let w = d.join("unet-s.safetensors");
     tiny_weights(&w, ModelKind::UNetS, 4);
@@ -464,9 +678,21 @@ fn detect_refuses_bad_pairs_calibrations_weights_and_flags() {
     let empty_manifest = file(&d, "empty.txt", "# nothing here\n\n");
     let missing_line = file(&d, "missing.txt", "t,nope_rgb.png,nope_thermal.png\n");
     let malformed = file(&d, "malformed.txt", "t,only_two_fields.png\n");
-    let escaping = file(&d, "escaping.txt", &format!("../up,{},{}\n", rgb.display(), thermal.display()));
-    let twice = file(&d, "twice.txt", &format!("t,{0},{1}\nt,{0},{1}\n", rgb.display(), thermal.display()));
-    let swapped = file(&d, "swapped.txt", &format!("t,{},{}\n", thermal.display(), rgb.display()));
+    let escaping = file(
+        &d,
+        "escaping.txt",
+        &format!("../up,{},{}\n", rgb.display(), thermal.display()),
+    );
+    let twice = file(
+        &d,
+        "twice.txt",
+        &format!("t,{0},{1}\nt,{0},{1}\n", rgb.display(), thermal.display()),
+    );
+    let swapped = file(
+        &d,
+        "swapped.txt",
+        &format!("t,{},{}\n", thermal.display(), rgb.display()),
+    );
     let unpaired = d.join("unpaired");
     std::fs::create_dir_all(&unpaired).unwrap();
     rgb_png(&unpaired.join("0000_rgb.png"), 32, 24);
@@ -478,39 +704,117 @@ fn detect_refuses_bad_pairs_calibrations_weights_and_flags() {
     let detect = |pairs: &Path, calib: &Path, w: &Path, extra: &[&str], want: &[&str]| {
         runs.set(runs.get() + 1);
         let out = d.join(format!("out{}", runs.get()));
-        let a = args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib,
-                      "--weights", w, "--min-correspondences", "50", "--out", out];
+        let a = args![
+            "detect",
+            "--backend",
+            "cpu",
+            "--pairs",
+            pairs,
+            "--calib",
+            calib,
+            "--weights",
+            w,
+            "--min-correspondences",
+            "50",
+            "--out",
+            out
+        ];
         case(with_extra(a, extra), want).absent(&out.join("detections.json"))
     };
     let cases = vec![
         detect(&rgb, &calib, &w, &[], &["0000_rgb.png", "--pairs"]),
         detect(&empty_manifest, &calib, &w, &[], &["empty.txt", "no pair"]),
-        detect(&missing_line, &calib, &w, &[], &["missing.txt", "nope_rgb.png"]),
+        detect(
+            &missing_line,
+            &calib,
+            &w,
+            &[],
+            &["missing.txt", "nope_rgb.png"],
+        ),
         detect(&malformed, &calib, &w, &[], &["malformed.txt", "line 1"]),
         detect(&escaping, &calib, &w, &[], &["escaping.txt", "../up"]),
         detect(&twice, &calib, &w, &[], &["twice.txt", "0000"]),
         detect(&swapped, &calib, &w, &[], &["channels"]),
-        detect(&unpaired, &calib, &w, &[], &["unpaired", "0000_thermal.png"]),
+        detect(
+            &unpaired,
+            &calib,
+            &w,
+            &[],
+            &["unpaired", "0000_thermal.png"],
+        ),
         detect(&empty_dir, &calib, &w, &[], &["empty_dir"]),
         detect(&d.join("nowhere"), &calib, &w, &[], &["nowhere"]),
         detect(&pairs, &neg, &w, &[], &["neg_calib.json", "rgb", "> 0"]),
-        detect(&pairs, &huge, &w, &[], &["huge_calib.json", "1000000×1000000"]),
-        detect(&pairs, &nan_calib, &w, &[], &["nan_calib.json", "non-finite"]),
+        detect(
+            &pairs,
+            &huge,
+            &w,
+            &[],
+            &["huge_calib.json", "1000000×1000000"],
+        ),
+        detect(
+            &pairs,
+            &nan_calib,
+            &w,
+            &[],
+            &["nan_calib.json", "non-finite"],
+        ),
         detect(&pairs, &broken_calib, &w, &[], &["broken_calib.json"]),
         detect(&pairs, &d.join("nocalib.json"), &w, &[], &["nocalib.json"]),
-        detect(&pairs, &other, &w, &[], &["0000_rgb.png", "calibration", "64×48"]),
-        detect(&pairs, &calib, &toolnet, &[], &["toolnet.safetensors", "toolnet-c"]),
-        detect(&pairs, &calib, &d.join("now.safetensors"), &[], &["now.safetensors"]),
-        detect(&pairs, &calib, &w, &["--model", "wnet-s"], &["unet-s", "wnet-s"]),
+        detect(
+            &pairs,
+            &other,
+            &w,
+            &[],
+            &["0000_rgb.png", "calibration", "64×48"],
+        ),
+        detect(
+            &pairs,
+            &calib,
+            &toolnet,
+            &[],
+            &["toolnet.safetensors", "toolnet-c"],
+        ),
+        detect(
+            &pairs,
+            &calib,
+            &d.join("now.safetensors"),
+            &[],
+            &["now.safetensors"],
+        ),
+        detect(
+            &pairs,
+            &calib,
+            &w,
+            &["--model", "wnet-s"],
+            &["unet-s", "wnet-s"],
+        ),
         detect(&pairs, &calib, &w, &["--threshold", "-1"], &["--threshold"]),
         detect(&pairs, &calib, &w, &["--threshold", "2"], &["--threshold"]),
         detect(&pairs, &calib, &w, &["--shard", "3/3"], &["--shard"]),
         detect(&pairs, &calib, &w, &["--shard", "x"], &["--shard"]),
         detect(&pairs, &calib, &w, &["--backend", "tpu"], &["tpu"]),
-        detect(&pairs, &calib, &w, &["--min-pixels", "-2"], &["--min-pixels"]),
+        detect(
+            &pairs,
+            &calib,
+            &w,
+            &["--min-pixels", "-2"],
+            &["--min-pixels"],
+        ),
         case(
-            args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib, "--weights", w,
-                  "--out", out_file],
+            args![
+                "detect",
+                "--backend",
+                "cpu",
+                "--pairs",
+                pairs,
+                "--calib",
+                calib,
+                "--weights",
+                w,
+                "--out",
+                out_file
+            ],
             &["out_file"],
         ),
     ];
@@ -523,29 +827,59 @@ fn detect_resume_refuses_other_settings_and_clears_stale_partials() {
     let d = scratch("resume");
     let pairs = pairs_dir(&d, 32, 24);
     let calib = d.join("calib.json");
-    write_calib(&calib, camera_params(32, 24, 40.0), camera_params(32, 24, 40.0));
+    write_calib(
+        &calib,
+        camera_params(32, 24, 40.0),
+        camera_params(32, 24, 40.0),
+    );
     let (w, w2) = (d.join("a.safetensors"), d.join("b.safetensors"));
     tiny_weights(&w, ModelKind::UNetS, 4);
     tiny_weights(&w2, ModelKind::UNetS, 5);
     let out = d.join("out");
     let detect = |w: &Path, threshold: &str| {
-        run(&args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib, "--weights", w,
-                   "--min-correspondences", "50", "--threshold", threshold, "--out", out])
+        run(&args![
+            "detect",
+            "--backend",
+            "cpu",
+            "--pairs",
+            pairs,
+            "--calib",
+            calib,
+            "--weights",
+            w,
+            "--min-correspondences",
+            "50",
+            "--threshold",
+            threshold,
+            "--out",
+            out
+        ])
     };
     let first = detect(&w, "0.5");
-    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
     assert!(out.join("detect_config.json").exists());
     // A killed run's temporary file (its process is gone) is removed by the next run.
     let stale = out.join("trip_000/.0001_mask.png.4194305.partial.png");
     std::fs::write(&stale, b"").unwrap();
     let same = detect(&w, "0.5");
-    assert!(same.status.success(), "{}", String::from_utf8_lossy(&same.stderr));
+    assert!(
+        same.status.success(),
+        "{}",
+        String::from_utf8_lossy(&same.stderr)
+    );
     assert!(!stale.exists());
     for (weights, threshold, what) in [(&w, "0.3", "threshold"), (&w2, "0.5", "weights")] {
         let r = detect(weights, threshold);
         let err = String::from_utf8_lossy(&r.stderr);
         assert!(!r.status.success(), "{err}");
-        assert!(err.contains("detect_config.json") && err.contains(what), "{err}");
+        assert!(
+            err.contains("detect_config.json") && err.contains(what),
+            "{err}"
+        );
     }
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -573,34 +907,103 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
     };
     let tr = d.join("train");
     let mut cases = vec![
-        warp(&img, &h, args!["--width", "1000000", "--height", "1000000"], &["--width/--height", "1000000×1000000"]),
+        warp(
+            &img,
+            &h,
+            args!["--width", "1000000", "--height", "1000000"],
+            &["--width/--height", "1000000×1000000"],
+        ),
         warp(&img, &h, args!["--width", "0"], &["--width/--height"]),
         warp(&img, &h, args!["--width", "-4"], &["--width"]),
-        warp(&img, &h, args!["--overlay", ov], &["--overlay", "--reference"]),
-        warp(&img, &h, args!["--overlay", ov, "--reference", reference, "--width", "16"], &["--overlay", "20x10"]),
-        warp(&img, &h, args!["--reference", d.join("noref.png")], &["noref.png"]),
+        warp(
+            &img,
+            &h,
+            args!["--overlay", ov],
+            &["--overlay", "--reference"],
+        ),
+        warp(
+            &img,
+            &h,
+            args!["--overlay", ov, "--reference", reference, "--width", "16"],
+            &["--overlay", "20x10"],
+        ),
+        warp(
+            &img,
+            &h,
+            args!["--reference", d.join("noref.png")],
+            &["noref.png"],
+        ),
         warp(&d.join("noimg.png"), &h, vec![], &["noimg.png"]),
         warp(&corrupt, &h, vec![], &["corrupt.png"]),
         warp(&img, &d.join("noh.json"), vec![], &["noh.json"]),
         warp(&img, &h_nan, vec![], &["h_nan.json"]),
         warp(&img, &h_bad, vec![], &["h_bad.json"]),
         warp(&img, &h_singular, vec![], &["singular"]),
-        case(args!["warp", "--image", img, "--homography", h, "--out", out_dir], &["--out", "dir.png"]),
-        case(args!["models", "--height", "100000000"], &["--width/--height", "100000000"]),
+        case(
+            args!["warp", "--image", img, "--homography", h, "--out", out_dir],
+            &["--out", "dir.png"],
+        ),
+        case(
+            args!["models", "--height", "100000000"],
+            &["--width/--height", "100000000"],
+        ),
         case(args!["models", "--width", "0"], &["--width/--height"]),
         case(args!["models", "--height", "-5"], &["--height"]),
-        case(args!["train", "fcae", "--size", "0x0", "--out", tr], &["--size", "0×0"]),
-        case(args!["train", "fcae", "--size", "100000x100000", "--out", tr], &["--size", "100000×100000"]),
-        case(args!["train", "fcae", "--size", "big", "--out", tr], &["--size"]),
-        case(args!["train", "fcae", "--widths", "8,x", "--out", tr], &["--widths"]),
-        case(args!["train", "wnet", "--size", "1x0", "--out", tr], &["--size"]),
-        case(args!["train", "wnet", "--model", "toolnet-x", "--out", tr], &["toolnet-x"]),
-        case(args!["train", "segmentor", "--fcae", d.join("nofcae.safetensors"), "--out", tr], &["nofcae.safetensors"]),
-        case(args!["train", "fcae", "--epochs", "-1", "--out", tr], &["--epochs"]),
-        case(args!["synth", "endoscope", "--frames", "0", "--out", d.join("s")], &["frames"]),
-        case(args!["synth", "endoscope", "--frames", "-3", "--out", d.join("s")], &["--frames"]),
-        case(args!["synth", "maritime", "--scale", "0", "--out", d.join("m")], &["scale"]),
-        case(args!["synth", "maritime", "--trips", "0", "--out", d.join("m")], &["trips"]),
+        case(
+            args!["train", "fcae", "--size", "0x0", "--out", tr],
+            &["--size", "0×0"],
+        ),
+        case(
+            args!["train", "fcae", "--size", "100000x100000", "--out", tr],
+            &["--size", "100000×100000"],
+        ),
+        case(
+            args!["train", "fcae", "--size", "big", "--out", tr],
+            &["--size"],
+        ),
+        case(
+            args!["train", "fcae", "--widths", "8,x", "--out", tr],
+            &["--widths"],
+        ),
+        case(
+            args!["train", "wnet", "--size", "1x0", "--out", tr],
+            &["--size"],
+        ),
+        case(
+            args!["train", "wnet", "--model", "toolnet-x", "--out", tr],
+            &["toolnet-x"],
+        ),
+        case(
+            args![
+                "train",
+                "segmentor",
+                "--fcae",
+                d.join("nofcae.safetensors"),
+                "--out",
+                tr
+            ],
+            &["nofcae.safetensors"],
+        ),
+        case(
+            args!["train", "fcae", "--epochs", "-1", "--out", tr],
+            &["--epochs"],
+        ),
+        case(
+            args!["synth", "endoscope", "--frames", "0", "--out", d.join("s")],
+            &["frames"],
+        ),
+        case(
+            args!["synth", "endoscope", "--frames", "-3", "--out", d.join("s")],
+            &["--frames"],
+        ),
+        case(
+            args!["synth", "maritime", "--scale", "0", "--out", d.join("m")],
+            &["scale"],
+        ),
+        case(
+            args!["synth", "maritime", "--trips", "0", "--out", d.join("m")],
+            &["trips"],
+        ),
     ];
     cases.push(case(args!["bench", "ops", "--backend", "tpu"], &["tpu"]));
     check_all(&d, cases);
@@ -610,13 +1013,33 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
 #[test]
 fn eval_boxes_calibrate_and_align_refuse_bad_files() {
     let d = scratch("eval");
-    let gt = file(&d, "gt.json", r#"{"images":[{"id":1,"width":10,"height":10}],
+    let gt = file(
+        &d,
+        "gt.json",
+        r#"{"images":[{"id":1,"width":10,"height":10}],
         "annotations":[{"id":1,"image_id":1,"category_id":1,"bbox":[1,1,4,4],"area":16,"iscrowd":0}],
-        "categories":[{"id":1,"name":"boat"}]}"#);
-    let dt = file(&d, "dt.json", r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#);
-    let dt_bad = file(&d, "dt_bad.json", r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4],"score":0.9}]"#);
-    let dt_unknown = file(&d, "dt_unknown.json", r#"[{"image_id":7,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#);
-    let dt_nan = file(&d, "dt_nan.json", r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":null}]"#);
+        "categories":[{"id":1,"name":"boat"}]}"#,
+    );
+    let dt = file(
+        &d,
+        "dt.json",
+        r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#,
+    );
+    let dt_bad = file(
+        &d,
+        "dt_bad.json",
+        r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4],"score":0.9}]"#,
+    );
+    let dt_unknown = file(
+        &d,
+        "dt_unknown.json",
+        r#"[{"image_id":7,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#,
+    );
+    let dt_nan = file(
+        &d,
+        "dt_nan.json",
+        r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":null}]"#,
+    );
     let gt_bad = file(&d, "gt_bad.json", r#"{"images":[{"id":1}]}"#);
     let (pred, truth) = (d.join("pred"), d.join("truth"));
     std::fs::create_dir_all(&pred).unwrap();
@@ -628,7 +1051,9 @@ fn eval_boxes_calibrate_and_align_refuse_bad_files() {
     let (pred_ok, truth_small) = (d.join("pred_ok"), d.join("truth_small"));
     std::fs::create_dir_all(&pred_ok).unwrap();
     std::fs::create_dir_all(&truth_small).unwrap();
-    Tensor::full([1, 1, 6, 8], 0.5).write_npy(pred_ok.join("a.npy")).unwrap();
+    Tensor::full([1, 1, 6, 8], 0.5)
+        .write_npy(pred_ok.join("a.npy"))
+        .unwrap();
     gray_png(&truth_small.join("a.png"), 4, 3);
     let empty = d.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
@@ -647,8 +1072,14 @@ fn eval_boxes_calibrate_and_align_refuse_bad_files() {
     let rgb = d.join("rgb.png");
     rgb_png(&rgb, 32, 24);
     let neg = d.join("neg_calib.json");
-    write_calib(&neg, camera_params(32, 24, -40.0), camera_params(32, 24, 40.0));
-    let coco = |gt: &Path, dt: &Path, want: &[&str]| case(args!["eval", "coco", "--gt", gt, "--dt", dt], want);
+    write_calib(
+        &neg,
+        camera_params(32, 24, -40.0),
+        camera_params(32, 24, 40.0),
+    );
+    let coco = |gt: &Path, dt: &Path, want: &[&str]| {
+        case(args!["eval", "coco", "--gt", gt, "--dt", dt], want)
+    };
     let seg = |p: &Path, g: &Path, extra: Vec<String>, want: &[&str]| {
         let mut a = args!["eval", "seg", "--pred", p, "--gt", g];
         a.extend(extra);
@@ -672,22 +1103,100 @@ fn eval_boxes_calibrate_and_align_refuse_bad_files() {
         seg(&empty, &truth, vec![], &["empty"]),
         seg(&d.join("nopred"), &truth, vec![], &["nopred"]),
         seg(&pred_ok, &d.join("notruth"), vec![], &["notruth"]),
-        seg(&pred_ok, &truth, args!["--threshold", "-0.5"], &["--threshold"]),
-        seg(&pred_ok, &truth, args!["--threshold", "2"], &["--threshold"]),
-        seg(&pred_ok, &truth, args!["--protocol", "seed999"], &["seed999"]),
-        boxes(&conf, args!["--threshold", "-5"], &boxes_out, &["--threshold", "-5"]),
-        boxes(&conf, args!["--threshold", "2"], &boxes_out, &["--threshold"]),
+        seg(
+            &pred_ok,
+            &truth,
+            args!["--threshold", "-0.5"],
+            &["--threshold"],
+        ),
+        seg(
+            &pred_ok,
+            &truth,
+            args!["--threshold", "2"],
+            &["--threshold"],
+        ),
+        seg(
+            &pred_ok,
+            &truth,
+            args!["--protocol", "seed999"],
+            &["seed999"],
+        ),
+        boxes(
+            &conf,
+            args!["--threshold", "-5"],
+            &boxes_out,
+            &["--threshold", "-5"],
+        ),
+        boxes(
+            &conf,
+            args!["--threshold", "2"],
+            &boxes_out,
+            &["--threshold"],
+        ),
         boxes(&conf3, vec![], &boxes_out, &["conf3.npy", "channels"]),
-        boxes(&conf_nan, vec![], &boxes_out, &["conf_nan.npy", "non-finite"]),
+        boxes(
+            &conf_nan,
+            vec![],
+            &boxes_out,
+            &["conf_nan.npy", "non-finite"],
+        ),
         boxes(&d.join("noconf.npy"), vec![], &boxes_out, &["noconf.npy"]),
         boxes(&conf, vec![], &out_dir, &["dir.json", "directory"]),
-        boxes(&img, args!["--min-pixels", "-1"], &boxes_out, &["--min-pixels"]),
-        case(args!["calibrate", "pnp", "--points", d.join("nopoints.json")], &["nopoints.json"]),
-        case(args!["calibrate", "pnp", "--points", points_bad], &["points.json"]),
-        case(args!["align", "pair", "--rgb", d.join("norgb.png"), "--thermal", img], &["norgb.png"]),
-        case(args!["align", "pair", "--rgb", rgb, "--thermal", img, "--calib", neg], &["neg_calib.json", "> 0"]),
-        case(args!["align", "pair", "--rgb", rgb, "--thermal", img, "--calib", d.join("no.json")], &["no.json"]),
-        case(args!["align", "trip", "--dir", d.join("notrip")], &["notrip"]),
+        boxes(
+            &img,
+            args!["--min-pixels", "-1"],
+            &boxes_out,
+            &["--min-pixels"],
+        ),
+        case(
+            args!["calibrate", "pnp", "--points", d.join("nopoints.json")],
+            &["nopoints.json"],
+        ),
+        case(
+            args!["calibrate", "pnp", "--points", points_bad],
+            &["points.json"],
+        ),
+        case(
+            args![
+                "align",
+                "pair",
+                "--rgb",
+                d.join("norgb.png"),
+                "--thermal",
+                img
+            ],
+            &["norgb.png"],
+        ),
+        case(
+            args![
+                "align",
+                "pair",
+                "--rgb",
+                rgb,
+                "--thermal",
+                img,
+                "--calib",
+                neg
+            ],
+            &["neg_calib.json", "> 0"],
+        ),
+        case(
+            args![
+                "align",
+                "pair",
+                "--rgb",
+                rgb,
+                "--thermal",
+                img,
+                "--calib",
+                d.join("no.json")
+            ],
+            &["no.json"],
+        ),
+        case(
+            args!["align", "trip", "--dir", d.join("notrip")],
+            &["notrip"],
+        ),
         case(args!["align", "trip", "--dir", empty], &["empty"]),
     ];
     check_all(&d, cases);
@@ -698,17 +1207,40 @@ fn eval_boxes_calibrate_and_align_refuse_bad_files() {
 fn accepted_inputs_that_were_refused() {
     let d = scratch("accepted");
     // Ground truth without `images[].file_name`, as pycocotools accepts it.
-    let gt = file(&d, "gt.json", r#"{"images":[{"id":1,"width":10,"height":10}],
+    let gt = file(
+        &d,
+        "gt.json",
+        r#"{"images":[{"id":1,"width":10,"height":10}],
         "annotations":[{"id":1,"image_id":1,"category_id":1,"bbox":[1,1,4,4],"area":16,"iscrowd":0}],
-        "categories":[{"id":1,"name":"boat"}]}"#);
-    let dt = file(&d, "dt.json", r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#);
+        "categories":[{"id":1,"name":"boat"}]}"#,
+    );
+    let dt = file(
+        &d,
+        "dt.json",
+        r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#,
+    );
     let r = run(&args!["eval", "coco", "--gt", gt, "--dt", dt]);
     let text = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     // pycocotools' summary lines, character for character.
-    assert!(text.contains(" Average Precision  (AP) @[ IoU=0.50:0.95 | area=   all | maxDets=100 ] = 1.000"), "{text}");
-    assert!(text.contains(" Average Precision  (AP) @[ IoU=0.50      | area=   all | maxDets=100 ] = 1.000"), "{text}");
-    assert!(text.contains(" Average Recall     (AR) @[ IoU=0.50:0.95 | area=   all | maxDets=  1 ] = 1.000"), "{text}");
+    assert!(
+        text.contains(
+            " Average Precision  (AP) @[ IoU=0.50:0.95 | area=   all | maxDets=100 ] = 1.000"
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            " Average Precision  (AP) @[ IoU=0.50      | area=   all | maxDets=100 ] = 1.000"
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            " Average Recall     (AR) @[ IoU=0.50:0.95 | area=   all | maxDets=  1 ] = 1.000"
+        ),
+        "{text}"
+    );
     // No large ground truth: that size class shows "-", not -100.00.
     assert!(!text.contains("-100"), "{text}");
     let r = run(&args!["eval", "coco", "--gt", gt, "--dt", dt, "--json"]);
@@ -717,7 +1249,16 @@ fn accepted_inputs_that_were_refused() {
     // Identical weights give identical bytes (sorted safetensors metadata).
     let (a, b) = (d.join("a.safetensors"), d.join("b.safetensors"));
     for p in [&a, &b] {
-        let r = run(&args!["weights", "init", "--model", "unet-s", "--widths", "4,4,4,4,4", "--out", p]);
+        let r = run(&args![
+            "weights",
+            "init",
+            "--model",
+            "unet-s",
+            "--widths",
+            "4,4,4,4,4",
+            "--out",
+            p
+        ]);
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
@@ -734,13 +1275,33 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
         gray_png(&trip.join(format!("000{k}_thermal.png")), 32, 24);
     }
     let calib = d.join("calib.json");
-    write_calib(&calib, camera_params(32, 24, 40.0), camera_params(32, 24, 40.0));
+    write_calib(
+        &calib,
+        camera_params(32, 24, 40.0),
+        camera_params(32, 24, 40.0),
+    );
     let w = d.join("a.safetensors");
     tiny_weights(&w, ModelKind::UNetS, 4);
     let detect = |shard: &str, threshold: &str, out: &Path| {
-        let r = run(&args!["detect", "--backend", "cpu", "--pairs", pairs, "--calib", calib,
-                           "--weights", w, "--min-correspondences", "50", "--threshold", threshold,
-                           "--shard", shard, "--out", out]);
+        let r = run(&args![
+            "detect",
+            "--backend",
+            "cpu",
+            "--pairs",
+            pairs,
+            "--calib",
+            calib,
+            "--weights",
+            w,
+            "--min-correspondences",
+            "50",
+            "--threshold",
+            threshold,
+            "--shard",
+            shard,
+            "--out",
+            out
+        ]);
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     };
     let (s0, s1, s1b) = (d.join("s0"), d.join("s1"), d.join("s1_other"));
@@ -754,7 +1315,12 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let images: serde_json::Value =
         serde_json::from_slice(&std::fs::read(merged.join("images.json")).unwrap()).unwrap();
-    let ids: Vec<u64> = images.as_array().unwrap().iter().map(|i| i["id"].as_u64().unwrap()).collect();
+    let ids: Vec<u64> = images
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i["id"].as_u64().unwrap())
+        .collect();
     assert_eq!(ids, vec![0, 1, 2]);
     // The merge of the shards is what one unsharded run gives.
     let read = |p: &Path| std::fs::read_to_string(p.join("detections.json")).unwrap();
@@ -774,11 +1340,27 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
     let cases = vec![
         case(args!["merge", s0, "--out", out], &["1/2", "missing"]).absent(&dets),
         case(args!["merge", s0, s0, "--out", out], &["s0", "overlap"]).absent(&dets),
-        case(args!["merge", s0, s1b, "--out", out], &["s1_other", "settings"]).absent(&dets),
+        case(
+            args!["merge", s0, s1b, "--out", out],
+            &["s1_other", "settings"],
+        )
+        .absent(&dets),
         case(args!["merge", s0, all, "--out", out], &["all", "0/1"]).absent(&dets),
-        case(args!["merge", gap, s1, "--out", out], &["no results", "2 (shard 0/2)"]).absent(&dets),
-        case(args!["merge", s0, d.join("nowhere"), "--out", out], &["nowhere", "shard.json"]).absent(&dets),
-        case(args!["merge", pairs, "--out", out], &["pairs", "shard.json"]).absent(&dets),
+        case(
+            args!["merge", gap, s1, "--out", out],
+            &["no results", "2 (shard 0/2)"],
+        )
+        .absent(&dets),
+        case(
+            args!["merge", s0, d.join("nowhere"), "--out", out],
+            &["nowhere", "shard.json"],
+        )
+        .absent(&dets),
+        case(
+            args!["merge", pairs, "--out", out],
+            &["pairs", "shard.json"],
+        )
+        .absent(&dets),
         case(args!["merge", "--out", out], &["SHARDS"]).absent(&dets),
     ];
     check_all(&d, cases);

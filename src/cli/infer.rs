@@ -53,8 +53,7 @@ fn check_finite(inputs: &[Tensor], args: &Args) -> Result<()> {
         return Ok(());
     };
     let has_non_finite = |p: &&PathBuf| {
-        is_npy(p)
-            && Tensor::read_npy(p).is_ok_and(|t| t.data().iter().any(|v| !v.is_finite()))
+        is_npy(p) && Tensor::read_npy(p).is_ok_and(|t| t.data().iter().any(|v| !v.is_finite()))
     };
     let file = [Some(&args.input), args.thermal.as_ref()]
         .into_iter()

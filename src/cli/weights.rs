@@ -54,12 +54,10 @@ fn init(a: InitArgs) -> Result<()> {
         widths: a.widths,
         seed: a.seed,
     };
-    let widths = kind
-        .widths(&cfg)
-        .map_err(|e| match e {
-            Error::Invalid(m) => Error::Invalid(format!("--widths: {m}")),
-            other => other,
-        })?;
+    let widths = kind.widths(&cfg).map_err(|e| match e {
+        Error::Invalid(m) => Error::Invalid(format!("--widths: {m}")),
+        other => other,
+    })?;
     let graph = kind.build(&cfg)?;
     let precision = if a.f16 {
         Precision::F16

@@ -132,7 +132,11 @@ fn checked(listing: PairListing, input: &Path) -> Result<PairListing> {
             input.display(),
             listing.unpaired.len(),
             why.join("; "),
-            if listing.unpaired.len() > 3 { "; …" } else { "" }
+            if listing.unpaired.len() > 3 {
+                "; …"
+            } else {
+                ""
+            }
         )));
     }
     let mut seen: BTreeMap<(&str, &str), &PairFiles> = BTreeMap::new();
@@ -416,7 +420,9 @@ impl RunConfig {
             .flatten()
             .filter(|(k, v)| stored.get(k.as_str()) != Some(v))
             .map(|(k, v)| {
-                let was = stored.get(k.as_str()).map_or("nothing".into(), |s| short(s));
+                let was = stored
+                    .get(k.as_str())
+                    .map_or("nothing".into(), |s| short(s));
                 format!("{k}: {was} there, {} now", short(v))
             })
             .collect();

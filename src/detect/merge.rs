@@ -66,9 +66,12 @@ impl ShardDir {
         self.images
             .iter()
             .map(|im| {
-                let id = im.get("id").and_then(serde_json::Value::as_u64).ok_or_else(|| {
-                    Error::format(&path, format!("an entry without an integer id: {im}"))
-                })?;
+                let id = im
+                    .get("id")
+                    .and_then(serde_json::Value::as_u64)
+                    .ok_or_else(|| {
+                        Error::format(&path, format!("an entry without an integer id: {im}"))
+                    })?;
                 if id as usize >= self.record.pairs_total || !self.shard.contains(id as usize) {
                     return Err(Error::format(
                         &path,
@@ -158,7 +161,12 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<MergeOutcome> {
             "merge: {} image(s) have no results (failed or unfinished pairs; rerun detect for \
              their shard): {}{}",
             unfinished.len(),
-            unfinished.iter().take(10).cloned().collect::<Vec<_>>().join(", "),
+            unfinished
+                .iter()
+                .take(10)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", "),
             if unfinished.len() > 10 { ", …" } else { "" }
         )));
     }
@@ -169,7 +177,10 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<MergeOutcome> {
             if owner.get(&d.image_id).map(|o| o.shard.index) != Some(s.shard.index) {
                 return Err(Error::format(
                     &path,
-                    format!("a detection for image id {}, which is not in this shard's images.json", d.image_id),
+                    format!(
+                        "a detection for image id {}, which is not in this shard's images.json",
+                        d.image_id
+                    ),
                 ));
             }
             detections.push(d.clone());
