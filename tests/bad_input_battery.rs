@@ -23,7 +23,7 @@ fn assets() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
 }
 
-fn run(args: &[String]) -> Output {
+fn run(args: Vec<String>) -> Output {
     Command::new(env!("CARGO_BIN_EXE_fusionseg"))
         .args(args)
         .output()
@@ -98,7 +98,7 @@ fn check_all(dir: &Path, cases: Vec<Case>) -> usize {
     let mut failures = Vec::new();
     let n = cases.len();
     for c in cases {
-        let out = run(&c.args);
+        let out = run(c.args.clone());
         let err = String::from_utf8_lossy(&out.stderr).into_owned();
         let line = c.args.join(" ");
         let code = out.status.code();
@@ -837,7 +837,7 @@ fn detect_resume_refuses_other_settings_and_clears_stale_partials() {
     tiny_weights(&w2, ModelKind::UNetS, 5);
     let out = d.join("out");
     let detect = |w: &Path, threshold: &str| {
-        run(&args![
+        run(args![
             "detect",
             "--backend",
             "cpu",
@@ -1219,7 +1219,7 @@ fn accepted_inputs_that_were_refused() {
         "dt.json",
         r#"[{"image_id":1,"category_id":1,"bbox":[1,1,4,4],"score":0.9}]"#,
     );
-    let r = run(&args!["eval", "coco", "--gt", gt, "--dt", dt]);
+    let r = run(args!["eval", "coco", "--gt", gt, "--dt", dt]);
     let text = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     // pycocotools' summary lines, character for character.
@@ -1243,13 +1243,13 @@ fn accepted_inputs_that_were_refused() {
     );
     // No large ground truth: that size class shows "-", not -100.00.
     assert!(!text.contains("-100"), "{text}");
-    let r = run(&args!["eval", "coco", "--gt", gt, "--dt", dt, "--json"]);
+    let r = run(args!["eval", "coco", "--gt", gt, "--dt", dt, "--json"]);
     let json = String::from_utf8_lossy(&r.stdout);
     assert!(json.contains("\"fn\"") && !json.contains("fn_"), "{json}");
     // Identical weights give identical bytes (sorted safetensors metadata).
     let (a, b) = (d.join("a.safetensors"), d.join("b.safetensors"));
     for p in [&a, &b] {
-        let r = run(&args![
+        let r = run(args![
             "weights",
             "init",
             "--model",
@@ -1283,7 +1283,7 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
     let w = d.join("a.safetensors");
     tiny_weights(&w, ModelKind::UNetS, 4);
     let detect = |shard: &str, threshold: &str, out: &Path| {
-        let r = run(&args![
+        let r = run(args![
             "detect",
             "--backend",
             "cpu",
@@ -1311,7 +1311,7 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
     let all = d.join("all");
     detect("0/1", "0.5", &all);
     let merged = d.join("merged");
-    let r = run(&args!["merge", s1, s0, "--out", merged]);
+    let r = run(args!["merge", s1, s0, "--out", merged]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let images: serde_json::Value =
         serde_json::from_slice(&std::fs::read(merged.join("images.json")).unwrap()).unwrap();
@@ -1364,5 +1364,97 @@ fn merge_joins_shards_and_refuses_overlaps_gaps_and_mixed_settings() {
         case(args!["merge", "--out", out], &["SHARDS"]).absent(&dets),
     ];
     check_all(&d, cases);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn track_reads_8_and_16_bit_png_confidence_maps() {
+    let d = scratch("pngmaps");
+    let header = fusionseg::geometry::poses_file::CAM_HEADER;
+    let poses = file(
+        &d,
+        "poses.csv",
+        &format!("{header}\n0,0,0,45,1,0,0,0\n1,0,0,45,1,0,0,0\n"),
+    );
+    let maps = d.join("maps");
+    std::fs::create_dir_all(&maps).unwrap();
+    image::GrayImage::from_pixel(160, 120, image::Luma([128u8]))
+        .save(maps.join("frame_000000.png"))
+        .unwrap();
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(160, 120, image::Luma([30000u16]))
+        .save(maps.join("frame_000001.png"))
+        .unwrap();
+    let out = d.join("out");
+    let r = run(args![
+        "track",
+        "--backend",
+        "cpu",
+        "--camera",
+        assets().join("camera/endoscope_320x240.json"),
+        "--instrument",
+        assets().join("instrument/debrider_4mm.json"),
+        "--poses",
+        poses,
+        "--confidence",
+        maps,
+        "--out",
+        out
+    ]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(results["frames"].as_array().unwrap().len(), 2, "{results}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[cfg(unix)]
+#[test]
+fn non_utf8_file_names_are_reported_not_merged() {
+    use std::os::unix::ffi::OsStrExt;
+    let d = scratch("utf8");
+    let pairs = d.join("pairs");
+    std::fs::create_dir_all(&pairs).unwrap();
+    // Two stems that the lossy conversion would both turn into "�".
+    for stem in [&b"\xff"[..], &b"\xfe"[..]] {
+        let name =
+            |suffix: &[u8]| pairs.join(std::ffi::OsStr::from_bytes(&[stem, suffix].concat()));
+        rgb_png(&name(b"_rgb.png"), 32, 24);
+        gray_png(&name(b"_thermal.png"), 32, 24);
+    }
+    let calib = d.join("calib.json");
+    write_calib(
+        &calib,
+        camera_params(32, 24, 40.0),
+        camera_params(32, 24, 40.0),
+    );
+    let w = d.join("a.safetensors");
+    tiny_weights(&w, ModelKind::UNetS, 4);
+    let out = d.join("out");
+    let n = check_all(
+        &d,
+        vec![case(
+            args![
+                "detect",
+                "--backend",
+                "cpu",
+                "--pairs",
+                pairs,
+                "--calib",
+                calib,
+                "--weights",
+                w,
+                "--out",
+                out
+            ],
+            &[
+                "no complete RGB–thermal pair",
+                "4 problem(s)",
+                "not valid UTF-8",
+            ],
+        )
+        .absent(&out.join("detections.json"))],
+    );
+    assert_eq!(n, 1);
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -420,9 +420,7 @@ impl RunConfig {
             .flatten()
             .filter(|(k, v)| stored.get(k.as_str()) != Some(v))
             .map(|(k, v)| {
-                let was = stored
-                    .get(k.as_str())
-                    .map_or("nothing".into(), |s| short(s));
+                let was = stored.get(k.as_str()).map_or("nothing".into(), short);
                 format!("{k}: {was} there, {} now", short(v))
             })
             .collect();
