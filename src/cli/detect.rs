@@ -60,6 +60,10 @@ pub fn run(a: Args) -> Result<()> {
     }
     let expect = a.model.as_deref().map(ModelKind::parse).transpose()?;
     let (kind, graph) = load_model(&a.weights, expect)?;
+    crate::detect::rgbt_input::check_model(kind).map_err(|e| match e {
+        Error::Invalid(m) => Error::format(&a.weights, m),
+        other => other,
+    })?;
     let calibration = Calibration::load(&a.calib)?;
     let listing = list_pairs(&a.pairs)?;
     let sel = select_with_reason(&a.backend)?;

@@ -1,6 +1,6 @@
 //! `fusionseg synth endoscope|maritime`: deterministic synthetic data sets with ground truth.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -51,7 +51,8 @@ struct EndoscopeArgs {
     /// Seed: the same seed gives the same data set.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Frames of the unlabelled video 1 (the 50 labelled frames are drawn from it).
+    /// Frames of the unlabelled video 1 (the labelled frames, 50 or all when fewer, are drawn
+    /// from it).
     #[arg(long, default_value_t = 300)]
     frames: u64,
     /// Frames of the test video 2 (default: half of --frames).
@@ -82,13 +83,31 @@ pub fn run(args: Args) -> Result<()> {
             write_endoscope_dataset(a.seed, a.frames, test, a.difficulty, &a.out, &|| pb.inc(1))?;
             pb.finish_and_clear();
             eprintln!(
-                "video 1: {} frames (50 labelled), test video: {test} frames → {}",
+                "video 1: {} frames ({} labelled), test video: {test} frames → {}",
                 a.frames,
+                crate::synth::endoscope_dataset::labelled_frames(a.frames).len(),
                 a.out.display()
             );
             Ok(())
         }
         Which::Maritime(a) => {
+            for (flag, v) in [("--trips", a.trips), ("--frames", a.frames)] {
+                if v == 0 {
+                    return Err(Error::Invalid(format!("{flag} 0: expected at least 1")));
+                }
+            }
+            // The RGB frame (960×540 at scale 1) is the larger of the two.
+            let side = |base: f64| (base * a.scale).round();
+            if !(a.scale.is_finite() && a.scale > 0.0)
+                || side(960.0) * side(540.0) > crate::tensor::MAX_PIXELS as f64
+            {
+                return Err(Error::Invalid(format!(
+                    "--scale {}: expected a positive scale whose 960×540 RGB frame stays within \
+                     {} pixels",
+                    a.scale,
+                    crate::tensor::MAX_PIXELS
+                )));
+            }
             let g = MaritimeGenerator::new(MaritimeConfig {
                 seed: a.seed,
                 trips: a.trips,
@@ -97,7 +116,7 @@ pub fn run(args: Args) -> Result<()> {
                 night_fraction: a.night_fraction,
                 coast_fraction: a.coast_fraction,
             })?;
-            let pb = progress((a.trips * a.frames) as u64);
+            let pb = progress(a.trips.saturating_mul(a.frames) as u64);
             g.write(&a.out, &|| pb.inc(1))?;
             pb.finish_and_clear();
             eprintln!(
