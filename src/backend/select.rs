@@ -1,8 +1,8 @@
-//! Backend selection for every CLI `--backend` flag: `cpu`, `gpu`, or `auto` (the GPU when an
-//! adapter opens, else the CPU).
+//! Backend selection for every CLI `--backend` flag: `cpu`, `gpu`, or `auto` (a hardware GPU
+//! when one opens, else the CPU; see [`auto_choice`]).
 
 use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::{GpuBackend, GpuContext};
+use crate::backend::gpu::{choose_adapter, AdapterSummary, GpuBackend, GpuContext, ADAPTER_ENV};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 
@@ -27,6 +27,63 @@ impl std::fmt::Debug for Selection {
             .field("reason", &self.reason)
             .finish()
     }
+}
+
+/// What `--backend auto` does with the adapters wgpu found.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum AutoChoice {
+    /// Open the adapter at this index.
+    Gpu(usize),
+    /// Use the CPU backend, for this reason.
+    Cpu(String),
+}
+
+/// The decision of `--backend auto`. With `wanted` (the value of `FUSIONSEG_ADAPTER`) the
+/// adapter it names is used whatever its type, as with `--backend gpu`. Otherwise the best
+/// hardware adapter of [`choose_adapter`]'s ranking is used, and an adapter whose device type is
+/// CPU (llvmpipe/lavapipe, SwiftShader, WARP) never is: those rasterize in software and are
+/// several times slower than the CPU backend, which is chosen instead.
+pub fn auto_choice(adapters: &[AdapterSummary], wanted: Option<&str>) -> AutoChoice {
+    if wanted.is_some_and(|w| !w.trim().is_empty()) {
+        return match choose_adapter(adapters, wanted) {
+            Ok(i) => AutoChoice::Gpu(i),
+            Err(e) => AutoChoice::Cpu(format!("auto: {e}; using the CPU")),
+        };
+    }
+    let hardware: Vec<usize> = (0..adapters.len())
+        .filter(|&i| !adapters[i].is_software())
+        .collect();
+    let candidates: Vec<AdapterSummary> = hardware.iter().map(|&i| adapters[i].clone()).collect();
+    if let Ok(j) = choose_adapter(&candidates, None) {
+        return AutoChoice::Gpu(hardware[j]);
+    }
+    let software: Vec<String> = adapters
+        .iter()
+        .filter(|a| a.is_software() && a.compute)
+        .map(|a| format!("'{}'", a.name))
+        .collect();
+    AutoChoice::Cpu(if software.is_empty() {
+        match choose_adapter(adapters, None) {
+            Err(e) => format!("auto: {e}; using the CPU"),
+            Ok(_) => "auto: no hardware GPU adapter; using the CPU".into(),
+        }
+    } else {
+        format!(
+            "auto: no hardware GPU, only the software rasterizer {} (slower than the CPU \
+             backend); using the CPU (--backend gpu or {ADAPTER_ENV} selects it)",
+            software.join(", ")
+        )
+    })
+}
+
+/// The GPU context `--backend auto` runs on: the adapter of [`auto_choice`] (honouring
+/// `FUSIONSEG_ADAPTER`). The error says why the CPU should be used instead.
+pub fn auto_context() -> Result<GpuContext> {
+    let wanted = std::env::var(ADAPTER_ENV).ok();
+    GpuContext::open(|adapters| match auto_choice(adapters, wanted.as_deref()) {
+        AutoChoice::Gpu(i) => Ok(i),
+        AutoChoice::Cpu(why) => Err(Error::Gpu(why)),
+    })
 }
 
 /// The backend named by `kind` (`cpu`, `gpu` or `auto`, case-insensitive). `gpu` fails when no
@@ -54,8 +111,9 @@ pub fn select_with_reason(kind: &str) -> Result<Selection> {
                 reason,
             })
         }
-        "auto" => Ok(match GpuBackend::new() {
-            Ok(gpu) => {
+        "auto" => Ok(match auto_context() {
+            Ok(ctx) => {
+                let gpu = GpuBackend::from_context(ctx);
                 let reason = format!("auto: GPU adapter {}", gpu.context().describe());
                 Selection {
                     context: Some(gpu.context().clone()),
@@ -67,7 +125,10 @@ pub fn select_with_reason(kind: &str) -> Result<Selection> {
             Err(e) => Selection {
                 backend: Box::new(CpuBackend::new()),
                 kind: "cpu",
-                reason: format!("auto: {e}; using the CPU"),
+                reason: match e {
+                    Error::Gpu(why) if why.starts_with("auto:") => why,
+                    e => format!("auto: {e}; using the CPU"),
+                },
                 context: None,
             },
         }),
@@ -100,9 +161,76 @@ mod tests {
     fn auto_always_yields_a_backend() {
         let s = select_with_reason("auto").unwrap();
         assert!(s.reason.starts_with("auto"), "{}", s.reason);
-        match GpuBackend::new() {
-            Ok(_) => assert_eq!(s.kind, "gpu"),
+        match auto_context() {
+            Ok(ctx) => {
+                assert_eq!(s.kind, "gpu");
+                let wanted = std::env::var(ADAPTER_ENV).is_ok_and(|w| !w.trim().is_empty());
+                assert!(wanted || ctx.info().device_type != wgpu::DeviceType::Cpu);
+            }
             Err(_) => assert_eq!(s.kind, "cpu"),
         }
+    }
+
+    fn adapter(name: &str, device_type: &str, backend: &str) -> AdapterSummary {
+        AdapterSummary {
+            name: name.into(),
+            backend: backend.into(),
+            device_type: device_type.into(),
+            driver: String::new(),
+            driver_info: String::new(),
+            compute: true,
+        }
+    }
+
+    #[test]
+    fn auto_never_picks_a_software_rasterizer() {
+        let lavapipe = adapter("llvmpipe (LLVM 15.0.6, 256 bits)", "Cpu", "Vulkan");
+        let AutoChoice::Cpu(why) = auto_choice(std::slice::from_ref(&lavapipe), None) else {
+            panic!("lavapipe alone must give the CPU");
+        };
+        assert!(
+            why.contains("llvmpipe") && why.contains("software") && why.contains(ADAPTER_ENV),
+            "{why}"
+        );
+        let swiftshader = adapter("SwiftShader Device", "Cpu", "Vulkan");
+        assert!(matches!(
+            auto_choice(&[lavapipe.clone(), swiftshader], None),
+            AutoChoice::Cpu(_)
+        ));
+        // Any hardware adapter wins, whatever its rank, wherever it is listed.
+        let rtx = adapter("NVIDIA H100", "DiscreteGpu", "Vulkan");
+        let other = adapter("mystery accelerator", "Other", "Vulkan");
+        assert_eq!(
+            auto_choice(&[lavapipe.clone(), rtx.clone()], None),
+            AutoChoice::Gpu(1)
+        );
+        assert_eq!(
+            auto_choice(&[lavapipe.clone(), other.clone(), rtx], None),
+            AutoChoice::Gpu(2)
+        );
+        assert_eq!(
+            auto_choice(&[lavapipe.clone(), other], None),
+            AutoChoice::Gpu(1)
+        );
+    }
+
+    #[test]
+    fn auto_honours_an_explicit_adapter_and_explains_a_missing_one() {
+        let lavapipe = adapter("llvmpipe (LLVM 15.0.6, 256 bits)", "Cpu", "Vulkan");
+        let rtx = adapter("NVIDIA H100", "DiscreteGpu", "Vulkan");
+        let both = [rtx, lavapipe];
+        assert_eq!(auto_choice(&both, Some("LLVMPIPE")), AutoChoice::Gpu(1));
+        assert_eq!(auto_choice(&both, Some(" ")), AutoChoice::Gpu(0));
+        let AutoChoice::Cpu(why) = auto_choice(&both, Some("no-such-gpu")) else {
+            panic!("an unmatched FUSIONSEG_ADAPTER gives the CPU");
+        };
+        assert!(why.contains("no-such-gpu") && why.contains("using the CPU"), "{why}");
+        let AutoChoice::Cpu(why) = auto_choice(&[], None) else {
+            panic!("no adapters give the CPU");
+        };
+        assert!(why.contains("no adapters found"), "{why}");
+        let mut gl = adapter("old gl", "IntegratedGpu", "Gl");
+        gl.compute = false;
+        assert!(matches!(auto_choice(&[gl], None), AutoChoice::Cpu(_)));
     }
 }

@@ -124,7 +124,12 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         ));
     }
     if gpu {
-        match GpuContext::new() {
+        let opened = if opts.backend == "auto" {
+            crate::backend::select::auto_context()
+        } else {
+            GpuContext::new()
+        };
+        match opened {
             Err(e) if opts.backend == "gpu" => return Err(e),
             Err(e) => eprintln!("bench fusion: no GPU ({e}); GPU rows skipped"),
             Ok(ctx) => {

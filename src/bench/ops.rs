@@ -111,8 +111,8 @@ impl ConvCase {
     }
 }
 
-/// Runs the `ops` benchmarks on `opts.backend` (`cpu`, `gpu`, or `all`: the CPU plus the GPU
-/// when an adapter opens) and returns their rows.
+/// Runs the `ops` benchmarks on `opts.backend` (`cpu`, `gpu`, `all`: the CPU plus the GPU
+/// when an adapter opens, or `auto`: the CPU plus a hardware GPU) and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let (cpu, gpu) = match opts.backend.trim().to_ascii_lowercase().as_str() {
         "cpu" => (true, Some(false)),
@@ -132,6 +132,10 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     match gpu {
         Some(false) => {}
         Some(true) => rows.extend(bench_gpu(&GpuBackend::new()?, runs)?),
+        None if opts.backend == "auto" => match crate::backend::select::auto_context() {
+            Ok(ctx) => rows.extend(bench_gpu(&GpuBackend::from_context(ctx), runs)?),
+            Err(e) => eprintln!("bench ops: GPU skipped: {e}"),
+        },
         None => match GpuBackend::new() {
             Ok(b) => rows.extend(bench_gpu(&b, runs)?),
             Err(e) => eprintln!("bench ops: GPU skipped: {e}"),

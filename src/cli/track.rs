@@ -176,7 +176,9 @@ pub fn run(args: Args) -> Result<()> {
     let gpu = match args.backend.as_str() {
         "cpu" => None,
         "gpu" => Some(GpuContext::new()?),
-        "auto" => GpuContext::new().ok(),
+        "auto" => crate::backend::select::auto_context()
+            .map_err(|why| eprintln!("track: {why}"))
+            .ok(),
         b => {
             return Err(Error::Invalid(format!(
                 "--backend {b:?}: expected cpu, gpu or auto"

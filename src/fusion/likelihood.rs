@@ -214,6 +214,12 @@ impl LikelihoodContext {
 
     /// Eq. (4)'s sums for a silhouette given as raw (unclipped) row spans.
     pub fn terms(&self, raw: &RowSpans) -> LikelihoodTerms {
+        self.terms_in(raw, &mut TermsScratch::default())
+    }
+
+    /// [`LikelihoodContext::terms`] with its per-row arrays in `scratch` (reused across
+    /// particles, so scoring allocates nothing).
+    pub fn terms_in(&self, raw: &RowSpans, scratch: &mut TermsScratch) -> LikelihoodTerms {
         let h = self.height as usize;
         let w = self.width as i32;
         let r = self.kernel / 2;
@@ -221,8 +227,18 @@ impl LikelihoodContext {
         // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them.
         let mut first = usize::MAX;
         let mut last = 0;
-        let mut ms = vec![i32::MAX; h];
-        let mut me = vec![i32::MIN; h];
+        let TermsScratch {
+            ms,
+            me,
+            pre_s,
+            suf_s,
+            pre_e,
+            suf_e,
+        } = scratch;
+        ms.clear();
+        ms.resize(h, i32::MAX);
+        me.clear();
+        me.resize(h, i32::MIN);
         for y in 0..h {
             let (a, b) = raw.spans[y];
             let (c, d) = self.fov[y];
@@ -254,12 +270,12 @@ impl LikelihoodContext {
                 a[y as usize]
             }
         };
-        let mut pre_s = vec![0; len];
-        let mut suf_s = vec![0; len];
-        let mut pre_e = vec![0; len];
-        let mut suf_e = vec![0; len];
+        for v in [&mut *pre_s, &mut *suf_s, &mut *pre_e, &mut *suf_e] {
+            v.clear();
+            v.resize(len, 0);
+        }
         for i in 0..len {
-            let (s, e) = (get(&ms, i, i32::MAX), get(&me, i, i32::MIN));
+            let (s, e) = (get(ms, i, i32::MAX), get(me, i, i32::MIN));
             if i % k == 0 {
                 pre_s[i] = s;
                 pre_e[i] = e;
@@ -269,7 +285,7 @@ impl LikelihoodContext {
             }
         }
         for i in (0..len).rev() {
-            let (s, e) = (get(&ms, i, i32::MAX), get(&me, i, i32::MIN));
+            let (s, e) = (get(ms, i, i32::MAX), get(me, i, i32::MIN));
             if i % k == k - 1 || i == len - 1 {
                 suf_s[i] = s;
                 suf_e[i] = e;
@@ -303,6 +319,17 @@ impl LikelihoodContext {
         }
         t
     }
+}
+
+/// Reusable per-row arrays of [`LikelihoodContext::terms_in`].
+#[derive(Clone, Debug, Default)]
+pub struct TermsScratch {
+    ms: Vec<i32>,
+    me: Vec<i32>,
+    pre_s: Vec<i32>,
+    suf_s: Vec<i32>,
+    pre_e: Vec<i32>,
+    suf_e: Vec<i32>,
 }
 
 /// One frame's particle-scoring problem: the instrument at the kinematic pose, the camera
@@ -342,7 +369,9 @@ impl ParticleScene {
     pub fn likelihoods(&self, offsets: &[DVec3]) -> Vec<f64> {
         offsets
             .par_iter()
-            .map(|&e| self.context.terms(&self.spans(e)).likelihood())
+            .map_init(TermsScratch::default, |scratch, &e| {
+                self.context.terms_in(&self.spans(e), scratch).likelihood()
+            })
             .collect()
     }
 

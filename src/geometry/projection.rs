@@ -38,6 +38,8 @@ impl Silhouette {
 #[derive(Clone, Debug)]
 pub struct PosedInstrument {
     rings: Vec<Vec<DVec3>>,
+    /// Smallest depth of any ring point: offsets with `min_z + offset.z ≥ near` cut nothing.
+    min_z: f64,
 }
 
 impl PosedInstrument {
@@ -52,8 +54,9 @@ impl PosedInstrument {
                     .map(|&p| camera_from_instrument.apply(p))
                     .collect()
             })
-            .collect();
-        Self { rings }
+            .collect::<Vec<Vec<DVec3>>>();
+        let min_z = rings.iter().flatten().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        Self { rings, min_z }
     }
 
     /// Whether any part of the solid lies at or beyond the near plane after shifting by `offset`.
@@ -68,6 +71,18 @@ impl PosedInstrument {
     pub fn silhouette(&self, camera: &Camera, offset: DVec3) -> Silhouette {
         let near = camera.near_mm;
         let mut pts: Vec<DVec2> = Vec::with_capacity(self.rings.len() * self.rings[0].len() + 8);
+        if self.min_z + offset.z >= near {
+            // Wholly in front of the near plane: no segment crosses it, every point projects.
+            pts.extend(self.rings.iter().flatten().map(|&p| {
+                let a = p + offset;
+                camera.normalised_to_pixel(DVec2::new(a.x / a.z, a.y / a.z))
+            }));
+            return Silhouette {
+                polygon: convex_hull(&pts),
+                in_front: true,
+                clipped: false,
+            };
+        }
         let mut clipped = false;
         let mut in_front = false;
         let cut = |a: DVec3, b: DVec3, pts: &mut Vec<DVec2>, clipped: &mut bool| {

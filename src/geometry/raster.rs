@@ -57,23 +57,36 @@ impl RowSpans {
     /// Rasterises a convex polygon (any orientation), clipped to the image.
     pub fn from_convex_polygon(poly: &[DVec2], width: u32, height: u32) -> Self {
         let mut out = Self::empty(width, height);
-        if poly.len() < 3 {
+        let n = poly.len();
+        if n < 3 {
             return out;
         }
-        let (ymin, ymax) = poly
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                (a.min(p.y), b.max(p.y))
-            });
-        let y0 = (ymin.ceil().max(0.0)) as i64;
-        let y1 = (ymax.ceil().min(height as f64)) as i64;
-        for y in y0..y1 {
-            if let Some((xl, xr)) = convex_crossings(poly, y as f64) {
-                let s = xl.ceil().clamp(0.0, width as f64) as i32;
-                let e = xr.ceil().clamp(0.0, width as f64) as i32;
-                if e > s {
-                    out.spans[y as usize] = (s, e);
+        // Edge by edge (O(edges + rows)): each edge crosses the rows y with min y ≤ y < max y
+        // at the x of [`convex_crossings`]; ⌈·⌉ and the clamp are monotone, so the span ends are
+        // the min / max of the clamped ⌈x⌉ of the crossings.
+        let (w, h) = (width as f64, height as f64);
+        let mut spans = vec![(i32::MAX, i32::MIN); height as usize];
+        for i in 0..n {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            let (p, q) = if a.y <= b.y { (a, b) } else { (b, a) };
+            if p.y.is_nan() || q.y.is_nan() {
+                continue;
+            }
+            let y0 = p.y.ceil().max(0.0) as usize;
+            let y1 = q.y.ceil().min(h) as usize;
+            for (y, span) in spans.iter_mut().enumerate().take(y1).skip(y0) {
+                let x = p.x + (y as f64 - p.y) * (q.x - p.x) / (q.y - p.y);
+                if x.is_nan() {
+                    continue;
                 }
+                let c = x.ceil().clamp(0.0, w) as i32;
+                span.0 = span.0.min(c);
+                span.1 = span.1.max(c);
+            }
+        }
+        for (dst, (s, e)) in out.spans.iter_mut().zip(spans) {
+            if e > s {
+                *dst = (s, e);
             }
         }
         out
@@ -243,6 +256,31 @@ mod tests {
             let a = RowSpans::from_convex_polygon(&hull, 37, 29).to_mask();
             let b = Mask::from_polygon_literal(&hull, 37, 29);
             assert_eq!(a, b);
+        }
+    }
+
+    /// The edge walk of `from_convex_polygon` gives, row by row, the spans of the crossings of
+    /// [`convex_crossings`] (the definition), on polygons reaching past every image border.
+    #[test]
+    fn edge_walk_equals_row_crossings() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        for _ in 0..200 {
+            let pts: Vec<DVec2> = (0..rng.random_range(3..40))
+                .map(|_| DVec2::new(rng.random_range(-30.0..70.0), rng.random_range(-20.0..50.0)))
+                .collect();
+            let hull = super::super::hull::convex_hull(&pts);
+            let (w, h) = (41u32, 31u32);
+            let spans = RowSpans::from_convex_polygon(&hull, w, h);
+            for (y, &span) in spans.spans.iter().enumerate() {
+                let expect = convex_crossings(&hull, y as f64)
+                    .map(|(l, r)| {
+                        let c = |x: f64| x.ceil().clamp(0.0, w as f64) as i32;
+                        (c(l), c(r))
+                    })
+                    .filter(|(s, e)| e > s)
+                    .unwrap_or((0, 0));
+                assert_eq!(span, expect, "row {y} of {hull:?}");
+            }
         }
     }
 

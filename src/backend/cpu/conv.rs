@@ -431,10 +431,83 @@ pub fn conv2d_into(
     }
 }
 
+/// Multiply-add flavour a SIMD-dispatched kernel is instantiated with: fused (one rounding,
+/// an FMA instruction where the kernel is compiled with FMA) or separate multiply and add.
+trait MulAdd {
+    /// `a·b + c`.
+    fn madd(a: f32, b: f32, c: f32) -> f32;
+}
+
+/// `a.mul_add(b, c)`: only used in kernels compiled with FMA (else it is a libm call).
+struct Fused;
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn madd(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
+
+/// `a·b + c` with two roundings, for CPUs without FMA.
+struct Separate;
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn madd(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+}
+
+/// The instruction sets the CPU kernels are compiled for, best first; picked at run time
+/// (the crate is built for baseline x86-64, so without this the loops get SSE2 only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Simd {
+    /// AVX-512F (16 lanes, FMA).
+    Avx512,
+    /// AVX2 + FMA (8 lanes).
+    Avx2,
+    /// Whatever the build targets.
+    Baseline,
+}
+
+impl Simd {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Baseline
+    }
+}
+
+/// Geometry shared by every output plane of one depthwise convolution.
+struct DepthwiseGeometry<'a> {
+    h: usize,
+    w: usize,
+    oh: usize,
+    ow: usize,
+    kh: usize,
+    kw: usize,
+    stride: usize,
+    pad: usize,
+    act: Activation,
+    /// Valid output-column range of each kx.
+    ranges: &'a [(usize, usize)],
+    /// Columns where every tap is inside the row.
+    inner: (usize, usize),
+    /// 3×3 stride 1 with a non-empty interior: the fused 9-tap row path.
+    fast3: bool,
+}
+
 /// Depthwise (one input channel per group, `ocg` outputs per group) direct convolution, one
 /// output row at a time (the row stays in L1 through accumulation and epilogue). Rows of a
 /// 3×3 stride-1 conv whose three source rows all exist take a fused 9-tap path over their
-/// interior columns; everything else accumulates tap by tap over each tap's valid range.
+/// interior columns; everything else accumulates tap by tap over each tap's valid range. The
+/// plane loop is compiled for AVX-512 and AVX2+FMA and picked at run time ([`Simd`]).
 fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize), out: &mut [f32]) {
     let [_, ic, h, w] = xs;
     let oc = conv.out_channels();
@@ -442,14 +515,26 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
     let (kh, kw) = conv.kernel();
     let (s, p) = (conv.stride, conv.padding);
     let wt = conv.weight.data();
-    let act = conv.activation;
     let ranges: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(ow, w, s, kx, p)).collect();
-    // Columns where every tap is inside the row.
     let inner = (
         ranges.iter().map(|r| r.0).max().unwrap_or(0),
         ranges.iter().map(|r| r.1).min().unwrap_or(0),
     );
-    let fast3 = kh == 3 && kw == 3 && s == 1 && inner.0 < inner.1;
+    let geom = DepthwiseGeometry {
+        h,
+        w,
+        oh,
+        ow,
+        kh,
+        kw,
+        stride: s,
+        pad: p,
+        act: conv.activation,
+        ranges: &ranges,
+        inner,
+        fast3: kh == 3 && kw == 3 && s == 1 && inner.0 < inner.1,
+    };
+    let simd = Simd::detect();
     out.par_chunks_mut(oh * ow)
         .enumerate()
         .for_each(|(plane_idx, dst)| {
@@ -458,45 +543,98 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
             let src = &x[(b * ic + ci) * h * w..(b * ic + ci + 1) * h * w];
             let wo = &wt[o * kh * kw..(o + 1) * kh * kw];
             let bias = conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
-            for oy in 0..oh {
-                let drow = &mut dst[oy * ow..(oy + 1) * ow];
-                let iy0 = (oy * s) as isize - p as isize;
-                if fast3 && iy0 >= 0 && iy0 + 2 < h as isize {
-                    let iy0 = iy0 as usize;
-                    depthwise3_row(drow, &src[iy0 * w..(iy0 + 3) * w], w, wo, p, inner);
-                } else {
-                    drow.fill(0.0);
-                    for ky in 0..kh {
-                        let iy = iy0 + ky as isize;
-                        if iy < 0 || iy >= h as isize {
-                            continue;
-                        }
-                        let srow = &src[iy as usize * w..(iy as usize + 1) * w];
-                        for (kx, &(lo, hi)) in ranges.iter().enumerate() {
-                            let wv = wo[ky * kw + kx];
-                            let base = kx as isize - p as isize;
-                            if s == 1 {
-                                let s0 = (lo as isize + base) as usize;
-                                for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo])
-                                {
-                                    *d += wv * v;
-                                }
-                            } else {
-                                for (i, d) in drow[lo..hi].iter_mut().enumerate() {
-                                    *d += wv * srow[(((lo + i) * s) as isize + base) as usize];
-                                }
-                            }
-                        }
-                    }
-                }
-                epilogue(drow, bias, act);
+            match simd {
+                // SAFETY: `Simd::detect` found the features these variants are compiled for.
+                #[cfg(target_arch = "x86_64")]
+                Simd::Avx512 => unsafe { depthwise_plane_avx512(dst, src, wo, bias, &geom) },
+                #[cfg(target_arch = "x86_64")]
+                Simd::Avx2 => unsafe { depthwise_plane_avx2(dst, src, wo, bias, &geom) },
+                _ => depthwise_plane::<Separate>(dst, src, wo, bias, &geom),
             }
         });
 }
 
+/// [`depthwise_plane`] compiled for AVX-512F.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn depthwise_plane_avx512(
+    dst: &mut [f32],
+    src: &[f32],
+    wk: &[f32],
+    bias: f32,
+    g: &DepthwiseGeometry,
+) {
+    depthwise_plane::<Fused>(dst, src, wk, bias, g)
+}
+
+/// [`depthwise_plane`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn depthwise_plane_avx2(
+    dst: &mut [f32],
+    src: &[f32],
+    wk: &[f32],
+    bias: f32,
+    g: &DepthwiseGeometry,
+) {
+    depthwise_plane::<Fused>(dst, src, wk, bias, g)
+}
+
+/// One output plane `dst` of a depthwise conv from its input plane `src` and `kh·kw` taps.
+#[inline(always)]
+fn depthwise_plane<M: MulAdd>(
+    dst: &mut [f32],
+    src: &[f32],
+    wk: &[f32],
+    bias: f32,
+    g: &DepthwiseGeometry,
+) {
+    let (h, w, ow, kw, s, p) = (g.h, g.w, g.ow, g.kw, g.stride, g.pad);
+    for oy in 0..g.oh {
+        let drow = &mut dst[oy * ow..(oy + 1) * ow];
+        let iy0 = (oy * s) as isize - p as isize;
+        if g.fast3 && iy0 >= 0 && iy0 + 2 < h as isize {
+            let iy0 = iy0 as usize;
+            depthwise3_row::<M>(drow, &src[iy0 * w..(iy0 + 3) * w], w, wk, p, g.inner);
+        } else {
+            drow.fill(0.0);
+            for ky in 0..g.kh {
+                let iy = iy0 + ky as isize;
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                for (kx, &(lo, hi)) in g.ranges.iter().enumerate() {
+                    let wv = wk[ky * kw + kx];
+                    let base = kx as isize - p as isize;
+                    if s == 1 {
+                        let s0 = (lo as isize + base) as usize;
+                        for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo]) {
+                            *d = M::madd(wv, v, *d);
+                        }
+                    } else {
+                        for (i, d) in drow[lo..hi].iter_mut().enumerate() {
+                            let v = srow[(((lo + i) * s) as isize + base) as usize];
+                            *d = M::madd(wv, v, *d);
+                        }
+                    }
+                }
+            }
+        }
+        epilogue(drow, bias, g.act);
+    }
+}
+
 /// One output row of a 3×3 stride-1 depthwise conv from its three source rows `rows`
 /// (`3·w` values); columns `inner.0..inner.1` have all nine taps inside the row.
-fn depthwise3_row(
+#[inline(always)]
+fn depthwise3_row<M: MulAdd>(
     drow: &mut [f32],
     rows: &[f32],
     w: usize,
@@ -511,17 +649,18 @@ fn depthwise3_row(
     let (a0, a1, a2) = (tap(0, 0), tap(0, 1), tap(0, 2));
     let (b0, b1, b2) = (tap(1, 0), tap(1, 1), tap(1, 2));
     let (c0, c1, c2) = (tap(2, 0), tap(2, 1), tap(2, 2));
+    let k: [f32; 9] = wk[..9].try_into().expect("3×3 taps");
     let d = &mut drow[lo..hi];
     for i in 0..n {
-        d[i] = wk[0] * a0[i]
-            + wk[1] * a1[i]
-            + wk[2] * a2[i]
-            + wk[3] * b0[i]
-            + wk[4] * b1[i]
-            + wk[5] * b2[i]
-            + wk[6] * c0[i]
-            + wk[7] * c1[i]
-            + wk[8] * c2[i];
+        let mut acc = k[0] * a0[i];
+        acc = M::madd(k[1], a1[i], acc);
+        acc = M::madd(k[2], a2[i], acc);
+        acc = M::madd(k[3], b0[i], acc);
+        acc = M::madd(k[4], b1[i], acc);
+        acc = M::madd(k[5], b2[i], acc);
+        acc = M::madd(k[6], c0[i], acc);
+        acc = M::madd(k[7], c1[i], acc);
+        d[i] = M::madd(k[8], c2[i], acc);
     }
     // Edge columns: taps outside the row are zero padding.
     for ox in (0..lo).chain(hi..drow.len()) {
@@ -532,7 +671,7 @@ fn depthwise3_row(
                 continue;
             }
             for r in 0..3 {
-                acc += wk[r * 3 + kx] * rows[r * w + ix as usize];
+                acc = M::madd(k[r * 3 + kx], rows[r * w + ix as usize], acc);
             }
         }
         drow[ox] = acc;

@@ -40,6 +40,12 @@ impl AdapterSummary {
             compute: supports_compute(a),
         }
     }
+
+    /// Whether the adapter is a software rasterizer running on the CPU (llvmpipe/lavapipe,
+    /// SwiftShader, WARP): `--backend auto` never picks one.
+    pub fn is_software(&self) -> bool {
+        self.device_type == "Cpu"
+    }
 }
 
 fn supports_compute(a: &wgpu::Adapter) -> bool {
@@ -49,16 +55,46 @@ fn supports_compute(a: &wgpu::Adapter) -> bool {
         && a.limits().max_storage_buffers_per_shader_stage >= 4
 }
 
-/// A headless wgpu instance over every backend this build offers.
-fn instance() -> wgpu::Instance {
-    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-    desc.backends = wgpu::Backends::all();
-    wgpu::Instance::new(desc)
+/// The wgpu backends the engine opens: the ones `WGPU_BACKEND` names (e.g. `gl`,
+/// `vulkan,gl`) when `env` (its value) is set, else the native APIs that need no display server
+/// (Vulkan, Metal, DX12). OpenGL comes only on request: its EGL probe needs a display and
+/// prints `XDG_RUNTIME_DIR` errors on headless machines.
+pub fn instance_backends(env: Option<&str>) -> wgpu::Backends {
+    match env.map(str::trim).filter(|v| !v.is_empty()) {
+        Some(v) => wgpu::Backends::from_comma_list(v),
+        None => wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
+    }
 }
 
-/// Every adapter wgpu finds on this machine, in enumeration order.
+/// Mesa's implicit Vulkan layer `VK_LAYER_MESA_device_select` looks for the GPU driving the
+/// display and, on a machine without a display server, prints `error: XDG_RUNTIME_DIR is
+/// invalid or not set` twice per instance. When neither `WAYLAND_DISPLAY` nor `DISPLAY` is set
+/// and the user has not set it, the layer's documented switch `NODEVICE_SELECT=1` turns it off
+/// (once, before this process creates its first instance; it has nothing to select there).
+fn quiet_headless_device_select() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let headless =
+            std::env::var_os("WAYLAND_DISPLAY").is_none() && std::env::var_os("DISPLAY").is_none();
+        if headless && std::env::var_os("NODEVICE_SELECT").is_none() {
+            std::env::set_var("NODEVICE_SELECT", "1");
+        }
+    });
+}
+
+/// A headless wgpu instance over [`instance_backends`], and those backends.
+fn instance() -> (wgpu::Instance, wgpu::Backends) {
+    quiet_headless_device_select();
+    let backends = instance_backends(std::env::var("WGPU_BACKEND").ok().as_deref());
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    (wgpu::Instance::new(desc), backends)
+}
+
+/// Every adapter wgpu finds on this machine over [`instance_backends`], in enumeration order.
 pub fn list_adapters() -> Vec<AdapterSummary> {
-    let adapters = pollster::block_on(instance().enumerate_adapters(wgpu::Backends::all()));
+    let (instance, backends) = instance();
+    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
     adapters.iter().map(AdapterSummary::from_adapter).collect()
 }
 
@@ -191,11 +227,23 @@ impl GpuContext {
     /// Like [`GpuContext::new`] but with the adapter-name substring given explicitly
     /// (`None`: best adapter by type).
     pub fn with_adapter_name(wanted: Option<&str>) -> Result<Self> {
-        let instance = instance();
-        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        Self::open(|adapters| choose_adapter(adapters, wanted))
+    }
+
+    /// Opens the adapter that `pick` chooses among every adapter found (an error from `pick`
+    /// is returned as is), with the limits of [`requested_limits`].
+    pub fn open(pick: impl FnOnce(&[AdapterSummary]) -> Result<usize>) -> Result<Self> {
+        let (instance, backends) = instance();
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let summaries: Vec<AdapterSummary> =
             adapters.iter().map(AdapterSummary::from_adapter).collect();
-        let idx = choose_adapter(&summaries, wanted)?;
+        let idx = pick(&summaries)?;
+        if idx >= adapters.len() {
+            return Err(Error::Gpu(format!(
+                "adapter {idx} picked among {} found",
+                adapters.len()
+            )));
+        }
         let adapter = &adapters[idx];
         let limits = requested_limits(&adapter.limits());
         let desc = wgpu::DeviceDescriptor {
@@ -637,6 +685,19 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("no-such-adapter-xyz"), "{err}");
+    }
+
+    #[test]
+    fn gl_only_on_request() {
+        let native = instance_backends(None);
+        assert!(!native.contains(wgpu::Backends::GL));
+        assert!(native.contains(wgpu::Backends::VULKAN | wgpu::Backends::METAL));
+        assert_eq!(instance_backends(Some("  ")), native);
+        assert_eq!(instance_backends(Some("gl")), wgpu::Backends::GL);
+        assert_eq!(
+            instance_backends(Some("vulkan, gl")),
+            wgpu::Backends::VULKAN | wgpu::Backends::GL
+        );
     }
 
     #[test]
