@@ -224,7 +224,10 @@ mod tests {
         let AutoChoice::Cpu(why) = auto_choice(&both, Some("no-such-gpu")) else {
             panic!("an unmatched FUSIONSEG_ADAPTER gives the CPU");
         };
-        assert!(why.contains("no-such-gpu") && why.contains("using the CPU"), "{why}");
+        assert!(
+            why.contains("no-such-gpu") && why.contains("using the CPU"),
+            "{why}"
+        );
         let AutoChoice::Cpu(why) = auto_choice(&[], None) else {
             panic!("no adapters give the CPU");
         };

@@ -98,14 +98,19 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
                     format!("{:.4} ms/particle", ms / n as f64),
                 ));
             }
-            let ms = median_ms(2, runs, || {
+            let (ms, cpu_s) = super::ops::timed(runs, || {
                 std::hint::black_box(scene.likelihoods(&off));
+            });
+            // CPU time per run: on a shared, oversubscribed machine the wall clock mostly
+            // measures the neighbours.
+            let cpu_note = cpu_s.map_or(String::new(), |c| {
+                format!("; {:.1} CPU-ms per run", c * 1e3)
             });
             rows.push(row(
                 format!("likelihood fast N_p={n} 160×120"),
                 cpu_name.clone(),
                 ms,
-                format!("{:.2} µs/particle", 1e3 * ms / n as f64),
+                format!("{:.2} µs/particle{cpu_note}", 1e3 * ms / n as f64),
             ));
         }
         let mut filter = ParticleFilter::new(FilterConfig::default())?;

@@ -155,8 +155,9 @@ pub fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-/// Times `f` like [`median_ms`] and also returns the CPU seconds per timed run, when known.
-fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
+/// Times `f` like [`median_ms`] (after [`WARMUP`] runs) and also returns the CPU seconds per
+/// run, when known.
+pub(crate) fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
     let before = process_cpu_seconds();
     let ms = median_ms(WARMUP, runs, f);
     // At 10 ms ticks, fewer than 10 ticks in total is too coarse to report.

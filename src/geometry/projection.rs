@@ -55,7 +55,11 @@ impl PosedInstrument {
                     .collect()
             })
             .collect::<Vec<Vec<DVec3>>>();
-        let min_z = rings.iter().flatten().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        let min_z = rings
+            .iter()
+            .flatten()
+            .map(|p| p.z)
+            .fold(f64::INFINITY, f64::min);
         Self { rings, min_z }
     }
 

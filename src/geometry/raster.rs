@@ -44,6 +44,15 @@ pub fn convex_crossings(poly: &[DVec2], y: f64) -> Option<(f64, f64)> {
     (lo <= hi).then_some((lo, hi))
 }
 
+/// `⌈x⌉` clamped to `[0, w]` (`x` not NaN), without a libm call: `x as i64` truncates towards
+/// zero (and saturates), which is the ceiling unless `x` is a positive non-integer.
+#[inline]
+fn ceil_clamped(x: f64, w: f64) -> i32 {
+    let t = x.clamp(-1.0, w) as i64;
+    let c = if (t as f64) < x { t + 1 } else { t };
+    (c.max(0) as f64).min(w) as i32
+}
+
 impl RowSpans {
     /// No pixels.
     pub fn empty(width: u32, height: u32) -> Self {
@@ -79,7 +88,7 @@ impl RowSpans {
                 if x.is_nan() {
                     continue;
                 }
-                let c = x.ceil().clamp(0.0, w) as i32;
+                let c = ceil_clamped(x, w);
                 span.0 = span.0.min(c);
                 span.1 = span.1.max(c);
             }

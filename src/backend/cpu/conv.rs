@@ -54,6 +54,16 @@ impl ConvScratch {
         }
     }
 
+    /// Grows every buffer so [`separable_into`] on `xs` allocates nothing.
+    pub fn reserve_separable(&mut self, xs: Shape, dw: &Conv2d, pw: &Conv2d) {
+        let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
+        let (c, oc) = (dw.out_channels(), pw.out_channels());
+        let need = (c + oc) * separable_band_rows(ow, c, oc, oh) * ow;
+        for b in &mut self.bufs {
+            grow(b, need);
+        }
+    }
+
     /// Grows the first buffer so [`conv_transpose2d_into`] on `xs` allocates nothing.
     pub fn reserve_conv_transpose2d(&mut self, xs: Shape, conv: &ConvTranspose2d) {
         let [_, oc, kh, kw] = conv.weight.shape();
@@ -475,7 +485,8 @@ impl Simd {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 return Simd::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
             {
                 return Simd::Avx2;
             }
@@ -488,7 +499,6 @@ impl Simd {
 struct DepthwiseGeometry<'a> {
     h: usize,
     w: usize,
-    oh: usize,
     ow: usize,
     kh: usize,
     kw: usize,
@@ -513,27 +523,9 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
     let oc = conv.out_channels();
     let ocg = oc / conv.groups;
     let (kh, kw) = conv.kernel();
-    let (s, p) = (conv.stride, conv.padding);
     let wt = conv.weight.data();
-    let ranges: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(ow, w, s, kx, p)).collect();
-    let inner = (
-        ranges.iter().map(|r| r.0).max().unwrap_or(0),
-        ranges.iter().map(|r| r.1).min().unwrap_or(0),
-    );
-    let geom = DepthwiseGeometry {
-        h,
-        w,
-        oh,
-        ow,
-        kh,
-        kw,
-        stride: s,
-        pad: p,
-        act: conv.activation,
-        ranges: &ranges,
-        inner,
-        fast3: kh == 3 && kw == 3 && s == 1 && inner.0 < inner.1,
-    };
+    let ranges = tap_ranges(conv, w, ow);
+    let geom = DepthwiseGeometry::new(xs, conv, ow, &ranges);
     let simd = Simd::detect();
     out.par_chunks_mut(oh * ow)
         .enumerate()
@@ -543,61 +535,210 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
             let src = &x[(b * ic + ci) * h * w..(b * ic + ci + 1) * h * w];
             let wo = &wt[o * kh * kw..(o + 1) * kh * kw];
             let bias = conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
-            match simd {
-                // SAFETY: `Simd::detect` found the features these variants are compiled for.
-                #[cfg(target_arch = "x86_64")]
-                Simd::Avx512 => unsafe { depthwise_plane_avx512(dst, src, wo, bias, &geom) },
-                #[cfg(target_arch = "x86_64")]
-                Simd::Avx2 => unsafe { depthwise_plane_avx2(dst, src, wo, bias, &geom) },
-                _ => depthwise_plane::<Separate>(dst, src, wo, bias, &geom),
-            }
+            depthwise_rows(simd, dst, src, wo, bias, &geom, 0..oh);
         });
 }
 
-/// [`depthwise_plane`] compiled for AVX-512F.
+/// Whether `dw` then `pw` can run as one [`separable_into`]: a depthwise conv with one output
+/// per channel feeding a 1×1, stride-1, unpadded, ungrouped conv over all its channels.
+pub fn separable_pair(dw: &Conv2d, pw: &Conv2d) -> bool {
+    let c = dw.out_channels();
+    dw.weight.shape()[1] == 1
+        && dw.groups == c
+        && pw.kernel() == (1, 1)
+        && pw.stride == 1
+        && pw.padding == 0
+        && pw.groups == 1
+        && pw.in_channels() == c
+}
+
+/// Output rows per band of [`separable_into`]: the band's depthwise output (`c` channels) and
+/// its pointwise result (`oc` channels) stay within one tile of L2.
+fn separable_band_rows(ow: usize, c: usize, oc: usize, oh: usize) -> usize {
+    (TILE_FLOATS / (ow * (c + oc)).max(1)).clamp(1, oh.max(1))
+}
+
+/// A depthwise conv `dw` followed by the pointwise conv `pw` (a [`separable_pair`]) of `x`
+/// (shape `xs`, validated) into `out` (`[n, pw.oc, oh, ow]`), without materialising the
+/// depthwise output: per band of output rows, a worker computes the band's depthwise rows of
+/// every channel into its scratch (bias and activation of `dw` applied), multiplies them by the
+/// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
+/// the band with `pw`'s bias and activation.
+pub fn separable_into(
+    x: &[f32],
+    xs: Shape,
+    dw: &Conv2d,
+    pw: &Conv2d,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+) {
+    let [n, c, h, w] = xs;
+    let (oh, ow) = dw
+        .output_hw(h, w)
+        .expect("separable_into: shapes validated by the caller");
+    let oc = pw.out_channels();
+    let ohw = oh * ow;
+    debug_assert_eq!(out.len(), n * oc * ohw);
+    let ranges = tap_ranges(dw, w, ow);
+    let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
+    let simd = Simd::detect();
+    let band = separable_band_rows(ow, c, oc, oh);
+    let bands = oh.div_ceil(band);
+    let total = n * bands;
+    scratch.reserve_separable(xs, dw, pw);
+    let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    let next = AtomicUsize::new(0);
+    scratch.bufs.par_iter_mut().for_each(|buf| loop {
+        let t = next.fetch_add(1, Ordering::Relaxed);
+        if t >= total {
+            break;
+        }
+        let (b, bi) = (t / bands, t % bands);
+        let rows = bi * band..((bi + 1) * band).min(oh);
+        let cols = rows.len() * ow;
+        let (mid, stage) = buf.split_at_mut(c * band * ow);
+        let mid = &mut mid[..c * cols];
+        for (ch, dst) in mid.chunks_exact_mut(cols).enumerate() {
+            let src = &x[(b * c + ch) * h * w..(b * c + ch + 1) * h * w];
+            let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
+            let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
+            depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
+        }
+        let stage = &mut stage[..oc * cols];
+        // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
+        // [oc × cols] staging band; all in bounds and disjoint.
+        unsafe {
+            sgemm(
+                oc,
+                cols,
+                c,
+                stage.as_mut_ptr(),
+                cols,
+                pwt.as_ptr(),
+                c,
+                1,
+                mid.as_ptr(),
+                cols,
+                Parallelism::None,
+            );
+        }
+        for (o, src) in stage.chunks_exact(cols).enumerate() {
+            let off = (b * oc + o) * ohw + rows.start * ow;
+            // SAFETY: band t alone writes rows `rows` of image b's output planes; the range
+            // lies inside `out`.
+            let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
+            epilogue_copy(
+                dst,
+                src,
+                pw.bias.as_ref().map_or(0.0, |bv| bv[o]),
+                pw.activation,
+            );
+        }
+    });
+}
+
+/// The valid output-column range of each kernel column of `conv` (input width `w`).
+fn tap_ranges(conv: &Conv2d, w: usize, ow: usize) -> Vec<(usize, usize)> {
+    let kw = conv.kernel().1;
+    (0..kw)
+        .map(|kx| valid_range(ow, w, conv.stride, kx, conv.padding))
+        .collect()
+}
+
+impl<'a> DepthwiseGeometry<'a> {
+    fn new(xs: Shape, conv: &Conv2d, ow: usize, ranges: &'a [(usize, usize)]) -> Self {
+        let (kh, kw) = conv.kernel();
+        let inner = (
+            ranges.iter().map(|r| r.0).max().unwrap_or(0),
+            ranges.iter().map(|r| r.1).min().unwrap_or(0),
+        );
+        Self {
+            h: xs[2],
+            w: xs[3],
+            ow,
+            kh,
+            kw,
+            stride: conv.stride,
+            pad: conv.padding,
+            act: conv.activation,
+            ranges,
+            inner,
+            fast3: kh == 3 && kw == 3 && conv.stride == 1 && inner.0 < inner.1,
+        }
+    }
+}
+
+/// Output rows `rows` of one depthwise plane into `dst` (`rows.len() · ow` values), with the
+/// variant of [`depthwise_rows_generic`] compiled for `simd`.
+fn depthwise_rows(
+    simd: Simd,
+    dst: &mut [f32],
+    src: &[f32],
+    wk: &[f32],
+    bias: f32,
+    g: &DepthwiseGeometry,
+    rows: std::ops::Range<usize>,
+) {
+    match simd {
+        // SAFETY: `Simd::detect` found the features these variants are compiled for.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { depthwise_rows_avx512(dst, src, wk, bias, g, rows) },
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { depthwise_rows_avx2(dst, src, wk, bias, g, rows) },
+        _ => depthwise_rows_generic::<Separate>(dst, src, wk, bias, g, rows),
+    }
+}
+
+/// [`depthwise_rows_generic`] compiled for AVX-512F.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn depthwise_plane_avx512(
+unsafe fn depthwise_rows_avx512(
     dst: &mut [f32],
     src: &[f32],
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
+    rows: std::ops::Range<usize>,
 ) {
-    depthwise_plane::<Fused>(dst, src, wk, bias, g)
+    depthwise_rows_generic::<Fused>(dst, src, wk, bias, g, rows)
 }
 
-/// [`depthwise_plane`] compiled for AVX2 + FMA.
+/// [`depthwise_rows_generic`] compiled for AVX2 + FMA.
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn depthwise_plane_avx2(
+unsafe fn depthwise_rows_avx2(
     dst: &mut [f32],
     src: &[f32],
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
+    rows: std::ops::Range<usize>,
 ) {
-    depthwise_plane::<Fused>(dst, src, wk, bias, g)
+    depthwise_rows_generic::<Fused>(dst, src, wk, bias, g, rows)
 }
 
-/// One output plane `dst` of a depthwise conv from its input plane `src` and `kh·kw` taps.
+/// Output rows `rows` of one depthwise plane (`dst` holds just those rows) from its input
+/// plane `src` and `kh·kw` taps, bias and activation applied.
 #[inline(always)]
-fn depthwise_plane<M: MulAdd>(
+fn depthwise_rows_generic<M: MulAdd>(
     dst: &mut [f32],
     src: &[f32],
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
+    rows: std::ops::Range<usize>,
 ) {
     let (h, w, ow, kw, s, p) = (g.h, g.w, g.ow, g.kw, g.stride, g.pad);
-    for oy in 0..g.oh {
-        let drow = &mut dst[oy * ow..(oy + 1) * ow];
+    let first = rows.start;
+    for oy in rows {
+        let drow = &mut dst[(oy - first) * ow..(oy - first + 1) * ow];
         let iy0 = (oy * s) as isize - p as isize;
         if g.fast3 && iy0 >= 0 && iy0 + 2 < h as isize {
             let iy0 = iy0 as usize;
@@ -775,6 +916,59 @@ mod tests {
     use super::*;
     use crate::backend::compare::compare;
     use crate::tensor::Tensor;
+
+    /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
+    /// sizes, strides 1 and 2, with biases and activations on both, one band or many.
+    #[test]
+    fn separable_equals_depthwise_then_pointwise() {
+        // (input, oc, stride)
+        let cases: [(Shape, usize, usize); 4] = [
+            ([2, 7, 37, 53], 11, 1),
+            ([1, 16, 29, 31], 8, 2),
+            ([1, 5, 3, 4], 6, 1),
+            ([3, 9, 65, 203], 13, 1),
+        ];
+        for (i, (xs, oc, stride)) in cases.into_iter().enumerate() {
+            let c = xs[1];
+            let x = Tensor::random(xs, 30 + i as u64, -1.0, 1.0);
+            let dw = Conv2d {
+                weight: Tensor::random([c, 1, 3, 3], 40 + i as u64, -1.0, 1.0),
+                bias: Some((0..c).map(|o| o as f32 * 0.05 - 0.2).collect()),
+                stride,
+                padding: 1,
+                groups: c,
+                activation: Activation::LeakyRelu(0.1),
+            };
+            let pw = Conv2d {
+                weight: Tensor::random([oc, c, 1, 1], 50 + i as u64, -1.0, 1.0),
+                bias: Some((0..oc).map(|o| o as f32 * 0.1).collect()),
+                stride: 1,
+                padding: 0,
+                groups: 1,
+                activation: Activation::Relu,
+            };
+            assert!(separable_pair(&dw, &pw) && !separable_pair(&pw, &dw));
+            let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap();
+            let mid_shape = [xs[0], c, oh, ow];
+            let os = [xs[0], oc, oh, ow];
+            let mut scratch = ConvScratch::new();
+            let mut mid = vec![f32::NAN; mid_shape.iter().product()];
+            conv2d_into(x.data(), xs, &dw, &mut mid, &mut scratch);
+            let mut two = vec![f32::NAN; os.iter().product()];
+            conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
+            let mut fused = vec![f32::NAN; os.iter().product()];
+            separable_into(x.data(), xs, &dw, &pw, &mut fused, &mut scratch);
+            compare(
+                "separable fused vs two convs",
+                &os,
+                &fused,
+                &two,
+                1e-5,
+                1e-4,
+            )
+            .unwrap();
+        }
+    }
 
     /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
     /// by a scratch with more workers than tiles) agree, whatever the machine's thread count.

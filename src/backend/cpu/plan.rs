@@ -28,6 +28,9 @@ pub struct CpuPlan {
     fresh_count: usize,
     buffers: Vec<Vec<f32>>,
     scratch: ConvScratch,
+    /// For a pointwise conv fused with the depthwise conv feeding it (`conv::separable_into`):
+    /// that depthwise node, which is then never run on its own.
+    fused_depthwise: Vec<Option<usize>>,
 }
 
 /// Where a node's value lives during a run.
@@ -53,10 +56,18 @@ impl CpuPlan {
             })?;
         }
         let n = graph.nodes.len();
+        let fused_depthwise = separable_pairs(&graph);
+        let absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
+        // What node `id` reads: its inputs, and a fused depthwise node's input.
+        let reads = |id: usize| -> Vec<usize> {
+            let mut r = graph.nodes[id].inputs.clone();
+            r.extend(fused_depthwise[id].map(|d| graph.nodes[d].inputs[0]));
+            r
+        };
         // Last node reading each value; graph outputs live to the end.
         let mut last_use: Vec<usize> = (0..n).collect();
-        for (id, node) in graph.nodes.iter().enumerate() {
-            for &i in &node.inputs {
+        for id in 0..n {
+            for i in reads(id) {
                 last_use[i] = last_use[i].max(id);
             }
         }
@@ -77,7 +88,12 @@ impl CpuPlan {
                 storage.push(Storage::Output(fresh_count));
                 fresh_count += 1;
             } else {
-                let need: usize = shapes[id].iter().product();
+                // An absorbed depthwise node is never written: its slot needs no room.
+                let need: usize = if absorbed[id] {
+                    0
+                } else {
+                    shapes[id].iter().product()
+                };
                 // Best fit: the smallest free slot that is large enough, else the largest.
                 let pick = free
                     .iter()
@@ -97,7 +113,7 @@ impl CpuPlan {
                 storage.push(Storage::Slot(s));
             }
             // Release the slots whose last reader is this node (and dead values at once).
-            let mut done: Vec<usize> = node.inputs.clone();
+            let mut done: Vec<usize> = reads(id);
             done.push(id);
             done.sort_unstable();
             done.dedup();
@@ -109,9 +125,15 @@ impl CpuPlan {
         }
         let buffers = sizes.iter().map(|&s| vec![0.0f32; s]).collect();
         let mut scratch = ConvScratch::new();
-        for node in &graph.nodes {
+        for (id, node) in graph.nodes.iter().enumerate() {
             let xs = node.inputs.first().map(|&i| shapes[i]);
             match (&node.op, xs) {
+                (Op::Conv2d(pw), Some(_)) if fused_depthwise[id].is_some() => {
+                    let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
+                    if let Op::Conv2d(dw) = &d.op {
+                        scratch.reserve_separable(shapes[d.inputs[0]], dw, pw);
+                    }
+                }
                 (Op::Conv2d(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
                 (Op::ConvTranspose2d(c), Some(xs)) => scratch.reserve_conv_transpose2d(xs, c),
                 _ => {}
@@ -127,6 +149,7 @@ impl CpuPlan {
             fresh_count,
             buffers,
             scratch,
+            fused_depthwise,
         })
     }
 
@@ -149,6 +172,34 @@ impl CpuPlan {
     pub fn scratch_floats(&self) -> usize {
         self.scratch.capacity()
     }
+}
+
+/// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
+/// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
+fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
+    let mut readers = vec![0usize; graph.nodes.len()];
+    for node in &graph.nodes {
+        for &i in &node.inputs {
+            readers[i] += 1;
+        }
+    }
+    graph
+        .nodes
+        .iter()
+        .map(|node| match (&node.op, node.inputs.as_slice()) {
+            (Op::Conv2d(pw), &[d]) => match &graph.nodes[d].op {
+                Op::Conv2d(dw)
+                    if readers[d] == 1
+                        && !graph.outputs.contains(&d)
+                        && conv::separable_pair(dw, pw) =>
+                {
+                    Some(d)
+                }
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
 }
 
 /// Checks the op-specific constraints of node `id` beyond [`Graph::infer_shapes`].
@@ -203,6 +254,9 @@ impl Plan for CpuPlan {
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut fresh: Vec<Vec<f32>> = Vec::with_capacity(self.fresh_count);
         for id in 0..self.graph.nodes.len() {
+            if self.fused_depthwise.contains(&Some(id)) {
+                continue;
+            }
             let len: usize = self.shapes[id].iter().product();
             match self.storage[id] {
                 Storage::Input(_) => {}
@@ -270,6 +324,13 @@ impl CpuPlan {
         let xs = src.map(|i| self.shapes[i]);
         match &node.op {
             Op::Input { .. } => {}
+            Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
+                let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
+                if let Op::Conv2d(dw) = &d.op {
+                    let x = d.inputs[0];
+                    conv::separable_into(value(x), self.shapes[x], dw, pw, out, scratch);
+                }
+            }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
                 conv::conv2d_into(x, xs.unwrap(), c, out, scratch);

@@ -12,8 +12,8 @@ pub mod kernels;
 mod plan;
 
 pub use context::{
-    choose_adapter, instance_backends, list_adapters, requested_limits, AdapterSummary,
-    GpuContext, PoolStats, ADAPTER_ENV,
+    choose_adapter, instance_backends, list_adapters, requested_limits, AdapterSummary, GpuContext,
+    PoolStats, ADAPTER_ENV,
 };
 pub use kernels::{ConvPath, Tiling};
 pub use plan::{relayout_oc_last, GpuBackend, GpuPlan};
