@@ -111,8 +111,8 @@ impl ConvCase {
     }
 }
 
-/// Runs the `ops` benchmarks on `opts.backend` (`cpu`, `gpu`, or `all`: the CPU plus the GPU
-/// when an adapter opens) and returns their rows.
+/// Runs the `ops` benchmarks on `opts.backend` (`cpu`, `gpu`, `all`: the CPU plus the GPU
+/// when an adapter opens, or `auto`: the CPU plus a hardware GPU) and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let (cpu, gpu) = match opts.backend.trim().to_ascii_lowercase().as_str() {
         "cpu" => (true, Some(false)),
@@ -132,6 +132,10 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     match gpu {
         Some(false) => {}
         Some(true) => rows.extend(bench_gpu(&GpuBackend::new()?, runs)?),
+        None if opts.backend == "auto" => match crate::backend::select::auto_context() {
+            Ok(ctx) => rows.extend(bench_gpu(&GpuBackend::from_context(ctx), runs)?),
+            Err(e) => eprintln!("bench ops: GPU skipped: {e}"),
+        },
         None => match GpuBackend::new() {
             Ok(b) => rows.extend(bench_gpu(&b, runs)?),
             Err(e) => eprintln!("bench ops: GPU skipped: {e}"),
@@ -151,8 +155,9 @@ pub fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-/// Times `f` like [`median_ms`] and also returns the CPU seconds per timed run, when known.
-fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
+/// Times `f` like [`median_ms`] (after [`WARMUP`] runs) and also returns the CPU seconds per
+/// run, when known.
+pub(crate) fn timed(runs: usize, f: impl FnMut()) -> (f64, Option<f64>) {
     let before = process_cpu_seconds();
     let ms = median_ms(WARMUP, runs, f);
     // At 10 ms ticks, fewer than 10 ticks in total is too coarse to report.

@@ -16,10 +16,20 @@ impl Liveness {
     /// `keep_inputs` (a backend whose input buffers are uploaded once per run must not let
     /// other nodes write over them).
     pub fn new(graph: &Graph, keep_inputs: bool) -> Self {
+        Self::with_reads(graph, keep_inputs, |id| graph.nodes[id].inputs.clone())
+    }
+
+    /// Lifetimes when node `id` reads `reads(id)` rather than only its inputs (a backend that
+    /// fuses a node into its reader makes the reader read the fused node's inputs too).
+    pub fn with_reads(
+        graph: &Graph,
+        keep_inputs: bool,
+        reads: impl Fn(NodeId) -> Vec<NodeId>,
+    ) -> Self {
         let n = graph.nodes.len();
         let mut last_use: Vec<Option<usize>> = (0..n).map(Some).collect();
-        for (id, node) in graph.nodes.iter().enumerate() {
-            for &i in &node.inputs {
+        for id in 0..n {
+            for i in reads(id) {
                 last_use[i] = last_use[i].max(Some(id));
             }
         }
@@ -64,6 +74,16 @@ mod tests {
         assert_eq!(l.released_after(a), &[x]);
         assert_eq!(l.released_after(unused), &[unused]);
         assert_eq!(l.released_after(c), &[a, b]);
+        // A reader of `c` that also reads `x` (as a fused node would) keeps `x` alive.
+        let fused = Liveness::with_reads(&g, false, |id| {
+            let mut r = g.nodes[id].inputs.clone();
+            if id == c {
+                r.push(x);
+            }
+            r
+        });
+        assert!(fused.released_after(a).is_empty());
+        assert_eq!(fused.released_after(c), &[x, a, b]);
         let kept = Liveness::new(&g, true);
         assert!(kept.released_after(a).is_empty());
         assert!((0..g.nodes.len()).all(|i| !kept.released_after(i).contains(&c)));
