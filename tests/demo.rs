@@ -11,6 +11,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
         out_dir: out.clone(),
         backend: "auto".into(),
         tracking_frames: 4,
+        tracking_seeds: vec![7],
         trips: 2,
         frames_per_trip: 2,
         progress: false,
@@ -18,8 +19,10 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     };
     let report = run(&cfg).unwrap();
     assert_eq!(report.tracking.frames, 4);
-    assert_eq!(report.detection.frames, 4);
-    assert_eq!(report.detection.models.len(), 4);
+    assert_eq!(report.tracking.fusion.len(), 3);
+    let detection = report.detection.as_ref().expect("detection part ran");
+    assert_eq!(detection.frames, 4);
+    assert_eq!(detection.models.len(), 4);
     let text = tables::render(&report);
     for m in report
         .tracking
@@ -38,7 +41,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             m.method
         );
     }
-    for m in &report.detection.models {
+    for m in &detection.models {
         let row = format!("{:>7.2} {:>7.2} {:>7.2}", m.iou, m.dice, m.matthews);
         assert!(
             text.contains(&row),
@@ -46,7 +49,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             m.model
         );
     }
-    let e = &report.detection.end_to_end;
+    let e = &detection.end_to_end;
     let line = format!("IoU {:.2}, Dice {:.2}", e.iou, e.dice);
     assert!(
         e.model.starts_with("WNet-S") && text.contains(&line),
@@ -54,6 +57,17 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     );
     // The CNN is trained: it must beat chance clearly on the instrument frames.
     assert!(report.tracking.single_sources[0].dsc > 60.0, "{text}");
+    // One line per seed pattern, each with its verdict.
+    let patterns = tables::tracking_patterns(&report.tracking);
+    assert_eq!(patterns.len(), 5);
+    for p in &patterns {
+        assert!(
+            text.contains(p) && (p.contains(": holds —") || p.contains(": DOES NOT HOLD —")),
+            "{p}\n{text}"
+        );
+    }
+    let tip = &report.tracking.tips.last().unwrap().1;
+    assert!(tip.kinematic_px > 0.0 && (0.0..=1.0).contains(&tip.improved_share));
     for f in [
         "report.json",
         "alignment_overlay.png",
@@ -67,6 +81,36 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["tracking"]["frames"], 4);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The tracking part alone, with weights from a file (the embedded default written out).
+#[test]
+fn tracking_only_demo_with_a_weights_file() {
+    let out = std::env::temp_dir().join(format!("fusionseg-demo-t-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let weights = out.join("toolnet.safetensors");
+    std::fs::write(
+        &weights,
+        include_bytes!("../assets/models/toolnet-c.safetensors"),
+    )
+    .unwrap();
+    let cfg = DemoConfig {
+        out_dir: out.clone(),
+        backend: "cpu".into(),
+        tracking_frames: 2,
+        tracking_seeds: vec![9, 10],
+        toolnet: Some(weights),
+        detection: false,
+        progress: false,
+        ..DemoConfig::default()
+    };
+    let report = run(&cfg).unwrap();
+    assert!(report.detection.is_none());
+    assert_eq!(report.tracking.frames, 4);
+    assert_eq!(report.tracking.seeds, vec![9, 10]);
+    assert!(!tables::render(&report).contains("Table 5.1"));
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -45,8 +45,9 @@ fn easy_mask_is_the_geometry_silhouette_of_the_true_pose() {
 
 #[test]
 fn mask_pixels_look_like_metal_and_the_border_is_black() {
+    // `clean`: no blood smears or smoke on the metal.
     let g =
-        EndoscopeGenerator::new(EndoscopeConfig::new(3, 0, Difficulty::Normal).unwrap()).unwrap();
+        EndoscopeGenerator::new(EndoscopeConfig::new(3, 0, Difficulty::Clean).unwrap()).unwrap();
     let cam = g.config.camera.clone();
     let f = g.render(10);
     let (mut grey_in, mut n_in) = (0.0, 0.0);
@@ -93,9 +94,10 @@ fn measured_poses_carry_bias_lag_and_jitter() {
 #[test]
 fn hard_sequences_contain_the_difficulties() {
     let (g, frames) = endoscope_sequence(1, 0, 90, Difficulty::Hard).unwrap();
+    let spell = (0..900).find(|&f| g.occlusion_spell(f).is_some()).unwrap();
     assert!(
-        frames.iter().any(|f| f.occluded),
-        "no occlusion in 90 hard frames"
+        (spell..spell + 30).step_by(6).any(|f| g.render(f).occluded),
+        "no occlusion in the hard spell at frame {spell}"
     );
     assert!(
         frames.iter().any(|f| f.exposures > 1),
@@ -113,7 +115,7 @@ fn hard_sequences_contain_the_difficulties() {
 fn dataset_layout_on_disk() {
     let dir = std::env::temp_dir().join(format!("fusionseg-endo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, &dir, &|| {}).unwrap();
+    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, None, &dir, &|| {}).unwrap();
     let count = |p: &str| std::fs::read_dir(dir.join(p)).unwrap().count();
     assert_eq!(count("unlabelled/images"), 60);
     assert_eq!(count("labelled/train/images"), 30);
@@ -124,4 +126,63 @@ fn dataset_layout_on_disk() {
     assert_eq!(poses.frames.len(), 8);
     fusionseg::geometry::Camera::load(&dir.join("camera.json")).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The seed-calibrated default: occlusion in bounded spells (≤ 2 s, ≤ 30 % of the video) that
+/// really hide the tip, navigation-sized pose errors.
+#[test]
+fn normal_occlusion_comes_in_bounded_spells() {
+    let g =
+        EndoscopeGenerator::new(EndoscopeConfig::new(5, 1, Difficulty::Normal).unwrap()).unwrap();
+    let spell: Vec<bool> = (0..1800).map(|f| g.occlusion_spell(f).is_some()).collect();
+    let share = spell.iter().filter(|&&s| s).count() as f64 / spell.len() as f64;
+    assert!(share > 0.1 && share <= 0.3, "occluded share {share}");
+    let (mut run, mut longest) = (0, 0);
+    for &s in &spell {
+        run = if s { run + 1 } else { 0 };
+        longest = longest.max(run);
+    }
+    assert!(longest <= 61, "a spell of {longest} frames (> 2 s)");
+    let in_spell: Vec<u64> = (0..1800u64).filter(|&f| spell[f as usize]).step_by(40).take(4).collect();
+    let hidden = in_spell.iter().filter(|&&f| g.render(f).occluded).count();
+    assert!(hidden >= in_spell.len() / 2, "{hidden} of {in_spell:?} occluded");
+    let free = (0..1800u64).find(|&f| !spell[f as usize]).unwrap();
+    assert!(!g.render(free).occluded);
+    let errs: f64 = (0..300)
+        .map(|f| (g.measured_pose(f).translation - g.true_pose(f).translation).length())
+        .sum::<f64>()
+        / 300.0;
+    assert!(errs > 0.3 && errs < 2.5, "mean kinematic error {errs} mm");
+}
+
+/// Grey/bright patches and blood pools are painted on the tissue when asked for, never
+/// otherwise.
+#[test]
+fn distractors_are_painted_on_the_tissue() {
+    use fusionseg::synth::endoscope_tissue::{Distractors, TissueCanvas, TissueSample};
+    let count = |d: &Distractors| {
+        let c = TissueCanvas::new(&TissueSample::preset(0), 3, 320, 240, d);
+        let grey = c
+            .albedo
+            .iter()
+            .filter(|a| {
+                let (lo, hi) = (a[0].min(a[1]).min(a[2]), a[0].max(a[1]).max(a[2]));
+                hi > 0.3 && (hi - lo) / hi < 0.12
+            })
+            .count();
+        let blood = c.albedo.iter().filter(|a| a[0] < 0.3 && a[1] < 0.03).count();
+        (grey, blood)
+    };
+    let view_area = 80.0 * 60.0;
+    let none = count(&Distractors {
+        view_area,
+        ..Default::default()
+    });
+    let some = count(&Distractors {
+        grey_patches: 1.5,
+        blood: 0.6,
+        view_area,
+    });
+    assert_eq!(none.0, 0, "grey tissue without patches");
+    assert!(some.0 > 1000 && some.1 > none.1 + 300, "{none:?} → {some:?}");
 }

@@ -13,12 +13,25 @@ pub struct Args {
     /// `cpu`, `gpu` or `auto` (the GPU when an adapter exists).
     #[arg(long, default_value = "auto")]
     backend: String,
-    /// Seed of the synthetic data and the particle filter.
+    /// Seed of the synthetic maritime data.
     #[arg(long, default_value_t = 7)]
     seed: u64,
-    /// Endoscope test frames.
-    #[arg(long, default_value_t = 60)]
+    /// Seeds of the endoscope test videos, comma-separated (keep them apart from the
+    /// calibration and training seeds 0–3).
+    #[arg(long, default_value = "7,8", value_delimiter = ',')]
+    tracking_seeds: Vec<u64>,
+    /// Endoscope test frames per video.
+    #[arg(long, default_value_t = 150)]
     frames: u64,
+    /// Difficulty of the endoscope videos.
+    #[arg(long, value_enum, default_value = "normal")]
+    difficulty: crate::synth::Difficulty,
+    /// ToolNet-C weights instead of the embedded default.
+    #[arg(long)]
+    toolnet: Option<PathBuf>,
+    /// Run only the seed 000 part (instrument tracking).
+    #[arg(long)]
+    tracking_only: bool,
     /// Maritime trips (every second one at night).
     #[arg(long, default_value_t = 2)]
     trips: usize,
@@ -36,7 +49,11 @@ pub fn run(a: Args) -> Result<()> {
         out_dir: a.out,
         backend: a.backend,
         seed: a.seed,
+        tracking_seeds: a.tracking_seeds,
         tracking_frames: a.frames,
+        difficulty: a.difficulty,
+        toolnet: a.toolnet,
+        detection: !a.tracking_only,
         trips: a.trips,
         frames_per_trip: a.trip_frames,
         progress: !a.json,

@@ -1,6 +1,7 @@
 //! `fusionseg synth endoscope|maritime`: deterministic synthetic data sets with ground truth.
 
 use crate::error::Result;
+use crate::synth::endoscope::OcclusionSpells;
 use crate::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -57,9 +58,17 @@ struct EndoscopeArgs {
     /// Frames of the test video 2 (default: half of --frames).
     #[arg(long)]
     test_frames: Option<u64>,
-    /// Difficulty of motion, occlusion, light and pose errors.
+    /// Difficulty: motion, light, pose errors and the failure modes of instrument segmentation
+    /// (`normal` is calibrated against seed 000 Table I; `clean` is the look before that).
     #[arg(long, value_enum, default_value = "normal")]
     difficulty: Difficulty,
+    /// Upper bound of the share of the video with the tip occluded by tissue (default: the
+    /// difficulty's, 0.3 for normal); 0 disables occlusion.
+    #[arg(long)]
+    occlusion_share: Option<f64>,
+    /// Longest occlusion spell in seconds (default: the difficulty's, 2 for normal).
+    #[arg(long)]
+    occlusion_max_s: Option<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -79,7 +88,31 @@ pub fn run(args: Args) -> Result<()> {
         Which::Endoscope(a) => {
             let test = a.test_frames.unwrap_or(a.frames.div_ceil(2));
             let pb = progress(a.frames + test);
-            write_endoscope_dataset(a.seed, a.frames, test, a.difficulty, &a.out, &|| pb.inc(1))?;
+            let occlusion = match (a.occlusion_share, a.occlusion_max_s) {
+                (None, None) => None,
+                (share, max) => {
+                    let d = a.difficulty.knobs().occlusion;
+                    let o = OcclusionSpells {
+                        share: share.unwrap_or(d.share),
+                        max_spell_s: max.unwrap_or(if d.max_spell_s > 0.0 {
+                            d.max_spell_s
+                        } else {
+                            2.0
+                        }),
+                    };
+                    o.validate("--occlusion-share/--occlusion-max-s")?;
+                    Some(o)
+                }
+            };
+            write_endoscope_dataset(
+                a.seed,
+                a.frames,
+                test,
+                a.difficulty,
+                occlusion,
+                &a.out,
+                &|| pb.inc(1),
+            )?;
             pb.finish_and_clear();
             eprintln!(
                 "video 1: {} frames (50 labelled), test video: {test} frames → {}",

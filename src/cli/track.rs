@@ -14,6 +14,7 @@
 use super::track_session::{MapSource, SequenceSpec, Session};
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
+use crate::fusion::filter::CovarianceFrame;
 use crate::fusion::tracker::{Mode, TrackerConfig};
 use crate::geometry::load_poses;
 use glam::{DMat3, DVec3};
@@ -53,25 +54,40 @@ pub struct Args {
     /// `pf`, `template`, `silhouette` or `cnn`.
     #[arg(long, default_value = "pf")]
     mode: String,
-    /// N_p.
-    #[arg(long, default_value_t = 50)]
-    particles: usize,
+    /// Start from seed 000's Algorithm 1 exactly (§VI.E: N_p 50, σ 0.7, τ 0.3, C = diag(0.1) in
+    /// camera axes, random walk, no bound, no occlusion handling) instead of the measured best
+    /// configuration; the flags below still override single parameters.
+    #[arg(long)]
+    algorithm1: bool,
+    /// N_p (default 50).
+    #[arg(long)]
+    particles: Option<usize>,
     /// Particle RNG seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// σ, discount on unreliable frames.
-    #[arg(long, default_value_t = 0.7)]
-    discount: f64,
-    /// τ, max-weight threshold.
-    #[arg(long, default_value_t = 0.3)]
-    threshold: f64,
-    /// Diagonal of the proposal covariance C (mm²).
-    #[arg(long, default_value_t = 0.1)]
-    covariance: f64,
+    /// σ, discount on unreliable frames (default 0.7).
+    #[arg(long)]
+    discount: Option<f64>,
+    /// τ, max-weight threshold (default 0.3).
+    #[arg(long)]
+    threshold: Option<f64>,
+    /// Proposal covariance C (mm²): one value = diag(c) in camera axes (Algorithm 1); three
+    /// values `a,b,c` = diag in the viewing-ray frame (across the ray in x, in y, along the ray).
+    /// Default 0.1,0.1,0.01 (`--algorithm1`: 0.1).
+    #[arg(long)]
+    covariance: Option<String>,
     /// ρ, persistence of the error model: 1 = Algorithm 1's random walk, < 1 = a bounded,
-    /// stationary kinematic error (see docs/tracking.md).
-    #[arg(long, default_value_t = 1.0)]
-    persistence: f64,
+    /// stationary kinematic error (default 0.98; see docs/tracking.md).
+    #[arg(long)]
+    persistence: Option<f64>,
+    /// Bound on the position error (mm): particles beyond it are pulled back onto it; `none`
+    /// for no bound (default 4).
+    #[arg(long)]
+    max_error: Option<String>,
+    /// What to do when the tip is occluded at the current estimate: `ignore` (Algorithm 1),
+    /// `hold` (keep the estimate; the default) or `shaft` (score the shaft only).
+    #[arg(long)]
+    occlusion: Option<String>,
     /// κ size (odd).
     #[arg(long, default_value_t = 25)]
     kernel: usize,
@@ -189,18 +205,16 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => None,
     };
-    let mut cfg = TrackerConfig {
-        mode,
-        kernel: args.kernel,
-        ..Default::default()
+    let mut cfg = if args.algorithm1 {
+        TrackerConfig::algorithm1(mode)
+    } else {
+        TrackerConfig {
+            mode,
+            ..Default::default()
+        }
     };
-    cfg.filter.particles = args.particles;
-    cfg.filter.seed = args.seed;
-    cfg.filter.discount = args.discount;
-    cfg.filter.threshold = args.threshold;
-    cfg.filter.covariance = DMat3::from_diagonal(DVec3::splat(args.covariance));
-    cfg.filter.persistence = args.persistence;
-    cfg.filter.validate()?;
+    cfg.kernel = args.kernel;
+    apply_filter_flags(&args, &mut cfg)?;
     let mut session = Session {
         cfg,
         gpu,
@@ -212,6 +226,63 @@ pub fn run(args: Args) -> Result<()> {
         None => run_one(&args, &mut session, likelihood_on),
         Some(root) => run_batch(root, &args, shard, &mut session, likelihood_on),
     }
+}
+
+/// `--covariance`: one value (camera axes) or three (viewing-ray frame).
+fn parse_covariance(text: &str) -> Result<(DMat3, CovarianceFrame)> {
+    let vals: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| Error::Invalid(format!("--covariance {text:?}: {e}")))?;
+    let ok = |v: &[f64]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+    match vals.as_slice() {
+        [c] if ok(&vals) => Ok((
+            DMat3::from_diagonal(DVec3::splat(*c)),
+            CovarianceFrame::Camera,
+        )),
+        [a, b, c] if ok(&vals) => Ok((
+            DMat3::from_diagonal(DVec3::new(*a, *b, *c)),
+            CovarianceFrame::ViewingRay,
+        )),
+        _ => Err(Error::Invalid(format!(
+            "--covariance {text:?}: expected one value or three comma-separated values, each > 0 (mm²)"
+        ))),
+    }
+}
+
+/// The particle-filter flags over the chosen starting configuration.
+fn apply_filter_flags(args: &Args, cfg: &mut TrackerConfig) -> Result<()> {
+    let f = &mut cfg.filter;
+    f.seed = args.seed;
+    if let Some(v) = args.particles {
+        f.particles = v;
+    }
+    if let Some(v) = args.discount {
+        f.discount = v;
+    }
+    if let Some(v) = args.threshold {
+        f.threshold = v;
+    }
+    if let Some(c) = &args.covariance {
+        (f.covariance, f.covariance_frame) = parse_covariance(c)?;
+    }
+    if let Some(v) = args.persistence {
+        f.persistence = v;
+    }
+    if let Some(b) = &args.max_error {
+        f.max_error_mm = match b.as_str() {
+            "none" => None,
+            v => Some(v.parse().map_err(|e| {
+                Error::Invalid(format!("--max-error {v:?}: expected mm or `none` ({e})"))
+            })?),
+        };
+    }
+    if let Some(p) = &args.occlusion {
+        cfg.occlusion.policy = p.parse()?;
+    }
+    cfg.filter.validate()?;
+    Ok(())
 }
 
 /// One sequence from the flags.

@@ -99,13 +99,13 @@ fn load_rgb(path: &Path, (cw, ch): (u32, u32)) -> Result<Tensor> {
 
 /// Writes the CSV of per-frame records.
 fn records_csv(records: &[FrameRecord]) -> String {
-    let mut s = String::from("frame,mode,err_x_mm,err_y_mm,err_z_mm,pos_x_mm,pos_y_mm,pos_z_mm,max_weight,initialised,unreliable,template_dx,template_dy,template_scale,template_score,mask_pixels\n");
+    let mut s = String::from("frame,mode,err_x_mm,err_y_mm,err_z_mm,pos_x_mm,pos_y_mm,pos_z_mm,max_weight,initialised,unreliable,template_dx,template_dy,template_scale,template_score,mask_pixels,held,tip_occluded\n");
     for r in records {
         let f = r.filter.as_ref();
         let t = r.template.as_ref();
         let opt = |v: Option<String>| v.unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.frame,
             serde_json::to_value(r.mode)
                 .ok()
@@ -124,7 +124,9 @@ fn records_csv(records: &[FrameRecord]) -> String {
             opt(t.map(|t| t.dy.to_string())),
             opt(t.map(|t| t.scale.to_string())),
             opt(t.map(|t| t.score.to_string())),
-            r.mask_pixels
+            r.mask_pixels,
+            opt(f.map(|f| f.held.to_string())),
+            opt(r.tip.map(|c| c.occluded.to_string())),
         ));
     }
     s

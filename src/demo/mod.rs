@@ -24,10 +24,19 @@ pub struct DemoConfig {
     pub out_dir: PathBuf,
     /// `cpu`, `gpu` or `auto`.
     pub backend: String,
-    /// Seed of the synthetic data and the particle filter.
+    /// Seed of the maritime data (seed 001 part).
     pub seed: u64,
-    /// Endoscope test frames (seed 000 part).
+    /// Seeds of the endoscope test videos (seed 000 part); keep them apart from the seeds the
+    /// data was calibrated and the weights trained on (0–3, docs/tracking.md).
+    pub tracking_seeds: Vec<u64>,
+    /// Endoscope test frames per video.
     pub tracking_frames: u64,
+    /// Difficulty of the endoscope videos.
+    pub difficulty: crate::synth::Difficulty,
+    /// ToolNet-C weights to use instead of the embedded default.
+    pub toolnet: Option<PathBuf>,
+    /// Run the seed 001 part too.
+    pub detection: bool,
     /// Maritime trips (seed 001 part); the second one is a night trip.
     pub trips: usize,
     /// Frame pairs per trip.
@@ -44,7 +53,11 @@ impl Default for DemoConfig {
             out_dir: PathBuf::from("out/demo"),
             backend: "auto".into(),
             seed: 7,
-            tracking_frames: 60,
+            tracking_seeds: vec![7, 8],
+            tracking_frames: 150,
+            difficulty: crate::synth::Difficulty::Normal,
+            toolnet: None,
+            detection: true,
             trips: 2,
             frames_per_trip: 8,
             maritime_scale: 0.25,
@@ -60,8 +73,8 @@ pub struct DemoReport {
     pub backend: String,
     /// Seed 000 part.
     pub tracking: tracking::TrackingReport,
-    /// Seed 001 part.
-    pub detection: detection::DetectionReport,
+    /// Seed 001 part (when run).
+    pub detection: Option<detection::DetectionReport>,
     /// Wall time of the whole run (s).
     pub seconds: f64,
     /// Files written.
@@ -108,27 +121,43 @@ pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
 /// Runs both parts and writes `report.json` beside the figures.
 pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     let start = Instant::now();
-    if cfg.tracking_frames == 0 || cfg.trips == 0 || cfg.frames_per_trip == 0 {
+    if cfg.tracking_frames == 0
+        || cfg.tracking_seeds.is_empty()
+        || cfg.trips == 0
+        || cfg.frames_per_trip == 0
+    {
         return Err(Error::Invalid(
-            "demo: tracking frames, trips and frames per trip must all be at least 1".into(),
+            "demo: tracking frames, tracking seeds, trips and frames per trip must all be at least 1".into(),
         ));
     }
     std::fs::create_dir_all(&cfg.out_dir).map_err(|e| Error::io(&cfg.out_dir, e))?;
     let selection = select_with_reason(&cfg.backend)?;
     let backend_line = format!("{} ({})", selection.backend.name(), selection.reason);
 
-    let toolnet = embedded::load(ModelKind::ToolNetC)?;
-    let rgbt_models: Vec<_> = [
-        ModelKind::WNetS,
-        ModelKind::UNetS4,
-        ModelKind::UNetS,
-        ModelKind::UNetS3,
-    ]
-    .into_iter()
-    .map(|k| Ok((k, embedded::load(k)?)))
-    .collect::<Result<_>>()?;
+    let toolnet = match &cfg.toolnet {
+        Some(p) => crate::nn::models::load_model(p, Some(ModelKind::ToolNetC))?.1,
+        None => embedded::load(ModelKind::ToolNetC)?,
+    };
+    let rgbt_models: Vec<_> = if cfg.detection {
+        [
+            ModelKind::WNetS,
+            ModelKind::UNetS4,
+            ModelKind::UNetS,
+            ModelKind::UNetS3,
+        ]
+        .into_iter()
+        .map(|k| Ok((k, embedded::load(k)?)))
+        .collect::<Result<_>>()?
+    } else {
+        Vec::new()
+    };
 
-    let steps = cfg.tracking_frames + cfg.trips as u64 + rgbt_models.len() as u64;
+    let detection_steps = if cfg.detection {
+        cfg.trips as u64 + rgbt_models.len() as u64
+    } else {
+        0
+    };
+    let steps = cfg.tracking_frames * cfg.tracking_seeds.len() as u64 + detection_steps;
     let bar = if cfg.progress {
         ProgressBar::new(steps)
     } else {
@@ -145,24 +174,30 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
         selection.backend.as_ref(),
         selection.context.as_ref(),
         &toolnet,
+        &tracking::table_methods(),
         cfg.tracking_frames,
-        cfg.seed,
-        &cfg.out_dir,
+        &cfg.tracking_seeds,
+        cfg.difficulty,
+        Some(&cfg.out_dir),
         &tick,
     )?;
-    bar.set_message("RGB–thermal detection");
-    let detection = detection::run(
-        selection.backend.as_ref(),
-        &rgbt_models,
-        detection::DetectionSettings {
-            seed: cfg.seed,
-            trips: cfg.trips,
-            frames: cfg.frames_per_trip,
-            scale: cfg.maritime_scale,
-        },
-        &cfg.out_dir,
-        &tick,
-    )?;
+    let detection = if cfg.detection {
+        bar.set_message("RGB–thermal detection");
+        Some(detection::run(
+            selection.backend.as_ref(),
+            &rgbt_models,
+            detection::DetectionSettings {
+                seed: cfg.seed,
+                trips: cfg.trips,
+                frames: cfg.frames_per_trip,
+                scale: cfg.maritime_scale,
+            },
+            &cfg.out_dir,
+            &tick,
+        )?)
+    } else {
+        None
+    };
     bar.finish_and_clear();
 
     let mut outputs: Vec<PathBuf> = std::fs::read_dir(&cfg.out_dir)

@@ -3,7 +3,7 @@
 //! threshold of maximum mean IoU, COCO AP, and P/R/F1 with TP/FP/FN per size class).
 
 use super::detection::DetectionReport;
-use super::tracking::{MethodScores, TrackingReport};
+use super::tracking::{MethodScores, TipErrors, TrackingReport};
 use super::DemoReport;
 use std::fmt::Write;
 
@@ -22,13 +22,60 @@ fn seed000_rows(s: &mut String, rows: &[MethodScores]) {
     }
 }
 
+/// One line per pattern of seed 000 Tables I–II: `holds` or `DOES NOT HOLD`, with the numbers.
+pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
+    let (cnn, sil) = (&t.single_sources[0], &t.single_sources[1]);
+    let (tm, pf) = (&t.fusion[0], &t.fusion[t.fusion.len() - 1]);
+    let best = cnn.dsc.max(sil.dsc);
+    let verdict = |ok: bool| if ok { "holds" } else { "DOES NOT HOLD" };
+    let no_tip = TipErrors::default();
+    let tip = t.tips.last().map(|(_, e)| e).unwrap_or(&no_tip);
+    vec![
+        format!(
+            "Table I, far outliers (seed: CNN mDSC* 8.4 points above its mDSC): {} — {:.1} → {:.1} (+{:.1})",
+            verdict(cnn.dsc_star - cnn.dsc >= 3.0),
+            cnn.dsc,
+            cnn.dsc_star,
+            cnn.dsc_star - cnn.dsc
+        ),
+        format!(
+            "Table I, the silhouette within a few points of the CNN (seed: 85.6 vs 82.4): {} — {:.1} vs {:.1}",
+            verdict((sil.dsc - cnn.dsc).abs() <= 6.0),
+            sil.dsc,
+            cnn.dsc
+        ),
+        format!(
+            "Table II, the particle filter ≥ the best single source + 5 (seed: +8–9): {} — {:.1} vs {:.1} ({:+.1})",
+            verdict(pf.dsc >= best + 5.0),
+            pf.dsc,
+            best,
+            pf.dsc - best
+        ),
+        format!(
+            "Table II, template matching above the best single source and below the filter (seed: 90.3 between 85.6 and 94.6): {} — {:.1}",
+            verdict(tm.dsc > best && tm.dsc < pf.dsc),
+            tm.dsc
+        ),
+        format!(
+            "The filter refines the kinematic pose (tip error lower on average and on ≥ 80 % of frames): {} — {:.2} → {:.2} px, lower on {:.0} % of frames",
+            verdict(tip.refined_px < tip.kinematic_px && tip.improved_share >= 0.8),
+            tip.kinematic_px,
+            tip.refined_px,
+            100.0 * tip.improved_share
+        ),
+    ]
+}
+
 /// Seed 000 Tables I and II.
 pub fn tracking_tables(t: &TrackingReport) -> String {
     let mut s = String::new();
+    let seeds: Vec<String> = t.seeds.iter().map(|v| v.to_string()).collect();
     let _ = writeln!(
         s,
-        "Table I — single sources on {} synthetic test frames (%, threshold 0.7 for the CNN)",
-        t.frames
+        "Table I — single sources on {} synthetic test frames (seeds {}; tip occluded in {}) (%, threshold 0.7 for the CNN)",
+        t.frames,
+        seeds.join(", "),
+        t.occluded_frames
     );
     seed000_rows(&mut s, &t.single_sources);
     let _ = writeln!(
@@ -36,12 +83,26 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
         "\nTable II — fusion of the CNN map and the projected silhouette (%)"
     );
     seed000_rows(&mut s, &t.fusion);
+    for (name, e) in &t.tips {
+        let _ = writeln!(
+            s,
+            "  tip error, {name}: image plane {:.2} px → {:.2} px (lower on {:.0} % of frames); depth {:.2} mm → {:.2} mm",
+            e.kinematic_px,
+            e.refined_px,
+            100.0 * e.improved_share,
+            e.kinematic_depth_mm,
+            e.refined_depth_mm
+        );
+    }
     let _ = writeln!(
         s,
-        "  kinematic position error {:.2} mm → {:.2} mm after the particle filter; {} unreliable \
-         frames (max weight < τ); likelihood on {}",
-        t.kinematic_error_mm, t.refined_error_mm, t.reinitialisations, t.likelihood_backend
+        "  last filter: {} unreliable frames (max weight < τ), tip judged occluded on {}; likelihood on {}",
+        t.reinitialisations, t.tip_occluded, t.likelihood_backend
     );
+    let _ = writeln!(s, "\nSeed 000 patterns:");
+    for line in tracking_patterns(t) {
+        let _ = writeln!(s, "  {line}");
+    }
     s
 }
 
@@ -161,7 +222,7 @@ pub fn render(r: &DemoReport) -> String {
         "backend: {}\n\n{}\n{}\nwrote {} files; {:.1} s in all\n",
         r.backend,
         tracking_tables(&r.tracking),
-        detection_tables(&r.detection),
+        r.detection.as_ref().map(detection_tables).unwrap_or_default(),
         r.outputs.len(),
         r.seconds
     )

@@ -12,6 +12,15 @@
 //!   systematic resampling. *Choice:* if every suppressed weight is 0 (all wᵢ equal) the
 //!   normalised weights are uniform.
 //!
+//! Beyond the seed (each off in [`FilterConfig::algorithm1`], the reproduction):
+//! * **per-axis proposal covariance** in the frame of the viewing ray through the instrument
+//!   tip ([`CovarianceFrame::ViewingRay`]): eq. (4) barely sees depth, so C can be small along
+//!   the ray and larger across it;
+//! * **bounded error model**: ρ < 1 ([`FilterConfig::persistence`]) and a hard bound on ‖eᵢ‖
+//!   ([`FilterConfig::max_error_mm`], the navigation system's accuracy);
+//! * **hold** ([`ParticleFilter::hold`]): a frame whose observation the caller judges unusable
+//!   (the tip occluded) keeps the particles and the estimate.
+//!
 //! Lengths (e, C) are in millimetres in the camera frame. Every draw comes from one seeded RNG.
 
 use crate::error::{Error, Result};
@@ -20,7 +29,19 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use serde::Serialize;
 
-/// Filter parameters (defaults from seed 000 §VI.E).
+/// The axes the proposal covariance C is given in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CovarianceFrame {
+    /// The camera axes (x right, y down, z forward): Algorithm 1 with C = diag(c).
+    Camera,
+    /// (across the ray in the image's x direction, across it in y, along the viewing ray through
+    /// the instrument tip at the kinematic pose), re-oriented every frame.
+    ViewingRay,
+}
+
+/// Filter parameters. [`FilterConfig::algorithm1`] is seed 000 §VI.E exactly; the default is
+/// the best configuration measured on the synthetic benchmark (docs/tracking.md).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterConfig {
     /// N_p, number of particles (50).
@@ -29,8 +50,13 @@ pub struct FilterConfig {
     pub discount: f64,
     /// τ, minimum max-weight for a reliable observation (0.3).
     pub threshold: f64,
-    /// C, proposal covariance in mm² (diag(0.1)).
+    /// C, proposal covariance in mm² (diag(0.1) in Algorithm 1), in `covariance_frame` axes.
     pub covariance: DMat3,
+    /// The axes of `covariance`.
+    pub covariance_frame: CovarianceFrame,
+    /// Bound on ‖eᵢ‖ (mm): particles drawn farther are pulled back onto the sphere of this
+    /// radius (None: unbounded, Algorithm 1).
+    pub max_error_mm: Option<f64>,
     /// ρ in eᵢₜ ~ N(ρ·eᵢₜ₋₁, C). 1 (the default) is Algorithm 1 exactly: a random walk, which
     /// drifts without bound along directions eq. (4) barely observes (depth, the shaft axis).
     /// ρ < 1 is a first-order Gauss–Markov error model whose stationary spread is
@@ -43,17 +69,31 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
-            particles: 50,
-            discount: 0.7,
-            threshold: 0.3,
-            covariance: DMat3::from_diagonal(DVec3::splat(0.1)),
-            persistence: 1.0,
-            seed: 0,
+            covariance: DMat3::from_diagonal(DVec3::new(0.1, 0.1, 0.01)),
+            covariance_frame: CovarianceFrame::ViewingRay,
+            persistence: 0.98,
+            max_error_mm: Some(4.0),
+            ..Self::algorithm1()
         }
     }
 }
 
 impl FilterConfig {
+    /// Seed 000 Algorithm 1 with §VI.E's parameters: N_p = 50, σ = 0.7, τ = 0.3,
+    /// C = diag(0.1) mm² in camera axes, a random walk (ρ = 1), no bound.
+    pub fn algorithm1() -> Self {
+        Self {
+            particles: 50,
+            discount: 0.7,
+            threshold: 0.3,
+            covariance: DMat3::from_diagonal(DVec3::splat(0.1)),
+            covariance_frame: CovarianceFrame::Camera,
+            max_error_mm: None,
+            persistence: 1.0,
+            seed: 0,
+        }
+    }
+
     /// Checks the parameters and returns the Cholesky factor L of C (C = L Lᵀ).
     pub fn validate(&self) -> Result<DMat3> {
         if self.particles == 0 {
@@ -72,6 +112,13 @@ impl FilterConfig {
                 "particle filter: persistence ρ must be in (0, 1], got {}",
                 self.persistence
             )));
+        }
+        if let Some(b) = self.max_error_mm {
+            if !(b.is_finite() && b > 0.0) {
+                return Err(Error::Invalid(format!(
+                    "particle filter: the error bound must be > 0 mm, got {b}"
+                )));
+            }
         }
         if !self.threshold.is_finite() {
             return Err(Error::Invalid(format!(
@@ -126,6 +173,8 @@ pub struct FrameEstimate {
     pub unreliable: bool,
     /// Effective sample size 1 / Σ wᵢ² after normalisation (update frames only).
     pub effective_particles: Option<f64>,
+    /// The caller held the filter on this frame ([`ParticleFilter::hold`]).
+    pub held: bool,
 }
 
 /// Algorithm 1's state.
@@ -170,26 +219,66 @@ impl ParticleFilter {
         self.estimate
     }
 
-    fn gaussian(&mut self) -> DVec3 {
+    /// A draw from N(0, C) with C rotated by `axes` (camera ← proposal frame).
+    fn gaussian(&mut self, axes: &DMat3) -> DVec3 {
         let z = DVec3::new(
             self.rng.sample(StandardNormal),
             self.rng.sample(StandardNormal),
             self.rng.sample(StandardNormal),
         );
-        self.chol * z
+        *axes * (self.chol * z)
     }
 
-    /// One step of Algorithm 1. `likelihood` scores particle offsets with eq. (4) (any backend)
-    /// and must return one finite value per particle.
+    /// Pulls `e` back onto the error bound.
+    fn bounded(&self, e: DVec3) -> DVec3 {
+        match self.cfg.max_error_mm {
+            Some(b) if e.length() > b => e * (b / e.length()),
+            _ => e,
+        }
+    }
+
+    /// Holds the filter on a frame whose observation is unusable: t advances, the particles
+    /// and the estimate stay (and an initialisation still pending stays pending).
+    pub fn hold(&mut self) -> FrameEstimate {
+        let t = self.t;
+        self.t += 1;
+        FrameEstimate {
+            t,
+            error_mm: self.estimate.to_array(),
+            max_weight: None,
+            initialised: false,
+            unreliable: false,
+            effective_particles: None,
+            held: true,
+        }
+    }
+
+    /// One step of Algorithm 1 with the covariance in camera axes (see [`Self::step_on_ray`]).
     pub fn step(
         &mut self,
         likelihood: impl FnOnce(&[DVec3]) -> Result<Vec<f64>>,
     ) -> Result<FrameEstimate> {
+        self.step_on_ray(DVec3::Z, likelihood)
+    }
+
+    /// One step of Algorithm 1. `ray` is the viewing ray through the instrument tip (camera
+    /// frame; used with [`CovarianceFrame::ViewingRay`]). `likelihood` scores particle offsets
+    /// (eq. (4) on any backend, or a variant) and must return one finite value per particle.
+    pub fn step_on_ray(
+        &mut self,
+        ray: DVec3,
+        likelihood: impl FnOnce(&[DVec3]) -> Result<Vec<f64>>,
+    ) -> Result<FrameEstimate> {
+        let axes = match self.cfg.covariance_frame {
+            CovarianceFrame::Camera => DMat3::IDENTITY,
+            CovarianceFrame::ViewingRay => ray_axes(ray),
+        };
         let t = self.t;
         self.t += 1;
         if !self.initialised {
             for i in 0..self.particles.len() {
-                self.particles[i] = self.gaussian();
+                let g = self.gaussian(&axes);
+                self.particles[i] = self.bounded(g);
             }
             self.initialised = true;
             return Ok(FrameEstimate {
@@ -199,11 +288,12 @@ impl ParticleFilter {
                 initialised: true,
                 unreliable: false,
                 effective_particles: None,
+                held: false,
             });
         }
         for i in 0..self.particles.len() {
-            let g = self.gaussian();
-            self.particles[i] = self.particles[i] * self.cfg.persistence + g;
+            let g = self.gaussian(&axes);
+            self.particles[i] = self.bounded(self.particles[i] * self.cfg.persistence + g);
         }
         let w = likelihood(&self.particles)?;
         if w.len() != self.particles.len() {
@@ -230,6 +320,7 @@ impl ParticleFilter {
                 initialised: false,
                 unreliable: true,
                 effective_particles: None,
+                held: false,
             });
         }
         let norm = suppress_and_normalise(&w);
@@ -245,8 +336,22 @@ impl ParticleFilter {
             initialised: false,
             unreliable: false,
             effective_particles: Some(ess),
+            held: false,
         })
     }
+}
+
+/// Rotation camera ← viewing-ray frame: columns (across the ray towards the camera's x,
+/// across it towards y, along the ray). A degenerate ray gives the camera axes.
+pub fn ray_axes(ray: DVec3) -> DMat3 {
+    let z = ray.normalize_or_zero();
+    if z == DVec3::ZERO {
+        return DMat3::IDENTITY;
+    }
+    let helper = if z.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+    let x = (helper - z * helper.dot(z)).normalize();
+    let y = z.cross(x);
+    DMat3::from_cols(x, y, z)
 }
 
 /// Weight suppression eq. (5), wᵢ* = max(0, wᵢ − mean w), then normalisation to sum 1
@@ -301,7 +406,7 @@ mod tests {
         let run = |seed| {
             let mut f = ParticleFilter::new(FilterConfig {
                 seed,
-                ..Default::default()
+                ..FilterConfig::algorithm1()
             })
             .unwrap();
             let mut out = Vec::new();
@@ -327,7 +432,7 @@ mod tests {
 
     #[test]
     fn low_weights_discount_and_reinitialise() {
-        let mut f = ParticleFilter::new(FilterConfig::default()).unwrap();
+        let mut f = ParticleFilter::new(FilterConfig::algorithm1()).unwrap();
         let target = DVec3::new(1.0, 0.0, 0.0);
         let first = f
             .step(|_| unreachable!("initialisation frames are not weighted"))
@@ -361,7 +466,7 @@ mod tests {
             let mut f = ParticleFilter::new(FilterConfig {
                 persistence,
                 particles: 400,
-                ..Default::default()
+                ..FilterConfig::algorithm1()
             })
             .unwrap();
             for _ in 0..400 {
@@ -384,7 +489,7 @@ mod tests {
         );
         let mut g = ParticleFilter::new(FilterConfig {
             persistence: 0.9,
-            ..Default::default()
+            ..FilterConfig::algorithm1()
         })
         .unwrap();
         for _ in 0..400 {
@@ -397,6 +502,49 @@ mod tests {
         );
         assert!(ParticleFilter::new(FilterConfig {
             persistence: 1.5,
+            ..Default::default()
+        })
+        .is_err());
+    }
+
+    /// Along the ray the spread follows the ray component of C, across it the lateral ones;
+    /// the bound holds for every particle; a held frame changes nothing.
+    #[test]
+    fn viewing_ray_covariance_bound_and_hold() {
+        let ray = DVec3::new(0.3, -0.2, 1.0).normalize();
+        let mut f = ParticleFilter::new(FilterConfig {
+            particles: 2000,
+            covariance: DMat3::from_diagonal(DVec3::new(0.2, 0.2, 0.002)),
+            covariance_frame: CovarianceFrame::ViewingRay,
+            persistence: 1.0,
+            max_error_mm: Some(1.0),
+            ..FilterConfig::algorithm1()
+        })
+        .unwrap();
+        f.step_on_ray(ray, |_| unreachable!()).unwrap();
+        let n = f.particles().len() as f64;
+        let along = (f.particles().iter().map(|p| p.dot(ray).powi(2)).sum::<f64>() / n).sqrt();
+        let across = (f
+            .particles()
+            .iter()
+            .map(|p| (*p - ray * p.dot(ray)).length_squared() / 2.0)
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        assert!((along - 0.002f64.sqrt()).abs() < 0.15 * 0.002f64.sqrt(), "{along}");
+        assert!((across - 0.2f64.sqrt()).abs() < 0.1 * 0.2f64.sqrt(), "{across}");
+        for _ in 0..30 {
+            f.step_on_ray(ray, |ps| Ok(vec![1.0; ps.len()])).unwrap();
+        }
+        assert!(f.particles().iter().all(|p| p.length() <= 1.0 + 1e-12));
+        let (before, parts) = (f.estimate(), f.particles().to_vec());
+        let h = f.hold();
+        assert!(h.held && h.error_mm == before.to_array());
+        assert_eq!(f.particles(), &parts[..]);
+        let a = ray_axes(ray);
+        assert!((a.transpose() * a - DMat3::IDENTITY).abs().to_cols_array().iter().all(|v| *v < 1e-12));
+        assert!(ParticleFilter::new(FilterConfig {
+            max_error_mm: Some(0.0),
             ..Default::default()
         })
         .is_err());

@@ -5,9 +5,10 @@
 pub mod filter;
 pub mod gpu_likelihood;
 pub mod likelihood;
+pub mod occlusion;
 pub mod template;
 pub mod tracker;
 
-pub use filter::{FilterConfig, FrameEstimate, ParticleFilter};
+pub use filter::{CovarianceFrame, FilterConfig, FrameEstimate, ParticleFilter};
 pub use likelihood::{ConfidenceMap, LikelihoodTerms, ParticleScene, DEFAULT_KERNEL};
 pub use template::{TemplateMatch, TemplateMatcher};

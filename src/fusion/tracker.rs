@@ -5,6 +5,7 @@
 
 use super::filter::{FilterConfig, FrameEstimate, ParticleFilter};
 use super::likelihood::{ConfidenceMap, ParticleScene, DEFAULT_KERNEL};
+use super::occlusion::{check_tip, InstrumentParts, OcclusionConfig, OcclusionPolicy, TipCheck};
 use super::template::{TemplateMatch, TemplateMatcher};
 use crate::error::{Error, Result};
 use crate::geometry::projection::PosedInstrument;
@@ -78,6 +79,8 @@ pub struct TrackerConfig {
     pub mode: Mode,
     /// Particle-filter parameters.
     pub filter: FilterConfig,
+    /// What the particle filter does when the tip is occluded.
+    pub occlusion: OcclusionConfig,
     /// κ size for eq. (4).
     pub kernel: usize,
     /// Template-matching search.
@@ -86,11 +89,27 @@ pub struct TrackerConfig {
     pub cnn_threshold: f32,
 }
 
+impl TrackerConfig {
+    /// Seed 000 exactly: Algorithm 1 with §VI.E's parameters, no occlusion handling.
+    pub fn algorithm1(mode: Mode) -> Self {
+        Self {
+            mode,
+            filter: FilterConfig::algorithm1(),
+            occlusion: OcclusionConfig {
+                policy: OcclusionPolicy::Ignore,
+                ..OcclusionConfig::default()
+            },
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
             mode: Mode::Pf,
             filter: FilterConfig::default(),
+            occlusion: OcclusionConfig::default(),
             kernel: DEFAULT_KERNEL,
             template: TemplateMatcher::default(),
             cnn_threshold: 0.7,
@@ -113,6 +132,8 @@ pub struct FrameRecord {
     pub pose: [[f64; 4]; 4],
     /// Filter details (pf mode).
     pub filter: Option<FrameEstimate>,
+    /// The tip-visibility check (pf mode with an occlusion policy).
+    pub tip: Option<TipCheck>,
     /// Template correction (template mode, when the prior is in view).
     pub template: Option<TemplateMatch>,
     /// Pixels in the final mask.
@@ -127,6 +148,7 @@ pub struct Tracker {
     tracker_from_instrument: RigidTransform,
     camera_from_endoscope: Option<RigidTransform>,
     filter: ParticleFilter,
+    parts: InstrumentParts,
     evaluator: Box<dyn LikelihoodEvaluator>,
 }
 
@@ -141,7 +163,15 @@ impl Tracker {
         camera.validate("camera")?;
         instrument.validate("instrument")?;
         let filter = ParticleFilter::new(cfg.filter.clone())?;
+        if !(cfg.occlusion.ratio.is_finite() && cfg.occlusion.ratio >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "occlusion check: ratio must be ≥ 0, got {}",
+                cfg.occlusion.ratio
+            )));
+        }
+        let parts = InstrumentParts::new(instrument, cfg.occlusion.distal_mm)?;
         Ok(Self {
+            parts,
             camera_from_endoscope: camera.camera_from_endoscope()?,
             tracker_from_instrument: instrument.tracker_from_instrument()?,
             grid: instrument.surface_grid(),
@@ -198,14 +228,46 @@ impl Tracker {
         let fov_full = self.camera.fov_spans();
         let mut template = None;
         let mut filter = None;
+        let mut tip = None;
         let mut error = DVec3::ZERO;
         let mask = match self.cfg.mode {
             Mode::Pf => {
-                let scene = ParticleScene::new(map_cam, posed_full.clone(), map, self.cfg.kernel)?;
-                let ev = &mut self.evaluator;
-                let est = self
-                    .filter
-                    .step(|offsets| ev.evaluate(&scene, map, offsets))?;
+                let prior = self.filter.estimate();
+                let ray = c_t_i.translation + prior;
+                let oc = self.cfg.occlusion;
+                let mut posed = posed_full.clone();
+                let mut hold = false;
+                if oc.policy != OcclusionPolicy::Ignore {
+                    let ctx = super::likelihood::LikelihoodContext::new(
+                        map,
+                        &map_cam,
+                        self.cfg.kernel,
+                    )?;
+                    let check = check_tip(
+                        &ctx,
+                        &map_cam,
+                        &self.parts.distal(&c_t_i),
+                        &self.parts.shaft(&c_t_i),
+                        prior,
+                        oc.ratio,
+                    );
+                    if check.occluded {
+                        match oc.policy {
+                            OcclusionPolicy::Hold => hold = true,
+                            OcclusionPolicy::Shaft => posed = self.parts.shaft(&c_t_i),
+                            OcclusionPolicy::Ignore => {}
+                        }
+                    }
+                    tip = Some(check);
+                }
+                let est = if hold {
+                    self.filter.hold()
+                } else {
+                    let scene = ParticleScene::new(map_cam, posed, map, self.cfg.kernel)?;
+                    let ev = &mut self.evaluator;
+                    self.filter
+                        .step_on_ray(ray, |offsets| ev.evaluate(&scene, map, offsets))?
+                };
                 error = DVec3::from_array(est.error_mm);
                 filter = Some(est);
                 posed_full
@@ -266,6 +328,7 @@ impl Tracker {
             position_mm: refined.translation.to_array(),
             pose: refined.to_rows(),
             filter,
+            tip,
             template,
             mask_pixels: mask.count(),
         };

@@ -10,9 +10,10 @@
 //! the mask when the instrument covers it in at least half of the sub-exposures — exactly the
 //! pixels whose colour is more instrument than tissue.
 
+pub use super::endoscope_difficulty::{Difficulty, Knobs, OcclusionSpells};
 use super::endoscope_kinematics::{PoseErrorModel, Trajectory, Wave};
-use super::endoscope_tissue::{TissueCanvas, TissueSample, TISSUE_SAMPLES};
-use super::noise::{gauss, hash4, mix64};
+use super::endoscope_tissue::{Distractors, TissueCanvas, TissueSample, TISSUE_SAMPLES};
+use super::noise::{fbm, gauss, hash4, mix64, unit, value_noise};
 use crate::error::{Error, Result};
 use crate::geometry::projection::PosedInstrument;
 use crate::geometry::{convex_hull, Camera, Instrument, RigidTransform, RowSpans, SurfaceGrid};
@@ -27,29 +28,6 @@ pub const ENDOSCOPE_FPS: f64 = 30.0;
 /// The default endoscope camera (the geometry asset), compiled in.
 pub const DEFAULT_CAMERA_JSON: &str = include_str!("../../assets/camera/endoscope_320x240.json");
 
-/// How hard the sequence is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Difficulty {
-    /// Slow motion, steady light, small pose errors, no occlusion.
-    Easy,
-    /// The paper's mix.
-    Normal,
-    /// Frequent fast motion, occlusion, strong light changes, large pose errors.
-    Hard,
-}
-
-impl Difficulty {
-    /// (fast-motion scale, occlusion share, brightness swing, pose-error magnitude, reflections)
-    fn knobs(self) -> (f64, f64, f64, f64, f64) {
-        match self {
-            Difficulty::Easy => (0.0, 0.0, 0.1, 0.5, 0.0),
-            Difficulty::Normal => (1.0, 0.15, 0.35, 1.0, 0.5),
-            Difficulty::Hard => (2.0, 0.3, 0.6, 1.8, 1.0),
-        }
-    }
-}
-
 /// What to generate for one sequence.
 #[derive(Debug, Clone)]
 pub struct EndoscopeConfig {
@@ -60,6 +38,8 @@ pub struct EndoscopeConfig {
     pub sequence: u32,
     /// Difficulty.
     pub difficulty: Difficulty,
+    /// The knobs (from `difficulty`; callers may override single ones, e.g. the occlusion).
+    pub knobs: Knobs,
     /// Camera (defaults to [`DEFAULT_CAMERA_JSON`]).
     pub camera: Camera,
     /// Instrument (defaults to the Ø4 mm debrider).
@@ -75,6 +55,7 @@ impl EndoscopeConfig {
             seed,
             sequence,
             difficulty,
+            knobs: difficulty.knobs(),
             camera,
             instrument: Instrument::debrider(),
         })
@@ -121,6 +102,7 @@ pub struct EndoscopeGenerator {
     occlusion: Wave,
     occluder: (f64, f64, f64),
     reflection: Wave,
+    smoke: (Wave, Wave),
     noise_seed: u64,
 }
 
@@ -129,14 +111,22 @@ impl EndoscopeGenerator {
     pub fn new(config: EndoscopeConfig) -> Result<Self> {
         config.camera.validate("endoscope camera")?;
         config.instrument.validate("instrument")?;
+        config.knobs.occlusion.validate("endoscope occlusion")?;
         let seq_seed = mix64(config.seed.wrapping_mul(0x9E37) ^ (config.sequence as u64 + 101));
         let mut rng = StdRng::seed_from_u64(seq_seed);
-        let (fast, _, swing, err, _) = config.difficulty.knobs();
+        let k = config.knobs;
+        let (fast, swing, err) = (k.fast_motion, k.brightness_swing, k.pose_error);
         let tissue_id =
             (mix64(config.seed) as usize + config.sequence as usize * 2) % TISSUE_SAMPLES;
         let tissue = TissueSample::preset(tissue_id);
         let (w, h) = (config.camera.width as usize, config.camera.height as usize);
-        let canvas = TissueCanvas::new(&tissue, seq_seed ^ 0x7155, w * 2, h * 2);
+        // The canvas is magnified 2× into the image: one field of view spans w/2 × h/2 of it.
+        let distractors = Distractors {
+            grey_patches: k.grey_patches,
+            blood: k.blood,
+            view_area: (w * h) as f64 / 4.0,
+        };
+        let canvas = TissueCanvas::new(&tissue, seq_seed ^ 0x7155, w * 2, h * 2, &distractors);
         let trajectory = Trajectory::random(&mut rng, fast, 14.0);
         let errors = PoseErrorModel::random(&mut rng, err, seq_seed ^ 0xE770);
         Ok(EndoscopeGenerator {
@@ -159,6 +149,10 @@ impl EndoscopeGenerator {
                 rng.random_range(0.7..1.3),
             ),
             reflection: Wave::random(&mut rng, &[1.0], (0.1, 0.3)),
+            smoke: (
+                Wave::random(&mut rng, &[0.7, 0.5], (0.1, 0.35)),
+                Wave::random(&mut rng, &[0.3], (0.05, 0.2)),
+            ),
             noise_seed: seq_seed ^ 0x4015E,
             config,
         })
@@ -174,6 +168,21 @@ impl EndoscopeGenerator {
         self.errors.measured(&self.trajectory, frame, ENDOSCOPE_FPS)
     }
 
+    /// The occlusion spell frame `frame` lies in: `Some(cycle)` for a bounded spell,
+    /// `Some(u64::MAX)` in a window of the `clean` level's timing wave, `None` when the tip is
+    /// free (it may still be hidden by nothing else).
+    pub fn occlusion_spell(&self, frame: u64) -> Option<u64> {
+        let k = &self.config.knobs;
+        let t = frame as f64 / ENDOSCOPE_FPS;
+        if k.occlusion.share > 0.0 {
+            k.occlusion.active(self.noise_seed ^ 0x5BE1, t)
+        } else if k.occlusion_wave > 0.0 && self.occlusion.at(t) > 1.0 - 2.0 * k.occlusion_wave {
+            Some(u64::MAX)
+        } else {
+            None
+        }
+    }
+
     /// Pixel position of the distal end at time `t`.
     fn tip_pixel(&self, t: f64) -> Option<DVec2> {
         self.config
@@ -186,7 +195,8 @@ impl EndoscopeGenerator {
         let cam = &self.config.camera;
         let (w, h) = (cam.width as usize, cam.height as usize);
         let t = frame as f64 / ENDOSCOPE_FPS;
-        let (fast, occ_share, swing, _, refl_share) = self.config.difficulty.knobs();
+        let k = self.config.knobs;
+        let (fast, swing, refl_share) = (k.fast_motion, k.brightness_swing, k.reflections);
         // Motion blur: sub-exposures spread over one frame interval when the tip moves fast.
         let speed = match (
             self.tip_pixel(t - 0.5 / ENDOSCOPE_FPS),
@@ -217,24 +227,34 @@ impl EndoscopeGenerator {
                 for x in x0.max(0)..x1.min(w as i32) {
                     let i = y * w + x as usize;
                     coverage[i] += 1;
-                    let c =
-                        shade_instrument(cam, &self.config.instrument, &pose, x as f64, y as f64);
+                    let c = shade_instrument(
+                        cam,
+                        &self.config.instrument,
+                        &pose,
+                        (x as f64, y as f64),
+                        (k.blood, self.noise_seed),
+                    );
                     for ch in 0..3 {
                         inst_rgb[i][ch] += c[ch];
                     }
                 }
             }
         }
-        // Tissue contact: a fold of tissue over the tip in occlusion windows.
-        let occluding = occ_share > 0.0 && self.occlusion.at(t) > 1.0 - 2.0 * occ_share;
-        let occluder = if occluding {
+        // Tissue contact: a fold of tissue over the tip, in bounded spells (or, for `clean`, in
+        // the windows of the old timing wave). Each spell draws its own fold.
+        let spell = self.occlusion_spell(frame);
+        let occluder = spell.and_then(|cycle| {
+            let fold = if cycle == u64::MAX {
+                self.occluder
+            } else {
+                let r = |i: u64| unit(hash4(self.noise_seed, cycle, i, 0xF01D));
+                (r(0) - 0.5, r(1) - 0.5, 0.7 + 0.6 * r(2))
+            };
             self.tip_pixel(t).map(|p| {
-                let r = 14.0 * self.occluder.2 * (40.0 / self.true_pose(frame).translation.z);
-                (p + DVec2::new(self.occluder.0, self.occluder.1) * r, r)
+                let r = 14.0 * fold.2 * (40.0 / self.true_pose(frame).translation.z);
+                (p + DVec2::new(fold.0, fold.1) * r, r, fold.0)
             })
-        } else {
-            None
-        };
+        });
         // Mirror reflection of the instrument on the wet tissue (a distractor, not in the GT).
         let reflection = if refl_share > 0.0 && self.reflection.at(t) > 1.0 - 1.4 * refl_share {
             Some(self.reflection_spans(&self.true_pose(frame)))
@@ -251,6 +271,9 @@ impl EndoscopeGenerator {
             1.0
         };
         let gain = (1.0 + self.brightness.at(t)).max(0.25) * jump;
+        // Smoke episodes: density of the haze now (0 outside episodes).
+        let smoke = k.smoke
+            * ((self.smoke.0.at(t) + self.smoke.1.at(t) - 0.3) / 0.9).clamp(0.0, 1.0);
         let fov = cam.fov;
         let mut image = RgbImage::new(cam.width, cam.height);
         let mut mask = GrayImage::new(cam.width, cam.height);
@@ -269,17 +292,16 @@ impl EndoscopeGenerator {
                 // Wet specular highlights (they shimmer as the scope moves).
                 let sparkle = wet * (0.6 + 0.4 * (t * 3.0 + x as f64 * 0.05).sin());
                 for c in tissue.iter_mut() {
-                    *c += sparkle * 1.2;
+                    *c += sparkle * k.specular;
                 }
                 if (x as i32) >= rx0 && (x as i32) < rx1 && coverage[i] == 0 {
                     for c in tissue.iter_mut() {
                         *c = *c * 0.75 + 0.28;
                     }
                 }
-                let hidden = occluder.is_some_and(|(c, r)| {
+                let hidden = occluder.is_some_and(|(c, r, phase)| {
                     let d = DVec2::new(x as f64, y as f64) - c;
-                    d.length()
-                        < r * (1.0 + 0.15 * (d.y.atan2(d.x) * 3.0 + self.occluder.0 * 9.0).sin())
+                    d.length() < r * (1.0 + 0.15 * (d.y.atan2(d.x) * 3.0 + phase * 9.0).sin())
                 });
                 let n = exposures as f64;
                 let cov = if hidden { 0 } else { coverage[i] };
@@ -299,12 +321,26 @@ impl EndoscopeGenerator {
                         *c *= 0.85;
                     }
                 }
-                // Vignetting of the scope's light towards the FoV border.
+                // Smoke or mist: a drifting haze that lowers contrast everywhere.
+                if smoke > 0.0 {
+                    let a = smoke
+                        * fbm(
+                            self.noise_seed ^ 0x5E0C,
+                            x as f64 / 70.0 + t * 0.3,
+                            y as f64 / 70.0 - t * 0.15,
+                            3,
+                            0.5,
+                        );
+                    for (ch, c) in col.iter_mut().enumerate() {
+                        *c = *c * (1.0 - a) + a * [0.62, 0.58, 0.57][ch];
+                    }
+                }
+                // Fall-off of the scope's light towards the FoV border.
                 let vig = match fov {
                     Some(f) => {
                         let r = ((x as f64 - f.cx).powi(2) + (y as f64 - f.cy).powi(2)).sqrt()
                             / f.radius;
-                        1.0 - 0.45 * r * r
+                        1.0 - k.falloff * r * r
                     }
                     None => 1.0,
                 };
@@ -369,12 +405,13 @@ impl EndoscopeGenerator {
 /// Metallic shading of the instrument at pixel (x, y) for pose ᶜT_I: ray-cast against the
 /// shaft cylinder and the tip cap; light from the scope (co-located with the camera), Blinn
 /// specular, a darker cutting window near the tip, and 1/depth falloff of the scope light.
+/// `blood` = (strength, seed) of blood smears fixed on the instrument's surface.
 fn shade_instrument(
     cam: &Camera,
     ins: &Instrument,
     pose: &RigidTransform,
-    x: f64,
-    y: f64,
+    (x, y): (f64, f64),
+    blood: (f64, u64),
 ) -> [f64; 3] {
     let n2 = cam.pixel_to_normalised(DVec2::new(x, y));
     let d = DVec3::new(n2.x, n2.y, 1.0).normalize();
@@ -432,10 +469,19 @@ fn shade_instrument(
     // Brushed-metal streaks along the axis.
     let streak = 0.9 + 0.1 * (around * 23.0).sin();
     let spec = ndv.powi(40) * 1.6 + ndv.powi(6) * 0.2;
+    // Blood smears: blotches in instrument coordinates (they move with it), dark red, matt.
+    let smear = if blood.0 > 0.0 {
+        let n = value_noise(blood.1 ^ 0xB1D, z * 0.45, around * 1.6 + 10.0);
+        ((n - (1.0 - 0.35 * blood.0)) / 0.08).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let mut c = [0.0; 3];
     for i in 0..3 {
-        c[i] = (base[i] * (0.12 + 0.75 * ndv) * streak + spec * if window { 0.2 } else { 1.0 })
-            * falloff;
+        let metal = base[i] * (0.12 + 0.75 * ndv) * streak;
+        let red = [0.2, 0.015, 0.015][i] * (0.3 + 0.7 * ndv);
+        let gloss = if window { 0.2 } else { 1.0 } * (1.0 - 0.7 * smear);
+        c[i] = (metal * (1.0 - smear) + red * smear + spec * gloss) * falloff;
     }
     c
 }

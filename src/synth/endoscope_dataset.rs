@@ -4,7 +4,8 @@
 //! `docs/datasets.md`.
 
 use super::endoscope::{
-    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, ENDOSCOPE_FPS,
+    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, OcclusionSpells,
+    ENDOSCOPE_FPS,
 };
 use super::maritime::save_png;
 use crate::error::{Error, Result};
@@ -24,12 +25,14 @@ pub fn labelled_frames(frames: u64) -> Vec<u64> {
         .collect()
 }
 
-/// Writes the three sets for `seed` into `dir`; `progress` is called once per rendered frame.
+/// Writes the three sets for `seed` into `dir`; `occlusion` overrides the difficulty's
+/// occlusion spells; `progress` is called once per rendered frame.
 pub fn write_endoscope_dataset(
     seed: u64,
     frames: u64,
     test_frames: u64,
     difficulty: Difficulty,
+    occlusion: Option<OcclusionSpells>,
     dir: &Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<()> {
@@ -38,8 +41,15 @@ pub fn write_endoscope_dataset(
             "endoscope: --frames must be at least 1".into(),
         ));
     }
-    let video1 = EndoscopeGenerator::new(EndoscopeConfig::new(seed, 0, difficulty)?)?;
-    let video2 = EndoscopeGenerator::new(EndoscopeConfig::new(seed, 1, difficulty)?)?;
+    let config = |sequence| -> Result<EndoscopeConfig> {
+        let mut c = EndoscopeConfig::new(seed, sequence, difficulty)?;
+        if let Some(o) = occlusion {
+            c.knobs.occlusion = o;
+        }
+        Ok(c)
+    };
+    let video1 = EndoscopeGenerator::new(config(0)?)?;
+    let video2 = EndoscopeGenerator::new(config(1)?)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     video1.config.camera.save(&dir.join("camera.json"))?;
     video1
@@ -82,6 +92,7 @@ pub fn write_endoscope_dataset(
     let summary = serde_json::json!({
         "seed": seed,
         "difficulty": difficulty,
+        "knobs": video1.config.knobs,
         "fps": ENDOSCOPE_FPS,
         "unlabelled_frames": frames,
         "labelled_train": train.iter().collect::<Vec<_>>(),

@@ -1,9 +1,10 @@
 //! Procedural tissue for the synthetic endoscope (seed 000 §VI.B: "different tissue
 //! samples"): a colour palette, a multi-octave texture, branching vessels and wet specular
 //! highlights, precomputed once per sequence on a canvas larger than the frame so the
-//! endoscope can pan over it.
+//! endoscope can pan over it; optionally with the distractors of real endoscopy: grey or bright
+//! patches (bone, cartilage, fibrin, mucus: metal-like in colour and gloss) and blood pools.
 
-use super::noise::{fbm, value_noise};
+use super::noise::{fbm, hash4, unit, value_noise};
 
 /// One tissue sample's look.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -69,6 +70,75 @@ impl TissueSample {
     }
 }
 
+/// Distractors painted on the canvas.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Distractors {
+    /// Grey or bright patches per `view_area` of canvas.
+    pub grey_patches: f64,
+    /// Blood pools per `view_area` of canvas (and their darkness).
+    pub blood: f64,
+    /// Canvas area one field of view covers (canvas pixels²).
+    pub view_area: f64,
+}
+
+/// One elliptical, noise-edged blob on the canvas.
+#[derive(Debug, Clone, Copy)]
+struct Blob {
+    centre: (f64, f64),
+    radii: (f64, f64),
+    angle: f64,
+    colour: [f64; 3],
+    gloss: f64,
+    seed: u64,
+}
+
+impl Blob {
+    /// Coverage in [0, 1] at canvas (x, y): 1 inside, a soft noisy edge, 0 outside.
+    fn coverage(&self, x: f64, y: f64) -> f64 {
+        let (dx, dy) = (x - self.centre.0, y - self.centre.1);
+        let (c, s) = (self.angle.cos(), self.angle.sin());
+        let (u, v) = ((c * dx + s * dy) / self.radii.0, (-s * dx + c * dy) / self.radii.1);
+        let r = (u * u + v * v).sqrt();
+        if r > 1.6 {
+            return 0.0;
+        }
+        let edge = 1.0 + 0.35 * (value_noise(self.seed, x * 0.12, y * 0.12) - 0.5);
+        ((edge - r) / 0.12).clamp(0.0, 1.0)
+    }
+}
+
+fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
+    let views = (width * height) as f64 / d.view_area.max(1.0);
+    let mut out = Vec::new();
+    let side = d.view_area.sqrt();
+    let n_grey = (d.grey_patches * views).round() as u64;
+    let n_blood = (d.blood * views).round() as u64;
+    for i in 0..n_grey + n_blood {
+        let r = |k: u64| unit(hash4(seed, i, k, 0xB10B));
+        let grey = i < n_grey;
+        let centre = (r(0) * width as f64, r(1) * height as f64);
+        let long = side * if grey { 0.05 + 0.1 * r(2) } else { 0.04 + 0.08 * r(2) };
+        let elong = if grey { 1.0 + 2.5 * r(3) } else { 1.0 + r(3) };
+        let colour = if grey {
+            // Metallic grey to bone white, nearly unsaturated.
+            let l = 0.4 + 0.45 * r(4);
+            [l * (1.0 + 0.06 * r(5)), l, l * (0.97 + 0.06 * r(6))]
+        } else {
+            let k = 0.12 + 0.12 * r(4);
+            [k, k * 0.06, k * 0.06]
+        };
+        out.push(Blob {
+            centre,
+            radii: (long, long / elong),
+            angle: std::f64::consts::PI * r(7),
+            colour,
+            gloss: if grey { 0.5 + 0.5 * r(8) } else { 0.8 },
+            seed: hash4(seed, i, 9, 0xB10B),
+        });
+    }
+    out
+}
+
 /// A precomputed tissue canvas: linear RGB albedo and a specular-highlight strength map.
 #[derive(Debug, Clone)]
 pub struct TissueCanvas {
@@ -83,8 +153,15 @@ pub struct TissueCanvas {
 }
 
 impl TissueCanvas {
-    /// Renders the canvas for `sample` with noise seed `seed`.
-    pub fn new(sample: &TissueSample, seed: u64, width: usize, height: usize) -> Self {
+    /// Renders the canvas for `sample` with noise seed `seed` and the given distractors.
+    pub fn new(
+        sample: &TissueSample,
+        seed: u64,
+        width: usize,
+        height: usize,
+        distractors: &Distractors,
+    ) -> Self {
+        let blobs = blobs(seed ^ 0xD157, distractors, width, height);
         let n = width * height;
         let mut albedo = vec![[0.0f32; 3]; n];
         let mut wet = vec![0.0f32; n];
@@ -117,11 +194,26 @@ impl TissueCanvas {
                             }
                         }
                     }
-                    arow[x] = [c[0] as f32, c[1] as f32, c[2] as f32];
                     // Rotated, two-octave field so highlights are blobs, not lattice squares.
                     let (rx, ry) = (0.8 * fx + 0.6 * fy, -0.6 * fx + 0.8 * fy);
                     let h = fbm(seed ^ 0x3E7, rx * 2.5, ry * 2.5, 2, 0.6);
-                    wrow[x] = (((h - 0.78) / 0.12).clamp(0.0, 1.0)).powi(2) as f32;
+                    let mut wet = (((h - 0.78) / 0.12).clamp(0.0, 1.0)).powi(2);
+                    for b in &blobs {
+                        let a = b.coverage(x as f64, y as f64);
+                        if a > 0.0 {
+                            // Streaky texture so patches are not flat discs.
+                            let tex = 0.85 + 0.3 * value_noise(b.seed, fx * 6.0, fy * 1.5);
+                            for (ci, bi) in c.iter_mut().zip(b.colour) {
+                                *ci += (bi * tex - *ci) * a;
+                            }
+                            let glint = (value_noise(b.seed ^ 1, fx * 4.0, fy * 4.0) - 0.55)
+                                .max(0.0)
+                                * 2.5;
+                            wet = wet.max(a * b.gloss * glint.min(1.0));
+                        }
+                    }
+                    arow[x] = [c[0] as f32, c[1] as f32, c[2] as f32];
+                    wrow[x] = wet as f32;
                 }
             });
         TissueCanvas {
