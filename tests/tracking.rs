@@ -57,10 +57,16 @@ fn map_for(cam: &Camera, ins: &Instrument, t: usize) -> Vec<f32> {
 }
 
 fn tracker(mode: Mode, seed: u64) -> Tracker {
-    let mut cfg = TrackerConfig {
-        mode,
-        ..Default::default()
-    };
+    tracker_with(
+        TrackerConfig {
+            mode,
+            ..Default::default()
+        },
+        seed,
+    )
+}
+
+fn tracker_with(mut cfg: TrackerConfig, seed: u64) -> Tracker {
     cfg.filter.seed = seed;
     Tracker::new(
         cfg,
@@ -72,9 +78,13 @@ fn tracker(mode: Mode, seed: u64) -> Tracker {
 }
 
 fn run(seed: u64, frames: usize) -> Vec<(DVec3, DVec3)> {
+    run_with(TrackerConfig::default(), seed, frames)
+}
+
+fn run_with(cfg: TrackerConfig, seed: u64, frames: usize) -> Vec<(DVec3, DVec3)> {
     let cam = camera();
     let ins = Instrument::debrider();
-    let mut tr = tracker(Mode::Pf, seed);
+    let mut tr = tracker_with(cfg, seed);
     (0..frames)
         .map(|t| {
             let truth = true_pose(t);
@@ -95,17 +105,20 @@ fn run(seed: u64, frames: usize) -> Vec<(DVec3, DVec3)> {
 /// of scale (1 mm at 45 mm ≈ 2 %), so the residual is measured where the mask is decided: the
 /// displacement, in pixels, of the instrument's tip and of a shaft point 15 mm behind it between
 /// the true pose and the refined one, relative to that displacement at the raw kinematic pose;
-/// plus the lateral (x, y) residual in mm.
+/// plus the lateral (x, y) residual in mm. Algorithm 1 (a random walk) follows the growing drift
+/// closely; the default's bounded error model (ρ = 0.98 pulls towards the kinematic pose) lags
+/// it a little.
 #[test]
 fn filter_converges_on_injected_bias_and_drift() {
     for seed in [11, 12, 13] {
-        check_convergence(seed);
+        check_convergence(seed, TrackerConfig::algorithm1(Mode::Pf), 0.2);
+        check_convergence(seed, TrackerConfig::default(), 0.3);
     }
 }
 
-fn check_convergence(seed: u64) {
+fn check_convergence(seed: u64, cfg: TrackerConfig, bound: f64) {
     let cam = camera();
-    let out = run(seed, 40);
+    let out = run_with(cfg, seed, 40);
     let px = |pose: &RigidTransform, shift: DVec3| {
         [DVec3::ZERO, DVec3::new(0.0, 0.0, 15.0)]
             .map(|p| cam.project(pose.apply(p) + shift).unwrap())
@@ -130,12 +143,12 @@ fn check_convergence(seed: u64) {
         mean(&lateral_resid[30..])
     );
     assert!(
-        mean(&image_resid[30..]) < 0.2 && image_resid[39] < 0.2,
+        mean(&image_resid[30..]) < bound && image_resid[39] < bound,
         "image-plane residuals after 30 frames: {:?}",
         &image_resid[30..]
     );
     assert!(
-        mean(&lateral_resid[30..]) < 0.25,
+        mean(&lateral_resid[30..]) < bound + 0.05,
         "lateral residuals after 30 frames: {:?}",
         &lateral_resid[30..]
     );
@@ -251,4 +264,51 @@ fn modes_and_bad_input() {
         .unwrap_err()
         .to_string()
         .contains("camera_from_endoscope"));
+}
+
+/// With the tip hidden in the map (a tissue fold over it from frame 12 on), eq. (4) prefers a
+/// silhouette pulled back along the shaft. The default tracker sees the hidden tip and holds
+/// its estimate, so its image-plane tip error stays well below the kinematic one; every
+/// occluded frame is flagged.
+#[test]
+fn hidden_tip_does_not_pull_the_default_filter_back() {
+    let cam = camera();
+    let half = cam.scaled_to(160, 120);
+    let ins = Instrument::debrider();
+    let mut tr = tracker(Mode::Pf, 4);
+    let (mut kin_px, mut ref_px, mut flagged) = (0.0, 0.0, 0);
+    for t in 0..40 {
+        let truth = true_pose(t);
+        let kin = RigidTransform {
+            translation: truth.translation + injected(0),
+            ..truth
+        };
+        let mut data = map_for(&cam, &ins, t);
+        if t >= 12 {
+            let tip = half.project(truth.translation).unwrap();
+            for y in 0..120 {
+                for x in 0..160 {
+                    if (glam::DVec2::new(x as f64, y as f64) - tip).length() < 9.0 {
+                        data[y * 160 + x] = 0.05;
+                    }
+                }
+            }
+        }
+        let map = ConfidenceMap::new(160, 120, &data, "occluded").unwrap();
+        let (_, rec) = tr.process(t as u64, &PoseInput::Camera(kin), &map).unwrap();
+        let px = |p: DVec3| cam.project(p).unwrap();
+        if t >= 20 {
+            flagged += rec.tip.unwrap().occluded as usize;
+            let at = px(truth.translation);
+            kin_px += (px(kin.translation) - at).length();
+            ref_px += (px(DVec3::from_array(rec.position_mm)) - at).length();
+        }
+    }
+    assert!(flagged >= 18, "tip judged occluded on {flagged} of 20 frames");
+    assert!(
+        ref_px < 0.6 * kin_px,
+        "tip error {:.2} px after the filter vs {:.2} px kinematic",
+        ref_px / 20.0,
+        kin_px / 20.0
+    );
 }

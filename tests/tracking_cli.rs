@@ -113,6 +113,44 @@ fn track_writes_outputs_and_skips_bad_frames() {
     assert_eq!(json["frames"].as_array().unwrap().len(), 4);
     assert_eq!(json["skipped"].as_array().unwrap().len(), 2);
 
+    // Algorithm 1 exactly, and the filter flags: one or three covariance values, a bound, an
+    // occlusion policy; malformed values are rejected naming the flag.
+    let flags_run = |extra: &[&str]| {
+        bin()
+            .args(["track", "--backend", "cpu"])
+            .args(extra)
+            .arg("--poses")
+            .arg(&poses)
+            .arg("--camera")
+            .arg(assets().join("camera/endoscope_320x240.json"))
+            .arg("--instrument")
+            .arg(assets().join("instrument/debrider_4mm.json"))
+            .arg("--confidence")
+            .arg(&conf)
+            .arg("--out")
+            .arg(d.join("out_flags"))
+            .output()
+            .unwrap()
+    };
+    for ok in [
+        &["--algorithm1"][..],
+        &["--covariance", "0.2,0.2,0.01", "--max-error", "3", "--occlusion", "hold"],
+        &["--covariance", "0.1", "--max-error", "none", "--occlusion", "ignore"],
+    ] {
+        let r = flags_run(ok);
+        assert!(r.status.success(), "{ok:?}: {}", String::from_utf8_lossy(&r.stderr));
+    }
+    for (bad, flag) in [
+        (&["--covariance", "0.1,0.2"][..], "--covariance"),
+        (&["--covariance", "0.1,-1,0.1"], "--covariance"),
+        (&["--max-error", "far"], "--max-error"),
+        (&["--occlusion", "peek"], "occlusion"),
+    ] {
+        let r = flags_run(bad);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains(flag), "{bad:?}: {err}");
+    }
+
     // A poses file with a gap is rejected with the missing frame named.
     std::fs::write(
         &poses,

@@ -55,8 +55,8 @@ impl Default for OcclusionConfig {
     fn default() -> Self {
         Self {
             policy: OcclusionPolicy::Hold,
-            distal_mm: 3.0,
-            ratio: 0.5,
+            distal_mm: 2.0,
+            ratio: 0.6,
         }
     }
 }
@@ -176,17 +176,17 @@ mod tests {
         let mut hidden = visible.clone();
         for y in 0..120 {
             for x in 0..160 {
-                if (glam::DVec2::new(x as f64, y as f64) - tip).length() < 6.0 {
+                if (glam::DVec2::new(x as f64, y as f64) - tip).length() < 8.0 {
                     hidden[y * 160 + x] = 0.05;
                 }
             }
         }
-        let parts = InstrumentParts::new(&ins, 3.0).unwrap();
+        let parts = InstrumentParts::new(&ins, 2.0).unwrap();
         let (d, s) = (parts.distal(&pose), parts.shaft(&pose));
         for (data, occluded) in [(&visible, false), (&hidden, true)] {
             let map = ConfidenceMap::new(160, 120, data, "test").unwrap();
             let ctx = LikelihoodContext::new(&map, &half, 25).unwrap();
-            let c = check_tip(&ctx, &half, &d, &s, DVec3::ZERO, 0.5);
+            let c = check_tip(&ctx, &half, &d, &s, DVec3::ZERO, 0.6);
             assert_eq!(c.occluded, occluded, "{c:?}");
         }
         assert!(InstrumentParts::new(&ins, 100.0).is_err());

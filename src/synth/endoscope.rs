@@ -472,7 +472,7 @@ fn shade_instrument(
     // Blood smears: blotches in instrument coordinates (they move with it), dark red, matt.
     let smear = if blood.0 > 0.0 {
         let n = value_noise(blood.1 ^ 0xB1D, z * 0.45, around * 1.6 + 10.0);
-        ((n - (1.0 - 0.35 * blood.0)) / 0.08).clamp(0.0, 1.0)
+        ((n - (1.0 - 0.45 * blood.0)) / 0.08).clamp(0.0, 1.0)
     } else {
         0.0
     };

@@ -138,11 +138,11 @@ impl Difficulty {
                     share: 0.3,
                     max_spell_s: 2.0,
                 },
-                specular: 2.5,
-                grey_patches: 1.5,
-                blood: 0.6,
-                smoke: 0.5,
-                falloff: 0.6,
+                specular: 3.0,
+                grey_patches: 4.0,
+                blood: 1.0,
+                smoke: 0.9,
+                falloff: 0.8,
                 ..base
             },
             Difficulty::Hard => Knobs {
@@ -154,11 +154,11 @@ impl Difficulty {
                     share: 0.4,
                     max_spell_s: 3.0,
                 },
-                specular: 3.0,
-                grey_patches: 2.5,
-                blood: 1.0,
-                smoke: 0.8,
-                falloff: 0.7,
+                specular: 3.5,
+                grey_patches: 6.0,
+                blood: 1.3,
+                smoke: 1.0,
+                falloff: 0.85,
                 ..base
             },
         }

@@ -89,21 +89,45 @@ struct Blob {
     angle: f64,
     colour: [f64; 3],
     gloss: f64,
+    /// Shaded like a cylinder across its short axis (a metal-like bar), else flat.
+    bar: bool,
     seed: u64,
 }
 
 impl Blob {
-    /// Coverage in [0, 1] at canvas (x, y): 1 inside, a soft noisy edge, 0 outside.
-    fn coverage(&self, x: f64, y: f64) -> f64 {
+    /// Coverage in [0, 1] at canvas (x, y) — 1 inside, a soft noisy edge, 0 outside — and the
+    /// position across the short axis (−1…1).
+    fn coverage(&self, x: f64, y: f64) -> (f64, f64) {
         let (dx, dy) = (x - self.centre.0, y - self.centre.1);
         let (c, s) = (self.angle.cos(), self.angle.sin());
         let (u, v) = ((c * dx + s * dy) / self.radii.0, (-s * dx + c * dy) / self.radii.1);
-        let r = (u * u + v * v).sqrt();
+        // Bars are rounded rectangles (|u| flat along the axis), blobs ellipses.
+        let r = if self.bar {
+            (u.abs().powi(6) + v * v).sqrt().max(v.abs())
+        } else {
+            (u * u + v * v).sqrt()
+        };
         if r > 1.6 {
-            return 0.0;
+            return (0.0, v);
         }
         let edge = 1.0 + 0.35 * (value_noise(self.seed, x * 0.12, y * 0.12) - 0.5);
-        ((edge - r) / 0.12).clamp(0.0, 1.0)
+        (((edge - r) / 0.12).clamp(0.0, 1.0), v)
+    }
+
+    /// The patch colour at short-axis position `v`: bars get a cylinder's diffuse fall-off and
+    /// a specular streak along their axis.
+    fn shade(&self, v: f64) -> ([f64; 3], f64) {
+        if !self.bar {
+            return (self.colour, 0.0);
+        }
+        let n = (1.0 - v.clamp(-1.0, 1.0).powi(2)).sqrt();
+        let streak = (-((v - 0.3) / 0.18).powi(2)).exp();
+        // Brushed-metal lines along the axis, as on the instrument.
+        let brushed = 0.9 + 0.1 * (v.clamp(-1.0, 1.0).asin() * 23.0).sin();
+        (
+            self.colour.map(|c| c * (0.12 + 0.75 * n) * brushed + 0.5 * streak),
+            streak,
+        )
     }
 }
 
@@ -117,8 +141,19 @@ fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
         let r = |k: u64| unit(hash4(seed, i, k, 0xB10B));
         let grey = i < n_grey;
         let centre = (r(0) * width as f64, r(1) * height as f64);
-        let long = side * if grey { 0.05 + 0.1 * r(2) } else { 0.04 + 0.08 * r(2) };
-        let elong = if grey { 1.0 + 2.5 * r(3) } else { 1.0 + r(3) };
+        // Most grey patches are metal-like bars, long against the CNN's receptive field.
+        let bar = grey && r(10) < 0.7;
+        let long = side
+            * match (grey, bar) {
+                (true, true) => 0.12 + 0.15 * r(2),
+                (true, false) => 0.05 + 0.1 * r(2),
+                _ => 0.04 + 0.08 * r(2),
+            };
+        let elong = match (grey, bar) {
+            (true, true) => 3.0 + 3.0 * r(3),
+            (true, false) => 1.0 + 2.5 * r(3),
+            _ => 1.0 + r(3),
+        };
         let colour = if grey {
             // Metallic grey to bone white, nearly unsaturated.
             let l = 0.4 + 0.45 * r(4);
@@ -133,6 +168,7 @@ fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
             angle: std::f64::consts::PI * r(7),
             colour,
             gloss: if grey { 0.5 + 0.5 * r(8) } else { 0.8 },
+            bar,
             seed: hash4(seed, i, 9, 0xB10B),
         });
     }
@@ -199,17 +235,18 @@ impl TissueCanvas {
                     let h = fbm(seed ^ 0x3E7, rx * 2.5, ry * 2.5, 2, 0.6);
                     let mut wet = (((h - 0.78) / 0.12).clamp(0.0, 1.0)).powi(2);
                     for b in &blobs {
-                        let a = b.coverage(x as f64, y as f64);
+                        let (a, v) = b.coverage(x as f64, y as f64);
                         if a > 0.0 {
                             // Streaky texture so patches are not flat discs.
                             let tex = 0.85 + 0.3 * value_noise(b.seed, fx * 6.0, fy * 1.5);
-                            for (ci, bi) in c.iter_mut().zip(b.colour) {
+                            let (colour, streak) = b.shade(v);
+                            for (ci, bi) in c.iter_mut().zip(colour) {
                                 *ci += (bi * tex - *ci) * a;
                             }
                             let glint = (value_noise(b.seed ^ 1, fx * 4.0, fy * 4.0) - 0.55)
                                 .max(0.0)
                                 * 2.5;
-                            wet = wet.max(a * b.gloss * glint.min(1.0));
+                            wet = wet.max(a * b.gloss * glint.min(1.0).max(0.6 * streak));
                         }
                     }
                     arow[x] = [c[0] as f32, c[1] as f32, c[2] as f32];
