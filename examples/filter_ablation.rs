@@ -34,8 +34,11 @@ fn main() -> fusionseg::error::Result<()> {
     let toolnet = if weights == "-" {
         fusionseg::demo::embedded::load(ModelKind::ToolNetC)?
     } else {
-        fusionseg::nn::models::load_model(std::path::Path::new(&weights), Some(ModelKind::ToolNetC))?
-            .1
+        fusionseg::nn::models::load_model(
+            std::path::Path::new(&weights),
+            Some(ModelKind::ToolNetC),
+        )?
+        .1
     };
     let sel = select_with_reason("cpu")?;
 
@@ -73,12 +76,30 @@ fn main() -> fusionseg::error::Result<()> {
         m("ToolNet-C (CNN only)", plain(Mode::Cnn)),
         m("Silhouette projection", plain(Mode::Silhouette)),
         m("Algorithm 1", a1.clone()),
-        m("+ hold on occlusion", with(FilterConfig::algorithm1(), OcclusionPolicy::Hold)),
-        m("ray C (0.1,0.1,0.01)", with(ray.clone(), OcclusionPolicy::Ignore)),
-        m("ray C + rho 0.98", with(persistent.clone(), OcclusionPolicy::Ignore)),
-        m("ray C + rho + bound 4", with(bounded.clone(), OcclusionPolicy::Ignore)),
-        m("... + shaft on occl.", with(bounded.clone(), OcclusionPolicy::Shaft)),
-        m("... + hold on occl.", with(bounded.clone(), OcclusionPolicy::Hold)),
+        m(
+            "+ hold on occlusion",
+            with(FilterConfig::algorithm1(), OcclusionPolicy::Hold),
+        ),
+        m(
+            "ray C (0.1,0.1,0.01)",
+            with(ray.clone(), OcclusionPolicy::Ignore),
+        ),
+        m(
+            "ray C + rho 0.98",
+            with(persistent.clone(), OcclusionPolicy::Ignore),
+        ),
+        m(
+            "ray C + rho + bound 4",
+            with(bounded.clone(), OcclusionPolicy::Ignore),
+        ),
+        m(
+            "... + shaft on occl.",
+            with(bounded.clone(), OcclusionPolicy::Shaft),
+        ),
+        m(
+            "... + hold on occl.",
+            with(bounded.clone(), OcclusionPolicy::Hold),
+        ),
         m("default", plain(Mode::Pf)),
     ];
     let report = run(

@@ -115,7 +115,8 @@ fn hard_sequences_contain_the_difficulties() {
 fn dataset_layout_on_disk() {
     let dir = std::env::temp_dir().join(format!("fusionseg-endo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, None, &dir, &|| {}).unwrap();
+    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, None, &dir, &|| {})
+        .unwrap();
     let count = |p: &str| std::fs::read_dir(dir.join(p)).unwrap().count();
     assert_eq!(count("unlabelled/images"), 60);
     assert_eq!(count("labelled/train/images"), 30);
@@ -143,9 +144,16 @@ fn normal_occlusion_comes_in_bounded_spells() {
         longest = longest.max(run);
     }
     assert!(longest <= 61, "a spell of {longest} frames (> 2 s)");
-    let in_spell: Vec<u64> = (0..1800u64).filter(|&f| spell[f as usize]).step_by(40).take(4).collect();
+    let in_spell: Vec<u64> = (0..1800u64)
+        .filter(|&f| spell[f as usize])
+        .step_by(40)
+        .take(4)
+        .collect();
     let hidden = in_spell.iter().filter(|&&f| g.render(f).occluded).count();
-    assert!(hidden >= in_spell.len() / 2, "{hidden} of {in_spell:?} occluded");
+    assert!(
+        hidden >= in_spell.len() / 2,
+        "{hidden} of {in_spell:?} occluded"
+    );
     let free = (0..1800u64).find(|&f| !spell[f as usize]).unwrap();
     assert!(!g.render(free).occluded);
     let errs: f64 = (0..300)
@@ -170,7 +178,11 @@ fn distractors_are_painted_on_the_tissue() {
                 hi > 0.3 && (hi - lo) / hi < 0.12
             })
             .count();
-        let blood = c.albedo.iter().filter(|a| a[0] < 0.3 && a[1] < 0.03).count();
+        let blood = c
+            .albedo
+            .iter()
+            .filter(|a| a[0] < 0.3 && a[1] < 0.03)
+            .count();
         (grey, blood)
     };
     let view_area = 80.0 * 60.0;
@@ -184,5 +196,8 @@ fn distractors_are_painted_on_the_tissue() {
         view_area,
     });
     assert_eq!(none.0, 0, "grey tissue without patches");
-    assert!(some.0 > 1000 && some.1 > none.1 + 300, "{none:?} → {some:?}");
+    assert!(
+        some.0 > 1000 && some.1 > none.1 + 300,
+        "{none:?} → {some:?}"
+    );
 }

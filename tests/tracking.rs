@@ -304,7 +304,10 @@ fn hidden_tip_does_not_pull_the_default_filter_back() {
             ref_px += (px(DVec3::from_array(rec.position_mm)) - at).length();
         }
     }
-    assert!(flagged >= 18, "tip judged occluded on {flagged} of 20 frames");
+    assert!(
+        flagged >= 18,
+        "tip judged occluded on {flagged} of 20 frames"
+    );
     assert!(
         ref_px < 0.6 * kin_px,
         "tip error {:.2} px after the filter vs {:.2} px kinematic",

@@ -134,11 +134,29 @@ fn track_writes_outputs_and_skips_bad_frames() {
     };
     for ok in [
         &["--algorithm1"][..],
-        &["--covariance", "0.2,0.2,0.01", "--max-error", "3", "--occlusion", "hold"],
-        &["--covariance", "0.1", "--max-error", "none", "--occlusion", "ignore"],
+        &[
+            "--covariance",
+            "0.2,0.2,0.01",
+            "--max-error",
+            "3",
+            "--occlusion",
+            "hold",
+        ],
+        &[
+            "--covariance",
+            "0.1",
+            "--max-error",
+            "none",
+            "--occlusion",
+            "ignore",
+        ],
     ] {
         let r = flags_run(ok);
-        assert!(r.status.success(), "{ok:?}: {}", String::from_utf8_lossy(&r.stderr));
+        assert!(
+            r.status.success(),
+            "{ok:?}: {}",
+            String::from_utf8_lossy(&r.stderr)
+        );
     }
     for (bad, flag) in [
         (&["--covariance", "0.1,0.2"][..], "--covariance"),

@@ -222,7 +222,10 @@ pub fn render(r: &DemoReport) -> String {
         "backend: {}\n\n{}\n{}\nwrote {} files; {:.1} s in all\n",
         r.backend,
         tracking_tables(&r.tracking),
-        r.detection.as_ref().map(detection_tables).unwrap_or_default(),
+        r.detection
+            .as_ref()
+            .map(detection_tables)
+            .unwrap_or_default(),
         r.outputs.len(),
         r.seconds
     )

@@ -14,8 +14,8 @@ use crate::metrics::segmentation::{mean_scores, seed000_image, SegImage};
 use crate::nn::graph::Graph;
 use crate::nn::models::ModelKind;
 use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame};
-use glam::DVec3;
 use crate::tensor::Tensor;
+use glam::DVec3;
 use image::RgbImage;
 use serde::Serialize;
 use std::path::Path;
@@ -142,7 +142,10 @@ pub fn table_methods() -> Vec<Method> {
         Method::new("ToolNet-C (CNN only)", plain(Mode::Cnn)),
         Method::new("Silhouette projection", plain(Mode::Silhouette)),
         Method::new("Template matching [21]", plain(Mode::Template)),
-        Method::new("PF, Algorithm 1 (seed)", TrackerConfig::algorithm1(Mode::Pf)),
+        Method::new(
+            "PF, Algorithm 1 (seed)",
+            TrackerConfig::algorithm1(Mode::Pf),
+        ),
         Method::new("PF, default (ours)", plain(Mode::Pf)),
     ]
 }

@@ -523,7 +523,13 @@ mod tests {
         .unwrap();
         f.step_on_ray(ray, |_| unreachable!()).unwrap();
         let n = f.particles().len() as f64;
-        let along = (f.particles().iter().map(|p| p.dot(ray).powi(2)).sum::<f64>() / n).sqrt();
+        let along = (f
+            .particles()
+            .iter()
+            .map(|p| p.dot(ray).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
         let across = (f
             .particles()
             .iter()
@@ -531,8 +537,14 @@ mod tests {
             .sum::<f64>()
             / n)
             .sqrt();
-        assert!((along - 0.002f64.sqrt()).abs() < 0.15 * 0.002f64.sqrt(), "{along}");
-        assert!((across - 0.2f64.sqrt()).abs() < 0.1 * 0.2f64.sqrt(), "{across}");
+        assert!(
+            (along - 0.002f64.sqrt()).abs() < 0.15 * 0.002f64.sqrt(),
+            "{along}"
+        );
+        assert!(
+            (across - 0.2f64.sqrt()).abs() < 0.1 * 0.2f64.sqrt(),
+            "{across}"
+        );
         for _ in 0..30 {
             f.step_on_ray(ray, |ps| Ok(vec![1.0; ps.len()])).unwrap();
         }
@@ -542,7 +554,11 @@ mod tests {
         assert!(h.held && h.error_mm == before.to_array());
         assert_eq!(f.particles(), &parts[..]);
         let a = ray_axes(ray);
-        assert!((a.transpose() * a - DMat3::IDENTITY).abs().to_cols_array().iter().all(|v| *v < 1e-12));
+        assert!((a.transpose() * a - DMat3::IDENTITY)
+            .abs()
+            .to_cols_array()
+            .iter()
+            .all(|v| *v < 1e-12));
         assert!(ParticleFilter::new(FilterConfig {
             max_error_mm: Some(0.0),
             ..Default::default()

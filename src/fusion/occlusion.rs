@@ -162,9 +162,7 @@ mod tests {
         let half = cam.scaled_to(160, 120);
         let ins = Instrument::debrider();
         let pose = RigidTransform {
-            rotation: crate::synth::endoscope_kinematics::frame_with_z(DVec3::new(
-                0.6, 0.3, -0.75,
-            )),
+            rotation: crate::synth::endoscope_kinematics::frame_with_z(DVec3::new(0.6, 0.3, -0.75)),
             translation: DVec3::new(-2.0, 1.0, 40.0),
         };
         let whole = PosedInstrument::new(&ins.surface_grid(), &pose)
@@ -190,7 +188,10 @@ mod tests {
             assert_eq!(c.occluded, occluded, "{c:?}");
         }
         assert!(InstrumentParts::new(&ins, 100.0).is_err());
-        assert_eq!("hold".parse::<OcclusionPolicy>().unwrap(), OcclusionPolicy::Hold);
+        assert_eq!(
+            "hold".parse::<OcclusionPolicy>().unwrap(),
+            OcclusionPolicy::Hold
+        );
         assert!("x".parse::<OcclusionPolicy>().is_err());
     }
 }

@@ -238,11 +238,8 @@ impl Tracker {
                 let mut posed = posed_full.clone();
                 let mut hold = false;
                 if oc.policy != OcclusionPolicy::Ignore {
-                    let ctx = super::likelihood::LikelihoodContext::new(
-                        map,
-                        &map_cam,
-                        self.cfg.kernel,
-                    )?;
+                    let ctx =
+                        super::likelihood::LikelihoodContext::new(map, &map_cam, self.cfg.kernel)?;
                     let check = check_tip(
                         &ctx,
                         &map_cam,

@@ -272,8 +272,8 @@ impl EndoscopeGenerator {
         };
         let gain = (1.0 + self.brightness.at(t)).max(0.25) * jump;
         // Smoke episodes: density of the haze now (0 outside episodes).
-        let smoke = k.smoke
-            * ((self.smoke.0.at(t) + self.smoke.1.at(t) - 0.3) / 0.9).clamp(0.0, 1.0);
+        let smoke =
+            k.smoke * ((self.smoke.0.at(t) + self.smoke.1.at(t) - 0.3) / 0.9).clamp(0.0, 1.0);
         let fov = cam.fov;
         let mut image = RgbImage::new(cam.width, cam.height);
         let mut mask = GrayImage::new(cam.width, cam.height);

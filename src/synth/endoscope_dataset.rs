@@ -4,8 +4,7 @@
 //! `docs/datasets.md`.
 
 use super::endoscope::{
-    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, OcclusionSpells,
-    ENDOSCOPE_FPS,
+    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, OcclusionSpells, ENDOSCOPE_FPS,
 };
 use super::maritime::save_png;
 use crate::error::{Error, Result};

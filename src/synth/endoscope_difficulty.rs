@@ -176,7 +176,9 @@ mod tests {
             max_spell_s: 2.0,
         };
         let dt = 1.0 / 30.0;
-        let flags: Vec<bool> = (0..30 * 600).map(|i| s.active(42, i as f64 * dt).is_some()).collect();
+        let flags: Vec<bool> = (0..30 * 600)
+            .map(|i| s.active(42, i as f64 * dt).is_some())
+            .collect();
         let share = flags.iter().filter(|&&f| f).count() as f64 / flags.len() as f64;
         assert!(share > 0.1 && share <= 0.3, "share {share}");
         let mut run = 0usize;
@@ -185,7 +187,11 @@ mod tests {
             run = if f { run + 1 } else { 0 };
             longest = longest.max(run);
         }
-        assert!(longest as f64 * dt <= 2.0 + dt, "spell of {} frames", longest);
+        assert!(
+            longest as f64 * dt <= 2.0 + dt,
+            "spell of {} frames",
+            longest
+        );
         assert!(longest as f64 * dt >= 0.8, "spells too short: {longest}");
         assert!(OcclusionSpells::NONE.active(42, 1.0).is_none());
         assert!(OcclusionSpells {

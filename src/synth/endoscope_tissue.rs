@@ -100,7 +100,10 @@ impl Blob {
     fn coverage(&self, x: f64, y: f64) -> (f64, f64) {
         let (dx, dy) = (x - self.centre.0, y - self.centre.1);
         let (c, s) = (self.angle.cos(), self.angle.sin());
-        let (u, v) = ((c * dx + s * dy) / self.radii.0, (-s * dx + c * dy) / self.radii.1);
+        let (u, v) = (
+            (c * dx + s * dy) / self.radii.0,
+            (-s * dx + c * dy) / self.radii.1,
+        );
         // Bars are rounded rectangles (|u| flat along the axis), blobs ellipses.
         let r = if self.bar {
             (u.abs().powi(6) + v * v).sqrt().max(v.abs())
@@ -125,7 +128,8 @@ impl Blob {
         // Brushed-metal lines along the axis, as on the instrument.
         let brushed = 0.9 + 0.1 * (v.clamp(-1.0, 1.0).asin() * 23.0).sin();
         (
-            self.colour.map(|c| c * (0.12 + 0.75 * n) * brushed + 0.5 * streak),
+            self.colour
+                .map(|c| c * (0.12 + 0.75 * n) * brushed + 0.5 * streak),
             streak,
         )
     }
@@ -243,9 +247,8 @@ impl TissueCanvas {
                             for (ci, bi) in c.iter_mut().zip(colour) {
                                 *ci += (bi * tex - *ci) * a;
                             }
-                            let glint = (value_noise(b.seed ^ 1, fx * 4.0, fy * 4.0) - 0.55)
-                                .max(0.0)
-                                * 2.5;
+                            let glint =
+                                (value_noise(b.seed ^ 1, fx * 4.0, fy * 4.0) - 0.55).max(0.0) * 2.5;
                             wet = wet.max(a * b.gloss * glint.min(1.0).max(0.6 * streak));
                         }
                     }
