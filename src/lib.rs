@@ -17,6 +17,7 @@ pub mod bench;
 pub mod cli;
 pub mod demo;
 pub mod detect;
+pub mod distill;
 pub mod error;
 pub mod fusion;
 pub mod geometry;

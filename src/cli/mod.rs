@@ -8,6 +8,7 @@ mod boxes;
 mod calibrate;
 mod demo;
 mod detect;
+mod distill;
 mod eval;
 mod infer;
 mod info;
@@ -62,6 +63,8 @@ enum Command {
     Demo(demo::Args),
     /// Batch detection over a directory of RGB–thermal pairs.
     Detect(detect::Args),
+    /// Dataset distillation: embeddings, clustering and one image per sub-cluster.
+    Distill(distill::Args),
 }
 
 /// Parses the command line, runs the subcommand and reports errors without panicking.
@@ -83,6 +86,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Detect(a) => detect::run(a),
+        Command::Distill(a) => distill::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -272,8 +272,26 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         job.size,
     )?;
     let (trainval, test): (Vec<_>, Vec<_>) = pairs.into_iter().partition(|p| p.trip < job.trips);
-    let data = wnet::dataset(kind, "maritime trips", &trainval)?;
-    let (train, val) = data.split_by_group(0.25)?;
+    let (train, val) = match sources::selected_trips(&job.source)? {
+        // A distilled selection: its trips' selected frames train, the other trips validate.
+        Some(distilled) => {
+            let (tr, va): (Vec<_>, Vec<_>) = trainval
+                .into_iter()
+                .partition(|p| distilled.contains(&p.trip));
+            if tr.is_empty() || va.is_empty() || distilled.iter().any(|&t| t >= job.trips) {
+                return Err(Error::Invalid(format!(
+                    "train wnet --data {}: the selection distils trips {distilled:?}; of trips 0..{} some must be distilled (training) and some not (validation), and no test trip distilled",
+                    job.source.describe(),
+                    job.trips
+                )));
+            }
+            (
+                wnet::dataset(kind, "maritime trips (train)", &tr)?,
+                wnet::dataset(kind, "maritime trips (validation)", &va)?,
+            )
+        }
+        None => wnet::dataset(kind, "maritime trips", &trainval)?.split_by_group(0.25)?,
+    };
     let widths = kind.widths(&ModelConfig {
         widths: job.widths.clone(),
         seed: job.seed,

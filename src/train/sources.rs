@@ -26,7 +26,8 @@ use std::path::{Path, PathBuf};
 /// Where training data comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Source {
-    /// A directory written by `fusionseg synth …`.
+    /// A directory written by `fusionseg synth …`, or (maritime trips) a `fusionseg distill`
+    /// selection file over the trips of one.
     Dir(PathBuf),
     /// Rendered in memory by the generator with this seed.
     Synth { seed: u64 },
@@ -119,7 +120,9 @@ pub fn maritime_pairs(
             }
             Ok(out)
         }
-        Source::Dir(dir) => {
+        Source::Dir(path) => {
+            let selection = path.is_file().then(|| read_selection(path)).transpose()?;
+            let dir = selection.as_ref().map_or(path.as_path(), |s| s.root.as_path());
             let calib = Calibration::load(&dir.join("calib.json"))?;
             let base = crate::synth::maritime_calib::rgb_to_thermal(&calib);
             let mut out = Vec::new();
@@ -132,7 +135,11 @@ pub fn maritime_pairs(
                     })?;
                 let r = glam::DMat3::from_cols_array_2d(&rows).transpose();
                 let h = to_homography(&(r * base));
-                for f in 0..frames {
+                let ids: Vec<usize> = match selection.as_ref().and_then(|s| s.frames.get(&t)) {
+                    Some(selected) => selected.clone(),
+                    None => (0..frames).collect(),
+                };
+                for f in ids {
                     let p = |s: &str| tdir.join(format!("{f:04}_{s}.png"));
                     let rgb = Raster::load(&p("rgb"))?;
                     let thermal = Raster::load(&p("thermal"))?;
@@ -142,6 +149,74 @@ pub fn maritime_pairs(
             }
             Ok(out)
         }
+    }
+}
+
+/// A `fusionseg distill` selection over trips of a `fusionseg synth maritime` directory.
+struct MaritimeSelection {
+    /// The synth directory holding the trips.
+    root: PathBuf,
+    /// Selected frame indices of each distilled trip.
+    frames: std::collections::BTreeMap<usize, Vec<usize>>,
+}
+
+fn trip_index(dir: &Path) -> Option<usize> {
+    dir.file_name()?.to_str()?.strip_prefix("trip_")?.parse().ok()
+}
+
+fn read_selection(path: &Path) -> Result<MaritimeSelection> {
+    let sel = crate::distill::selection::SelectionFile::load(path)?;
+    let mut root: Option<PathBuf> = None;
+    let mut frames = std::collections::BTreeMap::new();
+    for t in &sel.trips {
+        let bad = || {
+            Error::format(
+                path,
+                format!(
+                    "trip {} is not a trip_NNN folder of a `fusionseg synth maritime` directory",
+                    t.dir.display()
+                ),
+            )
+        };
+        let index = trip_index(&t.dir).ok_or_else(bad)?;
+        let parent = t.dir.parent().ok_or_else(bad)?.to_path_buf();
+        if root.get_or_insert_with(|| parent.clone()) != &parent {
+            return Err(Error::format(
+                path,
+                "the selection's trips are in more than one directory".to_string(),
+            ));
+        }
+        frames.insert(index, Vec::new());
+    }
+    for img in sel.selected() {
+        let frame = img
+            .path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_suffix("_rgb.png"))
+            .and_then(|n| n.parse::<usize>().ok())
+            .ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!(
+                        "{} is not an NNNN_rgb.png frame (distil with --suffix _rgb)",
+                        img.path.display()
+                    ),
+                )
+            })?;
+        let index = trip_index(&sel.trips[img.trip].dir).expect("checked above");
+        frames.entry(index).or_insert_with(Vec::new).push(frame);
+    }
+    let root = root.ok_or_else(|| Error::format(path, "the selection has no trips".to_string()))?;
+    Ok(MaritimeSelection { root, frames })
+}
+
+/// The trips a selection file given as `--data` distils (their selected frames train; the
+/// other trips validate), or `None` for any other source.
+pub fn selected_trips(src: &Source) -> Result<Option<Vec<usize>>> {
+    match src {
+        Source::Dir(p) if p.is_file() => Ok(Some(read_selection(p)?.frames.into_keys().collect())),
+        _ => Ok(None),
     }
 }
 
