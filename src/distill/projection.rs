@@ -4,10 +4,10 @@
 //! * t-SNE: the `bhtsne` crate (Barnes-Hut, θ = 0.5; learning rate `max(n / 12 / 4, 50)` as
 //!   scikit-learn's `"auto"`; early exaggeration 12 for 250 of 1000 iterations), started from
 //!   a seeded N(0, 10⁻⁴) layout, so a run is reproducible.
-//! * UMAP: the `umap-rs` crate (15 neighbours, min_dist 0.1, 500 epochs) on exact
-//!   Euclidean k-nearest neighbours (each point its own first neighbour, as umap-learn), from a
-//!   seeded uniform layout in [−10, 10]². umap-rs draws its negative samples from an unseeded
-//!   thread RNG, so two UMAP runs give slightly different layouts (t-SNE runs are identical).
+//! * UMAP: the fuzzy graph of the `umap-rs` crate (15 neighbours, min_dist 0.1) on exact
+//!   Euclidean k-nearest neighbours (each point its own first neighbour, as umap-learn), and
+//!   umap-learn's layout optimisation ([`umap_layout`], 500 epochs) from a seeded uniform
+//!   layout, so a run is reproducible too.
 
 use crate::error::{Error, Result};
 use rand::{Rng, SeedableRng};
@@ -173,8 +173,6 @@ fn umap(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
         }
     }
     let data = ndarray::Array2::from_shape_fn((n, d), |(i, j)| x[i][j]);
-    let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
-    let init = ndarray::Array2::from_shape_fn((n, 2), |_| rng.random_range(-10.0f32..10.0));
     let config = umap_rs::UmapConfig {
         n_components: 2,
         graph: umap_rs::GraphParams {
@@ -183,9 +181,96 @@ fn umap(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
         },
         ..Default::default()
     };
-    let fitted = umap_rs::Umap::new(config).fit(data.view(), idx.view(), dist.view(), init.view());
-    let e = fitted.embedding();
-    Ok((0..n).map(|i| [e[(i, 0)], e[(i, 1)]]).collect())
+    let manifold = umap_rs::Umap::new(config).learn_manifold(data.view(), idx.view(), dist.view());
+    let (a, b) = manifold.curve_params();
+    let graph = manifold.graph();
+    let mut edges = Vec::new();
+    for (row, vec) in graph.outer_iterator().enumerate() {
+        for (col, &w) in vec.iter() {
+            edges.push((row, col, w));
+        }
+    }
+    let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
+    let init: Vec<[f32; 2]> = (0..n)
+        .map(|_| [rng.random_range(-10.0f32..10.0), rng.random_range(-10.0f32..10.0)])
+        .collect();
+    Ok(umap_layout(init, &edges, (a, b), UMAP_EPOCHS, &mut rng))
+}
+
+/// UMAP optimisation epochs (umap-learn's default for fewer than 10 000 samples).
+const UMAP_EPOCHS: usize = 500;
+
+/// UMAP's layout optimisation (umap-learn's `optimize_layout_euclidean`): SGD over the fuzzy
+/// graph's edges, each sampled in proportion to its weight, attraction
+/// `−2ab d^{2(b−1)} / (1 + a d^{2b})`, 5 negative samples per positive one with repulsion
+/// `2b / ((0.001 + d²)(1 + a d^{2b}))`, gradients clipped to ±4, learning rate decaying
+/// linearly from 1. The start layout is rescaled to [0, 10]² as umap-learn does. Written here
+/// because umap-rs 0.4 optimises the layout against a stale copy of itself and draws negative
+/// samples from an unseeded RNG; its fuzzy graph (`learn_manifold`) is used as is.
+fn umap_layout(
+    mut y: Vec<[f32; 2]>,
+    edges: &[(usize, usize, f32)],
+    (a, b): (f32, f32),
+    epochs: usize,
+    rng: &mut rand::rngs::StdRng,
+) -> Vec<[f32; 2]> {
+    let n = y.len();
+    for dim in 0..2 {
+        let lo = y.iter().map(|p| p[dim]).fold(f32::MAX, f32::min);
+        let hi = y.iter().map(|p| p[dim]).fold(f32::MIN, f32::max);
+        for p in &mut y {
+            p[dim] = 10.0 * (p[dim] - lo) / (hi - lo).max(1e-12);
+        }
+    }
+    let max_w = edges.iter().map(|e| e.2).fold(0.0f32, f32::max);
+    let edges: Vec<(usize, usize, f64)> = edges
+        .iter()
+        .filter(|e| e.2 >= max_w / epochs as f32 && e.2 > 0.0)
+        .map(|&(i, j, w)| (i, j, (max_w / w) as f64))
+        .collect();
+    const NEGATIVE_RATE: f64 = 5.0;
+    let mut next = vec![0.0f64; edges.len()];
+    let mut next_neg: Vec<f64> = edges.iter().map(|e| e.2 / NEGATIVE_RATE).collect();
+    for (e, v) in edges.iter().zip(&mut next) {
+        *v = e.2;
+    }
+    let clip = |v: f32| v.clamp(-4.0, 4.0);
+    for epoch in 0..epochs {
+        let alpha = 1.0 - epoch as f32 / epochs as f32;
+        let now = epoch as f64;
+        for (e, &(j, k, every)) in edges.iter().enumerate() {
+            if next[e] > now {
+                continue;
+            }
+            let d2 = (y[j][0] - y[k][0]).powi(2) + (y[j][1] - y[k][1]).powi(2);
+            if d2 > 0.0 {
+                let coeff = -2.0 * a * b * d2.powf(b - 1.0) / (a * d2.powf(b) + 1.0);
+                for dim in 0..2 {
+                    let g = clip(coeff * (y[j][dim] - y[k][dim])) * alpha;
+                    y[j][dim] += g;
+                    y[k][dim] -= g;
+                }
+            }
+            next[e] += every;
+            let every_neg = every / NEGATIVE_RATE;
+            let n_neg = ((now - next_neg[e]) / every_neg).max(0.0) as usize;
+            for _ in 0..n_neg {
+                let m = rng.random_range(0..n);
+                if m == j {
+                    continue;
+                }
+                let d2 = (y[j][0] - y[m][0]).powi(2) + (y[j][1] - y[m][1]).powi(2);
+                if d2 > 0.0 {
+                    let coeff = 2.0 * b / ((0.001 + d2) * (a * d2.powf(b) + 1.0));
+                    for dim in 0..2 {
+                        y[j][dim] += clip(coeff * (y[j][dim] - y[m][dim])) * alpha;
+                    }
+                }
+            }
+            next_neg[e] += n_neg as f64 * every_neg;
+        }
+    }
+    y
 }
 
 #[cfg(test)]
