@@ -42,7 +42,12 @@ fn synth(root: &Path, trips: usize, frames: usize) -> PathBuf {
     let data = root.join("data");
     ok(bin()
         .args(["synth", "maritime", "--seed", "3", "--scale", "0.1"])
-        .args(["--trips", &trips.to_string(), "--frames", &frames.to_string()])
+        .args([
+            "--trips",
+            &trips.to_string(),
+            "--frames",
+            &frames.to_string(),
+        ])
         .arg("--out")
         .arg(&data)
         .output()
@@ -61,8 +66,23 @@ fn distill_writes_selection_and_trains_on_it() {
     ok(bin()
         .args(["distill", "--images"])
         .arg(&data)
-        .args(["--suffix", "_rgb", "--size", "48x32", "--backend", "cpu", "--quiet"])
-        .args(["--eps", "1.0", "--subclusters", "kmeans", "--reduction", "3"])
+        .args([
+            "--suffix",
+            "_rgb",
+            "--size",
+            "48x32",
+            "--backend",
+            "cpu",
+            "--quiet",
+        ])
+        .args([
+            "--eps",
+            "1.0",
+            "--subclusters",
+            "kmeans",
+            "--reduction",
+            "3",
+        ])
         .arg("--out")
         .arg(&out)
         .output()
@@ -72,9 +92,11 @@ fn distill_writes_selection_and_trains_on_it() {
     assert_eq!(s.trips.len(), 3);
     assert_eq!(s.images.len(), 24);
     assert_eq!(s.dim, Some(256));
-    assert!(s.images.iter().all(|i| i.path.ends_with(
-        i.path.file_name().unwrap()
-    ) && i.path.to_string_lossy().ends_with("_rgb.png")));
+    assert!(s
+        .images
+        .iter()
+        .all(|i| i.path.ends_with(i.path.file_name().unwrap())
+            && i.path.to_string_lossy().ends_with("_rgb.png")));
     let selected = s.selected().count();
     assert!(selected >= 3 && selected < 24, "{selected} selected");
     for (t, trip) in s.trips.iter().enumerate() {
@@ -109,7 +131,15 @@ fn distill_writes_selection_and_trains_on_it() {
         .selected()
         .map(|i| i.path.file_name().unwrap().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(picked, ["0000_rgb.png", "0004_rgb.png", "0000_rgb.png", "0004_rgb.png"]);
+    assert_eq!(
+        picked,
+        [
+            "0000_rgb.png",
+            "0004_rgb.png",
+            "0000_rgb.png",
+            "0004_rgb.png"
+        ]
+    );
 
     // Train on it: trips 0 and 1 train on their 4 selected frames, trip 2 validates.
     let weights = root.join("w.safetensors");
@@ -131,7 +161,9 @@ fn distill_writes_selection_and_trains_on_it() {
         bin()
             .args(["train", "wnet", "--model", "unet-s", "--data"])
             .arg(out.join("selection.json"))
-            .args(["--trips", "3", "--frames", "8", "--size", "32x32", "--epochs", "1"])
+            .args([
+                "--trips", "3", "--frames", "8", "--size", "32x32", "--epochs", "1",
+            ])
             .arg("--out")
             .arg(&weights)
             .output()
@@ -147,7 +179,15 @@ fn bad_inputs_are_clear_errors() {
     let _ = std::fs::remove_dir_all(&root);
     let run = |args: &[&str], images: &Path| {
         bin()
-            .args(["distill", "--backend", "cpu", "--quiet", "--size", "32x32", "--images"])
+            .args([
+                "distill",
+                "--backend",
+                "cpu",
+                "--quiet",
+                "--size",
+                "32x32",
+                "--images",
+            ])
             .arg(images)
             .args(args)
             .arg("--out")

@@ -81,7 +81,10 @@ fn same_partition(ours: &[Option<usize>], theirs: &[i64]) {
         match o {
             None => assert_eq!(t, -1, "sample {i}: noise here, cluster {t} in scikit-learn"),
             Some(c) => {
-                assert!(t >= 0, "sample {i}: cluster {c} here, noise in scikit-learn");
+                assert!(
+                    t >= 0,
+                    "sample {i}: cluster {c} here, noise in scikit-learn"
+                );
                 assert_eq!(*map.entry(c).or_insert(t), t, "sample {i}");
                 assert_eq!(*back.entry(t).or_insert(c), c, "sample {i}");
             }
@@ -90,7 +93,11 @@ fn same_partition(ours: &[Option<usize>], theirs: &[i64]) {
 }
 
 fn labels(v: &serde_json::Value) -> Vec<i64> {
-    v.as_array().unwrap().iter().map(|l| l.as_i64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_i64().unwrap())
+        .collect()
 }
 
 #[test]

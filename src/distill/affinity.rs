@@ -200,7 +200,10 @@ mod tests {
     #[test]
     fn degenerate_inputs_and_bad_damping() {
         let cfg = AffinityConfig::default();
-        assert_eq!(affinity_propagation(&[], &cfg).unwrap(), Vec::<usize>::new());
+        assert_eq!(
+            affinity_propagation(&[], &cfg).unwrap(),
+            Vec::<usize>::new()
+        );
         assert_eq!(affinity_propagation(&[[1.0, 1.0]], &cfg).unwrap(), vec![0]);
         assert_eq!(
             affinity_propagation(&[[1.0, 1.0]; 4], &cfg).unwrap(),

@@ -149,7 +149,9 @@ pub fn cluster_trip(
     let mut selected = Vec::new();
     let n_clusters = cluster.iter().flatten().max().map_or(0, |m| m + 1);
     for c in 0..n_clusters {
-        let members: Vec<usize> = (0..points.len()).filter(|&i| cluster[i] == Some(c)).collect();
+        let members: Vec<usize> = (0..points.len())
+            .filter(|&i| cluster[i] == Some(c))
+            .collect();
         let pts: Vec<[f32; 2]> = members.iter().map(|&i| points[i]).collect();
         let labels = match sub {
             Subclustering::AffinityPropagation(cfg) => affinity_propagation(&pts, cfg)?,
@@ -195,10 +197,34 @@ mod tests {
 
     #[test]
     fn dbscan_min_samples_one_is_connected_components() {
-        let p = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [10.0, 0.0], [10.5, 0.0], [30.0, 0.0]];
-        let l = dbscan(&p, &DbscanConfig { eps: 1.1, min_samples: 1 }).unwrap();
-        assert_eq!(l, vec![Some(0), Some(0), Some(0), Some(1), Some(1), Some(2)]);
-        let l = dbscan(&p, &DbscanConfig { eps: 1.1, min_samples: 3 }).unwrap();
+        let p = [
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [2.0, 0.0],
+            [10.0, 0.0],
+            [10.5, 0.0],
+            [30.0, 0.0],
+        ];
+        let l = dbscan(
+            &p,
+            &DbscanConfig {
+                eps: 1.1,
+                min_samples: 1,
+            },
+        )
+        .unwrap();
+        assert_eq!(
+            l,
+            vec![Some(0), Some(0), Some(0), Some(1), Some(1), Some(2)]
+        );
+        let l = dbscan(
+            &p,
+            &DbscanConfig {
+                eps: 1.1,
+                min_samples: 3,
+            },
+        )
+        .unwrap();
         assert_eq!(l, vec![Some(0), Some(0), Some(0), None, None, None]);
     }
 
@@ -206,14 +232,31 @@ mod tests {
     fn bad_parameters_name_the_flag() {
         let p = [[0.0, 0.0]];
         for eps in [0.0, -1.0, f32::NAN] {
-            let e = dbscan(&p, &DbscanConfig { eps, min_samples: 1 }).unwrap_err();
+            let e = dbscan(
+                &p,
+                &DbscanConfig {
+                    eps,
+                    min_samples: 1,
+                },
+            )
+            .unwrap_err();
             assert!(e.to_string().contains("--eps"), "{e}");
         }
-        let e = dbscan(&p, &DbscanConfig { eps: 1.0, min_samples: 0 }).unwrap_err();
+        let e = dbscan(
+            &p,
+            &DbscanConfig {
+                eps: 1.0,
+                min_samples: 0,
+            },
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("--min-samples"), "{e}");
         let e = cluster_trip(
             &p,
-            &DbscanConfig { eps: 1.0, min_samples: 1 },
+            &DbscanConfig {
+                eps: 1.0,
+                min_samples: 1,
+            },
             &Subclustering::KMeans { reduction: 0.5 },
         )
         .unwrap_err();
@@ -226,7 +269,10 @@ mod tests {
         let p: Vec<[f32; 2]> = (0..12).map(|i| [i as f32 * 0.5, 0.0]).collect();
         let r = cluster_trip(
             &p,
-            &DbscanConfig { eps: 0.6, min_samples: 1 },
+            &DbscanConfig {
+                eps: 0.6,
+                min_samples: 1,
+            },
             &Subclustering::KMeans { reduction: 4.0 },
         )
         .unwrap();
@@ -251,7 +297,10 @@ mod tests {
         let p = [[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [9.0, 9.0]];
         let r = cluster_trip(
             &p,
-            &DbscanConfig { eps: 0.15, min_samples: 2 },
+            &DbscanConfig {
+                eps: 0.15,
+                min_samples: 2,
+            },
             &Subclustering::KMeans { reduction: 10.0 },
         )
         .unwrap();

@@ -132,7 +132,11 @@ pub struct Encoder {
 impl Encoder {
     /// Loads the model of `source`, cuts it at the bottleneck and compiles it with `backend`
     /// for images resized to `size` = `(width, height)`.
-    pub fn new(source: &EncoderSource, backend: &dyn Backend, size: (usize, usize)) -> Result<Self> {
+    pub fn new(
+        source: &EncoderSource,
+        backend: &dyn Backend,
+        size: (usize, usize),
+    ) -> Result<Self> {
         let (kind, graph) = match source {
             EncoderSource::Embedded(k) => (*k, crate::demo::embedded::load(*k)?),
             EncoderSource::File(p) => load_model(p, None)?,
@@ -205,9 +209,7 @@ impl Encoder {
         let y = self.plan.run(&[&x])?.remove(0);
         let plane = y.h() * y.w();
         let v: Vec<f32> = (0..y.c())
-            .map(|c| {
-                y.plane(0, c).iter().map(|&a| a as f64).sum::<f64>() as f32 / plane as f32
-            })
+            .map(|c| y.plane(0, c).iter().map(|&a| a as f64).sum::<f64>() as f32 / plane as f32)
             .collect();
         if let Some(i) = v.iter().position(|a| !a.is_finite()) {
             return Err(Error::Invalid(format!(

@@ -58,7 +58,11 @@ pub fn collect_trips(dirs: &[PathBuf], suffix: Option<&str>) -> Result<Vec<Trip>
             )));
         }
         let all = entries(dir)?;
-        let images: Vec<PathBuf> = all.iter().filter(|p| is_image(p, suffix)).cloned().collect();
+        let images: Vec<PathBuf> = all
+            .iter()
+            .filter(|p| is_image(p, suffix))
+            .cloned()
+            .collect();
         if !images.is_empty() {
             trips.push(Trip {
                 dir: dir.clone(),
@@ -81,7 +85,10 @@ pub fn collect_trips(dirs: &[PathBuf], suffix: Option<&str>) -> Result<Vec<Trip>
         }
         if trips.len() == before {
             let what = match suffix {
-                Some(s) => format!("no images ({}) whose name ends with '{s}'", IMAGE_EXTENSIONS.join(", ")),
+                Some(s) => format!(
+                    "no images ({}) whose name ends with '{s}'",
+                    IMAGE_EXTENSIONS.join(", ")
+                ),
                 None => format!("no images ({})", IMAGE_EXTENSIONS.join(", ")),
             };
             return Err(Error::Invalid(format!(
@@ -118,7 +125,10 @@ mod tests {
 
         let flat = collect_trips(&[root.join("flat")], None).unwrap();
         assert_eq!(flat.len(), 1);
-        assert_eq!(flat[0].images, vec![root.join("flat/a.JPG"), root.join("flat/b.png")]);
+        assert_eq!(
+            flat[0].images,
+            vec![root.join("flat/a.JPG"), root.join("flat/b.png")]
+        );
 
         let synth = collect_trips(&[root.join("synth")], Some("_rgb")).unwrap();
         assert_eq!(synth.len(), 2);
@@ -130,15 +140,22 @@ mod tests {
                 root.join("synth/trip_000/0001_rgb.png")
             ]
         );
-        assert_eq!(synth[1].images, vec![root.join("synth/trip_001/0000_rgb.png")]);
+        assert_eq!(
+            synth[1].images,
+            vec![root.join("synth/trip_001/0000_rgb.png")]
+        );
 
-        let e = collect_trips(&[root.join("empty")], None).unwrap_err().to_string();
+        let e = collect_trips(&[root.join("empty")], None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("empty") && e.contains("no images"), "{e}");
         let e = collect_trips(&[root.join("flat")], Some("_rgb"))
             .unwrap_err()
             .to_string();
         assert!(e.contains("'_rgb'"), "{e}");
-        let e = collect_trips(&[root.join("missing")], None).unwrap_err().to_string();
+        let e = collect_trips(&[root.join("missing")], None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing") && e.contains("not a folder"), "{e}");
         std::fs::remove_dir_all(&root).unwrap();
     }

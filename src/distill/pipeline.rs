@@ -82,7 +82,13 @@ fn scatter_name(trip_index: usize, dir: &Path) -> PathBuf {
         .unwrap_or_default();
     let clean: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     PathBuf::from(format!("scatter_{trip_index:03}_{clean}.png"))
 }
@@ -197,7 +203,12 @@ pub fn distill(cfg: &DistillConfig, backend: &dyn Backend, out: &Path) -> Result
 
 /// The seed's baseline: `count` images spread evenly over all images of the trips (every
 /// N-th, `N = total / count`), written as `selection.json` into `out`.
-pub fn even(images: &[PathBuf], suffix: Option<&str>, count: usize, out: &Path) -> Result<SelectionFile> {
+pub fn even(
+    images: &[PathBuf],
+    suffix: Option<&str>,
+    count: usize,
+    out: &Path,
+) -> Result<SelectionFile> {
     let trips = collect_trips(images, suffix)?;
     let total: usize = trips.iter().map(|t| t.images.len()).sum();
     if count == 0 || count > total {

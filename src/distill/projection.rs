@@ -72,7 +72,9 @@ impl Default for ProjectionConfig {
 fn check(x: &[Vec<f32>]) -> Result<usize> {
     let d = x.first().map_or(0, Vec::len);
     if d == 0 {
-        return Err(Error::Invalid("projection: no embeddings, or empty ones".into()));
+        return Err(Error::Invalid(
+            "projection: no embeddings, or empty ones".into(),
+        ));
     }
     for (i, row) in x.iter().enumerate() {
         if row.len() != d {
@@ -111,7 +113,10 @@ pub fn project(x: &[Vec<f32>], method: Method, cfg: &ProjectionConfig) -> Result
         Method::Tsne => tsne(x, cfg)?,
         Method::Umap => umap(x, cfg)?,
     };
-    if let Some(i) = y.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
+    if let Some(i) = y
+        .iter()
+        .position(|p| !p[0].is_finite() || !p[1].is_finite())
+    {
         return Err(Error::Invalid(format!(
             "projection ({method:?}): sample {i} has no finite position (is it an exact duplicate far from all others?)"
         )));
@@ -143,7 +148,10 @@ fn tsne(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
         .epochs(1000)
         .initial_embedding(init)
         .barnes_hut(0.5, |a, b| distance(a, b));
-    Ok(t.embedding().chunks_exact(2).map(|p| [p[0], p[1]]).collect())
+    Ok(t.embedding()
+        .chunks_exact(2)
+        .map(|p| [p[0], p[1]])
+        .collect())
 }
 
 fn umap(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
@@ -192,7 +200,12 @@ fn umap(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
     }
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
     let init: Vec<[f32; 2]> = (0..n)
-        .map(|_| [rng.random_range(-10.0f32..10.0), rng.random_range(-10.0f32..10.0)])
+        .map(|_| {
+            [
+                rng.random_range(-10.0f32..10.0),
+                rng.random_range(-10.0f32..10.0),
+            ]
+        })
         .collect();
     Ok(umap_layout(init, &edges, (a, b), UMAP_EPOCHS, &mut rng))
 }
@@ -308,7 +321,10 @@ mod tests {
     fn seed_rule_picks_tsne_above_100() {
         assert_eq!(Method::for_trip(100), Method::Umap);
         assert_eq!(Method::for_trip(101), Method::Tsne);
-        assert!(Method::parse("pca").unwrap_err().to_string().contains("--projection"));
+        assert!(Method::parse("pca")
+            .unwrap_err()
+            .to_string()
+            .contains("--projection"));
     }
 
     #[test]

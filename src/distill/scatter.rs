@@ -1,7 +1,7 @@
 //! The scatter plot of one trip like seed 001 Figs. 3.32–3.34: projected embeddings coloured
 //! by DBSCAN cluster (noise grey), the selected images (one per sub-cluster) marked with ×, and
-//! thumbnails of the representatives of the largest clusters beside the plot, each numbered
-//! like its × and framed in its cluster's colour.
+//! thumbnails of the representatives (the clusters in turns, largest first) beside the plot,
+//! each numbered like its × and framed in its cluster's colour.
 
 use crate::error::{Error, Result};
 use plotters::prelude::*;
@@ -49,19 +49,34 @@ fn colour(cluster: Option<usize>) -> RGBColor {
     }
 }
 
-/// The points to show as thumbnails: for each of the largest clusters (then noise points), its
-/// first selected point; at most `plot.thumbnails`.
+/// The points to show as thumbnails: the selected points of the clusters taken in turns,
+/// largest cluster first (then noise points); at most `plot.thumbnails`.
 fn thumbnail_points(plot: &TripPlot) -> Vec<usize> {
     let n_clusters = plot.cluster.iter().flatten().max().map_or(0, |m| m + 1);
     let mut sizes: Vec<(usize, usize)> = (0..n_clusters)
         .map(|c| (plot.cluster.iter().filter(|&&l| l == Some(c)).count(), c))
         .collect();
     sizes.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
-    let mut out: Vec<usize> = sizes
+    let per_cluster: Vec<Vec<usize>> = sizes
         .iter()
-        .filter_map(|&(_, c)| plot.selected.iter().copied().find(|&i| plot.cluster[i] == Some(c)))
+        .map(|&(_, c)| {
+            plot.selected
+                .iter()
+                .copied()
+                .filter(|&i| plot.cluster[i] == Some(c))
+                .collect()
+        })
         .collect();
-    out.extend(plot.selected.iter().copied().filter(|&i| plot.cluster[i].is_none()));
+    let rounds = per_cluster.iter().map(Vec::len).max().unwrap_or(0);
+    let mut out: Vec<usize> = (0..rounds)
+        .flat_map(|r| per_cluster.iter().filter_map(move |v| v.get(r).copied()))
+        .collect();
+    out.extend(
+        plot.selected
+            .iter()
+            .copied()
+            .filter(|&i| plot.cluster[i].is_none()),
+    );
     out.truncate(plot.thumbnails);
     out
 }
@@ -72,7 +87,11 @@ fn thumbnail(path: &Path) -> Result<image::RgbImage> {
         msg: e.to_string(),
     })?;
     Ok(img
-        .resize(THUMB_W - 6, THUMB_H - 22, image::imageops::FilterType::Triangle)
+        .resize(
+            THUMB_W - 6,
+            THUMB_H - 22,
+            image::imageops::FilterType::Triangle,
+        )
         .to_rgb8())
 }
 
@@ -118,25 +137,33 @@ pub fn render(plot: &TripPlot) -> Result<(Vec<u8>, u32, u32)> {
             .draw()
             .map_err(|e| err(e.to_string()))?;
         chart
-            .draw_series(plot.points.iter().zip(plot.cluster).map(|(p, &c)| {
-                Circle::new((p[0], p[1]), 3, colour(c).mix(0.75).filled())
-            }))
+            .draw_series(
+                plot.points
+                    .iter()
+                    .zip(plot.cluster)
+                    .map(|(p, &c)| Circle::new((p[0], p[1]), 3, colour(c).mix(0.75).filled())),
+            )
             .map_err(|e| err(e.to_string()))?;
         chart
-            .draw_series(
-                plot.selected
-                    .iter()
-                    .map(|&i| Cross::new((plot.points[i][0], plot.points[i][1]), 5, BLACK.stroke_width(2))),
-            )
+            .draw_series(plot.selected.iter().map(|&i| {
+                Cross::new(
+                    (plot.points[i][0], plot.points[i][1]),
+                    5,
+                    BLACK.stroke_width(2),
+                )
+            }))
             .map_err(|e| err(e.to_string()))?;
         for (k, &i) in thumbs.iter().enumerate() {
             let p = plot.points[i];
             chart
-                .draw_series(std::iter::once(Text::new(
-                    format!("{}", k + 1),
-                    (p[0], p[1]),
-                    ("sans-serif", 14).into_font().color(&BLACK),
-                )))
+                .draw_series(std::iter::once(
+                    EmptyElement::at((p[0], p[1]))
+                        + Text::new(
+                            format!("{}", k + 1),
+                            (6, -16),
+                            ("sans-serif", 15).into_font().color(&BLACK),
+                        ),
+                ))
                 .map_err(|e| err(e.to_string()))?;
         }
         right
@@ -155,7 +182,10 @@ pub fn render(plot: &TripPlot) -> Result<(Vec<u8>, u32, u32)> {
             let c = colour(plot.cluster[i]);
             right
                 .draw(&Rectangle::new(
-                    [(x as i32, y as i32), ((x + THUMB_W) as i32, (y + THUMB_H) as i32)],
+                    [
+                        (x as i32, y as i32),
+                        ((x + THUMB_W) as i32, (y + THUMB_H) as i32),
+                    ],
                     c.filled(),
                 ))
                 .map_err(|e| err(e.to_string()))?;
@@ -186,10 +216,17 @@ pub fn render(plot: &TripPlot) -> Result<(Vec<u8>, u32, u32)> {
 pub fn write_png(path: &Path, plot: &TripPlot) -> Result<()> {
     let (rgb, w, h) = render(plot)?;
     crate::io::with_atomic_file(path, |tmp| {
-        image::save_buffer_with_format(tmp, &rgb, w, h, image::ColorType::Rgb8, image::ImageFormat::Png)
-            .map_err(|e| Error::Image {
-                path: path.to_path_buf(),
-                msg: e.to_string(),
-            })
+        image::save_buffer_with_format(
+            tmp,
+            &rgb,
+            w,
+            h,
+            image::ColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            msg: e.to_string(),
+        })
     })
 }

@@ -91,7 +91,12 @@ impl SelectionFile {
         if let Some(bad) = s.images.iter().find(|i| i.trip >= s.trips.len()) {
             return Err(Error::format(
                 path,
-                format!("{} names trip {} of {}", bad.path.display(), bad.trip, s.trips.len()),
+                format!(
+                    "{} names trip {} of {}",
+                    bad.path.display(),
+                    bad.trip,
+                    s.trips.len()
+                ),
             ));
         }
         Ok(s)

@@ -26,7 +26,11 @@ fn neighbour_order<T: AsRef<[f32]>>(x: &[T], i: usize) -> Vec<usize> {
 }
 
 /// `T(k)` of the projection `y` of `x` (one row per sample); needs `k < n / 2`.
-pub fn trustworthiness<A: AsRef<[f32]>, B: AsRef<[f32]>>(x: &[A], y: &[B], k: usize) -> Result<f64> {
+pub fn trustworthiness<A: AsRef<[f32]>, B: AsRef<[f32]>>(
+    x: &[A],
+    y: &[B],
+    k: usize,
+) -> Result<f64> {
     let n = x.len();
     if y.len() != n {
         return Err(Error::Shape(format!(
@@ -59,7 +63,9 @@ mod tests {
 
     #[test]
     fn identity_is_perfect_and_scrambling_is_not() {
-        let x: Vec<Vec<f32>> = (0..20).map(|i| vec![i as f32, (i * i) as f32 * 0.1]).collect();
+        let x: Vec<Vec<f32>> = (0..20)
+            .map(|i| vec![i as f32, (i * i) as f32 * 0.1])
+            .collect();
         assert!((trustworthiness(&x, &x, 5).unwrap() - 1.0).abs() < 1e-12);
         let scrambled: Vec<Vec<f32>> = (0..20).map(|i| vec![((i * 7) % 20) as f32, 0.0]).collect();
         assert!(trustworthiness(&x, &scrambled, 5).unwrap() < 0.8);

@@ -122,7 +122,9 @@ pub fn maritime_pairs(
         }
         Source::Dir(path) => {
             let selection = path.is_file().then(|| read_selection(path)).transpose()?;
-            let dir = selection.as_ref().map_or(path.as_path(), |s| s.root.as_path());
+            let dir = selection
+                .as_ref()
+                .map_or(path.as_path(), |s| s.root.as_path());
             let calib = Calibration::load(&dir.join("calib.json"))?;
             let base = crate::synth::maritime_calib::rgb_to_thermal(&calib);
             let mut out = Vec::new();
@@ -161,7 +163,11 @@ struct MaritimeSelection {
 }
 
 fn trip_index(dir: &Path) -> Option<usize> {
-    dir.file_name()?.to_str()?.strip_prefix("trip_")?.parse().ok()
+    dir.file_name()?
+        .to_str()?
+        .strip_prefix("trip_")?
+        .parse()
+        .ok()
 }
 
 fn read_selection(path: &Path) -> Result<MaritimeSelection> {
