@@ -8,6 +8,7 @@ mod boxes;
 mod calibrate;
 mod demo;
 mod detect;
+mod distill;
 mod eval;
 mod infer;
 mod info;
@@ -65,6 +66,8 @@ enum Command {
     Detect(detect::Args),
     /// Join the output folders of a sharded `detect` (overlaps and gaps refused).
     Merge(merge::Args),
+    /// Dataset distillation: embeddings, clustering and one image per sub-cluster.
+    Distill(distill::Args),
 }
 
 /// Lets every (sub)command take negative numbers as flag values (`--threshold -5`), so that
@@ -102,6 +105,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Detect(a) => detect::run(a),
         Command::Merge(a) => merge::run(a),
+        Command::Distill(a) => distill::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
