@@ -19,6 +19,7 @@ pub mod demo;
 pub mod detect;
 pub mod error;
 pub mod fusion;
+pub mod gbdt;
 pub mod geometry;
 pub mod io;
 pub mod metrics;

@@ -46,7 +46,7 @@ fn run(backend: &dyn Backend, g: &fusionseg::nn::Graph, xs: &[Tensor]) -> Tensor
 /// Small widths keep the CPU round-trip tests fast; architecture wiring is unchanged.
 fn small(kind: ModelKind) -> ModelConfig {
     let widths = match kind {
-        ModelKind::ToolNetC => vec![8, 12, 16, 20],
+        ModelKind::ToolNetC | ModelKind::ToolNetH => vec![8, 12, 16, 20],
         _ => vec![4, 8, 8, 12, 16],
     };
     ModelConfig {

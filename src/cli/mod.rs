@@ -9,10 +9,12 @@ mod calibrate;
 mod demo;
 mod detect;
 mod eval;
+mod gbdt;
 mod infer;
 mod info;
 mod models;
 mod synth;
+mod toolnet_h;
 mod track;
 mod track_session;
 mod train;
@@ -62,6 +64,8 @@ enum Command {
     Demo(demo::Args),
     /// Batch detection over a directory of RGB–thermal pairs.
     Detect(detect::Args),
+    /// The GBDT baseline (seed 000 [10]): confidence maps from a model file.
+    Gbdt(gbdt::Args),
 }
 
 /// Parses the command line, runs the subcommand and reports errors without panicking.
@@ -83,6 +87,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Detect(a) => detect::run(a),
+        Command::Gbdt(a) => gbdt::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -43,7 +43,7 @@ pub struct Args {
     /// Instrument JSON (batch mode: as `--camera`, for `instrument.json`).
     #[arg(long)]
     instrument: Option<PathBuf>,
-    /// ToolNet-C safetensors weights: run the CNN on each frame.
+    /// ToolNet-C or ToolNet-H safetensors weights: run the CNN on each frame.
     #[arg(long, conflicts_with = "confidence")]
     weights: Option<PathBuf>,
     /// Directory of `.npy` confidence maps (`[1,2,h,w]` → channel 1, `[h,w]`/`[1,1,h,w]` → the
@@ -184,9 +184,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let cnn = match &args.weights {
-        Some(w) => {
-            Some(crate::nn::models::load_model(w, Some(crate::nn::models::ModelKind::ToolNetC))?.1)
-        }
+        Some(w) => Some(super::toolnet_h::load_segmentation_cnn(w)?),
         None => None,
     };
     let mut cfg = TrackerConfig {

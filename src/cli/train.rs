@@ -26,11 +26,16 @@ enum Job {
     Segmentor(SegmentorArgs),
     /// Train a WNet-family model (or a UNet baseline) on maritime RGB–thermal trips.
     Wnet(WnetArgs),
+    /// Train the GBDT baseline (RGB, HSV, Gabor features) on few labelled endoscope frames.
+    Gbdt(super::gbdt::TrainArgs),
+    /// Train ToolNet-H [14] on few labelled endoscope frames (multi-scale loss).
+    #[command(name = "toolnet-h")]
+    ToolnetH(super::toolnet_h::Args),
 }
 
 /// Data source and outputs shared by every job.
 #[derive(clap::Args, Clone)]
-struct Common {
+pub(super) struct Common {
     /// Read data from a directory written by `fusionseg synth …` (default: render in memory).
     #[arg(long)]
     data: Option<PathBuf>,
@@ -39,7 +44,7 @@ struct Common {
     data_seed: u64,
     /// Seed of initialisation, shuffling, augmentation and dropout.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(super) seed: u64,
     /// Output weight file (.safetensors).
     #[arg(long)]
     out: PathBuf,
@@ -63,7 +68,7 @@ struct Common {
     quiet: bool,
     /// Print the report as JSON.
     #[arg(long)]
-    json: bool,
+    pub(super) json: bool,
 }
 
 #[derive(clap::Args)]
@@ -150,7 +155,7 @@ struct WnetArgs {
     lr: f32,
 }
 
-fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
+pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("size '{s}' is not WIDTHxHEIGHT"))?;
@@ -166,7 +171,7 @@ fn parse_widths(s: &str) -> Result<Vec<usize>> {
     crate::nn::weights::parse_widths(s).map_err(|e| Error::Invalid(format!("--widths: {e}")))
 }
 
-fn output(c: &Common) -> (Source, JobOutput) {
+pub(super) fn output(c: &Common) -> (Source, JobOutput) {
     let source = match &c.data {
         Some(d) => Source::Dir(d.clone()),
         None => Source::Synth { seed: c.data_seed },
@@ -263,6 +268,8 @@ pub fn run(args: Args) -> Result<()> {
             };
             (commands::run_wnet(&job, &o)?, a.common.json)
         }
+        Job::Gbdt(a) => super::gbdt::train(a)?,
+        Job::ToolnetH(a) => super::toolnet_h::train(a)?,
     };
     print(&report, json)
 }

@@ -75,7 +75,7 @@ fn with_ext(p: &Path, ext: &str) -> PathBuf {
 }
 
 /// Saves `graph` and the curves; returns the report.
-fn finish(
+pub(super) fn finish(
     graph: &Graph,
     mut meta: BTreeMap<String, String>,
     cfg: &FitConfig,

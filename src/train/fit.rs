@@ -200,7 +200,8 @@ fn epoch_seed(seed: u64, epoch: usize) -> u64 {
     seed ^ (epoch as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
 }
 
-/// Trains `graph` on `train`, validating on `val` after every epoch.
+/// Trains `graph` on `train`, validating on `val` after every epoch. The training loss is the
+/// sum of the objective over all of the graph's outputs; validation scores the first.
 pub fn fit(
     graph: Graph,
     train: &Dataset,
@@ -225,10 +226,9 @@ pub fn fit(
             cfg.task, train.name
         ))
     })?;
-    let out = *graph
-        .outputs
-        .first()
-        .ok_or_else(|| Error::Invalid("graph has no output".into()))?;
+    if graph.outputs.is_empty() {
+        return Err(Error::Invalid("graph has no output".into()));
+    }
     let mut frozen = vec![false; graph.nodes.len()];
     for prefix in &cfg.frozen {
         let ids = nodes_under(&graph, prefix);
@@ -318,7 +318,15 @@ pub fn fit(
                 input_grads: false,
             };
             let tape = forward(&mut graph, &refs, &opts)?;
-            let (l, dy) = objective_loss(&cfg.objective, &tape.values[out], &target)?;
+            // Every output is compared with the target (one for most models; ToolNet-H's
+            // training form adds its side outputs: the multi-scale loss) and the losses add.
+            let mut l = 0.0f32;
+            let mut seeds = Vec::with_capacity(graph.outputs.len());
+            for &o in &graph.outputs {
+                let (lo, dy) = objective_loss(&cfg.objective, &tape.values[o], &target)?;
+                l += lo;
+                seeds.push((o, dy));
+            }
             if !l.is_finite() {
                 return Err(Error::Invalid(format!(
                     "{}: loss became {l} at epoch {}, step {step}; lower the learning rate",
@@ -326,7 +334,7 @@ pub fn fit(
                     epoch + 1
                 )));
             }
-            let grads = backward(&graph, &tape, &[(out, dy)])?;
+            let grads = backward(&graph, &tape, &seeds)?;
             opt.update(&mut graph, &grads.params, lr)?;
             if let Some((id, c)) = max_norm {
                 apply_max_norm(&mut graph, id, c)?;

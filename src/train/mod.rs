@@ -1,5 +1,5 @@
-//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor
-//! and WNet-family trainers.
+//! Training: reverse-mode gradients over the graph IR, losses, optimisers, the FCAE, segmentor,
+//! ToolNet-H and WNet-family trainers.
 
 pub mod augment;
 pub mod autograd;
@@ -17,6 +17,7 @@ pub mod optim;
 pub mod params;
 pub mod sources;
 pub mod toolnet;
+pub mod toolnet_h;
 pub mod wnet;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};

@@ -8,6 +8,7 @@
 //! | kind | seed | inputs (order) | output |
 //! |---|---|---|---|
 //! | `toolnet-c` | 000 §III.A | `rgb` 3 ch in [0,255] | softmax, 2 ch at ⌈h/2⌉×⌈w/2⌉; ch 1 = instrument |
+//! | `toolnet-h` | 000 §VI.C [14] | `rgb` 3 ch in [0,255] | softmax, 2 ch at ⌊h/2⌋×⌊w/2⌋; ch 1 = instrument |
 //! | `unet-s` / `-s3` / `-s4` | 001 §4.1.1 | `thermal` 1 / `rgb` 3 / `rgbt` 4 (R,G,B,T) in [0,1] | 1 logit ch, full size |
 //! | `lnseg-s` / `-s3` / `-s4` | 001 §4.1.2 | as UNet | 1 logit ch, full size |
 //! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
@@ -18,6 +19,7 @@ pub mod layers;
 pub mod lnseg;
 pub mod receptive_field;
 pub mod toolnet_c;
+pub mod toolnet_h;
 pub mod unet;
 pub mod wnet;
 
@@ -37,6 +39,9 @@ use std::str::FromStr;
 pub enum ModelKind {
     /// ToolNet-C (seed 000): instrument segmentation, 2-class softmax at half resolution.
     ToolNetC,
+    /// ToolNet-H [14] (seed 000's baseline): holistically-nested, side outputs fused, 2-class
+    /// softmax at half resolution.
+    ToolNetH,
     /// UNet-S: thermal (1 channel), separable convs.
     UNetS,
     /// UNet-S3: RGB (3 channels).
@@ -86,8 +91,9 @@ impl ModelConfig {
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 10] = [
+    pub const ALL: [ModelKind; 11] = [
         ModelKind::ToolNetC,
+        ModelKind::ToolNetH,
         ModelKind::UNetS,
         ModelKind::UNetS3,
         ModelKind::UNetS4,
@@ -103,6 +109,7 @@ impl ModelKind {
     pub fn name(self) -> &'static str {
         match self {
             ModelKind::ToolNetC => "toolnet-c",
+            ModelKind::ToolNetH => "toolnet-h",
             ModelKind::UNetS => "unet-s",
             ModelKind::UNetS3 => "unet-s3",
             ModelKind::UNetS4 => "unet-s4",
@@ -119,6 +126,7 @@ impl ModelKind {
     pub fn display_name(self) -> &'static str {
         match self {
             ModelKind::ToolNetC => "ToolNet-C",
+            ModelKind::ToolNetH => "ToolNet-H",
             ModelKind::UNetS => "UNet-S",
             ModelKind::UNetS3 => "UNet-S3",
             ModelKind::UNetS4 => "UNet-S4",
@@ -154,7 +162,9 @@ impl ModelKind {
     /// Channels of each graph input, in graph-input order.
     pub fn input_channels(self) -> &'static [usize] {
         match self {
-            ModelKind::ToolNetC | ModelKind::UNetS3 | ModelKind::LNSegS3 => &[3],
+            ModelKind::ToolNetC | ModelKind::ToolNetH | ModelKind::UNetS3 | ModelKind::LNSegS3 => {
+                &[3]
+            }
             ModelKind::UNetS | ModelKind::LNSegS => &[1],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
@@ -164,18 +174,20 @@ impl ModelKind {
     /// Names of the graph inputs, in order (`rgb`, `thermal`, `rgbt` = R, G, B, thermal).
     pub fn input_names(self) -> &'static [&'static str] {
         match self {
-            ModelKind::ToolNetC | ModelKind::UNetS3 | ModelKind::LNSegS3 => &["rgb"],
+            ModelKind::ToolNetC | ModelKind::ToolNetH | ModelKind::UNetS3 | ModelKind::LNSegS3 => {
+                &["rgb"]
+            }
             ModelKind::UNetS | ModelKind::LNSegS => &["thermal"],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
         }
     }
 
-    /// The value range the inputs are expected in: `255` for ToolNet-C (its graph scales
+    /// The value range the inputs are expected in: `255` for ToolNet-C and -H (their graphs scale
     /// [0,255] → [−1,1]), `1` for the seed-001 models (trained on [0,1] images).
     pub fn input_max(self) -> f32 {
         match self {
-            ModelKind::ToolNetC => 255.0,
+            ModelKind::ToolNetC | ModelKind::ToolNetH => 255.0,
             _ => 1.0,
         }
     }
@@ -183,16 +195,17 @@ impl ModelKind {
     /// What the single output holds.
     pub fn output_kind(self) -> OutputKind {
         match self {
-            ModelKind::ToolNetC => OutputKind::Softmax,
+            ModelKind::ToolNetC | ModelKind::ToolNetH => OutputKind::Softmax,
             _ => OutputKind::Logit,
         }
     }
 
-    /// Default channel widths (seed 000: DCGAN's 64-128-256-512; seed 001: {32, 64, 64, 128,
+    /// Default channel widths (seed 000: DCGAN's 64-128-256-512, ToolNet-H 16-32-64-128; seed 001: {32, 64, 64, 128,
     /// 256}, WNet-S-DP {32, 64, 128, 256, 512}).
     pub fn default_widths(self) -> Vec<usize> {
         match self {
             ModelKind::ToolNetC => vec![64, 128, 256, 512],
+            ModelKind::ToolNetH => vec![16, 32, 64, 128],
             ModelKind::WNetSDP => vec![32, 64, 128, 256, 512],
             _ => vec![32, 64, 64, 128, 256],
         }
@@ -201,7 +214,7 @@ impl ModelKind {
     /// Parameter count (millions) reported by seed 001 Table 5.1, where it has one.
     pub fn reference_params_m(self) -> Option<f64> {
         match self {
-            ModelKind::ToolNetC => None,
+            ModelKind::ToolNetC | ModelKind::ToolNetH => None,
             ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some(0.29),
             ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some(0.35),
             ModelKind::WNetS => Some(0.62),
@@ -262,6 +275,7 @@ impl ModelKind {
     pub fn output_shape(self, n: usize, h: usize, w: usize) -> Shape {
         match self {
             ModelKind::ToolNetC => [n, 2, h.div_ceil(2), w.div_ceil(2)],
+            ModelKind::ToolNetH => [n, 2, h / 2, w / 2],
             _ => [n, 1, h, w],
         }
     }
@@ -298,6 +312,7 @@ impl ModelKind {
         let seed = cfg.seed;
         Ok(match self {
             ModelKind::ToolNetC => toolnet_c::build(&w, seed),
+            ModelKind::ToolNetH => toolnet_h::build(&w, seed),
             ModelKind::UNetS => unet::build("thermal", 1, &w, seed),
             ModelKind::UNetS3 => unet::build("rgb", 3, &w, seed),
             ModelKind::UNetS4 => unet::build("rgbt", 4, &w, seed),
