@@ -22,7 +22,8 @@ pub struct BoostConfig {
     pub max_depth: usize,
     /// Shrinkage of every stage.
     pub learning_rate: f32,
-    /// Bins per feature (≤ 256).
+    /// Bins per feature (≤ 65 536; 255 by default as histogram GBDTs use; at least the number
+    /// of distinct values gives scikit-learn's exact splits).
     pub max_bins: usize,
 }
 

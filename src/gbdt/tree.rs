@@ -2,9 +2,12 @@
 //! split criterion (the `friedman_mse` of scikit-learn orders splits the same way), for the
 //! gradient boosting of [`super::boost`].
 //!
-//! Features are binned once per training set ([`BinnedData`]): up to 255 bins per feature at
-//! quantiles of its values; when a feature has at most that many distinct values every gap
-//! between them is a candidate, so the splits are exactly scikit-learn's. Split thresholds are
+//! Features are binned once per training set ([`BinnedData`]): up to `max_bins` bins per
+//! feature at quantiles of its values (255 by default, as histogram GBDTs do); when a feature has
+//! at most that many distinct values every gap between them is a candidate, so the splits are
+//! exactly scikit-learn's (`max_bins = MAX_BINS` gives exact splits up to 65 536 values). A split's threshold
+//! is the midpoint between the largest training value left of it and the smallest right of it
+//! (per bin, so exact when bins hold one value), as scikit-learn places it; thresholds are
 //! stored as feature values (`x ≤ threshold` goes left), so prediction needs no bins.
 
 use rayon::prelude::*;
@@ -12,8 +15,9 @@ use rayon::prelude::*;
 /// Sentinel of [`Tree::feature`] marking a leaf.
 pub const LEAF: i32 = -1;
 
-/// Most bins per feature (bin indices fit a `u8`).
-pub const MAX_BINS: usize = 256;
+/// Most bins per feature (bin indices fit a `u16`); with at least as many bins as distinct
+/// values the splits are exact.
+pub const MAX_BINS: usize = 65_536;
 
 /// A binary tree in flat arrays; node 0 is the root and children come after their parent.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -127,17 +131,17 @@ pub struct BinnedData {
     /// Samples.
     pub samples: usize,
     /// `bins[f][i]`: bin of sample `i` in feature `f`.
-    pub bins: Vec<Vec<u8>>,
+    pub bins: Vec<Vec<u16>>,
     /// `edges[f][b]`: samples with value ≤ `edges[f][b]` are in bins ≤ b.
     pub edges: Vec<Vec<f32>>,
+    /// `range[f][b]`: smallest and largest training value in bin `b` of feature `f`.
+    pub range: Vec<Vec<(f32, f32)>>,
 }
 
 /// Candidate split values of one feature: midpoints between consecutive distinct values (all of
 /// them when there are at most `max_bins`, else between quantiles).
 fn edges_of(column: &[f32], max_bins: usize) -> Vec<f32> {
-    const SAMPLE: usize = 200_000;
-    let step = column.len().div_ceil(SAMPLE).max(1);
-    let mut v: Vec<f32> = column.iter().step_by(step).copied().collect();
+    let mut v: Vec<f32> = column.to_vec();
     v.sort_by(f32::total_cmp);
     v.dedup();
     let points: Vec<f32> = if v.len() <= max_bins {
@@ -168,27 +172,51 @@ impl BinnedData {
     pub fn new(columns: &[Vec<f32>], max_bins: usize) -> Self {
         let max_bins = max_bins.clamp(2, MAX_BINS);
         let samples = columns.first().map_or(0, Vec::len);
-        let (bins, edges) = columns
+        let per_feature: Vec<(Vec<u16>, Vec<f32>, Vec<(f32, f32)>)> = columns
             .par_iter()
             .map(|c| {
                 let e = edges_of(c, max_bins);
+                let mut range = vec![(f32::INFINITY, f32::NEG_INFINITY); e.len() + 1];
                 let b = c
                     .iter()
-                    .map(|&x| e.partition_point(|&t| t < x) as u8)
+                    .map(|&x| {
+                        let b = e.partition_point(|&t| t < x);
+                        range[b] = (range[b].0.min(x), range[b].1.max(x));
+                        b as u16
+                    })
                     .collect();
-                (b, e)
+                (b, e, range)
             })
-            .unzip();
-        Self {
+            .collect();
+        let mut out = Self {
             samples,
-            bins,
-            edges,
+            bins: Vec::with_capacity(columns.len()),
+            edges: Vec::with_capacity(columns.len()),
+            range: Vec::with_capacity(columns.len()),
+        };
+        for (b, e, r) in per_feature {
+            out.bins.push(b);
+            out.edges.push(e);
+            out.range.push(r);
         }
+        out
     }
 }
 
-/// The best split of one node: `(gain, feature, bin)`.
-type Split = (f64, usize, usize);
+/// The best split of one node: `(gain, feature, last bin of the left side, threshold)`.
+type Split = (f64, usize, usize, f32);
+
+/// The split value between two adjacent occupied bins: the midpoint of the largest value on
+/// the left and the smallest on the right (scikit-learn places it there), or the smaller value
+/// when the midpoint rounds up to the larger.
+fn midpoint(left_max: f32, right_min: f32) -> f32 {
+    let mid = left_max + (right_min - left_max) / 2.0;
+    if mid >= right_min {
+        left_max
+    } else {
+        mid
+    }
+}
 
 fn best_split(data: &BinnedData, grad: &[f64], idx: &[u32]) -> Option<Split> {
     let total: f64 = idx.iter().map(|&i| grad[i as usize]).sum();
@@ -211,11 +239,13 @@ fn best_split(data: &BinnedData, grad: &[f64], idx: &[u32]) -> Option<Split> {
             }
             let (mut sl, mut nl) = (0.0f64, 0u32);
             let mut best: Option<(f64, usize)> = None;
+            // Candidates: after every occupied bin that leaves samples on the right (the
+            // distinct partitions, each once, as scikit-learn enumerates them).
             for b in 0..nb - 1 {
                 sl += sum[b];
                 nl += cnt[b];
                 let nr = idx.len() as u32 - nl;
-                if nl == 0 || nr == 0 {
+                if cnt[b] == 0 || nl == 0 || nr == 0 {
                     continue;
                 }
                 let sr = total - sl;
@@ -224,7 +254,12 @@ fn best_split(data: &BinnedData, grad: &[f64], idx: &[u32]) -> Option<Split> {
                     best = Some((gain, b));
                 }
             }
-            best.map(|(g, b)| (g, f, b))
+            best.map(|(g, b)| {
+                let r = (b + 1..nb)
+                    .find(|&r| cnt[r] > 0)
+                    .expect("samples on the right");
+                (g, f, b, midpoint(data.range[f][b].1, data.range[f][r].0))
+            })
         })
         .reduce_with(|a, b| {
             // Highest gain; ties go to the lower feature index (deterministic).
@@ -278,7 +313,7 @@ fn grow(
     } else {
         None
     };
-    let Some((_, f, b)) = split else {
+    let Some((_, f, b, threshold)) = split else {
         for &i in &idx {
             leaf_of[i as usize] = id;
         }
@@ -289,7 +324,7 @@ fn grow(
         .into_iter()
         .partition(|&i| col[i as usize] as usize <= b);
     tree.feature[id as usize] = f as i32;
-    tree.threshold[id as usize] = data.edges[f][b];
+    tree.threshold[id as usize] = threshold;
     let left = grow(data, grad, l, depth + 1, max_depth, tree, leaf_of);
     let right = grow(data, grad, r, depth + 1, max_depth, tree, leaf_of);
     tree.left[id as usize] = left;
@@ -313,6 +348,7 @@ mod tests {
         let (t, leaves) = fit_tree(&data, &g, 3);
         assert_eq!(t.feature[0], 1);
         assert_eq!(t.threshold[0], 41.5);
+        assert_eq!(data.range[1][41], (41.0, 41.0));
         assert_eq!(t.depth(), 1, "pure children are leaves");
         assert!(t.check(2).is_ok());
         for i in 0..100 {
