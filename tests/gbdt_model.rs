@@ -166,8 +166,6 @@ fn cli_train_infer_and_eval() {
         "2",
         "--test-frames",
         "3",
-        "--estimators",
-        "4",
         "--json",
         "--out",
         m,

@@ -48,6 +48,9 @@ pub struct TrainArgs {
     /// Learning rate (seed 000: 0.1).
     #[arg(long, default_value_t = 0.1)]
     lr: f32,
+    /// Histogram bins per feature (65536: scikit-learn's exact splits).
+    #[arg(long, default_value_t = 255)]
+    max_bins: usize,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -69,7 +72,7 @@ pub fn train(a: TrainArgs) -> Result<(JobReport, bool)> {
             estimators: a.estimators,
             max_depth: a.depth,
             learning_rate: a.lr,
-            ..BoostConfig::default()
+            max_bins: a.max_bins,
         },
         out: a.out,
         command: std::env::args().collect::<Vec<_>>().join(" "),

@@ -93,11 +93,13 @@ pub fn fit(columns: &[Vec<f32>], labels: &[bool], cfg: &BoostConfig) -> Result<E
     }
     if cfg.estimators == 0
         || cfg.max_depth == 0
+        || !(2..=super::tree::MAX_BINS).contains(&cfg.max_bins)
         || !(cfg.learning_rate.is_finite() && cfg.learning_rate > 0.0)
     {
         return Err(Error::Invalid(format!(
-            "GBDT: need ≥ 1 estimator ({}), depth ≥ 1 ({}) and a positive learning rate ({})",
-            cfg.estimators, cfg.max_depth, cfg.learning_rate
+            "GBDT: need ≥ 1 estimator ({}), depth ≥ 1 ({}), a positive learning rate ({}) and \
+             2…65536 bins ({})",
+            cfg.estimators, cfg.max_depth, cfg.learning_rate, cfg.max_bins
         )));
     }
     let pos = labels.iter().filter(|&&y| y).count();
