@@ -20,6 +20,7 @@ pub mod detect;
 pub mod distill;
 pub mod error;
 pub mod fusion;
+pub mod gbdt;
 pub mod geometry;
 pub mod io;
 pub mod metrics;

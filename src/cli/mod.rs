@@ -10,11 +10,13 @@ mod demo;
 mod detect;
 mod distill;
 mod eval;
+mod gbdt;
 mod infer;
 mod info;
 mod merge;
 mod models;
 mod synth;
+mod toolnet_h;
 mod track;
 mod track_session;
 mod train;
@@ -68,6 +70,8 @@ enum Command {
     Merge(merge::Args),
     /// Dataset distillation: embeddings, clustering and one image per sub-cluster.
     Distill(distill::Args),
+    /// The GBDT baseline (seed 000 [10]): confidence maps from a model file.
+    Gbdt(gbdt::Args),
 }
 
 /// Lets every (sub)command take negative numbers as flag values (`--threshold -5`), so that
@@ -106,6 +110,7 @@ pub fn main() -> ExitCode {
         Command::Detect(a) => detect::run(a),
         Command::Merge(a) => merge::run(a),
         Command::Distill(a) => distill::run(a),
+        Command::Gbdt(a) => gbdt::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
