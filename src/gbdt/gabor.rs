@@ -66,8 +66,10 @@ impl GaborBank {
         if self.is_empty() {
             return bad("needs at least one wavelength and one orientation".into());
         }
-        if !(self.sigma_ratio.is_finite() && self.sigma_ratio > 0.0)
-            || !(self.aspect.is_finite() && self.aspect > 0.0)
+        if !self.sigma_ratio.is_finite()
+            || self.sigma_ratio <= 0.0
+            || !self.aspect.is_finite()
+            || self.aspect <= 0.0
         {
             return bad(format!(
                 "sigma_ratio {} and aspect {} must be finite and positive",
@@ -244,8 +246,10 @@ mod tests {
 
     #[test]
     fn bad_banks_are_refused() {
-        let mut b = GaborBank::default();
-        b.wavelengths = vec![1.0];
+        let mut b = GaborBank {
+            wavelengths: vec![1.0],
+            ..GaborBank::default()
+        };
         assert!(b.validate().unwrap_err().to_string().contains("at least 2"));
         b.wavelengths = vec![];
         assert!(b.validate().is_err());

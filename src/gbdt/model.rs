@@ -188,7 +188,7 @@ impl GbdtModel {
             ));
         }
         let e = &m.ensemble;
-        if !e.init.is_finite() || !(e.learning_rate.is_finite() && e.learning_rate > 0.0) {
+        if !e.init.is_finite() || !e.learning_rate.is_finite() || e.learning_rate <= 0.0 {
             return Err(format!(
                 "non-finite or invalid init {} / learning rate {}",
                 e.init, e.learning_rate

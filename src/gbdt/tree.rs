@@ -125,6 +125,9 @@ impl Tree {
     }
 }
 
+/// One feature's bins, edges and per-bin value ranges.
+type FeatureBins = (Vec<u16>, Vec<f32>, Vec<(f32, f32)>);
+
 /// Training features reduced to bin indices, one column per feature.
 #[derive(Clone, Debug)]
 pub struct BinnedData {
@@ -172,7 +175,7 @@ impl BinnedData {
     pub fn new(columns: &[Vec<f32>], max_bins: usize) -> Self {
         let max_bins = max_bins.clamp(2, MAX_BINS);
         let samples = columns.first().map_or(0, Vec::len);
-        let per_feature: Vec<(Vec<u16>, Vec<f32>, Vec<(f32, f32)>)> = columns
+        let per_feature: Vec<FeatureBins> = columns
             .par_iter()
             .map(|c| {
                 let e = edges_of(c, max_bins);
@@ -364,7 +367,7 @@ mod tests {
     #[test]
     fn many_distinct_values_are_binned_at_quantiles() {
         let x: Vec<f32> = (0..10_000).map(|i| (i as f32 * 0.37).sin()).collect();
-        let data = BinnedData::new(&[x.clone()], 255);
+        let data = BinnedData::new(std::slice::from_ref(&x), 255);
         assert_eq!(data.edges[0].len(), 254);
         for (i, &v) in x.iter().enumerate().step_by(97) {
             let b = data.bins[0][i] as usize;
