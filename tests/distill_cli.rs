@@ -214,14 +214,15 @@ fn bad_inputs_are_clear_errors() {
 
     let e = fails(run(&["--eps", "0"], &broken));
     assert!(e.contains("--eps"), "{e}");
-    let e = fails(run(&["--eps", "-2"], &broken));
+    let e = fails(run(&["--eps=-2"], &broken));
     assert!(e.contains("--eps"), "{e}");
 
-    // A user-given encoder whose weights are NaN: the embedding is not finite.
+    // A user-given encoder whose weights overflow f32: the embedding is not finite (a NaN
+    // weight would be swallowed by the ReLUs).
     let mut g = ModelKind::UNetS3.build(&ModelConfig::seeded(1)).unwrap();
     for n in &mut g.nodes {
         if let Op::Conv2d(c) = &mut n.op {
-            c.weight.data_mut()[0] = f32::NAN;
+            c.weight.data_mut().fill(1e30);
         }
     }
     let nan = root.join("nan.safetensors");

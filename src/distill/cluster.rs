@@ -2,7 +2,7 @@
 //! minimum samples; the `petal-clustering` crate, which like scikit-learn counts the point
 //! itself and accepts the seed's minimum of 1), then inside every DBSCAN cluster either
 //! Affinity Propagation (damping; [`super::affinity`]) or K-Means with `K = ⌈N_c / f_r⌉` for a
-//! reduction factor `f_r` (`linfa-clustering`, k-means++ initialisation, 10 runs). Each
+//! reduction factor `f_r` (`linfa-clustering`, k-means++ initialisation, 30 runs). Each
 //! sub-cluster is represented by its member closest to the sub-cluster's centroid.
 
 use super::affinity::{affinity_propagation, AffinityConfig};
@@ -70,7 +70,7 @@ pub fn dbscan(points: &[[f32; 2]], cfg: &DbscanConfig) -> Result<Vec<Option<usiz
     Ok(labels)
 }
 
-/// K-Means labels of `points` into `k` clusters (k-means++, 10 runs, fixed seed).
+/// K-Means labels of `points` into `k` clusters (k-means++, 30 runs, fixed seed).
 pub fn kmeans(points: &[[f32; 2]], k: usize) -> Result<Vec<usize>> {
     use linfa::traits::{Fit as _, Predict as _};
     if k == 0 || k > points.len() {
@@ -85,7 +85,7 @@ pub fn kmeans(points: &[[f32; 2]], k: usize) -> Result<Vec<usize>> {
     let x = linfa_ndarray::Array2::from_shape_fn((points.len(), 2), |(i, j)| points[i][j] as f64);
     let data = linfa::DatasetBase::from(x.clone());
     let model = linfa_clustering::KMeans::params(k)
-        .n_runs(10)
+        .n_runs(30)
         .tolerance(1e-6)
         .max_n_iterations(300)
         .fit(&data)
