@@ -98,7 +98,7 @@ fn distill_writes_selection_and_trains_on_it() {
         .all(|i| i.path.ends_with(i.path.file_name().unwrap())
             && i.path.to_string_lossy().ends_with("_rgb.png")));
     let selected = s.selected().count();
-    assert!(selected >= 3 && selected < 24, "{selected} selected");
+    assert!((3..24).contains(&selected), "{selected} selected");
     for (t, trip) in s.trips.iter().enumerate() {
         let imgs: Vec<_> = s.images.iter().filter(|i| i.trip == t).collect();
         assert_eq!(imgs.len(), 8);

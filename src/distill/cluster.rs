@@ -34,7 +34,7 @@ pub enum Subclustering {
 /// DBSCAN labels of `points`: `Some(cluster)` numbered from 0 in order of each cluster's
 /// first core point, `None` for noise.
 pub fn dbscan(points: &[[f32; 2]], cfg: &DbscanConfig) -> Result<Vec<Option<usize>>> {
-    if !(cfg.eps > 0.0) || !cfg.eps.is_finite() {
+    if cfg.eps.is_nan() || cfg.eps <= 0.0 || cfg.eps.is_infinite() {
         return Err(Error::Invalid(format!(
             "--eps {}: DBSCAN's ε must be a positive number",
             cfg.eps
@@ -156,7 +156,7 @@ pub fn cluster_trip(
         let labels = match sub {
             Subclustering::AffinityPropagation(cfg) => affinity_propagation(&pts, cfg)?,
             Subclustering::KMeans { reduction } => {
-                if !(*reduction >= 1.0) || !reduction.is_finite() {
+                if reduction.is_nan() || *reduction < 1.0 || reduction.is_infinite() {
                     return Err(Error::Invalid(format!(
                         "--reduction {reduction}: the reduction factor must be at least 1"
                     )));

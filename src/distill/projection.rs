@@ -126,7 +126,7 @@ pub fn project(x: &[Vec<f32>], method: Method, cfg: &ProjectionConfig) -> Result
 
 fn tsne(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
     let n = x.len();
-    if !(cfg.perplexity > 0.0) {
+    if cfg.perplexity.is_nan() || cfg.perplexity <= 0.0 {
         return Err(Error::Invalid(format!(
             "--perplexity {}: must be positive",
             cfg.perplexity
@@ -220,6 +220,7 @@ const UMAP_EPOCHS: usize = 500;
 /// linearly from 1. The start layout is rescaled to [0, 10]² as umap-learn does. Written here
 /// because umap-rs 0.4 optimises the layout against a stale copy of itself and draws negative
 /// samples from an unseeded RNG; its fuzzy graph (`learn_manifold`) is used as is.
+#[allow(clippy::needless_range_loop)] // `dim` indexes two points at once
 fn umap_layout(
     mut y: Vec<[f32; 2]>,
     edges: &[(usize, usize, f32)],
