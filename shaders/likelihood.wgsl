@@ -1,4 +1,4 @@
-// Eq. (4) of seed 000 for many particles in ONE dispatch: one workgroup per particle.
+// eq. (4) of seed 000 for many particles in ONE dispatch: one workgroup per particle.
 //
 // Each workgroup rasterises its particle's convex silhouette polygon into per-row spans
 // (pixel centre inside, half-open edges: span [ceil(x_left), ceil(x_right))), clips them by the

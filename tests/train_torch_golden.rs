@@ -94,7 +94,7 @@ fn batch_norm(c: usize) -> Op {
 fn net() -> (Graph, NodeId) {
     let mut g = Graph::new();
     let x = g.input("x", 3);
-    let mut block = |g: &mut Graph, name: &str, src, i, o, stride, bias| {
+    let block = |g: &mut Graph, name: &str, src, i, o, stride, bias| {
         let c = g.push(
             &format!("{name}.conv"),
             conv(o, i, 3, stride, bias),

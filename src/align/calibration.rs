@@ -2,7 +2,7 @@
 //!
 //! Conventions (see `docs/calibration.md`): camera frame x right, y down, z forward (OpenCV).
 //! Yaw rotates about the camera y axis, pitch about x, roll about z (right-handed, angles in
-//! degrees); `R = R_yaw·R_pitch·R_roll` (eq. 3.2) rotates device-frame directions into the
+//! degrees); `R = R_yaw·R_pitch·R_roll` (eq. (3.2)) rotates device-frame directions into the
 //! camera frame, so a pixel `p` of camera C sees the device direction `R_C⁻¹·K_C⁻¹·p`.
 
 use crate::align::homography::Homography;
@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// One camera: image size, pinhole intrinsics (eq. 3.1), orientation and optional distortion.
+/// One camera: image size, pinhole intrinsics (eq. (3.1)), orientation and optional distortion.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraParams {
     /// Image width in pixels.

@@ -4,7 +4,7 @@
 //!
 //! Pixel convention: pixel centres at integer coordinates (`x` = column, `y` = row); every
 //! homography maps such coordinates. Fine alignment estimates `H_F` from the pre-warped RGB
-//! image (moving) to the thermal image (fixed), and the full map is `H^F = H_F·H_R→T` (eq. 3.10).
+//! image (moving) to the thermal image (fixed), and the full map is `H^F = H_F·H_R→T` (eq. (3.10)).
 
 pub mod calibration;
 pub mod homography;

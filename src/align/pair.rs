@@ -1,7 +1,7 @@
 //! Alignment of one RGB–thermal pair (seed 001 §3.4): pre-alignment by the calibration
-//! homography (eq. 3.3, after undistortion where the RGB camera has distortion), then a fine
+//! homography (eq. (3.3), after undistortion where the RGB camera has distortion), then a fine
 //! correction `H_F` by phase correlation, log-polar or features + RANSAC, accepted only when
-//! its magnitude passes the gates of eq. (3.9); the full map is `H^F = H_F·H_R→T` (eq. 3.10).
+//! its magnitude passes the gates of eq. (3.9); the full map is `H^F = H_F·H_R→T` (eq. (3.10)).
 
 use crate::align::calibration::Calibration;
 use crate::align::features::{
@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
-    /// FFT phase correlation: translation only (eqs. 3.6–3.8).
+    /// FFT phase correlation: translation only (eqs. (3.6)–(3.8)).
     Phase,
     /// Log-polar rotation and scale, then translation (§3.4.1).
     Logpolar,
@@ -165,13 +165,13 @@ impl AlignOptions {
 /// The result of aligning one pair.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Alignment {
-    /// Pre-alignment `H_R→T` (eq. 3.3; identity without calibration).
+    /// Pre-alignment `H_R→T` (eq. (3.3); identity without calibration).
     pub prealign: Homography,
     /// Fine correction `H_F` in thermal pixels (identity when rejected).
     pub fine: Homography,
-    /// `H^F = H_F·H_R→T` (eq. 3.10): RGB pixels → thermal pixels.
+    /// `H^F = H_F·H_R→T` (eq. (3.10)): RGB pixels → thermal pixels.
     pub full: Homography,
-    /// Decomposition of the fine correction (eq. 3.9) as estimated (before gating).
+    /// Decomposition of the fine correction (eq. (3.9)) as estimated (before gating).
     pub decomposition: Decomposition,
     /// Method used.
     pub method: Method,

@@ -227,7 +227,7 @@ fn spectrum_with_margin(p: &Plane, ax: f64, ay: f64, sx: f64, sy: f64) -> Vec<Co
     )
 }
 
-/// Locates the peak of `F⁻¹(r)` (eq. 3.7) within `|dx| ≤ max_x`, `|dy| ≤ max_y` (eq. 3.8) and
+/// Locates the peak of `F⁻¹(r)` (eq. (3.7)) within `|dx| ≤ max_x`, `|dy| ≤ max_y` (eq. (3.8)) and
 /// refines it by an upsampled DFT over a 1.5 px neighbourhood.
 pub(crate) fn peak_of_cross_power(
     r: &[Complex64],

@@ -1,6 +1,6 @@
 //! Trip accumulation (seed 001 §3.4.2 end, §3.6): correspondences are collected over the pairs
 //! of one trip until at least N (default 3500) are spread over the image, `H_F` is estimated
-//! once from all of them, and `H^F = H_F·H_R→T` (eq. 3.10) aligns every frame of the trip —
+//! once from all of them, and `H^F = H_F·H_R→T` (eq. (3.10)) aligns every frame of the trip —
 //! including frames that have no usable features of their own.
 //!
 //! Two correspondence sources feed it: feature matches that pass the pair's RANSAC (§3.4.2),
@@ -42,7 +42,7 @@ pub struct TripOptions {
     /// constraints leave undetermined must not move the pre-alignment.
     pub max_corner_sigma_px: f64,
     /// Model of the fit when patch correspondences are used (default similarity: the residual
-    /// after pre-alignment is a scale, rotation and translation, eq. 3.9 — with line-like patch
+    /// after pre-alignment is a scale, rotation and translation, eq. (3.9) — with line-like patch
     /// correspondences a general affine map would leave the first row undetermined where only
     /// horizontal structure (horizon, waves) is seen).
     pub patch_model: crate::align::ransac::Model,
@@ -88,7 +88,7 @@ pub struct TripAlignment {
     pub fine: Homography,
     /// `H^F = H_F·H_R→T`, eq. (3.10): RGB → thermal pixels for every frame of the trip.
     pub full: Homography,
-    /// Decomposition of the estimated `H_F` (eq. 3.9), before gating.
+    /// Decomposition of the estimated `H_F` (eq. (3.9)), before gating.
     pub decomposition: Decomposition,
     /// Correspondences of the final fit (feature points and patches; with refinement passes,
     /// those of the last pass).

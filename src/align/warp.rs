@@ -168,7 +168,7 @@ pub fn box_iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
 }
 
 /// Merges the ground truth of both modalities into one frame (§3.4 end): `own` boxes are kept,
-/// `other` boxes are propagated by `other_to_own` (eqs. 3.11–3.12, clipped to `out_w × out_h`)
+/// `other` boxes are propagated by `other_to_own` (eqs. (3.11)–(3.12), clipped to `out_w × out_h`)
 /// and added unless they duplicate an own box of the same class (IoU ≥ `dedup_iou`), in which
 /// case the two are replaced by their union box (the object seen by both sensors).
 pub fn merge_ground_truth(

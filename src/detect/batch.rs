@@ -477,7 +477,7 @@ fn outputs_of(out: &Path, p: &PairFiles) -> [PathBuf; 3] {
 }
 
 /// The trip's RGB→thermal homography, from `<out>/<trip>/alignment.json` when a previous run
-/// cached it, else accumulated over the trip's readable pairs (eq. 3.10) and cached.
+/// cached it, else accumulated over the trip's readable pairs (eq. (3.10)) and cached.
 fn trip_alignment(
     trip: &str,
     pairs: &[&PairFiles],

@@ -3,7 +3,7 @@
 //!
 //! * thermal counts stretched per frame to [0, 1] between the 1st and 99th percentiles;
 //! * RGB warped onto the thermal frame by the RGB→thermal homography (pre-alignment composed
-//!   with the fine alignment, eq. 3.10) and kept in [0, 1];
+//!   with the fine alignment, eq. (3.10)) and kept in [0, 1];
 //! * both resized (bilinear) to the model's input size.
 
 use crate::align::homography::Homography;

@@ -143,15 +143,21 @@ fn tsne(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {
     let normal = Normal::new(0.0f32, 1e-4).expect("valid normal");
     let init: Vec<f32> = (0..2 * n).map(|_| normal.sample(&mut rng)).collect();
     let samples: Vec<&[f32]> = x.iter().map(Vec::as_slice).collect();
-    let mut t: bhtsne::tSNE<f32, &[f32], 2> = bhtsne::tSNE::new(&samples);
-    t.perplexity(perplexity)
-        .epochs(1000)
-        .initial_embedding(init)
-        .barnes_hut(0.5, |a, b| distance(a, b));
-    Ok(t.embedding()
-        .chunks_exact(2)
-        .map(|p| [p[0], p[1]])
-        .collect())
+    // bhtsne reduces over rayon's threads, whose split order varies from run to run; one
+    // thread makes the layout a function of the seed alone.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| Error::Invalid(format!("t-SNE: cannot start its thread: {e}")))?;
+    let embedding = pool.install(|| {
+        let mut t: bhtsne::tSNE<f32, &[f32], 2> = bhtsne::tSNE::new(&samples);
+        t.perplexity(perplexity)
+            .epochs(1000)
+            .initial_embedding(init)
+            .barnes_hut(0.5, |a, b| distance(a, b));
+        t.embedding()
+    });
+    Ok(embedding.chunks_exact(2).map(|p| [p[0], p[1]]).collect())
 }
 
 fn umap(x: &[Vec<f32>], cfg: &ProjectionConfig) -> Result<Vec<[f32; 2]>> {

@@ -91,7 +91,7 @@ pub struct LikelihoodTerms {
 }
 
 impl LikelihoodTerms {
-    /// Eq. (4) with the edge cases of the module docs.
+    /// eq. (4) with the edge cases of the module docs.
     pub fn likelihood(&self) -> f64 {
         if self.count_in == 0 {
             return 0.0;
@@ -212,7 +212,7 @@ impl LikelihoodContext {
         self.prefix[base + e as usize] - self.prefix[base + s as usize]
     }
 
-    /// Eq. (4)'s sums for a silhouette given as raw (unclipped) row spans.
+    /// eq. (4)'s sums for a silhouette given as raw (unclipped) row spans.
     pub fn terms(&self, raw: &RowSpans) -> LikelihoodTerms {
         self.terms_in(raw, &mut TermsScratch::default())
     }

@@ -107,15 +107,15 @@ fn iou_two_class(c: &PixelCounts) -> f64 {
 /// except Matthews in [−1, 1].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Seed001Scores {
-    /// Eq. (5.1): TP / (TP + FP + FN).
+    /// eq. (5.1): TP / (TP + FP + FN).
     pub iou: f64,
-    /// Eq. (5.2): 2TP / (2TP + FP + FN).
+    /// eq. (5.2): 2TP / (2TP + FP + FN).
     pub dice: f64,
-    /// Eq. (5.5): (TP·TN − FN·FP) / √((TP+FP)(TP+FN)(TN+FP)(TN+FN)).
+    /// eq. (5.5): (TP·TN − FN·FP) / √((TP+FP)(TP+FN)(TN+FP)(TN+FN)).
     pub matthews: f64,
-    /// Eq. (5.4): TP / (TP + FP).
+    /// eq. (5.4): TP / (TP + FP).
     pub precision: f64,
-    /// Eq. (5.3): TP / (TP + FN).
+    /// eq. (5.3): TP / (TP + FN).
     pub recall: f64,
 }
 

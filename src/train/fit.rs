@@ -31,7 +31,7 @@ pub enum Objective {
     /// `scale·x + shift` (the graph's own input normalisation). Validation score: −loss.
     Reconstruction { scale: f32, shift: f32 },
     /// Seed 001: binary cross-entropy with logits against the mask. Validation scores the
-    /// mean foreground IoU (eq. 5.1) with `σ(logit) > threshold`.
+    /// mean foreground IoU (eq. (5.1)) with `σ(logit) > threshold`.
     BceLogits { threshold: f32 },
 }
 
