@@ -23,6 +23,23 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
     f.sync_all().map_err(|e| Error::io(path, e))
 }
 
+/// Saves an `image` crate buffer (8- or 16-bit, any channel layout the PNG encoder takes) as
+/// PNG through [`write_png`]: encoded in memory, written, flushed, synced and renamed.
+pub fn write_png_image<P>(path: &Path, img: &image::ImageBuffer<P, Vec<P::Subpixel>>) -> Result<()>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+{
+    use image::EncodableLayout;
+    write_png(
+        path,
+        img.as_raw().as_bytes(),
+        img.width() as usize,
+        img.height() as usize,
+        P::COLOR_TYPE,
+    )
+}
+
 /// Encodes an image as PNG in memory and writes it atomically. `data` is interleaved, one byte
 /// per sample for 8-bit colour types and native-endian `u16` samples for 16-bit ones.
 pub fn write_png(

@@ -141,6 +141,8 @@ fn cli_train_infer_and_eval() {
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
     let d = data.to_str().unwrap();
+    // The clean look: three training frames are enough there for a usable model, which is what
+    // this pipeline test needs (the calibrated default is measured in docs/training.md).
     run(&[
         "synth",
         "endoscope",
@@ -150,6 +152,8 @@ fn cli_train_infer_and_eval() {
         "60",
         "--test-frames",
         "3",
+        "--difficulty",
+        "clean",
         "--out",
         d,
     ]);

@@ -2,13 +2,15 @@
 //! n_estimators=32, max_depth=5, learning_rate=0.1)` on the same per-pixel features (RGB, HSV,
 //! 32 Gabor responses) of synthetic endoscope frames: 8 labelled video-1 frames for training,
 //! 8 other labelled video-1 frames for testing, 128 × 96 (64 × 48 feature images; seed 3), with
-//! exact splits (`max_bins = MAX_BINS`) as scikit-learn makes them.
+//! exact splits (`max_bins = MAX_BINS`) as scikit-learn makes them. The frames are of the
+//! generator's default (calibrated) difficulty; the reference values below were regenerated
+//! when that default changed.
 //!
 //! The two algorithms build the same trees except where two features tie (e.g. `r` and `v`
 //! split the training pixels identically): scikit-learn breaks ties by a random feature order,
 //! we by the lower index. Ties leave the training fit unchanged but not the predictions on new
-//! pixels; scikit-learn's own test scores move with `random_state` (0…3: accuracy
-//! 0.9859–0.9940, F1 0.835–0.935), hence the F1 tolerance. On video 2 (another tissue) the
+//! pixels; scikit-learn's own test scores move with `random_state` (on the earlier, easier
+//! frames, 0…3 gave accuracy 0.9859–0.9940, F1 0.835–0.935), hence the F1 tolerance. On video 2 (another tissue) the
 //! ties decide much more: scikit-learn scores 0.949–0.958 there, ours 0.975.
 //!
 //! The reference accuracies were produced once (scikit-learn 1.x, /work/venv) by dumping the
@@ -39,11 +41,11 @@ use fusionseg::train::sources::{endoscope_labelled, Source};
 use fusionseg::Tensor;
 
 /// scikit-learn's training and test accuracy and foreground F1 on these features.
-const SKLEARN_TRAIN_ACCURACY: f64 = 0.9976806640625;
-const SKLEARN_TEST_ACCURACY: f64 = 0.9919026692708334;
-const SKLEARN_TRAIN_F1: f64 = 0.9771543086172345;
-const SKLEARN_TEST_F1: f64 = 0.9115162294353045;
-/// Training pixels (5.18 % foreground; the test frames 4.85 %).
+const SKLEARN_TRAIN_ACCURACY: f64 = 0.9945475260416666;
+const SKLEARN_TEST_ACCURACY: f64 = 0.9784342447916666;
+const SKLEARN_TRAIN_F1: f64 = 0.9431721798134012;
+const SKLEARN_TEST_F1: f64 = 0.7386587771203156;
+/// Training pixels (4.95 % foreground; the test frames 4.77 %).
 const SAMPLES: usize = 8 * 64 * 48;
 
 type Columns = (Vec<Vec<f32>>, Vec<bool>);

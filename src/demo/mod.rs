@@ -107,15 +107,9 @@ impl Stopwatch {
     }
 }
 
-/// Saves an RGB image as PNG atomically.
+/// Saves an RGB image as PNG atomically ([`crate::io::write_png_image`]).
 pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
-    crate::io::with_atomic_file(path, |tmp| {
-        img.save_with_format(tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::Image {
-                path: path.to_path_buf(),
-                msg: e.to_string(),
-            })
-    })
+    crate::io::write_png_image(path, img)
 }
 
 /// Runs both parts and writes `report.json` beside the figures.

@@ -6,7 +6,6 @@
 use super::endoscope::{
     Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, OcclusionSpells, ENDOSCOPE_FPS,
 };
-use super::maritime::save_png;
 use crate::error::{Error, Result};
 use crate::geometry::{PoseInput, PoseSequence};
 use rayon::prelude::*;
@@ -107,10 +106,10 @@ pub fn write_endoscope_dataset(
 
 fn write_frame_files(f: &EndoscopeFrame, dir: &Path, with_mask: bool) -> Result<()> {
     let img = dir.join("images").join(format!("{:05}.png", f.index));
-    save_png(&img, |p| f.image.save(p))?;
+    crate::io::write_png_image(&img, &f.image)?;
     if with_mask {
         let m = dir.join("masks").join(format!("{:05}_mask.png", f.index));
-        save_png(&m, |p| f.mask.save(p))?;
+        crate::io::write_png_image(&m, &f.mask)?;
     }
     Ok(())
 }

@@ -369,9 +369,9 @@ impl MaritimeGenerator {
                 .map(|f| {
                     let fr = self.render(spec.index, f)?;
                     let p = |s: &str| tdir.join(format!("{f:04}_{s}.png"));
-                    save_png(&p("rgb"), |path| fr.rgb.save(path))?;
-                    save_png(&p("thermal"), |path| fr.thermal.save(path))?;
-                    save_png(&p("mask"), |path| fr.mask.save(path))?;
+                    crate::io::write_png_image(&p("rgb"), &fr.rgb)?;
+                    crate::io::write_png_image(&p("thermal"), &fr.thermal)?;
+                    crate::io::write_png_image(&p("mask"), &fr.mask)?;
                     progress();
                     Ok((fr.thermal_boxes, fr.rgb_boxes))
                 })
@@ -466,20 +466,6 @@ fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(value)
         .map_err(|e| Error::format(path, format!("serialising: {e}")))?;
     crate::io::write_atomic(path, text.as_bytes())
-}
-
-/// Saves a PNG atomically through `save(tmp)`.
-pub(crate) fn save_png(
-    path: &Path,
-    save: impl FnOnce(&Path) -> image::ImageResult<()>,
-) -> Result<()> {
-    crate::io::with_atomic_file(path, |tmp| {
-        // The temporary name ends in ".png" so the encoder is chosen from the extension.
-        save(tmp).map_err(|e| Error::Image {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })
-    })
 }
 
 /// A rendered view: per pixel thermal °C, RGB linear, object id (0 = none).

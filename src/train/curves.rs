@@ -53,7 +53,7 @@ pub fn write_csv(path: &Path, rows: &[CurveRow]) -> Result<()> {
 }
 
 /// Plots training and validation loss (and validation mIoU when present) against the epoch
-/// into a 640×400 PNG, written atomically.
+/// into a 640×400 PNG, rendered in memory and written atomically ([`crate::io::write_png`]).
 pub fn write_png(path: &Path, title: &str, rows: &[CurveRow]) -> Result<()> {
     use plotters::prelude::*;
     register_font();
@@ -67,8 +67,10 @@ pub fn write_png(path: &Path, title: &str, rows: &[CurveRow]) -> Result<()> {
         path: path.to_path_buf(),
         msg: e,
     };
-    crate::io::with_atomic_file(path, |tmp| {
-        let root = BitMapBackend::new(tmp, (640, 400)).into_drawing_area();
+    let (w, h) = (640u32, 400u32);
+    let mut pixels = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
         let finite = |v: f64| v.is_finite();
         let mut ymax = rows
@@ -120,8 +122,15 @@ pub fn write_png(path: &Path, title: &str, rows: &[CurveRow]) -> Result<()> {
             .draw()
             .map_err(|e| fail(e.to_string()))?;
         root.present().map_err(|e| fail(e.to_string()))?;
-        Ok(())
-    })
+    }
+    // Rendered in memory, then encoded, written, synced and renamed in one checked step.
+    crate::io::write_png(
+        path,
+        &pixels,
+        w as usize,
+        h as usize,
+        image::ExtendedColorType::Rgb8,
+    )
 }
 
 #[cfg(test)]

@@ -588,9 +588,24 @@ impl GpuContext {
                 r.lock().expect("map results")[i] = Some(res);
             });
         }
-        self.device()
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+        // Another thread polling the same device at the same time may be the one that runs our
+        // map callbacks, and our own poll can return before it has: wait for every callback.
+        let mut waits = 0;
+        loop {
+            self.device()
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+            let pending = results
+                .lock()
+                .expect("map results")
+                .iter()
+                .any(Option::is_none);
+            if !pending || waits == 1000 {
+                break;
+            }
+            waits += 1;
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
         let results = results.lock().expect("map results").clone();
         for r in &results {
             match r {
