@@ -380,7 +380,7 @@ pub(crate) fn conv_transpose2d_backward(
     x: &Tensor,
     dy: &Tensor,
     want_dx: bool,
-    mut dw: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
     db: Option<&mut [f32]>,
 ) -> Option<Tensor> {
     let [n, ic, ih, iw] = x.shape();
@@ -390,7 +390,7 @@ pub(crate) fn conv_transpose2d_backward(
     }
     let g = convt_window(ct, ih, iw, oh, ow);
     let (k, p) = (g.rows(), g.cols());
-    if let Some(dw) = dw.as_deref_mut() {
+    if let Some(dw) = dw {
         let mut cols = vec![0.0; k * p];
         for b in 0..n {
             let dyb = &dy.data()[b * oc * oh * ow..][..oc * oh * ow];
