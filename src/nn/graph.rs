@@ -263,7 +263,7 @@ impl Graph {
     }
 
     /// How many nodes read each node's output (resize-size references excluded).
-    fn reader_counts(&self) -> Vec<usize> {
+    pub fn reader_counts(&self) -> Vec<usize> {
         let mut counts = vec![0; self.nodes.len()];
         for n in &self.nodes {
             for &i in &n.inputs {

@@ -121,11 +121,11 @@ pub(crate) fn conv2d_backward(
     dw: Option<&mut [f32]>,
     db: Option<&mut [f32]>,
 ) -> Option<Tensor> {
-    if conv.groups > 1 && conv.weight.shape()[1] == 1 {
-        return depthwise_backward(conv, x, dy, want_dx, dw, db);
-    }
     if let Some(db) = db {
         add_bias_grad(dy, db);
+    }
+    if conv.groups > 1 && conv.weight.shape()[1] == 1 {
+        return depthwise_backward(conv, x, dy, want_dx, dw);
     }
     if conv.groups > 1 {
         return grouped_backward(conv, x, dy, want_dx, dw);
@@ -256,16 +256,16 @@ fn valid_outputs(n_out: usize, n_in: usize, s: usize, k: usize, p: usize) -> (us
     (lo.min(hi), hi)
 }
 
-/// Gradients of a depthwise conv (one input channel per group, `ocg` outputs per group)
-/// computed directly, tap by tap over each tap's valid output range, input channels in
-/// parallel: `dW[o, ky, kx] = Σ dy[o]·x[shifted]`, `dx[shifted] += W[o, ky, kx]·dy[o]`.
+/// Weight and input gradients of a depthwise conv (one input channel per group, `ocg`
+/// outputs per group; the caller adds the bias gradient), computed directly, tap by tap over
+/// each tap's valid output range, input channels in parallel:
+/// `dW[o, ky, kx] = Σ dy[o]·x[shifted]`, `dx[shifted] += W[o, ky, kx]·dy[o]`.
 fn depthwise_backward(
     conv: &Conv2d,
     x: &Tensor,
     dy: &Tensor,
     want_dx: bool,
     dw: Option<&mut [f32]>,
-    db: Option<&mut [f32]>,
 ) -> Option<Tensor> {
     let [n, cin, h, w] = x.shape();
     let [_, oc, oh, ow] = dy.shape();
@@ -273,9 +273,6 @@ fn depthwise_backward(
     let (s, p) = (conv.stride, conv.padding);
     let ocg = oc / cin;
     let taps = kh * kw;
-    if let Some(db) = db {
-        add_bias_grad(dy, db);
-    }
     let want_dw = dw.is_some();
     let weight = conv.weight.data();
     // Per input channel: its dx planes (every sample) and its `ocg·taps` weight gradients.

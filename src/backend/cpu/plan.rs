@@ -162,12 +162,7 @@ impl CpuPlan {
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
 /// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
 fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
-    let mut readers = vec![0usize; graph.nodes.len()];
-    for node in &graph.nodes {
-        for &i in &node.inputs {
-            readers[i] += 1;
-        }
-    }
+    let readers = graph.reader_counts();
     graph
         .nodes
         .iter()
