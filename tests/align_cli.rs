@@ -110,3 +110,62 @@ fn align_and_warp_commands() {
     assert!(!out.status.success() && e.contains("one size"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// `--matcher superpoint` runs SuperPoint (seeded weights written as a user's file) on the CPU
+/// backend and reports the matcher; missing or mismatched flags are errors naming them.
+#[test]
+fn superpoint_matcher_flags() {
+    let root = std::env::temp_dir().join(format!("fusionseg_align_sp_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let trip = fusionseg::align::synthetic::cross_modal_trip(5, 2, 3);
+    trip.write(&root, "trip_000").unwrap();
+    let t = root.join("trip_000");
+    let weights = root.join("superpoint.safetensors");
+    let graph = fusionseg::nn::models::superpoint::build(7);
+    fusionseg::nn::weights::save(&graph, &weights, &Default::default(), Default::default())
+        .unwrap();
+    let pair = |extra: &[&str]| {
+        bin()
+            .args(["align", "pair", "--rgb"])
+            .arg(t.join("0000_rgb.png"))
+            .arg("--thermal")
+            .arg(t.join("0000_thermal.png"))
+            .arg("--calib")
+            .arg(root.join("calib.json"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let w = weights.to_str().unwrap();
+    let out = pair(&[
+        "--matcher",
+        "superpoint",
+        "--superpoint",
+        w,
+        "--backend",
+        "cpu",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("(superpoint)"), "{stdout}");
+    let out = pair(&["--matcher", "superpoint"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--superpoint"));
+    let out = pair(&["--superpoint", w]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--matcher superpoint"));
+    let bad = root.join("calib.json");
+    let out = pair(&[
+        "--matcher",
+        "superpoint",
+        "--superpoint",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("calib.json"));
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -6,7 +6,7 @@
 //!   worse than the calibration pre-alignment (the estimate is rejected by the gates and the
 //!   determinedness check, and the pre-alignment kept), with features only and with the
 //!   stacked patch correspondences (the default). At 80×64.
-//! - Along a coast: issue 6's target, a mean corner error under 0.5 px at thermal resolution
+//! - Along a coast: a mean corner error under 0.5 px at thermal resolution
 //!   (160×128, the demo's detection size) over the trips, every trip improved at least
 //!   twofold. Figures: `cargo run --release --example align_report` (docs/calibration.md).
 

@@ -1,4 +1,4 @@
-//! The bad-input battery of issue 19, run against the built binary: every case is a bad file or
+//! The bad-input battery, run against the built binary: every case is a bad file or
 //! flag given to a command, and each must end with a non-zero exit, no panic or abort, a
 //! message naming the file or flag at fault — and no output left under its final name or as a
 //! temporary file. Cases that must succeed (pycocotools-compatible input, negative numbers

@@ -7,6 +7,7 @@
 
 use crate::align::homography::Homography;
 use crate::error::{Error, Result};
+use crate::geometry::Distortion;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -160,20 +161,14 @@ impl CameraParams {
         )
     }
 
-    /// Distortion as `[k1, k2, p1, p2, k3]` (zeros when absent).
-    pub fn dist5(&self) -> [f64; 5] {
-        let mut d = [0.0; 5];
-        if let Some(v) = &self.dist {
-            for (o, x) in d.iter_mut().zip(v) {
-                *o = *x;
-            }
-        }
-        d
+    /// The lens distortion (the identity when `dist` is absent).
+    pub fn distortion(&self) -> Distortion {
+        Distortion::from_opencv(self.dist.as_deref().unwrap_or(&[]))
     }
 
     /// Whether any distortion coefficient is non-zero.
     pub fn is_distorted(&self) -> bool {
-        self.dist5().iter().any(|&v| v != 0.0)
+        !self.distortion().is_identity()
     }
 }
 

@@ -7,6 +7,7 @@
 //! image (moving) to the thermal image (fixed), and the full map is `H^F = H_F·H_R→T` (eq. (3.10)).
 
 pub mod calibration;
+pub mod constraint_fit;
 pub mod homography;
 pub mod raster;
 pub mod undistort;
@@ -18,15 +19,22 @@ pub use raster::{Plane, Raster};
 pub mod features;
 pub mod fft;
 pub mod logpolar;
+pub mod matcher;
+pub mod motion_model;
+pub mod orientation_field;
 pub mod pair;
+pub mod patch_options;
 pub mod patch_stack;
+pub mod patch_surface;
 pub mod patches;
 pub mod phase;
 pub mod preprocess;
 pub mod ransac;
+pub mod superpoint;
 pub mod synthetic;
 pub mod trip;
+pub use constraint_fit::Constraint;
+pub use motion_model::Model;
 pub use pair::{align_pair, AlignOptions, Alignment, Gates, Method};
-pub use patches::{Constraint, PatchOptions, PatchRepresentation};
-pub use ransac::Model;
+pub use patch_options::{PatchOptions, PatchRepresentation};
 pub use trip::{TripAligner, TripAlignment, TripOptions};

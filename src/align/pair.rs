@@ -9,10 +9,13 @@ use crate::align::features::{
 };
 use crate::align::homography::{Decomposition, Homography};
 use crate::align::logpolar::{log_polar_register, LogPolarOptions};
-use crate::align::patches::{patch_align, PatchAlignment, PatchOptions};
+use crate::align::matcher::{FeatureMatcher, OrbMatcher};
+use crate::align::motion_model::{Model, Point};
+use crate::align::patch_options::PatchOptions;
+use crate::align::patches::{patch_align, PatchAlignment};
 use crate::align::phase::{phase_correlate, PhaseOptions};
 use crate::align::preprocess::Preprocess;
-use crate::align::ransac::{ransac, Model, Point, RansacOptions};
+use crate::align::ransac::{ransac, RansacOptions};
 use crate::align::raster::{Plane, Raster};
 use crate::align::undistort::undistort_image;
 use crate::align::warp::warp_image_with_mask;
@@ -336,6 +339,16 @@ pub fn pair_patches(p: &PreparedPair, opts: &AlignOptions) -> Result<PatchAlignm
 
 /// Aligns one pair (see the module doc). `rgb` is the moving image, `thermal` the fixed one.
 pub fn align_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Result<Alignment> {
+    align_pair_with(rgb, thermal, opts, &mut OrbMatcher)
+}
+
+/// [`align_pair`] with the features method's correspondences from `matcher`.
+pub fn align_pair_with(
+    rgb: &Raster,
+    thermal: &Raster,
+    opts: &AlignOptions,
+    matcher: &mut dyn FeatureMatcher,
+) -> Result<Alignment> {
     let p = prepare_pair(rgb, thermal, opts)?;
     let (w, h) = (thermal.width, thermal.height);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
@@ -417,7 +430,7 @@ pub fn align_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Result
             }
         }
         Method::Features => {
-            let m = pair_matches(&p, opts)?;
+            let m = matcher.matches(&p, opts)?;
             let ro = RansacOptions {
                 model: opts.model,
                 ..opts.ransac

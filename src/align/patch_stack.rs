@@ -13,12 +13,12 @@
 //! the peaks are then measured near zero shift, where the quadratic peak fit is least biased,
 //! as the coarse-to-fine passes of [`crate::align::patches::patch_align`] do for one pair.
 
+use crate::align::constraint_fit::Constraint;
 use crate::align::homography::Homography;
-use crate::align::patches::{
-    coarsest_factor, make_level, patch_surfaces, peak_constraint, to_level, Constraint, Level,
-    PatchOptions, PatchSurface,
-};
-use crate::align::ransac::Point;
+use crate::align::motion_model::Point;
+use crate::align::patch_options::PatchOptions;
+use crate::align::patch_surface::{patch_surfaces, peak_constraint, Level, PatchSurface};
+use crate::align::patches::{coarsest_factor, make_level, to_level};
 use crate::align::raster::Plane;
 use crate::error::{Error, Result};
 use std::collections::BTreeMap;

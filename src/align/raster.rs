@@ -5,6 +5,7 @@
 //! centre is at the integer coordinates `(x, y)`; homographies map these coordinates.
 //! Loaded 8-bit images are scaled to `[0, 1]` by 1/255, 16-bit images by 1/65535.
 
+use crate::bilinear::Bilinear;
 use crate::error::{Error, Result};
 use std::path::Path;
 
@@ -67,19 +68,8 @@ impl Plane {
     /// Bilinear sample at `(x, y)`; `None` outside `[0, w-1] × [0, h-1]`.
     #[inline]
     pub fn sample(&self, x: f64, y: f64) -> Option<f32> {
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64)
-        {
-            return None;
-        }
-        let x0 = (x.floor() as usize).min(self.width.saturating_sub(2));
-        let y0 = (y.floor() as usize).min(self.height.saturating_sub(2));
-        let fx = (x - x0 as f64) as f32;
-        let fy = (y - y0 as f64) as f32;
-        let x1 = (x0 + 1).min(self.width - 1);
-        let y1 = (y0 + 1).min(self.height - 1);
-        let a = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
-        let b = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
-        Some(a * (1.0 - fy) + b * fy)
+        Bilinear::inside(self.width, self.height, x, y)
+            .map(|b| b.mix(|xi, yi| self.at(xi as usize, yi as usize)))
     }
 
     /// Bilinear sample with clamp-to-edge outside the image.

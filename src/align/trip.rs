@@ -10,11 +10,13 @@
 //! direction-weighted least squares of [`fit_constraints`], started from the RANSAC estimate of
 //! the feature points where there are enough.
 
+use crate::align::constraint_fit::{fit_constraints, Constraint};
 use crate::align::homography::{Decomposition, Homography};
-use crate::align::pair::{pair_matches, prepare_pair, AlignOptions};
+use crate::align::matcher::{FeatureMatcher, OrbMatcher};
+use crate::align::motion_model::Point;
+use crate::align::pair::{prepare_pair, AlignOptions};
 use crate::align::patch_stack::SurfaceStack;
-use crate::align::patches::{fit_constraints, Constraint};
-use crate::align::ransac::{ransac, Point, RansacOptions};
+use crate::align::ransac::{ransac, RansacOptions};
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -45,7 +47,7 @@ pub struct TripOptions {
     /// after pre-alignment is a scale, rotation and translation, eq. (3.9) — with line-like patch
     /// correspondences a general affine map would leave the first row undetermined where only
     /// horizontal structure (horizon, waves) is seen).
-    pub patch_model: crate::align::ransac::Model,
+    pub patch_model: crate::align::motion_model::Model,
     /// With patch correspondences, how many times the kept frames are stacked again around
     /// the current estimate and refitted (default 2; [`SurfaceStack::constraints_at`]).
     pub refine_passes: usize,
@@ -61,7 +63,7 @@ impl Default for TripOptions {
             use_features: true,
             use_patches: true,
             max_corner_sigma_px: 1.0,
-            patch_model: crate::align::ransac::Model::Similarity,
+            patch_model: crate::align::motion_model::Model::Similarity,
             refine_passes: 2,
         }
     }
@@ -143,6 +145,16 @@ impl TripAligner {
     /// Matches one pair and collects its per-pair RANSAC inliers and inlier patch
     /// correspondences (pre-aligned RGB → thermal).
     pub fn add_pair(&mut self, rgb: &Raster, thermal: &Raster) -> Result<FrameReport> {
+        self.add_pair_with(rgb, thermal, &mut OrbMatcher)
+    }
+
+    /// [`TripAligner::add_pair`] with the feature correspondences from `matcher`.
+    pub fn add_pair_with(
+        &mut self,
+        rgb: &Raster,
+        thermal: &Raster,
+        matcher: &mut dyn FeatureMatcher,
+    ) -> Result<FrameReport> {
         if let Some((w, h)) = self.size {
             if (thermal.width, thermal.height) != (w, h) {
                 return Err(Error::Shape(format!(
@@ -157,7 +169,7 @@ impl TripAligner {
         self.frames_added += 1;
         let m = if self.trip.use_features {
             // a pair too small or flat for descriptors still gives patches
-            pair_matches(&p, &self.align).unwrap_or_default()
+            matcher.matches(&p, &self.align).unwrap_or_default()
         } else {
             Vec::new()
         };
@@ -394,11 +406,12 @@ pub fn list_trip_frames(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
 }
 
 /// Runs a [`TripAligner`] over a trip directory's frames in order until it is ready (or the
-/// frames run out), then estimates. Errors on a directory without frames.
+/// frames run out), then estimates, with the feature correspondences from `matcher`. Errors on a directory without frames.
 pub fn align_trip_dir(
     dir: &Path,
     align: &AlignOptions,
     trip: &TripOptions,
+    matcher: &mut dyn FeatureMatcher,
 ) -> Result<TripAlignment> {
     let frames = list_trip_frames(dir)?;
     if frames.is_empty() {
@@ -410,7 +423,7 @@ pub fn align_trip_dir(
     let mut acc = TripAligner::new(align.clone(), *trip);
     for (rgb, th) in &frames {
         let (r, t) = (Raster::load(rgb)?, Raster::load(th)?);
-        acc.add_pair(&r, &t)?;
+        acc.add_pair_with(&r, &t, matcher)?;
         if acc.is_ready() {
             break;
         }

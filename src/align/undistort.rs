@@ -1,43 +1,19 @@
-//! Undistortion of an RGB image under the OpenCV radial–tangential model (seed 001 §3.3).
-//!
-//! Distortion of normalised coordinates `(x, y)`, `r² = x² + y²`:
-//! `x_d = x·(1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2x²)`,
-//! `y_d = y·(1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2y²) + 2 p2 x y`.
+//! Undistortion of an RGB image under the OpenCV radial–tangential model
+//! ([`crate::geometry::Distortion`], seed 001 §3.3).
 
 use crate::align::calibration::CameraParams;
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
+use glam::DVec2;
 use rayon::prelude::*;
-
-/// Applies the distortion model to normalised coordinates.
-pub fn distort_normalized(d: &[f64; 5], x: f64, y: f64) -> (f64, f64) {
-    let [k1, k2, p1, p2, k3] = *d;
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    (
-        x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-    )
-}
-
-/// Inverts [`distort_normalized`] by fixed-point iteration (as OpenCV's `undistortPoints`).
-pub fn undistort_normalized(d: &[f64; 5], xd: f64, yd: f64) -> (f64, f64) {
-    let (mut x, mut y) = (xd, yd);
-    for _ in 0..20 {
-        let (dx, dy) = distort_normalized(d, x, y);
-        x -= dx - xd;
-        y -= dy - yd;
-    }
-    (x, y)
-}
 
 /// Pixel of the distorted image seen at pixel `(u, v)` of the undistorted image whose camera
 /// matrix is `new_k = [fx, fy, cx, cy]`.
 pub fn distorted_source(cam: &CameraParams, new_k: [f64; 4], u: f64, v: f64) -> (f64, f64) {
     let x = (u - new_k[2]) / new_k[0];
     let y = (v - new_k[3]) / new_k[1];
-    let (xd, yd) = distort_normalized(&cam.dist5(), x, y);
-    (cam.fx * xd + cam.cx, cam.fy * yd + cam.cy)
+    let d = cam.distortion().distort(DVec2::new(x, y));
+    (cam.fx * d.x + cam.cx, cam.fy * d.y + cam.cy)
 }
 
 /// A new camera matrix `[fx, fy, cx, cy]` for an `out_w × out_h` undistorted image. With
@@ -56,7 +32,7 @@ pub fn optimal_new_camera_matrix(
             "undistortion alpha must be in [0, 1], got {alpha}"
         )));
     }
-    let d = cam.dist5();
+    let d = cam.distortion();
     let (w, h) = (cam.width as f64 - 1.0, cam.height as f64 - 1.0);
     let n = 16;
     let (mut in_x0, mut in_x1, mut in_y0, mut in_y1) = (f64::MIN, f64::MAX, f64::MIN, f64::MAX);
@@ -69,7 +45,8 @@ pub fn optimal_new_camera_matrix(
             (0.0, t * h, 2),
             (w, t * h, 3),
         ] {
-            let (x, y) = undistort_normalized(&d, (px - cam.cx) / cam.fx, (py - cam.cy) / cam.fy);
+            let DVec2 { x, y } =
+                d.undistort(DVec2::new((px - cam.cx) / cam.fx, (py - cam.cy) / cam.fy));
             out_x0 = out_x0.min(x);
             out_x1 = out_x1.max(x);
             out_y0 = out_y0.min(y);
@@ -152,19 +129,20 @@ mod tests {
             roll_deg: 0.0,
             dist: Some(vec![-0.2, 0.05, 0.001, -0.002, 0.0]),
         };
-        let d = cam.dist5();
-        let (x, y) = undistort_normalized(&d, 0.3, -0.2);
-        let (xd, yd) = distort_normalized(&d, x, y);
-        assert!((xd - 0.3).abs() < 1e-10 && (yd + 0.2).abs() < 1e-10);
+        let d = cam.distortion();
+        let p = d.distort(d.undistort(DVec2::new(0.3, -0.2)));
+        assert!((p.x - 0.3).abs() < 1e-10 && (p.y + 0.2).abs() < 1e-10);
         // an ideal straight-line pattern in undistorted space, rendered distorted, comes back
         let new_k = [cam.fx, cam.fy, cam.cx, cam.cy];
         let f = |x: f64, y: f64| ((x * 0.3).sin() * (y * 0.2).cos()) as f32;
         let mut img = Raster::zeros(96, 64, 1);
         for v in 0..64 {
             for u in 0..96 {
-                let (xn, yn) =
-                    undistort_normalized(&d, (u as f64 - 47.5) / 80.0, (v as f64 - 31.5) / 80.0);
-                img.data[v * 96 + u] = f(xn * 80.0 + 47.5, yn * 80.0 + 31.5);
+                let n = d.undistort(DVec2::new(
+                    (u as f64 - 47.5) / 80.0,
+                    (v as f64 - 31.5) / 80.0,
+                ));
+                img.data[v * 96 + u] = f(n.x * 80.0 + 47.5, n.y * 80.0 + 31.5);
             }
         }
         let und = undistort_image(&img, &cam, new_k, 96, 64).unwrap();

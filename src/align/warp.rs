@@ -3,6 +3,7 @@
 
 use crate::align::homography::Homography;
 use crate::align::raster::{Plane, Raster};
+use crate::bilinear::Bilinear;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -11,21 +12,12 @@ use serde::{Deserialize, Serialize};
 /// `[0, w-1] × [0, h-1]`. Returns whether the point was inside.
 #[inline]
 pub fn sample_into(img: &Raster, x: f64, y: f64, out: &mut [f32]) -> bool {
-    let (w, h) = (img.width, img.height);
-    if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
+    let Some(b) = Bilinear::inside(img.width, img.height, x, y) else {
         out.iter_mut().for_each(|v| *v = 0.0);
         return false;
-    }
-    let x0 = (x.floor() as usize).min(w.saturating_sub(2));
-    let y0 = (y.floor() as usize).min(h.saturating_sub(2));
-    let x1 = (x0 + 1).min(w - 1);
-    let y1 = (y0 + 1).min(h - 1);
-    let fx = (x - x0 as f64) as f32;
-    let fy = (y - y0 as f64) as f32;
+    };
     for (k, o) in out.iter_mut().enumerate() {
-        let a = img.at(x0, y0, k) * (1.0 - fx) + img.at(x1, y0, k) * fx;
-        let b = img.at(x0, y1, k) * (1.0 - fx) + img.at(x1, y1, k) * fx;
-        *o = a * (1.0 - fy) + b * fy;
+        *o = b.mix(|xi, yi| img.at(xi as usize, yi as usize, k));
     }
     true
 }
@@ -153,8 +145,8 @@ pub fn propagate_box(bbox: [f64; 4], h: &Homography, out_w: f64, out_h: f64) -> 
     (b[2] > b[0] && b[3] > b[1]).then_some(b)
 }
 
-/// Intersection over union of two boxes.
-pub fn box_iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+/// Intersection over union of two `[x0, y0, x1, y1]` boxes.
+pub fn iou_xyxy(a: &[f64; 4], b: &[f64; 4]) -> f64 {
     let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
     let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
     let inter = iw * ih;
@@ -186,7 +178,7 @@ pub fn merge_ground_truth(
         };
         let dup = merged[..own.len()]
             .iter()
-            .position(|o| o.class == b.class && box_iou(&o.bbox, &p) >= dedup_iou);
+            .position(|o| o.class == b.class && iou_xyxy(&o.bbox, &p) >= dedup_iou);
         match dup {
             Some(i) => {
                 let o = &mut merged[i].bbox;

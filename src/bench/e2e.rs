@@ -20,8 +20,7 @@ use crate::geometry::PoseInput;
 use crate::nn::models::ModelKind;
 use crate::synth::{endoscope_sequence, Difficulty, MaritimeConfig, MaritimeGenerator};
 
-/// Options shared by the benchmark families.
-pub use crate::cli::BenchOptions as Options;
+use super::Options;
 
 /// Runs the end-to-end benchmarks and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {

@@ -14,8 +14,7 @@ use crate::geometry::{Camera, FieldOfView, Instrument, RigidTransform};
 use glam::{DMat3, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 
-/// Options shared by the benchmark families.
-pub use crate::cli::BenchOptions as Options;
+use super::Options;
 
 fn setup() -> (Camera, PosedInstrument, Vec<f32>) {
     let mut cam = Camera::pinhole(160, 120, 140.0, 140.0, 79.5, 59.5);
@@ -125,7 +124,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             "filter step N_p=50 (fast likelihood)".into(),
             cpu_name.clone(),
             ms,
-            "proposal+eq.(4)+eq.(5)+estimate+resampling".into(),
+            "proposal + eq. (4) + eq. (5) + estimate + resampling".into(),
         ));
     }
     if gpu {
@@ -194,7 +193,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
                     "filter step N_p=50 (gpu likelihood)".into(),
                     name,
                     ms,
-                    "proposal+eq.(4)+eq.(5)+estimate+resampling".into(),
+                    "proposal + eq. (4) + eq. (5) + estimate + resampling".into(),
                 ));
             }
         }

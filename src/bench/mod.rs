@@ -14,6 +14,20 @@ use crate::error::{Error, Result};
 use serde::Serialize;
 use std::time::Instant;
 
+/// Options every benchmark family takes (the CLI flattens them into each `bench` subcommand).
+#[derive(clap::Args, Clone, Debug)]
+pub struct Options {
+    /// `cpu`, `gpu`, or `all` (every backend available).
+    #[arg(long, default_value = "all")]
+    pub backend: String,
+    /// Timed runs per case (after warm-up); the median is reported.
+    #[arg(long, default_value_t = 10)]
+    pub runs: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// One benchmark result line.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
@@ -43,7 +57,7 @@ pub struct BenchBackend {
 
 /// The backends `opts.backend` asks for (`cpu`, `gpu` or `all`); with `all` a missing GPU is
 /// reported on stderr (prefixed by `what`) and skipped.
-pub fn backends(opts: &crate::cli::BenchOptions, what: &str) -> Result<Vec<BenchBackend>> {
+pub fn backends(opts: &Options, what: &str) -> Result<Vec<BenchBackend>> {
     let want_cpu = matches!(opts.backend.as_str(), "cpu" | "all");
     let want_gpu = matches!(opts.backend.as_str(), "gpu" | "all");
     if !want_cpu && !want_gpu {

@@ -16,8 +16,7 @@ use crate::error::{Error, Result};
 use crate::nn::models::{ModelConfig, ModelKind};
 use crate::tensor::Tensor;
 
-/// Options shared by the benchmark families.
-pub use crate::cli::BenchOptions as Options;
+use super::Options;
 
 /// One benchmark case: a model at a size and batch.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

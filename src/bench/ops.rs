@@ -15,8 +15,7 @@ use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, Graph, Op};
 use crate::tensor::{Shape, Tensor};
 
-/// Options shared by the benchmark families.
-pub use crate::cli::BenchOptions as Options;
+use super::Options;
 
 /// Warm-up runs before timing.
 const WARMUP: usize = 2;
@@ -42,7 +41,7 @@ pub struct ConvCase {
     pub wh: (usize, usize),
 }
 
-/// The cases of issue 2: conv 3×3 64→64 at 160×128, depthwise 3×3 64 at 320×256, pointwise
+/// The four kernel shapes the seed models are bound by: conv 3×3 64→64 at 160×128, depthwise 3×3 64 at 320×256, pointwise
 /// 64→128 at 160×128, 5×5 stride 2 3→64 at 320×240.
 pub const CASES: [ConvCase; 4] = [
     ConvCase {
@@ -244,7 +243,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cases_have_the_issue_flop_counts() {
+    fn cases_have_their_flop_counts() {
         let (g, s) = CASES[0].graph();
         assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 64 * 9 * 160 * 128);
         let (g, s) = CASES[3].graph();

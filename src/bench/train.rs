@@ -182,7 +182,7 @@ pub fn describe_jobs(dir: &std::path::Path) -> Result<()> {
 }
 
 /// Runs the `train` benchmarks (always on the CPU: the trainer is CPU-only).
-pub fn run(opts: &crate::cli::BenchOptions) -> Result<Vec<Row>> {
+pub fn run(opts: &super::Options) -> Result<Vec<Row>> {
     let runs = opts.runs.clamp(1, 3);
     let threads = rayon::current_num_threads();
     let mut rows = Vec::new();

@@ -1,11 +1,14 @@
 //! `fusionseg align`: alignment of one RGB–thermal pair or of whole trips (seed 001 §3.4, §3.6).
 
 use crate::align::homography::Homography;
-use crate::align::pair::{align_pair, AlignOptions, Method};
-use crate::align::ransac::Model;
+use crate::align::matcher::{FeatureMatcher, OrbMatcher, SuperPointMatcher};
+use crate::align::motion_model::Model;
+use crate::align::pair::{align_pair_with, AlignOptions, Method};
 use crate::align::raster::Raster;
+use crate::align::superpoint::{SuperPoint, SuperPointOptions};
 use crate::align::trip::{align_trip_dir, list_trip_frames, TripOptions};
 use crate::align::Calibration;
+use crate::backend::select::select;
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -46,6 +49,17 @@ struct PairArgs {
     /// Treat both images as one modality (no RGB colour inversion).
     #[arg(long)]
     same_modality: bool,
+    /// Where the features method gets its correspondences: `orb` (built in) or `superpoint`
+    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`).
+    #[arg(long, value_enum, default_value = "orb")]
+    matcher: MatcherKind,
+    /// SuperPoint weights (safetensors, Magic Leap's parameter names; convert the public
+    /// checkpoint with `scripts/convert_checkpoint.py`).
+    #[arg(long)]
+    superpoint: Option<PathBuf>,
+    /// Backend of the SuperPoint network: `cpu`, `gpu` or `auto`.
+    #[arg(long, default_value = "auto")]
+    backend: String,
     /// Write the full RGB → thermal homography here as JSON.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -69,12 +83,53 @@ struct TripArgs {
     /// Model of the fine correction.
     #[arg(long, value_enum, default_value = "affine")]
     model: Model,
+    /// Where the features method gets its correspondences: `orb` (built in) or `superpoint`
+    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`).
+    #[arg(long, value_enum, default_value = "orb")]
+    matcher: MatcherKind,
+    /// SuperPoint weights (safetensors, Magic Leap's parameter names; convert the public
+    /// checkpoint with `scripts/convert_checkpoint.py`).
+    #[arg(long)]
+    superpoint: Option<PathBuf>,
+    /// Backend of the SuperPoint network: `cpu`, `gpu` or `auto`.
+    #[arg(long, default_value = "auto")]
+    backend: String,
     /// Write each trip's result as `alignment.json` inside the trip folder.
     #[arg(long)]
     write: bool,
     /// Machine-readable output.
     #[arg(long)]
     json: bool,
+}
+
+/// The correspondence source of the features method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum MatcherKind {
+    /// ORB-like binary features, Hamming matching.
+    Orb,
+    /// SuperPoint keypoints and descriptors, mutual nearest neighbours.
+    Superpoint,
+}
+
+/// The matcher the flags ask for; `superpoint` without weights is an error naming the flag.
+fn make_matcher(
+    kind: MatcherKind,
+    weights: Option<&Path>,
+    backend: &str,
+) -> Result<Box<dyn FeatureMatcher>> {
+    match (kind, weights) {
+        (MatcherKind::Orb, None) => Ok(Box::new(OrbMatcher)),
+        (MatcherKind::Orb, Some(_)) => Err(Error::Invalid(
+            "--superpoint is given but --matcher is orb; add --matcher superpoint".into(),
+        )),
+        (MatcherKind::Superpoint, None) => Err(Error::Invalid(
+            "--matcher superpoint needs --superpoint WEIGHTS.safetensors".into(),
+        )),
+        (MatcherKind::Superpoint, Some(w)) => {
+            let net = SuperPoint::load(w, select(backend)?, SuperPointOptions::default())?;
+            Ok(Box::new(SuperPointMatcher::new(net)))
+        }
+    }
 }
 
 /// Runs `fusionseg align`.
@@ -106,7 +161,8 @@ fn run_pair(a: PairArgs) -> Result<()> {
         model: a.model,
         ..base
     };
-    let al = align_pair(&rgb, &thermal, &opts)?;
+    let mut matcher = make_matcher(a.matcher, a.superpoint.as_deref(), &a.backend)?;
+    let al = align_pair_with(&rgb, &thermal, &opts, matcher.as_mut())?;
     if let Some(out) = &a.out {
         al.full.save_json(out)?;
     }
@@ -117,10 +173,15 @@ fn run_pair(a: PairArgs) -> Result<()> {
         return Ok(());
     }
     let d = &al.decomposition;
-    println!("method {:?}, model {}", al.method, al.model);
-    print_h("pre-alignment H_R→T (eq. 3.3)", &al.prealign);
+    println!(
+        "method {:?} ({}), model {}",
+        al.method,
+        matcher.name(),
+        al.model
+    );
+    print_h("pre-alignment H_R→T (eq. (3.3))", &al.prealign);
     print_h("fine correction H_F", &al.fine);
-    print_h("full H^F = H_F·H_R→T (eq. 3.10)", &al.full);
+    print_h("full H^F = H_F·H_R→T (eq. (3.10))", &al.full);
     println!(
         "estimate: scale {:.5}, rotation {:.4}°, translation ({:.3}, {:.3}) px",
         d.scale, d.rotation_deg, d.tx, d.ty
@@ -184,11 +245,12 @@ fn run_trip(a: TripArgs) -> Result<()> {
         min_correspondences: a.min_correspondences,
         ..Default::default()
     };
+    let mut matcher = make_matcher(a.matcher, a.superpoint.as_deref(), &a.backend)?;
     let dirs = trip_dirs(&a.dir)?;
     let bar = indicatif::ProgressBar::new(dirs.len() as u64);
     let mut results = Vec::new();
     for d in &dirs {
-        let r = align_trip_dir(d, &opts, &topts)?;
+        let r = align_trip_dir(d, &opts, &topts, matcher.as_mut())?;
         // a trip with a known residual (synthetic data) reports its true error
         let residual = d.join("residual.json");
         let err = if residual.exists() {

@@ -1,6 +1,7 @@
 //! `fusionseg bench ops|models|fusion|train|all`.
 
 use crate::bench;
+use crate::bench::Options as BenchOptions;
 use crate::error::Result;
 use clap::Subcommand;
 
@@ -34,20 +35,6 @@ pub struct TrainArgs {
     /// folder (the input of `benches/peer_torch_train.py`).
     #[arg(long)]
     describe: Option<std::path::PathBuf>,
-}
-
-/// Options every benchmark family takes.
-#[derive(clap::Args, Clone, Debug)]
-pub struct BenchOptions {
-    /// `cpu`, `gpu`, or `all` (every backend available).
-    #[arg(long, default_value = "all")]
-    pub backend: String,
-    /// Timed runs per case (after warm-up); the median is reported.
-    #[arg(long, default_value_t = 10)]
-    pub runs: usize,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Runs `fusionseg bench`.

@@ -3,7 +3,6 @@
 
 mod align;
 mod bench;
-pub use bench::BenchOptions;
 mod boxes;
 mod calibrate;
 mod demo;

@@ -3,67 +3,12 @@
 //!
 //! Pixel convention (OpenCV): the centre of pixel `(x, y)` is at continuous coordinate `(x, y)`.
 
+use super::distortion::Distortion;
 use super::pose::{MatrixJson, RigidTransform};
 use crate::error::{Error, Result};
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// OpenCV's 5-parameter distortion model (k1, k2, p1, p2, k3) on normalised coordinates.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Distortion {
-    /// Radial r² coefficient.
-    pub k1: f64,
-    /// Radial r⁴ coefficient.
-    pub k2: f64,
-    /// Tangential coefficient p1.
-    pub p1: f64,
-    /// Tangential coefficient p2.
-    pub p2: f64,
-    /// Radial r⁶ coefficient.
-    #[serde(default)]
-    pub k3: f64,
-}
-
-impl Distortion {
-    /// Applies the model to a normalised point `(x, y) = (X/Z, Y/Z)`.
-    pub fn distort(&self, p: DVec2) -> DVec2 {
-        let (x, y) = (p.x, p.y);
-        let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
-        DVec2::new(
-            x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
-            y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
-        )
-    }
-
-    /// Inverts [`Distortion::distort`] by Newton iterations (numerical 2×2 Jacobian), starting
-    /// from the distorted point; stops when the residual is below 1e-12.
-    pub fn undistort(&self, d: DVec2) -> DVec2 {
-        let mut p = d;
-        for _ in 0..50 {
-            let r = self.distort(p) - d;
-            if r.length() < 1e-12 {
-                break;
-            }
-            let h = 1e-7;
-            let jx = (self.distort(p + DVec2::new(h, 0.0)) - self.distort(p - DVec2::new(h, 0.0)))
-                / (2.0 * h);
-            let jy = (self.distort(p + DVec2::new(0.0, h)) - self.distort(p - DVec2::new(0.0, h)))
-                / (2.0 * h);
-            let det = jx.x * jy.y - jy.x * jx.y;
-            if det.abs() < 1e-15 || !det.is_finite() {
-                break;
-            }
-            let step = DVec2::new(
-                (jy.y * r.x - jy.x * r.y) / det,
-                (-jx.y * r.x + jx.x * r.y) / det,
-            );
-            p -= step;
-        }
-        p
-    }
-}
 
 /// The endoscope's circular field of view in pixels: pixels whose centre lies within `radius`
 /// of `(cx, cy)` form M_c; everything else is the black border.

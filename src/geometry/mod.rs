@@ -1,4 +1,5 @@
-//! Camera and instrument geometry (seed 000 §IV): pinhole camera with OpenCV distortion and the
+//! Camera and instrument geometry (seed 000 §IV): pinhole camera with OpenCV distortion (the one
+//! distortion model of both seeds: the RGB camera of seed 001 uses it too) and the
 //! endoscope's circular field of view, rigid poses and the navigation chain, the instrument shape
 //! with its grid of surface points, projection → convex hull → rasterised silhouette mask, the
 //! per-frame pose files, and PnP calibration of ᶜT_E.
@@ -7,16 +8,17 @@
 //! of pixel `(x, y)` is at the continuous coordinate `(x, y)`).
 
 pub mod camera;
+pub mod distortion;
 pub mod hull;
 pub mod instrument;
-pub mod linalg;
 pub mod pnp;
 pub mod pose;
 pub mod poses_file;
 pub mod projection;
 pub mod raster;
 
-pub use camera::{Camera, Distortion, FieldOfView};
+pub use camera::{Camera, FieldOfView};
+pub use distortion::Distortion;
 pub use hull::convex_hull;
 pub use instrument::{Instrument, SurfaceGrid, TipShape};
 pub use pnp::{solve_pnp, Correspondence, PnpResult};

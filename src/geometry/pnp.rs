@@ -8,9 +8,9 @@
 //! left-multiplied rotation vector and the translation), distortion included.
 
 use super::camera::Camera;
-use super::linalg::{nearest_rotation, null_vector, solve, sym_eigen};
 use super::pose::RigidTransform;
 use crate::error::{Error, Result};
+use crate::linalg::{nearest_rotation, null_vector, solve, sym_eigen};
 use glam::{DMat3, DQuat, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;

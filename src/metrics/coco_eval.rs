@@ -39,7 +39,7 @@ pub const MAX_DETS: [usize; 3] = [1, 10, 100];
 
 /// Box IoU of `[x, y, w, h]` boxes as `maskUtils.iou` computes it (crowd: divide by the
 /// detection's area).
-pub fn box_iou(d: &[f64; 4], g: &[f64; 4], crowd: bool) -> f64 {
+pub fn iou_xywh(d: &[f64; 4], g: &[f64; 4], crowd: bool) -> f64 {
     let w = (d[0] + d[2]).min(g[0] + g[2]) - d[0].max(g[0]);
     if w <= 0.0 {
         return 0.0;
@@ -419,7 +419,7 @@ fn evaluate_img(gt: &[Gt], dt: &[Dt], rng: [f64; 2], iou_thrs: &[f64]) -> Option
         .map(|d| {
             g_sorted
                 .iter()
-                .map(|g| box_iou(&d.bbox, &g.bbox, g.crowd))
+                .map(|g| iou_xywh(&d.bbox, &g.bbox, g.crowd))
                 .collect()
         })
         .collect();
@@ -490,10 +490,10 @@ mod tests {
     #[test]
     fn box_iou_hand_cases() {
         // Two 2×2 boxes overlapping in a 1×2 strip: 2 / (4 + 4 − 2) = 1/3.
-        assert!((box_iou(&[0., 0., 2., 2.], &[1., 0., 2., 2.], false) - 1.0 / 3.0).abs() < 1e-15);
+        assert!((iou_xywh(&[0., 0., 2., 2.], &[1., 0., 2., 2.], false) - 1.0 / 3.0).abs() < 1e-15);
         // Crowd: 2 / area(d) = 2/4.
-        assert_eq!(box_iou(&[0., 0., 2., 2.], &[1., 0., 2., 2.], true), 0.5);
+        assert_eq!(iou_xywh(&[0., 0., 2., 2.], &[1., 0., 2., 2.], true), 0.5);
         // Touching edges: zero.
-        assert_eq!(box_iou(&[0., 0., 2., 2.], &[2., 0., 2., 2.], false), 0.0);
+        assert_eq!(iou_xywh(&[0., 0., 2., 2.], &[2., 0., 2., 2.], false), 0.0);
     }
 }

@@ -3,6 +3,7 @@
 //! 001 §4.2 (scale, rotation, shear, translation). Images are resampled bilinearly, masks with
 //! nearest neighbour; pixels mapped from outside the frame take the value 0.
 
+use crate::bilinear::sample_zero_padded;
 use crate::tensor::Tensor;
 use rand::{Rng, RngCore};
 
@@ -118,7 +119,7 @@ impl Transform {
                     let sx = self.a[0] * dx + self.a[1] * dy + cx + self.t[0];
                     let sy = self.a[2] * dx + self.a[3] * dy + cy + self.t[1];
                     dst[y * w + xx] = if smooth {
-                        bilinear(src, w, h, sx, sy)
+                        sample_zero_padded(src, w, h, sx as f64, sy as f64)
                     } else {
                         let (ix, iy) = (sx.round(), sy.round());
                         if ix >= 0.0 && iy >= 0.0 && (ix as usize) < w && (iy as usize) < h {
@@ -132,20 +133,6 @@ impl Transform {
         }
         out
     }
-}
-
-fn bilinear(src: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let at = |xi: f32, yi: f32| -> f32 {
-        if xi < 0.0 || yi < 0.0 || xi as usize >= w || yi as usize >= h {
-            0.0
-        } else {
-            src[yi as usize * w + xi as usize]
-        }
-    };
-    (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x0 + 1.0, y0))
-        + fy * ((1.0 - fx) * at(x0, y0 + 1.0) + fx * at(x0 + 1.0, y0 + 1.0))
 }
 
 #[cfg(test)]

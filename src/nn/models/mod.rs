@@ -18,6 +18,7 @@
 pub mod layers;
 pub mod lnseg;
 pub mod receptive_field;
+pub mod superpoint;
 pub mod toolnet_c;
 pub mod toolnet_h;
 pub mod unet;

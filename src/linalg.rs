@@ -1,5 +1,7 @@
-//! Small dense linear algebra for calibration: symmetric eigen-decomposition (cyclic Jacobi),
-//! linear solves, nearest rotation. Matrices are row-major `Vec<f64>` of `n × n`.
+//! Small dense linear algebra shared by both seeds' solvers (PnP calibration, homography and
+//! motion-model fits, the patch-constraint fit): symmetric eigen-decomposition (cyclic Jacobi),
+//! general and symmetric positive definite linear solves, nearest rotation. Matrices are
+//! row-major slices of `n × n` values.
 
 use glam::{DMat3, DVec3};
 
@@ -77,14 +79,17 @@ pub fn null_vector(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
     sym_eigen(cols, &ata).1.swap_remove(0)
 }
 
-/// Solves `A x = b` (`n × n`, partial pivoting); `None` when singular.
+/// Solves `A x = b` (`n × n`) by Gaussian elimination with partial pivoting; `None` when a pivot
+/// falls below `1e-12 · max |A|` (singular to working precision) or the solution is not finite.
 pub fn solve(n: usize, a: &[f64], b: &[f64]) -> Option<Vec<f64>> {
     let mut m = a.to_vec();
     let mut x = b.to_vec();
+    let scale = m.iter().fold(0.0f64, |s, v| s.max(v.abs())).max(1e-300);
     for col in 0..n {
         let piv =
             (col..n).max_by(|&i, &j| m[i * n + col].abs().total_cmp(&m[j * n + col].abs()))?;
-        if m[piv * n + col].abs() < 1e-300 {
+        let pivot = m[piv * n + col].abs();
+        if pivot.is_nan() || pivot < 1e-12 * scale {
             return None;
         }
         for k in 0..n {
@@ -104,6 +109,60 @@ pub fn solve(n: usize, a: &[f64], b: &[f64]) -> Option<Vec<f64>> {
         x[col] = (x[col] - s) / m[col * n + col];
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Solves the symmetric positive definite system `A x = b` (`n × n`, only the lower triangle is
+/// read) by Cholesky factorisation; `None` when `A` is not positive definite.
+pub fn solve_spd(n: usize, a: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if s <= 0.0 {
+                    return None;
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i * n + k] * y[k];
+        }
+        y[i] = s / l[i * n + i];
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        let mut s = y[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * x[k];
+        }
+        x[i] = s / l[i * n + i];
+    }
+    Some(x)
+}
+
+/// Inverse of a symmetric positive definite `n × n` matrix, column by column through
+/// [`solve_spd`]; `None` when `A` is not positive definite.
+pub fn inverse_spd(n: usize, a: &[f64]) -> Option<Vec<f64>> {
+    let mut inv = vec![0.0; n * n];
+    for j in 0..n {
+        let mut e = vec![0.0; n];
+        e[j] = 1.0;
+        let x = solve_spd(n, a, &e)?;
+        for i in 0..n {
+            inv[i * n + j] = x[i];
+        }
+    }
+    Some(inv)
 }
 
 /// The rotation nearest to `m` in the Frobenius norm (`U diag(1, 1, det) Vᵀ` of its SVD).
@@ -159,5 +218,25 @@ mod tests {
         assert!((n - r).abs_diff_eq(DMat3::ZERO, 3e-3));
         let x = solve(2, &[2.0, 1.0, 1.0, 3.0], &[3.0, 5.0]).unwrap();
         assert!((x[0] - 0.8).abs() < 1e-12 && (x[1] - 1.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn spd_solve_and_inverse_agree_with_the_general_solve() {
+        let a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 1.0];
+        let b = [1.0, -2.0, 0.5];
+        let general = solve(3, &a, &b).unwrap();
+        let spd = solve_spd(3, &a, &b).unwrap();
+        for (g, s) in general.iter().zip(&spd) {
+            assert!((g - s).abs() < 1e-12);
+        }
+        let inv = inverse_spd(3, &a).unwrap();
+        for i in 0..3 {
+            for j in 0..3 {
+                let e: f64 = (0..3).map(|k| a[i * 3 + k] * inv[k * 3 + j]).sum();
+                assert!((e - f64::from(u8::from(i == j))).abs() < 1e-12);
+            }
+        }
+        assert!(solve_spd(2, &[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0]).is_none());
+        assert!(solve(2, &[1.0, 2.0, 2.0, 4.0], &[1.0, 1.0]).is_none());
     }
 }
