@@ -147,9 +147,9 @@ fn coast_fraction_chooses_coastal_trips_and_leaves_the_rest_of_a_trip_alone() {
         .unwrap()
     };
     let (all, none, some) = (with(1.0), with(0.0), with(0.5));
-    assert!(all.trips.iter().all(|t| t.sea.coast.is_some()));
-    assert!(none.trips.iter().all(|t| t.sea.coast.is_none()));
-    assert!(some.trips[0].sea.coast.is_some(), "trip 0 has a coast");
+    assert!(all.trips.iter().all(|t| t.coast.is_some()));
+    assert!(none.trips.iter().all(|t| t.coast.is_none()));
+    assert!(some.trips[0].coast.is_some(), "trip 0 has a coast");
     // The coast draws from its own stream: objects, residual and sea are the same.
     for (a, b) in all.trips.iter().zip(&none.trips) {
         assert_eq!(a.residual_params, b.residual_params);

@@ -14,10 +14,10 @@
 use super::maritime_calib::{
     camera_from_fov, k_matrix, residual_affine, rgb_to_thermal, rotation_matrix, to_rows,
 };
-use super::maritime_coast::Coastline;
+use super::maritime_coast::{background, Coastline};
 use super::maritime_scene::{
-    background, column_offset, hazed, object_radiance, pixel_noise, random_object, FloatingObject,
-    ObjectKind, SeaState,
+    column_offset, hazed, object_radiance, pixel_noise, random_object, FloatingObject, ObjectKind,
+    SeaState,
 };
 use super::noise::mix64;
 use crate::align::calibration::{Calibration, CameraParams};
@@ -111,6 +111,8 @@ pub struct TripSpec {
     pub residual_params: (f64, f64, (f64, f64)),
     /// Sea, sky and light.
     pub sea: SeaState,
+    /// Land on the horizon, if the trip runs along a coast.
+    pub coast: Option<Coastline>,
     /// The objects.
     pub objects: Vec<FloatingObject>,
     /// Rig sway: (roll amplitude deg, pitch amplitude deg, angular frequency, phase).
@@ -203,21 +205,15 @@ impl MaritimeGenerator {
                     trng.random_range(-9.0..9.0) * s,
                 );
                 let centre = ((tw as f64 - 1.0) / 2.0, (th as f64 - 1.0) / 2.0);
-                let mut sea = SeaState::random(&mut trng, night, trip_seed);
+                let sea = SeaState::random(&mut trng, night, trip_seed);
                 let half_fov = (32.0f64 / 2.0).to_radians();
                 // The coast comes from its own stream, so the rest of the trip is the same
                 // with or without one.
                 let mut crng = StdRng::seed_from_u64(mix64(trip_seed ^ 0xC0A57));
-                let coast = config.coast_fraction > 0.0
+                let has_coast = config.coast_fraction > 0.0
                     && (i == 0 || crng.random::<f64>() < config.coast_fraction);
-                if coast {
-                    sea.coast = Some(Coastline::random(
-                        &mut crng,
-                        half_fov,
-                        sea.visibility,
-                        night,
-                    ));
-                }
+                let coast = has_coast
+                    .then(|| Coastline::random(&mut crng, half_fov, sea.visibility, night));
                 let n = trng.random_range(3..9);
                 let objects = (0..n)
                     .map(|k| random_object(&mut trng, k as u32 + 1, half_fov, &sea))
@@ -227,6 +223,7 @@ impl MaritimeGenerator {
                     residual: residual_affine(centre, rot, scale, tr),
                     residual_params: (rot, scale, tr),
                     sea,
+                    coast,
                     objects,
                     sway: (
                         trng.random_range(0.2..1.5),
@@ -555,7 +552,7 @@ fn render_view(trip: &TripSpec, t: f64, m: &DMat3, w: u32, h: u32, pixel_angle: 
         .for_each(|(y, ((trow, rrow), irow))| {
             for x in 0..w as usize {
                 let d = (m_inv * DVec3::new(x as f64, y as f64, 1.0)).normalize();
-                let (mut temp, mut col) = background(sea, d, t, pixel_angle);
+                let (mut temp, mut col) = background(sea, trip.coast.as_ref(), d, t, pixel_angle);
                 for p in &placed {
                     let (bx0, by0, bx1, by1) = p.bbox;
                     let (xi, yi) = (x as i64, y as i64);

@@ -8,7 +8,7 @@
 //! always in front of it. Land is rendered with analytic vertical coverage and four azimuth
 //! samples per pixel, so its edges are anti-aliased alike in both cameras' pixel grids.
 
-use super::maritime_scene::{hazed, SeaState};
+use super::maritime_scene::{hazed, sea_and_sky, SeaState};
 use super::noise::fbm;
 use glam::DVec3;
 use rand::Rng;
@@ -241,25 +241,47 @@ impl Coastline {
     }
 }
 
+/// Background radiance along a world direction `d` (normalised) at time `t`:
+/// (thermal °C, RGB linear 0–1). `pixel_angle` is the angular size of a pixel (rad). Land,
+/// where the trip has a coast, covers the sea and the sky by its pixel coverage.
+pub fn background(
+    sea: &SeaState,
+    coast: Option<&Coastline>,
+    d: DVec3,
+    t: f64,
+    pixel_angle: f64,
+) -> (f64, [f64; 3]) {
+    let (thermal, rgb) = sea_and_sky(sea, d, t, pixel_angle);
+    match coast.and_then(|c| c.hit(sea, d, pixel_angle)) {
+        Some(land) => {
+            let f = land.coverage;
+            let mut out = rgb;
+            for (o, l) in out.iter_mut().zip(land.rgb) {
+                *o = *o * (1.0 - f) + l * f;
+            }
+            (thermal * (1.0 - f) + land.thermal * f, out)
+        }
+        None => (thermal, rgb),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::rngs::StdRng;
     use rand::SeedableRng;
 
-    fn sea_with_coast(night: bool) -> SeaState {
+    fn sea_with_coast(night: bool) -> (SeaState, Coastline) {
         let mut rng = StdRng::seed_from_u64(3);
-        let mut sea = SeaState::random(&mut rng, night, 11);
+        let sea = SeaState::random(&mut rng, night, 11);
         let mut coast = Coastline::random(&mut rng, 0.28, sea.visibility, night);
         coast.azimuth = (-0.2, 0.2);
-        sea.coast = Some(coast);
-        sea
+        (sea, coast)
     }
 
     #[test]
     fn land_is_seen_above_the_waterline_and_beyond_every_object() {
-        let sea = sea_with_coast(false);
-        let coast = sea.coast.as_ref().unwrap();
+        let (sea, coast) = sea_with_coast(false);
         assert!(coast.distance >= MIN_COAST_DISTANCE);
         let pa = 1e-3;
         // Just above the waterline, inside the azimuth range: land, fully covered.
@@ -282,8 +304,7 @@ mod tests {
 
     #[test]
     fn the_waterline_pixel_is_partly_covered() {
-        let sea = sea_with_coast(false);
-        let coast = sea.coast.as_ref().unwrap();
+        let (sea, coast) = sea_with_coast(false);
         let pa = 1e-3;
         // A pixel centred on the waterline: the lower half sees the sea.
         let tan = -sea.camera_height / coast.distance;

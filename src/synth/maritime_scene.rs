@@ -7,7 +7,6 @@
 //! is the plane y = `camera_height`. Objects are planar silhouettes standing on the surface
 //! in a vertical plane facing the camera.
 
-use super::maritime_coast::Coastline;
 use super::noise::{hash4, unit, value_noise};
 use glam::DVec3;
 use rand::Rng;
@@ -153,8 +152,6 @@ pub struct SeaState {
     pub sun: DVec3,
     /// Seed for texture noise.
     pub seed: u64,
-    /// Land on the horizon, if the trip runs along a coast.
-    pub coast: Option<Coastline>,
 }
 
 impl SeaState {
@@ -188,7 +185,6 @@ impl SeaState {
             air_temp: rng.random_range(0.0..20.0),
             sun: DVec3::new(sun_az.sin(), -sun_el.sin(), sun_az.cos()).normalize(),
             seed,
-            coast: None,
         }
     }
 
@@ -211,30 +207,17 @@ impl SeaState {
     }
 }
 
-/// Background radiance along a world direction `d` (normalised) at time `t`:
-/// (thermal °C, RGB linear 0–1). `pixel_angle` is the angular size of a pixel (rad). Land,
-/// where the trip has a coast, covers the sea and the sky by its pixel coverage.
-pub fn background(sea: &SeaState, d: DVec3, t: f64, pixel_angle: f64) -> (f64, [f64; 3]) {
-    let (thermal, rgb) = if d.y.abs() < HORIZON_BAND * pixel_angle {
+/// Radiance of the sea and the sky along a world direction `d` (normalised) at time `t`:
+/// (thermal °C, RGB linear 0–1). `pixel_angle` is the angular size of a pixel (rad). Land is
+/// composed over it by [`super::maritime_coast::background`].
+pub fn sea_and_sky(sea: &SeaState, d: DVec3, t: f64, pixel_angle: f64) -> (f64, [f64; 3]) {
+    if d.y.abs() < HORIZON_BAND * pixel_angle {
         horizon_pixel(sea, d, t, pixel_angle)
     } else {
         sea_or_sky(sea, d, t, pixel_angle)
-    };
-    match sea.coast.as_ref().and_then(|c| c.hit(sea, d, pixel_angle)) {
-        Some(land) => {
-            let f = land.coverage;
-            let mut out = rgb;
-            for (o, l) in out.iter_mut().zip(land.rgb) {
-                *o = *o * (1.0 - f) + l * f;
-            }
-            (thermal * (1.0 - f) + land.thermal * f, out)
-        }
-        None => (thermal, rgb),
     }
 }
 
-/// Half height, in pixels, of the band around the horizon where [`background`] integrates
-/// over the pixel instead of sampling its centre.
 const HORIZON_BAND: f64 = 4.0;
 
 /// Vertical samples per pixel in that band.
