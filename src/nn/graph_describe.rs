@@ -41,6 +41,12 @@ fn op(op: &Op) -> Value {
         }),
         Op::Dropout { keep } => json!({ "keep": keep }),
         Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => json!({}),
+        Op::GlobalAvgPool | Op::GlobalMaxPool | Op::BroadcastMul | Op::BroadcastAdd => json!({}),
+        Op::MaxPool2d {
+            kernel,
+            stride,
+            padding,
+        } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
     }
 }
 

@@ -313,6 +313,25 @@ pub enum Op {
     Softmax,
     /// Inverted dropout with keep probability `keep`; identity at inference.
     Dropout { keep: f32 },
+    /// Mean over each channel's plane: `N×C×H×W → N×C×1×1` (PyTorch `AdaptiveAvgPool2d(1)`).
+    GlobalAvgPool,
+    /// Maximum over each channel's plane: `N×C×H×W → N×C×1×1` (PyTorch `AdaptiveMaxPool2d(1)`;
+    /// the gradient goes to the first maximum).
+    GlobalMaxPool,
+    /// Element-wise product of two inputs with NumPy broadcasting over the four NCHW axes
+    /// ([`broadcast_shape`]): a channel gate `N×C×1×1` or a spatial gate `N×1×H×W` times a
+    /// feature map `N×C×H×W`, either order.
+    BroadcastMul,
+    /// Element-wise sum of two inputs with the same broadcasting as [`Op::BroadcastMul`].
+    BroadcastAdd,
+    /// `kernel×kernel` max-pool with `stride` and implicit −∞ `padding` (PyTorch `MaxPool2d`,
+    /// floor mode): output `⌊(h + 2·padding − kernel)/stride⌋ + 1` per side; ResNet's stem uses
+    /// 3/2/1.
+    MaxPool2d {
+        kernel: usize,
+        stride: usize,
+        padding: usize,
+    },
 }
 
 /// How many inputs an op reads.
@@ -367,6 +386,11 @@ impl Op {
             Op::Add => "add",
             Op::Softmax => "softmax",
             Op::Dropout { .. } => "dropout",
+            Op::GlobalAvgPool => "global_avg_pool",
+            Op::GlobalMaxPool => "global_max_pool",
+            Op::BroadcastMul => "broadcast_mul",
+            Op::BroadcastAdd => "broadcast_add",
+            Op::MaxPool2d { .. } => "max_pool2d",
         }
     }
 
@@ -385,6 +409,9 @@ impl Op {
             | Op::Dropout { .. } => Arity::Exactly(1),
             Op::Concat => Arity::AtLeastOne,
             Op::Add => Arity::Exactly(2),
+            Op::GlobalAvgPool | Op::GlobalMaxPool => Arity::Exactly(1),
+            Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
+            Op::MaxPool2d { .. } => Arity::Exactly(1),
         }
     }
 
@@ -412,6 +439,22 @@ impl Op {
                 Err(format!("keep probability {keep} must be in (0, 1]"))
             }
             Op::Dropout { .. } | Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => Ok(()),
+            Op::GlobalAvgPool | Op::GlobalMaxPool | Op::BroadcastMul | Op::BroadcastAdd => Ok(()),
+            Op::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+            } => {
+                if *kernel == 0 || *stride == 0 {
+                    Err(format!("kernel {kernel} and stride {stride} must be ≥ 1"))
+                } else if 2 * padding > *kernel {
+                    Err(format!(
+                        "padding {padding} must be at most half the kernel {kernel} (as PyTorch)"
+                    ))
+                } else {
+                    Ok(())
+                }
+            }
         }
     }
 
@@ -492,6 +535,31 @@ impl Op {
                 }
                 ins[0]
             }
+            Op::GlobalAvgPool | Op::GlobalMaxPool => [ins[0][0], ins[0][1], 1, 1],
+            Op::BroadcastMul | Op::BroadcastAdd => broadcast_shape(ins[0], ins[1])
+                .map_err(|m| Error::Shape(format!("{}: {m}", self.kind())))?,
+            Op::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+            } => {
+                let [n, c, h, w] = ins[0];
+                let side = |x: usize| {
+                    (x + 2 * padding)
+                        .checked_sub(*kernel)
+                        .map(|r| r / stride + 1)
+                };
+                match (side(h), side(w)) {
+                    (Some(oh), Some(ow)) => [n, c, oh, ow],
+                    _ => {
+                        return Err(Error::Shape(format!(
+                            "max_pool2d: {kernel}×{kernel} window (padding {padding}) does not \
+                             fit input {:?}",
+                            ins[0]
+                        )))
+                    }
+                }
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -502,12 +570,17 @@ impl Op {
         Ok(shape)
     }
 
-    /// FLOPs of the op (2 per multiply-accumulate of a convolution; other ops count 0), or
-    /// `None` when the count overflows 64 bits.
+    /// FLOPs of the op (2 per multiply-accumulate of a convolution; 1 per element read by a
+    /// global pool and 1 per output element of a broadcast product or sum; other ops count 0),
+    /// or `None` when the count overflows 64 bits.
     pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
         let product = |dims: &[usize]| {
             dims.iter()
                 .try_fold(2u64, |acc, &d| acc.checked_mul(u64::try_from(d).ok()?))
+        };
+        let elements = |dims: &[usize]| {
+            dims.iter()
+                .try_fold(1u64, |acc, &d| acc.checked_mul(u64::try_from(d).ok()?))
         };
         match self {
             Op::Conv2d(c) => {
@@ -530,6 +603,9 @@ impl Op {
             | Op::Add
             | Op::Softmax
             | Op::Dropout { .. } => Some(0),
+            Op::GlobalAvgPool | Op::GlobalMaxPool => elements(&ins[0]),
+            Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
+            Op::MaxPool2d { .. } => Some(0),
         }
     }
 
@@ -565,7 +641,12 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => vec![],
+            | Op::Dropout { .. }
+            | Op::GlobalAvgPool
+            | Op::GlobalMaxPool
+            | Op::BroadcastMul
+            | Op::BroadcastAdd
+            | Op::MaxPool2d { .. } => vec![],
         }
     }
 
@@ -600,7 +681,12 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => vec![],
+            | Op::Dropout { .. }
+            | Op::GlobalAvgPool
+            | Op::GlobalMaxPool
+            | Op::BroadcastMul
+            | Op::BroadcastAdd
+            | Op::MaxPool2d { .. } => vec![],
         }
     }
 
@@ -617,6 +703,26 @@ impl Op {
         v.retain(|s| s.role == SlotRole::Learnable);
         v
     }
+}
+
+/// Output shape of a broadcast binary op on shapes `a` and `b`: per axis the two sizes agree
+/// or one of them is 1 (NumPy rules on NCHW), the output taking the larger.
+pub fn broadcast_shape(a: Shape, b: Shape) -> std::result::Result<Shape, String> {
+    let mut out = [0; 4];
+    for d in 0..4 {
+        out[d] = match (a[d], b[d]) {
+            (x, y) if x == y => x,
+            (1, y) => y,
+            (x, 1) => x,
+            _ => {
+                return Err(format!(
+                    "shapes {a:?} and {b:?} do not broadcast (axis {d}: {} vs {})",
+                    a[d], b[d]
+                ))
+            }
+        };
+    }
+    Ok(out)
 }
 
 fn vector_slot<'a>(suffix: &'static str, role: SlotRole, v: &'a [f32]) -> SlotRef<'a> {

@@ -10,9 +10,12 @@
 //! graph that contain nothing trainable.
 
 use super::conv::{conv2d_backward, conv_transpose2d_backward};
+use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_pool_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
+use crate::backend::cpu::gating::{self, BroadcastKind};
 use crate::backend::cpu::ops;
+use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;
@@ -58,6 +61,8 @@ enum Cache {
     BatchNorm(BnCache),
     MaxPool(Vec<u32>),
     Dropout(Vec<f32>),
+    /// In-plane index of each plane's first maximum (global max pool).
+    GlobalMax(Vec<u32>),
 }
 
 /// The recorded forward pass.
@@ -158,6 +163,32 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                 } else {
                     (x(0).clone(), Cache::None)
                 }
+            }
+            Op::GlobalAvgPool => (gating::global_avg_pool(x(0))?, Cache::None),
+            Op::GlobalMaxPool => {
+                let (y, arg) = gating::global_max_pool(x(0))?;
+                (y, Cache::GlobalMax(arg))
+            }
+            Op::BroadcastMul => (
+                gating::broadcast(BroadcastKind::Mul, x(0), x(1))?,
+                Cache::None,
+            ),
+            Op::BroadcastAdd => (
+                gating::broadcast(BroadcastKind::Add, x(0), x(1))?,
+                Cache::None,
+            ),
+            &mut Op::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+            } => {
+                let win = PoolWindow {
+                    kernel,
+                    stride,
+                    padding,
+                };
+                let (y, arg) = max_pool2d(x(0), win)?;
+                (y, Cache::MaxPool(arg))
             }
         };
         values.push(value);
@@ -299,6 +330,30 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                     Cache::Dropout(mask) => layers::mul_mask(&dy, mask),
                     _ => dy,
                 });
+            }
+            Op::GlobalAvgPool => {
+                input_grads[0] = Some(global_avg_pool_backward(&dy, x(0).shape()));
+            }
+            Op::GlobalMaxPool => {
+                let Cache::GlobalMax(arg) = &tape.caches[id] else {
+                    return Err(missing(node));
+                };
+                input_grads[0] = Some(global_max_pool_backward(arg, &dy, x(0).shape()));
+            }
+            Op::BroadcastMul | Op::BroadcastAdd => {
+                let kind = match node.op {
+                    Op::BroadcastMul => BroadcastKind::Mul,
+                    _ => BroadcastKind::Add,
+                };
+                let (da, db) = broadcast_backward(kind, x(0), x(1), &dy, (want(0), want(1)))?;
+                input_grads[0] = da;
+                input_grads[1] = db;
+            }
+            Op::MaxPool2d { .. } => {
+                let Cache::MaxPool(arg) = &tape.caches[id] else {
+                    return Err(missing(node));
+                };
+                input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
             }
         }
         params.per_node[id] = slot_grads;

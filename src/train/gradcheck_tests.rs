@@ -379,3 +379,88 @@ fn training_batch_norm_updates_running_statistics_like_pytorch() {
     assert!((b.running_mean[0] - (0.9 * 0.1 + 0.1 * 3.0)).abs() < 1e-6);
     assert!((b.running_var[0] - (0.9 * 1.3 + 0.1 * 14.0 / 3.0)).abs() < 1e-5);
 }
+
+#[test]
+fn global_pools_and_broadcast_gates() {
+    for op in [Op::GlobalAvgPool, Op::GlobalMaxPool] {
+        let kind = op.kind();
+        check(
+            kind,
+            single(op, 3),
+            vec![Tensor::random([2, 3, 5, 7], 40, -1.0, 1.0)],
+            ForwardOptions::train(0),
+        );
+    }
+    // Gate shapes on either side: channel gate, spatial gate, same shape, per-row.
+    for (op, gate) in [
+        (Op::BroadcastMul, [2, 3, 1, 1]),
+        (Op::BroadcastMul, [2, 1, 5, 7]),
+        (Op::BroadcastMul, [2, 3, 5, 7]),
+        (Op::BroadcastAdd, [2, 3, 1, 1]),
+        (Op::BroadcastAdd, [1, 1, 5, 1]),
+    ] {
+        for gate_first in [false, true] {
+            let mut g = Graph::new();
+            let x = g.input("x", 3);
+            let s = g.input("s", gate[1]);
+            let ins = if gate_first { vec![s, x] } else { vec![x, s] };
+            let y = g.push("op", op.clone(), ins);
+            g.output(y);
+            // Graph inputs are in declaration order (x, then s) whichever side s is on.
+            let inputs = vec![
+                Tensor::random([2, 3, 5, 7], 41, -1.0, 1.0),
+                Tensor::random(gate, 42, -1.0, 1.0),
+            ];
+            check(
+                &format!("{} gate {gate:?} first {gate_first}", op.kind()),
+                g,
+                inputs,
+                ForwardOptions::train(0),
+            );
+        }
+    }
+}
+
+#[test]
+fn sigmoid_gate_of_pooled_features_like_cmx_and_sa_gate() {
+    // x · σ(conv(avg(x)) + conv(max(x))): a channel gate whose gradient flows back into x
+    // through both the gate and the product.
+    let mut g = Graph::new();
+    let x = g.input("x", 4);
+    let a = g.push("avg", Op::GlobalAvgPool, vec![x]);
+    let m = g.push("max", Op::GlobalMaxPool, vec![x]);
+    let fa = g.push("fc_a", conv(4, 4, 1, 1, 0, 1, 43), vec![a]);
+    let fm = g.push("fc_m", conv(4, 4, 1, 1, 0, 1, 44), vec![m]);
+    let s = g.push("sum", Op::Add, vec![fa, fm]);
+    let w = g.push("sigmoid", Op::Activation(Activation::Sigmoid), vec![s]);
+    let y = g.push("gate", Op::BroadcastMul, vec![x, w]);
+    g.output(y);
+    check(
+        "channel gate",
+        g,
+        vec![Tensor::random([2, 4, 3, 5], 45, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+}
+
+#[test]
+fn max_pool2d_resnet_stem_and_overlapping_windows() {
+    for (k, s, p, shape) in [
+        (3, 2, 1, [2, 2, 7, 9]),
+        (3, 1, 1, [1, 2, 5, 4]),
+        (2, 2, 0, [1, 3, 5, 7]),
+        (5, 3, 2, [2, 1, 8, 11]),
+    ] {
+        let op = Op::MaxPool2d {
+            kernel: k,
+            stride: s,
+            padding: p,
+        };
+        check(
+            &format!("max_pool2d {k}/{s}/{p}"),
+            single(op, shape[1]),
+            vec![Tensor::random(shape, 46, -1.0, 1.0)],
+            ForwardOptions::train(0),
+        );
+    }
+}

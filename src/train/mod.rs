@@ -10,6 +10,7 @@ pub mod curves;
 pub mod data;
 pub mod fcae;
 pub mod fit;
+mod gating;
 mod gemm;
 mod layers;
 pub mod loss;

@@ -6,8 +6,10 @@
 //! last reader) and runs the nodes in order.
 
 mod conv;
+pub mod gating;
 pub mod ops;
 mod plan;
+pub mod pool;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

@@ -10,7 +10,9 @@
 //! inputs are read in place.
 
 use super::conv::{self, ConvScratch};
+use super::gating;
 use super::ops;
+use super::pool;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
@@ -322,6 +324,34 @@ impl CpuPlan {
             }
             Op::Softmax => ops::softmax_channels_into(value(src.unwrap()), xs.unwrap(), out),
             Op::Dropout { .. } => out.copy_from_slice(value(src.unwrap())),
+            Op::GlobalAvgPool => {
+                gating::global_avg_pool_into(value(src.unwrap()), xs.unwrap(), out)
+            }
+            Op::GlobalMaxPool => {
+                gating::global_max_pool_into(value(src.unwrap()), xs.unwrap(), out);
+            }
+            Op::BroadcastMul | Op::BroadcastAdd => {
+                let kind = match node.op {
+                    Op::BroadcastMul => gating::BroadcastKind::Mul,
+                    _ => gating::BroadcastKind::Add,
+                };
+                let (a, b) = (node.inputs[0], node.inputs[1]);
+                let (sa, sb) = (self.shapes[a], self.shapes[b]);
+                gating::broadcast_into(kind, value(a), sa, value(b), sb, out, self.shapes[id]);
+            }
+            &Op::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+            } => {
+                let win = pool::PoolWindow {
+                    kernel,
+                    stride,
+                    padding,
+                };
+                let (x, os) = (value(src.unwrap()), self.shapes[id]);
+                pool::max_pool2d_into(x, xs.unwrap(), win, out, None, os);
+            }
         }
     }
 }

@@ -24,6 +24,12 @@ pub const CONV_POINTWISE: &str = include_str!("../../../shaders/conv2d_pointwise
 pub const CONV_DEPTHWISE: &str = include_str!("../../../shaders/conv2d_depthwise.wgsl");
 /// Transposed conv (`shaders/conv_transpose2d.wgsl`).
 pub const CONV_TRANSPOSE: &str = include_str!("../../../shaders/conv_transpose2d.wgsl");
+/// Global average / max pooling (`shaders/global_pool.wgsl`).
+pub const GLOBAL_POOL: &str = include_str!("../../../shaders/global_pool.wgsl");
+/// Broadcast product / sum, channel and spatial gates (`shaders/broadcast.wgsl`).
+pub const BROADCAST: &str = include_str!("../../../shaders/broadcast.wgsl");
+/// k×k max-pool with stride and padding (`shaders/max_pool2d.wgsl`).
+pub const MAX_POOL2D: &str = include_str!("../../../shaders/max_pool2d.wgsl");
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
 /// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted

@@ -4,6 +4,7 @@
 
 use super::context::GpuContext;
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use crate::backend::cpu::gating::broadcast_strides;
 use crate::backend::cpu::ops::resize_scale;
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
@@ -559,6 +560,66 @@ impl<'a> Compiler<'a> {
                 )?;
                 let grid = self.grid(n * h * w)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
+            }
+            Op::GlobalAvgPool | Op::GlobalMaxPool => {
+                let entry = match g.nodes[id].op {
+                    Op::GlobalAvgPool => "global_avg_pool",
+                    _ => "global_max_pool",
+                };
+                let [_, _, ih, iw] = ins[0].1;
+                let u = self.uniform(&[len as u32, (ih * iw) as u32, 0, 0]);
+                let p = self.pipeline("global_pool", kernels::GLOBAL_POOL, entry, &[("WG", wg)])?;
+                // One workgroup per plane.
+                let grid = grid_1d(len as u64 * u64::from(wg), wg, self.max_dim)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            Op::BroadcastMul | Op::BroadcastAdd => {
+                let entry = match g.nodes[id].op {
+                    Op::BroadcastMul => "broadcast_mul",
+                    _ => "broadcast_add",
+                };
+                let (ta, tb) = (
+                    broadcast_strides(ins[0].1, oshape),
+                    broadcast_strides(ins[1].1, oshape),
+                );
+                let mut words = vec![len as u32, c as u32, h as u32, w as u32];
+                words.extend(ta.iter().chain(&tb).map(|&s| s as u32));
+                let u = self.uniform(&words);
+                let p = self.pipeline("broadcast", kernels::BROADCAST, entry, &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                let acts = [
+                    (1, ins[0].0, numel(&ins[0].1)),
+                    (2, ob, len),
+                    (3, ins[1].0, numel(&ins[1].1)),
+                ];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            &Op::MaxPool2d {
+                kernel,
+                stride,
+                padding,
+            } => {
+                let [_, _, ih, iw] = ins[0].1;
+                let u = self.uniform(&[
+                    len as u32,
+                    ih as u32,
+                    iw as u32,
+                    h as u32,
+                    w as u32,
+                    kernel as u32,
+                    stride as u32,
+                    padding as u32,
+                ]);
+                let p = self.pipeline(
+                    "max_pool2d",
+                    kernels::MAX_POOL2D,
+                    "max_pool2d",
+                    &[("WG", wg)],
+                )?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
             }
         }
     }

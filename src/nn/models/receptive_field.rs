@@ -80,6 +80,38 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
             | Op::Affine { .. }
             | Op::Softmax
             | Op::Dropout { .. } => first.expect("element-wise op has an input"),
+            // A pool over the whole plane: a kernel of the input's size.
+            Op::GlobalAvgPool | Op::GlobalMaxPool => {
+                let [r_h, r_w, j_h, j_w] = first.expect("pool has an input");
+                let [_, _, h, w] = shapes[node.inputs[0]];
+                [
+                    r_h + (h as f64 - 1.0) * j_h,
+                    r_w + (w as f64 - 1.0) * j_w,
+                    j_h * h as f64,
+                    j_w * w as f64,
+                ]
+            }
+            Op::MaxPool2d { kernel, stride, .. } => {
+                let [r_h, r_w, j_h, j_w] = first.expect("pool has an input");
+                let (k, s) = (*kernel as f64, *stride as f64);
+                [
+                    r_h + (k - 1.0) * j_h,
+                    r_w + (k - 1.0) * j_w,
+                    j_h * s,
+                    j_w * s,
+                ]
+            }
+            Op::BroadcastMul | Op::BroadcastAdd => node.inputs.iter().map(|&s| rf[s]).fold(
+                [0.0, 0.0, f64::INFINITY, f64::INFINITY],
+                |a, b| {
+                    [
+                        a[0].max(b[0]),
+                        a[1].max(b[1]),
+                        a[2].min(b[2]),
+                        a[3].min(b[3]),
+                    ]
+                },
+            ),
         };
         rf.push(v);
     }

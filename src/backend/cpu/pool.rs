@@ -1,0 +1,126 @@
+//! General max-pool on the CPU ([`Op::MaxPool2d`](crate::nn::graph::Op::MaxPool2d): any
+//! square window, stride and −∞ padding, PyTorch floor mode). GPU twin:
+//! `shaders/max_pool2d.wgsl`.
+
+use crate::error::{Error, Result};
+use crate::nn::graph::Op;
+use crate::tensor::{Shape, Tensor};
+use rayon::prelude::*;
+
+/// Window of a [`max_pool2d`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PoolWindow {
+    /// Side of the square window.
+    pub kernel: usize,
+    /// Step between windows.
+    pub stride: usize,
+    /// Implicit −∞ border on every side.
+    pub padding: usize,
+}
+
+impl PoolWindow {
+    /// The graph op of this window.
+    pub fn op(self) -> Op {
+        Op::MaxPool2d {
+            kernel: self.kernel,
+            stride: self.stride,
+            padding: self.padding,
+        }
+    }
+}
+
+/// Max-pool of `x`; returns the output and, per output element, the flat index into `x` of
+/// the window's first maximum (what the backward routes the gradient to).
+pub fn max_pool2d(x: &Tensor, win: PoolWindow) -> Result<(Tensor, Vec<u32>)> {
+    let op = win.op();
+    op.validate()
+        .map_err(|m| Error::Shape(format!("max_pool2d: {m}")))?;
+    if x.shape().contains(&0) {
+        return Err(Error::Shape(format!(
+            "max_pool2d: zero-sized input {:?}",
+            x.shape()
+        )));
+    }
+    let os = op.output_shape(&[x.shape()], None)?;
+    let mut out = Tensor::zeros(os);
+    let mut arg = vec![0u32; out.len()];
+    max_pool2d_into(x.data(), x.shape(), win, out.data_mut(), Some(&mut arg), os);
+    Ok((out, arg))
+}
+
+/// Max-pool of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes; also writes
+/// the flat argmax indices into `arg` when given. Every window holds at least one input
+/// element (padding ≤ kernel / 2).
+pub(crate) fn max_pool2d_into(
+    x: &[f32],
+    xs: Shape,
+    win: PoolWindow,
+    out: &mut [f32],
+    arg: Option<&mut [u32]>,
+    os: Shape,
+) {
+    let [_, _, h, w] = xs;
+    let [_, _, oh, ow] = os;
+    let PoolWindow {
+        kernel: k,
+        stride: s,
+        padding: p,
+    } = win;
+    let plane = |q: usize, o: &mut [f32], mut a: Option<&mut [u32]>| {
+        let src = &x[q * h * w..(q + 1) * h * w];
+        for oy in 0..oh {
+            let y0 = (oy * s).saturating_sub(p);
+            let y1 = (oy * s + k - p).min(h);
+            for ox in 0..ow {
+                let x0 = (ox * s).saturating_sub(p);
+                let x1 = (ox * s + k - p).min(w);
+                let mut best = y0 * w + x0;
+                for y in y0..y1 {
+                    for xx in x0..x1 {
+                        if src[y * w + xx] > src[best] {
+                            best = y * w + xx;
+                        }
+                    }
+                }
+                o[oy * ow + ox] = src[best];
+                if let Some(a) = a.as_deref_mut() {
+                    a[oy * ow + ox] = (q * h * w + best) as u32;
+                }
+            }
+        }
+    };
+    match arg {
+        Some(arg) => out
+            .par_chunks_mut(oh * ow)
+            .zip(arg.par_chunks_mut(oh * ow))
+            .enumerate()
+            .for_each(|(q, (o, a))| plane(q, o, Some(a))),
+        None => out
+            .par_chunks_mut(oh * ow)
+            .enumerate()
+            .for_each(|(q, o)| plane(q, o, None)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resnet_stem_window_halves_rounding_up_and_pads_with_minus_infinity() {
+        let win = PoolWindow {
+            kernel: 3,
+            stride: 2,
+            padding: 1,
+        };
+        // All-negative input: a zero padding would win, −∞ padding does not.
+        let x = Tensor::new([1, 1, 3, 3], (1..=9).map(|v| -(v as f32)).collect()).unwrap();
+        let (y, arg) = max_pool2d(&x, win).unwrap();
+        assert_eq!(y.shape(), [1, 1, 2, 2]);
+        assert_eq!(y.data(), &[-1.0, -2.0, -4.0, -5.0]);
+        assert_eq!(arg, [0, 1, 3, 4]);
+        let bad = PoolWindow { padding: 2, ..win };
+        let e = max_pool2d(&x, bad).unwrap_err().to_string();
+        assert!(e.contains("at most half"), "{e}");
+    }
+}

@@ -1,0 +1,129 @@
+//! The general max-pool (`Op::MaxPool2d`, ResNet's 3×3/2 stem pool among others): the CPU
+//! kernel against an f64 reference written from PyTorch's definition, and the GPU kernel
+//! against the CPU on odd shapes with every GPU buffer poisoned with NaN first.
+//!
+//! Without an adapter the GPU test prints a skip message and passes, unless
+//! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
+
+use fusionseg::backend::compare::compare;
+use fusionseg::backend::cpu::pool::{max_pool2d, PoolWindow};
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::graph::Graph;
+use fusionseg::{Shape, Tensor};
+use std::sync::OnceLock;
+
+const ATOL: f32 = 1e-5;
+const RTOL: f32 = 1e-4;
+
+/// (kernel, stride, padding, input shape).
+const CASES: &[(usize, usize, usize, Shape)] = &[
+    (3, 2, 1, [2, 3, 7, 9]),
+    (3, 2, 1, [1, 2, 16, 15]),
+    (3, 1, 1, [1, 2, 5, 4]),
+    (2, 2, 0, [2, 3, 5, 7]),
+    (5, 3, 2, [1, 2, 11, 8]),
+    (1, 1, 0, [1, 1, 3, 3]),
+];
+
+fn win(k: usize, s: usize, p: usize) -> PoolWindow {
+    PoolWindow {
+        kernel: k,
+        stride: s,
+        padding: p,
+    }
+}
+
+/// PyTorch `MaxPool2d` by definition: windows over the −∞-padded input, floor mode.
+fn max_pool_ref(x: &Tensor, k: usize, s: usize, p: usize) -> (Shape, Vec<f64>) {
+    let [n, c, h, w] = x.shape();
+    let (hp, wp) = ((h + 2 * p) as i64, (w + 2 * p) as i64);
+    let oh = ((hp - k as i64) / s as i64 + 1) as usize;
+    let ow = ((wp - k as i64) / s as i64 + 1) as usize;
+    let mut out = Vec::new();
+    for q in 0..n * c {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut m = f64::NEG_INFINITY;
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let y = (oy * s + ky) as i64 - p as i64;
+                        let xx = (ox * s + kx) as i64 - p as i64;
+                        if y >= 0 && xx >= 0 && (y as usize) < h && (xx as usize) < w {
+                            let v = x.data()[q * h * w + y as usize * w + xx as usize];
+                            m = m.max(v as f64);
+                        }
+                    }
+                }
+                out.push(m);
+            }
+        }
+    }
+    ([n, c, oh, ow], out)
+}
+
+#[test]
+fn max_pool2d_matches_f64_reference() {
+    for (i, &(k, s, p, shape)) in CASES.iter().enumerate() {
+        let x = Tensor::random(shape, 700 + i as u64, -2.0, -0.5);
+        let (os, want) = max_pool_ref(&x, k, s, p);
+        let (got, _) = max_pool2d(&x, win(k, s, p)).unwrap();
+        assert_eq!(got.shape(), os, "{k}/{s}/{p} {shape:?}");
+        let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
+        compare("max_pool2d", &os, got.data(), &want, ATOL, RTOL).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn windows_that_do_not_fit_are_refused_with_the_node_named() {
+    let mut g = Graph::new();
+    let x = g.input("x", 1);
+    let y = g.push("stem.maxpool", win(5, 1, 0).op(), vec![x]);
+    g.output(y);
+    let e = g.infer_shapes(&[[1, 1, 3, 9]]).unwrap_err().to_string();
+    assert!(
+        e.contains("stem.maxpool") && e.contains("does not fit"),
+        "{e}"
+    );
+}
+
+#[test]
+fn max_pool2d_matches_cpu_on_gpu() {
+    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+    let gpu = match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
+        Ok(ctx) => GpuBackend::from_context(ctx.clone()),
+        Err(e) => {
+            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
+                panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
+            }
+            eprintln!("max_pool2d: skipped, no GPU adapter ({e})");
+            return;
+        }
+    };
+    for (i, &(k, s, p, shape)) in CASES.iter().enumerate() {
+        let mut g = Graph::new();
+        let x = g.input("x", shape[1]);
+        let y = g.push("pool", win(k, s, p).op(), vec![x]);
+        g.output(y);
+        let input = Tensor::random(shape, 800 + i as u64, -2.0, 1.0);
+        let want = CpuBackend::new()
+            .compile(&g, &[shape])
+            .unwrap()
+            .run(&[&input])
+            .unwrap();
+        let mut plan = gpu.compile_gpu(&g, &[shape]).unwrap();
+        plan.poison(f32::NAN);
+        let got = plan.run(&[&input]).unwrap();
+        let what = format!("max_pool2d {k}/{s}/{p} {shape:?}");
+        compare(
+            &what,
+            &want[0].shape(),
+            got[0].data(),
+            want[0].data(),
+            ATOL,
+            RTOL,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
+}
