@@ -6,7 +6,7 @@
 //! * `load_model` honours the file's metadata and refuses a file for another model;
 //! * per model, CPU vs GPU (lavapipe) at 1×C×48×64 and 1×C×40×56 within
 //!   `1e-5 + 1e-4·|y|` (skipped with a message when no adapter exists, unless
-//!   `FUSIONSEG_REQUIRE_GPU` is set).
+//!   `FUSIONSEG_REQUIRE_GPU` is set), and the ResNet models also at 1×C×37×45.
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
@@ -47,6 +47,7 @@ fn run(backend: &dyn Backend, g: &fusionseg::nn::Graph, xs: &[Tensor]) -> Tensor
 fn small(kind: ModelKind) -> ModelConfig {
     let widths = match kind {
         ModelKind::ToolNetC | ModelKind::ToolNetH => vec![8, 12, 16, 20],
+        ModelKind::RTFNet18 => vec![4, 8, 8, 16],
         _ => vec![4, 8, 8, 12, 16],
     };
     ModelConfig {
@@ -171,9 +172,13 @@ fn gpu() -> Option<GpuBackend> {
 }
 
 fn parity(kind: ModelKind) {
+    parity_at(kind, &[(48, 64), (40, 56)]);
+}
+
+fn parity_at(kind: ModelKind, sizes: &[(usize, usize)]) {
     let Some(gpu) = gpu() else { return };
     let g = kind.build(&ModelConfig::seeded(21)).unwrap();
-    for (h, w) in [(48, 64), (40, 56)] {
+    for &(h, w) in sizes {
         let xs = inputs(kind, 1, h, w, 5);
         let want = run(&CpuBackend::new(), &g, &xs);
         let got = run(&gpu, &g, &xs);
@@ -207,6 +212,13 @@ parity_tests! {
     gpu_parity_wnet_s => ModelKind::WNetS,
     gpu_parity_wnet_ns => ModelKind::WNetNS,
     gpu_parity_wnet_s_dp => ModelKind::WNetSDP,
+    gpu_parity_rtfnet18 => ModelKind::RTFNet18,
+}
+
+/// The ResNet models at odd sides, far from multiples of 32 (the decoder's map is resized).
+#[test]
+fn gpu_parity_resnet_models_at_odd_sizes() {
+    parity_at(ModelKind::RTFNet18, &[(37, 45)]);
 }
 
 /// `fusionseg weights init` then `fusionseg infer` on a batch of two `.npy` inputs.

@@ -1,7 +1,7 @@
 //! `fusionseg bench models`: whole-model inference timings.
 //!
 //! Cases: ToolNet-C at 320×240 and WNet-S, UNet-S, LNSeg-S at 640×512, each at batch 1 and 8,
-//! on every requested backend. Each case compiles one plan (seeded random weights and inputs,
+//! then the ResNet baseline RTFNet18 at 640×512, batch 1, on every requested backend. Each case compiles one plan (seeded random weights and inputs,
 //! default widths), then reports the median of `--runs` timed runs after one warm-up; GFLOP/s
 //! counts 2 FLOPs per convolution multiply-accumulate ([`crate::nn::Graph::flops`]). The note
 //! column carries the onnxruntime reference measured on this project's 2-core CPU for the
@@ -50,6 +50,15 @@ pub fn cases() -> Vec<Case> {
                 batch,
             });
         }
+    }
+    // Seed 001 Table 5.1's ResNet baselines: batch 1 (the table's single-sample timing).
+    for kind in [ModelKind::RTFNet18] {
+        out.push(Case {
+            kind,
+            height: 512,
+            width: 640,
+            batch: 1,
+        });
     }
     out
 }
@@ -152,7 +161,7 @@ mod tests {
     #[test]
     fn cases_cover_the_issue_table() {
         let c = cases();
-        assert_eq!(c.len(), 8);
+        assert_eq!(c.len(), 9);
         assert!(c.contains(&Case {
             kind: ModelKind::ToolNetC,
             height: 240,

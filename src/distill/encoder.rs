@@ -62,7 +62,7 @@ impl EncoderSource {
 /// Prefix of the encoder whose deepest level is the embedding, per model family.
 fn encoder_prefix(kind: ModelKind) -> &'static str {
     match kind {
-        ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => "enc_rgb",
+        ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => "enc_rgb",
         ModelKind::ToolNetC => "extractor",
         _ => "enc",
     }

@@ -12,7 +12,9 @@
 //!   variance `∈ U(0.5, 1.5)`: deliberately away from the identity so that folding BatchNorm
 //!   into the conv (`Graph::fold_for_inference`) is exercised by every test that runs a model.
 
-use crate::nn::graph::{Activation, BatchNorm, Conv2d, Graph, NodeId, Op, ResizeMode, SizeRef};
+use crate::nn::graph::{
+    Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
+};
 use crate::tensor::Tensor;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -236,6 +238,37 @@ impl Builder {
             },
             vec![x],
         )
+    }
+
+    /// A `k×k` transposed conv `in_ch → out_ch` with `stride`, no padding and no bias, named
+    /// `name`; Kaiming-normal weights with variance `gain / (in_ch · ⌈k/stride⌉²)` (the taps
+    /// that reach one output pixel).
+    pub fn conv_transpose(
+        &mut self,
+        name: &str,
+        x: NodeId,
+        in_ch: usize,
+        out_ch: usize,
+        k: usize,
+        stride: usize,
+        gain: f32,
+    ) -> NodeId {
+        let taps = k.div_ceil(stride);
+        let std = (gain / (in_ch * taps * taps) as f32).sqrt();
+        let normal = Normal::new(0.0f32, std).expect("positive std");
+        let data: Vec<f32> = (0..in_ch * out_ch * k * k)
+            .map(|_| normal.sample(&mut self.rng))
+            .collect();
+        let weight = Tensor::new([in_ch, out_ch, k, k], data).expect("sized by shape");
+        let op = Op::ConvTranspose2d(ConvTranspose2d {
+            weight,
+            bias: None,
+            stride,
+            padding: 0,
+            output_padding: 0,
+            activation: Activation::None,
+        });
+        self.graph.push(name, op, vec![x])
     }
 
     /// Finishes the graph with `outputs` as its outputs.

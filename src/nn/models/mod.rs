@@ -12,17 +12,22 @@
 //! | `unet-s` / `-s3` / `-s4` | 001 §4.1.1 | `thermal` 1 / `rgb` 3 / `rgbt` 4 (R,G,B,T) in [0,1] | 1 logit ch, full size |
 //! | `lnseg-s` / `-s3` / `-s4` | 001 §4.1.2 | as UNet | 1 logit ch, full size |
 //! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `rtfnet18` | 001 §4.1.3 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `wnet-s2l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
 pub mod layers;
 pub mod lnseg;
 pub mod receptive_field;
+pub mod resnet;
+pub mod rtfnet;
 pub mod toolnet_c;
 pub mod toolnet_h;
 pub mod unet;
 pub mod width_inference;
 pub mod wnet;
+pub mod wnet_s2l;
 
 pub use receptive_field::receptive_field;
 
@@ -61,6 +66,11 @@ pub enum ModelKind {
     WNetNS,
     /// WNet-S-DP: deeper WNet-S, widths {32, 64, 128, 256, 512}.
     WNetSDP,
+    /// RTFNet18: two ResNet-18 encoders, thermal added into RGB at every level, transposed-conv
+    /// decoder (seed 001 §4.1.3).
+    RTFNet18,
+    /// WNet-S2L: WNet-S with SA-Gate's auxiliary output (graph output 1) for a second loss.
+    WNetS2L,
 }
 
 /// What a model's single output holds.
@@ -95,7 +105,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 11] = [
+    pub const ALL: [ModelKind; 13] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -107,6 +117,8 @@ impl ModelKind {
         ModelKind::WNetS,
         ModelKind::WNetNS,
         ModelKind::WNetSDP,
+        ModelKind::RTFNet18,
+        ModelKind::WNetS2L,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -123,6 +135,8 @@ impl ModelKind {
             ModelKind::WNetS => "wnet-s",
             ModelKind::WNetNS => "wnet-ns",
             ModelKind::WNetSDP => "wnet-s-dp",
+            ModelKind::RTFNet18 => "rtfnet18",
+            ModelKind::WNetS2L => "wnet-s2l",
         }
     }
 
@@ -140,6 +154,8 @@ impl ModelKind {
             ModelKind::WNetS => "WNet-S",
             ModelKind::WNetNS => "WNet-NS",
             ModelKind::WNetSDP => "WNet-S-DP",
+            ModelKind::RTFNet18 => "RTFNet18",
+            ModelKind::WNetS2L => "WNet-S2L",
         }
     }
 
@@ -172,6 +188,7 @@ impl ModelKind {
             ModelKind::UNetS | ModelKind::LNSegS => &[1],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
+            ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
         }
     }
 
@@ -184,6 +201,7 @@ impl ModelKind {
             ModelKind::UNetS | ModelKind::LNSegS => &["thermal"],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
+            ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
         }
     }
 
@@ -211,6 +229,7 @@ impl ModelKind {
             ModelKind::ToolNetC => vec![64, 128, 256, 512],
             ModelKind::ToolNetH => vec![16, 32, 64, 128],
             ModelKind::WNetSDP => vec![32, 64, 128, 256, 512],
+            ModelKind::RTFNet18 => resnet::RESNET_WIDTHS.to_vec(),
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -224,6 +243,8 @@ impl ModelKind {
             ModelKind::WNetS => Some(0.62),
             ModelKind::WNetNS => Some(5.17),
             ModelKind::WNetSDP => Some(2.25),
+            ModelKind::RTFNet18 => Some(31.00),
+            ModelKind::WNetS2L => Some(0.64),
         }
     }
 
@@ -325,6 +346,8 @@ impl ModelKind {
             ModelKind::LNSegS4 => lnseg::build("rgbt", 4, &w, seed),
             ModelKind::WNetS | ModelKind::WNetSDP => wnet::build(ConvKind::Separable, &w, seed),
             ModelKind::WNetNS => wnet::build(ConvKind::Normal, &w, seed),
+            ModelKind::RTFNet18 => rtfnet::build(resnet::ResNetDepth::R18, &w, seed),
+            ModelKind::WNetS2L => wnet_s2l::build(&w, seed),
         })
     }
 }
