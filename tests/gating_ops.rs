@@ -141,8 +141,9 @@ fn shapes_that_do_not_broadcast_are_refused_by_the_graph() {
         "{e}"
     );
     let e = CpuBackend::new()
-        .compile(&g, &[[1, 4, 5, 5], [2, 4, 1, 1]])
-        .unwrap_err()
+        .compile(&g, &[[2, 4, 5, 5], [3, 3, 1, 1]])
+        .err()
+        .expect("batch sizes 2 and 3 do not broadcast")
         .to_string();
     assert!(e.contains("axis 0"), "{e}");
 }

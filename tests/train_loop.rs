@@ -89,6 +89,7 @@ fn config(epochs: usize) -> FitConfig {
         frozen: vec![],
         max_norm: Some(("head".into(), 4.0)),
         seed: 5,
+        output_weights: vec![],
     }
 }
 

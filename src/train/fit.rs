@@ -59,6 +59,10 @@ pub struct FitConfig {
     pub max_norm: Option<(String, f32)>,
     /// Seed of shuffling, augmentation and dropout.
     pub seed: u64,
+    /// Loss weight of each graph output, in output order; outputs past the end weigh 1
+    /// (SA-Gate's and WNet-S2L's main and auxiliary outputs: `[1, 0.2]`).
+    #[serde(default)]
+    pub output_weights: Vec<f32>,
 }
 
 /// Where a run reads and writes, and how it reports.
@@ -322,9 +326,13 @@ pub fn fit(
             // training form adds its side outputs: the multi-scale loss) and the losses add.
             let mut l = 0.0f32;
             let mut seeds = Vec::with_capacity(graph.outputs.len());
-            for &o in &graph.outputs {
-                let (lo, dy) = objective_loss(&cfg.objective, &tape.values[o], &target)?;
-                l += lo;
+            for (k, &o) in graph.outputs.iter().enumerate() {
+                let (lo, mut dy) = objective_loss(&cfg.objective, &tape.values[o], &target)?;
+                let weight = cfg.output_weights.get(k).copied().unwrap_or(1.0);
+                if weight != 1.0 {
+                    dy.data_mut().iter_mut().for_each(|g| *g *= weight);
+                }
+                l += weight * lo;
                 seeds.push((o, dy));
             }
             if !l.is_finite() {

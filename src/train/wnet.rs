@@ -86,11 +86,47 @@ pub fn config(
         },
         frozen: vec![],
         max_norm: None,
+        output_weights: output_weights(kind),
         seed,
     }
 }
 
+/// Loss weights of `kind`'s graph outputs: `[1, 0.2]` for the main and auxiliary outputs of
+/// WNet-S2L (seed 001 §4.1.6, SA-Gate's weights), empty (every output weighs 1) otherwise.
+pub fn output_weights(kind: ModelKind) -> Vec<f32> {
+    match kind {
+        ModelKind::WNetS2L => vec![1.0, AUX_LOSS_WEIGHT],
+        _ => vec![],
+    }
+}
+
+/// SA-Gate's auxiliary-loss weight (seed 001 §4.1.6: "the original weights for the two
+/// losses, [1, 0.2]").
+pub const AUX_LOSS_WEIGHT: f32 = 0.2;
+
 /// Seed 001's milestones (epochs 40 and 50 of 60) scaled to a run of `epochs`.
 pub fn scaled_milestones(epochs: usize) -> Vec<usize> {
     vec![epochs * 40 / 60, epochs * 50 / 60]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::models::ModelConfig;
+
+    #[test]
+    fn wnet_s2l_weighs_its_auxiliary_output_by_0_2() {
+        let g = ModelKind::WNetS2L.build(&ModelConfig::seeded(0)).unwrap();
+        let names: Vec<&str> = g
+            .outputs
+            .iter()
+            .map(|&o| g.nodes[o].name.as_str())
+            .collect();
+        assert_eq!(names, ["upsample", crate::nn::models::wnet_s2l::AUX_OUTPUT]);
+        let cfg = config(ModelKind::WNetS2L, 2, 4, 1e-3, vec![], 0);
+        assert_eq!(cfg.output_weights, [1.0, 0.2]);
+        assert!(config(ModelKind::WNetS, 2, 4, 1e-3, vec![], 0)
+            .output_weights
+            .is_empty());
+    }
 }

@@ -169,7 +169,8 @@ mod tests {
                 prefix: "backbone",
                 sep: ".",
             };
-            let mut y = stem_pool(&mut b, n, stem(&mut b, n, x, 3, 64));
+            let s = stem(&mut b, n, x, 3, 64);
+            let mut y = stem_pool(&mut b, n, s);
             let mut ic = 64;
             for (l, &w) in RESNET_WIDTHS.iter().enumerate() {
                 y = layer(&mut b, n, l + 1, depth, y, ic, w);
