@@ -222,7 +222,12 @@ fn global_pools_match_cpu_on_gpu() {
         let x = Tensor::random(shape, 400 + k as u64, -3.0, 2.0);
         for op in [Op::GlobalAvgPool, Op::GlobalMaxPool] {
             let what = format!("{} {shape:?}", op.kind());
-            parity(&what, &gpu, &single(op, &[shape[1]]), &[x.clone()]);
+            parity(
+                &what,
+                &gpu,
+                &single(op, &[shape[1]]),
+                std::slice::from_ref(&x),
+            );
         }
     }
 }

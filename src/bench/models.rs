@@ -51,15 +51,13 @@ pub fn cases() -> Vec<Case> {
             });
         }
     }
-    // Seed 001 Table 5.1's ResNet baselines: batch 1 (the table's single-sample timing).
-    for kind in [ModelKind::RTFNet18] {
-        out.push(Case {
-            kind,
-            height: 512,
-            width: 640,
-            batch: 1,
-        });
-    }
+    // Seed 001 Table 5.1's ResNet baseline: batch 1 (the table's single-sample timing).
+    out.push(Case {
+        kind: ModelKind::RTFNet18,
+        height: 512,
+        width: 640,
+        batch: 1,
+    });
     out
 }
 

@@ -243,6 +243,7 @@ impl Builder {
     /// A `k×k` transposed conv `in_ch → out_ch` with `stride`, no padding and no bias, named
     /// `name`; Kaiming-normal weights with variance `gain / (in_ch · ⌈k/stride⌉²)` (the taps
     /// that reach one output pixel).
+    #[allow(clippy::too_many_arguments)]
     pub fn conv_transpose(
         &mut self,
         name: &str,
