@@ -42,6 +42,8 @@ def activation(x, a):
         return F.relu(x)
     if a == "sigmoid":
         return torch.sigmoid(x)
+    if a == "tanh":
+        return torch.tanh(x)
     return F.leaky_relu(x, a["leaky_relu"])
 
 

@@ -8,7 +8,8 @@
 //! `-` (the default) takes the embedded ToolNet-C; SEEDS defaults to 1,2 and FRAMES to 300.
 
 use fusionseg::backend::select::select_with_reason;
-use fusionseg::demo::tracking::{run, Method};
+use fusionseg::demo::segmenter::Segmenter;
+use fusionseg::demo::tracking::{run, Method, Source};
 use fusionseg::fusion::filter::{CovarianceFrame, FilterConfig};
 use fusionseg::fusion::occlusion::{OcclusionConfig, OcclusionPolicy};
 use fusionseg::fusion::tracker::{Mode, TrackerConfig};
@@ -70,6 +71,7 @@ fn main() -> fusionseg::error::Result<()> {
     };
     let m = |name: &str, config| Method {
         name: name.into(),
+        source: 0,
         config,
     };
     let methods = vec![
@@ -102,10 +104,17 @@ fn main() -> fusionseg::error::Result<()> {
         ),
         m("default", plain(Mode::Pf)),
     ];
+    let sources = [Source {
+        name: "ToolNet-C".into(),
+        segmenter: Segmenter::Cnn {
+            kind: ModelKind::ToolNetC,
+            graph: toolnet,
+        },
+    }];
     let report = run(
         sel.backend.as_ref(),
         None,
-        &toolnet,
+        &sources,
         &methods,
         frames,
         &seeds,

@@ -37,6 +37,7 @@ fn activate(v: f32, act: u32, alpha: f32) -> f32 {
         case 1u: { return max(v, 0.0); }
         case 2u: { return select(alpha * v, v, v >= 0.0); }
         case 3u: { return 1.0 / (1.0 + exp(-v)); }
+        case 4u: { return tanh(clamp(v, -15.0, 15.0)); }
         default: { return v; }
     }
 }

@@ -1458,3 +1458,221 @@ fn non_utf8_file_names_are_reported_not_merged() {
     assert_eq!(n, 1);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A DCGAN weight file (both networks, untrained) for 40×32 frames and widths 3,4,5,6; with
+/// `poison`, one generator weight is NaN.
+fn dcgan_file(path: &Path, poison: bool) {
+    use fusionseg::nn::models::dcgan::combine;
+    use fusionseg::train::dcgan_job::{networks, DCGAN_MODEL, META_SIZE, META_Z_DIM};
+    let widths = [3, 4, 5, 6];
+    let (mut gen, disc) = networks(&widths, 5, (40, 32), 1).unwrap();
+    if poison {
+        set_first_weight(&mut gen, f32::NAN);
+    }
+    let mut meta = weights::model_metadata(DCGAN_MODEL, &widths);
+    meta.insert(META_Z_DIM.into(), "5".into());
+    meta.insert(META_SIZE.into(), "40x32".into());
+    weights::save(&combine(&disc, &gen).unwrap(), path, &meta, Precision::F32).unwrap();
+}
+
+fn set_first_weight(g: &mut fusionseg::nn::graph::Graph, v: f32) {
+    for n in &mut g.nodes {
+        if let fusionseg::nn::graph::Op::ConvTranspose2d(c) = &mut n.op {
+            c.weight.data_mut()[0] = v;
+            return;
+        }
+    }
+}
+
+/// A DCGAN checkpoint of `cfg` (untrained networks of `widths`, 40×32 frames, one epoch row).
+fn dcgan_checkpoint(
+    path: &Path,
+    widths: &[usize],
+    cfg: &fusionseg::train::dcgan::DcganConfig,
+    poison: bool,
+) {
+    use fusionseg::train::dcgan::{GanRow, GanState};
+    use fusionseg::train::optim::Optimizer;
+    let (mut gen, disc) =
+        fusionseg::train::dcgan_job::networks(widths, cfg.z_dim, (40, 32), 1).unwrap();
+    if poison {
+        set_first_weight(&mut gen, f32::INFINITY);
+    }
+    let st = GanState {
+        gen,
+        disc,
+        opt_g: Optimizer::new(cfg.optimizer),
+        opt_d: Optimizer::new(cfg.optimizer),
+        history: vec![GanRow {
+            epoch: 1,
+            lr: cfg.lr,
+            d_loss: 1.0,
+            g_loss: 1.0,
+            d_real: 0.5,
+            d_fake: 0.5,
+            seconds: 1.0,
+        }],
+    };
+    fusionseg::train::dcgan_job::save_checkpoint(path, &st, cfg).unwrap();
+}
+
+#[test]
+fn dcgan_and_gbdt_files_refuse_truncation_other_models_and_non_finite_values() {
+    let d = scratch("dcgan-gbdt");
+    // DCGAN weight files, as `train segmentor --dcgan` reads them.
+    let good = d.join("dcgan.safetensors");
+    dcgan_file(&good, false);
+    let bytes = std::fs::read(&good).unwrap();
+    let truncated = d.join("dcgan-truncated.safetensors");
+    std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let nan = d.join("dcgan-nan.safetensors");
+    dcgan_file(&nan, true);
+    let toolnet = d.join("toolnet.safetensors");
+    tiny_weights(&toolnet, ModelKind::ToolNetC, 4);
+    let seg_out = d.join("seg.safetensors");
+    let segmentor = |w: &Path| {
+        args![
+            "train",
+            "segmentor",
+            "--dcgan",
+            w,
+            "--size",
+            "40x32",
+            "--epochs",
+            "1",
+            "--quiet",
+            "--out",
+            seg_out
+        ]
+    };
+    // DCGAN checkpoints, as `train dcgan --resume` reads them (the same settings as the run).
+    let cfg = fusionseg::train::dcgan::DcganConfig {
+        epochs: 2,
+        batch_size: 4,
+        lr: 5e-4,
+        z_dim: 5,
+        optimizer: fusionseg::train::toolnet::adam(),
+        augment: fusionseg::train::augment::AugmentConfig::flip_scale_rotate(),
+        seed: 0,
+    };
+    let ckpt = d.join("dcgan.ckpt");
+    dcgan_checkpoint(&ckpt, &[3, 4, 5, 6], &cfg, false);
+    let ckpt_bytes = std::fs::read(&ckpt).unwrap();
+    let ckpt_truncated = d.join("truncated.ckpt");
+    std::fs::write(&ckpt_truncated, &ckpt_bytes[..ckpt_bytes.len() / 2]).unwrap();
+    let ckpt_inf = d.join("inf.ckpt");
+    dcgan_checkpoint(&ckpt_inf, &[3, 4, 5, 6], &cfg, true);
+    let ckpt_widths = d.join("widths.ckpt");
+    dcgan_checkpoint(&ckpt_widths, &[3, 4, 5, 7], &cfg, false);
+    let gan_out = d.join("gan.safetensors");
+    let resume = |c: &Path, extra: &[&str]| {
+        with_extra(
+            args![
+                "train",
+                "dcgan",
+                "--frames",
+                "4",
+                "--size",
+                "40x32",
+                "--widths",
+                "3,4,5,6",
+                "--epochs",
+                "2",
+                "--batch",
+                "4",
+                "--z-dim",
+                "5",
+                "--quiet",
+                "--checkpoint",
+                c,
+                "--resume",
+                "--out",
+                gan_out
+            ],
+            extra,
+        )
+    };
+    // GBDT model files, as `gbdt infer`, `infer --model gbdt` and `track --weights` read them.
+    let gbdt = std::fs::read_to_string(assets().join("models/gbdt.json")).unwrap();
+    let gbdt_truncated = file(&d, "gbdt-truncated.json", &gbdt[..gbdt.len() / 2]);
+    let gbdt_other = file(
+        &d,
+        "other.json",
+        r#"{"format": "fusionseg-forest", "trees": []}"#,
+    );
+    let init = gbdt.find("\"init\":").expect("the model file has an init");
+    let end = init + gbdt[init..].find([',', '}']).unwrap();
+    let gbdt_inf = file(
+        &d,
+        "gbdt-inf.json",
+        &format!("{}\"init\":1e999{}", &gbdt[..init], &gbdt[end..]),
+    );
+    let img = d.join("frame.png");
+    rgb_png(&img, 40, 32);
+    let map = d.join("map.npy");
+    let gbdt_infer = |m: &Path| args!["gbdt", "infer", "--model", m, "--input", img, "--out", map];
+    let infer = |m: &Path| {
+        args![
+            "infer",
+            "--backend",
+            "cpu",
+            "--model",
+            "gbdt",
+            "--weights",
+            m,
+            "--input",
+            img,
+            "--out",
+            map
+        ]
+    };
+    let n = check_all(
+        &d,
+        vec![
+            case(segmentor(&truncated), &["dcgan-truncated.safetensors"]).absent(&seg_out),
+            case(segmentor(&nan), &["dcgan-nan.safetensors", "non-finite"]).absent(&seg_out),
+            case(
+                segmentor(&toolnet),
+                &["toolnet.safetensors", "neither an FCAE nor a DCGAN"],
+            )
+            .absent(&seg_out),
+            case(resume(&ckpt_truncated, &[]), &["truncated.ckpt"]).absent(&gan_out),
+            case(resume(&ckpt_inf, &[]), &["inf.ckpt", "non-finite"]).absent(&gan_out),
+            case(resume(&ckpt_widths, &[]), &["widths.ckpt"]).absent(&gan_out),
+            case(
+                resume(&toolnet, &[]),
+                &["toolnet.safetensors", "not a DCGAN checkpoint"],
+            )
+            .absent(&gan_out),
+            case(
+                resume(&ckpt, &["--lr", "1e-3"]),
+                &["dcgan.ckpt", "different configuration"],
+            )
+            .absent(&gan_out),
+            case(
+                gbdt_infer(&gbdt_truncated),
+                &["gbdt-truncated.json", "truncated"],
+            )
+            .absent(&map),
+            case(
+                gbdt_infer(&gbdt_other),
+                &["other.json", "not a GBDT model file"],
+            )
+            .absent(&map),
+            case(gbdt_infer(&gbdt_inf), &["gbdt-inf.json"]).absent(&map),
+            case(
+                gbdt_infer(&toolnet),
+                &["toolnet.safetensors", "not a GBDT model file"],
+            )
+            .absent(&map),
+            case(
+                infer(&gbdt_truncated),
+                &["gbdt-truncated.json", "truncated"],
+            )
+            .absent(&map),
+            case(infer(&gbdt_inf), &["gbdt-inf.json"]).absent(&map),
+        ],
+    );
+    assert_eq!(n, 14);
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -19,7 +19,10 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     };
     let report = run(&cfg).unwrap();
     assert_eq!(report.tracking.frames, 4);
-    assert_eq!(report.tracking.fusion.len(), 3);
+    // Table I: four segmentation methods and the silhouette; Table II: each method by the
+    // particle filter and by template matching, and Algorithm 1 on the first.
+    assert_eq!(report.tracking.single_sources.len(), 5);
+    assert_eq!(report.tracking.fusion.len(), 9);
     let detection = report.detection.as_ref().expect("detection part ran");
     assert_eq!(detection.frames, 4);
     assert_eq!(detection.models.len(), 4);
@@ -59,7 +62,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     assert!(report.tracking.single_sources[0].dsc > 60.0, "{text}");
     // One line per seed pattern, each with its verdict.
     let patterns = tables::tracking_patterns(&report.tracking);
-    assert_eq!(patterns.len(), 5);
+    assert_eq!(patterns.len(), 9);
     for p in &patterns {
         assert!(
             text.contains(p) && (p.contains(": holds —") || p.contains(": DOES NOT HOLD —")),

@@ -26,7 +26,8 @@ pub struct Args {
     /// Difficulty of the endoscope videos.
     #[arg(long, value_enum, default_value = "normal")]
     difficulty: crate::synth::Difficulty,
-    /// ToolNet-C weights instead of the embedded default.
+    /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (ToolNet-C,
+    /// ToolNet-H or a GBDT model file).
     #[arg(long)]
     toolnet: Option<PathBuf>,
     /// Run only the seed 000 part (instrument tracking).

@@ -6,7 +6,8 @@
 //! inputs are NCHW float32 with any batch N ≥ 1 (already in the model's value range: [0,255]
 //! for ToolNet-C, [0,1] otherwise); images are scaled to that range. The output `.npy` is the
 //! confidence: ToolNet-C's softmax `[N, 2, ⌈H/2⌉, ⌈W/2⌉]` (channel 1 = instrument), the UNet
-//! family's `sigmoid(logit)` `[N, 1, H, W]` (`--logits` keeps the raw logit). Written
+//! family's `sigmoid(logit)` `[N, 1, H, W]` (`--logits` keeps the raw logit). `--model gbdt`
+//! runs a GBDT model file on an RGB image (`[1, 2, ⌈H/2⌉, ⌈W/2⌉]`, as `gbdt infer`). Written
 //! atomically.
 
 use crate::backend::select::select;
@@ -20,10 +21,10 @@ use std::time::Instant;
 /// Arguments of `fusionseg infer`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Model name (`fusionseg models` lists them).
+    /// Model name (`fusionseg models` lists them), or `gbdt` for a GBDT model file.
     #[arg(long)]
     pub model: String,
-    /// Weight file (`.safetensors`, PyTorch state_dict names).
+    /// Weight file (`.safetensors`, PyTorch state_dict names; the `.json` model file for gbdt).
     #[arg(long)]
     pub weights: PathBuf,
     /// `cpu`, `gpu`, or `auto` (GPU when an adapter exists, else CPU).
@@ -66,8 +67,34 @@ fn check_finite(inputs: &[Tensor], args: &Args) -> Result<()> {
     ))
 }
 
+/// `--model gbdt`: the GBDT baseline's model file on an RGB image (as `gbdt infer`).
+fn run_gbdt(args: &Args) -> Result<()> {
+    if args.thermal.is_some() || args.logits {
+        return Err(Error::Invalid(
+            "--model gbdt takes one RGB --input and gives probabilities (no --thermal, --logits)"
+                .into(),
+        ));
+    }
+    let model = crate::gbdt::GbdtModel::load(&args.weights)?;
+    let rgb = crate::nn::image_input::load_image(&args.input, 3, 255.0)?;
+    let t0 = Instant::now();
+    let out = model.confidence(&rgb)?;
+    out.write_npy(&args.out)?;
+    eprintln!(
+        "gbdt on cpu: input {:?} → {:?} in {:.1} ms → {}",
+        rgb.shape(),
+        out.shape(),
+        t0.elapsed().as_secs_f64() * 1e3,
+        args.out.display()
+    );
+    Ok(())
+}
+
 /// Runs `fusionseg infer`.
 pub fn run(args: Args) -> Result<()> {
+    if args.model == "gbdt" {
+        return run_gbdt(&args);
+    }
     let kind = ModelKind::parse(&args.model)?;
     if args.logits && kind.output_kind() == OutputKind::Softmax {
         return Err(Error::Invalid(format!(

@@ -6,6 +6,7 @@ mod bench;
 pub use bench::BenchOptions;
 mod boxes;
 mod calibrate;
+mod dcgan;
 mod demo;
 mod detect;
 mod distill;

@@ -58,22 +58,3 @@ pub fn train(a: Args) -> Result<(JobReport, bool)> {
     };
     Ok((run_toolnet_h(&job, &o)?, a.common.json))
 }
-
-/// The instrument-segmentation CNN of a weight file for `track --weights`: ToolNet-C or
-/// ToolNet-H as the file's metadata says (ToolNet-C when it names none, e.g. a PyTorch export).
-pub fn load_segmentation_cnn(path: &std::path::Path) -> Result<crate::nn::graph::Graph> {
-    use crate::nn::models::{load_model, ModelKind};
-    let meta = crate::nn::weights::read_metadata(path)?;
-    let expect =
-        (!meta.contains_key(crate::nn::weights::META_MODEL)).then_some(ModelKind::ToolNetC);
-    let (kind, graph) = load_model(path, expect)?;
-    if !matches!(kind, ModelKind::ToolNetC | ModelKind::ToolNetH) {
-        return Err(Error::format(
-            path,
-            format!(
-                "track needs an instrument segmentation model (toolnet-c, toolnet-h), not {kind}"
-            ),
-        ));
-    }
-    Ok(graph)
-}

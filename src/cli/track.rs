@@ -44,7 +44,8 @@ pub struct Args {
     /// Instrument JSON (batch mode: as `--camera`, for `instrument.json`).
     #[arg(long)]
     instrument: Option<PathBuf>,
-    /// ToolNet-C or ToolNet-H safetensors weights: run the CNN on each frame.
+    /// Segmentation weights run on each frame: ToolNet-C or ToolNet-H safetensors (either
+    /// ToolNet-C variant, FCAE or DCGAN features), or a GBDT model file (`train gbdt`).
     #[arg(long, conflicts_with = "confidence")]
     weights: Option<PathBuf>,
     /// Directory of confidence maps named with the frame index as trailing digits: `.npy`
@@ -218,7 +219,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let cnn = match &args.weights {
-        Some(w) => Some(super::toolnet_h::load_segmentation_cnn(w)?),
+        Some(w) => Some(crate::demo::segmenter::Segmenter::load(w)?),
         None => None,
     };
     let mut cfg = if args.algorithm1 {

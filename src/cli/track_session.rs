@@ -3,7 +3,7 @@
 //! per-sequence loop that writes masks, `results.csv` and — last — `results.json`.
 
 use crate::backend::gpu::GpuContext;
-use crate::backend::Backend;
+use crate::demo::segmenter::{Compiled, Segmenter};
 use crate::error::{Error, Result};
 use crate::fusion::gpu_likelihood::GpuEvaluator;
 use crate::fusion::likelihood::ConfidenceMap;
@@ -128,7 +128,7 @@ fn records_csv(records: &[FrameRecord]) -> String {
 pub(super) enum MapSource {
     /// `.npy` maps in a directory.
     Npy(PathBuf),
-    /// ToolNet-C on the images of a directory.
+    /// The segmentation method of `--weights` on the images of a directory.
     Cnn(PathBuf),
     /// No map: the silhouette mode projects the kinematic pose alone.
     Nothing,
@@ -148,8 +148,8 @@ pub(super) struct SequenceSpec {
 pub(super) struct Session {
     pub(super) cfg: TrackerConfig,
     pub(super) gpu: Option<GpuContext>,
-    pub(super) cnn: Option<crate::nn::graph::Graph>,
-    pub(super) plans: BTreeMap<(u32, u32), Box<dyn crate::backend::Plan>>,
+    pub(super) cnn: Option<Segmenter>,
+    pub(super) plans: BTreeMap<(u32, u32), Compiled>,
 }
 
 /// What one sequence gave.
@@ -161,18 +161,22 @@ pub(super) struct SequenceOutcome {
 }
 
 impl Session {
-    fn plan(&mut self, (w, h): (u32, u32)) -> Result<&mut Box<dyn crate::backend::Plan>> {
-        let graph = self.cnn.as_ref().ok_or_else(|| {
-            Error::Invalid("images given but no --weights to run ToolNet-C".into())
+    fn plan(&mut self, (w, h): (u32, u32)) -> Result<&mut Compiled> {
+        let seg = self.cnn.as_ref().ok_or_else(|| {
+            Error::Invalid("images given but no --weights to segment them".into())
         })?;
         if !self.plans.contains_key(&(w, h)) {
-            let shape = [1, 3, h as usize, w as usize];
+            let (w, h) = (w as usize, h as usize);
             let plan = match &self.gpu {
-                Some(ctx) => crate::backend::gpu::GpuBackend::from_context(ctx.clone())
-                    .compile(graph, &[shape])?,
-                None => crate::backend::cpu::CpuBackend::new().compile(graph, &[shape])?,
+                Some(ctx) => seg.compile(
+                    &crate::backend::gpu::GpuBackend::from_context(ctx.clone()),
+                    Some(ctx),
+                    w,
+                    h,
+                )?,
+                None => seg.compile(&crate::backend::cpu::CpuBackend::new(), None, w, h)?,
             };
-            self.plans.insert((w, h), plan);
+            self.plans.insert((w as u32, h as u32), plan);
         }
         Ok(self.plans.get_mut(&(w, h)).expect("inserted above"))
     }
@@ -224,9 +228,9 @@ impl Session {
                             Error::Invalid(format!("no image for frame {frame} in {}", d.display()))
                         })?;
                         let rgb = load_rgb(p, cam_size)?;
-                        let out = self.plan(cam_size)?.run(&[&rgb])?;
-                        let s = out[0].shape();
-                        (s[3] as u32, s[2] as u32, out[0].plane(0, 1).to_vec())
+                        let out = self.plan(cam_size)?.run(&rgb)?;
+                        let s = out.shape();
+                        (s[3] as u32, s[2] as u32, out.plane(0, 1).to_vec())
                     }
                     MapSource::Nothing => {
                         let (w, h) = (cam_size.0.div_ceil(2), cam_size.1.div_ceil(2));

@@ -1,5 +1,6 @@
-//! `fusionseg train fcae|segmentor|wnet`: the FCAE (seed 000 eq. (2)), ToolNet-C's few-label
-//! segmentor with the extractor frozen (eq. (3)), and the WNet family (seed 001 §4.2). Each
+//! `fusionseg train fcae|segmentor|wnet|dcgan`: the FCAE (seed 000 eq. (2)), ToolNet-C's
+//! few-label segmentor with the extractor frozen (eq. (3)), the WNet family (seed 001 §4.2) and
+//! the DCGAN (seed 000 eq. (1), `cli/dcgan.rs`). Each
 //! writes a safetensors weight file, its loss curves (CSV + PNG) and, with `--checkpoint`, a
 //! checkpoint after every epoch that `--resume` continues from.
 
@@ -31,6 +32,9 @@ enum Job {
     /// Train ToolNet-H [14] on few labelled endoscope frames (multi-scale loss).
     #[command(name = "toolnet-h")]
     ToolnetH(super::toolnet_h::Args),
+    /// Train the DCGAN (eq. (1)) on unlabelled endoscope frames (ToolNet-C's extractor as the
+    /// discriminator's first layers).
+    Dcgan(super::dcgan::Args),
 }
 
 /// Data source and outputs shared by every job.
@@ -99,8 +103,9 @@ struct FcaeArgs {
 struct SegmentorArgs {
     #[command(flatten)]
     common: Common,
-    /// FCAE weights from `fusionseg train fcae` (the frozen extractor and its widths).
-    #[arg(long)]
+    /// Feature-learning weights, from `fusionseg train fcae` or `fusionseg train dcgan` (the
+    /// frozen extractor and its widths; the file's metadata says which).
+    #[arg(long, visible_alias = "dcgan")]
     fcae: PathBuf,
     /// Labelled training frames (seed 000: 30).
     #[arg(long, default_value_t = 30)]
@@ -177,7 +182,7 @@ pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String>
 /// Largest training frame (`--size`), in pixels: every frame of the set is held in memory.
 const MAX_TRAIN_PIXELS: usize = 1 << 22;
 
-fn parse_widths(s: &str) -> Result<Vec<usize>> {
+pub(super) fn parse_widths(s: &str) -> Result<Vec<usize>> {
     crate::nn::weights::parse_widths(s).map_err(|e| Error::Invalid(format!("--widths: {e}")))
 }
 
@@ -280,6 +285,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         Job::Gbdt(a) => super::gbdt::train(a)?,
         Job::ToolnetH(a) => super::toolnet_h::train(a)?,
+        Job::Dcgan(a) => super::dcgan::train(a)?,
     };
     print(&report, json)
 }

@@ -6,6 +6,7 @@
 pub mod detection;
 pub mod embedded;
 pub mod overlay;
+pub mod segmenter;
 pub mod tables;
 pub mod tracking;
 
@@ -33,7 +34,8 @@ pub struct DemoConfig {
     pub tracking_frames: u64,
     /// Difficulty of the endoscope videos.
     pub difficulty: crate::synth::Difficulty,
-    /// ToolNet-C weights to use instead of the embedded default.
+    /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (any
+    /// instrument segmentation model `track --weights` accepts).
     pub toolnet: Option<PathBuf>,
     /// Run the seed 001 part too.
     pub detection: bool,
@@ -128,10 +130,8 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     let selection = select_with_reason(&cfg.backend)?;
     let backend_line = format!("{} ({})", selection.backend.name(), selection.reason);
 
-    let toolnet = match &cfg.toolnet {
-        Some(p) => crate::nn::models::load_model(p, Some(ModelKind::ToolNetC))?.1,
-        None => embedded::load(ModelKind::ToolNetC)?,
-    };
+    let sources = tracking::default_sources(cfg.toolnet.as_deref())?;
+    let methods = tracking::table_methods(&sources);
     let rgbt_models: Vec<_> = if cfg.detection {
         [
             ModelKind::WNetS,
@@ -167,8 +167,8 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     let tracking = tracking::run(
         selection.backend.as_ref(),
         selection.context.as_ref(),
-        &toolnet,
-        &tracking::table_methods(),
+        &sources,
+        &methods,
         cfg.tracking_frames,
         &cfg.tracking_seeds,
         cfg.difficulty,

@@ -5,65 +5,149 @@
 use super::detection::DetectionReport;
 use super::tracking::{MethodScores, TipErrors, TrackingReport};
 use super::DemoReport;
+use crate::fusion::tracker::Mode;
 use std::fmt::Write;
 
 fn seed000_rows(s: &mut String, rows: &[MethodScores]) {
     let _ = writeln!(
         s,
-        "  {:<26} {:>7} {:>7} {:>7} {:>7} {:>10}",
+        "  {:<36} {:>7} {:>7} {:>7} {:>7} {:>10}",
         "method", "mDSC", "mIoU", "mDSC*", "mIoU*", "ms/frame"
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "  {:<26} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>10.2}",
+            "  {:<36} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>10.2}",
             r.method, r.dsc, r.iou, r.dsc_star, r.iou_star, r.ms_per_frame
         );
     }
 }
 
+/// The first row of `rows` with segmentation method `seg` and mode `mode`.
+fn find<'a>(rows: &'a [MethodScores], seg: &str, mode: Mode) -> Option<&'a MethodScores> {
+    rows.iter()
+        .find(|r| r.segmentation == seg && r.mode == mode)
+}
+
 /// One line per pattern of seed 000 Tables I–II: `holds` or `DOES NOT HOLD`, with the numbers.
+/// The first Table I row is taken as the seed's best method (ToolNet-C with DCGAN), the last
+/// CNN-only row as GBDT (the demo's order, [`super::tracking::table_methods`]).
 pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
-    let (cnn, sil) = (&t.single_sources[0], &t.single_sources[1]);
-    let (tm, pf) = (&t.fusion[0], &t.fusion[t.fusion.len() - 1]);
-    let best = cnn.dsc.max(sil.dsc);
     let verdict = |ok: bool| if ok { "holds" } else { "DOES NOT HOLD" };
-    let no_tip = TipErrors::default();
-    let tip = t.tips.last().map(|(_, e)| e).unwrap_or(&no_tip);
-    vec![
+    let cnns: Vec<&MethodScores> = t
+        .single_sources
+        .iter()
+        .filter(|r| r.mode == Mode::Cnn)
+        .collect();
+    let Some(sil) = t.single_sources.iter().find(|r| r.mode == Mode::Silhouette) else {
+        return vec!["no silhouette row: the seed 000 patterns need one".into()];
+    };
+    let (Some(&best_cnn), Some(&gbdt)) = (cnns.first(), cnns.last()) else {
+        return vec!["no CNN row: the seed 000 patterns need one".into()];
+    };
+    let pf_of = |r: &MethodScores| find(&t.fusion, &r.segmentation, Mode::Pf);
+    let tm_of = |r: &MethodScores| find(&t.fusion, &r.segmentation, Mode::Template);
+    let best_single = t
+        .single_sources
+        .iter()
+        .map(|r| r.dsc)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let top_star = t
+        .single_sources
+        .iter()
+        .max_by(|a, b| a.dsc_star.total_cmp(&b.dsc_star))
+        .expect("rows exist");
+    let weakest = cnns
+        .iter()
+        .min_by(|a, b| a.dsc.total_cmp(&b.dsc))
+        .expect("rows exist");
+    let gains: Vec<String> = cnns
+        .iter()
+        .map(|r| {
+            let d = |f: Option<&MethodScores>| f.map_or(f64::NAN, |f| f.dsc - r.dsc);
+            format!(
+                "{} PF {:+.1} / TM {:+.1}",
+                r.method,
+                d(pf_of(r)),
+                d(tm_of(r))
+            )
+        })
+        .collect();
+    let every_gains = cnns.iter().all(|r| pf_of(r).is_some_and(|f| f.dsc > r.dsc));
+    let pf_over_tm = cnns.iter().all(|r| match (pf_of(r), tm_of(r)) {
+        (Some(p), Some(m)) => p.dsc > m.dsc,
+        _ => false,
+    });
+    let mut lines = vec![
         format!(
-            "Table I, far outliers (seed: CNN mDSC* 8.4 points above its mDSC): {} — {:.1} → {:.1} (+{:.1})",
-            verdict(cnn.dsc_star - cnn.dsc >= 3.0),
-            cnn.dsc,
-            cnn.dsc_star,
-            cnn.dsc_star - cnn.dsc
+            "Table I, {} has the best mDSC* (seed: 90.8): {} — {} leads with {:.1} ({} {:.1})",
+            best_cnn.method,
+            verdict(std::ptr::eq(top_star, best_cnn)),
+            top_star.method,
+            top_star.dsc_star,
+            best_cnn.method,
+            best_cnn.dsc_star
+        ),
+        format!(
+            "Table I, GBDT the weakest learned method (seed: 65.3 mDSC): {} — lowest is {} with {:.1} (GBDT {:.1})",
+            verdict(std::ptr::eq(*weakest, gbdt)),
+            weakest.method,
+            weakest.dsc,
+            gbdt.dsc
+        ),
+        format!(
+            "Table I, far outliers (seed: {} mDSC* 8.4 points above its mDSC): {} — {:.1} → {:.1} (+{:.1})",
+            best_cnn.method,
+            verdict(best_cnn.dsc_star - best_cnn.dsc >= 3.0),
+            best_cnn.dsc,
+            best_cnn.dsc_star,
+            best_cnn.dsc_star - best_cnn.dsc
         ),
         format!(
             "Table I, the silhouette within a few points of the CNN (seed: 85.6 vs 82.4): {} — {:.1} vs {:.1}",
-            verdict((sil.dsc - cnn.dsc).abs() <= 6.0),
+            verdict((sil.dsc - best_cnn.dsc).abs() <= 6.0),
             sil.dsc,
-            cnn.dsc
+            best_cnn.dsc
         ),
         format!(
-            "Table II, the particle filter ≥ the best single source + 5 (seed: +8–9): {} — {:.1} vs {:.1} ({:+.1})",
-            verdict(pf.dsc >= best + 5.0),
+            "Table II, every method gains from the particle filter (seed: +7 to +22): {} — {}",
+            verdict(every_gains),
+            gains.join("; ")
+        ),
+        format!(
+            "Table II, the particle filter above template matching for every method (seed: by 0.3–4.3): {}",
+            verdict(pf_over_tm)
+        ),
+    ];
+    if let (Some(pf), Some(tm)) = (pf_of(best_cnn), tm_of(best_cnn)) {
+        lines.push(format!(
+            "Table II, the particle filter ≥ the best single source + 5 (seed: +9.0): {} — {:.1} vs {:.1} ({:+.1})",
+            verdict(pf.dsc >= best_single + 5.0),
             pf.dsc,
-            best,
-            pf.dsc - best
-        ),
-        format!(
+            best_single,
+            pf.dsc - best_single
+        ));
+        lines.push(format!(
             "Table II, template matching above the best single source and below the filter (seed: 90.3 between 85.6 and 94.6): {} — {:.1}",
-            verdict(tm.dsc > best && tm.dsc < pf.dsc),
+            verdict(tm.dsc > best_single && tm.dsc < pf.dsc),
             tm.dsc
-        ),
-        format!(
+        ));
+        let no_tip = TipErrors::default();
+        let tip = t
+            .tips
+            .iter()
+            .find(|(n, _)| *n == pf.method)
+            .map(|(_, e)| e)
+            .unwrap_or(&no_tip);
+        lines.push(format!(
             "The filter refines the kinematic pose (tip error lower on average and on ≥ 80 % of frames): {} — {:.2} → {:.2} px, lower on {:.0} % of frames",
             verdict(tip.refined_px < tip.kinematic_px && tip.improved_share >= 0.8),
             tip.kinematic_px,
             tip.refined_px,
             100.0 * tip.improved_share
-        ),
-    ]
+        ));
+    }
+    lines
 }
 
 /// Seed 000 Tables I and II.
@@ -72,7 +156,7 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
     let seeds: Vec<String> = t.seeds.iter().map(|v| v.to_string()).collect();
     let _ = writeln!(
         s,
-        "Table I — single sources on {} synthetic test frames (seeds {}; tip occluded in {}) (%, threshold 0.7 for the CNN)",
+        "Table I — single sources on {} synthetic test frames (seeds {}; tip occluded in {}) (%, maps thresholded at 0.7)",
         t.frames,
         seeds.join(", "),
         t.occluded_frames
@@ -96,7 +180,7 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
     }
     let _ = writeln!(
         s,
-        "  last filter: {} unreliable frames (max weight < τ), tip judged occluded on {}; likelihood on {}",
+        "  first filter: {} unreliable frames (max weight < τ), tip judged occluded on {}; likelihood on {}",
         t.reinitialisations, t.tip_occluded, t.likelihood_backend
     );
     let _ = writeln!(s, "\nSeed 000 patterns:");

@@ -1,18 +1,20 @@
-//! Demo part 1, instrument tracking (seed 000): ToolNet-C on synthetic endoscope test videos,
-//! the raw silhouette projection, template matching [21], the particle filter as Algorithm 1
-//! publishes it and as this project configures it by default, scored against the ground truth
-//! as Tables I and II do, with the tip errors of the kinematic and the refined poses.
+//! Demo part 1, instrument tracking (seed 000): the four segmentation methods of Tables I–II
+//! (ToolNet-C with DCGAN and with FCAE features, ToolNet-H [14], GBDT [10]) on synthetic
+//! endoscope test videos, the raw silhouette projection, and every method fused with the
+//! projected silhouette by the particle filter (this project's default configuration) and by
+//! template matching [21], plus Algorithm 1 as published on the first method; scored against
+//! the ground truth as Tables I and II do, with the tip errors of the kinematic and the
+//! refined poses.
 
 use super::overlay::{draw_contour, side_by_side, GROUND_TRUTH, PREDICTION};
+use super::segmenter::Segmenter;
 use super::Stopwatch;
 use crate::backend::Backend;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::fusion::likelihood::ConfidenceMap;
 use crate::fusion::tracker::{CpuEvaluator, LikelihoodEvaluator, Mode, Tracker, TrackerConfig};
 use crate::geometry::PoseInput;
 use crate::metrics::segmentation::{mean_scores, seed000_image, SegImage};
-use crate::nn::graph::Graph;
-use crate::nn::models::ModelKind;
 use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame};
 use crate::tensor::Tensor;
 use glam::DVec3;
@@ -25,6 +27,10 @@ use std::path::Path;
 pub struct MethodScores {
     /// Method as the tables name it.
     pub method: String,
+    /// The segmentation method whose map it uses (empty for the silhouette projection).
+    pub segmentation: String,
+    /// How the map is used: CNN alone, silhouette alone, template matching or particle filter.
+    pub mode: Mode,
     /// mDSC.
     pub dsc: f64,
     /// mIoU.
@@ -33,7 +39,7 @@ pub struct MethodScores {
     pub dsc_star: f64,
     /// mIoU*.
     pub iou_star: f64,
-    /// Median milliseconds per frame for this method's own work.
+    /// Median milliseconds per frame for this method's own work (its map included).
     pub ms_per_frame: f64,
 }
 
@@ -52,31 +58,6 @@ pub struct TipErrors {
     pub kinematic_depth_mm: f64,
     /// Mean |depth error| after the filter (mm).
     pub refined_depth_mm: f64,
-}
-
-/// What the tracking part measured.
-#[derive(Clone, Debug, Serialize)]
-pub struct TrackingReport {
-    /// Seeds of the test videos (none of them used to calibrate the data or train the weights).
-    pub seeds: Vec<u64>,
-    /// Test frames evaluated (all videos).
-    pub frames: usize,
-    /// Frames with the tip partly hidden by tissue.
-    pub occluded_frames: usize,
-    /// Table I: the CNN alone vs the silhouette projection alone.
-    pub single_sources: Vec<MethodScores>,
-    /// Table II: fusion by template matching, by Algorithm 1 as published, and by the default
-    /// (measured best) particle filter.
-    pub fusion: Vec<MethodScores>,
-    /// Frames on which the last filter found the observation unreliable (max weight below
-    /// τ), discounted its estimate by σ and re-initialised on the next frame.
-    pub reinitialisations: usize,
-    /// Frames on which the last filter judged the tip occluded.
-    pub tip_occluded: usize,
-    /// Tip errors of every particle-filter method, in table order (the last is the default).
-    pub tips: Vec<(String, TipErrors)>,
-    /// Likelihood backend of the particle filter.
-    pub likelihood_backend: String,
 }
 
 /// Tip error accumulator of one particle-filter configuration.
@@ -113,51 +94,160 @@ impl TipAccumulator {
     }
 }
 
-/// One row of the tables: a name and the tracker configuration behind it.
+/// One row of the tables: a name, the segmentation method whose map it reads and the tracker
+/// configuration behind it.
 #[derive(Clone, Debug)]
 pub struct Method {
     /// Name as the tables print it.
     pub name: String,
+    /// Index of the segmentation source (see [`run`]) whose map the tracker reads; the
+    /// silhouette projection ignores the map.
+    pub source: usize,
     /// Tracker settings (the filter's seed is set per video).
     pub config: TrackerConfig,
 }
 
-impl Method {
-    fn new(name: &str, config: TrackerConfig) -> Self {
-        Self {
-            name: name.into(),
-            config,
-        }
-    }
+/// A segmentation method as the tables name it, with its weights.
+#[derive(Clone, Debug)]
+pub struct Source {
+    /// Name (`ToolNet-C with DCGAN`, …).
+    pub name: String,
+    /// The method.
+    pub segmenter: Segmenter,
 }
 
-/// The demo's methods in table order: the two single sources (Table I), then template
-/// matching, Algorithm 1 as published and the default filter (Table II).
-pub fn table_methods() -> Vec<Method> {
+/// What the tracking part measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrackingReport {
+    /// Seeds of the test videos (none of them used to calibrate the data or train the weights).
+    pub seeds: Vec<u64>,
+    /// Test frames evaluated (all videos).
+    pub frames: usize,
+    /// Frames with the tip partly hidden by tissue.
+    pub occluded_frames: usize,
+    /// Table I: the methods without fusion (CNN-only and silhouette rows), in method order.
+    pub single_sources: Vec<MethodScores>,
+    /// Table II: the fusion rows (particle filter, template matching), in method order.
+    pub fusion: Vec<MethodScores>,
+    /// Frames on which the first particle filter found the observation unreliable (max
+    /// weight below τ), discounted its estimate by σ and re-initialised on the next frame.
+    pub reinitialisations: usize,
+    /// Frames on which the first particle filter judged the tip occluded.
+    pub tip_occluded: usize,
+    /// Tip errors of every particle-filter method, in table order.
+    pub tips: Vec<(String, TipErrors)>,
+    /// Likelihood backend of the particle filter.
+    pub likelihood_backend: String,
+}
+
+/// The demo's rows for `sources` (the first is the seed's best, ToolNet-C with DCGAN): Table I
+/// with every source alone and the silhouette projection; Table II with every source fused by
+/// the default particle filter, then by template matching; last, Algorithm 1 as published on
+/// the first source.
+pub fn table_methods(sources: &[Source]) -> Vec<Method> {
     let plain = |mode| TrackerConfig {
         mode,
         ..Default::default()
     };
-    vec![
-        Method::new("ToolNet-C (CNN only)", plain(Mode::Cnn)),
-        Method::new("Silhouette projection", plain(Mode::Silhouette)),
-        Method::new("Template matching [21]", plain(Mode::Template)),
-        Method::new(
-            "PF, Algorithm 1 (seed)",
-            TrackerConfig::algorithm1(Mode::Pf),
-        ),
-        Method::new("PF, default (ours)", plain(Mode::Pf)),
-    ]
+    let mut m: Vec<Method> = Vec::new();
+    for (i, s) in sources.iter().enumerate() {
+        m.push(Method {
+            name: s.name.clone(),
+            source: i,
+            config: plain(Mode::Cnn),
+        });
+    }
+    m.push(Method {
+        name: "Silhouette projection".into(),
+        source: 0,
+        config: plain(Mode::Silhouette),
+    });
+    for (label, mode) in [("PF", Mode::Pf), ("TM", Mode::Template)] {
+        for (i, s) in sources.iter().enumerate() {
+            m.push(Method {
+                name: format!("{label} + {}", s.name),
+                source: i,
+                config: plain(mode),
+            });
+        }
+    }
+    if let Some(first) = sources.first() {
+        m.push(Method {
+            name: format!("PF Alg. 1 (seed) + {}", first.name),
+            source: 0,
+            config: TrackerConfig::algorithm1(Mode::Pf),
+        });
+    }
+    m
+}
+
+/// Default weights of the seed-000 rows that `super::embedded` does not hold: `(row name,
+/// asset path, bytes)` (regeneration commands in docs/training.md).
+const EMBEDDED_SEED000: [(&str, &str, &[u8]); 3] = [
+    (
+        DCGAN_ROW,
+        "assets/models/toolnet-c-dcgan.safetensors",
+        include_bytes!("../../assets/models/toolnet-c-dcgan.safetensors"),
+    ),
+    (
+        "ToolNet-H [14]",
+        "assets/models/toolnet-h.safetensors",
+        include_bytes!("../../assets/models/toolnet-h.safetensors"),
+    ),
+    (
+        "GBDT [10]",
+        "assets/models/gbdt.json",
+        include_bytes!("../../assets/models/gbdt.json"),
+    ),
+];
+
+/// Name of the seed's best row.
+pub const DCGAN_ROW: &str = "ToolNet-C with DCGAN";
+
+/// The four segmentation methods of seed 000 Table I in its order, with the embedded default
+/// weights; `dcgan` replaces the ToolNet-C with DCGAN weights by a file's.
+pub fn default_sources(dcgan: Option<&Path>) -> Result<Vec<Source>> {
+    let embedded = |i: usize| -> Result<Source> {
+        let (name, path, bytes) = EMBEDDED_SEED000[i];
+        Ok(Source {
+            name: name.into(),
+            segmenter: Segmenter::from_bytes(bytes, Path::new(path))?,
+        })
+    };
+    let first = match dcgan {
+        Some(p) => Source {
+            name: DCGAN_ROW.into(),
+            segmenter: Segmenter::load(p)?,
+        },
+        None => embedded(0)?,
+    };
+    Ok(vec![
+        first,
+        Source {
+            name: "ToolNet-C with FCAE".into(),
+            segmenter: Segmenter::Cnn {
+                kind: crate::nn::models::ModelKind::ToolNetC,
+                graph: super::embedded::load(crate::nn::models::ModelKind::ToolNetC)?,
+            },
+        },
+        embedded(1)?,
+        embedded(2)?,
+    ])
+}
+
+fn in_table_one(mode: Mode) -> bool {
+    matches!(mode, Mode::Cnn | Mode::Silhouette)
 }
 
 /// Runs `methods` on `frames` synthetic test frames of the test video (video 2) of each seed
-/// in `seeds`, and writes overlays of the first video to `out` (when given). The first two
-/// methods form Table I, the rest Table II.
+/// in `seeds`, each segmentation source of `sources` once per frame, and writes overlays of the
+/// first video to `out` (when given). Methods that use a map alone (CNN, silhouette) form
+/// Table I, the fusion methods Table II.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     backend: &dyn Backend,
     gpu: Option<&crate::backend::gpu::GpuContext>,
-    toolnet: &Graph,
+    sources: &[Source],
     methods: &[Method],
     frames: u64,
     seeds: &[u64],
@@ -165,16 +255,29 @@ pub fn run(
     out: Option<&Path>,
     tick: &dyn Fn(),
 ) -> Result<TrackingReport> {
-    if methods.len() < 3 {
-        return Err(crate::error::Error::Invalid(
-            "tracking demo: two single sources and at least one fusion method are needed".into(),
+    if sources.is_empty()
+        || !methods.iter().any(|m| in_table_one(m.config.mode))
+        || methods.iter().all(|m| in_table_one(m.config.mode))
+    {
+        return Err(Error::Invalid(
+            "tracking demo: a segmentation source, a single-source row and a fusion row are needed"
+                .into(),
         ));
     }
+    if let Some(m) = methods.iter().find(|m| m.source >= sources.len()) {
+        return Err(Error::Invalid(format!(
+            "tracking demo: method '{}' reads source {}, there are {}",
+            m.name,
+            m.source,
+            sources.len()
+        )));
+    }
     let mut scores: Vec<Vec<Vec<f64>>> = vec![Vec::new(); methods.len()];
-    let mut watches: Vec<Stopwatch> = (0..=methods.len()).map(|_| Stopwatch::default()).collect();
+    let mut map_watches: Vec<Stopwatch> = sources.iter().map(|_| Stopwatch::default()).collect();
+    let mut watches: Vec<Stopwatch> = methods.iter().map(|_| Stopwatch::default()).collect();
     let (mut reinit, mut tip_occluded, mut occluded) = (0usize, 0usize, 0usize);
     let mut tips: Vec<TipAccumulator> = methods.iter().map(|_| TipAccumulator::default()).collect();
-    let last = methods.len() - 1;
+    let first_pf = methods.iter().position(|m| m.config.mode == Mode::Pf);
     let mut likelihood_backend = String::new();
     let mut total = 0usize;
     for (v, &seed) in seeds.iter().enumerate() {
@@ -183,9 +286,10 @@ pub fn run(
         let camera = gen.config.camera.clone();
         let instrument = gen.config.instrument.clone();
         let (w, h) = (camera.width as usize, camera.height as usize);
-        let mut plan = backend.compile(toolnet, &[[1, 3, h, w]])?;
-        let out_shape = plan.output_shapes()[0];
-        let (mw, mh) = (out_shape[3] as u32, out_shape[2] as u32);
+        let mut compiled = sources
+            .iter()
+            .map(|s| s.segmenter.compile(backend, gpu, w, h))
+            .collect::<Result<Vec<_>>>()?;
         let mut trackers = Vec::new();
         for m in methods {
             let evaluator: Box<dyn LikelihoodEvaluator> = match (m.config.mode, gpu) {
@@ -198,20 +302,32 @@ pub fn run(
             cfg.filter.seed = seed;
             trackers.push(Tracker::new(cfg, camera.clone(), &instrument, evaluator)?);
         }
-        likelihood_backend = trackers[last].backend_name();
+        if let Some(i) = first_pf {
+            likelihood_backend = trackers[i].backend_name();
+        }
         let overlay_every = (frames / 4).max(1);
         for frame in &seq {
             let input = rgb_tensor(&frame.image);
-            let conf = watches[0].time(|| plan.run(&[&input]))?;
-            let conf = ModelKind::ToolNetC.confidence(conf.into_iter().next().expect("one output"));
-            let map = ConfidenceMap::from_cnn_output(&conf, mw, mh, "ToolNet-C output")?;
+            let mut confs = Vec::with_capacity(sources.len());
+            for (k, c) in compiled.iter_mut().enumerate() {
+                confs.push(map_watches[k].time(|| c.run(&input))?);
+            }
+            let maps = confs
+                .iter()
+                .zip(sources)
+                .map(|(c, s)| {
+                    let [_, _, mh, mw] = c.shape();
+                    ConfidenceMap::from_cnn_output(c, mw as u32, mh as u32, &s.name)
+                })
+                .collect::<Result<Vec<_>>>()?;
             let gt: Vec<bool> = frame.mask.as_raw().iter().map(|&v| v > 127).collect();
             let pose = PoseInput::Camera(frame.measured_pose);
             occluded += frame.occluded as usize;
             let mut masks = Vec::new();
             for (i, tracker) in trackers.iter_mut().enumerate() {
+                let map = &maps[methods[i].source];
                 let (mask, record) =
-                    watches[i + 1].time(|| tracker.process(frame.index, &pose, &map))?;
+                    watches[i].time(|| tracker.process(frame.index, &pose, map))?;
                 let pred: Vec<f32> = mask.data.iter().map(|&v| v as f32).collect();
                 let img = SegImage {
                     confidence: &pred,
@@ -221,7 +337,7 @@ pub fn run(
                 };
                 scores[i].push(seed000_image(&img, 0.5)?.to_vec());
                 if methods[i].config.mode == Mode::Pf {
-                    if i == last {
+                    if Some(i) == first_pf {
                         if let Some(f) = &record.filter {
                             reinit += f.unreliable as usize;
                         }
@@ -237,35 +353,45 @@ pub fn run(
                 masks.push(mask);
             }
             if let Some(out) = out.filter(|_| v == 0 && frame.index % overlay_every == 0) {
-                write_overlay(frame, &masks, &gt, out)?;
+                write_overlay(frame, methods, &masks, &gt, out)?;
             }
             total += 1;
             tick();
         }
     }
-    let table = |i: usize| {
+    let row = |i: usize| {
         let m = mean_scores(&scores[i]);
-        // Every method but the raw projection needs the CNN map first.
-        let extra = if methods[i].config.mode == Mode::Silhouette {
+        let method = &methods[i];
+        let silhouette = method.config.mode == Mode::Silhouette;
+        // Every method but the raw projection needs its map first.
+        let extra = if silhouette {
             0.0
         } else {
-            watches[0].median_ms()
+            map_watches[method.source].median_ms()
         };
         MethodScores {
-            method: methods[i].name.clone(),
+            method: method.name.clone(),
+            segmentation: if silhouette {
+                String::new()
+            } else {
+                sources[method.source].name.clone()
+            },
+            mode: method.config.mode,
             dsc: 100.0 * m[0],
             iou: 100.0 * m[1],
             dsc_star: 100.0 * m[2],
             iou_star: 100.0 * m[3],
-            ms_per_frame: watches[i + 1].median_ms() + extra,
+            ms_per_frame: watches[i].median_ms() + extra,
         }
     };
+    let (one, two): (Vec<usize>, Vec<usize>) =
+        (0..methods.len()).partition(|&i| in_table_one(methods[i].config.mode));
     Ok(TrackingReport {
         seeds: seeds.to_vec(),
         frames: total,
         occluded_frames: occluded,
-        single_sources: vec![table(0), table(1)],
-        fusion: (2..methods.len()).map(table).collect(),
+        single_sources: one.into_iter().map(row).collect(),
+        fusion: two.into_iter().map(row).collect(),
         reinitialisations: reinit,
         tip_occluded,
         tips: methods
@@ -290,17 +416,25 @@ pub fn rgb_tensor(img: &RgbImage) -> Tensor {
     Tensor::new([1, 3, h, w], d).expect("image dimensions give the tensor length")
 }
 
-/// One overlay per method (prediction green, ground truth magenta), side by side, in the order
-/// CNN, silhouette, template matching, Algorithm 1, default filter (as seed 000 Figs 5–6).
+/// Overlays (prediction green, ground truth magenta) side by side, as seed 000 Figs 5–6: every
+/// Table I row, then the first particle-filter and the first template-matching row.
 fn write_overlay(
     frame: &EndoscopeFrame,
+    methods: &[Method],
     masks: &[crate::geometry::Mask],
     gt: &[bool],
     out: &Path,
 ) -> Result<()> {
     let (w, h) = (frame.image.width() as usize, frame.image.height() as usize);
-    let panels: Vec<RgbImage> = masks
+    let first = |mode: Mode| methods.iter().position(|m| m.config.mode == mode);
+    let mut shown: Vec<usize> = (0..methods.len())
+        .filter(|&i| in_table_one(methods[i].config.mode))
+        .collect();
+    shown.extend(first(Mode::Pf));
+    shown.extend(first(Mode::Template));
+    let panels: Vec<RgbImage> = shown
         .iter()
+        .map(|&i| &masks[i])
         .map(|m| {
             let mut img = frame.image.clone();
             let pred: Vec<bool> = m.data.iter().map(|&v| v > 0).collect();

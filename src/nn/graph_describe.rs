@@ -11,6 +11,7 @@ fn activation(a: Activation) -> Value {
         Activation::Relu => json!("relu"),
         Activation::LeakyRelu(s) => json!({ "leaky_relu": s }),
         Activation::Sigmoid => json!("sigmoid"),
+        Activation::Tanh => json!("tanh"),
     }
 }
 

@@ -24,6 +24,8 @@ pub enum Activation {
     LeakyRelu(f32),
     /// `1 / (1 + e^{−x})`.
     Sigmoid,
+    /// `tanh x` (the DCGAN generator's output, seed 000 Fig. 2(b)).
+    Tanh,
 }
 
 impl Activation {
@@ -41,6 +43,7 @@ impl Activation {
                 }
             }
             Activation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+            Activation::Tanh => x.tanh(),
         }
     }
 

@@ -178,7 +178,7 @@ pub fn load_fcae(path: &Path) -> Result<(Graph, Vec<usize>)> {
 pub struct SegmentorJob {
     /// Data.
     pub source: Source,
-    /// Trained FCAE weights (provides 𝔽 and the widths).
+    /// Trained FCAE or DCGAN weights (provide 𝔽 and the widths).
     pub fcae: PathBuf,
     /// Labelled training frames (seed: 30).
     pub train_frames: usize,
@@ -198,7 +198,7 @@ pub struct SegmentorJob {
 
 /// Trains ToolNet-C's segmentor on few labels with 𝔽 frozen and saves ToolNet-C.
 pub fn run_segmentor(job: &SegmentorJob, o: &JobOutput) -> Result<JobReport> {
-    let (fcae_graph, widths) = load_fcae(&job.fcae)?;
+    let (fcae_graph, widths) = super::dcgan_job::load_feature_model(&job.fcae)?;
     let (frames, val, test) = sources::endoscope_labelled(
         &job.source,
         job.train_frames,

@@ -235,11 +235,12 @@ fn batch_norm_training_and_eval_mode() {
 }
 
 #[test]
-fn activations_relu_leaky_sigmoid() {
+fn activations_relu_leaky_sigmoid_tanh() {
     for (name, a) in [
         ("relu", Activation::Relu),
         ("leaky_relu", Activation::LeakyRelu(0.1)),
         ("sigmoid", Activation::Sigmoid),
+        ("tanh", Activation::Tanh),
     ] {
         let g = single(Op::Activation(a), 2);
         check(

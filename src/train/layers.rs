@@ -161,6 +161,7 @@ fn activation_derivative(act: Activation, x: f32, y: f32) -> f32 {
             }
         }
         Activation::Sigmoid => y * (1.0 - y),
+        Activation::Tanh => 1.0 - y * y,
     }
 }
 

@@ -8,6 +8,8 @@ pub mod commands;
 mod conv;
 pub mod curves;
 pub mod data;
+pub mod dcgan;
+pub mod dcgan_job;
 pub mod fcae;
 pub mod fit;
 mod gemm;

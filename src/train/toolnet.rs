@@ -116,7 +116,8 @@ pub fn train_fcae(
     fit(graph, data, val, cfg, io)
 }
 
-/// Trains ToolNet-C's segmentor with the extractor taken from a trained FCAE and frozen.
+/// Trains ToolNet-C's segmentor with the extractor taken from a trained FCAE or DCGAN
+/// (any graph with the `extractor.*` nodes) and frozen.
 pub fn train_segmentor(
     mut toolnet: Graph,
     fcae_graph: &Graph,
@@ -128,7 +129,7 @@ pub fn train_segmentor(
     let copied = fcae::transfer(fcae_graph, &mut toolnet, EXTRACTOR)?;
     if copied == 0 {
         return Err(Error::Invalid(
-            "segmentor: the FCAE has no extractor parameters".into(),
+            "segmentor: the feature model (FCAE or DCGAN) has no extractor parameters".into(),
         ));
     }
     fit(toolnet, train, Some(val), cfg, io)

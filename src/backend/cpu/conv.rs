@@ -247,6 +247,7 @@ fn epilogue(row: &mut [f32], bias: f32, act: Activation) {
         Activation::Sigmoid => row
             .iter_mut()
             .for_each(|v| *v = 1.0 / (1.0 + (-(*v + bias)).exp())),
+        Activation::Tanh => row.iter_mut().for_each(|v| *v = (*v + bias).tanh()),
     }
 }
 
@@ -262,6 +263,7 @@ fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
             *d = if t >= 0.0 { t } else { a * t };
         }),
         Activation::Sigmoid => it.for_each(|(d, &v)| *d = 1.0 / (1.0 + (-(v + bias)).exp())),
+        Activation::Tanh => it.for_each(|(d, &v)| *d = (v + bias).tanh()),
     }
 }
 

@@ -251,6 +251,7 @@ pub(crate) fn activation_into(x: &[f32], a: Activation, out: &mut [f32]) {
         Activation::Relu => map(x, out, |v| v.max(0.0)),
         Activation::LeakyRelu(al) => map(x, out, move |v| if v >= 0.0 { v } else { al * v }),
         Activation::Sigmoid => map(x, out, |v| 1.0 / (1.0 + (-v).exp())),
+        Activation::Tanh => map(x, out, f32::tanh),
     }
 }
 

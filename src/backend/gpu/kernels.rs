@@ -148,6 +148,7 @@ pub fn activation_code(a: Activation) -> (u32, f32) {
         Activation::Relu => (1, 0.0),
         Activation::LeakyRelu(alpha) => (2, alpha),
         Activation::Sigmoid => (3, 0.0),
+        Activation::Tanh => (4, 0.0),
     }
 }
 

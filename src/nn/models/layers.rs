@@ -31,7 +31,7 @@ pub fn gain(a: Activation) -> f32 {
     match a {
         Activation::Relu => RELU_GAIN,
         Activation::LeakyRelu(s) => 2.0 / (1.0 + s * s),
-        Activation::None | Activation::Sigmoid => 1.0,
+        Activation::None | Activation::Sigmoid | Activation::Tanh => 1.0,
     }
 }
 

@@ -15,6 +15,7 @@
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
+pub mod dcgan;
 pub mod layers;
 pub mod lnseg;
 pub mod receptive_field;

@@ -1,0 +1,80 @@
+//! The DCGAN generator (seed 000 Fig. 2(b)) on both backends: GPU against CPU on a tiny,
+//! odd-sized configuration with every GPU buffer poisoned first (`|gpu − cpu| ≤ 1e-3 + 1e-4·|cpu|`
+//! on images in [0, 255]), plus the tanh activation alone. Without an adapter the tests print a
+//! skip message and pass, unless `FUSIONSEG_REQUIRE_GPU` is set.
+
+use fusionseg::backend::compare::compare;
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::graph::{Activation, Graph, Op};
+use fusionseg::nn::models::dcgan;
+use fusionseg::Tensor;
+
+fn gpu(test: &str) -> Option<GpuBackend> {
+    match GpuContext::new() {
+        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
+        Err(e) => {
+            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
+                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
+            }
+            eprintln!("{test}: skipped, no GPU adapter ({e})");
+            None
+        }
+    }
+}
+
+fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor, atol: f32) {
+    let want = CpuBackend::new()
+        .compile(graph, &[x.shape()])
+        .unwrap()
+        .run(&[x])
+        .unwrap();
+    let mut plan = gpu.compile_gpu(graph, &[x.shape()]).unwrap();
+    plan.poison(f32::NAN);
+    let got = plan.run(&[x]).unwrap();
+    assert_eq!(got[0].shape(), want[0].shape(), "{what}");
+    compare(
+        what,
+        &want[0].shape(),
+        got[0].data(),
+        want[0].data(),
+        atol,
+        1e-4,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+}
+
+#[test]
+fn generator_gpu_matches_cpu_on_an_odd_size() {
+    let Some(gpu) = gpu("generator parity") else {
+        return;
+    };
+    // 21×27 frames: 𝔽's last map is 2×2, the deconvs give 32×32, resized to 21×27.
+    let mut g = dcgan::generator(&[3, 5, 4, 6], 7, 21, 27, 11).unwrap();
+    // Trained-looking BatchNorm statistics, so folding them is exercised.
+    for n in &mut g.nodes {
+        if let Op::BatchNorm(bn) = &mut n.op {
+            for (c, v) in bn.running_var.iter_mut().enumerate() {
+                *v = 0.5 + 0.1 * c as f32;
+                bn.running_mean[c] = 0.05 * c as f32 - 0.1;
+            }
+        }
+    }
+    let z = Tensor::random([3, 7, 1, 1], 12, -2.0, 2.0);
+    parity("generator", &gpu, &g, &z, 1e-3);
+}
+
+#[test]
+fn tanh_gpu_matches_cpu() {
+    let Some(gpu) = gpu("tanh parity") else {
+        return;
+    };
+    let mut g = Graph::new();
+    let x = g.input("x", 3);
+    let y = g.push("tanh", Op::Activation(Activation::Tanh), vec![x]);
+    g.output(y);
+    // Far into saturation too, where a naive exp-based tanh overflows.
+    let x = Tensor::random([2, 3, 7, 5], 13, -40.0, 40.0);
+    parity("tanh", &gpu, &g, &x, 1e-5);
+}
