@@ -32,6 +32,7 @@ fn act_ref(a: Activation, v: f64) -> f64 {
             }
         }
         Activation::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+        Activation::Tanh => v.tanh(),
     }
 }
 
@@ -402,6 +403,7 @@ fn batch_norm_activation_affine_match_reference() {
             Activation::Relu,
             Activation::LeakyRelu(0.01),
             Activation::Sigmoid,
+            Activation::Tanh,
         ] {
             let got = ops::activation(&x, a);
             let want: Vec<f64> = x.data().iter().map(|&v| act_ref(a, v as f64)).collect();

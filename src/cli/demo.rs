@@ -21,7 +21,7 @@ pub struct Args {
     #[arg(long, default_value = "7,8", value_delimiter = ',')]
     tracking_seeds: Vec<u64>,
     /// Endoscope test frames per video.
-    #[arg(long, default_value_t = 150)]
+    #[arg(long, default_value_t = 100)]
     frames: u64,
     /// Difficulty of the endoscope videos.
     #[arg(long, value_enum, default_value = "normal")]

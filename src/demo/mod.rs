@@ -56,7 +56,7 @@ impl Default for DemoConfig {
             backend: "auto".into(),
             seed: 7,
             tracking_seeds: vec![7, 8],
-            tracking_frames: 150,
+            tracking_frames: 100,
             difficulty: crate::synth::Difficulty::Normal,
             toolnet: None,
             detection: true,

@@ -85,7 +85,7 @@ impl Segmenter {
                 plan: backend.compile(graph, &[[1, 3, height, width]])?,
             },
             Segmenter::Gbdt(model) => Compiled::Gbdt {
-                model: model.clone(),
+                model: Box::new(model.clone()),
                 gabor: match gpu {
                     Some(ctx) => Some(GpuGabor::new(ctx.clone(), &model.features.gabor.kernels())?),
                     None => None,
@@ -107,7 +107,7 @@ pub enum Compiled {
     /// The GBDT, with the GPU Gabor filter when one is used.
     Gbdt {
         /// Model.
-        model: GbdtModel,
+        model: Box<GbdtModel>,
         /// GPU Gabor filtering.
         gabor: Option<GpuGabor>,
     },

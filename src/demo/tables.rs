@@ -115,8 +115,15 @@ pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
             gains.join("; ")
         ),
         format!(
-            "Table II, the particle filter above template matching for every method (seed: by 0.3–4.3): {}",
-            verdict(pf_over_tm)
+            "Table II, the particle filter above template matching for every method (seed: by 0.3–4.3): {} — {}",
+            verdict(pf_over_tm),
+            cnns.iter()
+                .map(|r| {
+                    let v = |f: Option<&MethodScores>| f.map_or(f64::NAN, |f| f.dsc);
+                    format!("{} {:.1} vs {:.1}", r.method, v(pf_of(r)), v(tm_of(r)))
+                })
+                .collect::<Vec<_>>()
+                .join("; ")
         ),
     ];
     if let (Some(pf), Some(tm)) = (pf_of(best_cnn), tm_of(best_cnn)) {
@@ -164,7 +171,7 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
     seed000_rows(&mut s, &t.single_sources);
     let _ = writeln!(
         s,
-        "\nTable II — fusion of the CNN map and the projected silhouette (%)"
+        "\nTable II — each map fused with the projected silhouette: PF = particle filter (default configuration), TM = template matching [21] (%)"
     );
     seed000_rows(&mut s, &t.fusion);
     for (name, e) in &t.tips {

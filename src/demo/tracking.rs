@@ -173,7 +173,7 @@ pub fn table_methods(sources: &[Source]) -> Vec<Method> {
     }
     if let Some(first) = sources.first() {
         m.push(Method {
-            name: format!("PF Alg. 1 (seed) + {}", first.name),
+            name: format!("PF Alg. 1 + {}", first.name),
             source: 0,
             config: TrackerConfig::algorithm1(Mode::Pf),
         });
