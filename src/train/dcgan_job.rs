@@ -283,3 +283,73 @@ pub fn load_feature_model(path: &Path) -> Result<(Graph, Vec<usize>)> {
         )),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor::Tensor;
+    use crate::train::augment::AugmentConfig;
+    use crate::train::fit::FitIo;
+
+    #[test]
+    fn resuming_from_the_checkpoint_continues_the_run_exactly() {
+        let cfg = DcganConfig {
+            epochs: 2,
+            batch_size: 3,
+            lr: 5e-4,
+            z_dim: 4,
+            optimizer: toolnet::adam(),
+            augment: AugmentConfig::flip_scale_rotate(),
+            seed: 3,
+        };
+        let fresh = || {
+            let (gen, disc) = networks(&[3, 4, 5, 6], 4, (22, 17), 1).unwrap();
+            GanState {
+                gen,
+                disc,
+                opt_g: Optimizer::new(cfg.optimizer),
+                opt_d: Optimizer::new(cfg.optimizer),
+                history: vec![],
+            }
+        };
+        let frames = (0..5)
+            .map(|i| Tensor::random([1, 3, 17, 22], 20 + i, 0.0, 255.0))
+            .collect();
+        let data = toolnet::unlabelled("frames", frames).unwrap();
+        let io = |stop| GanIo {
+            fit: FitIo {
+                stop_after: stop,
+                ..FitIo::default()
+            },
+            samples: None,
+        };
+        let straight = dcgan::train(fresh(), &data, &cfg, &io(None), &|_| Ok(())).unwrap();
+        let dir = std::env::temp_dir().join(format!("fusionseg-dcgan-job-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ckpt = dir.join("gan.ckpt");
+        let save = |s: &GanState| save_checkpoint(&ckpt, s, &cfg);
+        let first = dcgan::train(fresh(), &data, &cfg, &io(Some(1)), &save).unwrap();
+        assert_eq!(first.history.len(), 1);
+        let mut resumed = fresh();
+        load_checkpoint(&ckpt, &mut resumed, &cfg).unwrap();
+        assert_eq!(resumed.history, first.history);
+        let resumed = dcgan::train(resumed, &data, &cfg, &io(None), &|_| Ok(())).unwrap();
+        assert_eq!(resumed.gen.nodes, straight.gen.nodes);
+        assert_eq!(resumed.disc.nodes, straight.disc.nodes);
+        assert_eq!(resumed.opt_g.step, straight.opt_g.step);
+        let rows = |s: &GanState| s.history.iter().map(|r| r.d_loss).collect::<Vec<_>>();
+        assert_eq!(rows(&resumed), rows(&straight));
+        let other = DcganConfig {
+            lr: 1e-3,
+            ..cfg.clone()
+        };
+        let err = load_checkpoint(&ckpt, &mut fresh(), &other)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("gan.ckpt") && err.contains("different configuration"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
