@@ -21,12 +21,13 @@ pub struct Args {
     #[arg(long, default_value = "7,8", value_delimiter = ',')]
     tracking_seeds: Vec<u64>,
     /// Endoscope test frames per video.
-    #[arg(long, default_value_t = 150)]
+    #[arg(long, default_value_t = 100)]
     frames: u64,
     /// Difficulty of the endoscope videos.
     #[arg(long, value_enum, default_value = "normal")]
     difficulty: crate::synth::Difficulty,
-    /// ToolNet-C weights instead of the embedded default.
+    /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (ToolNet-C,
+    /// ToolNet-H or a GBDT model file).
     #[arg(long)]
     toolnet: Option<PathBuf>,
     /// Run only the seed 000 part (instrument tracking).

@@ -5,6 +5,7 @@ mod align;
 mod bench;
 mod boxes;
 mod calibrate;
+mod dcgan;
 mod demo;
 mod detect;
 mod distill;
