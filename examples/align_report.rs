@@ -124,7 +124,7 @@ fn main() -> fusionseg::Result<()> {
             ),
         ];
         let sea = &gen.trips[t].sea;
-        let coast = sea.coast.as_ref().map_or("open sea".to_string(), |c| {
+        let coast = gen.trips[t].coast.as_ref().map_or("open sea".to_string(), |c| {
             format!(
                 "coast at {:.1} km over azimuths {:.1}°..{:.1}°, ridge {:.0} m, {} buildings",
                 c.distance / 1000.0,
