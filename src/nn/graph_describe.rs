@@ -41,6 +41,12 @@ fn op(op: &Op) -> Value {
         }),
         Op::Dropout { keep } => json!({ "keep": keep }),
         Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => json!({}),
+        Op::Linear(c) => json!({
+            "weight": [c.out_channels(), c.in_channels()], "bias": c.bias.is_some(),
+        }),
+        Op::LayerNorm(ln) => json!({ "channels": ln.channels(), "eps": ln.eps }),
+        Op::Gelu => json!({}),
+        Op::Attention { heads } => json!({ "heads": heads }),
     }
 }
 

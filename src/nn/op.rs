@@ -266,6 +266,56 @@ impl BatchNorm {
     }
 }
 
+/// LayerNorm over the channels of every pixel (PyTorch `nn.LayerNorm(C)` applied to the
+/// tokens of an `N×C×H×W` tensor read as `(H·W)×C`): `y = γ·(x − μ)/√(σ² + ε) + β` with the
+/// mean and biased variance taken over the `C` values of one token.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerNorm {
+    pub gamma: Vec<f32>,
+    pub beta: Vec<f32>,
+    pub eps: f32,
+}
+
+impl LayerNorm {
+    /// Number of channels normalised together.
+    pub fn channels(&self) -> usize {
+        self.gamma.len()
+    }
+
+    /// Checks that γ and β have one value per channel and that ε > 0.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.gamma.is_empty() || self.gamma.len() != self.beta.len() {
+            return Err(format!(
+                "gamma/beta must have the same, non-zero length; they have [{}, {}]",
+                self.gamma.len(),
+                self.beta.len()
+            ));
+        }
+        if !(self.eps > 0.0 && self.eps.is_finite()) {
+            return Err(format!("eps {} must be positive and finite", self.eps));
+        }
+        Ok(())
+    }
+}
+
+/// Checks that a [`Op::Linear`]'s conv is a plain 1×1 conv (stride 1, no padding, one group,
+/// no fused activation).
+fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
+    c.validate()?;
+    let ws = c.weight.shape();
+    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 {
+        return Err(format!(
+            "a linear layer is a 1×1 conv with stride 1, padding 0 and one group; got weight \
+             {ws:?}, stride {}, padding {}, groups {}",
+            c.stride, c.padding, c.groups
+        ));
+    }
+    if c.activation != Activation::None {
+        return Err("a linear layer has no fused activation".into());
+    }
+    Ok(())
+}
+
 /// Interpolation mode of [`Op::Resize`] (PyTorch `F.interpolate`, `align_corners=False`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResizeMode {
@@ -313,6 +363,21 @@ pub enum Op {
     Softmax,
     /// Inverted dropout with keep probability `keep`; identity at inference.
     Dropout { keep: f32 },
+    // --- Transformer ops (seed 001 §4.1.5, SegFormer / CMX). Tokens live in the NCHW tensor
+    // as `N×C×H×W`, token `t = y·W + x` holding the `C` values of pixel `(y, x)`.
+    /// PyTorch `nn.Linear(in, out)` applied to every token, held as the equivalent 1×1 conv
+    /// (weight `[out, in, 1, 1]`, stride 1, no padding, one group); its `state_dict` weight is
+    /// the 2-D `[out, in]`.
+    Linear(Conv2d),
+    /// LayerNorm over the channels of every token (see [`LayerNorm`]).
+    LayerNorm(LayerNorm),
+    /// GELU in its exact erf form, `x·Φ(x) = x·(1 + erf(x/√2))/2` (PyTorch `nn.GELU()`).
+    Gelu,
+    /// Multi-head scaled dot-product attention: inputs `q` (`N×C×H×W`, `L = H·W` queries) and
+    /// `kv` (`N×2C×h×w`, `S = h·w` keys; channels `0..C` are the keys, `C..2C` the values, as
+    /// SegFormer's `kv` linear layer packs them). Head `k` uses channels `k·d..(k+1)·d`,
+    /// `d = C/heads`; output `N×C×H×W` with `out_i = Σ_j softmax_j(q_i·k_j/√d)·v_j` per head.
+    Attention { heads: usize },
 }
 
 /// How many inputs an op reads.
@@ -367,6 +432,10 @@ impl Op {
             Op::Add => "add",
             Op::Softmax => "softmax",
             Op::Dropout { .. } => "dropout",
+            Op::Linear(_) => "linear",
+            Op::LayerNorm(_) => "layer_norm",
+            Op::Gelu => "gelu",
+            Op::Attention { .. } => "attention",
         }
     }
 
@@ -385,6 +454,8 @@ impl Op {
             | Op::Dropout { .. } => Arity::Exactly(1),
             Op::Concat => Arity::AtLeastOne,
             Op::Add => Arity::Exactly(2),
+            Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu => Arity::Exactly(1),
+            Op::Attention { .. } => Arity::Exactly(2),
         }
     }
 
@@ -412,6 +483,11 @@ impl Op {
                 Err(format!("keep probability {keep} must be in (0, 1]"))
             }
             Op::Dropout { .. } | Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => Ok(()),
+            Op::Linear(c) => validate_linear(c),
+            Op::LayerNorm(ln) => ln.validate(),
+            Op::Gelu => Ok(()),
+            Op::Attention { heads: 0 } => Err("0 heads".into()),
+            Op::Attention { .. } => Ok(()),
         }
     }
 
@@ -492,6 +568,45 @@ impl Op {
                 }
                 ins[0]
             }
+            Op::Linear(c) => {
+                let [n, ci, h, w] = ins[0];
+                let [out, inf, _, _] = c.weight.shape();
+                if ci != inf {
+                    return Err(Error::Shape(format!(
+                        "linear: weight [{out}, {inf}] takes {inf} features, input {:?} has {ci} \
+                         channels",
+                        ins[0]
+                    )));
+                }
+                [n, out, h, w]
+            }
+            Op::LayerNorm(ln) => {
+                if ln.channels() != ins[0][1] {
+                    return Err(Error::Shape(format!(
+                        "layer_norm: {} channels of γ/β for an input of {} channels {:?}",
+                        ln.channels(),
+                        ins[0][1],
+                        ins[0]
+                    )));
+                }
+                ins[0]
+            }
+            Op::Gelu => ins[0],
+            Op::Attention { heads } => {
+                let ([n, c, _, _], kv) = (ins[0], ins[1]);
+                if !c.is_multiple_of(*heads) {
+                    return Err(Error::Shape(format!(
+                        "attention: {c} query channels do not split into {heads} heads"
+                    )));
+                }
+                if kv[0] != n || Some(kv[1]) != c.checked_mul(2) {
+                    return Err(Error::Shape(format!(
+                        "attention: keys/values {kv:?} must have the queries' batch {n} and \
+                         2·{c} channels (keys, then values)"
+                    )));
+                }
+                ins[0]
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -502,7 +617,8 @@ impl Op {
         Ok(shape)
     }
 
-    /// FLOPs of the op (2 per multiply-accumulate of a convolution; other ops count 0), or
+    /// FLOPs of the op (2 per multiply-accumulate of a convolution, linear layer or attention
+    /// product; other ops count 0), or
     /// `None` when the count overflows 64 bits.
     pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
         let product = |dims: &[usize]| {
@@ -520,6 +636,16 @@ impl Op {
                 let [ic, oc, kh, kw] = c.weight.shape();
                 product(&[b, ic, ih, iw, oc, kh, kw])
             }
+            Op::Linear(c) => {
+                let [b, oc, oh, ow] = out;
+                product(&[b, oc, oh, ow, c.in_channels()])
+            }
+            // q·kᵀ and p·v: 2·L·S·C multiply-accumulates per image.
+            Op::Attention { .. } => {
+                let [b, c, h, w] = out;
+                let s = ins[1][2].checked_mul(ins[1][3])?;
+                product(&[2, b, c, h, w, s])
+            }
             Op::Input { .. }
             | Op::BatchNorm(_)
             | Op::Activation(_)
@@ -529,7 +655,9 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => Some(0),
+            | Op::Dropout { .. }
+            | Op::LayerNorm(_)
+            | Op::Gelu => Some(0),
         }
     }
 
@@ -557,6 +685,23 @@ impl Op {
                 vector_slot("running_mean", SlotRole::Statistic, &b.running_mean),
                 vector_slot("running_var", SlotRole::Statistic, &b.running_var),
             ],
+            Op::Linear(Conv2d { weight, bias, .. }) => {
+                let [out, inf, _, _] = weight.shape();
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape: vec![out, inf],
+                    role: SlotRole::Learnable,
+                    data: weight.data(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::LayerNorm(ln) => vec![
+                vector_slot("weight", SlotRole::Learnable, &ln.gamma),
+                vector_slot("bias", SlotRole::Learnable, &ln.beta),
+            ],
             Op::Input { .. }
             | Op::Activation(_)
             | Op::Affine { .. }
@@ -565,7 +710,9 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => vec![],
+            | Op::Dropout { .. }
+            | Op::Gelu
+            | Op::Attention { .. } => vec![],
         }
     }
 
@@ -592,6 +739,23 @@ impl Op {
                 vector_slot_mut("running_mean", SlotRole::Statistic, &mut b.running_mean),
                 vector_slot_mut("running_var", SlotRole::Statistic, &mut b.running_var),
             ],
+            Op::Linear(Conv2d { weight, bias, .. }) => {
+                let [out, inf, _, _] = weight.shape();
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape: vec![out, inf],
+                    role: SlotRole::Learnable,
+                    data: weight.data_mut(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot_mut("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::LayerNorm(ln) => vec![
+                vector_slot_mut("weight", SlotRole::Learnable, &mut ln.gamma),
+                vector_slot_mut("bias", SlotRole::Learnable, &mut ln.beta),
+            ],
             Op::Input { .. }
             | Op::Activation(_)
             | Op::Affine { .. }
@@ -600,7 +764,9 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => vec![],
+            | Op::Dropout { .. }
+            | Op::Gelu
+            | Op::Attention { .. } => vec![],
         }
     }
 

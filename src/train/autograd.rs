@@ -12,7 +12,8 @@
 use super::conv::{conv2d_backward, conv_transpose2d_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
-use crate::backend::cpu::ops;
+use super::token_layers;
+use crate::backend::cpu::{ops, transformer};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;
@@ -159,6 +160,10 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                     (x(0).clone(), Cache::None)
                 }
             }
+            Op::Linear(c) => (ops::conv2d(x(0), c)?, Cache::None),
+            Op::LayerNorm(ln) => (transformer::layer_norm(x(0), ln)?, Cache::None),
+            Op::Gelu => (transformer::gelu_tensor(x(0)), Cache::None),
+            Op::Attention { heads } => (transformer::attention(x(0), x(1), *heads)?, Cache::None),
         };
         values.push(value);
         caches.push(cache);
@@ -299,6 +304,23 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                     Cache::Dropout(mask) => layers::mul_mask(&dy, mask),
                     _ => dy,
                 });
+            }
+            Op::Linear(c) => {
+                let (dw, db) = split_slots(&mut slot_grads);
+                input_grads[0] = conv2d_backward(c, x(0), &dy, want(0), dw, db);
+            }
+            Op::LayerNorm(ln) => {
+                let dp = match split_slots(&mut slot_grads) {
+                    (Some(g), Some(b)) => Some((g, b)),
+                    _ => None,
+                };
+                input_grads[0] = Some(token_layers::layer_norm_backward(ln, x(0), &dy, dp));
+            }
+            Op::Gelu => input_grads[0] = Some(token_layers::gelu_backward(x(0), &dy)),
+            Op::Attention { heads } => {
+                let (dq, dkv) = token_layers::attention_backward(x(0), x(1), *heads, &dy);
+                input_grads[0] = Some(dq);
+                input_grads[1] = Some(dkv);
             }
         }
         params.per_node[id] = slot_grads;

@@ -379,3 +379,6 @@ fn training_batch_norm_updates_running_statistics_like_pytorch() {
     assert!((b.running_mean[0] - (0.9 * 0.1 + 0.1 * 3.0)).abs() < 1e-6);
     assert!((b.running_var[0] - (0.9 * 1.3 + 0.1 * 14.0 / 3.0)).abs() < 1e-5);
 }
+
+/// The transformer token ops (linear, LayerNorm, GELU, attention).
+mod transformer;

@@ -16,6 +16,7 @@ pub mod loss;
 pub mod optim;
 pub mod params;
 pub mod sources;
+mod token_layers;
 pub mod toolnet;
 pub mod toolnet_h;
 pub mod wnet;

@@ -8,6 +8,7 @@
 mod conv;
 pub mod ops;
 mod plan;
+pub mod transformer;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

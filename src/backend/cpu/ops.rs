@@ -46,7 +46,7 @@ pub fn conv_transpose2d_output_shape(xs: Shape, conv: &ConvTranspose2d) -> Resul
 
 /// Output shape of `op` on inputs of shapes `ins` by the op's own rules
 /// ([`Op::validate`], [`Op::output_shape`]), refusing zero-sized inputs.
-fn op_output_shape(op: &Op, ins: &[Shape]) -> Result<Shape> {
+pub(crate) fn op_output_shape(op: &Op, ins: &[Shape]) -> Result<Shape> {
     for &s in ins {
         nonzero(op.kind(), "input", s)?;
     }

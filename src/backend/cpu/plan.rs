@@ -11,6 +11,7 @@
 
 use super::conv::{self, ConvScratch};
 use super::ops;
+use super::transformer;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
@@ -119,7 +120,7 @@ impl CpuPlan {
                         scratch.reserve_separable(shapes[d.inputs[0]], dw, pw);
                     }
                 }
-                (Op::Conv2d(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
+                (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
                 (Op::ConvTranspose2d(c), Some(xs)) => scratch.reserve_conv_transpose2d(xs, c),
                 _ => {}
             }
@@ -322,6 +323,19 @@ impl CpuPlan {
             }
             Op::Softmax => ops::softmax_channels_into(value(src.unwrap()), xs.unwrap(), out),
             Op::Dropout { .. } => out.copy_from_slice(value(src.unwrap())),
+            Op::Linear(c) => {
+                let x = value(src.unwrap());
+                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
+            }
+            Op::LayerNorm(ln) => {
+                transformer::layer_norm_into(value(src.unwrap()), xs.unwrap(), ln, out)
+            }
+            Op::Gelu => transformer::gelu_into(value(src.unwrap()), out),
+            Op::Attention { heads } => {
+                let kv = node.inputs[1];
+                let (qv, kvv) = (value(node.inputs[0]), value(kv));
+                transformer::attention_into(qv, xs.unwrap(), kvv, self.shapes[kv], *heads, out)
+            }
         }
     }
 }

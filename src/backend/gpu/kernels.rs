@@ -24,6 +24,22 @@ pub const CONV_POINTWISE: &str = include_str!("../../../shaders/conv2d_pointwise
 pub const CONV_DEPTHWISE: &str = include_str!("../../../shaders/conv2d_depthwise.wgsl");
 /// Transposed conv (`shaders/conv_transpose2d.wgsl`).
 pub const CONV_TRANSPOSE: &str = include_str!("../../../shaders/conv_transpose2d.wgsl");
+/// LayerNorm over each token's channels (`shaders/layer_norm.wgsl`).
+pub const LAYER_NORM: &str = include_str!("../../../shaders/layer_norm.wgsl");
+/// Exact-erf GELU (`shaders/gelu.wgsl`).
+pub const GELU: &str = include_str!("../../../shaders/gelu.wgsl");
+/// Flash-style multi-head attention (`shaders/attention.wgsl`).
+pub const ATTENTION: &str = include_str!("../../../shaders/attention.wgsl");
+
+/// Largest head size the attention kernel is specialised for (its accumulator lives in
+/// registers).
+pub const ATTENTION_MAX_HEAD: usize = 256;
+
+/// Keys per workgroup-memory tile of the attention kernel for head size `d`: as many as keep
+/// the key and value tiles at 8 KiB together (at most 32, at least 1).
+pub fn attention_key_tile(d: usize) -> u32 {
+    (1024 / d.max(1)).clamp(1, 32) as u32
+}
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
 /// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted

@@ -560,6 +560,66 @@ impl<'a> Compiler<'a> {
                 let grid = self.grid(n * h * w)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
             }
+            Op::Linear(conv) => self.conv2d(&g.nodes[id].name, what, conv, ins[0], out),
+            Op::LayerNorm(ln) => {
+                let tokens = oshape[0] * h * w;
+                let pairs: Vec<f32> = ln
+                    .gamma
+                    .iter()
+                    .zip(&ln.beta)
+                    .flat_map(|(&g, &b)| [g, b])
+                    .collect();
+                let u = self.uniform(&[tokens as u32, c as u32, (h * w) as u32, ln.eps.to_bits()]);
+                let k = self.constant("layer norm affine", &pairs);
+                let p = self.pipeline(
+                    "layer_norm",
+                    kernels::LAYER_NORM,
+                    "layer_norm",
+                    &[("WG", wg)],
+                )?;
+                let grid = self.grid(tokens)?;
+                self.step(
+                    what,
+                    p,
+                    u,
+                    &[(3, k)],
+                    &[(1, ins[0].0, len), (2, ob, len)],
+                    grid,
+                )
+            }
+            Op::Gelu => {
+                let u = self.uniform(&[len as u32, 0, 0, 0]);
+                let p = self.pipeline("gelu", kernels::GELU, "gelu", &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
+            }
+            Op::Attention { heads } => {
+                let d = c / heads;
+                if d > kernels::ATTENTION_MAX_HEAD {
+                    return Err(Error::Shape(format!(
+                        "{what}: head size {d} exceeds the {} the GPU attention kernel supports",
+                        kernels::ATTENTION_MAX_HEAD
+                    )));
+                }
+                let (kvb, kvs) = ins[1];
+                let (l, s) = (h * w, kvs[2] * kvs[3]);
+                let scale = 1.0 / (d as f32).sqrt();
+                let u = self.uniform(&[l as u32, s as u32, c as u32, scale.to_bits()]);
+                let tk = kernels::attention_key_tile(d);
+                let p = self.pipeline(
+                    "attention",
+                    kernels::ATTENTION,
+                    "attention",
+                    &[("WG", wg), ("D", d as u32), ("TK", tk)],
+                )?;
+                let grid = (
+                    l.div_ceil(wg as usize) as u32,
+                    *heads as u32,
+                    oshape[0] as u32,
+                );
+                let acts = [(1, ins[0].0, len), (2, ob, len), (3, kvb, numel(&kvs))];
+                self.step(what, p, u, &[], &acts, grid)
+            }
         }
     }
 

@@ -238,6 +238,12 @@ impl Builder {
         )
     }
 
+    /// The seeded generator every initial value is drawn from (for builders with layers of
+    /// their own, e.g. the transformer blocks of `mit`).
+    pub fn rng(&mut self) -> &mut StdRng {
+        &mut self.rng
+    }
+
     /// Finishes the graph with `outputs` as its outputs.
     pub fn finish(mut self, outputs: &[NodeId]) -> Graph {
         for &o in outputs {

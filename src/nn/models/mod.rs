@@ -23,6 +23,8 @@ pub mod toolnet_h;
 pub mod unet;
 pub mod width_inference;
 pub mod wnet;
+// Transformer encoders and the CMX family (seed 001 §4.1.5).
+pub mod mit;
 
 pub use receptive_field::receptive_field;
 

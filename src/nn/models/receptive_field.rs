@@ -5,7 +5,8 @@
 //! adjacent output pixels) follow `r' = r + (k − 1)·j`, `j' = j·s` for a `k×k` stride-`s`
 //! conv (max-pool: `k = s = 2`); element-wise ops keep them; merges (concat, add) take the
 //! largest field of their inputs; a resize keeps the field (every output pixel copies or
-//! blends input pixels of the same field) and rescales the jump by `in/out`.
+//! blends input pixels of the same field) and rescales the jump by `in/out`; per-token ops
+//! (linear, layer norm, GELU) keep them, and attention makes the field unbounded.
 
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, NodeId, Op};
@@ -80,6 +81,14 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
             | Op::Affine { .. }
             | Op::Softmax
             | Op::Dropout { .. } => first.expect("element-wise op has an input"),
+            Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu => {
+                first.expect("per-token op has an input")
+            }
+            // Every query sees every key: the field is the whole input.
+            Op::Attention { .. } => {
+                let [_, _, j_h, j_w] = first.expect("attention has inputs");
+                [f64::INFINITY, f64::INFINITY, j_h, j_w]
+            }
         };
         rf.push(v);
     }

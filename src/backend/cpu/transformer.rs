@@ -1,0 +1,219 @@
+//! The token ops of the transformer models (SegFormer MiT, CMX; seed 001 §4.1.5): a linear
+//! layer per token, LayerNorm over a token's channels, exact-erf GELU and multi-head
+//! attention. Tokens live in the NCHW tensor as `N×C×H×W`, token `t = y·W + x` holding the
+//! `C` values of pixel `(y, x)`; the GPU kernels in `shaders/layer_norm.wgsl`,
+//! `shaders/gelu.wgsl` and `shaders/attention.wgsl` implement the same semantics.
+
+use super::ops::op_output_shape;
+use crate::error::Result;
+use crate::nn::graph::{LayerNorm, Op};
+use crate::tensor::{Shape, Tensor};
+use rayon::prelude::*;
+
+/// Tokens per rayon task of the per-token kernels.
+const TOKENS: usize = 1024;
+/// Elements per rayon task of GELU.
+const CHUNK: usize = 16 * 1024;
+
+/// GELU of one value, `x·(1 + erf(x/√2))/2`, with `erf` in f64 (PyTorch's exact form).
+#[inline]
+pub fn gelu(x: f32) -> f32 {
+    let x = x as f64;
+    (0.5 * x * (1.0 + libm::erf(x * std::f64::consts::FRAC_1_SQRT_2))) as f32
+}
+
+/// GELU (exact erf form) on every element.
+pub fn gelu_tensor(x: &Tensor) -> Tensor {
+    let mut out = Tensor::zeros(x.shape());
+    gelu_into(x.data(), out.data_mut());
+    out
+}
+
+/// LayerNorm over the channels of every token of `x` (`N×C×H×W`).
+pub fn layer_norm(x: &Tensor, ln: &LayerNorm) -> Result<Tensor> {
+    op_output_shape(&Op::LayerNorm(ln.clone()), &[x.shape()])?;
+    let mut out = Tensor::zeros(x.shape());
+    layer_norm_into(x.data(), x.shape(), ln, out.data_mut());
+    Ok(out)
+}
+
+/// Multi-head attention of queries `q` (`N×C×H×W`) over keys and values `kv` (`N×2C×h×w`)
+/// with `heads` heads (see [`Op::Attention`]).
+pub fn attention(q: &Tensor, kv: &Tensor, heads: usize) -> Result<Tensor> {
+    let os = op_output_shape(&Op::Attention { heads }, &[q.shape(), kv.shape()])?;
+    let mut out = Tensor::zeros(os);
+    attention_into(
+        q.data(),
+        q.shape(),
+        kv.data(),
+        kv.shape(),
+        heads,
+        out.data_mut(),
+    );
+    Ok(out)
+}
+
+/// GELU of `x` into `out` (same length).
+pub(crate) fn gelu_into(x: &[f32], out: &mut [f32]) {
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(o, xi)| {
+            for (d, &v) in o.iter_mut().zip(xi) {
+                *d = gelu(v);
+            }
+        });
+}
+
+/// Per-token mean and `1/√(σ² + ε)` of `x` (shape `xs`), two passes over the channels in
+/// f64: `(mean, inv_std)` for every `(n, token)`, token-major within each image.
+pub(crate) fn token_stats(x: &[f32], xs: Shape, eps: f32) -> Vec<(f32, f32)> {
+    let [n, c, h, w] = xs;
+    let plane = h * w;
+    let mut stats = vec![(0.0f32, 0.0f32); n * plane];
+    stats
+        .par_chunks_mut(plane)
+        .enumerate()
+        .flat_map(|(b, st)| {
+            st.par_chunks_mut(TOKENS)
+                .enumerate()
+                .map(move |(k, s)| (b, k, s))
+        })
+        .for_each(|(b, k, st)| {
+            let t0 = k * TOKENS;
+            let img = &x[b * c * plane..(b + 1) * c * plane];
+            let len = st.len();
+            let mut sum = vec![0.0f64; len];
+            for ch in 0..c {
+                let row = &img[ch * plane + t0..ch * plane + t0 + len];
+                for (s, &v) in sum.iter_mut().zip(row) {
+                    *s += v as f64;
+                }
+            }
+            let mean: Vec<f64> = sum.iter().map(|s| s / c as f64).collect();
+            let mut var = vec![0.0f64; len];
+            for ch in 0..c {
+                let row = &img[ch * plane + t0..ch * plane + t0 + len];
+                for ((s, &v), &m) in var.iter_mut().zip(row).zip(&mean) {
+                    let d = v as f64 - m;
+                    *s += d * d;
+                }
+            }
+            for ((s, &m), &v) in st.iter_mut().zip(&mean).zip(&var) {
+                *s = (m as f32, (1.0 / (v / c as f64 + eps as f64).sqrt()) as f32);
+            }
+        });
+    stats
+}
+
+/// LayerNorm of `x` (shape `xs`) into `out`.
+pub(crate) fn layer_norm_into(x: &[f32], xs: Shape, ln: &LayerNorm, out: &mut [f32]) {
+    let [_, c, h, w] = xs;
+    let plane = h * w;
+    let stats = token_stats(x, xs, ln.eps);
+    out.par_chunks_mut(plane)
+        .zip(x.par_chunks(plane))
+        .enumerate()
+        .for_each(|(i, (o, xi))| {
+            let (b, ch) = (i / c, i % c);
+            let (g, be) = (ln.gamma[ch], ln.beta[ch]);
+            let st = &stats[b * plane..(b + 1) * plane];
+            for ((d, &v), &(m, inv)) in o.iter_mut().zip(xi).zip(st) {
+                *d = (v - m) * inv * g + be;
+            }
+        });
+}
+
+/// The `d` channels of head `head` of every token of image `b`, gathered token-major
+/// (`[tokens, d]`) from channel offset `c0` of an `N×C'×…` tensor with `plane` tokens.
+pub(crate) fn gather_head(
+    x: &[f32],
+    channels: usize,
+    plane: usize,
+    b: usize,
+    c0: usize,
+    d: usize,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; plane * d];
+    let img = &x[b * channels * plane..(b + 1) * channels * plane];
+    for e in 0..d {
+        let row = &img[(c0 + e) * plane..(c0 + e + 1) * plane];
+        for (t, &v) in row.iter().enumerate() {
+            out[t * d + e] = v;
+        }
+    }
+    out
+}
+
+/// Softmax weights of one query `qi` (`d` values) over the keys `k` (`[s, d]`), scaled by
+/// `scale`, into `p` (`s` values); max-subtracted in f32, normalised.
+#[inline]
+pub(crate) fn attention_row(qi: &[f32], k: &[f32], scale: f32, p: &mut [f32]) {
+    let d = qi.len();
+    let mut m = f32::NEG_INFINITY;
+    for (j, pj) in p.iter_mut().enumerate() {
+        let kj = &k[j * d..(j + 1) * d];
+        let s: f32 = qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f32>() * scale;
+        *pj = s;
+        m = m.max(s);
+    }
+    let mut sum = 0.0f32;
+    for pj in p.iter_mut() {
+        *pj = (*pj - m).exp();
+        sum += *pj;
+    }
+    let inv = 1.0 / sum;
+    for pj in p.iter_mut() {
+        *pj *= inv;
+    }
+}
+
+/// Attention of `q` (shape `qs`) over `kv` (shape `kvs`) with `heads` heads into `out`
+/// (shape `qs`): per (image, head), the head's queries, keys and values are gathered
+/// token-major, then each query row is scored, soft-maxed and mixed independently.
+pub(crate) fn attention_into(
+    q: &[f32],
+    qs: Shape,
+    kv: &[f32],
+    kvs: Shape,
+    heads: usize,
+    out: &mut [f32],
+) {
+    let [n, c, h, w] = qs;
+    let (l, s) = (h * w, kvs[2] * kvs[3]);
+    let d = c / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    // Per (image, head): the output rows, token-major `[l, d]`.
+    let rows: Vec<Vec<f32>> = (0..n * heads)
+        .into_par_iter()
+        .map(|bh| {
+            let (b, hd) = (bh / heads, bh % heads);
+            let qh = gather_head(q, c, l, b, hd * d, d);
+            let kh = gather_head(kv, 2 * c, s, b, hd * d, d);
+            let vh = gather_head(kv, 2 * c, s, b, c + hd * d, d);
+            let mut o = vec![0.0f32; l * d];
+            o.par_chunks_mut(TOKENS * d)
+                .enumerate()
+                .for_each(|(chunk, oc)| {
+                    let mut p = vec![0.0f32; s];
+                    for (r, orow) in oc.chunks_mut(d).enumerate() {
+                        let i = chunk * TOKENS + r;
+                        attention_row(&qh[i * d..(i + 1) * d], &kh, scale, &mut p);
+                        for (j, &pj) in p.iter().enumerate() {
+                            for (a, &v) in orow.iter_mut().zip(&vh[j * d..(j + 1) * d]) {
+                                *a += pj * v;
+                            }
+                        }
+                    }
+                });
+            o
+        })
+        .collect();
+    out.par_chunks_mut(l).enumerate().for_each(|(i, plane)| {
+        let (b, ch) = (i / c, i % c);
+        let (hd, e) = (ch / d, ch % d);
+        let o = &rows[b * heads + hd];
+        for (t, v) in plane.iter_mut().enumerate() {
+            *v = o[t * d + e];
+        }
+    });
+}

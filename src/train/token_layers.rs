@@ -1,0 +1,176 @@
+//! Reverse-mode gradients of the transformer token ops (seed 001 §4.1.5): LayerNorm over a
+//! token's channels, exact-erf GELU and multi-head attention. Their forwards are the CPU
+//! backend's (`crate::backend::cpu::transformer`); the linear layer's backward is the 1×1
+//! conv's.
+
+use crate::backend::cpu::transformer::{attention_row, gather_head, token_stats};
+use crate::nn::graph::LayerNorm;
+use crate::tensor::Tensor;
+use rayon::prelude::*;
+
+/// Gradient of LayerNorm: with `x̂ = (x − μ)·r` and `g = ∂L/∂y · γ`,
+/// `∂L/∂x = r·(g − mean(g) − x̂·mean(g·x̂))` over each token's channels; `∂L/∂γ += Σ ∂L/∂y·x̂`,
+/// `∂L/∂β += Σ ∂L/∂y` when `dparams` is given.
+pub(crate) fn layer_norm_backward(
+    ln: &LayerNorm,
+    x: &Tensor,
+    dy: &Tensor,
+    dparams: Option<(&mut [f32], &mut [f32])>,
+) -> Tensor {
+    let xs = x.shape();
+    let [n, c, h, w] = xs;
+    let plane = h * w;
+    let stats = token_stats(x.data(), xs, ln.eps);
+    let (xd, gd) = (x.data(), dy.data());
+    let at = |b: usize, ch: usize, t: usize| (b * c + ch) * plane + t;
+    let mut dx = vec![0.0f32; x.len()];
+    // Per image: the token sums of g and g·x̂, then dx.
+    dx.par_chunks_mut(c * plane)
+        .enumerate()
+        .for_each(|(b, dxb)| {
+            let st = &stats[b * plane..(b + 1) * plane];
+            let mut sg = vec![0.0f64; plane];
+            let mut sgx = vec![0.0f64; plane];
+            for ch in 0..c {
+                for t in 0..plane {
+                    let (m, r) = st[t];
+                    let xhat = (xd[at(b, ch, t)] - m) * r;
+                    let g = gd[at(b, ch, t)] * ln.gamma[ch];
+                    sg[t] += g as f64;
+                    sgx[t] += (g * xhat) as f64;
+                }
+            }
+            for ch in 0..c {
+                for t in 0..plane {
+                    let (m, r) = st[t];
+                    let xhat = (xd[at(b, ch, t)] - m) * r;
+                    let g = gd[at(b, ch, t)] * ln.gamma[ch];
+                    let mg = (sg[t] / c as f64) as f32;
+                    let mgx = (sgx[t] / c as f64) as f32;
+                    dxb[ch * plane + t] = r * (g - mg - xhat * mgx);
+                }
+            }
+        });
+    if let Some((dg, db)) = dparams {
+        let sums: Vec<(f64, f64)> = (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let (mut sg, mut sb) = (0.0f64, 0.0f64);
+                for b in 0..n {
+                    for t in 0..plane {
+                        let (m, r) = stats[b * plane + t];
+                        let xhat = (xd[at(b, ch, t)] - m) * r;
+                        sg += (gd[at(b, ch, t)] * xhat) as f64;
+                        sb += gd[at(b, ch, t)] as f64;
+                    }
+                }
+                (sg, sb)
+            })
+            .collect();
+        for (ch, (sg, sb)) in sums.into_iter().enumerate() {
+            dg[ch] += sg as f32;
+            db[ch] += sb as f32;
+        }
+    }
+    Tensor::new(xs, dx).expect("same shape")
+}
+
+/// Gradient of exact GELU: `∂y/∂x = Φ(x) + x·φ(x)`.
+pub(crate) fn gelu_backward(x: &Tensor, dy: &Tensor) -> Tensor {
+    let data = x
+        .data()
+        .par_iter()
+        .zip(dy.data().par_iter())
+        .map(|(&v, &g)| {
+            let v = v as f64;
+            let cdf = 0.5 * (1.0 + libm::erf(v * std::f64::consts::FRAC_1_SQRT_2));
+            let pdf = (-0.5 * v * v).exp() / (2.0 * std::f64::consts::PI).sqrt();
+            (g as f64 * (cdf + v * pdf)) as f32
+        })
+        .collect();
+    Tensor::new(x.shape(), data).expect("same shape")
+}
+
+/// Gradients of attention with respect to its queries `q` (`N×C×H×W`) and packed keys and
+/// values `kv` (`N×2C×h×w`). The softmax rows are recomputed per query (nothing of the
+/// forward is kept): with `p = softmax(q_i·Kᵀ·s)`, `∂L/∂v_j += p_j·∂L/∂o_i`,
+/// `∂p_j = ∂L/∂o_i·v_j`, `∂z_j = p_j·(∂p_j − Σ_k p_k·∂p_k)`, `∂L/∂q_i = s·Σ_j ∂z_j·k_j`,
+/// `∂L/∂k_j += s·∂z_j·q_i`.
+pub(crate) fn attention_backward(
+    q: &Tensor,
+    kv: &Tensor,
+    heads: usize,
+    dout: &Tensor,
+) -> (Tensor, Tensor) {
+    let [n, c, h, w] = q.shape();
+    let kvs = kv.shape();
+    let (l, s) = (h * w, kvs[2] * kvs[3]);
+    let d = c / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    // Per (image, head): token-major dq [l, d], dk [s, d], dv [s, d].
+    let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = (0..n * heads)
+        .into_par_iter()
+        .map(|bh| {
+            let (b, hd) = (bh / heads, bh % heads);
+            let qh = gather_head(q.data(), c, l, b, hd * d, d);
+            let kh = gather_head(kv.data(), 2 * c, s, b, hd * d, d);
+            let vh = gather_head(kv.data(), 2 * c, s, b, c + hd * d, d);
+            let doh = gather_head(dout.data(), c, l, b, hd * d, d);
+            let mut dq = vec![0.0f32; l * d];
+            let mut dk = vec![0.0f32; s * d];
+            let mut dv = vec![0.0f32; s * d];
+            let mut p = vec![0.0f32; s];
+            let mut dz = vec![0.0f32; s];
+            for i in 0..l {
+                let qi = &qh[i * d..(i + 1) * d];
+                let doi = &doh[i * d..(i + 1) * d];
+                attention_row(qi, &kh, scale, &mut p);
+                let mut dot = 0.0f32;
+                for j in 0..s {
+                    let vj = &vh[j * d..(j + 1) * d];
+                    let dp: f32 = doi.iter().zip(vj).map(|(a, b)| a * b).sum();
+                    dz[j] = dp;
+                    dot += p[j] * dp;
+                    for (a, &g) in dv[j * d..(j + 1) * d].iter_mut().zip(doi) {
+                        *a += p[j] * g;
+                    }
+                }
+                let dqi = &mut dq[i * d..(i + 1) * d];
+                for j in 0..s {
+                    let z = p[j] * (dz[j] - dot) * scale;
+                    let kj = &kh[j * d..(j + 1) * d];
+                    for (a, &k) in dqi.iter_mut().zip(kj) {
+                        *a += z * k;
+                    }
+                    for (a, &qv) in dk[j * d..(j + 1) * d].iter_mut().zip(qi) {
+                        *a += z * qv;
+                    }
+                }
+            }
+            (dq, dk, dv)
+        })
+        .collect();
+    let mut dq = vec![0.0f32; q.len()];
+    let mut dkv = vec![0.0f32; kv.len()];
+    for (bh, (pq, pk, pv)) in parts.iter().enumerate() {
+        let (b, hd) = (bh / heads, bh % heads);
+        for e in 0..d {
+            let qrow = &mut dq[(b * c + hd * d + e) * l..][..l];
+            for (t, v) in qrow.iter_mut().enumerate() {
+                *v = pq[t * d + e];
+            }
+            let krow = &mut dkv[(b * 2 * c + hd * d + e) * s..][..s];
+            for (t, v) in krow.iter_mut().enumerate() {
+                *v = pk[t * d + e];
+            }
+            let vrow = &mut dkv[(b * 2 * c + c + hd * d + e) * s..][..s];
+            for (t, v) in vrow.iter_mut().enumerate() {
+                *v = pv[t * d + e];
+            }
+        }
+    }
+    (
+        Tensor::new(q.shape(), dq).expect("query shape"),
+        Tensor::new(kvs, dkv).expect("key/value shape"),
+    )
+}
