@@ -115,6 +115,69 @@ fn attention_ref(q: &Tensor, kv: &Tensor, heads: usize) -> Vec<f64> {
     out
 }
 
+/// CMX's `CrossAttention` core: `ctx = softmax(kᵀ·v·d^−½, dim=-2)`, `out = q·ctx` per head.
+fn channel_attention_ref(q: &Tensor, kv: &Tensor, heads: usize) -> Vec<f64> {
+    let (qs, ks) = (q.shape(), kv.shape());
+    let [n, c, h, w] = qs;
+    let (l, s) = (h * w, ks[2] * ks[3]);
+    let d = c / heads;
+    let scale = (d as f64).powf(-0.5);
+    let mut out = vec![0.0; q.len()];
+    for b in 0..n {
+        for hd in 0..heads {
+            let z = |a: usize, e: usize| {
+                (0..s)
+                    .map(|t| {
+                        kv.data()[at(ks, b, hd * d + a, t)] as f64
+                            * kv.data()[at(ks, b, c + hd * d + e, t)] as f64
+                    })
+                    .sum::<f64>()
+                    * scale
+            };
+            for e in 0..d {
+                let col: Vec<f64> = (0..d).map(|a| z(a, e)).collect();
+                let m = col.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let sum: f64 = col.iter().map(|v| (v - m).exp()).sum();
+                for t in 0..l {
+                    out[at(qs, b, hd * d + e, t)] = (0..d)
+                        .map(|a| {
+                            q.data()[at(qs, b, hd * d + a, t)] as f64 * (col[a] - m).exp() / sum
+                        })
+                        .sum();
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn channel_attention_and_slice_match_f64_references() {
+    for (heads, qs, kvs) in [
+        (1, [1, 4, 3, 5], [1, 8, 3, 5]),
+        (2, [2, 6, 5, 3], [2, 12, 2, 7]),
+    ] {
+        let q = Tensor::random(qs, 20, -1.5, 1.5);
+        let kv = Tensor::random(kvs, 21, -1.5, 1.5);
+        let got = transformer::channel_attention(&q, &kv, heads).unwrap();
+        close(
+            &format!("channel attention {heads} heads {qs:?}"),
+            &got,
+            &channel_attention_ref(&q, &kv, heads),
+        );
+    }
+    let x = Tensor::random([2, 7, 3, 5], 22, -1.0, 1.0);
+    let s = x.shape();
+    let got = transformer::slice(&x, 2, 4).unwrap();
+    let want: Vec<f64> = (0..2)
+        .flat_map(|b| (2..6).flat_map(move |ch| (0..15).map(move |t| (b, ch, t))))
+        .map(|(b, ch, t)| x.data()[at(s, b, ch, t)] as f64)
+        .collect();
+    close("slice 2..6", &got, &want);
+    let e = transformer::slice(&x, 5, 3).unwrap_err();
+    assert!(e.to_string().contains("outside the 7 channels"), "{e}");
+}
+
 #[test]
 fn layer_norm_matches_f64_reference() {
     let ln = layer_norm(7, 1);
@@ -306,4 +369,32 @@ fn attention_gpu_matches_cpu_across_key_tiles() {
             &[q, kv],
         );
     }
+}
+
+#[test]
+fn channel_attention_and_slice_gpu_match_cpu() {
+    let Some(gpu) = gpu("channel attention") else {
+        return;
+    };
+    for (heads, qs, kvs) in [
+        (2, [2, 6, 5, 3], [2, 12, 2, 7]),
+        (5, [1, 160, 7, 9], [1, 320, 7, 9]),
+    ] {
+        let q = Tensor::random(qs, 23, -1.0, 1.0);
+        let kv = Tensor::random(kvs, 24, -1.0, 1.0);
+        let g = single(Op::ChannelAttention { heads }, &[qs[1], kvs[1]]);
+        parity(
+            &format!("channel attention {heads}×{qs:?}"),
+            &gpu,
+            &g,
+            &[q, kv],
+        );
+    }
+    let x = Tensor::random([2, 7, 9, 5], 25, -1.0, 1.0);
+    parity(
+        "slice 3..7",
+        &gpu,
+        &single(Op::Slice { start: 3, len: 4 }, &[7]),
+        &[x],
+    );
 }

@@ -46,7 +46,8 @@ fn op(op: &Op) -> Value {
         }),
         Op::LayerNorm(ln) => json!({ "channels": ln.channels(), "eps": ln.eps }),
         Op::Gelu => json!({}),
-        Op::Attention { heads } => json!({ "heads": heads }),
+        Op::Attention { heads } | Op::ChannelAttention { heads } => json!({ "heads": heads }),
+        Op::Slice { start, len } => json!({ "start": start, "len": len }),
     }
 }
 

@@ -378,6 +378,14 @@ pub enum Op {
     /// SegFormer's `kv` linear layer packs them). Head `k` uses channels `k·d..(k+1)·d`,
     /// `d = C/heads`; output `N×C×H×W` with `out_i = Σ_j softmax_j(q_i·k_j/√d)·v_j` per head.
     Attention { heads: usize },
+    /// Channels `start..start + len` of the input (PyTorch `x[:, start:start + len]`, e.g. the
+    /// halves of `chunk(2, dim=-1)` on tokens).
+    Slice { start: usize, len: usize },
+    /// CMX's channel-context attention (`CrossAttention` of its FFM): inputs `q` (`N×C×H×W`)
+    /// and `kv` (`N×2C×h×w`, keys then values). Per head (`d = C/heads` channels) the
+    /// `d×d` context `softmax_a(Σ_t k_{t,a}·v_{t,b}·d^−½)` (softmax over the key channel `a`,
+    /// PyTorch `dim=-2`) is applied to every query token: `out_{t,b} = Σ_a q_{t,a}·ctx_{a,b}`.
+    ChannelAttention { heads: usize },
 }
 
 /// How many inputs an op reads.
@@ -436,6 +444,8 @@ impl Op {
             Op::LayerNorm(_) => "layer_norm",
             Op::Gelu => "gelu",
             Op::Attention { .. } => "attention",
+            Op::Slice { .. } => "slice",
+            Op::ChannelAttention { .. } => "channel_attention",
         }
     }
 
@@ -456,6 +466,8 @@ impl Op {
             Op::Add => Arity::Exactly(2),
             Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu => Arity::Exactly(1),
             Op::Attention { .. } => Arity::Exactly(2),
+            Op::Slice { .. } => Arity::Exactly(1),
+            Op::ChannelAttention { .. } => Arity::Exactly(2),
         }
     }
 
@@ -486,8 +498,10 @@ impl Op {
             Op::Linear(c) => validate_linear(c),
             Op::LayerNorm(ln) => ln.validate(),
             Op::Gelu => Ok(()),
-            Op::Attention { heads: 0 } => Err("0 heads".into()),
-            Op::Attention { .. } => Ok(()),
+            Op::Attention { heads: 0 } | Op::ChannelAttention { heads: 0 } => Err("0 heads".into()),
+            Op::Attention { .. } | Op::ChannelAttention { .. } => Ok(()),
+            Op::Slice { len: 0, .. } => Err("empty channel slice".into()),
+            Op::Slice { .. } => Ok(()),
         }
     }
 
@@ -592,20 +606,32 @@ impl Op {
                 ins[0]
             }
             Op::Gelu => ins[0],
-            Op::Attention { heads } => {
+            Op::Attention { heads } | Op::ChannelAttention { heads } => {
                 let ([n, c, _, _], kv) = (ins[0], ins[1]);
+                let kind = self.kind();
                 if !c.is_multiple_of(*heads) {
                     return Err(Error::Shape(format!(
-                        "attention: {c} query channels do not split into {heads} heads"
+                        "{kind}: {c} query channels do not split into {heads} heads"
                     )));
                 }
                 if kv[0] != n || Some(kv[1]) != c.checked_mul(2) {
                     return Err(Error::Shape(format!(
-                        "attention: keys/values {kv:?} must have the queries' batch {n} and \
+                        "{kind}: keys/values {kv:?} must have the queries' batch {n} and \
                          2·{c} channels (keys, then values)"
                     )));
                 }
                 ins[0]
+            }
+            Op::Slice { start, len } => {
+                let [n, c, h, w] = ins[0];
+                if start.checked_add(*len).is_none_or(|end| end > c) {
+                    return Err(Error::Shape(format!(
+                        "slice: channels {start}..{start}+{len} are outside the {c} channels of \
+                         {:?}",
+                        ins[0]
+                    )));
+                }
+                [n, *len, h, w]
             }
         };
         if shape.contains(&0) {
@@ -646,6 +672,13 @@ impl Op {
                 let s = ins[1][2].checked_mul(ins[1][3])?;
                 product(&[2, b, c, h, w, s])
             }
+            // kᵀ·v over the keys and q·ctx over the queries: (S + L)·C·d multiply-accumulates.
+            Op::ChannelAttention { heads } => {
+                let [b, c, h, w] = out;
+                let s = ins[1][2].checked_mul(ins[1][3])?;
+                let tokens = s.checked_add(h.checked_mul(w)?)?;
+                product(&[b, c, c / heads, tokens])
+            }
             Op::Input { .. }
             | Op::BatchNorm(_)
             | Op::Activation(_)
@@ -657,7 +690,8 @@ impl Op {
             | Op::Softmax
             | Op::Dropout { .. }
             | Op::LayerNorm(_)
-            | Op::Gelu => Some(0),
+            | Op::Gelu
+            | Op::Slice { .. } => Some(0),
         }
     }
 
@@ -712,7 +746,9 @@ impl Op {
             | Op::Softmax
             | Op::Dropout { .. }
             | Op::Gelu
-            | Op::Attention { .. } => vec![],
+            | Op::Attention { .. }
+            | Op::Slice { .. }
+            | Op::ChannelAttention { .. } => vec![],
         }
     }
 
@@ -766,7 +802,9 @@ impl Op {
             | Op::Softmax
             | Op::Dropout { .. }
             | Op::Gelu
-            | Op::Attention { .. } => vec![],
+            | Op::Attention { .. }
+            | Op::Slice { .. }
+            | Op::ChannelAttention { .. } => vec![],
         }
     }
 

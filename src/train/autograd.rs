@@ -164,6 +164,11 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             Op::LayerNorm(ln) => (transformer::layer_norm(x(0), ln)?, Cache::None),
             Op::Gelu => (transformer::gelu_tensor(x(0)), Cache::None),
             Op::Attention { heads } => (transformer::attention(x(0), x(1), *heads)?, Cache::None),
+            Op::Slice { start, len } => (transformer::slice(x(0), *start, *len)?, Cache::None),
+            Op::ChannelAttention { heads } => (
+                transformer::channel_attention(x(0), x(1), *heads)?,
+                Cache::None,
+            ),
         };
         values.push(value);
         caches.push(cache);
@@ -319,6 +324,14 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
             Op::Gelu => input_grads[0] = Some(token_layers::gelu_backward(x(0), &dy)),
             Op::Attention { heads } => {
                 let (dq, dkv) = token_layers::attention_backward(x(0), x(1), *heads, &dy);
+                input_grads[0] = Some(dq);
+                input_grads[1] = Some(dkv);
+            }
+            Op::Slice { start, .. } => {
+                input_grads[0] = Some(token_layers::slice_backward(&dy, x(0).shape(), *start));
+            }
+            Op::ChannelAttention { heads } => {
+                let (dq, dkv) = token_layers::channel_attention_backward(x(0), x(1), *heads, &dy);
                 input_grads[0] = Some(dq);
                 input_grads[1] = Some(dkv);
             }

@@ -1,5 +1,6 @@
 //! Reverse-mode gradients of the transformer token ops (seed 001 §4.1.5): LayerNorm over a
-//! token's channels, exact-erf GELU and multi-head attention. Their forwards are the CPU
+//! token's channels, exact-erf GELU, multi-head attention, channel slices and CMX's
+//! channel-context attention. Their forwards are the CPU
 //! backend's (`crate::backend::cpu::transformer`); the linear layer's backward is the 1×1
 //! conv's.
 
@@ -150,8 +151,102 @@ pub(crate) fn attention_backward(
             (dq, dk, dv)
         })
         .collect();
-    let mut dq = vec![0.0f32; q.len()];
-    let mut dkv = vec![0.0f32; kv.len()];
+    scatter_heads(q.shape(), kvs, heads, &parts)
+}
+
+/// Gradient of a channel slice: `∂L/∂y` placed at channels `start..start + len` of a zero
+/// tensor of the input's shape `xs`.
+pub(crate) fn slice_backward(dy: &Tensor, xs: crate::tensor::Shape, start: usize) -> Tensor {
+    let [n, c, h, w] = xs;
+    let plane = h * w;
+    let len = dy.c();
+    let mut dx = vec![0.0f32; n * c * plane];
+    for b in 0..n {
+        let src = &dy.data()[b * len * plane..(b + 1) * len * plane];
+        dx[(b * c + start) * plane..(b * c + start + len) * plane].copy_from_slice(src);
+    }
+    Tensor::new(xs, dx).expect("input shape")
+}
+
+/// Gradients of CMX's channel-context attention with respect to `q` and `kv`. Per head, with
+/// `z = s·Kᵀ·V`, `P = softmax` over each column of `z` and `O = Q·P`: `∂Q = ∂O·Pᵀ`,
+/// `∂P = Qᵀ·∂O`, `∂z_{a,b} = P_{a,b}·(∂P_{a,b} − Σ_a' P_{a',b}·∂P_{a',b})`,
+/// `∂K = s·V·∂zᵀ`, `∂V = s·K·∂z`.
+pub(crate) fn channel_attention_backward(
+    q: &Tensor,
+    kv: &Tensor,
+    heads: usize,
+    dout: &Tensor,
+) -> (Tensor, Tensor) {
+    use crate::backend::cpu::transformer::channel_context;
+    let [n, c, h, w] = q.shape();
+    let kvs = kv.shape();
+    let (l, s) = (h * w, kvs[2] * kvs[3]);
+    let d = c / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = (0..n * heads)
+        .into_par_iter()
+        .map(|bh| {
+            let (b, hd) = (bh / heads, bh % heads);
+            let qh = gather_head(q.data(), c, l, b, hd * d, d);
+            let kh = gather_head(kv.data(), 2 * c, s, b, hd * d, d);
+            let vh = gather_head(kv.data(), 2 * c, s, b, c + hd * d, d);
+            let doh = gather_head(dout.data(), c, l, b, hd * d, d);
+            let p = channel_context(&kh, &vh, d, scale);
+            // ∂Q = ∂O·Pᵀ, ∂P = Qᵀ·∂O.
+            let mut dq = vec![0.0f32; l * d];
+            let mut dp = vec![0.0f64; d * d];
+            for t in 0..l {
+                let (qt, dot) = (&qh[t * d..(t + 1) * d], &doh[t * d..(t + 1) * d]);
+                for a in 0..d {
+                    let row = &p[a * d..(a + 1) * d];
+                    dq[t * d + a] = row.iter().zip(dot).map(|(x, y)| x * y).sum();
+                    for (g, &o) in dp[a * d..(a + 1) * d].iter_mut().zip(dot) {
+                        *g += qt[a] as f64 * o as f64;
+                    }
+                }
+            }
+            let mut dz = vec![0.0f32; d * d];
+            for col in 0..d {
+                let inner: f64 = (0..d)
+                    .map(|a| p[a * d + col] as f64 * dp[a * d + col])
+                    .sum();
+                for a in 0..d {
+                    dz[a * d + col] =
+                        (p[a * d + col] as f64 * (dp[a * d + col] - inner)) as f32 * scale;
+                }
+            }
+            let mut dk = vec![0.0f32; s * d];
+            let mut dv = vec![0.0f32; s * d];
+            for t in 0..s {
+                let (kt, vt) = (&kh[t * d..(t + 1) * d], &vh[t * d..(t + 1) * d]);
+                for a in 0..d {
+                    let zr = &dz[a * d..(a + 1) * d];
+                    dk[t * d + a] = zr.iter().zip(vt).map(|(x, y)| x * y).sum();
+                    for (g, &z) in dv[t * d..(t + 1) * d].iter_mut().zip(zr) {
+                        *g += kt[a] * z;
+                    }
+                }
+            }
+            (dq, dk, dv)
+        })
+        .collect();
+    scatter_heads(q.shape(), kvs, heads, &parts)
+}
+
+/// Writes per-(image, head) token-major gradients `(dq [l, d], dk [s, d], dv [s, d])` back
+/// into NCHW tensors of the query and packed key/value shapes.
+fn scatter_heads(
+    qs: crate::tensor::Shape,
+    kvs: crate::tensor::Shape,
+    heads: usize,
+    parts: &[(Vec<f32>, Vec<f32>, Vec<f32>)],
+) -> (Tensor, Tensor) {
+    let [n, c, h, w] = qs;
+    let (l, s) = (h * w, kvs[2] * kvs[3]);
+    let d = c / heads;
+    let mut dq = vec![0.0f32; n * c * l];
+    let mut dkv = vec![0.0f32; n * 2 * c * s];
     for (bh, (pq, pk, pv)) in parts.iter().enumerate() {
         let (b, hd) = (bh / heads, bh % heads);
         for e in 0..d {
@@ -170,7 +265,7 @@ pub(crate) fn attention_backward(
         }
     }
     (
-        Tensor::new(q.shape(), dq).expect("query shape"),
+        Tensor::new(qs, dq).expect("query shape"),
         Tensor::new(kvs, dkv).expect("key/value shape"),
     )
 }

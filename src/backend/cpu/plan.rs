@@ -336,6 +336,15 @@ impl CpuPlan {
                 let (qv, kvv) = (value(node.inputs[0]), value(kv));
                 transformer::attention_into(qv, xs.unwrap(), kvv, self.shapes[kv], *heads, out)
             }
+            Op::Slice { start, .. } => {
+                transformer::slice_into(value(src.unwrap()), xs.unwrap(), *start, out)
+            }
+            Op::ChannelAttention { heads } => {
+                let kv = node.inputs[1];
+                let (qv, kvv) = (value(node.inputs[0]), value(kv));
+                let kvs = self.shapes[kv];
+                transformer::channel_attention_into(qv, xs.unwrap(), kvv, kvs, *heads, out)
+            }
         }
     }
 }

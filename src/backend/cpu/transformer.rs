@@ -217,3 +217,105 @@ pub(crate) fn attention_into(
         }
     });
 }
+
+/// Channels `start..start + len` of `x`.
+pub fn slice(x: &Tensor, start: usize, len: usize) -> Result<Tensor> {
+    let os = op_output_shape(&Op::Slice { start, len }, &[x.shape()])?;
+    let mut out = Tensor::zeros(os);
+    slice_into(x.data(), x.shape(), start, out.data_mut());
+    Ok(out)
+}
+
+/// CMX's channel-context attention of `q` (`N×C×H×W`) with the context of `kv`
+/// (`N×2C×h×w`), `heads` heads (see [`Op::ChannelAttention`]).
+pub fn channel_attention(q: &Tensor, kv: &Tensor, heads: usize) -> Result<Tensor> {
+    let os = op_output_shape(&Op::ChannelAttention { heads }, &[q.shape(), kv.shape()])?;
+    let mut out = Tensor::zeros(os);
+    channel_attention_into(
+        q.data(),
+        q.shape(),
+        kv.data(),
+        kv.shape(),
+        heads,
+        out.data_mut(),
+    );
+    Ok(out)
+}
+
+/// Channel slice of `x` (shape `xs`) from channel `start` into `out` (its length fixes the
+/// channel count).
+pub(crate) fn slice_into(x: &[f32], xs: Shape, start: usize, out: &mut [f32]) {
+    let [n, c, h, w] = xs;
+    let plane = h * w;
+    let len = out.len() / (n * plane);
+    out.par_chunks_mut(plane).enumerate().for_each(|(i, o)| {
+        let (b, ch) = (i / len, i % len);
+        let src = (b * c + start + ch) * plane;
+        o.copy_from_slice(&x[src..src + plane]);
+    });
+}
+
+/// The `d×d` context of one head: `softmax_a(scale·Σ_t k_{t,a}·v_{t,b})`, row-major `[a][b]`,
+/// from token-major keys and values (`[s, d]`); sums in f64.
+pub(crate) fn channel_context(k: &[f32], v: &[f32], d: usize, scale: f32) -> Vec<f32> {
+    let s = k.len() / d;
+    let mut z = vec![0.0f64; d * d];
+    for t in 0..s {
+        let (kt, vt) = (&k[t * d..(t + 1) * d], &v[t * d..(t + 1) * d]);
+        for (a, &ka) in kt.iter().enumerate() {
+            for (zab, &vb) in z[a * d..(a + 1) * d].iter_mut().zip(vt) {
+                *zab += ka as f64 * vb as f64;
+            }
+        }
+    }
+    let mut ctx = vec![0.0f32; d * d];
+    for b in 0..d {
+        let m = (0..d)
+            .map(|a| z[a * d + b] * scale as f64)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let sum: f64 = (0..d)
+            .map(|a| (z[a * d + b] * scale as f64 - m).exp())
+            .sum();
+        for a in 0..d {
+            ctx[a * d + b] = ((z[a * d + b] * scale as f64 - m).exp() / sum) as f32;
+        }
+    }
+    ctx
+}
+
+/// Channel-context attention of `q` (shape `qs`) with `kv` (shape `kvs`) into `out`.
+pub(crate) fn channel_attention_into(
+    q: &[f32],
+    qs: Shape,
+    kv: &[f32],
+    kvs: Shape,
+    heads: usize,
+    out: &mut [f32],
+) {
+    let [n, c, h, w] = qs;
+    let (l, s) = (h * w, kvs[2] * kvs[3]);
+    let d = c / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    let ctx: Vec<Vec<f32>> = (0..n * heads)
+        .into_par_iter()
+        .map(|bh| {
+            let (b, hd) = (bh / heads, bh % heads);
+            let kh = gather_head(kv, 2 * c, s, b, hd * d, d);
+            let vh = gather_head(kv, 2 * c, s, b, c + hd * d, d);
+            channel_context(&kh, &vh, d, scale)
+        })
+        .collect();
+    out.par_chunks_mut(l).enumerate().for_each(|(i, o)| {
+        let (b, ch) = (i / c, i % c);
+        let (hd, e) = (ch / d, ch % d);
+        let cx = &ctx[b * heads + hd];
+        o.fill(0.0);
+        for a in 0..d {
+            let wgt = cx[a * d + e];
+            let qa = &q[(b * c + hd * d + a) * l..][..l];
+            for (dst, &qv) in o.iter_mut().zip(qa) {
+                *dst += wgt * qv;
+            }
+        }
+    });
+}

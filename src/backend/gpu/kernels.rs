@@ -31,6 +31,11 @@ pub const GELU: &str = include_str!("../../../shaders/gelu.wgsl");
 /// Flash-style multi-head attention (`shaders/attention.wgsl`).
 pub const ATTENTION: &str = include_str!("../../../shaders/attention.wgsl");
 
+/// Channel slice (`shaders/slice.wgsl`).
+pub const SLICE: &str = include_str!("../../../shaders/slice.wgsl");
+/// CMX channel-context attention, two passes (`shaders/channel_attention.wgsl`).
+pub const CHANNEL_ATTENTION: &str = include_str!("../../../shaders/channel_attention.wgsl");
+
 /// Largest head size the attention kernel is specialised for (its accumulator lives in
 /// registers).
 pub const ATTENTION_MAX_HEAD: usize = 256;

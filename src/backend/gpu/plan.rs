@@ -620,6 +620,59 @@ impl<'a> Compiler<'a> {
                 let acts = [(1, ins[0].0, len), (2, ob, len), (3, kvb, numel(&kvs))];
                 self.step(what, p, u, &[], &acts, grid)
             }
+            Op::Slice { start, .. } => {
+                let ic = ins[0].1[1];
+                let u = self.uniform(&[
+                    len as u32,
+                    (h * w) as u32,
+                    c as u32,
+                    ic as u32,
+                    *start as u32,
+                    0,
+                    0,
+                    0,
+                ]);
+                let p = self.pipeline("slice", kernels::SLICE, "slice_channels", &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
+            Op::ChannelAttention { heads } => {
+                let n = oshape[0];
+                let d = c / heads;
+                let (kvb, kvs) = ins[1];
+                let (l, s) = (h * w, kvs[2] * kvs[3]);
+                let scale = (1.0 / (d as f32).sqrt()).to_bits();
+                let ctx_len = n * heads * d * d;
+                let ctx = self.alloc(ctx_len as u64 * 4, &format!("{what} context"))?;
+                let words = |threads: usize| {
+                    [
+                        threads as u32,
+                        l as u32,
+                        s as u32,
+                        c as u32,
+                        *heads as u32,
+                        d as u32,
+                        scale,
+                        0,
+                    ]
+                };
+                let src = kernels::CHANNEL_ATTENTION;
+                let u = self.uniform(&words(n * heads * d));
+                let p =
+                    self.pipeline("channel_attention", src, "channel_context", &[("WG", wg)])?;
+                let grid = self.grid(n * heads * d)?;
+                let acts = [(1, kvb, numel(&kvs)), (2, ctx, ctx_len)];
+                self.step(what, p, u, &[], &acts, grid)?;
+                let u = self.uniform(&words(len));
+                let p = self.pipeline("channel_attention", src, "channel_apply", &[("WG", wg)])?;
+                let grid = self.grid(len)?;
+                let acts = [(2, ctx, ctx_len), (3, ins[0].0, len), (4, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)?;
+                // The context is dead once the second pass is recorded.
+                self.free.push(ctx);
+                Ok(())
+            }
         }
     }
 

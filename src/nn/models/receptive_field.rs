@@ -81,11 +81,11 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
             | Op::Affine { .. }
             | Op::Softmax
             | Op::Dropout { .. } => first.expect("element-wise op has an input"),
-            Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu => {
+            Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu | Op::Slice { .. } => {
                 first.expect("per-token op has an input")
             }
             // Every query sees every key: the field is the whole input.
-            Op::Attention { .. } => {
+            Op::Attention { .. } | Op::ChannelAttention { .. } => {
                 let [_, _, j_h, j_w] = first.expect("attention has inputs");
                 [f64::INFINITY, f64::INFINITY, j_h, j_w]
             }

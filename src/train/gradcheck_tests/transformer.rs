@@ -91,3 +91,28 @@ fn attention_two_heads_over_fewer_keys() {
         ForwardOptions::train(0),
     );
 }
+
+#[test]
+fn slice_and_channel_attention_like_cmx_cross_path() {
+    // CMX's CrossPath on one modality pair: a linear to 2·C, its second half as the queries,
+    // the context from the other input's kv linear, plus the first half as a second output.
+    let mut g = Graph::new();
+    let x1 = g.input("x1", 4);
+    let x2 = g.input("x2", 4);
+    let proj = g.push("proj", linear(8, 4, true, 50), vec![x1]);
+    let y = g.push("y", Op::Slice { start: 0, len: 4 }, vec![proj]);
+    let u = g.push("u", Op::Slice { start: 4, len: 4 }, vec![proj]);
+    let kv = g.push("kv", linear(8, 4, false, 51), vec![x2]);
+    let v = g.push("cross", Op::ChannelAttention { heads: 2 }, vec![u, kv]);
+    g.output(v);
+    g.output(y);
+    check(
+        "slice + channel attention",
+        g,
+        vec![
+            Tensor::random([2, 4, 3, 5], 52, -1.0, 1.0),
+            Tensor::random([2, 4, 3, 5], 53, -1.0, 1.0),
+        ],
+        ForwardOptions::train(0),
+    );
+}
