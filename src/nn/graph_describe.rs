@@ -48,6 +48,12 @@ fn op(op: &Op) -> Value {
         Op::Gelu => json!({}),
         Op::Attention { heads } | Op::ChannelAttention { heads } => json!({ "heads": heads }),
         Op::Slice { start, len } => json!({ "start": start, "len": len }),
+        Op::GlobalAvgPool | Op::GlobalMaxPool | Op::BroadcastMul | Op::BroadcastAdd => json!({}),
+        Op::MaxPool2d {
+            kernel,
+            stride,
+            padding,
+        } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
     }
 }
 

@@ -45,6 +45,12 @@ pub const ATTENTION_MAX_HEAD: usize = 256;
 pub fn attention_key_tile(d: usize) -> u32 {
     (1024 / d.max(1)).clamp(1, 32) as u32
 }
+/// Global average / max pooling (`shaders/global_pool.wgsl`).
+pub const GLOBAL_POOL: &str = include_str!("../../../shaders/global_pool.wgsl");
+/// Broadcast product / sum, channel and spatial gates (`shaders/broadcast.wgsl`).
+pub const BROADCAST: &str = include_str!("../../../shaders/broadcast.wgsl");
+/// k×k max-pool with stride and padding (`shaders/max_pool2d.wgsl`).
+pub const MAX_POOL2D: &str = include_str!("../../../shaders/max_pool2d.wgsl");
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
 /// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted
