@@ -47,6 +47,8 @@ fn run(backend: &dyn Backend, g: &fusionseg::nn::Graph, xs: &[Tensor]) -> Tensor
 fn small(kind: ModelKind) -> ModelConfig {
     let widths = match kind {
         ModelKind::ToolNetC | ModelKind::ToolNetH => vec![8, 12, 16, 20],
+        // Stage widths divisible by CMX's heads {1, 2, 5, 8}, then the decoder width.
+        ModelKind::CmxB0 | ModelKind::CmxB2 => vec![8, 8, 10, 16, 16],
         _ => vec![4, 8, 8, 12, 16],
     };
     ModelConfig {

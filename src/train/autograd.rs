@@ -14,9 +14,9 @@ use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_poo
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
 use super::token_layers;
-use crate::backend::cpu::{ops, transformer};
 use crate::backend::cpu::gating::{self, BroadcastKind};
 use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
+use crate::backend::cpu::{ops, transformer};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;

@@ -9,8 +9,8 @@ mod conv;
 pub mod gating;
 pub mod ops;
 mod plan;
-pub mod transformer;
 pub mod pool;
+pub mod transformer;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

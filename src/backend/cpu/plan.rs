@@ -12,8 +12,8 @@
 use super::conv::{self, ConvScratch};
 use super::gating;
 use super::ops;
-use super::transformer;
 use super::pool;
+use super::transformer;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};

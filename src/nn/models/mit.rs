@@ -92,6 +92,13 @@ pub fn conv(
     b.op(name, Op::Conv2d(c), vec![x])
 }
 
+/// A seeded 1×1 conv without bias, weights `N(0, 1/fan_in)` (e.g. CMX's ChannelEmbed
+/// `residual`).
+pub fn conv_no_bias(b: &mut Builder, name: &str, x: NodeId, in_ch: usize, out_ch: usize) -> NodeId {
+    let c = seeded_conv(b, in_ch, out_ch, 1, 1, 0, 1, false);
+    b.op(name, Op::Conv2d(c), vec![x])
+}
+
 /// A seeded linear layer `in_f → out_f` (see [`Op::Linear`]).
 pub fn linear(
     b: &mut Builder,

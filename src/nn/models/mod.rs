@@ -12,6 +12,7 @@
 //! | `unet-s` / `-s3` / `-s4` | 001 §4.1.1 | `thermal` 1 / `rgb` 3 / `rgbt` 4 (R,G,B,T) in [0,1] | 1 logit ch, full size |
 //! | `lnseg-s` / `-s3` / `-s4` | 001 §4.1.2 | as UNet | 1 logit ch, full size |
 //! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `cmx-b0` / `cmx-b2` | 001 §4.1.5 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
@@ -24,6 +25,7 @@ pub mod unet;
 pub mod width_inference;
 pub mod wnet;
 // Transformer encoders and the CMX family (seed 001 §4.1.5).
+pub mod cmx;
 pub mod mit;
 
 pub use receptive_field::receptive_field;
@@ -63,6 +65,10 @@ pub enum ModelKind {
     WNetNS,
     /// WNet-S-DP: deeper WNet-S, widths {32, 64, 128, 256, 512}.
     WNetSDP,
+    /// CMX-b0: two MiT-b0 encoders (RGB, thermal) with FRM/FFM fusion and the MLP decoder.
+    CmxB0,
+    /// CMX-b2: CMX over MiT-b2.
+    CmxB2,
 }
 
 /// What a model's single output holds.
@@ -97,7 +103,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 11] = [
+    pub const ALL: [ModelKind; 13] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -109,6 +115,8 @@ impl ModelKind {
         ModelKind::WNetS,
         ModelKind::WNetNS,
         ModelKind::WNetSDP,
+        ModelKind::CmxB0,
+        ModelKind::CmxB2,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -125,6 +133,8 @@ impl ModelKind {
             ModelKind::WNetS => "wnet-s",
             ModelKind::WNetNS => "wnet-ns",
             ModelKind::WNetSDP => "wnet-s-dp",
+            ModelKind::CmxB0 => "cmx-b0",
+            ModelKind::CmxB2 => "cmx-b2",
         }
     }
 
@@ -142,6 +152,8 @@ impl ModelKind {
             ModelKind::WNetS => "WNet-S",
             ModelKind::WNetNS => "WNet-NS",
             ModelKind::WNetSDP => "WNet-S-DP",
+            ModelKind::CmxB0 => "CMX-b0",
+            ModelKind::CmxB2 => "CMX-b2",
         }
     }
 
@@ -174,6 +186,7 @@ impl ModelKind {
             ModelKind::UNetS | ModelKind::LNSegS => &[1],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
+            ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
         }
     }
 
@@ -186,6 +199,7 @@ impl ModelKind {
             ModelKind::UNetS | ModelKind::LNSegS => &["thermal"],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
+            ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
         }
     }
 
@@ -213,6 +227,8 @@ impl ModelKind {
             ModelKind::ToolNetC => vec![64, 128, 256, 512],
             ModelKind::ToolNetH => vec![16, 32, 64, 128],
             ModelKind::WNetSDP => vec![32, 64, 128, 256, 512],
+            ModelKind::CmxB0 => cmx::default_widths(&mit::MIT_B0),
+            ModelKind::CmxB2 => cmx::default_widths(&mit::MIT_B2),
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -226,14 +242,20 @@ impl ModelKind {
             ModelKind::WNetS => Some(0.62),
             ModelKind::WNetNS => Some(5.17),
             ModelKind::WNetSDP => Some(2.25),
+            ModelKind::CmxB0 => Some(12.11),
+            ModelKind::CmxB2 => Some(66.56),
         }
     }
 
     /// Smallest input height and width the architecture accepts (16: four halvings leave at
-    /// least one pixel at the deepest level). No divisibility is required: upsampling
-    /// resizes to the exact size of the map it merges with.
+    /// least one pixel at the deepest level; 29 for the MiT-based CMX, see
+    /// [`mit::MIN_SIZE`]). No divisibility is required: upsampling resizes to the exact size
+    /// of the map it merges with.
     pub fn min_size(self) -> usize {
-        16
+        match self {
+            ModelKind::CmxB0 | ModelKind::CmxB2 => mit::MIN_SIZE,
+            _ => 16,
+        }
     }
 
     /// Checks input shapes (count, channels, size, equal batch and size across inputs) and
@@ -327,6 +349,8 @@ impl ModelKind {
             ModelKind::LNSegS4 => lnseg::build("rgbt", 4, &w, seed),
             ModelKind::WNetS | ModelKind::WNetSDP => wnet::build(ConvKind::Separable, &w, seed),
             ModelKind::WNetNS => wnet::build(ConvKind::Normal, &w, seed),
+            ModelKind::CmxB0 => cmx::build(&mit::MIT_B0, &w, seed),
+            ModelKind::CmxB2 => cmx::build(&mit::MIT_B2, &w, seed),
         })
     }
 }
@@ -439,6 +463,8 @@ mod tests {
         assert_eq!(exact(ModelKind::WNetS), 622_529);
         assert_eq!(exact(ModelKind::WNetNS), 5_207_105);
         assert_eq!(exact(ModelKind::WNetSDP), 2_255_297);
+        assert_eq!(exact(ModelKind::CmxB0), 12_107_401);
+        assert_eq!(exact(ModelKind::CmxB2), 66_555_145);
     }
 
     #[test]
@@ -476,7 +502,8 @@ mod tests {
     fn shapes_at_even_and_odd_sizes() {
         for k in ModelKind::ALL {
             let g = k.build(&ModelConfig::seeded(3)).unwrap();
-            for (h, w) in [(48, 64), (40, 56), (17, 23)] {
+            let odd = (k.min_size() + 1) | 1;
+            for (h, w) in [(48, 64), (40, 56), (odd, odd + 6)] {
                 let shapes: Vec<Shape> = k.input_channels().iter().map(|&c| [2, c, h, w]).collect();
                 k.check_inputs(&shapes).unwrap();
                 let out = g.infer_shapes(&shapes).unwrap();

@@ -68,6 +68,7 @@ mod tests {
             (ModelKind::ToolNetC, vec![16, 32, 64, 128]),
             (ModelKind::WNetS, vec![8, 16, 24, 32, 40]),
             (ModelKind::UNetS4, vec![4, 8, 8, 16, 32]),
+            (ModelKind::CmxB0, vec![8, 8, 10, 16, 24]),
         ] {
             let g = kind
                 .build(&ModelConfig {
