@@ -31,7 +31,8 @@ struct Entry {
     table_5_1_params_m: Option<f64>,
     height: usize,
     width: usize,
-    gflops: f64,
+    /// `None` where the size is below the model's smallest input side.
+    gflops: Option<f64>,
 }
 
 /// Runs `fusionseg models`.
@@ -44,10 +45,15 @@ pub fn run(args: Args) -> Result<()> {
             .iter()
             .map(|&c| [1, c, args.height, args.width])
             .collect();
-        kind.check_inputs(&shapes)?;
+        // A size too small for one model (MiT-based CMX needs 29) leaves its FLOPs out.
+        let fits = args.height.min(args.width) >= kind.min_size();
+        if fits {
+            kind.check_inputs(&shapes)?;
+        }
         let graph = kind.build(&ModelConfig::seeded(0))?;
         let [_, oc, oh, ow] = kind.output_shape(1, args.height, args.width);
         let output = match kind.output_kind() {
+            _ if !fits => format!("needs at least {0}×{0}", kind.min_size()),
             OutputKind::Softmax => format!("softmax {oc}×{oh}×{ow} (ch 1 = instrument)"),
             OutputKind::Logit => format!("logit {oc}×{oh}×{ow}"),
         };
@@ -66,7 +72,11 @@ pub fn run(args: Args) -> Result<()> {
             table_5_1_params_m: kind.reference_params_m(),
             height: args.height,
             width: args.width,
-            gflops: graph.flops(&shapes)? as f64 / 1e9,
+            gflops: if fits {
+                Some(graph.flops(&shapes)? as f64 / 1e9)
+            } else {
+                None
+            },
         });
     }
     if args.json {
@@ -84,13 +94,14 @@ pub fn run(args: Args) -> Result<()> {
         let reference = e
             .table_5_1_params_m
             .map_or("-".to_string(), |r| format!("{r:.2}M"));
+        let gflops = e.gflops.map_or("-".to_string(), |g| format!("{g:.2}"));
         println!(
-            "{:<10} {:<18} {:>10} {:>9} {:>9.2}  {}",
+            "{:<10} {:<18} {:>10} {:>9} {:>9}  {}",
             e.name,
             e.inputs.join(","),
             e.params,
             reference,
-            e.gflops,
+            gflops,
             e.output
         );
     }
