@@ -1,16 +1,25 @@
 """Convert a PyTorch checkpoint (.pth / .pt / .ckpt) into a safetensors file fusionseg loads.
 
 fusionseg's models use the reference implementations' parameter names (torchvision ResNet
-names inside the ResNet encoders, the original repositories' module paths around them), so a
-state dict converts without renaming:
+names inside the ResNet encoders, SegFormer MiT names inside the CMX encoders, Magic Leap's
+names in SuperPoint, the original repositories' module paths around them), so a state dict
+converts without renaming:
 
     python scripts/convert_checkpoint.py model.pth model.safetensors [--model rtfnet18]
-        [--strip-prefix module.] [--key state_dict]
+        [--key state_dict] [--keep P] [--strip P] [--drop P]
+
+    python scripts/convert_checkpoint.py superpoint_v1.pth superpoint.safetensors
+    python scripts/convert_checkpoint.py mit_b0.pth mit_b0.safetensors --drop head.
+    python scripts/convert_checkpoint.py segformer.b0.pth enc.safetensors --keep backbone. --strip backbone.
+    python scripts/convert_checkpoint.py cmx.pth cmx.safetensors --model cmx-b0 --strip module.
 
 * the state dict is taken from the checkpoint itself or from the entry named by --key (many
   training scripts save {"state_dict": ..., "optimizer": ...}; "state_dict" and "model" are
   tried when --key is not given);
-* --strip-prefix removes a prefix from every key (nn.DataParallel saves "module.…");
+* --keep P keeps only keys starting with P (tested before stripping); --strip P removes the
+  prefix P from every key that has it (nn.DataParallel saves "module.…", mmseg "backbone.…");
+  --drop P drops keys starting with P (after stripping, e.g. an ImageNet classifier `head.`);
+  each may be given several times;
 * tensors are written as float32, contiguous; integer buffers (BatchNorm's
   num_batches_tracked) are dropped, fusionseg ignores them anyway;
 * --model writes fusionseg's `model` metadata, so `fusionseg infer --weights` needs no
@@ -43,8 +52,10 @@ def main():
     ap.add_argument("src")
     ap.add_argument("dst")
     ap.add_argument("--model", help="fusionseg model name written to the metadata")
-    ap.add_argument("--strip-prefix", default="", help="prefix removed from every key")
     ap.add_argument("--key", help="checkpoint entry holding the state dict")
+    ap.add_argument("--keep", action="append", default=[], help="keep only keys with this prefix")
+    ap.add_argument("--strip", action="append", default=[], help="prefix removed from every key")
+    ap.add_argument("--drop", action="append", default=[], help="drop keys with this prefix")
     args = ap.parse_args()
     ckpt = torch.load(args.src, map_location="cpu", weights_only=False)
     sd = state_dict_of(ckpt, args.key)
@@ -52,8 +63,13 @@ def main():
     for name, t in sd.items():
         if not torch.is_tensor(t) or not t.is_floating_point():
             continue
-        if args.strip_prefix and name.startswith(args.strip_prefix):
-            name = name[len(args.strip_prefix):]
+        if args.keep and not any(name.startswith(p) for p in args.keep):
+            continue
+        for p in args.strip:
+            if name.startswith(p):
+                name = name[len(p):]
+        if any(name.startswith(p) for p in args.drop):
+            continue
         out[name] = t.detach().to(torch.float32).contiguous()
     meta = {"model": args.model} if args.model else None
     save_file(out, args.dst, metadata=meta)

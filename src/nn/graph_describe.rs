@@ -42,6 +42,13 @@ fn op(op: &Op) -> Value {
         }),
         Op::Dropout { keep } => json!({ "keep": keep }),
         Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => json!({}),
+        Op::Linear(c) => json!({
+            "weight": [c.out_channels(), c.in_channels()], "bias": c.bias.is_some(),
+        }),
+        Op::LayerNorm(ln) => json!({ "channels": ln.channels(), "eps": ln.eps }),
+        Op::Gelu => json!({}),
+        Op::Attention { heads } | Op::ChannelAttention { heads } => json!({ "heads": heads }),
+        Op::Slice { start, len } => json!({ "start": start, "len": len }),
         Op::GlobalAvgPool | Op::GlobalMaxPool | Op::BroadcastMul | Op::BroadcastAdd => json!({}),
         Op::MaxPool2d {
             kernel,

@@ -269,6 +269,56 @@ impl BatchNorm {
     }
 }
 
+/// LayerNorm over the channels of every pixel (PyTorch `nn.LayerNorm(C)` applied to the
+/// tokens of an `N×C×H×W` tensor read as `(H·W)×C`): `y = γ·(x − μ)/√(σ² + ε) + β` with the
+/// mean and biased variance taken over the `C` values of one token.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerNorm {
+    pub gamma: Vec<f32>,
+    pub beta: Vec<f32>,
+    pub eps: f32,
+}
+
+impl LayerNorm {
+    /// Number of channels normalised together.
+    pub fn channels(&self) -> usize {
+        self.gamma.len()
+    }
+
+    /// Checks that γ and β have one value per channel and that ε > 0.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.gamma.is_empty() || self.gamma.len() != self.beta.len() {
+            return Err(format!(
+                "gamma/beta must have the same, non-zero length; they have [{}, {}]",
+                self.gamma.len(),
+                self.beta.len()
+            ));
+        }
+        if !(self.eps > 0.0 && self.eps.is_finite()) {
+            return Err(format!("eps {} must be positive and finite", self.eps));
+        }
+        Ok(())
+    }
+}
+
+/// Checks that a [`Op::Linear`]'s conv is a plain 1×1 conv (stride 1, no padding, one group,
+/// no fused activation).
+fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
+    c.validate()?;
+    let ws = c.weight.shape();
+    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 {
+        return Err(format!(
+            "a linear layer is a 1×1 conv with stride 1, padding 0 and one group; got weight \
+             {ws:?}, stride {}, padding {}, groups {}",
+            c.stride, c.padding, c.groups
+        ));
+    }
+    if c.activation != Activation::None {
+        return Err("a linear layer has no fused activation".into());
+    }
+    Ok(())
+}
+
 /// Interpolation mode of [`Op::Resize`] (PyTorch `F.interpolate`, `align_corners=False`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResizeMode {
@@ -316,6 +366,29 @@ pub enum Op {
     Softmax,
     /// Inverted dropout with keep probability `keep`; identity at inference.
     Dropout { keep: f32 },
+    // --- Transformer ops (seed 001 §4.1.5, SegFormer / CMX). Tokens live in the NCHW tensor
+    // as `N×C×H×W`, token `t = y·W + x` holding the `C` values of pixel `(y, x)`.
+    /// PyTorch `nn.Linear(in, out)` applied to every token, held as the equivalent 1×1 conv
+    /// (weight `[out, in, 1, 1]`, stride 1, no padding, one group); its `state_dict` weight is
+    /// the 2-D `[out, in]`.
+    Linear(Conv2d),
+    /// LayerNorm over the channels of every token (see [`LayerNorm`]).
+    LayerNorm(LayerNorm),
+    /// GELU in its exact erf form, `x·Φ(x) = x·(1 + erf(x/√2))/2` (PyTorch `nn.GELU()`).
+    Gelu,
+    /// Multi-head scaled dot-product attention: inputs `q` (`N×C×H×W`, `L = H·W` queries) and
+    /// `kv` (`N×2C×h×w`, `S = h·w` keys; channels `0..C` are the keys, `C..2C` the values, as
+    /// SegFormer's `kv` linear layer packs them). Head `k` uses channels `k·d..(k+1)·d`,
+    /// `d = C/heads`; output `N×C×H×W` with `out_i = Σ_j softmax_j(q_i·k_j/√d)·v_j` per head.
+    Attention { heads: usize },
+    /// Channels `start..start + len` of the input (PyTorch `x[:, start:start + len]`, e.g. the
+    /// halves of `chunk(2, dim=-1)` on tokens).
+    Slice { start: usize, len: usize },
+    /// CMX's channel-context attention (`CrossAttention` of its FFM): inputs `q` (`N×C×H×W`)
+    /// and `kv` (`N×2C×h×w`, keys then values). Per head (`d = C/heads` channels) the
+    /// `d×d` context `softmax_a(Σ_t k_{t,a}·v_{t,b}·d^−½)` (softmax over the key channel `a`,
+    /// PyTorch `dim=-2`) is applied to every query token: `out_{t,b} = Σ_a q_{t,a}·ctx_{a,b}`.
+    ChannelAttention { heads: usize },
     /// Mean over each channel's plane: `N×C×H×W → N×C×1×1` (PyTorch `AdaptiveAvgPool2d(1)`).
     GlobalAvgPool,
     /// Maximum over each channel's plane: `N×C×H×W → N×C×1×1` (PyTorch `AdaptiveMaxPool2d(1)`;
@@ -389,6 +462,12 @@ impl Op {
             Op::Add => "add",
             Op::Softmax => "softmax",
             Op::Dropout { .. } => "dropout",
+            Op::Linear(_) => "linear",
+            Op::LayerNorm(_) => "layer_norm",
+            Op::Gelu => "gelu",
+            Op::Attention { .. } => "attention",
+            Op::Slice { .. } => "slice",
+            Op::ChannelAttention { .. } => "channel_attention",
             Op::GlobalAvgPool => "global_avg_pool",
             Op::GlobalMaxPool => "global_max_pool",
             Op::BroadcastMul => "broadcast_mul",
@@ -412,6 +491,10 @@ impl Op {
             | Op::Dropout { .. } => Arity::Exactly(1),
             Op::Concat => Arity::AtLeastOne,
             Op::Add => Arity::Exactly(2),
+            Op::Linear(_) | Op::LayerNorm(_) | Op::Gelu => Arity::Exactly(1),
+            Op::Attention { .. } => Arity::Exactly(2),
+            Op::Slice { .. } => Arity::Exactly(1),
+            Op::ChannelAttention { .. } => Arity::Exactly(2),
             Op::GlobalAvgPool | Op::GlobalMaxPool => Arity::Exactly(1),
             Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
             Op::MaxPool2d { .. } => Arity::Exactly(1),
@@ -442,6 +525,13 @@ impl Op {
                 Err(format!("keep probability {keep} must be in (0, 1]"))
             }
             Op::Dropout { .. } | Op::MaxPool2x2 | Op::Concat | Op::Add | Op::Softmax => Ok(()),
+            Op::Linear(c) => validate_linear(c),
+            Op::LayerNorm(ln) => ln.validate(),
+            Op::Gelu => Ok(()),
+            Op::Attention { heads: 0 } | Op::ChannelAttention { heads: 0 } => Err("0 heads".into()),
+            Op::Attention { .. } | Op::ChannelAttention { .. } => Ok(()),
+            Op::Slice { len: 0, .. } => Err("empty channel slice".into()),
+            Op::Slice { .. } => Ok(()),
             Op::GlobalAvgPool | Op::GlobalMaxPool | Op::BroadcastMul | Op::BroadcastAdd => Ok(()),
             Op::MaxPool2d {
                 kernel,
@@ -538,6 +628,57 @@ impl Op {
                 }
                 ins[0]
             }
+            Op::Linear(c) => {
+                let [n, ci, h, w] = ins[0];
+                let [out, inf, _, _] = c.weight.shape();
+                if ci != inf {
+                    return Err(Error::Shape(format!(
+                        "linear: weight [{out}, {inf}] takes {inf} features, input {:?} has {ci} \
+                         channels",
+                        ins[0]
+                    )));
+                }
+                [n, out, h, w]
+            }
+            Op::LayerNorm(ln) => {
+                if ln.channels() != ins[0][1] {
+                    return Err(Error::Shape(format!(
+                        "layer_norm: {} channels of γ/β for an input of {} channels {:?}",
+                        ln.channels(),
+                        ins[0][1],
+                        ins[0]
+                    )));
+                }
+                ins[0]
+            }
+            Op::Gelu => ins[0],
+            Op::Attention { heads } | Op::ChannelAttention { heads } => {
+                let ([n, c, _, _], kv) = (ins[0], ins[1]);
+                let kind = self.kind();
+                if !c.is_multiple_of(*heads) {
+                    return Err(Error::Shape(format!(
+                        "{kind}: {c} query channels do not split into {heads} heads"
+                    )));
+                }
+                if kv[0] != n || Some(kv[1]) != c.checked_mul(2) {
+                    return Err(Error::Shape(format!(
+                        "{kind}: keys/values {kv:?} must have the queries' batch {n} and \
+                         2·{c} channels (keys, then values)"
+                    )));
+                }
+                ins[0]
+            }
+            Op::Slice { start, len } => {
+                let [n, c, h, w] = ins[0];
+                if start.checked_add(*len).is_none_or(|end| end > c) {
+                    return Err(Error::Shape(format!(
+                        "slice: channels {start}..{start}+{len} are outside the {c} channels of \
+                         {:?}",
+                        ins[0]
+                    )));
+                }
+                [n, *len, h, w]
+            }
             Op::GlobalAvgPool | Op::GlobalMaxPool => [ins[0][0], ins[0][1], 1, 1],
             Op::BroadcastMul | Op::BroadcastAdd => broadcast_shape(ins[0], ins[1])
                 .map_err(|m| Error::Shape(format!("{}: {m}", self.kind())))?,
@@ -573,9 +714,9 @@ impl Op {
         Ok(shape)
     }
 
-    /// FLOPs of the op (2 per multiply-accumulate of a convolution; 1 per element read by a
-    /// global pool and 1 per output element of a broadcast product or sum; other ops count 0),
-    /// or `None` when the count overflows 64 bits.
+    /// FLOPs of the op (2 per multiply-accumulate of a convolution, linear layer or attention
+    /// product; 1 per element read by a global pool and 1 per output element of a broadcast
+    /// product or sum; other ops count 0), or `None` when the count overflows 64 bits.
     pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
         let product = |dims: &[usize]| {
             dims.iter()
@@ -596,6 +737,23 @@ impl Op {
                 let [ic, oc, kh, kw] = c.weight.shape();
                 product(&[b, ic, ih, iw, oc, kh, kw])
             }
+            Op::Linear(c) => {
+                let [b, oc, oh, ow] = out;
+                product(&[b, oc, oh, ow, c.in_channels()])
+            }
+            // q·kᵀ and p·v: 2·L·S·C multiply-accumulates per image.
+            Op::Attention { .. } => {
+                let [b, c, h, w] = out;
+                let s = ins[1][2].checked_mul(ins[1][3])?;
+                product(&[2, b, c, h, w, s])
+            }
+            // kᵀ·v over the keys and q·ctx over the queries: (S + L)·C·d multiply-accumulates.
+            Op::ChannelAttention { heads } => {
+                let [b, c, h, w] = out;
+                let s = ins[1][2].checked_mul(ins[1][3])?;
+                let tokens = s.checked_add(h.checked_mul(w)?)?;
+                product(&[b, c, c / heads, tokens])
+            }
             Op::Input { .. }
             | Op::BatchNorm(_)
             | Op::Activation(_)
@@ -605,7 +763,10 @@ impl Op {
             | Op::Concat
             | Op::Add
             | Op::Softmax
-            | Op::Dropout { .. } => Some(0),
+            | Op::Dropout { .. }
+            | Op::LayerNorm(_)
+            | Op::Gelu
+            | Op::Slice { .. } => Some(0),
             Op::GlobalAvgPool | Op::GlobalMaxPool => elements(&ins[0]),
             Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
             Op::MaxPool2d { .. } => Some(0),
@@ -636,6 +797,23 @@ impl Op {
                 vector_slot("running_mean", SlotRole::Statistic, &b.running_mean),
                 vector_slot("running_var", SlotRole::Statistic, &b.running_var),
             ],
+            Op::Linear(Conv2d { weight, bias, .. }) => {
+                let [out, inf, _, _] = weight.shape();
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape: vec![out, inf],
+                    role: SlotRole::Learnable,
+                    data: weight.data(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::LayerNorm(ln) => vec![
+                vector_slot("weight", SlotRole::Learnable, &ln.gamma),
+                vector_slot("bias", SlotRole::Learnable, &ln.beta),
+            ],
             Op::Input { .. }
             | Op::Activation(_)
             | Op::Affine { .. }
@@ -645,6 +823,10 @@ impl Op {
             | Op::Add
             | Op::Softmax
             | Op::Dropout { .. }
+            | Op::Gelu
+            | Op::Attention { .. }
+            | Op::Slice { .. }
+            | Op::ChannelAttention { .. }
             | Op::GlobalAvgPool
             | Op::GlobalMaxPool
             | Op::BroadcastMul
@@ -676,6 +858,23 @@ impl Op {
                 vector_slot_mut("running_mean", SlotRole::Statistic, &mut b.running_mean),
                 vector_slot_mut("running_var", SlotRole::Statistic, &mut b.running_var),
             ],
+            Op::Linear(Conv2d { weight, bias, .. }) => {
+                let [out, inf, _, _] = weight.shape();
+                let mut v = vec![Slot {
+                    suffix: "weight",
+                    shape: vec![out, inf],
+                    role: SlotRole::Learnable,
+                    data: weight.data_mut(),
+                }];
+                if let Some(b) = bias {
+                    v.push(vector_slot_mut("bias", SlotRole::Learnable, b));
+                }
+                v
+            }
+            Op::LayerNorm(ln) => vec![
+                vector_slot_mut("weight", SlotRole::Learnable, &mut ln.gamma),
+                vector_slot_mut("bias", SlotRole::Learnable, &mut ln.beta),
+            ],
             Op::Input { .. }
             | Op::Activation(_)
             | Op::Affine { .. }
@@ -685,6 +884,10 @@ impl Op {
             | Op::Add
             | Op::Softmax
             | Op::Dropout { .. }
+            | Op::Gelu
+            | Op::Attention { .. }
+            | Op::Slice { .. }
+            | Op::ChannelAttention { .. }
             | Op::GlobalAvgPool
             | Op::GlobalMaxPool
             | Op::BroadcastMul

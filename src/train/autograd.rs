@@ -13,9 +13,10 @@ use super::conv::{conv2d_backward, conv_transpose2d_backward};
 use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_pool_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
+use super::token_layers;
 use crate::backend::cpu::gating::{self, BroadcastKind};
-use crate::backend::cpu::ops;
 use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
+use crate::backend::cpu::{ops, transformer};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;
@@ -164,6 +165,15 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                     (x(0).clone(), Cache::None)
                 }
             }
+            Op::Linear(c) => (ops::conv2d(x(0), c)?, Cache::None),
+            Op::LayerNorm(ln) => (transformer::layer_norm(x(0), ln)?, Cache::None),
+            Op::Gelu => (transformer::gelu_tensor(x(0)), Cache::None),
+            Op::Attention { heads } => (transformer::attention(x(0), x(1), *heads)?, Cache::None),
+            Op::Slice { start, len } => (transformer::slice(x(0), *start, *len)?, Cache::None),
+            Op::ChannelAttention { heads } => (
+                transformer::channel_attention(x(0), x(1), *heads)?,
+                Cache::None,
+            ),
             Op::GlobalAvgPool => (gating::global_avg_pool(x(0))?, Cache::None),
             Op::GlobalMaxPool => {
                 let (y, arg) = gating::global_max_pool(x(0))?;
@@ -330,6 +340,31 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                     Cache::Dropout(mask) => layers::mul_mask(&dy, mask),
                     _ => dy,
                 });
+            }
+            Op::Linear(c) => {
+                let (dw, db) = split_slots(&mut slot_grads);
+                input_grads[0] = conv2d_backward(c, x(0), &dy, want(0), dw, db);
+            }
+            Op::LayerNorm(ln) => {
+                let dp = match split_slots(&mut slot_grads) {
+                    (Some(g), Some(b)) => Some((g, b)),
+                    _ => None,
+                };
+                input_grads[0] = Some(token_layers::layer_norm_backward(ln, x(0), &dy, dp));
+            }
+            Op::Gelu => input_grads[0] = Some(token_layers::gelu_backward(x(0), &dy)),
+            Op::Attention { heads } => {
+                let (dq, dkv) = token_layers::attention_backward(x(0), x(1), *heads, &dy);
+                input_grads[0] = Some(dq);
+                input_grads[1] = Some(dkv);
+            }
+            Op::Slice { start, .. } => {
+                input_grads[0] = Some(token_layers::slice_backward(&dy, x(0).shape(), *start));
+            }
+            Op::ChannelAttention { heads } => {
+                let (dq, dkv) = token_layers::channel_attention_backward(x(0), x(1), *heads, &dy);
+                input_grads[0] = Some(dq);
+                input_grads[1] = Some(dkv);
             }
             Op::GlobalAvgPool => {
                 input_grads[0] = Some(global_avg_pool_backward(&dy, x(0).shape()));

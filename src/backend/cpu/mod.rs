@@ -10,6 +10,7 @@ pub mod gating;
 pub mod ops;
 mod plan;
 pub mod pool;
+pub mod transformer;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

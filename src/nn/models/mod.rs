@@ -14,6 +14,7 @@
 //! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `rtfnet18` | 001 §4.1.3 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `wnet-s2l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
+//! | `cmx-b0` / `cmx-b2` | 001 §4.1.5 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
@@ -30,6 +31,9 @@ pub mod unet;
 pub mod width_inference;
 pub mod wnet;
 pub mod wnet_s2l;
+// Transformer encoders and the CMX family (seed 001 §4.1.5).
+pub mod cmx;
+pub mod mit;
 
 pub use receptive_field::receptive_field;
 
@@ -73,6 +77,10 @@ pub enum ModelKind {
     RTFNet18,
     /// WNet-S2L: WNet-S with SA-Gate's auxiliary output (graph output 1) for a second loss.
     WNetS2L,
+    /// CMX-b0: two MiT-b0 encoders (RGB, thermal) with FRM/FFM fusion and the MLP decoder.
+    CmxB0,
+    /// CMX-b2: CMX over MiT-b2.
+    CmxB2,
 }
 
 /// What a model's single output holds.
@@ -107,7 +115,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 13] = [
+    pub const ALL: [ModelKind; 15] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -121,6 +129,8 @@ impl ModelKind {
         ModelKind::WNetSDP,
         ModelKind::RTFNet18,
         ModelKind::WNetS2L,
+        ModelKind::CmxB0,
+        ModelKind::CmxB2,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -139,6 +149,8 @@ impl ModelKind {
             ModelKind::WNetSDP => "wnet-s-dp",
             ModelKind::RTFNet18 => "rtfnet18",
             ModelKind::WNetS2L => "wnet-s2l",
+            ModelKind::CmxB0 => "cmx-b0",
+            ModelKind::CmxB2 => "cmx-b2",
         }
     }
 
@@ -158,6 +170,8 @@ impl ModelKind {
             ModelKind::WNetSDP => "WNet-S-DP",
             ModelKind::RTFNet18 => "RTFNet18",
             ModelKind::WNetS2L => "WNet-S2L",
+            ModelKind::CmxB0 => "CMX-b0",
+            ModelKind::CmxB2 => "CMX-b2",
         }
     }
 
@@ -191,6 +205,7 @@ impl ModelKind {
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
+            ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
         }
     }
 
@@ -204,6 +219,7 @@ impl ModelKind {
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
+            ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
         }
     }
 
@@ -232,6 +248,8 @@ impl ModelKind {
             ModelKind::ToolNetH => vec![16, 32, 64, 128],
             ModelKind::WNetSDP => vec![32, 64, 128, 256, 512],
             ModelKind::RTFNet18 => resnet::RESNET_WIDTHS.to_vec(),
+            ModelKind::CmxB0 => cmx::default_widths(&mit::MIT_B0),
+            ModelKind::CmxB2 => cmx::default_widths(&mit::MIT_B2),
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -247,14 +265,20 @@ impl ModelKind {
             ModelKind::WNetSDP => Some(2.25),
             ModelKind::RTFNet18 => Some(31.00),
             ModelKind::WNetS2L => Some(0.64),
+            ModelKind::CmxB0 => Some(12.11),
+            ModelKind::CmxB2 => Some(66.56),
         }
     }
 
     /// Smallest input height and width the architecture accepts (16: four halvings leave at
-    /// least one pixel at the deepest level). No divisibility is required: upsampling
-    /// resizes to the exact size of the map it merges with.
+    /// least one pixel at the deepest level; 29 for the MiT-based CMX, see
+    /// [`mit::MIN_SIZE`]). No divisibility is required: upsampling resizes to the exact size
+    /// of the map it merges with.
     pub fn min_size(self) -> usize {
-        16
+        match self {
+            ModelKind::CmxB0 | ModelKind::CmxB2 => mit::MIN_SIZE,
+            _ => 16,
+        }
     }
 
     /// Checks input shapes (count, channels, size, equal batch and size across inputs) and
@@ -350,6 +374,8 @@ impl ModelKind {
             ModelKind::WNetNS => wnet::build(ConvKind::Normal, &w, seed),
             ModelKind::RTFNet18 => rtfnet::build(resnet::ResNetDepth::R18, &w, seed),
             ModelKind::WNetS2L => wnet_s2l::build(&w, seed),
+            ModelKind::CmxB0 => cmx::build(&mit::MIT_B0, &w, seed),
+            ModelKind::CmxB2 => cmx::build(&mit::MIT_B2, &w, seed),
         })
     }
 }
@@ -462,6 +488,8 @@ mod tests {
         assert_eq!(exact(ModelKind::WNetS), 622_529);
         assert_eq!(exact(ModelKind::WNetNS), 5_207_105);
         assert_eq!(exact(ModelKind::WNetSDP), 2_255_297);
+        assert_eq!(exact(ModelKind::CmxB0), 12_107_401);
+        assert_eq!(exact(ModelKind::CmxB2), 66_555_145);
     }
 
     #[test]
@@ -499,7 +527,8 @@ mod tests {
     fn shapes_at_even_and_odd_sizes() {
         for k in ModelKind::ALL {
             let g = k.build(&ModelConfig::seeded(3)).unwrap();
-            for (h, w) in [(48, 64), (40, 56), (17, 23)] {
+            let odd = (k.min_size() + 1) | 1;
+            for (h, w) in [(48, 64), (40, 56), (odd, odd + 6)] {
                 let shapes: Vec<Shape> = k.input_channels().iter().map(|&c| [2, c, h, w]).collect();
                 k.check_inputs(&shapes).unwrap();
                 let out = g.infer_shapes(&shapes).unwrap();
