@@ -124,16 +124,19 @@ fn main() -> fusionseg::Result<()> {
             ),
         ];
         let sea = &gen.trips[t].sea;
-        let coast = gen.trips[t].coast.as_ref().map_or("open sea".to_string(), |c| {
-            format!(
-                "coast at {:.1} km over azimuths {:.1}°..{:.1}°, ridge {:.0} m, {} buildings",
-                c.distance / 1000.0,
-                c.azimuth.0.to_degrees(),
-                c.azimuth.1.to_degrees(),
-                c.ridge,
-                c.buildings.len()
-            )
-        });
+        let coast = gen.trips[t]
+            .coast
+            .as_ref()
+            .map_or("open sea".to_string(), |c| {
+                format!(
+                    "coast at {:.1} km over azimuths {:.1}°..{:.1}°, ridge {:.0} m, {} buildings",
+                    c.distance / 1000.0,
+                    c.azimuth.0.to_degrees(),
+                    c.azimuth.1.to_degrees(),
+                    c.ridge,
+                    c.buildings.len()
+                )
+            });
         println!(
             "trip {t} ({}, visibility {:.1} km, {coast}): pre-alignment corner error {:.3} px",
             if sea.night { "night" } else { "day" },
