@@ -6,8 +6,6 @@ use crate::nn::graph::Activation;
 
 /// Element-wise activation / affine / add / batch norm (`shaders/elementwise.wgsl`).
 pub const ELEMENTWISE: &str = include_str!("../../../shaders/elementwise.wgsl");
-/// 2×2 max-pool (`shaders/max_pool.wgsl`).
-pub const MAX_POOL: &str = include_str!("../../../shaders/max_pool.wgsl");
 /// Nearest / bilinear resize (`shaders/resize.wgsl`).
 pub const RESIZE: &str = include_str!("../../../shaders/resize.wgsl");
 /// Channel concatenation (`shaders/concat.wgsl`).

@@ -499,15 +499,6 @@ impl<'a> Compiler<'a> {
                 let acts = [(1, ins[0].0, len), (2, ob, len), (3, ins[1].0, len)];
                 self.step(what, p, u, &[], &acts, grid)
             }
-            Op::MaxPool2x2 => {
-                let [_, _, ih, iw] = ins[0].1;
-                let u = self.uniform(&[len as u32, ih as u32, iw as u32, h as u32, w as u32]);
-                let p =
-                    self.pipeline("max_pool", kernels::MAX_POOL, "max_pool2x2", &[("WG", wg)])?;
-                let grid = self.grid(len)?;
-                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
-                self.step(what, p, u, &[], &acts, grid)
-            }
             Op::Resize { mode, .. } => {
                 let [_, _, ih, iw] = ins[0].1;
                 let m = match mode {
@@ -708,11 +699,16 @@ impl<'a> Compiler<'a> {
                 ];
                 self.step(what, p, u, &[], &acts, grid)
             }
-            &Op::MaxPool2d {
-                kernel,
-                stride,
-                padding,
-            } => {
+            Op::MaxPool2x2 | Op::MaxPool2d { .. } => {
+                // the 2×2 stride-2 pool is the general kernel's (2, 2, 0) case
+                let (kernel, stride, padding) = match g.nodes[id].op {
+                    Op::MaxPool2d {
+                        kernel,
+                        stride,
+                        padding,
+                    } => (kernel, stride, padding),
+                    _ => (2, 2, 0),
+                };
                 let [_, _, ih, iw] = ins[0].1;
                 let u = self.uniform(&[
                     len as u32,
