@@ -51,6 +51,8 @@ fn small(kind: ModelKind) -> ModelConfig {
         ModelKind::RTFNet18 => vec![4, 8, 8, 16],
         // Stage widths divisible by CMX's heads {1, 2, 5, 8}, then the decoder width.
         ModelKind::CmxB0 | ModelKind::CmxB2 => vec![8, 8, 10, 16, 16],
+        // Five encoder widths, then the MLP decoder's.
+        ModelKind::WNetMLP | ModelKind::WNetCMX => vec![4, 8, 8, 12, 16, 8],
         _ => vec![4, 8, 8, 12, 16],
     };
     ModelConfig {
@@ -225,6 +227,16 @@ parity_tests! {
     gpu_parity_wnet_s_dp => ModelKind::WNetSDP,
     gpu_parity_rtfnet18 => ModelKind::RTFNet18,
     gpu_parity_wnet_s2l => ModelKind::WNetS2L,
+    gpu_parity_wnet_mlp => ModelKind::WNetMLP,
+    gpu_parity_wnet_cmx => ModelKind::WNetCMX,
+    gpu_parity_wnet_cx => ModelKind::WNetCX,
+}
+
+/// The CMX crossovers at odd sides: FRM's pooled gates and the MLP decoder's resizes see
+/// maps of sizes that do not halve evenly.
+#[test]
+fn gpu_parity_wnet_crossovers_at_odd_sizes() {
+    parity_at(ModelKind::WNetCMX, &[(37, 45)]);
 }
 
 /// The ResNet models at odd sides, far from multiples of 32 (the decoder's map is resized).

@@ -63,6 +63,7 @@ impl EncoderSource {
 fn encoder_prefix(kind: ModelKind) -> &'static str {
     match kind {
         ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => "enc_rgb",
+        ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => "enc_rgb",
         ModelKind::ToolNetC => "extractor",
         _ => "enc",
     }

@@ -86,7 +86,13 @@ pub fn build(spec: &MitSpec, widths: &[usize], seed: u64) -> Graph {
 
 /// Feature rectify module `p` on the stage outputs `x1` (RGB) and `x2` (thermal), `dim`
 /// channels each; returns the rectified pair (see the module docs).
-fn rectify(b: &mut Builder, p: &str, x1: NodeId, x2: NodeId, dim: usize) -> (NodeId, NodeId) {
+pub(super) fn rectify(
+    b: &mut Builder,
+    p: &str,
+    x1: NodeId,
+    x2: NodeId,
+    dim: usize,
+) -> (NodeId, NodeId) {
     let x = b.op(&format!("{p}.cat"), Op::Concat, vec![x1, x2]);
     // Channel weights from the pooled pair.
     let cw = format!("{p}.channel_weights");
@@ -136,7 +142,14 @@ fn rectify(b: &mut Builder, p: &str, x1: NodeId, x2: NodeId, dim: usize) -> (Nod
 
 /// Feature fusion module `p` (CrossPath then ChannelEmbed) of the rectified pair; returns the
 /// fused `dim`-channel map.
-fn fuse(b: &mut Builder, p: &str, x1: NodeId, x2: NodeId, dim: usize, heads: usize) -> NodeId {
+pub(super) fn fuse(
+    b: &mut Builder,
+    p: &str,
+    x1: NodeId,
+    x2: NodeId,
+    dim: usize,
+    heads: usize,
+) -> NodeId {
     let c = format!("{p}.cross");
     let mut halves = [(0, 0); 2];
     let mut kvs = [0; 2];
@@ -198,7 +211,12 @@ fn fuse(b: &mut Builder, p: &str, x1: NodeId, x2: NodeId, dim: usize, heads: usi
 
 /// CMX's MLP decoder `decode_head` over the four fused stages (`dims` channels) with
 /// embedding width `embed`; returns the one-channel logit map at stage 1's size.
-fn decoder(b: &mut Builder, fused: &[NodeId; 4], dims: &[usize; 4], embed: usize) -> NodeId {
+pub(super) fn decoder(
+    b: &mut Builder,
+    fused: &[NodeId; 4],
+    dims: &[usize; 4],
+    embed: usize,
+) -> NodeId {
     let p = "decode_head";
     let mut parts = Vec::with_capacity(4);
     for i in (0..4).rev() {

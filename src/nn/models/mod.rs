@@ -34,6 +34,7 @@ pub mod wnet_s2l;
 // Transformer encoders and the CMX family (seed 001 §4.1.5).
 pub mod cmx;
 pub mod mit;
+pub mod wnet_cmx;
 
 pub use receptive_field::receptive_field;
 
@@ -45,6 +46,7 @@ use layers::ConvKind;
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
+use wnet_cmx::{Decoder, Fusion};
 
 /// Every architecture fusionseg builds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -81,6 +83,12 @@ pub enum ModelKind {
     CmxB0,
     /// CMX-b2: CMX over MiT-b2.
     CmxB2,
+    /// WNet-MLP: WNet-S's encoders and addition fusion with CMX's MLP decoder.
+    WNetMLP,
+    /// WNet-CMX: WNet-S's encoders with CMX's FRM/FFM fusion and MLP decoder.
+    WNetCMX,
+    /// WNet-CX: WNet-S's encoders and decoder with CMX's FRM/FFM fusion.
+    WNetCX,
 }
 
 /// What a model's single output holds.
@@ -115,7 +123,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 15] = [
+    pub const ALL: [ModelKind; 18] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -131,6 +139,9 @@ impl ModelKind {
         ModelKind::WNetS2L,
         ModelKind::CmxB0,
         ModelKind::CmxB2,
+        ModelKind::WNetMLP,
+        ModelKind::WNetCMX,
+        ModelKind::WNetCX,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -151,6 +162,9 @@ impl ModelKind {
             ModelKind::WNetS2L => "wnet-s2l",
             ModelKind::CmxB0 => "cmx-b0",
             ModelKind::CmxB2 => "cmx-b2",
+            ModelKind::WNetMLP => "wnet-mlp",
+            ModelKind::WNetCMX => "wnet-cmx",
+            ModelKind::WNetCX => "wnet-cx",
         }
     }
 
@@ -172,6 +186,9 @@ impl ModelKind {
             ModelKind::WNetS2L => "WNet-S2L",
             ModelKind::CmxB0 => "CMX-b0",
             ModelKind::CmxB2 => "CMX-b2",
+            ModelKind::WNetMLP => "WNet-MLP",
+            ModelKind::WNetCMX => "WNet-CMX",
+            ModelKind::WNetCX => "WNet-CX",
         }
     }
 
@@ -206,6 +223,7 @@ impl ModelKind {
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
+            ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &[1, 3],
         }
     }
 
@@ -220,6 +238,7 @@ impl ModelKind {
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
+            ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &["thermal", "rgb"],
         }
     }
 
@@ -250,6 +269,7 @@ impl ModelKind {
             ModelKind::RTFNet18 => resnet::RESNET_WIDTHS.to_vec(),
             ModelKind::CmxB0 => cmx::default_widths(&mit::MIT_B0),
             ModelKind::CmxB2 => cmx::default_widths(&mit::MIT_B2),
+            ModelKind::WNetMLP | ModelKind::WNetCMX => wnet_cmx::default_widths(Decoder::Mlp),
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -267,6 +287,9 @@ impl ModelKind {
             ModelKind::WNetS2L => Some(0.64),
             ModelKind::CmxB0 => Some(12.11),
             ModelKind::CmxB2 => Some(66.56),
+            ModelKind::WNetMLP => Some(0.88),
+            ModelKind::WNetCMX => Some(4.95),
+            ModelKind::WNetCX => Some(4.51),
         }
     }
 
@@ -376,6 +399,9 @@ impl ModelKind {
             ModelKind::WNetS2L => wnet_s2l::build(&w, seed),
             ModelKind::CmxB0 => cmx::build(&mit::MIT_B0, &w, seed),
             ModelKind::CmxB2 => cmx::build(&mit::MIT_B2, &w, seed),
+            ModelKind::WNetMLP => wnet_cmx::build(Fusion::Add, Decoder::Mlp, &w, seed),
+            ModelKind::WNetCMX => wnet_cmx::build(Fusion::Cmx, Decoder::Mlp, &w, seed),
+            ModelKind::WNetCX => wnet_cmx::build(Fusion::Cmx, Decoder::Unet, &w, seed),
         })
     }
 }
@@ -490,6 +516,9 @@ mod tests {
         assert_eq!(exact(ModelKind::WNetSDP), 2_255_297);
         assert_eq!(exact(ModelKind::CmxB0), 12_107_401);
         assert_eq!(exact(ModelKind::CmxB2), 66_555_145);
+        assert_eq!(exact(ModelKind::WNetMLP), 886_465);
+        assert_eq!(exact(ModelKind::WNetCMX), 4_824_363);
+        assert_eq!(exact(ModelKind::WNetCX), 4_560_427);
     }
 
     #[test]

@@ -64,31 +64,45 @@ pub fn encoder(
     let mut h = x;
     let mut ic = in_ch;
     for (l, &w) in widths.iter().enumerate() {
-        let (first_stride, first_kind) = if l == 0 {
-            (1, ConvKind::Normal)
-        } else {
-            match spec.downsample {
-                Downsample::MaxPool => {
-                    h = b.op(&format!("{prefix}.{l}.pool"), Op::MaxPool2x2, vec![h]);
-                    (1, spec.kind)
-                }
-                Downsample::StridedConv => (2, spec.kind),
-            }
-        };
-        h = b.block(
-            &format!("{prefix}.{l}.convs"),
-            h,
-            ic,
-            w,
-            spec.convs_per_level,
-            first_stride,
-            first_kind,
-            spec.kind,
-        );
+        h = encoder_level(b, prefix, l, h, ic, w, spec);
         levels.push(h);
         ic = w;
     }
     levels
+}
+
+/// Appends level `l` (`width` channels) of encoder `prefix` on `h` (`in_ch` channels: the
+/// input for level 0, the previous level's output otherwise) and returns the level's output.
+pub fn encoder_level(
+    b: &mut Builder,
+    prefix: &str,
+    l: usize,
+    mut h: NodeId,
+    in_ch: usize,
+    width: usize,
+    spec: EncoderSpec,
+) -> NodeId {
+    let (first_stride, first_kind) = if l == 0 {
+        (1, ConvKind::Normal)
+    } else {
+        match spec.downsample {
+            Downsample::MaxPool => {
+                h = b.op(&format!("{prefix}.{l}.pool"), Op::MaxPool2x2, vec![h]);
+                (1, spec.kind)
+            }
+            Downsample::StridedConv => (2, spec.kind),
+        }
+    };
+    b.block(
+        &format!("{prefix}.{l}.convs"),
+        h,
+        in_ch,
+        width,
+        spec.convs_per_level,
+        first_stride,
+        first_kind,
+        spec.kind,
+    )
 }
 
 /// How a decoder block merges the upsampled map with its skip.

@@ -69,6 +69,8 @@ mod tests {
             (ModelKind::WNetS, vec![8, 16, 24, 32, 40]),
             (ModelKind::UNetS4, vec![4, 8, 8, 16, 32]),
             (ModelKind::CmxB0, vec![8, 8, 10, 16, 24]),
+            (ModelKind::WNetCMX, vec![8, 16, 16, 24, 32, 12]),
+            (ModelKind::WNetCX, vec![8, 16, 16, 24, 32]),
         ] {
             let g = kind
                 .build(&ModelConfig {
