@@ -2,6 +2,7 @@
 //! tables it prints hold the numbers its report computed.
 
 use fusionseg::demo::{run, tables, DemoConfig};
+use fusionseg::nn::models::{ModelKind, OutputKind};
 
 #[test]
 fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
@@ -51,6 +52,27 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             "table lacks {} row {row}\n{text}",
             m.model
         );
+    }
+    // Every other seed-001 architecture is listed with its size and a measured time.
+    let listed: Vec<&str> = detection
+        .models
+        .iter()
+        .map(|m| m.model.as_str())
+        .chain(detection.architectures.iter().map(|a| a.model.as_str()))
+        .collect();
+    for k in ModelKind::ALL
+        .into_iter()
+        .filter(|k| k.output_kind() == OutputKind::Logit)
+    {
+        assert_eq!(
+            listed.iter().filter(|&&m| m == k.display_name()).count(),
+            1,
+            "{k} in Table 5.1 once\n{text}"
+        );
+    }
+    for a in &detection.architectures {
+        let row = format!("{:<12} {:>8.2}", a.model, a.params_m);
+        assert!(a.ms_per_frame > 0.0 && text.contains(&row), "{row}\n{text}");
     }
     let e = &detection.end_to_end;
     let line = format!("IoU {:.2}, Dice {:.2}", e.iou, e.dice);

@@ -50,13 +50,16 @@ pub fn cases() -> Vec<Case> {
             });
         }
     }
-    // Seed 001 Table 5.1's ResNet baseline: batch 1 (the table's single-sample timing).
-    out.push(Case {
-        kind: ModelKind::RTFNet18,
-        height: 512,
-        width: 640,
-        batch: 1,
-    });
+    // Seed 001 Table 5.1's ResNet and transformer baselines: batch 1 (the table's
+    // single-sample timing).
+    for kind in [ModelKind::RTFNet18, ModelKind::CmxB0] {
+        out.push(Case {
+            kind,
+            height: 512,
+            width: 640,
+            batch: 1,
+        });
+    }
     out
 }
 
@@ -158,7 +161,8 @@ mod tests {
     #[test]
     fn cases_cover_the_issue_table() {
         let c = cases();
-        assert_eq!(c.len(), 9);
+        assert_eq!(c.len(), 10);
+        assert!(c.iter().any(|k| k.kind == ModelKind::CmxB0 && k.batch == 1));
         assert!(c.contains(&Case {
             kind: ModelKind::ToolNetC,
             height: 240,

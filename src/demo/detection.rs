@@ -24,7 +24,7 @@ use crate::metrics::plot::write_sweep_png;
 use crate::metrics::segmentation::{Protocol, SegImage};
 use crate::metrics::sweep::{default_thresholds, sweep};
 use crate::nn::graph::Graph;
-use crate::nn::models::ModelKind;
+use crate::nn::models::{ModelConfig, ModelKind};
 use crate::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
 use serde::Serialize;
 use std::path::Path;
@@ -67,6 +67,21 @@ pub struct ModelScores {
     pub coco: CocoSummary,
 }
 
+/// A Table 5.1 model that ships without weights: its size and its speed on seeded weights,
+/// no scores (train it with `train wnet --model …` or convert a checkpoint to score it).
+#[derive(Clone, Debug, Serialize)]
+pub struct ArchitectureRow {
+    /// Model name as the thesis prints it.
+    pub model: String,
+    /// Parameters (millions).
+    pub params_m: f64,
+    /// Median ms per frame pair over [`TIMED_FRAMES`] pairs (inference only).
+    pub ms_per_frame: f64,
+}
+
+/// Frame pairs an [`ArchitectureRow`]'s time is the median of.
+pub const TIMED_FRAMES: usize = 3;
+
 /// What the detection part measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct DetectionReport {
@@ -80,6 +95,8 @@ pub struct DetectionReport {
     pub models: Vec<ModelScores>,
     /// WNet-S on the pairs as aligned by trip accumulation (what `detect` would do).
     pub end_to_end: ModelScores,
+    /// The other Table 5.1 models, timed on seeded weights, in `fusionseg models` order.
+    pub architectures: Vec<ArchitectureRow>,
 }
 
 /// Settings of the detection part.
@@ -92,11 +109,12 @@ pub struct DetectionSettings {
     pub scale: f64,
 }
 
-/// Runs the detection part with `models` (kind and loaded graph) and writes overlays, the
-/// threshold-sweep CSV and plot to `out`.
+/// Runs the detection part with `models` (kind and loaded graph), times the weightless
+/// `architectures`, and writes overlays, the threshold-sweep CSV and plot to `out`.
 pub fn run(
     backend: &dyn Backend,
     models: &[(ModelKind, Graph)],
+    architectures: &[ModelKind],
     s: DetectionSettings,
     out: &Path,
     tick: &dyn Fn(),
@@ -187,12 +205,43 @@ pub fn run(
         .ok_or_else(|| Error::Invalid("the detection demo needs WNet-S".into()))?;
     let mut end_to_end = score_model(backend, *kind, graph, &estimated, &gt_coco, None)?;
     end_to_end.model = format!("{} (estimated alignment)", end_to_end.model);
+    let mut timed = Vec::with_capacity(architectures.len());
+    for &kind in architectures {
+        timed.push(time_architecture(backend, kind, &inputs)?);
+        tick();
+    }
     Ok(DetectionReport {
         frames: inputs.len(),
         size: (w, h),
         alignment,
         models: rows,
         end_to_end,
+        architectures: timed,
+    })
+}
+
+/// Builds `kind` with seeded weights and times it on the first [`TIMED_FRAMES`] `inputs`.
+fn time_architecture(
+    backend: &dyn Backend,
+    kind: ModelKind,
+    inputs: &[(u64, RgbtTensors, Vec<bool>)],
+) -> Result<ArchitectureRow> {
+    let graph = kind.build(&ModelConfig::seeded(0))?;
+    let shapes: Vec<_> = model_inputs(kind, &inputs[0].1)?
+        .iter()
+        .map(|t| t.shape())
+        .collect();
+    let mut plan = backend.compile(&graph, &shapes)?;
+    let mut watch = Stopwatch::default();
+    for (_, prepared, _) in inputs.iter().take(TIMED_FRAMES) {
+        let x = model_inputs(kind, prepared)?;
+        let refs: Vec<_> = x.iter().collect();
+        watch.time(|| plan.run(&refs))?;
+    }
+    Ok(ArchitectureRow {
+        model: kind.display_name().to_string(),
+        params_m: graph.parameter_count() as f64 / 1e6,
+        ms_per_frame: watch.median_ms(),
     })
 }
 

@@ -12,7 +12,7 @@ pub mod tracking;
 
 use crate::backend::select::select_with_reason;
 use crate::error::{Error, Result};
-use crate::nn::models::ModelKind;
+use crate::nn::models::{ModelKind, OutputKind};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -146,8 +146,18 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
         Vec::new()
     };
 
+    // Every other seed-001 architecture is timed on seeded weights for Table 5.1.
+    let weightless: Vec<ModelKind> = if cfg.detection {
+        ModelKind::ALL
+            .into_iter()
+            .filter(|k| k.output_kind() == OutputKind::Logit)
+            .filter(|k| !rgbt_models.iter().any(|(m, _)| m == k))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let detection_steps = if cfg.detection {
-        cfg.trips as u64 + rgbt_models.len() as u64
+        cfg.trips as u64 + rgbt_models.len() as u64 + weightless.len() as u64
     } else {
         0
     };
@@ -180,6 +190,7 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
         Some(detection::run(
             selection.backend.as_ref(),
             &rgbt_models,
+            &weightless,
             detection::DetectionSettings {
                 seed: cfg.seed,
                 trips: cfg.trips,

@@ -229,13 +229,13 @@ pub fn detection_tables(d: &DetectionReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  {:<10} {:>8} {:>6} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9}",
+        "  {:<12} {:>8} {:>6} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9}",
         "model", "params M", "thr", "IoU", "Dice", "MCC", "Prec", "Rec", "ms/frame"
     );
     for m in &d.models {
         let _ = writeln!(
             s,
-            "  {:<10} {:>8.2} {:>6.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2}",
+            "  {:<12} {:>8.2} {:>6.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>9.2}",
             m.model,
             m.params_m,
             m.threshold,
@@ -246,6 +246,20 @@ pub fn detection_tables(d: &DetectionReport) -> String {
             m.recall,
             m.ms_per_frame
         );
+    }
+    if !d.architectures.is_empty() {
+        let _ = writeln!(
+            s,
+            "  without shipped weights (seeded, timed on {} pairs; `train wnet --model …` or a converted checkpoint scores them):",
+            super::detection::TIMED_FRAMES
+        );
+        for a in &d.architectures {
+            let _ = writeln!(
+                s,
+                "  {:<12} {:>8.2} {:>6} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9.2}",
+                a.model, a.params_m, "–", "–", "–", "–", "–", "–", a.ms_per_frame
+            );
+        }
     }
     let e = &d.end_to_end;
     let _ = writeln!(
