@@ -57,6 +57,7 @@ fn main() -> fusionseg::Result<()> {
         padding: 1,
         groups: 1,
         activation: Activation::Relu,
+        dilation: 1,
     };
     let c2 = Conv2d {
         weight: Tensor::random([1, 8, 1, 1], 2, -0.5, 0.5),
@@ -65,6 +66,7 @@ fn main() -> fusionseg::Result<()> {
         padding: 0,
         groups: 1,
         activation: Activation::Sigmoid,
+        dilation: 1,
     };
     let h = g.push("head.0", Op::Conv2d(c1), vec![x]);
     let y = g.push("head.1", Op::Conv2d(c2), vec![h]);

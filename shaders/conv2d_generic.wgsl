@@ -1,13 +1,16 @@
-// Generic 2-D convolution (PyTorch cross-correlation, zero padding, any stride, groups),
+// Generic 2-D convolution (PyTorch cross-correlation, zero padding, any stride, groups and
+// dilation: tap (ky, kx) reads input (oy·stride + ky·dil − pad, ox·stride + kx·dil − pad)),
 // bias and fused activation; one thread per output element, 2-D dispatch.
 // The fallback for shapes the fast paths (conv2d_dense, conv2d_pointwise, conv2d_depthwise)
-// do not cover, e.g. grouped convs that are not depthwise. CPU twin: backend::cpu::ops::conv2d.
+// do not cover, e.g. grouped convs that are not depthwise, and every dilated conv.
+// CPU twin: backend::cpu::ops::conv2d.
 
 struct Conv {
     n: u32, ic: u32, ih: u32, iw: u32,
     oc: u32, oh: u32, ow: u32, kh: u32,
     kw: u32, stride: u32, pad: u32, groups: u32,
     icg: u32, ocg: u32, act: u32, alpha: f32,
+    dil: u32, pad0: u32, pad1: u32, pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Conv;
@@ -44,11 +47,11 @@ fn conv2d_generic(@builtin(global_invocation_id) gid: vec3<u32>,
         let xplane = (b * p.ic + ci) * p.ih;
         let wbase = (o * p.icg + cl) * p.kh * p.kw;
         for (var ky = 0u; ky < p.kh; ky++) {
-            let iy = i32(oy * p.stride + ky) - i32(p.pad);
+            let iy = i32(oy * p.stride + ky * p.dil) - i32(p.pad);
             if iy < 0 || iy >= i32(p.ih) { continue; }
             let xrow = (xplane + u32(iy)) * p.iw;
             for (var kx = 0u; kx < p.kw; kx++) {
-                let ix = i32(ox * p.stride + kx) - i32(p.pad);
+                let ix = i32(ox * p.stride + kx * p.dil) - i32(p.pad);
                 if ix < 0 || ix >= i32(p.iw) { continue; }
                 acc += w[wbase + ky * p.kw + kx] * x[xrow + u32(ix)];
             }

@@ -3,6 +3,8 @@
 // backends compute identical source indices.
 // nearest:  src = min(floor(dst · scale), in − 1); identity for equal sizes, dst / 2 for 2×.
 // bilinear: src = max((dst + 0.5) · scale − 0.5, 0), neighbours clamped to the edge.
+// bilinear, align_corners = True (mode 2): src = dst · scale, scale = (in − 1)/(out − 1)
+// (backend::cpu::ops::align_corners_scale).
 // CPU twin: backend::cpu::ops::resize. One thread per output element, 2-D dispatch.
 
 struct Params {
@@ -11,9 +13,9 @@ struct Params {
     iw: u32,
     oh: u32,
     ow: u32,
-    mode: u32,      // 0 nearest, 1 bilinear
-    scale_h: f32,   // ih / oh
-    scale_w: f32,   // iw / ow
+    mode: u32,      // 0 nearest, 1 bilinear, 2 bilinear with align_corners
+    scale_h: f32,   // ih / oh ((ih − 1)/(oh − 1) for mode 2)
+    scale_w: f32,   // iw / ow ((iw − 1)/(ow − 1) for mode 2)
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -23,8 +25,8 @@ struct Params {
 const WG: u32 = 64u;
 
 // Source coordinate, lower index, upper index and weight of the upper one along one axis.
-fn axis(d: u32, n_in: u32, scale: f32) -> vec3<f32> {
-    let s = max((f32(d) + 0.5) * scale - 0.5, 0.0);
+fn axis(d: u32, n_in: u32, scale: f32, corners: bool) -> vec3<f32> {
+    let s = select(max((f32(d) + 0.5) * scale - 0.5, 0.0), f32(d) * scale, corners);
     let lo = min(u32(floor(s)), n_in - 1u);
     let hi = min(lo + 1u, n_in - 1u);
     return vec3<f32>(f32(lo), f32(hi), clamp(s - f32(lo), 0.0, 1.0));
@@ -51,8 +53,9 @@ fn resize(@builtin(global_invocation_id) gid: vec3<u32>,
         dst[i] = src[base + sy * p.iw + sx];
         return;
     }
-    let ay = axis(oy, p.ih, p.scale_h);
-    let ax = axis(ox, p.iw, p.scale_w);
+    let corners = p.mode == 2u;
+    let ay = axis(oy, p.ih, p.scale_h, corners);
+    let ax = axis(ox, p.iw, p.scale_w, corners);
     let y0 = u32(ay.x);
     let y1 = u32(ay.y);
     let x0 = u32(ax.x);

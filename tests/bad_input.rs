@@ -15,6 +15,7 @@ fn conv(oc: usize, icg: usize, k: usize, groups: usize) -> Conv2d {
         padding: 1,
         groups,
         activation: Activation::None,
+        dilation: 1,
     }
 }
 

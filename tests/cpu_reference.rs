@@ -141,6 +141,7 @@ fn make_conv(
         padding,
         groups,
         activation,
+        dilation: 1,
     }
 }
 

@@ -271,6 +271,7 @@ fn channel_gate_graph_matches_cpu_on_gpu() {
             padding: k / 2,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         })
     };
     let mut g = Graph::new();

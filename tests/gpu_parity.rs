@@ -96,6 +96,7 @@ fn conv(
         padding,
         groups,
         activation: act,
+        dilation: 1,
     }
 }
 

@@ -19,6 +19,7 @@ fn conv(oc: usize, ic: usize, bias: Option<Vec<f32>>) -> Op {
         padding: 1,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 

@@ -16,6 +16,7 @@ fn conv(oc: usize, ic: usize, seed: u64) -> Op {
         padding: 1,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 

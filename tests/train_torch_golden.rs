@@ -76,6 +76,7 @@ fn conv(oc: usize, ic: usize, k: usize, stride: usize, bias: bool) -> Op {
         padding: k / 2,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 

@@ -34,6 +34,7 @@ fn linear(out: usize, inf: usize, seed: u64) -> Conv2d {
         padding: 0,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     }
 }
 

@@ -103,6 +103,7 @@ impl ConvCase {
             padding: self.padding,
             groups: self.groups,
             activation: Activation::Relu,
+            dilation: 1,
         };
         let y = g.push("conv", Op::Conv2d(conv), vec![x]);
         g.output(y);

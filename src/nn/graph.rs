@@ -311,6 +311,7 @@ mod tests {
             padding: pad,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         })
     }
 

@@ -21,6 +21,7 @@ fn op(op: &Op) -> Value {
         Op::Conv2d(c) => json!({
             "weight": c.weight.shape(), "bias": c.bias.is_some(), "stride": c.stride,
             "padding": c.padding, "groups": c.groups, "activation": activation(c.activation),
+            "dilation": c.dilation,
         }),
         Op::ConvTranspose2d(c) => json!({
             "weight": c.weight.shape(), "bias": c.bias.is_some(), "stride": c.stride,
@@ -33,7 +34,11 @@ fn op(op: &Op) -> Value {
         Op::Activation(a) => json!({ "activation": activation(*a) }),
         Op::Affine { scale, shift } => json!({ "scale": scale, "shift": shift }),
         Op::Resize { mode, size } => json!({
-            "mode": match mode { ResizeMode::Nearest => "nearest", ResizeMode::Bilinear => "bilinear" },
+            "mode": match mode {
+                ResizeMode::Nearest => "nearest",
+                ResizeMode::Bilinear => "bilinear",
+                ResizeMode::BilinearAlignCorners => "bilinear_align_corners",
+            },
             "size": match *size {
                 SizeRef::Fixed(h, w) => json!({ "fixed": [h, w] }),
                 SizeRef::Like(n) => json!({ "like": n }),

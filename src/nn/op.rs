@@ -71,6 +71,10 @@ pub struct Conv2d {
     /// Fused epilogue (set by [`super::Graph::fold_for_inference`], or directly by hand-built
     /// graphs).
     pub activation: Activation,
+    /// Spacing of the kernel taps (PyTorch `dilation`; 1 for an ordinary conv): tap `(ky, kx)`
+    /// reads input `(oy·stride + ky·dilation − padding, …)`, so the kernel spans
+    /// `(k − 1)·dilation + 1` pixels (DeepLab's atrous convs, SA-Gate's ASPP and layer4).
+    pub dilation: usize,
 }
 
 impl Conv2d {
@@ -85,6 +89,12 @@ impl Conv2d {
     /// Kernel `(kh, kw)`.
     pub fn kernel(&self) -> (usize, usize) {
         (self.weight.shape()[2], self.weight.shape()[3])
+    }
+    /// The pixels the dilated kernel spans, `((kh − 1)·dilation + 1, (kw − 1)·dilation + 1)`.
+    pub fn span(&self) -> (usize, usize) {
+        let (kh, kw) = self.kernel();
+        let d = self.dilation;
+        ((kh - 1) * d + 1, (kw - 1) * d + 1)
     }
 
     /// Checks the conv's own parameters: a non-empty weight, groups ≥ 1 dividing the output
@@ -103,13 +113,26 @@ impl Conv2d {
         if self.stride == 0 {
             return Err("stride 0".into());
         }
+        if self.dilation == 0 || self.dilation > MAX_DILATION {
+            return Err(format!(
+                "dilation {} must be in 1..={MAX_DILATION}",
+                self.dilation
+            ));
+        }
         check_bias(self.bias.as_deref(), ws[0], ws)?;
         self.activation.validate()
     }
 
-    /// Output spatial size for an `h×w` input, or an error when the kernel does not fit.
+    /// Output spatial size for an `h×w` input, or an error when the (dilated) kernel does not
+    /// fit.
     pub fn output_hw(&self, h: usize, w: usize) -> Result<(usize, usize)> {
-        let (kh, kw) = self.kernel();
+        if self.dilation == 0 || self.dilation > MAX_DILATION {
+            return Err(Error::Shape(format!(
+                "conv2d: dilation {} must be in 1..={MAX_DILATION}",
+                self.dilation
+            )));
+        }
+        let (kh, kw) = self.span();
         let pad = self.padding.checked_mul(2);
         let (ph, pw) = match pad.map(|p| (h.checked_add(p), w.checked_add(p))) {
             Some((Some(ph), Some(pw))) => (ph, pw),
@@ -122,8 +145,9 @@ impl Conv2d {
         };
         if ph < kh || pw < kw || self.stride == 0 {
             return Err(Error::Shape(format!(
-                "conv2d: {kh}×{kw} kernel (padding {}, stride {}) does not fit a {h}×{w} input",
-                self.padding, self.stride
+                "conv2d: {kh}×{kw} kernel span (padding {}, stride {}, dilation {}) does not fit \
+                 a {h}×{w} input",
+                self.padding, self.stride, self.dilation
             )));
         }
         Ok(((ph - kh) / self.stride + 1, (pw - kw) / self.stride + 1))
@@ -149,6 +173,10 @@ impl Conv2d {
         Ok([xs[0], ws[0], oh, ow])
     }
 }
+
+/// Largest [`Conv2d::dilation`] accepted (keeps the kernel span far from overflow; DeepLab's
+/// largest rate is 36).
+pub const MAX_DILATION: usize = 1 << 16;
 
 /// Transposed 2-D convolution with PyTorch semantics (`nn.ConvTranspose2d`, groups = 1).
 ///
@@ -306,11 +334,12 @@ impl LayerNorm {
 fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
     c.validate()?;
     let ws = c.weight.shape();
-    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 {
+    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 || c.dilation != 1
+    {
         return Err(format!(
-            "a linear layer is a 1×1 conv with stride 1, padding 0 and one group; got weight \
-             {ws:?}, stride {}, padding {}, groups {}",
-            c.stride, c.padding, c.groups
+            "a linear layer is a 1×1 conv with stride 1, padding 0, dilation 1 and one group; \
+             got weight {ws:?}, stride {}, padding {}, dilation {}, groups {}",
+            c.stride, c.padding, c.dilation, c.groups
         ));
     }
     if c.activation != Activation::None {
@@ -319,13 +348,17 @@ fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Interpolation mode of [`Op::Resize`] (PyTorch `F.interpolate`, `align_corners=False`).
+/// Interpolation mode of [`Op::Resize`] (PyTorch `F.interpolate`; `align_corners=False`
+/// except where the variant says otherwise).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResizeMode {
     /// `src = floor(dst · in / out)` (PyTorch's `nearest`).
     Nearest,
     /// Half-pixel centres, `src = (dst + 0.5)·in/out − 0.5`, clamped at 0.
     Bilinear,
+    /// Bilinear with `align_corners=True` (DeepLab / SA-Gate): corner pixels map onto corner
+    /// pixels, `src = dst · (in − 1)/(out − 1)` (0 for a one-pixel output).
+    BilinearAlignCorners,
 }
 
 /// Target spatial size of a resize.
@@ -1042,6 +1075,7 @@ mod tests {
             padding: 1,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         };
         let op = Op::Conv2d(c);
         let huge = [1, 64, 100_000_000, 100_000_000];

@@ -21,6 +21,8 @@ pub(crate) struct Window {
     pub pad: usize,
     pub oh: usize,
     pub ow: usize,
+    /// Spacing of the window's taps (a dilated conv's `dilation`; 1 otherwise).
+    pub dilation: usize,
 }
 
 impl Window {
@@ -35,8 +37,8 @@ impl Window {
     /// Source pixel of window offset `(ky, kx)` at output `(oy, ox)`, if inside the image.
     #[inline]
     fn src(&self, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usize, usize)> {
-        let y = (oy * self.stride + ky).checked_sub(self.pad)?;
-        let x = (ox * self.stride + kx).checked_sub(self.pad)?;
+        let y = (oy * self.stride + ky * self.dilation).checked_sub(self.pad)?;
+        let x = (ox * self.stride + kx * self.dilation).checked_sub(self.pad)?;
         (y < self.h && x < self.w).then_some((y, x))
     }
 }
@@ -103,6 +105,7 @@ fn conv_window(conv: &Conv2d, h: usize, w: usize, oh: usize, ow: usize) -> Windo
         pad: conv.padding,
         oh,
         ow,
+        dilation: conv.dilation,
     }
 }
 
@@ -124,10 +127,11 @@ pub(crate) fn conv2d_backward(
     if let Some(db) = db {
         add_bias_grad(dy, db);
     }
-    if conv.groups > 1 && conv.weight.shape()[1] == 1 {
+    if conv.groups > 1 && conv.weight.shape()[1] == 1 && conv.dilation == 1 {
         return depthwise_backward(conv, x, dy, want_dx, dw);
     }
-    if conv.groups > 1 {
+    // Dilated convs go through im2col / col2im, whose window spaces the taps.
+    if conv.groups > 1 || conv.dilation > 1 {
         return grouped_backward(conv, x, dy, want_dx, dw);
     }
     let dx = want_dx
@@ -365,6 +369,7 @@ fn convt_window(ct: &ConvTranspose2d, ih: usize, iw: usize, oh: usize, ow: usize
         pad: ct.padding,
         oh: ih,
         ow: iw,
+        dilation: 1,
     }
 }
 
@@ -414,6 +419,7 @@ pub(crate) fn conv_transpose2d_backward(
             padding: ct.padding,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         };
         let dx = ops::conv2d(dy, &adjoint).expect("the adjoint of a valid transposed conv fits");
         debug_assert_eq!(dx.shape(), x.shape());

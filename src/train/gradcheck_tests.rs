@@ -109,6 +109,7 @@ fn conv(
         padding: pad,
         groups,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 

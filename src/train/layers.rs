@@ -235,8 +235,8 @@ fn resize_taps(mode: ResizeMode, len_in: usize, len_out: usize) -> Vec<[(usize, 
     (0..len_out)
         .map(|d| match mode {
             ResizeMode::Nearest => [(ops::nearest_source(d, len_in, len_out), 1.0), (0, 0.0)],
-            ResizeMode::Bilinear => {
-                let (i0, i1, l) = ops::bilinear_source(d, len_in, len_out);
+            ResizeMode::Bilinear | ResizeMode::BilinearAlignCorners => {
+                let (i0, i1, l) = ops::bilinear_taps(mode, d, len_in, len_out);
                 [(i0, 1.0 - l), (i1, l)]
             }
         })

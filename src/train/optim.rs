@@ -183,6 +183,7 @@ mod tests {
                 padding: 0,
                 groups: 1,
                 activation: Activation::None,
+                dilation: 1,
             }),
             vec![x],
         );

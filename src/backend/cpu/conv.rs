@@ -5,7 +5,8 @@
 //!   im2col matrix (a 1×1 stride-1 unpadded conv reads the input directly, no im2col). The
 //!   output columns are cut into tiles that the worker threads take one at a time, each with
 //!   its own im2col buffer, so the patches of a tile are still in cache when the GEMM reads them.
-//! * Depthwise convolutions (one input channel per group) are a direct loop over output planes.
+//! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
+//!   dilated ones (no model has them) take the im2col path, which handles any dilation.
 //! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im.
 //!
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
@@ -110,7 +111,7 @@ impl Strategy {
     fn of(xs: Shape, conv: &Conv2d, workers: usize) -> Self {
         let [n, _, _, _] = xs;
         let [oc, icg, kh, kw] = conv.weight.shape();
-        if icg == 1 {
+        if icg == 1 && conv.dilation == 1 {
             return Strategy::Depthwise;
         }
         let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
@@ -118,6 +119,7 @@ impl Strategy {
         let k = icg * kh * kw;
         let m = oc / conv.groups.max(1);
         let direct = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0;
+        // (A 1×1 kernel has one tap, so its dilation changes nothing.)
         let tile = (TILE_FLOATS / (k + m))
             .next_multiple_of(16)
             .clamp(MIN_TILE_COLS, MAX_TILE_COLS);
@@ -267,13 +269,14 @@ fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
     }
 }
 
-/// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width.
-type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize);
+/// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width,
+/// dilation (tap spacing).
+type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize, usize);
 
 /// Fills `col[k × cols]` (row-major) with the im2col patches of output columns
 /// `col0 .. col0 + cols` of one image/group; `x` holds the group's `icg` input planes.
 fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
-    let ((h, w), (kh, kw), (stride, pad), ow) = geom;
+    let ((h, w), (kh, kw), (stride, pad), ow, dil) = geom;
     let icg = x.len() / (h * w);
     for ci in 0..icg {
         let plane = &x[ci * h * w..(ci + 1) * h * w];
@@ -281,14 +284,14 @@ fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f
             for kx in 0..kw {
                 let r = (ci * kh + ky) * kw + kx;
                 let dst = &mut col[r * cols..(r + 1) * cols];
-                let (xlo, xhi) = valid_range(ow, w, stride, kx, pad);
+                let (xlo, xhi) = valid_range(ow, w, stride, kx * dil, pad);
                 let mut j = 0;
                 while j < cols {
                     let pos = col0 + j;
                     let (oy, ox0) = (pos / ow, pos % ow);
                     let seg = (ow - ox0).min(cols - j);
                     let out = &mut dst[j..j + seg];
-                    let iy = (oy * stride + ky) as isize - pad as isize;
+                    let iy = (oy * stride + ky * dil) as isize - pad as isize;
                     if iy < 0 || iy >= h as isize {
                         out.fill(0.0);
                     } else {
@@ -297,7 +300,7 @@ fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f
                         let b = xhi.clamp(a, ox0 + seg);
                         out[..a - ox0].fill(0.0);
                         out[b - ox0..].fill(0.0);
-                        let base = kx as isize - pad as isize;
+                        let base = (kx * dil) as isize - pad as isize;
                         if stride == 1 {
                             let s0 = (a as isize + base) as usize;
                             out[a - ox0..b - ox0].copy_from_slice(&src[s0..s0 + (b - a)]);
@@ -354,7 +357,7 @@ pub fn conv2d_into(
     scratch.reserve_conv2d(xs, conv);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
-    let geom = ((h, w), (kh, kw), (conv.stride, conv.padding), ow);
+    let geom = ((h, w), (kh, kw), (conv.stride, conv.padding), ow, conv.dilation);
     let group_input =
         |b: usize, gi: usize| &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
 
@@ -546,6 +549,7 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
 pub fn separable_pair(dw: &Conv2d, pw: &Conv2d) -> bool {
     let c = dw.out_channels();
     dw.weight.shape()[1] == 1
+        && dw.dilation == 1
         && dw.groups == c
         && pw.kernel() == (1, 1)
         && pw.stride == 1
@@ -940,6 +944,7 @@ mod tests {
                 padding: 1,
                 groups: c,
                 activation: Activation::LeakyRelu(0.1),
+                dilation: 1,
             };
             let pw = Conv2d {
                 weight: Tensor::random([oc, c, 1, 1], 50 + i as u64, -1.0, 1.0),
@@ -948,6 +953,7 @@ mod tests {
                 padding: 0,
                 groups: 1,
                 activation: Activation::Relu,
+                dilation: 1,
             };
             assert!(separable_pair(&dw, &pw) && !separable_pair(&pw, &dw));
             let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap();
@@ -992,6 +998,7 @@ mod tests {
                 padding: p,
                 groups: g,
                 activation: Activation::LeakyRelu(0.1),
+                dilation: 1,
             };
             let tiled = ConvScratch {
                 bufs: vec![Vec::new()],

@@ -214,6 +214,43 @@ pub fn bilinear_source(dst: usize, in_size: usize, out_size: usize) -> (usize, u
     (i0, i1, lambda)
 }
 
+/// The f32 scale `(in − 1)/(out − 1)` of `align_corners=True` (0 for a one-pixel output), as
+/// PyTorch's `area_pixel_compute_scale` computes it.
+pub fn align_corners_scale(in_size: usize, out_size: usize) -> f32 {
+    if out_size > 1 {
+        (in_size - 1) as f32 / (out_size - 1) as f32
+    } else {
+        0.0
+    }
+}
+
+/// Bilinear source for output index `dst` with `align_corners=True`: `src = scale·dst`
+/// ([`align_corners_scale`]); returns `(i0, i1, λ1)` as [`bilinear_source`] does.
+pub fn bilinear_align_corners_source(
+    dst: usize,
+    in_size: usize,
+    out_size: usize,
+) -> (usize, usize, f32) {
+    let src = align_corners_scale(in_size, out_size) * dst as f32;
+    let i0 = (src.floor() as usize).min(in_size - 1);
+    let lambda = (src - i0 as f32).clamp(0.0, 1.0);
+    let i1 = if i0 < in_size - 1 { i0 + 1 } else { i0 };
+    (i0, i1, lambda)
+}
+
+/// The bilinear source of `dst` for a bilinear `mode` (either corner convention).
+pub fn bilinear_taps(
+    mode: ResizeMode,
+    dst: usize,
+    in_size: usize,
+    out_size: usize,
+) -> (usize, usize, f32) {
+    match mode {
+        ResizeMode::BilinearAlignCorners => bilinear_align_corners_source(dst, in_size, out_size),
+        ResizeMode::Nearest | ResizeMode::Bilinear => bilinear_source(dst, in_size, out_size),
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Unchecked kernels (shapes validated by the caller).
 // ---------------------------------------------------------------------------------------------
@@ -303,10 +340,11 @@ pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32
                     }
                 });
         }
-        ResizeMode::Bilinear => {
-            let ys: Vec<(usize, usize, f32)> = (0..oh).map(|d| bilinear_source(d, h, oh)).collect();
+        ResizeMode::Bilinear | ResizeMode::BilinearAlignCorners => {
+            let ys: Vec<(usize, usize, f32)> =
+                (0..oh).map(|d| bilinear_taps(mode, d, h, oh)).collect();
             let xs_: Vec<(usize, usize, f32)> =
-                (0..ow).map(|d| bilinear_source(d, w, ow)).collect();
+                (0..ow).map(|d| bilinear_taps(mode, d, w, ow)).collect();
             out.par_chunks_mut(oh * ow)
                 .zip(x.par_chunks(h * w))
                 .for_each(|(o, p)| {

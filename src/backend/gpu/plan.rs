@@ -5,7 +5,7 @@
 use super::context::GpuContext;
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
 use crate::backend::cpu::gating::broadcast_strides;
-use crate::backend::cpu::ops::resize_scale;
+use crate::backend::cpu::ops::{align_corners_scale, resize_scale};
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode};
@@ -501,11 +501,12 @@ impl<'a> Compiler<'a> {
             }
             Op::Resize { mode, .. } => {
                 let [_, _, ih, iw] = ins[0].1;
-                let m = match mode {
-                    ResizeMode::Nearest => 0,
-                    ResizeMode::Bilinear => 1,
+                let (m, scale): (u32, fn(usize, usize) -> f32) = match mode {
+                    ResizeMode::Nearest => (0, resize_scale),
+                    ResizeMode::Bilinear => (1, resize_scale),
+                    ResizeMode::BilinearAlignCorners => (2, align_corners_scale),
                 };
-                let (sh, sw) = (resize_scale(ih, h), resize_scale(iw, w));
+                let (sh, sw) = (scale(ih, h), scale(iw, w));
                 let u = self.uniform(&[
                     len as u32,
                     ih as u32,
@@ -776,7 +777,8 @@ impl<'a> Compiler<'a> {
         let [_, oc, oh, ow] = oshape;
         let (kh, kw) = conv.kernel();
         let groups = conv.groups;
-        let path = if self.backend.generic_convs {
+        // Dilated convs (DeepLab's atrous ones) run on the generic kernel only.
+        let path = if self.backend.generic_convs || conv.dilation > 1 {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
             ConvPath::Pointwise
@@ -813,6 +815,10 @@ impl<'a> Compiler<'a> {
             (oc / groups) as u32,
             code,
             alpha.to_bits(),
+            conv.dilation as u32,
+            0,
+            0,
+            0,
         ]);
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
@@ -962,6 +968,7 @@ mod tests {
             padding: 0,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         };
         let r = relayout_oc_last(&conv, 4);
         assert_eq!(r.len(), 2 * 2 * 4);

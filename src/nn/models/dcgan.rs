@@ -116,6 +116,7 @@ pub fn discriminator(toolnet: &Graph, h: usize, w: usize, seed: u64) -> Result<G
             padding: 0,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         }),
         vec![keep.len() - 1],
     );

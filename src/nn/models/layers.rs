@@ -108,6 +108,7 @@ impl Builder {
             padding: k / 2,
             groups,
             activation: Activation::None,
+            dilation: 1,
         });
         self.graph.push(name, op, vec![x])
     }

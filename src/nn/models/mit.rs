@@ -148,6 +148,7 @@ fn seeded_conv(
         padding,
         groups,
         activation: Activation::None,
+        dilation: 1,
     }
 }
 

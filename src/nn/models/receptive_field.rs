@@ -3,7 +3,7 @@
 //!
 //! Standard recurrence per spatial axis: a node's field `r` and jump `j` (input pixels between
 //! adjacent output pixels) follow `r' = r + (k − 1)·j`, `j' = j·s` for a `k×k` stride-`s`
-//! conv (max-pool: `k = s = 2`); element-wise ops keep them; merges (concat, add) take the
+//! conv (max-pool: `k = s = 2`; a dilated conv counts with its span `(k − 1)·d + 1`); element-wise ops keep them; merges (concat, add) take the
 //! largest field of their inputs; a resize keeps the field (every output pixel copies or
 //! blends input pixels of the same field) and rescales the jump by `in/out`; per-token ops
 //! (linear, layer norm, GELU) keep them, and attention makes the field unbounded.
@@ -29,7 +29,8 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
             Op::Input { .. } => [1.0, 1.0, 1.0, 1.0],
             Op::Conv2d(c) => {
                 let [r_h, r_w, j_h, j_w] = first.expect("conv has an input");
-                let (kh, kw) = c.kernel();
+                // A dilated kernel acts as one of its span, `(k − 1)·dilation + 1`.
+                let (kh, kw) = c.span();
                 let s = c.stride as f64;
                 [
                     r_h + (kh as f64 - 1.0) * j_h,

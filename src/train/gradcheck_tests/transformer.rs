@@ -13,6 +13,7 @@ fn linear(out: usize, inf: usize, bias: bool, seed: u64) -> Op {
         padding: 0,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 
@@ -78,6 +79,7 @@ fn attention_two_heads_over_fewer_keys() {
             padding: 0,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         }),
         vec![x],
     );
