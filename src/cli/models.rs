@@ -87,7 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:<10} {:<18} {:>10} {:>9} {:>9}  output",
+        "{:<11} {:<18} {:>10} {:>9} {:>9}  output",
         "model", "inputs", "params", "Tab.5.1", "GFLOPs"
     );
     for e in &entries {
@@ -96,7 +96,7 @@ pub fn run(args: Args) -> Result<()> {
             .map_or("-".to_string(), |r| format!("{r:.2}M"));
         let gflops = e.gflops.map_or("-".to_string(), |g| format!("{g:.2}"));
         println!(
-            "{:<10} {:<18} {:>10} {:>9} {:>9}  {}",
+            "{:<11} {:<18} {:>10} {:>9} {:>9}  {}",
             e.name,
             e.inputs.join(","),
             e.params,

@@ -92,10 +92,12 @@ pub fn config(
 }
 
 /// Loss weights of `kind`'s graph outputs: `[1, 0.2]` for the main and auxiliary outputs of
-/// WNet-S2L (seed 001 §4.1.6, SA-Gate's weights), empty (every output weighs 1) otherwise.
+/// WNet-S2L, SAGate18 and SAGate34 (seed 001 §4.1.6, SA-Gate's weights), empty (every output
+/// weighs 1) otherwise (SAGate18-1L has the main output only).
 pub fn output_weights(kind: ModelKind) -> Vec<f32> {
     match kind {
         ModelKind::WNetS2L => vec![1.0, AUX_LOSS_WEIGHT],
+        ModelKind::SAGate18 | ModelKind::SAGate34 => vec![1.0, AUX_LOSS_WEIGHT],
         _ => vec![],
     }
 }

@@ -15,6 +15,8 @@
 //! | `rtfnet18` | 001 §4.1.3 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `wnet-s2l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
 //! | `cmx-b0` / `cmx-b2` | 001 §4.1.5 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `sagate18` / `sagate34` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
+//! | `sagate18-1l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
@@ -34,6 +36,8 @@ pub mod wnet_s2l;
 // Transformer encoders and the CMX family (seed 001 §4.1.5).
 pub mod cmx;
 pub mod mit;
+// SA-Gate (seed 001 §4.1.6).
+pub mod sagate;
 
 pub use receptive_field::receptive_field;
 
@@ -81,6 +85,13 @@ pub enum ModelKind {
     CmxB0,
     /// CMX-b2: CMX over MiT-b2.
     CmxB2,
+    /// SAGate18: dual ResNet-18 encoder with SA-Gates, DeepLabV3+ head and the auxiliary head
+    /// (graph output 1) for the second loss (seed 001 §4.1.6).
+    SAGate18,
+    /// SAGate18-1L: SAGate18 without the auxiliary head, trained with one loss.
+    SAGate18SingleLoss,
+    /// SAGate34: SAGate18 over ResNet-34.
+    SAGate34,
 }
 
 /// What a model's single output holds.
@@ -115,7 +126,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 15] = [
+    pub const ALL: [ModelKind; 18] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -131,6 +142,9 @@ impl ModelKind {
         ModelKind::WNetS2L,
         ModelKind::CmxB0,
         ModelKind::CmxB2,
+        ModelKind::SAGate18,
+        ModelKind::SAGate18SingleLoss,
+        ModelKind::SAGate34,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -151,6 +165,9 @@ impl ModelKind {
             ModelKind::WNetS2L => "wnet-s2l",
             ModelKind::CmxB0 => "cmx-b0",
             ModelKind::CmxB2 => "cmx-b2",
+            ModelKind::SAGate18 => "sagate18",
+            ModelKind::SAGate18SingleLoss => "sagate18-1l",
+            ModelKind::SAGate34 => "sagate34",
         }
     }
 
@@ -172,6 +189,9 @@ impl ModelKind {
             ModelKind::WNetS2L => "WNet-S2L",
             ModelKind::CmxB0 => "CMX-b0",
             ModelKind::CmxB2 => "CMX-b2",
+            ModelKind::SAGate18 => "SAGate18",
+            ModelKind::SAGate18SingleLoss => "SAGate18-1L",
+            ModelKind::SAGate34 => "SAGate34",
         }
     }
 
@@ -206,6 +226,7 @@ impl ModelKind {
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => &[1, 3],
         }
     }
 
@@ -220,6 +241,9 @@ impl ModelKind {
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
+                &["thermal", "rgb"]
+            }
         }
     }
 
@@ -250,6 +274,9 @@ impl ModelKind {
             ModelKind::RTFNet18 => resnet::RESNET_WIDTHS.to_vec(),
             ModelKind::CmxB0 => cmx::default_widths(&mit::MIT_B0),
             ModelKind::CmxB2 => cmx::default_widths(&mit::MIT_B2),
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
+                sagate::DEFAULT_WIDTHS.to_vec()
+            }
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -267,6 +294,9 @@ impl ModelKind {
             ModelKind::WNetS2L => Some(0.64),
             ModelKind::CmxB0 => Some(12.11),
             ModelKind::CmxB2 => Some(66.56),
+            ModelKind::SAGate18 => Some(9.82),
+            ModelKind::SAGate18SingleLoss => Some(9.67),
+            ModelKind::SAGate34 => Some(14.99),
         }
     }
 
@@ -376,6 +406,11 @@ impl ModelKind {
             ModelKind::WNetS2L => wnet_s2l::build(&w, seed),
             ModelKind::CmxB0 => cmx::build(&mit::MIT_B0, &w, seed),
             ModelKind::CmxB2 => cmx::build(&mit::MIT_B2, &w, seed),
+            ModelKind::SAGate18 => sagate::build(resnet::ResNetDepth::R18, &w, true, seed),
+            ModelKind::SAGate18SingleLoss => {
+                sagate::build(resnet::ResNetDepth::R18, &w, false, seed)
+            }
+            ModelKind::SAGate34 => sagate::build(resnet::ResNetDepth::R34, &w, true, seed),
         })
     }
 }
