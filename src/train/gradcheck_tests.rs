@@ -384,6 +384,9 @@ fn training_batch_norm_updates_running_statistics_like_pytorch() {
 
 /// The transformer token ops (linear, LayerNorm, GELU, attention).
 mod transformer;
+
+/// Dilated convolutions and the align-corners resize (SA-Gate).
+mod dilation;
 #[test]
 fn global_pools_and_broadcast_gates() {
     for op in [Op::GlobalAvgPool, Op::GlobalMaxPool] {

@@ -301,10 +301,12 @@ fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f
                         out[..a - ox0].fill(0.0);
                         out[b - ox0..].fill(0.0);
                         let base = (kx * dil) as isize - pad as isize;
-                        if stride == 1 {
+                        // A tap whose dilated offset misses the row for every output
+                        // (possible when the span exceeds the input) leaves `a == b`.
+                        if stride == 1 && b > a {
                             let s0 = (a as isize + base) as usize;
                             out[a - ox0..b - ox0].copy_from_slice(&src[s0..s0 + (b - a)]);
-                        } else {
+                        } else if b > a {
                             for (o, v) in out[a - ox0..b - ox0].iter_mut().enumerate() {
                                 *v = src[(((a + o) * stride) as isize + base) as usize];
                             }
