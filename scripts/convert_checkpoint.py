@@ -20,7 +20,8 @@ converts without renaming:
   prefix P from every key that has it (nn.DataParallel saves "module.…", mmseg "backbone.…");
   --drop P drops keys starting with P (after stripping, e.g. an ImageNet classifier `head.`);
   each may be given several times;
-* tensors are written as float32, contiguous; integer buffers (BatchNorm's
+* tensors are written as float32, contiguous, each with its own storage (a module shared
+  under two names, as SA-Gate's `downsample` / `hha_downsample`, is written under both); integer buffers (BatchNorm's
   num_batches_tracked) are dropped, fusionseg ignores them anyway;
 * --model writes fusionseg's `model` metadata, so `fusionseg infer --weights` needs no
   --model; without it the model must be named when loading. Widths are read off the tensor
@@ -70,7 +71,9 @@ def main():
                 name = name[len(p):]
         if any(name.startswith(p) for p in args.drop):
             continue
-        out[name] = t.detach().to(torch.float32).contiguous()
+        # Cloned: keys of one shared module (SA-Gate's `downsample` / `hha_downsample`) share
+        # storage, which save_file refuses.
+        out[name] = t.detach().to(torch.float32).contiguous().clone()
     meta = {"model": args.model} if args.model else None
     save_file(out, args.dst, metadata=meta)
     print(f"{len(out)} tensors -> {args.dst}")
