@@ -1,7 +1,7 @@
 //! `fusionseg bench models`: whole-model inference timings.
 //!
 //! Cases: ToolNet-C at 320×240 and WNet-S, UNet-S, LNSeg-S at 640×512, each at batch 1 and 8,
-//! then the ResNet baseline RTFNet18 at 640×512, batch 1, on every requested backend. Each case compiles one plan (seeded random weights and inputs,
+//! then the ResNet baseline RTFNet18 and SAGate18 at 640×512, batch 1, on every requested backend. Each case compiles one plan (seeded random weights and inputs,
 //! default widths), then reports the median of `--runs` timed runs after one warm-up; GFLOP/s
 //! counts 2 FLOPs per convolution multiply-accumulate ([`crate::nn::Graph::flops`]). The note
 //! column carries the onnxruntime reference measured on this project's 2-core CPU for the
@@ -53,6 +53,14 @@ pub fn cases() -> Vec<Case> {
     // Seed 001 Table 5.1's ResNet baseline: batch 1 (the table's single-sample timing).
     out.push(Case {
         kind: ModelKind::RTFNet18,
+        height: 512,
+        width: 640,
+        batch: 1,
+    });
+    // SAGate18 (seed 001 §4.1.6), batch 1; its plan runs both outputs, as the reference's
+    // eval-mode forward computes the auxiliary head too.
+    out.push(Case {
+        kind: ModelKind::SAGate18,
         height: 512,
         width: 640,
         batch: 1,
@@ -158,7 +166,13 @@ mod tests {
     #[test]
     fn cases_cover_the_issue_table() {
         let c = cases();
-        assert_eq!(c.len(), 9);
+        assert_eq!(c.len(), 10);
+        assert!(c.contains(&Case {
+            kind: ModelKind::SAGate18,
+            height: 512,
+            width: 640,
+            batch: 1
+        }));
         assert!(c.contains(&Case {
             kind: ModelKind::ToolNetC,
             height: 240,

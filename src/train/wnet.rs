@@ -131,4 +131,28 @@ mod tests {
             .output_weights
             .is_empty());
     }
+
+    #[test]
+    fn sagate_weighs_its_auxiliary_output_by_0_2_and_1l_has_one_loss() {
+        for kind in [ModelKind::SAGate18, ModelKind::SAGate34] {
+            let g = kind
+                .build(&ModelConfig {
+                    widths: Some(vec![16, 16, 16, 16, 16]),
+                    seed: 0,
+                })
+                .unwrap();
+            let names: Vec<&str> = g
+                .outputs
+                .iter()
+                .map(|&o| g.nodes[o].name.as_str())
+                .collect();
+            assert_eq!(names, ["pred", crate::nn::models::sagate::AUX_OUTPUT]);
+            assert_eq!(output_weights(kind), [1.0, 0.2]);
+        }
+        let g = ModelKind::SAGate18SingleLoss
+            .build(&ModelConfig::seeded(0))
+            .unwrap();
+        assert_eq!(g.outputs.len(), 1);
+        assert!(output_weights(ModelKind::SAGate18SingleLoss).is_empty());
+    }
 }
