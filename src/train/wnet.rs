@@ -92,10 +92,12 @@ pub fn config(
 }
 
 /// Loss weights of `kind`'s graph outputs: `[1, 0.2]` for the main and auxiliary outputs of
-/// WNet-S2L (seed 001 §4.1.6, SA-Gate's weights), empty (every output weighs 1) otherwise.
+/// WNet-S2L, SAGate18 and SAGate34 (seed 001 §4.1.6, SA-Gate's weights), empty (every output
+/// weighs 1) otherwise (SAGate18-1L has the main output only).
 pub fn output_weights(kind: ModelKind) -> Vec<f32> {
     match kind {
         ModelKind::WNetS2L => vec![1.0, AUX_LOSS_WEIGHT],
+        ModelKind::SAGate18 | ModelKind::SAGate34 => vec![1.0, AUX_LOSS_WEIGHT],
         _ => vec![],
     }
 }
@@ -128,5 +130,29 @@ mod tests {
         assert!(config(ModelKind::WNetS, 2, 4, 1e-3, vec![], 0)
             .output_weights
             .is_empty());
+    }
+
+    #[test]
+    fn sagate_weighs_its_auxiliary_output_by_0_2_and_1l_has_one_loss() {
+        for kind in [ModelKind::SAGate18, ModelKind::SAGate34] {
+            let g = kind
+                .build(&ModelConfig {
+                    widths: Some(vec![16, 16, 16, 16, 16]),
+                    seed: 0,
+                })
+                .unwrap();
+            let names: Vec<&str> = g
+                .outputs
+                .iter()
+                .map(|&o| g.nodes[o].name.as_str())
+                .collect();
+            assert_eq!(names, ["pred", crate::nn::models::sagate::AUX_OUTPUT]);
+            assert_eq!(output_weights(kind), [1.0, 0.2]);
+        }
+        let g = ModelKind::SAGate18SingleLoss
+            .build(&ModelConfig::seeded(0))
+            .unwrap();
+        assert_eq!(g.outputs.len(), 1);
+        assert!(output_weights(ModelKind::SAGate18SingleLoss).is_empty());
     }
 }

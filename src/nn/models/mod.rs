@@ -15,6 +15,8 @@
 //! | `rtfnet18` | 001 §4.1.3 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `wnet-s2l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
 //! | `cmx-b0` / `cmx-b2` | 001 §4.1.5 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `sagate18` / `sagate34` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
+//! | `sagate18-1l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
@@ -35,6 +37,8 @@ pub mod wnet_s2l;
 pub mod cmx;
 pub mod mit;
 pub mod wnet_cmx;
+// SA-Gate (seed 001 §4.1.6).
+pub mod sagate;
 
 pub use receptive_field::receptive_field;
 
@@ -89,6 +93,13 @@ pub enum ModelKind {
     WNetCMX,
     /// WNet-CX: WNet-S's encoders and decoder with CMX's FRM/FFM fusion.
     WNetCX,
+    /// SAGate18: dual ResNet-18 encoder with SA-Gates, DeepLabV3+ head and the auxiliary head
+    /// (graph output 1) for the second loss (seed 001 §4.1.6).
+    SAGate18,
+    /// SAGate18-1L: SAGate18 without the auxiliary head, trained with one loss.
+    SAGate18SingleLoss,
+    /// SAGate34: SAGate18 over ResNet-34.
+    SAGate34,
 }
 
 /// What a model's single output holds.
@@ -123,7 +134,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 18] = [
+    pub const ALL: [ModelKind; 21] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -142,6 +153,9 @@ impl ModelKind {
         ModelKind::WNetMLP,
         ModelKind::WNetCMX,
         ModelKind::WNetCX,
+        ModelKind::SAGate18,
+        ModelKind::SAGate18SingleLoss,
+        ModelKind::SAGate34,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -165,6 +179,9 @@ impl ModelKind {
             ModelKind::WNetMLP => "wnet-mlp",
             ModelKind::WNetCMX => "wnet-cmx",
             ModelKind::WNetCX => "wnet-cx",
+            ModelKind::SAGate18 => "sagate18",
+            ModelKind::SAGate18SingleLoss => "sagate18-1l",
+            ModelKind::SAGate34 => "sagate34",
         }
     }
 
@@ -189,6 +206,9 @@ impl ModelKind {
             ModelKind::WNetMLP => "WNet-MLP",
             ModelKind::WNetCMX => "WNet-CMX",
             ModelKind::WNetCX => "WNet-CX",
+            ModelKind::SAGate18 => "SAGate18",
+            ModelKind::SAGate18SingleLoss => "SAGate18-1L",
+            ModelKind::SAGate34 => "SAGate34",
         }
     }
 
@@ -224,6 +244,7 @@ impl ModelKind {
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
             ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &[1, 3],
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => &[1, 3],
         }
     }
 
@@ -239,6 +260,9 @@ impl ModelKind {
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
             ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
             ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &["thermal", "rgb"],
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
+                &["thermal", "rgb"]
+            }
         }
     }
 
@@ -270,6 +294,9 @@ impl ModelKind {
             ModelKind::CmxB0 => cmx::default_widths(&mit::MIT_B0),
             ModelKind::CmxB2 => cmx::default_widths(&mit::MIT_B2),
             ModelKind::WNetMLP | ModelKind::WNetCMX => wnet_cmx::default_widths(Decoder::Mlp),
+            ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
+                sagate::DEFAULT_WIDTHS.to_vec()
+            }
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -290,6 +317,9 @@ impl ModelKind {
             ModelKind::WNetMLP => Some(0.88),
             ModelKind::WNetCMX => Some(4.95),
             ModelKind::WNetCX => Some(4.51),
+            ModelKind::SAGate18 => Some(9.82),
+            ModelKind::SAGate18SingleLoss => Some(9.67),
+            ModelKind::SAGate34 => Some(14.99),
         }
     }
 
@@ -402,6 +432,11 @@ impl ModelKind {
             ModelKind::WNetMLP => wnet_cmx::build(Fusion::Add, Decoder::Mlp, &w, seed),
             ModelKind::WNetCMX => wnet_cmx::build(Fusion::Cmx, Decoder::Mlp, &w, seed),
             ModelKind::WNetCX => wnet_cmx::build(Fusion::Cmx, Decoder::Unet, &w, seed),
+            ModelKind::SAGate18 => sagate::build(resnet::ResNetDepth::R18, &w, true, seed),
+            ModelKind::SAGate18SingleLoss => {
+                sagate::build(resnet::ResNetDepth::R18, &w, false, seed)
+            }
+            ModelKind::SAGate34 => sagate::build(resnet::ResNetDepth::R34, &w, true, seed),
         })
     }
 }
