@@ -90,6 +90,7 @@ fn config(epochs: usize) -> FitConfig {
         max_norm: Some(("head".into(), 4.0)),
         seed: 5,
         output_weights: vec![],
+        output_losses: vec![],
     }
 }
 

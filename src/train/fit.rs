@@ -63,6 +63,21 @@ pub struct FitConfig {
     /// (SA-Gate's and WNet-S2L's main and auxiliary outputs: `[1, 0.2]`).
     #[serde(default)]
     pub output_weights: Vec<f32>,
+    /// Loss of each graph output, in output order; outputs past the end use the
+    /// [`Objective`] (GMNet's semantic output: the Lovász hinge, its binary output: the
+    /// objective's BCE with logits).
+    #[serde(default)]
+    pub output_losses: Vec<OutputLoss>,
+}
+
+/// Which loss a graph output is trained with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum OutputLoss {
+    /// The run's [`Objective`].
+    Objective,
+    /// Binary Lovász hinge on the output's logits against the mask, per image
+    /// ([`loss::lovasz_hinge`]; seed 001 §4.1.4, GMNet's semantic loss).
+    LovaszHinge,
 }
 
 /// Where a run reads and writes, and how it reports.
@@ -327,7 +342,13 @@ pub fn fit(
             let mut l = 0.0f32;
             let mut seeds = Vec::with_capacity(graph.outputs.len());
             for (k, &o) in graph.outputs.iter().enumerate() {
-                let (lo, mut dy) = objective_loss(&cfg.objective, &tape.values[o], &target)?;
+                let y = &tape.values[o];
+                let (lo, mut dy) = match cfg.output_losses.get(k) {
+                    None | Some(OutputLoss::Objective) => {
+                        objective_loss(&cfg.objective, y, &target)?
+                    }
+                    Some(OutputLoss::LovaszHinge) => loss::lovasz_hinge(y, &target)?,
+                };
                 let weight = cfg.output_weights.get(k).copied().unwrap_or(1.0);
                 if weight != 1.0 {
                     dy.data_mut().iter_mut().for_each(|g| *g *= weight);

@@ -47,6 +47,7 @@ pub fn fcae_config(epochs: usize, batch_size: usize, lr: f32, seed: u64) -> FitC
         frozen: vec![],
         max_norm: None,
         output_weights: vec![],
+        output_losses: vec![],
         seed,
     }
 }
@@ -72,6 +73,7 @@ pub fn segmentor_config(epochs: usize, lr: f32, seed: u64) -> FitConfig {
         frozen: vec![EXTRACTOR.into()],
         max_norm: Some((CLASSIFIER.into(), MAX_NORM)),
         output_weights: vec![],
+        output_losses: vec![],
         seed,
     }
 }

@@ -34,6 +34,7 @@ pub fn config(epochs: usize, lr: f32, seed: u64) -> FitConfig {
         frozen: vec![],
         max_norm: None,
         output_weights: vec![],
+        output_losses: vec![],
         seed,
     }
 }

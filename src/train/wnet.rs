@@ -87,6 +87,7 @@ pub fn config(
         frozen: vec![],
         max_norm: None,
         output_weights: output_weights(kind),
+        output_losses: vec![],
         seed,
     }
 }
