@@ -55,6 +55,7 @@ fn op(op: &Op) -> Value {
             stride,
             padding,
         } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
+        Op::ChannelMax => json!({}),
     }
 }
 

@@ -408,6 +408,11 @@ pub enum Op {
         stride: usize,
         padding: usize,
     },
+    // --- GMNet ops (seed 001 §4.1.4).
+    /// Maximum over the channels of every pixel: `N×C×H×W → N×1×H×W` (PyTorch
+    /// `torch.max(x, dim=1, keepdim=True)[0]`, the spatial attention of GMNet's LFE); the
+    /// gradient goes to the first maximal channel.
+    ChannelMax,
 }
 
 /// How many inputs an op reads.
@@ -473,6 +478,7 @@ impl Op {
             Op::BroadcastMul => "broadcast_mul",
             Op::BroadcastAdd => "broadcast_add",
             Op::MaxPool2d { .. } => "max_pool2d",
+            Op::ChannelMax => "channel_max",
         }
     }
 
@@ -498,6 +504,7 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => Arity::Exactly(1),
             Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
             Op::MaxPool2d { .. } => Arity::Exactly(1),
+            Op::ChannelMax => Arity::Exactly(1),
         }
     }
 
@@ -548,6 +555,7 @@ impl Op {
                     Ok(())
                 }
             }
+            Op::ChannelMax => Ok(()),
         }
     }
 
@@ -704,6 +712,7 @@ impl Op {
                     }
                 }
             }
+            Op::ChannelMax => [ins[0][0], 1, ins[0][2], ins[0][3]],
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -715,8 +724,9 @@ impl Op {
     }
 
     /// FLOPs of the op (2 per multiply-accumulate of a convolution, linear layer or attention
-    /// product; 1 per element read by a global pool and 1 per output element of a broadcast
-    /// product or sum; other ops count 0), or `None` when the count overflows 64 bits.
+    /// product; 1 per element read by a global pool or a channel maximum and 1 per output
+    /// element of a broadcast product or sum; other ops count 0), or `None` when the count
+    /// overflows 64 bits.
     pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
         let product = |dims: &[usize]| {
             dims.iter()
@@ -770,6 +780,7 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => elements(&ins[0]),
             Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
             Op::MaxPool2d { .. } => Some(0),
+            Op::ChannelMax => elements(&ins[0]),
         }
     }
 
@@ -831,7 +842,8 @@ impl Op {
             | Op::GlobalMaxPool
             | Op::BroadcastMul
             | Op::BroadcastAdd
-            | Op::MaxPool2d { .. } => vec![],
+            | Op::MaxPool2d { .. }
+            | Op::ChannelMax => vec![],
         }
     }
 
@@ -892,7 +904,8 @@ impl Op {
             | Op::GlobalMaxPool
             | Op::BroadcastMul
             | Op::BroadcastAdd
-            | Op::MaxPool2d { .. } => vec![],
+            | Op::MaxPool2d { .. }
+            | Op::ChannelMax => vec![],
         }
     }
 

@@ -9,11 +9,13 @@
 //! BatchNorm with the running statistics, and gradients are not propagated into parts of the
 //! graph that contain nothing trainable.
 
+use super::channel_max::channel_max_backward;
 use super::conv::{conv2d_backward, conv_transpose2d_backward};
 use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_pool_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
 use super::token_layers;
+use crate::backend::cpu::channel_max::channel_max;
 use crate::backend::cpu::gating::{self, BroadcastKind};
 use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
 use crate::backend::cpu::{ops, transformer};
@@ -64,6 +66,8 @@ enum Cache {
     Dropout(Vec<f32>),
     /// In-plane index of each plane's first maximum (global max pool).
     GlobalMax(Vec<u32>),
+    /// Channel of each pixel's first maximum (channel max).
+    ChannelMax(Vec<u32>),
 }
 
 /// The recorded forward pass.
@@ -199,6 +203,10 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                 };
                 let (y, arg) = max_pool2d(x(0), win)?;
                 (y, Cache::MaxPool(arg))
+            }
+            Op::ChannelMax => {
+                let (y, arg) = channel_max(x(0))?;
+                (y, Cache::ChannelMax(arg))
             }
         };
         values.push(value);
@@ -389,6 +397,12 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                     return Err(missing(node));
                 };
                 input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
+            }
+            Op::ChannelMax => {
+                let Cache::ChannelMax(arg) = &tape.caches[id] else {
+                    return Err(missing(node));
+                };
+                input_grads[0] = Some(channel_max_backward(arg, &dy, x(0).shape()));
             }
         }
         params.per_node[id] = slot_grads;

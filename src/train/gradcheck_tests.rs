@@ -467,3 +467,33 @@ fn max_pool2d_resnet_stem_and_overlapping_windows() {
         );
     }
 }
+
+#[test]
+fn channel_max_and_an_lfe_spatial_attention() {
+    check(
+        "channel_max",
+        single(Op::ChannelMax, 4),
+        vec![Tensor::random([2, 4, 5, 7], 47, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+    // GMNet's LFE (seed 001 §4.1.4): m = conv7×7(max_c(x2)), a = σ(x1 + m), y = x1·a + m.
+    let mut g = Graph::new();
+    let x1 = g.input("x1", 3);
+    let x2 = g.input("x2", 4);
+    let mx = g.push("max", Op::ChannelMax, vec![x2]);
+    let m = g.push("conv1", conv(1, 1, 7, 1, 3, 1, 48), vec![mx]);
+    let s = g.push("sum", Op::BroadcastAdd, vec![x1, m]);
+    let a = g.push("sigmoid", Op::Activation(Activation::Sigmoid), vec![s]);
+    let p = g.push("gate", Op::BroadcastMul, vec![x1, a]);
+    let y = g.push("out", Op::BroadcastAdd, vec![p, m]);
+    g.output(y);
+    check(
+        "lfe spatial attention",
+        g,
+        vec![
+            Tensor::random([2, 3, 5, 6], 49, -1.0, 1.0),
+            Tensor::random([2, 4, 5, 6], 50, -1.0, 1.0),
+        ],
+        ForwardOptions::train(0),
+    );
+}

@@ -3,6 +3,7 @@
 
 pub mod augment;
 pub mod autograd;
+mod channel_max;
 pub mod checkpoint;
 pub mod commands;
 mod conv;

@@ -9,6 +9,7 @@
 //! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
 //! inputs are read in place.
 
+use super::channel_max;
 use super::conv::{self, ConvScratch};
 use super::gating;
 use super::ops;
@@ -374,6 +375,9 @@ impl CpuPlan {
                 };
                 let (x, os) = (value(src.unwrap()), self.shapes[id]);
                 pool::max_pool2d_into(x, xs.unwrap(), win, out, None, os);
+            }
+            Op::ChannelMax => {
+                channel_max::channel_max_into(value(src.unwrap()), xs.unwrap(), out);
             }
         }
     }

@@ -730,6 +730,19 @@ impl<'a> Compiler<'a> {
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
             }
+            Op::ChannelMax => {
+                let [_, ic, ih, iw] = ins[0].1;
+                let u = self.uniform(&[len as u32, ic as u32, (ih * iw) as u32, 0]);
+                let p = self.pipeline(
+                    "channel_max",
+                    kernels::CHANNEL_MAX,
+                    "channel_max",
+                    &[("WG", wg)],
+                )?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
         }
     }
 

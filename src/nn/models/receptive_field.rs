@@ -121,6 +121,8 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
                     ]
                 },
             ),
+            // A reduction over channels only: the pixel's field is unchanged.
+            Op::ChannelMax => first.expect("channel max has an input"),
         };
         rf.push(v);
     }
