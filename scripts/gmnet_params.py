@@ -121,9 +121,9 @@ class DenseFuseLayer(nn.Module):
 class Fuseblock(nn.Module):
     """The deep fusion of one level (DFFM's dense part): rgb + t and rgb · t into DenseFuse."""
 
-    def __init__(self, c):
+    def __init__(self, c, out=64):
         super().__init__()
-        self.dense = DenseFuseLayer(c, 64)
+        self.dense = DenseFuseLayer(c, out)
 
     def forward(self, rgb, t):
         return self.dense(rgb + t, rgb * t)
@@ -195,11 +195,11 @@ class ChannelAttention(nn.Module):
 class LFE(nn.Module):
     """The shallow fusion of one level (SFFM)."""
 
-    def __init__(self, c):
+    def __init__(self, c, out=64):
         super().__init__()
         self.conv1 = nn.Conv2d(1, 1, 7, padding=3, bias=False)
-        self.tp = nn.Conv2d(c, 64, 1)
-        self.ca = ChannelAttention(64)
+        self.tp = nn.Conv2d(c, out, 1)
+        self.ca = ChannelAttention(out)
 
     def forward(self, x1, x2):
         m = self.conv1(torch.max(x2, dim=1, keepdim=True)[0])

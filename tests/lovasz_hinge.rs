@@ -180,7 +180,7 @@ fn fit_applies_each_outputs_loss_and_weight() {
             target: Tensor::new(
                 [1, 1, 6, 5],
                 (0..30)
-                    .map(|p| ((p + i as usize) % 3 == 0) as u8 as f32)
+                    .map(|p| (p + i as usize).is_multiple_of(3) as u8 as f32)
                     .collect(),
             )
             .unwrap(),
