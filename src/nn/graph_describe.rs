@@ -56,6 +56,12 @@ fn op(op: &Op) -> Value {
             padding,
         } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
         Op::ChannelMax => json!({}),
+        Op::ZeroPad2d {
+            left,
+            right,
+            top,
+            bottom,
+        } => json!({ "left": left, "right": right, "top": top, "bottom": bottom }),
     }
 }
 

@@ -413,6 +413,15 @@ pub enum Op {
     /// `torch.max(x, dim=1, keepdim=True)[0]`, the spatial attention of GMNet's LFE); the
     /// gradient goes to the first maximal channel.
     ChannelMax,
+    /// Zero padding of the spatial sides (PyTorch `nn.ZeroPad2d((left, right, top, bottom))`):
+    /// `N×C×H×W → N×C×(top + H + bottom)×(left + W + right)`. Followed by an unpadded conv it
+    /// gives per-axis conv padding (GMNet's 1×k and k×1 convs pad only along the kernel).
+    ZeroPad2d {
+        left: usize,
+        right: usize,
+        top: usize,
+        bottom: usize,
+    },
 }
 
 /// How many inputs an op reads.
@@ -479,6 +488,7 @@ impl Op {
             Op::BroadcastAdd => "broadcast_add",
             Op::MaxPool2d { .. } => "max_pool2d",
             Op::ChannelMax => "channel_max",
+            Op::ZeroPad2d { .. } => "zero_pad2d",
         }
     }
 
@@ -505,6 +515,7 @@ impl Op {
             Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
             Op::MaxPool2d { .. } => Arity::Exactly(1),
             Op::ChannelMax => Arity::Exactly(1),
+            Op::ZeroPad2d { .. } => Arity::Exactly(1),
         }
     }
 
@@ -555,7 +566,7 @@ impl Op {
                     Ok(())
                 }
             }
-            Op::ChannelMax => Ok(()),
+            Op::ChannelMax | Op::ZeroPad2d { .. } => Ok(()),
         }
     }
 
@@ -713,6 +724,26 @@ impl Op {
                 }
             }
             Op::ChannelMax => [ins[0][0], 1, ins[0][2], ins[0][3]],
+            Op::ZeroPad2d {
+                left,
+                right,
+                top,
+                bottom,
+            } => {
+                let [n, c, h, w] = ins[0];
+                let oh = h.checked_add(*top).and_then(|v| v.checked_add(*bottom));
+                let ow = w.checked_add(*left).and_then(|v| v.checked_add(*right));
+                match (oh, ow) {
+                    (Some(oh), Some(ow)) => [n, c, oh, ow],
+                    _ => {
+                        return Err(Error::Shape(format!(
+                            "zero_pad2d: padding ({left}, {right}, {top}, {bottom}) overflows \
+                             input {:?}",
+                            ins[0]
+                        )))
+                    }
+                }
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -781,6 +812,7 @@ impl Op {
             Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
             Op::MaxPool2d { .. } => Some(0),
             Op::ChannelMax => elements(&ins[0]),
+            Op::ZeroPad2d { .. } => Some(0),
         }
     }
 
@@ -843,7 +875,8 @@ impl Op {
             | Op::BroadcastMul
             | Op::BroadcastAdd
             | Op::MaxPool2d { .. }
-            | Op::ChannelMax => vec![],
+            | Op::ChannelMax
+            | Op::ZeroPad2d { .. } => vec![],
         }
     }
 
@@ -905,7 +938,8 @@ impl Op {
             | Op::BroadcastMul
             | Op::BroadcastAdd
             | Op::MaxPool2d { .. }
-            | Op::ChannelMax => vec![],
+            | Op::ChannelMax
+            | Op::ZeroPad2d { .. } => vec![],
         }
     }
 

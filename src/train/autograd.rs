@@ -15,9 +15,11 @@ use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_poo
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
 use super::token_layers;
+use super::zero_pad::zero_pad2d_backward;
 use crate::backend::cpu::channel_max::channel_max;
 use crate::backend::cpu::gating::{self, BroadcastKind};
 use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
+use crate::backend::cpu::zero_pad::{zero_pad2d, Pads};
 use crate::backend::cpu::{ops, transformer};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
@@ -207,6 +209,20 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             Op::ChannelMax => {
                 let (y, arg) = channel_max(x(0))?;
                 (y, Cache::ChannelMax(arg))
+            }
+            &mut Op::ZeroPad2d {
+                left,
+                right,
+                top,
+                bottom,
+            } => {
+                let pads = Pads {
+                    left,
+                    right,
+                    top,
+                    bottom,
+                };
+                (zero_pad2d(x(0), pads)?, Cache::None)
             }
         };
         values.push(value);
@@ -403,6 +419,9 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                     return Err(missing(node));
                 };
                 input_grads[0] = Some(channel_max_backward(arg, &dy, x(0).shape()));
+            }
+            &Op::ZeroPad2d { left, top, .. } => {
+                input_grads[0] = Some(zero_pad2d_backward(&dy, x(0).shape(), left, top));
             }
         }
         params.per_node[id] = slot_grads;

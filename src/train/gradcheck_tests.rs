@@ -497,3 +497,42 @@ fn channel_max_and_an_lfe_spatial_attention() {
         ForwardOptions::train(0),
     );
 }
+
+#[test]
+fn zero_pad2d_and_a_per_axis_padded_conv() {
+    let pad = |left, right, top, bottom| Op::ZeroPad2d {
+        left,
+        right,
+        top,
+        bottom,
+    };
+    check(
+        "zero_pad2d",
+        single(pad(1, 2, 0, 3), 2),
+        vec![Tensor::random([2, 2, 4, 5], 51, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+    // GMNet's 1×3 conv with padding (0, 1): pad the width, then an unpadded conv.
+    let mut g = Graph::new();
+    let x = g.input("x", 2);
+    let p = g.push("pad", pad(1, 1, 0, 0), vec![x]);
+    let c = g.push(
+        "conv",
+        Op::Conv2d(Conv2d {
+            weight: Tensor::random([3, 2, 1, 3], 52, -0.5, 0.5),
+            bias: Some(vec![0.1, -0.1, 0.0]),
+            stride: 1,
+            padding: 0,
+            groups: 1,
+            activation: Activation::None,
+        }),
+        vec![p],
+    );
+    g.output(c);
+    check(
+        "1×3 conv, padding (0, 1)",
+        g,
+        vec![Tensor::random([2, 2, 4, 5], 53, -1.0, 1.0)],
+        ForwardOptions::train(0),
+    );
+}

@@ -24,6 +24,7 @@ mod token_layers;
 pub mod toolnet;
 pub mod toolnet_h;
 pub mod wnet;
+mod zero_pad;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
 pub use params::Gradients;

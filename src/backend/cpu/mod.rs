@@ -12,6 +12,7 @@ pub mod ops;
 mod plan;
 pub mod pool;
 pub mod transformer;
+pub mod zero_pad;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

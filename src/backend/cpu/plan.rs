@@ -15,6 +15,7 @@ use super::gating;
 use super::ops;
 use super::pool;
 use super::transformer;
+use super::zero_pad;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
@@ -378,6 +379,20 @@ impl CpuPlan {
             }
             Op::ChannelMax => {
                 channel_max::channel_max_into(value(src.unwrap()), xs.unwrap(), out);
+            }
+            &Op::ZeroPad2d {
+                left,
+                right,
+                top,
+                bottom,
+            } => {
+                let pads = zero_pad::Pads {
+                    left,
+                    right,
+                    top,
+                    bottom,
+                };
+                zero_pad::zero_pad2d_into(value(src.unwrap()), xs.unwrap(), pads, out);
             }
         }
     }

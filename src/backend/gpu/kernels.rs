@@ -51,6 +51,8 @@ pub const BROADCAST: &str = include_str!("../../../shaders/broadcast.wgsl");
 pub const MAX_POOL2D: &str = include_str!("../../../shaders/max_pool2d.wgsl");
 /// Maximum over the channels of every pixel (`shaders/channel_max.wgsl`).
 pub const CHANNEL_MAX: &str = include_str!("../../../shaders/channel_max.wgsl");
+/// Spatial zero padding (`shaders/zero_pad2d.wgsl`).
+pub const ZERO_PAD2D: &str = include_str!("../../../shaders/zero_pad2d.wgsl");
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
 /// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted

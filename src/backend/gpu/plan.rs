@@ -743,6 +743,28 @@ impl<'a> Compiler<'a> {
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
             }
+            &Op::ZeroPad2d { left, top, .. } => {
+                let [_, _, ih, iw] = ins[0].1;
+                let u = self.uniform(&[
+                    len as u32,
+                    ih as u32,
+                    iw as u32,
+                    h as u32,
+                    w as u32,
+                    left as u32,
+                    top as u32,
+                    0,
+                ]);
+                let p = self.pipeline(
+                    "zero_pad2d",
+                    kernels::ZERO_PAD2D,
+                    "zero_pad2d",
+                    &[("WG", wg)],
+                )?;
+                let grid = self.grid(len)?;
+                let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
+                self.step(what, p, u, &[], &acts, grid)
+            }
         }
     }
 

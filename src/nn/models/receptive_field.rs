@@ -123,6 +123,8 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
             ),
             // A reduction over channels only: the pixel's field is unchanged.
             Op::ChannelMax => first.expect("channel max has an input"),
+            // Padding shifts the map but keeps the field and the jump of every pixel.
+            Op::ZeroPad2d { .. } => first.expect("padding has an input"),
         };
         rf.push(v);
     }
