@@ -7,9 +7,9 @@
 //! * [`lfe`], the shallow feature fusion (`LFE` with its `ChannelAttention`);
 //! * [`decoder_without`], the decoder block without upsampling (`decoder_without`).
 //!
-//! GMNet's CMC blocks need dilated and per-axis-padded convs and its decoders align-corners
-//! upsampling, which the graph does not have yet (docs/models.md, "GMNet"); the whole model is
-//! not built. `tests/gmnet_blocks.rs` checks these blocks against the reference code.
+//! GMNet's CMC blocks need dilated convs and its decoders align-corners upsampling, which the
+//! graph does not have yet (docs/models.md, "GMNet"; their per-axis-padded 1×k / k×1 convs are
+//! [`Op::ZeroPad2d`] + an unpadded conv); the whole model is not built. `tests/gmnet_blocks.rs` checks these blocks against the reference code.
 
 use super::layers::{gain, Builder, RELU_GAIN};
 use crate::nn::graph::{Activation, NodeId, Op};
