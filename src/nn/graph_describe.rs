@@ -60,6 +60,13 @@ fn op(op: &Op) -> Value {
             stride,
             padding,
         } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
+        Op::ChannelMax => json!({}),
+        Op::ZeroPad2d {
+            left,
+            right,
+            top,
+            bottom,
+        } => json!({ "left": left, "right": right, "top": top, "bottom": bottom }),
     }
 }
 

@@ -440,6 +440,20 @@ pub enum Op {
         stride: usize,
         padding: usize,
     },
+    // --- GMNet ops (seed 001 §4.1.4).
+    /// Maximum over the channels of every pixel: `N×C×H×W → N×1×H×W` (PyTorch
+    /// `torch.max(x, dim=1, keepdim=True)[0]`, the spatial attention of GMNet's LFE); the
+    /// gradient goes to the first maximal channel.
+    ChannelMax,
+    /// Zero padding of the spatial sides (PyTorch `nn.ZeroPad2d((left, right, top, bottom))`):
+    /// `N×C×H×W → N×C×(top + H + bottom)×(left + W + right)`. Followed by an unpadded conv it
+    /// gives per-axis conv padding (GMNet's 1×k and k×1 convs pad only along the kernel).
+    ZeroPad2d {
+        left: usize,
+        right: usize,
+        top: usize,
+        bottom: usize,
+    },
 }
 
 /// How many inputs an op reads.
@@ -505,6 +519,8 @@ impl Op {
             Op::BroadcastMul => "broadcast_mul",
             Op::BroadcastAdd => "broadcast_add",
             Op::MaxPool2d { .. } => "max_pool2d",
+            Op::ChannelMax => "channel_max",
+            Op::ZeroPad2d { .. } => "zero_pad2d",
         }
     }
 
@@ -530,6 +546,8 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => Arity::Exactly(1),
             Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
             Op::MaxPool2d { .. } => Arity::Exactly(1),
+            Op::ChannelMax => Arity::Exactly(1),
+            Op::ZeroPad2d { .. } => Arity::Exactly(1),
         }
     }
 
@@ -580,6 +598,7 @@ impl Op {
                     Ok(())
                 }
             }
+            Op::ChannelMax | Op::ZeroPad2d { .. } => Ok(()),
         }
     }
 
@@ -736,6 +755,27 @@ impl Op {
                     }
                 }
             }
+            Op::ChannelMax => [ins[0][0], 1, ins[0][2], ins[0][3]],
+            Op::ZeroPad2d {
+                left,
+                right,
+                top,
+                bottom,
+            } => {
+                let [n, c, h, w] = ins[0];
+                let oh = h.checked_add(*top).and_then(|v| v.checked_add(*bottom));
+                let ow = w.checked_add(*left).and_then(|v| v.checked_add(*right));
+                match (oh, ow) {
+                    (Some(oh), Some(ow)) => [n, c, oh, ow],
+                    _ => {
+                        return Err(Error::Shape(format!(
+                            "zero_pad2d: padding ({left}, {right}, {top}, {bottom}) overflows \
+                             input {:?}",
+                            ins[0]
+                        )))
+                    }
+                }
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -747,8 +787,9 @@ impl Op {
     }
 
     /// FLOPs of the op (2 per multiply-accumulate of a convolution, linear layer or attention
-    /// product; 1 per element read by a global pool and 1 per output element of a broadcast
-    /// product or sum; other ops count 0), or `None` when the count overflows 64 bits.
+    /// product; 1 per element read by a global pool or a channel maximum and 1 per output
+    /// element of a broadcast product or sum; other ops count 0), or `None` when the count
+    /// overflows 64 bits.
     pub fn flops(&self, ins: &[Shape], out: Shape) -> Option<u64> {
         let product = |dims: &[usize]| {
             dims.iter()
@@ -802,6 +843,8 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => elements(&ins[0]),
             Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
             Op::MaxPool2d { .. } => Some(0),
+            Op::ChannelMax => elements(&ins[0]),
+            Op::ZeroPad2d { .. } => Some(0),
         }
     }
 
@@ -863,7 +906,9 @@ impl Op {
             | Op::GlobalMaxPool
             | Op::BroadcastMul
             | Op::BroadcastAdd
-            | Op::MaxPool2d { .. } => vec![],
+            | Op::MaxPool2d { .. }
+            | Op::ChannelMax
+            | Op::ZeroPad2d { .. } => vec![],
         }
     }
 
@@ -924,7 +969,9 @@ impl Op {
             | Op::GlobalMaxPool
             | Op::BroadcastMul
             | Op::BroadcastAdd
-            | Op::MaxPool2d { .. } => vec![],
+            | Op::MaxPool2d { .. }
+            | Op::ChannelMax
+            | Op::ZeroPad2d { .. } => vec![],
         }
     }
 

@@ -3,6 +3,7 @@
 
 pub mod augment;
 pub mod autograd;
+mod channel_max;
 pub mod checkpoint;
 pub mod commands;
 mod conv;
@@ -23,6 +24,7 @@ mod token_layers;
 pub mod toolnet;
 pub mod toolnet_h;
 pub mod wnet;
+mod zero_pad;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
 pub use params::Gradients;

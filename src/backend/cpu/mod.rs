@@ -5,12 +5,14 @@
 //! [`CpuPlan`] that owns every intermediate buffer (allocated once, reused after each value's
 //! last reader) and runs the nodes in order.
 
+pub mod channel_max;
 mod conv;
 pub mod gating;
 pub mod ops;
 mod plan;
 pub mod pool;
 pub mod transformer;
+pub mod zero_pad;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

@@ -9,11 +9,13 @@
 //! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
 //! inputs are read in place.
 
+use super::channel_max;
 use super::conv::{self, ConvScratch};
 use super::gating;
 use super::ops;
 use super::pool;
 use super::transformer;
+use super::zero_pad;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, Op};
@@ -374,6 +376,23 @@ impl CpuPlan {
                 };
                 let (x, os) = (value(src.unwrap()), self.shapes[id]);
                 pool::max_pool2d_into(x, xs.unwrap(), win, out, None, os);
+            }
+            Op::ChannelMax => {
+                channel_max::channel_max_into(value(src.unwrap()), xs.unwrap(), out);
+            }
+            &Op::ZeroPad2d {
+                left,
+                right,
+                top,
+                bottom,
+            } => {
+                let pads = zero_pad::Pads {
+                    left,
+                    right,
+                    top,
+                    bottom,
+                };
+                zero_pad::zero_pad2d_into(value(src.unwrap()), xs.unwrap(), pads, out);
             }
         }
     }

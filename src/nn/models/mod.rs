@@ -39,6 +39,8 @@ pub mod mit;
 pub mod wnet_cmx;
 // SA-Gate (seed 001 §4.1.6).
 pub mod sagate;
+// GMNet (seed 001 §4.1.4).
+pub mod gmnet_blocks;
 
 pub use receptive_field::receptive_field;
 
