@@ -28,7 +28,16 @@ type Case = (Shape, usize, usize, usize, usize, usize, usize, Activation);
 const CASES: &[Case] = &[
     ([2, 3, 13, 11], 5, 1, 3, 1, 2, 2, Activation::None),
     ([1, 4, 17, 9], 6, 1, 3, 1, 6, 6, Activation::Relu),
-    ([2, 3, 15, 13], 4, 1, 3, 2, 3, 3, Activation::LeakyRelu(0.01)),
+    (
+        [2, 3, 15, 13],
+        4,
+        1,
+        3,
+        2,
+        3,
+        3,
+        Activation::LeakyRelu(0.01),
+    ),
     ([1, 2, 11, 11], 3, 1, 3, 1, 0, 4, Activation::None),
     ([1, 4, 9, 7], 4, 2, 3, 1, 2, 2, Activation::None),
     ([2, 3, 9, 11], 3, 3, 3, 1, 3, 3, Activation::Sigmoid),
@@ -75,7 +84,8 @@ fn conv_ref(x: &Tensor, c: &Conv2d) -> (Shape, Vec<f64>) {
                                 if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
                                     continue;
                                 }
-                                let xv = x.data()[((b * ic + ci) * h + iy as usize) * w + ix as usize];
+                                let xv =
+                                    x.data()[((b * ic + ci) * h + iy as usize) * w + ix as usize];
                                 let wv = c.weight.data()[((o * icg + cl) * kh + ky) * kw + kx];
                                 acc += xv as f64 * wv as f64;
                             }
@@ -242,8 +252,15 @@ fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor) {
     plan.poison(f32::NAN);
     let got = plan.run(&[x]).expect("gpu run");
     assert_eq!(got[0].shape(), want[0].shape(), "{what}: shape");
-    compare(what, &want[0].shape(), got[0].data(), want[0].data(), ATOL, RTOL)
-        .unwrap_or_else(|e| panic!("{e}"));
+    compare(
+        what,
+        &want[0].shape(),
+        got[0].data(),
+        want[0].data(),
+        ATOL,
+        RTOL,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }
 
 #[test]

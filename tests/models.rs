@@ -314,3 +314,11 @@ fn cli_weights_init_and_infer() {
     assert!(err.contains("for model 'unet-s4', not 'wnet-s'"), "{err}");
     assert!(!dir.join("never.npy").exists());
 }
+
+/// SA-Gate at its default widths and odd sides (`tests/sagate.rs` checks both outputs at a
+/// small width).
+#[test]
+fn gpu_parity_sagate_models_at_odd_sizes() {
+    parity_at(ModelKind::SAGate18, &[(37, 45)]);
+    parity_at(ModelKind::SAGate18SingleLoss, &[(33, 31)]);
+}

@@ -442,7 +442,10 @@ fn parameter_counts_against_table_5_1() {
     ] {
         let table = k.reference_params_m().unwrap();
         let m = n as f64 / 1e6;
-        assert!((m - table).abs() <= 0.1 * table, "{k}: {m:.3} M vs {table} M");
+        assert!(
+            (m - table).abs() <= 0.1 * table,
+            "{k}: {m:.3} M vs {table} M"
+        );
     }
     // The single-loss variant lacks exactly the auxiliary FCN head: 256·64·9 + 2·64 + 64 + 1,
     // Table 5.1's 9.82 − 9.67 = 0.15 M.
@@ -496,8 +499,7 @@ fn another_architectures_checkpoint_names_missing_and_unexpected_keys() {
         .build(&ModelConfig::seeded(1))
         .unwrap();
     let sbytes =
-        fusionseg::nn::weights::to_bytes(&single, &Default::default(), Default::default())
-            .unwrap();
+        fusionseg::nn::weights::to_bytes(&single, &Default::default(), Default::default()).unwrap();
     let e = load_model_bytes(&sbytes, &path, Some(ModelKind::SAGate18))
         .unwrap_err()
         .to_string();

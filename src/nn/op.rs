@@ -334,8 +334,7 @@ impl LayerNorm {
 fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
     c.validate()?;
     let ws = c.weight.shape();
-    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 || c.dilation != 1
-    {
+    if c.kernel() != (1, 1) || c.stride != 1 || c.padding != 0 || c.groups != 1 || c.dilation != 1 {
         return Err(format!(
             "a linear layer is a 1×1 conv with stride 1, padding 0, dilation 1 and one group; \
              got weight {ws:?}, stride {}, padding {}, dilation {}, groups {}",

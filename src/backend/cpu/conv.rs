@@ -359,7 +359,13 @@ pub fn conv2d_into(
     scratch.reserve_conv2d(xs, conv);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
-    let geom = ((h, w), (kh, kw), (conv.stride, conv.padding), ow, conv.dilation);
+    let geom = (
+        (h, w),
+        (kh, kw),
+        (conv.stride, conv.padding),
+        ow,
+        conv.dilation,
+    );
     let group_input =
         |b: usize, gi: usize| &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
 

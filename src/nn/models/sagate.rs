@@ -261,7 +261,17 @@ fn conv_bn_act(
     k: usize,
     act: Activation,
 ) -> NodeId {
-    let c = b.conv(conv, x, in_ch, out_ch, k, 1, 1, false, super::layers::gain(act));
+    let c = b.conv(
+        conv,
+        x,
+        in_ch,
+        out_ch,
+        k,
+        1,
+        1,
+        false,
+        super::layers::gain(act),
+    );
     let n = b.batch_norm(bn, c, out_ch);
     b.act(act_name, n, act)
 }
@@ -291,7 +301,17 @@ fn aspp(b: &mut Builder, x: NodeId, c: usize, h: usize) -> NodeId {
     let a = b.act("head.aspp.map_act", bn, leaky);
     let red = b.conv("head.aspp.red_conv", a, 4 * h, h, 1, 1, 1, false, 1.0);
     let pool = b.op("head.aspp.global_pool", Op::GlobalAvgPool, vec![x]);
-    let pc = b.conv("head.aspp.global_pooling_conv", pool, c, h, 1, 1, 1, false, g);
+    let pc = b.conv(
+        "head.aspp.global_pooling_conv",
+        pool,
+        c,
+        h,
+        1,
+        1,
+        1,
+        false,
+        g,
+    );
     let pb = b.batch_norm("head.aspp.global_pooling_bn", pc, h);
     let pa = b.act("head.aspp.global_pooling_act", pb, leaky);
     let pr = b.conv("head.aspp.pool_red_conv", pa, h, h, 1, 1, 1, false, 1.0);
@@ -319,7 +339,12 @@ pub fn build(depth: ResNetDepth, widths: &[usize], aux: bool, seed: u64) -> Grap
         1,
         relu,
     );
-    let up = b.resize_like("head.upsample", f, merges[0], ResizeMode::BilinearAlignCorners);
+    let up = b.resize_like(
+        "head.upsample",
+        f,
+        merges[0],
+        ResizeMode::BilinearAlignCorners,
+    );
     let cat = b.op("head.cat", Op::Concat, vec![up, low]);
     let l0 = conv_bn_act(
         &mut b,
@@ -363,7 +388,17 @@ pub fn build(depth: ResNetDepth, widths: &[usize], aux: bool, seed: u64) -> Grap
             relu,
         );
         let d = b.op("head.auxlayer.block.3", Op::Dropout { keep: KEEP }, vec![a]);
-        let al = b.conv("head.auxlayer.block.4", d, inter, N_CLASS, 1, 1, 1, true, 1.0);
+        let al = b.conv(
+            "head.auxlayer.block.4",
+            d,
+            inter,
+            N_CLASS,
+            1,
+            1,
+            1,
+            true,
+            1.0,
+        );
         outputs.push(b.op(AUX_OUTPUT, resize, vec![al]));
     }
     b.finish(&outputs)
