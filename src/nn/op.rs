@@ -98,7 +98,7 @@ impl Conv2d {
     }
 
     /// Checks the conv's own parameters: a non-empty weight, groups ≥ 1 dividing the output
-    /// channels, stride ≥ 1, one bias value per output channel.
+    /// channels, stride ≥ 1, dilation in `1..=MAX_DILATION`, one bias value per output channel.
     pub fn validate(&self) -> std::result::Result<(), String> {
         let ws = self.weight.shape();
         if ws.contains(&0) {
