@@ -134,6 +134,7 @@ fn channel_max_and_lfe_attention_match_cpu_on_gpu() {
         stride: 1,
         padding: 3,
         groups: 1,
+        dilation: 1,
         activation: Activation::None,
     };
     let m = g.push("conv1", Op::Conv2d(conv), vec![mx]);

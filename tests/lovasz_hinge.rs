@@ -160,6 +160,7 @@ fn head(seed: u64) -> Op {
         stride: 1,
         padding: 1,
         groups: 1,
+        dilation: 1,
         activation: Activation::None,
     })
 }

@@ -112,6 +112,7 @@ fn per_axis_conv_graph(c: usize, k: usize, seed: u64) -> (Graph, [Tensor; 2]) {
             stride: 1,
             padding: 0,
             groups: 1,
+            dilation: 1,
             activation: Activation::None,
         };
         y = g.push(&format!("cov.{i}.conv"), Op::Conv2d(conv), vec![pad]);

@@ -528,6 +528,7 @@ fn zero_pad2d_and_a_per_axis_padded_conv() {
             stride: 1,
             padding: 0,
             groups: 1,
+            dilation: 1,
             activation: Activation::None,
         }),
         vec![p],
