@@ -974,6 +974,10 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
             &["toolnet-x"],
         ),
         case(
+            args!["train", "wnet", "--model", "toolnet-h", "--out", tr],
+            &["toolnet-h", "train toolnet-h"],
+        ),
+        case(
             args![
                 "train",
                 "segmentor",

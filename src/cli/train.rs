@@ -131,7 +131,8 @@ struct SegmentorArgs {
 struct WnetArgs {
     #[command(flatten)]
     common: Common,
-    /// Model: wnet-s, wnet-ns, wnet-s-dp, unet-s, unet-s3, unet-s4, lnseg-s, lnseg-s3, lnseg-s4.
+    /// Model: any seed-001 architecture of `fusionseg models` (UNet, LNSeg and WNet families,
+    /// RTFNet18, CMX, SA-Gate, the WNet crossovers).
     #[arg(long, default_value = "wnet-s")]
     model: String,
     /// Channel widths (default: the model's).

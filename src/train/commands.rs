@@ -259,11 +259,18 @@ pub struct WnetJob {
 /// Trains one WNet-family model with BCE and saves the best-validation-mIoU weights.
 pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
     let kind = job.model;
-    let _ = kind.input_channels();
-    if kind == ModelKind::ToolNetC {
-        return Err(Error::Invalid(
-            "train wnet: toolnet-c is trained with `train fcae` and `train segmentor`".into(),
-        ));
+    match kind {
+        ModelKind::ToolNetC => {
+            return Err(Error::Invalid(
+                "train wnet: toolnet-c is trained with `train fcae` and `train segmentor`".into(),
+            ))
+        }
+        ModelKind::ToolNetH => {
+            return Err(Error::Invalid(
+                "train wnet: toolnet-h is trained with `train toolnet-h`".into(),
+            ))
+        }
+        _ => {}
     }
     let pairs = sources::maritime_pairs(
         &job.source,
