@@ -59,13 +59,29 @@ impl EncoderSource {
     }
 }
 
-/// Prefix of the encoder whose deepest level is the embedding, per model family.
-fn encoder_prefix(kind: ModelKind) -> &'static str {
+/// Prefix of the encoder whose deepest level is the embedding, per model family; `None` for
+/// the families without a stand-alone image encoder named by level.
+fn encoder_prefix(kind: ModelKind) -> Option<&'static str> {
     match kind {
-        ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => "enc_rgb",
-        ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => "enc_rgb",
-        ModelKind::ToolNetC => "extractor",
-        _ => "enc",
+        ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => {
+            Some("enc_rgb")
+        }
+        // WNet-MLP fuses by addition after the encoders, which stay stand-alone.
+        ModelKind::WNetMLP => Some("enc_rgb"),
+        ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some("enc"),
+        ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some("enc"),
+        ModelKind::ToolNetC => Some("extractor"),
+        ModelKind::ToolNetH => Some("stages"),
+        // Fusion inside the encoders (thermal added into RGB, FRM, SA-Gates): the RGB stream's
+        // bottleneck reads the thermal image too.
+        ModelKind::RTFNet18
+        | ModelKind::CmxB0
+        | ModelKind::CmxB2
+        | ModelKind::WNetCMX
+        | ModelKind::WNetCX
+        | ModelKind::SAGate18
+        | ModelKind::SAGate18SingleLoss
+        | ModelKind::SAGate34 => None,
     }
 }
 
@@ -112,7 +128,12 @@ pub fn subgraph_to(graph: &Graph, target: NodeId) -> Graph {
 
 /// The encoder of a segmentation model: `kind`'s graph cut at its bottleneck.
 pub fn encoder_graph(kind: ModelKind, graph: &Graph) -> Result<Graph> {
-    let prefix = encoder_prefix(kind);
+    let prefix = encoder_prefix(kind).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{kind}: its encoders fuse RGB and thermal inside, so it has no stand-alone image \
+             encoder to embed with; use a UNet, LNSeg, WNet-S/NS/S-DP/S2L/MLP or ToolNet model"
+        ))
+    })?;
     let target = bottleneck_node(graph, prefix).ok_or_else(|| {
         Error::Invalid(format!(
             "{kind}: the graph has no encoder nodes named '{prefix}.<level>.…'"
@@ -226,5 +247,25 @@ impl Encoder {
     pub fn embed_file(&mut self, path: &Path) -> Result<Vec<f32>> {
         let image = Raster::load(path)?;
         self.embed_raster(&image, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::models::ModelConfig;
+
+    #[test]
+    fn every_model_has_a_single_input_encoder_or_says_why_not() {
+        for kind in ModelKind::ALL {
+            let g = kind.build(&ModelConfig::seeded(0)).unwrap();
+            match encoder_graph(kind, &g) {
+                Ok(enc) => assert_eq!(enc.inputs.len(), 1, "{kind}: the encoder reads one image"),
+                Err(e) => {
+                    assert!(encoder_prefix(kind).is_none(), "{kind}: {e}");
+                    assert!(e.to_string().contains(kind.name()), "{e}");
+                }
+            }
+        }
     }
 }
