@@ -9,10 +9,13 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::channel_max::channel_max;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op};
 use fusionseg::{Shape, Tensor};
+
+mod common;
+use common::gpu;
 
 /// `(max, first argmax)` over the channels of every pixel, nested loops in f64.
 fn channel_max_ref(x: &Tensor) -> (Vec<f64>, Vec<u32>) {
@@ -72,19 +75,6 @@ fn channel_max_graph_rules() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("zero-sized"), "{e}");
-}
-
-fn gpu(test: &str) -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
 }
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.

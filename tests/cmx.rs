@@ -75,7 +75,7 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::Graph;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
@@ -83,6 +83,9 @@ use fusionseg::nn::weights::{self, NamedTensor, Precision};
 use fusionseg::{Error, Tensor};
 use safetensors::SafeTensors;
 use std::collections::BTreeMap;
+
+mod common;
+use common::gpu_context;
 
 /// The golden script's `fixed`: weights from the key's rank in byte order.
 fn fixed_state_dict(graph: &Graph) -> Vec<NamedTensor> {
@@ -208,23 +211,11 @@ fn another_architectures_checkpoint_names_missing_and_unexpected_keys() {
     );
 }
 
-fn gpu() -> Option<GpuContext> {
-    static CTX: std::sync::OnceLock<Result<GpuContext, String>> = std::sync::OnceLock::new();
-    match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(c) => Some(c.clone()),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("CMX parity: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
-}
-
 /// CPU vs GPU (outputs poisoned with NaN first) at 1×·×31×37, default widths.
 fn parity(kind: ModelKind) {
-    let Some(ctx) = gpu() else { return };
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
     let g = kind.build(&ModelConfig::seeded(21)).unwrap();
     let xs = [
         Tensor::random([1, 1, 31, 37], 5, 0.0, 1.0),

@@ -5,24 +5,14 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Graph, Op};
 use fusionseg::nn::models::dcgan;
 use fusionseg::Tensor;
 
-fn gpu(test: &str) -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
-}
+mod common;
+use common::gpu;
 
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor, atol: f32) {
     let want = CpuBackend::new()

@@ -11,12 +11,14 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::ops;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op, ResizeMode, SizeRef};
 use fusionseg::nn::models::receptive_field;
 use fusionseg::{Shape, Tensor};
-use std::sync::OnceLock;
+
+mod common;
+use common::gpu;
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
@@ -221,21 +223,6 @@ fn align_corners_resize_matches_f64_reference_on_the_cpu() {
         [d[0], d[9], d[60], d[69]],
         [x.data()[0], x.data()[3], x.data()[8], x.data()[11]]
     );
-}
-
-/// The shared GPU context, or `None` (with a skip message) when no adapter opens.
-fn gpu(test: &str) -> Option<GpuBackend> {
-    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-    match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx.clone())),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
 }
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.

@@ -8,11 +8,13 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::gating::{broadcast, global_avg_pool, global_max_pool, BroadcastKind};
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
 use fusionseg::{Shape, Tensor};
-use std::sync::OnceLock;
+
+mod common;
+use common::gpu;
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
@@ -146,21 +148,6 @@ fn shapes_that_do_not_broadcast_are_refused_by_the_graph() {
         .expect("batch sizes 2 and 3 do not broadcast")
         .to_string();
     assert!(e.contains("axis 0"), "{e}");
-}
-
-/// The shared GPU context, or `None` (with a skip message) when no adapter opens.
-fn gpu(test: &str) -> Option<GpuBackend> {
-    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-    match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx.clone())),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
 }
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.

@@ -13,25 +13,12 @@ use fusionseg::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
 };
 use fusionseg::{Shape, Tensor};
-use std::sync::OnceLock;
+
+mod common;
+use common::gpu;
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
-
-/// The shared GPU context, or `None` (with a skip message) when no adapter opens.
-fn gpu(test: &str) -> Option<GpuBackend> {
-    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-    match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx.clone())),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
-}
 
 /// Runs `graph` on the CPU and on `gpu` (outputs poisoned first) and compares every output.
 /// Returns the GPU plan's conv paths.

@@ -3,13 +3,15 @@
 //! an adapter opens) and the trainer's forward pass — and none of them panics.
 
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::Backend;
 use fusionseg::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, Op, ResizeMode, SizeRef,
 };
 use fusionseg::train::{forward, ForwardOptions};
 use fusionseg::{Shape, Tensor};
+
+mod common;
+use common::gpu;
 
 fn conv(oc: usize, ic: usize, bias: Option<Vec<f32>>) -> Op {
     Op::Conv2d(Conv2d {
@@ -127,22 +129,9 @@ fn malformed() -> Vec<(&'static str, Graph, &'static str)> {
 
 const SHAPE: Shape = [1, 2, 5, 7];
 
-fn gpu() -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("GPU cases skipped, no adapter ({e})");
-            None
-        }
-    }
-}
-
 #[test]
 fn every_consumer_refuses_malformed_graphs_with_the_same_reason() {
-    let gpu = gpu();
+    let gpu = gpu(module_path!());
     let input = Tensor::random(SHAPE, 3, -1.0, 1.0);
     for (case, graph, needle) in malformed() {
         let cpu = CpuBackend::new()
@@ -184,7 +173,7 @@ fn well_formed_graphs_still_compile_everywhere() {
         conv_transpose_fitting(),
     ]);
     CpuBackend::new().compile(&g, &[SHAPE]).unwrap();
-    if let Some(gpu) = gpu() {
+    if let Some(gpu) = gpu(module_path!()) {
         gpu.compile(&g, &[SHAPE]).unwrap();
     }
     let mut t = g.clone();

@@ -11,13 +11,15 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::Backend;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::{self, NamedTensor, Precision};
 use fusionseg::{Error, Shape, Tensor};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+mod common;
+use common::gpu;
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fusionseg-models-{tag}-{}", std::process::id()));
@@ -163,25 +165,14 @@ fn metadata_names_the_model() {
     assert!(err.contains("name the model"), "{err}");
 }
 
-/// The GPU backend, or `None` (with a message) when no adapter exists and
-/// `FUSIONSEG_REQUIRE_GPU` is unset.
-fn gpu() -> Option<GpuBackend> {
-    match GpuBackend::new() {
-        Ok(b) => Some(b),
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("skipping GPU parity: {e} (set FUSIONSEG_REQUIRE_GPU=1 to fail instead)");
-            None
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU backend: {e}"),
-    }
-}
-
 fn parity(kind: ModelKind) {
     parity_at(kind, &[(48, 64), (40, 56)]);
 }
 
 fn parity_at(kind: ModelKind, sizes: &[(usize, usize)]) {
-    let Some(gpu) = gpu() else { return };
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
+    };
     let g = kind.build(&ModelConfig::seeded(21)).unwrap();
     for &(h, w) in sizes {
         let xs = inputs(kind, 1, h, w, 5);

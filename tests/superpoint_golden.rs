@@ -90,12 +90,14 @@
 use fusionseg::align::raster::Plane;
 use fusionseg::align::superpoint::{extract, SuperPoint, SuperPointOptions};
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::Backend;
 use fusionseg::nn::graph::Graph;
 use fusionseg::nn::models::superpoint;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
+
+mod common;
+use common::gpu;
 
 fn golden() -> Vec<(String, Vec<usize>, Vec<f32>)> {
     let bytes = std::fs::read("tests/data/superpoint_golden.safetensors").unwrap();
@@ -142,17 +144,6 @@ fn formula_graph() -> Graph {
     }
     assert_eq!(k, 24, "12 convs with weight and bias");
     g
-}
-
-fn gpu() -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("skipping the GPU half: {e} (set FUSIONSEG_REQUIRE_GPU=1 to fail instead)");
-            None
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU backend: {e}"),
-    }
 }
 
 fn check_backend(backend: Box<dyn Backend>) {
@@ -219,7 +210,7 @@ fn cpu_matches_the_pytorch_reference() {
 
 #[test]
 fn gpu_matches_the_pytorch_reference() {
-    if let Some(gpu) = gpu() {
+    if let Some(gpu) = gpu(module_path!()) {
         check_backend(Box::new(gpu));
     }
 }

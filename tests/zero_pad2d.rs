@@ -10,10 +10,13 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::zero_pad::{zero_pad2d, Pads};
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
 use fusionseg::{Shape, Tensor};
+
+mod common;
+use common::gpu;
 
 fn pads(left: usize, right: usize, top: usize, bottom: usize) -> Pads {
     Pads {
@@ -171,19 +174,6 @@ fn padding_then_unpadded_convs_is_a_per_axis_padded_conv() {
             1e-4,
         )
         .unwrap_or_else(|e| panic!("{e}"));
-    }
-}
-
-fn gpu(test: &str) -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
     }
 }
 
