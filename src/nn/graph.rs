@@ -11,6 +11,7 @@ use crate::error::{Error, Result};
 use crate::tensor::Shape;
 
 pub use super::op::LayerNorm;
+pub use super::op::OptimalTransport;
 pub use super::op::{
     Activation, Arity, BatchNorm, Conv2d, ConvTranspose2d, NodeId, Op, ResizeMode, SizeRef, Slot,
     SlotMut, SlotRef, SlotRole,

@@ -55,6 +55,9 @@ fn op(op: &Op) -> Value {
             stride,
             padding,
         } => json!({ "kernel": kernel, "stride": stride, "padding": padding }),
+        Op::OptimalTransport(ot) => {
+            json!({ "bin_score": ot.bin_score, "iterations": ot.iterations })
+        }
     }
 }
 

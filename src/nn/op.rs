@@ -301,6 +301,23 @@ impl LayerNorm {
     }
 }
 
+/// SuperGlue's optimal-transport matching layer (Sarlin et al. 2020, Magic Leap's
+/// `log_optimal_transport`): the score matrix `S_ij = ⟨a_i, b_j⟩ / √D` of two token sets
+/// (`a`: `N×D×H×W`, `M = H·W` tokens; `b`: `N×D×h×w`, `N' = h·w` tokens), bordered by a
+/// dustbin row and column holding the learned `bin_score`, then `iterations` Sinkhorn
+/// iterations in log space towards the marginals `μ = [1…1, N']/(M + N')`,
+/// `ν = [1…1, M]/(M + N')`; the output `N×1×(M+1)×(N'+1)` is the log assignment
+/// `Z + u_i + v_j + log(M + N')`.
+///
+/// Inference only: the trainer refuses it (no backward).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimalTransport {
+    /// The dustbin score (`bin_score`, a 0-d tensor in the `state_dict`).
+    pub bin_score: f32,
+    /// Sinkhorn iterations (the reference's `sinkhorn_iterations`, 100).
+    pub iterations: usize,
+}
+
 /// Checks that a [`Op::Linear`]'s conv is a plain 1×1 conv (stride 1, no padding, one group,
 /// no fused activation).
 fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
@@ -408,6 +425,10 @@ pub enum Op {
         stride: usize,
         padding: usize,
     },
+    // --- SuperGlue (seed 001 §3.4.2, Fig. 3.18).
+    /// Score matrix + dustbins + log-space Sinkhorn of two token sets (see
+    /// [`OptimalTransport`]); inputs `a`, `b`.
+    OptimalTransport(OptimalTransport),
 }
 
 /// How many inputs an op reads.
@@ -473,6 +494,7 @@ impl Op {
             Op::BroadcastMul => "broadcast_mul",
             Op::BroadcastAdd => "broadcast_add",
             Op::MaxPool2d { .. } => "max_pool2d",
+            Op::OptimalTransport(_) => "optimal_transport",
         }
     }
 
@@ -498,6 +520,7 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => Arity::Exactly(1),
             Op::BroadcastMul | Op::BroadcastAdd => Arity::Exactly(2),
             Op::MaxPool2d { .. } => Arity::Exactly(1),
+            Op::OptimalTransport(_) => Arity::Exactly(2),
         }
     }
 
@@ -548,6 +571,10 @@ impl Op {
                     Ok(())
                 }
             }
+            Op::OptimalTransport(ot) if !ot.bin_score.is_finite() => {
+                Err(format!("bin score {} is not finite", ot.bin_score))
+            }
+            Op::OptimalTransport(_) => Ok(()),
         }
     }
 
@@ -704,6 +731,25 @@ impl Op {
                     }
                 }
             }
+            Op::OptimalTransport(_) => {
+                let (a, b) = (ins[0], ins[1]);
+                if a[0] != b[0] || a[1] != b[1] {
+                    return Err(Error::Shape(format!(
+                        "optimal_transport: token sets {a:?} and {b:?} must have one batch and \
+                         one descriptor size"
+                    )));
+                }
+                let rows = (a[2] * a[3]).checked_add(1);
+                let cols = (b[2] * b[3]).checked_add(1);
+                match (rows, cols) {
+                    (Some(r), Some(c)) => [a[0], 1, r, c],
+                    _ => {
+                        return Err(Error::Shape(
+                            "optimal_transport: token count overflows".into(),
+                        ))
+                    }
+                }
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -770,6 +816,12 @@ impl Op {
             Op::GlobalAvgPool | Op::GlobalMaxPool => elements(&ins[0]),
             Op::BroadcastMul | Op::BroadcastAdd => elements(&out),
             Op::MaxPool2d { .. } => Some(0),
+            // The score product `a·b`: M·N'·D multiply-accumulates (Sinkhorn not counted).
+            Op::OptimalTransport(_) => {
+                let [b, d, h, w] = ins[0];
+                let n = ins[1][2].checked_mul(ins[1][3])?;
+                product(&[b, d, h, w, n])
+            }
         }
     }
 
@@ -832,6 +884,12 @@ impl Op {
             | Op::BroadcastMul
             | Op::BroadcastAdd
             | Op::MaxPool2d { .. } => vec![],
+            Op::OptimalTransport(ot) => vec![Slot {
+                suffix: "bin_score",
+                shape: vec![],
+                role: SlotRole::Learnable,
+                data: std::slice::from_ref(&ot.bin_score),
+            }],
         }
     }
 
@@ -893,6 +951,12 @@ impl Op {
             | Op::BroadcastMul
             | Op::BroadcastAdd
             | Op::MaxPool2d { .. } => vec![],
+            Op::OptimalTransport(ot) => vec![Slot {
+                suffix: "bin_score",
+                shape: vec![],
+                role: SlotRole::Learnable,
+                data: std::slice::from_mut(&mut ot.bin_score),
+            }],
         }
     }
 

@@ -200,6 +200,7 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                 let (y, arg) = max_pool2d(x(0), win)?;
                 (y, Cache::MaxPool(arg))
             }
+            Op::OptimalTransport(_) => return Err(inference_only(&graph.nodes[id])),
         };
         values.push(value);
         caches.push(cache);
@@ -390,6 +391,7 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 };
                 input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
             }
+            Op::OptimalTransport(_) => return Err(inference_only(node)),
         }
         params.per_node[id] = slot_grads;
         for (k, g) in input_grads.into_iter().enumerate() {
@@ -402,6 +404,15 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
     }
     let inputs = graph.inputs.iter().map(|&i| grads[i].take()).collect();
     Ok(Backward { params, inputs })
+}
+
+/// The error for an op that has no backward (SuperGlue's optimal transport).
+fn inference_only(node: &crate::nn::graph::Node) -> Error {
+    Error::Invalid(format!(
+        "{} '{}' is inference-only: it has no backward, so a graph holding it cannot be trained",
+        node.op.kind(),
+        node.name
+    ))
 }
 
 fn missing(node: &crate::nn::graph::Node) -> Error {

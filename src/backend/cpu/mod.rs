@@ -11,6 +11,7 @@ pub mod ops;
 mod plan;
 pub mod pool;
 pub mod transformer;
+pub mod optimal_transport;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

@@ -11,6 +11,7 @@
 
 use super::conv::{self, ConvScratch};
 use super::gating;
+use super::optimal_transport;
 use super::ops;
 use super::pool;
 use super::transformer;
@@ -374,6 +375,11 @@ impl CpuPlan {
                 };
                 let (x, os) = (value(src.unwrap()), self.shapes[id]);
                 pool::max_pool2d_into(x, xs.unwrap(), win, out, None, os);
+            }
+            Op::OptimalTransport(ot) => {
+                let (a, b) = (node.inputs[0], node.inputs[1]);
+                let (sa, sb) = (self.shapes[a], self.shapes[b]);
+                optimal_transport::optimal_transport_into(value(a), sa, value(b), sb, ot, out);
             }
         }
     }

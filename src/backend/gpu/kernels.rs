@@ -49,6 +49,13 @@ pub const GLOBAL_POOL: &str = include_str!("../../../shaders/global_pool.wgsl");
 pub const BROADCAST: &str = include_str!("../../../shaders/broadcast.wgsl");
 /// k×k max-pool with stride and padding (`shaders/max_pool2d.wgsl`).
 pub const MAX_POOL2D: &str = include_str!("../../../shaders/max_pool2d.wgsl");
+/// SuperGlue's optimal transport: couplings, Sinkhorn row / column passes, log assignment
+/// (`shaders/sinkhorn.wgsl`).
+pub const SINKHORN: &str = include_str!("../../../shaders/sinkhorn.wgsl");
+/// Threads per workgroup of the element-wise Sinkhorn passes and of a row pass (`WG` there).
+pub const SINKHORN_WG: u32 = 64;
+/// Columns per workgroup of the Sinkhorn column pass (`TX` there).
+pub const SINKHORN_TX: usize = 16;
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
 /// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted

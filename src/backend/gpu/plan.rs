@@ -730,7 +730,80 @@ impl<'a> Compiler<'a> {
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
             }
+            Op::OptimalTransport(ot) => self.optimal_transport(what, ot, ins, out),
         }
+    }
+
+    /// The dispatches of [`Op::OptimalTransport`] (`shaders/sinkhorn.wgsl`): couplings, then
+    /// `iterations` row and column passes (one bind group each, recorded once and repeated),
+    /// then the log assignment, in place in the output buffer.
+    fn optimal_transport(
+        &mut self,
+        what: &str,
+        ot: &crate::nn::graph::OptimalTransport,
+        ins: &[(usize, Shape)],
+        (ob, oshape): (usize, Shape),
+    ) -> Result<()> {
+        let ((ab, sa), (bb, sb)) = (ins[0], ins[1]);
+        let [batch, d, _, _] = sa;
+        let (m, n) = (sa[2] * sa[3], sb[2] * sb[3]);
+        let len = numel(&oshape);
+        let (ulen, vlen) = (batch * (m + 1), batch * (n + 1));
+        let ub = self.alloc(ulen as u64 * 4, &format!("{what} u"))?;
+        let vb = self.alloc(vlen as u64 * 4, &format!("{what} v"))?;
+        let f = |x: f32| x.to_bits();
+        let u = self.uniform(&[
+            m as u32,
+            n as u32,
+            d as u32,
+            len as u32,
+            f(1.0 / (d as f32).sqrt()),
+            f(ot.bin_score),
+            f(-((m + n) as f32).ln()),
+            f((m as f32).ln()),
+            f((n as f32).ln()),
+        ]);
+        let src = kernels::SINKHORN;
+        let wg = kernels::SINKHORN_WG;
+        let consts = [("WG", wg), ("TX", kernels::SINKHORN_TX as u32)];
+        let grid = grid_1d(len as u64, wg, self.max_dim)?;
+        let p = self.pipeline("sinkhorn", src, "couplings", &consts)?;
+        let acts = [
+            (1, ab, numel(&sa)),
+            (2, bb, numel(&sb)),
+            (3, ob, len),
+            (4, ub, ulen),
+            (5, vb, vlen),
+        ];
+        self.step(what, p, u, &[], &acts, grid)?;
+        let passes = [
+            ("rows", ((m + 1) as u32, batch as u32, 1)),
+            ("cols", ((n + 1).div_ceil(kernels::SINKHORN_TX) as u32, batch as u32, 1)),
+        ];
+        let first = self.steps.len();
+        for (entry, grid) in passes.into_iter().take(if ot.iterations > 0 { 2 } else { 0 }) {
+            let p = self.pipeline("sinkhorn", src, entry, &consts)?;
+            let acts = [(3, ob, len), (4, ub, ulen), (5, vb, vlen)];
+            self.step(what, p, u, &[], &acts, grid)?;
+        }
+        for _ in 1..ot.iterations {
+            for k in first..first + 2 {
+                let s = &self.steps[k];
+                let repeat = Step {
+                    pipeline: s.pipeline.clone(),
+                    bind_group: s.bind_group.clone(),
+                    grid: s.grid,
+                };
+                self.steps.push(repeat);
+            }
+        }
+        let p = self.pipeline("sinkhorn", src, "finish", &consts)?;
+        let acts = [(3, ob, len), (4, ub, ulen), (5, vb, vlen)];
+        self.step(what, p, u, &[], &acts, grid)?;
+        // The potentials are dead once the last pass is recorded.
+        self.free.push(ub);
+        self.free.push(vb);
+        Ok(())
     }
 
     fn activation(

@@ -121,6 +121,11 @@ pub fn receptive_field(graph: &Graph, id: NodeId, input_shapes: &[Shape]) -> Res
                     ]
                 },
             ),
+            // Every assignment entry depends on every token of both sets.
+            Op::OptimalTransport(_) => {
+                let [_, _, j_h, j_w] = first.expect("optimal transport has inputs");
+                [f64::INFINITY, f64::INFINITY, j_h, j_w]
+            }
         };
         rf.push(v);
     }
