@@ -2,13 +2,14 @@
 
 fusionseg's models use the reference implementations' parameter names (torchvision ResNet
 names inside the ResNet encoders, SegFormer MiT names inside the CMX encoders, Magic Leap's
-names in SuperPoint, the original repositories' module paths around them), so a state dict
-converts without renaming:
+names in SuperPoint and SuperGlue, the original repositories' module paths around them), so a
+state dict converts without renaming:
 
     python scripts/convert_checkpoint.py model.pth model.safetensors [--model rtfnet18]
         [--key state_dict] [--keep P] [--strip P] [--drop P]
 
     python scripts/convert_checkpoint.py superpoint_v1.pth superpoint.safetensors
+    python scripts/convert_checkpoint.py superglue_outdoor.pth superglue_outdoor.safetensors
     python scripts/convert_checkpoint.py mit_b0.pth mit_b0.safetensors --drop head.
     python scripts/convert_checkpoint.py segformer.b0.pth enc.safetensors --keep backbone. --strip backbone.
     python scripts/convert_checkpoint.py cmx.pth cmx.safetensors --model cmx-b0 --strip module.

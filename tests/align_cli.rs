@@ -1,6 +1,7 @@
 //! The `align pair`, `align trip` and `warp` commands on a synthetic trip written in the
 //! data-set layout (calib.json, trip_000/NNNN_{rgb,thermal}.png, residual.json).
 
+use std::path::Path;
 use std::process::Command;
 
 fn bin() -> Command {
@@ -167,5 +168,99 @@ fn superpoint_matcher_flags() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("calib.json"));
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// Writes a seeded SuperGlue checkpoint with the reference keys (`D` descriptor channels, two
+/// GNN layers to keep the test short; the depth is read off the keys).
+fn write_superglue(path: &Path, d: usize) {
+    use fusionseg::nn::models::superglue::{build, state_dict, SuperGlueConfig};
+    let cfg = SuperGlueConfig {
+        descriptor_dim: d,
+        keypoint_encoder: vec![32],
+        layers: 2,
+        sinkhorn_iterations: 100,
+    };
+    let tensors = state_dict(&build(&cfg, 5).unwrap());
+    let bytes =
+        fusionseg::nn::weights::tensors_to_bytes(&tensors, &Default::default(), Default::default())
+            .unwrap();
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// `--matcher superglue` runs SuperPoint + SuperGlue (seeded weights written as a user's
+/// files) on the CPU backend and reports the matcher; missing flags, unused weights and a
+/// checkpoint for another descriptor size are errors naming them.
+#[test]
+fn superglue_matcher_flags() {
+    let root = std::env::temp_dir().join(format!("fusionseg_align_sg_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let trip = fusionseg::align::synthetic::cross_modal_trip(5, 2, 3);
+    trip.write(&root, "trip_000").unwrap();
+    let t = root.join("trip_000");
+    let sp = root.join("superpoint.safetensors");
+    let graph = fusionseg::nn::models::superpoint::build(7);
+    fusionseg::nn::weights::save(&graph, &sp, &Default::default(), Default::default()).unwrap();
+    let sg = root.join("superglue.safetensors");
+    write_superglue(&sg, 256);
+    let sg64 = root.join("superglue64.safetensors");
+    write_superglue(&sg64, 64);
+    let run = |cmd: &str, extra: &[&str]| {
+        let mut c = bin();
+        c.args(["align", cmd]);
+        if cmd == "pair" {
+            c.arg("--rgb")
+                .arg(t.join("0000_rgb.png"))
+                .arg("--thermal")
+                .arg(t.join("0000_thermal.png"))
+                .arg("--calib")
+                .arg(root.join("calib.json"));
+        } else {
+            c.arg("--dir").arg(&t).args(["--min-correspondences", "10"]);
+        }
+        c.args(extra).args(["--backend", "cpu"]).output().unwrap()
+    };
+    let (sp, sg, sg64) = (
+        sp.to_str().unwrap(),
+        sg.to_str().unwrap(),
+        sg64.to_str().unwrap(),
+    );
+    let ok = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let flags = ["--matcher", "superglue", "--superpoint", sp, "--superglue", sg];
+    let stdout = ok(run("pair", &flags));
+    assert!(stdout.contains("(superglue)"), "{stdout}");
+    let stdout = ok(run("trip", &flags));
+    assert!(stdout.contains("correspondences"), "{stdout}");
+    let err = |out: std::process::Output| {
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let e = err(run("pair", &["--matcher", "superglue", "--superpoint", sp]));
+    assert!(e.contains("--superglue"), "{e}");
+    let e = err(run("pair", &["--matcher", "superglue", "--superglue", sg]));
+    assert!(e.contains("--superpoint"), "{e}");
+    let e = err(run("pair", &["--matcher", "superpoint", "--superpoint", sp, "--superglue", sg]));
+    assert!(e.contains("--matcher superglue"), "{e}");
+    let e = err(run(
+        "pair",
+        &["--matcher", "superglue", "--superpoint", sp, "--superglue", sg64],
+    ));
+    assert!(
+        e.contains("descriptor size 64") && e.contains("final_proj.weight"),
+        "{e}"
+    );
+    // SuperPoint weights given as SuperGlue weights: the missing keys are named
+    let e = err(run(
+        "pair",
+        &["--matcher", "superglue", "--superpoint", sp, "--superglue", sp],
+    ));
+    assert!(e.contains("final_proj.weight"), "{e}");
     std::fs::remove_dir_all(&root).unwrap();
 }

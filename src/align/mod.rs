@@ -30,6 +30,7 @@ pub mod patches;
 pub mod phase;
 pub mod preprocess;
 pub mod ransac;
+pub mod superglue;
 pub mod superpoint;
 pub mod synthetic;
 pub mod trip;

@@ -6,6 +6,8 @@ pub mod fusion;
 pub mod models;
 pub mod ops;
 pub mod train;
+// SuperPoint + SuperGlue (seed 001 §3.4.2).
+pub mod matching;
 
 use crate::backend::cpu::CpuBackend;
 use crate::backend::gpu::{GpuBackend, GpuContext};

@@ -1,15 +1,20 @@
 //! `fusionseg align`: alignment of one RGB–thermal pair or of whole trips (seed 001 §3.4, §3.6).
 
 use crate::align::homography::Homography;
-use crate::align::matcher::{FeatureMatcher, OrbMatcher, SuperPointMatcher};
+use crate::align::matcher::{FeatureMatcher, OrbMatcher, SuperGlueMatcher, SuperPointMatcher};
 use crate::align::motion_model::Model;
 use crate::align::pair::{align_pair_with, AlignOptions, Method};
 use crate::align::raster::Raster;
+use crate::align::superglue::{SuperGlue, SuperGlueOptions};
 use crate::align::superpoint::{SuperPoint, SuperPointOptions};
 use crate::align::trip::{align_trip_dir, list_trip_frames, TripOptions};
 use crate::align::Calibration;
-use crate::backend::select::select;
+use crate::backend::cpu::CpuBackend;
+use crate::backend::gpu::GpuBackend;
+use crate::backend::select::{select, select_with_reason};
+use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::nn::models::superpoint::DESCRIPTOR_DIM;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `fusionseg align`.
@@ -49,15 +54,21 @@ struct PairArgs {
     /// Treat both images as one modality (no RGB colour inversion).
     #[arg(long)]
     same_modality: bool,
-    /// Where the features method gets its correspondences: `orb` (built in) or `superpoint`
-    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`).
+    /// Where the features method gets its correspondences: `orb` (built in), `superpoint`
+    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`) or
+    /// `superglue` (SuperPoint keypoints matched by SuperGlue; needs `--superpoint` and
+    /// `--superglue`).
     #[arg(long, value_enum, default_value = "orb")]
     matcher: MatcherKind,
     /// SuperPoint weights (safetensors, Magic Leap's parameter names; convert the public
     /// checkpoint with `scripts/convert_checkpoint.py`).
     #[arg(long)]
     superpoint: Option<PathBuf>,
-    /// Backend of the SuperPoint network: `cpu`, `gpu` or `auto`.
+    /// SuperGlue weights (safetensors, Magic Leap's parameter names, indoor or outdoor;
+    /// convert the public checkpoint with `scripts/convert_checkpoint.py`).
+    #[arg(long)]
+    superglue: Option<PathBuf>,
+    /// Backend of the SuperPoint and SuperGlue networks: `cpu`, `gpu` or `auto`.
     #[arg(long, default_value = "auto")]
     backend: String,
     /// Write the full RGB → thermal homography here as JSON.
@@ -83,15 +94,21 @@ struct TripArgs {
     /// Model of the fine correction.
     #[arg(long, value_enum, default_value = "affine")]
     model: Model,
-    /// Where the features method gets its correspondences: `orb` (built in) or `superpoint`
-    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`).
+    /// Where the features method gets its correspondences: `orb` (built in), `superpoint`
+    /// (learned keypoints matched as mutual nearest neighbours; needs `--superpoint`) or
+    /// `superglue` (SuperPoint keypoints matched by SuperGlue; needs `--superpoint` and
+    /// `--superglue`).
     #[arg(long, value_enum, default_value = "orb")]
     matcher: MatcherKind,
     /// SuperPoint weights (safetensors, Magic Leap's parameter names; convert the public
     /// checkpoint with `scripts/convert_checkpoint.py`).
     #[arg(long)]
     superpoint: Option<PathBuf>,
-    /// Backend of the SuperPoint network: `cpu`, `gpu` or `auto`.
+    /// SuperGlue weights (safetensors, Magic Leap's parameter names, indoor or outdoor;
+    /// convert the public checkpoint with `scripts/convert_checkpoint.py`).
+    #[arg(long)]
+    superglue: Option<PathBuf>,
+    /// Backend of the SuperPoint and SuperGlue networks: `cpu`, `gpu` or `auto`.
     #[arg(long, default_value = "auto")]
     backend: String,
     /// Write each trip's result as `alignment.json` inside the trip folder.
@@ -109,14 +126,23 @@ enum MatcherKind {
     Orb,
     /// SuperPoint keypoints and descriptors, mutual nearest neighbours.
     Superpoint,
+    /// SuperPoint keypoints and descriptors, SuperGlue matching.
+    Superglue,
 }
 
-/// The matcher the flags ask for; `superpoint` without weights is an error naming the flag.
+/// The matcher the flags ask for; a learned matcher without its weights, or weights the
+/// matcher does not use, is an error naming the flags.
 fn make_matcher(
     kind: MatcherKind,
     weights: Option<&Path>,
+    superglue: Option<&Path>,
     backend: &str,
 ) -> Result<Box<dyn FeatureMatcher>> {
+    if let (Some(_), MatcherKind::Orb | MatcherKind::Superpoint) = (superglue, kind) {
+        return Err(Error::Invalid(
+            "--superglue is given but --matcher is not superglue; add --matcher superglue".into(),
+        ));
+    }
     match (kind, weights) {
         (MatcherKind::Orb, None) => Ok(Box::new(OrbMatcher)),
         (MatcherKind::Orb, Some(_)) => Err(Error::Invalid(
@@ -128,6 +154,36 @@ fn make_matcher(
         (MatcherKind::Superpoint, Some(w)) => {
             let net = SuperPoint::load(w, select(backend)?, SuperPointOptions::default())?;
             Ok(Box::new(SuperPointMatcher::new(net)))
+        }
+        (MatcherKind::Superglue, None) => Err(Error::Invalid(
+            "--matcher superglue needs --superpoint WEIGHTS.safetensors (keypoints) and \
+             --superglue WEIGHTS.safetensors"
+                .into(),
+        )),
+        (MatcherKind::Superglue, Some(w)) => {
+            let sg = superglue.ok_or_else(|| {
+                Error::Invalid("--matcher superglue needs --superglue WEIGHTS.safetensors".into())
+            })?;
+            let chosen = select_with_reason(backend)?;
+            // One device for both networks.
+            let second: Box<dyn Backend> = match &chosen.context {
+                Some(ctx) => Box::new(GpuBackend::from_context(ctx.clone())),
+                None => Box::new(CpuBackend::new()),
+            };
+            let superpoint = SuperPoint::load(w, chosen.backend, SuperPointOptions::default())?;
+            let superglue = SuperGlue::load(sg, second, SuperGlueOptions::default())?;
+            let d = superglue.config().descriptor_dim;
+            if d != DESCRIPTOR_DIM {
+                return Err(Error::Weights(vec![format!(
+                    "SuperGlue weights {}: descriptor size {d} ('final_proj.weight' \
+                     [{d}, {d}, 1]) does not match SuperPoint's {DESCRIPTOR_DIM}",
+                    sg.display()
+                )]));
+            }
+            Ok(Box::new(SuperGlueMatcher {
+                superpoint,
+                superglue,
+            }))
         }
     }
 }
@@ -161,7 +217,12 @@ fn run_pair(a: PairArgs) -> Result<()> {
         model: a.model,
         ..base
     };
-    let mut matcher = make_matcher(a.matcher, a.superpoint.as_deref(), &a.backend)?;
+    let mut matcher = make_matcher(
+        a.matcher,
+        a.superpoint.as_deref(),
+        a.superglue.as_deref(),
+        &a.backend,
+    )?;
     let al = align_pair_with(&rgb, &thermal, &opts, matcher.as_mut())?;
     if let Some(out) = &a.out {
         al.full.save_json(out)?;
@@ -245,7 +306,12 @@ fn run_trip(a: TripArgs) -> Result<()> {
         min_correspondences: a.min_correspondences,
         ..Default::default()
     };
-    let mut matcher = make_matcher(a.matcher, a.superpoint.as_deref(), &a.backend)?;
+    let mut matcher = make_matcher(
+        a.matcher,
+        a.superpoint.as_deref(),
+        a.superglue.as_deref(),
+        &a.backend,
+    )?;
     let dirs = trip_dirs(&a.dir)?;
     let bar = indicatif::ProgressBar::new(dirs.len() as u64);
     let mut results = Vec::new();

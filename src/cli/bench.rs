@@ -1,4 +1,4 @@
-//! `fusionseg bench ops|models|fusion|train|all`.
+//! `fusionseg bench ops|models|fusion|train|all|matching`.
 
 use crate::bench;
 use crate::bench::Options as BenchOptions;
@@ -22,8 +22,11 @@ enum Which {
     Fusion(BenchOptions),
     /// CPU training steps of the `train` jobs, extrapolated to whole runs, with peak memory.
     Train(TrainArgs),
-    /// Everything above plus end-to-end frames per second (tracking and detection).
+    /// Everything above plus end-to-end frames per second (tracking and detection) and the
+    /// matching row below.
     All(BenchOptions),
+    /// SuperPoint on two 640×512 thermal frames + SuperGlue on their keypoints.
+    Matching(BenchOptions),
 }
 
 /// Arguments of `bench train`.
@@ -66,6 +69,11 @@ pub fn run(args: Args) -> Result<()> {
             r.extend(bench::fusion::run(&o)?);
             r.extend(bench::e2e::run(&o)?);
             r.extend(bench::train::run(&o)?);
+            r.extend(bench::matching::run(&o)?);
+            (o, r)
+        }
+        Which::Matching(o) => {
+            let r = bench::matching::run(&o)?;
             (o, r)
         }
     };

@@ -34,6 +34,8 @@ pub mod wnet_s2l;
 // Transformer encoders and the CMX family (seed 001 §4.1.5).
 pub mod cmx;
 pub mod mit;
+// SuperGlue matcher (seed 001 §3.4.2).
+pub mod superglue;
 
 pub use receptive_field::receptive_field;
 
