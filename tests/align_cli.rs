@@ -233,7 +233,14 @@ fn superglue_matcher_flags() {
         );
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
-    let flags = ["--matcher", "superglue", "--superpoint", sp, "--superglue", sg];
+    let flags = [
+        "--matcher",
+        "superglue",
+        "--superpoint",
+        sp,
+        "--superglue",
+        sg,
+    ];
     let stdout = ok(run("pair", &flags));
     assert!(stdout.contains("(superglue)"), "{stdout}");
     let stdout = ok(run("trip", &flags));
@@ -246,11 +253,28 @@ fn superglue_matcher_flags() {
     assert!(e.contains("--superglue"), "{e}");
     let e = err(run("pair", &["--matcher", "superglue", "--superglue", sg]));
     assert!(e.contains("--superpoint"), "{e}");
-    let e = err(run("pair", &["--matcher", "superpoint", "--superpoint", sp, "--superglue", sg]));
+    let e = err(run(
+        "pair",
+        &[
+            "--matcher",
+            "superpoint",
+            "--superpoint",
+            sp,
+            "--superglue",
+            sg,
+        ],
+    ));
     assert!(e.contains("--matcher superglue"), "{e}");
     let e = err(run(
         "pair",
-        &["--matcher", "superglue", "--superpoint", sp, "--superglue", sg64],
+        &[
+            "--matcher",
+            "superglue",
+            "--superpoint",
+            sp,
+            "--superglue",
+            sg64,
+        ],
     ));
     assert!(
         e.contains("descriptor size 64") && e.contains("final_proj.weight"),
@@ -259,7 +283,14 @@ fn superglue_matcher_flags() {
     // SuperPoint weights given as SuperGlue weights: the missing keys are named
     let e = err(run(
         "pair",
-        &["--matcher", "superglue", "--superpoint", sp, "--superglue", sp],
+        &[
+            "--matcher",
+            "superglue",
+            "--superpoint",
+            sp,
+            "--superglue",
+            sp,
+        ],
     ));
     assert!(e.contains("final_proj.weight"), "{e}");
     std::fs::remove_dir_all(&root).unwrap();

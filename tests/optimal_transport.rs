@@ -45,7 +45,8 @@ fn reference(a: &Tensor, b: &Tensor, bin: f64, iters: usize) -> Vec<f64> {
         let mut z = vec![bin; rows * cols];
         for i in 0..m {
             for j in 0..n {
-                z[i * cols + j] = (0..d).map(|c| at(c, i) * bt(c, j)).sum::<f64>() / (d as f64).sqrt();
+                z[i * cols + j] =
+                    (0..d).map(|c| at(c, i) * bt(c, j)).sum::<f64>() / (d as f64).sqrt();
             }
         }
         let norm = -((m + n) as f64).ln();
@@ -110,8 +111,15 @@ fn cpu_twin_matches_the_f64_reference() {
             .iter()
             .map(|&v| v as f32)
             .collect();
-        compare(&format!("ot case {k}"), &got.shape(), got.data(), &want, 1e-4, 1e-4)
-            .unwrap_or_else(|e| panic!("{e}"));
+        compare(
+            &format!("ot case {k}"),
+            &got.shape(),
+            got.data(),
+            &want,
+            1e-4,
+            1e-4,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
     }
 }
 

@@ -325,7 +325,12 @@ fn check(case: &Case, backend: Box<dyn Backend>, g: &Tensors) -> f32 {
         match_threshold: 0.2,
     };
     let mut net = SuperGlue::from_tensors(&formula_tensors(&case.config), backend, opts).unwrap();
-    assert_eq!(net.config(), &case.config, "{}: inferred configuration", case.tag);
+    assert_eq!(
+        net.config(),
+        &case.config,
+        "{}: inferred configuration",
+        case.tag
+    );
     let points = |name: &str| -> Vec<(f64, f64)> {
         t(name)
             .chunks_exact(2)
@@ -361,14 +366,35 @@ fn check(case: &Case, backend: Box<dyn Backend>, g: &Tensors) -> f32 {
     let as_index = |v: &[Option<usize>]| -> Vec<f32> {
         v.iter().map(|j| j.map_or(-1.0, |j| j as f32)).collect()
     };
-    assert_eq!(&as_index(&r.matches0), t("matches0"), "{}: matches0", case.tag);
-    assert_eq!(&as_index(&r.matches1), t("matches1"), "{}: matches1", case.tag);
-    for (name, got) in [("matching_scores0", &r.scores0), ("matching_scores1", &r.scores1)] {
+    assert_eq!(
+        &as_index(&r.matches0),
+        t("matches0"),
+        "{}: matches0",
+        case.tag
+    );
+    assert_eq!(
+        &as_index(&r.matches1),
+        t("matches1"),
+        "{}: matches1",
+        case.tag
+    );
+    for (name, got) in [
+        ("matching_scores0", &r.scores0),
+        ("matching_scores1", &r.scores1),
+    ] {
         for (g, w) in got.iter().zip(t(name)) {
-            assert!((g - w).abs() <= 1e-4, "{}: {name}: got {g}, want {w}", case.tag);
+            assert!(
+                (g - w).abs() <= 1e-4,
+                "{}: {name}: got {g}, want {w}",
+                case.tag
+            );
         }
     }
-    assert!(r.matches0.iter().flatten().count() >= 5, "{}: the golden has matches", case.tag);
+    assert!(
+        r.matches0.iter().flatten().count() >= 5,
+        "{}: the golden has matches",
+        case.tag
+    );
     worst
 }
 
@@ -377,7 +403,10 @@ fn cpu_matches_the_reference() {
     let g = golden();
     for case in cases() {
         let worst = check(&case, Box::new(CpuBackend::new()), &g);
-        eprintln!("{} cpu: largest log-assignment difference {worst:e}", case.tag);
+        eprintln!(
+            "{} cpu: largest log-assignment difference {worst:e}",
+            case.tag
+        );
     }
 }
 
@@ -399,7 +428,11 @@ fn gpu_matches_the_reference() {
 fn checkpoint_problems_name_the_keys() {
     let cfg = cases()[0].config.clone();
     let full = formula_tensors(&cfg);
-    let load = |t: &Tensors| match SuperGlue::from_tensors(t, Box::new(CpuBackend::new()), Default::default()) {
+    let load = |t: &Tensors| match SuperGlue::from_tensors(
+        t,
+        Box::new(CpuBackend::new()),
+        Default::default(),
+    ) {
         Ok(_) => panic!("loaded a broken checkpoint"),
         Err(Error::Weights(list)) => list.join("\n"),
         Err(e) => panic!("not a weights error: {e}"),
@@ -408,21 +441,36 @@ fn checkpoint_problems_name_the_keys() {
     let mut t = full.clone();
     t.retain(|k, _| !k.starts_with("gnn.layers.2."));
     let e = load(&t);
-    assert!(e.contains("GNN layer list inconsistent") && e.contains("[2]"), "{e}");
+    assert!(
+        e.contains("GNN layer list inconsistent") && e.contains("[2]"),
+        "{e}"
+    );
     // one tensor of a layer missing, one unexpected
     let mut t = full.clone();
     t.remove("gnn.layers.1.mlp.3.bias");
     t.insert("gnn.layers.1.extra.weight".into(), (vec![1], vec![0.0]));
     let e = load(&t);
-    assert!(e.contains("missing tensor 'gnn.layers.1.mlp.3.bias'"), "{e}");
-    assert!(e.contains("unexpected tensor 'gnn.layers.1.extra.weight'"), "{e}");
+    assert!(
+        e.contains("missing tensor 'gnn.layers.1.mlp.3.bias'"),
+        "{e}"
+    );
+    assert!(
+        e.contains("unexpected tensor 'gnn.layers.1.extra.weight'"),
+        "{e}"
+    );
     // a keypoint encoder that does not end at the descriptor size
     let mut t = full.clone();
     t.get_mut("final_proj.weight").unwrap().0 = vec![32, 32, 1];
     let e = load(&t);
-    assert!(e.contains("ends with 64 channels, the descriptors have 32"), "{e}");
+    assert!(
+        e.contains("ends with 64 channels, the descriptors have 32"),
+        "{e}"
+    );
     // not a SuperGlue checkpoint at all
-    let e = load(&Tensors::from([("conv1a.weight".into(), (vec![64, 1, 3, 3], vec![0.0; 576]))]));
+    let e = load(&Tensors::from([(
+        "conv1a.weight".into(),
+        (vec![64, 1, 3, 3], vec![0.0; 576]),
+    )]));
     assert!(e.contains("missing tensor 'final_proj.weight'"), "{e}");
 }
 
@@ -436,7 +484,15 @@ fn state_dict_round_trips_through_the_head_permutation() {
         assert_eq!(nt.data, t[&nt.name].1, "{}", nt.name);
     }
     // set 1's twins carry set 0's values
-    let q0 = g.nodes.iter().find(|n| n.name == "gnn.layers.3.attn.proj.0").unwrap();
-    let q1 = g.nodes.iter().find(|n| n.name == "image1.gnn.layers.3.attn.proj.0").unwrap();
+    let q0 = g
+        .nodes
+        .iter()
+        .find(|n| n.name == "gnn.layers.3.attn.proj.0")
+        .unwrap();
+    let q1 = g
+        .nodes
+        .iter()
+        .find(|n| n.name == "image1.gnn.layers.3.attn.proj.0")
+        .unwrap();
     assert_eq!(q0.op, q1.op);
 }

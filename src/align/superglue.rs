@@ -228,7 +228,10 @@ impl SuperGlue {
 pub fn mutual_matches(z: &[f32], m: usize, n: usize, threshold: f32) -> SuperGlueMatches {
     let cols = n + 1;
     let best = |it: &mut dyn Iterator<Item = (usize, f32)>| {
-        it.fold((0, f32::NEG_INFINITY), |b, (k, v)| if v > b.1 { (k, v) } else { b })
+        it.fold(
+            (0, f32::NEG_INFINITY),
+            |b, (k, v)| if v > b.1 { (k, v) } else { b },
+        )
     };
     let max0: Vec<(usize, f32)> = (0..m)
         .map(|i| best(&mut (0..n).map(|j| (j, z[i * cols + j]))))
@@ -240,7 +243,9 @@ pub fn mutual_matches(z: &[f32], m: usize, n: usize, threshold: f32) -> SuperGlu
     let scores0: Vec<f32> = (0..m)
         .map(|i| if mutual0[i] { max0[i].1.exp() } else { 0.0 })
         .collect();
-    let valid0: Vec<bool> = (0..m).map(|i| mutual0[i] && scores0[i] > threshold).collect();
+    let valid0: Vec<bool> = (0..m)
+        .map(|i| mutual0[i] && scores0[i] > threshold)
+        .collect();
     let mutual1: Vec<bool> = (0..n).map(|j| max0[max1[j].0].0 == j).collect();
     let scores1: Vec<f32> = (0..n)
         .map(|j| if mutual1[j] { scores0[max1[j].0] } else { 0.0 })

@@ -8,10 +8,10 @@
 mod conv;
 pub mod gating;
 pub mod ops;
+pub mod optimal_transport;
 mod plan;
 pub mod pool;
 pub mod transformer;
-pub mod optimal_transport;
 
 pub use conv::ConvScratch;
 pub use plan::CpuPlan;

@@ -79,8 +79,20 @@ fn couplings(a: &[f32], b: &[f32], d: usize, m: usize, n: usize, bin: f32, z: &m
 fn sinkhorn(z: &[f32], m: usize, n: usize, iterations: usize) -> (Vec<f32>, Vec<f32>) {
     let (rows, cols) = (m + 1, n + 1);
     let log_norm = -((m + n) as f32).ln();
-    let log_mu = |i: usize| if i < m { log_norm } else { (n as f32).ln() + log_norm };
-    let log_nu = |j: usize| if j < n { log_norm } else { (m as f32).ln() + log_norm };
+    let log_mu = |i: usize| {
+        if i < m {
+            log_norm
+        } else {
+            (n as f32).ln() + log_norm
+        }
+    };
+    let log_nu = |j: usize| {
+        if j < n {
+            log_norm
+        } else {
+            (m as f32).ln() + log_norm
+        }
+    };
     let mut u = vec![0.0f32; rows];
     let mut v = vec![0.0f32; cols];
     let mut col_max = vec![0.0f32; cols];

@@ -11,8 +11,8 @@
 
 use super::conv::{self, ConvScratch};
 use super::gating;
-use super::optimal_transport;
 use super::ops;
+use super::optimal_transport;
 use super::pool;
 use super::transformer;
 use crate::backend::Plan;

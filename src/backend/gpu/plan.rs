@@ -778,10 +778,20 @@ impl<'a> Compiler<'a> {
         self.step(what, p, u, &[], &acts, grid)?;
         let passes = [
             ("rows", ((m + 1) as u32, batch as u32, 1)),
-            ("cols", ((n + 1).div_ceil(kernels::SINKHORN_TX) as u32, batch as u32, 1)),
+            (
+                "cols",
+                (
+                    (n + 1).div_ceil(kernels::SINKHORN_TX) as u32,
+                    batch as u32,
+                    1,
+                ),
+            ),
         ];
         let first = self.steps.len();
-        for (entry, grid) in passes.into_iter().take(if ot.iterations > 0 { 2 } else { 0 }) {
+        for (entry, grid) in passes
+            .into_iter()
+            .take(if ot.iterations > 0 { 2 } else { 0 })
+        {
             let p = self.pipeline("sinkhorn", src, entry, &consts)?;
             let acts = [(3, ob, len), (4, ub, ulen), (5, vb, vlen)];
             self.step(what, p, u, &[], &acts, grid)?;

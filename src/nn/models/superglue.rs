@@ -90,7 +90,10 @@ impl SuperGlueConfig {
     /// the encoder widths from the `kenc.encoder.{k}.weight` convs, the depth from the
     /// `gnn.layers.{l}.` indices (every index below the largest must be present). Problems
     /// name the keys; the full key check happens when the tensors are loaded.
-    pub fn infer(shapes: &BTreeMap<String, Vec<usize>>, sinkhorn_iterations: usize) -> Result<Self> {
+    pub fn infer(
+        shapes: &BTreeMap<String, Vec<usize>>,
+        sinkhorn_iterations: usize,
+    ) -> Result<Self> {
         let mut problems = Vec::new();
         let d = match shapes.get("final_proj.weight").map(Vec::as_slice) {
             Some(&[o, i, 1]) if o == i => o,
@@ -202,7 +205,7 @@ pub fn build(cfg: &SuperGlueConfig, seed: u64) -> Result<Graph> {
         let k = 3 * pos;
         let last = pos + 1 == widths.len();
         let gain = if last { 1.0 } else { RELU_GAIN };
-        x = b.conv(&format!("kenc.encoder.{k}"), x, in_ch, w, 1, 1, 1, true, gain);
+        x = conv1d(&mut b, &format!("kenc.encoder.{k}"), x, in_ch, w, gain);
         if last {
             zero_bias(&mut b.graph, x);
         } else {
@@ -228,7 +231,7 @@ pub fn build(cfg: &SuperGlueConfig, seed: u64) -> Result<Graph> {
         (x0, x1) = (y0, y1);
     }
     let start = b.graph.nodes.len();
-    let m0 = b.conv("final_proj", x0, d, d, 1, 1, 1, true, 1.0);
+    let m0 = conv1d(&mut b, "final_proj", x0, d, d, 1.0);
     let m1 = replay(&mut b.graph, start, &HashMap::from([(x0, x1)]));
     let ot = Op::OptimalTransport(OptimalTransport {
         bin_score: 1.0,
@@ -238,20 +241,32 @@ pub fn build(cfg: &SuperGlueConfig, seed: u64) -> Result<Graph> {
     Ok(b.finish(&[z]))
 }
 
+/// A `Conv1d(in_ch, out_ch, kernel_size=1)` as a 1×1 conv with bias (Kaiming gain `gain`).
+fn conv1d(
+    b: &mut Builder,
+    name: &str,
+    x: NodeId,
+    in_ch: usize,
+    out_ch: usize,
+    gain: f32,
+) -> NodeId {
+    b.conv(name, x, in_ch, out_ch, 1, 1, 1, true, gain)
+}
+
 /// One `AttentionalPropagation` of set 0: `x + mlp([x, attn(x, source)])`; returns `x + Δ`.
 fn propagation(b: &mut Builder, p: &str, x: NodeId, source: NodeId, d: usize) -> NodeId {
-    let q = b.conv(&format!("{p}.attn.proj.0"), x, d, d, 1, 1, 1, true, 1.0);
-    let k = b.conv(&format!("{p}.attn.proj.1"), source, d, d, 1, 1, 1, true, 1.0);
-    let v = b.conv(&format!("{p}.attn.proj.2"), source, d, d, 1, 1, 1, true, 1.0);
+    let q = conv1d(b, &format!("{p}.attn.proj.0"), x, d, d, 1.0);
+    let k = conv1d(b, &format!("{p}.attn.proj.1"), source, d, d, 1.0);
+    let v = conv1d(b, &format!("{p}.attn.proj.2"), source, d, d, 1.0);
     let kv = b.op(&format!("{p}.attn.kv"), Op::Concat, vec![k, v]);
     let heads = Op::Attention { heads: HEADS };
     let a = b.op(&format!("{p}.attn.attention"), heads, vec![q, kv]);
-    let msg = b.conv(&format!("{p}.attn.merge"), a, d, d, 1, 1, 1, true, 1.0);
+    let msg = conv1d(b, &format!("{p}.attn.merge"), a, d, d, 1.0);
     let cat = b.op(&format!("{p}.cat"), Op::Concat, vec![x, msg]);
-    let h = b.conv(&format!("{p}.mlp.0"), cat, 2 * d, 2 * d, 1, 1, 1, true, RELU_GAIN);
+    let h = conv1d(b, &format!("{p}.mlp.0"), cat, 2 * d, 2 * d, RELU_GAIN);
     let h = b.batch_norm(&format!("{p}.mlp.1"), h, 2 * d);
     let h = b.act(&format!("{p}.mlp.2"), h, Activation::Relu);
-    let delta = b.conv(&format!("{p}.mlp.3"), h, 2 * d, d, 1, 1, 1, true, 1.0);
+    let delta = conv1d(b, &format!("{p}.mlp.3"), h, 2 * d, d, 1.0);
     zero_bias(&mut b.graph, delta);
     b.op(&format!("{p}.add"), Op::Add, vec![x, delta])
 }
@@ -378,7 +393,10 @@ pub fn state_dict(g: &Graph) -> Vec<NamedTensor> {
 /// Loads reference-named tensors (`name → (shape, values)`) into both sets' nodes: every
 /// expected key present with its shape, no unexpected key (`*.num_batches_tracked` ignored);
 /// all problems reported together, naming the keys; on error the graph is unchanged.
-pub fn load_state_dict(g: &mut Graph, tensors: &HashMap<String, (Vec<usize>, Vec<f32>)>) -> Result<()> {
+pub fn load_state_dict(
+    g: &mut Graph,
+    tensors: &HashMap<String, (Vec<usize>, Vec<f32>)>,
+) -> Result<()> {
     let expected = state_dict(g);
     let mut problems = Vec::new();
     for t in &expected {
@@ -415,7 +433,8 @@ pub fn load_state_dict(g: &mut Graph, tensors: &HashMap<String, (Vec<usize>, Vec
         for slot in g.nodes[id].op.slots_mut() {
             let (_, data) = &tensors[&key(&base, &op_of_base, slot.suffix)];
             let shape = reference_shape(&op_of_base, &slot.shape);
-            slot.data.copy_from_slice(&permute(axis, &shape, data, true));
+            slot.data
+                .copy_from_slice(&permute(axis, &shape, data, true));
         }
     }
     Ok(())
