@@ -91,8 +91,11 @@ fn graph(o: &OptimalTransport, d: usize) -> Graph {
     g
 }
 
-/// Odd shapes: batch, descriptor size, token grids of both sets, bin score, iterations.
-const CASES: [(usize, usize, [usize; 2], [usize; 2], f32, usize); 4] = [
+/// Batch, descriptor size, token grids of both sets, bin score, iterations.
+type Case = (usize, usize, [usize; 2], [usize; 2], f32, usize);
+
+/// Odd shapes, no iterations up to 100.
+const CASES: [Case; 4] = [
     (1, 5, [3, 7], [1, 13], 1.0, 37),
     (2, 3, [1, 9], [2, 5], -0.4, 100),
     (1, 7, [1, 1], [1, 6], 0.3, 0),
@@ -183,8 +186,8 @@ fn bad_shapes_and_training_are_clear_errors() {
     let e = optimal_transport(&a, &a, &ot(f32::NAN, 3)).unwrap_err();
     assert!(e.to_string().contains("bin score NaN is not finite"), "{e}");
     let mut g = graph(&ot(1.0, 3), 4);
-    let e = forward(&mut g, &[&a, &a], &ForwardOptions::train(1))
-        .err()
-        .expect("the trainer refuses the op");
+    let Err(e) = forward(&mut g, &[&a, &a], &ForwardOptions::train(1)) else {
+        panic!("the trainer ran an inference-only op");
+    };
     assert!(e.to_string().contains("'ot' is inference-only"), "{e}");
 }

@@ -347,8 +347,8 @@ fn permute(axis: HeadAxis, shape: &[usize], data: &[f32], to_graph: bool) -> Vec
     let p = head_permutation(dim);
     let mut out = vec![0.0; data.len()];
     let row = data.len() / shape[0];
-    for r in 0..dim {
-        let (dst, src) = if to_graph { (r, p[r]) } else { (p[r], r) };
+    for (r, &pr) in p.iter().enumerate() {
+        let (dst, src) = if to_graph { (r, pr) } else { (pr, r) };
         match axis {
             HeadAxis::Output => {
                 out[dst * row..(dst + 1) * row].copy_from_slice(&data[src * row..(src + 1) * row])
