@@ -496,3 +496,59 @@ fn state_dict_round_trips_through_the_head_permutation() {
         .unwrap();
     assert_eq!(q0.op, q1.op);
 }
+
+#[test]
+fn gpu_matches_cpu_on_many_keypoints() {
+    // 301 + 287 random keypoints on a 640×512 image, the small configuration's formula weights:
+    // large score matrices and attention over hundreds of tokens, GPU against CPU.
+    let Some(gpu) = gpu() else { return };
+    let case = &cases()[0];
+    let d = case.config.descriptor_dim;
+    let set = |count: usize, seed: u64| {
+        let xy = fusionseg::Tensor::random([1, 1, count, 2], seed, 0.0, 1.0).into_data();
+        let keypoints: Vec<(f64, f64)> = xy
+            .chunks_exact(2)
+            .map(|p| (p[0] as f64 * 639.0, p[1] as f64 * 511.0))
+            .collect();
+        let scores = fusionseg::Tensor::random([1, 1, 1, count], seed + 1, 0.0, 1.0).into_data();
+        let mut descriptors =
+            fusionseg::Tensor::random([1, 1, count, d], seed + 2, -1.0, 1.0).into_data();
+        for row in descriptors.chunks_exact_mut(d) {
+            let n = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+            row.iter_mut().for_each(|v| *v /= n);
+        }
+        (keypoints, scores, descriptors)
+    };
+    let (k0, s0, d0) = set(301, 1);
+    let (k1, s1, d1) = set(287, 5);
+    let ks = |k, s, d| KeypointSet {
+        keypoints: k,
+        scores: s,
+        descriptors: d,
+        image_size: (640, 512),
+    };
+    let (a, b) = (ks(&k0, &s0, &d0), ks(&k1, &s1, &d1));
+    let opts = SuperGlueOptions {
+        sinkhorn_iterations: case.config.sinkhorn_iterations,
+        match_threshold: 0.2,
+    };
+    let tensors = formula_tensors(&case.config);
+    let mut on_cpu = SuperGlue::from_tensors(&tensors, Box::new(CpuBackend::new()), opts).unwrap();
+    let mut on_gpu = SuperGlue::from_tensors(&tensors, Box::new(gpu), opts).unwrap();
+    let want = on_cpu.log_assignment(&a, &b).unwrap();
+    let got = on_gpu.log_assignment(&a, &b).unwrap();
+    fusionseg::backend::compare::compare(
+        "superglue 301+287 gpu vs cpu",
+        &want.shape(),
+        got.data(),
+        want.data(),
+        1e-4,
+        1e-4,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (mc, mg) = (
+        on_cpu.match_sets(&a, &b).unwrap(),
+        on_gpu.match_sets(&a, &b).unwrap(),
+    );
+    assert_eq!(mc.matches0, mg.matches0);
+}

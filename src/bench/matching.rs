@@ -1,7 +1,8 @@
 //! Learned matching at the thermal resolution (`fusionseg bench matching`, part of `bench
 //! all`): SuperPoint on two consecutive 640×512 thermal frames of a synthetic maritime trip,
 //! then SuperGlue (the reference configuration: 18 GNN layers, 100 Sinkhorn iterations) on
-//! their keypoints (at most 1024 per frame), seeded weights, on every requested backend.
+//! their keypoints (at most 1024 per frame), seeded weights, on every requested backend; and
+//! SuperGlue alone on those keypoints.
 
 use super::{backends, try_median_ms, Options, Row};
 use crate::align::matcher::stretched;
@@ -16,7 +17,7 @@ use crate::nn::models::superglue::{self, SuperGlueConfig};
 use crate::nn::models::superpoint;
 use crate::synth::{MaritimeConfig, MaritimeGenerator};
 
-/// Runs the matching benchmark and returns its row per backend.
+/// Runs the matching benchmark and returns its two rows per backend.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let gen = MaritimeGenerator::new(MaritimeConfig {
         seed: 11,
@@ -62,13 +63,29 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
                 "SuperPoint ×2 + SuperGlue {}×{} ({} layers)",
                 size.0, size.1, config.layers
             ),
-            backend: name,
+            backend: name.clone(),
             median_ms: ms,
             gflops: None,
             note: format!(
                 "{} + {} keypoints, {} matches (seeded weights)",
                 counts.0, counts.1, counts.2
             ),
+        });
+        // SuperGlue alone on the keypoints of the pair, the plan already compiled.
+        let f0 = sp.detect(&frames[0])?;
+        let f1 = sp.detect(&frames[1])?;
+        let (a, c) = (KeypointSet::of(&f0, size), KeypointSet::of(&f1, size));
+        let ms = try_median_ms(1, b.runs, || sg.match_sets(&a, &c).map(|_| ()))?;
+        rows.push(Row {
+            group: "matching".into(),
+            name: format!(
+                "SuperGlue {}+{} keypoints ({} layers, {} Sinkhorn)",
+                counts.0, counts.1, config.layers, config.sinkhorn_iterations
+            ),
+            backend: name,
+            median_ms: ms,
+            gflops: None,
+            note: String::new(),
         });
     }
     Ok(rows)
