@@ -67,6 +67,9 @@ fn op(op: &Op) -> Value {
             top,
             bottom,
         } => json!({ "left": left, "right": right, "top": top, "bottom": bottom }),
+        Op::OptimalTransport(ot) => {
+            json!({ "bin_score": ot.bin_score, "iterations": ot.iterations })
+        }
     }
 }
 

@@ -329,6 +329,23 @@ impl LayerNorm {
     }
 }
 
+/// SuperGlue's optimal-transport matching layer (Sarlin et al. 2020, Magic Leap's
+/// `log_optimal_transport`): the score matrix `S_ij = ⟨a_i, b_j⟩ / √D` of two token sets
+/// (`a`: `N×D×H×W`, `M = H·W` tokens; `b`: `N×D×h×w`, `N' = h·w` tokens), bordered by a
+/// dustbin row and column holding the learned `bin_score`, then `iterations` Sinkhorn
+/// iterations in log space towards the marginals `μ = [1…1, N']/(M + N')`,
+/// `ν = [1…1, M]/(M + N')`; the output `N×1×(M+1)×(N'+1)` is the log assignment
+/// `Z + u_i + v_j + log(M + N')`.
+///
+/// Inference only: the trainer refuses it (no backward).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimalTransport {
+    /// The dustbin score (`bin_score`, a 0-d tensor in the `state_dict`).
+    pub bin_score: f32,
+    /// Sinkhorn iterations (the reference's `sinkhorn_iterations`, 100).
+    pub iterations: usize,
+}
+
 /// Checks that a [`Op::Linear`]'s conv is a plain 1×1 conv (stride 1, no padding, one group,
 /// no fused activation).
 fn validate_linear(c: &Conv2d) -> std::result::Result<(), String> {
@@ -454,6 +471,10 @@ pub enum Op {
         top: usize,
         bottom: usize,
     },
+    // --- SuperGlue (seed 001 §3.4.2, Fig. 3.18).
+    /// Score matrix + dustbins + log-space Sinkhorn of two token sets (see
+    /// [`OptimalTransport`]); inputs `a`, `b`.
+    OptimalTransport(OptimalTransport),
 }
 
 /// How many inputs an op reads.
@@ -521,6 +542,7 @@ impl Op {
             Op::MaxPool2d { .. } => "max_pool2d",
             Op::ChannelMax => "channel_max",
             Op::ZeroPad2d { .. } => "zero_pad2d",
+            Op::OptimalTransport(_) => "optimal_transport",
         }
     }
 
@@ -548,6 +570,7 @@ impl Op {
             Op::MaxPool2d { .. } => Arity::Exactly(1),
             Op::ChannelMax => Arity::Exactly(1),
             Op::ZeroPad2d { .. } => Arity::Exactly(1),
+            Op::OptimalTransport(_) => Arity::Exactly(2),
         }
     }
 
@@ -599,6 +622,10 @@ impl Op {
                 }
             }
             Op::ChannelMax | Op::ZeroPad2d { .. } => Ok(()),
+            Op::OptimalTransport(ot) if !ot.bin_score.is_finite() => {
+                Err(format!("bin score {} is not finite", ot.bin_score))
+            }
+            Op::OptimalTransport(_) => Ok(()),
         }
     }
 
@@ -776,6 +803,25 @@ impl Op {
                     }
                 }
             }
+            Op::OptimalTransport(_) => {
+                let (a, b) = (ins[0], ins[1]);
+                if a[0] != b[0] || a[1] != b[1] {
+                    return Err(Error::Shape(format!(
+                        "optimal_transport: token sets {a:?} and {b:?} must have one batch and \
+                         one descriptor size"
+                    )));
+                }
+                let rows = (a[2] * a[3]).checked_add(1);
+                let cols = (b[2] * b[3]).checked_add(1);
+                match (rows, cols) {
+                    (Some(r), Some(c)) => [a[0], 1, r, c],
+                    _ => {
+                        return Err(Error::Shape(
+                            "optimal_transport: token count overflows".into(),
+                        ))
+                    }
+                }
+            }
         };
         if shape.contains(&0) {
             return Err(Error::Shape(format!(
@@ -845,6 +891,12 @@ impl Op {
             Op::MaxPool2d { .. } => Some(0),
             Op::ChannelMax => elements(&ins[0]),
             Op::ZeroPad2d { .. } => Some(0),
+            // The score product `a·b`: M·N'·D multiply-accumulates (Sinkhorn not counted).
+            Op::OptimalTransport(_) => {
+                let [b, d, h, w] = ins[0];
+                let n = ins[1][2].checked_mul(ins[1][3])?;
+                product(&[b, d, h, w, n])
+            }
         }
     }
 
@@ -909,6 +961,12 @@ impl Op {
             | Op::MaxPool2d { .. }
             | Op::ChannelMax
             | Op::ZeroPad2d { .. } => vec![],
+            Op::OptimalTransport(ot) => vec![Slot {
+                suffix: "bin_score",
+                shape: vec![],
+                role: SlotRole::Learnable,
+                data: std::slice::from_ref(&ot.bin_score),
+            }],
         }
     }
 
@@ -972,6 +1030,12 @@ impl Op {
             | Op::MaxPool2d { .. }
             | Op::ChannelMax
             | Op::ZeroPad2d { .. } => vec![],
+            Op::OptimalTransport(ot) => vec![Slot {
+                suffix: "bin_score",
+                shape: vec![],
+                role: SlotRole::Learnable,
+                data: std::slice::from_mut(&mut ot.bin_score),
+            }],
         }
     }
 

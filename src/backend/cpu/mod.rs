@@ -9,6 +9,7 @@ pub mod channel_max;
 mod conv;
 pub mod gating;
 pub mod ops;
+pub mod optimal_transport;
 mod plan;
 pub mod pool;
 pub mod transformer;

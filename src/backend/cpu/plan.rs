@@ -13,6 +13,7 @@ use super::channel_max;
 use super::conv::{self, ConvScratch};
 use super::gating;
 use super::ops;
+use super::optimal_transport;
 use super::pool;
 use super::transformer;
 use super::zero_pad;
@@ -393,6 +394,11 @@ impl CpuPlan {
                     bottom,
                 };
                 zero_pad::zero_pad2d_into(value(src.unwrap()), xs.unwrap(), pads, out);
+            }
+            Op::OptimalTransport(ot) => {
+                let (a, b) = (node.inputs[0], node.inputs[1]);
+                let (sa, sb) = (self.shapes[a], self.shapes[b]);
+                optimal_transport::optimal_transport_into(value(a), sa, value(b), sb, ot, out);
             }
         }
     }

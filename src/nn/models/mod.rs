@@ -41,6 +41,8 @@ pub mod wnet_cmx;
 pub mod sagate;
 // GMNet (seed 001 §4.1.4).
 pub mod gmnet_blocks;
+// SuperGlue matcher (seed 001 §3.4.2).
+pub mod superglue;
 
 pub use receptive_field::receptive_field;
 
