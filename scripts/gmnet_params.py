@@ -208,41 +208,46 @@ class LFE(nn.Module):
 
 
 class GMNet(nn.Module):
-    def __init__(self, depth=18, heads=("semantic", "attention", "binary")):
+    """`widths` = ResNet layer1..layer4 widths and the fusion width (the reference: 64 on
+    torchvision's 64, 128, 256, 512); tests/gmnet.rs uses small ones."""
+
+    def __init__(self, depth=18, heads=("semantic", "attention", "binary"),
+                 widths=(64, 128, 256, 512, 64)):
         super().__init__()
         blocks = {18: [2, 2, 2, 2], 34: [3, 4, 6, 3]}[depth]
         self.heads = heads
+        w0, w1, w2, w3, f = widths
         for side, cin in (("thermal", 1), ("rgb", 3)):
-            setattr(self, f"encoder_{side}_conv1", nn.Conv2d(cin, 64, 7, 2, 3, bias=False))
-            setattr(self, f"encoder_{side}_bn1", nn.BatchNorm2d(64))
+            setattr(self, f"encoder_{side}_conv1", nn.Conv2d(cin, w0, 7, 2, 3, bias=False))
+            setattr(self, f"encoder_{side}_bn1", nn.BatchNorm2d(w0))
             for i, (cin_l, cout, st) in enumerate(
-                [(64, 64, 1), (64, 128, 2), (128, 256, 2), (256, 512, 2)]
+                [(w0, w0, 1), (w0, w1, 2), (w1, w2, 2), (w2, w3, 2)]
             ):
                 layer = resnet_layer(cin_l, cout, blocks[i], st)
                 setattr(self, f"encoder_{side}_layer{i + 1}", layer)
-        self.tp3 = nn.Conv2d(128, 64, 1)
-        self.tp4 = nn.Conv2d(256, 64, 1)
-        self.tp5 = nn.Conv2d(512, 64, 1)
-        self.densefuse1 = Fuseblock(128)
-        self.densefuse2 = Fuseblock(256)
-        self.densefuse3 = Fuseblock(512)
+        self.tp3 = nn.Conv2d(w1, f, 1)
+        self.tp4 = nn.Conv2d(w2, f, 1)
+        self.tp5 = nn.Conv2d(w3, f, 1)
+        self.densefuse1 = Fuseblock(w1, f)
+        self.densefuse2 = Fuseblock(w2, f)
+        self.densefuse3 = Fuseblock(w3, f)
         for name in ("in1", "in2", "in3", "gc1", "gc2", "gc3"):
-            setattr(self, name, CMC(64))
-        self.decoder5 = Decoder()
-        self.decoder4 = Decoder()
-        self.decoder3 = Decoder()
-        self.decoder2 = Decoder()
-        self.classfier1 = nn.Sequential(nn.Conv2d(64, 1, 1, bias=False))
+            setattr(self, name, CMC(f))
+        self.decoder5 = Decoder(f)
+        self.decoder4 = Decoder(f)
+        self.decoder3 = Decoder(f)
+        self.decoder2 = Decoder(f)
+        self.classfier1 = nn.Sequential(nn.Conv2d(f, 1, 1, bias=False))
         if "attention" in heads:
-            self.decoder2_withoutup = DecoderWithout()
-            self.lfe2 = LFE(64)
+            self.decoder2_withoutup = DecoderWithout(f)
+            self.lfe2 = LFE(w0, f)
         if "binary" in heads:
-            self.md = DecoderWithout()
-            self.classfier2 = nn.Sequential(nn.Conv2d(64, 1, 1, bias=False))
+            self.md = DecoderWithout(f)
+            self.classfier2 = nn.Sequential(nn.Conv2d(f, 1, 1, bias=False))
         if "boundary" in heads:
-            self.lfe1 = LFE(64)
-            self.fd = DecoderWithout()
-            self.classfier3 = nn.Sequential(nn.Conv2d(64, 2, 1, bias=False))
+            self.lfe1 = LFE(w0, f)
+            self.fd = DecoderWithout(f)
+            self.classfier3 = nn.Sequential(nn.Conv2d(f, 2, 1, bias=False))
 
     def encoder(self, side, x):
         x = F.relu(getattr(self, f"encoder_{side}_bn1")(getattr(self, f"encoder_{side}_conv1")(x)))

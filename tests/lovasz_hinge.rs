@@ -161,6 +161,7 @@ fn head(seed: u64) -> Op {
         padding: 1,
         groups: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 

@@ -113,6 +113,7 @@ fn per_axis_conv_graph(c: usize, k: usize, seed: u64) -> (Graph, [Tensor; 2]) {
             padding: 0,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         };
         y = g.push(&format!("cov.{i}.conv"), Op::Conv2d(conv), vec![pad]);
     }

@@ -529,6 +529,7 @@ fn zero_pad2d_and_a_per_axis_padded_conv() {
             padding: 0,
             groups: 1,
             activation: Activation::None,
+            dilation: 1,
         }),
         vec![p],
     );

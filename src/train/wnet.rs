@@ -5,7 +5,7 @@
 
 use super::augment::AugmentConfig;
 use super::data::{Dataset, Sample};
-use super::fit::{FitConfig, Objective};
+use super::fit::{FitConfig, Objective, OutputLoss};
 use super::optim::{MultiStepLr, OptimizerKind};
 use crate::error::Result;
 use crate::nn::models::ModelKind;
@@ -87,21 +87,42 @@ pub fn config(
         frozen: vec![],
         max_norm: None,
         output_weights: output_weights(kind),
-        output_losses: vec![],
+        output_losses: output_losses(kind),
         seed,
     }
 }
 
 /// Loss weights of `kind`'s graph outputs: `[1, 0.2]` for the main and auxiliary outputs of
 /// WNet-S2L, SAGate18 and SAGate34 (seed 001 §4.1.6, SA-Gate's weights), empty (every output
-/// weighs 1) otherwise (SAGate18-1L has the main output only).
+/// weighs 1) otherwise (SAGate18-1L has the main output only). GMNet18 / GMNet34 weigh their
+/// semantic and binary outputs [`GMNET_LOSS_WEIGHTS`]; GMNet18-1L its semantic output
+/// `GMNET_LOSS_WEIGHTS[0]`.
 pub fn output_weights(kind: ModelKind) -> Vec<f32> {
     match kind {
         ModelKind::WNetS2L => vec![1.0, AUX_LOSS_WEIGHT],
         ModelKind::SAGate18 | ModelKind::SAGate34 => vec![1.0, AUX_LOSS_WEIGHT],
+        ModelKind::GMNet18 | ModelKind::GMNet34 => GMNET_LOSS_WEIGHTS.to_vec(),
+        ModelKind::GMNet18SingleLoss => GMNET_LOSS_WEIGHTS[..1].to_vec(),
         _ => vec![],
     }
 }
+
+/// Loss of each of `kind`'s graph outputs: GMNet's semantic output (output 0) trains with the
+/// Lovász hinge, its binary output (output 1) with the objective's BCE with logits (seed 001
+/// §4.1.4); empty (every output uses the objective) otherwise.
+pub fn output_losses(kind: ModelKind) -> Vec<OutputLoss> {
+    match kind {
+        ModelKind::GMNet18 | ModelKind::GMNet34 => {
+            vec![OutputLoss::LovaszHinge, OutputLoss::Objective]
+        }
+        ModelKind::GMNet18SingleLoss => vec![OutputLoss::LovaszHinge],
+        _ => vec![],
+    }
+}
+
+/// GMNet's weights of the semantic (Lovász hinge) and binary (BCE) losses (seed 001 §4.1.4,
+/// the reference's 0.4 and 0.3; its boundary loss, 0.3, goes with the boundary branch).
+pub const GMNET_LOSS_WEIGHTS: [f32; 2] = [0.4, 0.3];
 
 /// SA-Gate's auxiliary-loss weight (seed 001 §4.1.6: "the original weights for the two
 /// losses, [1, 0.2]").
@@ -155,5 +176,44 @@ mod tests {
             .unwrap();
         assert_eq!(g.outputs.len(), 1);
         assert!(output_weights(ModelKind::SAGate18SingleLoss).is_empty());
+    }
+
+    #[test]
+    fn gmnet_trains_semantic_lovasz_and_binary_bce_and_1l_the_semantic_loss_alone() {
+        for kind in [ModelKind::GMNet18, ModelKind::GMNet34] {
+            let g = kind
+                .build(&ModelConfig {
+                    widths: Some(vec![8, 8, 8, 8, 8]),
+                    seed: 0,
+                })
+                .unwrap();
+            let names: Vec<&str> = g
+                .outputs
+                .iter()
+                .map(|&o| g.nodes[o].name.as_str())
+                .collect();
+            assert_eq!(
+                names,
+                ["classfier1.1", crate::nn::models::gmnet::BINARY_OUTPUT]
+            );
+            let cfg = config(kind, 2, 4, 1e-3, vec![], 0);
+            assert_eq!(cfg.output_weights, [0.4, 0.3]);
+            assert_eq!(
+                cfg.output_losses,
+                [OutputLoss::LovaszHinge, OutputLoss::Objective]
+            );
+        }
+        let kind = ModelKind::GMNet18SingleLoss;
+        let g = kind
+            .build(&ModelConfig {
+                widths: Some(vec![8, 8, 8, 8, 8]),
+                seed: 0,
+            })
+            .unwrap();
+        assert_eq!(g.outputs.len(), 1);
+        let cfg = config(kind, 2, 4, 1e-3, vec![], 0);
+        assert_eq!(cfg.output_weights, [0.4]);
+        assert_eq!(cfg.output_losses, [OutputLoss::LovaszHinge]);
+        assert!(output_losses(ModelKind::SAGate18).is_empty());
     }
 }

@@ -17,6 +17,8 @@
 //! | `cmx-b0` / `cmx-b2` | 001 §4.1.5 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `sagate18` / `sagate34` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
 //! | `sagate18-1l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
+//! | `gmnet18` / `gmnet34` | 001 §4.1.4 | `thermal` 1, `rgb` 3, in [0,1] | 1 semantic logit ch, full size (+ binary logit, output 1) |
+//! | `gmnet18-1l` | 001 §4.1.4 | `thermal` 1, `rgb` 3, in [0,1] | 1 semantic logit ch, full size |
 //!
 //! `docs/models.md` lists every model's parameter names and the choices made.
 
@@ -40,6 +42,7 @@ pub mod wnet_cmx;
 // SA-Gate (seed 001 §4.1.6).
 pub mod sagate;
 // GMNet (seed 001 §4.1.4).
+pub mod gmnet;
 pub mod gmnet_blocks;
 
 pub use receptive_field::receptive_field;
@@ -102,6 +105,13 @@ pub enum ModelKind {
     SAGate18SingleLoss,
     /// SAGate34: SAGate18 over ResNet-34.
     SAGate34,
+    /// GMNet18: two ResNet-18 encoders, DFFM/CMC deep fusion, SFFM shallow fusion, semantic
+    /// output and binary output (graph output 1), boundary branch removed (seed 001 §4.1.4).
+    GMNet18,
+    /// GMNet18-1L: GMNet18 with the semantic output only (binary head and loss removed).
+    GMNet18SingleLoss,
+    /// GMNet34: GMNet18 over ResNet-34.
+    GMNet34,
 }
 
 /// What a model's single output holds.
@@ -136,7 +146,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 21] = [
+    pub const ALL: [ModelKind; 24] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -158,6 +168,9 @@ impl ModelKind {
         ModelKind::SAGate18,
         ModelKind::SAGate18SingleLoss,
         ModelKind::SAGate34,
+        ModelKind::GMNet18,
+        ModelKind::GMNet18SingleLoss,
+        ModelKind::GMNet34,
     ];
 
     /// Canonical lower-case name (`toolnet-c`, `wnet-s-dp`, …).
@@ -184,6 +197,9 @@ impl ModelKind {
             ModelKind::SAGate18 => "sagate18",
             ModelKind::SAGate18SingleLoss => "sagate18-1l",
             ModelKind::SAGate34 => "sagate34",
+            ModelKind::GMNet18 => "gmnet18",
+            ModelKind::GMNet18SingleLoss => "gmnet18-1l",
+            ModelKind::GMNet34 => "gmnet34",
         }
     }
 
@@ -211,6 +227,9 @@ impl ModelKind {
             ModelKind::SAGate18 => "SAGate18",
             ModelKind::SAGate18SingleLoss => "SAGate18-1L",
             ModelKind::SAGate34 => "SAGate34",
+            ModelKind::GMNet18 => "GMNet18",
+            ModelKind::GMNet18SingleLoss => "GMNet18-1L",
+            ModelKind::GMNet34 => "GMNet34",
         }
     }
 
@@ -247,6 +266,7 @@ impl ModelKind {
             ModelKind::CmxB0 | ModelKind::CmxB2 => &[1, 3],
             ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &[1, 3],
             ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => &[1, 3],
+            ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => &[1, 3],
         }
     }
 
@@ -263,6 +283,9 @@ impl ModelKind {
             ModelKind::CmxB0 | ModelKind::CmxB2 => &["thermal", "rgb"],
             ModelKind::WNetMLP | ModelKind::WNetCMX | ModelKind::WNetCX => &["thermal", "rgb"],
             ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
+                &["thermal", "rgb"]
+            }
+            ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => {
                 &["thermal", "rgb"]
             }
         }
@@ -299,6 +322,9 @@ impl ModelKind {
             ModelKind::SAGate18 | ModelKind::SAGate18SingleLoss | ModelKind::SAGate34 => {
                 sagate::DEFAULT_WIDTHS.to_vec()
             }
+            ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => {
+                gmnet::DEFAULT_WIDTHS.to_vec()
+            }
             _ => vec![32, 64, 64, 128, 256],
         }
     }
@@ -322,6 +348,9 @@ impl ModelKind {
             ModelKind::SAGate18 => Some(9.82),
             ModelKind::SAGate18SingleLoss => Some(9.67),
             ModelKind::SAGate34 => Some(14.99),
+            ModelKind::GMNet18 => Some(31.98),
+            ModelKind::GMNet18SingleLoss => Some(31.87),
+            ModelKind::GMNet34 => Some(52.20),
         }
     }
 
@@ -439,6 +468,9 @@ impl ModelKind {
                 sagate::build(resnet::ResNetDepth::R18, &w, false, seed)
             }
             ModelKind::SAGate34 => sagate::build(resnet::ResNetDepth::R34, &w, true, seed),
+            ModelKind::GMNet18 => gmnet::build(resnet::ResNetDepth::R18, &w, true, seed),
+            ModelKind::GMNet18SingleLoss => gmnet::build(resnet::ResNetDepth::R18, &w, false, seed),
+            ModelKind::GMNet34 => gmnet::build(resnet::ResNetDepth::R34, &w, true, seed),
         })
     }
 }
@@ -556,6 +588,10 @@ mod tests {
         assert_eq!(exact(ModelKind::WNetMLP), 886_465);
         assert_eq!(exact(ModelKind::WNetCMX), 4_824_363);
         assert_eq!(exact(ModelKind::WNetCX), 4_560_427);
+        // scripts/gmnet_params.py: semantic + binary and semantic-only readings.
+        assert_eq!(exact(ModelKind::GMNet18), 31_873_553);
+        assert_eq!(exact(ModelKind::GMNet18SingleLoss), 31_646_048);
+        assert_eq!(exact(ModelKind::GMNet34), 52_089_873);
     }
 
     #[test]
