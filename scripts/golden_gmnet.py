@@ -6,9 +6,9 @@ the boundary branch removed (seed Fig. 4.6); GMNet18-1L the semantic output alon
 
 Weights are a formula of the index (`fill`, as scripts/golden_sagate.py, with the conv scale
 0.5 instead of 1.2: GMNet's products of features grow fast with a formula's correlated
-weights), so the Rust test rebuilds them without a weight file; inputs are rgb [1, 3, 64, 96] and thermal [1, 1, 64, 96]
-uniform in [0, 1) (torch seed 2; sides divisible by 32, as the reference's ×2 upsamplings
-need). Writes, under tests/data/:
+weights), so the Rust test rebuilds them without a weight file; inputs are rgb
+[1, 3, 64, 96] and thermal [1, 1, 64, 96] uniform in [0, 1) (torch seed 2; sides divisible
+by 32, as the reference's ×2 upsamplings need). Writes, under tests/data/:
 
 * gmnet_tiny_pytorch.safetensors: the state dict of a tiny GMNet18 (widths 4, 16, 16, 16,
   fusion 16; the reference's fusion needs at least 16 channels) in float16 (to keep the file
