@@ -230,6 +230,7 @@ parity_tests! {
     gpu_parity_wnet_mlp => ModelKind::WNetMLP,
     gpu_parity_wnet_cmx => ModelKind::WNetCMX,
     gpu_parity_wnet_cx => ModelKind::WNetCX,
+    gpu_parity_gmnet18 => ModelKind::GMNet18,
 }
 
 /// The CMX crossovers at odd sides: FRM's pooled gates and the MLP decoder's resizes see
@@ -333,4 +334,12 @@ fn cli_weights_init_and_infer() {
 fn gpu_parity_sagate_models_at_odd_sizes() {
     parity_at(ModelKind::SAGate18, &[(37, 45)]);
     parity_at(ModelKind::SAGate18SingleLoss, &[(33, 31)]);
+}
+
+/// GMNet18-1L and GMNet34 at their default widths and odd sides (`tests/gmnet.rs` checks
+/// both outputs at a small width).
+#[test]
+fn gpu_parity_gmnet_models_at_odd_sizes() {
+    parity_at(ModelKind::GMNet18SingleLoss, &[(33, 31)]);
+    parity_at(ModelKind::GMNet34, &[(37, 45)]);
 }
