@@ -162,6 +162,7 @@ fn head(seed: u64) -> Op {
         groups: 1,
         dilation: 1,
         activation: Activation::None,
+        dilation: 1,
     })
 }
 
