@@ -126,7 +126,6 @@ fn channel_max_and_lfe_attention_match_cpu_on_gpu() {
         groups: 1,
         dilation: 1,
         activation: Activation::None,
-        dilation: 1,
     };
     let m = g.push("conv1", Op::Conv2d(conv), vec![mx]);
     let s = g.push("sum", Op::BroadcastAdd, vec![x1, m]);

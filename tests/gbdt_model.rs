@@ -4,7 +4,6 @@
 //! matches its CPU twin on odd sizes with the output poisoned; `train gbdt` and `gbdt infer`
 //! work from the command line, and `gbdt infer`'s maps feed `track` (particle filter).
 
-use fusionseg::backend::gpu::GpuContext;
 use fusionseg::gbdt::gabor::{filter_cpu, GaborBank};
 use fusionseg::gbdt::gpu::GpuGabor;
 use fusionseg::gbdt::{BoostConfig, FeatureSpec, GbdtModel};
@@ -12,6 +11,9 @@ use fusionseg::train::sources::{endoscope_labelled, Source};
 use fusionseg::Tensor;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+mod common;
+use common::gpu_context;
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fusionseg-gbdt-{tag}-{}", std::process::id()));
@@ -91,20 +93,11 @@ fn confidence_map_file_round_trip_and_bad_files() {
     assert!(e.contains("missing.json"), "{e}");
 }
 
-fn gpu_context() -> Option<GpuContext> {
-    match GpuContext::new() {
-        Ok(c) => Some(c),
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("skipping GPU Gabor parity: {e}");
-            None
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU context: {e}"),
-    }
-}
-
 #[test]
 fn gabor_gpu_matches_cpu_on_odd_sizes() {
-    let Some(ctx) = gpu_context() else { return };
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
     let bank = GaborBank::default();
     let kernels = bank.kernels();
     let mut gpu = GpuGabor::new(ctx, &kernels).unwrap();

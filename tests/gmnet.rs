@@ -115,7 +115,6 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::models::gmnet::BINARY_OUTPUT;
 use fusionseg::nn::models::{load_model, load_model_bytes, ModelConfig, ModelKind};
@@ -124,6 +123,9 @@ use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
 use std::path::{Path, PathBuf};
+
+mod common;
+use common::gpu;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -299,20 +301,6 @@ fn another_models_checkpoint_names_missing_and_unexpected_keys() {
         "missing tensor 'lfe2.tp.bias'",
     ] {
         assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
-}
-
-/// The GPU context, or `None` (with a skip message) when no adapter opens.
-fn gpu(test: &str) -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
     }
 }
 

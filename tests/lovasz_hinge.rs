@@ -162,7 +162,6 @@ fn head(seed: u64) -> Op {
         groups: 1,
         dilation: 1,
         activation: Activation::None,
-        dilation: 1,
     })
 }
 

@@ -9,24 +9,13 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::optimal_transport::optimal_transport;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Graph, Op, OptimalTransport};
 use fusionseg::train::{forward, ForwardOptions};
 use fusionseg::{Shape, Tensor};
 
-fn gpu(test: &str) -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("{test}: FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            None
-        }
-    }
-}
+mod common;
+use common::gpu;
 
 fn logsumexp(v: impl Iterator<Item = f64> + Clone) -> f64 {
     let m = v.clone().fold(f64::NEG_INFINITY, f64::max);

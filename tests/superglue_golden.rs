@@ -206,12 +206,14 @@
 
 use fusionseg::align::superglue::{KeypointSet, SuperGlue, SuperGlueOptions};
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::Backend;
 use fusionseg::nn::models::superglue::{self, SuperGlueConfig};
 use fusionseg::Error;
 use safetensors::SafeTensors;
 use std::collections::{BTreeSet, HashMap};
+
+mod common;
+use common::gpu;
 
 type Tensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
 
@@ -280,17 +282,6 @@ fn formula_tensors(cfg: &SuperGlueConfig) -> Tensors {
         out.insert(name.clone(), (shape.clone(), data));
     }
     out
-}
-
-fn gpu() -> Option<GpuBackend> {
-    match GpuContext::new() {
-        Ok(ctx) => Some(GpuBackend::from_context(ctx)),
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("superglue golden: GPU skipped, no adapter ({e})");
-            None
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}"),
-    }
 }
 
 struct Case {
@@ -412,7 +403,9 @@ fn cpu_matches_the_reference() {
 
 #[test]
 fn gpu_matches_the_reference() {
-    let Some(gpu) = gpu() else { return };
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
+    };
     let g = golden();
     for case in cases() {
         let worst = check(&case, Box::new(gpu.clone()), &g);
@@ -501,7 +494,9 @@ fn state_dict_round_trips_through_the_head_permutation() {
 fn gpu_matches_cpu_on_many_keypoints() {
     // 301 + 287 random keypoints on a 640×512 image, the small configuration's formula weights:
     // large score matrices and attention over hundreds of tokens, GPU against CPU.
-    let Some(gpu) = gpu() else { return };
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
+    };
     let case = &cases()[0];
     let d = case.config.descriptor_dim;
     let set = |count: usize, seed: u64| {

@@ -3,7 +3,6 @@
 //! the map read from channel 1 of an NCHW buffer (as the CNN plan leaves it). Skips with a message
 //! when no adapter exists unless `FUSIONSEG_REQUIRE_GPU` is set.
 
-use fusionseg::backend::gpu::GpuContext;
 use fusionseg::fusion::gpu_likelihood::{gpu_twin_likelihood, GpuEvaluator, GpuLikelihood, GpuMap};
 use fusionseg::fusion::likelihood::{ConfidenceMap, ParticleScene};
 use fusionseg::fusion::tracker::{Mode, Tracker, TrackerConfig};
@@ -12,16 +11,8 @@ use fusionseg::geometry::{Camera, FieldOfView, Instrument, PoseInput, RigidTrans
 use glam::{DMat3, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 
-fn context() -> Option<GpuContext> {
-    match GpuContext::new() {
-        Ok(c) => Some(c),
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("skipping GPU likelihood test: {e}");
-            None
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU context: {e}"),
-    }
-}
+mod common;
+use common::gpu_context;
 
 fn scene(seed: u64, w: u32, h: u32) -> (Camera, RigidTransform, Vec<f32>) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
@@ -59,7 +50,9 @@ fn scene(seed: u64, w: u32, h: u32) -> (Camera, RigidTransform, Vec<f32>) {
 
 #[test]
 fn gpu_likelihood_matches_twin_and_fast_cpu() {
-    let Some(ctx) = context() else { return };
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
     let mut gpu = GpuLikelihood::new(ctx.clone()).unwrap();
     gpu.poison = Some(f32::NAN);
     let grid = Instrument::debrider().surface_grid();
@@ -132,7 +125,9 @@ fn gpu_likelihood_matches_twin_and_fast_cpu() {
 
 #[test]
 fn tracker_runs_on_the_gpu_evaluator() {
-    let Some(ctx) = context() else { return };
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
     let mut cam = Camera::pinhole(96, 72, 84.0, 84.0, 47.5, 35.5);
     cam.fov = Some(FieldOfView {
         cx: 47.5,
@@ -184,7 +179,9 @@ fn likelihood_on_the_cnn_plan_output_buffer() {
     use fusionseg::backend::gpu::GpuBackend;
     use fusionseg::backend::Plan;
     use fusionseg::nn::models::{ModelConfig, ModelKind};
-    let Some(ctx) = context() else { return };
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
     let graph = ModelKind::ToolNetC
         .build(&ModelConfig {
             widths: Some(vec![4, 4, 4, 4]),

@@ -117,7 +117,6 @@ fn per_axis_conv_graph(c: usize, k: usize, seed: u64) -> (Graph, [Tensor; 2]) {
             groups: 1,
             dilation: 1,
             activation: Activation::None,
-            dilation: 1,
         };
         y = g.push(&format!("cov.{i}.conv"), Op::Conv2d(conv), vec![pad]);
     }

@@ -60,7 +60,8 @@ impl EncoderSource {
 }
 
 /// Prefix of the encoder whose deepest level is the embedding, per model family; `None` for
-/// the families without a stand-alone image encoder named by level.
+/// the families without a stand-alone image encoder named by level (fusion inside the
+/// encoders, or torchvision-named ResNet encoders).
 fn encoder_prefix(kind: ModelKind) -> Option<&'static str> {
     match kind {
         ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => {
@@ -82,6 +83,8 @@ fn encoder_prefix(kind: ModelKind) -> Option<&'static str> {
         | ModelKind::SAGate18
         | ModelKind::SAGate18SingleLoss
         | ModelKind::SAGate34 => None,
+        // GMNet's ResNet encoders are named as torchvision's (`layer4`), not by level.
+        ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => None,
     }
 }
 
@@ -130,8 +133,9 @@ pub fn subgraph_to(graph: &Graph, target: NodeId) -> Graph {
 pub fn encoder_graph(kind: ModelKind, graph: &Graph) -> Result<Graph> {
     let prefix = encoder_prefix(kind).ok_or_else(|| {
         Error::Invalid(format!(
-            "{kind}: its encoders fuse RGB and thermal inside, so it has no stand-alone image \
-             encoder to embed with; use a UNet, LNSeg, WNet-S/NS/S-DP/S2L/MLP or ToolNet model"
+            "{kind}: no stand-alone image encoder named by level to embed with (its encoders \
+             fuse RGB and thermal inside, or are ResNets); use a UNet, LNSeg, \
+             WNet-S/NS/S-DP/S2L/MLP or ToolNet model"
         ))
     })?;
     let target = bottleneck_node(graph, prefix).ok_or_else(|| {

@@ -530,7 +530,6 @@ fn zero_pad2d_and_a_per_axis_padded_conv() {
             groups: 1,
             dilation: 1,
             activation: Activation::None,
-            dilation: 1,
         }),
         vec![p],
     );
