@@ -25,7 +25,8 @@ pub struct Args {
     #[arg(long)]
     out: PathBuf,
     /// Encoder: a model with embedded weights (wnet-s: its RGB encoder; unet-s3; unet-s,
-    /// thermal, on luma) or a .safetensors file of a known model.
+    /// thermal, on luma) or a .safetensors file of a known model (a GMNet file embeds with its RGB
+    /// ResNet, an RTFNet file with its thermal ResNet; CMX and SA-Gate are refused).
     #[arg(long, default_value = "wnet-s")]
     encoder: String,
     /// Images are resized to WIDTHxHEIGHT before encoding.

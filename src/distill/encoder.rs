@@ -6,7 +6,9 @@
 //! The seed used a 512-d Cityscapes transformer encoder we cannot fetch; the encoders offered
 //! here are our own: the embedded default weights of WNet-S (its RGB encoder `enc_rgb`),
 //! UNet-S3 (`enc`, RGB) or UNet-S (`enc`, thermal: images are converted to luma), or any
-//! safetensors file of a known model (`fusionseg train …`, `weights init`, or converted).
+//! safetensors file of a known model (`fusionseg train …`, `weights init`, or converted). A
+//! converted GMNet checkpoint embeds with its RGB ResNet-18/34 (512-d at `layer4`), an RTFNet
+//! one with its thermal ResNet-18; CMX and SA-Gate fuse inside their encoders and are refused.
 
 use crate::align::raster::Raster;
 use crate::backend::{Backend, Plan};
@@ -59,32 +61,44 @@ impl EncoderSource {
     }
 }
 
-/// Prefix of the encoder whose deepest level is the embedding, per model family; `None` for
-/// the families without a stand-alone image encoder named by level (fusion inside the
-/// encoders, or torchvision-named ResNet encoders).
-fn encoder_prefix(kind: ModelKind) -> Option<&'static str> {
+/// Where a model's image encoder ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Bottleneck {
+    /// The deepest level of the encoder whose nodes are named `{prefix}.{level}.…`.
+    Levels(&'static str),
+    /// The last node of a torchvision-named ResNet encoder, `{prefix}layer4…`.
+    ResNet(&'static str),
+}
+
+/// The encoder a model embeds with; `None` for the families whose encoders fuse RGB and
+/// thermal inside, so that no encoder reads one image alone.
+fn bottleneck(kind: ModelKind) -> Option<Bottleneck> {
+    use Bottleneck::{Levels, ResNet};
     match kind {
         ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP | ModelKind::WNetS2L => {
-            Some("enc_rgb")
+            Some(Levels("enc_rgb"))
         }
         // WNet-MLP fuses by addition after the encoders, which stay stand-alone.
-        ModelKind::WNetMLP => Some("enc_rgb"),
-        ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some("enc"),
-        ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some("enc"),
-        ModelKind::ToolNetC => Some("extractor"),
-        ModelKind::ToolNetH => Some("stages"),
-        // Fusion inside the encoders (thermal added into RGB, FRM, SA-Gates): the RGB stream's
-        // bottleneck reads the thermal image too.
-        ModelKind::RTFNet18
-        | ModelKind::CmxB0
+        ModelKind::WNetMLP => Some(Levels("enc_rgb")),
+        ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some(Levels("enc")),
+        ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some(Levels("enc")),
+        ModelKind::ToolNetC => Some(Levels("extractor")),
+        ModelKind::ToolNetH => Some(Levels("stages")),
+        // GMNet fuses in its decoder: the RGB ResNet-18/34 stands alone.
+        ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => {
+            Some(ResNet("encoder_rgb_"))
+        }
+        // RTFNet adds thermal into its RGB encoder; its thermal ResNet-18 stands alone (images
+        // are converted to luma).
+        ModelKind::RTFNet18 => Some(ResNet("encoder_thermal_")),
+        // Fusion inside the encoders (FRM, SA-Gates): every stream reads both images.
+        ModelKind::CmxB0
         | ModelKind::CmxB2
         | ModelKind::WNetCMX
         | ModelKind::WNetCX
         | ModelKind::SAGate18
         | ModelKind::SAGate18SingleLoss
         | ModelKind::SAGate34 => None,
-        // GMNet's ResNet encoders are named as torchvision's (`layer4`), not by level.
-        ModelKind::GMNet18 | ModelKind::GMNet18SingleLoss | ModelKind::GMNet34 => None,
     }
 }
 
@@ -131,18 +145,29 @@ pub fn subgraph_to(graph: &Graph, target: NodeId) -> Graph {
 
 /// The encoder of a segmentation model: `kind`'s graph cut at its bottleneck.
 pub fn encoder_graph(kind: ModelKind, graph: &Graph) -> Result<Graph> {
-    let prefix = encoder_prefix(kind).ok_or_else(|| {
-        Error::Invalid(format!(
-            "{kind}: no stand-alone image encoder named by level to embed with (its encoders \
-             fuse RGB and thermal inside, or are ResNets); use a UNet, LNSeg, \
-             WNet-S/NS/S-DP/S2L/MLP or ToolNet model"
-        ))
-    })?;
-    let target = bottleneck_node(graph, prefix).ok_or_else(|| {
-        Error::Invalid(format!(
-            "{kind}: the graph has no encoder nodes named '{prefix}.<level>.…'"
-        ))
-    })?;
+    let target = match bottleneck(kind) {
+        Some(Bottleneck::Levels(prefix)) => bottleneck_node(graph, prefix).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{kind}: the graph has no encoder nodes named '{prefix}.<level>.…'"
+            ))
+        })?,
+        Some(Bottleneck::ResNet(prefix)) => {
+            let last = format!("{prefix}layer4");
+            graph
+                .nodes
+                .iter()
+                .rposition(|n| n.name.starts_with(&last))
+                .ok_or_else(|| {
+                    Error::Invalid(format!("{kind}: the graph has no nodes named '{last}…'"))
+                })?
+        }
+        None => {
+            return Err(Error::Invalid(format!(
+                "{kind}: its encoders fuse RGB and thermal inside, so no encoder reads one image \
+                 alone; use a UNet, LNSeg, WNet-S/NS/S-DP/S2L/MLP, RTFNet18, GMNet or ToolNet model"
+            )))
+        }
+    };
     Ok(subgraph_to(graph, target))
 }
 
@@ -266,7 +291,7 @@ mod tests {
             match encoder_graph(kind, &g) {
                 Ok(enc) => assert_eq!(enc.inputs.len(), 1, "{kind}: the encoder reads one image"),
                 Err(e) => {
-                    assert!(encoder_prefix(kind).is_none(), "{kind}: {e}");
+                    assert!(bottleneck(kind).is_none(), "{kind}: {e}");
                     assert!(e.to_string().contains(kind.name()), "{e}");
                 }
             }
