@@ -8,14 +8,12 @@
 
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::channel_max::channel_max;
-use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op};
-use fusionseg::{Shape, Tensor};
+use fusionseg::Tensor;
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 /// `(max, first argmax)` over the channels of every pixel, nested loops in f64.
 fn channel_max_ref(x: &Tensor) -> (Vec<f64>, Vec<u32>) {
@@ -79,22 +77,8 @@ fn channel_max_graph_rules() {
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
-    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    let want = CpuBackend::new()
-        .compile(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: cpu compile: {e}"))
-        .run(&refs)
-        .expect("cpu run");
-    let mut plan = gpu
-        .compile_gpu(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: gpu compile: {e}"));
-    plan.poison(f32::NAN);
-    let got = plan.run(&refs).expect("gpu run");
-    for (g, w) in got.iter().zip(&want) {
-        assert_eq!(g.shape(), w.shape(), "{what}: output shape");
-        compare(what, &w.shape(), g.data(), w.data(), 1e-5, 1e-4).unwrap_or_else(|e| panic!("{e}"));
-    }
+    assert_gpu_matches_cpu(what, gpu, graph, &refs, 1e-5, 1e-4);
 }
 
 #[test]

@@ -3,36 +3,16 @@
 //! on images in [0, 255]), plus the tanh activation alone. Without an adapter the tests print a
 //! skip message and pass, unless `FUSIONSEG_REQUIRE_GPU` is set.
 
-use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{Activation, Graph, Op};
 use fusionseg::nn::models::dcgan;
 use fusionseg::Tensor;
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor, atol: f32) {
-    let want = CpuBackend::new()
-        .compile(graph, &[x.shape()])
-        .unwrap()
-        .run(&[x])
-        .unwrap();
-    let mut plan = gpu.compile_gpu(graph, &[x.shape()]).unwrap();
-    plan.poison(f32::NAN);
-    let got = plan.run(&[x]).unwrap();
-    assert_eq!(got[0].shape(), want[0].shape(), "{what}");
-    compare(
-        what,
-        &want[0].shape(),
-        got[0].data(),
-        want[0].data(),
-        atol,
-        1e-4,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    assert_gpu_matches_cpu(what, gpu, graph, &[x], atol, 1e-4);
 }
 
 #[test]

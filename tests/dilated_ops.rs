@@ -12,13 +12,13 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::ops;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Backend;
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op, ResizeMode, SizeRef};
 use fusionseg::nn::models::receptive_field;
 use fusionseg::{Shape, Tensor};
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
@@ -227,27 +227,7 @@ fn align_corners_resize_matches_f64_reference_on_the_cpu() {
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor) {
-    let shapes = [x.shape()];
-    let want = CpuBackend::new()
-        .compile(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: cpu compile: {e}"))
-        .run(&[x])
-        .expect("cpu run");
-    let mut plan = gpu
-        .compile_gpu(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: gpu compile: {e}"));
-    plan.poison(f32::NAN);
-    let got = plan.run(&[x]).expect("gpu run");
-    assert_eq!(got[0].shape(), want[0].shape(), "{what}: shape");
-    compare(
-        what,
-        &want[0].shape(),
-        got[0].data(),
-        want[0].data(),
-        ATOL,
-        RTOL,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    assert_gpu_matches_cpu(what, gpu, graph, &[x], ATOL, RTOL);
 }
 
 #[test]

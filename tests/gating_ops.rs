@@ -9,12 +9,12 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::gating::{broadcast, global_avg_pool, global_max_pool, BroadcastKind};
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Backend;
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
 use fusionseg::{Shape, Tensor};
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
@@ -152,30 +152,8 @@ fn shapes_that_do_not_broadcast_are_refused_by_the_graph() {
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
-    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    let want = CpuBackend::new()
-        .compile(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: cpu compile: {e}"))
-        .run(&refs)
-        .expect("cpu run");
-    let mut plan = gpu
-        .compile_gpu(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: gpu compile: {e}"));
-    plan.poison(f32::NAN);
-    let got = plan.run(&refs).expect("gpu run");
-    for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert_eq!(g.shape(), w.shape(), "{what}: output {k} shape");
-        compare(
-            &format!("{what} (output {k})"),
-            &w.shape(),
-            g.data(),
-            w.data(),
-            ATOL,
-            RTOL,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
-    }
+    assert_gpu_matches_cpu(what, gpu, graph, &refs, ATOL, RTOL);
 }
 
 fn single(op: Op, channels: &[usize]) -> Graph {

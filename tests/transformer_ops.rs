@@ -9,12 +9,12 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::transformer;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Backend;
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, LayerNorm, NodeId, Op};
 use fusionseg::{Shape, Tensor};
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-4;
@@ -272,32 +272,8 @@ fn linear_is_nn_linear_per_token() {
 /// Runs `graph` on the CPU and on `gpu` (every GPU buffer poisoned with NaN first) and
 /// compares the outputs.
 fn parity(op: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
-    let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    let want = CpuBackend::new()
-        .compile(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{op}: cpu compile: {e}"))
-        .run(&refs)
-        .expect("cpu run");
-    let mut plan = gpu
-        .compile_gpu(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{op}: gpu compile: {e}"));
-    plan.poison(f32::NAN);
-    let got = plan
-        .run(&refs)
-        .unwrap_or_else(|e| panic!("{op}: gpu run: {e}"));
-    for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert_eq!(g.shape(), w.shape(), "{op}: output {k} shape");
-        compare(
-            &format!("{op} (output {k})"),
-            &w.shape(),
-            g.data(),
-            w.data(),
-            ATOL,
-            RTOL,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
-    }
+    assert_gpu_matches_cpu(op, gpu, graph, &refs, ATOL, RTOL);
 }
 
 fn single(op: Op, channels: &[usize]) -> Graph {

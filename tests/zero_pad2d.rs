@@ -11,12 +11,12 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::zero_pad::{zero_pad2d, Pads};
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Backend;
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
-use fusionseg::{Shape, Tensor};
+use fusionseg::Tensor;
 
 mod common;
-use common::gpu;
+use common::{assert_gpu_matches_cpu, gpu};
 
 fn pads(left: usize, right: usize, top: usize, bottom: usize) -> Pads {
     Pads {
@@ -178,27 +178,7 @@ fn padding_then_unpadded_convs_is_a_per_axis_padded_conv() {
 }
 
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor) {
-    let shapes: Vec<Shape> = vec![x.shape()];
-    let want = CpuBackend::new()
-        .compile(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: cpu compile: {e}"))
-        .run(&[x])
-        .expect("cpu run");
-    let mut plan = gpu
-        .compile_gpu(graph, &shapes)
-        .unwrap_or_else(|e| panic!("{what}: gpu compile: {e}"));
-    plan.poison(f32::NAN);
-    let got = plan.run(&[x]).expect("gpu run");
-    assert_eq!(got[0].shape(), want[0].shape(), "{what}: output shape");
-    compare(
-        what,
-        &want[0].shape(),
-        got[0].data(),
-        want[0].data(),
-        1e-5,
-        1e-4,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    assert_gpu_matches_cpu(what, gpu, graph, &[x], 1e-5, 1e-4);
 }
 
 #[test]
