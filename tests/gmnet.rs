@@ -52,7 +52,7 @@
 //!     return np.sin(0.7 * i + 1.1 * k + phase)
 //!
 //!
-//! def set_weights(model):
+//! def set_formula_weights(model, 0.5):
 //!     """Every state-dict tensor, keys in sorted order k = 0, 1, …, from `fill`."""
 //!     sd = model.state_dict()
 //!     keys = sorted(k for k in sd if not k.endswith("num_batches_tracked"))
@@ -76,7 +76,7 @@
 //! def model(depth, heads, widths=(64, 128, 256, 512, 64)):
 //!     net = GMNet(depth, heads, widths)
 //!     with torch.no_grad():
-//!         set_weights(net)
+//!         set_formula_weights(net, 0.5)
 //!     return net.eval()
 //!
 //!
@@ -118,20 +118,13 @@ use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::models::gmnet::BINARY_OUTPUT;
 use fusionseg::nn::models::{load_model, load_model_bytes, ModelConfig, ModelKind};
-use fusionseg::nn::weights::{decode_tensor, named_tensors, to_bytes};
+use fusionseg::nn::weights::{decode_tensor, to_bytes};
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
-use std::path::{Path, PathBuf};
 
 mod common;
-use common::gpu;
-
-fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
+use common::{data, gpu, set_formula_weights};
 
 fn golden(name: &str) -> Tensor {
     let bytes = std::fs::read(data("gmnet_golden.safetensors")).unwrap();
@@ -148,42 +141,6 @@ fn golden(name: &str) -> Tensor {
 /// The script's inputs in graph order: thermal, rgb.
 fn inputs() -> Vec<Tensor> {
     vec![golden("thermal"), golden("rgb")]
-}
-
-/// `sin(0.7·i + 1.1·k + phase)` for `i < n` (the script's `fill`).
-fn fill(n: usize, k: usize, phase: f64) -> impl Iterator<Item = f64> {
-    (0..n).map(move |i| (0.7 * i as f64 + 1.1 * k as f64 + phase).sin())
-}
-
-/// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted, the k-th
-/// key's values from `fill(·, k)` scaled by its role.
-fn set_weights(g: &mut Graph) {
-    let mut keys: Vec<String> = named_tensors(g).into_iter().map(|t| t.name).collect();
-    keys.sort();
-    for node in &mut g.nodes {
-        let prefix = node.name.clone();
-        for slot in node.op.slots_mut() {
-            let name = format!("{prefix}.{}", slot.suffix);
-            let k = keys.binary_search(&name).expect("key listed");
-            let n = slot.data.len();
-            let matrix = slot.shape.len() >= 2;
-            let fan = n / slot.shape[0];
-            for (d, s) in slot.data.iter_mut().zip(fill(n, k, 0.0)) {
-                let v = if matrix {
-                    s * 0.5 / (fan as f64).sqrt()
-                } else if name.ends_with("running_var") {
-                    1.0 + 0.5 * s * s
-                } else if name.ends_with("running_mean") {
-                    0.1 * s
-                } else if name.ends_with("bias") {
-                    0.1 + 0.1 * s
-                } else {
-                    1.0 + 0.2 * s
-                };
-                *d = v as f32;
-            }
-        }
-    }
 }
 
 fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
@@ -239,7 +196,7 @@ fn full_width_models_with_formula_weights_match_the_reference() {
         (ModelKind::GMNet34, "r34"),
     ] {
         let mut g = kind.build(&ModelConfig::seeded(0)).unwrap();
-        set_weights(&mut g);
+        set_formula_weights(&mut g, 0.5);
         let y = run_cpu(&g, &inputs());
         check(
             &format!("{kind} semantic"),

@@ -151,7 +151,7 @@
 //!     return np.sin(0.7 * i + 1.1 * k + phase)
 //!
 //!
-//! def set_weights(model):
+//! def set_formula_weights(model, 1.2):
 //!     """Every state-dict tensor, keys in sorted order k = 0, 1, …, from `fill`."""
 //!     sd = model.state_dict()
 //!     keys = sorted(k for k in sd if not k.endswith("num_batches_tracked"))
@@ -183,7 +183,7 @@
 //!     torch.manual_seed(0)
 //!     m = RTFNet(widths=widths).eval()
 //!     with torch.no_grad():
-//!         set_weights(m)
+//!         set_formula_weights(m, 1.2)
 //!         th, rgb = inputs(h, w)
 //!         return m, m(th, rgb).contiguous()
 //!
@@ -210,52 +210,9 @@ use fusionseg::nn::weights::decode_tensor;
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
-use std::path::{Path, PathBuf};
 
-fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
-
-/// `sin(0.7·i + 1.1·k + phase)` for `i < n` (the script's `fill`).
-fn fill(n: usize, k: usize, phase: f64) -> impl Iterator<Item = f64> {
-    (0..n).map(move |i| (0.7 * i as f64 + 1.1 * k as f64 + phase).sin())
-}
-
-/// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted, the
-/// k-th key's values from `fill(·, k)` scaled by its role.
-fn set_weights(g: &mut Graph) {
-    let mut keys: Vec<String> = fusionseg::nn::weights::named_tensors(g)
-        .into_iter()
-        .map(|t| t.name)
-        .collect();
-    keys.sort();
-    for node in &mut g.nodes {
-        let prefix = node.name.clone();
-        for slot in node.op.slots_mut() {
-            let name = format!("{prefix}.{}", slot.suffix);
-            let k = keys.binary_search(&name).expect("key listed");
-            let n = slot.data.len();
-            let four_d = slot.shape.len() == 4;
-            let fan = n / slot.shape[0];
-            for (d, s) in slot.data.iter_mut().zip(fill(n, k, 0.0)) {
-                let v = if four_d {
-                    s * 1.2 / (fan as f64).sqrt()
-                } else if name.ends_with("running_var") {
-                    1.0 + 0.5 * s * s
-                } else if name.ends_with("running_mean") {
-                    0.1 * s
-                } else if name.ends_with("bias") {
-                    0.1 + 0.1 * s
-                } else {
-                    1.0 + 0.2 * s
-                };
-                *d = v as f32;
-            }
-        }
-    }
-}
+mod common;
+use common::{data, set_formula_weights};
 
 /// The script's `inputs(h, w)`: thermal, rgb.
 fn inputs(h: usize, w: usize) -> Vec<Tensor> {
@@ -303,7 +260,7 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
             seed: 0,
         })
         .unwrap();
-    set_weights(&mut formula);
+    set_formula_weights(&mut formula, 1.2);
     assert_eq!(
         g, formula,
         "loaded state dict differs from the formula weights"
@@ -316,7 +273,7 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
 #[test]
 fn full_rtfnet18_with_formula_weights_matches_the_reference() {
     let mut g = ModelKind::RTFNet18.build(&ModelConfig::seeded(0)).unwrap();
-    set_weights(&mut g);
+    set_formula_weights(&mut g, 1.2);
     let y = run_cpu(&g, &inputs(32, 32));
     check("rtfnet18 vs PyTorch", &y, &golden("full"));
 }

@@ -295,53 +295,16 @@ use fusionseg::nn::weights::{decode_tensor, named_tensors};
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
-use std::path::{Path, PathBuf};
 
 mod common;
-use common::gpu;
-
-fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
-
-/// `sin(0.7·i + 1.1·k + phase)` for `i < n` (the script's `fill`).
-fn fill(n: usize, k: usize, phase: f64) -> impl Iterator<Item = f64> {
-    (0..n).map(move |i| (0.7 * i as f64 + 1.1 * k as f64 + phase).sin())
-}
+use common::{data, gpu, set_formula_weights};
 
 /// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted (the
 /// reference's list, which has each shared downsample under both names, as this graph does),
 /// the k-th key's values from `fill(·, k)` scaled by its role; then, as the reference's one
 /// shared module ends with the values of its last key, `downsample` takes `hha_downsample`'s.
 fn set_weights(g: &mut Graph) {
-    let mut keys: Vec<String> = named_tensors(g).into_iter().map(|t| t.name).collect();
-    keys.sort();
-    for node in &mut g.nodes {
-        let prefix = node.name.clone();
-        for slot in node.op.slots_mut() {
-            let name = format!("{prefix}.{}", slot.suffix);
-            let k = keys.binary_search(&name).expect("key listed");
-            let n = slot.data.len();
-            let matrix = slot.shape.len() >= 2;
-            let fan = n / slot.shape[0];
-            for (d, s) in slot.data.iter_mut().zip(fill(n, k, 0.0)) {
-                let v = if matrix {
-                    s * 1.2 / (fan as f64).sqrt()
-                } else if name.ends_with("running_var") {
-                    1.0 + 0.5 * s * s
-                } else if name.ends_with("running_mean") {
-                    0.1 * s
-                } else if name.ends_with("bias") {
-                    0.1 + 0.1 * s
-                } else {
-                    1.0 + 0.2 * s
-                };
-                *d = v as f32;
-            }
-        }
-    }
+    set_formula_weights(g, 1.2);
     let tied: Vec<(usize, usize)> = g
         .nodes
         .iter()

@@ -4,9 +4,11 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::weights::named_tensors;
 use fusionseg::nn::Graph;
 use fusionseg::tensor::Shape;
 use fusionseg::Tensor;
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// The test binary's GPU context, opened once and shared by its tests; `None`, with a skip
@@ -69,5 +71,54 @@ pub fn assert_gpu_matches_cpu(
             rtol,
         )
         .unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+/// Path of `tests/data/{name}`.
+#[allow(dead_code)] // used by the golden tests only
+pub fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+/// `sin(0.7·i + 1.1·k + phase)` for `i < n`: the `fill` of the golden scripts pasted in the
+/// ResNet-model tests.
+#[allow(dead_code)] // used by the golden tests only
+pub fn fill(n: usize, k: usize, phase: f64) -> impl Iterator<Item = f64> {
+    (0..n).map(move |i| (0.7 * i as f64 + 1.1 * k as f64 + phase).sin())
+}
+
+/// Sets every parameter slot of `g` as the golden scripts' `set_weights` do: keys sorted, the
+/// k-th key's values from `fill(·, k)` scaled by role — weights (2-D and up)
+/// `conv_scale·s/√fan_in`, running variances `1 + s²/2`, running means `s/10`, biases
+/// `0.1 + s/10`, other vectors (BatchNorm γ, β) `1 + s/5`.
+#[allow(dead_code)] // used by the golden tests only
+pub fn set_formula_weights(g: &mut Graph, conv_scale: f64) {
+    let mut keys: Vec<String> = named_tensors(g).into_iter().map(|t| t.name).collect();
+    keys.sort();
+    for node in &mut g.nodes {
+        let prefix = node.name.clone();
+        for slot in node.op.slots_mut() {
+            let name = format!("{prefix}.{}", slot.suffix);
+            let k = keys.binary_search(&name).expect("key listed");
+            let n = slot.data.len();
+            let matrix = slot.shape.len() >= 2;
+            let fan = n / slot.shape[0];
+            for (d, s) in slot.data.iter_mut().zip(fill(n, k, 0.0)) {
+                let v = if matrix {
+                    s * conv_scale / (fan as f64).sqrt()
+                } else if name.ends_with("running_var") {
+                    1.0 + 0.5 * s * s
+                } else if name.ends_with("running_mean") {
+                    0.1 * s
+                } else if name.ends_with("bias") {
+                    0.1 + 0.1 * s
+                } else {
+                    1.0 + 0.2 * s
+                };
+                *d = v as f32;
+            }
+        }
     }
 }
