@@ -26,16 +26,6 @@ const SEG: u32 = (XB - 1u) * SX + KW;
 @group(0) @binding(3) var<storage, read> bias: array<f32>; // [c]
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
 
-fn activate(v: f32, act: u32, alpha: f32) -> f32 {
-    switch act {
-        case 1u: { return max(v, 0.0); }
-        case 2u: { return select(alpha * v, v, v >= 0.0); }
-        case 3u: { return 1.0 / (1.0 + exp(-v)); }
-        case 4u: { return tanh(clamp(v, -15.0, 15.0)); }
-        default: { return v; }
-    }
-}
-
 @compute @workgroup_size(WGX, WGY, 1)
 fn conv2d_depthwise(@builtin(global_invocation_id) gid: vec3<u32>,
                     @builtin(workgroup_id) wid: vec3<u32>) {

@@ -18,16 +18,6 @@ struct Params {
 
 const WG: u32 = 64u;
 
-fn activate(v: f32, act: u32, alpha: f32) -> f32 {
-    switch act {
-        case 1u: { return max(v, 0.0); }
-        case 2u: { return select(alpha * v, v, v >= 0.0); }
-        case 3u: { return 1.0 / (1.0 + exp(-v)); }
-        case 4u: { return tanh(clamp(v, -15.0, 15.0)); }
-        default: { return v; }
-    }
-}
-
 @compute @workgroup_size(WG)
 fn conv_transpose2d(@builtin(global_invocation_id) gid: vec3<u32>,
                     @builtin(num_workgroups) nwg: vec3<u32>) {

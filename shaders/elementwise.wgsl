@@ -22,16 +22,6 @@ struct Params {
 
 const WG: u32 = 64u;
 
-fn activate(x: f32, act: u32, alpha: f32) -> f32 {
-    switch act {
-        case 1u: { return max(x, 0.0); }
-        case 2u: { return select(alpha * x, x, x >= 0.0); }
-        case 3u: { return 1.0 / (1.0 + exp(-x)); }
-        case 4u: { return tanh(clamp(x, -15.0, 15.0)); }
-        default: { return x; }
-    }
-}
-
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
 }

@@ -1,7 +1,13 @@
-//! Every `.wgsl` under `shaders/` is parsed and validated by naga; the test fails when it finds
-//! no shader at all (a check that checks nothing must not pass).
+//! Every `.wgsl` under `shaders/` is parsed and validated by naga, composed as at run time: a
+//! kernel that calls `activate` gets the `activate.wgsl` prelude prepended, as
+//! `backend::gpu::kernels` does (checked against its constants too). The test fails when it
+//! finds no shader at all (a check that checks nothing must not pass).
 
+use fusionseg::backend::gpu::kernels;
 use std::path::{Path, PathBuf};
+
+/// Files that are preludes (no entry point), composed in front of the kernels that use them.
+const PRELUDES: [&str; 1] = ["activate.wgsl"];
 
 fn wgsl_files(dir: &Path, out: &mut Vec<PathBuf>) {
     let entries = std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
@@ -23,8 +29,16 @@ fn every_shader_parses_and_validates() {
     files.sort();
     assert!(!files.is_empty(), "no .wgsl files under {}", dir.display());
     let mut failures = Vec::new();
+    let prelude = std::fs::read_to_string(dir.join("activate.wgsl")).expect("read prelude");
+    assert_eq!(prelude, kernels::ACTIVATE_PRELUDE);
     for path in &files {
-        let src = std::fs::read_to_string(path).expect("read shader");
+        let raw = std::fs::read_to_string(path).expect("read shader");
+        let is_prelude = PRELUDES.iter().any(|p| path.ends_with(p));
+        let src = if !is_prelude && raw.contains("activate(") && !raw.contains("fn activate(") {
+            format!("{prelude}{raw}")
+        } else {
+            raw
+        };
         let module = match naga::front::wgsl::parse_str(&src) {
             Ok(m) => m,
             Err(e) => {
@@ -39,8 +53,11 @@ fn every_shader_parses_and_validates() {
         if let Err(e) = validator.validate(&module) {
             failures.push(format!("{}: {}", path.display(), e.emit_to_string(&src)));
         }
-        if module.entry_points.is_empty() {
-            failures.push(format!("{}: no entry points", path.display()));
+        if module.entry_points.is_empty() != is_prelude {
+            failures.push(format!(
+                "{}: a prelude must have no entry point, a kernel at least one",
+                path.display()
+            ));
         }
     }
     assert!(
@@ -48,5 +65,17 @@ fn every_shader_parses_and_validates() {
         "invalid shaders:\n{}",
         failures.join("\n")
     );
+    // The run-time constants are exactly the composition validated above.
+    for (constant, file) in [
+        (kernels::ELEMENTWISE, "elementwise.wgsl"),
+        (kernels::CONV_GENERIC, "conv2d_generic.wgsl"),
+        (kernels::CONV_DENSE, "conv2d_dense.wgsl"),
+        (kernels::CONV_POINTWISE, "conv2d_pointwise.wgsl"),
+        (kernels::CONV_DEPTHWISE, "conv2d_depthwise.wgsl"),
+        (kernels::CONV_TRANSPOSE, "conv_transpose2d.wgsl"),
+    ] {
+        let raw = std::fs::read_to_string(dir.join(file)).expect("read shader");
+        assert_eq!(constant, format!("{prelude}{raw}"), "{file}");
+    }
     eprintln!("validated {} shaders", files.len());
 }

@@ -4,8 +4,21 @@
 use crate::error::{Error, Result};
 use crate::nn::graph::Activation;
 
+/// The activation prelude (`shaders/activate.wgsl`) that the conv and element-wise kernels call.
+pub const ACTIVATE_PRELUDE: &str = include_str!("../../../shaders/activate.wgsl");
+
+/// `shaders/{file}` with the activation prelude prepended, composed at compile time.
+macro_rules! with_activate {
+    ($file:literal) => {
+        concat!(
+            include_str!("../../../shaders/activate.wgsl"),
+            include_str!(concat!("../../../shaders/", $file))
+        )
+    };
+}
+
 /// Element-wise activation / affine / add / batch norm (`shaders/elementwise.wgsl`).
-pub const ELEMENTWISE: &str = include_str!("../../../shaders/elementwise.wgsl");
+pub const ELEMENTWISE: &str = with_activate!("elementwise.wgsl");
 /// Nearest / bilinear resize (`shaders/resize.wgsl`).
 pub const RESIZE: &str = include_str!("../../../shaders/resize.wgsl");
 /// Channel concatenation (`shaders/concat.wgsl`).
@@ -13,15 +26,15 @@ pub const CONCAT: &str = include_str!("../../../shaders/concat.wgsl");
 /// Channel softmax (`shaders/softmax.wgsl`).
 pub const SOFTMAX: &str = include_str!("../../../shaders/softmax.wgsl");
 /// Generic conv, one output per thread (`shaders/conv2d_generic.wgsl`).
-pub const CONV_GENERIC: &str = include_str!("../../../shaders/conv2d_generic.wgsl");
+pub const CONV_GENERIC: &str = with_activate!("conv2d_generic.wgsl");
 /// Register-blocked dense conv (`shaders/conv2d_dense.wgsl`).
-pub const CONV_DENSE: &str = include_str!("../../../shaders/conv2d_dense.wgsl");
+pub const CONV_DENSE: &str = with_activate!("conv2d_dense.wgsl");
 /// Register-blocked pointwise conv / GEMM (`shaders/conv2d_pointwise.wgsl`).
-pub const CONV_POINTWISE: &str = include_str!("../../../shaders/conv2d_pointwise.wgsl");
+pub const CONV_POINTWISE: &str = with_activate!("conv2d_pointwise.wgsl");
 /// Direct depthwise conv (`shaders/conv2d_depthwise.wgsl`).
-pub const CONV_DEPTHWISE: &str = include_str!("../../../shaders/conv2d_depthwise.wgsl");
+pub const CONV_DEPTHWISE: &str = with_activate!("conv2d_depthwise.wgsl");
 /// Transposed conv (`shaders/conv_transpose2d.wgsl`).
-pub const CONV_TRANSPOSE: &str = include_str!("../../../shaders/conv_transpose2d.wgsl");
+pub const CONV_TRANSPOSE: &str = with_activate!("conv_transpose2d.wgsl");
 /// LayerNorm over each token's channels (`shaders/layer_norm.wgsl`).
 pub const LAYER_NORM: &str = include_str!("../../../shaders/layer_norm.wgsl");
 /// Exact-erf GELU (`shaders/gelu.wgsl`).
