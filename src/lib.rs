@@ -9,13 +9,17 @@
 //!
 //! Models are [`nn::Graph`]s compiled by a [`backend::Backend`] into a [`backend::Plan`] for an
 //! input size, then run many times.
+//!
+//! The `fusionseg` command line is the binary's own (`src/bin/fusionseg/`), not library API.
+//! [`bench`] and [`demo`] stay public: they are the benchmark tables and the main job as
+//! functions, which the binary, the examples and the integration tests call, and a program can
+//! run them the same way.
 
 pub mod align;
 pub mod backend;
 pub mod batch;
 pub mod bench;
 pub mod bilinear;
-pub mod cli;
 pub mod demo;
 pub mod detect;
 pub mod distill;

@@ -1,7 +1,7 @@
-//! `fusionseg demo`: the main job on embedded defaults (see [`crate::demo`]).
+//! `fusionseg demo`: the main job on embedded defaults (see [`fusionseg::demo`]).
 
-use crate::demo::{self, DemoConfig};
-use crate::error::Result;
+use fusionseg::demo::{self, DemoConfig};
+use fusionseg::error::Result;
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg demo`; every one has a default, so `fusionseg demo` alone runs it.
@@ -25,7 +25,7 @@ pub struct Args {
     frames: u64,
     /// Difficulty of the endoscope videos.
     #[arg(long, value_enum, default_value = "normal")]
-    difficulty: crate::synth::Difficulty,
+    difficulty: fusionseg::synth::Difficulty,
     /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (ToolNet-C,
     /// ToolNet-H or a GBDT model file).
     #[arg(long)]

@@ -1,9 +1,9 @@
 //! `fusionseg bench ops|models|fusion|train|all|matching`.
 
-use crate::bench;
-use crate::bench::Options as BenchOptions;
-use crate::error::Result;
 use clap::Subcommand;
+use fusionseg::bench;
+use fusionseg::bench::Options as BenchOptions;
+use fusionseg::error::Result;
 
 /// Arguments of `fusionseg bench`.
 #[derive(clap::Args)]

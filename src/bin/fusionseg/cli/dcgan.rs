@@ -3,11 +3,11 @@
 //! 4 × 4 grid of generated samples per epoch, checkpoints and resume as the other trainers.
 
 use super::train::{output, parse_size, parse_widths, Common};
-use crate::error::Result;
-use crate::train::augment::AugmentConfig;
-use crate::train::commands::JobReport;
-use crate::train::dcgan::DcganConfig;
-use crate::train::dcgan_job::{run_dcgan, DcganJob};
+use fusionseg::error::Result;
+use fusionseg::train::augment::AugmentConfig;
+use fusionseg::train::commands::JobReport;
+use fusionseg::train::dcgan::DcganConfig;
+use fusionseg::train::dcgan_job::{run_dcgan, DcganJob};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg train dcgan`.
@@ -34,7 +34,7 @@ pub struct Args {
     #[arg(long, default_value_t = 5e-4)]
     lr: f32,
     /// Length of the noise vector z.
-    #[arg(long, default_value_t = crate::nn::models::dcgan::DEFAULT_Z_DIM)]
+    #[arg(long, default_value_t = fusionseg::nn::models::dcgan::DEFAULT_Z_DIM)]
     z_dim: usize,
     /// Sample-grid prefix: PREFIX.epochNN.png after every epoch (default: beside --out).
     #[arg(long)]
@@ -54,7 +54,7 @@ pub fn train(a: Args) -> Result<(JobReport, bool)> {
             batch_size: a.batch,
             lr: a.lr,
             z_dim: a.z_dim,
-            optimizer: crate::train::toolnet::adam(),
+            optimizer: fusionseg::train::toolnet::adam(),
             augment: AugmentConfig::flip_scale_rotate(),
             seed: a.common.seed,
         },

@@ -1,20 +1,20 @@
 //! `fusionseg align`: alignment of one RGB–thermal pair or of whole trips (seed 001 §3.4, §3.6).
 
-use crate::align::homography::Homography;
-use crate::align::matcher::{FeatureMatcher, OrbMatcher, SuperGlueMatcher, SuperPointMatcher};
-use crate::align::motion_model::Model;
-use crate::align::pair::{align_pair_with, AlignOptions, Method};
-use crate::align::raster::Raster;
-use crate::align::superglue::{SuperGlue, SuperGlueOptions};
-use crate::align::superpoint::{SuperPoint, SuperPointOptions};
-use crate::align::trip::{align_trip_dir, list_trip_frames, TripOptions};
-use crate::align::Calibration;
-use crate::backend::cpu::CpuBackend;
-use crate::backend::gpu::GpuBackend;
-use crate::backend::select::{select, select_with_reason};
-use crate::backend::Backend;
-use crate::error::{Error, Result};
-use crate::nn::models::superpoint::DESCRIPTOR_DIM;
+use fusionseg::align::homography::Homography;
+use fusionseg::align::matcher::{FeatureMatcher, OrbMatcher, SuperGlueMatcher, SuperPointMatcher};
+use fusionseg::align::motion_model::Model;
+use fusionseg::align::pair::{align_pair_with, AlignOptions, Method};
+use fusionseg::align::raster::Raster;
+use fusionseg::align::superglue::{SuperGlue, SuperGlueOptions};
+use fusionseg::align::superpoint::{SuperPoint, SuperPointOptions};
+use fusionseg::align::trip::{align_trip_dir, list_trip_frames, TripOptions};
+use fusionseg::align::Calibration;
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::GpuBackend;
+use fusionseg::backend::select::{select, select_with_reason};
+use fusionseg::backend::Backend;
+use fusionseg::error::{Error, Result};
+use fusionseg::nn::models::superpoint::DESCRIPTOR_DIM;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `fusionseg align`.
@@ -334,7 +334,7 @@ fn run_trip(a: TripArgs) -> Result<()> {
         if a.write {
             let text = serde_json::to_string_pretty(&r)
                 .map_err(|e| Error::Invalid(format!("serialising the alignment: {e}")))?;
-            crate::io::write_atomic(&d.join("alignment.json"), text.as_bytes())?;
+            fusionseg::io::write_atomic(&d.join("alignment.json"), text.as_bytes())?;
         }
         results.push((d.clone(), r, err));
         bar.inc(1);

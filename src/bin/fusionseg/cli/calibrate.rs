@@ -1,9 +1,9 @@
 //! `fusionseg calibrate pnp`: ᶜT_E from 3-D/2-D correspondences (seed 000 §IV).
 
-use crate::error::{Error, Result};
-use crate::geometry::pnp::PnpFile;
-use crate::geometry::solve_pnp;
 use clap::Subcommand;
+use fusionseg::error::{Error, Result};
+use fusionseg::geometry::pnp::PnpFile;
+use fusionseg::geometry::solve_pnp;
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg calibrate`.

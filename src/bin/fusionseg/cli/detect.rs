@@ -1,13 +1,13 @@
 //! `fusionseg detect`: batch RGB–thermal detection over a directory or manifest of pairs
-//! (see [`crate::detect::batch`]).
+//! (see [`fusionseg::detect::batch`]).
 
-use crate::align::calibration::Calibration;
-use crate::align::trip::TripOptions;
-use crate::backend::select::select_with_reason;
-use crate::batch::Shard;
-use crate::detect::batch::{list_pairs, run as run_batch, DetectSettings};
-use crate::error::{Error, Result};
-use crate::nn::models::{load_model, ModelKind};
+use fusionseg::align::calibration::Calibration;
+use fusionseg::align::trip::TripOptions;
+use fusionseg::backend::select::select_with_reason;
+use fusionseg::batch::Shard;
+use fusionseg::detect::batch::{list_pairs, run as run_batch, DetectSettings};
+use fusionseg::error::{Error, Result};
+use fusionseg::nn::models::{load_model, ModelKind};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg detect`.
@@ -60,7 +60,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let expect = a.model.as_deref().map(ModelKind::parse).transpose()?;
     let (kind, graph) = load_model(&a.weights, expect)?;
-    crate::detect::rgbt_input::check_model(kind).map_err(|e| match e {
+    fusionseg::detect::rgbt_input::check_model(kind).map_err(|e| match e {
         Error::Invalid(m) => Error::format(&a.weights, m),
         other => other,
     })?;

@@ -2,7 +2,7 @@
 //! sequence of a directory (`--sequences DIR`, with `--shard i/n` and resume).
 //!
 //! Per frame (the frames the poses file lists): the foreground confidence map — from ToolNet-C
-//! run through `crate::backend` on the frame image (`--weights`), or a `.npy` map
+//! run through `fusionseg::backend` on the frame image (`--weights`), or a `.npy` map
 //! (`--confidence DIR`) — and the kinematic pose give the final mask at the input resolution
 //! (`masks/frame_NNNNNN.png`) and a result record (`results.csv`, `results.json`). A bad frame
 //! (missing or unreadable file, wrong map size, instrument behind the camera) is reported and
@@ -12,11 +12,11 @@
 //! goes on with the next.
 
 use super::track_session::{MapSource, SequenceSpec, Session};
-use crate::backend::gpu::GpuContext;
-use crate::error::{Error, Result};
-use crate::fusion::filter::CovarianceFrame;
-use crate::fusion::tracker::{Mode, TrackerConfig};
-use crate::geometry::load_poses;
+use fusionseg::backend::gpu::GpuContext;
+use fusionseg::error::{Error, Result};
+use fusionseg::fusion::filter::CovarianceFrame;
+use fusionseg::fusion::tracker::{Mode, TrackerConfig};
+use fusionseg::geometry::load_poses;
 use glam::{DMat3, DVec3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -117,7 +117,7 @@ fn list_sequences(
     root: &Path,
     args: &Args,
     out: &Path,
-) -> Result<Vec<crate::batch::Item<Result<SequenceSpec>>>> {
+) -> Result<Vec<fusionseg::batch::Item<Result<SequenceSpec>>>> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
         .map_err(|e| Error::io(root, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -169,7 +169,7 @@ fn list_sequences(
                 out: seq_out.clone(),
             })
         })();
-        items.push(crate::batch::Item {
+        items.push(fusionseg::batch::Item {
             name,
             outputs: vec![seq_out.join("results.json")],
             payload: spec,
@@ -199,8 +199,8 @@ pub fn run(args: Args) -> Result<()> {
             args.kernel
         )));
     }
-    let shard: crate::batch::Shard = args.shard.parse()?;
-    if args.sequences.is_none() && shard != crate::batch::Shard::ALL {
+    let shard: fusionseg::batch::Shard = args.shard.parse()?;
+    if args.sequences.is_none() && shard != fusionseg::batch::Shard::ALL {
         return Err(Error::Invalid(
             "--shard splits the sequences of --sequences DIR; one sequence is tracked in order"
                 .into(),
@@ -209,7 +209,7 @@ pub fn run(args: Args) -> Result<()> {
     let gpu = match args.backend.as_str() {
         "cpu" => None,
         "gpu" => Some(GpuContext::new()?),
-        "auto" => crate::backend::select::auto_context()
+        "auto" => fusionseg::backend::select::auto_context()
             .map_err(|why| eprintln!("track: {why}"))
             .ok(),
         b => {
@@ -219,7 +219,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let cnn = match &args.weights {
-        Some(w) => Some(crate::demo::segmenter::Segmenter::load(w)?),
+        Some(w) => Some(fusionseg::demo::segmenter::Segmenter::load(w)?),
         None => None,
     };
     let mut cfg = if args.algorithm1 {
@@ -240,7 +240,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let likelihood_on = if session.gpu.is_some() { "gpu" } else { "cpu" };
     // Temporary files of a killed earlier run into the same folder.
-    crate::io::remove_stale_partials(&args.out)?;
+    fusionseg::io::remove_stale_partials(&args.out)?;
     match &args.sequences {
         None => run_one(&args, &mut session, likelihood_on),
         Some(root) => run_batch(root, &args, shard, &mut session, likelihood_on),
@@ -358,7 +358,7 @@ fn run_one(args: &Args, session: &mut Session, likelihood_on: &str) -> Result<()
 fn run_batch(
     root: &Path,
     args: &Args,
-    shard: crate::batch::Shard,
+    shard: fusionseg::batch::Shard,
     session: &mut Session,
     likelihood_on: &str,
 ) -> Result<()> {
@@ -377,7 +377,7 @@ fn run_batch(
     let mut frame_skips: Vec<(String, u64, String)> = Vec::new();
     let mut tracked = 0usize;
     let hidden = indicatif::ProgressBar::hidden();
-    let summary = crate::batch::run(items, shard, "track", true, |item| {
+    let summary = fusionseg::batch::run(items, shard, "track", true, |item| {
         let spec = item
             .payload
             .as_ref()
@@ -386,9 +386,9 @@ fn run_batch(
             // An output that cannot be written (full disk) stops the run; a bad input file
             // only fails its sequence.
             Error::Io { path, source } if path.starts_with(&args.out) => {
-                crate::batch::ItemError::Abort(Error::Io { path, source })
+                fusionseg::batch::ItemError::Abort(Error::Io { path, source })
             }
-            e => crate::batch::ItemError::Skip(e),
+            e => fusionseg::batch::ItemError::Skip(e),
         })?;
         tracked += outcome.tracked;
         frame_skips.extend(

@@ -1,10 +1,10 @@
 //! `fusionseg weights init`: seeded random weights for an architecture, saved as
 //! PyTorch-named safetensors with `model`/`widths` metadata.
 
-use crate::error::{Error, Result};
-use crate::nn::models::{ModelConfig, ModelKind};
-use crate::nn::weights::{self, Precision};
 use clap::Subcommand;
+use fusionseg::error::{Error, Result};
+use fusionseg::nn::models::{ModelConfig, ModelKind};
+use fusionseg::nn::weights::{self, Precision};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg weights`.

@@ -2,17 +2,17 @@
 //! sequences of a run (tracker settings, GPU context, ToolNet-C plans per camera size), and the
 //! per-sequence loop that writes masks, `results.csv` and — last — `results.json`.
 
-use crate::backend::gpu::GpuContext;
-use crate::demo::segmenter::{Compiled, Segmenter};
-use crate::error::{Error, Result};
-use crate::fusion::gpu_likelihood::GpuEvaluator;
-use crate::fusion::likelihood::ConfidenceMap;
-use crate::fusion::tracker::{
+use fusionseg::backend::gpu::GpuContext;
+use fusionseg::demo::segmenter::{Compiled, Segmenter};
+use fusionseg::error::{Error, Result};
+use fusionseg::fusion::gpu_likelihood::GpuEvaluator;
+use fusionseg::fusion::likelihood::ConfidenceMap;
+use fusionseg::fusion::tracker::{
     CpuEvaluator, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
 };
-use crate::geometry::{load_poses, Camera, Instrument};
-use crate::metrics::seg_files::read_confidence;
-use crate::tensor::Tensor;
+use fusionseg::geometry::{load_poses, Camera, Instrument};
+use fusionseg::metrics::seg_files::read_confidence;
+use fusionseg::tensor::Tensor;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -169,12 +169,12 @@ impl Session {
             let (w, h) = (w as usize, h as usize);
             let plan = match &self.gpu {
                 Some(ctx) => seg.compile(
-                    &crate::backend::gpu::GpuBackend::from_context(ctx.clone()),
+                    &fusionseg::backend::gpu::GpuBackend::from_context(ctx.clone()),
                     Some(ctx),
                     w,
                     h,
                 )?,
-                None => seg.compile(&crate::backend::cpu::CpuBackend::new(), None, w, h)?,
+                None => seg.compile(&fusionseg::backend::cpu::CpuBackend::new(), None, w, h)?,
             };
             self.plans.insert((w as u32, h as u32), plan);
         }
@@ -211,7 +211,7 @@ impl Session {
         let mut records = Vec::new();
         let mut skipped: Vec<(u64, String)> = Vec::new();
         for (frame, pose) in &poses.frames {
-            let result = (|| -> Result<(crate::geometry::Mask, FrameRecord)> {
+            let result = (|| -> Result<(fusionseg::geometry::Mask, FrameRecord)> {
                 let (w, h, data) = match &spec.maps {
                     MapSource::Npy(d) => {
                         let p = files.get(frame).ok_or_else(|| {
@@ -260,7 +260,7 @@ impl Session {
                 skipped.first().map(|s| s.1.as_str()).unwrap_or("no frames")
             )));
         }
-        crate::io::write_atomic(
+        fusionseg::io::write_atomic(
             &spec.out.join("results.csv"),
             records_csv(&records).as_bytes(),
         )?;
@@ -270,7 +270,7 @@ impl Session {
             "frames": records,
             "skipped": skipped.iter().map(|(f, e)| serde_json::json!({"frame": f, "error": e})).collect::<Vec<_>>(),
         });
-        crate::io::write_atomic(
+        fusionseg::io::write_atomic(
             &spec.out.join("results.json"),
             serde_json::to_string_pretty(&json)
                 .map_err(|e| Error::Invalid(e.to_string()))?

@@ -4,12 +4,12 @@
 //! writes a safetensors weight file, its loss curves (CSV + PNG) and, with `--checkpoint`, a
 //! checkpoint after every epoch that `--resume` continues from.
 
-use crate::error::{Error, Result};
-use crate::nn::models::ModelKind;
-use crate::nn::weights::Precision;
-use crate::train::commands::{self, FcaeJob, JobOutput, JobReport, SegmentorJob, WnetJob};
-use crate::train::fit::FitIo;
-use crate::train::sources::Source;
+use fusionseg::error::{Error, Result};
+use fusionseg::nn::models::ModelKind;
+use fusionseg::nn::weights::Precision;
+use fusionseg::train::commands::{self, FcaeJob, JobOutput, JobReport, SegmentorJob, WnetJob};
+use fusionseg::train::fit::FitIo;
+use fusionseg::train::sources::Source;
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg train`.
@@ -184,7 +184,7 @@ pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String>
 const MAX_TRAIN_PIXELS: usize = 1 << 22;
 
 pub(super) fn parse_widths(s: &str) -> Result<Vec<usize>> {
-    crate::nn::weights::parse_widths(s).map_err(|e| Error::Invalid(format!("--widths: {e}")))
+    fusionseg::nn::weights::parse_widths(s).map_err(|e| Error::Invalid(format!("--widths: {e}")))
 }
 
 pub(super) fn output(c: &Common) -> (Source, JobOutput) {

@@ -1,9 +1,9 @@
 //! `fusionseg synth endoscope|maritime`: deterministic synthetic data sets with ground truth.
 
-use crate::error::{Error, Result};
-use crate::synth::endoscope::OcclusionSpells;
-use crate::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use clap::Subcommand;
+use fusionseg::error::{Error, Result};
+use fusionseg::synth::endoscope::OcclusionSpells;
+use fusionseg::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -118,7 +118,7 @@ pub fn run(args: Args) -> Result<()> {
             eprintln!(
                 "video 1: {} frames ({} labelled), test video: {test} frames → {}",
                 a.frames,
-                crate::synth::endoscope_dataset::labelled_frames(a.frames).len(),
+                fusionseg::synth::endoscope_dataset::labelled_frames(a.frames).len(),
                 a.out.display()
             );
             Ok(())
@@ -132,13 +132,13 @@ pub fn run(args: Args) -> Result<()> {
             // The RGB frame (960×540 at scale 1) is the larger of the two.
             let side = |base: f64| (base * a.scale).round();
             if !(a.scale.is_finite() && a.scale > 0.0)
-                || side(960.0) * side(540.0) > crate::tensor::MAX_PIXELS as f64
+                || side(960.0) * side(540.0) > fusionseg::tensor::MAX_PIXELS as f64
             {
                 return Err(Error::Invalid(format!(
                     "--scale {}: expected a positive scale whose 960×540 RGB frame stays within \
                      {} pixels",
                     a.scale,
-                    crate::tensor::MAX_PIXELS
+                    fusionseg::tensor::MAX_PIXELS
                 )));
             }
             let g = MaritimeGenerator::new(MaritimeConfig {

@@ -1,8 +1,8 @@
 //! `fusionseg merge`: one COCO results file and image list from the folders of a sharded
-//! `fusionseg detect` (see [`crate::detect::merge`] and docs/scale-out.md).
+//! `fusionseg detect` (see [`fusionseg::detect::merge`] and docs/scale-out.md).
 
-use crate::detect::merge::merge;
-use crate::error::Result;
+use fusionseg::detect::merge::merge;
+use fusionseg::error::Result;
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg merge`.

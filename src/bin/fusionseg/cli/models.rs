@@ -1,8 +1,8 @@
 //! `fusionseg models`: every architecture with its inputs, parameter count (and seed 001
 //! Table 5.1's) and convolution FLOPs at a given input size.
 
-use crate::error::Result;
-use crate::nn::models::{ModelConfig, ModelKind, OutputKind};
+use fusionseg::error::Result;
+use fusionseg::nn::models::{ModelConfig, ModelKind, OutputKind};
 use serde::Serialize;
 
 /// Arguments of `fusionseg models`.
@@ -37,7 +37,7 @@ struct Entry {
 
 /// Runs `fusionseg models`.
 pub fn run(args: Args) -> Result<()> {
-    crate::tensor::check_image_size("--width/--height", args.width, args.height)?;
+    fusionseg::tensor::check_image_size("--width/--height", args.width, args.height)?;
     let mut entries = Vec::new();
     for kind in ModelKind::ALL {
         let shapes: Vec<_> = kind

@@ -1,10 +1,10 @@
 //! `fusionseg warp`: warp an image by a homography, optionally writing an overlay with a
 //! reference image (Figs 3.3–3.6 of seed 001).
 
-use crate::align::homography::Homography;
-use crate::align::raster::Raster;
-use crate::align::warp::{overlay, warp_image_with_mask};
-use crate::error::{Error, Result};
+use fusionseg::align::homography::Homography;
+use fusionseg::align::raster::Raster;
+use fusionseg::align::warp::{overlay, warp_image_with_mask};
+use fusionseg::error::{Error, Result};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg warp`.
@@ -62,7 +62,7 @@ pub fn run(a: Args) -> Result<()> {
         .map(|r| (r.width, r.height))
         .unwrap_or((img.width, img.height));
     let (w, ht) = (a.width.unwrap_or(dw), a.height.unwrap_or(dh));
-    crate::tensor::check_image_size("--width/--height (the output size)", w, ht)?;
+    fusionseg::tensor::check_image_size("--width/--height (the output size)", w, ht)?;
     if let (Some(_), Some(r)) = (&a.overlay, &reference) {
         if (r.width, r.height) != (w, ht) {
             return Err(Error::Shape(format!(

@@ -2,9 +2,9 @@
 //! settings (α = 0.001, 50 epochs, Adam 0.5/0.99, no augmentation) and the multi-scale loss.
 
 use super::train::{output, parse_size, Common};
-use crate::error::{Error, Result};
-use crate::train::commands::JobReport;
-use crate::train::toolnet_h::{run_toolnet_h, ToolNetHJob};
+use fusionseg::error::{Error, Result};
+use fusionseg::train::commands::JobReport;
+use fusionseg::train::toolnet_h::{run_toolnet_h, ToolNetHJob};
 
 /// Arguments of `fusionseg train toolnet-h`.
 #[derive(clap::Args)]
@@ -41,7 +41,7 @@ pub fn train(a: Args) -> Result<(JobReport, bool)> {
         .widths
         .as_deref()
         .map(|w| {
-            crate::nn::weights::parse_widths(w)
+            fusionseg::nn::weights::parse_widths(w)
                 .map_err(|e| Error::Invalid(format!("--widths: {e}")))
         })
         .transpose()?;

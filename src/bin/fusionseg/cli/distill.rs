@@ -1,14 +1,14 @@
 //! `fusionseg distill`: dataset distillation of image trips (seed 001 §3.5, see
-//! [`crate::distill`]), or with `--even N` the seed's baseline of every N-th image.
+//! [`fusionseg::distill`]), or with `--even N` the seed's baseline of every N-th image.
 
-use crate::backend::select::select_with_reason;
-use crate::distill::affinity::AffinityConfig;
-use crate::distill::cluster::{DbscanConfig, Subclustering};
-use crate::distill::encoder::EncoderSource;
-use crate::distill::pipeline::{distill, even, DistillConfig};
-use crate::distill::projection::{Method, ProjectionConfig};
-use crate::distill::selection::SelectionFile;
-use crate::error::{Error, Result};
+use fusionseg::backend::select::select_with_reason;
+use fusionseg::distill::affinity::AffinityConfig;
+use fusionseg::distill::cluster::{DbscanConfig, Subclustering};
+use fusionseg::distill::encoder::EncoderSource;
+use fusionseg::distill::pipeline::{distill, even, DistillConfig};
+use fusionseg::distill::projection::{Method, ProjectionConfig};
+use fusionseg::distill::selection::SelectionFile;
+use fusionseg::error::{Error, Result};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg distill`.

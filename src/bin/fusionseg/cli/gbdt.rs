@@ -5,12 +5,12 @@
 //! image as `.npy`, or of every image of a directory into a directory (`NNNNN.png` →
 //! `NNNNN.npy`), the layout `track --confidence` and `eval seg` read. Outputs are atomic.
 
-use crate::error::{Error, Result};
-use crate::gbdt::job::{run_gbdt, GbdtJob};
-use crate::gbdt::{BoostConfig, FeatureSpec, GbdtModel};
-use crate::nn::image_input::load_image;
-use crate::train::commands::JobReport;
-use crate::train::sources::Source;
+use fusionseg::error::{Error, Result};
+use fusionseg::gbdt::job::{run_gbdt, GbdtJob};
+use fusionseg::gbdt::{BoostConfig, FeatureSpec, GbdtModel};
+use fusionseg::nn::image_input::load_image;
+use fusionseg::train::commands::JobReport;
+use fusionseg::train::sources::Source;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 

@@ -1,9 +1,9 @@
 //! `fusionseg boxes`: boxes from a confidence map (connected components, seed 001 §5.2).
 
-use crate::detect::boxes_from_confidence;
-use crate::error::{Error, Result};
-use crate::metrics::coco::{write_detections, CocoDetection};
-use crate::metrics::seg_files::read_confidence;
+use fusionseg::detect::boxes_from_confidence;
+use fusionseg::error::{Error, Result};
+use fusionseg::metrics::coco::{write_detections, CocoDetection};
+use fusionseg::metrics::seg_files::read_confidence;
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg boxes`.
@@ -44,7 +44,7 @@ pub fn run(args: Args) -> Result<()> {
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("npy"));
     if is_npy {
-        let t = crate::tensor::Tensor::read_npy(&args.conf)?;
+        let t = fusionseg::tensor::Tensor::read_npy(&args.conf)?;
         if !(t.c() == 1 || t.c() == 2) {
             return Err(Error::format(
                 &args.conf,

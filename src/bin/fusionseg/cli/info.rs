@@ -1,7 +1,7 @@
 //! `fusionseg info`: the GPU adapters wgpu finds and the one the GPU backend would use.
 
-use crate::backend::gpu::{self, AdapterSummary};
-use crate::error::Result;
+use fusionseg::backend::gpu::{self, AdapterSummary};
+use fusionseg::error::Result;
 
 /// Arguments of `fusionseg info`.
 #[derive(clap::Args)]

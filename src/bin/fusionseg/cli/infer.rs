@@ -10,11 +10,11 @@
 //! runs a GBDT model file on an RGB image (`[1, 2, ⌈H/2⌉, ⌈W/2⌉]`, as `gbdt infer`). Written
 //! atomically.
 
-use crate::backend::select::select;
-use crate::error::{Error, Result};
-use crate::nn::image_input::{is_npy, model_inputs};
-use crate::nn::models::{load_model, ModelKind, OutputKind};
-use crate::tensor::Tensor;
+use fusionseg::backend::select::select;
+use fusionseg::error::{Error, Result};
+use fusionseg::nn::image_input::{is_npy, model_inputs};
+use fusionseg::nn::models::{load_model, ModelKind, OutputKind};
+use fusionseg::tensor::Tensor;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -75,8 +75,8 @@ fn run_gbdt(args: &Args) -> Result<()> {
                 .into(),
         ));
     }
-    let model = crate::gbdt::GbdtModel::load(&args.weights)?;
-    let rgb = crate::nn::image_input::load_image(&args.input, 3, 255.0)?;
+    let model = fusionseg::gbdt::GbdtModel::load(&args.weights)?;
+    let rgb = fusionseg::nn::image_input::load_image(&args.input, 3, 255.0)?;
     let t0 = Instant::now();
     let out = model.confidence(&rgb)?;
     out.write_npy(&args.out)?;

@@ -1,12 +1,12 @@
 //! `fusionseg eval coco|seg`: COCO bbox AP and segmentation metrics.
 
-use crate::error::{Error, Result};
-use crate::metrics::coco::{read_detections, AreaRanges, CocoGroundTruth};
-use crate::metrics::seg_files::load_pairs;
-use crate::metrics::segmentation::SegImage;
-use crate::metrics::sweep::{default_thresholds, sweep};
-use crate::metrics::{evaluate_bbox, Protocol};
 use clap::Subcommand;
+use fusionseg::error::{Error, Result};
+use fusionseg::metrics::coco::{read_detections, AreaRanges, CocoGroundTruth};
+use fusionseg::metrics::seg_files::load_pairs;
+use fusionseg::metrics::segmentation::SegImage;
+use fusionseg::metrics::sweep::{default_thresholds, sweep};
+use fusionseg::metrics::{evaluate_bbox, Protocol};
 use std::path::PathBuf;
 
 /// Arguments of `fusionseg eval`.
@@ -112,7 +112,7 @@ fn run_seg(a: SegArgs) -> Result<()> {
     let r = sweep(&images, &names, &thresholds, a.protocol)?;
     if a.sweep {
         r.write_csv(&a.out.join("sweep.csv"))?;
-        crate::metrics::plot::write_sweep_png(&r, &a.out.join("sweep.png"))?;
+        fusionseg::metrics::plot::write_sweep_png(&r, &a.out.join("sweep.png"))?;
     }
     if a.json {
         #[derive(serde::Serialize)]
@@ -121,7 +121,7 @@ fn run_seg(a: SegArgs) -> Result<()> {
             images: usize,
             threshold: f32,
             metrics: std::collections::BTreeMap<&'a str, f64>,
-            sweep: Option<&'a crate::metrics::sweep::SweepResult>,
+            sweep: Option<&'a fusionseg::metrics::sweep::SweepResult>,
         }
         let metrics = r
             .metrics
