@@ -26,7 +26,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     assert_eq!(report.tracking.fusion.len(), 9);
     let detection = report.detection.as_ref().expect("detection part ran");
     assert_eq!(detection.frames, 4);
-    assert_eq!(detection.models.len(), 4);
+    assert_eq!(detection.models.len(), 5);
     let text = tables::render(&report);
     for m in report
         .tracking

@@ -7,7 +7,7 @@ use crate::nn::models::{load_model_bytes, ModelKind};
 use std::path::Path;
 
 /// `(model, asset path, bytes)` of every embedded weight file.
-const EMBEDDED: [(ModelKind, &str, &[u8]); 5] = [
+const EMBEDDED: [(ModelKind, &str, &[u8]); 6] = [
     (
         ModelKind::ToolNetC,
         "assets/models/toolnet-c.safetensors",
@@ -32,6 +32,11 @@ const EMBEDDED: [(ModelKind, &str, &[u8]); 5] = [
         ModelKind::UNetS4,
         "assets/models/unet-s4.safetensors",
         include_bytes!("../../assets/models/unet-s4.safetensors"),
+    ),
+    (
+        ModelKind::WNetS2L,
+        "assets/models/wnet-s2l.safetensors",
+        include_bytes!("../../assets/models/wnet-s2l.safetensors"),
     ),
 ];
 

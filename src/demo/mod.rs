@@ -138,6 +138,7 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
             ModelKind::UNetS4,
             ModelKind::UNetS,
             ModelKind::UNetS3,
+            ModelKind::WNetS2L,
         ]
         .into_iter()
         .map(|k| Ok((k, embedded::load(k)?)))
