@@ -148,7 +148,12 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             Op::Activation(a) => (ops::activation(x(0), *a), Cache::None),
             Op::Affine { scale, shift } => (ops::affine(x(0), *scale, *shift), Cache::None),
             Op::MaxPool2x2 => {
-                let (y, arg) = layers::max_pool_forward(x(0));
+                let win = PoolWindow {
+                    kernel: 2,
+                    stride: 2,
+                    padding: 0,
+                };
+                let (y, arg) = max_pool2d(x(0), win)?;
                 (y, Cache::MaxPool(arg))
             }
             Op::Resize { mode, .. } => {

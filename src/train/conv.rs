@@ -3,6 +3,7 @@
 //! the CPU backend's.
 
 use super::gemm::{matmul, Layout};
+use crate::backend::cpu::conv::{im2col_tile, Geometry};
 use crate::backend::cpu::ops;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Tensor;
@@ -43,34 +44,8 @@ impl Window {
     }
 }
 
-/// Lowers `img` (`c×h×w`) to the `(c·kh·kw) × (oh·ow)` column matrix `out` (channels in
-/// parallel).
-pub(crate) fn im2col(img: &[f32], g: &Window, out: &mut [f32]) {
-    let p = g.cols();
-    let plane_len = g.h * g.w;
-    out[..g.rows() * p]
-        .par_chunks_mut(g.kh * g.kw * p)
-        .enumerate()
-        .for_each(|(c, rows)| {
-            let plane = &img[c * plane_len..(c + 1) * plane_len];
-            for ky in 0..g.kh {
-                for kx in 0..g.kw {
-                    let row = &mut rows[(ky * g.kw + kx) * p..][..p];
-                    for oy in 0..g.oh {
-                        for ox in 0..g.ow {
-                            row[oy * g.ow + ox] = match g.src(oy, ox, ky, kx) {
-                                Some((y, x)) => plane[y * g.w + x],
-                                None => 0.0,
-                            };
-                        }
-                    }
-                }
-            }
-        });
-}
-
-/// Adjoint of [`im2col`]: scatters-and-adds the column matrix `cols` into `img` (`c×h×w`,
-/// channels in parallel).
+/// Adjoint of the im2col lowering: scatters-and-adds the `(c·kh·kw) × (oh·ow)` column matrix
+/// `cols` into `img` (`c×h×w`, channels in parallel).
 pub(crate) fn col2im(cols: &[f32], g: &Window, img: &mut [f32]) {
     let p = g.cols();
     img[..g.c * g.h * g.w]
@@ -134,8 +109,15 @@ pub(crate) fn conv2d_backward(
     if conv.groups > 1 || conv.dilation > 1 {
         return grouped_backward(conv, x, dy, want_dx, dw);
     }
+    let pointwise = conv.kernel() == (1, 1) && conv.stride == 1 && conv.padding == 0;
     let dx = want_dx
-        .then(|| dense_input_grad(conv, x.shape(), dy))
+        .then(|| {
+            if pointwise {
+                Some(pointwise_input_grad(conv, x.shape(), dy))
+            } else {
+                dense_input_grad(conv, x.shape(), dy)
+            }
+        })
         .flatten();
     let fallback_dx = want_dx && dx.is_none();
     let dx_fallback = grouped_backward(conv, x, dy, fallback_dx, dw);
@@ -151,6 +133,30 @@ fn add_bias_grad(dy: &Tensor, db: &mut [f32]) {
             *d += dy.data()[(b * oc + o) * p..][..p].iter().sum::<f32>();
         }
     });
+}
+
+/// `dx` of an ungrouped 1×1 conv with stride 1 and no padding: `dx_b = Wᵀ·dy_b` per sample,
+/// one product on the parallel gemm straight into `dx` (the transposed conv's scatter pass
+/// would only copy).
+fn pointwise_input_grad(conv: &Conv2d, xs: [usize; 4], dy: &Tensor) -> Tensor {
+    let [n, cin, h, w] = xs;
+    let oc = dy.c();
+    let p = h * w;
+    let mut dx = Tensor::zeros(xs);
+    for b in 0..n {
+        matmul(
+            cin,
+            p,
+            oc,
+            conv.weight.data(),
+            Layout::Transposed,
+            &dy.data()[b * oc * p..][..oc * p],
+            Layout::Normal,
+            &mut dx.data_mut()[b * cin * p..][..cin * p],
+            false,
+        );
+    }
+    dx
 }
 
 /// `dx` of an ungrouped conv as its adjoint, the transposed convolution of `dy` with the same
@@ -210,28 +216,26 @@ fn grouped_backward(
     if dw.is_none() && !want_dx {
         return None;
     }
+    if let Some(dw) = dw.as_deref_mut() {
+        let geom = ((h, w), (g.kh, g.kw), (g.stride, g.pad), ow, g.dilation);
+        for gi in 0..groups {
+            let blocks: Vec<(&[f32], &[f32])> = (0..n)
+                .map(|b| {
+                    (
+                        &dy.data()[(b * oc + gi * ocg) * p..][..ocg * p],
+                        &x.data()[(b * cin + gi * g.c) * h * w..][..g.c * h * w],
+                    )
+                })
+                .collect();
+            add_patch_products(ocg, k, p, geom, &blocks, &mut dw[gi * ocg * k..][..ocg * k]);
+        }
+    }
     let mut dx = want_dx.then(|| Tensor::zeros(x.shape()));
-    let mut cols = vec![0.0; k * p];
+    let mut cols = vec![0.0; if want_dx { k * p } else { 0 }];
     let wdata = conv.weight.data();
     for b in 0..n {
         for gi in 0..groups {
             let dyg = &dy.data()[(b * oc + gi * ocg) * p..][..ocg * p];
-            if let Some(dw) = dw.as_deref_mut() {
-                let xin = &x.data()[(b * cin + gi * g.c) * h * w..][..g.c * h * w];
-                im2col(xin, &g, &mut cols);
-                let dwg = &mut dw[gi * ocg * k..][..ocg * k];
-                matmul(
-                    ocg,
-                    k,
-                    p,
-                    dyg,
-                    Layout::Normal,
-                    &cols,
-                    Layout::Transposed,
-                    dwg,
-                    true,
-                );
-            }
             if let Some(dx) = dx.as_mut() {
                 let wg = &wdata[gi * ocg * k..][..ocg * k];
                 matmul(
@@ -251,6 +255,69 @@ fn grouped_backward(
         }
     }
     dx
+}
+
+/// Partial sums a weight gradient is split into: a fixed count (not the thread count), so the
+/// order of the additions, and hence the trained weights, is the same on every machine and run.
+const WEIGHT_GRAD_PARTS: usize = 8;
+
+/// Output columns per im2col tile of a weight gradient (about 256 KiB of patches).
+fn tile_cols(k: usize, p: usize) -> usize {
+    (65_536 / k.max(1)).clamp(32, 2048).min(p).max(1)
+}
+
+/// `dw (m×k) += Σ_b lhs_b · colsᵀ(img_b)` over the `(lhs_b, img_b)` pairs of `blocks`, where
+/// `lhs_b` is `m×p` and `cols(img_b)` the `k×p` im2col matrix of `img_b` with `geom` (the CPU
+/// backend's im2col tiles). Column tiles of every block are shared out over
+/// [`WEIGHT_GRAD_PARTS`] partial sums that run in parallel and are added in a fixed order.
+fn add_patch_products(
+    m: usize,
+    k: usize,
+    p: usize,
+    geom: Geometry,
+    blocks: &[(&[f32], &[f32])],
+    dw: &mut [f32],
+) {
+    let t = tile_cols(k, p);
+    let tiles: Vec<(usize, usize, usize)> = (0..blocks.len())
+        .flat_map(|b| (0..p).step_by(t).map(move |c0| (b, c0, t.min(p - c0))))
+        .collect();
+    if tiles.is_empty() || m == 0 || k == 0 {
+        return;
+    }
+    let per_part = tiles.len().div_ceil(WEIGHT_GRAD_PARTS);
+    let partials: Vec<Vec<f32>> = tiles
+        .par_chunks(per_part)
+        .map(|part| {
+            let mut acc = vec![0.0f32; m * k];
+            let mut cols = vec![0.0f32; k * t];
+            let mut lhs = vec![0.0f32; m * t];
+            for &(b, c0, len) in part {
+                let (src, img) = blocks[b];
+                im2col_tile(img, geom, c0, len, &mut cols[..k * len]);
+                for r in 0..m {
+                    lhs[r * len..][..len].copy_from_slice(&src[r * p + c0..][..len]);
+                }
+                matmul(
+                    m,
+                    k,
+                    len,
+                    &lhs[..m * len],
+                    Layout::Normal,
+                    &cols[..k * len],
+                    Layout::Transposed,
+                    &mut acc,
+                    true,
+                );
+            }
+            acc
+        })
+        .collect();
+    for part in &partials {
+        for (d, v) in dw[..m * k].iter_mut().zip(part) {
+            *d += v;
+        }
+    }
 }
 
 /// The `[lo, hi)` output positions `o < n_out` whose source `o·s + k − p` lies in `[0, n_in)`.
@@ -307,8 +374,7 @@ fn depthwise_backward(
                                 if s == 1 {
                                     let xrow = &xp[y * w + x0..][..grow.len()];
                                     if want_dw {
-                                        acc +=
-                                            grow.iter().zip(xrow).map(|(a, b)| a * b).sum::<f32>();
+                                        acc += dot(grow, xrow);
                                     }
                                     if want_dx {
                                         let drow = &mut dxg[b * h * w + y * w + x0..][..grow.len()];
@@ -355,6 +421,25 @@ fn depthwise_backward(
     })
 }
 
+/// `Σ a·b` in eight independent lanes (a single running sum would keep the compiler from
+/// vectorising the loop).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ac.zip(bc) {
+        for i in 0..8 {
+            lanes[i] += x[i] * y[i];
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
 /// Window of a transposed conv, seen as the adjoint conv that maps its `oh×ow` output back to
 /// its `ih×iw` input.
 fn convt_window(ct: &ConvTranspose2d, ih: usize, iw: usize, oh: usize, ow: usize) -> Window {
@@ -393,23 +478,16 @@ pub(crate) fn conv_transpose2d_backward(
     let g = convt_window(ct, ih, iw, oh, ow);
     let (k, p) = (g.rows(), g.cols());
     if let Some(dw) = dw {
-        let mut cols = vec![0.0; k * p];
-        for b in 0..n {
-            let dyb = &dy.data()[b * oc * oh * ow..][..oc * oh * ow];
-            im2col(dyb, &g, &mut cols);
-            let xb = &x.data()[b * ic * p..][..ic * p];
-            matmul(
-                ic,
-                k,
-                p,
-                xb,
-                Layout::Normal,
-                &cols,
-                Layout::Transposed,
-                dw,
-                true,
-            );
-        }
+        let geom = ((oh, ow), (g.kh, g.kw), (g.stride, g.pad), iw, 1);
+        let blocks: Vec<(&[f32], &[f32])> = (0..n)
+            .map(|b| {
+                (
+                    &x.data()[b * ic * p..][..ic * p],
+                    &dy.data()[b * oc * oh * ow..][..oc * oh * ow],
+                )
+            })
+            .collect();
+        add_patch_products(ic, k, p, geom, &blocks, dw);
     }
     want_dx.then(|| {
         let adjoint = Conv2d {
@@ -425,4 +503,91 @@ pub(crate) fn conv_transpose2d_backward(
         debug_assert_eq!(dx.shape(), x.shape());
         dx
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tiled weight gradient equals the f64 sum
+    /// `dW[o, c, ky, kx] = Σ_b Σ_(oy, ox) dy[b, o, oy, ox] · x[b, c, oy·s + ky·d − p, ox·s + kx·d − p]`
+    /// on odd sizes with several tiles per image (more than the partial sums), stride,
+    /// padding and dilation.
+    #[test]
+    fn tiled_weight_gradient_matches_f64_sum() {
+        // (n, c, h, w, oc, k, stride, pad, dilation)
+        for (n, c, h, w, oc, k, s, p, d) in [
+            (3, 5, 41, 37, 7, 3, 1, 1, 1),
+            (2, 4, 39, 45, 3, 5, 2, 2, 1),
+            (1, 3, 33, 29, 5, 3, 1, 2, 2),
+        ] {
+            let oh = (h + 2 * p - d * (k - 1) - 1) / s + 1;
+            let ow = (w + 2 * p - d * (k - 1) - 1) / s + 1;
+            let x = Tensor::random([n, c, h, w], 1, -1.0, 1.0);
+            let dy = Tensor::random([n, oc, oh, ow], 2, -1.0, 1.0);
+            let rows = c * k * k;
+            let q = oh * ow;
+            assert!(
+                q > tile_cols(rows, q),
+                "one tile per image would not test the tiling"
+            );
+            let blocks: Vec<(&[f32], &[f32])> = (0..n)
+                .map(|b| {
+                    (
+                        &dy.data()[b * oc * q..][..oc * q],
+                        &x.data()[b * c * h * w..][..c * h * w],
+                    )
+                })
+                .collect();
+            let mut dw = vec![0.5f32; oc * rows];
+            add_patch_products(
+                oc,
+                rows,
+                q,
+                ((h, w), (k, k), (s, p), ow, d),
+                &blocks,
+                &mut dw,
+            );
+            for o in 0..oc {
+                for ci in 0..c {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let mut want = 0.5f64;
+                            for b in 0..n {
+                                for oy in 0..oh {
+                                    for ox in 0..ow {
+                                        let y = (oy * s + ky * d) as isize - p as isize;
+                                        let xx = (ox * s + kx * d) as isize - p as isize;
+                                        if y < 0 || xx < 0 || y >= h as isize || xx >= w as isize {
+                                            continue;
+                                        }
+                                        let xv = x.plane(b, ci)[y as usize * w + xx as usize];
+                                        want += dy.plane(b, o)[oy * ow + ox] as f64 * xv as f64;
+                                    }
+                                }
+                            }
+                            let got = dw[o * rows + (ci * k + ky) * k + kx] as f64;
+                            assert!(
+                                (got - want).abs() < 1e-3 * (1.0 + want.abs()),
+                                "case {:?}: dW[{o},{ci},{ky},{kx}] = {got}, want {want}",
+                                (n, c, h, w, oc, k, s, p, d)
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The eight-lane dot product equals the f64 sum on lengths around the lane width.
+    #[test]
+    fn lane_dot_matches_f64_sum() {
+        for len in [0, 1, 7, 8, 9, 17, 100] {
+            let a = Tensor::random([1, 1, 1, len.max(1)], 3, -1.0, 1.0).into_data();
+            let b = Tensor::random([1, 1, 1, len.max(1)], 4, -1.0, 1.0).into_data();
+            let want: f64 = (0..len).map(|i| a[i] as f64 * b[i] as f64).sum();
+            let got = dot(&a[..len], &b[..len]) as f64;
+            assert!((got - want).abs() < 1e-5, "len {len}: {got} vs {want}");
+        }
+    }
 }

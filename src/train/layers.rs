@@ -1,7 +1,7 @@
-//! Reverse-mode gradients of the non-convolution ops (BatchNorm, activations, 2×2 max-pool,
+//! Reverse-mode gradients of the non-convolution ops (BatchNorm, activations, max-pool,
 //! nearest/bilinear resize, channel softmax, dropout) and the forward passes that only
-//! training has: BatchNorm with batch statistics, max-pool with its argmax, dropout masks.
-//! Every other forward is the CPU backend's (`crate::backend::cpu::ops`).
+//! training has: BatchNorm with batch statistics, dropout masks. Every other forward is the CPU
+//! backend's (`crate::backend::cpu::ops`, and its `pool::max_pool2d` with the argmax).
 
 use crate::backend::cpu::ops;
 use crate::nn::graph::{Activation, BatchNorm, ResizeMode};
@@ -42,10 +42,9 @@ pub(crate) fn batch_norm_forward(
             batch_stats.then(|| {
                 let (mut s, mut s2) = (0.0f64, 0.0f64);
                 for b in 0..n {
-                    for &v in x.plane(b, ch) {
-                        s += v as f64;
-                        s2 += (v as f64) * (v as f64);
-                    }
+                    let (ps, ps2) = sum_and_squares(x.plane(b, ch));
+                    s += ps;
+                    s2 += ps2;
                 }
                 let m = s / count;
                 (m, (s2 / count - m * m).max(0.0))
@@ -93,6 +92,26 @@ pub(crate) fn batch_norm_forward(
             batch_stats,
         },
     )
+}
+
+/// `(Σ v, Σ v²)` of `xs` in f64, in eight independent lanes (one running sum would keep the
+/// compiler from vectorising the loop).
+fn sum_and_squares(xs: &[f32]) -> (f64, f64) {
+    let (mut s, mut s2) = ([0.0f64; 8], [0.0f64; 8]);
+    let chunks = xs.chunks_exact(8);
+    let (mut ts, mut ts2) = (0.0f64, 0.0f64);
+    for &v in chunks.remainder() {
+        ts += v as f64;
+        ts2 += (v as f64) * (v as f64);
+    }
+    for c in chunks {
+        for i in 0..8 {
+            let v = c[i] as f64;
+            s[i] += v;
+            s2[i] += v * v;
+        }
+    }
+    (s.iter().sum::<f64>() + ts, s2.iter().sum::<f64>() + ts2)
 }
 
 /// BatchNorm gradients: returns `dx` and adds `dγ = Σ dy·x̂`, `dβ = Σ dy` into `dparams`.
@@ -176,36 +195,6 @@ pub(crate) fn activation_backward(act: Activation, x: &Tensor, y: &Tensor, dy: &
         .map(|((&xv, &yv), &g)| g * activation_derivative(act, xv, yv))
         .collect();
     Tensor::new(x.shape(), data).expect("same shape")
-}
-
-/// 2×2 / stride-2 max-pool; returns the output and, per output element, the flat input index
-/// of the maximum (first one on ties, as PyTorch).
-pub(crate) fn max_pool_forward(x: &Tensor) -> (Tensor, Vec<u32>) {
-    let [n, c, h, w] = x.shape();
-    let (oh, ow) = (h / 2, w / 2);
-    let mut y = Tensor::zeros([n, c, oh, ow]);
-    let mut arg = vec![0u32; n * c * oh * ow];
-    y.data_mut()
-        .par_chunks_mut(oh * ow)
-        .zip(arg.par_chunks_mut(oh * ow))
-        .enumerate()
-        .for_each(|(p, (ys, args))| {
-            let base = p * h * w;
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let mut best = base + 2 * oy * w + 2 * ox;
-                    for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
-                        let i = base + (2 * oy + dy) * w + 2 * ox + dx;
-                        if x.data()[i] > x.data()[best] {
-                            best = i;
-                        }
-                    }
-                    ys[oy * ow + ox] = x.data()[best];
-                    args[oy * ow + ox] = best as u32;
-                }
-            }
-        });
-    (y, arg)
 }
 
 /// Max-pool gradient: each output gradient goes to its argmax.

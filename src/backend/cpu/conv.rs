@@ -271,11 +271,11 @@ fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
 
 /// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width,
 /// dilation (tap spacing).
-type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize, usize);
+pub(crate) type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize, usize);
 
 /// Fills `col[k × cols]` (row-major) with the im2col patches of output columns
 /// `col0 .. col0 + cols` of one image/group; `x` holds the group's `icg` input planes.
-fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
+pub(crate) fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
     let ((h, w), (kh, kw), (stride, pad), ow, dil) = geom;
     let icg = x.len() / (h * w);
     for ci in 0..icg {

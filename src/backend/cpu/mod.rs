@@ -6,7 +6,7 @@
 //! last reader) and runs the nodes in order.
 
 pub mod channel_max;
-mod conv;
+pub(crate) mod conv;
 pub mod gating;
 pub mod ops;
 pub mod optimal_transport;
