@@ -511,15 +511,15 @@ mod tests {
 
     /// The tiled weight gradient equals the f64 sum
     /// `dW[o, c, ky, kx] = Σ_b Σ_(oy, ox) dy[b, o, oy, ox] · x[b, c, oy·s + ky·d − p, ox·s + kx·d − p]`
-    /// on odd sizes with several tiles per image (more than the partial sums), stride,
-    /// padding and dilation.
+    /// on odd sizes with several tiles per image (in the first case more tiles than partial
+    /// sums, so a partial sum adds several), stride, padding and dilation.
     #[test]
     fn tiled_weight_gradient_matches_f64_sum() {
         // (n, c, h, w, oc, k, stride, pad, dilation)
         for (n, c, h, w, oc, k, s, p, d) in [
-            (3, 5, 41, 37, 7, 3, 1, 1, 1),
-            (2, 4, 39, 45, 3, 5, 2, 2, 1),
-            (1, 3, 33, 29, 5, 3, 1, 2, 2),
+            (3, 16, 41, 37, 7, 3, 1, 1, 1),
+            (2, 8, 39, 45, 3, 5, 2, 2, 1),
+            (1, 12, 33, 29, 5, 3, 1, 2, 2),
         ] {
             let oh = (h + 2 * p - d * (k - 1) - 1) / s + 1;
             let ow = (w + 2 * p - d * (k - 1) - 1) / s + 1;
