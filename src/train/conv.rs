@@ -205,7 +205,7 @@ fn grouped_backward(
     x: &Tensor,
     dy: &Tensor,
     want_dx: bool,
-    mut dw: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
 ) -> Option<Tensor> {
     let [n, cin, h, w] = x.shape();
     let [_, oc, oh, ow] = dy.shape();
@@ -216,7 +216,7 @@ fn grouped_backward(
     if dw.is_none() && !want_dx {
         return None;
     }
-    if let Some(dw) = dw.as_deref_mut() {
+    if let Some(dw) = dw {
         let geom = ((h, w), (g.kh, g.kw), (g.stride, g.pad), ow, g.dilation);
         for gi in 0..groups {
             let blocks: Vec<(&[f32], &[f32])> = (0..n)
