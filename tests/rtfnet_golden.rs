@@ -212,18 +212,7 @@ use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{data, set_formula_weights};
-
-/// The script's `inputs(h, w)`: thermal, rgb.
-fn inputs(h: usize, w: usize) -> Vec<Tensor> {
-    let t = |c: usize, f: f64, p: f64| {
-        let v = (0..c * h * w)
-            .map(|i| (0.5 + 0.5 * (f * i as f64 + p).sin()) as f32)
-            .collect();
-        Tensor::new([1, c, h, w], v).unwrap()
-    };
-    vec![t(1, 0.37, 0.3), t(3, 0.23, 1.7)]
-}
+use common::{data, formula_inputs, set_formula_weights};
 
 fn golden(name: &str) -> Vec<f32> {
     let bytes = std::fs::read(data("rtfnet_golden.safetensors")).unwrap();
@@ -265,7 +254,7 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
         g, formula,
         "loaded state dict differs from the formula weights"
     );
-    let y = run_cpu(&g, &inputs(40, 56));
+    let y = run_cpu(&g, &formula_inputs(40, 56));
     assert_eq!(y.shape(), [1, 1, 40, 56]);
     check("rtfnet tiny vs PyTorch", &y, &golden("tiny"));
 }
@@ -274,7 +263,7 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
 fn full_rtfnet18_with_formula_weights_matches_the_reference() {
     let mut g = ModelKind::RTFNet18.build(&ModelConfig::seeded(0)).unwrap();
     set_formula_weights(&mut g, 1.2);
-    let y = run_cpu(&g, &inputs(32, 32));
+    let y = run_cpu(&g, &formula_inputs(32, 32));
     check("rtfnet18 vs PyTorch", &y, &golden("full"));
 }
 

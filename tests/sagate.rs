@@ -297,7 +297,7 @@ use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{data, gpu, set_formula_weights};
+use common::{data, formula_inputs, gpu, set_formula_weights};
 
 /// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted (the
 /// reference's list, which has each shared downsample under both names, as this graph does),
@@ -319,17 +319,6 @@ fn set_weights(g: &mut Graph) {
         let op = g.nodes[from].op.clone();
         g.nodes[to].op = op;
     }
-}
-
-/// The script's `inputs(h, w)`: thermal, rgb.
-fn inputs(h: usize, w: usize) -> Vec<Tensor> {
-    let t = |c: usize, f: f64, p: f64| {
-        let v = (0..c * h * w)
-            .map(|i| (0.5 + 0.5 * (f * i as f64 + p).sin()) as f32)
-            .collect();
-        Tensor::new([1, c, h, w], v).unwrap()
-    };
-    vec![t(1, 0.37, 0.3), t(3, 0.23, 1.7)]
 }
 
 fn golden(name: &str) -> Vec<f32> {
@@ -371,7 +360,7 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
         formula(ModelKind::SAGate18, Some(vec![16, 16, 32, 32, 16])),
         "loaded state dict differs from the formula weights"
     );
-    let y = run_cpu(&g, &inputs(37, 45));
+    let y = run_cpu(&g, &formula_inputs(37, 45));
     assert_eq!(y[0].shape(), [1, 1, 37, 45]);
     assert_eq!(g.nodes[g.outputs[1]].name, AUX_OUTPUT);
     check("sagate tiny vs PyTorch", &y[0], &golden("tiny_pred"));
@@ -381,11 +370,11 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
 #[test]
 fn full_sagate18_and_sagate34_with_formula_weights_match_the_reference() {
     let g = formula(ModelKind::SAGate18, None);
-    let y = run_cpu(&g, &inputs(35, 29));
+    let y = run_cpu(&g, &formula_inputs(35, 29));
     check("sagate18 vs PyTorch", &y[0], &golden("r18_pred"));
     check("sagate18 aux vs PyTorch", &y[1], &golden("r18_aux"));
     let g = formula(ModelKind::SAGate34, None);
-    let y = run_cpu(&g, &inputs(33, 31));
+    let y = run_cpu(&g, &formula_inputs(33, 31));
     check("sagate34 vs PyTorch", &y[0], &golden("r34_pred"));
 }
 

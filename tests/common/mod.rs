@@ -122,3 +122,16 @@ pub fn set_formula_weights(g: &mut Graph, conv_scale: f64) {
         }
     }
 }
+
+/// The ResNet-model golden scripts' `inputs(h, w)`: a thermal and an RGB image of smooth
+/// sinusoids in [0, 1].
+#[allow(dead_code)] // used by the golden tests only
+pub fn formula_inputs(h: usize, w: usize) -> Vec<Tensor> {
+    let t = |c: usize, f: f64, p: f64| {
+        let v = (0..c * h * w)
+            .map(|i| (0.5 + 0.5 * (f * i as f64 + p).sin()) as f32)
+            .collect();
+        Tensor::new([1, c, h, w], v).expect("sized by shape")
+    };
+    vec![t(1, 0.37, 0.3), t(3, 0.23, 1.7)]
+}
