@@ -54,6 +54,7 @@ fn main() -> fusionseg::Result<()> {
         scale,
         night_fraction: 0.3,
         coast_fraction: arg(9, MaritimeConfig::default().coast_fraction),
+        ..MaritimeConfig::default()
     })?;
     let cal = gen.calibration.clone();
     let pre = cal.homography_rgb_to_thermal()?;

@@ -19,7 +19,7 @@ fn main() -> fusionseg::Result<()> {
         frames: 4,
         scale: 0.125,
         night_fraction: 0.0,
-        coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     };
     let rig = MaritimeGenerator::new(cfg)?;
     let h = rig.true_rgb_to_thermal(0);

@@ -60,7 +60,8 @@ fn run(config: MaritimeConfig, use_patches: bool) -> Vec<(bool, f64, f64)> {
         .collect()
 }
 
-/// Two open-sea trips (one by day, one at night) at 80×64.
+/// Two open-sea trips (one by day, one at night) at 80×64, in clear weather (fog and glare
+/// trips are the demo's: its alignment table shows how they fare).
 fn open_sea() -> MaritimeConfig {
     MaritimeConfig {
         seed: 7,
@@ -69,6 +70,16 @@ fn open_sea() -> MaritimeConfig {
         scale: 0.125,
         night_fraction: 0.3,
         coast_fraction: 0.0,
+        ..clear_weather()
+    }
+}
+
+/// The default data set without fog or glare.
+fn clear_weather() -> MaritimeConfig {
+    MaritimeConfig {
+        fog_fraction: 0.0,
+        glare_fraction: 0.0,
+        ..MaritimeConfig::default()
     }
 }
 
@@ -100,6 +111,7 @@ fn coastal_trip_accumulation_reaches_half_a_pixel() {
             scale: 0.25,
             night_fraction: 0.3,
             coast_fraction: 1.0,
+            ..clear_weather()
         },
         true,
     );

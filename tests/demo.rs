@@ -19,20 +19,17 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
         ..DemoConfig::default()
     };
     let report = run(&cfg).unwrap();
-    assert_eq!(report.tracking.frames, 4);
+    let tracking = report.tracking.as_ref().expect("tracking part ran");
+    assert_eq!(tracking.frames, 4);
     // Table I: four segmentation methods and the silhouette; Table II: each method by the
     // particle filter and by template matching, and Algorithm 1 on the first.
-    assert_eq!(report.tracking.single_sources.len(), 5);
-    assert_eq!(report.tracking.fusion.len(), 9);
+    assert_eq!(tracking.single_sources.len(), 5);
+    assert_eq!(tracking.fusion.len(), 9);
     let detection = report.detection.as_ref().expect("detection part ran");
     assert_eq!(detection.frames, 4);
     assert_eq!(detection.models.len(), 5);
     let text = tables::render(&report);
-    for m in report
-        .tracking
-        .single_sources
-        .iter()
-        .chain(&report.tracking.fusion)
+    for m in tracking.single_sources.iter().chain(&tracking.fusion)
     {
         assert!((0.0..=100.0).contains(&m.dsc) && (0.0..=100.0).contains(&m.iou_star));
         let row = format!(
@@ -81,9 +78,9 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
         "no end-to-end line {line}\n{text}"
     );
     // The CNN is trained: it must beat chance clearly on the instrument frames.
-    assert!(report.tracking.single_sources[0].dsc > 60.0, "{text}");
+    assert!(tracking.single_sources[0].dsc > 60.0, "{text}");
     // One line per seed pattern, each with its verdict.
-    let patterns = tables::tracking_patterns(&report.tracking);
+    let patterns = tables::tracking_patterns(tracking);
     assert_eq!(patterns.len(), 9);
     for p in &patterns {
         assert!(
@@ -91,7 +88,15 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             "{p}\n{text}"
         );
     }
-    let tip = &report.tracking.tips.last().unwrap().1;
+    let patterns = tables::detection_patterns(detection);
+    assert_eq!(patterns.len(), 4);
+    for p in &patterns {
+        assert!(
+            text.contains(p) && (p.contains(": holds —") || p.contains(": DOES NOT HOLD —")),
+            "{p}\n{text}"
+        );
+    }
+    let tip = &tracking.tips.last().unwrap().1;
     assert!(tip.kinematic_px > 0.0 && (0.0..=1.0).contains(&tip.improved_share));
     for f in [
         "report.json",
@@ -133,8 +138,9 @@ fn tracking_only_demo_with_a_weights_file() {
     };
     let report = run(&cfg).unwrap();
     assert!(report.detection.is_none());
-    assert_eq!(report.tracking.frames, 4);
-    assert_eq!(report.tracking.seeds, vec![9, 10]);
+    let tracking = report.tracking.as_ref().expect("tracking part ran");
+    assert_eq!(tracking.frames, 4);
+    assert_eq!(tracking.seeds, vec![9, 10]);
     assert!(!tables::render(&report).contains("Table 5.1"));
     let _ = std::fs::remove_dir_all(&out);
 }
@@ -148,4 +154,16 @@ fn a_demo_with_no_frames_is_an_error() {
     };
     let err = run(&cfg).unwrap_err().to_string();
     assert!(err.contains("at least 1"), "{err}");
+}
+
+#[test]
+fn a_demo_with_neither_part_is_an_error() {
+    let cfg = DemoConfig {
+        tracking: false,
+        detection: false,
+        progress: false,
+        ..DemoConfig::default()
+    };
+    let err = run(&cfg).unwrap_err().to_string();
+    assert!(err.contains("nothing to run"), "{err}");
 }

@@ -37,6 +37,7 @@ fn corrupt_and_unpaired_files_are_reported_and_runs_resume() {
         scale: 0.1,
         night_fraction: 0.0,
         coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })
     .unwrap();
     gen.write(&data, &|| ()).unwrap();

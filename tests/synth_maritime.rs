@@ -13,6 +13,7 @@ fn small(seed: u64) -> MaritimeGenerator {
         scale: 0.3,
         night_fraction: 0.5,
         coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })
     .unwrap()
 }
@@ -84,6 +85,7 @@ fn rgb_boxes_map_onto_thermal_boxes_through_residual_and_calibration() {
         scale: 0.5,
         night_fraction: 0.0,
         coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })
     .unwrap();
     let f = g.render(0, 0).unwrap();
@@ -143,6 +145,7 @@ fn coast_fraction_chooses_coastal_trips_and_leaves_the_rest_of_a_trip_alone() {
             scale: 0.25,
             night_fraction: 0.3,
             coast_fraction,
+            ..MaritimeConfig::default()
         })
         .unwrap()
     };
@@ -225,4 +228,194 @@ fn objects_change_the_thermal_image_exactly_inside_the_mask() {
         inside_changed * 10 >= inside * 9,
         "{inside_changed} of {inside} changed"
     );
+}
+
+/// Day trips in clear weather with no crossover: the baseline the weather tests change one
+/// thing of.
+fn day(seed: u64) -> MaritimeConfig {
+    MaritimeConfig {
+        seed,
+        trips: 4,
+        frames: 1,
+        scale: 0.25,
+        night_fraction: 0.0,
+        fog_fraction: 0.0,
+        glare_fraction: 0.0,
+        crossover_fraction: 0.0,
+        ..MaritimeConfig::default()
+    }
+}
+
+/// Per object of frame 0 of `trip`: the mean absolute change it makes inside its thermal box
+/// (counts) and inside its RGB box (0–255, mean over channels), from the frame rendered
+/// without objects (same noise), keyed by object id.
+fn object_contrast(g: &MaritimeGenerator, trip: usize) -> Vec<(u32, f64, f64)> {
+    let with = g.render(trip, 0).unwrap();
+    let mut empty = g.clone();
+    empty.trips[trip].objects.clear();
+    let without = empty.render(trip, 0).unwrap();
+    let mean_change = |bbox: &[f64; 4], diff: &dyn Fn(u32, u32) -> f64| {
+        let [x, y, w, h] = bbox.map(|v| v as u32);
+        let mut sum = 0.0;
+        for yy in y..y + h {
+            for xx in x..x + w {
+                sum += diff(xx, yy);
+            }
+        }
+        sum / (w * h) as f64
+    };
+    let thermal_diff = |x: u32, y: u32| {
+        (with.thermal.get_pixel(x, y).0[0] as f64 - without.thermal.get_pixel(x, y).0[0] as f64)
+            .abs()
+    };
+    let rgb_diff = |x: u32, y: u32| {
+        let (a, b) = (with.rgb.get_pixel(x, y).0, without.rgb.get_pixel(x, y).0);
+        (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0
+    };
+    with.thermal_boxes
+        .iter()
+        .filter_map(|tb| {
+            let rb = with.rgb_boxes.iter().find(|r| r.object_id == tb.object_id)?;
+            Some((
+                tb.object_id,
+                mean_change(&tb.bbox, &thermal_diff),
+                mean_change(&rb.bbox, &rgb_diff),
+            ))
+        })
+        .collect()
+}
+
+/// Sums of the thermal and RGB contrasts of the objects `keep` selects, over every trip, in
+/// the two generators (same objects in both).
+fn contrast_sums(
+    a: &MaritimeGenerator,
+    b: &MaritimeGenerator,
+    keep: impl Fn(usize, u32) -> bool,
+) -> ([f64; 2], [f64; 2], usize) {
+    let (mut sa, mut sb, mut n) = ([0.0; 2], [0.0; 2], 0);
+    for trip in 0..a.trips.len() {
+        let cb = object_contrast(b, trip);
+        for (id, t, r) in object_contrast(a, trip) {
+            let Some(&(_, tb, rb)) = cb.iter().find(|c| c.0 == id) else {
+                continue;
+            };
+            if keep(trip, id) {
+                sa = [sa[0] + t, sa[1] + r];
+                sb = [sb[0] + tb, sb[1] + rb];
+                n += 1;
+            }
+        }
+    }
+    (sa, sb, n)
+}
+
+#[test]
+fn weather_and_crossover_leave_the_geometry_and_the_ground_truth_alone() {
+    let base = MaritimeGenerator::new(day(4)).unwrap();
+    for changed in [
+        MaritimeConfig {
+            fog_fraction: 1.0,
+            ..day(4)
+        },
+        MaritimeConfig {
+            glare_fraction: 1.0,
+            ..day(4)
+        },
+        MaritimeConfig {
+            crossover_fraction: 1.0,
+            ..day(4)
+        },
+    ] {
+        let g = MaritimeGenerator::new(changed).unwrap();
+        for trip in 0..4 {
+            let (a, b) = (base.render(trip, 0).unwrap(), g.render(trip, 0).unwrap());
+            assert_eq!(a.mask, b.mask);
+            assert_eq!(a.thermal_boxes, b.thermal_boxes);
+            assert_eq!(base.trips[trip].residual_params, g.trips[trip].residual_params);
+        }
+    }
+}
+
+#[test]
+fn crossover_objects_vanish_in_thermal_and_stay_in_rgb() {
+    let clear = MaritimeGenerator::new(day(4)).unwrap();
+    let crossed = MaritimeGenerator::new(MaritimeConfig {
+        crossover_fraction: 1.0,
+        ..day(4)
+    })
+    .unwrap();
+    let in_crossover =
+        |trip: usize, id: u32| crossed.trips[trip].objects[id as usize - 1].thermal_visibility < 1.0;
+    let (before, after, n) = contrast_sums(&clear, &crossed, in_crossover);
+    assert!(n >= 3, "only {n} crossover objects in view");
+    assert!(
+        after[0] < 0.3 * before[0],
+        "thermal contrast {} → {} counts",
+        before[0],
+        after[0]
+    );
+    assert_eq!(before[1], after[1], "RGB unchanged");
+}
+
+#[test]
+fn fog_blinds_rgb_and_not_thermal() {
+    let clear = MaritimeGenerator::new(day(5)).unwrap();
+    let fog = MaritimeGenerator::new(MaritimeConfig {
+        fog_fraction: 1.0,
+        ..day(5)
+    })
+    .unwrap();
+    let (before, after, n) = contrast_sums(&clear, &fog, |_, _| true);
+    assert!(n >= 5, "only {n} objects in view");
+    assert!(
+        after[1] < 0.4 * before[1],
+        "RGB contrast {} → {}",
+        before[1],
+        after[1]
+    );
+    assert!(
+        after[0] > 0.6 * before[0],
+        "thermal contrast {} → {} counts",
+        before[0],
+        after[0]
+    );
+}
+
+#[test]
+fn glare_saturates_the_rgb_image_around_the_sun() {
+    let saturated = |g: &MaritimeGenerator| {
+        let (mut sat, mut all) = (0usize, 0usize);
+        for trip in 0..g.trips.len() {
+            let f = g.render(trip, 0).unwrap();
+            sat += f.rgb.pixels().filter(|p| p.0.contains(&255)).count();
+            all += f.rgb.pixels().count();
+        }
+        sat as f64 / all as f64
+    };
+    let clear = saturated(&MaritimeGenerator::new(day(6)).unwrap());
+    let glare = saturated(
+        &MaritimeGenerator::new(MaritimeConfig {
+            glare_fraction: 1.0,
+            ..day(6)
+        })
+        .unwrap(),
+    );
+    assert!(glare > clear + 0.1, "saturated share {clear} → {glare}");
+}
+
+#[test]
+fn weather_fractions_beyond_one_are_an_error() {
+    let e = MaritimeGenerator::new(MaritimeConfig {
+        fog_fraction: 0.6,
+        glare_fraction: 0.6,
+        ..MaritimeConfig::default()
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("fog_fraction"), "{e}");
+    let e = MaritimeGenerator::new(MaritimeConfig {
+        crossover_fraction: -0.1,
+        ..MaritimeConfig::default()
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("crossover_fraction"), "{e}");
 }

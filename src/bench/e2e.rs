@@ -33,7 +33,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         frames: 2,
         scale: 1.0,
         night_fraction: 0.0,
-        coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })?;
     let pair = mgen.render(0, 0)?;
     let rgb = Raster::from_dynamic(&image::DynamicImage::ImageRgb8(pair.rgb));
@@ -115,6 +115,9 @@ fn trip_alignment_row(runs: usize) -> Result<Row> {
         scale: 0.25,
         night_fraction: 0.0,
         coast_fraction: 1.0,
+        fog_fraction: 0.0,
+        glare_fraction: 0.0,
+        ..MaritimeConfig::default()
     })?;
     let pairs: Vec<(Raster, Raster)> = (0..PAIRS)
         .map(|f| {

@@ -25,7 +25,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         frames: 2,
         scale: 1.0,
         night_fraction: 0.0,
-        coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })?;
     let frames: Vec<Plane> = (0..2)
         .map(|f| {

@@ -25,6 +25,7 @@ use crate::metrics::segmentation::{Protocol, SegImage};
 use crate::metrics::sweep::{default_thresholds, sweep};
 use crate::nn::graph::Graph;
 use crate::nn::models::{ModelConfig, ModelKind};
+use crate::synth::maritime_weather::Weather;
 use crate::synth::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};
 use serde::Serialize;
 use std::path::Path;
@@ -36,6 +37,8 @@ pub struct TripAlignmentScore {
     pub trip: usize,
     /// Night trip (RGB nearly dark).
     pub night: bool,
+    /// Fog, glare or clear.
+    pub weather: Weather,
     /// Mean corner error of the calibration pre-alignment alone (thermal px).
     pub prealign_error_px: f64,
     /// Mean corner error after trip accumulation (thermal px).
@@ -124,8 +127,7 @@ pub fn run(
         trips: s.trips,
         frames: s.frames,
         scale: s.scale,
-        night_fraction: 0.3,
-        coast_fraction: 0.7,
+        ..MaritimeConfig::default()
     })?;
     let calib = gen.calibration.clone();
     let prealign = calib.homography_rgb_to_thermal()?;
@@ -164,6 +166,7 @@ pub fn run(
         alignment.push(TripAlignmentScore {
             trip: t,
             night: spec.sea.night,
+            weather: spec.sea.weather,
             prealign_error_px: error(&prealign)?,
             aligned_error_px: error(&est.full)?,
             correspondences: est.correspondences,

@@ -37,7 +37,9 @@ pub struct DemoConfig {
     /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (any
     /// instrument segmentation model `track --weights` accepts).
     pub toolnet: Option<PathBuf>,
-    /// Run the seed 001 part too.
+    /// Run the seed 000 part.
+    pub tracking: bool,
+    /// Run the seed 001 part.
     pub detection: bool,
     /// Maritime trips (seed 001 part); the second one is a night trip.
     pub trips: usize,
@@ -59,6 +61,7 @@ impl Default for DemoConfig {
             tracking_frames: 100,
             difficulty: crate::synth::Difficulty::Normal,
             toolnet: None,
+            tracking: true,
             detection: true,
             trips: 2,
             frames_per_trip: 8,
@@ -73,8 +76,8 @@ impl Default for DemoConfig {
 pub struct DemoReport {
     /// Backend the networks ran on, and why.
     pub backend: String,
-    /// Seed 000 part.
-    pub tracking: tracking::TrackingReport,
+    /// Seed 000 part (when run).
+    pub tracking: Option<tracking::TrackingReport>,
     /// Seed 001 part (when run).
     pub detection: Option<detection::DetectionReport>,
     /// Wall time of the whole run (s).
@@ -117,6 +120,11 @@ pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<()> {
 /// Runs both parts and writes `report.json` beside the figures.
 pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     let start = Instant::now();
+    if !cfg.tracking && !cfg.detection {
+        return Err(Error::Invalid(
+            "demo: nothing to run (neither tracking nor detection)".into(),
+        ));
+    }
     if cfg.tracking_frames == 0
         || cfg.tracking_seeds.is_empty()
         || cfg.trips == 0
@@ -162,7 +170,12 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     } else {
         0
     };
-    let steps = cfg.tracking_frames * cfg.tracking_seeds.len() as u64 + detection_steps;
+    let tracking_steps = if cfg.tracking {
+        cfg.tracking_frames * cfg.tracking_seeds.len() as u64
+    } else {
+        0
+    };
+    let steps = tracking_steps + detection_steps;
     let bar = if cfg.progress {
         ProgressBar::new(steps)
     } else {
@@ -175,17 +188,21 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
     );
     bar.set_message("instrument tracking");
     let tick = || bar.inc(1);
-    let tracking = tracking::run(
-        selection.backend.as_ref(),
-        selection.context.as_ref(),
-        &sources,
-        &methods,
-        cfg.tracking_frames,
-        &cfg.tracking_seeds,
-        cfg.difficulty,
-        Some(&cfg.out_dir),
-        &tick,
-    )?;
+    let tracking = if cfg.tracking {
+        Some(tracking::run(
+            selection.backend.as_ref(),
+            selection.context.as_ref(),
+            &sources,
+            &methods,
+            cfg.tracking_frames,
+            &cfg.tracking_seeds,
+            cfg.difficulty,
+            Some(&cfg.out_dir),
+            &tick,
+        )?)
+    } else {
+        None
+    };
     let detection = if cfg.detection {
         bar.set_message("RGB–thermal detection");
         Some(detection::run(

@@ -197,6 +197,48 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
     s
 }
 
+/// One line per pattern of seed 001 Tables 5.1–5.2, `holds` or `DOES NOT HOLD` with the
+/// numbers: the two-stream WNet-S at least 1 point of IoU above thermal alone (UNet-S) and not
+/// below the four-channel UNet-S4; RGB alone (UNet-S3) at least 10 points below thermal alone;
+/// WNet-S box AP50 at least 30 (the seed's 42.3, Table 5.2).
+pub fn detection_patterns(d: &DetectionReport) -> Vec<String> {
+    let verdict = |ok: bool| if ok { "holds" } else { "DOES NOT HOLD" };
+    let row = |name: &str| d.models.iter().find(|m| m.model == name);
+    let (Some(wnet), Some(four), Some(thermal), Some(rgb)) =
+        (row("WNet-S"), row("UNet-S4"), row("UNet-S"), row("UNet-S3"))
+    else {
+        return vec!["the seed 001 patterns need the WNet-S and UNet-S, -S4, -S3 rows".into()];
+    };
+    let ap50 = 100.0 * wnet.coco.stats[1].max(0.0);
+    vec![
+        format!(
+            "Table 5.1, fusion above thermal alone (seed: WNet-S 33.1 vs UNet-S 30.4 IoU): {} — {:.1} vs {:.1} ({:+.1})",
+            verdict(wnet.iou >= thermal.iou + 1.0),
+            wnet.iou,
+            thermal.iou,
+            wnet.iou - thermal.iou
+        ),
+        format!(
+            "Table 5.1, two encoders not below four input channels (seed: WNet-S 33.1 vs UNet-S4 31.7): {} — {:.1} vs {:.1}",
+            verdict(wnet.iou >= four.iou),
+            wnet.iou,
+            four.iou
+        ),
+        format!(
+            "Table 5.1, RGB alone far below thermal alone (seed: UNet-S3 16.2 vs UNet-S 30.4): {} — {:.1} vs {:.1} ({:+.1})",
+            verdict(rgb.iou <= thermal.iou - 10.0),
+            rgb.iou,
+            thermal.iou,
+            rgb.iou - thermal.iou
+        ),
+        format!(
+            "Table 5.2, WNet-S box AP50 at least 30 (seed: 42.3): {} — {:.1}",
+            verdict(ap50 >= 30.0),
+            ap50
+        ),
+    ]
+}
+
 /// Seed 001 alignment summary and Tables 5.1–5.3.
 pub fn detection_tables(d: &DetectionReport) -> String {
     let mut s = String::new();
@@ -207,15 +249,16 @@ pub fn detection_tables(d: &DetectionReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  {:<6} {:<6} {:>12} {:>12} {:>8} {:>9}",
-        "trip", "light", "calibration", "accumulated", "corr.", "accepted"
+        "  {:<6} {:<6} {:<7} {:>12} {:>12} {:>8} {:>9}",
+        "trip", "light", "weather", "calibration", "accumulated", "corr.", "accepted"
     );
     for a in &d.alignment {
         let _ = writeln!(
             s,
-            "  {:<6} {:<6} {:>12.2} {:>12.2} {:>8} {:>9}",
+            "  {:<6} {:<6} {:<7} {:>12.2} {:>12.2} {:>8} {:>9}",
             a.trip,
             if a.night { "night" } else { "day" },
+            a.weather.name(),
             a.prealign_error_px,
             a.aligned_error_px,
             a.correspondences,
@@ -295,6 +338,10 @@ pub fn detection_tables(d: &DetectionReport) -> String {
         s,
         "  (an area class with no ground truth reports 0 here; pycocotools prints −1)"
     );
+    let _ = writeln!(s, "\nSeed 001 patterns:");
+    for line in detection_patterns(d) {
+        let _ = writeln!(s, "  {line}");
+    }
     let _ = writeln!(s, "\nTable 5.3 — boxes at IoU 0.5 per size class");
     let _ = writeln!(
         s,
@@ -326,7 +373,10 @@ pub fn render(r: &DemoReport) -> String {
     format!(
         "backend: {}\n\n{}\n{}\nwrote {} files; {:.1} s in all\n",
         r.backend,
-        tracking_tables(&r.tracking),
+        r.tracking
+            .as_ref()
+            .map(tracking_tables)
+            .unwrap_or_default(),
         r.detection
             .as_ref()
             .map(detection_tables)

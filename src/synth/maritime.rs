@@ -4,7 +4,9 @@
 //! that the alignment must recover; sky, waves, horizon, haze; boats, buoys, swimmers and
 //! debris from a few pixels to large, hot in thermal and variously visible in RGB; a coastline
 //! with hills and a harbour town on the horizon of most trips; night trips
-//! with an almost dark RGB image; objects drift and waves move from frame to frame.
+//! with an almost dark RGB image; fog, sun glare and thermal crossover
+//! ([`super::maritime_weather`]), so that each modality fails somewhere; objects drift and
+//! waves move from frame to frame.
 //!
 //! Rendering: each camera is a 3×3 map `M` from world directions to its pixels. The thermal
 //! camera is `M_T = K_T · R_T · R_rig(t)`; the RGB camera is rendered as the true rig has it,
@@ -18,6 +20,9 @@ use super::maritime_coast::{background, Coastline};
 use super::maritime_scene::{
     column_offset, hazed, object_radiance, pixel_noise, random_object, FloatingObject, ObjectKind,
     SeaState,
+};
+use super::maritime_weather::{
+    apply_crossover, apply_weather, draw_weather, veiling_glare, Weather, GLARE_EXPOSURE,
 };
 use super::noise::mix64;
 use crate::align::calibration::{Calibration, CameraParams};
@@ -57,6 +62,13 @@ pub struct MaritimeConfig {
     /// Fraction of trips along a coast, with land on the horizon (trip 0 always runs along
     /// one when this is > 0); the others are on the open sea.
     pub coast_fraction: f64,
+    /// Fraction of day trips in fog (RGB blind beyond a few hundred metres).
+    pub fog_fraction: f64,
+    /// Fraction of day trips with a low sun in view (RGB veiled by glare).
+    pub glare_fraction: f64,
+    /// Fraction of day-time buoys and debris in thermal crossover (half as many boats, no
+    /// swimmers): invisible in thermal, seen in RGB.
+    pub crossover_fraction: f64,
 }
 
 impl Default for MaritimeConfig {
@@ -68,6 +80,9 @@ impl Default for MaritimeConfig {
             scale: 1.0,
             night_fraction: 0.3,
             coast_fraction: 0.7,
+            fog_fraction: 0.2,
+            glare_fraction: 0.2,
+            crossover_fraction: 0.5,
         }
     }
 }
@@ -148,12 +163,21 @@ impl MaritimeGenerator {
         for (name, f) in [
             ("night_fraction", config.night_fraction),
             ("coast_fraction", config.coast_fraction),
+            ("fog_fraction", config.fog_fraction),
+            ("glare_fraction", config.glare_fraction),
+            ("crossover_fraction", config.crossover_fraction),
         ] {
             if !(0.0..=1.0).contains(&f) {
                 return Err(Error::Invalid(format!(
                     "maritime: {name} {f} is outside [0, 1]"
                 )));
             }
+        }
+        if config.fog_fraction + config.glare_fraction > 1.0 {
+            return Err(Error::Invalid(format!(
+                "maritime: fog_fraction {} + glare_fraction {} exceed 1",
+                config.fog_fraction, config.glare_fraction
+            )));
         }
         if config.trips == 0 || config.frames == 0 {
             return Err(Error::Invalid(
@@ -205,7 +229,7 @@ impl MaritimeGenerator {
                     trng.random_range(-9.0..9.0) * s,
                 );
                 let centre = ((tw as f64 - 1.0) / 2.0, (th as f64 - 1.0) / 2.0);
-                let sea = SeaState::random(&mut trng, night, trip_seed);
+                let mut sea = SeaState::random(&mut trng, night, trip_seed);
                 let half_fov = (32.0f64 / 2.0).to_radians();
                 // The coast comes from its own stream, so the rest of the trip is the same
                 // with or without one.
@@ -214,9 +238,22 @@ impl MaritimeGenerator {
                     && (i == 0 || crng.random::<f64>() < config.coast_fraction);
                 let coast = has_coast
                     .then(|| Coastline::random(&mut crng, half_fov, sea.visibility, night));
+                // Weather and crossover draw from their own stream too.
+                let mut wrng = StdRng::seed_from_u64(mix64(trip_seed ^ 0x3EA7_4E12));
+                let weather = draw_weather(
+                    &mut wrng,
+                    night,
+                    config.fog_fraction,
+                    config.glare_fraction,
+                );
+                apply_weather(&mut sea, weather, &mut wrng);
                 let n = trng.random_range(3..9);
                 let objects = (0..n)
-                    .map(|k| random_object(&mut trng, k as u32 + 1, half_fov, &sea))
+                    .map(|k| {
+                        let mut o = random_object(&mut trng, k as u32 + 1, half_fov, &sea);
+                        apply_crossover(&mut o, &mut wrng, config.crossover_fraction, night);
+                        o
+                    })
                     .collect();
                 TripSpec {
                     index: i,
@@ -281,13 +318,21 @@ impl MaritimeGenerator {
                 .clamp(0.0, 65535.0) as u16])
         });
         let night = spec.sea.night;
-        let (exposure, read_noise) = if night { (1.4, 2.5) } else { (1.0, 1.2) };
+        let (exposure, read_noise) = match (night, spec.sea.weather) {
+            (true, _) => (1.4, 2.5),
+            (false, Weather::Glare) => (GLARE_EXPOSURE, 1.2),
+            (false, _) => (1.0, 1.2),
+        };
+        let m_r_inv = m_r.inverse();
         let rgb = RgbImage::from_fn(rw, rh, |x, y| {
             let i = (y * rw + x) as usize;
             let c = rgb_view.rgb[i];
+            // Veiling glare is in the optics: it covers objects and background alike.
+            let d = (m_r_inv * DVec3::new(x as f64, y as f64, 1.0)).normalize();
+            let veil = veiling_glare(&spec.sea, d);
             let mut px = [0u8; 3];
             for ch in 0..3 {
-                let lin = (c[ch] * exposure).max(0.0);
+                let lin = ((c[ch] + veil) * exposure).max(0.0);
                 let srgb = 255.0 * lin.powf(1.0 / 2.2);
                 let v = srgb + read_noise * pixel_noise(seed, x, y, fi, 1 + ch as u32);
                 px[ch] = v.round().clamp(0.0, 255.0) as u8;
@@ -358,6 +403,7 @@ impl MaritimeGenerator {
                     "scale": scale,
                     "translation_px": [tr.0, tr.1],
                     "night": spec.sea.night,
+                    "weather": spec.sea.weather.name(),
                     "convention": "thermal_pixel = residual · H_R→T · rgb_pixel (pixel centres at integer coordinates)",
                 }),
             )?;
@@ -569,8 +615,13 @@ fn render_view(trip: &TripSpec, t: f64, m: &DMat3, w: u32, h: u32, pixel_angle: 
                     let a = rel.dot(p.right);
                     let b = -rel.y;
                     if let Some(part) = p.obj.silhouette(a, b) {
-                        let (ot, oc) =
-                            object_radiance(sea, p.obj, part, b / p.obj.height.max(1e-6), col);
+                        let (ot, oc) = object_radiance(
+                            sea,
+                            p.obj,
+                            part,
+                            b / p.obj.height.max(1e-6),
+                            (temp, col),
+                        );
                         let (ht, hc) = hazed(sea, s, ot, oc);
                         temp = ht;
                         col = hc;

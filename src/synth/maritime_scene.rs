@@ -7,6 +7,7 @@
 //! is the plane y = `camera_height`. Objects are planar silhouettes standing on the surface
 //! in a vertical plane facing the camera.
 
+use super::maritime_weather::{Weather, CLEAR_THERMAL_RANGE, FOG_THERMAL_RANGE};
 use super::noise::{hash4, unit, value_noise};
 use glam::DVec3;
 use rand::Rng;
@@ -61,6 +62,9 @@ pub struct FloatingObject {
     pub colours: ([f64; 3], [f64; 3]),
     /// How visible the object is in RGB: 1 = full contrast, 0 = blends into the background.
     pub rgb_visibility: f64,
+    /// The same in thermal: 1 = its own temperature, 0 = the apparent temperature of the
+    /// background behind it (thermal crossover, [`super::maritime_weather::apply_crossover`]).
+    pub thermal_visibility: f64,
     /// Bobbing amplitude (m) and phase.
     pub bob: (f64, f64),
 }
@@ -144,6 +148,8 @@ pub struct SeaState {
     pub visibility: f64,
     /// Night: the RGB camera sees almost nothing.
     pub night: bool,
+    /// Fog, glare or clear ([`super::maritime_weather`]).
+    pub weather: Weather,
     /// Water and air temperatures (°C).
     pub water_temp: f64,
     /// Air temperature near the horizon (°C); the sky gets colder upwards.
@@ -181,6 +187,7 @@ impl SeaState {
             waves,
             visibility: rng.random_range(1500.0..12000.0),
             night,
+            weather: Weather::Clear,
             water_temp: rng.random_range(8.0..22.0),
             air_temp: rng.random_range(0.0..20.0),
             sun: DVec3::new(sun_az.sin(), -sun_el.sin(), sun_az.cos()).normalize(),
@@ -270,10 +277,11 @@ fn sea_or_sky(sea: &SeaState, d: DVec3, t: f64, pixel_angle: f64) -> (f64, [f64;
     } else {
         [0.02, 0.07, 0.10]
     };
-    let glint = if sea.night {
-        0.0
-    } else {
-        refl.dot(sea.sun).max(0.0).powi(300) * 4.0
+    // A low sun in view spreads its glint into a broad glitter path; fog hides the sun.
+    let glint = match (sea.night, sea.weather) {
+        (true, _) | (false, Weather::Fog) => 0.0,
+        (false, Weather::Glare) => refl.dot(sea.sun).max(0.0).powi(40) * 2.5,
+        (false, Weather::Clear) => refl.dot(sea.sun).max(0.0).powi(300) * 4.0,
     };
     let mut rgb = [0.0; 3];
     for c in 0..3 {
@@ -285,6 +293,11 @@ fn sea_or_sky(sea: &SeaState, d: DVec3, t: f64, pixel_angle: f64) -> (f64, [f64;
 /// Sky radiance at `elevation` (sine of the angle above the horizon).
 fn sky(sea: &SeaState, d: DVec3, elevation: f64) -> (f64, [f64; 3]) {
     let e = elevation.clamp(0.0, 1.0);
+    if sea.weather == Weather::Fog && !sea.night {
+        // The fog layer: a flat grey sky radiating near the air temperature.
+        let g = 0.55 + 0.08 * e.powf(0.5);
+        return (sea.air_temp - 8.0 * e.powf(0.6), [g * 0.97, g * 0.99, g]);
+    }
     let thermal = sea.air_temp - 45.0 * e.powf(0.6);
     let rgb = if sea.night {
         let g = 0.01 * (1.0 - e) + 0.002;
@@ -308,7 +321,12 @@ fn sky(sea: &SeaState, d: DVec3, elevation: f64) -> (f64, [f64; 3]) {
 /// Haze: blends towards the horizon radiance with distance.
 fn haze(sea: &SeaState, dist: f64, thermal: f64, rgb: [f64; 3], _elev: f64) -> (f64, [f64; 3]) {
     let f = 1.0 - (-dist / sea.visibility).exp();
-    let ft = 1.0 - (-dist / (sea.visibility * 4.0)).exp();
+    let range = if sea.weather == Weather::Fog {
+        FOG_THERMAL_RANGE
+    } else {
+        CLEAR_THERMAL_RANGE
+    };
+    let ft = 1.0 - (-dist / (sea.visibility * range)).exp();
     let (ht, hr) = sky(sea, DVec3::Z, 0.0);
     let mut out = [0.0; 3];
     for c in 0..3 {
@@ -317,20 +335,25 @@ fn haze(sea: &SeaState, dist: f64, thermal: f64, rgb: [f64; 3], _elev: f64) -> (
     (thermal * (1.0 - ft) + ht * ft, out)
 }
 
-/// Radiance of an object's surface (part 0 body, 1 hot part) seen at distance `dist`:
-/// (thermal °C, RGB), before haze. `b_frac` is the height fraction (for shading).
+/// Radiance of an object's surface (part 0 body, 1 hot part) in front of the background
+/// radiance `background` (thermal °C, RGB): (thermal °C, RGB), before haze. `b_frac` is the
+/// height fraction (for shading). Each modality mixes the object with its background by the
+/// object's visibility in it.
 pub fn object_radiance(
     sea: &SeaState,
     obj: &FloatingObject,
     part: u8,
     b_frac: f64,
-    background_rgb: [f64; 3],
+    background: (f64, [f64; 3]),
 ) -> (f64, [f64; 3]) {
-    let temp = if part == 1 {
+    let (background_thermal, background_rgb) = background;
+    let own = if part == 1 {
         obj.temperature.1
     } else {
         obj.temperature.0
     };
+    let tv = obj.thermal_visibility;
+    let temp = tv * own + (1.0 - tv) * background_thermal;
     let base = if part == 1 {
         obj.colours.1
     } else {
@@ -461,6 +484,7 @@ pub fn random_object(rng: &mut impl Rng, id: u32, half_fov: f64, sea: &SeaState)
         temperature,
         colours: (c0, c1),
         rgb_visibility,
+        thermal_visibility: 1.0,
         bob: (
             if kind == ObjectKind::Boat { 0.05 } else { 0.12 } * rng.random::<f64>(),
             rng.random_range(0.0..std::f64::consts::TAU),

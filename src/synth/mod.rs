@@ -11,6 +11,7 @@ pub mod maritime;
 pub mod maritime_calib;
 pub mod maritime_coast;
 pub mod maritime_scene;
+pub mod maritime_weather;
 pub mod noise;
 
 pub use endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};

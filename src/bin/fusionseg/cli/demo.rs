@@ -31,13 +31,17 @@ pub struct Args {
     #[arg(long)]
     toolnet: Option<PathBuf>,
     /// Run only the seed 000 part (instrument tracking).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "detection_only")]
     tracking_only: bool,
-    /// Maritime trips (every second one at night).
-    #[arg(long, default_value_t = 2)]
+    /// Run only the seed 001 part (RGB–thermal detection).
+    #[arg(long)]
+    detection_only: bool,
+    /// Maritime trips (the second one at night; fog, glare and night as the generator's
+    /// defaults draw them).
+    #[arg(long, default_value_t = DemoConfig::default().trips)]
     trips: usize,
     /// Frame pairs per trip.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = DemoConfig::default().frames_per_trip)]
     trip_frames: usize,
     /// Print the report as JSON instead of tables.
     #[arg(long)]
@@ -54,6 +58,7 @@ pub fn run(a: Args) -> Result<()> {
         tracking_frames: a.frames,
         difficulty: a.difficulty,
         toolnet: a.toolnet,
+        tracking: !a.detection_only,
         detection: !a.tracking_only,
         trips: a.trips,
         frames_per_trip: a.trip_frames,

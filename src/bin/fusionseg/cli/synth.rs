@@ -42,6 +42,16 @@ struct MaritimeArgs {
     /// Fraction of trips along a coast (land on the horizon); the rest are on the open sea.
     #[arg(long, default_value_t = 0.7)]
     coast_fraction: f64,
+    /// Fraction of day trips in fog (RGB blind beyond a few hundred metres, thermal sees on).
+    #[arg(long, default_value_t = 0.2)]
+    fog_fraction: f64,
+    /// Fraction of day trips with a low sun in view (RGB veiled by glare).
+    #[arg(long, default_value_t = 0.2)]
+    glare_fraction: f64,
+    /// Fraction of day-time buoys and debris in thermal crossover (half as many boats):
+    /// invisible in thermal, seen in RGB.
+    #[arg(long, default_value_t = 0.5)]
+    crossover_fraction: f64,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -148,6 +158,9 @@ pub fn run(args: Args) -> Result<()> {
                 scale: a.scale,
                 night_fraction: a.night_fraction,
                 coast_fraction: a.coast_fraction,
+                fog_fraction: a.fog_fraction,
+                glare_fraction: a.glare_fraction,
+                crossover_fraction: a.crossover_fraction,
             })?;
             let pb = progress(a.trips.saturating_mul(a.frames) as u64);
             g.write(&a.out, &|| pb.inc(1))?;
