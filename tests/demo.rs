@@ -29,8 +29,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     assert_eq!(detection.frames, 4);
     assert_eq!(detection.models.len(), 5);
     let text = tables::render(&report);
-    for m in tracking.single_sources.iter().chain(&tracking.fusion)
-    {
+    for m in tracking.single_sources.iter().chain(&tracking.fusion) {
         assert!((0.0..=100.0).contains(&m.dsc) && (0.0..=100.0).contains(&m.iou_star));
         let row = format!(
             "{:>7.2} {:>7.2} {:>7.2} {:>7.2}",

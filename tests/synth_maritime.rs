@@ -270,12 +270,18 @@ fn object_contrast(g: &MaritimeGenerator, trip: usize) -> Vec<(u32, f64, f64)> {
     };
     let rgb_diff = |x: u32, y: u32| {
         let (a, b) = (with.rgb.get_pixel(x, y).0, without.rgb.get_pixel(x, y).0);
-        (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).sum::<f64>() / 3.0
+        (0..3)
+            .map(|c| (a[c] as f64 - b[c] as f64).abs())
+            .sum::<f64>()
+            / 3.0
     };
     with.thermal_boxes
         .iter()
         .filter_map(|tb| {
-            let rb = with.rgb_boxes.iter().find(|r| r.object_id == tb.object_id)?;
+            let rb = with
+                .rgb_boxes
+                .iter()
+                .find(|r| r.object_id == tb.object_id)?;
             Some((
                 tb.object_id,
                 mean_change(&tb.bbox, &thermal_diff),
@@ -331,7 +337,10 @@ fn weather_and_crossover_leave_the_geometry_and_the_ground_truth_alone() {
             let (a, b) = (base.render(trip, 0).unwrap(), g.render(trip, 0).unwrap());
             assert_eq!(a.mask, b.mask);
             assert_eq!(a.thermal_boxes, b.thermal_boxes);
-            assert_eq!(base.trips[trip].residual_params, g.trips[trip].residual_params);
+            assert_eq!(
+                base.trips[trip].residual_params,
+                g.trips[trip].residual_params
+            );
         }
     }
 }
@@ -344,8 +353,9 @@ fn crossover_objects_vanish_in_thermal_and_stay_in_rgb() {
         ..day(4)
     })
     .unwrap();
-    let in_crossover =
-        |trip: usize, id: u32| crossed.trips[trip].objects[id as usize - 1].thermal_visibility < 1.0;
+    let in_crossover = |trip: usize, id: u32| {
+        crossed.trips[trip].objects[id as usize - 1].thermal_visibility < 1.0
+    };
     let (before, after, n) = contrast_sums(&clear, &crossed, in_crossover);
     assert!(n >= 3, "only {n} crossover objects in view");
     assert!(

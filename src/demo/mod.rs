@@ -63,8 +63,8 @@ impl Default for DemoConfig {
             toolnet: None,
             tracking: true,
             detection: true,
-            trips: 2,
-            frames_per_trip: 8,
+            trips: 6,
+            frames_per_trip: 4,
             maritime_scale: 0.25,
             progress: true,
         }

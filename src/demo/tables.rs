@@ -373,10 +373,7 @@ pub fn render(r: &DemoReport) -> String {
     format!(
         "backend: {}\n\n{}\n{}\nwrote {} files; {:.1} s in all\n",
         r.backend,
-        r.tracking
-            .as_ref()
-            .map(tracking_tables)
-            .unwrap_or_default(),
+        r.tracking.as_ref().map(tracking_tables).unwrap_or_default(),
         r.detection
             .as_ref()
             .map(detection_tables)

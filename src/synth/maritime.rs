@@ -80,8 +80,8 @@ impl Default for MaritimeConfig {
             scale: 1.0,
             night_fraction: 0.3,
             coast_fraction: 0.7,
-            fog_fraction: 0.2,
-            glare_fraction: 0.2,
+            fog_fraction: 0.25,
+            glare_fraction: 0.25,
             crossover_fraction: 0.5,
         }
     }
@@ -240,12 +240,8 @@ impl MaritimeGenerator {
                     .then(|| Coastline::random(&mut crng, half_fov, sea.visibility, night));
                 // Weather and crossover draw from their own stream too.
                 let mut wrng = StdRng::seed_from_u64(mix64(trip_seed ^ 0x3EA7_4E12));
-                let weather = draw_weather(
-                    &mut wrng,
-                    night,
-                    config.fog_fraction,
-                    config.glare_fraction,
-                );
+                let weather =
+                    draw_weather(&mut wrng, night, config.fog_fraction, config.glare_fraction);
                 apply_weather(&mut sea, weather, &mut wrng);
                 let n = trng.random_range(3..9);
                 let objects = (0..n)

@@ -144,7 +144,11 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(2);
         let mut sea = SeaState::random(&mut rng, false, 3);
         let forward = DVec3::Z;
-        assert_eq!(veiling_glare(&sea, forward), 0.0, "no veil in clear weather");
+        assert_eq!(
+            veiling_glare(&sea, forward),
+            0.0,
+            "no veil in clear weather"
+        );
         apply_weather(&mut sea, Weather::Glare, &mut rng);
         let el = (-sea.sun.y).asin();
         assert!(el > 0.0 && el < 0.08, "sun elevation {el}");
