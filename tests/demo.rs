@@ -49,6 +49,15 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
             m.model
         );
     }
+    // The IoU by trip condition covers every pair once, and the table prints it.
+    for m in &detection.models {
+        let pairs: usize = m.by_condition.iter().map(|c| c.1).sum();
+        assert_eq!(pairs, detection.frames, "{}", m.model);
+        for (c, _, iou) in &m.by_condition {
+            assert!((0.0..=100.0).contains(iou), "{c} {iou}");
+            assert!(text.contains(&format!(" {iou:>11.2}")), "{c}\n{text}");
+        }
+    }
     // Every other seed-001 architecture is listed with its size and a measured time.
     let listed: Vec<&str> = detection
         .models

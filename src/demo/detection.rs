@@ -68,6 +68,21 @@ pub struct ModelScores {
     pub ms_per_frame: f64,
     /// COCO evaluation of the boxes (thesis area ranges).
     pub coco: CocoSummary,
+    /// Mean IoU (percent) at the same threshold per trip condition present, in
+    /// [`CONDITIONS`] order: (condition, frame pairs, IoU).
+    pub by_condition: Vec<(String, usize, f64)>,
+}
+
+/// The trip conditions Table 5.1 is broken down by: clear day, fog, glare, night.
+pub const CONDITIONS: [&str; 4] = ["clear", "fog", "glare", "night"];
+
+/// The condition of a trip, one of [`CONDITIONS`].
+fn condition(night: bool, weather: Weather) -> &'static str {
+    if night {
+        "night"
+    } else {
+        weather.name()
+    }
 }
 
 /// A Table 5.1 model that ships without weights: its size and its speed on seeded weights,
@@ -135,6 +150,7 @@ pub fn run(
     let mut frames: Vec<Vec<MaritimeFrame>> = Vec::new();
     let mut alignment = Vec::new();
     let mut inputs: Vec<(u64, RgbtTensors, Vec<bool>)> = Vec::new();
+    let mut conditions: Vec<&'static str> = Vec::new();
     let mut estimated: Vec<(u64, RgbtTensors, Vec<bool>)> = Vec::new();
     for (t, spec) in gen.trips.iter().enumerate() {
         let trip: Vec<MaritimeFrame> = (0..s.frames)
@@ -177,6 +193,7 @@ pub fn run(
             let id = gen.image_id(t, f);
             inputs.push((id, prepare(rgb, thermal, &truth, (tw, th))?, gt.clone()));
             estimated.push((id, prepare(rgb, thermal, &est.full, (tw, th))?, gt));
+            conditions.push(condition(spec.sea.night, spec.sea.weather));
         }
         if t == 0 {
             let first = &rasters[0];
@@ -197,6 +214,7 @@ pub fn run(
             *kind,
             graph,
             &inputs,
+            &conditions,
             &gt_coco,
             (*kind == ModelKind::WNetS).then_some(out),
         )?);
@@ -206,7 +224,15 @@ pub fn run(
         .iter()
         .find(|(k, _)| *k == ModelKind::WNetS)
         .ok_or_else(|| Error::Invalid("the detection demo needs WNet-S".into()))?;
-    let mut end_to_end = score_model(backend, *kind, graph, &estimated, &gt_coco, None)?;
+    let mut end_to_end = score_model(
+        backend,
+        *kind,
+        graph,
+        &estimated,
+        &conditions,
+        &gt_coco,
+        None,
+    )?;
     end_to_end.model = format!("{} (estimated alignment)", end_to_end.model);
     let mut timed = Vec::with_capacity(architectures.len());
     for &kind in architectures {
@@ -248,13 +274,16 @@ fn time_architecture(
     })
 }
 
-/// Runs one model on `inputs`, sweeps the threshold, makes boxes and scores them; with
-/// `figures`, writes the threshold sweep (CSV, PNG) and the detection overlays there.
+/// Runs one model on `inputs`, sweeps the threshold, makes boxes and scores them, and
+/// breaks the IoU down by the inputs' `conditions` (one per input); with `figures`, writes
+/// the threshold sweep (CSV, PNG) and the detection overlays there.
+#[allow(clippy::too_many_arguments)]
 fn score_model(
     backend: &dyn Backend,
     kind: ModelKind,
     graph: &Graph,
     inputs: &[(u64, RgbtTensors, Vec<bool>)],
+    conditions: &[&str],
     gt_coco: &crate::metrics::coco::CocoGroundTruth,
     figures: Option<&Path>,
 ) -> Result<ModelScores> {
@@ -290,6 +319,18 @@ fn score_model(
     let sw = sweep(&images, &names, &default_thresholds(), Protocol::Seed001)?;
     let best = sw.best_means().to_vec();
     let threshold = sw.best_threshold();
+    let mut by_condition = Vec::new();
+    for c in CONDITIONS {
+        let picked: Vec<usize> = (0..images.len()).filter(|&i| conditions[i] == c).collect();
+        if picked.is_empty() {
+            continue;
+        }
+        let subset: Vec<SegImage> = picked.iter().map(|&i| images[i]).collect();
+        let subset_names: Vec<String> = picked.iter().map(|&i| names[i].clone()).collect();
+        let at = sweep(&subset, &subset_names, &[threshold], Protocol::Seed001)?;
+        let iou = at.best_means()[Protocol::Seed001.iou_index()];
+        by_condition.push((c.to_string(), picked.len(), 100.0 * iou));
+    }
     let mut dets: Vec<CocoDetection> = Vec::new();
     for (c, (id, _, _)) in confidences.iter().zip(inputs) {
         for d in boxes_from_confidence(c, w, h, threshold, 1)? {
@@ -312,6 +353,7 @@ fn score_model(
         recall: 100.0 * best[4],
         ms_per_frame: watch.median_ms(),
         coco: evaluate_bbox(gt_coco, &dets, AreaRanges::Thesis),
+        by_condition,
     })
 }
 

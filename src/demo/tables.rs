@@ -239,6 +239,26 @@ pub fn detection_patterns(d: &DetectionReport) -> Vec<String> {
     ]
 }
 
+/// Table 5.1's IoU by trip condition (clear day, fog, glare, night), each model at its own
+/// threshold; conditions without frames are left out.
+fn by_condition_table(s: &mut String, d: &DetectionReport) {
+    let Some(first) = d.models.first() else {
+        return;
+    };
+    let _ = write!(s, "  IoU by condition (pairs):");
+    for (c, n, _) in &first.by_condition {
+        let _ = write!(s, " {:>11}", format!("{c} ({n})"));
+    }
+    let _ = writeln!(s);
+    for m in &d.models {
+        let _ = write!(s, "  {:<24} ", m.model);
+        for (_, _, iou) in &m.by_condition {
+            let _ = write!(s, " {iou:>11.2}");
+        }
+        let _ = writeln!(s);
+    }
+}
+
 /// Seed 001 alignment summary and Tables 5.1–5.3.
 pub fn detection_tables(d: &DetectionReport) -> String {
     let mut s = String::new();
@@ -304,6 +324,7 @@ pub fn detection_tables(d: &DetectionReport) -> String {
             );
         }
     }
+    by_condition_table(&mut s, d);
     let e = &d.end_to_end;
     let _ = writeln!(
         s,

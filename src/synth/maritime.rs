@@ -80,8 +80,8 @@ impl Default for MaritimeConfig {
             scale: 1.0,
             night_fraction: 0.3,
             coast_fraction: 0.7,
-            fog_fraction: 0.25,
-            glare_fraction: 0.25,
+            fog_fraction: 0.2,
+            glare_fraction: 0.2,
             crossover_fraction: 0.5,
         }
     }

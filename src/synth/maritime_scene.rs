@@ -7,7 +7,7 @@
 //! is the plane y = `camera_height`. Objects are planar silhouettes standing on the surface
 //! in a vertical plane facing the camera.
 
-use super::maritime_weather::{Weather, CLEAR_THERMAL_RANGE, FOG_THERMAL_RANGE};
+use super::maritime_weather::{Weather, THERMAL_RANGE};
 use super::noise::{hash4, unit, value_noise};
 use glam::DVec3;
 use rand::Rng;
@@ -144,8 +144,11 @@ pub struct SeaState {
     pub camera_height: f64,
     /// Wave components: (amplitude m, wave number kx, kz, phase).
     pub waves: Vec<(f64, f64, f64, f64)>,
-    /// Meteorological visibility (m) for the haze.
+    /// Meteorological visibility (m) for the RGB camera's haze.
     pub visibility: f64,
+    /// Extinction length (m) of the thermal camera's haze: [`THERMAL_RANGE`] times the
+    /// clear-air visibility, which fog does not shorten.
+    pub thermal_visibility: f64,
     /// Night: the RGB camera sees almost nothing.
     pub night: bool,
     /// Fog, glare or clear ([`super::maritime_weather`]).
@@ -182,10 +185,13 @@ impl SeaState {
             .collect();
         let sun_az: f64 = rng.random_range(-0.6..0.6);
         let sun_el: f64 = rng.random_range(0.05..0.6);
+        let camera_height = rng.random_range(6.0..20.0);
+        let visibility = rng.random_range(1500.0..12000.0);
         SeaState {
-            camera_height: rng.random_range(6.0..20.0),
+            camera_height,
             waves,
-            visibility: rng.random_range(1500.0..12000.0),
+            visibility,
+            thermal_visibility: visibility * THERMAL_RANGE,
             night,
             weather: Weather::Clear,
             water_temp: rng.random_range(8.0..22.0),
@@ -293,12 +299,12 @@ fn sea_or_sky(sea: &SeaState, d: DVec3, t: f64, pixel_angle: f64) -> (f64, [f64;
 /// Sky radiance at `elevation` (sine of the angle above the horizon).
 fn sky(sea: &SeaState, d: DVec3, elevation: f64) -> (f64, [f64; 3]) {
     let e = elevation.clamp(0.0, 1.0);
-    if sea.weather == Weather::Fog && !sea.night {
-        // The fog layer: a flat grey sky radiating near the air temperature.
-        let g = 0.55 + 0.08 * e.powf(0.5);
-        return (sea.air_temp - 8.0 * e.powf(0.6), [g * 0.97, g * 0.99, g]);
-    }
     let thermal = sea.air_temp - 45.0 * e.powf(0.6);
+    if sea.weather == Weather::Fog && !sea.night {
+        // The fog layer: a flat grey sky in RGB; long-wave infrared sees through it.
+        let g = 0.55 + 0.08 * e.powf(0.5);
+        return (thermal, [g * 0.97, g * 0.99, g]);
+    }
     let rgb = if sea.night {
         let g = 0.01 * (1.0 - e) + 0.002;
         [g * 0.7, g * 0.8, g]
@@ -321,12 +327,7 @@ fn sky(sea: &SeaState, d: DVec3, elevation: f64) -> (f64, [f64; 3]) {
 /// Haze: blends towards the horizon radiance with distance.
 fn haze(sea: &SeaState, dist: f64, thermal: f64, rgb: [f64; 3], _elev: f64) -> (f64, [f64; 3]) {
     let f = 1.0 - (-dist / sea.visibility).exp();
-    let range = if sea.weather == Weather::Fog {
-        FOG_THERMAL_RANGE
-    } else {
-        CLEAR_THERMAL_RANGE
-    };
-    let ft = 1.0 - (-dist / (sea.visibility * range)).exp();
+    let ft = 1.0 - (-dist / sea.thermal_visibility).exp();
     let (ht, hr) = sky(sea, DVec3::Z, 0.0);
     let mut out = [0.0; 3];
     for c in 0..3 {

@@ -3,7 +3,7 @@
 //! what a second modality is for (§3: features "available in only one of the channels").
 //!
 //! - **Fog** blinds the RGB camera beyond a few hundred metres; long-wave infrared sees through
-//!   it an order of magnitude farther.
+//!   it (its haze keeps the clear-air extinction).
 //! - **Sun glare**: a low sun inside the field of view veils the RGB image (lens flare around
 //!   the sun, a glitter path on the sea under it, the exposure cut for the bright sky), washing
 //!   out whatever floats there; the thermal camera does not see the sun's glitter.
@@ -24,7 +24,7 @@ use serde::Serialize;
 pub enum Weather {
     /// Clear air: the haze of the trip's meteorological visibility only.
     Clear,
-    /// Fog: RGB visibility of 120–500 m; thermal sees [`FOG_THERMAL_RANGE`] times farther.
+    /// Fog: RGB visibility of 120–500 m; the thermal haze stays that of clear air.
     Fog,
     /// A low sun inside the field of view: veiling glare and glitter in RGB.
     Glare,
@@ -41,11 +41,8 @@ impl Weather {
     }
 }
 
-/// How much farther the thermal camera sees than the RGB camera in fog (in clear haze: 4×).
-pub const FOG_THERMAL_RANGE: f64 = 12.0;
-
-/// Thermal extinction length over RGB visibility in clear haze.
-pub const CLEAR_THERMAL_RANGE: f64 = 4.0;
+/// Thermal extinction length over the clear-air (RGB) visibility.
+pub const THERMAL_RANGE: f64 = 4.0;
 
 /// Peak of the veiling glare around a low sun (linear RGB, added to every channel; the
 /// sensor saturates at 1).
@@ -71,8 +68,8 @@ pub fn draw_weather(rng: &mut impl Rng, night: bool, fog: f64, glare: f64) -> We
     }
 }
 
-/// Sets `sea`'s weather and what comes with it: the fog's visibility, or a sun 1–4° above
-/// the horizon within ±14° of the view's centre (inside both cameras' fields of view).
+/// Sets `sea`'s weather and what comes with it: the fog's (RGB) visibility, or a sun 1–4°
+/// above the horizon within ±14° of the view's centre (inside both cameras' fields of view).
 pub fn apply_weather(sea: &mut SeaState, weather: Weather, rng: &mut impl Rng) {
     sea.weather = weather;
     match weather {

@@ -43,10 +43,10 @@ struct MaritimeArgs {
     #[arg(long, default_value_t = 0.7)]
     coast_fraction: f64,
     /// Fraction of day trips in fog (RGB blind beyond a few hundred metres, thermal sees on).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.2)]
     fog_fraction: f64,
     /// Fraction of day trips with a low sun in view (RGB veiled by glare).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.2)]
     glare_fraction: f64,
     /// Fraction of day-time buoys and debris in thermal crossover (half as many boats):
     /// invisible in thermal, seen in RGB.
