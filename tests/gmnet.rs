@@ -117,14 +117,14 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::models::gmnet::BINARY_OUTPUT;
-use fusionseg::nn::models::{load_model, load_model_bytes, ModelConfig, ModelKind};
-use fusionseg::nn::weights::{decode_tensor, to_bytes};
+use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
+use fusionseg::nn::weights::decode_tensor;
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{data, gpu, set_formula_weights};
+use common::{assert_names_all, checkpoint_bytes, data, gpu, load_error, set_formula_weights};
 
 fn golden(name: &str) -> Tensor {
     let bytes = std::fs::read(data("gmnet_golden.safetensors")).unwrap();
@@ -220,45 +220,37 @@ fn another_models_checkpoint_names_missing_and_unexpected_keys() {
     let path = data("gmnet_tiny_pytorch.safetensors");
     let bytes = std::fs::read(&path).unwrap();
     // GMNet18's checkpoint is no GMNet18-1L: the binary head and its attention are unexpected.
-    let e = load_model_bytes(&bytes, &path, Some(ModelKind::GMNet18SingleLoss))
-        .unwrap_err()
-        .to_string();
-    for needle in [
-        "unexpected tensor 'md.block1.0.conv.weight'",
-        "unexpected tensor 'classfier2.0.weight'",
-        "unexpected tensor 'lfe2.conv1.weight'",
-        "unexpected tensor 'decoder2_withoutup.block3.1.running_var'",
-    ] {
-        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
+    assert_names_all(
+        &load_error(&bytes, &path, ModelKind::GMNet18SingleLoss),
+        &[
+            "unexpected tensor 'md.block1.0.conv.weight'",
+            "unexpected tensor 'classfier2.0.weight'",
+            "unexpected tensor 'lfe2.conv1.weight'",
+            "unexpected tensor 'decoder2_withoutup.block3.1.running_var'",
+        ],
+    );
     // Nor an RTFNet18: its decoder is missing, GMNet's fusion unexpected.
-    let e = load_model_bytes(&bytes, &path, Some(ModelKind::RTFNet18))
-        .unwrap_err()
-        .to_string();
-    for needle in [
-        "missing tensor 'output_conv.weight'",
-        "unexpected tensor 'densefuse1.dense.fuse_down_mul.basicconv.0.weight'",
-        "unexpected tensor 'gc3.denseblock.2.cov.2.conv.weight'",
-    ] {
-        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
+    assert_names_all(
+        &load_error(&bytes, &path, ModelKind::RTFNet18),
+        &[
+            "missing tensor 'output_conv.weight'",
+            "unexpected tensor 'densefuse1.dense.fuse_down_mul.basicconv.0.weight'",
+            "unexpected tensor 'gc3.denseblock.2.cov.2.conv.weight'",
+        ],
+    );
     // And a GMNet18-1L checkpoint lacks the binary head for GMNet18.
-    let single = ModelKind::GMNet18SingleLoss
-        .build(&ModelConfig {
-            widths: Some(vec![4, 16, 16, 16, 16]),
-            seed: 1,
-        })
-        .unwrap();
-    let sbytes = to_bytes(&single, &Default::default(), Default::default()).unwrap();
-    let e = load_model_bytes(&sbytes, &path, Some(ModelKind::GMNet18))
-        .unwrap_err()
-        .to_string();
-    for needle in [
-        "missing tensor 'classfier2.0.weight'",
-        "missing tensor 'lfe2.tp.bias'",
-    ] {
-        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
+    let single = checkpoint_bytes(
+        ModelKind::GMNet18SingleLoss,
+        Some(vec![4, 16, 16, 16, 16]),
+        1,
+    );
+    assert_names_all(
+        &load_error(&single, &path, ModelKind::GMNet18),
+        &[
+            "missing tensor 'classfier2.0.weight'",
+            "missing tensor 'lfe2.tp.bias'",
+        ],
+    );
 }
 
 #[test]

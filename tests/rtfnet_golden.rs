@@ -205,14 +205,16 @@
 use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::Backend;
-use fusionseg::nn::models::{load_model, load_model_bytes, ModelConfig, ModelKind};
+use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::decode_tensor;
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{data, formula_inputs, set_formula_weights};
+use common::{
+    assert_names_all, checkpoint_bytes, data, formula_inputs, load_error, set_formula_weights,
+};
 
 fn golden(name: &str) -> Vec<f32> {
     let bytes = std::fs::read(data("rtfnet_golden.safetensors")).unwrap();
@@ -271,26 +273,21 @@ fn full_rtfnet18_with_formula_weights_matches_the_reference() {
 fn another_architectures_checkpoint_names_missing_and_unexpected_keys() {
     let path = data("rtfnet_tiny_pytorch.safetensors");
     let bytes = std::fs::read(&path).unwrap();
-    let e = load_model_bytes(&bytes, &path, Some(ModelKind::WNetS))
-        .unwrap_err()
-        .to_string();
-    for needle in [
-        "missing tensor 'enc_t.0.convs.0.conv.weight'",
-        "unexpected tensor 'deconv1.0.bn1.bias'",
-        "unexpected tensor 'encoder_rgb_conv1.weight'",
-    ] {
-        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
+    assert_names_all(
+        &load_error(&bytes, &path, ModelKind::WNetS),
+        &[
+            "missing tensor 'enc_t.0.convs.0.conv.weight'",
+            "unexpected tensor 'deconv1.0.bn1.bias'",
+            "unexpected tensor 'encoder_rgb_conv1.weight'",
+        ],
+    );
     // And the other way round: a WNet-S checkpoint is no RTFNet18.
-    let wnet = ModelKind::WNetS.build(&ModelConfig::seeded(1)).unwrap();
-    let wbytes =
-        fusionseg::nn::weights::to_bytes(&wnet, &Default::default(), Default::default()).unwrap();
-    let e = load_model_bytes(&wbytes, &path, Some(ModelKind::RTFNet18))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("missing tensor 'encoder_rgb_layer1.0.conv1.weight'")
-            && e.contains("unexpected tensor 'enc_t.0.convs.0.conv.weight'"),
-        "{e}"
+    let wnet = checkpoint_bytes(ModelKind::WNetS, None, 1);
+    assert_names_all(
+        &load_error(&wnet, &path, ModelKind::RTFNet18),
+        &[
+            "missing tensor 'encoder_rgb_layer1.0.conv1.weight'",
+            "unexpected tensor 'enc_t.0.convs.0.conv.weight'",
+        ],
     );
 }

@@ -290,14 +290,16 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::models::sagate::AUX_OUTPUT;
-use fusionseg::nn::models::{load_model, load_model_bytes, ModelConfig, ModelKind};
+use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::{decode_tensor, named_tensors};
 use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{data, formula_inputs, gpu, set_formula_weights};
+use common::{
+    assert_names_all, checkpoint_bytes, data, formula_inputs, gpu, load_error, set_formula_weights,
+};
 
 /// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted (the
 /// reference's list, which has each shared downsample under both names, as this graph does),
@@ -431,35 +433,23 @@ fn parameter_counts_against_table_5_1() {
 fn another_architectures_checkpoint_names_missing_and_unexpected_keys() {
     let path = data("sagate_tiny_pytorch.safetensors");
     let bytes = std::fs::read(&path).unwrap();
-    let e = load_model_bytes(&bytes, &path, Some(ModelKind::RTFNet18))
-        .unwrap_err()
-        .to_string();
-    for needle in [
-        "missing tensor 'encoder_rgb_conv1.weight'",
-        "unexpected tensor 'backbone.conv1.weight'",
-    ] {
-        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
-    }
+    assert_names_all(
+        &load_error(&bytes, &path, ModelKind::RTFNet18),
+        &[
+            "missing tensor 'encoder_rgb_conv1.weight'",
+            "unexpected tensor 'backbone.conv1.weight'",
+        ],
+    );
     // SAGate18's checkpoint is no SAGate18-1L: the auxiliary head is unexpected.
-    let e = load_model_bytes(&bytes, &path, Some(ModelKind::SAGate18SingleLoss))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("unexpected tensor 'head.auxlayer.block.0.weight'"),
-        "{e}"
+    assert_names_all(
+        &load_error(&bytes, &path, ModelKind::SAGate18SingleLoss),
+        &["unexpected tensor 'head.auxlayer.block.0.weight'"],
     );
     // And a SAGate18-1L checkpoint lacks it for SAGate18.
-    let single = ModelKind::SAGate18SingleLoss
-        .build(&ModelConfig::seeded(1))
-        .unwrap();
-    let sbytes =
-        fusionseg::nn::weights::to_bytes(&single, &Default::default(), Default::default()).unwrap();
-    let e = load_model_bytes(&sbytes, &path, Some(ModelKind::SAGate18))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("missing tensor 'head.auxlayer.block.0.weight'"),
-        "{e}"
+    let single = checkpoint_bytes(ModelKind::SAGate18SingleLoss, None, 1);
+    assert_names_all(
+        &load_error(&single, &path, ModelKind::SAGate18),
+        &["missing tensor 'head.auxlayer.block.0.weight'"],
     );
 }
 

@@ -4,7 +4,8 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
-use fusionseg::nn::weights::named_tensors;
+use fusionseg::nn::models::{load_model_bytes, ModelConfig, ModelKind};
+use fusionseg::nn::weights::{named_tensors, to_bytes};
 use fusionseg::nn::Graph;
 use fusionseg::tensor::Shape;
 use fusionseg::Tensor;
@@ -134,4 +135,33 @@ pub fn formula_inputs(h: usize, w: usize) -> Vec<Tensor> {
         Tensor::new([1, c, h, w], v).expect("sized by shape")
     };
     vec![t(1, 0.37, 0.3), t(3, 0.23, 1.7)]
+}
+
+/// The error of loading the checkpoint `bytes` (read from `path`) as `kind`, as text; fails
+/// the test when it loads.
+#[allow(dead_code)] // only the checkpoint tests load other architectures' files
+pub fn load_error(bytes: &[u8], path: &Path, kind: ModelKind) -> String {
+    match load_model_bytes(bytes, path, Some(kind)) {
+        Ok(_) => panic!("{} loaded as {kind}", path.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Asserts that the loading error `e` names every one of `needles` (missing or unexpected
+/// tensors).
+#[allow(dead_code)] // only the checkpoint tests load other architectures' files
+pub fn assert_names_all(e: &str, needles: &[&str]) {
+    for needle in needles {
+        assert!(e.contains(needle), "'{needle}' not in:\n{e}");
+    }
+}
+
+/// The safetensors bytes of `kind` built with `widths` (the model's own when `None`) and
+/// initialisation `seed`: another architecture's checkpoint for the loading tests.
+#[allow(dead_code)] // only the checkpoint tests load other architectures' files
+pub fn checkpoint_bytes(kind: ModelKind, widths: Option<Vec<usize>>, seed: u64) -> Vec<u8> {
+    let g = kind
+        .build(&ModelConfig { widths, seed })
+        .unwrap_or_else(|e| panic!("{kind}: {e}"));
+    to_bytes(&g, &Default::default(), Default::default()).unwrap_or_else(|e| panic!("{kind}: {e}"))
 }
