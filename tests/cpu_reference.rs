@@ -217,6 +217,29 @@ fn conv2d_matches_reference() {
             Activation::None,
         ),
         ("dense tiled", [2, 8, 40, 50], 6, (3, 3), 1, 1, 1, true, lr),
+        // Strided convs read their input split into stride phases.
+        (
+            "dense 3x3 s3 odd",
+            [1, 4, 20, 25],
+            5,
+            (3, 3),
+            3,
+            2,
+            1,
+            true,
+            lr,
+        ),
+        (
+            "dense 5x5 s2 tiled",
+            [2, 16, 61, 83],
+            9,
+            (5, 5),
+            2,
+            2,
+            1,
+            false,
+            lr,
+        ),
         (
             "pointwise",
             [2, 7, 9, 31],
@@ -348,6 +371,9 @@ fn conv_transpose2d_matches_reference() {
         ([1, 3, 8, 11], 4, 3, 1, 1, 0, Activation::None),
         // Wide enough that the GEMM runs in several bands of input rows.
         ([1, 3, 30, 40], 64, 4, 2, 1, 0, Activation::Relu),
+        // The FCAE decoder's 5×5 stride 2, and stride 3 with output padding 2 (odd phases).
+        ([2, 6, 13, 17], 5, 5, 2, 2, 1, Activation::LeakyRelu(0.2)),
+        ([1, 3, 7, 8], 4, 5, 3, 1, 2, Activation::None),
     ];
     for (i, (xs, oc, k, s, p, op, act)) in cases.into_iter().enumerate() {
         let x = Tensor::random(xs, 300 + i as u64, -1.0, 1.0);

@@ -2,9 +2,10 @@
 //! products with `im2col` / `col2im` (PyTorch semantics, zero padding). The forward passes are
 //! the CPU backend's.
 
-use super::gemm::{matmul, Layout};
-use crate::backend::cpu::conv::{im2col_tile, Geometry};
+use crate::backend::cpu::conv::{im2col_tile, Patches};
+use crate::backend::cpu::gemm::{matmul, sgemm, Layout, Strided, Threads};
 use crate::backend::cpu::ops;
+use crate::backend::cpu::phases::{self, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Tensor;
 use rayon::prelude::*;
@@ -34,6 +35,15 @@ impl Window {
     /// Columns of the column matrix (`oh·ow`).
     fn cols(&self) -> usize {
         self.oh * self.ow
+    }
+    /// The im2col window (the stride is the images').
+    fn patches(&self) -> Patches {
+        Patches {
+            kernel: (self.kh, self.kw),
+            pad: self.pad,
+            dilation: self.dilation,
+            ow: self.ow,
+        }
     }
     /// Source pixel of window offset `(ky, kx)` at output `(oy, ox)`, if inside the image.
     #[inline]
@@ -154,6 +164,7 @@ fn pointwise_input_grad(conv: &Conv2d, xs: [usize; 4], dy: &Tensor) -> Tensor {
             Layout::Normal,
             &mut dx.data_mut()[b * cin * p..][..cin * p],
             false,
+            Threads::Auto,
         );
     }
     dx
@@ -217,7 +228,13 @@ fn grouped_backward(
         return None;
     }
     if let Some(dw) = dw {
-        let geom = ((h, w), (g.kh, g.kw), (g.stride, g.pad), ow, g.dilation);
+        let images = Images {
+            c: g.c,
+            h,
+            w,
+            stride: g.stride,
+            patches: g.patches(),
+        };
         for gi in 0..groups {
             let blocks: Vec<(&[f32], &[f32])> = (0..n)
                 .map(|b| {
@@ -227,7 +244,14 @@ fn grouped_backward(
                     )
                 })
                 .collect();
-            add_patch_products(ocg, k, p, geom, &blocks, &mut dw[gi * ocg * k..][..ocg * k]);
+            add_patch_products(
+                ocg,
+                k,
+                p,
+                images,
+                &blocks,
+                &mut dw[gi * ocg * k..][..ocg * k],
+            );
         }
     }
     let mut dx = want_dx.then(|| Tensor::zeros(x.shape()));
@@ -248,6 +272,7 @@ fn grouped_backward(
                     Layout::Normal,
                     &mut cols,
                     false,
+                    Threads::Auto,
                 );
                 let dxg = &mut dx.data_mut()[(b * cin + gi * g.c) * h * w..][..g.c * h * w];
                 col2im(&cols, &g, dxg);
@@ -266,15 +291,27 @@ fn tile_cols(k: usize, p: usize) -> usize {
     (65_536 / k.max(1)).clamp(32, 2048).min(p).max(1)
 }
 
+/// The images a weight gradient reads its patches from: `c` planes of `h×w` under windows
+/// `patches` with stride `stride`.
+#[derive(Clone, Copy, Debug)]
+struct Images {
+    c: usize,
+    h: usize,
+    w: usize,
+    stride: usize,
+    patches: Patches,
+}
+
 /// `dw (m×k) += Σ_b lhs_b · colsᵀ(img_b)` over the `(lhs_b, img_b)` pairs of `blocks`, where
-/// `lhs_b` is `m×p` and `cols(img_b)` the `k×p` im2col matrix of `img_b` with `geom` (the CPU
-/// backend's im2col tiles). Column tiles of every block are shared out over
-/// [`WEIGHT_GRAD_PARTS`] partial sums that run in parallel and are added in a fixed order.
+/// `lhs_b` is `m×p` and `cols(img_b)` the `k×p` im2col matrix of `img_b` (`images`; the CPU
+/// backend's im2col tiles, on the images split by the stride first). Column tiles of every
+/// block are shared out over [`WEIGHT_GRAD_PARTS`] partial sums that run in parallel and are
+/// added in a fixed order.
 fn add_patch_products(
     m: usize,
     k: usize,
     p: usize,
-    geom: Geometry,
+    images: Images,
     blocks: &[(&[f32], &[f32])],
     dw: &mut [f32],
 ) {
@@ -285,30 +322,58 @@ fn add_patch_products(
     if tiles.is_empty() || m == 0 || k == 0 {
         return;
     }
+    let Images {
+        c, h, w, stride, ..
+    } = images;
+    let split = stride > 1;
+    let split_len = if split {
+        phases::split_len(c, h, w, stride)
+    } else {
+        0
+    };
+    let mut split_buf = vec![0.0f32; blocks.len() * split_len];
+    if split {
+        split_buf
+            .par_chunks_mut(split_len)
+            .zip(blocks)
+            .for_each(|(dst, &(_, img))| {
+                phases::split(img, c, (h, w), stride, dst);
+            });
+    }
+    let source = |b: usize| {
+        if split {
+            Phases::from_split(&split_buf[b * split_len..][..split_len], c, (h, w), stride)
+        } else {
+            Phases::whole(blocks[b].1, c, h, w)
+        }
+    };
     let per_part = tiles.len().div_ceil(WEIGHT_GRAD_PARTS);
     let partials: Vec<Vec<f32>> = tiles
         .par_chunks(per_part)
         .map(|part| {
             let mut acc = vec![0.0f32; m * k];
             let mut cols = vec![0.0f32; k * t];
-            let mut lhs = vec![0.0f32; m * t];
             for &(b, c0, len) in part {
-                let (src, img) = blocks[b];
-                im2col_tile(img, geom, c0, len, &mut cols[..k * len]);
-                for r in 0..m {
-                    lhs[r * len..][..len].copy_from_slice(&src[r * p + c0..][..len]);
+                let src = blocks[b].0;
+                im2col_tile(&source(b), images.patches, c0, len, &mut cols[..k * len]);
+                // SAFETY: lhs is columns `c0 .. c0 + len` of the `m×p` block `src` (rows p
+                // apart), rhs the `k×len` tile read transposed, dst this part's own `m×k` sum.
+                unsafe {
+                    sgemm(
+                        m,
+                        k,
+                        len,
+                        Strided::rows(acc.as_mut_ptr(), k),
+                        true,
+                        Strided::rows(src[c0..].as_ptr(), p),
+                        Strided {
+                            ptr: cols.as_ptr(),
+                            rs: 1,
+                            cs: len,
+                        },
+                        Threads::One,
+                    );
                 }
-                matmul(
-                    m,
-                    k,
-                    len,
-                    &lhs[..m * len],
-                    Layout::Normal,
-                    &cols[..k * len],
-                    Layout::Transposed,
-                    &mut acc,
-                    true,
-                );
             }
             acc
         })
@@ -478,7 +543,13 @@ pub(crate) fn conv_transpose2d_backward(
     let g = convt_window(ct, ih, iw, oh, ow);
     let (k, p) = (g.rows(), g.cols());
     if let Some(dw) = dw {
-        let geom = ((oh, ow), (g.kh, g.kw), (g.stride, g.pad), iw, 1);
+        let images = Images {
+            c: oc,
+            h: oh,
+            w: ow,
+            stride: g.stride,
+            patches: g.patches(),
+        };
         let blocks: Vec<(&[f32], &[f32])> = (0..n)
             .map(|b| {
                 (
@@ -487,7 +558,7 @@ pub(crate) fn conv_transpose2d_backward(
                 )
             })
             .collect();
-        add_patch_products(ic, k, p, geom, &blocks, dw);
+        add_patch_products(ic, k, p, images, &blocks, dw);
     }
     want_dx.then(|| {
         let adjoint = Conv2d {
@@ -520,6 +591,7 @@ mod tests {
             (3, 16, 41, 37, 7, 3, 1, 1, 1),
             (2, 8, 39, 45, 3, 5, 2, 2, 1),
             (1, 12, 33, 29, 5, 3, 1, 2, 2),
+            (1, 2, 151, 160, 3, 3, 3, 1, 2),
         ] {
             let oh = (h + 2 * p - d * (k - 1) - 1) / s + 1;
             let ow = (w + 2 * p - d * (k - 1) - 1) / s + 1;
@@ -540,14 +612,19 @@ mod tests {
                 })
                 .collect();
             let mut dw = vec![0.5f32; oc * rows];
-            add_patch_products(
-                oc,
-                rows,
-                q,
-                ((h, w), (k, k), (s, p), ow, d),
-                &blocks,
-                &mut dw,
-            );
+            let images = Images {
+                c,
+                h,
+                w,
+                stride: s,
+                patches: Patches {
+                    kernel: (k, k),
+                    pad: p,
+                    dilation: d,
+                    ow,
+                },
+            };
+            add_patch_products(oc, rows, q, images, &blocks, &mut dw);
             for o in 0..oc {
                 for ci in 0..c {
                     for ky in 0..k {

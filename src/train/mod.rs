@@ -14,7 +14,6 @@ pub mod dcgan_job;
 pub mod fcae;
 pub mod fit;
 mod gating;
-mod gemm;
 mod layers;
 pub mod loss;
 pub mod optim;

@@ -12,9 +12,10 @@
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
+use super::gemm::{sgemm, Strided, Threads};
+use super::phases::{self, shifted_range, tap_phase, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
-use gemm::Parallelism;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -31,6 +32,8 @@ const WHOLE_MAX: usize = 4 << 20;
 #[derive(Debug, Default)]
 pub struct ConvScratch {
     bufs: Vec<Vec<f32>>,
+    /// A strided conv's input split into stride phases (see `phases`).
+    phases: Vec<f32>,
 }
 
 impl ConvScratch {
@@ -40,6 +43,7 @@ impl ConvScratch {
             bufs: (0..rayon::current_num_threads().max(1))
                 .map(|_| Vec::new())
                 .collect(),
+            phases: Vec::new(),
         }
     }
 
@@ -52,6 +56,13 @@ impl ConvScratch {
         };
         for b in &mut self.bufs[..workers] {
             grow(b, need);
+        }
+        if let Strategy::Gemm { direct: false, .. } = Strategy::of(xs, conv, self.bufs.len()) {
+            if conv.stride > 1 {
+                let g = conv.groups;
+                let split = phases::split_len(xs[1] / g, xs[2], xs[3], conv.stride);
+                grow(&mut self.phases, xs[0] * g * split);
+            }
         }
     }
 
@@ -70,11 +81,17 @@ impl ConvScratch {
         let [_, oc, kh, kw] = conv.weight.shape();
         let band = transpose_band_rows(xs, conv);
         grow(&mut self.bufs[0], oc * kh * kw * band * xs[3]);
+        if let Ok((oh, ow)) = conv.output_hw(xs[2], xs[3]) {
+            let s = conv.stride;
+            if s > 1 {
+                grow(&mut self.phases, oc * phases::split_len(1, oh, ow, s));
+            }
+        }
     }
 
     /// Floats held across all buffers.
     pub fn capacity(&self) -> usize {
-        self.bufs.iter().map(Vec::len).sum()
+        self.bufs.iter().map(Vec::len).sum::<usize>() + self.phases.len()
     }
 }
 
@@ -174,49 +191,6 @@ impl SharedMut {
     }
 }
 
-/// `dst[m×n] (row stride dst_rs) = lhs[m×k] (strides lhs_rs, lhs_cs) · rhs[k×n] (row stride
-/// rhs_rs)`; columns of dst and rhs are contiguous.
-///
-/// # Safety
-/// The pointers must address the full strided extents described by the arguments, and `dst`
-/// must not overlap `lhs` or `rhs` nor be written concurrently by anyone else.
-#[allow(clippy::too_many_arguments)]
-unsafe fn sgemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: *mut f32,
-    dst_rs: usize,
-    lhs: *const f32,
-    lhs_rs: usize,
-    lhs_cs: usize,
-    rhs: *const f32,
-    rhs_rs: usize,
-    par: Parallelism,
-) {
-    gemm::gemm(
-        m,
-        n,
-        k,
-        dst,
-        1,
-        dst_rs as isize,
-        false,
-        lhs,
-        lhs_cs as isize,
-        lhs_rs as isize,
-        rhs,
-        1,
-        rhs_rs as isize,
-        0.0,
-        1.0,
-        false,
-        false,
-        false,
-        par,
-    );
-}
-
 /// The `[lo, hi)` range of output positions `o` (of `n_out`) for which
 /// `o·stride + k − pad` falls inside `[0, n_in)`.
 #[inline]
@@ -269,47 +243,54 @@ fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
     }
 }
 
-/// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width,
-/// dilation (tap spacing).
-pub(crate) type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize, usize);
+/// The window of an im2col: kernel size, padding, dilation (tap spacing) and output width; the
+/// stride is that of the [`Phases`] it reads.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Patches {
+    /// Kernel rows and columns.
+    pub kernel: (usize, usize),
+    /// Zero padding on every side.
+    pub pad: usize,
+    /// Spacing of the taps (1 when not dilated).
+    pub dilation: usize,
+    /// Output columns.
+    pub ow: usize,
+}
 
 /// Fills `col[k × cols]` (row-major) with the im2col patches of output columns
-/// `col0 .. col0 + cols` of one image/group; `x` holds the group's `icg` input planes.
-pub(crate) fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
-    let ((h, w), (kh, kw), (stride, pad), ow, dil) = geom;
-    let icg = x.len() / (h * w);
-    for ci in 0..icg {
-        let plane = &x[ci * h * w..(ci + 1) * h * w];
+/// `col0 .. col0 + cols` of one image/group, read from its input planes split by the stride
+/// (`src`), so every row is made of contiguous copies.
+pub(crate) fn im2col_tile(src: &Phases, g: Patches, col0: usize, cols: usize, col: &mut [f32]) {
+    let (kh, kw) = g.kernel;
+    let ow = g.ow;
+    let tap = |k: usize| tap_phase((k * g.dilation) as isize - g.pad as isize, src.s);
+    for ci in 0..src.c {
         for ky in 0..kh {
+            let (ry, qy) = tap(ky);
             for kx in 0..kw {
+                let (rx, qx) = tap(kx);
+                let plane = src.plane(ry, rx, ci);
                 let r = (ci * kh + ky) * kw + kx;
                 let dst = &mut col[r * cols..(r + 1) * cols];
-                let (xlo, xhi) = valid_range(ow, w, stride, kx * dil, pad);
+                let (xlo, xhi) = shifted_range(ow, src.ww, qx);
                 let mut j = 0;
                 while j < cols {
                     let pos = col0 + j;
                     let (oy, ox0) = (pos / ow, pos % ow);
                     let seg = (ow - ox0).min(cols - j);
                     let out = &mut dst[j..j + seg];
-                    let iy = (oy * stride + ky * dil) as isize - pad as isize;
-                    if iy < 0 || iy >= h as isize {
+                    let iy = oy as isize + qy;
+                    if iy < 0 || iy >= src.hh as isize {
                         out.fill(0.0);
                     } else {
-                        let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                        let row = &plane[iy as usize * src.ww..][..src.ww];
                         let a = xlo.clamp(ox0, ox0 + seg);
                         let b = xhi.clamp(a, ox0 + seg);
                         out[..a - ox0].fill(0.0);
                         out[b - ox0..].fill(0.0);
-                        let base = (kx * dil) as isize - pad as isize;
-                        // A tap whose dilated offset misses the row for every output
-                        // (possible when the span exceeds the input) leaves `a == b`.
-                        if stride == 1 && b > a {
-                            let s0 = (a as isize + base) as usize;
-                            out[a - ox0..b - ox0].copy_from_slice(&src[s0..s0 + (b - a)]);
-                        } else if b > a {
-                            for (o, v) in out[a - ox0..b - ox0].iter_mut().enumerate() {
-                                *v = src[(((a + o) * stride) as isize + base) as usize];
-                            }
+                        if b > a {
+                            let s0 = (a as isize + qx) as usize;
+                            out[a - ox0..b - ox0].copy_from_slice(&row[s0..s0 + (b - a)]);
                         }
                     }
                     j += seg;
@@ -359,15 +340,44 @@ pub fn conv2d_into(
     scratch.reserve_conv2d(xs, conv);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
-    let geom = (
-        (h, w),
-        (kh, kw),
-        (conv.stride, conv.padding),
+    let patches = Patches {
+        kernel: (kh, kw),
+        pad: conv.padding,
+        dilation: conv.dilation,
         ow,
-        conv.dilation,
-    );
+    };
     let group_input =
         |b: usize, gi: usize| &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
+    // A strided conv reads its input split into stride phases (see `phases`), one group's at a
+    // time in the scratch.
+    let s = conv.stride;
+    let split = !direct && s > 1;
+    let group_len = if split {
+        phases::split_len(icg, h, w, s)
+    } else {
+        0
+    };
+    if split {
+        scratch.phases[..n * g * group_len]
+            .par_chunks_mut(group_len)
+            .enumerate()
+            .for_each(|(ng, dst)| {
+                phases::split(group_input(ng / g, ng % g), icg, (h, w), s, dst);
+            });
+    }
+    let split_buf = &scratch.phases;
+    let group_phases = |b: usize, gi: usize| {
+        if split {
+            Phases::from_split(
+                &split_buf[(b * g + gi) * group_len..][..group_len],
+                icg,
+                (h, w),
+                s,
+            )
+        } else {
+            Phases::whole(group_input(b, gi), icg, h, w)
+        }
+    };
 
     if tiled {
         let out_ptr = SharedMut(out.as_mut_ptr());
@@ -389,7 +399,7 @@ pub fn conv2d_into(
                     row.copy_from_slice(&xg[ci * h * w + col0..ci * h * w + col0 + cols]);
                 }
             } else {
-                im2col_tile(xg, geom, col0, cols, col);
+                im2col_tile(&group_phases(b, gi), patches, col0, cols, col);
             }
             let stage = &mut stage[..ocg * cols];
             // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
@@ -399,14 +409,11 @@ pub fn conv2d_into(
                     ocg,
                     cols,
                     k,
-                    stage.as_mut_ptr(),
-                    cols,
-                    wt[gi * ocg * k..].as_ptr(),
-                    k,
-                    1,
-                    col.as_ptr(),
-                    cols,
-                    Parallelism::None,
+                    Strided::rows(stage.as_mut_ptr(), cols),
+                    false,
+                    Strided::rows(wt[gi * ocg * k..].as_ptr(), k),
+                    Strided::rows(col.as_ptr(), cols),
+                    Threads::One,
                 );
             }
             for (o, src) in stage.chunks_exact(cols).enumerate() {
@@ -419,7 +426,6 @@ pub fn conv2d_into(
             }
         });
     } else {
-        let threads = rayon::current_num_threads();
         let buf = &mut scratch.bufs[0];
         for ng in 0..n * g {
             let (b, gi) = (ng / g, ng % g);
@@ -427,7 +433,7 @@ pub fn conv2d_into(
             let rhs = if direct {
                 xg
             } else {
-                im2col_tile(xg, geom, 0, ohw, &mut buf[..k * ohw]);
+                im2col_tile(&group_phases(b, gi), patches, 0, ohw, &mut buf[..k * ohw]);
                 &buf[..k * ohw]
             };
             let dst = &mut out[(b * oc + gi * ocg) * ohw..(b * oc + (gi + 1) * ocg) * ohw];
@@ -437,14 +443,11 @@ pub fn conv2d_into(
                     ocg,
                     ohw,
                     k,
-                    dst.as_mut_ptr(),
-                    ohw,
-                    wt[gi * ocg * k..].as_ptr(),
-                    k,
-                    1,
-                    rhs.as_ptr(),
-                    ohw,
-                    Parallelism::Rayon(threads),
+                    Strided::rows(dst.as_mut_ptr(), ohw),
+                    false,
+                    Strided::rows(wt[gi * ocg * k..].as_ptr(), k),
+                    Strided::rows(rhs.as_ptr(), ohw),
+                    Threads::Auto,
                 );
             }
             for (o, row) in dst.chunks_exact_mut(ohw).enumerate() {
@@ -627,14 +630,11 @@ pub fn separable_into(
                 oc,
                 cols,
                 c,
-                stage.as_mut_ptr(),
-                cols,
-                pwt.as_ptr(),
-                c,
-                1,
-                mid.as_ptr(),
-                cols,
-                Parallelism::None,
+                Strided::rows(stage.as_mut_ptr(), cols),
+                false,
+                Strided::rows(pwt.as_ptr(), c),
+                Strided::rows(mid.as_ptr(), cols),
+                Threads::One,
             );
         }
         for (o, src) in stage.chunks_exact(cols).enumerate() {
@@ -865,13 +865,21 @@ pub fn conv_transpose2d_into(
     let rows = oc * kh * kw;
     let band = transpose_band_rows(xs, conv);
     scratch.reserve_conv_transpose2d(xs, conv);
-    let threads = rayon::current_num_threads();
-    // Input columns whose output column is inside the plane, per kx.
-    let xr: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(w, ow, s, kx, p)).collect();
-    out.fill(0.0);
+    // With a stride, the outputs are gathered per stride phase (contiguous adds, see `phases`)
+    // and interleaved at the end; with stride 1 the phase plane is the output plane.
+    let (ohh, oww) = (oh.div_ceil(s), ow.div_ceil(s));
+    let per_channel = s * s * ohh * oww;
+    let tap = |k: usize| tap_phase(k as isize - p as isize, s);
+    let bias = |o: usize| conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
     for b in 0..n {
         let xb = &x[b * ic * hw..(b + 1) * ic * hw];
         let ob = &mut out[b * oc * oh * ow..(b + 1) * oc * oh * ow];
+        let gather: &mut [f32] = if s > 1 {
+            &mut scratch.phases[..oc * per_channel]
+        } else {
+            &mut *ob
+        };
+        gather.fill(0.0);
         for y0 in (0..h).step_by(band) {
             let y1 = (y0 + band).min(h);
             let cols = (y1 - y0) * w;
@@ -884,43 +892,55 @@ pub fn conv_transpose2d_into(
                     rows,
                     cols,
                     ic,
-                    col.as_mut_ptr(),
-                    cols,
-                    conv.weight.data().as_ptr(),
-                    1,
-                    rows,
-                    xb[y0 * w..].as_ptr(),
-                    hw,
-                    Parallelism::Rayon(threads),
+                    Strided::rows(col.as_mut_ptr(), cols),
+                    false,
+                    Strided {
+                        ptr: conv.weight.data().as_ptr(),
+                        rs: 1,
+                        cs: rows,
+                    },
+                    Strided::rows(xb[y0 * w..].as_ptr(), hw),
+                    Threads::Auto,
                 );
             }
             let col = &*col;
-            ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
-                for ky in 0..kh {
-                    for (kx, &(lo, hi)) in xr.iter().enumerate() {
-                        let r = (o * kh + ky) * kw + kx;
-                        let src = &col[r * cols..(r + 1) * cols];
-                        for iy in y0..y1 {
-                            let oy = (iy * s + ky) as isize - p as isize;
-                            if oy < 0 || oy >= oh as isize {
-                                continue;
-                            }
-                            let drow = &mut dst[oy as usize * ow..(oy as usize + 1) * ow];
-                            let srow = &src[(iy - y0) * w..(iy - y0 + 1) * w];
-                            for ix in lo..hi {
-                                drow[ix * s + kx - p] += srow[ix];
+            gather
+                .par_chunks_mut(per_channel)
+                .enumerate()
+                .for_each(|(o, planes)| {
+                    for ky in 0..kh {
+                        let (ry, qy) = tap(ky);
+                        for kx in 0..kw {
+                            let (rx, qx) = tap(kx);
+                            let (lo, hi) = shifted_range(w, oww, qx);
+                            let plane = &mut planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
+                            let r = (o * kh + ky) * kw + kx;
+                            let src = &col[r * cols..(r + 1) * cols];
+                            for iy in y0..y1 {
+                                let yy = iy as isize + qy;
+                                if lo >= hi || yy < 0 || yy >= ohh as isize {
+                                    continue;
+                                }
+                                let srow = &src[(iy - y0) * w..][..w];
+                                let x0 = (lo as isize + qx) as usize;
+                                let drow = &mut plane[yy as usize * oww + x0..][..hi - lo];
+                                for (d, v) in drow.iter_mut().zip(&srow[lo..hi]) {
+                                    *d += v;
+                                }
                             }
                         }
                     }
-                }
-            });
+                });
         }
+        let gathered = &scratch.phases;
         ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
-            epilogue(
-                dst,
-                conv.bias.as_ref().map_or(0.0, |bv| bv[o]),
-                conv.activation,
-            );
+            if s > 1 {
+                let planes = &gathered[o * per_channel..][..per_channel];
+                let phase =
+                    |ry: usize, rx: usize| &planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
+                phases::merge_plane(phase, s, (oh, ow), dst);
+            }
+            epilogue(dst, bias(o), conv.activation);
         });
     }
 }
@@ -1010,9 +1030,11 @@ mod tests {
             };
             let tiled = ConvScratch {
                 bufs: vec![Vec::new()],
+                phases: Vec::new(),
             };
             let whole = ConvScratch {
                 bufs: vec![Vec::new(); 1 << 12],
+                phases: Vec::new(),
             };
             assert!(matches!(
                 Strategy::of(xs, &conv, 1),

@@ -8,8 +8,10 @@
 pub mod channel_max;
 pub(crate) mod conv;
 pub mod gating;
+pub(crate) mod gemm;
 pub mod ops;
 pub mod optimal_transport;
+pub(crate) mod phases;
 mod plan;
 pub mod pool;
 pub mod transformer;
