@@ -1,7 +1,8 @@
 //! The training loop on a tiny hand-built network and toy data: the loss falls, a run resumed
-//! from its checkpoint equals an uninterrupted one, and bad input gives clear errors.
+//! from its checkpoint equals an uninterrupted one, a run does not depend on the thread count,
+//! and bad input gives clear errors.
 
-use fusionseg::nn::graph::{Activation, BatchNorm, Conv2d, Graph, Op};
+use fusionseg::nn::graph::{Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, Op};
 use fusionseg::train::augment::AugmentConfig;
 use fusionseg::train::data::{Dataset, Sample};
 use fusionseg::train::fit::{fit, FitConfig, FitIo, Objective};
@@ -161,6 +162,95 @@ fn resumed_run_equals_uninterrupted_run() {
         .to_string();
     assert!(e.contains("different configuration"), "{e}");
     std::fs::remove_dir_all(dir).ok();
+}
+
+/// 5×5 stride-2 conv → BN → LeakyReLU → 5×5 stride-2 transposed conv (the FCAE's layers), on
+/// inputs large enough for several weight-gradient tiles per image.
+fn strided_net() -> Graph {
+    let mut g = Graph::new();
+    let x = g.input("x", 2);
+    let c = g.push(
+        "enc.conv",
+        Op::Conv2d(Conv2d {
+            weight: Tensor::random([8, 2, 5, 5], 3, -0.2, 0.2),
+            bias: None,
+            stride: 2,
+            padding: 2,
+            groups: 1,
+            activation: Activation::None,
+            dilation: 1,
+        }),
+        vec![x],
+    );
+    let b = g.push(
+        "enc.bn",
+        Op::BatchNorm(BatchNorm {
+            gamma: vec![1.0; 8],
+            beta: vec![0.0; 8],
+            running_mean: vec![0.0; 8],
+            running_var: vec![1.0; 8],
+            eps: 1e-5,
+            momentum: 0.1,
+        }),
+        vec![c],
+    );
+    let a = g.push(
+        "enc.act",
+        Op::Activation(Activation::LeakyRelu(0.2)),
+        vec![b],
+    );
+    let d = g.push(
+        "dec.deconv",
+        Op::ConvTranspose2d(ConvTranspose2d {
+            weight: Tensor::random([8, 1, 5, 5], 4, -0.2, 0.2),
+            bias: Some(vec![0.0]),
+            stride: 2,
+            padding: 2,
+            output_padding: 1,
+            activation: Activation::None,
+        }),
+        vec![a],
+    );
+    g.output(d);
+    g
+}
+
+/// The same run in rayon pools of 1 and 3 threads ends with bit-identical weights and losses:
+/// every parallel reduction has a fixed order.
+#[test]
+fn training_does_not_depend_on_thread_count() {
+    let samples = (0..8)
+        .map(|i| Sample {
+            inputs: vec![Tensor::random([1, 2, 42, 38], 40 + i, 0.0, 1.0)],
+            target: {
+                let mut m = Tensor::random([1, 1, 42, 38], 60 + i, 0.0, 1.0);
+                m.data_mut()
+                    .iter_mut()
+                    .for_each(|v| *v = (*v > 0.7) as u8 as f32);
+                m
+            },
+            group: i as usize,
+        })
+        .collect();
+    let data = Dataset::new("strided", samples, true).unwrap();
+    let mut cfg = config(2);
+    cfg.max_norm = None;
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| fit(strided_net(), &data, None, &cfg, &FitIo::default()).unwrap())
+    };
+    let (one, three) = (run(1), run(3));
+    assert_eq!(
+        one.last, three.last,
+        "weights differ between 1 and 3 threads"
+    );
+    let losses = |o: &fusionseg::train::fit::FitOutcome| -> Vec<f64> {
+        o.progress.history.iter().map(|r| r.train_loss).collect()
+    };
+    assert_eq!(losses(&one), losses(&three));
 }
 
 #[test]

@@ -330,7 +330,7 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 input_grads[0] = Some(layers::batch_norm_backward(bn, cache, &dy, dp));
             }
             Op::Activation(a) => {
-                input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], &dy));
+                input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], dy));
             }
             Op::Affine { scale, .. } => input_grads[0] = Some(map(&dy, |v| v * scale)),
             Op::MaxPool2x2 => {
@@ -473,7 +473,7 @@ fn split_slots(slots: &mut [Vec<f32>]) -> (Option<&mut [f32]>, Option<&mut [f32]
 /// Gradient through a conv's fused epilogue.
 fn through_epilogue(act: Activation, cache: &Cache, y: &Tensor, dy: Tensor) -> Tensor {
     match cache {
-        Cache::PreActivation(pre) => layers::activation_backward(act, pre, y, &dy),
+        Cache::PreActivation(pre) => layers::activation_backward(act, pre, y, dy),
         _ => dy,
     }
 }

@@ -286,9 +286,10 @@ fn grouped_backward(
 /// order of the additions, and hence the trained weights, is the same on every machine and run.
 const WEIGHT_GRAD_PARTS: usize = 8;
 
-/// Output columns per im2col tile of a weight gradient (about 256 KiB of patches).
+/// Output columns per im2col tile of a weight gradient: about 256 KiB of patches, and at least
+/// 256 so that each product is deep enough to pay for packing its operands.
 fn tile_cols(k: usize, p: usize) -> usize {
-    (65_536 / k.max(1)).clamp(32, 2048).min(p).max(1)
+    (65_536 / k.max(1)).clamp(256, 2048).min(p).max(1)
 }
 
 /// The images a weight gradient reads its patches from: `c` planes of `h×w` under windows

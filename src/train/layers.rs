@@ -114,6 +114,25 @@ fn sum_and_squares(xs: &[f32]) -> (f64, f64) {
     (s.iter().sum::<f64>() + ts, s2.iter().sum::<f64>() + ts2)
 }
 
+/// `(Σ g, Σ g·x)` in f64 (each product rounded to f32 first), in eight independent lanes like
+/// [`sum_and_squares`].
+fn sum_and_dot(g: &[f32], x: &[f32]) -> (f64, f64) {
+    let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
+    let (gc, xc) = (g.chunks_exact(8), x.chunks_exact(8));
+    let (mut ts, mut td) = (0.0f64, 0.0f64);
+    for (&gv, &xv) in gc.remainder().iter().zip(xc.remainder()) {
+        ts += gv as f64;
+        td += (gv * xv) as f64;
+    }
+    for (gs, xs) in gc.zip(xc) {
+        for i in 0..8 {
+            s[i] += gs[i] as f64;
+            d[i] += (gs[i] * xs[i]) as f64;
+        }
+    }
+    (s.iter().sum::<f64>() + ts, d.iter().sum::<f64>() + td)
+}
+
 /// BatchNorm gradients: returns `dx` and adds `dγ = Σ dy·x̂`, `dβ = Σ dy` into `dparams`.
 /// In training mode `dx = γ/σ · (dy − mean(dy) − x̂·mean(dy·x̂))`; in eval mode `dx = γ/σ · dy`.
 pub(crate) fn batch_norm_backward(
@@ -131,10 +150,9 @@ pub(crate) fn batch_norm_backward(
             let (mut sdy, mut sdyx) = (0.0f64, 0.0f64);
             for b in 0..n {
                 let off = (b * c + ch) * hw;
-                for i in off..off + hw {
-                    sdy += dy.data()[i] as f64;
-                    sdyx += (dy.data()[i] * cache.xhat[i]) as f64;
-                }
+                let (ps, pd) = sum_and_dot(&dy.data()[off..][..hw], &cache.xhat[off..][..hw]);
+                sdy += ps;
+                sdyx += pd;
             }
             (sdy, sdyx)
         })
@@ -166,35 +184,32 @@ pub(crate) fn batch_norm_backward(
     dx
 }
 
-/// Derivative of `act` at input `x` with output `y`.
-#[inline]
-fn activation_derivative(act: Activation, x: f32, y: f32) -> f32 {
-    match act {
-        Activation::None => 1.0,
-        Activation::Relu => (x > 0.0) as u8 as f32,
-        Activation::LeakyRelu(a) => {
-            if x >= 0.0 {
-                1.0
-            } else {
-                a
-            }
-        }
-        Activation::Sigmoid => y * (1.0 - y),
-        Activation::Tanh => 1.0 - y * y,
-    }
-}
-
-/// `dx = dy · act'(x)` given the forward input `x` and output `y`.
-pub(crate) fn activation_backward(act: Activation, x: &Tensor, y: &Tensor, dy: &Tensor) -> Tensor {
-    let data = x
-        .data()
-        .par_iter()
-        .zip(y.data())
-        .zip(dy.data())
-        .with_min_len(CHUNK)
-        .map(|((&xv, &yv), &g)| g * activation_derivative(act, xv, yv))
-        .collect();
-    Tensor::new(x.shape(), data).expect("same shape")
+/// `dx = dy · act'(x)` given the forward input `x` and output `y`, computed in place in `dy`
+/// (chunks in parallel, one loop per activation so each vectorises).
+pub(crate) fn activation_backward(
+    act: Activation,
+    x: &Tensor,
+    y: &Tensor,
+    mut dy: Tensor,
+) -> Tensor {
+    dy.data_mut()
+        .par_chunks_mut(CHUNK)
+        .zip(x.data().par_chunks(CHUNK))
+        .zip(y.data().par_chunks(CHUNK))
+        .for_each(|((g, x), y)| match act {
+            Activation::None => {}
+            Activation::Relu => g
+                .iter_mut()
+                .zip(x)
+                .for_each(|(g, &x)| *g *= (x > 0.0) as u8 as f32),
+            Activation::LeakyRelu(a) => g
+                .iter_mut()
+                .zip(x)
+                .for_each(|(g, &x)| *g *= if x >= 0.0 { 1.0 } else { a }),
+            Activation::Sigmoid => g.iter_mut().zip(y).for_each(|(g, &y)| *g *= y * (1.0 - y)),
+            Activation::Tanh => g.iter_mut().zip(y).for_each(|(g, &y)| *g *= 1.0 - y * y),
+        });
+    dy
 }
 
 /// Max-pool gradient: each output gradient goes to its argmax.
@@ -295,4 +310,26 @@ pub(crate) fn dropout_mask(len: usize, keep: f32, seed: u64) -> Vec<f32> {
 pub(crate) fn mul_mask(x: &Tensor, mask: &[f32]) -> Tensor {
     let data = x.data().iter().zip(mask).map(|(a, b)| a * b).collect();
     Tensor::new(x.shape(), data).expect("same shape")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The eight-lane sums equal f64 sums on lengths around the lane width.
+    #[test]
+    fn lane_sums_match_f64() {
+        for len in [0, 1, 7, 8, 9, 23, 100] {
+            let g = Tensor::random([1, 1, 1, len.max(1)], 6, -1.0, 1.0).into_data();
+            let x = Tensor::random([1, 1, 1, len.max(1)], 7, -1.0, 1.0).into_data();
+            let (s, d) = sum_and_dot(&g[..len], &x[..len]);
+            let (s1, s2) = sum_and_squares(&g[..len]);
+            let want_s: f64 = g[..len].iter().map(|&v| v as f64).sum();
+            let want_d: f64 = (0..len).map(|i| (g[i] * x[i]) as f64).sum();
+            let want_s2: f64 = g[..len].iter().map(|&v| v as f64 * v as f64).sum();
+            for (got, want) in [(s, want_s), (d, want_d), (s1, want_s), (s2, want_s2)] {
+                assert!((got - want).abs() < 1e-12, "len {len}: {got} vs {want}");
+            }
+        }
+    }
 }
