@@ -6,6 +6,7 @@
 use crate::bilinear::sample_zero_padded;
 use crate::tensor::Tensor;
 use rand::{Rng, RngCore};
+use rayon::prelude::*;
 
 /// Ranges of the random transform.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -110,15 +111,18 @@ impl Transform {
         let [n, c, h, w] = x.shape();
         let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
         let mut out = Tensor::zeros(x.shape());
-        for p in 0..n * c {
-            let src = &x.data()[p * h * w..][..h * w];
-            let dst = &mut out.data_mut()[p * h * w..][..h * w];
-            for y in 0..h {
-                for xx in 0..w {
+        // Rows in parallel: each output pixel depends only on the transform and its plane.
+        out.data_mut()
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(row, dst)| {
+                let (p, y) = (row / h, row % h);
+                let src = &x.data()[p * h * w..][..h * w];
+                for (xx, d) in dst.iter_mut().enumerate() {
                     let (dx, dy) = (xx as f32 - cx, y as f32 - cy);
                     let sx = self.a[0] * dx + self.a[1] * dy + cx + self.t[0];
                     let sy = self.a[2] * dx + self.a[3] * dy + cy + self.t[1];
-                    dst[y * w + xx] = if smooth {
+                    *d = if smooth {
                         sample_zero_padded(src, w, h, sx as f64, sy as f64)
                     } else {
                         let (ix, iy) = (sx.round(), sy.round());
@@ -129,8 +133,8 @@ impl Transform {
                         }
                     };
                 }
-            }
-        }
+            });
+        debug_assert_eq!(out.len(), n * c * h * w);
         out
     }
 }

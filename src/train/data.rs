@@ -101,10 +101,21 @@ impl Dataset {
                 Some((cfg, rng)) => Transform::random(cfg, w, h, &mut **rng),
                 None => Transform::identity(),
             };
+            let mut moved = Vec::with_capacity(s.inputs.len());
             for (k, x) in s.inputs.iter().enumerate() {
-                inputs[k].extend_from_slice(t.apply(x, true).data());
+                let y = t.apply(x, true);
+                inputs[k].extend_from_slice(y.data());
+                moved.push(y);
             }
-            target.extend_from_slice(t.apply(&s.target, !self.target_is_mask).data());
+            // An auto-encoder's target is its input: resampled the same way, it is the
+            // resampled input (no second pass).
+            let same = (!self.target_is_mask)
+                .then(|| s.inputs.iter().position(|x| *x == s.target))
+                .flatten();
+            match same {
+                Some(k) => target.extend_from_slice(moved[k].data()),
+                None => target.extend_from_slice(t.apply(&s.target, !self.target_is_mask).data()),
+            }
         }
         let b = idx.len();
         let inputs = s0
@@ -164,6 +175,38 @@ mod tests {
             inputs: vec![Tensor::random([1, 3, h, w], group as u64, 0.0, 1.0)],
             target: Tensor::zeros([1, 1, h, w]),
             group,
+        }
+    }
+
+    /// An auto-encoder batch (target = input) gets the same augmented images as target and
+    /// input, equal to resampling the target separately.
+    #[test]
+    fn augmented_autoencoder_target_is_the_augmented_input() {
+        use crate::train::augment::{AugmentConfig, Transform};
+        use rand::SeedableRng;
+        let frames: Vec<Sample> = (0..2)
+            .map(|i| {
+                let f = Tensor::random([1, 3, 9, 11], 30 + i, 0.0, 1.0);
+                Sample {
+                    inputs: vec![f.clone()],
+                    target: f,
+                    group: i as usize,
+                }
+            })
+            .collect();
+        let d = Dataset::new("ae", frames.clone(), false).unwrap();
+        let cfg = AugmentConfig::flip_scale_rotate();
+        let (inputs, target) = d.batch(
+            &[0, 1],
+            Some((&cfg, &mut rand::rngs::StdRng::seed_from_u64(3))),
+        );
+        assert_eq!(inputs[0], target);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        for (b, f) in frames.iter().enumerate() {
+            let t = Transform::random(&cfg, 11, 9, &mut rng);
+            assert_ne!(t, Transform::identity());
+            let want = t.apply(&f.target, true);
+            assert_eq!(&target.data()[b * 297..][..297], want.data());
         }
     }
 
