@@ -1,13 +1,17 @@
 //! Convolution kernels of the CPU backend.
 //!
-//! * Dense, grouped and pointwise convolutions are GEMMs (the `gemm` crate): per image and group,
+//! * Dense, grouped and pointwise convolutions are GEMMs (the `gemm` crate, through
+//!   [`super::gemm`]): per image and group,
 //!   `out[ocg × OH·OW] = W[ocg × icg·kh·kw] · col[icg·kh·kw × OH·OW]`, where `col` is the
 //!   im2col matrix (a 1×1 stride-1 unpadded conv reads the input directly, no im2col). The
 //!   output columns are cut into tiles that the worker threads take one at a time, each with
 //!   its own im2col buffer, so the patches of a tile are still in cache when the GEMM reads them.
+//!   A strided conv first splits its input into stride phases ([`super::phases`]), so every
+//!   im2col row is a contiguous copy.
 //! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
 //!   dilated ones (no model has them) take the im2col path, which handles any dilation.
-//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im.
+//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im (per
+//!   stride phase of the output, so the adds are contiguous, then interleaved).
 //!
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
