@@ -80,16 +80,25 @@ impl ConvScratch {
         }
     }
 
-    /// Grows the first buffer so [`conv_transpose2d_into`] on `xs` allocates nothing.
+    /// Grows the buffers so [`conv_transpose2d_into`] on `xs` allocates nothing.
     pub fn reserve_conv_transpose2d(&mut self, xs: Shape, conv: &ConvTranspose2d) {
-        let [_, oc, kh, kw] = conv.weight.shape();
-        let band = transpose_band_rows(xs, conv);
-        grow(&mut self.bufs[0], oc * kh * kw * band * xs[3]);
-        if let Ok((oh, ow)) = conv.output_hw(xs[2], xs[3]) {
-            let s = conv.stride;
-            if s > 1 {
-                grow(&mut self.phases, oc * phases::split_len(1, oh, ow, s));
-            }
+        let Ok(ohw) = conv.output_hw(xs[2], xs[3]) else {
+            return;
+        };
+        let need = TransposeImage {
+            conv,
+            hw: (xs[2], xs[3]),
+            ohw,
+            band: transpose_band_rows(xs, conv),
+        }
+        .buffer_floats();
+        let workers = if images_in_parallel(xs[0], self.bufs.len()) {
+            self.bufs.len()
+        } else {
+            1
+        };
+        for b in &mut self.bufs[..workers] {
+            grow(b, need);
         }
     }
 
@@ -851,7 +860,9 @@ fn transpose_band_rows(xs: Shape, conv: &ConvTranspose2d) -> usize {
 ///
 /// `out[o, iy·s − p + ky, ix·s − p + kx] += Σ_i x[i, iy, ix] · w[i, o, ky, kx]`: per band of
 /// input rows, one GEMM gives `col[(o, ky, kx) × pixels] = Wᵀ · x`, which is scatter-added into
-/// the output planes (in parallel over output channels).
+/// the output planes. With at least two images per worker the images run in parallel, each on
+/// one thread with its own buffer; otherwise one image at a time, the GEMM and the scatter (over
+/// output channels) in parallel. Every output sums its terms in the same order either way.
 pub fn conv_transpose2d_into(
     x: &[f32],
     xs: Shape,
@@ -860,37 +871,102 @@ pub fn conv_transpose2d_into(
     scratch: &mut ConvScratch,
 ) {
     let [n, ic, h, w] = xs;
-    let [_, oc, kh, kw] = conv.weight.shape();
+    let oc = conv.weight.shape()[1];
     let (oh, ow) = conv
         .output_hw(h, w)
         .expect("conv_transpose2d_into: shapes validated by the caller");
-    let (s, p) = (conv.stride, conv.padding);
-    let hw = h * w;
-    let rows = oc * kh * kw;
-    let band = transpose_band_rows(xs, conv);
     scratch.reserve_conv_transpose2d(xs, conv);
-    // With a stride, the outputs are gathered per stride phase (contiguous adds, see `phases`)
-    // and interleaved at the end; with stride 1 the phase plane is the output plane.
-    let (ohh, oww) = (oh.div_ceil(s), ow.div_ceil(s));
-    let per_channel = s * s * ohh * oww;
-    let tap = |k: usize| tap_phase(k as isize - p as isize, s);
-    let bias = |o: usize| conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
-    for b in 0..n {
-        let xb = &x[b * ic * hw..(b + 1) * ic * hw];
-        let ob = &mut out[b * oc * oh * ow..(b + 1) * oc * oh * ow];
+    let (in_len, out_len) = (ic * h * w, oc * oh * ow);
+    let image = TransposeImage {
+        conv,
+        hw: (h, w),
+        ohw: (oh, ow),
+        band: transpose_band_rows(xs, conv),
+    };
+    if images_in_parallel(n, scratch.bufs.len()) {
+        let out_ptr = SharedMut(out.as_mut_ptr());
+        let next = AtomicUsize::new(0);
+        scratch.bufs.par_iter_mut().for_each(|buf| loop {
+            let b = next.fetch_add(1, Ordering::Relaxed);
+            if b >= n {
+                break;
+            }
+            // SAFETY: image b alone writes its `out_len` outputs, inside `out`.
+            let ob =
+                unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(b * out_len), out_len) };
+            image.run(&x[b * in_len..][..in_len], ob, buf, Threads::One);
+        });
+    } else {
+        for b in 0..n {
+            let ob = &mut out[b * out_len..][..out_len];
+            image.run(
+                &x[b * in_len..][..in_len],
+                ob,
+                &mut scratch.bufs[0],
+                Threads::Auto,
+            );
+        }
+    }
+}
+
+/// Whether [`conv_transpose2d_into`] runs its `n` images in parallel on `workers` threads.
+fn images_in_parallel(n: usize, workers: usize) -> bool {
+    workers > 1 && n >= 2 * workers
+}
+
+/// One image of a transposed convolution (see [`conv_transpose2d_into`]).
+struct TransposeImage<'a> {
+    conv: &'a ConvTranspose2d,
+    /// Input rows and columns.
+    hw: (usize, usize),
+    /// Output rows and columns.
+    ohw: (usize, usize),
+    /// Input rows per GEMM band.
+    band: usize,
+}
+
+impl TransposeImage<'_> {
+    /// Floats of buffer [`Self::run`] needs: the `col` band, then (with a stride) the outputs
+    /// gathered per stride phase.
+    fn buffer_floats(&self) -> usize {
+        let [_, oc, kh, kw] = self.conv.weight.shape();
+        let s = self.conv.stride;
+        let phases = if s > 1 {
+            oc * phases::split_len(1, self.ohw.0, self.ohw.1, s)
+        } else {
+            0
+        };
+        oc * kh * kw * self.band * self.hw.1 + phases
+    }
+
+    /// Writes the outputs `ob` (`oc` planes) of the input image `xb`, using `buf`; `threads`
+    /// says whether the GEMM and the per-channel passes may split over rayon's threads.
+    fn run(&self, xb: &[f32], ob: &mut [f32], buf: &mut Vec<f32>, threads: Threads) {
+        let conv = self.conv;
+        let [ic, oc, kh, kw] = conv.weight.shape();
+        let ((h, w), (oh, ow)) = (self.hw, self.ohw);
+        let (s, p) = (conv.stride, conv.padding);
+        let rows = oc * kh * kw;
+        grow(buf, self.buffer_floats());
+        let (col_buf, gather_buf) = buf.split_at_mut(rows * self.band * w);
+        // With a stride, the outputs are gathered per stride phase (contiguous adds, see
+        // `phases`) and interleaved at the end; with stride 1 the phase plane is the output.
+        let (ohh, oww) = (oh.div_ceil(s), ow.div_ceil(s));
+        let per_channel = s * s * ohh * oww;
+        let tap = |k: usize| tap_phase(k as isize - p as isize, s);
         let gather: &mut [f32] = if s > 1 {
-            &mut scratch.phases[..oc * per_channel]
+            &mut gather_buf[..oc * per_channel]
         } else {
             &mut *ob
         };
         gather.fill(0.0);
-        for y0 in (0..h).step_by(band) {
-            let y1 = (y0 + band).min(h);
+        for y0 in (0..h).step_by(self.band) {
+            let y1 = (y0 + self.band).min(h);
             let cols = (y1 - y0) * w;
-            let col = &mut scratch.bufs[0][..rows * cols];
+            let col = &mut col_buf[..rows * cols];
             // col[rows × cols] = Wᵀ · x_b[:, y0..y1], W viewed as [ic × rows] row-major.
             // SAFETY: col holds rows·cols floats, the weight ic·rows, and x_b's band ic rows
-            // of `cols` values at stride hw; no overlap.
+            // of `cols` values at stride h·w; no overlap.
             unsafe {
                 sgemm(
                     rows,
@@ -903,41 +979,39 @@ pub fn conv_transpose2d_into(
                         rs: 1,
                         cs: rows,
                     },
-                    Strided::rows(xb[y0 * w..].as_ptr(), hw),
-                    Threads::Auto,
+                    Strided::rows(xb[y0 * w..].as_ptr(), h * w),
+                    threads,
                 );
             }
             let col = &*col;
-            gather
-                .par_chunks_mut(per_channel)
-                .enumerate()
-                .for_each(|(o, planes)| {
-                    for ky in 0..kh {
-                        let (ry, qy) = tap(ky);
-                        for kx in 0..kw {
-                            let (rx, qx) = tap(kx);
-                            let (lo, hi) = shifted_range(w, oww, qx);
-                            let plane = &mut planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
-                            let r = (o * kh + ky) * kw + kx;
-                            let src = &col[r * cols..(r + 1) * cols];
-                            for iy in y0..y1 {
-                                let yy = iy as isize + qy;
-                                if lo >= hi || yy < 0 || yy >= ohh as isize {
-                                    continue;
-                                }
-                                let srow = &src[(iy - y0) * w..][..w];
-                                let x0 = (lo as isize + qx) as usize;
-                                let drow = &mut plane[yy as usize * oww + x0..][..hi - lo];
-                                for (d, v) in drow.iter_mut().zip(&srow[lo..hi]) {
-                                    *d += v;
-                                }
+            for_each_chunk(gather, per_channel, threads, |o, planes| {
+                for ky in 0..kh {
+                    let (ry, qy) = tap(ky);
+                    for kx in 0..kw {
+                        let (rx, qx) = tap(kx);
+                        let (lo, hi) = shifted_range(w, oww, qx);
+                        let plane = &mut planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
+                        let r = (o * kh + ky) * kw + kx;
+                        let src = &col[r * cols..(r + 1) * cols];
+                        for iy in y0..y1 {
+                            let yy = iy as isize + qy;
+                            if lo >= hi || yy < 0 || yy >= ohh as isize {
+                                continue;
+                            }
+                            let srow = &src[(iy - y0) * w..][..w];
+                            let x0 = (lo as isize + qx) as usize;
+                            let drow = &mut plane[yy as usize * oww + x0..][..hi - lo];
+                            for (d, v) in drow.iter_mut().zip(&srow[lo..hi]) {
+                                *d += v;
                             }
                         }
                     }
-                });
+                }
+            });
         }
-        let gathered = &scratch.phases;
-        ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
+        let gathered = &*gather_buf;
+        let bias = |o: usize| conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
+        for_each_chunk(ob, oh * ow, threads, |o, dst| {
             if s > 1 {
                 let planes = &gathered[o * per_channel..][..per_channel];
                 let phase =
@@ -946,6 +1020,23 @@ pub fn conv_transpose2d_into(
             }
             epilogue(dst, bias(o), conv.activation);
         });
+    }
+}
+
+/// `f(i, chunk)` for the consecutive `len`-float chunks of `data`, in parallel when `threads`
+/// allows.
+fn for_each_chunk(
+    data: &mut [f32],
+    len: usize,
+    threads: Threads,
+    f: impl Fn(usize, &mut [f32]) + Send + Sync,
+) {
+    match threads {
+        Threads::One => data.chunks_mut(len).enumerate().for_each(|(i, c)| f(i, c)),
+        Threads::Auto => data
+            .par_chunks_mut(len)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c)),
     }
 }
 
@@ -1008,6 +1099,62 @@ mod tests {
             )
             .unwrap();
         }
+    }
+
+    /// Images in parallel (a two-worker scratch, four images) and one image at a time (a
+    /// one-worker scratch) give bit-identical transposed convolutions, with stride 2 and 1 and
+    /// several GEMM bands per image.
+    #[test]
+    fn transposed_conv_paths_are_bit_identical() {
+        // (input, oc, k, stride, padding, output padding)
+        for (i, (xs, oc, k, s, p, op)) in [
+            ([4, 6, 13, 17], 5, 5, 2, 2, 1),
+            ([5, 3, 9, 11], 4, 3, 1, 1, 0),
+            ([4, 3, 70, 41], 64, 4, 2, 1, 0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let x = Tensor::random(xs, 60 + i as u64, -1.0, 1.0);
+            let conv = ConvTranspose2d {
+                weight: Tensor::random([xs[1], oc, k, k], 70 + i as u64, -1.0, 1.0),
+                bias: Some((0..oc).map(|o| o as f32 * 0.1).collect()),
+                stride: s,
+                padding: p,
+                output_padding: op,
+                activation: Activation::LeakyRelu(0.2),
+            };
+            let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
+            assert!(!images_in_parallel(xs[0], 1) && images_in_parallel(xs[0], 2));
+            let outs: Vec<Vec<f32>> = [1, 2]
+                .into_iter()
+                .map(|workers| {
+                    let mut scratch = ConvScratch {
+                        bufs: vec![Vec::new(); workers],
+                        phases: Vec::new(),
+                    };
+                    let mut out = vec![f32::NAN; xs[0] * oc * oh * ow];
+                    conv_transpose2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
+                    out
+                })
+                .collect();
+            assert!(outs[0].iter().all(|v| v.is_finite()));
+            assert_eq!(outs[0], outs[1], "case {i}");
+        }
+        assert!(
+            transpose_band_rows(
+                [4, 3, 70, 41],
+                &ConvTranspose2d {
+                    weight: Tensor::zeros([3, 64, 4, 4]),
+                    bias: None,
+                    stride: 2,
+                    padding: 1,
+                    output_padding: 0,
+                    activation: Activation::None,
+                }
+            ) < 70,
+            "the last case should need several bands"
+        );
     }
 
     /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
