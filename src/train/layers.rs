@@ -79,9 +79,10 @@ pub(crate) fn batch_norm_forward(
         .enumerate()
         .for_each(|(plane, ((ys, xh), xs))| {
             let ch = plane % c;
+            let (m, k, g, b) = (mean[ch], inv_std[ch], bn.gamma[ch], bn.beta[ch]);
             for ((xh, yv), &xv) in xh.iter_mut().zip(ys).zip(xs) {
-                *xh = (xv - mean[ch]) * inv_std[ch];
-                *yv = bn.gamma[ch] * *xh + bn.beta[ch];
+                *xh = (xv - m) * k;
+                *yv = g * *xh + b;
             }
         });
     (
