@@ -158,7 +158,12 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             }
             Op::Resize { mode, .. } => {
                 let [_, _, oh, ow] = shapes[id];
-                (ops::resize(x(0), *mode, oh, ow)?, Cache::None)
+                // A resize to the input's own size is the identity in every mode.
+                if (oh, ow) == (x(0).h(), x(0).w()) {
+                    (x(0).clone(), Cache::None)
+                } else {
+                    (ops::resize(x(0), *mode, oh, ow)?, Cache::None)
+                }
             }
             Op::Concat => {
                 let parts: Vec<&Tensor> = inputs_of.iter().map(|&i| &values[i]).collect();
@@ -340,7 +345,11 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
             }
             Op::Resize { mode, .. } => {
-                input_grads[0] = Some(layers::resize_backward(*mode, &dy, x(0).shape()));
+                input_grads[0] = Some(if dy.shape() == x(0).shape() {
+                    dy
+                } else {
+                    layers::resize_backward(*mode, &dy, x(0).shape())
+                });
             }
             Op::Concat => {
                 let [n, _, h, w] = dy.shape();

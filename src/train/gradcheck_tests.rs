@@ -266,11 +266,17 @@ fn max_pool_odd_size() {
 
 #[test]
 fn resize_nearest_and_bilinear() {
-    for mode in [ResizeMode::Nearest, ResizeMode::Bilinear] {
+    for mode in [
+        ResizeMode::Nearest,
+        ResizeMode::Bilinear,
+        ResizeMode::BilinearAlignCorners,
+    ] {
         for size in [
             SizeRef::Fixed(11, 7),
             SizeRef::Fixed(3, 2),
             SizeRef::Scale(2),
+            // The input's own size: an identity, passed through.
+            SizeRef::Fixed(5, 4),
         ] {
             let g = single(Op::Resize { mode, size }, 2);
             check(
