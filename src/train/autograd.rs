@@ -158,7 +158,12 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             }
             Op::Resize { mode, .. } => {
                 let [_, _, oh, ow] = shapes[id];
-                (ops::resize(x(0), *mode, oh, ow)?, Cache::None)
+                // A resize to the input's own size is the identity in every mode.
+                if (oh, ow) == (x(0).h(), x(0).w()) {
+                    (x(0).clone(), Cache::None)
+                } else {
+                    (ops::resize(x(0), *mode, oh, ow)?, Cache::None)
+                }
             }
             Op::Concat => {
                 let parts: Vec<&Tensor> = inputs_of.iter().map(|&i| &values[i]).collect();
@@ -330,7 +335,7 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 input_grads[0] = Some(layers::batch_norm_backward(bn, cache, &dy, dp));
             }
             Op::Activation(a) => {
-                input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], &dy));
+                input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], dy));
             }
             Op::Affine { scale, .. } => input_grads[0] = Some(map(&dy, |v| v * scale)),
             Op::MaxPool2x2 => {
@@ -340,7 +345,11 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 input_grads[0] = Some(layers::max_pool_backward(arg, &dy, x(0).shape()));
             }
             Op::Resize { mode, .. } => {
-                input_grads[0] = Some(layers::resize_backward(*mode, &dy, x(0).shape()));
+                input_grads[0] = Some(if dy.shape() == x(0).shape() {
+                    dy
+                } else {
+                    layers::resize_backward(*mode, &dy, x(0).shape())
+                });
             }
             Op::Concat => {
                 let [n, _, h, w] = dy.shape();
@@ -473,7 +482,7 @@ fn split_slots(slots: &mut [Vec<f32>]) -> (Option<&mut [f32]>, Option<&mut [f32]
 /// Gradient through a conv's fused epilogue.
 fn through_epilogue(act: Activation, cache: &Cache, y: &Tensor, dy: Tensor) -> Tensor {
     match cache {
-        Cache::PreActivation(pre) => layers::activation_backward(act, pre, y, &dy),
+        Cache::PreActivation(pre) => layers::activation_backward(act, pre, y, dy),
         _ => dy,
     }
 }

@@ -1,20 +1,25 @@
 //! Convolution kernels of the CPU backend.
 //!
-//! * Dense, grouped and pointwise convolutions are GEMMs (the `gemm` crate): per image and group,
+//! * Dense, grouped and pointwise convolutions are GEMMs (the `gemm` crate, through
+//!   [`super::gemm`]): per image and group,
 //!   `out[ocg × OH·OW] = W[ocg × icg·kh·kw] · col[icg·kh·kw × OH·OW]`, where `col` is the
 //!   im2col matrix (a 1×1 stride-1 unpadded conv reads the input directly, no im2col). The
 //!   output columns are cut into tiles that the worker threads take one at a time, each with
 //!   its own im2col buffer, so the patches of a tile are still in cache when the GEMM reads them.
+//!   A strided conv first splits its input into stride phases ([`super::phases`]), so every
+//!   im2col row is a contiguous copy.
 //! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
 //!   dilated ones (no model has them) take the im2col path, which handles any dilation.
-//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im.
+//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im (per
+//!   stride phase of the output, so the adds are contiguous, then interleaved).
 //!
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
+use super::gemm::{sgemm, Strided, Threads};
+use super::phases::{self, shifted_range, tap_phase, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
-use gemm::Parallelism;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -31,6 +36,8 @@ const WHOLE_MAX: usize = 4 << 20;
 #[derive(Debug, Default)]
 pub struct ConvScratch {
     bufs: Vec<Vec<f32>>,
+    /// A strided conv's input split into stride phases (see `phases`).
+    phases: Vec<f32>,
 }
 
 impl ConvScratch {
@@ -40,6 +47,7 @@ impl ConvScratch {
             bufs: (0..rayon::current_num_threads().max(1))
                 .map(|_| Vec::new())
                 .collect(),
+            phases: Vec::new(),
         }
     }
 
@@ -53,6 +61,13 @@ impl ConvScratch {
         for b in &mut self.bufs[..workers] {
             grow(b, need);
         }
+        if let Strategy::Gemm { direct: false, .. } = Strategy::of(xs, conv, self.bufs.len()) {
+            if conv.stride > 1 {
+                let g = conv.groups;
+                let split = phases::split_len(xs[1] / g, xs[2], xs[3], conv.stride);
+                grow(&mut self.phases, xs[0] * g * split);
+            }
+        }
     }
 
     /// Grows every buffer so [`separable_into`] on `xs` allocates nothing.
@@ -65,16 +80,31 @@ impl ConvScratch {
         }
     }
 
-    /// Grows the first buffer so [`conv_transpose2d_into`] on `xs` allocates nothing.
+    /// Grows the buffers so [`conv_transpose2d_into`] on `xs` allocates nothing.
     pub fn reserve_conv_transpose2d(&mut self, xs: Shape, conv: &ConvTranspose2d) {
-        let [_, oc, kh, kw] = conv.weight.shape();
-        let band = transpose_band_rows(xs, conv);
-        grow(&mut self.bufs[0], oc * kh * kw * band * xs[3]);
+        let Ok(ohw) = conv.output_hw(xs[2], xs[3]) else {
+            return;
+        };
+        let need = TransposeImage {
+            conv,
+            hw: (xs[2], xs[3]),
+            ohw,
+            band: transpose_band_rows(xs, conv),
+        }
+        .buffer_floats();
+        let workers = if images_in_parallel(xs[0], self.bufs.len()) {
+            self.bufs.len()
+        } else {
+            1
+        };
+        for b in &mut self.bufs[..workers] {
+            grow(b, need);
+        }
     }
 
     /// Floats held across all buffers.
     pub fn capacity(&self) -> usize {
-        self.bufs.iter().map(Vec::len).sum()
+        self.bufs.iter().map(Vec::len).sum::<usize>() + self.phases.len()
     }
 }
 
@@ -174,49 +204,6 @@ impl SharedMut {
     }
 }
 
-/// `dst[m×n] (row stride dst_rs) = lhs[m×k] (strides lhs_rs, lhs_cs) · rhs[k×n] (row stride
-/// rhs_rs)`; columns of dst and rhs are contiguous.
-///
-/// # Safety
-/// The pointers must address the full strided extents described by the arguments, and `dst`
-/// must not overlap `lhs` or `rhs` nor be written concurrently by anyone else.
-#[allow(clippy::too_many_arguments)]
-unsafe fn sgemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: *mut f32,
-    dst_rs: usize,
-    lhs: *const f32,
-    lhs_rs: usize,
-    lhs_cs: usize,
-    rhs: *const f32,
-    rhs_rs: usize,
-    par: Parallelism,
-) {
-    gemm::gemm(
-        m,
-        n,
-        k,
-        dst,
-        1,
-        dst_rs as isize,
-        false,
-        lhs,
-        lhs_cs as isize,
-        lhs_rs as isize,
-        rhs,
-        1,
-        rhs_rs as isize,
-        0.0,
-        1.0,
-        false,
-        false,
-        false,
-        par,
-    );
-}
-
 /// The `[lo, hi)` range of output positions `o` (of `n_out`) for which
 /// `o·stride + k − pad` falls inside `[0, n_in)`.
 #[inline]
@@ -269,47 +256,54 @@ fn epilogue_copy(dst: &mut [f32], src: &[f32], bias: f32, act: Activation) {
     }
 }
 
-/// Conv geometry for im2col: input `(h, w)`, kernel `(kh, kw)`, `(stride, pad)`, output width,
-/// dilation (tap spacing).
-pub(crate) type Geometry = ((usize, usize), (usize, usize), (usize, usize), usize, usize);
+/// The window of an im2col: kernel size, padding, dilation (tap spacing) and output width; the
+/// stride is that of the [`Phases`] it reads.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Patches {
+    /// Kernel rows and columns.
+    pub kernel: (usize, usize),
+    /// Zero padding on every side.
+    pub pad: usize,
+    /// Spacing of the taps (1 when not dilated).
+    pub dilation: usize,
+    /// Output columns.
+    pub ow: usize,
+}
 
 /// Fills `col[k × cols]` (row-major) with the im2col patches of output columns
-/// `col0 .. col0 + cols` of one image/group; `x` holds the group's `icg` input planes.
-pub(crate) fn im2col_tile(x: &[f32], geom: Geometry, col0: usize, cols: usize, col: &mut [f32]) {
-    let ((h, w), (kh, kw), (stride, pad), ow, dil) = geom;
-    let icg = x.len() / (h * w);
-    for ci in 0..icg {
-        let plane = &x[ci * h * w..(ci + 1) * h * w];
+/// `col0 .. col0 + cols` of one image/group, read from its input planes split by the stride
+/// (`src`), so every row is made of contiguous copies.
+pub(crate) fn im2col_tile(src: &Phases, g: Patches, col0: usize, cols: usize, col: &mut [f32]) {
+    let (kh, kw) = g.kernel;
+    let ow = g.ow;
+    let tap = |k: usize| tap_phase((k * g.dilation) as isize - g.pad as isize, src.s);
+    for ci in 0..src.c {
         for ky in 0..kh {
+            let (ry, qy) = tap(ky);
             for kx in 0..kw {
+                let (rx, qx) = tap(kx);
+                let plane = src.plane(ry, rx, ci);
                 let r = (ci * kh + ky) * kw + kx;
                 let dst = &mut col[r * cols..(r + 1) * cols];
-                let (xlo, xhi) = valid_range(ow, w, stride, kx * dil, pad);
+                let (xlo, xhi) = shifted_range(ow, src.ww, qx);
                 let mut j = 0;
                 while j < cols {
                     let pos = col0 + j;
                     let (oy, ox0) = (pos / ow, pos % ow);
                     let seg = (ow - ox0).min(cols - j);
                     let out = &mut dst[j..j + seg];
-                    let iy = (oy * stride + ky * dil) as isize - pad as isize;
-                    if iy < 0 || iy >= h as isize {
+                    let iy = oy as isize + qy;
+                    if iy < 0 || iy >= src.hh as isize {
                         out.fill(0.0);
                     } else {
-                        let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                        let row = &plane[iy as usize * src.ww..][..src.ww];
                         let a = xlo.clamp(ox0, ox0 + seg);
                         let b = xhi.clamp(a, ox0 + seg);
                         out[..a - ox0].fill(0.0);
                         out[b - ox0..].fill(0.0);
-                        let base = (kx * dil) as isize - pad as isize;
-                        // A tap whose dilated offset misses the row for every output
-                        // (possible when the span exceeds the input) leaves `a == b`.
-                        if stride == 1 && b > a {
-                            let s0 = (a as isize + base) as usize;
-                            out[a - ox0..b - ox0].copy_from_slice(&src[s0..s0 + (b - a)]);
-                        } else if b > a {
-                            for (o, v) in out[a - ox0..b - ox0].iter_mut().enumerate() {
-                                *v = src[(((a + o) * stride) as isize + base) as usize];
-                            }
+                        if b > a {
+                            let s0 = (a as isize + qx) as usize;
+                            out[a - ox0..b - ox0].copy_from_slice(&row[s0..s0 + (b - a)]);
                         }
                     }
                     j += seg;
@@ -359,15 +353,44 @@ pub fn conv2d_into(
     scratch.reserve_conv2d(xs, conv);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
-    let geom = (
-        (h, w),
-        (kh, kw),
-        (conv.stride, conv.padding),
+    let patches = Patches {
+        kernel: (kh, kw),
+        pad: conv.padding,
+        dilation: conv.dilation,
         ow,
-        conv.dilation,
-    );
+    };
     let group_input =
         |b: usize, gi: usize| &x[(b * ic + gi * icg) * h * w..(b * ic + (gi + 1) * icg) * h * w];
+    // A strided conv reads its input split into stride phases (see `phases`), one group's at a
+    // time in the scratch.
+    let s = conv.stride;
+    let split = !direct && s > 1;
+    let group_len = if split {
+        phases::split_len(icg, h, w, s)
+    } else {
+        0
+    };
+    if split {
+        scratch.phases[..n * g * group_len]
+            .par_chunks_mut(group_len)
+            .enumerate()
+            .for_each(|(ng, dst)| {
+                phases::split(group_input(ng / g, ng % g), icg, (h, w), s, dst);
+            });
+    }
+    let split_buf = &scratch.phases;
+    let group_phases = |b: usize, gi: usize| {
+        if split {
+            Phases::from_split(
+                &split_buf[(b * g + gi) * group_len..][..group_len],
+                icg,
+                (h, w),
+                s,
+            )
+        } else {
+            Phases::whole(group_input(b, gi), icg, h, w)
+        }
+    };
 
     if tiled {
         let out_ptr = SharedMut(out.as_mut_ptr());
@@ -389,7 +412,7 @@ pub fn conv2d_into(
                     row.copy_from_slice(&xg[ci * h * w + col0..ci * h * w + col0 + cols]);
                 }
             } else {
-                im2col_tile(xg, geom, col0, cols, col);
+                im2col_tile(&group_phases(b, gi), patches, col0, cols, col);
             }
             let stage = &mut stage[..ocg * cols];
             // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
@@ -399,14 +422,11 @@ pub fn conv2d_into(
                     ocg,
                     cols,
                     k,
-                    stage.as_mut_ptr(),
-                    cols,
-                    wt[gi * ocg * k..].as_ptr(),
-                    k,
-                    1,
-                    col.as_ptr(),
-                    cols,
-                    Parallelism::None,
+                    Strided::rows(stage.as_mut_ptr(), cols),
+                    false,
+                    Strided::rows(wt[gi * ocg * k..].as_ptr(), k),
+                    Strided::rows(col.as_ptr(), cols),
+                    Threads::One,
                 );
             }
             for (o, src) in stage.chunks_exact(cols).enumerate() {
@@ -419,7 +439,6 @@ pub fn conv2d_into(
             }
         });
     } else {
-        let threads = rayon::current_num_threads();
         let buf = &mut scratch.bufs[0];
         for ng in 0..n * g {
             let (b, gi) = (ng / g, ng % g);
@@ -427,7 +446,7 @@ pub fn conv2d_into(
             let rhs = if direct {
                 xg
             } else {
-                im2col_tile(xg, geom, 0, ohw, &mut buf[..k * ohw]);
+                im2col_tile(&group_phases(b, gi), patches, 0, ohw, &mut buf[..k * ohw]);
                 &buf[..k * ohw]
             };
             let dst = &mut out[(b * oc + gi * ocg) * ohw..(b * oc + (gi + 1) * ocg) * ohw];
@@ -437,14 +456,11 @@ pub fn conv2d_into(
                     ocg,
                     ohw,
                     k,
-                    dst.as_mut_ptr(),
-                    ohw,
-                    wt[gi * ocg * k..].as_ptr(),
-                    k,
-                    1,
-                    rhs.as_ptr(),
-                    ohw,
-                    Parallelism::Rayon(threads),
+                    Strided::rows(dst.as_mut_ptr(), ohw),
+                    false,
+                    Strided::rows(wt[gi * ocg * k..].as_ptr(), k),
+                    Strided::rows(rhs.as_ptr(), ohw),
+                    Threads::Auto,
                 );
             }
             for (o, row) in dst.chunks_exact_mut(ohw).enumerate() {
@@ -627,14 +643,11 @@ pub fn separable_into(
                 oc,
                 cols,
                 c,
-                stage.as_mut_ptr(),
-                cols,
-                pwt.as_ptr(),
-                c,
-                1,
-                mid.as_ptr(),
-                cols,
-                Parallelism::None,
+                Strided::rows(stage.as_mut_ptr(), cols),
+                false,
+                Strided::rows(pwt.as_ptr(), c),
+                Strided::rows(mid.as_ptr(), cols),
+                Threads::One,
             );
         }
         for (o, src) in stage.chunks_exact(cols).enumerate() {
@@ -847,7 +860,9 @@ fn transpose_band_rows(xs: Shape, conv: &ConvTranspose2d) -> usize {
 ///
 /// `out[o, iy·s − p + ky, ix·s − p + kx] += Σ_i x[i, iy, ix] · w[i, o, ky, kx]`: per band of
 /// input rows, one GEMM gives `col[(o, ky, kx) × pixels] = Wᵀ · x`, which is scatter-added into
-/// the output planes (in parallel over output channels).
+/// the output planes. With at least two images per worker the images run in parallel, each on
+/// one thread with its own buffer; otherwise one image at a time, the GEMM and the scatter (over
+/// output channels) in parallel. Every output sums its terms in the same order either way.
 pub fn conv_transpose2d_into(
     x: &[f32],
     xs: Shape,
@@ -856,72 +871,172 @@ pub fn conv_transpose2d_into(
     scratch: &mut ConvScratch,
 ) {
     let [n, ic, h, w] = xs;
-    let [_, oc, kh, kw] = conv.weight.shape();
+    let oc = conv.weight.shape()[1];
     let (oh, ow) = conv
         .output_hw(h, w)
         .expect("conv_transpose2d_into: shapes validated by the caller");
-    let (s, p) = (conv.stride, conv.padding);
-    let hw = h * w;
-    let rows = oc * kh * kw;
-    let band = transpose_band_rows(xs, conv);
     scratch.reserve_conv_transpose2d(xs, conv);
-    let threads = rayon::current_num_threads();
-    // Input columns whose output column is inside the plane, per kx.
-    let xr: Vec<(usize, usize)> = (0..kw).map(|kx| valid_range(w, ow, s, kx, p)).collect();
-    out.fill(0.0);
-    for b in 0..n {
-        let xb = &x[b * ic * hw..(b + 1) * ic * hw];
-        let ob = &mut out[b * oc * oh * ow..(b + 1) * oc * oh * ow];
-        for y0 in (0..h).step_by(band) {
-            let y1 = (y0 + band).min(h);
+    let (in_len, out_len) = (ic * h * w, oc * oh * ow);
+    let image = TransposeImage {
+        conv,
+        hw: (h, w),
+        ohw: (oh, ow),
+        band: transpose_band_rows(xs, conv),
+    };
+    if images_in_parallel(n, scratch.bufs.len()) {
+        let out_ptr = SharedMut(out.as_mut_ptr());
+        let next = AtomicUsize::new(0);
+        scratch.bufs.par_iter_mut().for_each(|buf| loop {
+            let b = next.fetch_add(1, Ordering::Relaxed);
+            if b >= n {
+                break;
+            }
+            // SAFETY: image b alone writes its `out_len` outputs, inside `out`.
+            let ob =
+                unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(b * out_len), out_len) };
+            image.run(&x[b * in_len..][..in_len], ob, buf, Threads::One);
+        });
+    } else {
+        for b in 0..n {
+            let ob = &mut out[b * out_len..][..out_len];
+            image.run(
+                &x[b * in_len..][..in_len],
+                ob,
+                &mut scratch.bufs[0],
+                Threads::Auto,
+            );
+        }
+    }
+}
+
+/// Whether [`conv_transpose2d_into`] runs its `n` images in parallel on `workers` threads.
+fn images_in_parallel(n: usize, workers: usize) -> bool {
+    workers > 1 && n >= 2 * workers
+}
+
+/// One image of a transposed convolution (see [`conv_transpose2d_into`]).
+struct TransposeImage<'a> {
+    conv: &'a ConvTranspose2d,
+    /// Input rows and columns.
+    hw: (usize, usize),
+    /// Output rows and columns.
+    ohw: (usize, usize),
+    /// Input rows per GEMM band.
+    band: usize,
+}
+
+impl TransposeImage<'_> {
+    /// Floats of buffer [`Self::run`] needs: the `col` band, then (with a stride) the outputs
+    /// gathered per stride phase.
+    fn buffer_floats(&self) -> usize {
+        let [_, oc, kh, kw] = self.conv.weight.shape();
+        let s = self.conv.stride;
+        let phases = if s > 1 {
+            oc * phases::split_len(1, self.ohw.0, self.ohw.1, s)
+        } else {
+            0
+        };
+        oc * kh * kw * self.band * self.hw.1 + phases
+    }
+
+    /// Writes the outputs `ob` (`oc` planes) of the input image `xb`, using `buf`; `threads`
+    /// says whether the GEMM and the per-channel passes may split over rayon's threads.
+    fn run(&self, xb: &[f32], ob: &mut [f32], buf: &mut Vec<f32>, threads: Threads) {
+        let conv = self.conv;
+        let [ic, oc, kh, kw] = conv.weight.shape();
+        let ((h, w), (oh, ow)) = (self.hw, self.ohw);
+        let (s, p) = (conv.stride, conv.padding);
+        let rows = oc * kh * kw;
+        grow(buf, self.buffer_floats());
+        let (col_buf, gather_buf) = buf.split_at_mut(rows * self.band * w);
+        // With a stride, the outputs are gathered per stride phase (contiguous adds, see
+        // `phases`) and interleaved at the end; with stride 1 the phase plane is the output.
+        let (ohh, oww) = (oh.div_ceil(s), ow.div_ceil(s));
+        let per_channel = s * s * ohh * oww;
+        let tap = |k: usize| tap_phase(k as isize - p as isize, s);
+        let gather: &mut [f32] = if s > 1 {
+            &mut gather_buf[..oc * per_channel]
+        } else {
+            &mut *ob
+        };
+        gather.fill(0.0);
+        for y0 in (0..h).step_by(self.band) {
+            let y1 = (y0 + self.band).min(h);
             let cols = (y1 - y0) * w;
-            let col = &mut scratch.bufs[0][..rows * cols];
+            let col = &mut col_buf[..rows * cols];
             // col[rows × cols] = Wᵀ · x_b[:, y0..y1], W viewed as [ic × rows] row-major.
             // SAFETY: col holds rows·cols floats, the weight ic·rows, and x_b's band ic rows
-            // of `cols` values at stride hw; no overlap.
+            // of `cols` values at stride h·w; no overlap.
             unsafe {
                 sgemm(
                     rows,
                     cols,
                     ic,
-                    col.as_mut_ptr(),
-                    cols,
-                    conv.weight.data().as_ptr(),
-                    1,
-                    rows,
-                    xb[y0 * w..].as_ptr(),
-                    hw,
-                    Parallelism::Rayon(threads),
+                    Strided::rows(col.as_mut_ptr(), cols),
+                    false,
+                    Strided {
+                        ptr: conv.weight.data().as_ptr(),
+                        rs: 1,
+                        cs: rows,
+                    },
+                    Strided::rows(xb[y0 * w..].as_ptr(), h * w),
+                    threads,
                 );
             }
             let col = &*col;
-            ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
+            for_each_chunk(gather, per_channel, threads, |o, planes| {
                 for ky in 0..kh {
-                    for (kx, &(lo, hi)) in xr.iter().enumerate() {
+                    let (ry, qy) = tap(ky);
+                    for kx in 0..kw {
+                        let (rx, qx) = tap(kx);
+                        let (lo, hi) = shifted_range(w, oww, qx);
+                        let plane = &mut planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
                         let r = (o * kh + ky) * kw + kx;
                         let src = &col[r * cols..(r + 1) * cols];
                         for iy in y0..y1 {
-                            let oy = (iy * s + ky) as isize - p as isize;
-                            if oy < 0 || oy >= oh as isize {
+                            let yy = iy as isize + qy;
+                            if lo >= hi || yy < 0 || yy >= ohh as isize {
                                 continue;
                             }
-                            let drow = &mut dst[oy as usize * ow..(oy as usize + 1) * ow];
-                            let srow = &src[(iy - y0) * w..(iy - y0 + 1) * w];
-                            for ix in lo..hi {
-                                drow[ix * s + kx - p] += srow[ix];
+                            let srow = &src[(iy - y0) * w..][..w];
+                            let x0 = (lo as isize + qx) as usize;
+                            let drow = &mut plane[yy as usize * oww + x0..][..hi - lo];
+                            for (d, v) in drow.iter_mut().zip(&srow[lo..hi]) {
+                                *d += v;
                             }
                         }
                     }
                 }
             });
         }
-        ob.par_chunks_mut(oh * ow).enumerate().for_each(|(o, dst)| {
-            epilogue(
-                dst,
-                conv.bias.as_ref().map_or(0.0, |bv| bv[o]),
-                conv.activation,
-            );
+        let gathered = &*gather_buf;
+        let bias = |o: usize| conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
+        for_each_chunk(ob, oh * ow, threads, |o, dst| {
+            if s > 1 {
+                let planes = &gathered[o * per_channel..][..per_channel];
+                let phase =
+                    |ry: usize, rx: usize| &planes[(ry * s + rx) * ohh * oww..][..ohh * oww];
+                phases::merge_plane(phase, s, (oh, ow), dst);
+            }
+            epilogue(dst, bias(o), conv.activation);
         });
+    }
+}
+
+/// `f(i, chunk)` for the consecutive `len`-float chunks of `data`, in parallel when `threads`
+/// allows.
+fn for_each_chunk(
+    data: &mut [f32],
+    len: usize,
+    threads: Threads,
+    f: impl Fn(usize, &mut [f32]) + Send + Sync,
+) {
+    match threads {
+        Threads::One => data.chunks_mut(len).enumerate().for_each(|(i, c)| f(i, c)),
+        Threads::Auto => data
+            .par_chunks_mut(len)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c)),
     }
 }
 
@@ -986,6 +1101,62 @@ mod tests {
         }
     }
 
+    /// Images in parallel (a two-worker scratch, four images) and one image at a time (a
+    /// one-worker scratch) give bit-identical transposed convolutions, with stride 2 and 1 and
+    /// several GEMM bands per image.
+    #[test]
+    fn transposed_conv_paths_are_bit_identical() {
+        // (input, oc, k, stride, padding, output padding)
+        for (i, (xs, oc, k, s, p, op)) in [
+            ([4, 6, 13, 17], 5, 5, 2, 2, 1),
+            ([5, 3, 9, 11], 4, 3, 1, 1, 0),
+            ([4, 3, 70, 41], 64, 4, 2, 1, 0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let x = Tensor::random(xs, 60 + i as u64, -1.0, 1.0);
+            let conv = ConvTranspose2d {
+                weight: Tensor::random([xs[1], oc, k, k], 70 + i as u64, -1.0, 1.0),
+                bias: Some((0..oc).map(|o| o as f32 * 0.1).collect()),
+                stride: s,
+                padding: p,
+                output_padding: op,
+                activation: Activation::LeakyRelu(0.2),
+            };
+            let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
+            assert!(!images_in_parallel(xs[0], 1) && images_in_parallel(xs[0], 2));
+            let outs: Vec<Vec<f32>> = [1, 2]
+                .into_iter()
+                .map(|workers| {
+                    let mut scratch = ConvScratch {
+                        bufs: vec![Vec::new(); workers],
+                        phases: Vec::new(),
+                    };
+                    let mut out = vec![f32::NAN; xs[0] * oc * oh * ow];
+                    conv_transpose2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
+                    out
+                })
+                .collect();
+            assert!(outs[0].iter().all(|v| v.is_finite()));
+            assert_eq!(outs[0], outs[1], "case {i}");
+        }
+        assert!(
+            transpose_band_rows(
+                [4, 3, 70, 41],
+                &ConvTranspose2d {
+                    weight: Tensor::zeros([3, 64, 4, 4]),
+                    bias: None,
+                    stride: 2,
+                    padding: 1,
+                    output_padding: 0,
+                    activation: Activation::None,
+                }
+            ) < 70,
+            "the last case should need several bands"
+        );
+    }
+
     /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
     /// by a scratch with more workers than tiles) agree, whatever the machine's thread count.
     #[test]
@@ -1010,9 +1181,11 @@ mod tests {
             };
             let tiled = ConvScratch {
                 bufs: vec![Vec::new()],
+                phases: Vec::new(),
             };
             let whole = ConvScratch {
                 bufs: vec![Vec::new(); 1 << 12],
+                phases: Vec::new(),
             };
             assert!(matches!(
                 Strategy::of(xs, &conv, 1),
