@@ -310,6 +310,7 @@ pub fn detection_tables(d: &DetectionReport) -> String {
             m.ms_per_frame
         );
     }
+    by_condition_table(&mut s, d);
     if !d.architectures.is_empty() {
         let _ = writeln!(
             s,
@@ -324,7 +325,6 @@ pub fn detection_tables(d: &DetectionReport) -> String {
             );
         }
     }
-    by_condition_table(&mut s, d);
     let e = &d.end_to_end;
     let _ = writeln!(
         s,
