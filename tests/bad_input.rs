@@ -91,14 +91,7 @@ fn elementwise_shape_mismatches_are_errors() {
         m.contains("max_pool2x2") && m.contains("smaller than 2×2"),
         "{m}"
     );
-    let bn = BatchNorm {
-        gamma: vec![1.0; 2],
-        beta: vec![0.0; 2],
-        running_mean: vec![0.0; 2],
-        running_var: vec![1.0; 2],
-        eps: 1e-5,
-        momentum: 0.1,
-    };
+    let bn = BatchNorm::identity(2);
     let m = shape_msg(ops::batch_norm_eval(&a, &bn));
     assert!(m.contains("batch_norm") && m.contains("3 channels"), "{m}");
 }

@@ -26,14 +26,7 @@ fn conv(oc: usize, ic: usize, bias: Option<Vec<f32>>) -> Op {
 }
 
 fn batch_norm(c: usize) -> Op {
-    Op::BatchNorm(BatchNorm {
-        gamma: vec![1.0; c],
-        beta: vec![0.0; c],
-        running_mean: vec![0.0; c],
-        running_var: vec![1.0; c],
-        eps: 1e-5,
-        momentum: 0.1,
-    })
+    Op::BatchNorm(BatchNorm::identity(c))
 }
 
 fn conv_transpose(stride: usize, bias_len: usize) -> Op {

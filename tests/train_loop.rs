@@ -26,18 +26,7 @@ fn tiny_net() -> Graph {
     let mut g = Graph::new();
     let x = g.input("x", 2);
     let c = g.push("body.conv", conv(6, 2, 1), vec![x]);
-    let b = g.push(
-        "body.bn",
-        Op::BatchNorm(BatchNorm {
-            gamma: vec![1.0; 6],
-            beta: vec![0.0; 6],
-            running_mean: vec![0.0; 6],
-            running_var: vec![1.0; 6],
-            eps: 1e-5,
-            momentum: 0.1,
-        }),
-        vec![c],
-    );
+    let b = g.push("body.bn", Op::BatchNorm(BatchNorm::identity(6)), vec![c]);
     let a = g.push("body.act", Op::Activation(Activation::Relu), vec![b]);
     let d = g.push("drop", Op::Dropout { keep: 0.8 }, vec![a]);
     let o = g.push("head", conv(1, 6, 2), vec![d]);
@@ -182,18 +171,7 @@ fn strided_net() -> Graph {
         }),
         vec![x],
     );
-    let b = g.push(
-        "enc.bn",
-        Op::BatchNorm(BatchNorm {
-            gamma: vec![1.0; 8],
-            beta: vec![0.0; 8],
-            running_mean: vec![0.0; 8],
-            running_var: vec![1.0; 8],
-            eps: 1e-5,
-            momentum: 0.1,
-        }),
-        vec![c],
-    );
+    let b = g.push("enc.bn", Op::BatchNorm(BatchNorm::identity(8)), vec![c]);
     let a = g.push(
         "enc.act",
         Op::Activation(Activation::LeakyRelu(0.2)),

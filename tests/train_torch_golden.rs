@@ -81,14 +81,7 @@ fn conv(oc: usize, ic: usize, k: usize, stride: usize, bias: bool) -> Op {
 }
 
 fn batch_norm(c: usize) -> Op {
-    Op::BatchNorm(BatchNorm {
-        gamma: vec![1.0; c],
-        beta: vec![0.0; c],
-        running_mean: vec![0.0; c],
-        running_var: vec![1.0; c],
-        eps: 1e-5,
-        momentum: 0.1,
-    })
+    Op::BatchNorm(BatchNorm::identity(c))
 }
 
 /// The script's `Net`, node names = PyTorch module paths. Returns the graph and its output.

@@ -374,14 +374,7 @@ mod tests {
     }
 
     fn bn(channels: usize) -> Op {
-        Op::BatchNorm(BatchNorm {
-            gamma: vec![1.0; channels],
-            beta: vec![0.0; channels],
-            running_mean: vec![0.0; channels],
-            running_var: vec![1.0; channels],
-            eps: 1e-5,
-            momentum: 0.1,
-        })
+        Op::BatchNorm(BatchNorm::identity(channels))
     }
 
     #[test]

@@ -262,6 +262,19 @@ pub struct BatchNorm {
 }
 
 impl BatchNorm {
+    /// PyTorch's `BatchNorm2d(channels)` as constructed: γ = 1, β = 0, running mean 0 and
+    /// variance 1 (the identity in eval mode), ε = 10⁻⁵, momentum 0.1.
+    pub fn identity(channels: usize) -> Self {
+        BatchNorm {
+            gamma: vec![1.0; channels],
+            beta: vec![0.0; channels],
+            running_mean: vec![0.0; channels],
+            running_var: vec![1.0; channels],
+            eps: 1e-5,
+            momentum: 0.1,
+        }
+    }
+
     /// Number of channels the statistics are for.
     pub fn channels(&self) -> usize {
         self.gamma.len()
@@ -1143,14 +1156,7 @@ mod tests {
 
     #[test]
     fn slots_name_pytorch_keys_and_roles() {
-        let bn = Op::BatchNorm(BatchNorm {
-            gamma: vec![1.0; 3],
-            beta: vec![0.0; 3],
-            running_mean: vec![0.0; 3],
-            running_var: vec![1.0; 3],
-            eps: 1e-5,
-            momentum: 0.1,
-        });
+        let bn = Op::BatchNorm(BatchNorm::identity(3));
         let names: Vec<_> = bn.slots().iter().map(|s| s.suffix).collect();
         assert_eq!(names, ["weight", "bias", "running_mean", "running_var"]);
         assert_eq!(bn.learnable_slots().len(), 2);

@@ -12,7 +12,6 @@ use crate::error::{Error, Result};
 use crate::nn::graph::{
     Activation, BatchNorm, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
 };
-use crate::nn::models::layers::{BN_EPS, BN_MOMENTUM};
 use crate::tensor::Tensor;
 
 /// Module prefix of ToolNet-C's feature extractor.
@@ -85,14 +84,7 @@ pub fn build(toolnet: &Graph, seed: u64) -> Result<Graph> {
         if !last {
             x = g.push(
                 &format!("{p}.bn"),
-                Op::BatchNorm(BatchNorm {
-                    gamma: vec![1.0; oc],
-                    beta: vec![0.0; oc],
-                    running_mean: vec![0.0; oc],
-                    running_var: vec![1.0; oc],
-                    eps: BN_EPS,
-                    momentum: BN_MOMENTUM,
-                }),
+                Op::BatchNorm(BatchNorm::identity(oc)),
                 vec![x],
             );
             x = g.push(

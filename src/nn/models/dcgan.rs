@@ -23,7 +23,6 @@ use crate::error::{Error, Result};
 use crate::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
 };
-use crate::nn::models::layers::{BN_EPS, BN_MOMENTUM};
 use crate::tensor::Tensor;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -66,14 +65,7 @@ fn normal(shape: [usize; 4], std: f64, rng: &mut StdRng) -> Tensor {
 }
 
 fn identity_bn(ch: usize) -> Op {
-    Op::BatchNorm(BatchNorm {
-        gamma: vec![1.0; ch],
-        beta: vec![0.0; ch],
-        running_mean: vec![0.0; ch],
-        running_var: vec![1.0; ch],
-        eps: BN_EPS,
-        momentum: BN_MOMENTUM,
-    })
+    Op::BatchNorm(BatchNorm::identity(ch))
 }
 
 /// The discriminator for `h×w` frames around the input, `scale` and `extractor.*` nodes of a
