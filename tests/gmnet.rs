@@ -113,18 +113,18 @@
 //! Without an adapter the GPU test prints a skip message and passes, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
-use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Plan;
 use fusionseg::nn::models::gmnet::BINARY_OUTPUT;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::decode_tensor;
-use fusionseg::nn::Graph;
 use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
-use common::{assert_names_all, checkpoint_bytes, data, gpu, load_error, set_formula_weights};
+use common::{
+    assert_names_all, check_golden, checkpoint_bytes, data, gpu, load_error, run_cpu,
+    set_formula_weights,
+};
 
 fn golden(name: &str) -> Tensor {
     let bytes = std::fs::read(data("gmnet_golden.safetensors")).unwrap();
@@ -143,29 +143,10 @@ fn inputs() -> Vec<Tensor> {
     vec![golden("thermal"), golden("rgb")]
 }
 
-fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
-    let shapes: Vec<_> = xs.iter().map(Tensor::shape).collect();
-    let refs: Vec<&Tensor> = xs.iter().collect();
-    CpuBackend::new()
-        .compile(g, &shapes)
-        .unwrap()
-        .run(&refs)
-        .unwrap()
-}
-
-/// `got` within `1e-4·max|want| + 1e-3·|want|` of `want`.
+/// `got` has `want`'s shape and is within the golden tolerance of it ([`check_golden`]).
 fn check(what: &str, got: &Tensor, want: &Tensor) {
     assert_eq!(got.shape(), want.shape(), "{what}: shape");
-    let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(
-        what,
-        &got.shape(),
-        got.data(),
-        want.data(),
-        1e-4 * scale,
-        1e-3,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    check_golden(what, got, want.data());
 }
 
 #[test]

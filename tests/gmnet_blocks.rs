@@ -77,16 +77,17 @@
 //! Without an adapter the GPU test prints a skip message and passes, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
-use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{GpuBackend, GpuContext};
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Plan;
 use fusionseg::nn::models::gmnet_blocks::{decoder_without, fuse_block, lfe};
 use fusionseg::nn::models::layers::Builder;
 use fusionseg::nn::weights::{decode_tensor, load_bytes};
 use fusionseg::nn::Graph;
 use fusionseg::{Error, Shape, Tensor};
 use safetensors::SafeTensors;
+
+mod common;
+use common::{check_golden, run_cpu};
 
 fn data(name: &str) -> Vec<u8> {
     let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -117,28 +118,10 @@ fn inputs() -> Vec<Tensor> {
     vec![golden("rgb"), golden("thermal")]
 }
 
-fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
-    let shapes: Vec<Shape> = xs.iter().map(Tensor::shape).collect();
-    let refs: Vec<&Tensor> = xs.iter().collect();
-    CpuBackend::new()
-        .compile(g, &shapes)
-        .unwrap()
-        .run(&refs)
-        .unwrap()
-}
-
+/// `got` has `want`'s shape and is within the golden tolerance of it ([`check_golden`]).
 fn check(what: &str, got: &Tensor, want: &Tensor) {
     assert_eq!(got.shape(), want.shape(), "{what}: shape");
-    let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(
-        what,
-        &got.shape(),
-        got.data(),
-        want.data(),
-        1e-4 * scale,
-        1e-3,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    check_golden(what, got, want.data());
 }
 
 #[test]

@@ -202,41 +202,20 @@
 //!     main(sys.argv[1] if len(sys.argv) > 1 else "tests/data")
 //! ```
 
-use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::Backend;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::decode_tensor;
-use fusionseg::nn::Graph;
-use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
 use common::{
-    assert_names_all, checkpoint_bytes, data, formula_inputs, load_error, set_formula_weights,
+    assert_names_all, check_golden, checkpoint_bytes, data, formula_inputs, load_error, run_cpu,
+    set_formula_weights,
 };
 
 fn golden(name: &str) -> Vec<f32> {
     let bytes = std::fs::read(data("rtfnet_golden.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     decode_tensor(&st.tensor(name).unwrap(), None).unwrap()
-}
-
-fn run_cpu(g: &Graph, xs: &[Tensor]) -> Tensor {
-    let shapes: Vec<_> = xs.iter().map(Tensor::shape).collect();
-    let refs: Vec<&Tensor> = xs.iter().collect();
-    CpuBackend::new()
-        .compile(g, &shapes)
-        .unwrap()
-        .run(&refs)
-        .unwrap()
-        .remove(0)
-}
-
-fn check(what: &str, got: &Tensor, want: &[f32]) {
-    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(what, &got.shape(), got.data(), want, 1e-4 * scale, 1e-3)
-        .unwrap_or_else(|e| panic!("{e}"));
 }
 
 #[test]
@@ -256,17 +235,17 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
         g, formula,
         "loaded state dict differs from the formula weights"
     );
-    let y = run_cpu(&g, &formula_inputs(40, 56));
+    let y = run_cpu(&g, &formula_inputs(40, 56)).remove(0);
     assert_eq!(y.shape(), [1, 1, 40, 56]);
-    check("rtfnet tiny vs PyTorch", &y, &golden("tiny"));
+    check_golden("rtfnet tiny vs PyTorch", &y, &golden("tiny"));
 }
 
 #[test]
 fn full_rtfnet18_with_formula_weights_matches_the_reference() {
     let mut g = ModelKind::RTFNet18.build(&ModelConfig::seeded(0)).unwrap();
     set_formula_weights(&mut g, 1.2);
-    let y = run_cpu(&g, &formula_inputs(32, 32));
-    check("rtfnet18 vs PyTorch", &y, &golden("full"));
+    let y = run_cpu(&g, &formula_inputs(32, 32)).remove(0);
+    check_golden("rtfnet18 vs PyTorch", &y, &golden("full"));
 }
 
 #[test]

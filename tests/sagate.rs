@@ -287,8 +287,7 @@
 //! ```
 
 use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::{Backend, Plan};
+use fusionseg::backend::Plan;
 use fusionseg::nn::models::sagate::AUX_OUTPUT;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
 use fusionseg::nn::weights::{decode_tensor, named_tensors};
@@ -298,7 +297,8 @@ use safetensors::SafeTensors;
 
 mod common;
 use common::{
-    assert_names_all, checkpoint_bytes, data, formula_inputs, gpu, load_error, set_formula_weights,
+    assert_names_all, check_golden, checkpoint_bytes, data, formula_inputs, gpu, load_error,
+    run_cpu, set_formula_weights,
 };
 
 /// Sets every parameter slot of `g` as the script's `set_weights` does: keys sorted (the
@@ -329,22 +329,6 @@ fn golden(name: &str) -> Vec<f32> {
     decode_tensor(&st.tensor(name).unwrap(), None).unwrap()
 }
 
-fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
-    let shapes: Vec<_> = xs.iter().map(Tensor::shape).collect();
-    let refs: Vec<&Tensor> = xs.iter().collect();
-    CpuBackend::new()
-        .compile(g, &shapes)
-        .unwrap()
-        .run(&refs)
-        .unwrap()
-}
-
-fn check(what: &str, got: &Tensor, want: &[f32]) {
-    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(what, &got.shape(), got.data(), want, 1e-4 * scale, 1e-3)
-        .unwrap_or_else(|e| panic!("{e}"));
-}
-
 fn formula(kind: ModelKind, widths: Option<Vec<usize>>) -> Graph {
     let mut g = kind.build(&ModelConfig { widths, seed: 0 }).unwrap();
     set_weights(&mut g);
@@ -365,19 +349,19 @@ fn pytorch_state_dict_loads_strictly_and_matches_the_reference() {
     let y = run_cpu(&g, &formula_inputs(37, 45));
     assert_eq!(y[0].shape(), [1, 1, 37, 45]);
     assert_eq!(g.nodes[g.outputs[1]].name, AUX_OUTPUT);
-    check("sagate tiny vs PyTorch", &y[0], &golden("tiny_pred"));
-    check("sagate tiny aux vs PyTorch", &y[1], &golden("tiny_aux"));
+    check_golden("sagate tiny vs PyTorch", &y[0], &golden("tiny_pred"));
+    check_golden("sagate tiny aux vs PyTorch", &y[1], &golden("tiny_aux"));
 }
 
 #[test]
 fn full_sagate18_and_sagate34_with_formula_weights_match_the_reference() {
     let g = formula(ModelKind::SAGate18, None);
     let y = run_cpu(&g, &formula_inputs(35, 29));
-    check("sagate18 vs PyTorch", &y[0], &golden("r18_pred"));
-    check("sagate18 aux vs PyTorch", &y[1], &golden("r18_aux"));
+    check_golden("sagate18 vs PyTorch", &y[0], &golden("r18_pred"));
+    check_golden("sagate18 aux vs PyTorch", &y[1], &golden("r18_aux"));
     let g = formula(ModelKind::SAGate34, None);
     let y = run_cpu(&g, &formula_inputs(33, 31));
-    check("sagate34 vs PyTorch", &y[0], &golden("r34_pred"));
+    check_golden("sagate34 vs PyTorch", &y[0], &golden("r34_pred"));
 }
 
 #[test]

@@ -165,3 +165,24 @@ pub fn checkpoint_bytes(kind: ModelKind, widths: Option<Vec<usize>>, seed: u64) 
         .unwrap_or_else(|e| panic!("{kind}: {e}"));
     to_bytes(&g, &Default::default(), Default::default()).unwrap_or_else(|e| panic!("{kind}: {e}"))
 }
+
+/// The outputs of `g` on the CPU backend for inputs `xs`.
+#[allow(dead_code)] // the golden tests run graphs on the CPU; others compare backends
+pub fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
+    let shapes: Vec<Shape> = xs.iter().map(Tensor::shape).collect();
+    let refs: Vec<&Tensor> = xs.iter().collect();
+    CpuBackend::new()
+        .compile(g, &shapes)
+        .unwrap_or_else(|e| panic!("cpu compile: {e}"))
+        .run(&refs)
+        .unwrap_or_else(|e| panic!("cpu run: {e}"))
+}
+
+/// Asserts that `got` is within `1e-4·max|want| + 1e-3·|want|` of the golden values `want`
+/// (the tolerance of the PyTorch goldens); `what` names the case in the failure.
+#[allow(dead_code)] // only the golden tests compare against PyTorch outputs
+pub fn check_golden(what: &str, got: &Tensor, want: &[f32]) {
+    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+    compare(what, &got.shape(), got.data(), want, 1e-4 * scale, 1e-3)
+        .unwrap_or_else(|e| panic!("{e}"));
+}
