@@ -213,6 +213,7 @@ parity_tests! {
     gpu_parity_lnseg_s => ModelKind::LNSegS,
     gpu_parity_lnseg_s3 => ModelKind::LNSegS3,
     gpu_parity_lnseg_s4 => ModelKind::LNSegS4,
+    gpu_parity_lnseg_ori => ModelKind::LNSegOri,
     gpu_parity_wnet_s => ModelKind::WNetS,
     gpu_parity_wnet_ns => ModelKind::WNetNS,
     gpu_parity_wnet_s_dp => ModelKind::WNetSDP,

@@ -1,6 +1,7 @@
 //! The real architectures train: a few steps of the FCAE, the ToolNet-C segmentor (extractor
 //! frozen) and WNet-S / UNet-S4 on tiny inputs, each asserting that the loss falls.
 
+use fusionseg::detect::rgbt_input::RgbtTensors;
 use fusionseg::nn::graph::Op;
 use fusionseg::nn::models::{ModelConfig, ModelKind};
 use fusionseg::train::fcae::EXTRACTOR;
@@ -105,8 +106,11 @@ fn wnet_s_and_unet_s4_losses_fall() {
             )
             .unwrap();
             AlignedPair {
-                rgb,
-                thermal,
+                inputs: RgbtTensors {
+                    rgb,
+                    thermal16: thermal.clone(),
+                    thermal,
+                },
                 mask: m,
                 trip: i as usize / 2,
             }

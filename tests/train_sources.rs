@@ -8,10 +8,15 @@ fn in_memory_sets_have_model_ready_shapes() {
     let pairs = maritime_pairs(&Source::Synth { seed: 3 }, 2, 1, (32, 26)).unwrap();
     assert_eq!(pairs.len(), 2);
     for p in &pairs {
-        assert_eq!(p.rgb.shape(), [1, 3, 26, 32]);
-        assert_eq!(p.thermal.shape(), [1, 1, 26, 32]);
+        assert_eq!(p.inputs.rgb.shape(), [1, 3, 26, 32]);
+        assert_eq!(p.inputs.thermal.shape(), [1, 1, 26, 32]);
         assert!(p.mask.data().iter().all(|&v| v == 0.0 || v == 1.0));
-        assert!(p.thermal.data().iter().all(|&v| (0.0..=1.0).contains(&v)));
+        assert!(p
+            .inputs
+            .thermal
+            .data()
+            .iter()
+            .all(|&v| (0.0..=1.0).contains(&v)));
     }
     assert_eq!((pairs[0].trip, pairs[1].trip), (0, 1));
     let (tr, va, te) = endoscope_labelled(&Source::Synth { seed: 3 }, 2, 1, 1, (40, 30)).unwrap();

@@ -1,7 +1,8 @@
 //! Model inputs from an RGB–thermal pair, shared by training, `detect` and the demo so that
 //! every path feeds the networks identically (seed 001 §4.2):
 //!
-//! * thermal counts stretched per frame to [0, 1] between the 1st and 99th percentiles;
+//! * thermal counts stretched per frame to [0, 1] between the 1st and 99th percentiles (and,
+//!   for LNSeg-ORI, the unstretched counts / 65535);
 //! * RGB warped onto the thermal frame by the RGB→thermal homography (pre-alignment composed
 //!   with the fine alignment, eq. (3.10)) and kept in [0, 1];
 //! * both resized (bilinear) to the model's input size.
@@ -20,8 +21,10 @@ use crate::tensor::Tensor;
 pub struct RgbtTensors {
     /// RGB warped onto the thermal frame, `[1, 3, h, w]` in [0, 1].
     pub rgb: Tensor,
-    /// Thermal, `[1, 1, h, w]` in [0, 1].
+    /// Thermal, `[1, 1, h, w]`, stretched per frame to [0, 1].
     pub thermal: Tensor,
+    /// Thermal, `[1, 1, h, w]`, the raw counts scaled by 1/65535 (16-bit images) or 1/255.
+    pub thermal16: Tensor,
 }
 
 /// `[1, c, h, w]` from an interleaved raster, scaled by `k`.
@@ -81,13 +84,11 @@ pub fn prepare(
         )));
     }
     let warped = warp_image(rgb, rgb_to_thermal, thermal.width, thermal.height)?;
+    let counts = raster_tensor(thermal, 1.0);
     Ok(RgbtTensors {
         rgb: resized(raster_tensor(&warped, 1.0), ResizeMode::Bilinear, size)?,
-        thermal: resized(
-            normalise_thermal(&raster_tensor(thermal, 1.0)),
-            ResizeMode::Bilinear,
-            size,
-        )?,
+        thermal: resized(normalise_thermal(&counts), ResizeMode::Bilinear, size)?,
+        thermal16: resized(counts, ResizeMode::Bilinear, size)?,
     })
 }
 
@@ -105,12 +106,13 @@ pub fn check_model(kind: ModelKind) -> Result<()> {
 }
 
 /// The graph inputs of `kind` in graph-input order (WNet: thermal, RGB; UNet-S: thermal;
-/// UNet-S3: RGB; UNet-S4 / LNSeg-S4: R, G, B, thermal).
+/// UNet-S3: RGB; UNet-S4 / LNSeg-S4: R, G, B, thermal; LNSeg-ORI: the unstretched thermal).
 pub fn model_inputs(kind: ModelKind, p: &RgbtTensors) -> Result<Vec<Tensor>> {
     check_model(kind)?;
     Ok(match kind.input_names() {
         ["thermal", "rgb"] => vec![p.thermal.clone(), p.rgb.clone()],
         ["thermal"] => vec![p.thermal.clone()],
+        ["thermal16"] => vec![p.thermal16.clone()],
         ["rgb"] => vec![p.rgb.clone()],
         ["rgbt"] => {
             let mut d = p.rgb.data().to_vec();
@@ -152,5 +154,20 @@ mod tests {
         let four = model_inputs(ModelKind::UNetS4, &p).unwrap();
         assert_eq!(four[0].shape(), [1, 4, 6, 8]);
         assert!(prepare(&thermal, &thermal, &Homography::identity(), (8, 6)).is_err());
+    }
+
+    #[test]
+    fn lnseg_ori_gets_the_unstretched_counts() {
+        let rgb = Raster::zeros(8, 6, 3);
+        let mut thermal = Raster::zeros(8, 6, 1);
+        for (i, v) in thermal.data.iter_mut().enumerate() {
+            *v = 0.3 + 0.001 * i as f32;
+        }
+        let p = prepare(&rgb, &thermal, &Homography::identity(), (8, 6)).unwrap();
+        let raw = &model_inputs(ModelKind::LNSegOri, &p).unwrap()[0];
+        let stretched = &model_inputs(ModelKind::LNSegS, &p).unwrap()[0];
+        assert_eq!(raw.data(), thermal.data.as_slice());
+        assert_eq!(stretched.data()[0], 0.0);
+        assert_eq!(stretched.data()[47], 1.0);
     }
 }

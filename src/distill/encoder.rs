@@ -81,7 +81,9 @@ fn bottleneck(kind: ModelKind) -> Option<Bottleneck> {
         // WNet-MLP fuses by addition after the encoders, which stay stand-alone.
         ModelKind::WNetMLP => Some(Levels("enc_rgb")),
         ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some(Levels("enc")),
-        ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some(Levels("enc")),
+        ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 | ModelKind::LNSegOri => {
+            Some(Levels("enc"))
+        }
         ModelKind::ToolNetC => Some(Levels("extractor")),
         ModelKind::ToolNetH => Some(Levels("stages")),
         // GMNet fuses in its decoder: the RGB ResNet-18/34 stands alone.

@@ -75,10 +75,8 @@ fn align_pair(
             mask.width, mask.height
         )));
     }
-    let t = prepare(rgb, thermal, h_rt, size)?;
     Ok(AlignedPair {
-        rgb: t.rgb,
-        thermal: t.thermal,
+        inputs: prepare(rgb, thermal, h_rt, size)?,
         mask: mask_tensor(mask, size)?,
         trip,
     })

@@ -7,6 +7,7 @@ use super::augment::AugmentConfig;
 use super::data::{Dataset, Sample};
 use super::fit::{FitConfig, Objective, OutputLoss};
 use super::optim::{MultiStepLr, OptimizerKind};
+use crate::detect::rgbt_input::RgbtTensors;
 use crate::error::Result;
 use crate::nn::models::ModelKind;
 use crate::tensor::Tensor;
@@ -14,14 +15,13 @@ use crate::tensor::Tensor;
 /// Validation threshold on `σ(logit)` used to pick the best epoch.
 pub const THRESHOLD: f32 = 0.5;
 
-/// One aligned frame pair in the thermal frame: RGB `[1, 3, h, w]` and thermal `[1, 1, h, w]`
-/// in [0, 1], the object mask `[1, 1, h, w]` in {0, 1}, and its trip.
+/// One aligned frame pair in the thermal frame: the model inputs (RGB `[1, 3, h, w]` and
+/// thermal `[1, 1, h, w]`, as `detect` prepares them), the object mask `[1, 1, h, w]` in
+/// {0, 1}, and its trip.
 #[derive(Clone, Debug)]
 pub struct AlignedPair {
-    /// RGB warped onto the thermal frame, [0, 1].
-    pub rgb: Tensor,
-    /// Thermal, normalised to [0, 1].
-    pub thermal: Tensor,
+    /// RGB warped onto the thermal frame and thermal, stretched and raw.
+    pub inputs: RgbtTensors,
     /// Object mask.
     pub mask: Tensor,
     /// Trip index.
@@ -30,15 +30,9 @@ pub struct AlignedPair {
 
 /// The graph inputs of `kind` for one pair, in graph-input order (the shared
 /// `detect::rgbt_input::model_inputs`: WNet thermal + RGB, UNet-S thermal, UNet-S3 RGB,
-/// UNet-S4 / LNSeg-S4 R, G, B, thermal).
+/// UNet-S4 / LNSeg-S4 R, G, B, thermal, LNSeg-ORI raw thermal).
 pub fn model_inputs(kind: ModelKind, p: &AlignedPair) -> Result<Vec<Tensor>> {
-    crate::detect::rgbt_input::model_inputs(
-        kind,
-        &crate::detect::rgbt_input::RgbtTensors {
-            rgb: p.rgb.clone(),
-            thermal: p.thermal.clone(),
-        },
-    )
+    crate::detect::rgbt_input::model_inputs(kind, &p.inputs)
 }
 
 /// A data set of `kind`'s inputs from aligned pairs, grouped by trip.

@@ -1,5 +1,5 @@
-//! LNSeg-S / LNSeg-S3 / LNSeg-S4 (seed 001 §4.1.2, Fig. 4.5): the UNet of [`super::unet`] with
-//! the seed's LNSeg tweaks.
+//! LNSeg-S / LNSeg-S3 / LNSeg-S4 / LNSeg-ORI (seed 001 §4.1.2, Fig. 4.5): the UNet of
+//! [`super::unet`] with the seed's LNSeg tweaks.
 //!
 //! * Downsampling by stride 2 in the first conv of each encoder level ≥ 1 instead of a
 //!   max-pool; every conv block is a Triple 2D Convolution (`enc.{l}.convs.{0,1,2}`,
@@ -16,7 +16,14 @@
 //! Inputs as UNet-S: `thermal` (1), `rgb` (3) or `rgbt` (4, order R, G, B, thermal), values in
 //! [0, 1]. Any `h, w ≥ 16`.
 //!
-//! Parameter count: LNSeg-S 377 153 (Table 5.1: 0.35M, +7.8 %). Triple convs in the decoder
+//! LNSeg-ORI is "the original LNSeg model without any tweaks", "trained and evaluated on 16-bit
+//! thermal data" and on the full data set rather than the distilled one (§4.1.2, Table 5.1).
+//! The architecture is LNSeg-S's — the seed gives no other — so it differs only in its input,
+//! `thermal16`: the sensor's 16-bit counts divided by 65535, without the per-frame percentile
+//! stretch the benchmark models get (`detect::rgbt_input`). The first conv and its BatchNorm
+//! absorb the fixed scale; what the model must learn on its own is the frame-to-frame level.
+//!
+//! Parameter count: LNSeg-S 377 153 (Table 5.1: 0.35M, +7.8 %; LNSeg-ORI 0.36M, +4.8 %). Triple convs in the decoder
 //! follow the text ("the Double 2D Convolution operation is replaced with Triple"); double
 //! convs there would give 349 761.
 

@@ -11,6 +11,7 @@
 //! | `toolnet-h` | 000 §VI.C [14] | `rgb` 3 ch in [0,255] | softmax, 2 ch at ⌊h/2⌋×⌊w/2⌋; ch 1 = instrument |
 //! | `unet-s` / `-s3` / `-s4` | 001 §4.1.1 | `thermal` 1 / `rgb` 3 / `rgbt` 4 (R,G,B,T) in [0,1] | 1 logit ch, full size |
 //! | `lnseg-s` / `-s3` / `-s4` | 001 §4.1.2 | as UNet | 1 logit ch, full size |
+//! | `lnseg-ori` | 001 §4.1.2 | `thermal16` 1 ch: raw 16-bit counts / 65535 | 1 logit ch, full size |
 //! | `wnet-s` / `-ns` / `-s-dp` | 001 §4.1.1 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `rtfnet18` | 001 §4.1.3 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size |
 //! | `wnet-s2l` | 001 §4.1.6 | `thermal` 1, `rgb` 3, in [0,1] | 1 logit ch, full size (+ auxiliary logit, output 1) |
@@ -79,6 +80,9 @@ pub enum ModelKind {
     LNSegS3,
     /// LNSeg-S4: R, G, B, thermal.
     LNSegS4,
+    /// LNSeg-ORI: the LNSeg architecture as deployed before the benchmark, on the raw 16-bit
+    /// thermal counts (`thermal16`, no per-frame stretch), trained on the full training set.
+    LNSegOri,
     /// WNet-S: thermal + RGB encoders fused by addition, separable convs.
     WNetS,
     /// WNet-NS: WNet with dense convs.
@@ -148,7 +152,7 @@ pub const MAX_WIDTH: usize = 4096;
 
 impl ModelKind {
     /// Every architecture, in the order `fusionseg models` lists them.
-    pub const ALL: [ModelKind; 24] = [
+    pub const ALL: [ModelKind; 25] = [
         ModelKind::ToolNetC,
         ModelKind::ToolNetH,
         ModelKind::UNetS,
@@ -157,6 +161,7 @@ impl ModelKind {
         ModelKind::LNSegS,
         ModelKind::LNSegS3,
         ModelKind::LNSegS4,
+        ModelKind::LNSegOri,
         ModelKind::WNetS,
         ModelKind::WNetNS,
         ModelKind::WNetSDP,
@@ -186,6 +191,7 @@ impl ModelKind {
             ModelKind::LNSegS => "lnseg-s",
             ModelKind::LNSegS3 => "lnseg-s3",
             ModelKind::LNSegS4 => "lnseg-s4",
+            ModelKind::LNSegOri => "lnseg-ori",
             ModelKind::WNetS => "wnet-s",
             ModelKind::WNetNS => "wnet-ns",
             ModelKind::WNetSDP => "wnet-s-dp",
@@ -216,6 +222,7 @@ impl ModelKind {
             ModelKind::LNSegS => "LNSeg-S",
             ModelKind::LNSegS3 => "LNSeg-S3",
             ModelKind::LNSegS4 => "LNSeg-S4",
+            ModelKind::LNSegOri => "LNSeg-ORI",
             ModelKind::WNetS => "WNet-S",
             ModelKind::WNetNS => "WNet-NS",
             ModelKind::WNetSDP => "WNet-S-DP",
@@ -261,7 +268,7 @@ impl ModelKind {
             ModelKind::ToolNetC | ModelKind::ToolNetH | ModelKind::UNetS3 | ModelKind::LNSegS3 => {
                 &[3]
             }
-            ModelKind::UNetS | ModelKind::LNSegS => &[1],
+            ModelKind::UNetS | ModelKind::LNSegS | ModelKind::LNSegOri => &[1],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &[4],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &[1, 3],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &[1, 3],
@@ -279,6 +286,7 @@ impl ModelKind {
                 &["rgb"]
             }
             ModelKind::UNetS | ModelKind::LNSegS => &["thermal"],
+            ModelKind::LNSegOri => &["thermal16"],
             ModelKind::UNetS4 | ModelKind::LNSegS4 => &["rgbt"],
             ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => &["thermal", "rgb"],
             ModelKind::RTFNet18 | ModelKind::WNetS2L => &["thermal", "rgb"],
@@ -337,6 +345,7 @@ impl ModelKind {
             ModelKind::ToolNetC | ModelKind::ToolNetH => None,
             ModelKind::UNetS | ModelKind::UNetS3 | ModelKind::UNetS4 => Some(0.29),
             ModelKind::LNSegS | ModelKind::LNSegS3 | ModelKind::LNSegS4 => Some(0.35),
+            ModelKind::LNSegOri => Some(0.36),
             ModelKind::WNetS => Some(0.62),
             ModelKind::WNetNS => Some(5.17),
             ModelKind::WNetSDP => Some(2.25),
@@ -454,6 +463,7 @@ impl ModelKind {
             ModelKind::UNetS3 => unet::build("rgb", 3, &w, seed),
             ModelKind::UNetS4 => unet::build("rgbt", 4, &w, seed),
             ModelKind::LNSegS => lnseg::build("thermal", 1, &w, seed),
+            ModelKind::LNSegOri => lnseg::build("thermal16", 1, &w, seed),
             ModelKind::LNSegS3 => lnseg::build("rgb", 3, &w, seed),
             ModelKind::LNSegS4 => lnseg::build("rgbt", 4, &w, seed),
             ModelKind::WNetS | ModelKind::WNetSDP => wnet::build(ConvKind::Separable, &w, seed),
@@ -582,6 +592,7 @@ mod tests {
         let exact = |k: ModelKind| k.build(&ModelConfig::seeded(0)).unwrap().parameter_count();
         assert_eq!(exact(ModelKind::UNetS), 286_241);
         assert_eq!(exact(ModelKind::LNSegS), 377_153);
+        assert_eq!(exact(ModelKind::LNSegOri), 377_153);
         assert_eq!(exact(ModelKind::WNetS), 622_529);
         assert_eq!(exact(ModelKind::WNetNS), 5_207_105);
         assert_eq!(exact(ModelKind::WNetSDP), 2_255_297);
