@@ -1,7 +1,7 @@
 //! The demo end to end in a reduced configuration: it finishes, writes its figures, and the
 //! tables it prints hold the numbers its report computed.
 
-use fusionseg::demo::{run, tables, DemoConfig};
+use fusionseg::demo::{embedded, run, tables, DemoConfig};
 use fusionseg::nn::models::{ModelKind, OutputKind};
 
 #[test]
@@ -27,7 +27,13 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
     assert_eq!(tracking.fusion.len(), 9);
     let detection = report.detection.as_ref().expect("detection part ran");
     assert_eq!(detection.frames, 4);
-    assert_eq!(detection.models.len(), 5);
+    // Every seed-001 model with default weights is scored.
+    let shipped = embedded::available()
+        .into_iter()
+        .filter(|k| k.output_kind() == OutputKind::Logit)
+        .count();
+    assert_eq!(detection.models.len(), shipped);
+    assert!(shipped >= 7, "{shipped} seed-001 models ship weights");
     let text = tables::render(&report);
     for m in tracking.single_sources.iter().chain(&tracking.fusion) {
         assert!((0.0..=100.0).contains(&m.dsc) && (0.0..=100.0).contains(&m.iou_star));
@@ -174,4 +180,20 @@ fn a_demo_with_neither_part_is_an_error() {
     };
     let err = run(&cfg).unwrap_err().to_string();
     assert!(err.contains("nothing to run"), "{err}");
+}
+
+/// Every embedded weight file loads strictly into its architecture, and the shipped weights
+/// stay within the 30 MB budget of `assets/models/`.
+#[test]
+fn shipped_weights_load_and_fit_the_size_budget() {
+    for kind in embedded::available() {
+        let g = embedded::load(kind).unwrap_or_else(|e| panic!("{kind}: {e}"));
+        assert!(g.parameter_count() > 0, "{kind}");
+    }
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models");
+    let total: u64 = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().len())
+        .sum();
+    assert!(total <= 30_000_000, "assets/models holds {total} bytes");
 }

@@ -6,8 +6,9 @@ use crate::nn::graph::Graph;
 use crate::nn::models::{load_model_bytes, ModelKind};
 use std::path::Path;
 
-/// `(model, asset path, bytes)` of every embedded weight file.
-const EMBEDDED: [(ModelKind, &str, &[u8]); 6] = [
+/// `(model, asset path, bytes)` of every embedded weight file; the seed-001 models in the
+/// order the demo's Table 5.1 lists them.
+const EMBEDDED: [(ModelKind, &str, &[u8]); 8] = [
     (
         ModelKind::ToolNetC,
         "assets/models/toolnet-c.safetensors",
@@ -17,6 +18,11 @@ const EMBEDDED: [(ModelKind, &str, &[u8]); 6] = [
         ModelKind::WNetS,
         "assets/models/wnet-s.safetensors",
         include_bytes!("../../assets/models/wnet-s.safetensors"),
+    ),
+    (
+        ModelKind::UNetS4,
+        "assets/models/unet-s4.safetensors",
+        include_bytes!("../../assets/models/unet-s4.safetensors"),
     ),
     (
         ModelKind::UNetS,
@@ -29,14 +35,19 @@ const EMBEDDED: [(ModelKind, &str, &[u8]); 6] = [
         include_bytes!("../../assets/models/unet-s3.safetensors"),
     ),
     (
-        ModelKind::UNetS4,
-        "assets/models/unet-s4.safetensors",
-        include_bytes!("../../assets/models/unet-s4.safetensors"),
-    ),
-    (
         ModelKind::WNetS2L,
         "assets/models/wnet-s2l.safetensors",
         include_bytes!("../../assets/models/wnet-s2l.safetensors"),
+    ),
+    (
+        ModelKind::WNetMLP,
+        "assets/models/wnet-mlp.safetensors",
+        include_bytes!("../../assets/models/wnet-mlp.safetensors"),
+    ),
+    (
+        ModelKind::LNSegOri,
+        "assets/models/lnseg-ori.safetensors",
+        include_bytes!("../../assets/models/lnseg-ori.safetensors"),
     ),
 ];
 

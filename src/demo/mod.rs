@@ -140,17 +140,13 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
 
     let sources = tracking::default_sources(cfg.toolnet.as_deref())?;
     let methods = tracking::table_methods(&sources);
+    // Every seed-001 model with embedded weights is scored for Table 5.1.
     let rgbt_models: Vec<_> = if cfg.detection {
-        [
-            ModelKind::WNetS,
-            ModelKind::UNetS4,
-            ModelKind::UNetS,
-            ModelKind::UNetS3,
-            ModelKind::WNetS2L,
-        ]
-        .into_iter()
-        .map(|k| Ok((k, embedded::load(k)?)))
-        .collect::<Result<_>>()?
+        embedded::available()
+            .into_iter()
+            .filter(|k| k.output_kind() == OutputKind::Logit)
+            .map(|k| Ok((k, embedded::load(k)?)))
+            .collect::<Result<_>>()?
     } else {
         Vec::new()
     };
