@@ -7,14 +7,14 @@
 // head k uses channels k·D..(k+1)·D. out_i = Σ_j softmax_j(q_i·k_j·scale)·v_j.
 // CPU twin: backend::cpu::transformer::attention. Grid: (⌈L/WG⌉, heads, N).
 
-struct Params {
+struct AttentionParams {
     l: u32,
     s: u32,
     c: u32,
     scale: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: AttentionParams;
 @group(0) @binding(1) var<storage, read> q: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @group(0) @binding(3) var<storage, read> kv: array<f32>;

@@ -4,7 +4,7 @@
 // One thread per output element; 2-D dispatch (linear id = x + y · (groups_x · WG)). Each
 // operand is read through its element strides, 0 on a broadcast axis.
 
-struct Params {
+struct BroadcastParams {
     len: u32,      // output elements
     c: u32,        // output channels
     h: u32,        // output height
@@ -19,7 +19,7 @@ struct Params {
     b_w: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: BroadcastParams;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @group(0) @binding(3) var<storage, read> b: array<f32>;

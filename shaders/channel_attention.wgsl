@@ -6,7 +6,7 @@
 // then values); head k = channels k·d..(k+1)·d. CPU twin:
 // backend::cpu::transformer::channel_attention. 2-D dispatches.
 
-struct Params {
+struct ChannelAttentionParams {
     threads: u32,   // threads of this pass
     l: u32,
     s: u32,
@@ -17,7 +17,7 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ChannelAttentionParams;
 @group(0) @binding(1) var<storage, read> kv: array<f32>;
 // [N, heads, d, d], row = key channel a, column = value channel b.
 @group(0) @binding(2) var<storage, read_write> ctx: array<f32>;

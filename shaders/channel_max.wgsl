@@ -3,14 +3,14 @@
 // CPU twin: backend::cpu::channel_max::channel_max.
 // One thread per output pixel; 2-D dispatch (linear id = x + y · (groups_x · WG)).
 
-struct Params {
+struct ChannelMaxParams {
     len: u32,       // output elements, n · h · w
     channels: u32,  // input channels
     plane: u32,     // h · w
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ChannelMaxParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

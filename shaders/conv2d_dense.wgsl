@@ -10,13 +10,6 @@
 // OCB, XB, WGX, WGY are the tiling constants (backend::gpu::kernels::Tiling), KW and SX the
 // node's kernel width and stride; the host substitutes all of them.
 
-struct Conv {
-    n: u32, ic: u32, ih: u32, iw: u32,
-    oc: u32, oh: u32, ow: u32, kh: u32,
-    kw: u32, stride: u32, pad: u32, groups: u32,
-    icg: u32, ocg: u32, act: u32, alpha: f32,
-}
-
 const OCB: u32 = 8u;   // output channels per thread (multiple of 4)
 const XB: u32 = 4u;    // output pixels per thread along x
 const WGX: u32 = 8u;
@@ -26,7 +19,7 @@ const SX: u32 = 1u;    // stride (= p.stride)
 const OCV: u32 = OCB / 4u;
 const SEG: u32 = (XB - 1u) * SX + KW;
 
-@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;  // [ic, kh, kw, ocp / 4]
 @group(0) @binding(3) var<storage, read> bias: array<f32>;     // [oc]

@@ -6,13 +6,6 @@
 //
 // Dispatch: x = ceil(ceil(ow / XB) / WGX), y = ceil(oh / WGY), z = n · c.
 
-struct Conv {
-    n: u32, ic: u32, ih: u32, iw: u32,
-    oc: u32, oh: u32, ow: u32, kh: u32,
-    kw: u32, stride: u32, pad: u32, groups: u32,
-    icg: u32, ocg: u32, act: u32, alpha: f32,
-}
-
 const XB: u32 = 8u;
 const WGX: u32 = 8u;
 const WGY: u32 = 8u;
@@ -20,7 +13,7 @@ const KW: u32 = 3u;    // kernel width (= p.kw)
 const SX: u32 = 1u;    // stride (= p.stride)
 const SEG: u32 = (XB - 1u) * SX + KW;
 
-@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<f32>;   // [c, 1, kh, kw]
 @group(0) @binding(3) var<storage, read> bias: array<f32>; // [c]

@@ -5,15 +5,7 @@
 // do not cover, e.g. grouped convs that are not depthwise, and every dilated conv.
 // CPU twin: backend::cpu::ops::conv2d.
 
-struct Conv {
-    n: u32, ic: u32, ih: u32, iw: u32,
-    oc: u32, oh: u32, ow: u32, kh: u32,
-    kw: u32, stride: u32, pad: u32, groups: u32,
-    icg: u32, ocg: u32, act: u32, alpha: f32,
-    dil: u32, pad0: u32, pad1: u32, pad2: u32,
-}
-
-@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<f32>;   // [oc, icg, kh, kw]
 @group(0) @binding(3) var<storage, read> bias: array<f32>; // [oc]

@@ -5,20 +5,13 @@
 //
 // Dispatch: x = ceil(ceil(hw / PB) / WG), y = ceil(oc / OCB), z = n.
 
-struct Conv {
-    n: u32, ic: u32, ih: u32, iw: u32,
-    oc: u32, oh: u32, ow: u32, kh: u32,
-    kw: u32, stride: u32, pad: u32, groups: u32,
-    icg: u32, ocg: u32, act: u32, alpha: f32,
-}
-
 const OCB: u32 = 32u;  // output channels per thread (multiple of 4)
 const PB: u32 = 4u;    // pixels per thread (multiple of 4)
 const WG: u32 = 64u;
 const OCV: u32 = OCB / 4u;
 const PV: u32 = PB / 4u;
 
-@group(0) @binding(0) var<uniform> p: Conv;
+@group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;  // [ic, ocp / 4]
 @group(0) @binding(3) var<storage, read> bias: array<f32>;     // [oc]

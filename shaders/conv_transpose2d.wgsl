@@ -3,14 +3,7 @@
 // Bias and activation fused; one thread per output element, 2-D dispatch.
 // CPU twin: backend::cpu::ops::conv_transpose2d.
 
-struct Params {
-    n: u32, ic: u32, ih: u32, iw: u32,
-    oc: u32, oh: u32, ow: u32, kh: u32,
-    kw: u32, stride: u32, pad: u32, act: u32,
-    alpha: f32, _p0: u32, _p1: u32, _p2: u32,
-}
-
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> w: array<f32>;   // [ic, oc, kh, kw]
 @group(0) @binding(3) var<storage, read> bias: array<f32>; // [oc]

@@ -3,7 +3,7 @@
 // One thread per element; the dispatch is 2-D so large tensors stay under the 65535
 // workgroups-per-dimension limit (linear id = x + y · (groups_x · WG)).
 
-struct Params {
+struct ElementwiseParams {
     len: u32,       // elements
     hw: u32,        // h · w (batch norm: channel = (i / hw) % channels)
     channels: u32,
@@ -14,7 +14,7 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ElementwiseParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 // add: the second operand; batch_norm: per-channel (scale, shift) pairs.

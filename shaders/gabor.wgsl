@@ -5,7 +5,7 @@
 // with k_f's taps (re, im) at taps[offset_f + (v + r_f) * (2 r_f + 1) + (u + r_f)] and
 // clamp-to-edge addressing. CPU twin: `gbdt::gabor::filter_cpu`.
 
-struct Params {
+struct GaborParams {
     width: u32,
     height: u32,
     filters: u32,
@@ -17,11 +17,11 @@ struct Params {
 // Per filter: (tap offset, radius).
 @group(0) @binding(2) var<storage, read> table: array<vec2<u32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
-@group(0) @binding(4) var<uniform> params: Params;
+@group(0) @binding(4) var<uniform> params: GaborParams;
 
-const WG: u32 = 64u;
+const WG: u32 = 64u; // substituted by the host (gbdt::gpu)
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let pixels = params.width * params.height;
     let pixel = (wid.x + wid.y * params.groups_x) * WG + lid;

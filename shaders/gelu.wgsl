@@ -4,14 +4,14 @@
 // negative x. CPU twin: backend::cpu::transformer::gelu (libm erf in f64).
 // One thread per element, 2-D dispatch.
 
-struct Params {
+struct GeluParams {
     len: u32,
     _p0: u32,
     _p1: u32,
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: GeluParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

@@ -3,14 +3,14 @@
 // One workgroup per (n, c) plane (2-D grid: plane = x + y · groups_x); each thread folds a
 // strided share of the plane, then thread 0 folds the WG partial results.
 
-struct Params {
+struct GlobalPoolParams {
     planes: u32,   // n · c
     plane: u32,    // h · w
     _pad0: u32,
     _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: GlobalPoolParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

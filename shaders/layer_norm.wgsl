@@ -3,14 +3,14 @@
 // CPU twin: backend::cpu::transformer::layer_norm. One thread per (batch, token), 2-D dispatch;
 // adjacent threads read adjacent tokens of the same channel plane.
 
-struct Params {
+struct LayerNormParams {
     len: u32,   // n · h · w tokens
     c: u32,
     hw: u32,
     eps: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: LayerNormParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 // (γ, β) pairs, one per channel.

@@ -10,7 +10,7 @@
 // The confidence map is read where the caller left it: `map_offset` is the element offset of the
 // plane (e.g. channel 1 of the CNN output [1, 2, h, w]) inside the bound buffer.
 
-struct Params {
+struct LikelihoodParams {
     width: u32,
     height: u32,
     map_offset: u32,
@@ -26,8 +26,9 @@ struct Params {
 @group(0) @binding(2) var<storage, read> ranges: array<vec2<u32>>;
 @group(0) @binding(3) var<storage, read> fov: array<vec2<i32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
-@group(0) @binding(5) var<uniform> params: Params;
+@group(0) @binding(5) var<uniform> params: LikelihoodParams;
 
+// Substituted by the host (fusion::gpu_likelihood::WORKGROUP, MAX_ROWS).
 const WG: u32 = 64u;
 const MAX_ROWS: u32 = 1024u;
 
@@ -44,7 +45,7 @@ fn row_sum(y: i32, s: i32, e: i32) -> f32 {
     return acc;
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,

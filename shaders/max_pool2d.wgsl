@@ -3,7 +3,7 @@
 // (linear id = x + y · (groups_x · WG)); the window is clipped to the input, and every
 // window holds at least one input element (padding ≤ kernel / 2).
 
-struct Params {
+struct MaxPool2dParams {
     len: u32,   // output elements (planes · oh · ow)
     ih: u32,
     iw: u32,
@@ -14,7 +14,7 @@ struct Params {
     padding: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: MaxPool2dParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

@@ -7,7 +7,7 @@
 // (backend::cpu::ops::align_corners_scale).
 // CPU twin: backend::cpu::ops::resize. One thread per output element, 2-D dispatch.
 
-struct Params {
+struct ResizeParams {
     len: u32,   // output elements (planes · oh · ow)
     ih: u32,
     iw: u32,
@@ -18,7 +18,7 @@ struct Params {
     scale_w: f32,   // iw / ow ((iw − 1)/(ow − 1) for mode 2)
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ResizeParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

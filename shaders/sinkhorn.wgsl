@@ -9,7 +9,7 @@
 //   finish:    Z_ij += u_i + v_j − log_norm                  (one thread per element)
 // logsumexp is accumulated online as (max, Σ exp(x − max)) pairs, merged in workgroup memory.
 
-struct Params {
+struct SinkhornParams {
     m: u32,         // tokens of a (rows without the dustbin)
     n: u32,         // tokens of b (columns without the dustbin)
     d: u32,         // descriptor channels
@@ -24,7 +24,7 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: SinkhornParams;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> z: array<f32>;

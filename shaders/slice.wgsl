@@ -1,7 +1,7 @@
 // Channel slice of an NCHW tensor: dst = src[:, start:start + len].
 // CPU twin: backend::cpu::transformer::slice. One thread per output element, 2-D dispatch.
 
-struct Params {
+struct SliceParams {
     len: u32,       // output elements
     hw: u32,
     out_c: u32,     // channels of the output
@@ -12,7 +12,7 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: SliceParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

@@ -1,14 +1,14 @@
 // Softmax over the channel dimension of an NCHW tensor, max-subtracted for stability.
 // CPU twin: backend::cpu::ops::softmax_channels. One thread per (batch, pixel), 2-D dispatch.
 
-struct Params {
+struct SoftmaxParams {
     len: u32,   // n · h · w
     c: u32,
     hw: u32,
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: SoftmaxParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

@@ -2,7 +2,7 @@
 // CPU twin: backend::cpu::zero_pad::zero_pad2d.
 // One thread per output element; 2-D dispatch (linear id = x + y · (groups_x · WG)).
 
-struct Params {
+struct ZeroPad2dParams {
     len: u32,   // output elements
     ih: u32,    // input height
     iw: u32,    // input width
@@ -13,7 +13,7 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> p: ZeroPad2dParams;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

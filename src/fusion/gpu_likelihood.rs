@@ -11,18 +11,19 @@
 
 use super::likelihood::{ConfidenceMap, ParticleScene};
 use super::tracker::LikelihoodEvaluator;
-use crate::backend::gpu::kernels::{grid_1d, uniform_bytes};
+use crate::backend::gpu::kernels::{grid_1d, specialise};
+use crate::backend::gpu::uniforms::LikelihoodParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// The WGSL source.
+/// The WGSL source, before [`WORKGROUP`] and [`MAX_ROWS`] are substituted.
 pub const LIKELIHOOD_WGSL: &str = include_str!("../../shaders/likelihood.wgsl");
-/// Workgroup size of the kernel (threads per particle).
+/// Workgroup size of the kernel (threads per particle; the shader's `WG`).
 pub const WORKGROUP: u32 = 64;
-/// Largest map height the kernel's workgroup span arrays hold.
+/// Largest map height the kernel's workgroup span arrays hold (the shader's `MAX_ROWS`).
 pub const MAX_ROWS: u32 = 1024;
 
 /// Where the confidence plane lives on the GPU: `buffer[offset .. offset + width·height]`,
@@ -139,10 +140,15 @@ fn grow(
 impl GpuLikelihood {
     /// Compiles the kernel on `ctx`.
     pub fn new(ctx: GpuContext) -> Result<Self> {
-        let pipeline = ctx.pipeline("likelihood", LIKELIHOOD_WGSL, "main")?;
+        let src = specialise(
+            "likelihood",
+            LIKELIHOOD_WGSL,
+            &[("WG", WORKGROUP), ("MAX_ROWS", MAX_ROWS)],
+        )?;
+        let pipeline = ctx.pipeline("likelihood", &src, "main")?;
         let params = ctx.buffer_init(
             "likelihood params",
-            &[0u8; 32],
+            &[0u8; std::mem::size_of::<LikelihoodParams>()],
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
         Ok(Self {
@@ -251,21 +257,17 @@ impl GpuLikelihood {
         q.write_buffer(vb, 0, bytemuck::cast_slice(&verts));
         q.write_buffer(rb, 0, bytemuck::cast_slice(&ranges));
         q.write_buffer(fb, 0, bytemuck::cast_slice(&fov_words));
-        let radius = (kernel / 2) as u32;
-        q.write_buffer(
-            &self.params,
-            0,
-            &uniform_bytes(&[
-                map.width,
-                map.height,
-                map.offset as u32,
-                n as u32,
-                radius,
-                0,
-                0,
-                0,
-            ]),
-        );
+        let params = LikelihoodParams {
+            width: map.width,
+            height: map.height,
+            map_offset: map.offset as u32,
+            n_particles: n as u32,
+            radius: (kernel / 2) as i32,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
+        };
+        q.write_buffer(&self.params, 0, bytemuck::bytes_of(&params));
         if let Some(v) = self.poison {
             ctx.fill_f32(ob, n, v);
         }

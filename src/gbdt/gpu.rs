@@ -3,14 +3,16 @@
 //! parity test in `tests/gbdt_gabor_gpu.rs` compares them on odd sizes with poisoned outputs).
 
 use super::gabor::GaborKernel;
-use crate::backend::gpu::kernels::uniform_bytes;
+use crate::backend::gpu::kernels::specialise;
+use crate::backend::gpu::uniforms::GaborParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
 use std::sync::Arc;
 
-/// The WGSL source.
+/// The WGSL source, before [`WORKGROUP`] is substituted.
 pub const GABOR_WGSL: &str = include_str!("../../shaders/gabor.wgsl");
-const WORKGROUP: u32 = 64;
+/// Pixels per workgroup (the shader's `WG`).
+pub const WORKGROUP: u32 = 64;
 
 /// The bank's taps on the GPU and the compiled kernel.
 pub struct GpuGabor {
@@ -29,7 +31,8 @@ impl GpuGabor {
         if kernels.is_empty() {
             return Err(Error::Invalid("GPU Gabor: no kernels".into()));
         }
-        let pipeline = ctx.pipeline("gabor", GABOR_WGSL, "main")?;
+        let src = specialise("gabor", GABOR_WGSL, &[("WG", WORKGROUP)])?;
+        let pipeline = ctx.pipeline("gabor", &src, "main")?;
         let mut taps: Vec<f32> = Vec::new();
         let mut table: Vec<u32> = Vec::with_capacity(2 * kernels.len());
         for k in kernels {
@@ -100,7 +103,12 @@ impl GpuGabor {
         }
         let params = ctx.buffer_init(
             "gabor params",
-            &uniform_bytes(&[width as u32, height as u32, self.filters as u32, gx as u32]),
+            bytemuck::bytes_of(&GaborParams {
+                width: width as u32,
+                height: height as u32,
+                filters: self.filters as u32,
+                groups_x: gx as u32,
+            }),
             wgpu::BufferUsages::UNIFORM,
         );
         ctx.scoped("gabor dispatch", || {

@@ -1,24 +1,27 @@
-//! The WGSL kernels of the NN op set, their tiling parameters (all in [`Tiling`], the one place
-//! to tune for a device) and the uniform-parameter layouts shared with the shaders.
+//! The WGSL kernels of the NN op set and their tiling parameters (all in [`Tiling`], the one
+//! place to tune for a device); their uniform blocks are in [`super::uniforms`].
 
 use crate::error::{Error, Result};
 use crate::nn::graph::Activation;
 
 /// The activation prelude (`shaders/activate.wgsl`) that the conv and element-wise kernels call.
 pub const ACTIVATE_PRELUDE: &str = include_str!("../../../shaders/activate.wgsl");
+/// The conv uniform prelude (`shaders/conv_params.wgsl`) every conv kernel binds.
+pub const CONV_PARAMS_PRELUDE: &str = include_str!("../../../shaders/conv_params.wgsl");
 
-/// `shaders/{file}` with the activation prelude prepended, composed at compile time.
-macro_rules! with_activate {
-    ($file:literal) => {
+/// `shaders/{file}` with the `shaders/` preludes in `[...]` prepended in that order, composed
+/// at compile time (tests/shader_validation.rs composes them the same way).
+macro_rules! composed {
+    ([$($prelude:literal),*], $file:literal) => {
         concat!(
-            include_str!("../../../shaders/activate.wgsl"),
+            $(include_str!(concat!("../../../shaders/", $prelude)),)*
             include_str!(concat!("../../../shaders/", $file))
         )
     };
 }
 
 /// Element-wise activation / affine / add / batch norm (`shaders/elementwise.wgsl`).
-pub const ELEMENTWISE: &str = with_activate!("elementwise.wgsl");
+pub const ELEMENTWISE: &str = composed!(["activate.wgsl"], "elementwise.wgsl");
 /// Nearest / bilinear resize (`shaders/resize.wgsl`).
 pub const RESIZE: &str = include_str!("../../../shaders/resize.wgsl");
 /// Channel concatenation (`shaders/concat.wgsl`).
@@ -26,15 +29,25 @@ pub const CONCAT: &str = include_str!("../../../shaders/concat.wgsl");
 /// Channel softmax (`shaders/softmax.wgsl`).
 pub const SOFTMAX: &str = include_str!("../../../shaders/softmax.wgsl");
 /// Generic conv, one output per thread (`shaders/conv2d_generic.wgsl`).
-pub const CONV_GENERIC: &str = with_activate!("conv2d_generic.wgsl");
+pub const CONV_GENERIC: &str =
+    composed!(["activate.wgsl", "conv_params.wgsl"], "conv2d_generic.wgsl");
 /// Register-blocked dense conv (`shaders/conv2d_dense.wgsl`).
-pub const CONV_DENSE: &str = with_activate!("conv2d_dense.wgsl");
+pub const CONV_DENSE: &str = composed!(["activate.wgsl", "conv_params.wgsl"], "conv2d_dense.wgsl");
 /// Register-blocked pointwise conv / GEMM (`shaders/conv2d_pointwise.wgsl`).
-pub const CONV_POINTWISE: &str = with_activate!("conv2d_pointwise.wgsl");
+pub const CONV_POINTWISE: &str = composed!(
+    ["activate.wgsl", "conv_params.wgsl"],
+    "conv2d_pointwise.wgsl"
+);
 /// Direct depthwise conv (`shaders/conv2d_depthwise.wgsl`).
-pub const CONV_DEPTHWISE: &str = with_activate!("conv2d_depthwise.wgsl");
+pub const CONV_DEPTHWISE: &str = composed!(
+    ["activate.wgsl", "conv_params.wgsl"],
+    "conv2d_depthwise.wgsl"
+);
 /// Transposed conv (`shaders/conv_transpose2d.wgsl`).
-pub const CONV_TRANSPOSE: &str = with_activate!("conv_transpose2d.wgsl");
+pub const CONV_TRANSPOSE: &str = composed!(
+    ["activate.wgsl", "conv_params.wgsl"],
+    "conv_transpose2d.wgsl"
+);
 /// LayerNorm over each token's channels (`shaders/layer_norm.wgsl`).
 pub const LAYER_NORM: &str = include_str!("../../../shaders/layer_norm.wgsl");
 /// Exact-erf GELU (`shaders/gelu.wgsl`).
@@ -227,15 +240,6 @@ pub fn check_grid(what: &str, grid: (u32, u32, u32), max_dim: u32) -> Result<(u3
         )));
     }
     Ok(grid)
-}
-
-/// Packs uniform words (u32, or f32 via `to_bits`) into bytes padded to 16.
-pub fn uniform_bytes(words: &[u32]) -> Vec<u8> {
-    let mut v: Vec<u32> = words.to_vec();
-    while !v.len().is_multiple_of(4) {
-        v.push(0);
-    }
-    bytemuck::cast_slice(&v).to_vec()
 }
 
 #[cfg(test)]

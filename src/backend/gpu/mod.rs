@@ -6,10 +6,12 @@
 //! * [`GpuBackend`] / [`GpuPlan`]: graphs compiled once (buffers, pipelines, bind groups), run
 //!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]).
 //! * [`kernels`]: the WGSL sources and the [`Tiling`] that parameterises them.
+//! * [`uniforms`]: each kernel's uniform block as a `#[repr(C)]` Pod struct.
 
 mod context;
 pub mod kernels;
 mod plan;
+pub mod uniforms;
 
 pub use context::{
     choose_adapter, instance_backends, list_adapters, requested_limits, AdapterSummary, GpuContext,

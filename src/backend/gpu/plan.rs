@@ -4,6 +4,7 @@
 
 use super::context::GpuContext;
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use super::uniforms::*;
 use crate::backend::cpu::gating::broadcast_strides;
 use crate::backend::cpu::ops::{align_corners_scale, resize_scale};
 use crate::backend::{Backend, Plan};
@@ -366,10 +367,10 @@ impl<'a> Compiler<'a> {
         self.ctx.audited_pipeline(&key, &src, entry)
     }
 
-    fn uniform(&mut self, words: &[u32]) -> usize {
+    fn uniform<U: Uniform>(&mut self, params: &U) -> usize {
         let b = self.ctx.buffer_init(
-            "params",
-            &kernels::uniform_bytes(words),
+            U::WGSL_STRUCT,
+            bytemuck::bytes_of(params),
             wgpu::BufferUsages::UNIFORM,
         );
         self.constants.push(b);
@@ -456,7 +457,16 @@ impl<'a> Compiler<'a> {
             Op::ConvTranspose2d(conv) => self.conv_transpose(what, conv, ins[0], out),
             Op::BatchNorm(bn) => {
                 let pairs: Vec<f32> = bn.affine().iter().flat_map(|&(s, t)| [s, t]).collect();
-                let u = self.uniform(&[len as u32, (h * w) as u32, c as u32, 0, 0, 0, 0, 0]);
+                let u = self.uniform(&ElementwiseParams {
+                    len: len as u32,
+                    hw: (h * w) as u32,
+                    channels: c as u32,
+                    act: 0,
+                    alpha: 0.0,
+                    scale: 0.0,
+                    shift: 0.0,
+                    _pad: 0,
+                });
                 let k = self.constant("batch norm affine", &pairs);
                 let p = ew(self, "batch_norm")?;
                 let grid = self.grid(len)?;
@@ -478,22 +488,31 @@ impl<'a> Compiler<'a> {
                 oshape,
             ),
             Op::Affine { scale, shift } => {
-                let u = self.uniform(&[
-                    len as u32,
-                    (h * w) as u32,
-                    c as u32,
-                    0,
-                    0,
-                    scale.to_bits(),
-                    shift.to_bits(),
-                    0,
-                ]);
+                let u = self.uniform(&ElementwiseParams {
+                    len: len as u32,
+                    hw: (h * w) as u32,
+                    channels: c as u32,
+                    act: 0,
+                    alpha: 0.0,
+                    scale: *scale,
+                    shift: *shift,
+                    _pad: 0,
+                });
                 let p = ew(self, "affine")?;
                 let grid = self.grid(len)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
             }
             Op::Add => {
-                let u = self.uniform(&[len as u32, (h * w) as u32, c as u32, 0, 0, 0, 0, 0]);
+                let u = self.uniform(&ElementwiseParams {
+                    len: len as u32,
+                    hw: (h * w) as u32,
+                    channels: c as u32,
+                    act: 0,
+                    alpha: 0.0,
+                    scale: 0.0,
+                    shift: 0.0,
+                    _pad: 0,
+                });
                 let p = ew(self, "add")?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, len), (2, ob, len), (3, ins[1].0, len)];
@@ -507,16 +526,16 @@ impl<'a> Compiler<'a> {
                     ResizeMode::BilinearAlignCorners => (2, align_corners_scale),
                 };
                 let (sh, sw) = (scale(ih, h), scale(iw, w));
-                let u = self.uniform(&[
-                    len as u32,
-                    ih as u32,
-                    iw as u32,
-                    h as u32,
-                    w as u32,
-                    m,
-                    sh.to_bits(),
-                    sw.to_bits(),
-                ]);
+                let u = self.uniform(&ResizeParams {
+                    len: len as u32,
+                    ih: ih as u32,
+                    iw: iw as u32,
+                    oh: h as u32,
+                    ow: w as u32,
+                    mode: m,
+                    scale_h: sh,
+                    scale_w: sw,
+                });
                 let p = self.pipeline("resize", kernels::RESIZE, "resize", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
@@ -527,12 +546,12 @@ impl<'a> Compiler<'a> {
                 let mut offset = 0;
                 for &(ib, ishape) in ins {
                     let ilen = numel(&ishape);
-                    let u = self.uniform(&[
-                        ilen as u32,
-                        (ishape[1] * hw) as u32,
-                        (c * hw) as u32,
-                        (offset * hw) as u32,
-                    ]);
+                    let u = self.uniform(&ConcatParams {
+                        len: ilen as u32,
+                        in_chw: (ishape[1] * hw) as u32,
+                        out_chw: (c * hw) as u32,
+                        offset: (offset * hw) as u32,
+                    });
                     let p =
                         self.pipeline("concat", kernels::CONCAT, "concat_copy", &[("WG", wg)])?;
                     let grid = self.grid(ilen)?;
@@ -543,7 +562,12 @@ impl<'a> Compiler<'a> {
             }
             Op::Softmax => {
                 let n = oshape[0];
-                let u = self.uniform(&[(n * h * w) as u32, c as u32, (h * w) as u32, 0]);
+                let u = self.uniform(&SoftmaxParams {
+                    len: (n * h * w) as u32,
+                    c: c as u32,
+                    hw: (h * w) as u32,
+                    _pad: 0,
+                });
                 let p = self.pipeline(
                     "softmax",
                     kernels::SOFTMAX,
@@ -562,7 +586,12 @@ impl<'a> Compiler<'a> {
                     .zip(&ln.beta)
                     .flat_map(|(&g, &b)| [g, b])
                     .collect();
-                let u = self.uniform(&[tokens as u32, c as u32, (h * w) as u32, ln.eps.to_bits()]);
+                let u = self.uniform(&LayerNormParams {
+                    len: tokens as u32,
+                    c: c as u32,
+                    hw: (h * w) as u32,
+                    eps: ln.eps,
+                });
                 let k = self.constant("layer norm affine", &pairs);
                 let p = self.pipeline(
                     "layer_norm",
@@ -581,7 +610,12 @@ impl<'a> Compiler<'a> {
                 )
             }
             Op::Gelu => {
-                let u = self.uniform(&[len as u32, 0, 0, 0]);
+                let u = self.uniform(&GeluParams {
+                    len: len as u32,
+                    _p0: 0,
+                    _p1: 0,
+                    _p2: 0,
+                });
                 let p = self.pipeline("gelu", kernels::GELU, "gelu", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
@@ -597,7 +631,12 @@ impl<'a> Compiler<'a> {
                 let (kvb, kvs) = ins[1];
                 let (l, s) = (h * w, kvs[2] * kvs[3]);
                 let scale = 1.0 / (d as f32).sqrt();
-                let u = self.uniform(&[l as u32, s as u32, c as u32, scale.to_bits()]);
+                let u = self.uniform(&AttentionParams {
+                    l: l as u32,
+                    s: s as u32,
+                    c: c as u32,
+                    scale,
+                });
                 let tk = kernels::attention_key_tile(d);
                 let p = self.pipeline(
                     "attention",
@@ -615,16 +654,16 @@ impl<'a> Compiler<'a> {
             }
             Op::Slice { start, .. } => {
                 let ic = ins[0].1[1];
-                let u = self.uniform(&[
-                    len as u32,
-                    (h * w) as u32,
-                    c as u32,
-                    ic as u32,
-                    *start as u32,
-                    0,
-                    0,
-                    0,
-                ]);
+                let u = self.uniform(&SliceParams {
+                    len: len as u32,
+                    hw: (h * w) as u32,
+                    out_c: c as u32,
+                    in_c: ic as u32,
+                    start: *start as u32,
+                    _p0: 0,
+                    _p1: 0,
+                    _p2: 0,
+                });
                 let p = self.pipeline("slice", kernels::SLICE, "slice_channels", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
@@ -635,29 +674,27 @@ impl<'a> Compiler<'a> {
                 let d = c / heads;
                 let (kvb, kvs) = ins[1];
                 let (l, s) = (h * w, kvs[2] * kvs[3]);
-                let scale = (1.0 / (d as f32).sqrt()).to_bits();
+                let scale = 1.0 / (d as f32).sqrt();
                 let ctx_len = n * heads * d * d;
                 let ctx = self.alloc(ctx_len as u64 * 4, &format!("{what} context"))?;
-                let words = |threads: usize| {
-                    [
-                        threads as u32,
-                        l as u32,
-                        s as u32,
-                        c as u32,
-                        *heads as u32,
-                        d as u32,
-                        scale,
-                        0,
-                    ]
+                let params = |threads: usize| ChannelAttentionParams {
+                    threads: threads as u32,
+                    l: l as u32,
+                    s: s as u32,
+                    c: c as u32,
+                    heads: *heads as u32,
+                    d: d as u32,
+                    scale,
+                    _pad: 0,
                 };
                 let src = kernels::CHANNEL_ATTENTION;
-                let u = self.uniform(&words(n * heads * d));
+                let u = self.uniform(&params(n * heads * d));
                 let p =
                     self.pipeline("channel_attention", src, "channel_context", &[("WG", wg)])?;
                 let grid = self.grid(n * heads * d)?;
                 let acts = [(1, kvb, numel(&kvs)), (2, ctx, ctx_len)];
                 self.step(what, p, u, &[], &acts, grid)?;
-                let u = self.uniform(&words(len));
+                let u = self.uniform(&params(len));
                 let p = self.pipeline("channel_attention", src, "channel_apply", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(2, ctx, ctx_len), (3, ins[0].0, len), (4, ob, len)];
@@ -672,7 +709,12 @@ impl<'a> Compiler<'a> {
                     _ => "global_max_pool",
                 };
                 let [_, _, ih, iw] = ins[0].1;
-                let u = self.uniform(&[len as u32, (ih * iw) as u32, 0, 0]);
+                let u = self.uniform(&GlobalPoolParams {
+                    planes: len as u32,
+                    plane: (ih * iw) as u32,
+                    _pad0: 0,
+                    _pad1: 0,
+                });
                 let p = self.pipeline("global_pool", kernels::GLOBAL_POOL, entry, &[("WG", wg)])?;
                 // One workgroup per plane.
                 let grid = grid_1d(len as u64 * u64::from(wg), wg, self.max_dim)?;
@@ -688,9 +730,22 @@ impl<'a> Compiler<'a> {
                     broadcast_strides(ins[0].1, oshape),
                     broadcast_strides(ins[1].1, oshape),
                 );
-                let mut words = vec![len as u32, c as u32, h as u32, w as u32];
-                words.extend(ta.iter().chain(&tb).map(|&s| s as u32));
-                let u = self.uniform(&words);
+                let [a_n, a_c, a_h, a_w] = ta.map(|s| s as u32);
+                let [b_n, b_c, b_h, b_w] = tb.map(|s| s as u32);
+                let u = self.uniform(&BroadcastParams {
+                    len: len as u32,
+                    c: c as u32,
+                    h: h as u32,
+                    w: w as u32,
+                    a_n,
+                    a_c,
+                    a_h,
+                    a_w,
+                    b_n,
+                    b_c,
+                    b_h,
+                    b_w,
+                });
                 let p = self.pipeline("broadcast", kernels::BROADCAST, entry, &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [
@@ -711,16 +766,16 @@ impl<'a> Compiler<'a> {
                     _ => (2, 2, 0),
                 };
                 let [_, _, ih, iw] = ins[0].1;
-                let u = self.uniform(&[
-                    len as u32,
-                    ih as u32,
-                    iw as u32,
-                    h as u32,
-                    w as u32,
-                    kernel as u32,
-                    stride as u32,
-                    padding as u32,
-                ]);
+                let u = self.uniform(&MaxPool2dParams {
+                    len: len as u32,
+                    ih: ih as u32,
+                    iw: iw as u32,
+                    oh: h as u32,
+                    ow: w as u32,
+                    kernel: kernel as u32,
+                    stride: stride as u32,
+                    padding: padding as u32,
+                });
                 let p = self.pipeline(
                     "max_pool2d",
                     kernels::MAX_POOL2D,
@@ -733,7 +788,12 @@ impl<'a> Compiler<'a> {
             }
             Op::ChannelMax => {
                 let [_, ic, ih, iw] = ins[0].1;
-                let u = self.uniform(&[len as u32, ic as u32, (ih * iw) as u32, 0]);
+                let u = self.uniform(&ChannelMaxParams {
+                    len: len as u32,
+                    channels: ic as u32,
+                    plane: (ih * iw) as u32,
+                    _pad: 0,
+                });
                 let p = self.pipeline(
                     "channel_max",
                     kernels::CHANNEL_MAX,
@@ -746,16 +806,16 @@ impl<'a> Compiler<'a> {
             }
             &Op::ZeroPad2d { left, top, .. } => {
                 let [_, _, ih, iw] = ins[0].1;
-                let u = self.uniform(&[
-                    len as u32,
-                    ih as u32,
-                    iw as u32,
-                    h as u32,
-                    w as u32,
-                    left as u32,
-                    top as u32,
-                    0,
-                ]);
+                let u = self.uniform(&ZeroPad2dParams {
+                    len: len as u32,
+                    ih: ih as u32,
+                    iw: iw as u32,
+                    oh: h as u32,
+                    ow: w as u32,
+                    left: left as u32,
+                    top: top as u32,
+                    _pad: 0,
+                });
                 let p = self.pipeline(
                     "zero_pad2d",
                     kernels::ZERO_PAD2D,
@@ -787,18 +847,20 @@ impl<'a> Compiler<'a> {
         let (ulen, vlen) = (batch * (m + 1), batch * (n + 1));
         let ub = self.alloc(ulen as u64 * 4, &format!("{what} u"))?;
         let vb = self.alloc(vlen as u64 * 4, &format!("{what} v"))?;
-        let f = |x: f32| x.to_bits();
-        let u = self.uniform(&[
-            m as u32,
-            n as u32,
-            d as u32,
-            len as u32,
-            f(1.0 / (d as f32).sqrt()),
-            f(ot.bin_score),
-            f(-((m + n) as f32).ln()),
-            f((m as f32).ln()),
-            f((n as f32).ln()),
-        ]);
+        let u = self.uniform(&SinkhornParams {
+            m: m as u32,
+            n: n as u32,
+            d: d as u32,
+            total: len as u32,
+            scale: 1.0 / (d as f32).sqrt(),
+            bin: ot.bin_score,
+            log_norm: -((m + n) as f32).ln(),
+            log_m: (m as f32).ln(),
+            log_n: (n as f32).ln(),
+            _p0: 0,
+            _p1: 0,
+            _p2: 0,
+        });
         let src = kernels::SINKHORN;
         let wg = kernels::SINKHORN_WG;
         let consts = [("WG", wg), ("TX", kernels::SINKHORN_TX as u32)];
@@ -862,16 +924,16 @@ impl<'a> Compiler<'a> {
     ) -> Result<()> {
         let len = numel(&shape);
         let (code, alpha) = activation_code(a);
-        let u = self.uniform(&[
-            len as u32,
-            (shape[2] * shape[3]) as u32,
-            shape[1] as u32,
-            code,
-            alpha.to_bits(),
-            0,
-            0,
-            0,
-        ]);
+        let u = self.uniform(&ElementwiseParams {
+            len: len as u32,
+            hw: (shape[2] * shape[3]) as u32,
+            channels: shape[1] as u32,
+            act: code,
+            alpha,
+            scale: 0.0,
+            shift: 0.0,
+            _pad: 0,
+        });
         let p = self.pipeline(
             "elementwise",
             kernels::ELEMENTWISE,
@@ -916,28 +978,28 @@ impl<'a> Compiler<'a> {
         };
         self.conv_paths.push((name.to_string(), path));
         let (code, alpha) = activation_code(conv.activation);
-        let u = self.uniform(&[
-            n as u32,
-            ic as u32,
-            ih as u32,
-            iw as u32,
-            oc as u32,
-            oh as u32,
-            ow as u32,
-            kh as u32,
-            kw as u32,
-            conv.stride as u32,
-            conv.padding as u32,
-            groups as u32,
-            (ic / groups) as u32,
-            (oc / groups) as u32,
-            code,
-            alpha.to_bits(),
-            conv.dilation as u32,
-            0,
-            0,
-            0,
-        ]);
+        let u = self.uniform(&ConvParams {
+            n: n as u32,
+            ic: ic as u32,
+            ih: ih as u32,
+            iw: iw as u32,
+            oc: oc as u32,
+            oh: oh as u32,
+            ow: ow as u32,
+            kh: kh as u32,
+            kw: kw as u32,
+            stride: conv.stride as u32,
+            pad: conv.padding as u32,
+            groups: groups as u32,
+            icg: (ic / groups) as u32,
+            ocg: (oc / groups) as u32,
+            act: code,
+            alpha,
+            dil: conv.dilation as u32,
+            _p0: 0,
+            _p1: 0,
+            _p2: 0,
+        });
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let (wk, pipeline, grid) = match path {
@@ -1023,21 +1085,29 @@ impl<'a> Compiler<'a> {
         let [_, oc, oh, ow] = oshape;
         let [_, _, kh, kw] = conv.weight.shape();
         let (code, alpha) = activation_code(conv.activation);
-        let u = self.uniform(&[
-            n as u32,
-            ic as u32,
-            ih as u32,
-            iw as u32,
-            oc as u32,
-            oh as u32,
-            ow as u32,
-            kh as u32,
-            kw as u32,
-            conv.stride as u32,
-            conv.padding as u32,
-            code,
-            alpha.to_bits(),
-        ]);
+        // groups = 1, no dilation: the transposed kernel reads neither.
+        let u = self.uniform(&ConvParams {
+            n: n as u32,
+            ic: ic as u32,
+            ih: ih as u32,
+            iw: iw as u32,
+            oc: oc as u32,
+            oh: oh as u32,
+            ow: ow as u32,
+            kh: kh as u32,
+            kw: kw as u32,
+            stride: conv.stride as u32,
+            pad: conv.padding as u32,
+            groups: 1,
+            icg: ic as u32,
+            ocg: oc as u32,
+            act: code,
+            alpha,
+            dil: 1,
+            _p0: 0,
+            _p1: 0,
+            _p2: 0,
+        });
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let wk = self.constant(&format!("{what} weight"), conv.weight.data());
