@@ -274,43 +274,40 @@ fn wgsl_uniform(module: &naga::Module) -> Result<Layout, String> {
     })
 }
 
+/// How the uniform block of `src` differs from `rust` (empty when they agree).
+fn uniform_mismatches(file: &str, src: &str, rust: &Layout) -> Vec<String> {
+    let wgsl = match parse_and_validate(file, src).and_then(|m| wgsl_uniform(&m)) {
+        Ok(l) => l,
+        Err(e) => return vec![format!("{file}: {e}")],
+    };
+    let mut out = Vec::new();
+    if wgsl.name != rust.name {
+        out.push(format!(
+            "{file}: WGSL struct {} bound as Rust {}",
+            wgsl.name, rust.name
+        ));
+    }
+    if wgsl.fields != rust.fields {
+        out.push(format!(
+            "{file}: {} fields (name, type, offset) differ:\n  WGSL {:?}\n  Rust {:?}",
+            rust.name, wgsl.fields, rust.fields
+        ));
+    }
+    if wgsl.size != rust.size {
+        out.push(format!(
+            "{file}: {} is {} bytes in WGSL, {} in Rust",
+            rust.name, wgsl.size, rust.size
+        ));
+    }
+    out
+}
+
 #[test]
 fn every_uniform_matches_its_rust_struct() {
     let kernels = uniform_kernels();
     let mut failures = Vec::new();
     for (file, src, rust) in &kernels {
-        let module = match parse_and_validate(file, src) {
-            Ok(m) => m,
-            Err(e) => {
-                failures.push(e);
-                continue;
-            }
-        };
-        let wgsl = match wgsl_uniform(&module) {
-            Ok(l) => l,
-            Err(e) => {
-                failures.push(format!("{file}: {e}"));
-                continue;
-            }
-        };
-        if wgsl.name != rust.name {
-            failures.push(format!(
-                "{file}: WGSL struct {} bound as Rust {}",
-                wgsl.name, rust.name
-            ));
-        }
-        if wgsl.fields != rust.fields {
-            failures.push(format!(
-                "{file}: {} fields (name, type, offset) differ:\n  WGSL {:?}\n  Rust {:?}",
-                rust.name, wgsl.fields, rust.fields
-            ));
-        }
-        if wgsl.size != rust.size {
-            failures.push(format!(
-                "{file}: {} is {} bytes in WGSL, {} in Rust",
-                rust.name, wgsl.size, rust.size
-            ));
-        }
+        failures.extend(uniform_mismatches(file, src, rust));
     }
     // Every shader with a uniform block is in the table above.
     for file in all_shaders() {
@@ -325,4 +322,36 @@ fn every_uniform_matches_its_rust_struct() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     eprintln!("checked {} uniform blocks", kernels.len());
+}
+
+#[test]
+fn a_drifted_uniform_is_reported() {
+    let rust = layout::<ResizeParams>();
+    assert!(uniform_mismatches("resize.wgsl", kernels::RESIZE, &rust).is_empty());
+    // Two fields swapped: same size, different order.
+    let swapped = kernels::RESIZE.replacen(
+        "    scale_h: f32,   // ih / oh ((ih − 1)/(oh − 1) for mode 2)\n    scale_w: f32,",
+        "    scale_w: f32,\n    scale_h: f32,",
+        1,
+    );
+    assert_ne!(swapped, kernels::RESIZE);
+    let found = uniform_mismatches("resize.wgsl", &swapped, &rust);
+    assert!(found.len() == 1 && found[0].contains("fields"), "{found:?}");
+    // An f32 where Rust has a u32 (an unused padding field, so the shader stays valid).
+    let retyped = kernels::SOFTMAX.replacen("_pad: u32,", "_pad: f32,", 1);
+    assert_ne!(retyped, kernels::SOFTMAX);
+    let found = uniform_mismatches("softmax.wgsl", &retyped, &layout::<SoftmaxParams>());
+    assert!(found.len() == 1 && found[0].contains("f32"), "{found:?}");
+    // One more field: the WGSL struct grows to 36 bytes.
+    let grown = kernels::RESIZE.replacen("    mode: u32,", "    mode: u32,\n    extra: u32,", 1);
+    let found = uniform_mismatches("resize.wgsl", &grown, &rust);
+    assert!(
+        found
+            .iter()
+            .any(|m| m.contains("36 bytes in WGSL, 32 in Rust")),
+        "{found:?}"
+    );
+    // The Rust struct of another kernel.
+    let found = uniform_mismatches("resize.wgsl", kernels::RESIZE, &layout::<SliceParams>());
+    assert!(found[0].contains("bound as Rust SliceParams"), "{found:?}");
 }
