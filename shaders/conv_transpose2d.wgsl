@@ -2,6 +2,12 @@
 // (o, y, x) sums in[i, iy, ix] · w[i, o, ky, kx] over iy·s − pad + ky = y (same for x).
 // Bias and activation fused; one thread per output element, 2-D dispatch.
 // CPU twin: backend::cpu::ops::conv_transpose2d.
+// Why not conv2d_generic.wgsl with an input dilation (a transposed conv is a conv over the
+// input with s − 1 zeros between pixels, a flipped kernel and padding k − 1 − pad): it would
+// need the weights flipped and re-laid out to [oc, ic, kh, kw], and it sums channel-outer,
+// tap-inner, where this kernel sums tap-outer, channel-inner with the stride test once per tap;
+// the order changes the f32 rounding of every output. The two share the uniform block
+// (conv_params.wgsl) and the activation (activate.wgsl) preludes.
 
 @group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
