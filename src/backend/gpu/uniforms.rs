@@ -18,7 +18,6 @@ macro_rules! uniform {
         $(#[$doc])*
         #[repr(C)]
         #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-        #[allow(missing_docs)]
         pub struct $name {
             $(pub $field: $ty),*
         }
