@@ -10,11 +10,11 @@
 use fusionseg::backend::select::select_with_reason;
 use fusionseg::demo::segmenter::Segmenter;
 use fusionseg::demo::tracking::{run, Method, Source};
-use fusionseg::fusion::filter::{CovarianceFrame, FilterConfig};
-use fusionseg::fusion::occlusion::{OcclusionConfig, OcclusionPolicy};
-use fusionseg::fusion::tracker::{Mode, TrackerConfig};
 use fusionseg::nn::models::ModelKind;
 use fusionseg::synth::Difficulty;
+use fusionseg::tracking::filter::{CovarianceFrame, FilterConfig};
+use fusionseg::tracking::occlusion::{OcclusionConfig, OcclusionPolicy};
+use fusionseg::tracking::tracker::{Mode, TrackerConfig};
 use glam::{DMat3, DVec3};
 
 fn main() -> fusionseg::error::Result<()> {

@@ -28,7 +28,7 @@ struct LikelihoodParams {
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<uniform> params: LikelihoodParams;
 
-// Substituted by the host (fusion::gpu_likelihood::WORKGROUP, MAX_ROWS).
+// Substituted by the host (tracking::gpu_likelihood::WORKGROUP, MAX_ROWS).
 const WG: u32 = 64u;
 const MAX_ROWS: u32 = 1024u;
 

@@ -24,7 +24,6 @@ pub mod demo;
 pub mod detect;
 pub mod distill;
 pub mod error;
-pub mod fusion;
 pub mod gbdt;
 pub mod geometry;
 pub mod io;
@@ -33,6 +32,7 @@ pub mod metrics;
 pub mod nn;
 pub mod synth;
 pub mod tensor;
+pub mod tracking;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -8,8 +8,8 @@
 
 use fusionseg::backend::gpu::kernels;
 use fusionseg::backend::gpu::uniforms::*;
-use fusionseg::fusion::gpu_likelihood::LIKELIHOOD_WGSL;
 use fusionseg::gbdt::gpu::GABOR_WGSL;
+use fusionseg::tracking::gpu_likelihood::LIKELIHOOD_WGSL;
 use std::path::{Path, PathBuf};
 
 /// Files that are preludes (no entry point), composed in front of the kernels that use them.

@@ -1,10 +1,10 @@
 //! Tracking integration tests (seed 000 §IV–V): the particle filter on a synthetic sequence with
 //! an injected kinematic error, re-initialisation on an all-zero map, determinism, bad input.
 
-use fusionseg::fusion::likelihood::ConfidenceMap;
-use fusionseg::fusion::tracker::{CpuEvaluator, Mode, Tracker, TrackerConfig};
 use fusionseg::geometry::projection::PosedInstrument;
 use fusionseg::geometry::{Camera, FieldOfView, Instrument, PoseInput, RigidTransform};
+use fusionseg::tracking::likelihood::ConfidenceMap;
+use fusionseg::tracking::tracker::{CpuEvaluator, Mode, Tracker, TrackerConfig};
 use glam::{DMat3, DQuat, DVec3};
 
 fn camera() -> Camera {

@@ -3,11 +3,13 @@
 //! the map read from channel 1 of an NCHW buffer (as the CNN plan leaves it). Skips with a message
 //! when no adapter exists unless `FUSIONSEG_REQUIRE_GPU` is set.
 
-use fusionseg::fusion::gpu_likelihood::{gpu_twin_likelihood, GpuEvaluator, GpuLikelihood, GpuMap};
-use fusionseg::fusion::likelihood::{ConfidenceMap, ParticleScene};
-use fusionseg::fusion::tracker::{Mode, Tracker, TrackerConfig};
 use fusionseg::geometry::projection::PosedInstrument;
 use fusionseg::geometry::{Camera, FieldOfView, Instrument, PoseInput, RigidTransform};
+use fusionseg::tracking::gpu_likelihood::{
+    gpu_twin_likelihood, GpuEvaluator, GpuLikelihood, GpuMap,
+};
+use fusionseg::tracking::likelihood::{ConfidenceMap, ParticleScene};
+use fusionseg::tracking::tracker::{Mode, Tracker, TrackerConfig};
 use glam::{DMat3, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 

@@ -13,12 +13,12 @@ use crate::demo::tracking::rgb_tensor;
 use crate::detect::boxes_from_confidence;
 use crate::detect::rgbt_input::{model_inputs, prepare};
 use crate::error::Result;
-use crate::fusion::gpu_likelihood::GpuEvaluator;
-use crate::fusion::likelihood::ConfidenceMap;
-use crate::fusion::tracker::{CpuEvaluator, LikelihoodEvaluator, Tracker, TrackerConfig};
 use crate::geometry::PoseInput;
 use crate::nn::models::ModelKind;
 use crate::synth::{endoscope_sequence, Difficulty, MaritimeConfig, MaritimeGenerator};
+use crate::tracking::gpu_likelihood::GpuEvaluator;
+use crate::tracking::likelihood::ConfidenceMap;
+use crate::tracking::tracker::{CpuEvaluator, LikelihoodEvaluator, Tracker, TrackerConfig};
 
 use super::Options;
 

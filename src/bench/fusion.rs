@@ -6,11 +6,11 @@
 use super::{median_ms, Row};
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
-use crate::fusion::filter::{FilterConfig, ParticleFilter};
-use crate::fusion::gpu_likelihood::{GpuLikelihood, GpuMap};
-use crate::fusion::likelihood::{ConfidenceMap, ParticleScene, DEFAULT_KERNEL};
 use crate::geometry::projection::PosedInstrument;
 use crate::geometry::{Camera, FieldOfView, Instrument, RigidTransform};
+use crate::tracking::filter::{FilterConfig, ParticleFilter};
+use crate::tracking::gpu_likelihood::{GpuLikelihood, GpuMap};
+use crate::tracking::likelihood::{ConfidenceMap, ParticleScene, DEFAULT_KERNEL};
 use glam::{DMat3, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 

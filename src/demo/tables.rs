@@ -5,7 +5,7 @@
 use super::detection::DetectionReport;
 use super::tracking::{MethodScores, TipErrors, TrackingReport};
 use super::DemoReport;
-use crate::fusion::tracker::Mode;
+use crate::tracking::tracker::Mode;
 use std::fmt::Write;
 
 fn seed000_rows(s: &mut String, rows: &[MethodScores]) {

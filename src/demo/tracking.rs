@@ -11,12 +11,12 @@ use super::segmenter::Segmenter;
 use super::Stopwatch;
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::fusion::likelihood::ConfidenceMap;
-use crate::fusion::tracker::{CpuEvaluator, LikelihoodEvaluator, Mode, Tracker, TrackerConfig};
 use crate::geometry::PoseInput;
 use crate::metrics::segmentation::{mean_scores, seed000_image, SegImage};
 use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame};
 use crate::tensor::Tensor;
+use crate::tracking::likelihood::ConfidenceMap;
+use crate::tracking::tracker::{CpuEvaluator, LikelihoodEvaluator, Mode, Tracker, TrackerConfig};
 use glam::DVec3;
 use image::RgbImage;
 use serde::Serialize;
@@ -294,7 +294,7 @@ pub fn run(
         for m in methods {
             let evaluator: Box<dyn LikelihoodEvaluator> = match (m.config.mode, gpu) {
                 (Mode::Pf, Some(ctx)) => Box::new(
-                    crate::fusion::gpu_likelihood::GpuEvaluator::new(ctx.clone())?,
+                    crate::tracking::gpu_likelihood::GpuEvaluator::new(ctx.clone())?,
                 ),
                 _ => Box::new(CpuEvaluator),
             };

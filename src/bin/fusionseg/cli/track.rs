@@ -14,9 +14,9 @@
 use super::track_session::{MapSource, SequenceSpec, Session};
 use fusionseg::backend::gpu::GpuContext;
 use fusionseg::error::{Error, Result};
-use fusionseg::fusion::filter::CovarianceFrame;
-use fusionseg::fusion::tracker::{Mode, TrackerConfig};
 use fusionseg::geometry::load_poses;
+use fusionseg::tracking::filter::CovarianceFrame;
+use fusionseg::tracking::tracker::{Mode, TrackerConfig};
 use glam::{DMat3, DVec3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

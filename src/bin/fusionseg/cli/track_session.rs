@@ -5,14 +5,14 @@
 use fusionseg::backend::gpu::GpuContext;
 use fusionseg::demo::segmenter::{Compiled, Segmenter};
 use fusionseg::error::{Error, Result};
-use fusionseg::fusion::gpu_likelihood::GpuEvaluator;
-use fusionseg::fusion::likelihood::ConfidenceMap;
-use fusionseg::fusion::tracker::{
-    CpuEvaluator, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
-};
 use fusionseg::geometry::{load_poses, Camera, Instrument};
 use fusionseg::metrics::seg_files::read_confidence;
 use fusionseg::tensor::Tensor;
+use fusionseg::tracking::gpu_likelihood::GpuEvaluator;
+use fusionseg::tracking::likelihood::ConfidenceMap;
+use fusionseg::tracking::tracker::{
+    CpuEvaluator, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

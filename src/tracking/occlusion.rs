@@ -151,8 +151,8 @@ pub fn check_tip(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fusion::likelihood::ConfidenceMap;
     use crate::geometry::projection::PosedInstrument;
+    use crate::tracking::likelihood::ConfidenceMap;
 
     /// A map that is the instrument's silhouette, minus a disc over its tip.
     #[test]
