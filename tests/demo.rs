@@ -33,7 +33,7 @@ fn reduced_demo_runs_and_its_tables_hold_the_computed_numbers() {
         .filter(|k| k.output_kind() == OutputKind::Logit)
         .count();
     assert_eq!(detection.models.len(), shipped);
-    assert!(shipped >= 7, "{shipped} seed-001 models ship weights");
+    assert!(shipped >= 9, "{shipped} seed-001 models ship weights");
     let text = tables::render(&report);
     for m in tracking.single_sources.iter().chain(&tracking.fusion) {
         assert!((0.0..=100.0).contains(&m.dsc) && (0.0..=100.0).contains(&m.iou_star));

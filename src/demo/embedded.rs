@@ -8,7 +8,7 @@ use std::path::Path;
 
 /// `(model, asset path, bytes)` of every embedded weight file; the seed-001 models in the
 /// order the demo's Table 5.1 lists them.
-const EMBEDDED: [(ModelKind, &str, &[u8]); 8] = [
+const EMBEDDED: [(ModelKind, &str, &[u8]); 10] = [
     (
         ModelKind::ToolNetC,
         "assets/models/toolnet-c.safetensors",
@@ -43,6 +43,16 @@ const EMBEDDED: [(ModelKind, &str, &[u8]); 8] = [
         ModelKind::WNetMLP,
         "assets/models/wnet-mlp.safetensors",
         include_bytes!("../../assets/models/wnet-mlp.safetensors"),
+    ),
+    (
+        ModelKind::WNetCMX,
+        "assets/models/wnet-cmx.safetensors",
+        include_bytes!("../../assets/models/wnet-cmx.safetensors"),
+    ),
+    (
+        ModelKind::WNetCX,
+        "assets/models/wnet-cx.safetensors",
+        include_bytes!("../../assets/models/wnet-cx.safetensors"),
     ),
     (
         ModelKind::LNSegOri,
