@@ -953,7 +953,7 @@ impl<'a> Compiler<'a> {
         (ob, oshape): (usize, Shape),
     ) -> Result<()> {
         let t = self.backend.tiling;
-        let [n, ic, ih, iw] = ishape;
+        let [n, ic, _, _] = ishape;
         let [_, oc, oh, ow] = oshape;
         let (kh, kw) = conv.kernel();
         let groups = conv.groups;
@@ -977,29 +977,13 @@ impl<'a> Compiler<'a> {
             ConvPath::Generic
         };
         self.conv_paths.push((name.to_string(), path));
-        let (code, alpha) = activation_code(conv.activation);
-        let u = self.uniform(&ConvParams {
-            n: n as u32,
-            ic: ic as u32,
-            ih: ih as u32,
-            iw: iw as u32,
-            oc: oc as u32,
-            oh: oh as u32,
-            ow: ow as u32,
-            kh: kh as u32,
-            kw: kw as u32,
-            stride: conv.stride as u32,
-            pad: conv.padding as u32,
-            groups: groups as u32,
-            icg: (ic / groups) as u32,
-            ocg: (oc / groups) as u32,
-            act: code,
-            alpha,
-            dil: conv.dilation as u32,
-            _p0: 0,
-            _p1: 0,
-            _p2: 0,
-        });
+        let u = self.uniform(&ConvParams::new(
+            ishape,
+            oshape,
+            [kh, kw],
+            [conv.stride, conv.padding, groups, conv.dilation],
+            conv.activation,
+        ));
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let (wk, pipeline, grid) = match path {
@@ -1081,33 +1065,16 @@ impl<'a> Compiler<'a> {
         (ib, ishape): (usize, Shape),
         (ob, oshape): (usize, Shape),
     ) -> Result<()> {
-        let [n, ic, ih, iw] = ishape;
-        let [_, oc, oh, ow] = oshape;
+        let oc = oshape[1];
         let [_, _, kh, kw] = conv.weight.shape();
-        let (code, alpha) = activation_code(conv.activation);
         // groups = 1, no dilation: the transposed kernel reads neither.
-        let u = self.uniform(&ConvParams {
-            n: n as u32,
-            ic: ic as u32,
-            ih: ih as u32,
-            iw: iw as u32,
-            oc: oc as u32,
-            oh: oh as u32,
-            ow: ow as u32,
-            kh: kh as u32,
-            kw: kw as u32,
-            stride: conv.stride as u32,
-            pad: conv.padding as u32,
-            groups: 1,
-            icg: ic as u32,
-            ocg: oc as u32,
-            act: code,
-            alpha,
-            dil: 1,
-            _p0: 0,
-            _p1: 0,
-            _p2: 0,
-        });
+        let u = self.uniform(&ConvParams::new(
+            ishape,
+            oshape,
+            [kh, kw],
+            [conv.stride, conv.padding, 1, 1],
+            conv.activation,
+        ));
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let wk = self.constant(&format!("{what} weight"), conv.weight.data());

@@ -77,6 +77,43 @@ uniform!(
     }
 );
 
+impl ConvParams {
+    /// The uniform of a conv from its input and output shapes, kernel `[kh, kw]`,
+    /// `[stride, padding, groups, dilation]` and fused activation.
+    pub fn new(
+        [n, ic, ih, iw]: [usize; 4],
+        [_, oc, oh, ow]: [usize; 4],
+        [kh, kw]: [usize; 2],
+        [stride, pad, groups, dil]: [usize; 4],
+        activation: crate::nn::graph::Activation,
+    ) -> Self {
+        let (act, alpha) = super::kernels::activation_code(activation);
+        let u = |v: usize| v as u32;
+        ConvParams {
+            n: u(n),
+            ic: u(ic),
+            ih: u(ih),
+            iw: u(iw),
+            oc: u(oc),
+            oh: u(oh),
+            ow: u(ow),
+            kh: u(kh),
+            kw: u(kw),
+            stride: u(stride),
+            pad: u(pad),
+            groups: u(groups),
+            icg: u(ic / groups),
+            ocg: u(oc / groups),
+            act,
+            alpha,
+            dil: u(dil),
+            _p0: 0,
+            _p1: 0,
+            _p2: 0,
+        }
+    }
+}
+
 uniform!(
     /// `shaders/elementwise.wgsl`: activation, affine, add and batch norm.
     ElementwiseParams {
