@@ -73,8 +73,9 @@ pub fn load_input(path: impl AsRef<Path>, channels: usize, max: f32) -> Result<T
 /// Loads the graph inputs of `kind` from files, in graph-input order.
 ///
 /// `input` is the model's primary image: RGB for ToolNet-C, the `-S3` models and WNet; the
-/// thermal image for UNet-S / LNSeg-S / LNSeg-ORI (a 16-bit PNG gives LNSeg-ORI its counts / 65535); for the `-S4` models either a 4-channel `.npy`
-/// (R, G, B, thermal) or, with `thermal` given, the RGB part. `thermal` is required by WNet
+/// thermal image for UNet-S / LNSeg-S / LNSeg-ORI (a 16-bit PNG gives LNSeg-ORI its counts /
+/// 65535); for the `-S4` models either a 4-channel `.npy` (R, G, B, thermal) or, with
+/// `thermal` given, the RGB part. `thermal` is required by WNet
 /// and accepted by the `-S4` models only. Images are scaled to `[0, kind.input_max()]`.
 pub fn model_inputs(kind: ModelKind, input: &Path, thermal: Option<&Path>) -> Result<Vec<Tensor>> {
     let max = kind.input_max();

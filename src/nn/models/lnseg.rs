@@ -17,15 +17,16 @@
 //! [0, 1]. Any `h, w ≥ 16`.
 //!
 //! LNSeg-ORI is "the original LNSeg model without any tweaks", "trained and evaluated on 16-bit
-//! thermal data" and on the full data set rather than the distilled one (§4.1.2, Table 5.1).
-//! The architecture is LNSeg-S's — the seed gives no other — so it differs only in its input,
-//! `thermal16`: the sensor's 16-bit counts divided by 65535, without the per-frame percentile
-//! stretch the benchmark models get (`detect::rgbt_input`). The first conv and its BatchNorm
-//! absorb the fixed scale; what the model must learn on its own is the frame-to-frame level.
+//! thermal data", in the seed on the full data set rather than the distilled one (§4.1.2,
+//! Table 5.1). The architecture is LNSeg-S's — the seed gives no other — so here it differs
+//! only in its input, `thermal16`: the sensor's 16-bit counts divided by 65535, without the
+//! per-frame percentile stretch the benchmark models get (`detect::rgbt_input`). The first
+//! conv and its BatchNorm absorb the fixed scale; what the model must learn on its own is the
+//! frame-to-frame level.
 //!
-//! Parameter count: LNSeg-S 377 153 (Table 5.1: 0.35M, +7.8 %; LNSeg-ORI 0.36M, +4.8 %). Triple convs in the decoder
-//! follow the text ("the Double 2D Convolution operation is replaced with Triple"); double
-//! convs there would give 349 761.
+//! Parameter count: LNSeg-S 377 153 (Table 5.1: 0.35M, +7.8 %; LNSeg-ORI 0.36M, +4.8 %).
+//! Triple convs in the decoder follow the text ("the Double 2D Convolution operation is
+//! replaced with Triple"); double convs there would give 349 761.
 
 use super::layers::{Builder, ConvKind};
 use super::unet::{decoder, encoder, head, DecoderSpec, Downsample, EncoderSpec, Merge};
