@@ -457,16 +457,7 @@ impl<'a> Compiler<'a> {
             Op::ConvTranspose2d(conv) => self.conv_transpose(what, conv, ins[0], out),
             Op::BatchNorm(bn) => {
                 let pairs: Vec<f32> = bn.affine().iter().flat_map(|&(s, t)| [s, t]).collect();
-                let u = self.uniform(&ElementwiseParams {
-                    len: len as u32,
-                    hw: (h * w) as u32,
-                    channels: c as u32,
-                    act: 0,
-                    alpha: 0.0,
-                    scale: 0.0,
-                    shift: 0.0,
-                    _pad: 0,
-                });
+                let u = self.uniform(&ElementwiseParams::over(oshape));
                 let k = self.constant("batch norm affine", &pairs);
                 let p = ew(self, "batch_norm")?;
                 let grid = self.grid(len)?;
@@ -489,30 +480,16 @@ impl<'a> Compiler<'a> {
             ),
             Op::Affine { scale, shift } => {
                 let u = self.uniform(&ElementwiseParams {
-                    len: len as u32,
-                    hw: (h * w) as u32,
-                    channels: c as u32,
-                    act: 0,
-                    alpha: 0.0,
                     scale: *scale,
                     shift: *shift,
-                    _pad: 0,
+                    ..ElementwiseParams::over(oshape)
                 });
                 let p = ew(self, "affine")?;
                 let grid = self.grid(len)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
             }
             Op::Add => {
-                let u = self.uniform(&ElementwiseParams {
-                    len: len as u32,
-                    hw: (h * w) as u32,
-                    channels: c as u32,
-                    act: 0,
-                    alpha: 0.0,
-                    scale: 0.0,
-                    shift: 0.0,
-                    _pad: 0,
-                });
+                let u = self.uniform(&ElementwiseParams::over(oshape));
                 let p = ew(self, "add")?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, len), (2, ob, len), (3, ins[1].0, len)];
@@ -925,14 +902,9 @@ impl<'a> Compiler<'a> {
         let len = numel(&shape);
         let (code, alpha) = activation_code(a);
         let u = self.uniform(&ElementwiseParams {
-            len: len as u32,
-            hw: (shape[2] * shape[3]) as u32,
-            channels: shape[1] as u32,
             act: code,
             alpha,
-            scale: 0.0,
-            shift: 0.0,
-            _pad: 0,
+            ..ElementwiseParams::over(shape)
         });
         let p = self.pipeline(
             "elementwise",

@@ -122,6 +122,23 @@ uniform!(
     }
 );
 
+impl ElementwiseParams {
+    /// The uniform of an element-wise pass over a tensor of shape `[n, c, h, w]`, no
+    /// activation and a zero affine (callers set the fields their entry point reads).
+    pub fn over([n, c, h, w]: [usize; 4]) -> Self {
+        ElementwiseParams {
+            len: (n * c * h * w) as u32,
+            hw: (h * w) as u32,
+            channels: c as u32,
+            act: 0,
+            alpha: 0.0,
+            scale: 0.0,
+            shift: 0.0,
+            _pad: 0,
+        }
+    }
+}
+
 uniform!(
     /// `shaders/gabor.wgsl`.
     GaborParams { width: u32, height: u32, filters: u32, groups_x: u32 }
