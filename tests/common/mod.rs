@@ -12,6 +12,10 @@ use fusionseg::Tensor;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+#[allow(dead_code)] // a test binary with no per-backend cases leaves it unused
+#[macro_use]
+pub mod backends;
+
 /// The test binary's GPU context, opened once and shared by its tests; `None`, with a skip
 /// message naming `test`, when no adapter opens. With `FUSIONSEG_REQUIRE_GPU` set (as CI sets
 /// it) a missing adapter fails the test instead.

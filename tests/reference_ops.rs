@@ -1,23 +1,64 @@
-//! Every CPU op against a deliberately simple f64 reference (nested loops, written here from
-//! the PyTorch definitions) on small odd shapes, plus a whole-plan test through `CpuBackend`.
+//! Every op against a deliberately simple f64 reference (nested loops, written here from the
+//! PyTorch definitions) on small odd shapes, and whole plans against the ops run one by one —
+//! each case on the CPU and on the GPU backend (`<case>_cpu`, `<case>_gpu`), held to its
+//! backend's `Tolerance`. The GPU cases skip without an adapter unless
+//! `FUSIONSEG_REQUIRE_GPU` is set.
 
-use fusionseg::backend::compare::compare;
-use fusionseg::backend::cpu::{ops, CpuBackend, CpuPlan};
-use fusionseg::backend::Backend;
+use fusionseg::backend::cpu::{ops, CpuPlan};
 use fusionseg::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, Op, ResizeMode, SizeRef,
 };
 use fusionseg::{Shape, Tensor};
 
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
+#[macro_use]
+mod common;
+use common::backends::TestBackend;
 
-fn check(op: &str, got: &Tensor, want_shape: Shape, want: &[f64]) {
-    assert_eq!(got.shape(), want_shape, "{op}: output shape");
-    let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-    if let Err(e) = compare(op, &want_shape, got.data(), &want, ATOL, RTOL) {
-        panic!("{e}");
-    }
+for_each_backend! {
+    conv2d_matches_reference => conv2d_matches_reference_cpu, conv2d_matches_reference_gpu;
+    conv_transpose2d_matches_reference =>
+        conv_transpose2d_matches_reference_cpu, conv_transpose2d_matches_reference_gpu;
+    batch_norm_activation_affine_match_reference =>
+        batch_norm_activation_affine_match_reference_cpu,
+        batch_norm_activation_affine_match_reference_gpu;
+    max_pool_matches_reference => max_pool_matches_reference_cpu, max_pool_matches_reference_gpu;
+    resize_matches_reference => resize_matches_reference_cpu, resize_matches_reference_gpu;
+    concat_add_softmax_match_reference =>
+        concat_add_softmax_match_reference_cpu, concat_add_softmax_match_reference_gpu;
+    plan_equals_ops_one_by_one => plan_equals_ops_one_by_one_cpu, plan_equals_ops_one_by_one_gpu;
+    plan_runs_transposed_conv_with_repeated_outputs =>
+        plan_runs_transposed_conv_with_repeated_outputs_cpu,
+        plan_runs_transposed_conv_with_repeated_outputs_gpu;
+}
+
+/// `op` as a one-node graph over inputs with `channels` each.
+fn one_op(op: Op, channels: &[usize]) -> Graph {
+    let mut g = Graph::new();
+    let ins = channels
+        .iter()
+        .enumerate()
+        .map(|(k, &c)| g.input(&format!("x{k}"), c))
+        .collect();
+    let kind = op.kind().to_string();
+    let out = g.push(&kind, op, ins);
+    g.output(out);
+    g
+}
+
+/// Runs `op` on `inputs` as a one-node graph on `backend` and checks its output against the
+/// f64 reference `want` of shape `want_shape`; `what` names the case.
+fn check(
+    backend: &TestBackend,
+    what: &str,
+    op: Op,
+    inputs: &[&Tensor],
+    want_shape: Shape,
+    want: &[f64],
+) {
+    let channels: Vec<usize> = inputs.iter().map(|t| t.shape()[1]).collect();
+    let what = format!("{what} ({})", backend.label());
+    let got = backend.run(&what, &one_op(op, &channels), inputs).remove(0);
+    backend.tolerance().check_f64(&what, &got, want_shape, want);
 }
 
 fn act_ref(a: Activation, v: f64) -> f64 {
@@ -145,8 +186,7 @@ fn make_conv(
     }
 }
 
-#[test]
-fn conv2d_matches_reference() {
+fn conv2d_matches_reference(backend: &TestBackend) {
     let lr = Activation::LeakyRelu(0.1);
     // (name, input shape, oc, kernel, stride, padding, groups, bias, activation)
     #[allow(clippy::type_complexity)]
@@ -355,14 +395,13 @@ fn conv2d_matches_reference() {
     for (i, (name, xs, oc, k, s, p, g, bias, act)) in cases.into_iter().enumerate() {
         let x = Tensor::random(xs, 100 + i as u64, -1.0, 1.0);
         let c = make_conv(oc, xs[1], k, s, p, g, bias, act, 200 + 2 * i as u64);
-        let got = ops::conv2d(&x, &c).unwrap();
         let (os, want) = conv2d_ref(&x, &c);
-        check(&format!("conv2d {name} x{xs:?}"), &got, os, &want);
+        let what = format!("conv2d {name} x{xs:?}");
+        check(backend, &what, Op::Conv2d(c), &[&x], os, &want);
     }
 }
 
-#[test]
-fn conv_transpose2d_matches_reference() {
+fn conv_transpose2d_matches_reference(backend: &TestBackend) {
     // (input shape, oc, k, stride, padding, output_padding, activation)
     let cases: Vec<(Shape, usize, usize, usize, usize, usize, Activation)> = vec![
         ([1, 4, 7, 9], 3, 3, 2, 1, 1, Activation::None),
@@ -385,14 +424,9 @@ fn conv_transpose2d_matches_reference() {
             output_padding: op,
             activation: act,
         };
-        let got = ops::conv_transpose2d(&x, &c).unwrap();
         let (os, want) = conv_transpose2d_ref(&x, &c);
-        check(
-            &format!("conv_transpose2d k{k} s{s} p{p} x{xs:?}"),
-            &got,
-            os,
-            &want,
-        );
+        let what = format!("conv_transpose2d k{k} s{s} p{p} x{xs:?}");
+        check(backend, &what, Op::ConvTranspose2d(c), &[&x], os, &want);
     }
 }
 
@@ -408,12 +442,10 @@ fn bn(c: usize, seed: u64) -> BatchNorm {
     }
 }
 
-#[test]
-fn batch_norm_activation_affine_match_reference() {
+fn batch_norm_activation_affine_match_reference(backend: &TestBackend) {
     for (i, xs) in [[1, 3, 17, 23], [2, 5, 9, 31]].into_iter().enumerate() {
         let x = Tensor::random(xs, 600 + i as u64, -3.0, 3.0);
         let b = bn(xs[1], 700 + 10 * i as u64);
-        let got = ops::batch_norm_eval(&x, &b).unwrap();
         let want: Vec<f64> = (0..x.len())
             .map(|k| {
                 let c = (k / (xs[2] * xs[3])) % xs[1];
@@ -423,7 +455,8 @@ fn batch_norm_activation_affine_match_reference() {
                     + b.beta[c] as f64
             })
             .collect();
-        check(&format!("batch_norm {xs:?}"), &got, xs, &want);
+        let what = format!("batch_norm {xs:?}");
+        check(backend, &what, Op::BatchNorm(b), &[&x], xs, &want);
 
         for a in [
             Activation::None,
@@ -432,24 +465,25 @@ fn batch_norm_activation_affine_match_reference() {
             Activation::Sigmoid,
             Activation::Tanh,
         ] {
-            let got = ops::activation(&x, a);
             let want: Vec<f64> = x.data().iter().map(|&v| act_ref(a, v as f64)).collect();
-            check(&format!("activation {a:?} {xs:?}"), &got, xs, &want);
+            let what = format!("activation {a:?} {xs:?}");
+            check(backend, &what, Op::Activation(a), &[&x], xs, &want);
         }
-        let got = ops::affine(&x, 1.0 / 127.5, -1.0);
         let want: Vec<f64> = x.data().iter().map(|&v| v as f64 / 127.5 - 1.0).collect();
-        check(&format!("affine {xs:?}"), &got, xs, &want);
+        let affine = Op::Affine {
+            scale: 1.0 / 127.5,
+            shift: -1.0,
+        };
+        check(backend, &format!("affine {xs:?}"), affine, &[&x], xs, &want);
     }
 }
 
-#[test]
-fn max_pool_matches_reference() {
+fn max_pool_matches_reference(backend: &TestBackend) {
     for (i, xs) in [[1, 3, 17, 23], [2, 5, 9, 31], [1, 1, 2, 2]]
         .into_iter()
         .enumerate()
     {
         let x = Tensor::random(xs, 800 + i as u64, -1.0, 1.0);
-        let got = ops::max_pool2x2(&x).unwrap();
         let os = [xs[0], xs[1], xs[2] / 2, xs[3] / 2];
         let mut want = vec![0.0; os.iter().product()];
         for n in 0..os[0] {
@@ -467,7 +501,8 @@ fn max_pool_matches_reference() {
                 }
             }
         }
-        check(&format!("max_pool2x2 {xs:?}"), &got, os, &want);
+        let what = format!("max_pool2x2 {xs:?}");
+        check(backend, &what, Op::MaxPool2x2, &[&x], os, &want);
     }
 }
 
@@ -479,8 +514,7 @@ fn bilinear_src_ref(d: usize, n_in: usize, n_out: usize) -> (usize, usize, f64) 
     (i0, i1, src - i0 as f64)
 }
 
-#[test]
-fn resize_matches_reference() {
+fn resize_matches_reference(backend: &TestBackend) {
     let cases: [(Shape, usize, usize); 6] = [
         ([1, 3, 17, 23], 34, 46), // exact 2×
         ([2, 5, 9, 31], 20, 13),  // up in h, down in w
@@ -506,8 +540,15 @@ fn resize_matches_reference() {
                 }
             }
         }
-        let got = ops::resize(&x, ResizeMode::Nearest, oh, ow).unwrap();
-        check(&format!("resize nearest {xs:?}→{oh}×{ow}"), &got, os, &want);
+        let what = format!("resize nearest {xs:?}→{oh}×{ow}");
+        check(
+            backend,
+            &what,
+            resize(ResizeMode::Nearest, oh, ow),
+            &[&x],
+            os,
+            &want,
+        );
 
         let mut want = vec![0.0; len];
         for n in 0..xs[0] {
@@ -524,22 +565,30 @@ fn resize_matches_reference() {
                 }
             }
         }
-        let got = ops::resize(&x, ResizeMode::Bilinear, oh, ow).unwrap();
+        let what = format!("resize bilinear {xs:?}→{oh}×{ow}");
         check(
-            &format!("resize bilinear {xs:?}→{oh}×{ow}"),
-            &got,
+            backend,
+            &what,
+            resize(ResizeMode::Bilinear, oh, ow),
+            &[&x],
             os,
             &want,
         );
     }
 }
 
-#[test]
-fn concat_add_softmax_match_reference() {
+/// A resize to a fixed `oh × ow`.
+fn resize(mode: ResizeMode, oh: usize, ow: usize) -> Op {
+    Op::Resize {
+        mode,
+        size: SizeRef::Fixed(oh, ow),
+    }
+}
+
+fn concat_add_softmax_match_reference(backend: &TestBackend) {
     let a = Tensor::random([2, 3, 9, 31], 1000, -1.0, 1.0);
     let b = Tensor::random([2, 5, 9, 31], 1001, -1.0, 1.0);
     let c = Tensor::random([2, 1, 9, 31], 1002, -1.0, 1.0);
-    let got = ops::concat(&[&a, &b, &c]).unwrap();
     let os = [2, 9, 9, 31];
     let mut want = vec![0.0; os.iter().product()];
     for n in 0..2 {
@@ -556,17 +605,23 @@ fn concat_add_softmax_match_reference() {
             }
         }
     }
-    check("concat [3,5,1]", &got, os, &want);
+    check(
+        backend,
+        "concat [3,5,1]",
+        Op::Concat,
+        &[&a, &b, &c],
+        os,
+        &want,
+    );
 
     let a2 = Tensor::random([2, 3, 9, 31], 1003, -1.0, 1.0);
-    let got = ops::add(&a, &a2).unwrap();
     let want: Vec<f64> = a
         .data()
         .iter()
         .zip(a2.data())
         .map(|(&u, &v)| u as f64 + v as f64)
         .collect();
-    check("add", &got, a.shape(), &want);
+    check(backend, "add", Op::Add, &[&a, &a2], a.shape(), &want);
 
     // Large logits check stability (a naive exp would overflow).
     for (xs, lo, hi) in [
@@ -575,7 +630,6 @@ fn concat_add_softmax_match_reference() {
         ([2, 3, 70, 61], -20.0, 20.0), // several pixel chunks per image, the last partial
     ] {
         let x = Tensor::random(xs, 1004, lo, hi);
-        let got = ops::softmax_channels(&x);
         let mut want = vec![0.0; x.len()];
         for n in 0..xs[0] {
             for y in 0..xs[2] {
@@ -589,20 +643,22 @@ fn concat_add_softmax_match_reference() {
                 }
             }
         }
-        check(
-            &format!("softmax_channels {xs:?} logits {lo}..{hi}"),
-            &got,
-            xs,
-            &want,
-        );
+        let what = format!("softmax_channels {xs:?} logits {lo}..{hi}");
+        check(backend, &what, Op::Softmax, &[&x], xs, &want);
     }
 }
 
-/// conv → BN → LeakyReLU → pool → resize → concat → add → softmax, plus an unfolded BN,
-/// dropout and a second output: the plan equals running the ops one by one.
-#[test]
-fn plan_equals_ops_one_by_one() {
-    let xs: Shape = [2, 3, 17, 23];
+/// The parameters of [`encoder_graph`]'s nodes, for running its ops one by one.
+struct EncoderParams {
+    conv: Conv2d,
+    bn: BatchNorm,
+    input_bn: BatchNorm,
+    head: Conv2d,
+}
+
+/// conv → BN → LeakyReLU → pool → dropout → resize → concat (with a BN of the input) → 1×1 conv
+/// → add → softmax, plus a bilinear resize of the pool as a second output.
+fn encoder_graph() -> (Graph, EncoderParams) {
     let mut g = Graph::new();
     let x = g.input("x", 3);
     let c1 = make_conv(8, 3, (3, 3), 1, 1, 1, true, Activation::None, 1100);
@@ -631,34 +687,38 @@ fn plan_equals_ops_one_by_one() {
     let n_c2 = g.push("head.conv", Op::Conv2d(c2.clone()), vec![n_cat]);
     let n_add = g.push("res", Op::Add, vec![n_cat, n_c2]);
     let n_sm = g.push("prob", Op::Softmax, vec![n_add]);
-    let n_small = g.push(
-        "small",
-        Op::Resize {
-            mode: ResizeMode::Bilinear,
-            size: SizeRef::Fixed(5, 7),
-        },
-        vec![n_pool],
-    );
+    let n_small = g.push("small", resize(ResizeMode::Bilinear, 5, 7), vec![n_pool]);
     g.output(n_sm);
     g.output(n_small);
+    let params = EncoderParams {
+        conv: c1,
+        bn: bn1,
+        input_bn: bn_in,
+        head: c2,
+    };
+    (g, params)
+}
 
+/// [`encoder_graph`] as a plan (unfolded BN, dropout, two outputs) equals running its ops one
+/// by one on the CPU, in two runs of the same plan.
+fn plan_equals_ops_one_by_one(backend: &TestBackend) {
+    let xs: Shape = [2, 3, 17, 23];
+    let (g, p) = encoder_graph();
     let input = Tensor::random(xs, 1140, -1.0, 1.0);
     // Op by op, unfolded.
-    let t = ops::conv2d(&input, &c1).unwrap();
-    let t = ops::batch_norm_eval(&t, &bn1).unwrap();
+    let t = ops::conv2d(&input, &p.conv).unwrap();
+    let t = ops::batch_norm_eval(&t, &p.bn).unwrap();
     let t = ops::activation(&t, Activation::LeakyRelu(0.1));
     let pool = ops::max_pool2x2(&t).unwrap();
     let up = ops::resize(&pool, ResizeMode::Nearest, 17, 23).unwrap();
-    let bx = ops::batch_norm_eval(&input, &bn_in).unwrap();
+    let bx = ops::batch_norm_eval(&input, &p.input_bn).unwrap();
     let cat = ops::concat(&[&up, &bx]).unwrap();
-    let head = ops::conv2d(&cat, &c2).unwrap();
+    let head = ops::conv2d(&cat, &p.head).unwrap();
     let sum = ops::add(&cat, &head).unwrap();
     let want_prob = ops::softmax_channels(&sum);
     let want_small = ops::resize(&pool, ResizeMode::Bilinear, 5, 7).unwrap();
 
-    let backend = CpuBackend::new();
-    assert!(backend.name().starts_with("cpu"));
-    let mut plan = backend.compile(&g, &[xs]).unwrap();
+    let mut plan = backend.plan("encoder plan", &g, &[xs]);
     assert_eq!(plan.input_shapes(), &[xs]);
     assert_eq!(plan.output_shapes(), &[[2, 11, 17, 23], [2, 8, 5, 7]]);
     for run in 0..2 {
@@ -668,20 +728,23 @@ fn plan_equals_ops_one_by_one() {
             ("plan softmax", &outs[0], &want_prob),
             ("plan bilinear", &outs[1], &want_small),
         ] {
-            if let Err(e) = compare(
-                &format!("{name} (run {run})"),
-                &want.shape(),
-                got.data(),
-                want.data(),
-                ATOL,
-                RTOL,
-            ) {
-                panic!("{e}");
-            }
+            let what = format!("{name} (run {run}, {})", backend.label());
+            backend
+                .tolerance()
+                .check(&what, got, want.shape(), want.data());
         }
     }
+}
 
-    // Folding: conv+BN+act became one node, dropout vanished; liveness reuses buffers.
+/// The CPU plan of [`encoder_graph`]: conv+BN+act became one node, dropout vanished, and
+/// liveness reuses buffers.
+#[test]
+fn cpu_plan_folds_and_reuses_buffers() {
+    use fusionseg::backend::cpu::CpuBackend;
+    use fusionseg::backend::Backend;
+    assert!(CpuBackend::new().name().starts_with("cpu"));
+    let xs: Shape = [2, 3, 17, 23];
+    let (g, _) = encoder_graph();
     let cpu_plan = CpuPlan::new(&g, &[xs]).unwrap();
     let folded = cpu_plan.graph();
     let kinds: Vec<&str> = folded.nodes.iter().map(|n| n.op.kind()).collect();
@@ -719,8 +782,7 @@ fn plan_equals_ops_one_by_one() {
 
 /// A plan with a strided conv and a transposed conv;
 /// an output that later nodes also read, and one node listed twice among the outputs.
-#[test]
-fn plan_runs_transposed_conv_with_repeated_outputs() {
+fn plan_runs_transposed_conv_with_repeated_outputs(backend: &TestBackend) {
     let xs: Shape = [1, 4, 33, 41];
     let mut g = Graph::new();
     let x = g.input("x", 4);
@@ -740,20 +802,13 @@ fn plan_runs_transposed_conv_with_repeated_outputs() {
     g.output(n1);
     g.output(n3);
     let input = Tensor::random(xs, 1220, -1.0, 1.0);
-    let want = ops::add(
-        &ops::conv_transpose2d(&ops::conv2d(&input, &c1).unwrap(), &ct).unwrap(),
-        &input,
-    )
-    .unwrap();
-    let mut plan = CpuBackend::new().compile(&g, &[xs]).unwrap();
-    let got = plan.run(&[&input]).unwrap();
-    compare(
-        "plan conv/convT",
-        &xs,
-        got[0].data(),
-        want.data(),
-        ATOL,
-        RTOL,
-    )
-    .unwrap();
+    let down = ops::conv2d(&input, &c1).unwrap();
+    let want = ops::add(&ops::conv_transpose2d(&down, &ct).unwrap(), &input).unwrap();
+    let got = backend.run("plan conv/convT", &g, &[&input]);
+    assert_eq!(got.len(), 3);
+    let tol = backend.tolerance();
+    let what = |k: usize| format!("plan conv/convT output {k} ({})", backend.label());
+    tol.check(&what(0), &got[0], xs, want.data());
+    tol.check(&what(1), &got[1], down.shape(), down.data());
+    tol.check(&what(2), &got[2], xs, want.data());
 }

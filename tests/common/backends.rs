@@ -1,0 +1,124 @@
+//! One test body per backend: [`TestBackend`] (the CPU, or the GPU on the shared context), the
+//! [`Tolerance`] each backend is held to against an f64 reference, and [`for_each_backend!`],
+//! which instantiates a body once per backend (as candle's `test_device!` does).
+
+use super::gpu;
+use fusionseg::backend::compare::compare;
+use fusionseg::backend::cpu::CpuBackend;
+use fusionseg::backend::gpu::GpuBackend;
+use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::Graph;
+use fusionseg::{Shape, Tensor};
+
+/// How far `f32` results may be from their reference: `|got − want| ≤ atol + rtol·|want|`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tolerance {
+    /// Absolute part.
+    pub atol: f32,
+    /// Relative part (times `|want|`).
+    pub rtol: f32,
+}
+
+impl Tolerance {
+    /// The CPU backend's `f32` kernels against an f64 reference.
+    pub const CPU: Self = Self {
+        atol: 1e-5,
+        rtol: 1e-4,
+    };
+    /// The GPU backend's `f32` kernels against an f64 reference: they meet the CPU's bound
+    /// (the worst case in `tests/reference_ops.rs` is 2e-6 off, on lavapipe).
+    pub const GPU: Self = Self::CPU;
+
+    /// Asserts that `got` has `want_shape` and values within the tolerance of `want`; `what`
+    /// names the case in the failure.
+    pub fn check(&self, what: &str, got: &Tensor, want_shape: Shape, want: &[f32]) {
+        assert_eq!(got.shape(), want_shape, "{what}: output shape");
+        compare(what, &want_shape, got.data(), want, self.atol, self.rtol)
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// [`Tolerance::check`] against an f64 reference, rounded to `f32` first.
+    pub fn check_f64(&self, what: &str, got: &Tensor, want_shape: Shape, want: &[f64]) {
+        let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
+        self.check(what, got, want_shape, &want);
+    }
+}
+
+/// A backend under test.
+pub enum TestBackend {
+    /// The CPU backend.
+    Cpu(CpuBackend),
+    /// The GPU backend on the test binary's shared context.
+    Gpu(GpuBackend),
+}
+
+impl TestBackend {
+    /// The CPU backend.
+    pub fn cpu() -> Self {
+        Self::Cpu(CpuBackend::new())
+    }
+
+    /// The GPU backend, or `None` (with the skip policy of [`super::gpu_context`]) when no
+    /// adapter opens; `test` names the test in the skip message.
+    pub fn gpu(test: &str) -> Option<Self> {
+        gpu(test).map(Self::Gpu)
+    }
+
+    /// `cpu` or `gpu`, for failure messages.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Self::Cpu(_) => "cpu",
+            Self::Gpu(_) => "gpu",
+        }
+    }
+
+    /// The tolerance this backend is held to against an f64 reference.
+    pub fn tolerance(&self) -> Tolerance {
+        match self {
+            Self::Cpu(_) => Tolerance::CPU,
+            Self::Gpu(_) => Tolerance::GPU,
+        }
+    }
+
+    /// `graph` compiled for `shapes`; on the GPU every buffer is poisoned with NaN first, so an
+    /// element a kernel fails to write fails the comparison.
+    pub fn plan(&self, what: &str, graph: &Graph, shapes: &[Shape]) -> Box<dyn Plan> {
+        let compiled = match self {
+            Self::Cpu(b) => b.compile(graph, shapes),
+            Self::Gpu(b) => b.compile_gpu(graph, shapes).map(|plan| {
+                plan.poison(f32::NAN);
+                Box::new(plan) as Box<dyn Plan>
+            }),
+        };
+        compiled.unwrap_or_else(|e| panic!("{what}: {} compile: {e}", self.label()))
+    }
+
+    /// The outputs of one run of `graph` on `inputs` (see [`TestBackend::plan`]).
+    pub fn run(&self, what: &str, graph: &Graph, inputs: &[&Tensor]) -> Vec<Tensor> {
+        let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape()).collect();
+        self.plan(what, graph, &shapes)
+            .run(inputs)
+            .unwrap_or_else(|e| panic!("{what}: {} run: {e}", self.label()))
+    }
+}
+
+/// For each `body => cpu_name, gpu_name;`, where `body` is a `fn(&TestBackend)`, the tests
+/// `cpu_name` (body on [`TestBackend::cpu`]) and `gpu_name` (body on [`TestBackend::gpu`],
+/// skipped or failed per [`super::gpu_context`] when no adapter opens).
+#[allow(unused_macros)] // only the binaries with per-backend cases use it
+macro_rules! for_each_backend {
+    ($($body:ident => $cpu:ident, $gpu:ident;)+) => {$(
+        #[test]
+        fn $cpu() {
+            $body(&$crate::common::backends::TestBackend::cpu());
+        }
+
+        #[test]
+        fn $gpu() {
+            let test = concat!(module_path!(), "::", stringify!($gpu));
+            if let Some(backend) = $crate::common::backends::TestBackend::gpu(test) {
+                $body(&backend);
+            }
+        }
+    )+};
+}
