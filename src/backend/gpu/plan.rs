@@ -84,6 +84,8 @@ struct Step {
 pub struct GpuPlan {
     ctx: GpuContext,
     input_shapes: Vec<Shape>,
+    /// Graph input names, for errors.
+    input_names: Vec<String>,
     output_shapes: Vec<Shape>,
     /// Pooled activation buffers (inputs, intermediates, outputs), shared between nodes whose
     /// lifetimes do not overlap.
@@ -156,15 +158,21 @@ impl GpuPlan {
     fn submit(&self, inputs: &[&Tensor], readback: bool) -> Result<()> {
         if inputs.len() != self.input_shapes.len() {
             return Err(Error::Shape(format!(
-                "plan expects {} inputs, got {}",
+                "plan run: {} inputs given, the plan was compiled for {} ({:?})",
+                inputs.len(),
                 self.input_shapes.len(),
-                inputs.len()
+                self.input_shapes
             )));
         }
-        for (i, (t, want)) in inputs.iter().zip(&self.input_shapes).enumerate() {
+        for (k, ((t, want), name)) in inputs
+            .iter()
+            .zip(&self.input_shapes)
+            .zip(&self.input_names)
+            .enumerate()
+        {
             if t.shape() != *want {
                 return Err(Error::Shape(format!(
-                    "input {i}: plan compiled for {want:?}, got {:?}",
+                    "plan run: input {k} ('{name}') has shape {:?}, the plan was compiled for {want:?}",
                     t.shape()
                 )));
             }
@@ -324,6 +332,7 @@ impl<'a> Compiler<'a> {
         Ok(GpuPlan {
             ctx: self.ctx.clone(),
             input_shapes: input_shapes.to_vec(),
+            input_names: g.inputs.iter().map(|&i| g.nodes[i].name.clone()).collect(),
             output_shapes,
             bufs: std::mem::take(&mut self.bufs),
             input_bufs,
