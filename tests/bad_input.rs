@@ -1,11 +1,25 @@
 //! Bad input to tensors, `.npy` files, CPU ops and plans: each a clear `Err` whose message
-//! names the op / file / shape at fault — never a panic.
+//! names the op / file / shape at fault — never a panic. The graph and plan cases run on the
+//! CPU and on the GPU backend (`<case>_cpu`, `<case>_gpu`; the GPU cases skip without an adapter
+//! unless `FUSIONSEG_REQUIRE_GPU` is set), with the same messages.
 
-use fusionseg::backend::cpu::{ops, CpuBackend};
-use fusionseg::backend::Backend;
-use fusionseg::nn::graph::{Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, Op, ResizeMode};
-use fusionseg::{Error, Tensor};
+use fusionseg::backend::cpu::ops;
+use fusionseg::nn::graph::{
+    Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, Op, ResizeMode, SizeRef,
+};
+use fusionseg::{Error, Shape, Tensor};
 use std::path::PathBuf;
+
+#[macro_use]
+mod common;
+use common::backends::TestBackend;
+use common::one_op_graph;
+
+for_each_backend! {
+    graphs_with_bad_ops_are_refused =>
+        graphs_with_bad_ops_are_refused_cpu, graphs_with_bad_ops_are_refused_gpu;
+    plan_rejects_wrong_inputs => plan_rejects_wrong_inputs_cpu, plan_rejects_wrong_inputs_gpu;
+}
 
 fn conv(oc: usize, icg: usize, k: usize, groups: usize) -> Conv2d {
     Conv2d {
@@ -199,11 +213,9 @@ fn small_graph() -> Graph {
     g
 }
 
-#[test]
-fn plan_rejects_wrong_inputs() {
-    let backend = CpuBackend::new();
+fn plan_rejects_wrong_inputs(backend: &TestBackend) {
     let g = small_graph();
-    let mut plan = backend.compile(&g, &[[1, 3, 9, 11]]).unwrap();
+    let mut plan = backend.plan("small graph", &g, &[[1, 3, 9, 11]]);
     let wrong = Tensor::zeros([1, 3, 9, 12]);
     let m = shape_msg(plan.run(&[&wrong]));
     assert!(
@@ -219,10 +231,161 @@ fn plan_rejects_wrong_inputs() {
     assert_eq!(plan.run(&[&right]).unwrap()[0].shape(), [1, 4, 4, 5]);
 
     // Compile-time errors: wrong channel count, kernel larger than a pooled map, input count.
-    let m = shape_msg(backend.compile(&g, &[[1, 4, 9, 11]]).map(|_| ()));
+    let m = shape_msg(backend.try_plan(&g, &[[1, 4, 9, 11]]).map(|_| ()));
     assert!(m.contains("expects 3 channels"), "{m}");
-    let m = shape_msg(backend.compile(&g, &[[1, 3, 1, 1]]).map(|_| ()));
+    let m = shape_msg(backend.try_plan(&g, &[[1, 3, 1, 1]]).map(|_| ()));
     assert!(m.contains("pool") && m.contains("smaller than 2×2"), "{m}");
-    let m = shape_msg(backend.compile(&g, &[]).map(|_| ()));
+    let m = shape_msg(backend.try_plan(&g, &[]).map(|_| ()));
     assert!(m.contains("graph has 1 inputs, 0 shapes given"), "{m}");
+}
+
+/// (case, graph, input shapes, texts the compile error must contain): the op-level cases
+/// above, each as a graph given to a backend, and op parameters that are not finite.
+fn bad_graphs() -> Vec<(&'static str, Graph, Vec<Shape>, Vec<&'static str>)> {
+    let x: Shape = [1, 4, 8, 8];
+    let conv_op = |c: Conv2d| one_op_graph(Op::Conv2d(c), &[4]);
+    let mut bias7 = conv(8, 4, 3, 1);
+    bias7.bias = Some(vec![0.0; 7]);
+    let mut big = conv(2, 4, 11, 1);
+    big.padding = 0;
+    let mut s0 = conv(2, 4, 3, 1);
+    s0.stride = 0;
+    let ct = |weight: Shape, padding: usize| {
+        let c = ConvTranspose2d {
+            weight: Tensor::zeros(weight),
+            bias: None,
+            stride: 2,
+            padding,
+            output_padding: 0,
+            activation: Activation::None,
+        };
+        one_op_graph(Op::ConvTranspose2d(c), &[4])
+    };
+    let mut bn_eps = BatchNorm::identity(4);
+    bn_eps.eps = 0.0;
+    vec![
+        (
+            "conv in-channels",
+            conv_op(conv(8, 3, 3, 1)),
+            vec![x],
+            vec!["conv2d", "[8, 3, 3, 3]", "[1, 4, 8, 8]"],
+        ),
+        (
+            "conv groups",
+            conv_op(conv(6, 1, 3, 4)),
+            vec![x],
+            vec!["groups 4"],
+        ),
+        (
+            "conv bias",
+            conv_op(bias7),
+            vec![x],
+            vec!["bias has 7 values"],
+        ),
+        (
+            "conv kernel too large",
+            conv_op(big),
+            vec![x],
+            vec!["11×11 kernel", "8×8 input"],
+        ),
+        ("conv stride 0", conv_op(s0), vec![x], vec!["stride 0"]),
+        (
+            "transposed conv in-channels",
+            ct([3, 2, 3, 3], 1),
+            vec![x],
+            vec!["conv_transpose2d", "[3, 2, 3, 3]"],
+        ),
+        (
+            "transposed conv padding",
+            ct([4, 2, 1, 1], 8),
+            vec![x],
+            vec!["padding 8 too large"],
+        ),
+        (
+            "add shapes",
+            one_op_graph(Op::Add, &[3, 3]),
+            vec![[1, 3, 8, 8], [1, 3, 8, 9]],
+            vec!["add: shapes differ: [1, 3, 8, 8] vs [1, 3, 8, 9]"],
+        ),
+        (
+            "concat sizes",
+            one_op_graph(Op::Concat, &[3, 3]),
+            vec![[1, 3, 8, 8], [1, 3, 8, 9]],
+            vec!["concat: inputs differ in n/h/w"],
+        ),
+        (
+            "max-pool input",
+            one_op_graph(Op::MaxPool2x2, &[3]),
+            vec![[1, 3, 1, 8]],
+            vec!["max_pool2x2", "smaller than 2×2"],
+        ),
+        (
+            "batch norm channels",
+            one_op_graph(Op::BatchNorm(BatchNorm::identity(2)), &[3]),
+            vec![[1, 3, 8, 8]],
+            vec!["batch_norm", "3 channels"],
+        ),
+        (
+            "zero-sized input",
+            conv_op(conv(2, 4, 3, 1)),
+            vec![[1, 4, 0, 8]],
+            vec!["zero-sized input [1, 4, 0, 8]"],
+        ),
+        (
+            "zero-sized resize target",
+            one_op_graph(
+                Op::Resize {
+                    mode: ResizeMode::Nearest,
+                    size: SizeRef::Fixed(0, 3),
+                },
+                &[2],
+            ),
+            vec![[1, 2, 4, 4]],
+            vec!["resize", "zero-sized target 0×3"],
+        ),
+        (
+            "leaky ReLU slope",
+            one_op_graph(Op::Activation(Activation::LeakyRelu(f32::NAN)), &[2]),
+            vec![[1, 2, 4, 4]],
+            vec!["leaky ReLU slope NaN is not finite"],
+        ),
+        (
+            "affine scale",
+            one_op_graph(
+                Op::Affine {
+                    scale: f32::INFINITY,
+                    shift: 0.0,
+                },
+                &[2],
+            ),
+            vec![[1, 2, 4, 4]],
+            vec!["affine", "scale inf and shift 0 must be finite"],
+        ),
+        (
+            "batch norm eps",
+            one_op_graph(Op::BatchNorm(bn_eps), &[4]),
+            vec![x],
+            vec!["batch_norm", "eps 0 must be positive and finite"],
+        ),
+    ]
+}
+
+/// Every graph of [`bad_graphs`] is refused by the backend's compiler with a message naming
+/// what is wrong.
+fn graphs_with_bad_ops_are_refused(backend: &TestBackend) {
+    let cases = bad_graphs();
+    assert_eq!(cases.len(), 16);
+    for (case, g, shapes, needles) in cases {
+        let m = match backend.try_plan(&g, &shapes) {
+            Ok(_) => panic!("{case}: {} compiled a bad graph", backend.label()),
+            Err(e) => e.to_string(),
+        };
+        for n in needles {
+            assert!(
+                m.contains(n),
+                "{case} ({}): '{n}' not in: {m}",
+                backend.label()
+            );
+        }
+    }
 }

@@ -13,6 +13,7 @@ use fusionseg::{Shape, Tensor};
 #[macro_use]
 mod common;
 use common::backends::TestBackend;
+use common::one_op_graph;
 
 for_each_backend! {
     conv2d_matches_reference => conv2d_matches_reference_cpu, conv2d_matches_reference_gpu;
@@ -31,20 +32,6 @@ for_each_backend! {
         plan_runs_transposed_conv_with_repeated_outputs_gpu;
 }
 
-/// `op` as a one-node graph over inputs with `channels` each.
-fn one_op(op: Op, channels: &[usize]) -> Graph {
-    let mut g = Graph::new();
-    let ins = channels
-        .iter()
-        .enumerate()
-        .map(|(k, &c)| g.input(&format!("x{k}"), c))
-        .collect();
-    let kind = op.kind().to_string();
-    let out = g.push(&kind, op, ins);
-    g.output(out);
-    g
-}
-
 /// Runs `op` on `inputs` as a one-node graph on `backend` and checks its output against the
 /// f64 reference `want` of shape `want_shape`; `what` names the case.
 fn check(
@@ -57,7 +44,9 @@ fn check(
 ) {
     let channels: Vec<usize> = inputs.iter().map(|t| t.shape()[1]).collect();
     let what = format!("{what} ({})", backend.label());
-    let got = backend.run(&what, &one_op(op, &channels), inputs).remove(0);
+    let got = backend
+        .run(&what, &one_op_graph(op, &channels), inputs)
+        .remove(0);
     backend.tolerance().check_f64(&what, &got, want_shape, want);
 }
 

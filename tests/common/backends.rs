@@ -80,17 +80,22 @@ impl TestBackend {
         }
     }
 
-    /// `graph` compiled for `shapes`; on the GPU every buffer is poisoned with NaN first, so an
-    /// element a kernel fails to write fails the comparison.
-    pub fn plan(&self, what: &str, graph: &Graph, shapes: &[Shape]) -> Box<dyn Plan> {
-        let compiled = match self {
+    /// `graph` compiled for `shapes`, or the compiler's error; on the GPU every buffer is
+    /// poisoned with NaN first, so an element a kernel fails to write fails a comparison.
+    pub fn try_plan(&self, graph: &Graph, shapes: &[Shape]) -> fusionseg::Result<Box<dyn Plan>> {
+        match self {
             Self::Cpu(b) => b.compile(graph, shapes),
             Self::Gpu(b) => b.compile_gpu(graph, shapes).map(|plan| {
                 plan.poison(f32::NAN);
                 Box::new(plan) as Box<dyn Plan>
             }),
-        };
-        compiled.unwrap_or_else(|e| panic!("{what}: {} compile: {e}", self.label()))
+        }
+    }
+
+    /// [`TestBackend::try_plan`], failing the test (naming `what`) on an error.
+    pub fn plan(&self, what: &str, graph: &Graph, shapes: &[Shape]) -> Box<dyn Plan> {
+        self.try_plan(graph, shapes)
+            .unwrap_or_else(|e| panic!("{what}: {} compile: {e}", self.label()))
     }
 
     /// The outputs of one run of `graph` on `inputs` (see [`TestBackend::plan`]).

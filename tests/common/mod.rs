@@ -4,6 +4,7 @@ use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
+use fusionseg::nn::graph::Op;
 use fusionseg::nn::models::{load_model_bytes, ModelConfig, ModelKind};
 use fusionseg::nn::weights::{named_tensors, to_bytes};
 use fusionseg::nn::Graph;
@@ -77,6 +78,22 @@ pub fn assert_gpu_matches_cpu(
         )
         .unwrap_or_else(|e| panic!("{e}"));
     }
+}
+
+/// `op` as a one-node graph (the node named after the op's kind) over inputs with `channels`
+/// each, named `x0`, `x1`, ….
+#[allow(dead_code)] // used by the per-op tests only
+pub fn one_op_graph(op: Op, channels: &[usize]) -> Graph {
+    let mut g = Graph::new();
+    let ins = channels
+        .iter()
+        .enumerate()
+        .map(|(k, &c)| g.input(&format!("x{k}"), c))
+        .collect();
+    let kind = op.kind().to_string();
+    let out = g.push(&kind, op, ins);
+    g.output(out);
+    g
 }
 
 /// Path of `tests/data/{name}`.
