@@ -11,6 +11,8 @@ use fusionseg::Tensor;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+
 /// A scratch folder unique to this process and `name`.
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fusionseg-battery-{name}-{}", std::process::id()));
@@ -279,9 +281,31 @@ fn npy_inputs_are_refused_with_the_file_named() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-#[test]
-fn weights_and_infer_refuse_bad_files_and_flags() {
-    let d = scratch("weights");
+/// The weight and input files of the `infer` cases, written under one scratch folder.
+struct InferFiles {
+    /// UNet-S weights (width 4).
+    good: PathBuf,
+    /// ToolNet-C weights (width 4).
+    toolnet: PathBuf,
+    /// Not a safetensors file.
+    garbage: PathBuf,
+    /// The first half of `good`.
+    truncated: PathBuf,
+    /// UNet-S weights whose metadata claims widths of 200000.
+    wide: PathBuf,
+    /// A 1×1×16×16 input.
+    x: PathBuf,
+    /// `x` with a NaN.
+    nan: PathBuf,
+    /// `x` with an infinity.
+    inf: PathBuf,
+    /// A three-channel input for the one-channel UNet-S.
+    three: PathBuf,
+    /// Where `infer` would write.
+    out: PathBuf,
+}
+
+fn infer_files(d: &Path) -> InferFiles {
     let good = d.join("unet-s.safetensors");
     tiny_weights(&good, ModelKind::UNetS, 4);
     let toolnet = d.join("toolnet.safetensors");
@@ -313,111 +337,146 @@ fn weights_and_infer_refuse_bad_files_and_flags() {
     t.write_npy(&inf).unwrap();
     let three = d.join("three.npy");
     Tensor::zeros([1, 3, 16, 16]).write_npy(&three).unwrap();
+    InferFiles {
+        good,
+        toolnet,
+        garbage,
+        truncated,
+        wide,
+        x,
+        nan,
+        inf,
+        three,
+        out: d.join("y.npy"),
+    }
+}
+
+/// An `infer --backend <backend>` case: `extra` flags, the strings its error must contain, and
+/// no output left behind.
+fn infer_case(
+    f: &InferFiles,
+    backend: &str,
+    (weights, model, input): (&Path, &str, &Path),
+    extra: &[&str],
+    out: &Path,
+    want: &[&str],
+) -> Case {
+    let a = args![
+        "infer",
+        "--backend",
+        backend,
+        "--model",
+        model,
+        "--weights",
+        weights,
+        "--input",
+        input,
+        "--out",
+        out
+    ];
+    case(with_extra(a, extra), want).absent(&f.out)
+}
+
+/// The `infer` cases whose weights or input, as given to the backend, are bad (the other
+/// architecture's or truncated weights, absurd widths, non-finite values, the wrong channels).
+fn backend_infer_cases(f: &InferFiles, backend: &str) -> Vec<Case> {
+    let c = |w: &Path, model: &str, x: &Path, want: &[&str]| {
+        infer_case(f, backend, (w, model, x), &[], &f.out, want)
+    };
+    vec![
+        c(&f.garbage, "unet-s", &f.x, &["garbage.safetensors"]),
+        c(&f.truncated, "unet-s", &f.x, &["truncated.safetensors"]),
+        c(
+            &f.toolnet,
+            "unet-s",
+            &f.x,
+            &["toolnet.safetensors", "toolnet-c"],
+        ),
+        c(&f.wide, "unet-s", &f.x, &["wide.safetensors", "4096"]),
+        c(&f.good, "unet-s", &f.nan, &["nan.npy", "non-finite"]),
+        c(&f.good, "unet-s", &f.inf, &["inf.npy", "non-finite"]),
+        c(&f.good, "unet-s", &f.three, &["[1, 3, 16, 16]"]),
+        c(&f.good, "wnet-s", &f.x, &["unet-s", "wnet-s"]),
+    ]
+}
+
+#[test]
+fn weights_and_infer_refuse_bad_files_and_flags() {
+    let d = scratch("weights");
+    let f = infer_files(&d);
+    let (good, toolnet, x, out) = (&f.good, &f.toolnet, &f.x, &f.out);
     let corrupt = file(&d, "corrupt.png", "not a png");
-    let out = d.join("y.npy");
     let out_dir = d.join("outdir.npy");
     std::fs::create_dir(&out_dir).unwrap();
     let missing = d.join("missing.npy");
     let infer = |w: &Path, model: &str, x: &Path, extra: &[&str], o: &Path, want: &[&str]| {
-        let a = args![
-            "infer",
-            "--backend",
-            "cpu",
-            "--model",
-            model,
-            "--weights",
-            w,
-            "--input",
-            x,
-            "--out",
-            o
-        ];
-        case(with_extra(a, extra), want).absent(&out)
+        infer_case(&f, "cpu", (w, model, x), extra, o, want)
     };
     let init = |model: &str, extra: &[&str], o: &Path, want: &[&str]| {
         let mut a = args!["weights", "init", "--model", model, "--out", o];
         a.extend(extra.iter().map(|s| s.to_string()));
-        case(a, want).absent(&out)
+        case(a, want).absent(out)
     };
-    let cases = vec![
-        infer(&garbage, "unet-s", &x, &[], &out, &["garbage.safetensors"]),
+    let mut cases = backend_infer_cases(&f, "cpu");
+    cases.extend([
+        infer(&missing, "unet-s", x, &[], out, &["missing.npy"]),
+        infer(good, "unet-x", x, &[], out, &["unet-x"]),
+        infer(good, "unet-s", &missing, &[], out, &["missing.npy"]),
+        infer(good, "unet-s", &corrupt, &[], out, &["corrupt.png"]),
+        infer(good, "unet-s", x, &["--thermal", "t.png"], out, &["t.png"]),
         infer(
-            &truncated,
+            good,
             "unet-s",
-            &x,
-            &[],
-            &out,
-            &["truncated.safetensors"],
-        ),
-        infer(&missing, "unet-s", &x, &[], &out, &["missing.npy"]),
-        infer(
-            &toolnet,
-            "unet-s",
-            &x,
-            &[],
-            &out,
-            &["toolnet.safetensors", "toolnet-c"],
-        ),
-        infer(
-            &wide,
-            "unet-s",
-            &x,
-            &[],
-            &out,
-            &["wide.safetensors", "4096"],
-        ),
-        infer(&good, "unet-x", &x, &[], &out, &["unet-x"]),
-        infer(&good, "unet-s", &missing, &[], &out, &["missing.npy"]),
-        infer(&good, "unet-s", &nan, &[], &out, &["nan.npy", "non-finite"]),
-        infer(&good, "unet-s", &inf, &[], &out, &["inf.npy", "non-finite"]),
-        infer(&good, "unet-s", &three, &[], &out, &["[1, 3, 16, 16]"]),
-        infer(&good, "unet-s", &corrupt, &[], &out, &["corrupt.png"]),
-        infer(
-            &good,
-            "unet-s",
-            &x,
-            &["--thermal", "t.png"],
-            &out,
-            &["t.png"],
-        ),
-        infer(
-            &good,
-            "unet-s",
-            &x,
+            x,
             &[],
             &out_dir,
             &["outdir.npy", "directory"],
         ),
-        infer(&good, "unet-s", &x, &["--backend", "tpu"], &out, &["tpu"]),
-        infer(
-            &toolnet,
-            "toolnet-c",
-            &x,
-            &["--logits"],
-            &out,
-            &["--logits"],
-        ),
-        infer(&good, "wnet-s", &x, &[], &out, &["unet-s", "wnet-s"]),
+        infer(good, "unet-s", x, &["--backend", "tpu"], out, &["tpu"]),
+        infer(toolnet, "toolnet-c", x, &["--logits"], out, &["--logits"]),
         init(
             "toolnet-c",
             &["--widths", "200000,8,8,8"],
-            &out,
+            out,
             &["--widths", "4096"],
         ),
-        init("toolnet-c", &["--widths", "8,8,8"], &out, &["--widths"]),
-        init("toolnet-c", &["--widths", "8,0,8,8"], &out, &["--widths"]),
-        init("toolnet-c", &["--widths", "8,x,8,8"], &out, &["--widths"]),
-        init("resnet", &[], &out, &["resnet"]),
+        init("toolnet-c", &["--widths", "8,8,8"], out, &["--widths"]),
+        init("toolnet-c", &["--widths", "8,0,8,8"], out, &["--widths"]),
+        init("toolnet-c", &["--widths", "8,x,8,8"], out, &["--widths"]),
+        init("resnet", &[], out, &["resnet"]),
         init(
             "toolnet-c",
             &["--widths", "4,4,4,4"],
             &out_dir,
             &["outdir.npy", "directory"],
         ),
-        init("toolnet-c", &["--seed", "-3"], &out, &["--seed"]),
-    ];
-    check_all(&d, cases);
+        init("toolnet-c", &["--seed", "-3"], out, &["--seed"]),
+    ]);
+    assert_eq!(check_all(&d, cases), 23);
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Two-frame confidence-map folders under `d`: 160×120 maps of 0.5 (half the 320×240 test
+/// camera), the same with a NaN, and 16×12 maps.
+fn confidence_dirs(d: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let dirs = ["conf", "nan_maps", "small_maps"].map(|n| d.join(n));
+    for dir in &dirs {
+        std::fs::create_dir_all(dir).unwrap();
+    }
+    let [conf, nan_maps, small_maps] = dirs;
+    for f in 0..2 {
+        Tensor::full([1, 1, 120, 160], 0.5)
+            .write_npy(conf.join(format!("frame_{f:06}.npy")))
+            .unwrap();
+        let mut t = Tensor::full([1, 1, 120, 160], 0.5);
+        t.data_mut()[5] = f32::NAN;
+        t.write_npy(nan_maps.join(format!("frame_{f:06}.npy")))
+            .unwrap();
+        Tensor::full([1, 1, 12, 16], 0.5)
+            .write_npy(small_maps.join(format!("frame_{f:06}.npy")))
+            .unwrap();
+    }
+    (conf, nan_maps, small_maps)
 }
 
 #[test]
@@ -459,24 +518,7 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
     let twice = file(&d, "poses_twice.csv", &format!("{header}\n{row}\n{row}\n"));
     let empty = file(&d, "poses_empty.csv", &format!("{header}\n"));
     let short = file(&d, "poses_short.csv", &format!("{header}\n0,1,2\n"));
-    let conf = d.join("conf");
-    std::fs::create_dir_all(&conf).unwrap();
-    let nan_maps = d.join("nan_maps");
-    std::fs::create_dir_all(&nan_maps).unwrap();
-    let small_maps = d.join("small_maps");
-    std::fs::create_dir_all(&small_maps).unwrap();
-    for f in 0..2 {
-        Tensor::full([1, 1, 120, 160], 0.5)
-            .write_npy(conf.join(format!("frame_{f:06}.npy")))
-            .unwrap();
-        let mut t = Tensor::full([1, 1, 120, 160], 0.5);
-        t.data_mut()[5] = f32::NAN;
-        t.write_npy(nan_maps.join(format!("frame_{f:06}.npy")))
-            .unwrap();
-        Tensor::full([1, 1, 12, 16], 0.5)
-            .write_npy(small_maps.join(format!("frame_{f:06}.npy")))
-            .unwrap();
-    }
+    let (conf, nan_maps, small_maps) = confidence_dirs(&d);
     let empty_dir = d.join("empty");
     std::fs::create_dir_all(&empty_dir).unwrap();
     let w = d.join("toolnet.safetensors");
@@ -624,6 +666,92 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
 }
 
 /// A pairs folder `trip_000/0000_{rgb,thermal}.png` of `w×h` images.
+/// The cases above whose weights, inputs or confidence maps reach the backend, run with
+/// `--backend gpu`: `infer` with bad weights or inputs, `track` with bad maps (scored by the GPU
+/// likelihood), `detect` with another model's weights. Skipped without an adapter unless
+/// `FUSIONSEG_REQUIRE_GPU` is set.
+#[test]
+fn gpu_backend_refuses_bad_weights_inputs_and_maps() {
+    if common::gpu_context(module_path!()).is_none() {
+        return;
+    }
+    let d = scratch("gpu");
+    let f = infer_files(&d);
+    let mut cases = backend_infer_cases(&f, "gpu");
+
+    let cam = assets().join("camera/endoscope_320x240.json");
+    let ins = assets().join("instrument/debrider_4mm.json");
+    let header = fusionseg::geometry::poses_file::CAM_HEADER;
+    let poses = file(
+        &d,
+        "poses.csv",
+        &format!("{header}\n0,40,0,0,1,0,0,0\n1,40,0,0,1,0,0,0\n"),
+    );
+    let (_, nan_maps, small_maps) = confidence_dirs(&d);
+    let track_out = d.join("track");
+    for (maps, want) in [
+        (&nan_maps, &["nan_maps", "non-finite"][..]),
+        (&small_maps, &["frame 0", "16"][..]),
+    ] {
+        let a = args![
+            "track",
+            "--backend",
+            "gpu",
+            "--camera",
+            cam,
+            "--instrument",
+            ins,
+            "--poses",
+            poses,
+            "--confidence",
+            maps,
+            "--out",
+            track_out
+        ];
+        cases.push(case(a, want).absent(&track_out.join("results.json")));
+    }
+
+    let pairs = pairs_dir(&d, 32, 24);
+    let calib = d.join("calib.json");
+    let params = camera_params(32, 24, 40.0);
+    write_calib(&calib, params.clone(), params);
+    for (k, (w, extra, want)) in [
+        (
+            &f.toolnet,
+            &[][..],
+            &["toolnet.safetensors", "toolnet-c"][..],
+        ),
+        (
+            &f.good,
+            &["--model", "wnet-s"][..],
+            &["unet-s", "wnet-s"][..],
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let out = d.join(format!("detect{k}"));
+        let a = args![
+            "detect",
+            "--backend",
+            "gpu",
+            "--pairs",
+            pairs,
+            "--calib",
+            calib,
+            "--weights",
+            w,
+            "--min-correspondences",
+            "50",
+            "--out",
+            out
+        ];
+        cases.push(case(with_extra(a, extra), want).absent(&out.join("detections.json")));
+    }
+    assert_eq!(check_all(&d, cases), 12);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 fn pairs_dir(d: &Path, w: u32, h: u32) -> PathBuf {
     let pairs = d.join("pairs");
     let trip = pairs.join("trip_000");
