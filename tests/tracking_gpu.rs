@@ -11,44 +11,10 @@ use fusionseg::tracking::gpu_likelihood::{
 use fusionseg::tracking::likelihood::{ConfidenceMap, ParticleScene};
 use fusionseg::tracking::tracker::{Mode, Tracker, TrackerConfig};
 use glam::{DMat3, DQuat, DVec3};
-use rand::{Rng, SeedableRng};
 
 mod common;
 use common::gpu_context;
-
-fn scene(seed: u64, w: u32, h: u32) -> (Camera, RigidTransform, Vec<f32>) {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let mut cam = Camera::pinhole(
-        w,
-        h,
-        0.9 * w as f64,
-        0.9 * w as f64,
-        w as f64 / 2.0 - 0.3,
-        h as f64 / 2.0 + 0.2,
-    );
-    cam.fov = Some(FieldOfView {
-        cx: w as f64 / 2.0,
-        cy: h as f64 / 2.0,
-        radius: 0.48 * w.min(h) as f64,
-    });
-    let q = DQuat::from_euler(
-        glam::EulerRot::XYZ,
-        rng.random_range(-1.2..1.2),
-        rng.random_range(1.0..2.2),
-        rng.random_range(-3.0..3.0),
-    );
-    let t = DVec3::new(
-        rng.random_range(-8.0..8.0),
-        rng.random_range(-6.0..6.0),
-        rng.random_range(25.0..60.0),
-    );
-    let pose = RigidTransform::new(DMat3::from_quat(q), t, "pose").unwrap();
-    (
-        cam,
-        pose,
-        (0..w * h).map(|_| rng.random_range(0.0..1.0)).collect(),
-    )
-}
+use common::scenes::{random_likelihood_scene, random_offsets};
 
 #[test]
 fn gpu_likelihood_matches_twin_and_fast_cpu() {
@@ -65,7 +31,7 @@ fn gpu_likelihood_matches_twin_and_fast_cpu() {
         (3, (45, 37), 7),
         (4, (160, 120), 25),
     ] {
-        let (cam, pose, plane) = scene(seed, w, h);
+        let (cam, pose, plane) = random_likelihood_scene(seed, w, h);
         // An NCHW [1, 2, h, w] buffer: channel 0 garbage, channel 1 the confidence plane.
         let mut nchw = vec![7.0f32; (w * h) as usize];
         nchw.extend_from_slice(&plane);
@@ -79,16 +45,7 @@ fn gpu_likelihood_matches_twin_and_fast_cpu() {
             kernel,
         )
         .unwrap();
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 50);
-        let offsets: Vec<DVec3> = (0..37)
-            .map(|_| {
-                DVec3::new(
-                    rng.random_range(-4.0..4.0),
-                    rng.random_range(-4.0..4.0),
-                    rng.random_range(-5.0..5.0),
-                )
-            })
-            .collect();
+        let offsets = random_offsets(seed + 50, 37);
         let g = gpu.score(gm, &sc, &offsets).unwrap();
         let fast = sc.likelihoods(&offsets);
         for (i, e) in offsets.iter().enumerate() {

@@ -389,92 +389,9 @@ impl ParticleScene {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use crate::geometry::{FieldOfView, Instrument, RigidTransform};
-    use glam::{DMat3, DQuat, DVec2};
-    use rand::{Rng, SeedableRng};
-
-    /// A random-ish instrument pose looking into a half-resolution camera of odd size.
-    pub fn random_scene(seed: u64, w: u32, h: u32) -> (Camera, RigidTransform, Vec<f32>) {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let mut cam = Camera::pinhole(
-            w,
-            h,
-            0.9 * w as f64,
-            0.9 * w as f64,
-            w as f64 / 2.0 - 0.3,
-            h as f64 / 2.0 + 0.2,
-        );
-        cam.fov = Some(FieldOfView {
-            cx: w as f64 / 2.0,
-            cy: h as f64 / 2.0,
-            radius: 0.48 * w.min(h) as f64,
-        });
-        let q = DQuat::from_euler(
-            glam::EulerRot::XYZ,
-            rng.random_range(-1.2..1.2),
-            rng.random_range(1.0..2.2),
-            rng.random_range(-3.0..3.0),
-        );
-        let pose = RigidTransform::new(
-            DMat3::from_quat(q),
-            DVec3::new(
-                rng.random_range(-8.0..8.0),
-                rng.random_range(-6.0..6.0),
-                rng.random_range(25.0..60.0),
-            ),
-            "pose",
-        )
-        .unwrap();
-        let map: Vec<f32> = (0..w * h).map(|_| rng.random_range(0.0..1.0)).collect();
-        (cam, pose, map)
-    }
-
-    #[test]
-    fn fast_agrees_with_literal_on_random_poses_and_odd_sizes() {
-        let grid = Instrument::debrider().surface_grid();
-        let mut checked_nonempty = 0;
-        for (seed, (w, h)) in [
-            (1u64, (161u32, 119u32)),
-            (2, (97, 83)),
-            (3, (160, 120)),
-            (4, (45, 37)),
-        ] {
-            let (cam, pose, map) = random_scene(seed, w, h);
-            let map = ConfidenceMap::new(w, h, &map, "random").unwrap();
-            let posed = PosedInstrument::new(&grid, &pose);
-            for kernel in [25usize, 7] {
-                let scene = ParticleScene::new(cam.clone(), posed.clone(), &map, kernel).unwrap();
-                let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 100);
-                let offsets: Vec<DVec3> = (0..12)
-                    .map(|_| {
-                        DVec3::new(
-                            rng.random_range(-4.0..4.0),
-                            rng.random_range(-4.0..4.0),
-                            rng.random_range(-5.0..5.0),
-                        )
-                    })
-                    .collect();
-                for &e in &offsets {
-                    let s = scene.posed.silhouette(&cam, e);
-                    let lit = literal_terms(&s.polygon, &cam, &map, kernel);
-                    let fast = scene.context.terms(&scene.spans(e));
-                    assert_eq!(
-                        (lit.count_in, lit.count_ring),
-                        (fast.count_in, fast.count_ring),
-                        "{w}×{h} k{kernel} e={e:?}"
-                    );
-                    assert!((lit.likelihood() - fast.likelihood()).abs() < 1e-3);
-                    checked_nonempty += (lit.count_in > 0) as usize;
-                }
-            }
-        }
-        assert!(
-            checked_nonempty > 40,
-            "only {checked_nonempty} non-empty silhouettes checked"
-        );
-    }
+    use glam::DVec2;
 
     #[test]
     fn edge_cases_empty_silhouette_and_empty_ring() {

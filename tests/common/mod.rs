@@ -16,6 +16,8 @@ use std::sync::OnceLock;
 #[allow(dead_code)] // a test binary with no per-backend cases leaves it unused
 #[macro_use]
 pub mod backends;
+#[allow(dead_code)] // only the likelihood tests build scenes
+pub mod scenes;
 
 /// The test binary's GPU context, opened once and shared by its tests; `None`, with a skip
 /// message naming `test`, when no adapter opens. With `FUSIONSEG_REQUIRE_GPU` set (as CI sets
