@@ -1,9 +1,11 @@
-//! Property tests: the convex hull, box IoU and the seed-001 pixel metrics on random inputs,
-//! each against a deliberately simple reference or an identity that holds for every input.
+//! Property tests: the convex hull, box IoU, the seed-001 pixel metrics, the silhouette
+//! rasteriser and the eq. (4) likelihood on random inputs, each against a deliberately simple
+//! reference or an identity that holds for every input.
 
 use fusionseg::align::warp::iou_xyxy;
-use fusionseg::geometry::convex_hull;
+use fusionseg::geometry::{convex_hull, Camera, FieldOfView, Mask, RowSpans};
 use fusionseg::metrics::segmentation::{seed001_image, SegImage};
+use fusionseg::tracking::likelihood::{literal_terms, ConfidenceMap, LikelihoodContext};
 use glam::DVec2;
 use proptest::prelude::*;
 
@@ -117,5 +119,184 @@ proptest! {
             prop_assert!((0.0..=1.0).contains(&v), "{s:?}");
         }
         prop_assert!((-1.0..=1.0).contains(&s.matthews), "{s:?}");
+    }
+}
+
+/// Whether the pixel centre `(x, y)` (integer coordinates) lies inside `poly` by the even–odd
+/// rule with half-open edges: an edge counts where `min y ≤ y < max y` and it crosses the row
+/// right of `x` — the raster's pixel-centre convention, written out per pixel.
+fn centre_inside(poly: &[DVec2], x: usize, y: usize) -> bool {
+    let (px, py) = (x as f64, y as f64);
+    let mut inside = false;
+    for (i, &a) in poly.iter().enumerate() {
+        let b = poly[(i + 1) % poly.len()];
+        let (p, q) = if a.y <= b.y { (a, b) } else { (b, a) };
+        if p.y <= py && py < q.y && p.x + (py - p.y) * (q.x - p.x) / (q.y - p.y) > px {
+            inside = !inside;
+        }
+    }
+    inside
+}
+
+/// The maximal runs `[start, end)` of `0..n` where `set` holds.
+fn runs_of(set: impl Fn(usize) -> bool, n: usize) -> Vec<(usize, usize)> {
+    let mut runs = Vec::new();
+    let mut x = 0;
+    while x < n {
+        if set(x) {
+            let start = x;
+            while x < n && set(x) {
+                x += 1;
+            }
+            runs.push((start, x));
+        } else {
+            x += 1;
+        }
+    }
+    runs
+}
+
+/// Whether intervals `[s, e)` sorted by start cover one interval (no gap between them).
+fn is_one_interval(sorted: &[(usize, usize)]) -> bool {
+    let mut end = match sorted.first() {
+        Some(&(_, e)) => e,
+        None => return true,
+    };
+    for &(s, e) in &sorted[1..] {
+        if s > end {
+            return false;
+        }
+        end = end.max(e);
+    }
+    true
+}
+
+/// A coordinate in `[-4, 28)`: on the quarter-pixel grid (so vertices and edges fall exactly on
+/// pixel centres) or anywhere.
+fn coordinate() -> impl Strategy<Value = f64> {
+    prop_oneof![(-16i32..112).prop_map(|q| q as f64 / 4.0), -4.0f64..28.0]
+}
+
+/// A convex polygon (the hull of 3 to 12 random points, possibly degenerate), in either
+/// orientation and from any starting vertex.
+fn convex_polygon() -> impl Strategy<Value = Vec<DVec2>> {
+    (
+        prop::collection::vec((coordinate(), coordinate()), 3..12),
+        any::<bool>(),
+        0usize..12,
+    )
+        .prop_map(|(points, reverse, start)| {
+            let points: Vec<DVec2> = points.into_iter().map(|(x, y)| DVec2::new(x, y)).collect();
+            let mut hull = convex_hull(&points);
+            if reverse {
+                hull.reverse();
+            }
+            if !hull.is_empty() {
+                let k = start % hull.len();
+                hull.rotate_left(k);
+            }
+            hull
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(1024))]
+
+    /// The row-span rasteriser (and the literal mask raster) of a convex polygon, clipped to a
+    /// small image, sets exactly the pixels whose centres are inside by the per-pixel test.
+    #[test]
+    fn raster_equals_per_pixel_centre_test(
+        poly in convex_polygon(),
+        w in 1u32..25,
+        h in 1u32..21,
+    ) {
+        let spans = RowSpans::from_convex_polygon(&poly, w, h);
+        let mask = spans.to_mask();
+        let literal = Mask::from_polygon_literal(&poly, w, h);
+        let mut count = 0;
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                let want = centre_inside(&poly, x, y);
+                count += u64::from(want);
+                let i = y * w as usize + x;
+                prop_assert_eq!(mask.data[i] != 0, want, "spans at ({}, {}) of {:?}", x, y, poly);
+                prop_assert_eq!(literal.data[i] != 0, want, "literal at ({}, {})", x, y);
+            }
+        }
+        prop_assert_eq!(spans.area(), count);
+    }
+
+    /// eq. (4) on a small random map, field of view and odd κ: the literal terms equal the
+    /// sums taken pixel by pixel here — M the polygon's pixel centres inside M_c, the ring the
+    /// pixels of M_c within ⌊k/2⌋ (Chebyshev) of M and not in M. So do the fast row-span terms
+    /// wherever their premise holds (each row's dilation, the union of the runs of M in the k
+    /// rows around it widened by ⌊k/2⌋, is one interval); on thin slivers where it does not,
+    /// the fast ring is a superset (it dilates by the hull of those runs).
+    #[test]
+    fn likelihood_equals_per_pixel_sums(
+        poly in convex_polygon(),
+        (w, h, map) in (4u32..21, 4u32..17).prop_flat_map(|(w, h)| {
+            (Just(w), Just(h), prop::collection::vec(0.0f32..1.0, (w * h) as usize))
+        }),
+        fov in prop::option::of((0.0f64..20.0, 0.0f64..16.0, 2.0f64..14.0)),
+        half in 0usize..5,
+    ) {
+        let kernel = 2 * half + 1;
+        let mut camera = Camera::pinhole(w, h, 10.0, 10.0, w as f64 / 2.0, h as f64 / 2.0);
+        camera.fov = fov.map(|(cx, cy, radius)| FieldOfView { cx, cy, radius });
+        let in_fov = |x: usize, y: usize| {
+            fov.is_none_or(|(cx, cy, r)| (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r)
+        };
+        let (wu, hu) = (w as usize, h as usize);
+        let m = |x: usize, y: usize| centre_inside(&poly, x, y) && in_fov(x, y);
+        let (mut sum_in, mut count_in, mut sum_ring, mut count_ring) = (0.0f64, 0u64, 0.0f64, 0u64);
+        for y in 0..hu {
+            for x in 0..wu {
+                let s = map[y * wu + x] as f64;
+                let near = (y.saturating_sub(half)..(y + half + 1).min(hu))
+                    .any(|v| (x.saturating_sub(half)..(x + half + 1).min(wu)).any(|u| m(u, v)));
+                if m(x, y) {
+                    sum_in += s;
+                    count_in += 1;
+                } else if near && in_fov(x, y) {
+                    sum_ring += s;
+                    count_ring += 1;
+                }
+            }
+        }
+        let runs: Vec<Vec<(usize, usize)>> = (0..hu).map(|y| runs_of(|x| m(x, y), wu)).collect();
+        let premise = (0..hu).all(|y| {
+            let mut widened: Vec<(usize, usize)> = runs
+                [y.saturating_sub(half)..(y + half + 1).min(hu)]
+                .iter()
+                .flatten()
+                .map(|&(s, e)| (s.saturating_sub(half), e + half))
+                .collect();
+            widened.sort_unstable();
+            is_one_interval(&widened)
+        });
+        let want = match (count_in, count_ring) {
+            (0, _) => 0.0,
+            (_, 0) => sum_in / count_in as f64,
+            _ => sum_in / count_in as f64 - sum_ring / count_ring as f64,
+        };
+        let map = ConfidenceMap::new(w, h, &map, "random map").unwrap();
+        let literal = literal_terms(&poly, &camera, &map, kernel);
+        let fast = LikelihoodContext::new(&map, &camera, kernel)
+            .unwrap()
+            .terms(&RowSpans::from_convex_polygon(&poly, w, h));
+        if !premise {
+            prop_assert_eq!(fast.count_in, count_in);
+            prop_assert!(fast.count_ring >= count_ring, "fast ring {} < {count_ring}", fast.count_ring);
+        }
+        let checked = if premise { &[("literal", literal), ("fast", fast)][..] } else { &[("literal", literal)][..] };
+        for &(path, t) in checked {
+            prop_assert_eq!((t.count_in, t.count_ring), (count_in, count_ring), "{} counts", path);
+            prop_assert!((t.sum_in - sum_in).abs() < 1e-9 && (t.sum_ring - sum_ring).abs() < 1e-9);
+            prop_assert!(
+                (t.likelihood() - want).abs() < 1e-9,
+                "{} likelihood {} vs per-pixel {}", path, t.likelihood(), want
+            );
+        }
     }
 }
