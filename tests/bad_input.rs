@@ -250,10 +250,10 @@ fn bad_graphs() -> Vec<(&'static str, Graph, Vec<Shape>, Vec<&'static str>)> {
     big.padding = 0;
     let mut s0 = conv(2, 4, 3, 1);
     s0.stride = 0;
-    let ct = |weight: Shape, padding: usize| {
+    let ct = |weight: Shape, padding: usize, bias: Option<Vec<f32>>| {
         let c = ConvTranspose2d {
             weight: Tensor::zeros(weight),
-            bias: None,
+            bias,
             stride: 2,
             padding,
             output_padding: 0,
@@ -291,15 +291,24 @@ fn bad_graphs() -> Vec<(&'static str, Graph, Vec<Shape>, Vec<&'static str>)> {
         ("conv stride 0", conv_op(s0), vec![x], vec!["stride 0"]),
         (
             "transposed conv in-channels",
-            ct([3, 2, 3, 3], 1),
+            ct([3, 2, 3, 3], 1, None),
             vec![x],
             vec!["conv_transpose2d", "[3, 2, 3, 3]"],
         ),
         (
             "transposed conv padding",
-            ct([4, 2, 1, 1], 8),
+            ct([4, 2, 1, 1], 8, None),
             vec![x],
             vec!["padding 8 too large"],
+        ),
+        (
+            "transposed conv bias",
+            ct([4, 2, 3, 3], 1, Some(vec![0.0; 3])),
+            vec![x],
+            vec![
+                "conv_transpose2d",
+                "bias has 3 values for the 2 output channels",
+            ],
         ),
         (
             "add shapes",
@@ -374,7 +383,7 @@ fn bad_graphs() -> Vec<(&'static str, Graph, Vec<Shape>, Vec<&'static str>)> {
 /// what is wrong.
 fn graphs_with_bad_ops_are_refused(backend: &TestBackend) {
     let cases = bad_graphs();
-    assert_eq!(cases.len(), 16);
+    assert_eq!(cases.len(), 17);
     for (case, g, shapes, needles) in cases {
         let m = match backend.try_plan(&g, &shapes) {
             Ok(_) => panic!("{case}: {} compiled a bad graph", backend.label()),
