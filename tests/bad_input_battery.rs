@@ -305,12 +305,13 @@ struct InferFiles {
     out: PathBuf,
 }
 
+/// Writes the [`InferFiles`] under `d`.
 fn infer_files(d: &Path) -> InferFiles {
     let good = d.join("unet-s.safetensors");
     tiny_weights(&good, ModelKind::UNetS, 4);
     let toolnet = d.join("toolnet.safetensors");
     tiny_weights(&toolnet, ModelKind::ToolNetC, 4);
-    let garbage = file(&d, "garbage.safetensors", "this is not a safetensors file");
+    let garbage = file(d, "garbage.safetensors", "this is not a safetensors file");
     let bytes = std::fs::read(&good).unwrap();
     let truncated = d.join("truncated.safetensors");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
