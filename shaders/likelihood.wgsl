@@ -2,10 +2,11 @@
 //
 // Each workgroup rasterises its particle's convex silhouette polygon into per-row spans
 // (pixel centre inside, half-open edges: span [ceil(x_left), ceil(x_right))), clips them by the
-// field-of-view spans M_c, dilates by the k x k square as the hull of the spans of the k rows
-// around each row widened by k/2 (the Minkowski sum of a convex set with the square), sums the
-// confidence map inside M and inside the ring M_c o (M (+) k - M), reduces the four sums over
-// the workgroup and writes one likelihood. Edge cases: empty M -> 0; empty ring -> mean inside.
+// field-of-view spans M_c, dilates by the k x k square (per row: the union of the spans of the k
+// rows around it, each widened by k/2; their hull when consecutive non-empty rows' widened spans
+// meet, else a pixel scan of the row, as on thin slivers), sums the confidence map inside M and
+// inside the ring M_c o (M (+) k - M), reduces the four sums over the workgroup and writes one
+// likelihood. Edge cases: empty M -> 0; empty ring -> mean inside.
 //
 // The confidence map is read where the caller left it: `map_offset` is the element offset of the
 // plane (e.g. channel 1 of the CNN output [1, 2, h, w]) inside the bound buffer.
@@ -109,15 +110,41 @@ fn main(
         }
         var ds = 2147483647;
         var de = -2147483647;
+        var chained = true;
+        var ps = 0;
+        var pe = 0;
         let y0 = max(y - rad, 0);
         let y1 = min(y + rad, h - 1);
         for (var yy = y0; yy <= y1; yy = yy + 1) {
-            if (span_e[yy] > span_s[yy]) {
-                ds = min(ds, span_s[yy]);
-                de = max(de, span_e[yy]);
+            let a = span_s[yy];
+            let b = span_e[yy];
+            if (b > a) {
+                if (de > ds && max(a, ps) - min(b, pe) > 2 * rad) {
+                    chained = false;
+                }
+                ps = a;
+                pe = b;
+                ds = min(ds, a);
+                de = max(de, b);
             }
         }
-        if (de > ds) {
+        if (de > ds && !chained) {
+            // The widened spans do not form one interval: scan the row's pixels.
+            let f = fov[y];
+            let base = params.map_offset + u32(y) * params.width;
+            for (var x = max(max(ds - rad, 0), f.x); x < min(min(de + rad, w), f.y); x = x + 1) {
+                var near = false;
+                for (var yy = y0; yy <= y1; yy = yy + 1) {
+                    let a = span_s[yy];
+                    let b = span_e[yy];
+                    near = near || (b > a && a - rad <= x && x < b + rad);
+                }
+                if (near && !(ms <= x && x < me)) {
+                    acc.z = acc.z + conf[base + u32(x)];
+                    acc.w = acc.w + 1.0;
+                }
+            }
+        } else if (de > ds) {
             let f = fov[y];
             let s = max(max(ds - rad, 0), f.x);
             let e = min(min(de + rad, w), f.y);

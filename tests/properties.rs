@@ -138,39 +138,6 @@ fn centre_inside(poly: &[DVec2], x: usize, y: usize) -> bool {
     inside
 }
 
-/// The maximal runs `[start, end)` of `0..n` where `set` holds.
-fn runs_of(set: impl Fn(usize) -> bool, n: usize) -> Vec<(usize, usize)> {
-    let mut runs = Vec::new();
-    let mut x = 0;
-    while x < n {
-        if set(x) {
-            let start = x;
-            while x < n && set(x) {
-                x += 1;
-            }
-            runs.push((start, x));
-        } else {
-            x += 1;
-        }
-    }
-    runs
-}
-
-/// Whether intervals `[s, e)` sorted by start cover one interval (no gap between them).
-fn is_one_interval(sorted: &[(usize, usize)]) -> bool {
-    let mut end = match sorted.first() {
-        Some(&(_, e)) => e,
-        None => return true,
-    };
-    for &(s, e) in &sorted[1..] {
-        if s > end {
-            return false;
-        }
-        end = end.max(e);
-    }
-    true
-}
-
 /// A coordinate in `[-4, 28)`: on the quarter-pixel grid (so vertices and edges fall exactly on
 /// pixel centres) or anywhere.
 fn coordinate() -> impl Strategy<Value = f64> {
@@ -226,12 +193,11 @@ proptest! {
         prop_assert_eq!(spans.area(), count);
     }
 
-    /// eq. (4) on a small random map, field of view and odd κ: the literal terms equal the
-    /// sums taken pixel by pixel here — M the polygon's pixel centres inside M_c, the ring the
-    /// pixels of M_c within ⌊k/2⌋ (Chebyshev) of M and not in M. So do the fast row-span terms
-    /// wherever their premise holds (each row's dilation, the union of the runs of M in the k
-    /// rows around it widened by ⌊k/2⌋, is one interval); on thin slivers where it does not,
-    /// the fast ring is a superset (it dilates by the hull of those runs).
+    /// eq. (4) on a small random map, field of view and odd κ: the literal terms and the fast
+    /// row-span terms equal the sums taken pixel by pixel here — M the polygon's pixel centres
+    /// inside M_c, the ring the pixels of M_c within ⌊k/2⌋ (Chebyshev) of M and not in M. The
+    /// cases include thin slivers whose nearby rows' spans lie far apart in x (the saved
+    /// regression case is one), where the fast path must scan instead of taking the hull.
     #[test]
     fn likelihood_equals_per_pixel_sums(
         poly in convex_polygon(),
@@ -264,17 +230,6 @@ proptest! {
                 }
             }
         }
-        let runs: Vec<Vec<(usize, usize)>> = (0..hu).map(|y| runs_of(|x| m(x, y), wu)).collect();
-        let premise = (0..hu).all(|y| {
-            let mut widened: Vec<(usize, usize)> = runs
-                [y.saturating_sub(half)..(y + half + 1).min(hu)]
-                .iter()
-                .flatten()
-                .map(|&(s, e)| (s.saturating_sub(half), e + half))
-                .collect();
-            widened.sort_unstable();
-            is_one_interval(&widened)
-        });
         let want = match (count_in, count_ring) {
             (0, _) => 0.0,
             (_, 0) => sum_in / count_in as f64,
@@ -285,12 +240,7 @@ proptest! {
         let fast = LikelihoodContext::new(&map, &camera, kernel)
             .unwrap()
             .terms(&RowSpans::from_convex_polygon(&poly, w, h));
-        if !premise {
-            prop_assert_eq!(fast.count_in, count_in);
-            prop_assert!(fast.count_ring >= count_ring, "fast ring {} < {count_ring}", fast.count_ring);
-        }
-        let checked = if premise { &[("literal", literal), ("fast", fast)][..] } else { &[("literal", literal)][..] };
-        for &(path, t) in checked {
+        for (path, t) in [("literal", literal), ("fast", fast)] {
             prop_assert_eq!((t.count_in, t.count_ring), (count_in, count_ring), "{} counts", path);
             prop_assert!((t.sum_in - sum_in).abs() < 1e-9 && (t.sum_ring - sum_ring).abs() < 1e-9);
             prop_assert!(

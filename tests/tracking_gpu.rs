@@ -194,3 +194,60 @@ fn likelihood_on_the_cnn_plan_output_buffer() {
     }
     assert!(c.iter().any(|&v| v != 0.0));
 }
+
+/// Thin slivers whose nearby rows' spans lie far apart in x (their dilations do not meet): the
+/// kernel scans those rows instead of taking the hull, and agrees with its twin and with the
+/// literal eq. (4) (the property test of eq. (4) found such a case for the CPU fast path).
+#[test]
+fn gpu_likelihood_of_thin_slivers_matches_the_literal_terms() {
+    use fusionseg::tracking::likelihood::literal_terms;
+    use glam::DVec2;
+    let Some(ctx) = gpu_context(module_path!()) else {
+        return;
+    };
+    let mut gpu = GpuLikelihood::new(ctx.clone()).unwrap();
+    gpu.poison = Some(f32::NAN);
+    let (w, h) = (33u32, 11u32);
+    let cam = Camera::pinhole(w, h, 10.0, 10.0, 16.0, 5.0);
+    let plane: Vec<f32> = (0..w * h).map(|i| ((i * 7) % 11) as f32 / 10.0).collect();
+    let map = ConfidenceMap::new(w, h, &plane, "plane").unwrap();
+    let buf = ctx.storage_f32("plane", &plane);
+    let gm = GpuMap::nchw_channel(&buf, [1, 1, h as usize, w as usize], 0, 0).unwrap();
+    let slivers: Vec<Vec<DVec2>> = [
+        // Rows 3 and 4 hold one pixel each, at x = 15 and x = 30.
+        [(0.2, 2.0), (30.2, 4.0), (30.2, 4.05), (0.2, 2.05)],
+        // Rows 7 and 8, at x = 17 and x = 2.
+        [(1.3, 8.0), (31.3, 6.0), (31.3, 6.05), (1.3, 8.05)],
+    ]
+    .iter()
+    .map(|p| p.iter().map(|&(x, y)| DVec2::new(x, y)).collect())
+    .collect();
+    let fov = cam.fov_spans();
+    for poly in &slivers {
+        // Two non-empty rows at most 2 apart whose spans, widened by 1 (κ = 3), do not meet.
+        let rows = fusionseg::geometry::RowSpans::from_convex_polygon(poly, w, h).spans;
+        let far_apart = (0..rows.len()).any(|a| {
+            (a + 1..rows.len().min(a + 3)).any(|b| {
+                let ((sa, ea), (sb, eb)) = (rows[a], rows[b]);
+                ea > sa && eb > sb && sa.max(sb) - ea.min(eb) > 2
+            })
+        });
+        assert!(far_apart, "not a sliver with far-apart rows: {rows:?}");
+    }
+    for kernel in [3usize, 5] {
+        let g = gpu.score_polygons(gm, &fov, kernel, &slivers).unwrap();
+        for (i, poly) in slivers.iter().enumerate() {
+            let twin = gpu_twin_likelihood(poly, &map, &fov, kernel);
+            let literal = literal_terms(poly, &cam, &map, kernel).likelihood();
+            assert!(
+                (twin - literal).abs() < 1e-6,
+                "sliver {i} k{kernel}: twin {twin} literal {literal}"
+            );
+            assert!(
+                (g[i] as f64 - twin).abs() <= 1e-5,
+                "sliver {i} k{kernel}: gpu {} twin {twin}",
+                g[i]
+            );
+        }
+    }
+}

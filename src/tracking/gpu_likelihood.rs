@@ -357,8 +357,9 @@ impl GpuLikelihood {
     }
 }
 
-/// CPU twin of the kernel for one polygon: identical f32 rasterisation, span dilation and
-/// masked sums (f64 accumulation), eq. (4) edge cases included.
+/// CPU twin of the kernel for one polygon: identical f32 rasterisation, span dilation (hull of
+/// the window's widened spans, or the pixel scan where they do not meet) and masked sums (f64
+/// accumulation), eq. (4) edge cases included.
 pub fn gpu_twin_likelihood(
     poly: &[DVec2],
     map: &ConfidenceMap,
@@ -402,14 +403,34 @@ pub fn gpu_twin_likelihood(
             ci += (me - ms) as i64;
         }
         let (mut ds, mut de) = (i32::MAX, -i32::MAX);
-        for yy in (y - r).max(0)..=(y + r).min(h - 1) {
+        let mut chained = true;
+        let (mut ps, mut pe) = (0, 0);
+        let window = (y - r).max(0)..=(y + r).min(h - 1);
+        for yy in window.clone() {
             let (a, b) = spans[yy as usize];
             if b > a {
+                if de > ds && a.max(ps) - b.min(pe) > 2 * r {
+                    chained = false;
+                }
+                (ps, pe) = (a, b);
                 ds = ds.min(a);
                 de = de.max(b);
             }
         }
-        if de > ds {
+        if de > ds && !chained {
+            // The widened spans do not form one interval: scan the row's pixels.
+            let f = fov[y as usize];
+            for x in (ds - r).max(0).max(f.0)..(de + r).min(w).min(f.1) {
+                let near = window.clone().any(|yy| {
+                    let (a, b) = spans[yy as usize];
+                    b > a && a - r <= x && x < b + r
+                });
+                if near && !(ms <= x && x < me) {
+                    sr += map.data[(y * w + x) as usize] as f64;
+                    cr += 1;
+                }
+            }
+        } else if de > ds {
             let f = fov[y as usize];
             let s = (ds - r).max(0).max(f.0);
             let e = (de + r).min(w).min(f.1);

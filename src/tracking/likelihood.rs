@@ -15,11 +15,12 @@
 //! * [`literal_terms`]: the definition — per-pixel polygon test, per-pixel M_c test, square
 //!   dilation by the separable max filter (exactly the k × k dilation), dense masked sums.
 //! * [`LikelihoodContext::terms`]: row spans. M is convex and so is M ∩ M_c; each row is one span.
-//!   Its dilation by a square is then per row the hull of the spans of the k rows around it,
-//!   widened by ⌊k/2⌋ on each side (the Minkowski sum of a row-convex set with the square —
-//!   exact as long as the union of those k spans is an interval, which holds for the digitised
-//!   convex silhouettes used here). Masked sums come from per-row prefix sums: O(rows · k) per
-//!   particle instead of O(pixels · k).
+//!   Its dilation by a square is per row the union of the spans of the k rows around it, each
+//!   widened by ⌊k/2⌋ on each side. Where the widened spans of consecutive non-empty rows
+//!   overlap (every silhouette of a real instrument) that union is their hull, a window min /
+//!   max: O(rows) per particle. A thin sliver can leave the spans of nearby rows far apart in x
+//!   (rows between them empty); its ring is then scanned pixel by pixel instead, so the fast path
+//!   equals the definition on every polygon. Masked sums come from per-row prefix sums.
 
 use crate::error::{Error, Result};
 use crate::geometry::projection::PosedInstrument;
@@ -294,6 +295,14 @@ impl LikelihoodContext {
                 suf_e[i] = suf_e[i + 1].max(e);
             }
         }
+        if !widened_runs_chain(&ms[first..=last], &me[first..=last], r as i32) {
+            for y in y0..=y1 {
+                let (sum, cnt) = self.ring_row_by_scan(y, ms, me);
+                t.sum_ring += sum;
+                t.count_ring += cnt;
+            }
+            return t;
+        }
         for y in y0..=y1 {
             // Window over padded indices [y − y0, y − y0 + 2r].
             let i = y - y0;
@@ -319,6 +328,52 @@ impl LikelihoodContext {
         }
         t
     }
+
+    /// The ring's sums on row `y`, pixel by pixel: the pixels of M_c within ⌊k/2⌋ (Chebyshev)
+    /// of a span of M (`ms`, `me` per row; empty rows have `me ≤ ms`), less M's own span.
+    fn ring_row_by_scan(&self, y: usize, ms: &[i32], me: &[i32]) -> (f64, u64) {
+        let r = (self.kernel / 2) as i32;
+        let window = y.saturating_sub(self.kernel / 2)..(y + self.kernel / 2 + 1).min(ms.len());
+        let (fs, fe) = self.fov[y];
+        let (mut sum, mut cnt) = (0.0, 0);
+        let mut run_start = None;
+        for x in fs.max(0)..=fe.min(self.width as i32) {
+            let member = x < fe.min(self.width as i32)
+                && !(ms[y] <= x && x < me[y])
+                && window
+                    .clone()
+                    .any(|v| me[v] > ms[v] && ms[v] - r <= x && x < me[v] + r);
+            match (member, run_start) {
+                (true, None) => run_start = Some(x),
+                (false, Some(s)) => {
+                    sum += self.row_sum(y, s, x);
+                    cnt += (x - s) as u64;
+                    run_start = None;
+                }
+                _ => {}
+            }
+        }
+        (sum, cnt)
+    }
+}
+
+/// Whether the spans of a run of rows (`me ≤ ms` marks an empty row), each widened by `r` on
+/// both sides, overlap or touch for every two consecutive non-empty rows at most 2r apart: then
+/// the union of the widened spans in any window of 2r + 1 rows is one interval, their hull.
+pub(crate) fn widened_runs_chain(ms: &[i32], me: &[i32], r: i32) -> bool {
+    let mut prev: Option<(usize, i32, i32)> = None;
+    for (y, (&s, &e)) in ms.iter().zip(me).enumerate() {
+        if e <= s {
+            continue;
+        }
+        if let Some((py, ps, pe)) = prev {
+            if y - py <= 2 * r as usize && s.max(ps) - e.min(pe) > 2 * r {
+                return false;
+            }
+        }
+        prev = Some((y, s, e));
+    }
+    true
 }
 
 /// Reusable per-row arrays of [`LikelihoodContext::terms_in`].
@@ -392,6 +447,55 @@ impl ParticleScene {
 mod tests {
     use super::*;
     use glam::DVec2;
+
+    /// A thin sliver whose two non-empty rows lie 10 px apart in x (found by the eq. (4)
+    /// property test): with κ = 3 their dilations do not meet, so the hull of the rows' spans
+    /// would count 2 ring pixels too many; the fast path scans and matches the definition.
+    #[test]
+    fn sliver_with_far_apart_rows_matches_the_literal_terms() {
+        let sliver = [
+            DVec2::new(1.75, -2.0),
+            DVec2::new(13.840394961775674, 2.5),
+            DVec2::new(26.099353716870397, 7.531097654403027),
+        ];
+        let cam = Camera::pinhole(13, 4, 10.0, 10.0, 6.5, 2.0);
+        let data: Vec<f32> = (0..13 * 4).map(|i| (i % 5) as f32 / 4.0).collect();
+        let map = ConfidenceMap::new(13, 4, &data, "m").unwrap();
+        let spans = RowSpans::from_convex_polygon(&sliver, 13, 4);
+        let rows: Vec<(i32, i32)> = spans
+            .spans
+            .iter()
+            .copied()
+            .filter(|&(s, e)| e > s)
+            .collect();
+        assert_eq!(rows.len(), 2, "{:?}", spans.spans);
+        assert!(rows[1].0 - rows[0].1 > 2, "rows not far apart: {rows:?}");
+        let fast = LikelihoodContext::new(&map, &cam, 3).unwrap().terms(&spans);
+        let literal = literal_terms(&sliver, &cam, &map, 3);
+        assert_eq!(
+            (fast.count_in, fast.count_ring),
+            (literal.count_in, literal.count_ring)
+        );
+        assert!((fast.sum_ring - literal.sum_ring).abs() < 1e-9);
+        assert!((fast.likelihood() - literal.likelihood()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn widened_runs_chain_needs_nearby_rows_to_meet() {
+        let empty = (i32::MAX, i32::MIN);
+        let (a, b) = ((0, 2), (7, 9));
+        let chain = |rows: &[(i32, i32)], r| {
+            let (ms, me): (Vec<i32>, Vec<i32>) = rows.iter().copied().unzip();
+            widened_runs_chain(&ms, &me, r)
+        };
+        assert!(!chain(&[a, b], 2), "gap 5 > 2r = 4");
+        assert!(chain(&[a, b], 3), "widened by 3 they touch");
+        assert!(
+            chain(&[a, empty, empty, empty, empty, b], 2),
+            "5 rows apart: never one window"
+        );
+        assert!(!chain(&[a, empty, empty, empty, b], 2));
+    }
 
     #[test]
     fn edge_cases_empty_silhouette_and_empty_ring() {
