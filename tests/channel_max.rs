@@ -6,13 +6,13 @@
 //! Without an adapter the GPU tests print a skip message and pass, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so they run there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::channel_max::channel_max;
 use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op};
 use fusionseg::Tensor;
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
 
 /// `(max, first argmax)` over the channels of every pixel, nested loops in f64.
@@ -44,10 +44,7 @@ fn channel_max_matches_f64_reference() {
         let x = Tensor::random(shape, 500 + k as u64, -2.0, 2.0);
         let (y, arg) = channel_max(&x).unwrap();
         let (want, want_arg) = channel_max_ref(&x);
-        assert_eq!(y.shape(), [shape[0], 1, shape[2], shape[3]]);
-        let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-        compare("channel_max", &y.shape(), y.data(), &want, 0.0, 0.0)
-            .unwrap_or_else(|e| panic!("{e}"));
+        Tolerance::EXACT.check_f64("channel_max", &y, [shape[0], 1, shape[2], shape[3]], &want);
         assert_eq!(arg, want_arg, "{shape:?}: argmax channels");
     }
     // Ties go to the first channel, as PyTorch's max(dim=1).
@@ -78,7 +75,7 @@ fn channel_max_graph_rules() {
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    assert_gpu_matches_cpu(what, gpu, graph, &refs, 1e-5, 1e-4);
+    assert_gpu_matches_cpu(what, gpu, graph, &refs, Tolerance::GPU_PARITY);
 }
 
 #[test]

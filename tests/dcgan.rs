@@ -1,19 +1,22 @@
 //! The DCGAN generator (seed 000 Fig. 2(b)) on both backends: GPU against CPU on a tiny,
-//! odd-sized configuration with every GPU buffer poisoned first (`|gpu − cpu| ≤ 1e-3 + 1e-4·|cpu|`
-//! on images in [0, 255]), plus the tanh activation alone. Without an adapter the tests print a
-//! skip message and pass, unless `FUSIONSEG_REQUIRE_GPU` is set.
+//! odd-sized configuration with every GPU buffer poisoned first ([`GENERATOR_PARITY`] on images
+//! in [0, 255]), plus the tanh activation alone ([`Tolerance::GPU_PARITY`]). Without an adapter
+//! the tests print a skip message and pass, unless `FUSIONSEG_REQUIRE_GPU` is set.
 
-use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::nn::graph::{Activation, Graph, Op};
 use fusionseg::nn::models::dcgan;
 use fusionseg::Tensor;
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
 
-fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor, atol: f32) {
-    assert_gpu_matches_cpu(what, gpu, graph, &[x], atol, 1e-4);
-}
+/// The generator's images span [0, 255], so its absolute part is 100× the op parity's.
+const GENERATOR_PARITY: Tolerance = Tolerance {
+    atol: 1e-3,
+    rtol: 1e-4,
+    peak: 0.0,
+};
 
 #[test]
 fn generator_gpu_matches_cpu_on_an_odd_size() {
@@ -32,7 +35,7 @@ fn generator_gpu_matches_cpu_on_an_odd_size() {
         }
     }
     let z = Tensor::random([3, 7, 1, 1], 12, -2.0, 2.0);
-    parity("generator", &gpu, &g, &z, 1e-3);
+    assert_gpu_matches_cpu("generator", &gpu, &g, &[&z], GENERATOR_PARITY);
 }
 
 #[test]
@@ -46,5 +49,5 @@ fn tanh_gpu_matches_cpu() {
     g.output(y);
     // Far into saturation too, where a naive exp-based tanh overflows.
     let x = Tensor::random([2, 3, 7, 5], 13, -40.0, 40.0);
-    parity("tanh", &gpu, &g, &x, 1e-5);
+    assert_gpu_matches_cpu("tanh", &gpu, &g, &[&x], Tolerance::GPU_PARITY);
 }

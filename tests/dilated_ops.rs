@@ -8,7 +8,6 @@
 //! Without an adapter the GPU tests print a skip message and pass, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so they run there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::ops;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
@@ -18,10 +17,8 @@ use fusionseg::nn::models::receptive_field;
 use fusionseg::{Shape, Tensor};
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
-
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
 
 /// `(input shape, out channels, groups, kernel, stride, padding, dilation, activation)`:
 /// DeepLab's "same" atrous convs, strided and unpadded ones, grouped and depthwise ones, a 1×1
@@ -131,12 +128,6 @@ fn resize_ref(x: &Tensor, oh: usize, ow: usize) -> Vec<f64> {
     out
 }
 
-fn check_ref(what: &str, got: &Tensor, want_shape: Shape, want: &[f64]) {
-    assert_eq!(got.shape(), want_shape, "{what}: output shape");
-    let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-    compare(what, &want_shape, got.data(), &want, ATOL, RTOL).unwrap_or_else(|e| panic!("{e}"));
-}
-
 fn single(op: Op, channels: usize) -> Graph {
     let mut g = Graph::new();
     let x = g.input("x", channels);
@@ -162,14 +153,14 @@ fn dilated_conv_matches_f64_reference_on_the_cpu() {
         let c = conv_of(case, 100 + k as u64);
         let (os, want) = conv_ref(&x, &c);
         let what = format!("dilated conv case {k} {:?} d {}", case.0, c.dilation);
-        check_ref(&what, &ops::conv2d(&x, &c).unwrap(), os, &want);
+        Tolerance::CPU.check_f64(&what, &ops::conv2d(&x, &c).unwrap(), os, &want);
         // The compiled plan takes the same route (with its own scratch and fusion passes).
         let out = CpuBackend::new()
             .compile(&single(Op::Conv2d(c.clone()), case.0[1]), &[case.0])
             .unwrap()
             .run(&[&x])
             .unwrap();
-        check_ref(&format!("{what} (plan)"), &out[0], os, &want);
+        Tolerance::CPU.check_f64(&format!("{what} (plan)"), &out[0], os, &want);
     }
 }
 
@@ -208,7 +199,7 @@ fn align_corners_resize_matches_f64_reference_on_the_cpu() {
     for (k, &(xs, (oh, ow))) in RESIZES.iter().enumerate() {
         let x = Tensor::random(xs, 30 + k as u64, -2.0, 2.0);
         let got = ops::resize(&x, ResizeMode::BilinearAlignCorners, oh, ow).unwrap();
-        check_ref(
+        Tolerance::CPU.check_f64(
             &format!("align-corners resize {xs:?} → {oh}×{ow}"),
             &got,
             [xs[0], xs[1], oh, ow],
@@ -227,7 +218,7 @@ fn align_corners_resize_matches_f64_reference_on_the_cpu() {
 
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor) {
-    assert_gpu_matches_cpu(what, gpu, graph, &[x], ATOL, RTOL);
+    assert_gpu_matches_cpu(what, gpu, graph, &[x], Tolerance::GPU_PARITY);
 }
 
 #[test]

@@ -5,7 +5,6 @@
 //! Without an adapter the GPU tests print a skip message and pass, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so they run there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::gating::{broadcast, global_avg_pool, global_max_pool, BroadcastKind};
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
@@ -14,16 +13,8 @@ use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
 use fusionseg::{Shape, Tensor};
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
-
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
-
-fn check_ref(op: &str, got: &Tensor, want_shape: Shape, want: &[f64]) {
-    assert_eq!(got.shape(), want_shape, "{op}: output shape");
-    let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-    compare(op, &want_shape, got.data(), &want, ATOL, RTOL).unwrap_or_else(|e| panic!("{e}"));
-}
 
 fn at(t: &Tensor, n: usize, c: usize, y: usize, x: usize) -> f64 {
     let s = t.shape();
@@ -107,8 +98,8 @@ fn global_pools_match_f64_reference() {
         let x = Tensor::random(shape, 100 + k as u64, -3.0, 2.0);
         let (mean, max) = pools_ref(&x);
         let os = [shape[0], shape[1], 1, 1];
-        check_ref("global_avg_pool", &global_avg_pool(&x).unwrap(), os, &mean);
-        check_ref("global_max_pool", &global_max_pool(&x).unwrap().0, os, &max);
+        Tolerance::CPU.check_f64("global_avg_pool", &global_avg_pool(&x).unwrap(), os, &mean);
+        Tolerance::CPU.check_f64("global_max_pool", &global_max_pool(&x).unwrap().0, os, &max);
     }
 }
 
@@ -121,7 +112,7 @@ fn broadcast_ops_match_f64_reference_in_either_order() {
             for (a, b) in [(&x, &g), (&g, &x)] {
                 let (os, want) = broadcast_ref(kind, a, b);
                 let got = broadcast(kind, a, b).unwrap();
-                check_ref(&format!("{kind:?} {xs:?}·{gs:?}"), &got, os, &want);
+                Tolerance::CPU.check_f64(&format!("{kind:?} {xs:?}·{gs:?}"), &got, os, &want);
             }
         }
     }
@@ -153,7 +144,7 @@ fn shapes_that_do_not_broadcast_are_refused_by_the_graph() {
 /// Runs `graph` on the CPU and on `gpu` (every buffer poisoned first) and compares outputs.
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    assert_gpu_matches_cpu(what, gpu, graph, &refs, ATOL, RTOL);
+    assert_gpu_matches_cpu(what, gpu, graph, &refs, Tolerance::GPU_PARITY);
 }
 
 fn single(op: Op, channels: &[usize]) -> Graph {

@@ -1,11 +1,11 @@
 //! GPU vs CPU parity for every op of the set and for a multi-node plan, on seeded random inputs
 //! at odd shapes, with every GPU activation buffer poisoned with NaN before the run so an
-//! element a kernel fails to write fails the comparison (`|gpu − cpu| ≤ 1e-5 + 1e-4·|cpu|`).
+//! element a kernel fails to write fails the comparison ([`Tolerance::GPU_PARITY`]:
+//! `|gpu − cpu| ≤ 1e-5 + 1e-4·|cpu|`).
 //!
 //! Without an adapter the tests print a skip message and pass, unless `FUSIONSEG_REQUIRE_GPU`
 //! is set (CI installs lavapipe, so they run there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{ConvPath, GpuBackend, GpuContext, Tiling};
 use fusionseg::backend::{Backend, Plan};
@@ -15,10 +15,8 @@ use fusionseg::nn::graph::{
 use fusionseg::{Shape, Tensor};
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu;
-
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
 
 /// Runs `graph` on the CPU and on `gpu` (outputs poisoned first) and compares every output.
 /// Returns the GPU plan's conv paths.
@@ -39,15 +37,12 @@ fn check(op: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) -> Vec<Co
     assert_eq!(got.len(), want.len());
     for (k, (g, w)) in got.iter().zip(&want).enumerate() {
         assert_eq!(g.shape(), w.shape(), "{op}: output {k} shape");
-        compare(
+        Tolerance::GPU_PARITY.assert_close(
             &format!("{op} (output {k})"),
             &w.shape(),
             g.data(),
             w.data(),
-            ATOL,
-            RTOL,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        );
     }
     plan.conv_paths().iter().map(|(_, p)| *p).collect()
 }
@@ -455,7 +450,7 @@ fn outputs_stay_on_device_and_match_readback() {
             .context()
             .read_buffer_f32(plan.output_buffer(i), want.len())
             .unwrap();
-        compare("run_on_device", &want.shape(), &got, want.data(), 0.0, 0.0).unwrap();
+        Tolerance::EXACT.assert_close("run_on_device", &want.shape(), &got, want.data());
     }
     // Twice in a row on the same plan gives identical results.
     let again = plan.run(&refs).unwrap();

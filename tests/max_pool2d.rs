@@ -5,17 +5,13 @@
 //! Without an adapter the GPU test prints a skip message and passes, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::pool::{max_pool2d, PoolWindow};
-use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
-use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::Graph;
 use fusionseg::{Shape, Tensor};
-use std::sync::OnceLock;
 
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
+mod common;
+use common::backends::Tolerance;
+use common::{assert_gpu_matches_cpu, gpu};
 
 /// (kernel, stride, padding, input shape).
 const CASES: &[(usize, usize, usize, Shape)] = &[
@@ -69,9 +65,8 @@ fn max_pool2d_matches_f64_reference() {
         let x = Tensor::random(shape, 700 + i as u64, -2.0, -0.5);
         let (os, want) = max_pool_ref(&x, k, s, p);
         let (got, _) = max_pool2d(&x, win(k, s, p)).unwrap();
-        assert_eq!(got.shape(), os, "{k}/{s}/{p} {shape:?}");
-        let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-        compare("max_pool2d", &os, got.data(), &want, ATOL, RTOL).unwrap_or_else(|e| panic!("{e}"));
+        let what = format!("max_pool2d {k}/{s}/{p} {shape:?}");
+        Tolerance::CPU.check_f64(&what, &got, os, &want);
     }
 }
 
@@ -90,16 +85,8 @@ fn windows_that_do_not_fit_are_refused_with_the_node_named() {
 
 #[test]
 fn max_pool2d_matches_cpu_on_gpu() {
-    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-    let gpu = match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(ctx) => GpuBackend::from_context(ctx.clone()),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("max_pool2d: skipped, no GPU adapter ({e})");
-            return;
-        }
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
     };
     for (i, &(k, s, p, shape)) in CASES.iter().enumerate() {
         let mut g = Graph::new();
@@ -107,23 +94,7 @@ fn max_pool2d_matches_cpu_on_gpu() {
         let y = g.push("pool", win(k, s, p).op(), vec![x]);
         g.output(y);
         let input = Tensor::random(shape, 800 + i as u64, -2.0, 1.0);
-        let want = CpuBackend::new()
-            .compile(&g, &[shape])
-            .unwrap()
-            .run(&[&input])
-            .unwrap();
-        let mut plan = gpu.compile_gpu(&g, &[shape]).unwrap();
-        plan.poison(f32::NAN);
-        let got = plan.run(&[&input]).unwrap();
         let what = format!("max_pool2d {k}/{s}/{p} {shape:?}");
-        compare(
-            &what,
-            &want[0].shape(),
-            got[0].data(),
-            want[0].data(),
-            ATOL,
-            RTOL,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        assert_gpu_matches_cpu(&what, &gpu, &g, &[&input], Tolerance::GPU_PARITY);
     }
 }

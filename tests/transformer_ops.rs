@@ -5,7 +5,6 @@
 //! Without an adapter the GPU tests print a skip message and pass, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so they run there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::transformer;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
@@ -14,14 +13,12 @@ use fusionseg::nn::graph::{Activation, Conv2d, Graph, LayerNorm, NodeId, Op};
 use fusionseg::{Shape, Tensor};
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
 
-const ATOL: f32 = 1e-5;
-const RTOL: f32 = 1e-4;
-
+/// Asserts that `got` is within [`Tolerance::CPU`] of the f64 reference `want`.
 fn close(op: &str, got: &Tensor, want: &[f64]) {
-    let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-    compare(op, &got.shape(), got.data(), &want, ATOL, RTOL).unwrap_or_else(|e| panic!("{e}"));
+    Tolerance::CPU.check_f64(op, got, got.shape(), want);
 }
 
 fn at(s: Shape, n: usize, c: usize, t: usize) -> usize {
@@ -273,7 +270,7 @@ fn linear_is_nn_linear_per_token() {
 /// compares the outputs.
 fn parity(op: &str, gpu: &GpuBackend, graph: &Graph, inputs: &[Tensor]) {
     let refs: Vec<&Tensor> = inputs.iter().collect();
-    assert_gpu_matches_cpu(op, gpu, graph, &refs, ATOL, RTOL);
+    assert_gpu_matches_cpu(op, gpu, graph, &refs, Tolerance::GPU_PARITY);
 }
 
 fn single(op: Op, channels: &[usize]) -> Graph {

@@ -7,7 +7,6 @@
 //! Without an adapter the GPU test prints a skip message and passes, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::zero_pad::{zero_pad2d, Pads};
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
@@ -16,6 +15,7 @@ use fusionseg::nn::graph::{Activation, Conv2d, Graph, NodeId, Op};
 use fusionseg::Tensor;
 
 mod common;
+use common::backends::Tolerance;
 use common::{assert_gpu_matches_cpu, gpu};
 
 fn pads(left: usize, right: usize, top: usize, bottom: usize) -> Pads {
@@ -69,8 +69,7 @@ fn zero_pad2d_matches_f64_reference() {
                 }
             }
         }
-        compare("zero_pad2d", &y.shape(), y.data(), &want, 0.0, 0.0)
-            .unwrap_or_else(|e| panic!("{e}"));
+        Tolerance::EXACT.assert_close("zero_pad2d", &y.shape(), y.data(), &want);
     }
 }
 
@@ -165,20 +164,13 @@ fn padding_then_unpadded_convs_is_a_per_axis_padded_conv() {
             .unwrap()
             .remove(0);
         let want = conv_ref(&conv_ref(&x, &w0, 0, k / 2), &w1, k / 2, 0);
-        compare(
-            &format!("1×{k} then {k}×1"),
-            &got.shape(),
-            got.data(),
-            want.data(),
-            1e-5,
-            1e-4,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        let what = format!("1×{k} then {k}×1");
+        Tolerance::CPU.check(&what, &got, want.shape(), want.data());
     }
 }
 
 fn parity(what: &str, gpu: &GpuBackend, graph: &Graph, x: &Tensor) {
-    assert_gpu_matches_cpu(what, gpu, graph, &[x], 1e-5, 1e-4);
+    assert_gpu_matches_cpu(what, gpu, graph, &[x], Tolerance::GPU_PARITY);
 }
 
 #[test]

@@ -1,6 +1,6 @@
 //! Helpers shared by the integration tests; a test binary takes them with `mod common;`.
 
-use fusionseg::backend::compare::compare;
+use backends::Tolerance;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
@@ -43,16 +43,15 @@ pub fn gpu(test: &str) -> Option<GpuBackend> {
 }
 
 /// Runs `graph` on the CPU and on `gpu`, every GPU buffer poisoned with NaN first, and asserts
-/// that each output has the CPU's shape and values within `atol + rtol·|cpu|`; `what` names the
-/// case in the failure.
+/// that each output has the CPU's shape and values within `tolerance` of the CPU's; `what`
+/// names the case in the failure.
 #[allow(dead_code)] // not every test binary compares whole graphs
 pub fn assert_gpu_matches_cpu(
     what: &str,
     gpu: &GpuBackend,
     graph: &Graph,
     inputs: &[&Tensor],
-    atol: f32,
-    rtol: f32,
+    tolerance: Tolerance,
 ) {
     let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape()).collect();
     let want = CpuBackend::new()
@@ -70,15 +69,12 @@ pub fn assert_gpu_matches_cpu(
     assert_eq!(got.len(), want.len(), "{what}: output count");
     for (k, (g, w)) in got.iter().zip(&want).enumerate() {
         assert_eq!(g.shape(), w.shape(), "{what}: output {k} shape");
-        compare(
+        tolerance.assert_close(
             &format!("{what} (output {k})"),
             &w.shape(),
             g.data(),
             w.data(),
-            atol,
-            rtol,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        );
     }
 }
 
@@ -201,11 +197,9 @@ pub fn run_cpu(g: &Graph, xs: &[Tensor]) -> Vec<Tensor> {
         .unwrap_or_else(|e| panic!("cpu run: {e}"))
 }
 
-/// Asserts that `got` is within `1e-4·max|want| + 1e-3·|want|` of the golden values `want`
-/// (the tolerance of the PyTorch goldens); `what` names the case in the failure.
-#[allow(dead_code)] // only the golden tests compare against PyTorch outputs
+/// Asserts that `got` is within [`Tolerance::RESNET_MODEL`] (`1e-4·max|want| + 1e-3·|want|`)
+/// of `want`, a ResNet-backbone model's golden or CPU values; `what` names the case.
+#[allow(dead_code)] // only the ResNet-model tests use it
 pub fn check_golden(what: &str, got: &Tensor, want: &[f32]) {
-    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(what, &got.shape(), got.data(), want, 1e-4 * scale, 1e-3)
-        .unwrap_or_else(|e| panic!("{e}"));
+    Tolerance::RESNET_MODEL.assert_close(what, &got.shape(), got.data(), want);
 }
