@@ -73,7 +73,6 @@
 //! print(len(keys), "tensors;", tuple(y.shape), float(y.abs().max()))
 //! ```
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::{Backend, Plan};
@@ -85,7 +84,16 @@ use safetensors::SafeTensors;
 use std::collections::BTreeMap;
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu_context;
+
+/// CMX on the GPU against the CPU: the logit's scale follows the seeded weights, so the
+/// absolute part is relative to its peak (`1e-5·max|cpu|`).
+const CMX_PARITY: Tolerance = Tolerance {
+    atol: 0.0,
+    rtol: 1e-4,
+    peak: 1e-5,
+};
 
 /// The golden script's `fixed`: weights from the key's rank in byte order.
 fn fixed_state_dict(graph: &Graph) -> Vec<NamedTensor> {
@@ -150,15 +158,12 @@ fn cmx_b0_matches_the_reference_on_fixed_weights() {
         .remove(0);
     let want = &gold["logit"];
     assert_eq!(got.shape(), want.shape());
-    compare(
-        "CMX-b0 logit",
+    Tolerance::PYTORCH_GOLDEN.assert_close(
+        "CMX-b0 logit vs the reference",
         &want.shape(),
         got.data(),
         want.data(),
-        1e-4,
-        1e-3,
-    )
-    .unwrap_or_else(|e| panic!("CMX-b0 vs the reference: {e}"));
+    );
 }
 
 #[test]
@@ -234,16 +239,12 @@ fn parity(kind: ModelKind) {
     plan.poison(f32::NAN);
     let got = plan.run(&[&xs[0], &xs[1]]).unwrap().remove(0);
     assert_eq!(got.shape(), kind.output_shape(1, 31, 37));
-    let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(
+    CMX_PARITY.assert_close(
         &format!("{} GPU vs CPU", kind.name()),
         &want.shape(),
         got.data(),
         want.data(),
-        1e-5 * scale.max(1.0),
-        1e-4,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    );
 }
 
 #[test]

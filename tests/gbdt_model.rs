@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu_context;
 
 fn tmp_dir(tag: &str) -> PathBuf {
@@ -108,12 +109,8 @@ fn gabor_gpu_matches_cpu_on_odd_sizes() {
         let got = gpu.filter(&grey, w, h).unwrap();
         assert_eq!(got.len(), want.len());
         for (f, (g, c)) in got.iter().zip(&want).enumerate() {
-            for (j, (a, b)) in g.iter().zip(c).enumerate() {
-                assert!(
-                    (a - b).abs() <= 1e-5 + 1e-4 * b.abs(),
-                    "{w}×{h} filter {f} pixel {j}: gpu {a}, cpu {b}"
-                );
-            }
+            let what = format!("{w}×{h} filter {f} gpu vs cpu");
+            Tolerance::GPU_PARITY.assert_close(&what, &[1, 1, h, w], g, c);
         }
     }
 }

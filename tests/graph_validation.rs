@@ -123,7 +123,7 @@ fn malformed() -> Vec<(&'static str, Graph, &'static str)> {
 const SHAPE: Shape = [1, 2, 5, 7];
 
 #[test]
-fn every_consumer_refuses_malformed_graphs_with_the_same_reason() {
+fn cpu_gpu_trainer_and_folding_refuse_malformed_graphs_with_the_same_reason() {
     let gpu = gpu(module_path!());
     let input = Tensor::random(SHAPE, 3, -1.0, 1.0);
     for (case, graph, needle) in malformed() {
@@ -158,7 +158,7 @@ fn every_consumer_refuses_malformed_graphs_with_the_same_reason() {
 }
 
 #[test]
-fn well_formed_graphs_still_compile_everywhere() {
+fn well_formed_graphs_are_accepted_by_cpu_gpu_and_trainer() {
     let g = chain(vec![
         conv(4, 2, Some(vec![0.1; 4])),
         batch_norm(4),

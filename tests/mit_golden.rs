@@ -116,9 +116,7 @@
 //! print(len(keys), "tensors;", [tuple(o.shape) for o in outs])
 //! ```
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{GpuBackend, GpuContext};
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::Graph;
 use fusionseg::nn::models::layers::Builder;
@@ -128,6 +126,14 @@ use fusionseg::nn::weights::{self, NamedTensor, Precision};
 use fusionseg::{Error, Tensor};
 use safetensors::SafeTensors;
 use std::collections::BTreeMap;
+
+mod common;
+use common::backends::Tolerance;
+use common::gpu;
+
+/// MiT-b0's four stages on the GPU against the CPU: every attention softmax and LayerNorm sums
+/// over tokens in another order, so the bound is the one against PyTorch.
+const MIT_PARITY: Tolerance = Tolerance::PYTORCH_GOLDEN;
 
 fn mit(spec: &MitSpec, seed: u64) -> Graph {
     let mut b = Builder::new(seed);
@@ -202,8 +208,12 @@ fn mit_b0_matches_pytorch_on_fixed_weights() {
         .unwrap();
     for ((name, want), got) in gold[1..].iter().zip(&outs) {
         assert_eq!(got.shape(), want.shape(), "{name}");
-        compare(name, &want.shape(), got.data(), want.data(), 1e-4, 1e-3)
-            .unwrap_or_else(|e| panic!("MiT-b0 vs PyTorch: {e}"));
+        Tolerance::PYTORCH_GOLDEN.assert_close(
+            &format!("MiT-b0 {name} vs PyTorch"),
+            &want.shape(),
+            got.data(),
+            want.data(),
+        );
     }
 }
 
@@ -249,16 +259,8 @@ fn another_architecture_names_missing_and_unexpected_keys() {
 
 #[test]
 fn mit_b0_gpu_matches_cpu_at_an_odd_size() {
-    static CTX: std::sync::OnceLock<Result<GpuContext, String>> = std::sync::OnceLock::new();
-    let ctx = match CTX.get_or_init(|| GpuContext::new().map_err(|e| e.to_string())) {
-        Ok(c) => c.clone(),
-        Err(e) => {
-            if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_some() {
-                panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}");
-            }
-            eprintln!("mit_b0 parity: skipped, no GPU adapter ({e})");
-            return;
-        }
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
     };
     let g = loaded_b0();
     let x = Tensor::random([1, 3, 37, 45], 9, 0.0, 1.0);
@@ -267,20 +269,15 @@ fn mit_b0_gpu_matches_cpu_at_an_odd_size() {
         .unwrap()
         .run(&[&x])
         .unwrap();
-    let mut plan = GpuBackend::from_context(ctx)
-        .compile_gpu(&g, &[x.shape()])
-        .unwrap();
+    let mut plan = gpu.compile_gpu(&g, &[x.shape()]).unwrap();
     plan.poison(f32::NAN);
     let got = plan.run(&[&x]).unwrap();
     for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-        compare(
+        MIT_PARITY.assert_close(
             &format!("MiT-b0 stage {}", k + 1),
             &w.shape(),
             g.data(),
             w.data(),
-            1e-4,
-            1e-3,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        );
     }
 }

@@ -5,11 +5,10 @@
 //! * a file with a missing, an extra and a mis-shaped tensor → one error naming all three;
 //! * `load_model` honours the file's metadata and refuses a file for another model;
 //! * per model, CPU vs GPU (lavapipe) at 1×C×48×64 and 1×C×40×56 within
-//!   `1e-5 + 1e-4·|y|` (skipped with a message when no adapter exists, unless
-//!   `FUSIONSEG_REQUIRE_GPU` is set), and the ResNet models also at 1×C×37×45 (RTFNet18's
-//!   absolute tolerance grows with its largest output, `1e-5 + 1e-4·max|y|`).
+//!   `Tolerance::GPU_PARITY`, `1e-5 + 1e-4·|y|` (skipped with a message when no adapter
+//!   exists, unless `FUSIONSEG_REQUIRE_GPU` is set), and the ResNet models also at 1×C×37×45
+//!   (RTFNet18's absolute tolerance grows with its largest output, `1e-5 + 1e-4·max|y|`).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::Backend;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
@@ -19,7 +18,24 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu;
+
+/// RTFNet18's logit leaves ~70 convs whose maps are far larger than the logit itself (the last
+/// block ends in a 1-channel ReLU and a 1×1 conv), so the rounding of the two backends'
+/// different summation orders is bounded relative to the output's peak as well.
+const RTFNET18_PARITY: Tolerance = Tolerance {
+    peak: 1e-4,
+    ..Tolerance::GPU_PARITY
+};
+
+/// Outputs with f16 weights against those with the f32 originals: f16 rounds every weight by
+/// up to 2⁻¹¹ of itself and the network adds those up, so 2% of the value and of the peak.
+const F16_WEIGHTS: Tolerance = Tolerance {
+    atol: 0.0,
+    rtol: 2e-2,
+    peak: 2e-2,
+};
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fusionseg-models-{tag}-{}", std::process::id()));
@@ -97,16 +113,7 @@ fn f16_weights_load_widened() {
     let xs = inputs(kind, 2, 32, 32, 3);
     let a = run(&CpuBackend::new(), &g, &xs);
     let b = run(&CpuBackend::new(), &loaded, &xs);
-    let scale = a.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-    compare(
-        "wnet-s f16 weights",
-        &a.shape(),
-        b.data(),
-        a.data(),
-        2e-2 * scale,
-        2e-2,
-    )
-    .unwrap();
+    F16_WEIGHTS.assert_close("wnet-s f16 weights", &a.shape(), b.data(), a.data());
 }
 
 #[test]
@@ -179,23 +186,17 @@ fn parity_at(kind: ModelKind, sizes: &[(usize, usize)]) {
         let want = run(&CpuBackend::new(), &g, &xs);
         let got = run(&gpu, &g, &xs);
         assert_eq!(got.shape(), kind.output_shape(1, h, w));
-        // RTFNet18's logit leaves ~70 convs whose maps are far larger than the logit itself
-        // (the last block ends in a 1-channel ReLU and a 1×1 conv), so the rounding of the two
-        // backends' different summation orders is bounded relative to the output's scale.
-        let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-        let atol = match kind {
-            ModelKind::RTFNet18 => 1e-5 + 1e-4 * max,
-            _ => 1e-5,
+        let tolerance = match kind {
+            ModelKind::RTFNet18 => RTFNET18_PARITY,
+            _ => Tolerance::GPU_PARITY,
         };
-        compare(
+        let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));
+        tolerance.assert_close(
             &format!("{} on {} (max |y| {max})", kind.name(), gpu.name()),
             &want.shape(),
             got.data(),
             want.data(),
-            atol,
-            1e-4,
-        )
-        .unwrap();
+        );
     }
 }
 

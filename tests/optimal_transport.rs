@@ -6,7 +6,6 @@
 //! Without an adapter the GPU test prints a skip message and passes, unless
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::optimal_transport::optimal_transport;
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::{Backend, Plan};
@@ -15,7 +14,16 @@ use fusionseg::train::{forward, ForwardOptions};
 use fusionseg::{Shape, Tensor};
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu;
+
+/// The CPU twin against the f64 reference after up to 100 log-domain Sinkhorn iterations
+/// (`CASES`), each adding its rounding: 10× [`Tolerance::CPU`]'s absolute part.
+const TWIN_VS_REFERENCE: Tolerance = Tolerance {
+    atol: 1e-4,
+    rtol: 1e-4,
+    peak: 0.0,
+};
 
 fn logsumexp(v: impl Iterator<Item = f64> + Clone) -> f64 {
     let m = v.clone().fold(f64::NEG_INFINITY, f64::max);
@@ -103,15 +111,7 @@ fn cpu_twin_matches_the_f64_reference() {
             .iter()
             .map(|&v| v as f32)
             .collect();
-        compare(
-            &format!("ot case {k}"),
-            &got.shape(),
-            got.data(),
-            &want,
-            1e-4,
-            1e-4,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        TWIN_VS_REFERENCE.assert_close(&format!("ot case {k}"), &got.shape(), got.data(), &want);
     }
 }
 
@@ -155,15 +155,12 @@ fn gpu_matches_cpu_with_poisoned_buffers() {
         assert_eq!(plan.dispatch_count(), 2 + 2 * iters);
         plan.poison(f32::NAN);
         let got = plan.run(&[&a, &b]).unwrap();
-        compare(
+        Tolerance::GPU_PARITY.assert_close(
             &format!("ot gpu case {k}"),
             &got[0].shape(),
             got[0].data(),
             want[0].data(),
-            1e-5,
-            1e-4,
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        );
     }
 }
 

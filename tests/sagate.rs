@@ -286,7 +286,6 @@
 //!     main(sys.argv[1] if len(sys.argv) > 1 else "tests/data")
 //! ```
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::Plan;
 use fusionseg::nn::models::sagate::AUX_OUTPUT;
 use fusionseg::nn::models::{load_model, ModelConfig, ModelKind};
@@ -296,6 +295,7 @@ use fusionseg::Tensor;
 use safetensors::SafeTensors;
 
 mod common;
+use common::backends::Tolerance;
 use common::{
     assert_names_all, check_golden, checkpoint_bytes, data, formula_inputs, gpu, load_error,
     run_cpu, set_formula_weights,
@@ -461,16 +461,12 @@ fn gpu_matches_cpu_on_an_odd_input_at_a_small_width() {
         let got = plan.run(&refs).unwrap();
         assert_eq!(got.len(), 2);
         for (k, (gt, w)) in got.iter().zip(&want).enumerate() {
-            let scale = w.data().iter().fold(0f32, |m, v| m.max(v.abs()));
-            compare(
+            Tolerance::RESNET_MODEL.assert_close(
                 &format!("{kind} output {k} gpu vs cpu"),
                 &w.shape(),
                 gt.data(),
                 w.data(),
-                1e-4 * scale,
-                1e-3,
-            )
-            .unwrap_or_else(|e| panic!("{e}"));
+            );
         }
     }
 }

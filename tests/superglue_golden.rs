@@ -213,7 +213,30 @@ use safetensors::SafeTensors;
 use std::collections::{BTreeSet, HashMap};
 
 mod common;
+use common::backends::Tolerance;
 use common::gpu;
+
+/// The log-assignment against PyTorch's golden, on either backend: log-domain sums over every
+/// keypoint pair, once per Sinkhorn iteration, add up both implementations' rounding.
+const GOLDEN_LOG_ASSIGNMENT: Tolerance = Tolerance {
+    atol: 2e-4,
+    rtol: 1e-4,
+    peak: 0.0,
+};
+
+/// The matching scores (exponentiated log-assignments, in [0, 1]) against PyTorch's golden.
+const GOLDEN_MATCHING_SCORES: Tolerance = Tolerance {
+    atol: 1e-4,
+    rtol: 0.0,
+    peak: 0.0,
+};
+
+/// The GPU's log-assignment against the CPU's for 301 × 287 keypoints: the Sinkhorn iterations
+/// over that many pairs add up the two backends' rounding, 10× the op parity's absolute part.
+const LOG_ASSIGNMENT_PARITY: Tolerance = Tolerance {
+    atol: 1e-4,
+    ..Tolerance::GPU_PARITY
+};
 
 type Tensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
 
@@ -346,7 +369,7 @@ fn check(case: &Case, backend: Box<dyn Backend>, g: &Tensors) -> f32 {
         let diff = (got - w).abs();
         worst = worst.max(diff);
         assert!(
-            diff <= 2e-4 + 1e-4 * w.abs(),
+            GOLDEN_LOG_ASSIGNMENT.admits(got, w),
             "{}: log assignment ({}, {}): got {got}, want {w}",
             case.tag,
             k / (n + 1),
@@ -375,7 +398,7 @@ fn check(case: &Case, backend: Box<dyn Backend>, g: &Tensors) -> f32 {
     ] {
         for (g, w) in got.iter().zip(t(name)) {
             assert!(
-                (g - w).abs() <= 1e-4,
+                GOLDEN_MATCHING_SCORES.admits(*g, *w),
                 "{}: {name}: got {g}, want {w}",
                 case.tag
             );
@@ -532,15 +555,12 @@ fn gpu_matches_cpu_on_many_keypoints() {
     let mut on_gpu = SuperGlue::from_tensors(&tensors, Box::new(gpu), opts).unwrap();
     let want = on_cpu.log_assignment(&a, &b).unwrap();
     let got = on_gpu.log_assignment(&a, &b).unwrap();
-    fusionseg::backend::compare::compare(
+    LOG_ASSIGNMENT_PARITY.assert_close(
         "superglue 301+287 gpu vs cpu",
         &want.shape(),
         got.data(),
         want.data(),
-        1e-4,
-        1e-4,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    );
     let (mc, mg) = (
         on_cpu.match_sets(&a, &b).unwrap(),
         on_gpu.match_sets(&a, &b).unwrap(),

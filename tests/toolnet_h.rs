@@ -4,9 +4,7 @@
 //! parameter; a few epochs of the seed's trainer lower the loss; `train toolnet-h` writes a
 //! weight file that `infer` and `track --weights` take.
 
-use fusionseg::backend::compare::compare;
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::GpuBackend;
 use fusionseg::backend::Backend;
 use fusionseg::nn::graph::Op;
 use fusionseg::nn::models::toolnet_h::{with_side_outputs, without_side_outputs, SCALES};
@@ -17,6 +15,10 @@ use fusionseg::train::toolnet_h::config;
 use fusionseg::Tensor;
 use std::path::PathBuf;
 use std::process::Command;
+
+mod common;
+use common::backends::Tolerance;
+use common::gpu;
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fusionseg-toolnet-h-{tag}-{}", std::process::id()));
@@ -66,13 +68,8 @@ fn side_outputs_are_added_for_training_and_removed_after() {
 
 #[test]
 fn cpu_and_gpu_agree_on_an_odd_size() {
-    let gpu = match GpuBackend::new() {
-        Ok(b) => b,
-        Err(e) if std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none() => {
-            eprintln!("skipping ToolNet-H GPU parity: {e}");
-            return;
-        }
-        Err(e) => panic!("FUSIONSEG_REQUIRE_GPU is set but no GPU backend: {e}"),
+    let Some(gpu) = gpu(module_path!()) else {
+        return;
     };
     let g = ModelKind::ToolNetH.build(&ModelConfig::seeded(7)).unwrap();
     let x = Tensor::random([1, 3, 37, 51], 3, 0.0, 255.0);
@@ -88,15 +85,12 @@ fn cpu_and_gpu_agree_on_an_odd_size() {
         .unwrap()
         .remove(0);
     assert_eq!(got.shape(), [1, 2, 18, 25]);
-    compare(
+    Tolerance::GPU_PARITY.assert_close(
         "toolnet-h cpu vs gpu",
         &want.shape(),
         got.data(),
         want.data(),
-        1e-5,
-        1e-4,
-    )
-    .unwrap();
+    );
 }
 
 /// A bright disc on a darker textured background and its mask.

@@ -134,7 +134,7 @@ fn tracker_runs_on_the_gpu_evaluator() {
 /// `output_buffer(0)`), with no readback of the map, and matches the CPU fast path on the same
 /// map read back separately.
 #[test]
-fn likelihood_on_the_cnn_plan_output_buffer() {
+fn gpu_likelihood_reads_the_cnn_plan_output_buffer() {
     use fusionseg::backend::gpu::GpuBackend;
     use fusionseg::backend::Plan;
     use fusionseg::nn::models::{ModelConfig, ModelKind};

@@ -63,6 +63,9 @@ use fusionseg::train::{backward, forward, ForwardOptions};
 use fusionseg::Tensor;
 use std::path::Path;
 
+mod common;
+use common::backends::Tolerance;
+
 const GOLDEN: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/tests/data/grad_golden.safetensors"
@@ -127,16 +130,18 @@ fn tensor(map: &TensorMap, name: &str, shape: [usize; 4]) -> Tensor {
     Tensor::new(shape, map[name].clone()).unwrap()
 }
 
-/// `|got − want| ≤ 1e-5 + 1e-4·max|want|` element-wise.
+/// The trainer's loss and gradients against PyTorch's: a gradient's small entries carry the
+/// rounding of its large ones, so the bound is relative to the peak only.
+const GRADIENTS: Tolerance = Tolerance {
+    atol: 1e-5,
+    rtol: 0.0,
+    peak: 1e-4,
+};
+
+/// `|got − want| ≤ 1e-5 + 1e-4·max|want|` element-wise ([`GRADIENTS`]).
 fn assert_close(what: &str, got: &[f32], want: &[f32]) {
-    assert_eq!(got.len(), want.len(), "{what}: length");
-    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (g - w).abs() <= 1e-5 + 1e-4 * scale,
-            "{what}[{i}]: engine {g}, PyTorch {w} (max |PyTorch| {scale})"
-        );
-    }
+    let what = format!("{what} (engine vs PyTorch)");
+    GRADIENTS.assert_close(&what, &[1, 1, 1, got.len()], got, want);
 }
 
 #[test]
