@@ -7,11 +7,13 @@
 
 use crate::align::homography::Homography;
 use crate::error::{Error, Result};
-use crate::geometry::Distortion;
+use crate::geometry::{Distortion, Intrinsics};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// One camera: image size, pinhole intrinsics (eq. (3.1)), orientation and optional distortion.
+/// One camera of the calibration file: image size, pinhole intrinsics (eq. (3.1)), orientation
+/// and optional distortion as OpenCV's coefficient vector. [`CameraParams::intrinsics`] reads
+/// the intrinsics as the shared [`Intrinsics`] (validation, K, pixel mapping, undistortion).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraParams {
     /// Image width in pixels.
@@ -88,36 +90,33 @@ pub fn rot_z(deg: f64) -> Mat3 {
 }
 
 impl CameraParams {
-    /// Checks every field; `what` names the camera in messages ("rgb", "thermal").
+    /// This camera's image size, K and distortion as the intrinsics both seeds share.
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics {
+            width: self.width,
+            height: self.height,
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            distortion: self.dist.as_deref().map(Distortion::from_opencv),
+        }
+    }
+
+    /// Checks every field; `what` names the camera in messages ("rgb", "thermal"). The
+    /// intrinsics are checked as [`Intrinsics::validate`] checks the tracking camera's.
     pub fn validate(&self, what: &str) -> Result<()> {
-        let fields = [
-            ("fx", self.fx),
-            ("fy", self.fy),
-            ("cx", self.cx),
-            ("cy", self.cy),
+        let angles = [
             ("yaw_deg", self.yaw_deg),
             ("pitch_deg", self.pitch_deg),
             ("roll_deg", self.roll_deg),
         ];
-        for (name, v) in fields {
+        for (name, v) in angles {
             if !v.is_finite() {
                 return Err(Error::Invalid(format!(
                     "calibration {what}.{name} is not finite ({v})"
                 )));
             }
-        }
-        crate::tensor::check_image_size(
-            &format!("calibration {what}"),
-            self.width as usize,
-            self.height as usize,
-        )?;
-        // The same rule as the tracking camera (`geometry::Camera::validate`): focal lengths are
-        // positive; a mirrored camera is not a calibration this pipeline can use.
-        if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(Error::Invalid(format!(
-                "calibration {what}: focal lengths must be > 0 (fx = {}, fy = {})",
-                self.fx, self.fy
-            )));
         }
         if let Some(d) = &self.dist {
             if d.len() != 4 && d.len() != 5 {
@@ -126,31 +125,8 @@ impl CameraParams {
                     d.len()
                 )));
             }
-            if let Some(i) = d.iter().position(|v| !v.is_finite()) {
-                return Err(Error::Invalid(format!(
-                    "calibration {what}.dist[{i}] is not finite"
-                )));
-            }
         }
-        Ok(())
-    }
-
-    /// The intrinsic matrix K of eq. (3.1).
-    pub fn k(&self) -> Mat3 {
-        [
-            [self.fx, 0.0, self.cx],
-            [0.0, self.fy, self.cy],
-            [0.0, 0.0, 1.0],
-        ]
-    }
-
-    /// K⁻¹ (closed form; requires validated, non-zero focal lengths).
-    pub fn k_inv(&self) -> Mat3 {
-        [
-            [1.0 / self.fx, 0.0, -self.cx / self.fx],
-            [0.0, 1.0 / self.fy, -self.cy / self.fy],
-            [0.0, 0.0, 1.0],
-        ]
+        self.intrinsics().validate(&format!("calibration {what}"))
     }
 
     /// `R = R_yaw·R_pitch·R_roll` of eq. (3.2).
@@ -163,12 +139,7 @@ impl CameraParams {
 
     /// The lens distortion (the identity when `dist` is absent).
     pub fn distortion(&self) -> Distortion {
-        Distortion::from_opencv(self.dist.as_deref().unwrap_or(&[]))
-    }
-
-    /// Whether any distortion coefficient is non-zero.
-    pub fn is_distorted(&self) -> bool {
-        !self.distortion().is_identity()
+        self.intrinsics().distortion.unwrap_or_default()
     }
 }
 
@@ -221,8 +192,11 @@ impl Calibration {
         self.validate()?;
         let (t, r) = (&self.thermal, &self.rgb);
         let m = mat_mul(
-            &mat_mul(&mat_mul(&t.k(), &t.rotation()), &transpose(&r.rotation())),
-            &r.k_inv(),
+            &mat_mul(
+                &mat_mul(&t.intrinsics().k(), &t.rotation()),
+                &transpose(&r.rotation()),
+            ),
+            &r.intrinsics().k_inv(),
         );
         let h = Homography { m }.normalized();
         if !h.is_finite() {
@@ -238,8 +212,11 @@ impl Calibration {
         self.validate()?;
         let (t, r) = (&self.thermal, &self.rgb);
         let m = mat_mul(
-            &mat_mul(&mat_mul(&r.k(), &r.rotation()), &transpose(&t.rotation())),
-            &t.k_inv(),
+            &mat_mul(
+                &mat_mul(&r.intrinsics().k(), &r.rotation()),
+                &transpose(&t.rotation()),
+            ),
+            &t.intrinsics().k_inv(),
         );
         Ok(Homography { m }.normalized())
     }

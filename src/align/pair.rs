@@ -239,7 +239,7 @@ pub fn prepare_pair(rgb: &Raster, thermal: &Raster, opts: &AlignOptions) -> Resu
                     ct.width, ct.height
                 )));
             }
-            let img = if cr.is_distorted() {
+            let img = if cr.intrinsics().is_distorted() {
                 undistort_image(rgb, cr, [cr.fx, cr.fy, cr.cx, cr.cy], rgb.width, rgb.height)?
             } else {
                 rgb.clone()

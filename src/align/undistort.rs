@@ -1,19 +1,19 @@
-//! Undistortion of an RGB image under the OpenCV radial–tangential model
-//! ([`crate::geometry::Distortion`], seed 001 §3.3).
+//! Undistortion of an RGB image under the OpenCV radial–tangential model (seed 001 §3.3), with
+//! the pixel mapping of the shared [`Intrinsics`] (the one undistortion of both seeds).
 
 use crate::align::calibration::CameraParams;
 use crate::align::raster::Raster;
 use crate::error::{Error, Result};
+use crate::geometry::Intrinsics;
 use glam::DVec2;
 use rayon::prelude::*;
 
-/// Pixel of the distorted image seen at pixel `(u, v)` of the undistorted image whose camera
-/// matrix is `new_k = [fx, fy, cx, cy]`.
-pub fn distorted_source(cam: &CameraParams, new_k: [f64; 4], u: f64, v: f64) -> (f64, f64) {
-    let x = (u - new_k[2]) / new_k[0];
-    let y = (v - new_k[3]) / new_k[1];
-    let d = cam.distortion().distort(DVec2::new(x, y));
-    (cam.fx * d.x + cam.cx, cam.fy * d.y + cam.cy)
+/// Pixel of the distorted image (taken with intrinsics `cam`) seen at pixel `(u, v)` of the
+/// undistorted image whose camera matrix is `new_k = [fx, fy, cx, cy]`.
+pub fn distorted_source(cam: &Intrinsics, new_k: [f64; 4], u: f64, v: f64) -> (f64, f64) {
+    let n = DVec2::new((u - new_k[2]) / new_k[0], (v - new_k[3]) / new_k[1]);
+    let p = cam.normalised_to_pixel(n);
+    (p.x, p.y)
 }
 
 /// A new camera matrix `[fx, fy, cx, cy]` for an `out_w × out_h` undistorted image. With
@@ -32,7 +32,7 @@ pub fn optimal_new_camera_matrix(
             "undistortion alpha must be in [0, 1], got {alpha}"
         )));
     }
-    let d = cam.distortion();
+    let k = cam.intrinsics();
     let (w, h) = (cam.width as f64 - 1.0, cam.height as f64 - 1.0);
     let n = 16;
     let (mut in_x0, mut in_x1, mut in_y0, mut in_y1) = (f64::MIN, f64::MAX, f64::MIN, f64::MAX);
@@ -45,8 +45,7 @@ pub fn optimal_new_camera_matrix(
             (0.0, t * h, 2),
             (w, t * h, 3),
         ] {
-            let DVec2 { x, y } =
-                d.undistort(DVec2::new((px - cam.cx) / cam.fx, (py - cam.cy) / cam.fy));
+            let DVec2 { x, y } = k.pixel_to_normalised(DVec2::new(px, py));
             out_x0 = out_x0.min(x);
             out_x1 = out_x1.max(x);
             out_y0 = out_y0.min(y);
@@ -97,6 +96,7 @@ pub fn undistort_image(
             "undistort: new camera matrix {new_k:?} is singular or non-finite"
         )));
     }
+    let k = cam.intrinsics();
     let c = img.channels;
     let mut out = Raster::zeros(out_w, out_h, c);
     out.data
@@ -104,7 +104,7 @@ pub fn undistort_image(
         .enumerate()
         .for_each(|(v, row)| {
             for u in 0..out_w {
-                let (sx, sy) = distorted_source(cam, new_k, u as f64, v as f64);
+                let (sx, sy) = distorted_source(&k, new_k, u as f64, v as f64);
                 super::warp::sample_into(img, sx, sy, &mut row[u * c..(u + 1) * c]);
             }
         });
@@ -158,5 +158,50 @@ mod tests {
         let k0 = optimal_new_camera_matrix(&cam, 0.0, 96, 64).unwrap();
         let k1 = optimal_new_camera_matrix(&cam, 1.0, 96, 64).unwrap();
         assert!(k0[0] > k1[0], "alpha 0 zooms in: {k0:?} vs {k1:?}");
+    }
+
+    #[test]
+    fn undistortion_agrees_with_the_endoscope_camera_at_the_image_edges() {
+        // One lens, described once as a seed-001 calibration camera and once as a seed-000
+        // endoscope camera: both map the border pixels to the same undistorted rays, and the
+        // undistortion's source pixel of each ray is the border pixel again.
+        let rgb = CameraParams {
+            width: 320,
+            height: 240,
+            fx: 250.0,
+            fy: 252.0,
+            cx: 160.5,
+            cy: 118.5,
+            yaw_deg: 0.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            dist: Some(vec![-0.3, 0.1, 0.0012, -0.0008, -0.015]),
+        };
+        let mut endoscope = crate::geometry::Camera::pinhole(320, 240, 250.0, 252.0, 160.5, 118.5);
+        endoscope.distortion = Some(rgb.distortion());
+        let k = rgb.intrinsics();
+        let new_k = [k.fx, k.fy, k.cx, k.cy];
+        for i in 0..=40 {
+            let t = i as f64 / 40.0;
+            for (u, v) in [
+                (t * 319.0, 0.0),
+                (t * 319.0, 239.0),
+                (0.0, t * 239.0),
+                (319.0, t * 239.0),
+            ] {
+                let ray = k.pixel_to_normalised(DVec2::new(u, v));
+                assert_eq!(
+                    ray,
+                    endoscope.pixel_to_normalised(DVec2::new(u, v)),
+                    "({u}, {v})"
+                );
+                let (su, sv) =
+                    distorted_source(&k, new_k, ray.x * k.fx + k.cx, ray.y * k.fy + k.cy);
+                assert!(
+                    (su - u).abs() < 1e-9 && (sv - v).abs() < 1e-9,
+                    "({u}, {v}) → ({su}, {sv})"
+                );
+            }
+        }
     }
 }

@@ -1,9 +1,10 @@
-//! Pinhole camera with optional OpenCV radial/tangential distortion, its image size and the
-//! endoscope's circular field of view that defines the black-border mask M_c (seed 000 §IV, eq. (4)).
+//! The endoscope camera of seed 000 §IV: the shared [`Intrinsics`] (image size, pinhole,
+//! optional OpenCV distortion) plus the endoscope's circular field of view that defines the
+//! black-border mask M_c (eq. (4)), the near plane and the hand–eye calibration.
 //!
 //! Pixel convention (OpenCV): the centre of pixel `(x, y)` is at continuous coordinate `(x, y)`.
 
-use super::distortion::Distortion;
+use super::intrinsics::Intrinsics;
 use super::pose::{MatrixJson, RigidTransform};
 use crate::error::{Error, Result};
 use glam::{DVec2, DVec3};
@@ -22,25 +23,14 @@ pub struct FieldOfView {
     pub radius: f64,
 }
 
-/// A calibrated camera: intrinsics, image size, optional distortion and field of view, the near
-/// clipping plane, and optionally the hand–eye calibration ᶜT_E.
+/// A calibrated endoscope camera: its [`Intrinsics`] (image size, K, optional distortion; the
+/// JSON keeps them at the top level, and `camera.fx` reads them through `Deref`), the field of
+/// view, the near clipping plane, and optionally the hand–eye calibration ᶜT_E.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Camera {
-    /// Image width (pixels).
-    pub width: u32,
-    /// Image height (pixels).
-    pub height: u32,
-    /// Focal length x (pixels).
-    pub fx: f64,
-    /// Focal length y (pixels).
-    pub fy: f64,
-    /// Principal point x (pixels).
-    pub cx: f64,
-    /// Principal point y (pixels).
-    pub cy: f64,
-    /// OpenCV distortion; `None` = ideal pinhole.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub distortion: Option<Distortion>,
+    /// Image size, pinhole intrinsics and distortion.
+    #[serde(flatten)]
+    pub intrinsics: Intrinsics,
     /// Circular field of view (M_c); `None` = the whole image.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fov: Option<FieldOfView>,
@@ -56,47 +46,41 @@ fn default_near() -> f64 {
     1.0
 }
 
+impl std::ops::Deref for Camera {
+    type Target = Intrinsics;
+
+    fn deref(&self) -> &Intrinsics {
+        &self.intrinsics
+    }
+}
+
+impl std::ops::DerefMut for Camera {
+    fn deref_mut(&mut self) -> &mut Intrinsics {
+        &mut self.intrinsics
+    }
+}
+
 impl Camera {
     /// An ideal pinhole camera without distortion or field of view.
     pub fn pinhole(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
         Self {
-            width,
-            height,
-            fx,
-            fy,
-            cx,
-            cy,
-            distortion: None,
+            intrinsics: Intrinsics::pinhole(width, height, fx, fy, cx, cy),
             fov: None,
             near_mm: default_near(),
             camera_from_endoscope: None,
         }
     }
 
-    /// Checks every field (finite, positive sizes and focal lengths, near plane > 0, rigid ᶜT_E).
+    /// Checks every field (the intrinsics as [`Intrinsics::validate`], near plane > 0, a
+    /// finite field of view, rigid ᶜT_E).
     pub fn validate(&self, what: &str) -> Result<()> {
         let bad = |m: String| Err(Error::Invalid(format!("{what}: {m}")));
-        crate::tensor::check_image_size(what, self.width as usize, self.height as usize)?;
-        for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(format!("`{name}` must be finite and > 0, got {v}"));
-            }
-        }
-        for (name, v) in [("cx", self.cx), ("cy", self.cy)] {
-            if !v.is_finite() {
-                return bad(format!("`{name}` must be finite, got {v}"));
-            }
-        }
+        self.intrinsics.validate(what)?;
         if !(self.near_mm.is_finite() && self.near_mm > 0.0) {
             return bad(format!(
                 "`near_mm` must be finite and > 0, got {}",
                 self.near_mm
             ));
-        }
-        if let Some(d) = &self.distortion {
-            if ![d.k1, d.k2, d.p1, d.p2, d.k3].iter().all(|v| v.is_finite()) {
-                return bad(format!("`distortion` has a non-finite coefficient: {d:?}"));
-            }
         }
         if let Some(f) = &self.fov {
             if !(f.cx.is_finite() && f.cy.is_finite() && f.radius.is_finite() && f.radius > 0.0) {
@@ -132,70 +116,20 @@ impl Camera {
             .transpose()
     }
 
-    /// The same camera for an image resized to `width × height` (intrinsics and field of view
-    /// scaled with the pixel-centre convention `u' = s (u + ½) − ½`).
+    /// The same camera for an image resized to `width × height` (intrinsics as
+    /// [`Intrinsics::scaled_to`], the field of view with the same pixel-centre convention
+    /// `u' = s (u + ½) − ½`).
     pub fn scaled_to(&self, width: u32, height: u32) -> Self {
         let sx = width as f64 / self.width as f64;
         let sy = height as f64 / self.height as f64;
-        let mut c = self.clone();
-        c.width = width;
-        c.height = height;
-        c.fx *= sx;
-        c.fy *= sy;
-        c.cx = sx * (self.cx + 0.5) - 0.5;
-        c.cy = sy * (self.cy + 0.5) - 0.5;
-        if let Some(f) = &self.fov {
-            c.fov = Some(FieldOfView {
+        Self {
+            intrinsics: self.intrinsics.scaled_to(width, height),
+            fov: self.fov.map(|f| FieldOfView {
                 cx: sx * (f.cx + 0.5) - 0.5,
                 cy: sy * (f.cy + 0.5) - 0.5,
                 radius: f.radius * 0.5 * (sx + sy),
-            });
-        }
-        c
-    }
-
-    /// Radius (normalised coordinates) beyond which the distortion polynomial is not evaluated:
-    /// 1.5 × the largest image-corner radius. Farther points (which only occur for geometry
-    /// far outside the image) keep the distortion of their direction at this radius, scaled
-    /// radially, so the polynomial never folds far points back into the image.
-    pub fn distortion_radius_limit(&self) -> f64 {
-        let corners = [
-            (-0.5, -0.5),
-            (self.width as f64 - 0.5, -0.5),
-            (-0.5, self.height as f64 - 0.5),
-            (self.width as f64 - 0.5, self.height as f64 - 0.5),
-        ];
-        let r = corners
-            .iter()
-            .map(|&(u, v)| DVec2::new((u - self.cx) / self.fx, (v - self.cy) / self.fy).length())
-            .fold(0.0, f64::max);
-        1.5 * r
-    }
-
-    /// Normalised (undistorted) coordinates → pixel coordinates, applying distortion.
-    pub fn normalised_to_pixel(&self, n: DVec2) -> DVec2 {
-        let d = match &self.distortion {
-            None => n,
-            Some(dist) => {
-                let lim = self.distortion_radius_limit();
-                let r = n.length();
-                if r > lim {
-                    dist.distort(n * (lim / r)) * (r / lim)
-                } else {
-                    dist.distort(n)
-                }
-            }
-        };
-        DVec2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy)
-    }
-
-    /// Pixel coordinates → normalised undistorted coordinates (inverse of
-    /// [`Camera::normalised_to_pixel`] inside the distortion radius limit).
-    pub fn pixel_to_normalised(&self, px: DVec2) -> DVec2 {
-        let d = DVec2::new((px.x - self.cx) / self.fx, (px.y - self.cy) / self.fy);
-        match &self.distortion {
-            None => d,
-            Some(dist) => dist.undistort(d),
+            }),
+            ..self.clone()
         }
     }
 
@@ -268,6 +202,7 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Distortion;
 
     fn cam() -> Camera {
         let mut c = Camera::pinhole(320, 240, 300.0, 310.0, 161.5, 118.25);

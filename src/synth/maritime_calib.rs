@@ -45,7 +45,7 @@ pub fn rotation_ypr(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> DMat3 {
 
 /// A camera's K (eq. (3.1)) as a glam matrix.
 pub fn k_matrix(c: &CameraParams) -> DMat3 {
-    from_rows(&c.k())
+    from_rows(&c.intrinsics().k())
 }
 
 /// A camera's R (eq. (3.2)) as a glam matrix.
