@@ -4,7 +4,8 @@
 //! backend's (`crate::backend::cpu::transformer`); the linear layer's backward is the 1×1
 //! conv's.
 
-use crate::backend::cpu::transformer::{attention_row, gather_head, token_stats};
+use crate::backend::cpu::attention_heads::Heads;
+use crate::backend::cpu::transformer::{attention_row, channel_context, token_stats};
 use crate::nn::graph::LayerNorm;
 use crate::tensor::Tensor;
 use rayon::prelude::*;
@@ -24,31 +25,32 @@ pub(crate) fn layer_norm_backward(
     let stats = token_stats(x.data(), xs, ln.eps);
     let (xd, gd) = (x.data(), dy.data());
     let at = |b: usize, ch: usize, t: usize| (b * c + ch) * plane + t;
+    // x̂ and g of channel `ch` of token `t` of image `b`.
+    let xhat = |b: usize, ch: usize, t: usize| {
+        let (m, r) = stats[b * plane + t];
+        (xd[at(b, ch, t)] - m) * r
+    };
+    let g = |b: usize, ch: usize, t: usize| gd[at(b, ch, t)] * ln.gamma[ch];
     let mut dx = vec![0.0f32; x.len()];
     // Per image: the token sums of g and g·x̂, then dx.
     dx.par_chunks_mut(c * plane)
         .enumerate()
         .for_each(|(b, dxb)| {
-            let st = &stats[b * plane..(b + 1) * plane];
             let mut sg = vec![0.0f64; plane];
             let mut sgx = vec![0.0f64; plane];
             for ch in 0..c {
                 for t in 0..plane {
-                    let (m, r) = st[t];
-                    let xhat = (xd[at(b, ch, t)] - m) * r;
-                    let g = gd[at(b, ch, t)] * ln.gamma[ch];
+                    let g = g(b, ch, t);
                     sg[t] += g as f64;
-                    sgx[t] += (g * xhat) as f64;
+                    sgx[t] += (g * xhat(b, ch, t)) as f64;
                 }
             }
             for ch in 0..c {
                 for t in 0..plane {
-                    let (m, r) = st[t];
-                    let xhat = (xd[at(b, ch, t)] - m) * r;
-                    let g = gd[at(b, ch, t)] * ln.gamma[ch];
+                    let r = stats[b * plane + t].1;
                     let mg = (sg[t] / c as f64) as f32;
                     let mgx = (sgx[t] / c as f64) as f32;
-                    dxb[ch * plane + t] = r * (g - mg - xhat * mgx);
+                    dxb[ch * plane + t] = r * (g(b, ch, t) - mg - xhat(b, ch, t) * mgx);
                 }
             }
         });
@@ -59,9 +61,7 @@ pub(crate) fn layer_norm_backward(
                 let (mut sg, mut sb) = (0.0f64, 0.0f64);
                 for b in 0..n {
                     for t in 0..plane {
-                        let (m, r) = stats[b * plane + t];
-                        let xhat = (xd[at(b, ch, t)] - m) * r;
-                        sg += (gd[at(b, ch, t)] * xhat) as f64;
+                        sg += (gd[at(b, ch, t)] * xhat(b, ch, t)) as f64;
                         sb += gd[at(b, ch, t)] as f64;
                     }
                 }
@@ -103,55 +103,41 @@ pub(crate) fn attention_backward(
     heads: usize,
     dout: &Tensor,
 ) -> (Tensor, Tensor) {
-    let [n, c, h, w] = q.shape();
-    let kvs = kv.shape();
-    let (l, s) = (h * w, kvs[2] * kvs[3]);
-    let d = c / heads;
-    let scale = 1.0 / (d as f32).sqrt();
-    // Per (image, head): token-major dq [l, d], dk [s, d], dv [s, d].
-    let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = (0..n * heads)
-        .into_par_iter()
-        .map(|bh| {
-            let (b, hd) = (bh / heads, bh % heads);
-            let qh = gather_head(q.data(), c, l, b, hd * d, d);
-            let kh = gather_head(kv.data(), 2 * c, s, b, hd * d, d);
-            let vh = gather_head(kv.data(), 2 * c, s, b, c + hd * d, d);
-            let doh = gather_head(dout.data(), c, l, b, hd * d, d);
-            let mut dq = vec![0.0f32; l * d];
-            let mut dk = vec![0.0f32; s * d];
-            let mut dv = vec![0.0f32; s * d];
-            let mut p = vec![0.0f32; s];
-            let mut dz = vec![0.0f32; s];
-            for i in 0..l {
-                let qi = &qh[i * d..(i + 1) * d];
-                let doi = &doh[i * d..(i + 1) * d];
-                attention_row(qi, &kh, scale, &mut p);
-                let mut dot = 0.0f32;
-                for j in 0..s {
-                    let vj = &vh[j * d..(j + 1) * d];
-                    let dp: f32 = doi.iter().zip(vj).map(|(a, b)| a * b).sum();
-                    dz[j] = dp;
-                    dot += p[j] * dp;
-                    for (a, &g) in dv[j * d..(j + 1) * d].iter_mut().zip(doi) {
-                        *a += p[j] * g;
-                    }
-                }
-                let dqi = &mut dq[i * d..(i + 1) * d];
-                for j in 0..s {
-                    let z = p[j] * (dz[j] - dot) * scale;
-                    let kj = &kh[j * d..(j + 1) * d];
-                    for (a, &k) in dqi.iter_mut().zip(kj) {
-                        *a += z * k;
-                    }
-                    for (a, &qv) in dk[j * d..(j + 1) * d].iter_mut().zip(qi) {
-                        *a += z * qv;
-                    }
+    per_head_backward(q, kv, heads, dout, |hs, h| {
+        let (l, s, d, scale) = (hs.l, hs.s, hs.d, hs.scale);
+        let mut dq = vec![0.0f32; l * d];
+        let mut dk = vec![0.0f32; s * d];
+        let mut dv = vec![0.0f32; s * d];
+        let mut p = vec![0.0f32; s];
+        let mut dz = vec![0.0f32; s];
+        for i in 0..l {
+            let qi = &h.q[i * d..(i + 1) * d];
+            let doi = &h.dout[i * d..(i + 1) * d];
+            attention_row(qi, &h.k, scale, &mut p);
+            let mut dot = 0.0f32;
+            for j in 0..s {
+                let vj = &h.v[j * d..(j + 1) * d];
+                let dp: f32 = doi.iter().zip(vj).map(|(a, b)| a * b).sum();
+                dz[j] = dp;
+                dot += p[j] * dp;
+                for (a, &g) in dv[j * d..(j + 1) * d].iter_mut().zip(doi) {
+                    *a += p[j] * g;
                 }
             }
-            (dq, dk, dv)
-        })
-        .collect();
-    scatter_heads(q.shape(), kvs, heads, &parts)
+            let dqi = &mut dq[i * d..(i + 1) * d];
+            for j in 0..s {
+                let z = p[j] * (dz[j] - dot) * scale;
+                let kj = &h.k[j * d..(j + 1) * d];
+                for (a, &k) in dqi.iter_mut().zip(kj) {
+                    *a += z * k;
+                }
+                for (a, &qv) in dk[j * d..(j + 1) * d].iter_mut().zip(qi) {
+                    *a += z * qv;
+                }
+            }
+        }
+        (dq, dk, dv)
+    })
 }
 
 /// Gradient of a channel slice: `∂L/∂y` placed at channels `start..start + len` of a zero
@@ -178,94 +164,84 @@ pub(crate) fn channel_attention_backward(
     heads: usize,
     dout: &Tensor,
 ) -> (Tensor, Tensor) {
-    use crate::backend::cpu::transformer::channel_context;
-    let [n, c, h, w] = q.shape();
-    let kvs = kv.shape();
-    let (l, s) = (h * w, kvs[2] * kvs[3]);
-    let d = c / heads;
-    let scale = 1.0 / (d as f32).sqrt();
-    let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = (0..n * heads)
-        .into_par_iter()
-        .map(|bh| {
-            let (b, hd) = (bh / heads, bh % heads);
-            let qh = gather_head(q.data(), c, l, b, hd * d, d);
-            let kh = gather_head(kv.data(), 2 * c, s, b, hd * d, d);
-            let vh = gather_head(kv.data(), 2 * c, s, b, c + hd * d, d);
-            let doh = gather_head(dout.data(), c, l, b, hd * d, d);
-            let p = channel_context(&kh, &vh, d, scale);
-            // ∂Q = ∂O·Pᵀ, ∂P = Qᵀ·∂O.
-            let mut dq = vec![0.0f32; l * d];
-            let mut dp = vec![0.0f64; d * d];
-            for t in 0..l {
-                let (qt, dot) = (&qh[t * d..(t + 1) * d], &doh[t * d..(t + 1) * d]);
-                for a in 0..d {
-                    let row = &p[a * d..(a + 1) * d];
-                    dq[t * d + a] = row.iter().zip(dot).map(|(x, y)| x * y).sum();
-                    for (g, &o) in dp[a * d..(a + 1) * d].iter_mut().zip(dot) {
-                        *g += qt[a] as f64 * o as f64;
-                    }
+    per_head_backward(q, kv, heads, dout, |hs, h| {
+        let (l, s, d, scale) = (hs.l, hs.s, hs.d, hs.scale);
+        let p = channel_context(&h.k, &h.v, d, scale);
+        // ∂Q = ∂O·Pᵀ, ∂P = Qᵀ·∂O.
+        let mut dq = vec![0.0f32; l * d];
+        let mut dp = vec![0.0f64; d * d];
+        for t in 0..l {
+            let (qt, dot) = (&h.q[t * d..(t + 1) * d], &h.dout[t * d..(t + 1) * d]);
+            for a in 0..d {
+                let row = &p[a * d..(a + 1) * d];
+                dq[t * d + a] = row.iter().zip(dot).map(|(x, y)| x * y).sum();
+                for (g, &o) in dp[a * d..(a + 1) * d].iter_mut().zip(dot) {
+                    *g += qt[a] as f64 * o as f64;
                 }
-            }
-            let mut dz = vec![0.0f32; d * d];
-            for col in 0..d {
-                let inner: f64 = (0..d)
-                    .map(|a| p[a * d + col] as f64 * dp[a * d + col])
-                    .sum();
-                for a in 0..d {
-                    dz[a * d + col] =
-                        (p[a * d + col] as f64 * (dp[a * d + col] - inner)) as f32 * scale;
-                }
-            }
-            let mut dk = vec![0.0f32; s * d];
-            let mut dv = vec![0.0f32; s * d];
-            for t in 0..s {
-                let (kt, vt) = (&kh[t * d..(t + 1) * d], &vh[t * d..(t + 1) * d]);
-                for a in 0..d {
-                    let zr = &dz[a * d..(a + 1) * d];
-                    dk[t * d + a] = zr.iter().zip(vt).map(|(x, y)| x * y).sum();
-                    for (g, &z) in dv[t * d..(t + 1) * d].iter_mut().zip(zr) {
-                        *g += kt[a] * z;
-                    }
-                }
-            }
-            (dq, dk, dv)
-        })
-        .collect();
-    scatter_heads(q.shape(), kvs, heads, &parts)
-}
-
-/// Writes per-(image, head) token-major gradients `(dq [l, d], dk [s, d], dv [s, d])` back
-/// into NCHW tensors of the query and packed key/value shapes.
-fn scatter_heads(
-    qs: crate::tensor::Shape,
-    kvs: crate::tensor::Shape,
-    heads: usize,
-    parts: &[(Vec<f32>, Vec<f32>, Vec<f32>)],
-) -> (Tensor, Tensor) {
-    let [n, c, h, w] = qs;
-    let (l, s) = (h * w, kvs[2] * kvs[3]);
-    let d = c / heads;
-    let mut dq = vec![0.0f32; n * c * l];
-    let mut dkv = vec![0.0f32; n * 2 * c * s];
-    for (bh, (pq, pk, pv)) in parts.iter().enumerate() {
-        let (b, hd) = (bh / heads, bh % heads);
-        for e in 0..d {
-            let qrow = &mut dq[(b * c + hd * d + e) * l..][..l];
-            for (t, v) in qrow.iter_mut().enumerate() {
-                *v = pq[t * d + e];
-            }
-            let krow = &mut dkv[(b * 2 * c + hd * d + e) * s..][..s];
-            for (t, v) in krow.iter_mut().enumerate() {
-                *v = pk[t * d + e];
-            }
-            let vrow = &mut dkv[(b * 2 * c + c + hd * d + e) * s..][..s];
-            for (t, v) in vrow.iter_mut().enumerate() {
-                *v = pv[t * d + e];
             }
         }
-    }
-    (
-        Tensor::new(qs, dq).expect("query shape"),
-        Tensor::new(kvs, dkv).expect("key/value shape"),
-    )
+        let mut dz = vec![0.0f32; d * d];
+        for col in 0..d {
+            let inner: f64 = (0..d)
+                .map(|a| p[a * d + col] as f64 * dp[a * d + col])
+                .sum();
+            for a in 0..d {
+                dz[a * d + col] =
+                    (p[a * d + col] as f64 * (dp[a * d + col] - inner)) as f32 * scale;
+            }
+        }
+        let mut dk = vec![0.0f32; s * d];
+        let mut dv = vec![0.0f32; s * d];
+        for t in 0..s {
+            let (kt, vt) = (&h.k[t * d..(t + 1) * d], &h.v[t * d..(t + 1) * d]);
+            for a in 0..d {
+                let zr = &dz[a * d..(a + 1) * d];
+                dk[t * d + a] = zr.iter().zip(vt).map(|(x, y)| x * y).sum();
+                for (g, &z) in dv[t * d..(t + 1) * d].iter_mut().zip(zr) {
+                    *g += kt[a] * z;
+                }
+            }
+        }
+        (dq, dk, dv)
+    })
+}
+
+/// One head's inputs of an attention backward, gathered token-major: queries and output
+/// gradient `[l, d]`, keys and values `[s, d]`.
+struct HeadInputs {
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+    dout: Vec<f32>,
+}
+
+/// The shared frame of both attention backwards: per (image, head) in parallel, gathers the
+/// head's [`HeadInputs`], lets `grad` compute its token-major `(dq [l, d], dk [s, d],
+/// dv [s, d])`, and scatters them into `(∂L/∂q, ∂L/∂kv)` of the query and packed key/value
+/// shapes.
+fn per_head_backward(
+    q: &Tensor,
+    kv: &Tensor,
+    heads: usize,
+    dout: &Tensor,
+    grad: impl Fn(&Heads, HeadInputs) -> (Vec<f32>, Vec<f32>, Vec<f32>) + Sync + Send,
+) -> (Tensor, Tensor) {
+    let hs = Heads::new(q.shape(), kv.shape(), heads);
+    let parts = hs.map(|b, hd| {
+        let inputs = HeadInputs {
+            q: hs.queries(q.data(), b, hd),
+            k: hs.keys(kv.data(), b, hd),
+            v: hs.values(kv.data(), b, hd),
+            dout: hs.queries(dout.data(), b, hd),
+        };
+        grad(&hs, inputs)
+    });
+    let mut dq = Tensor::zeros(q.shape());
+    let mut dkv = Tensor::zeros(kv.shape());
+    let blocks = |pick: fn(&(Vec<f32>, Vec<f32>, Vec<f32>)) -> &Vec<f32>| -> Vec<&[f32]> {
+        parts.iter().map(|p| pick(p).as_slice()).collect()
+    };
+    hs.scatter_queries(&blocks(|p| &p.0), dq.data_mut());
+    hs.scatter_keys_values(&blocks(|p| &p.1), &blocks(|p| &p.2), dkv.data_mut());
+    (dq, dkv)
 }

@@ -5,6 +5,7 @@
 //! [`CpuPlan`] that owns every intermediate buffer (allocated once, reused after each value's
 //! last reader) and runs the nodes in order.
 
+pub(crate) mod attention_heads;
 pub mod channel_max;
 pub(crate) mod conv;
 pub mod gating;

@@ -4,6 +4,7 @@
 //! `C` values of pixel `(y, x)`; the GPU kernels in `shaders/layer_norm.wgsl`,
 //! `shaders/gelu.wgsl` and `shaders/attention.wgsl` implement the same semantics.
 
+use super::attention_heads::Heads;
 use super::ops::op_output_shape;
 use crate::error::Result;
 use crate::nn::graph::{LayerNorm, Op};
@@ -31,25 +32,24 @@ pub fn gelu_tensor(x: &Tensor) -> Tensor {
 
 /// LayerNorm over the channels of every token of `x` (`N×C×H×W`).
 pub fn layer_norm(x: &Tensor, ln: &LayerNorm) -> Result<Tensor> {
-    op_output_shape(&Op::LayerNorm(ln.clone()), &[x.shape()])?;
-    let mut out = Tensor::zeros(x.shape());
-    layer_norm_into(x.data(), x.shape(), ln, out.data_mut());
-    Ok(out)
+    output_of(&Op::LayerNorm(ln.clone()), &[x.shape()], |out| {
+        layer_norm_into(x.data(), x.shape(), ln, out)
+    })
 }
 
 /// Multi-head attention of queries `q` (`N×C×H×W`) over keys and values `kv` (`N×2C×h×w`)
 /// with `heads` heads (see [`Op::Attention`]).
 pub fn attention(q: &Tensor, kv: &Tensor, heads: usize) -> Result<Tensor> {
-    let os = op_output_shape(&Op::Attention { heads }, &[q.shape(), kv.shape()])?;
-    let mut out = Tensor::zeros(os);
-    attention_into(
-        q.data(),
-        q.shape(),
-        kv.data(),
-        kv.shape(),
-        heads,
-        out.data_mut(),
-    );
+    output_of(&Op::Attention { heads }, &[q.shape(), kv.shape()], |out| {
+        attention_into(q.data(), q.shape(), kv.data(), kv.shape(), heads, out)
+    })
+}
+
+/// A new tensor of `op`'s output shape for inputs of shapes `inputs` (an error when the op
+/// refuses them), filled by `fill`.
+fn output_of(op: &Op, inputs: &[Shape], fill: impl FnOnce(&mut [f32])) -> Result<Tensor> {
+    let mut out = Tensor::zeros(op_output_shape(op, inputs)?);
+    fill(out.data_mut());
     Ok(out)
 }
 
@@ -123,27 +123,6 @@ pub(crate) fn layer_norm_into(x: &[f32], xs: Shape, ln: &LayerNorm, out: &mut [f
         });
 }
 
-/// The `d` channels of head `head` of every token of image `b`, gathered token-major
-/// (`[tokens, d]`) from channel offset `c0` of an `N×C'×…` tensor with `plane` tokens.
-pub(crate) fn gather_head(
-    x: &[f32],
-    channels: usize,
-    plane: usize,
-    b: usize,
-    c0: usize,
-    d: usize,
-) -> Vec<f32> {
-    let mut out = vec![0.0f32; plane * d];
-    let img = &x[b * channels * plane..(b + 1) * channels * plane];
-    for e in 0..d {
-        let row = &img[(c0 + e) * plane..(c0 + e + 1) * plane];
-        for (t, &v) in row.iter().enumerate() {
-            out[t * d + e] = v;
-        }
-    }
-    out
-}
-
 /// Softmax weights of one query `qi` (`d` values) over the keys `k` (`[s, d]`), scaled by
 /// `scale`, into `p` (`s` values); max-subtracted in f32, normalised.
 #[inline]
@@ -178,68 +157,49 @@ pub(crate) fn attention_into(
     heads: usize,
     out: &mut [f32],
 ) {
-    let [n, c, h, w] = qs;
-    let (l, s) = (h * w, kvs[2] * kvs[3]);
-    let d = c / heads;
-    let scale = 1.0 / (d as f32).sqrt();
+    let hs = Heads::new(qs, kvs, heads);
+    let (d, s) = (hs.d, hs.s);
     // Per (image, head): the output rows, token-major `[l, d]`.
-    let rows: Vec<Vec<f32>> = (0..n * heads)
-        .into_par_iter()
-        .map(|bh| {
-            let (b, hd) = (bh / heads, bh % heads);
-            let qh = gather_head(q, c, l, b, hd * d, d);
-            let kh = gather_head(kv, 2 * c, s, b, hd * d, d);
-            let vh = gather_head(kv, 2 * c, s, b, c + hd * d, d);
-            let mut o = vec![0.0f32; l * d];
-            o.par_chunks_mut(TOKENS * d)
-                .enumerate()
-                .for_each(|(chunk, oc)| {
-                    let mut p = vec![0.0f32; s];
-                    for (r, orow) in oc.chunks_mut(d).enumerate() {
-                        let i = chunk * TOKENS + r;
-                        attention_row(&qh[i * d..(i + 1) * d], &kh, scale, &mut p);
-                        for (j, &pj) in p.iter().enumerate() {
-                            for (a, &v) in orow.iter_mut().zip(&vh[j * d..(j + 1) * d]) {
-                                *a += pj * v;
-                            }
+    let rows: Vec<Vec<f32>> = hs.map(|b, hd| {
+        let qh = hs.queries(q, b, hd);
+        let kh = hs.keys(kv, b, hd);
+        let vh = hs.values(kv, b, hd);
+        let mut o = vec![0.0f32; hs.l * d];
+        o.par_chunks_mut(TOKENS * d)
+            .enumerate()
+            .for_each(|(chunk, oc)| {
+                let mut p = vec![0.0f32; s];
+                for (r, orow) in oc.chunks_mut(d).enumerate() {
+                    let i = chunk * TOKENS + r;
+                    attention_row(&qh[i * d..(i + 1) * d], &kh, hs.scale, &mut p);
+                    for (j, &pj) in p.iter().enumerate() {
+                        for (a, &v) in orow.iter_mut().zip(&vh[j * d..(j + 1) * d]) {
+                            *a += pj * v;
                         }
                     }
-                });
-            o
-        })
-        .collect();
-    out.par_chunks_mut(l).enumerate().for_each(|(i, plane)| {
-        let (b, ch) = (i / c, i % c);
-        let (hd, e) = (ch / d, ch % d);
-        let o = &rows[b * heads + hd];
-        for (t, v) in plane.iter_mut().enumerate() {
-            *v = o[t * d + e];
-        }
+                }
+            });
+        o
     });
+    let blocks: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
+    hs.scatter_queries(&blocks, out);
 }
 
 /// Channels `start..start + len` of `x`.
 pub fn slice(x: &Tensor, start: usize, len: usize) -> Result<Tensor> {
-    let os = op_output_shape(&Op::Slice { start, len }, &[x.shape()])?;
-    let mut out = Tensor::zeros(os);
-    slice_into(x.data(), x.shape(), start, out.data_mut());
-    Ok(out)
+    output_of(&Op::Slice { start, len }, &[x.shape()], |out| {
+        slice_into(x.data(), x.shape(), start, out)
+    })
 }
 
 /// CMX's channel-context attention of `q` (`N×C×H×W`) with the context of `kv`
 /// (`N×2C×h×w`), `heads` heads (see [`Op::ChannelAttention`]).
 pub fn channel_attention(q: &Tensor, kv: &Tensor, heads: usize) -> Result<Tensor> {
-    let os = op_output_shape(&Op::ChannelAttention { heads }, &[q.shape(), kv.shape()])?;
-    let mut out = Tensor::zeros(os);
-    channel_attention_into(
-        q.data(),
-        q.shape(),
-        kv.data(),
-        kv.shape(),
-        heads,
-        out.data_mut(),
-    );
-    Ok(out)
+    output_of(
+        &Op::ChannelAttention { heads },
+        &[q.shape(), kv.shape()],
+        |out| channel_attention_into(q.data(), q.shape(), kv.data(), kv.shape(), heads, out),
+    )
 }
 
 /// Channel slice of `x` (shape `xs`) from channel `start` into `out` (its length fixes the
@@ -292,22 +252,12 @@ pub(crate) fn channel_attention_into(
     heads: usize,
     out: &mut [f32],
 ) {
-    let [n, c, h, w] = qs;
-    let (l, s) = (h * w, kvs[2] * kvs[3]);
-    let d = c / heads;
-    let scale = 1.0 / (d as f32).sqrt();
-    let ctx: Vec<Vec<f32>> = (0..n * heads)
-        .into_par_iter()
-        .map(|bh| {
-            let (b, hd) = (bh / heads, bh % heads);
-            let kh = gather_head(kv, 2 * c, s, b, hd * d, d);
-            let vh = gather_head(kv, 2 * c, s, b, c + hd * d, d);
-            channel_context(&kh, &vh, d, scale)
-        })
-        .collect();
+    let hs = Heads::new(qs, kvs, heads);
+    let (c, d, l) = (hs.c, hs.d, hs.l);
+    let ctx: Vec<Vec<f32>> =
+        hs.map(|b, hd| channel_context(&hs.keys(kv, b, hd), &hs.values(kv, b, hd), d, hs.scale));
     out.par_chunks_mut(l).enumerate().for_each(|(i, o)| {
-        let (b, ch) = (i / c, i % c);
-        let (hd, e) = (ch / d, ch % d);
+        let (b, hd, e) = hs.plane(i);
         let cx = &ctx[b * heads + hd];
         o.fill(0.0);
         for a in 0..d {
