@@ -1,31 +1,22 @@
-//! Every `.wgsl` under `shaders/` is parsed and validated by naga, composed as at run time: the
-//! kernels of [`composed_kernels`] get their preludes prepended in the order
-//! `backend::gpu::kernels` concatenates them (checked against its constants too), every other
-//! file is validated as it is. Every kernel's uniform block is then compared with its Rust
-//! `backend::gpu::uniforms` struct: same struct name, field names, types, offsets and size as
-//! naga's layouter computes them. The tests fail when they find no shader at all (a check that
-//! checks nothing must not pass).
+//! Every `.wgsl` under `shaders/` is parsed and validated by naga, composed as at run time: each
+//! kernel of `backend::gpu::kernels::ALL` gets its declared preludes prepended from the files
+//! (checked against the source the engine compiles), every other file is validated as it is.
+//! Every kernel's uniform block is then compared with the Rust struct its `Kernel` impl names
+//! (the one the GPU plan can bind to it): same struct name, field names, types, offsets and
+//! size as naga's layouter computes them. Both tables come from the kernels' declarations. The
+//! tests fail when they find no shader at all (a check that checks nothing must not pass).
 
-use fusionseg::backend::gpu::kernels;
-use fusionseg::backend::gpu::uniforms::*;
-use fusionseg::gbdt::gpu::GABOR_WGSL;
-use fusionseg::tracking::gpu_likelihood::LIKELIHOOD_WGSL;
+use fusionseg::backend::gpu::kernels::{self, Kernel, KernelInfo};
 use std::path::{Path, PathBuf};
 
-/// Files that are preludes (no entry point), composed in front of the kernels that use them.
-const PRELUDES: [&str; 2] = ["activate.wgsl", "conv_params.wgsl"];
+/// The declaration of the kernel in `file`, if one is declared.
+fn kernel(file: &str) -> Option<&'static KernelInfo> {
+    kernels::ALL.iter().find(|k| k.file == file)
+}
 
-/// The kernels built from preludes: the run-time source, its preludes in order, its file.
-fn composed_kernels() -> [(&'static str, &'static [&'static str], &'static str); 6] {
-    const CONV: &[&str] = &["activate.wgsl", "conv_params.wgsl"];
-    [
-        (kernels::ELEMENTWISE, &["activate.wgsl"], "elementwise.wgsl"),
-        (kernels::CONV_GENERIC, CONV, "conv2d_generic.wgsl"),
-        (kernels::CONV_DENSE, CONV, "conv2d_dense.wgsl"),
-        (kernels::CONV_POINTWISE, CONV, "conv2d_pointwise.wgsl"),
-        (kernels::CONV_DEPTHWISE, CONV, "conv2d_depthwise.wgsl"),
-        (kernels::CONV_TRANSPOSE, CONV, "conv_transpose2d.wgsl"),
-    ]
+/// Files some kernel composes in front of itself (preludes have no entry point).
+fn is_prelude(file: &str) -> bool {
+    kernels::ALL.iter().any(|k| k.preludes.contains(&file))
 }
 
 fn shader_dir() -> PathBuf {
@@ -66,16 +57,16 @@ fn all_shaders() -> Vec<String> {
     names
 }
 
-/// `file` as the engine compiles it: with its preludes when it has some.
+/// `file` as the engine compiles it, composed from the files: with its declared preludes
+/// when it has some.
 fn composed_source(file: &str) -> String {
-    match composed_kernels().iter().find(|(_, _, f)| *f == file) {
-        Some((_, preludes, _)) => {
-            let mut src: String = preludes.iter().map(|p| read(p)).collect();
-            src.push_str(&read(file));
-            src
-        }
-        None => read(file),
-    }
+    let mut src: String = kernel(file)
+        .map_or(&[][..], |k| k.preludes)
+        .iter()
+        .map(|p| read(p))
+        .collect();
+    src.push_str(&read(file));
+    src
 }
 
 fn parse_and_validate(name: &str, src: &str) -> Result<naga::Module, String> {
@@ -95,7 +86,7 @@ fn every_shader_parses_and_validates() {
     let files = all_shaders();
     let mut failures = Vec::new();
     for file in &files {
-        let is_prelude = PRELUDES.contains(&file.as_str());
+        let is_prelude = is_prelude(file);
         match parse_and_validate(file, &composed_source(file)) {
             Ok(module) if module.entry_points.is_empty() != is_prelude => failures.push(format!(
                 "{file}: a prelude must have no entry point, a kernel at least one"
@@ -109,11 +100,14 @@ fn every_shader_parses_and_validates() {
         "invalid shaders:\n{}",
         failures.join("\n")
     );
-    assert_eq!(read("activate.wgsl"), kernels::ACTIVATE_PRELUDE);
-    assert_eq!(read("conv_params.wgsl"), kernels::CONV_PARAMS_PRELUDE);
-    // The run-time constants are exactly the composition validated above.
-    for (constant, _, file) in composed_kernels() {
-        assert_eq!(constant, composed_source(file), "{file}");
+    // The run-time sources are exactly the composition validated above, of files that exist.
+    for k in kernels::ALL {
+        assert!(
+            files.iter().any(|f| f == k.file),
+            "{}: no such shader",
+            k.file
+        );
+        assert_eq!(k.source, composed_source(k.file), "{}", k.file);
     }
     eprintln!("validated {} shaders", files.len());
 }
@@ -125,108 +119,17 @@ struct Layout {
     size: u32,
 }
 
-fn layout<U: Uniform>() -> Layout {
+/// The uniform struct kernel `k` declares, as a [`Layout`].
+fn declared_layout(k: &KernelInfo) -> Layout {
     Layout {
-        name: U::WGSL_STRUCT.to_string(),
-        fields: U::FIELDS
+        name: k.uniform.to_string(),
+        fields: k
+            .uniform_fields
             .iter()
             .map(|&(n, t, o)| (n.to_string(), t.to_string(), o as u32))
             .collect(),
-        size: std::mem::size_of::<U>() as u32,
+        size: k.uniform_size as u32,
     }
-}
-
-/// Each kernel's run-time source (before tiling constants are substituted, which leaves
-/// uniform blocks alone) and the Rust struct its host code binds as the uniform.
-fn uniform_kernels() -> Vec<(&'static str, &'static str, Layout)> {
-    vec![
-        (
-            "attention.wgsl",
-            kernels::ATTENTION,
-            layout::<AttentionParams>(),
-        ),
-        (
-            "broadcast.wgsl",
-            kernels::BROADCAST,
-            layout::<BroadcastParams>(),
-        ),
-        (
-            "channel_attention.wgsl",
-            kernels::CHANNEL_ATTENTION,
-            layout::<ChannelAttentionParams>(),
-        ),
-        (
-            "channel_max.wgsl",
-            kernels::CHANNEL_MAX,
-            layout::<ChannelMaxParams>(),
-        ),
-        ("concat.wgsl", kernels::CONCAT, layout::<ConcatParams>()),
-        (
-            "conv2d_dense.wgsl",
-            kernels::CONV_DENSE,
-            layout::<ConvParams>(),
-        ),
-        (
-            "conv2d_depthwise.wgsl",
-            kernels::CONV_DEPTHWISE,
-            layout::<ConvParams>(),
-        ),
-        (
-            "conv2d_generic.wgsl",
-            kernels::CONV_GENERIC,
-            layout::<ConvParams>(),
-        ),
-        (
-            "conv2d_pointwise.wgsl",
-            kernels::CONV_POINTWISE,
-            layout::<ConvParams>(),
-        ),
-        (
-            "conv_transpose2d.wgsl",
-            kernels::CONV_TRANSPOSE,
-            layout::<ConvParams>(),
-        ),
-        (
-            "elementwise.wgsl",
-            kernels::ELEMENTWISE,
-            layout::<ElementwiseParams>(),
-        ),
-        ("gabor.wgsl", GABOR_WGSL, layout::<GaborParams>()),
-        ("gelu.wgsl", kernels::GELU, layout::<GeluParams>()),
-        (
-            "global_pool.wgsl",
-            kernels::GLOBAL_POOL,
-            layout::<GlobalPoolParams>(),
-        ),
-        (
-            "layer_norm.wgsl",
-            kernels::LAYER_NORM,
-            layout::<LayerNormParams>(),
-        ),
-        (
-            "likelihood.wgsl",
-            LIKELIHOOD_WGSL,
-            layout::<LikelihoodParams>(),
-        ),
-        (
-            "max_pool2d.wgsl",
-            kernels::MAX_POOL2D,
-            layout::<MaxPool2dParams>(),
-        ),
-        ("resize.wgsl", kernels::RESIZE, layout::<ResizeParams>()),
-        (
-            "sinkhorn.wgsl",
-            kernels::SINKHORN,
-            layout::<SinkhornParams>(),
-        ),
-        ("slice.wgsl", kernels::SLICE, layout::<SliceParams>()),
-        ("softmax.wgsl", kernels::SOFTMAX, layout::<SoftmaxParams>()),
-        (
-            "zero_pad2d.wgsl",
-            kernels::ZERO_PAD2D,
-            layout::<ZeroPad2dParams>(),
-        ),
-    ]
 }
 
 /// The WGSL spelling of a scalar type, or its debug form for anything else.
@@ -304,46 +207,50 @@ fn uniform_mismatches(file: &str, src: &str, rust: &Layout) -> Vec<String> {
 
 #[test]
 fn every_uniform_matches_its_rust_struct() {
-    let kernels = uniform_kernels();
     let mut failures = Vec::new();
-    for (file, src, rust) in &kernels {
-        failures.extend(uniform_mismatches(file, src, rust));
+    for k in kernels::ALL {
+        failures.extend(uniform_mismatches(k.file, k.source, &declared_layout(k)));
     }
-    // Every shader with a uniform block is in the table above.
+    // Every shader with a uniform block is a declared kernel.
     for file in all_shaders() {
         let module = parse_and_validate(&file, &composed_source(&file)).expect("validated");
         let has_uniform = module
             .global_variables
             .iter()
             .any(|(_, g)| g.space == naga::AddressSpace::Uniform);
-        if has_uniform && !kernels.iter().any(|(f, _, _)| *f == file) {
-            failures.push(format!("{file}: uniform block without a Rust struct check"));
+        if has_uniform && kernel(&file).is_none() {
+            failures.push(format!("{file}: uniform block without a declared kernel"));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
-    eprintln!("checked {} uniform blocks", kernels.len());
+    eprintln!("checked {} uniform blocks", kernels::ALL.len());
 }
 
 #[test]
 fn a_drifted_uniform_is_reported() {
-    let rust = layout::<ResizeParams>();
-    assert!(uniform_mismatches("resize.wgsl", kernels::RESIZE, &rust).is_empty());
+    let rust = declared_layout(&KernelInfo::of::<kernels::Resize>());
+    assert!(uniform_mismatches("resize.wgsl", kernels::Resize::SOURCE, &rust).is_empty());
     // Two fields swapped: same size, different order.
-    let swapped = kernels::RESIZE.replacen(
+    let swapped = kernels::Resize::SOURCE.replacen(
         "    scale_h: f32,   // ih / oh ((ih − 1)/(oh − 1) for mode 2)\n    scale_w: f32,",
         "    scale_w: f32,\n    scale_h: f32,",
         1,
     );
-    assert_ne!(swapped, kernels::RESIZE);
+    assert_ne!(swapped, kernels::Resize::SOURCE);
     let found = uniform_mismatches("resize.wgsl", &swapped, &rust);
     assert!(found.len() == 1 && found[0].contains("fields"), "{found:?}");
     // An f32 where Rust has a u32 (an unused padding field, so the shader stays valid).
-    let retyped = kernels::SOFTMAX.replacen("_pad: u32,", "_pad: f32,", 1);
-    assert_ne!(retyped, kernels::SOFTMAX);
-    let found = uniform_mismatches("softmax.wgsl", &retyped, &layout::<SoftmaxParams>());
+    let retyped = kernels::Softmax::SOURCE.replacen("_pad: u32,", "_pad: f32,", 1);
+    assert_ne!(retyped, kernels::Softmax::SOURCE);
+    let found = uniform_mismatches(
+        "softmax.wgsl",
+        &retyped,
+        &declared_layout(&KernelInfo::of::<kernels::Softmax>()),
+    );
     assert!(found.len() == 1 && found[0].contains("f32"), "{found:?}");
     // One more field: the WGSL struct grows to 36 bytes.
-    let grown = kernels::RESIZE.replacen("    mode: u32,", "    mode: u32,\n    extra: u32,", 1);
+    let grown =
+        kernels::Resize::SOURCE.replacen("    mode: u32,", "    mode: u32,\n    extra: u32,", 1);
     let found = uniform_mismatches("resize.wgsl", &grown, &rust);
     assert!(
         found
@@ -352,6 +259,10 @@ fn a_drifted_uniform_is_reported() {
         "{found:?}"
     );
     // The Rust struct of another kernel.
-    let found = uniform_mismatches("resize.wgsl", kernels::RESIZE, &layout::<SliceParams>());
+    let found = uniform_mismatches(
+        "resize.wgsl",
+        kernels::Resize::SOURCE,
+        &declared_layout(&KernelInfo::of::<kernels::Slice>()),
+    );
     assert!(found[0].contains("bound as Rust SliceParams"), "{found:?}");
 }

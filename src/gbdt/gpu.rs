@@ -3,14 +3,12 @@
 //! parity test in `tests/gbdt_gabor_gpu.rs` compares them on odd sizes with poisoned outputs).
 
 use super::gabor::GaborKernel;
-use crate::backend::gpu::kernels::specialise;
+use crate::backend::gpu::kernels::{specialise, uniform_bytes, Gabor, Kernel};
 use crate::backend::gpu::uniforms::GaborParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
 use std::sync::Arc;
 
-/// The WGSL source, before [`WORKGROUP`] is substituted.
-pub const GABOR_WGSL: &str = include_str!("../../shaders/gabor.wgsl");
 /// Pixels per workgroup (the shader's `WG`).
 pub const WORKGROUP: u32 = 64;
 
@@ -31,8 +29,8 @@ impl GpuGabor {
         if kernels.is_empty() {
             return Err(Error::Invalid("GPU Gabor: no kernels".into()));
         }
-        let src = specialise("gabor", GABOR_WGSL, &[("WG", WORKGROUP)])?;
-        let pipeline = ctx.pipeline("gabor", &src, "main")?;
+        let src = specialise(Gabor::name(), Gabor::SOURCE, &[("WG", WORKGROUP)])?;
+        let pipeline = ctx.pipeline(Gabor::name(), &src, "main")?;
         let mut taps: Vec<f32> = Vec::new();
         let mut table: Vec<u32> = Vec::with_capacity(2 * kernels.len());
         for k in kernels {
@@ -103,7 +101,7 @@ impl GpuGabor {
         }
         let params = ctx.buffer_init(
             "gabor params",
-            bytemuck::bytes_of(&GaborParams {
+            uniform_bytes::<Gabor>(&GaborParams {
                 width: width as u32,
                 height: height as u32,
                 filters: self.filters as u32,

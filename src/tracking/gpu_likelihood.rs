@@ -11,7 +11,7 @@
 
 use super::likelihood::{ConfidenceMap, ParticleScene};
 use super::tracker::LikelihoodEvaluator;
-use crate::backend::gpu::kernels::{grid_1d, specialise};
+use crate::backend::gpu::kernels::{grid_1d, specialise, uniform_bytes, Kernel, Likelihood};
 use crate::backend::gpu::uniforms::LikelihoodParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
@@ -19,8 +19,6 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// The WGSL source, before [`WORKGROUP`] and [`MAX_ROWS`] are substituted.
-pub const LIKELIHOOD_WGSL: &str = include_str!("../../shaders/likelihood.wgsl");
 /// Workgroup size of the kernel (threads per particle; the shader's `WG`).
 pub const WORKGROUP: u32 = 64;
 /// Largest map height the kernel's workgroup span arrays hold (the shader's `MAX_ROWS`).
@@ -141,11 +139,11 @@ impl GpuLikelihood {
     /// Compiles the kernel on `ctx`.
     pub fn new(ctx: GpuContext) -> Result<Self> {
         let src = specialise(
-            "likelihood",
-            LIKELIHOOD_WGSL,
+            Likelihood::name(),
+            Likelihood::SOURCE,
             &[("WG", WORKGROUP), ("MAX_ROWS", MAX_ROWS)],
         )?;
-        let pipeline = ctx.pipeline("likelihood", &src, "main")?;
+        let pipeline = ctx.pipeline(Likelihood::name(), &src, "main")?;
         let params = ctx.buffer_init(
             "likelihood params",
             &[0u8; std::mem::size_of::<LikelihoodParams>()],
@@ -267,7 +265,7 @@ impl GpuLikelihood {
             _pad1: 0,
             _pad2: 0,
         };
-        q.write_buffer(&self.params, 0, bytemuck::bytes_of(&params));
+        q.write_buffer(&self.params, 0, uniform_bytes::<Likelihood>(&params));
         if let Some(v) = self.poison {
             ctx.fill_f32(ob, n, v);
         }

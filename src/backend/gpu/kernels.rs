@@ -1,64 +1,85 @@
-//! The WGSL kernels of the NN op set and their tiling parameters (all in [`Tiling`], the one
-//! place to tune for a device); their uniform blocks are in [`super::uniforms`].
+//! The WGSL kernels (the NN op set, the Gabor features and the tracking likelihood), each a
+//! marker type whose [`Kernel`] impl ties its composed source to its uniform struct, and the
+//! tiling parameters of the NN kernels (all in [`Tiling`], the one place to tune for a device);
+//! the uniform blocks are in [`super::uniforms`].
 
+pub use super::kernel::{uniform_bytes, Kernel, KernelInfo};
+use super::uniforms::*;
 use crate::error::{Error, Result};
 use crate::nn::graph::Activation;
 
-/// The activation prelude (`shaders/activate.wgsl`) that the conv and element-wise kernels call.
-pub const ACTIVATE_PRELUDE: &str = include_str!("../../../shaders/activate.wgsl");
-/// The conv uniform prelude (`shaders/conv_params.wgsl`) every conv kernel binds.
-pub const CONV_PARAMS_PRELUDE: &str = include_str!("../../../shaders/conv_params.wgsl");
+/// Declares every kernel from one list, `Marker: [preludes] "file.wgsl" => UniformStruct;`: its
+/// marker type with the [`Kernel`] impl (source = `shaders/` preludes then the file, composed
+/// at compile time; tests/shader_validation.rs recomposes them from the files) and [`ALL`].
+macro_rules! kernels {
+    ($($(#[$doc:meta])* $name:ident: [$($prelude:literal),*] $file:literal => $uniform:ty;)*) => {
+        $(
+            $(#[$doc])*
+            #[derive(Clone, Copy, Debug)]
+            pub struct $name;
 
-/// `shaders/{file}` with the `shaders/` preludes in `[...]` prepended in that order, composed
-/// at compile time (tests/shader_validation.rs composes them the same way).
-macro_rules! composed {
-    ([$($prelude:literal),*], $file:literal) => {
-        concat!(
-            $(include_str!(concat!("../../../shaders/", $prelude)),)*
-            include_str!(concat!("../../../shaders/", $file))
-        )
+            impl Kernel for $name {
+                const FILE: &'static str = $file;
+                const PRELUDES: &'static [&'static str] = &[$($prelude),*];
+                const SOURCE: &'static str = concat!(
+                    $(include_str!(concat!("../../../shaders/", $prelude)),)*
+                    include_str!(concat!("../../../shaders/", $file))
+                );
+                type Uniform = $uniform;
+            }
+        )*
+
+        /// Every kernel's declaration, in the order above.
+        pub const ALL: &[KernelInfo] = &[$(KernelInfo::of::<$name>()),*];
     };
 }
 
-/// Element-wise activation / affine / add / batch norm (`shaders/elementwise.wgsl`).
-pub const ELEMENTWISE: &str = composed!(["activate.wgsl"], "elementwise.wgsl");
-/// Nearest / bilinear resize (`shaders/resize.wgsl`).
-pub const RESIZE: &str = include_str!("../../../shaders/resize.wgsl");
-/// Channel concatenation (`shaders/concat.wgsl`).
-pub const CONCAT: &str = include_str!("../../../shaders/concat.wgsl");
-/// Channel softmax (`shaders/softmax.wgsl`).
-pub const SOFTMAX: &str = include_str!("../../../shaders/softmax.wgsl");
-/// Generic conv, one output per thread (`shaders/conv2d_generic.wgsl`).
-pub const CONV_GENERIC: &str =
-    composed!(["activate.wgsl", "conv_params.wgsl"], "conv2d_generic.wgsl");
-/// Register-blocked dense conv (`shaders/conv2d_dense.wgsl`).
-pub const CONV_DENSE: &str = composed!(["activate.wgsl", "conv_params.wgsl"], "conv2d_dense.wgsl");
-/// Register-blocked pointwise conv / GEMM (`shaders/conv2d_pointwise.wgsl`).
-pub const CONV_POINTWISE: &str = composed!(
-    ["activate.wgsl", "conv_params.wgsl"],
-    "conv2d_pointwise.wgsl"
-);
-/// Direct depthwise conv (`shaders/conv2d_depthwise.wgsl`).
-pub const CONV_DEPTHWISE: &str = composed!(
-    ["activate.wgsl", "conv_params.wgsl"],
-    "conv2d_depthwise.wgsl"
-);
-/// Transposed conv (`shaders/conv_transpose2d.wgsl`).
-pub const CONV_TRANSPOSE: &str = composed!(
-    ["activate.wgsl", "conv_params.wgsl"],
-    "conv_transpose2d.wgsl"
-);
-/// LayerNorm over each token's channels (`shaders/layer_norm.wgsl`).
-pub const LAYER_NORM: &str = include_str!("../../../shaders/layer_norm.wgsl");
-/// Exact-erf GELU (`shaders/gelu.wgsl`).
-pub const GELU: &str = include_str!("../../../shaders/gelu.wgsl");
-/// Flash-style multi-head attention (`shaders/attention.wgsl`).
-pub const ATTENTION: &str = include_str!("../../../shaders/attention.wgsl");
-
-/// Channel slice (`shaders/slice.wgsl`).
-pub const SLICE: &str = include_str!("../../../shaders/slice.wgsl");
-/// CMX channel-context attention, two passes (`shaders/channel_attention.wgsl`).
-pub const CHANNEL_ATTENTION: &str = include_str!("../../../shaders/channel_attention.wgsl");
+kernels! {
+    /// Element-wise activation / affine / add / batch norm.
+    Elementwise: ["activate.wgsl"] "elementwise.wgsl" => ElementwiseParams;
+    /// Nearest / bilinear resize.
+    Resize: [] "resize.wgsl" => ResizeParams;
+    /// Channel concatenation.
+    Concat: [] "concat.wgsl" => ConcatParams;
+    /// Channel softmax.
+    Softmax: [] "softmax.wgsl" => SoftmaxParams;
+    /// Generic conv, one output per thread.
+    ConvGeneric: ["activate.wgsl", "conv_params.wgsl"] "conv2d_generic.wgsl" => ConvParams;
+    /// Register-blocked dense conv.
+    ConvDense: ["activate.wgsl", "conv_params.wgsl"] "conv2d_dense.wgsl" => ConvParams;
+    /// Register-blocked pointwise conv / GEMM.
+    ConvPointwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_pointwise.wgsl" => ConvParams;
+    /// Direct depthwise conv.
+    ConvDepthwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise.wgsl" => ConvParams;
+    /// Transposed conv.
+    ConvTranspose: ["activate.wgsl", "conv_params.wgsl"] "conv_transpose2d.wgsl" => ConvParams;
+    /// LayerNorm over each token's channels.
+    LayerNorm: [] "layer_norm.wgsl" => LayerNormParams;
+    /// Exact-erf GELU.
+    Gelu: [] "gelu.wgsl" => GeluParams;
+    /// Flash-style multi-head attention.
+    Attention: [] "attention.wgsl" => AttentionParams;
+    /// Channel slice.
+    Slice: [] "slice.wgsl" => SliceParams;
+    /// CMX channel-context attention, two passes.
+    ChannelAttention: [] "channel_attention.wgsl" => ChannelAttentionParams;
+    /// Global average / max pooling.
+    GlobalPool: [] "global_pool.wgsl" => GlobalPoolParams;
+    /// Broadcast product / sum, channel and spatial gates.
+    Broadcast: [] "broadcast.wgsl" => BroadcastParams;
+    /// k×k max-pool with stride and padding.
+    MaxPool2d: [] "max_pool2d.wgsl" => MaxPool2dParams;
+    /// Maximum over the channels of every pixel.
+    ChannelMax: [] "channel_max.wgsl" => ChannelMaxParams;
+    /// Spatial zero padding.
+    ZeroPad2d: [] "zero_pad2d.wgsl" => ZeroPad2dParams;
+    /// SuperGlue's optimal transport: couplings, Sinkhorn row / column passes, log assignment.
+    Sinkhorn: [] "sinkhorn.wgsl" => SinkhornParams;
+    /// The Gabor filter bank of the GBDT features (`crate::gbdt::gpu`).
+    Gabor: [] "gabor.wgsl" => GaborParams;
+    /// The particle filter's shape-matching likelihood (`crate::tracking::gpu_likelihood`).
+    Likelihood: [] "likelihood.wgsl" => LikelihoodParams;
+}
 
 /// Largest head size the attention kernel is specialised for (its accumulator lives in
 /// registers).
@@ -69,19 +90,6 @@ pub const ATTENTION_MAX_HEAD: usize = 256;
 pub fn attention_key_tile(d: usize) -> u32 {
     (1024 / d.max(1)).clamp(1, 32) as u32
 }
-/// Global average / max pooling (`shaders/global_pool.wgsl`).
-pub const GLOBAL_POOL: &str = include_str!("../../../shaders/global_pool.wgsl");
-/// Broadcast product / sum, channel and spatial gates (`shaders/broadcast.wgsl`).
-pub const BROADCAST: &str = include_str!("../../../shaders/broadcast.wgsl");
-/// k×k max-pool with stride and padding (`shaders/max_pool2d.wgsl`).
-pub const MAX_POOL2D: &str = include_str!("../../../shaders/max_pool2d.wgsl");
-/// Maximum over the channels of every pixel (`shaders/channel_max.wgsl`).
-pub const CHANNEL_MAX: &str = include_str!("../../../shaders/channel_max.wgsl");
-/// Spatial zero padding (`shaders/zero_pad2d.wgsl`).
-pub const ZERO_PAD2D: &str = include_str!("../../../shaders/zero_pad2d.wgsl");
-/// SuperGlue's optimal transport: couplings, Sinkhorn row / column passes, log assignment
-/// (`shaders/sinkhorn.wgsl`).
-pub const SINKHORN: &str = include_str!("../../../shaders/sinkhorn.wgsl");
 /// Threads per workgroup of the element-wise Sinkhorn passes and of a row pass (`WG` there).
 pub const SINKHORN_WG: u32 = 64;
 /// Columns per workgroup of the Sinkhorn column pass (`TX` there).
@@ -265,7 +273,7 @@ mod tests {
         .unwrap();
         assert!(s.starts_with("const OCB: u32 = 4u; // x"), "{s}");
         assert!(specialise("t", "fn f() {}", &[("OCB", 4)]).is_err());
-        assert!(specialise("dense", CONV_DENSE, &[("OCB", 8), ("XB", 4)]).is_ok());
+        assert!(specialise("dense", ConvDense::SOURCE, &[("OCB", 8), ("XB", 4)]).is_ok());
     }
 
     #[test]

@@ -5,10 +5,12 @@
 //! * [`list_adapters`]: what `fusionseg info` prints.
 //! * [`GpuBackend`] / [`GpuPlan`]: graphs compiled once (buffers, pipelines, bind groups), run
 //!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]).
-//! * [`kernels`]: the WGSL sources and the [`Tiling`] that parameterises them.
+//! * [`kernels`]: every WGSL kernel as a marker type tied to its uniform struct
+//!   ([`kernels::Kernel`]), and the [`Tiling`] that parameterises them.
 //! * [`uniforms`]: each kernel's uniform block as a `#[repr(C)]` Pod struct.
 
 mod context;
+mod kernel;
 pub mod kernels;
 mod plan;
 pub mod uniforms;

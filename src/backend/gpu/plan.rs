@@ -3,6 +3,7 @@
 //! graph, and a readback of the outputs only.
 
 use super::context::GpuContext;
+use super::kernel::{Kernel, KernelPipeline, UniformSlot};
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
 use super::uniforms::*;
 use crate::backend::cpu::gating::broadcast_strides;
@@ -353,28 +354,28 @@ impl<'a> Compiler<'a> {
         Ok(self.bufs.len() - 1)
     }
 
-    /// A pipeline for `entry` of `src` with its `const`s specialised to `values`.
-    fn pipeline(
+    /// A pipeline for `entry` of kernel `K` with its `const`s specialised to `values`.
+    fn pipeline<K: Kernel>(
         &self,
-        name: &str,
-        src: &str,
         entry: &str,
         values: &[(&str, u32)],
-    ) -> Result<Arc<wgpu::ComputePipeline>> {
+    ) -> Result<KernelPipeline<K::Uniform>> {
+        let name = K::name();
         let key: Vec<String> = values.iter().map(|(k, v)| format!("{k}={v}")).collect();
         let key = format!("{name}[{}]", key.join(","));
-        let src = specialise(name, src, values)?;
-        self.ctx.audited_pipeline(&key, &src, entry)
+        let src = specialise(name, K::SOURCE, values)?;
+        let pipeline = self.ctx.audited_pipeline(&key, &src, entry)?;
+        Ok(KernelPipeline::new::<K>(pipeline))
     }
 
-    fn uniform<U: Uniform>(&mut self, params: &U) -> usize {
+    fn uniform<U: Uniform>(&mut self, params: &U) -> UniformSlot<U> {
         let b = self.ctx.buffer_init(
             U::WGSL_STRUCT,
             bytemuck::bytes_of(params),
             wgpu::BufferUsages::UNIFORM,
         );
         self.constants.push(b);
-        self.constants.len() - 1
+        UniformSlot::new(self.constants.len() - 1)
     }
 
     fn constant(&mut self, what: &str, data: &[f32]) -> usize {
@@ -383,25 +384,26 @@ impl<'a> Compiler<'a> {
         self.constants.len() - 1
     }
 
-    /// Records a dispatch; `uniform` and `consts` index `self.constants`, `acts` (binding,
-    /// activation buffer, element count) index `self.bufs`.
-    fn step(
+    /// Records a dispatch of `pipeline` with its kernel's uniform `uniform`; `consts` index
+    /// `self.constants`, `acts` (binding, activation buffer, element count) index `self.bufs`.
+    fn step<U: Uniform>(
         &mut self,
         what: &str,
-        pipeline: Arc<wgpu::ComputePipeline>,
-        uniform: usize,
+        pipeline: KernelPipeline<U>,
+        uniform: UniformSlot<U>,
         consts: &[(u32, usize)],
         acts: &[(u32, usize, usize)],
         grid: (u32, u32, u32),
     ) -> Result<()> {
         let grid = check_grid(what, grid, self.max_dim)?;
-        let mut entries: Vec<Binding> = vec![(0, &self.constants[uniform], 0)];
+        let mut entries: Vec<Binding> = vec![(0, &self.constants[uniform.index], 0)];
         for &(binding, c) in consts {
             entries.push((binding, &self.constants[c], 0));
         }
         for &(binding, b, len) in acts {
             entries.push((binding, &self.bufs[b], len as u64 * 4));
         }
+        let pipeline = pipeline.pipeline;
         let layout = pipeline.get_bind_group_layout(0);
         let bind_group = self.ctx.scoped(&format!("bind group for {what}"), || {
             let e: Vec<wgpu::BindGroupEntry> = entries
@@ -448,9 +450,7 @@ impl<'a> Compiler<'a> {
         let (ob, oshape) = out;
         let len = numel(&oshape);
         let [_, c, h, w] = oshape;
-        let ew = |s: &Self, entry: &str| {
-            s.pipeline("elementwise", kernels::ELEMENTWISE, entry, &[("WG", wg)])
-        };
+        let ew = |s: &Self, entry: &str| s.pipeline::<kernels::Elementwise>(entry, &[("WG", wg)]);
         match &g.nodes[id].op {
             Op::Input { .. } => Ok(()),
             Op::Conv2d(conv) => self.conv2d(&g.nodes[id].name, what, conv, ins[0], out),
@@ -513,7 +513,7 @@ impl<'a> Compiler<'a> {
                     scale_h: sh,
                     scale_w: sw,
                 });
-                let p = self.pipeline("resize", kernels::RESIZE, "resize", &[("WG", wg)])?;
+                let p = self.pipeline::<kernels::Resize>("resize", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
@@ -529,8 +529,7 @@ impl<'a> Compiler<'a> {
                         out_chw: (c * hw) as u32,
                         offset: (offset * hw) as u32,
                     });
-                    let p =
-                        self.pipeline("concat", kernels::CONCAT, "concat_copy", &[("WG", wg)])?;
+                    let p = self.pipeline::<kernels::Concat>("concat_copy", &[("WG", wg)])?;
                     let grid = self.grid(ilen)?;
                     self.step(what, p, u, &[], &[(1, ib, ilen), (2, ob, len)], grid)?;
                     offset += ishape[1];
@@ -545,12 +544,7 @@ impl<'a> Compiler<'a> {
                     hw: (h * w) as u32,
                     _pad: 0,
                 });
-                let p = self.pipeline(
-                    "softmax",
-                    kernels::SOFTMAX,
-                    "softmax_channels",
-                    &[("WG", wg)],
-                )?;
+                let p = self.pipeline::<kernels::Softmax>("softmax_channels", &[("WG", wg)])?;
                 let grid = self.grid(n * h * w)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
             }
@@ -570,12 +564,7 @@ impl<'a> Compiler<'a> {
                     eps: ln.eps,
                 });
                 let k = self.constant("layer norm affine", &pairs);
-                let p = self.pipeline(
-                    "layer_norm",
-                    kernels::LAYER_NORM,
-                    "layer_norm",
-                    &[("WG", wg)],
-                )?;
+                let p = self.pipeline::<kernels::LayerNorm>("layer_norm", &[("WG", wg)])?;
                 let grid = self.grid(tokens)?;
                 self.step(
                     what,
@@ -593,7 +582,7 @@ impl<'a> Compiler<'a> {
                     _p1: 0,
                     _p2: 0,
                 });
-                let p = self.pipeline("gelu", kernels::GELU, "gelu", &[("WG", wg)])?;
+                let p = self.pipeline::<kernels::Gelu>("gelu", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 self.step(what, p, u, &[], &[(1, ins[0].0, len), (2, ob, len)], grid)
             }
@@ -615,9 +604,7 @@ impl<'a> Compiler<'a> {
                     scale,
                 });
                 let tk = kernels::attention_key_tile(d);
-                let p = self.pipeline(
-                    "attention",
-                    kernels::ATTENTION,
+                let p = self.pipeline::<kernels::Attention>(
                     "attention",
                     &[("WG", wg), ("D", d as u32), ("TK", tk)],
                 )?;
@@ -641,7 +628,7 @@ impl<'a> Compiler<'a> {
                     _p1: 0,
                     _p2: 0,
                 });
-                let p = self.pipeline("slice", kernels::SLICE, "slice_channels", &[("WG", wg)])?;
+                let p = self.pipeline::<kernels::Slice>("slice_channels", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
@@ -664,15 +651,15 @@ impl<'a> Compiler<'a> {
                     scale,
                     _pad: 0,
                 };
-                let src = kernels::CHANNEL_ATTENTION;
                 let u = self.uniform(&params(n * heads * d));
                 let p =
-                    self.pipeline("channel_attention", src, "channel_context", &[("WG", wg)])?;
+                    self.pipeline::<kernels::ChannelAttention>("channel_context", &[("WG", wg)])?;
                 let grid = self.grid(n * heads * d)?;
                 let acts = [(1, kvb, numel(&kvs)), (2, ctx, ctx_len)];
                 self.step(what, p, u, &[], &acts, grid)?;
                 let u = self.uniform(&params(len));
-                let p = self.pipeline("channel_attention", src, "channel_apply", &[("WG", wg)])?;
+                let p =
+                    self.pipeline::<kernels::ChannelAttention>("channel_apply", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(2, ctx, ctx_len), (3, ins[0].0, len), (4, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)?;
@@ -692,7 +679,7 @@ impl<'a> Compiler<'a> {
                     _pad0: 0,
                     _pad1: 0,
                 });
-                let p = self.pipeline("global_pool", kernels::GLOBAL_POOL, entry, &[("WG", wg)])?;
+                let p = self.pipeline::<kernels::GlobalPool>(entry, &[("WG", wg)])?;
                 // One workgroup per plane.
                 let grid = grid_1d(len as u64 * u64::from(wg), wg, self.max_dim)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
@@ -723,7 +710,7 @@ impl<'a> Compiler<'a> {
                     b_h,
                     b_w,
                 });
-                let p = self.pipeline("broadcast", kernels::BROADCAST, entry, &[("WG", wg)])?;
+                let p = self.pipeline::<kernels::Broadcast>(entry, &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [
                     (1, ins[0].0, numel(&ins[0].1)),
@@ -753,12 +740,7 @@ impl<'a> Compiler<'a> {
                     stride: stride as u32,
                     padding: padding as u32,
                 });
-                let p = self.pipeline(
-                    "max_pool2d",
-                    kernels::MAX_POOL2D,
-                    "max_pool2d",
-                    &[("WG", wg)],
-                )?;
+                let p = self.pipeline::<kernels::MaxPool2d>("max_pool2d", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
@@ -771,12 +753,7 @@ impl<'a> Compiler<'a> {
                     plane: (ih * iw) as u32,
                     _pad: 0,
                 });
-                let p = self.pipeline(
-                    "channel_max",
-                    kernels::CHANNEL_MAX,
-                    "channel_max",
-                    &[("WG", wg)],
-                )?;
+                let p = self.pipeline::<kernels::ChannelMax>("channel_max", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
@@ -793,12 +770,7 @@ impl<'a> Compiler<'a> {
                     top: top as u32,
                     _pad: 0,
                 });
-                let p = self.pipeline(
-                    "zero_pad2d",
-                    kernels::ZERO_PAD2D,
-                    "zero_pad2d",
-                    &[("WG", wg)],
-                )?;
+                let p = self.pipeline::<kernels::ZeroPad2d>("zero_pad2d", &[("WG", wg)])?;
                 let grid = self.grid(len)?;
                 let acts = [(1, ins[0].0, numel(&ins[0].1)), (2, ob, len)];
                 self.step(what, p, u, &[], &acts, grid)
@@ -838,11 +810,10 @@ impl<'a> Compiler<'a> {
             _p1: 0,
             _p2: 0,
         });
-        let src = kernels::SINKHORN;
         let wg = kernels::SINKHORN_WG;
         let consts = [("WG", wg), ("TX", kernels::SINKHORN_TX as u32)];
         let grid = grid_1d(len as u64, wg, self.max_dim)?;
-        let p = self.pipeline("sinkhorn", src, "couplings", &consts)?;
+        let p = self.pipeline::<kernels::Sinkhorn>("couplings", &consts)?;
         let acts = [
             (1, ab, numel(&sa)),
             (2, bb, numel(&sb)),
@@ -867,7 +838,7 @@ impl<'a> Compiler<'a> {
             .into_iter()
             .take(if ot.iterations > 0 { 2 } else { 0 })
         {
-            let p = self.pipeline("sinkhorn", src, entry, &consts)?;
+            let p = self.pipeline::<kernels::Sinkhorn>(entry, &consts)?;
             let acts = [(3, ob, len), (4, ub, ulen), (5, vb, vlen)];
             self.step(what, p, u, &[], &acts, grid)?;
         }
@@ -882,7 +853,7 @@ impl<'a> Compiler<'a> {
                 self.steps.push(repeat);
             }
         }
-        let p = self.pipeline("sinkhorn", src, "finish", &consts)?;
+        let p = self.pipeline::<kernels::Sinkhorn>("finish", &consts)?;
         let acts = [(3, ob, len), (4, ub, ulen), (5, vb, vlen)];
         self.step(what, p, u, &[], &acts, grid)?;
         // The potentials are dead once the last pass is recorded.
@@ -906,12 +877,8 @@ impl<'a> Compiler<'a> {
             alpha,
             ..ElementwiseParams::over(shape)
         });
-        let p = self.pipeline(
-            "elementwise",
-            kernels::ELEMENTWISE,
-            "activation",
-            &[("WG", self.backend.tiling.wg_1d)],
-        )?;
+        let p = self
+            .pipeline::<kernels::Elementwise>("activation", &[("WG", self.backend.tiling.wg_1d)])?;
         let grid = self.grid(len)?;
         self.step(what, p, u, &[], &[(1, src, len), (2, dst, len)], grid)
     }
@@ -961,20 +928,14 @@ impl<'a> Compiler<'a> {
         let (wk, pipeline, grid) = match path {
             ConvPath::Generic => {
                 let wk = self.constant(&format!("{what} weight"), conv.weight.data());
-                let p = self.pipeline(
-                    "conv2d_generic",
-                    kernels::CONV_GENERIC,
-                    "conv2d_generic",
-                    &[("WG", t.wg_1d)],
-                )?;
+                let p =
+                    self.pipeline::<kernels::ConvGeneric>("conv2d_generic", &[("WG", t.wg_1d)])?;
                 (wk, p, self.grid(n * oc * oh * ow)?)
             }
             ConvPath::Dense => {
                 let wt = relayout_oc_last(conv, t.dense_ocb as usize);
                 let wk = self.constant(&format!("{what} weight"), &wt);
-                let p = self.pipeline(
-                    "conv2d_dense",
-                    kernels::CONV_DENSE,
+                let p = self.pipeline::<kernels::ConvDense>(
                     "conv2d_dense",
                     &[
                         ("OCB", t.dense_ocb),
@@ -995,9 +956,7 @@ impl<'a> Compiler<'a> {
             ConvPath::Pointwise => {
                 let wt = relayout_oc_last(conv, t.pw_ocb as usize);
                 let wk = self.constant(&format!("{what} weight"), &wt);
-                let p = self.pipeline(
-                    "conv2d_pointwise",
-                    kernels::CONV_POINTWISE,
+                let p = self.pipeline::<kernels::ConvPointwise>(
                     "conv2d_pointwise",
                     &[("OCB", t.pw_ocb), ("PB", t.pw_pb), ("WG", t.pw_wg)],
                 )?;
@@ -1009,9 +968,7 @@ impl<'a> Compiler<'a> {
             }
             ConvPath::Depthwise => {
                 let wk = self.constant(&format!("{what} weight"), conv.weight.data());
-                let p = self.pipeline(
-                    "conv2d_depthwise",
-                    kernels::CONV_DEPTHWISE,
+                let p = self.pipeline::<kernels::ConvDepthwise>(
                     "conv2d_depthwise",
                     &[
                         ("XB", t.dw_xb),
@@ -1050,9 +1007,7 @@ impl<'a> Compiler<'a> {
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let wk = self.constant(&format!("{what} weight"), conv.weight.data());
-        let p = self.pipeline(
-            "conv_transpose2d",
-            kernels::CONV_TRANSPOSE,
+        let p = self.pipeline::<kernels::ConvTranspose>(
             "conv_transpose2d",
             &[("WG", self.backend.tiling.wg_1d)],
         )?;
