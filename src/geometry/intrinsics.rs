@@ -208,14 +208,13 @@ mod tests {
     fn k_and_its_inverse_compose_to_the_identity() {
         let k = strongly_distorted();
         let (a, b) = (k.k(), k.k_inv());
-        for i in 0..3 {
-            for j in 0..3 {
-                let v: f64 = (0..3).map(|m| a[i][m] * b[m][j]).sum();
-                assert!(
-                    (v - f64::from(u8::from(i == j))).abs() < 1e-12,
-                    "[{i}][{j}] = {v}"
-                );
-            }
+        let product = |i: usize, j: usize| (0..3).map(|m| a[i][m] * b[m][j]).sum::<f64>();
+        for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
+            let v = product(i, j);
+            assert!(
+                (v - f64::from(u8::from(i == j))).abs() < 1e-12,
+                "[{i}][{j}] = {v}"
+            );
         }
     }
 

@@ -215,6 +215,9 @@ struct HeadInputs {
     dout: Vec<f32>,
 }
 
+/// One head's token-major gradients `(dq [l, d], dk [s, d], dv [s, d])`.
+type HeadGrads = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 /// The shared frame of both attention backwards: per (image, head) in parallel, gathers the
 /// head's [`HeadInputs`], lets `grad` compute its token-major `(dq [l, d], dk [s, d],
 /// dv [s, d])`, and scatters them into `(∂L/∂q, ∂L/∂kv)` of the query and packed key/value
@@ -224,7 +227,7 @@ fn per_head_backward(
     kv: &Tensor,
     heads: usize,
     dout: &Tensor,
-    grad: impl Fn(&Heads, HeadInputs) -> (Vec<f32>, Vec<f32>, Vec<f32>) + Sync + Send,
+    grad: impl Fn(&Heads, HeadInputs) -> HeadGrads + Sync + Send,
 ) -> (Tensor, Tensor) {
     let hs = Heads::new(q.shape(), kv.shape(), heads);
     let parts = hs.map(|b, hd| {
@@ -238,7 +241,7 @@ fn per_head_backward(
     });
     let mut dq = Tensor::zeros(q.shape());
     let mut dkv = Tensor::zeros(kv.shape());
-    let blocks = |pick: fn(&(Vec<f32>, Vec<f32>, Vec<f32>)) -> &Vec<f32>| -> Vec<&[f32]> {
+    let blocks = |pick: fn(&HeadGrads) -> &Vec<f32>| -> Vec<&[f32]> {
         parts.iter().map(|p| pick(p).as_slice()).collect()
     };
     hs.scatter_queries(&blocks(|p| &p.0), dq.data_mut());

@@ -85,13 +85,13 @@ pub(crate) struct KernelPipeline<U> {
     uniform: PhantomData<fn() -> U>,
 }
 
-impl<U: Uniform> KernelPipeline<U> {
-    /// Tags a pipeline compiled from a kernel whose uniform is `U`.
-    pub(crate) fn new<K: Kernel<Uniform = U>>(pipeline: Arc<wgpu::ComputePipeline>) -> Self {
-        KernelPipeline {
-            pipeline,
-            uniform: PhantomData,
-        }
+/// Tags a pipeline compiled from kernel `K` with `K`'s uniform struct.
+pub(crate) fn pipeline_of<K: Kernel>(
+    pipeline: Arc<wgpu::ComputePipeline>,
+) -> KernelPipeline<K::Uniform> {
+    KernelPipeline {
+        pipeline,
+        uniform: PhantomData,
     }
 }
 

@@ -3,7 +3,7 @@
 //! graph, and a readback of the outputs only.
 
 use super::context::GpuContext;
-use super::kernel::{Kernel, KernelPipeline, UniformSlot};
+use super::kernel::{pipeline_of, Kernel, KernelPipeline, UniformSlot};
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
 use super::uniforms::*;
 use crate::backend::cpu::gating::broadcast_strides;
@@ -365,7 +365,7 @@ impl<'a> Compiler<'a> {
         let key = format!("{name}[{}]", key.join(","));
         let src = specialise(name, K::SOURCE, values)?;
         let pipeline = self.ctx.audited_pipeline(&key, &src, entry)?;
-        Ok(KernelPipeline::new::<K>(pipeline))
+        Ok(pipeline_of::<K>(pipeline))
     }
 
     fn uniform<U: Uniform>(&mut self, params: &U) -> UniformSlot<U> {
