@@ -2,7 +2,7 @@
 //! discriminator `D` (whose first four layers are ToolNet-C's extractor 𝔽,
 //! [`crate::nn::models::dcgan`]) trained against each other on unlabelled frames.
 //!
-//! Eq. (1), `min_G max_D E_I[log D(I)] + E_z[log(1 − D(G(z)))]`, alternating per mini-batch as
+//! eq. (1), `min_G max_D E_I[log D(I)] + E_z[log(1 − D(G(z)))]`, alternating per mini-batch as
 //! [17] does:
 //! * **D step**: ascend eq. (1), i.e. minimise the binary cross-entropy of D's logit against 1
 //!   on a batch of real frames plus against 0 on a batch of generated ones (`G` fixed);
