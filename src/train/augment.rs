@@ -1,7 +1,8 @@
 //! Seeded geometric augmentation applied identically to every tensor of a sample: horizontal
 //! flip, scale and rotation (seed 000 §VI.C, feature learning) and the random affine of seed
 //! 001 §4.2 (scale, rotation, shear, translation). Images are resampled bilinearly, masks with
-//! nearest neighbour; pixels mapped from outside the frame take the value 0.
+//! nearest neighbour; pixels mapped from outside the frame take the value 0. Optionally, modality
+//! dropout blanks one sensor's channels of a sample ([`ModalityDropout`]).
 
 use crate::bilinear::sample_zero_padded;
 use crate::tensor::Tensor;
@@ -21,6 +22,22 @@ pub struct AugmentConfig {
     pub shear_deg: f32,
     /// Translation as a fraction of the size, uniformly in `[−translate, translate]`.
     pub translate: f32,
+    /// Blanks one sensor's channels of some samples (`None`: never; the seeds' recipes).
+    #[serde(default)]
+    pub modality_dropout: Option<ModalityDropout>,
+}
+
+/// Modality dropout (Neverova et al., "ModDrop", 2015): with probability `prob` a sample's
+/// channels `channels.0..channels.1` of graph input `input` are set to 0, as if that sensor
+/// had failed, so a fusion model also learns to segment from the other sensor alone.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModalityDropout {
+    /// Probability per sample, in [0, 1].
+    pub prob: f32,
+    /// Graph input holding the sensor.
+    pub input: usize,
+    /// Channel range `[start, end)` of the sensor in that input.
+    pub channels: (usize, usize),
 }
 
 impl AugmentConfig {
@@ -32,6 +49,7 @@ impl AugmentConfig {
             rotate_deg: 10.0,
             shear_deg: 0.0,
             translate: 0.0,
+            modality_dropout: None,
         }
     }
     /// Seed 001: horizontal flip + Albumentations-style random affine.
@@ -42,6 +60,7 @@ impl AugmentConfig {
             rotate_deg: 10.0,
             shear_deg: 5.0,
             translate: 0.05,
+            modality_dropout: None,
         }
     }
     /// No augmentation (seed 000's segmentor training).
@@ -52,6 +71,7 @@ impl AugmentConfig {
             rotate_deg: 0.0,
             shear_deg: 0.0,
             translate: 0.0,
+            modality_dropout: None,
         }
     }
 }

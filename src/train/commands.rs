@@ -252,6 +252,8 @@ pub struct WnetJob {
     pub batch: usize,
     /// Learning rate (seed: 5e-4).
     pub lr: f32,
+    /// Probability of blanking a sample's RGB ([`wnet::rgb_dropout`]; 0 in the seed's recipe).
+    pub modality_dropout: f32,
     /// Seed.
     pub seed: u64,
 }
@@ -307,7 +309,7 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         widths: Some(widths.clone()),
         seed: job.seed,
     })?;
-    let cfg = wnet::config(
+    let mut cfg = wnet::config(
         kind,
         job.epochs,
         job.batch,
@@ -315,6 +317,7 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         wnet::scaled_milestones(job.epochs),
         job.seed,
     );
+    cfg.augment.modality_dropout = wnet::rgb_dropout(kind, job.modality_dropout)?;
     let outcome = super::fit::fit(graph, &train, Some(&val), &cfg, &o.io)?;
     let mut best = outcome.best.clone();
     let test_metric = if test.is_empty() {

@@ -4,7 +4,7 @@
 use super::augment::{AugmentConfig, Transform};
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
-use rand::RngCore;
+use rand::{Rng, RngCore};
 
 /// One training example.
 #[derive(Clone, Debug, PartialEq)]
@@ -97,13 +97,24 @@ impl Dataset {
         let mut augment = augment;
         for &i in idx {
             let s = &self.samples[i];
-            let t = match augment.as_mut() {
-                Some((cfg, rng)) => Transform::random(cfg, w, h, &mut **rng),
-                None => Transform::identity(),
+            let (t, blank) = match augment.as_mut() {
+                Some((cfg, rng)) => {
+                    let t = Transform::random(cfg, w, h, &mut **rng);
+                    // Drawn after the transform, and only when configured, so the seeds'
+                    // recipes keep their random streams.
+                    let blank = cfg
+                        .modality_dropout
+                        .filter(|md| md.prob > 0.0 && rng.random::<f32>() < md.prob);
+                    (t, blank)
+                }
+                None => (Transform::identity(), None),
             };
             let mut moved = Vec::with_capacity(s.inputs.len());
             for (k, x) in s.inputs.iter().enumerate() {
-                let y = t.apply(x, true);
+                let mut y = t.apply(x, true);
+                if let Some(md) = blank.filter(|md| md.input == k) {
+                    y.data_mut()[md.channels.0 * h * w..md.channels.1 * h * w].fill(0.0);
+                }
                 inputs[k].extend_from_slice(y.data());
                 moved.push(y);
             }
@@ -176,6 +187,62 @@ mod tests {
             target: Tensor::zeros([1, 1, h, w]),
             group,
         }
+    }
+
+    /// Modality dropout blanks exactly the configured channels of the configured input, for
+    /// about `prob` of the samples, and leaves the rest of the batch as without it.
+    #[test]
+    fn modality_dropout_blanks_one_sensor_of_some_samples() {
+        use crate::train::augment::{AugmentConfig, ModalityDropout};
+        use rand::SeedableRng;
+        let (h, w) = (5, 7);
+        let samples: Vec<Sample> = (0..200)
+            .map(|i| Sample {
+                inputs: vec![
+                    Tensor::random([1, 1, h, w], 2 * i, 0.5, 1.0),
+                    Tensor::random([1, 4, h, w], 2 * i + 1, 0.5, 1.0),
+                ],
+                target: Tensor::zeros([1, 1, h, w]),
+                group: 0,
+            })
+            .collect();
+        let d = Dataset::new("two sensors", samples, true).unwrap();
+        let idx: Vec<usize> = (0..200).collect();
+        let plain = AugmentConfig::none();
+        let dropping = AugmentConfig {
+            modality_dropout: Some(ModalityDropout {
+                prob: 0.3,
+                input: 1,
+                channels: (0, 3),
+            }),
+            ..plain
+        };
+        let rng = || rand::rngs::StdRng::seed_from_u64(5);
+        let (want, _) = d.batch(&idx, Some((&plain, &mut rng())));
+        let (got, _) = d.batch(&idx, Some((&dropping, &mut rng())));
+        assert_eq!(got[0], want[0], "the thermal input is never touched");
+        let plane = h * w;
+        let mut blanked = 0;
+        for (g, x) in got[1]
+            .data()
+            .chunks(4 * plane)
+            .zip(want[1].data().chunks(4 * plane))
+        {
+            assert_eq!(
+                g[3 * plane..],
+                x[3 * plane..],
+                "channel 3 is not in the range"
+            );
+            if g[..3 * plane].iter().all(|&v| v == 0.0) {
+                blanked += 1;
+            } else {
+                assert_eq!(g[..3 * plane], x[..3 * plane]);
+            }
+        }
+        assert!(
+            (40..80).contains(&blanked),
+            "{blanked} of 200 blanked at p = 0.3"
+        );
     }
 
     /// An auto-encoder batch (target = input) gets the same augmented images as target and

@@ -3,12 +3,12 @@
 //! train/validation split by whole trips. The single-modality baselines (UNet-S thermal,
 //! UNet-S3 RGB, UNet-S4 four-channel input fusion) train the same way.
 
-use super::augment::AugmentConfig;
+use super::augment::{AugmentConfig, ModalityDropout};
 use super::data::{Dataset, Sample};
 use super::fit::{FitConfig, Objective, OutputLoss};
 use super::optim::{MultiStepLr, OptimizerKind};
 use crate::detect::rgbt_input::RgbtTensors;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::nn::models::ModelKind;
 use crate::tensor::Tensor;
 
@@ -33,6 +33,36 @@ pub struct AlignedPair {
 /// UNet-S4 / LNSeg-S4 R, G, B, thermal, LNSeg-ORI raw thermal).
 pub fn model_inputs(kind: ModelKind, p: &AlignedPair) -> Result<Vec<Tensor>> {
     crate::detect::rgbt_input::model_inputs(kind, &p.inputs)
+}
+
+/// Modality dropout of the RGB sensor for `kind` with probability `prob` (0: none, the seed's
+/// recipe): input `rgb` of the two-stream models, channels R, G, B of the four-channel ones.
+/// Models without both sensors are an error for `prob > 0`.
+pub fn rgb_dropout(kind: ModelKind, prob: f32) -> Result<Option<ModalityDropout>> {
+    if !(0.0..=1.0).contains(&prob) {
+        return Err(Error::Invalid(format!(
+            "--modality-dropout must be in [0, 1], got {prob}"
+        )));
+    }
+    if prob == 0.0 {
+        return Ok(None);
+    }
+    let names = kind.input_names();
+    let (input, channels) = match names {
+        ["thermal", "rgb"] => (1, (0, 3)),
+        ["rgbt"] => (0, (0, 3)),
+        other => {
+            return Err(Error::Invalid(format!(
+                "--modality-dropout: {} has inputs {other:?}, not both sensors",
+                kind.name()
+            )))
+        }
+    };
+    Ok(Some(ModalityDropout {
+        prob,
+        input,
+        channels,
+    }))
 }
 
 /// A data set of `kind`'s inputs from aligned pairs, grouped by trip.
@@ -131,6 +161,23 @@ pub fn scaled_milestones(epochs: usize) -> Vec<usize> {
 mod tests {
     use super::*;
     use crate::nn::models::ModelConfig;
+
+    #[test]
+    fn rgb_dropout_targets_the_rgb_sensor_of_fusion_models_only() {
+        let two = rgb_dropout(ModelKind::WNetS, 0.2).unwrap().unwrap();
+        assert_eq!((two.input, two.channels, two.prob), (1, (0, 3), 0.2));
+        let four = rgb_dropout(ModelKind::UNetS4, 0.2).unwrap().unwrap();
+        assert_eq!((four.input, four.channels), (0, (0, 3)));
+        assert_eq!(rgb_dropout(ModelKind::UNetS, 0.0).unwrap(), None);
+        for (kind, p) in [
+            (ModelKind::UNetS, 0.2),
+            (ModelKind::UNetS3, 0.2),
+            (ModelKind::WNetS, 1.5),
+        ] {
+            let e = rgb_dropout(kind, p).unwrap_err().to_string();
+            assert!(e.contains("--modality-dropout"), "{e}");
+        }
+    }
 
     #[test]
     fn wnet_s2l_weighs_its_auxiliary_output_by_0_2() {

@@ -159,6 +159,10 @@ struct WnetArgs {
     /// Learning rate (seed 001: 5e-4).
     #[arg(long, default_value_t = 5e-4)]
     lr: f32,
+    /// Probability of blanking a training sample's RGB (modality dropout), so a fusion model
+    /// also learns to segment from thermal alone; 0 is the seed's recipe.
+    #[arg(long, default_value_t = 0.0)]
+    modality_dropout: f32,
 }
 
 pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -280,6 +284,7 @@ pub fn run(args: Args) -> Result<()> {
                 epochs: a.epochs,
                 batch: a.batch,
                 lr: a.lr,
+                modality_dropout: a.modality_dropout,
                 seed: a.common.seed,
             };
             (commands::run_wnet(&job, &o)?, a.common.json)
