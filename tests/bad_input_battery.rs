@@ -50,6 +50,31 @@ macro_rules! args {
     ($($a:expr),* $(,)?) => { vec![$(arg(&$a)),*] };
 }
 
+/// `detect` on `backend` over `pairs` with the usual test settings (50 correspondences suffice).
+fn detect_args(
+    backend: &str,
+    pairs: &Path,
+    calib: &Path,
+    weights: &Path,
+    out: &Path,
+) -> Vec<String> {
+    args![
+        "detect",
+        "--backend",
+        backend,
+        "--pairs",
+        pairs,
+        "--calib",
+        calib,
+        "--weights",
+        weights,
+        "--min-correspondences",
+        "50",
+        "--out",
+        out
+    ]
+}
+
 /// `base` followed by `extra`; a `--backend` in `extra` replaces the one in `base`.
 fn with_extra(mut base: Vec<String>, extra: &[&str]) -> Vec<String> {
     if extra.contains(&"--backend") {
@@ -732,21 +757,7 @@ fn gpu_backend_refuses_bad_weights_inputs_and_maps() {
     .enumerate()
     {
         let out = d.join(format!("detect{k}"));
-        let a = args![
-            "detect",
-            "--backend",
-            "gpu",
-            "--pairs",
-            pairs,
-            "--calib",
-            calib,
-            "--weights",
-            w,
-            "--min-correspondences",
-            "50",
-            "--out",
-            out
-        ];
+        let a = detect_args("gpu", &pairs, &calib, w, &out);
         cases.push(case(with_extra(a, extra), want).absent(&out.join("detections.json")));
     }
     assert_eq!(check_all(&d, cases), 12);
@@ -833,21 +844,7 @@ fn detect_refuses_bad_pairs_calibrations_weights_and_flags() {
     let detect = |pairs: &Path, calib: &Path, w: &Path, extra: &[&str], want: &[&str]| {
         runs.set(runs.get() + 1);
         let out = d.join(format!("out{}", runs.get()));
-        let a = args![
-            "detect",
-            "--backend",
-            "cpu",
-            "--pairs",
-            pairs,
-            "--calib",
-            calib,
-            "--weights",
-            w,
-            "--min-correspondences",
-            "50",
-            "--out",
-            out
-        ];
+        let a = detect_args("cpu", pairs, calib, w, &out);
         case(with_extra(a, extra), want).absent(&out.join("detections.json"))
     };
     let cases = vec![

@@ -18,6 +18,7 @@ use fusionseg::{Shape, Tensor};
 
 mod common;
 use common::backends::Tolerance;
+use common::reference::conv2d_ref;
 use common::{assert_gpu_matches_cpu, gpu};
 
 /// `(input shape, out channels, groups, kernel, stride, padding, dilation, activation)`:
@@ -56,46 +57,6 @@ fn conv_of(case: &Case, seed: u64) -> Conv2d {
         activation,
         dilation,
     }
-}
-
-/// `y[n, o, oy, ox] = act(b[o] + Σ w[o, c, ky, kx]·x[n, g·icg + c, oy·s + ky·d − p, ox·s +
-/// kx·d − p])`, zero outside the image, in f64 with nested loops.
-fn conv_ref(x: &Tensor, c: &Conv2d) -> (Shape, Vec<f64>) {
-    let [n, ic, h, w] = x.shape();
-    let [oc, icg, kh, kw] = c.weight.shape();
-    let (s, p, d) = (c.stride, c.padding as isize, c.dilation);
-    let side = |len: usize, k: usize| (len + 2 * c.padding - (k - 1) * d - 1) / s + 1;
-    let (oh, ow) = (side(h, kh), side(w, kw));
-    let ocg = oc / c.groups;
-    let mut out = Vec::new();
-    for b in 0..n {
-        for o in 0..oc {
-            let g = o / ocg;
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let mut acc = c.bias.as_ref().map_or(0.0, |v| v[o] as f64);
-                    for cl in 0..icg {
-                        let ci = g * icg + cl;
-                        for ky in 0..kh {
-                            for kx in 0..kw {
-                                let iy = (oy * s + ky * d) as isize - p;
-                                let ix = (ox * s + kx * d) as isize - p;
-                                if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
-                                    continue;
-                                }
-                                let xv =
-                                    x.data()[((b * ic + ci) * h + iy as usize) * w + ix as usize];
-                                let wv = c.weight.data()[((o * icg + cl) * kh + ky) * kw + kx];
-                                acc += xv as f64 * wv as f64;
-                            }
-                        }
-                    }
-                    out.push(c.activation.apply(acc as f32) as f64);
-                }
-            }
-        }
-    }
-    ([n, oc, oh, ow], out)
 }
 
 /// PyTorch's align-corners bilinear resize in f64: `src = dst·(in − 1)/(out − 1)` per axis.
@@ -151,7 +112,7 @@ fn dilated_conv_matches_f64_reference_on_the_cpu() {
     for (k, case) in CASES.iter().enumerate() {
         let x = Tensor::random(case.0, 10 + k as u64, -1.0, 1.0);
         let c = conv_of(case, 100 + k as u64);
-        let (os, want) = conv_ref(&x, &c);
+        let (os, want) = conv2d_ref(&x, &c);
         let what = format!("dilated conv case {k} {:?} d {}", case.0, c.dilation);
         Tolerance::CPU.check_f64(&what, &ops::conv2d(&x, &c).unwrap(), os, &want);
         // The compiled plan takes the same route (with its own scratch and fusion passes).

@@ -16,6 +16,8 @@ use std::sync::OnceLock;
 #[allow(dead_code)] // a test binary with no per-backend cases leaves it unused
 #[macro_use]
 pub mod backends;
+#[allow(dead_code)] // only the per-op test files use the references
+pub mod reference;
 #[allow(dead_code)] // only the likelihood tests build scenes
 pub mod scenes;
 
