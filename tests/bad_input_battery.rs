@@ -50,6 +50,32 @@ macro_rules! args {
     ($($a:expr),* $(,)?) => { vec![$(arg(&$a)),*] };
 }
 
+/// `track` on `backend` from precomputed confidence `maps`.
+fn track_args(
+    backend: &str,
+    cam: &Path,
+    ins: &Path,
+    poses: &Path,
+    maps: &Path,
+    out: &Path,
+) -> Vec<String> {
+    args![
+        "track",
+        "--backend",
+        backend,
+        "--camera",
+        cam,
+        "--instrument",
+        ins,
+        "--poses",
+        poses,
+        "--confidence",
+        maps,
+        "--out",
+        out
+    ]
+}
+
 /// `detect` on `backend` over `pairs` with the usual test settings (50 correspondences suffice).
 fn detect_args(
     backend: &str,
@@ -552,21 +578,7 @@ fn track_refuses_bad_flags_cameras_poses_and_maps() {
     let out = d.join("out");
     let results = out.join("results.json");
     let track = |cam: &Path, poses: &Path, maps: &Path, extra: &[&str], want: &[&str]| {
-        let a = args![
-            "track",
-            "--backend",
-            "cpu",
-            "--camera",
-            cam,
-            "--instrument",
-            ins,
-            "--poses",
-            poses,
-            "--confidence",
-            maps,
-            "--out",
-            out
-        ];
+        let a = track_args("cpu", cam, &ins, poses, maps, &out);
         case(with_extra(a, extra), want).absent(&results)
     };
     let flags = |extra: &[&str], want: &[&str]| track(&cam, &poses, &conf, extra, want);
@@ -719,21 +731,7 @@ fn gpu_backend_refuses_bad_weights_inputs_and_maps() {
         (&nan_maps, &["nan_maps", "non-finite"][..]),
         (&small_maps, &["frame 0", "16"][..]),
     ] {
-        let a = args![
-            "track",
-            "--backend",
-            "gpu",
-            "--camera",
-            cam,
-            "--instrument",
-            ins,
-            "--poses",
-            poses,
-            "--confidence",
-            maps,
-            "--out",
-            track_out
-        ];
+        let a = track_args("gpu", &cam, &ins, &poses, maps, &track_out);
         cases.push(case(a, want).absent(&track_out.join("results.json")));
     }
 
