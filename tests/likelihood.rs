@@ -42,3 +42,26 @@ fn fast_agrees_with_literal_on_random_poses_and_odd_sizes() {
         "only {checked_nonempty} non-empty silhouettes checked"
     );
 }
+
+/// The particle path (`ParticleScene::likelihoods`: the hull hinted by the kinematic pose's
+/// hull, reused buffers) gives bit for bit the scores of the plain path (`silhouette` → spans →
+/// terms) on many particles, near the pose and far from it, including poses cut by the near
+/// plane.
+#[test]
+fn particle_path_equals_the_plain_path_bit_for_bit() {
+    let grid = Instrument::debrider().surface_grid();
+    for (seed, (w, h)) in [(5u64, (161u32, 119u32)), (6, (97, 83)), (7, (160, 120))] {
+        let (cam, pose, map) = random_likelihood_scene(seed, w, h);
+        let map = ConfidenceMap::new(w, h, &map, "random").unwrap();
+        let posed = PosedInstrument::new(&grid, &pose);
+        let scene = ParticleScene::new(cam.clone(), posed, &map, 25).unwrap();
+        let mut offsets = random_offsets(seed + 200, 300);
+        offsets.extend(random_offsets(seed + 300, 100).iter().map(|e| *e * 0.1));
+        offsets.extend(random_offsets(seed + 400, 50).iter().map(|e| *e * 6.0));
+        let fast = scene.likelihoods(&offsets);
+        for (e, got) in offsets.iter().zip(&fast) {
+            let want = scene.context.terms(&scene.spans(*e)).likelihood();
+            assert_eq!(got.to_bits(), want.to_bits(), "{w}×{h} e={e:?}");
+        }
+    }
+}

@@ -8,7 +8,7 @@
 //! under distortion; the error is far below a pixel at the seed's image sizes).
 
 use super::camera::Camera;
-use super::hull::convex_hull;
+use super::hull::{convex_hull_into, HullHint, HullScratch};
 use super::instrument::SurfaceGrid;
 use super::pose::RigidTransform;
 use super::raster::RowSpans;
@@ -38,6 +38,8 @@ impl Silhouette {
 #[derive(Clone, Debug)]
 pub struct PosedInstrument {
     rings: Vec<Vec<DVec3>>,
+    /// Every ring point, ring after ring (the order of [`PosedInstrument::hull_hint`]).
+    points: Vec<DVec3>,
     /// Smallest depth of any ring point: offsets with `min_z + offset.z ≥ near` cut nothing.
     min_z: f64,
 }
@@ -60,7 +62,12 @@ impl PosedInstrument {
             .flatten()
             .map(|p| p.z)
             .fold(f64::INFINITY, f64::min);
-        Self { rings, min_z }
+        let points = rings.iter().flatten().copied().collect();
+        Self {
+            rings,
+            points,
+            min_z,
+        }
     }
 
     /// Whether any part of the solid lies at or beyond the near plane after shifting by `offset`.
@@ -73,16 +80,41 @@ impl PosedInstrument {
 
     /// The silhouette of the instrument translated by `offset` (camera frame, mm).
     pub fn silhouette(&self, camera: &Camera, offset: DVec3) -> Silhouette {
+        let mut scratch = SilhouetteScratch::default();
+        let outline = self.outline_into(camera, offset, None, &mut scratch);
+        Silhouette {
+            polygon: outline.polygon.to_vec(),
+            in_front: outline.in_front,
+            clipped: outline.clipped,
+        }
+    }
+
+    /// The hull hint of the ring points projected at `offset`, for
+    /// [`PosedInstrument::outline_into`] at nearby offsets.
+    pub fn hull_hint(&self, camera: &Camera, offset: DVec3) -> HullHint {
+        let mut pts = Vec::new();
+        self.project_all(camera, offset, &mut pts);
+        HullHint::new(&pts)
+    }
+
+    /// [`PosedInstrument::silhouette`] into reused buffers. `hint` is an optional
+    /// [`PosedInstrument::hull_hint`] at a nearby offset; it speeds up the hull of an unclipped
+    /// solid and never changes it.
+    pub fn outline_into<'s>(
+        &self,
+        camera: &Camera,
+        offset: DVec3,
+        hint: Option<&HullHint>,
+        scratch: &'s mut SilhouetteScratch,
+    ) -> Outline<'s> {
         let near = camera.near_mm;
-        let mut pts: Vec<DVec2> = Vec::with_capacity(self.rings.len() * self.rings[0].len() + 8);
+        let SilhouetteScratch { points: pts, hull } = scratch;
+        pts.clear();
         if self.min_z + offset.z >= near {
             // Wholly in front of the near plane: no segment crosses it, every point projects.
-            pts.extend(self.rings.iter().flatten().map(|&p| {
-                let a = p + offset;
-                camera.normalised_to_pixel(DVec2::new(a.x / a.z, a.y / a.z))
-            }));
-            return Silhouette {
-                polygon: convex_hull(&pts),
+            self.project_all(camera, offset, pts);
+            return Outline {
+                polygon: convex_hull_into(pts, hint, hull),
                 in_front: true,
                 clipped: false,
             };
@@ -111,25 +143,66 @@ impl PosedInstrument {
                         pts.push(camera.normalised_to_pixel(DVec2::new(a.x / a.z, a.y / a.z)));
                     }
                     if n > 1 {
-                        cut(a, ring[(j + 1) % n] + offset, &mut pts, &mut clipped);
+                        cut(a, ring[(j + 1) % n] + offset, pts, &mut clipped);
                     }
                 }
                 if let Some(r) = next {
-                    cut(a, r[j.min(r.len() - 1)] + offset, &mut pts, &mut clipped);
+                    cut(a, r[j.min(r.len() - 1)] + offset, pts, &mut clipped);
                 }
             }
         }
         let polygon = if in_front {
-            convex_hull(&pts)
+            convex_hull_into(pts, None, hull)
         } else {
-            Vec::new()
+            &[]
         };
-        Silhouette {
+        Outline {
             polygon,
             in_front,
             clipped,
         }
     }
+
+    /// Every ring point shifted by `offset`, projected (in ring order), into `out`.
+    fn project_all(&self, camera: &Camera, offset: DVec3, out: &mut Vec<DVec2>) {
+        out.clear();
+        let shifted = |p: &DVec3| {
+            let a = *p + offset;
+            DVec2::new(a.x / a.z, a.y / a.z)
+        };
+        if camera.distortion.is_none() {
+            // `normalised_to_pixel` without distortion, in a loop the compiler vectorises.
+            let (f, c) = (
+                DVec2::new(camera.fx, camera.fy),
+                DVec2::new(camera.cx, camera.cy),
+            );
+            out.extend(self.points.iter().map(|p| f * shifted(p) + c));
+        } else {
+            out.extend(
+                self.points
+                    .iter()
+                    .map(|p| camera.normalised_to_pixel(shifted(p))),
+            );
+        }
+    }
+}
+
+/// Reusable buffers of [`PosedInstrument::outline_into`].
+#[derive(Clone, Debug, Default)]
+pub struct SilhouetteScratch {
+    points: Vec<DVec2>,
+    hull: HullScratch,
+}
+
+/// A silhouette borrowed from a [`SilhouetteScratch`].
+#[derive(Clone, Copy, Debug)]
+pub struct Outline<'s> {
+    /// Convex outline in pixel coordinates (may extend beyond the image).
+    pub polygon: &'s [DVec2],
+    /// True when some of the solid lies in front of the near plane.
+    pub in_front: bool,
+    /// True when the near plane cut the solid.
+    pub clipped: bool,
 }
 
 /// Convenience: the silhouette of `grid` at pose ᶜT_I shifted by `offset`.

@@ -66,24 +66,31 @@ impl RowSpans {
     /// Rasterises a convex polygon (any orientation), clipped to the image.
     pub fn from_convex_polygon(poly: &[DVec2], width: u32, height: u32) -> Self {
         let mut out = Self::empty(width, height);
+        out.fill_convex_polygon(poly);
+        out
+    }
+
+    /// [`RowSpans::from_convex_polygon`] in place (same size; no allocation).
+    pub fn fill_convex_polygon(&mut self, poly: &[DVec2]) {
         let n = poly.len();
         if n < 3 {
-            return out;
+            self.spans.fill((0, 0));
+            return;
         }
         // Edge by edge (O(edges + rows)): each edge crosses the rows y with min y ≤ y < max y
         // at the x of [`convex_crossings`]; ⌈·⌉ and the clamp are monotone, so the span ends are
         // the min / max of the clamped ⌈x⌉ of the crossings.
-        let (w, h) = (width as f64, height as f64);
-        let mut spans = vec![(i32::MAX, i32::MIN); height as usize];
+        let (w, h) = (self.width as f64, self.height as f64);
+        self.spans.fill((i32::MAX, i32::MIN));
         for i in 0..n {
             let (a, b) = (poly[i], poly[(i + 1) % n]);
             let (p, q) = if a.y <= b.y { (a, b) } else { (b, a) };
             if p.y.is_nan() || q.y.is_nan() {
                 continue;
             }
-            let y0 = p.y.ceil().max(0.0) as usize;
-            let y1 = q.y.ceil().min(h) as usize;
-            for (y, span) in spans.iter_mut().enumerate().take(y1).skip(y0) {
+            let y0 = ceil_clamped(p.y, h) as usize;
+            let y1 = ceil_clamped(q.y, h) as usize;
+            for (y, span) in self.spans.iter_mut().enumerate().take(y1).skip(y0) {
                 let x = p.x + (y as f64 - p.y) * (q.x - p.x) / (q.y - p.y);
                 if x.is_nan() {
                     continue;
@@ -93,12 +100,11 @@ impl RowSpans {
                 span.1 = span.1.max(c);
             }
         }
-        for (dst, (s, e)) in out.spans.iter_mut().zip(spans) {
-            if e > s {
-                *dst = (s, e);
+        for span in &mut self.spans {
+            if span.1 <= span.0 {
+                *span = (0, 0);
             }
         }
-        out
     }
 
     /// Row-wise intersection with another span set of the same size (e.g. M_c).

@@ -23,7 +23,8 @@
 //!   equals the definition on every polygon. Masked sums come from per-row prefix sums.
 
 use crate::error::{Error, Result};
-use crate::geometry::projection::PosedInstrument;
+use crate::geometry::hull::HullHint;
+use crate::geometry::projection::{PosedInstrument, SilhouetteScratch};
 use crate::geometry::{Camera, Mask, RowSpans};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -228,14 +229,7 @@ impl LikelihoodContext {
         // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them.
         let mut first = usize::MAX;
         let mut last = 0;
-        let TermsScratch {
-            ms,
-            me,
-            pre_s,
-            suf_s,
-            pre_e,
-            suf_e,
-        } = scratch;
+        let TermsScratch { ms, me, extents } = scratch;
         ms.clear();
         ms.resize(h, i32::MAX);
         me.clear();
@@ -256,46 +250,8 @@ impl LikelihoodContext {
         if first == usize::MAX {
             return t;
         }
-        // Window min of starts / max of ends over rows [y − r, y + r] (van Herk–Gil-Werman on
-        // the rows [first − r, last + r]).
-        let y0 = first.saturating_sub(r);
-        let y1 = (last + r).min(h - 1);
-        let k = 2 * r + 1;
-        let len = y1 - y0 + 1 + 2 * r;
-        let get = |a: &[i32], i: usize, empty: i32| -> i32 {
-            // padded index i ↦ row y0 − r + i
-            let y = (y0 + i) as isize - r as isize;
-            if y < 0 || y as usize >= h {
-                empty
-            } else {
-                a[y as usize]
-            }
-        };
-        for v in [&mut *pre_s, &mut *suf_s, &mut *pre_e, &mut *suf_e] {
-            v.clear();
-            v.resize(len, 0);
-        }
-        for i in 0..len {
-            let (s, e) = (get(ms, i, i32::MAX), get(me, i, i32::MIN));
-            if i % k == 0 {
-                pre_s[i] = s;
-                pre_e[i] = e;
-            } else {
-                pre_s[i] = pre_s[i - 1].min(s);
-                pre_e[i] = pre_e[i - 1].max(e);
-            }
-        }
-        for i in (0..len).rev() {
-            let (s, e) = (get(ms, i, i32::MAX), get(me, i, i32::MIN));
-            if i % k == k - 1 || i == len - 1 {
-                suf_s[i] = s;
-                suf_e[i] = e;
-            } else {
-                suf_s[i] = suf_s[i + 1].min(s);
-                suf_e[i] = suf_e[i + 1].max(e);
-            }
-        }
         if !widened_runs_chain(&ms[first..=last], &me[first..=last], r as i32) {
+            let (y0, y1) = (first.saturating_sub(r), (last + r).min(h - 1));
             for y in y0..=y1 {
                 let (sum, cnt) = self.ring_row_by_scan(y, ms, me);
                 t.sum_ring += sum;
@@ -303,11 +259,9 @@ impl LikelihoodContext {
             }
             return t;
         }
-        for y in y0..=y1 {
-            // Window over padded indices [y − y0, y − y0 + 2r].
-            let i = y - y0;
-            let ds = suf_s[i].min(pre_s[i + 2 * r]);
-            let de = suf_e[i].max(pre_e[i + 2 * r]);
+        let y0 = first.saturating_sub(r);
+        let y1 = window_extents(ms, me, first, last, r, extents);
+        for (y, &(ds, de)) in (y0..=y1).zip(extents.iter()) {
             if de <= ds {
                 continue;
             }
@@ -381,10 +335,84 @@ pub(crate) fn widened_runs_chain(ms: &[i32], me: &[i32], r: i32) -> bool {
 pub struct TermsScratch {
     ms: Vec<i32>,
     me: Vec<i32>,
-    pre_s: Vec<i32>,
-    suf_s: Vec<i32>,
-    pre_e: Vec<i32>,
-    suf_e: Vec<i32>,
+    extents: Vec<(i32, i32)>,
+}
+
+/// For the rows y = first − r … last + r (clipped to the image), the smallest start and the
+/// largest end of M's spans (`ms`, `me`; empty rows `(i32::MAX, i32::MIN)`) over the rows
+/// [y − r, y + r], into `out` from row max(first − r, 0); returns the last row.
+///
+/// M is convex, so its starts usually fall then rise with y and its ends rise then fall; then
+/// the window's extreme is at the window's point nearest the overall extreme, O(1) a row. When
+/// the rows say otherwise (pixel-centre sampling of a thin sliver can leave empty rows), the
+/// van Herk–Gil-Werman running min / max is used.
+fn window_extents(
+    ms: &[i32],
+    me: &[i32],
+    first: usize,
+    last: usize,
+    r: usize,
+    out: &mut Vec<(i32, i32)>,
+) -> usize {
+    let h = ms.len();
+    let (y0, y1) = (first.saturating_sub(r), (last + r).min(h - 1));
+    out.clear();
+    let starts = &ms[first..=last];
+    let ends = &me[first..=last];
+    if let (Some(low), Some(high)) = (valley(starts, |a, b| a <= b), valley(ends, |a, b| a >= b)) {
+        out.extend((y0..=y1).map(|y| {
+            let lo = y.saturating_sub(r).max(first) - first;
+            let hi = (y + r).min(last) - first;
+            (starts[low.clamp(lo, hi)], ends[high.clamp(lo, hi)])
+        }));
+        return y1;
+    }
+    // Padded index i ↦ row y0 − r + i; blocks of k rows, prefix and suffix extremes.
+    let k = 2 * r + 1;
+    let len = y1 - y0 + 1 + 2 * r;
+    let row = |i: usize| {
+        let y = (y0 + i) as isize - r as isize;
+        if y < 0 || y as usize >= h {
+            (i32::MAX, i32::MIN)
+        } else {
+            (ms[y as usize], me[y as usize])
+        }
+    };
+    let join = |(s, e): (i32, i32), (t, f): (i32, i32)| (s.min(t), e.max(f));
+    let mut prefix = Vec::with_capacity(len);
+    for i in 0..len {
+        let v = row(i);
+        prefix.push(if i % k == 0 {
+            v
+        } else {
+            join(prefix[i - 1], v)
+        });
+    }
+    let mut suffix = vec![(i32::MAX, i32::MIN); len];
+    for i in (0..len).rev() {
+        let v = row(i);
+        suffix[i] = if i % k == k - 1 || i == len - 1 {
+            v
+        } else {
+            join(suffix[i + 1], v)
+        };
+    }
+    out.extend((0..=y1 - y0).map(|i| join(suffix[i], prefix[i + 2 * r])));
+    y1
+}
+
+/// The index of the first extreme of `v` (`better(a, b)`: a is at least as extreme as b) when
+/// `v` moves towards it and then away from it, never back; `None` otherwise.
+fn valley(v: &[i32], better: impl Fn(i32, i32) -> bool) -> Option<usize> {
+    let mut at = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if better(x, v[at]) && x != v[at] {
+            at = i;
+        }
+    }
+    let towards = v[..=at].windows(2).all(|p| better(p[1], p[0]));
+    let away = v[at..].windows(2).all(|p| better(p[0], p[1]));
+    (towards && away).then_some(at)
 }
 
 /// One frame's particle-scoring problem: the instrument at the kinematic pose, the camera
@@ -396,6 +424,15 @@ pub struct ParticleScene {
     pub posed: PosedInstrument,
     /// Prefix sums and M_c spans.
     pub context: LikelihoodContext,
+    /// The projected ring points' hull at the kinematic pose: the hint for every particle's.
+    hull_hint: HullHint,
+}
+
+/// Per-thread buffers of [`ParticleScene::likelihoods`].
+struct ParticleScratch {
+    outline: SilhouetteScratch,
+    spans: RowSpans,
+    terms: TermsScratch,
 }
 
 impl ParticleScene {
@@ -407,10 +444,12 @@ impl ParticleScene {
         kernel: usize,
     ) -> Result<Self> {
         let context = LikelihoodContext::new(map, &camera, kernel)?;
+        let hull_hint = posed.hull_hint(&camera, DVec3::ZERO);
         Ok(Self {
             camera,
             posed,
             context,
+            hull_hint,
         })
     }
 
@@ -420,13 +459,28 @@ impl ParticleScene {
         RowSpans::from_convex_polygon(&s.polygon, self.camera.width, self.camera.height)
     }
 
-    /// Fast-path eq. (4) for every offset (rayon over particles).
+    /// Fast-path eq. (4) for every offset (rayon over particles; no allocation per particle).
     pub fn likelihoods(&self, offsets: &[DVec3]) -> Vec<f64> {
+        let (w, h) = (self.camera.width, self.camera.height);
         offsets
             .par_iter()
-            .map_init(TermsScratch::default, |scratch, &e| {
-                self.context.terms_in(&self.spans(e), scratch).likelihood()
-            })
+            .map_init(
+                || ParticleScratch {
+                    outline: SilhouetteScratch::default(),
+                    spans: RowSpans::empty(w, h),
+                    terms: TermsScratch::default(),
+                },
+                |s, &e| {
+                    let outline = self.posed.outline_into(
+                        &self.camera,
+                        e,
+                        Some(&self.hull_hint),
+                        &mut s.outline,
+                    );
+                    s.spans.fill_convex_polygon(outline.polygon);
+                    self.context.terms_in(&s.spans, &mut s.terms).likelihood()
+                },
+            )
             .collect()
     }
 
