@@ -138,7 +138,7 @@ impl GpuGabor {
                 pass.set_bind_group(0, &bg, &[]);
                 pass.dispatch_workgroups(gx as u32, gy as u32, self.filters as u32);
             }
-            ctx.queue().submit([enc.finish()]);
+            ctx.submit(enc.finish());
         })?;
         let flat = ctx.read_buffer_f32(&out, out_len)?;
         Ok(flat.chunks(pixels).map(<[f32]>::to_vec).collect())

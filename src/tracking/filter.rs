@@ -221,12 +221,32 @@ impl ParticleFilter {
 
     /// A draw from N(0, C) with C rotated by `axes` (camera ← proposal frame).
     fn gaussian(&mut self, axes: &DMat3) -> DVec3 {
-        let z = DVec3::new(
-            self.rng.sample(StandardNormal),
-            self.rng.sample(StandardNormal),
-            self.rng.sample(StandardNormal),
-        );
-        *axes * (self.chol * z)
+        gaussian(&mut self.rng, &self.chol, axes)
+    }
+
+    /// The axes of C for a step along `ray`.
+    fn axes(&self, ray: DVec3) -> DMat3 {
+        match self.cfg.covariance_frame {
+            CovarianceFrame::Camera => DMat3::IDENTITY,
+            CovarianceFrame::ViewingRay => ray_axes(ray),
+        }
+    }
+
+    /// The particles propagated one update step with draws from `rng`: eᵢ ~ N(ρ·eᵢ, C).
+    fn propagated(&self, rng: &mut rand::rngs::StdRng, axes: &DMat3) -> Vec<DVec3> {
+        self.particles
+            .iter()
+            .map(|&p| self.bounded(p * self.cfg.persistence + gaussian(rng, &self.chol, axes)))
+            .collect()
+    }
+
+    /// The particles the next [`Self::step_on_ray`] along `ray` will hand its likelihood (the
+    /// same draws: they come from a copy of the RNG), or `None` when that step initialises
+    /// instead and scores nothing. Lets a caller score them before the step (the GPU frame
+    /// records the CNN and these likelihoods in one submission).
+    pub fn proposal(&self, ray: DVec3) -> Option<Vec<DVec3>> {
+        self.initialised
+            .then(|| self.propagated(&mut self.rng.clone(), &self.axes(ray)))
     }
 
     /// Pulls `e` back onto the error bound.
@@ -269,10 +289,7 @@ impl ParticleFilter {
         ray: DVec3,
         likelihood: impl FnOnce(&[DVec3]) -> Result<Vec<f64>>,
     ) -> Result<FrameEstimate> {
-        let axes = match self.cfg.covariance_frame {
-            CovarianceFrame::Camera => DMat3::IDENTITY,
-            CovarianceFrame::ViewingRay => ray_axes(ray),
-        };
+        let axes = self.axes(ray);
         let t = self.t;
         self.t += 1;
         if !self.initialised {
@@ -291,10 +308,9 @@ impl ParticleFilter {
                 held: false,
             });
         }
-        for i in 0..self.particles.len() {
-            let g = self.gaussian(&axes);
-            self.particles[i] = self.bounded(self.particles[i] * self.cfg.persistence + g);
-        }
+        let mut rng = self.rng.clone();
+        self.particles = self.propagated(&mut rng, &axes);
+        self.rng = rng;
         let w = likelihood(&self.particles)?;
         if w.len() != self.particles.len() {
             return Err(Error::Shape(format!(
@@ -339,6 +355,16 @@ impl ParticleFilter {
             held: false,
         })
     }
+}
+
+/// A draw from N(0, C) (C = L Lᵀ, `chol` = L) rotated by `axes`.
+fn gaussian(rng: &mut rand::rngs::StdRng, chol: &DMat3, axes: &DMat3) -> DVec3 {
+    let z = DVec3::new(
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+    );
+    *axes * (*chol * z)
 }
 
 /// Rotation camera ← viewing-ray frame: columns (across the ray towards the camera's x,
@@ -564,6 +590,34 @@ mod tests {
             ..Default::default()
         })
         .is_err());
+    }
+
+    /// The proposal is exactly what the next step scores (none before the first step), and
+    /// computing it draws nothing: the step after it is the step without it.
+    #[test]
+    fn proposal_is_what_the_next_step_scores() {
+        let ray = DVec3::new(0.1, 0.2, 1.0);
+        let mut f = ParticleFilter::new(FilterConfig {
+            particles: 16,
+            ..Default::default()
+        })
+        .unwrap();
+        let mut twin = ParticleFilter::new(f.config().clone()).unwrap();
+        assert_eq!(f.proposal(ray), None);
+        for t in 0..6 {
+            let want = f.proposal(ray);
+            let w = |ps: &[DVec3]| Ok(ps.iter().map(|p| 1.0 - p.length()).collect());
+            let mut seen = None;
+            let est = f
+                .step_on_ray(ray, |ps| {
+                    seen = Some(ps.to_vec());
+                    w(ps)
+                })
+                .unwrap();
+            assert_eq!(seen, want, "frame {t}");
+            assert_eq!(est, twin.step_on_ray(ray, w).unwrap(), "frame {t}");
+            assert_eq!(f.particles(), twin.particles());
+        }
     }
 
     #[test]

@@ -15,6 +15,8 @@ use crate::backend::gpu::kernels::{grid_1d, specialise, uniform_bytes, Kernel, L
 use crate::backend::gpu::uniforms::LikelihoodParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
+use crate::geometry::projection::PosedInstrument;
+use crate::geometry::Camera;
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -168,7 +170,8 @@ impl GpuLikelihood {
     }
 
     /// Scores convex `polygons` (map pixel coordinates) against `map` with M_c spans `fov`
-    /// (one per map row) and a `kernel × kernel` square; one dispatch, N_p floats read back.
+    /// (one per map row) and a `kernel × kernel` square; one dispatch in one submission, N_p
+    /// floats read back.
     pub fn score_polygons(
         &mut self,
         map: GpuMap,
@@ -176,6 +179,33 @@ impl GpuLikelihood {
         kernel: usize,
         polygons: &[Vec<DVec2>],
     ) -> Result<Vec<f32>> {
+        let ctx = self.ctx.clone();
+        let mut enc = ctx
+            .device()
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("likelihood"),
+            });
+        let pending = self.record(&mut enc, map, fov, kernel, polygons)?;
+        if pending.n == 0 {
+            return Ok(Vec::new());
+        }
+        ctx.scoped("likelihood submission", || ctx.submit(enc.finish()))?;
+        self.read(pending)
+    }
+
+    /// Uploads `polygons` and records their one likelihood dispatch, and the copy of the
+    /// scores to the readback buffer, into the caller's `encoder` (see
+    /// [`GpuLikelihood::score_polygons`]); after the caller has submitted it,
+    /// [`GpuLikelihood::read`] returns the scores. `map` may be written earlier in the same
+    /// encoder (a CNN plan recorded just before, [`crate::backend::gpu::GpuPlan::record`]).
+    pub fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        map: GpuMap,
+        fov: &[(i32, i32)],
+        kernel: usize,
+        polygons: &[Vec<DVec2>],
+    ) -> Result<PendingScores> {
         map.check()?;
         if fov.len() != map.height as usize {
             return Err(Error::Shape(format!(
@@ -191,7 +221,7 @@ impl GpuLikelihood {
         }
         let n = polygons.len();
         if n == 0 {
-            return Ok(Vec::new());
+            return Ok(PendingScores { n });
         }
         let mut verts: Vec<f32> = Vec::new();
         let mut ranges: Vec<u32> = Vec::with_capacity(2 * n);
@@ -307,13 +337,8 @@ impl GpuLikelihood {
                     },
                 ],
             });
-            let mut enc = ctx
-                .device()
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("likelihood"),
-                });
             {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some("likelihood"),
                     timestamp_writes: None,
                 });
@@ -321,11 +346,18 @@ impl GpuLikelihood {
                 pass.set_bind_group(0, &bg, &[]);
                 pass.dispatch_workgroups(grid.0, grid.1, grid.2);
             }
-            enc.copy_buffer_to_buffer(ob, 0, sb, 0, n as u64 * 4);
-            ctx.queue().submit([enc.finish()]);
+            encoder.copy_buffer_to_buffer(ob, 0, sb, 0, n as u64 * 4);
         })?;
-        let mut out = vec![0.0f32; n];
-        ctx.read_mapped(&mut [(sb, &mut out[..])])?;
+        Ok(PendingScores { n })
+    }
+
+    /// The scores of a [`GpuLikelihood::record`] whose encoder has been submitted (waits for
+    /// the GPU).
+    pub fn read(&self, pending: PendingScores) -> Result<Vec<f32>> {
+        let mut out = vec![0.0f32; pending.n];
+        if let (Some(sb), true) = (self.staging.as_ref(), pending.n > 0) {
+            self.ctx.read_mapped(&mut [(sb, &mut out[..])])?;
+        }
         Ok(out)
     }
 
@@ -342,10 +374,7 @@ impl GpuLikelihood {
                 map.width, map.height, scene.camera.width, scene.camera.height
             )));
         }
-        let polys: Vec<Vec<DVec2>> = offsets
-            .par_iter()
-            .map(|&e| scene.posed.silhouette(&scene.camera, e).polygon)
-            .collect();
+        let polys = silhouettes(&scene.camera, &scene.posed, offsets);
         let kernel = scene.context.kernel();
         Ok(self
             .score_polygons(map, scene.context.fov_spans(), kernel, &polys)?
@@ -353,6 +382,22 @@ impl GpuLikelihood {
             .map(f64::from)
             .collect())
     }
+}
+
+/// The scores a [`GpuLikelihood::record`] will read back once its encoder is submitted.
+#[derive(Debug)]
+#[must_use = "read the scores with GpuLikelihood::read after submitting"]
+pub struct PendingScores {
+    n: usize,
+}
+
+/// The silhouette polygons (camera pixel coordinates) of `posed` shifted by each of `offsets`
+/// (rayon over offsets), as [`GpuLikelihood::record`] takes them.
+pub fn silhouettes(camera: &Camera, posed: &PosedInstrument, offsets: &[DVec3]) -> Vec<Vec<DVec2>> {
+    offsets
+        .par_iter()
+        .map(|&e| posed.silhouette(camera, e).polygon)
+        .collect()
 }
 
 /// CPU twin of the kernel for one polygon: identical f32 rasterisation, span dilation (hull of
@@ -455,8 +500,8 @@ pub fn gpu_twin_likelihood(
 }
 
 /// A [`LikelihoodEvaluator`] that uploads each frame's host map into its own GPU buffer and
-/// scores on the GPU (the `--confidence DIR` path; a CNN plan's output buffer is scored in
-/// place through [`GpuLikelihood::score`]).
+/// scores on the GPU (the `--confidence DIR` path); a CNN plan's output buffer is scored in
+/// place ([`super::device_map::DeviceMap`], through [`LikelihoodEvaluator::device_scorer`]).
 pub struct GpuEvaluator {
     gpu: GpuLikelihood,
     map: Option<wgpu::Buffer>,
@@ -499,5 +544,8 @@ impl LikelihoodEvaluator for GpuEvaluator {
             height: map.height,
         };
         self.gpu.score(gm, scene, offsets)
+    }
+    fn device_scorer(&mut self) -> Option<&mut GpuLikelihood> {
+        Some(&mut self.gpu)
     }
 }

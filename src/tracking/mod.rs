@@ -3,6 +3,7 @@
 //! reference, fast CPU path, GPU kernel), the particle filter of Algorithm 1 with weight
 //! suppression eq. (5), and the template-matching baseline [21].
 
+pub mod device_map;
 pub mod filter;
 pub mod gpu_likelihood;
 pub mod likelihood;
@@ -10,6 +11,7 @@ pub mod occlusion;
 pub mod template;
 pub mod tracker;
 
+pub use device_map::{DeviceMap, FrameReadback};
 pub use filter::{CovarianceFrame, FilterConfig, FrameEstimate, ParticleFilter};
 pub use likelihood::{ConfidenceMap, LikelihoodTerms, ParticleScene, DEFAULT_KERNEL};
 pub use template::{TemplateMatch, TemplateMatcher};

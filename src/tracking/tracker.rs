@@ -1,10 +1,13 @@
 //! Per-frame tracking: kinematic pose + confidence map → refined pose and the final mask M* at
 //! full input resolution (seed 000 §V: "the refined position P + e* determines M*"), for the four
 //! modes `fusionseg track` offers: particle filter, template matching [21], raw silhouette
-//! projection, raw CNN.
+//! projection, raw CNN. The map comes on the host or, from a GPU plan, as a [`DeviceMap`] that
+//! the particle filter scores in place (see [`FrameMap`]).
 
+use super::device_map::DeviceMap;
 use super::filter::{FilterConfig, FrameEstimate, ParticleFilter};
-use super::likelihood::{ConfidenceMap, ParticleScene, DEFAULT_KERNEL};
+use super::gpu_likelihood::{silhouettes, GpuLikelihood};
+use super::likelihood::{ConfidenceMap, LikelihoodContext, ParticleScene, DEFAULT_KERNEL};
 use super::occlusion::{check_tip, InstrumentParts, OcclusionConfig, OcclusionPolicy, TipCheck};
 use super::template::{TemplateMatch, TemplateMatcher};
 use crate::error::{Error, Result};
@@ -53,6 +56,38 @@ pub trait LikelihoodEvaluator {
         map: &ConfidenceMap,
         offsets: &[DVec3],
     ) -> Result<Vec<f64>>;
+    /// The GPU kernel that scores a [`DeviceMap`] in place (None: this evaluator cannot, and the
+    /// tracker refuses device-resident maps in the particle-filter mode).
+    fn device_scorer(&mut self) -> Option<&mut GpuLikelihood> {
+        None
+    }
+}
+
+/// One frame's foreground confidence map S(I)₂ as the tracker receives it.
+pub enum FrameMap<'m, 'a> {
+    /// On the host.
+    Host(&'m ConfidenceMap<'a>),
+    /// Where a GPU plan leaves it: the particle filter records the plan, the rows its tip check
+    /// reads and every likelihood in one submission; the CNN and template modes read it back.
+    Device(&'m mut DeviceMap<'a>),
+}
+
+impl FrameMap<'_, '_> {
+    /// Map width and height.
+    pub fn size(&self) -> (u32, u32) {
+        match self {
+            FrameMap::Host(m) => (m.width, m.height),
+            FrameMap::Device(d) => (d.width(), d.height()),
+        }
+    }
+
+    /// The map on the host (a device map is read back once).
+    pub fn host(&mut self) -> Result<ConfidenceMap<'_>> {
+        match self {
+            FrameMap::Host(m) => Ok(**m),
+            FrameMap::Device(d) => d.host(),
+        }
+    }
 }
 
 /// The fast CPU path (rayon over particles).
@@ -212,12 +247,24 @@ impl Tracker {
         pose: &PoseInput,
         map: &ConfidenceMap,
     ) -> Result<(Mask, FrameRecord)> {
+        self.process_map(frame, pose, FrameMap::Host(map))
+    }
+
+    /// [`Tracker::process`] on a map that may live on the GPU; the results are those of the
+    /// host map with the same values.
+    pub fn process_map(
+        &mut self,
+        frame: u64,
+        pose: &PoseInput,
+        mut map: FrameMap,
+    ) -> Result<(Mask, FrameRecord)> {
         let c_t_i = pose.camera_from_instrument(
             self.camera_from_endoscope.as_ref(),
             &self.tracker_from_instrument,
         )?;
         c_t_i.validate(&format!("frame {frame}: ᶜT_I"))?;
-        let map_cam = self.map_camera(map.width, map.height)?;
+        let (mw, mh) = map.size();
+        let map_cam = self.map_camera(mw, mh)?;
         let posed_full = PosedInstrument::new(&self.grid, &c_t_i);
         if !posed_full.any_in_front(&self.camera, DVec3::ZERO) {
             return Err(Error::Invalid(format!(
@@ -232,41 +279,15 @@ impl Tracker {
         let mut error = DVec3::ZERO;
         let mask = match self.cfg.mode {
             Mode::Pf => {
-                let prior = self.filter.estimate();
-                let ray = c_t_i.translation + prior;
-                let oc = self.cfg.occlusion;
-                let mut posed = posed_full.clone();
-                let mut hold = false;
-                if oc.policy != OcclusionPolicy::Ignore {
-                    let ctx =
-                        super::likelihood::LikelihoodContext::new(map, &map_cam, self.cfg.kernel)?;
-                    let check = check_tip(
-                        &ctx,
-                        &map_cam,
-                        &self.parts.distal(&c_t_i),
-                        &self.parts.shaft(&c_t_i),
-                        prior,
-                        oc.ratio,
-                    );
-                    if check.occluded {
-                        match oc.policy {
-                            OcclusionPolicy::Hold => hold = true,
-                            OcclusionPolicy::Shaft => posed = self.parts.shaft(&c_t_i),
-                            OcclusionPolicy::Ignore => {}
-                        }
+                let (est, check) = match map {
+                    FrameMap::Host(map) => self.pf_step(&c_t_i, &posed_full, &map_cam, map)?,
+                    FrameMap::Device(map) => {
+                        self.pf_step_on_device(frame, &c_t_i, &posed_full, &map_cam, map)?
                     }
-                    tip = Some(check);
-                }
-                let est = if hold {
-                    self.filter.hold()
-                } else {
-                    let scene = ParticleScene::new(map_cam, posed, map, self.cfg.kernel)?;
-                    let ev = &mut self.evaluator;
-                    self.filter
-                        .step_on_ray(ray, |offsets| ev.evaluate(&scene, map, offsets))?
                 };
                 error = DVec3::from_array(est.error_mm);
                 filter = Some(est);
+                tip = check;
                 posed_full
                     .silhouette(&self.camera, error)
                     .mask_spans(&self.camera, &fov_full)
@@ -277,6 +298,8 @@ impl Tracker {
                 .mask_spans(&self.camera, &fov_full)
                 .to_mask(),
             Mode::Template => {
+                let map = map.host()?;
+                let map = &map;
                 let prior = posed_full.silhouette(&map_cam, DVec3::ZERO);
                 let full_prior = posed_full.silhouette(&self.camera, DVec3::ZERO);
                 match self.cfg.template.find(&prior.polygon, &map_cam, map) {
@@ -299,6 +322,7 @@ impl Tracker {
                 }
             }
             Mode::Cnn => {
+                let map = map.host()?;
                 let mut m = Mask::new(self.camera.width, self.camera.height);
                 for y in 0..m.height as usize {
                     let my =
@@ -330,5 +354,151 @@ impl Tracker {
             mask_pixels: mask.count(),
         };
         Ok((mask, record))
+    }
+
+    /// The particle filter's frame on a host map: the tip check (unless the policy ignores
+    /// occlusion), then a hold or a step of Algorithm 1 with the evaluator's likelihoods.
+    fn pf_step(
+        &mut self,
+        c_t_i: &RigidTransform,
+        posed_full: &PosedInstrument,
+        map_cam: &Camera,
+        map: &ConfidenceMap,
+    ) -> Result<(FrameEstimate, Option<TipCheck>)> {
+        let prior = self.filter.estimate();
+        let ray = c_t_i.translation + prior;
+        let oc = self.cfg.occlusion;
+        let mut posed = posed_full.clone();
+        let mut hold = false;
+        let mut tip = None;
+        if oc.policy != OcclusionPolicy::Ignore {
+            let ctx = LikelihoodContext::new(map, map_cam, self.cfg.kernel)?;
+            let check = check_tip(
+                &ctx,
+                map_cam,
+                &self.parts.distal(c_t_i),
+                &self.parts.shaft(c_t_i),
+                prior,
+                oc.ratio,
+            );
+            if check.occluded {
+                match oc.policy {
+                    OcclusionPolicy::Hold => hold = true,
+                    OcclusionPolicy::Shaft => posed = self.parts.shaft(c_t_i),
+                    OcclusionPolicy::Ignore => {}
+                }
+            }
+            tip = Some(check);
+        }
+        let est = if hold {
+            self.filter.hold()
+        } else {
+            let scene = ParticleScene::new(map_cam.clone(), posed, map, self.cfg.kernel)?;
+            let ev = &mut self.evaluator;
+            self.filter
+                .step_on_ray(ray, |offsets| ev.evaluate(&scene, map, offsets))?
+        };
+        Ok((est, tip))
+    }
+
+    /// [`Tracker::pf_step`] on a device-resident map, in one submission: the particles the
+    /// step will draw are known beforehand ([`ParticleFilter::proposal`]), so the CNN, the map
+    /// rows under the distal and shaft silhouettes (the tip check's only input, checked on the
+    /// host exactly as on a host map) and the likelihoods of every particle — of the shaft's
+    /// silhouette too under [`OcclusionPolicy::Shaft`] — go in together. A held frame discards
+    /// the likelihoods.
+    fn pf_step_on_device(
+        &mut self,
+        frame: u64,
+        c_t_i: &RigidTransform,
+        posed_full: &PosedInstrument,
+        map_cam: &Camera,
+        map: &mut DeviceMap,
+    ) -> Result<(FrameEstimate, Option<TipCheck>)> {
+        let kernel = self.cfg.kernel;
+        if kernel.is_multiple_of(2) {
+            return Err(Error::Invalid(format!(
+                "likelihood kernel size must be odd and ≥ 1, got {kernel}"
+            )));
+        }
+        let prior = self.filter.estimate();
+        let ray = c_t_i.translation + prior;
+        let oc = self.cfg.occlusion;
+        let checking = oc.policy != OcclusionPolicy::Ignore;
+        let (distal, shaft) = (self.parts.distal(c_t_i), self.parts.shaft(c_t_i));
+        let rows = if checking {
+            rows_covered(map_cam, &[&distal, &shaft], prior)
+        } else {
+            0..0
+        };
+        let proposal = self.filter.proposal(ray);
+        let mut polygons = Vec::new();
+        if let Some(p) = &proposal {
+            polygons = silhouettes(map_cam, posed_full, p);
+            if oc.policy == OcclusionPolicy::Shaft {
+                polygons.extend(silhouettes(map_cam, &shaft, p));
+            }
+        }
+        let backend = self.evaluator.name();
+        let scorer = self.evaluator.device_scorer().ok_or_else(|| {
+            Error::Invalid(format!(
+                "frame {frame}: a GPU-resident confidence map needs the GPU likelihood, but this tracker scores on {backend}"
+            ))
+        })?;
+        let fov = map_cam.fov_spans();
+        let got = map.submit_frame(scorer, rows, &fov, kernel, &polygons)?;
+        let (mut hold, mut on_shaft, mut tip) = (false, false, None);
+        if checking {
+            let (w, h) = (map.width(), map.height());
+            let plane = got.plane(w as usize, h as usize);
+            let rows_map = ConfidenceMap::new(w, h, &plane, "GPU confidence rows")?;
+            let ctx = LikelihoodContext::new(&rows_map, map_cam, kernel)?;
+            let check = check_tip(&ctx, map_cam, &distal, &shaft, prior, oc.ratio);
+            if check.occluded {
+                hold = oc.policy == OcclusionPolicy::Hold;
+                on_shaft = oc.policy == OcclusionPolicy::Shaft;
+            }
+            tip = Some(check);
+        }
+        let est = if hold {
+            self.filter.hold()
+        } else {
+            let n = proposal.as_ref().map_or(0, Vec::len);
+            let scores = if on_shaft {
+                &got.scores[n..]
+            } else {
+                &got.scores[..n]
+            };
+            self.filter.step_on_ray(ray, |offsets| {
+                if Some(offsets) != proposal.as_deref() {
+                    return Err(Error::Invalid(format!(
+                        "frame {frame}: the particle filter drew other particles than it proposed"
+                    )));
+                }
+                Ok(scores.iter().map(|&v| f64::from(v)).collect())
+            })?
+        };
+        Ok((est, tip))
+    }
+}
+
+/// The map rows where any of `parts` at offset `e` has a non-empty silhouette span: the only
+/// rows [`check_tip`]'s means read.
+fn rows_covered(camera: &Camera, parts: &[&PosedInstrument], e: DVec3) -> std::ops::Range<usize> {
+    let (mut lo, mut hi) = (usize::MAX, 0);
+    for p in parts {
+        let poly = p.silhouette(camera, e).polygon;
+        let spans = RowSpans::from_convex_polygon(&poly, camera.width, camera.height).spans;
+        for (y, &(s, e)) in spans.iter().enumerate() {
+            if e > s {
+                lo = lo.min(y);
+                hi = hi.max(y + 1);
+            }
+        }
+    }
+    if lo < hi {
+        lo..hi
+    } else {
+        0..0
     }
 }

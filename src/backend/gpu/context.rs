@@ -6,6 +6,7 @@
 
 use crate::error::{Error, Result};
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Environment variable that picks an adapter by a case-insensitive substring of its name.
@@ -199,6 +200,8 @@ struct Inner {
     modules: Mutex<HashMap<String, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
     pool: Mutex<BufferPool>,
+    /// Command submissions made through [`GpuContext::submit`].
+    submissions: AtomicU64,
 }
 
 /// A wgpu device and queue with the engine's caches. Clones share everything.
@@ -279,6 +282,7 @@ impl GpuContext {
                 modules: Mutex::new(HashMap::new()),
                 pipelines: Mutex::new(HashMap::new()),
                 pool: Mutex::new(BufferPool::default()),
+                submissions: AtomicU64::new(0),
             }),
         }
     }
@@ -290,6 +294,22 @@ impl GpuContext {
     /// The wgpu queue.
     pub fn queue(&self) -> &wgpu::Queue {
         &self.inner.queue
+    }
+    /// Submits `commands` to the queue and counts the submission (every submission of the
+    /// engine goes through here, so tests can assert how many a frame takes).
+    pub fn submit(&self, commands: wgpu::CommandBuffer) {
+        self.inner.submissions.fetch_add(1, Ordering::Relaxed);
+        self.queue().submit([commands]);
+    }
+    /// Queue submissions made so far through [`GpuContext::submit`] by every clone of this
+    /// context.
+    pub fn submission_count(&self) -> u64 {
+        self.inner.submissions.load(Ordering::Relaxed)
+    }
+    /// Whether `other` is a clone of this context (the same device: buffers of one may be
+    /// bound by the other's pipelines).
+    pub fn same_device(&self, other: &GpuContext) -> bool {
+        Arc::ptr_eq(&self.inner, &other.inner)
     }
     /// The adapter's description.
     pub fn info(&self) -> &wgpu::AdapterInfo {
@@ -563,7 +583,7 @@ impl GpuContext {
                 label: Some("readback"),
             });
         enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
-        self.queue().submit([enc.finish()]);
+        self.submit(enc.finish());
         let mut out = vec![0.0; len];
         self.read_mapped(&mut [(&staging, &mut out[..])])?;
         Ok(out)

@@ -156,7 +156,10 @@ impl GpuPlan {
         self.submit(inputs, false)
     }
 
-    fn submit(&self, inputs: &[&Tensor], readback: bool) -> Result<()> {
+    /// Uploads `inputs` and records the whole graph into the caller's `encoder` (one compute
+    /// pass), so other GPU work that reads [`GpuPlan::output_buffer`] can follow it in the same
+    /// submission. Nothing runs until the caller submits the encoder on this plan's queue.
+    pub fn record(&self, encoder: &mut wgpu::CommandEncoder, inputs: &[&Tensor]) -> Result<()> {
         if inputs.len() != self.input_shapes.len() {
             return Err(Error::Shape(format!(
                 "plan run: {} inputs given, the plan was compiled for {} ({:?})",
@@ -178,27 +181,30 @@ impl GpuPlan {
                 )));
             }
         }
+        for (t, &b) in inputs.iter().zip(&self.input_bufs) {
+            self.ctx.upload_f32(&self.bufs[b], t.data());
+        }
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("plan"),
+            timestamp_writes: None,
+        });
+        for s in &self.steps {
+            pass.set_pipeline(&s.pipeline);
+            pass.set_bind_group(0, &s.bind_group, &[]);
+            pass.dispatch_workgroups(s.grid.0, s.grid.1, s.grid.2);
+        }
+        Ok(())
+    }
+
+    fn submit(&self, inputs: &[&Tensor], readback: bool) -> Result<()> {
         let ctx = &self.ctx;
+        let mut enc = ctx
+            .device()
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("plan"),
+            });
         ctx.scoped("running the plan", || {
-            for (t, &b) in inputs.iter().zip(&self.input_bufs) {
-                ctx.upload_f32(&self.bufs[b], t.data());
-            }
-            let mut enc = ctx
-                .device()
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("plan"),
-                });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("plan"),
-                    timestamp_writes: None,
-                });
-                for s in &self.steps {
-                    pass.set_pipeline(&s.pipeline);
-                    pass.set_bind_group(0, &s.bind_group, &[]);
-                    pass.dispatch_workgroups(s.grid.0, s.grid.1, s.grid.2);
-                }
-            }
+            self.record(&mut enc, inputs)?;
             if readback {
                 for (k, (&b, shape)) in self.output_bufs.iter().zip(&self.output_shapes).enumerate()
                 {
@@ -206,8 +212,9 @@ impl GpuPlan {
                     enc.copy_buffer_to_buffer(&self.bufs[b], 0, &self.staging[k], 0, bytes);
                 }
             }
-            ctx.queue().submit([enc.finish()]);
-        })
+            ctx.submit(enc.finish());
+            Ok(())
+        })?
     }
 }
 
