@@ -251,3 +251,192 @@ fn gpu_likelihood_of_thin_slivers_matches_the_literal_terms() {
         }
     }
 }
+
+/// A stand-in for ToolNet-C that is cheap on lavapipe: a 2×2 stride-2 conv whose channel 1 is
+/// the mean red of each 2×2 block / 255 (channel 0 zero), so the map is the image at half size.
+fn red_at_half_size() -> fusionseg::nn::graph::Graph {
+    use fusionseg::nn::graph::{Activation, Conv2d, Graph, Op};
+    let mut w = vec![0.0f32; 2 * 3 * 2 * 2];
+    for tap in 0..4 {
+        w[12 + tap] = 1.0 / (4.0 * 255.0);
+    }
+    let mut g = Graph::new();
+    let x = g.input("rgb", 3);
+    let c = g.push(
+        "half",
+        Op::Conv2d(Conv2d {
+            weight: fusionseg::Tensor::new([2, 3, 2, 2], w).unwrap(),
+            bias: None,
+            stride: 2,
+            padding: 0,
+            groups: 1,
+            activation: Activation::None,
+            dilation: 1,
+        }),
+        vec![x],
+    );
+    g.output(c);
+    g
+}
+
+/// Frame `f` of a short moving sequence: the true pose, and the image (instrument red on dark
+/// tissue, the tip hidden under a disc of tissue on every third frame).
+fn sequence_frame(cam: &Camera, ins: &Instrument, f: u64) -> (RigidTransform, fusionseg::Tensor) {
+    let pose = RigidTransform::new(
+        DMat3::from_quat(DQuat::from_rotation_y(0.9)),
+        DVec3::new(-3.0 + 0.15 * f as f64, 1.0 - 0.1 * f as f64, 45.0),
+        "p",
+    )
+    .unwrap();
+    let mask = PosedInstrument::new(&ins.surface_grid(), &pose)
+        .silhouette(cam, DVec3::ZERO)
+        .mask_spans(cam, &cam.fov_spans())
+        .to_mask();
+    let tip = cam.project(pose.translation).unwrap();
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut data = vec![0.0f32; 3 * w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let hidden = f % 3 == 2 && (glam::DVec2::new(x as f64, y as f64) - tip).length() < 14.0;
+            let inside = mask.data[y * w + x] > 0 && !hidden;
+            data[y * w + x] = if inside { 230.0 } else { 25.0 };
+        }
+    }
+    (pose, fusionseg::Tensor::new([1, 3, h, w], data).unwrap())
+}
+
+/// The fused frame: tracking a device-resident map (the plan's output buffer, scored in place,
+/// CNN + tip-check rows + likelihoods in one submission) gives exactly the records, masks and
+/// particles of tracking the same map read back to the host (today's GPU path), under every
+/// occlusion policy and in the template and CNN modes; the particle filter never reads the
+/// whole map back, and each frame is at most one submission (one whenever it checks the tip or
+/// scores particles), counted on a context of its own.
+#[test]
+fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
+    use fusionseg::backend::gpu::{GpuBackend, GpuContext};
+    use fusionseg::backend::Plan;
+    use fusionseg::tracking::device_map::DeviceMap;
+    use fusionseg::tracking::occlusion::{OcclusionConfig, OcclusionPolicy};
+    use fusionseg::tracking::tracker::{CpuEvaluator, FrameMap};
+    if gpu_context(module_path!()).is_none() {
+        return;
+    }
+    let ctx = GpuContext::new().unwrap();
+    let mut cam = Camera::pinhole(96, 72, 84.0, 84.0, 47.5, 35.5);
+    cam.fov = Some(FieldOfView {
+        cx: 47.5,
+        cy: 35.5,
+        radius: 35.0,
+    });
+    let ins = Instrument::debrider();
+    let mut plan = GpuBackend::from_context(ctx.clone())
+        .compile_gpu(&red_at_half_size(), &[[1, 3, 72, 96]])
+        .unwrap();
+    let bias = DVec3::new(0.8, -0.5, 0.0);
+    let runs = [
+        (Mode::Pf, OcclusionPolicy::Hold, 9),
+        (Mode::Pf, OcclusionPolicy::Shaft, 9),
+        (Mode::Pf, OcclusionPolicy::Ignore, 5),
+        (Mode::Template, OcclusionPolicy::Hold, 1),
+        (Mode::Cnn, OcclusionPolicy::Hold, 1),
+    ];
+    for (mode, policy, frames) in runs {
+        let cfg = TrackerConfig {
+            mode,
+            occlusion: OcclusionConfig {
+                policy,
+                ..OcclusionConfig::default()
+            },
+            ..Default::default()
+        };
+        let tracker = || {
+            Tracker::new(
+                cfg.clone(),
+                cam.clone(),
+                &ins,
+                Box::new(GpuEvaluator::new(ctx.clone()).unwrap()),
+            )
+            .unwrap()
+        };
+        let (mut on_host, mut on_device) = (tracker(), tracker());
+        let (mut scored, mut occluded) = (0, 0);
+        for f in 0..frames {
+            let (pose, rgb) = sequence_frame(&cam, &ins, f);
+            let kin = PoseInput::Camera(RigidTransform {
+                translation: pose.translation + bias,
+                ..pose
+            });
+            let out = plan.run(&[&rgb]).unwrap().remove(0);
+            let map = ConfidenceMap::from_cnn_output(&out, 48, 36, "host").unwrap();
+            let (host_mask, host_rec) = on_host.process(f, &kin, &map).unwrap();
+            let before = ctx.submission_count();
+            let mut dm = DeviceMap::new(&plan, &rgb).unwrap();
+            let (mask, rec) = on_device
+                .process_map(f, &kin, FrameMap::Device(&mut dm))
+                .unwrap();
+            let submissions = ctx.submission_count() - before;
+            let what = format!("{mode:?} {policy:?} frame {f}");
+            assert_eq!(
+                serde_json::to_string(&rec).unwrap(),
+                serde_json::to_string(&host_rec).unwrap(),
+                "{what}"
+            );
+            assert_eq!(mask.data, host_mask.data, "{what}");
+            assert_eq!(on_device.particles(), on_host.particles(), "{what}");
+            if mode == Mode::Pf {
+                let max_weight = rec.filter.as_ref().unwrap().max_weight;
+                let want = u64::from(rec.tip.is_some() || max_weight.is_some());
+                assert_eq!(submissions, want, "{what}: submissions");
+                assert!(!dm.read_back(), "{what}: the particle filter read the map back");
+                scored += max_weight.is_some_and(|w| w > 0.3) as usize;
+                occluded += rec.tip.is_some_and(|t| t.occluded) as usize;
+            } else {
+                assert_eq!(submissions, 1, "{what}: forward pass and readback");
+            }
+        }
+        if mode == Mode::Pf {
+            assert!(scored >= 2, "{policy:?}: only {scored} scored frames");
+        }
+        if mode == Mode::Pf && policy != OcclusionPolicy::Ignore {
+            assert!(occluded >= 2, "{policy:?}: only {occluded} frames judged occluded");
+        }
+    }
+
+    // The fused likelihoods are bit for bit those of the host map uploaded (GpuEvaluator).
+    let (pose, rgb) = sequence_frame(&cam, &ins, 1);
+    let out = plan.run(&[&rgb]).unwrap().remove(0);
+    let half = cam.scaled_to(48, 36);
+    let polys: Vec<_> = (0..7)
+        .map(|i| {
+            PosedInstrument::new(&ins.surface_grid(), &pose)
+                .silhouette(&half, DVec3::new(0.4 * i as f64 - 1.2, 0.2, 0.0))
+                .polygon
+        })
+        .collect();
+    let upload = ctx.storage_f32("host map", out.plane(0, 1));
+    let gm = GpuMap::nchw_channel(&upload, [1, 1, 36, 48], 0, 0).unwrap();
+    let mut gpu = GpuLikelihood::new(ctx.clone()).unwrap();
+    let want = gpu.score_polygons(gm, &half.fov_spans(), 25, &polys).unwrap();
+    let mut dm = DeviceMap::new(&plan, &rgb).unwrap();
+    let got = dm
+        .submit_frame(&mut gpu, 10..20, &half.fov_spans(), 25, &polys)
+        .unwrap();
+    assert_eq!(got.scores, want);
+    assert_eq!(got.row_data, out.plane(0, 1)[10 * 48..20 * 48].to_vec());
+    assert!(want.iter().any(|&v| v > 0.3), "{want:?}");
+
+    // Bad input: rows outside the map, a tracker that cannot score on the GPU, a wrong input.
+    assert!(dm
+        .submit_frame(&mut gpu, 30..40, &half.fov_spans(), 25, &polys)
+        .is_err());
+    let mut cpu = Tracker::new(TrackerConfig::default(), cam.clone(), &ins, Box::new(CpuEvaluator))
+        .unwrap();
+    let kin = PoseInput::Camera(pose);
+    let e = cpu
+        .process_map(0, &kin, FrameMap::Device(&mut dm))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("GPU likelihood"), "{e}");
+    let small = fusionseg::Tensor::zeros([1, 3, 8, 8]);
+    assert!(DeviceMap::new(&plan, &small).is_err());
+}

@@ -89,6 +89,11 @@ impl<'a> DeviceMap<'a> {
         self.shape[2] as u32
     }
 
+    /// Whether the whole plane has been read back ([`DeviceMap::host`]).
+    pub fn read_back(&self) -> bool {
+        self.host.is_some()
+    }
+
     /// The context the plan runs on.
     pub fn context(&self) -> &GpuContext {
         self.plan.context()

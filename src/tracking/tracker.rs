@@ -217,6 +217,11 @@ impl Tracker {
         })
     }
 
+    /// The particle filter's current particles.
+    pub fn particles(&self) -> &[DVec3] {
+        self.filter.particles()
+    }
+
     /// The likelihood backend's name.
     pub fn backend_name(&self) -> String {
         self.evaluator.name()
