@@ -387,7 +387,10 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
                 let max_weight = rec.filter.as_ref().unwrap().max_weight;
                 let want = u64::from(rec.tip.is_some() || max_weight.is_some());
                 assert_eq!(submissions, want, "{what}: submissions");
-                assert!(!dm.read_back(), "{what}: the particle filter read the map back");
+                assert!(
+                    !dm.read_back(),
+                    "{what}: the particle filter read the map back"
+                );
                 scored += max_weight.is_some_and(|w| w > 0.3) as usize;
                 occluded += rec.tip.is_some_and(|t| t.occluded) as usize;
             } else {
@@ -398,7 +401,10 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
             assert!(scored >= 2, "{policy:?}: only {scored} scored frames");
         }
         if mode == Mode::Pf && policy != OcclusionPolicy::Ignore {
-            assert!(occluded >= 2, "{policy:?}: only {occluded} frames judged occluded");
+            assert!(
+                occluded >= 2,
+                "{policy:?}: only {occluded} frames judged occluded"
+            );
         }
     }
 
@@ -416,7 +422,9 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
     let upload = ctx.storage_f32("host map", out.plane(0, 1));
     let gm = GpuMap::nchw_channel(&upload, [1, 1, 36, 48], 0, 0).unwrap();
     let mut gpu = GpuLikelihood::new(ctx.clone()).unwrap();
-    let want = gpu.score_polygons(gm, &half.fov_spans(), 25, &polys).unwrap();
+    let want = gpu
+        .score_polygons(gm, &half.fov_spans(), 25, &polys)
+        .unwrap();
     let mut dm = DeviceMap::new(&plan, &rgb).unwrap();
     let got = dm
         .submit_frame(&mut gpu, 10..20, &half.fov_spans(), 25, &polys)
@@ -429,8 +437,13 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
     assert!(dm
         .submit_frame(&mut gpu, 30..40, &half.fov_spans(), 25, &polys)
         .is_err());
-    let mut cpu = Tracker::new(TrackerConfig::default(), cam.clone(), &ins, Box::new(CpuEvaluator))
-        .unwrap();
+    let mut cpu = Tracker::new(
+        TrackerConfig::default(),
+        cam.clone(),
+        &ins,
+        Box::new(CpuEvaluator),
+    )
+    .unwrap();
     let kin = PoseInput::Camera(pose);
     let e = cpu
         .process_map(0, &kin, FrameMap::Device(&mut dm))

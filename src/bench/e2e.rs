@@ -1,5 +1,6 @@
 //! End-to-end frames per second (part of `fusionseg bench all`): one instrument-tracking frame
-//! (ToolNet-C at 320×240 + the particle filter with N_p = 50, seed 000's per-frame loop) and one
+//! (ToolNet-C at 320×240 + the particle filter with N_p = 50, seed 000's per-frame loop; on a
+//! GPU also fused, the map never leaving the GPU and the frame one submission) and one
 //! RGB–thermal detection frame (warp onto the thermal frame + WNet-S at 640×512 + boxes), with
 //! the embedded default weights on every requested backend; and the trip alignment of one
 //! coastal maritime trip (8 pairs at the demo's 160×128, features + stacked patches with their
@@ -8,6 +9,7 @@
 use super::{backends, try_median_ms, Row};
 use crate::align::raster::Raster;
 use crate::align::{AlignOptions, TripAligner, TripOptions};
+use crate::backend::gpu::{GpuBackend, GpuContext};
 use crate::demo::embedded;
 use crate::demo::tracking::rgb_tensor;
 use crate::detect::boxes_from_confidence;
@@ -15,10 +17,17 @@ use crate::detect::rgbt_input::{model_inputs, prepare};
 use crate::error::Result;
 use crate::geometry::PoseInput;
 use crate::nn::models::ModelKind;
-use crate::synth::{endoscope_sequence, Difficulty, MaritimeConfig, MaritimeGenerator};
+use crate::synth::{
+    endoscope_sequence, Difficulty, EndoscopeFrame, EndoscopeGenerator, MaritimeConfig,
+    MaritimeGenerator,
+};
+use crate::tensor::Tensor;
+use crate::tracking::device_map::DeviceMap;
 use crate::tracking::gpu_likelihood::GpuEvaluator;
 use crate::tracking::likelihood::ConfidenceMap;
-use crate::tracking::tracker::{CpuEvaluator, LikelihoodEvaluator, Tracker, TrackerConfig};
+use crate::tracking::tracker::{
+    CpuEvaluator, FrameMap, LikelihoodEvaluator, Tracker, TrackerConfig,
+};
 
 use super::Options;
 
@@ -76,6 +85,11 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             gflops: None,
             note: format!("{:.1} frames/s", 1e3 / ms),
         });
+        if let Some(ctx) = &b.context {
+            rows.push(fused_tracking_row(
+                ctx, &toolnet, &gen, &frames, &inputs, b.runs,
+            )?);
+        }
 
         let prepared = prepare(&rgb, &thermal, &h_rt, size)?;
         let shapes: Vec<_> = model_inputs(ModelKind::WNetS, &prepared)?
@@ -102,6 +116,55 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     }
     rows.push(trip_alignment_row(opts.runs)?);
     Ok(rows)
+}
+
+/// The tracking frame fused on the GPU: ToolNet-C's map stays in its plan's output buffer
+/// and the forward pass, the tip check's map rows and all N_p likelihoods go in one submission
+/// ([`DeviceMap`]); the note gives the submissions per frame counted over the timed frames.
+fn fused_tracking_row(
+    ctx: &GpuContext,
+    toolnet: &crate::nn::graph::Graph,
+    gen: &EndoscopeGenerator,
+    frames: &[EndoscopeFrame],
+    inputs: &[Tensor],
+    runs: usize,
+) -> Result<Row> {
+    let camera = gen.config.camera.clone();
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let plan = GpuBackend::from_context(ctx.clone()).compile_gpu(toolnet, &[[1, 3, h, w]])?;
+    let mut tracker = Tracker::new(
+        TrackerConfig::default(),
+        camera,
+        &gen.config.instrument,
+        Box::new(GpuEvaluator::new(ctx.clone())?),
+    )?;
+    let (mut i, mut submissions, mut timed) = (0usize, 0u64, 0u64);
+    let warmup = 2;
+    let ms = try_median_ms(warmup, runs, || {
+        let k = i % frames.len();
+        i += 1;
+        let before = ctx.submission_count();
+        let mut map = DeviceMap::new(&plan, &inputs[k])?;
+        let pose = PoseInput::Camera(frames[k].measured_pose);
+        tracker.process_map(frames[k].index, &pose, FrameMap::Device(&mut map))?;
+        if i > warmup {
+            submissions += ctx.submission_count() - before;
+            timed += 1;
+        }
+        Ok(())
+    })?;
+    Ok(Row {
+        group: "e2e".into(),
+        name: "track fused: ToolNet-C 320×240 + PF N_p=50, map on the GPU".into(),
+        backend: format!("gpu: {}", ctx.describe()),
+        median_ms: ms,
+        gflops: None,
+        note: format!(
+            "{:.1} frames/s, {:.2} submissions/frame",
+            1e3 / ms,
+            submissions as f64 / timed.max(1) as f64
+        ),
+    })
 }
 
 /// `TripAligner` over one coastal trip of 8 pairs at 160×128 (every pair added, then the

@@ -2,16 +2,18 @@
 //! frame in, the `[1, 2, ⌈h/2⌉, ⌈w/2⌉]`-sized confidence map out (channel 1 = instrument).
 //! ToolNet-C (with DCGAN or FCAE features) and ToolNet-H run as compiled graphs on a backend;
 //! the GBDT computes its hand-crafted features and trees on the CPU, its Gabor filtering on the
-//! GPU when a context is given. `track --weights` and the demo load them the same way.
+//! GPU when a context is given. `track --weights` and the demo load them the same way. On a
+//! GPU, a CNN's map can stay where its plan leaves it ([`Compiled::device_map`]).
 
-use crate::backend::gpu::GpuContext;
+use crate::backend::gpu::{GpuBackend, GpuContext, GpuPlan};
 use crate::backend::{Backend, Plan};
 use crate::error::{Error, Result};
 use crate::gbdt::gpu::GpuGabor;
 use crate::gbdt::GbdtModel;
 use crate::nn::graph::Graph;
-use crate::nn::models::{load_model_bytes, ModelKind};
+use crate::nn::models::{load_model_bytes, ModelKind, OutputKind};
 use crate::tensor::Tensor;
+use crate::tracking::device_map::DeviceMap;
 use std::path::Path;
 
 /// A segmentation method with its weights.
@@ -93,6 +95,19 @@ impl Segmenter {
             },
         })
     }
+
+    /// [`Segmenter::compile`] on the GPU of `ctx`: CNNs become [`GpuPlan`]s whose map the
+    /// tracker can score in place ([`Compiled::device_map`]).
+    pub fn compile_gpu(&self, ctx: &GpuContext, width: usize, height: usize) -> Result<Compiled> {
+        let backend = GpuBackend::from_context(ctx.clone());
+        match self {
+            Segmenter::Cnn { kind, graph } => Ok(Compiled::GpuCnn {
+                kind: *kind,
+                plan: backend.compile_gpu(graph, &[[1, 3, height, width]])?,
+            }),
+            Segmenter::Gbdt(_) => self.compile(&backend, Some(ctx), width, height),
+        }
+    }
 }
 
 /// A [`Segmenter`] ready for one frame size.
@@ -103,6 +118,13 @@ pub enum Compiled {
         kind: ModelKind,
         /// Backend plan.
         plan: Box<dyn Plan>,
+    },
+    /// A CNN compiled for the GPU, its map left in the plan's output buffer.
+    GpuCnn {
+        /// Architecture.
+        kind: ModelKind,
+        /// GPU plan.
+        plan: GpuPlan,
     },
     /// The GBDT, with the GPU Gabor filter when one is used.
     Gbdt {
@@ -123,10 +145,33 @@ impl Compiled {
                 })?;
                 Ok(kind.confidence(out))
             }
+            Compiled::GpuCnn { kind, plan } => {
+                let out = plan.run(&[rgb])?.into_iter().next().ok_or_else(|| {
+                    Error::Invalid(format!("{kind}: the compiled plan has no output"))
+                })?;
+                Ok(kind.confidence(out))
+            }
             Compiled::Gbdt { model, gabor } => match gabor {
                 Some(g) => model.confidence_with(rgb, |grey, w, h| g.filter(grey, w, h)),
                 None => model.confidence(rgb),
             },
+        }
+    }
+
+    /// Whether the method leaves its map on the GPU ([`Compiled::device_map`]): a GPU-compiled
+    /// CNN whose output is already the confidence (a softmax).
+    pub fn keeps_map_on_gpu(&self) -> bool {
+        matches!(self, Compiled::GpuCnn { kind, .. } if kind.output_kind() == OutputKind::Softmax)
+    }
+
+    /// The map of `rgb` left on the GPU (nothing runs yet: the tracker records the forward pass
+    /// with its likelihoods); an error unless [`Compiled::keeps_map_on_gpu`].
+    pub fn device_map<'a>(&'a self, rgb: &'a Tensor) -> Result<DeviceMap<'a>> {
+        match self {
+            Compiled::GpuCnn { plan, .. } if self.keeps_map_on_gpu() => DeviceMap::new(plan, rgb),
+            _ => Err(Error::Invalid(
+                "this segmentation method does not leave a confidence map on the GPU".into(),
+            )),
         }
     }
 }

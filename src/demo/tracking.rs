@@ -7,7 +7,7 @@
 //! refined poses.
 
 use super::overlay::{draw_contour, side_by_side, GROUND_TRUTH, PREDICTION};
-use super::segmenter::Segmenter;
+use super::segmenter::{Compiled, Segmenter};
 use super::Stopwatch;
 use crate::backend::Backend;
 use crate::error::{Error, Result};
@@ -16,7 +16,9 @@ use crate::metrics::segmentation::{mean_scores, seed000_image, SegImage};
 use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame};
 use crate::tensor::Tensor;
 use crate::tracking::likelihood::ConfidenceMap;
-use crate::tracking::tracker::{CpuEvaluator, LikelihoodEvaluator, Mode, Tracker, TrackerConfig};
+use crate::tracking::tracker::{
+    CpuEvaluator, FrameMap, LikelihoodEvaluator, Mode, Tracker, TrackerConfig,
+};
 use glam::DVec3;
 use image::RgbImage;
 use serde::Serialize;
@@ -288,7 +290,10 @@ pub fn run(
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut compiled = sources
             .iter()
-            .map(|s| s.segmenter.compile(backend, gpu, w, h))
+            .map(|s| match gpu {
+                Some(ctx) => s.segmenter.compile_gpu(ctx, w, h),
+                None => s.segmenter.compile(backend, None, w, h),
+            })
             .collect::<Result<Vec<_>>>()?;
         let mut trackers = Vec::new();
         for m in methods {
@@ -308,26 +313,44 @@ pub fn run(
         let overlay_every = (frames / 4).max(1);
         for frame in &seq {
             let input = rgb_tensor(&frame.image);
-            let mut confs = Vec::with_capacity(sources.len());
+            // A GPU CNN's map stays in its plan's output buffer, where the particle-filter rows
+            // score it; it is still read back once (timed with the CNN), because the Table I
+            // rows, the template-matching rows and the overlays read it on the host.
+            let mut device_maps = Vec::with_capacity(sources.len());
+            let mut planes = Vec::with_capacity(sources.len());
             for (k, c) in compiled.iter_mut().enumerate() {
-                confs.push(map_watches[k].time(|| c.run(&input))?);
+                if !c.keeps_map_on_gpu() {
+                    let conf = map_watches[k].time(|| c.run(&input))?;
+                    let [_, _, mh, mw] = conf.shape();
+                    let (mw, mh) = (mw as u32, mh as u32);
+                    let map = ConfidenceMap::from_cnn_output(&conf, mw, mh, &sources[k].name)?;
+                    planes.push((map.data.to_vec(), mw, mh));
+                    device_maps.push(None);
+                    continue;
+                }
+                let c: &Compiled = c;
+                let mut dm = c.device_map(&input)?;
+                let plane = map_watches[k].time(|| dm.host().map(|m| m.data.to_vec()))?;
+                planes.push((plane, dm.width(), dm.height()));
+                device_maps.push(Some(dm));
             }
-            let maps = confs
+            let maps = planes
                 .iter()
                 .zip(sources)
-                .map(|(c, s)| {
-                    let [_, _, mh, mw] = c.shape();
-                    ConfidenceMap::from_cnn_output(c, mw as u32, mh as u32, &s.name)
-                })
+                .map(|((p, mw, mh), s)| ConfidenceMap::new(*mw, *mh, p, &s.name))
                 .collect::<Result<Vec<_>>>()?;
             let gt: Vec<bool> = frame.mask.as_raw().iter().map(|&v| v > 127).collect();
             let pose = PoseInput::Camera(frame.measured_pose);
             occluded += frame.occluded as usize;
             let mut masks = Vec::new();
             for (i, tracker) in trackers.iter_mut().enumerate() {
-                let map = &maps[methods[i].source];
+                let src = methods[i].source;
+                let map = match (&mut device_maps[src], methods[i].config.mode) {
+                    (Some(dm), Mode::Pf) => FrameMap::Device(dm),
+                    _ => FrameMap::Host(&maps[src]),
+                };
                 let (mask, record) =
-                    watches[i].time(|| tracker.process(frame.index, &pose, map))?;
+                    watches[i].time(|| tracker.process_map(frame.index, &pose, map))?;
                 let pred: Vec<f32> = mask.data.iter().map(|&v| v as f32).collect();
                 let img = SegImage {
                     confidence: &pred,

@@ -55,9 +55,10 @@ impl<'a> DeviceMap<'a> {
     /// The map of `plan` run on `input` (not run yet: the first use records it). The plan's
     /// first output must be `[1, C ≥ 2, h, w]` with the foreground in channel 1.
     pub fn new(plan: &'a GpuPlan, input: &'a Tensor) -> Result<Self> {
-        let shape = *plan.output_shapes().first().ok_or_else(|| {
-            Error::Invalid("GPU confidence map: the plan has no output".into())
-        })?;
+        let shape = *plan
+            .output_shapes()
+            .first()
+            .ok_or_else(|| Error::Invalid("GPU confidence map: the plan has no output".into()))?;
         if shape[0] != 1 || shape[1] <= FOREGROUND {
             return Err(Error::Shape(format!(
                 "GPU confidence map: the plan's output is {shape:?}, expected [1, 2, h, w]"
@@ -121,12 +122,15 @@ impl<'a> DeviceMap<'a> {
         let w = self.shape[3] as u64;
         let gm = self.gpu_map()?;
         let bytes = (rows.len() as u64 * w * 4).max(4);
-        let staging = self.context().device().create_buffer(&wgpu::BufferDescriptor {
-            label: Some("confidence rows readback"),
-            size: bytes,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let staging = self
+            .context()
+            .device()
+            .create_buffer(&wgpu::BufferDescriptor {
+                label: Some("confidence rows readback"),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
         if !rows.is_empty() {
             let from = (gm.offset + rows.start as u64 * w) * 4;
             encoder.copy_buffer_to_buffer(gm.buffer, from, &staging, 0, rows.len() as u64 * w * 4);

@@ -11,7 +11,7 @@ use fusionseg::tensor::Tensor;
 use fusionseg::tracking::gpu_likelihood::GpuEvaluator;
 use fusionseg::tracking::likelihood::ConfidenceMap;
 use fusionseg::tracking::tracker::{
-    CpuEvaluator, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
+    CpuEvaluator, FrameMap, FrameRecord, LikelihoodEvaluator, Tracker, TrackerConfig,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -168,12 +168,7 @@ impl Session {
         if !self.plans.contains_key(&(w, h)) {
             let (w, h) = (w as usize, h as usize);
             let plan = match &self.gpu {
-                Some(ctx) => seg.compile(
-                    &fusionseg::backend::gpu::GpuBackend::from_context(ctx.clone()),
-                    Some(ctx),
-                    w,
-                    h,
-                )?,
+                Some(ctx) => seg.compile_gpu(ctx, w, h)?,
                 None => seg.compile(&fusionseg::backend::cpu::CpuBackend::new(), None, w, h)?,
             };
             self.plans.insert((w as u32, h as u32), plan);
@@ -228,7 +223,14 @@ impl Session {
                             Error::Invalid(format!("no image for frame {frame} in {}", d.display()))
                         })?;
                         let rgb = load_rgb(p, cam_size)?;
-                        let out = self.plan(cam_size)?.run(&rgb)?;
+                        let compiled = self.plan(cam_size)?;
+                        // A GPU CNN's map stays on the GPU: the particle filter scores it in
+                        // place; the CNN and template modes read it back.
+                        if compiled.keeps_map_on_gpu() {
+                            let mut map = compiled.device_map(&rgb)?;
+                            return tracker.process_map(*frame, pose, FrameMap::Device(&mut map));
+                        }
+                        let out = compiled.run(&rgb)?;
                         let s = out.shape();
                         (s[3] as u32, s[2] as u32, out.plane(0, 1).to_vec())
                     }
