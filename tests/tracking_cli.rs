@@ -427,9 +427,33 @@ fn calibrate_pnp_reports_pose_and_error() {
 /// frame image and feeds the filter.
 #[test]
 fn track_with_toolnet_weights() {
+    track_with_toolnet_weights_on("cpu");
+}
+
+/// `--weights` on the GPU: ToolNet-C's map stays on the GPU and the filter scores it in place
+/// (`tracking::device_map`). Skips when no adapter opens unless `FUSIONSEG_REQUIRE_GPU` is set.
+#[test]
+fn track_with_toolnet_weights_on_the_gpu() {
+    if let Err(e) = fusionseg::backend::gpu::GpuContext::new() {
+        assert!(
+            std::env::var_os("FUSIONSEG_REQUIRE_GPU").is_none(),
+            "FUSIONSEG_REQUIRE_GPU is set but no GPU adapter opens: {e}"
+        );
+        eprintln!("skipped, no GPU adapter ({e})");
+        return;
+    }
+    let results = track_with_toolnet_weights_on("gpu");
+    assert!(
+        results["backend"].as_str().unwrap().starts_with("gpu"),
+        "{results}"
+    );
+}
+
+/// Tracks 3 frames with tiny ToolNet-C weights on `backend`; returns `results.json`.
+fn track_with_toolnet_weights_on(backend: &str) -> serde_json::Value {
     use fusionseg::nn::models::{ModelConfig, ModelKind};
     use fusionseg::nn::weights;
-    let d = dir("weights");
+    let d = dir(&format!("weights-{backend}"));
     let widths = vec![4, 4, 4, 4];
     let graph = ModelKind::ToolNetC
         .build(&ModelConfig {
@@ -469,7 +493,7 @@ fn track_with_toolnet_weights() {
         .unwrap();
     let out = d.join("out");
     let run = bin()
-        .args(["track", "--backend", "cpu", "--mode", "pf"])
+        .args(["track", "--backend", backend, "--mode", "pf"])
         .arg("--poses")
         .arg(&pfile)
         .arg("--camera")
@@ -492,4 +516,5 @@ fn track_with_toolnet_weights() {
     );
     assert!(stdout.contains("tracked 3 frame(s), skipped 0"), "{stdout}");
     assert!(out.join("masks/frame_000002.png").exists());
+    serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap()
 }

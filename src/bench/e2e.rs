@@ -68,14 +68,17 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
         )?;
         let inputs: Vec<_> = frames.iter().map(|f| rgb_tensor(&f.image)).collect();
         let mut i = 0usize;
-        let ms = try_median_ms(2, b.runs, || {
+        let mut submissions = SubmissionCount::new(b.context.as_ref(), WARMUP);
+        let ms = try_median_ms(WARMUP, b.runs, || {
             let k = i % frames.len();
             i += 1;
-            let y = plan.run(&[&inputs[k]])?;
-            let map = ConfidenceMap::from_cnn_output(&y[0], mw as u32, mh as u32, "ToolNet-C")?;
-            let pose = PoseInput::Camera(frames[k].measured_pose);
-            tracker.process(frames[k].index, &pose, &map)?;
-            Ok(())
+            submissions.frame(|| {
+                let y = plan.run(&[&inputs[k]])?;
+                let map = ConfidenceMap::from_cnn_output(&y[0], mw as u32, mh as u32, "ToolNet-C")?;
+                let pose = PoseInput::Camera(frames[k].measured_pose);
+                tracker.process(frames[k].index, &pose, &map)?;
+                Ok(())
+            })
         })?;
         rows.push(Row {
             group: "e2e".into(),
@@ -83,7 +86,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             backend: b.backend.name(),
             median_ms: ms,
             gflops: None,
-            note: format!("{:.1} frames/s", 1e3 / ms),
+            note: format!("{:.1} frames/s{}", 1e3 / ms, submissions.note()),
         });
         if let Some(ctx) = &b.context {
             rows.push(fused_tracking_row(
@@ -118,9 +121,54 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// Warm-up frames of the tracking rows.
+const WARMUP: usize = 2;
+
+/// Queue submissions per timed frame on a GPU context (none on the CPU).
+struct SubmissionCount<'c> {
+    ctx: Option<&'c GpuContext>,
+    warmup: usize,
+    seen: usize,
+    submissions: u64,
+}
+
+impl<'c> SubmissionCount<'c> {
+    fn new(ctx: Option<&'c GpuContext>, warmup: usize) -> Self {
+        Self {
+            ctx,
+            warmup,
+            seen: 0,
+            submissions: 0,
+        }
+    }
+
+    /// Runs one frame, counting its submissions once the warm-up frames are past.
+    fn frame(&mut self, f: impl FnOnce() -> Result<()>) -> Result<()> {
+        let before = self.ctx.map(GpuContext::submission_count);
+        f()?;
+        self.seen += 1;
+        if let (Some(ctx), Some(b), true) = (self.ctx, before, self.seen > self.warmup) {
+            self.submissions += ctx.submission_count() - b;
+        }
+        Ok(())
+    }
+
+    /// `", N submissions/frame"` on a GPU, empty on the CPU.
+    fn note(&self) -> String {
+        let timed = self.seen.saturating_sub(self.warmup).max(1);
+        match self.ctx {
+            Some(_) => format!(
+                ", {:.2} submissions/frame",
+                self.submissions as f64 / timed as f64
+            ),
+            None => String::new(),
+        }
+    }
+}
+
 /// The tracking frame fused on the GPU: ToolNet-C's map stays in its plan's output buffer
 /// and the forward pass, the tip check's map rows and all N_p likelihoods go in one submission
-/// ([`DeviceMap`]); the note gives the submissions per frame counted over the timed frames.
+/// ([`DeviceMap`]).
 fn fused_tracking_row(
     ctx: &GpuContext,
     toolnet: &crate::nn::graph::Graph,
@@ -138,20 +186,17 @@ fn fused_tracking_row(
         &gen.config.instrument,
         Box::new(GpuEvaluator::new(ctx.clone())?),
     )?;
-    let (mut i, mut submissions, mut timed) = (0usize, 0u64, 0u64);
-    let warmup = 2;
-    let ms = try_median_ms(warmup, runs, || {
+    let mut i = 0usize;
+    let mut submissions = SubmissionCount::new(Some(ctx), WARMUP);
+    let ms = try_median_ms(WARMUP, runs, || {
         let k = i % frames.len();
         i += 1;
-        let before = ctx.submission_count();
-        let mut map = DeviceMap::new(&plan, &inputs[k])?;
-        let pose = PoseInput::Camera(frames[k].measured_pose);
-        tracker.process_map(frames[k].index, &pose, FrameMap::Device(&mut map))?;
-        if i > warmup {
-            submissions += ctx.submission_count() - before;
-            timed += 1;
-        }
-        Ok(())
+        submissions.frame(|| {
+            let mut map = DeviceMap::new(&plan, &inputs[k])?;
+            let pose = PoseInput::Camera(frames[k].measured_pose);
+            tracker.process_map(frames[k].index, &pose, FrameMap::Device(&mut map))?;
+            Ok(())
+        })
     })?;
     Ok(Row {
         group: "e2e".into(),
@@ -159,11 +204,7 @@ fn fused_tracking_row(
         backend: format!("gpu: {}", ctx.describe()),
         median_ms: ms,
         gflops: None,
-        note: format!(
-            "{:.1} frames/s, {:.2} submissions/frame",
-            1e3 / ms,
-            submissions as f64 / timed.max(1) as f64
-        ),
+        note: format!("{:.1} frames/s{}", 1e3 / ms, submissions.note()),
     })
 }
 

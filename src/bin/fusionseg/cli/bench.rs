@@ -1,4 +1,4 @@
-//! `fusionseg bench ops|models|fusion|train|all|matching`.
+//! `fusionseg bench ops|models|fusion|train|e2e|all|matching`.
 
 use clap::Subcommand;
 use fusionseg::bench;
@@ -22,8 +22,10 @@ enum Which {
     Fusion(BenchOptions),
     /// CPU training steps of the `train` jobs, extrapolated to whole runs, with peak memory.
     Train(TrainArgs),
-    /// Everything above plus end-to-end frames per second (tracking and detection) and the
-    /// matching row below.
+    /// End-to-end frames per second: instrument tracking (the map read back, and on a GPU the
+    /// fused one-submission frame), RGB–thermal detection, trip alignment.
+    E2e(BenchOptions),
+    /// Everything above and the matching row below.
     All(BenchOptions),
     /// SuperPoint on two 640×512 thermal frames + SuperGlue on their keypoints.
     Matching(BenchOptions),
@@ -61,6 +63,10 @@ pub fn run(args: Args) -> Result<()> {
         }) => return bench::train::describe_jobs(&dir),
         Which::Train(TrainArgs { options: o, .. }) => {
             let r = bench::train::run(&o)?;
+            (o, r)
+        }
+        Which::E2e(o) => {
+            let r = bench::e2e::run(&o)?;
             (o, r)
         }
         Which::All(o) => {
