@@ -4,7 +4,9 @@
 //!   caller's own `wgpu::Device` for embedding).
 //! * [`list_adapters`]: what `fusionseg info` prints.
 //! * [`GpuBackend`] / [`GpuPlan`]: graphs compiled once (buffers, pipelines, bind groups), run
-//!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]).
+//!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]), and a
+//!   plan can record into a caller's encoder ([`GpuPlan::record`]) so the work reading its
+//!   outputs shares the submission.
 //! * [`kernels`]: every WGSL kernel as a marker type tied to its uniform struct
 //!   ([`kernels::Kernel`]), and the [`Tiling`] that parameterises them.
 //! * [`uniforms`]: each kernel's uniform block as a `#[repr(C)]` Pod struct.
