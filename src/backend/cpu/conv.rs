@@ -16,6 +16,7 @@
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
+use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
 use super::phases::{self, shifted_range, tap_phase, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
@@ -72,9 +73,7 @@ impl ConvScratch {
 
     /// Grows every buffer so [`separable_into`] on `xs` allocates nothing.
     pub fn reserve_separable(&mut self, xs: Shape, dw: &Conv2d, pw: &Conv2d) {
-        let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
-        let (c, oc) = (dw.out_channels(), pw.out_channels());
-        let need = (c + oc) * separable_band_rows(ow, c, oc, oh) * ow;
+        let need = SeparableBands::of(xs, dw, pw, epilogue_gemm::available()).buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
         }
@@ -582,10 +581,40 @@ pub fn separable_pair(dw: &Conv2d, pw: &Conv2d) -> bool {
         && pw.in_channels() == c
 }
 
-/// Output rows per band of [`separable_into`]: the band's depthwise output (`c` channels) and
-/// its pointwise result (`oc` channels) stay within one tile of L2.
-fn separable_band_rows(ow: usize, c: usize, oc: usize, oh: usize) -> usize {
-    (TILE_FLOATS / (ow * (c + oc)).max(1)).clamp(1, oh.max(1))
+/// How [`separable_into`] cuts its output into bands of rows.
+#[derive(Clone, Copy, Debug)]
+struct SeparableBands {
+    /// Output rows per band.
+    rows: usize,
+    /// Depthwise output channels (rows of the band's product).
+    c: usize,
+    /// Output channels of the staging band (0 when the product writes the output directly).
+    staged: usize,
+    /// Output columns.
+    ow: usize,
+}
+
+impl SeparableBands {
+    /// The bands for input shape `xs`; `direct`: the product writes the output planes itself
+    /// ([`EpilogueGemm`]), so only the band's depthwise output needs scratch. Either way the
+    /// band's scratch stays within one tile of L2.
+    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool) -> Self {
+        let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
+        let c = dw.out_channels();
+        let staged = if direct { 0 } else { pw.out_channels() };
+        let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
+        Self {
+            rows,
+            c,
+            staged,
+            ow,
+        }
+    }
+
+    /// Floats of scratch one worker needs.
+    fn buffer_floats(&self) -> usize {
+        (self.c + self.staged) * self.rows * self.ow
+    }
 }
 
 /// A depthwise conv `dw` followed by the pointwise conv `pw` (a [`separable_pair`]) of `x`
@@ -602,6 +631,21 @@ pub fn separable_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
+    separable_with(x, xs, dw, pw, out, scratch, epilogue_gemm::available());
+}
+
+/// [`separable_into`]; `direct`: the band's product is an [`EpilogueGemm`] writing the output
+/// planes (AVX-512 only), else a `gemm` crate product into a staging band copied out by
+/// [`epilogue_copy`].
+fn separable_with(
+    x: &[f32],
+    xs: Shape,
+    dw: &Conv2d,
+    pw: &Conv2d,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+    direct: bool,
+) {
     let [n, c, h, w] = xs;
     let (oh, ow) = dw
         .output_hw(h, w)
@@ -612,10 +656,13 @@ pub fn separable_into(
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
-    let band = separable_band_rows(ow, c, oc, oh);
+    let layout = SeparableBands::of(xs, dw, pw, direct);
+    let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
-    scratch.reserve_separable(xs, dw, pw);
+    for b in &mut scratch.bufs {
+        grow(b, layout.buffer_floats());
+    }
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let out_ptr = SharedMut(out.as_mut_ptr());
     let next = AtomicUsize::new(0);
@@ -634,6 +681,21 @@ pub fn separable_into(
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
             depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
+        }
+        if direct {
+            let product = EpilogueGemm {
+                w: pwt,
+                m: oc,
+                k: c,
+                bias: pw.bias.as_deref(),
+                act: pw.activation,
+            };
+            let first = b * oc * ohw + rows.start * ow;
+            // SAFETY: `direct` is only set where AVX-512F is available; band t alone writes
+            // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
+            // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
+            unsafe { product.run(mid, cols, out_ptr.get().add(first), ohw) };
+            continue;
         }
         let stage = &mut stage[..oc * cols];
         // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
@@ -1087,17 +1149,19 @@ mod tests {
             conv2d_into(x.data(), xs, &dw, &mut mid, &mut scratch);
             let mut two = vec![f32::NAN; os.iter().product()];
             conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
-            let mut fused = vec![f32::NAN; os.iter().product()];
-            separable_into(x.data(), xs, &dw, &pw, &mut fused, &mut scratch);
-            compare(
-                "separable fused vs two convs",
-                &os,
-                &fused,
-                &two,
-                1e-5,
-                1e-4,
-            )
-            .unwrap();
+            for direct in [false, epilogue_gemm::available()] {
+                let mut fused = vec![f32::NAN; os.iter().product()];
+                separable_with(x.data(), xs, &dw, &pw, &mut fused, &mut scratch, direct);
+                compare(
+                    &format!("separable fused (direct product: {direct}) vs two convs"),
+                    &os,
+                    &fused,
+                    &two,
+                    1e-5,
+                    1e-4,
+                )
+                .unwrap();
+            }
         }
     }
 

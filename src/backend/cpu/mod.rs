@@ -8,6 +8,7 @@
 pub(crate) mod attention_heads;
 pub mod channel_max;
 pub(crate) mod conv;
+pub(crate) mod epilogue_gemm;
 pub mod gating;
 pub(crate) mod gemm;
 pub mod ops;

@@ -1,0 +1,230 @@
+//! A conv's matrix product with its epilogue fused, for AVX-512 CPUs:
+//! `out[o][j] = act(Σ_k w[o][k] · rhs[k][j] + bias[o])`, written straight into the output
+//! planes.
+//!
+//! The `gemm` crate (stable Rust) stops at AVX2, and its result goes through a staging tile
+//! that a second pass copies out with bias and activation. For the convs' short products
+//! (pointwise convs, a separable band, an im2col tile of a few hundred rows) this kernel keeps
+//! an 8-output × 32-column block of sums in registers over the whole `k` loop, reads each
+//! `rhs` column block once per 8 outputs from L1, and stores the finished values once.
+
+use crate::nn::graph::Activation;
+
+/// Outputs (rows of `w`) per register block.
+const MR: usize = 8;
+/// Columns per register block (two 16-lane vectors).
+const NR: usize = 32;
+
+/// The left operand and epilogue of a product: `m` outputs of `k` weights each (row-major),
+/// an optional bias per output and the activation.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct EpilogueGemm<'a> {
+    /// `[m × k]` row-major weights.
+    pub w: &'a [f32],
+    /// Outputs.
+    pub m: usize,
+    /// Inner dimension.
+    pub k: usize,
+    /// Per-output bias (`m` values), if any.
+    pub bias: Option<&'a [f32]>,
+    /// Activation after the bias.
+    pub act: Activation,
+}
+
+/// Whether this CPU runs [`EpilogueGemm::run`] (AVX-512F).
+pub(crate) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl EpilogueGemm<'_> {
+    /// Writes `act(w · rhs + bias)` for the `[k × cols]` row-major `rhs`: output `o`'s `cols`
+    /// values go to `out + o·out_stride`.
+    ///
+    /// # Safety
+    /// [`available`] must be true; `w` and `bias` must hold `m·k` and `m` values, `rhs`
+    /// `k·cols`; every output row `out + o·out_stride .. + cols` (`o < m`) must be valid for
+    /// writes, not overlap `rhs`, `w` or another row, and be accessed by nobody else meanwhile.
+    #[cfg(target_arch = "x86_64")]
+    pub unsafe fn run(&self, rhs: &[f32], cols: usize, out: *mut f32, out_stride: usize) {
+        debug_assert!(self.w.len() >= self.m * self.k && rhs.len() >= self.k * cols);
+        debug_assert!(self.bias.is_none_or(|b| b.len() >= self.m));
+        // SAFETY: forwarded from the caller's contract.
+        unsafe { self.run_avx512(rhs, cols, out, out_stride) }
+    }
+
+    /// Unreachable without AVX-512 ([`available`] is false).
+    ///
+    /// # Safety
+    /// Never callable: [`available`] is false on this architecture.
+    #[cfg(not(target_arch = "x86_64"))]
+    pub unsafe fn run(&self, _rhs: &[f32], _cols: usize, _out: *mut f32, _out_stride: usize) {
+        unreachable!("EpilogueGemm::run without AVX-512")
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run_avx512(&self, rhs: &[f32], cols: usize, out: *mut f32, out_stride: usize) {
+        let full = self.m / MR * MR;
+        for j in (0..cols).step_by(NR) {
+            let mut o = 0;
+            while o < full {
+                // SAFETY: rows o..o+MR exist; columns j.. are masked to `cols`.
+                unsafe { self.block::<MR>(o, rhs, cols, j, out, out_stride) };
+                o += MR;
+            }
+            // SAFETY: as above, for the last `m − full` rows.
+            unsafe {
+                match self.m - full {
+                    0 => {}
+                    1 => self.block::<1>(o, rhs, cols, j, out, out_stride),
+                    2 => self.block::<2>(o, rhs, cols, j, out, out_stride),
+                    3 => self.block::<3>(o, rhs, cols, j, out, out_stride),
+                    4 => self.block::<4>(o, rhs, cols, j, out, out_stride),
+                    5 => self.block::<5>(o, rhs, cols, j, out, out_stride),
+                    6 => self.block::<6>(o, rhs, cols, j, out, out_stride),
+                    _ => self.block::<7>(o, rhs, cols, j, out, out_stride),
+                }
+            }
+        }
+    }
+
+    /// Outputs `o0 .. o0 + R`, columns `j .. min(j + NR, cols)`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn block<const R: usize>(
+        &self,
+        o0: usize,
+        rhs: &[f32],
+        cols: usize,
+        j: usize,
+        out: *mut f32,
+        out_stride: usize,
+    ) {
+        use std::arch::x86_64::*;
+        let left = cols - j;
+        let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
+        let (m0, m1) = (lanes(left), lanes(left.saturating_sub(16)));
+        let k = self.k;
+        let w = self.w.as_ptr();
+        let mut acc = [[_mm512_setzero_ps(); 2]; R];
+        let mut src = rhs.as_ptr().wrapping_add(j);
+        for kk in 0..k {
+            // SAFETY: the masks keep the loads inside row kk's columns j..cols (masked-off
+            // lanes are not accessed).
+            let (b0, b1) = unsafe {
+                (
+                    _mm512_maskz_loadu_ps(m0, src),
+                    _mm512_maskz_loadu_ps(m1, src.wrapping_add(16)),
+                )
+            };
+            for (r, a) in acc.iter_mut().enumerate() {
+                // SAFETY: o0 + r < m and kk < k, inside the m·k weights.
+                let wv = _mm512_set1_ps(unsafe { *w.add((o0 + r) * k + kk) });
+                a[0] = _mm512_fmadd_ps(wv, b0, a[0]);
+                a[1] = _mm512_fmadd_ps(wv, b1, a[1]);
+            }
+            src = src.wrapping_add(cols);
+        }
+        let zero = _mm512_setzero_ps();
+        for (r, a) in acc.iter().enumerate() {
+            let o = o0 + r;
+            let b = _mm512_set1_ps(self.bias.map_or(0.0, |bv| bv[o]));
+            let dst = out.wrapping_add(o * out_stride + j);
+            for (h, (&v, mask)) in a.iter().zip([m0, m1]).enumerate() {
+                let t = _mm512_add_ps(v, b);
+                let y = match self.act {
+                    Activation::None => t,
+                    Activation::Relu => _mm512_max_ps(t, zero),
+                    Activation::LeakyRelu(alpha) => {
+                        let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(t, zero);
+                        _mm512_mask_mul_ps(t, neg, t, _mm512_set1_ps(alpha))
+                    }
+                    Activation::Sigmoid | Activation::Tanh => t,
+                };
+                let d = dst.wrapping_add(16 * h);
+                // SAFETY: the mask keeps the store inside output row o's columns j..cols.
+                unsafe { _mm512_mask_storeu_ps(d, mask, y) };
+                if matches!(self.act, Activation::Sigmoid | Activation::Tanh) {
+                    let n = left.saturating_sub(16 * h).min(16);
+                    // SAFETY: the n values just stored, inside row o.
+                    let vals = unsafe { std::slice::from_raw_parts_mut(d, n) };
+                    vals.iter_mut().for_each(|x| *x = self.act.apply(*x));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70), each
+    /// activation, against a plain f64 product with the same epilogue; output rows at a stride
+    /// larger than `cols`, whose gaps must stay untouched.
+    #[test]
+    fn matches_an_f64_product_on_every_block_remainder() {
+        if !available() {
+            eprintln!("skipped: no AVX-512F");
+            return;
+        }
+        let acts = [
+            Activation::None,
+            Activation::Relu,
+            Activation::LeakyRelu(0.1),
+            Activation::Sigmoid,
+            Activation::Tanh,
+        ];
+        let mut seed = 1u32;
+        let mut next = move || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+        };
+        for m in 1..=17 {
+            for (ci, cols) in [1, 16, 31, 33, 70].into_iter().enumerate() {
+                let k = 1 + (m * 7 + ci * 3) % 40;
+                let act = acts[(m + ci) % acts.len()];
+                let w: Vec<f32> = (0..m * k).map(|_| next()).collect();
+                let rhs: Vec<f32> = (0..k * cols).map(|_| next()).collect();
+                let bias: Vec<f32> = (0..m).map(|_| next()).collect();
+                let stride = cols + 5;
+                let mut out = vec![f32::NAN; m * stride];
+                let g = EpilogueGemm {
+                    w: &w,
+                    m,
+                    k,
+                    bias: (m % 2 == 0).then_some(&bias[..]),
+                    act,
+                };
+                // SAFETY: AVX-512F checked; out holds m rows of `stride ≥ cols` values.
+                unsafe { g.run(&rhs, cols, out.as_mut_ptr(), stride) };
+                for o in 0..m {
+                    for j in 0..stride {
+                        let got = out[o * stride + j];
+                        if j >= cols {
+                            assert!(got.is_nan(), "m {m} cols {cols}: gap ({o}, {j}) written");
+                            continue;
+                        }
+                        let dot: f64 = (0..k)
+                            .map(|kk| w[o * k + kk] as f64 * rhs[kk * cols + j] as f64)
+                            .sum();
+                        let b = g.bias.map_or(0.0, |b| b[o] as f64);
+                        let want = act.apply((dot + b) as f32) as f64;
+                        assert!(
+                            (got as f64 - want).abs() <= 1e-5 + 1e-5 * want.abs(),
+                            "m {m} k {k} cols {cols} {act:?}: ({o}, {j}) {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
