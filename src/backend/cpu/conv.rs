@@ -32,6 +32,9 @@ const MIN_TILE_COLS: usize = 64;
 const MAX_TILE_COLS: usize = 2048;
 /// Largest im2col matrix (in `f32`s) of the one-GEMM-per-plane path.
 const WHOLE_MAX: usize = 4 << 20;
+/// Largest inner dimension a tiled conv gives to [`EpilogueGemm`] (beyond it the `gemm`
+/// crate's packed, cache-blocked product wins).
+const DIRECT_MAX_K: usize = 512;
 
 /// Per-worker im2col / col2im buffers, allocated once (by a plan at compile time) and reused.
 #[derive(Debug, Default)]
@@ -54,15 +57,20 @@ impl ConvScratch {
 
     /// Grows the buffers so [`conv2d_into`] on an input of shape `xs` allocates nothing.
     pub fn reserve_conv2d(&mut self, xs: Shape, conv: &Conv2d) {
-        let need = Strategy::of(xs, conv, self.bufs.len()).scratch_floats();
-        let workers = match Strategy::of(xs, conv, self.bufs.len()) {
+        self.reserve_strategy(xs, conv, Strategy::of(xs, conv, self.bufs.len()));
+    }
+
+    /// Grows the buffers for `conv` on `xs` executed with `strategy`.
+    fn reserve_strategy(&mut self, xs: Shape, conv: &Conv2d, strategy: Strategy) {
+        let need = strategy.scratch_floats();
+        let workers = match strategy {
             Strategy::Gemm { tiled: true, .. } => self.bufs.len(),
             _ => 1,
         };
         for b in &mut self.bufs[..workers] {
             grow(b, need);
         }
-        if let Strategy::Gemm { direct: false, .. } = Strategy::of(xs, conv, self.bufs.len()) {
+        if let Strategy::Gemm { direct: false, .. } = strategy {
             if conv.stride > 1 {
                 let g = conv.groups;
                 let split = phases::split_len(xs[1] / g, xs[2], xs[3], conv.stride);
@@ -133,6 +141,9 @@ enum Strategy {
         /// fewer cache/TLB conflicts than strided plane rows); otherwise one multi-threaded
         /// GEMM per image and group writes the output directly.
         tiled: bool,
+        /// Tiled, and the tile's product is an [`EpilogueGemm`] writing the output planes
+        /// (AVX-512, `k ≤ DIRECT_MAX_K`): no staging tile.
+        direct_product: bool,
     },
 }
 
@@ -162,6 +173,7 @@ impl Strategy {
             k,
             m,
             tiled,
+            direct_product: tiled && k <= DIRECT_MAX_K && epilogue_gemm::available(),
         }
     }
 
@@ -169,6 +181,13 @@ impl Strategy {
     fn scratch_floats(&self) -> usize {
         match *self {
             Strategy::Depthwise => 0,
+            Strategy::Gemm {
+                tiled: true,
+                direct_product: true,
+                tile,
+                k,
+                ..
+            } => k * tile,
             Strategy::Gemm {
                 tiled: true,
                 tile,
@@ -321,6 +340,19 @@ pub fn conv2d_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
+    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
+    conv2d_with(x, xs, conv, out, scratch, strategy);
+}
+
+/// [`conv2d_into`] executed with `strategy`.
+fn conv2d_with(
+    x: &[f32],
+    xs: Shape,
+    conv: &Conv2d,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+    strategy: Strategy,
+) {
     let [n, ic, h, w] = xs;
     let (oh, ow) = conv
         .output_hw(h, w)
@@ -335,8 +367,7 @@ pub fn conv2d_into(
     let act = conv.activation;
     debug_assert_eq!(out.len(), n * oc * ohw);
 
-    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
-    let (direct, tile, k, tiled) = match strategy {
+    let (direct, tile, k, tiled, direct_product) = match strategy {
         Strategy::Depthwise => {
             depthwise_into(x, xs, conv, (oh, ow), out);
             return;
@@ -346,10 +377,11 @@ pub fn conv2d_into(
             tile,
             k,
             tiled,
+            direct_product,
             ..
-        } => (direct, tile, k, tiled),
+        } => (direct, tile, k, tiled, direct_product),
     };
-    scratch.reserve_conv2d(xs, conv);
+    scratch.reserve_strategy(xs, conv, strategy);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
     let patches = Patches {
@@ -412,6 +444,21 @@ pub fn conv2d_into(
                 }
             } else {
                 im2col_tile(&group_phases(b, gi), patches, col0, cols, col);
+            }
+            if direct_product {
+                let product = EpilogueGemm {
+                    w: &wt[gi * ocg * k..(gi + 1) * ocg * k],
+                    m: ocg,
+                    k,
+                    bias: conv.bias.as_deref().map(|bv| &bv[gi * ocg..(gi + 1) * ocg]),
+                    act,
+                };
+                let first = (b * oc + gi * ocg) * ohw + col0;
+                // SAFETY: `direct_product` is only set where AVX-512F is available; tile t
+                // alone writes columns col0..col0+cols of the ocg output planes of image b,
+                // group gi (at stride ohw from `first`), inside `out`; col is [k × cols].
+                unsafe { product.run(col, cols, out_ptr.get().add(first), ohw) };
+                continue;
             }
             let stage = &mut stage[..ocg * cols];
             // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
@@ -1221,8 +1268,9 @@ mod tests {
         );
     }
 
-    /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
-    /// by a scratch with more workers than tiles) agree, whatever the machine's thread count.
+    /// The tiled path (forced by a one-worker scratch), with its default product and with the
+    /// staged `gemm` crate one, and the one-GEMM-per-plane path (forced by a scratch with more
+    /// workers than tiles) agree, whatever the machine's thread count.
     #[test]
     fn tiled_and_whole_plane_gemm_paths_agree() {
         // (input, oc, k, stride, padding, groups)
@@ -1262,12 +1310,46 @@ mod tests {
             let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
             let os = [xs[0], oc, oh, ow];
             let mut outs = Vec::new();
-            for mut scratch in [tiled, whole] {
+            // The tiled path with its default product (the direct one on AVX-512), the tiled
+            // path with a staged `gemm` crate product, and the whole-plane path.
+            let staged = match Strategy::of(xs, &conv, 1) {
+                Strategy::Gemm {
+                    direct,
+                    tile,
+                    k,
+                    m,
+                    tiled,
+                    ..
+                } => Strategy::Gemm {
+                    direct,
+                    tile,
+                    k,
+                    m,
+                    tiled,
+                    direct_product: false,
+                },
+                Strategy::Depthwise => unreachable!("a grouped conv"),
+            };
+            let runs = [
+                (tiled, Strategy::of(xs, &conv, 1)),
+                (
+                    ConvScratch {
+                        bufs: vec![Vec::new()],
+                        phases: Vec::new(),
+                    },
+                    staged,
+                ),
+                (whole, Strategy::of(xs, &conv, 1 << 12)),
+            ];
+            for (mut scratch, strategy) in runs {
                 let mut out = vec![f32::NAN; os.iter().product()];
-                conv2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
+                conv2d_with(x.data(), xs, &conv, &mut out, &mut scratch, strategy);
                 outs.push(out);
             }
-            compare("conv2d tiled vs whole", &os, &outs[0], &outs[1], 1e-5, 1e-4).unwrap();
+            for (name, other) in [("staged", &outs[1]), ("whole", &outs[2])] {
+                let what = format!("conv2d tiled vs {name}");
+                compare(&what, &os, &outs[0], other, 1e-5, 1e-4).unwrap();
+            }
         }
     }
 }
