@@ -32,9 +32,6 @@ const MIN_TILE_COLS: usize = 64;
 const MAX_TILE_COLS: usize = 2048;
 /// Largest im2col matrix (in `f32`s) of the one-GEMM-per-plane path.
 const WHOLE_MAX: usize = 4 << 20;
-/// Largest inner dimension a tiled conv gives to [`EpilogueGemm`] (beyond it the `gemm`
-/// crate's packed, cache-blocked product wins).
-const DIRECT_MAX_K: usize = 512;
 
 /// Per-worker im2col / col2im buffers, allocated once (by a plan at compile time) and reused.
 #[derive(Debug, Default)]
@@ -142,7 +139,7 @@ enum Strategy {
         /// GEMM per image and group writes the output directly.
         tiled: bool,
         /// Tiled, and the tile's product is an [`EpilogueGemm`] writing the output planes
-        /// (AVX-512, `k ≤ DIRECT_MAX_K`): no staging tile.
+        /// (AVX-512): no staging tile.
         direct_product: bool,
     },
 }
@@ -173,7 +170,7 @@ impl Strategy {
             k,
             m,
             tiled,
-            direct_product: tiled && k <= DIRECT_MAX_K && epilogue_gemm::available(),
+            direct_product: tiled && epilogue_gemm::available(),
         }
     }
 
