@@ -16,6 +16,7 @@
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
+use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
 use super::phases::{self, shifted_range, tap_phase, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
@@ -53,15 +54,20 @@ impl ConvScratch {
 
     /// Grows the buffers so [`conv2d_into`] on an input of shape `xs` allocates nothing.
     pub fn reserve_conv2d(&mut self, xs: Shape, conv: &Conv2d) {
-        let need = Strategy::of(xs, conv, self.bufs.len()).scratch_floats();
-        let workers = match Strategy::of(xs, conv, self.bufs.len()) {
+        self.reserve_strategy(xs, conv, Strategy::of(xs, conv, self.bufs.len()));
+    }
+
+    /// Grows the buffers for `conv` on `xs` executed with `strategy`.
+    fn reserve_strategy(&mut self, xs: Shape, conv: &Conv2d, strategy: Strategy) {
+        let need = strategy.scratch_floats();
+        let workers = match strategy {
             Strategy::Gemm { tiled: true, .. } => self.bufs.len(),
             _ => 1,
         };
         for b in &mut self.bufs[..workers] {
             grow(b, need);
         }
-        if let Strategy::Gemm { direct: false, .. } = Strategy::of(xs, conv, self.bufs.len()) {
+        if let Strategy::Gemm { direct: false, .. } = strategy {
             if conv.stride > 1 {
                 let g = conv.groups;
                 let split = phases::split_len(xs[1] / g, xs[2], xs[3], conv.stride);
@@ -72,9 +78,7 @@ impl ConvScratch {
 
     /// Grows every buffer so [`separable_into`] on `xs` allocates nothing.
     pub fn reserve_separable(&mut self, xs: Shape, dw: &Conv2d, pw: &Conv2d) {
-        let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
-        let (c, oc) = (dw.out_channels(), pw.out_channels());
-        let need = (c + oc) * separable_band_rows(ow, c, oc, oh) * ow;
+        let need = SeparableBands::of(xs, dw, pw, epilogue_gemm::available()).buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
         }
@@ -134,6 +138,9 @@ enum Strategy {
         /// fewer cache/TLB conflicts than strided plane rows); otherwise one multi-threaded
         /// GEMM per image and group writes the output directly.
         tiled: bool,
+        /// Tiled, and the tile's product is an [`EpilogueGemm`] writing the output planes
+        /// (AVX-512): no staging tile.
+        direct_product: bool,
     },
 }
 
@@ -163,6 +170,7 @@ impl Strategy {
             k,
             m,
             tiled,
+            direct_product: tiled && epilogue_gemm::available(),
         }
     }
 
@@ -170,6 +178,13 @@ impl Strategy {
     fn scratch_floats(&self) -> usize {
         match *self {
             Strategy::Depthwise => 0,
+            Strategy::Gemm {
+                tiled: true,
+                direct_product: true,
+                tile,
+                k,
+                ..
+            } => k * tile,
             Strategy::Gemm {
                 tiled: true,
                 tile,
@@ -322,6 +337,19 @@ pub fn conv2d_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
+    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
+    conv2d_with(x, xs, conv, out, scratch, strategy);
+}
+
+/// [`conv2d_into`] executed with `strategy`.
+fn conv2d_with(
+    x: &[f32],
+    xs: Shape,
+    conv: &Conv2d,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+    strategy: Strategy,
+) {
     let [n, ic, h, w] = xs;
     let (oh, ow) = conv
         .output_hw(h, w)
@@ -336,8 +364,7 @@ pub fn conv2d_into(
     let act = conv.activation;
     debug_assert_eq!(out.len(), n * oc * ohw);
 
-    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
-    let (direct, tile, k, tiled) = match strategy {
+    let (direct, tile, k, tiled, direct_product) = match strategy {
         Strategy::Depthwise => {
             depthwise_into(x, xs, conv, (oh, ow), out);
             return;
@@ -347,10 +374,11 @@ pub fn conv2d_into(
             tile,
             k,
             tiled,
+            direct_product,
             ..
-        } => (direct, tile, k, tiled),
+        } => (direct, tile, k, tiled, direct_product),
     };
-    scratch.reserve_conv2d(xs, conv);
+    scratch.reserve_strategy(xs, conv, strategy);
     let tiles_per_plane = ohw.div_ceil(tile);
     let total = n * g * tiles_per_plane;
     let patches = Patches {
@@ -413,6 +441,21 @@ pub fn conv2d_into(
                 }
             } else {
                 im2col_tile(&group_phases(b, gi), patches, col0, cols, col);
+            }
+            if direct_product {
+                let product = EpilogueGemm {
+                    w: &wt[gi * ocg * k..(gi + 1) * ocg * k],
+                    m: ocg,
+                    k,
+                    bias: conv.bias.as_deref().map(|bv| &bv[gi * ocg..(gi + 1) * ocg]),
+                    act,
+                };
+                let first = (b * oc + gi * ocg) * ohw + col0;
+                // SAFETY: `direct_product` is only set where AVX-512F is available; tile t
+                // alone writes columns col0..col0+cols of the ocg output planes of image b,
+                // group gi (at stride ohw from `first`), inside `out`; col is [k × cols].
+                unsafe { product.run(col, cols, out_ptr.get().add(first), ohw) };
+                continue;
             }
             let stage = &mut stage[..ocg * cols];
             // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
@@ -582,10 +625,40 @@ pub fn separable_pair(dw: &Conv2d, pw: &Conv2d) -> bool {
         && pw.in_channels() == c
 }
 
-/// Output rows per band of [`separable_into`]: the band's depthwise output (`c` channels) and
-/// its pointwise result (`oc` channels) stay within one tile of L2.
-fn separable_band_rows(ow: usize, c: usize, oc: usize, oh: usize) -> usize {
-    (TILE_FLOATS / (ow * (c + oc)).max(1)).clamp(1, oh.max(1))
+/// How [`separable_into`] cuts its output into bands of rows.
+#[derive(Clone, Copy, Debug)]
+struct SeparableBands {
+    /// Output rows per band.
+    rows: usize,
+    /// Depthwise output channels (rows of the band's product).
+    c: usize,
+    /// Output channels of the staging band (0 when the product writes the output directly).
+    staged: usize,
+    /// Output columns.
+    ow: usize,
+}
+
+impl SeparableBands {
+    /// The bands for input shape `xs`; `direct`: the product writes the output planes itself
+    /// ([`EpilogueGemm`]), so only the band's depthwise output needs scratch. Either way the
+    /// band's scratch stays within one tile of L2.
+    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool) -> Self {
+        let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
+        let c = dw.out_channels();
+        let staged = if direct { 0 } else { pw.out_channels() };
+        let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
+        Self {
+            rows,
+            c,
+            staged,
+            ow,
+        }
+    }
+
+    /// Floats of scratch one worker needs.
+    fn buffer_floats(&self) -> usize {
+        (self.c + self.staged) * self.rows * self.ow
+    }
 }
 
 /// A depthwise conv `dw` followed by the pointwise conv `pw` (a [`separable_pair`]) of `x`
@@ -602,6 +675,21 @@ pub fn separable_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
+    separable_with(x, xs, dw, pw, out, scratch, epilogue_gemm::available());
+}
+
+/// [`separable_into`]; `direct`: the band's product is an [`EpilogueGemm`] writing the output
+/// planes (AVX-512 only), else a `gemm` crate product into a staging band copied out by
+/// [`epilogue_copy`].
+fn separable_with(
+    x: &[f32],
+    xs: Shape,
+    dw: &Conv2d,
+    pw: &Conv2d,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+    direct: bool,
+) {
     let [n, c, h, w] = xs;
     let (oh, ow) = dw
         .output_hw(h, w)
@@ -612,10 +700,13 @@ pub fn separable_into(
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
-    let band = separable_band_rows(ow, c, oc, oh);
+    let layout = SeparableBands::of(xs, dw, pw, direct);
+    let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
-    scratch.reserve_separable(xs, dw, pw);
+    for b in &mut scratch.bufs {
+        grow(b, layout.buffer_floats());
+    }
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let out_ptr = SharedMut(out.as_mut_ptr());
     let next = AtomicUsize::new(0);
@@ -634,6 +725,21 @@ pub fn separable_into(
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
             depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
+        }
+        if direct {
+            let product = EpilogueGemm {
+                w: pwt,
+                m: oc,
+                k: c,
+                bias: pw.bias.as_deref(),
+                act: pw.activation,
+            };
+            let first = b * oc * ohw + rows.start * ow;
+            // SAFETY: `direct` is only set where AVX-512F is available; band t alone writes
+            // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
+            // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
+            unsafe { product.run(mid, cols, out_ptr.get().add(first), ohw) };
+            continue;
         }
         let stage = &mut stage[..oc * cols];
         // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
@@ -1087,17 +1193,19 @@ mod tests {
             conv2d_into(x.data(), xs, &dw, &mut mid, &mut scratch);
             let mut two = vec![f32::NAN; os.iter().product()];
             conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
-            let mut fused = vec![f32::NAN; os.iter().product()];
-            separable_into(x.data(), xs, &dw, &pw, &mut fused, &mut scratch);
-            compare(
-                "separable fused vs two convs",
-                &os,
-                &fused,
-                &two,
-                1e-5,
-                1e-4,
-            )
-            .unwrap();
+            for direct in [false, epilogue_gemm::available()] {
+                let mut fused = vec![f32::NAN; os.iter().product()];
+                separable_with(x.data(), xs, &dw, &pw, &mut fused, &mut scratch, direct);
+                compare(
+                    &format!("separable fused (direct product: {direct}) vs two convs"),
+                    &os,
+                    &fused,
+                    &two,
+                    1e-5,
+                    1e-4,
+                )
+                .unwrap();
+            }
         }
     }
 
@@ -1157,8 +1265,9 @@ mod tests {
         );
     }
 
-    /// The tiled path (forced by a one-worker scratch) and the one-GEMM-per-plane path (forced
-    /// by a scratch with more workers than tiles) agree, whatever the machine's thread count.
+    /// The tiled path (forced by a one-worker scratch), with its default product and with the
+    /// staged `gemm` crate one, and the one-GEMM-per-plane path (forced by a scratch with more
+    /// workers than tiles) agree, whatever the machine's thread count.
     #[test]
     fn tiled_and_whole_plane_gemm_paths_agree() {
         // (input, oc, k, stride, padding, groups)
@@ -1198,12 +1307,46 @@ mod tests {
             let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
             let os = [xs[0], oc, oh, ow];
             let mut outs = Vec::new();
-            for mut scratch in [tiled, whole] {
+            // The tiled path with its default product (the direct one on AVX-512), the tiled
+            // path with a staged `gemm` crate product, and the whole-plane path.
+            let staged = match Strategy::of(xs, &conv, 1) {
+                Strategy::Gemm {
+                    direct,
+                    tile,
+                    k,
+                    m,
+                    tiled,
+                    ..
+                } => Strategy::Gemm {
+                    direct,
+                    tile,
+                    k,
+                    m,
+                    tiled,
+                    direct_product: false,
+                },
+                Strategy::Depthwise => unreachable!("a grouped conv"),
+            };
+            let runs = [
+                (tiled, Strategy::of(xs, &conv, 1)),
+                (
+                    ConvScratch {
+                        bufs: vec![Vec::new()],
+                        phases: Vec::new(),
+                    },
+                    staged,
+                ),
+                (whole, Strategy::of(xs, &conv, 1 << 12)),
+            ];
+            for (mut scratch, strategy) in runs {
                 let mut out = vec![f32::NAN; os.iter().product()];
-                conv2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
+                conv2d_with(x.data(), xs, &conv, &mut out, &mut scratch, strategy);
                 outs.push(out);
             }
-            compare("conv2d tiled vs whole", &os, &outs[0], &outs[1], 1e-5, 1e-4).unwrap();
+            for (name, other) in [("staged", &outs[1]), ("whole", &outs[2])] {
+                let what = format!("conv2d tiled vs {name}");
+                compare(&what, &os, &outs[0], other, 1e-5, 1e-4).unwrap();
+            }
         }
     }
 }
