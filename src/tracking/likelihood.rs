@@ -229,7 +229,13 @@ impl LikelihoodContext {
         // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them.
         let mut first = usize::MAX;
         let mut last = 0;
-        let TermsScratch { ms, me, extents } = scratch;
+        let TermsScratch {
+            ms,
+            me,
+            extents,
+            prefix,
+            suffix,
+        } = scratch;
         ms.clear();
         ms.resize(h, i32::MAX);
         me.clear();
@@ -260,7 +266,7 @@ impl LikelihoodContext {
             return t;
         }
         let y0 = first.saturating_sub(r);
-        let y1 = window_extents(ms, me, first, last, r, extents);
+        let y1 = window_extents(ms, me, first, last, r, [extents, prefix, suffix]);
         for (y, &(ds, de)) in (y0..=y1).zip(extents.iter()) {
             if de <= ds {
                 continue;
@@ -336,11 +342,14 @@ pub struct TermsScratch {
     ms: Vec<i32>,
     me: Vec<i32>,
     extents: Vec<(i32, i32)>,
+    prefix: Vec<(i32, i32)>,
+    suffix: Vec<(i32, i32)>,
 }
 
 /// For the rows y = first − r … last + r (clipped to the image), the smallest start and the
 /// largest end of M's spans (`ms`, `me`; empty rows `(i32::MAX, i32::MIN)`) over the rows
-/// [y − r, y + r], into `out` from row max(first − r, 0); returns the last row.
+/// [y − r, y + r], into `out` from row max(first − r, 0); returns the last row. `prefix` and
+/// `suffix` are the running extremes' buffers.
 ///
 /// M is convex, so its starts usually fall then rise with y and its ends rise then fall; then
 /// the window's extreme is at the window's point nearest the overall extreme, O(1) a row. When
@@ -352,7 +361,7 @@ fn window_extents(
     first: usize,
     last: usize,
     r: usize,
-    out: &mut Vec<(i32, i32)>,
+    [out, prefix, suffix]: [&mut Vec<(i32, i32)>; 3],
 ) -> usize {
     let h = ms.len();
     let (y0, y1) = (first.saturating_sub(r), (last + r).min(h - 1));
@@ -379,7 +388,7 @@ fn window_extents(
         }
     };
     let join = |(s, e): (i32, i32), (t, f): (i32, i32)| (s.min(t), e.max(f));
-    let mut prefix = Vec::with_capacity(len);
+    prefix.clear();
     for i in 0..len {
         let v = row(i);
         prefix.push(if i % k == 0 {
@@ -388,7 +397,8 @@ fn window_extents(
             join(prefix[i - 1], v)
         });
     }
-    let mut suffix = vec![(i32::MAX, i32::MIN); len];
+    suffix.clear();
+    suffix.resize(len, (i32::MAX, i32::MIN));
     for i in (0..len).rev() {
         let v = row(i);
         suffix[i] = if i % k == k - 1 || i == len - 1 {
