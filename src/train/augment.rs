@@ -4,6 +4,7 @@
 //! nearest neighbour; pixels mapped from outside the frame take the value 0. Optionally, modality
 //! dropout blanks one sensor's channels of a sample ([`ModalityDropout`]).
 
+use super::zeroed::zeroed;
 use crate::bilinear::sample_zero_padded;
 use crate::tensor::Tensor;
 use rand::{Rng, RngCore};
@@ -128,34 +129,42 @@ impl Transform {
         if *self == Self::identity() {
             return x.clone();
         }
-        let [n, c, h, w] = x.shape();
-        let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
-        let mut out = Tensor::zeros(x.shape());
-        // Rows in parallel: each output pixel depends only on the transform and its plane.
-        out.data_mut()
-            .par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(row, dst)| {
-                let (p, y) = (row / h, row % h);
-                let src = &x.data()[p * h * w..][..h * w];
-                for (xx, d) in dst.iter_mut().enumerate() {
-                    let (dx, dy) = (xx as f32 - cx, y as f32 - cy);
-                    let sx = self.a[0] * dx + self.a[1] * dy + cx + self.t[0];
-                    let sy = self.a[2] * dx + self.a[3] * dy + cy + self.t[1];
-                    *d = if smooth {
-                        sample_zero_padded(src, w, h, sx as f64, sy as f64)
-                    } else {
-                        let (ix, iy) = (sx.round(), sy.round());
-                        if ix >= 0.0 && iy >= 0.0 && (ix as usize) < w && (iy as usize) < h {
-                            src[iy as usize * w + ix as usize]
-                        } else {
-                            0.0
-                        }
-                    };
-                }
-            });
-        debug_assert_eq!(out.len(), n * c * h * w);
+        let mut out = zeroed(x.shape());
+        self.apply_into(x, smooth, out.data_mut());
         out
+    }
+
+    /// [`Self::apply`] into `out` (`x.len()` values).
+    pub(crate) fn apply_into(&self, x: &Tensor, smooth: bool, out: &mut [f32]) {
+        let [_, _, h, w] = x.shape();
+        debug_assert_eq!(out.len(), x.len());
+        if *self == Self::identity() {
+            out.par_chunks_mut(h * w)
+                .zip(x.data().par_chunks(h * w))
+                .for_each(|(d, s)| d.copy_from_slice(s));
+            return;
+        }
+        let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+        // Rows in parallel: each output pixel depends only on the transform and its plane.
+        out.par_chunks_mut(w).enumerate().for_each(|(row, dst)| {
+            let (p, y) = (row / h, row % h);
+            let src = &x.data()[p * h * w..][..h * w];
+            for (xx, d) in dst.iter_mut().enumerate() {
+                let (dx, dy) = (xx as f32 - cx, y as f32 - cy);
+                let sx = self.a[0] * dx + self.a[1] * dy + cx + self.t[0];
+                let sy = self.a[2] * dx + self.a[3] * dy + cy + self.t[1];
+                *d = if smooth {
+                    sample_zero_padded(src, w, h, sx as f64, sy as f64)
+                } else {
+                    let (ix, iy) = (sx.round(), sy.round());
+                    if ix >= 0.0 && iy >= 0.0 && (ix as usize) < w && (iy as usize) < h {
+                        src[iy as usize * w + ix as usize]
+                    } else {
+                        0.0
+                    }
+                };
+            }
+        });
     }
 }
 

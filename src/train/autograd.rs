@@ -10,12 +10,13 @@
 //! graph that contain nothing trainable.
 
 use super::channel_max::channel_max_backward;
-use super::conv::{conv2d_backward, conv_transpose2d_backward};
+use super::conv::{conv2d, conv2d_backward, conv_transpose2d, conv_transpose2d_backward};
 use super::gating::{broadcast_backward, global_avg_pool_backward, global_max_pool_backward};
 use super::layers::{self, BnCache};
 use super::params::{has_params, Gradients};
 use super::token_layers;
 use super::zero_pad::zero_pad2d_backward;
+use super::zeroed::zeroed;
 use crate::backend::cpu::channel_max::channel_max;
 use crate::backend::cpu::gating::{self, BroadcastKind};
 use crate::backend::cpu::pool::{max_pool2d, PoolWindow};
@@ -24,6 +25,7 @@ use crate::backend::cpu::{ops, transformer};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d, Graph, NodeId, Op};
 use crate::tensor::Tensor;
+use rayon::prelude::*;
 
 /// How to run the forward pass.
 #[derive(Clone, Debug, Default)]
@@ -121,32 +123,32 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
             }
             Op::Conv2d(c) => {
                 if c.activation == Activation::None {
-                    (ops::conv2d(x(0), c)?, Cache::None)
+                    (conv2d(x(0), c)?, Cache::None)
                 } else {
                     let linear = Conv2d {
                         activation: Activation::None,
                         ..c.clone()
                     };
-                    activate(c.activation, ops::conv2d(x(0), &linear)?)
+                    activate(c.activation, conv2d(x(0), &linear)?)
                 }
             }
             Op::ConvTranspose2d(c) => {
                 if c.activation == Activation::None {
-                    (ops::conv_transpose2d(x(0), c)?, Cache::None)
+                    (conv_transpose2d(x(0), c)?, Cache::None)
                 } else {
                     let linear = ConvTranspose2d {
                         activation: Activation::None,
                         ..c.clone()
                     };
-                    activate(c.activation, ops::conv_transpose2d(x(0), &linear)?)
+                    activate(c.activation, conv_transpose2d(x(0), &linear)?)
                 }
             }
             Op::BatchNorm(bn) => {
                 let (y, cache) = layers::batch_norm_forward(bn, x(0), train_here);
                 (y, Cache::BatchNorm(cache))
             }
-            Op::Activation(a) => (ops::activation(x(0), *a), Cache::None),
-            Op::Affine { scale, shift } => (ops::affine(x(0), *scale, *shift), Cache::None),
+            Op::Activation(a) => (layers::activation(x(0), *a), Cache::None),
+            Op::Affine { scale, shift } => (layers::affine(x(0), *scale, *shift), Cache::None),
             Op::MaxPool2x2 => {
                 let win = PoolWindow {
                     kernel: 2,
@@ -181,7 +183,7 @@ pub fn forward(graph: &mut Graph, inputs: &[&Tensor], opts: &ForwardOptions) -> 
                     (x(0).clone(), Cache::None)
                 }
             }
-            Op::Linear(c) => (ops::conv2d(x(0), c)?, Cache::None),
+            Op::Linear(c) => (conv2d(x(0), c)?, Cache::None),
             Op::LayerNorm(ln) => (transformer::layer_norm(x(0), ln)?, Cache::None),
             Op::Gelu => (transformer::gelu_tensor(x(0)), Cache::None),
             Op::Attention { heads } => (transformer::attention(x(0), x(1), *heads)?, Cache::None),
@@ -252,12 +254,8 @@ fn activate(act: Activation, pre: Tensor) -> (Tensor, Cache) {
     if act == Activation::None {
         (pre, Cache::None)
     } else {
-        (ops::activation(&pre, act), Cache::PreActivation(pre))
+        (layers::activation(&pre, act), Cache::PreActivation(pre))
     }
-}
-
-fn map(x: &Tensor, f: impl Fn(f32) -> f32) -> Tensor {
-    Tensor::new(x.shape(), x.data().iter().map(|&v| f(v)).collect()).expect("same shape")
 }
 
 /// Gradients of the whole recorded pass.
@@ -337,7 +335,7 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
             Op::Activation(a) => {
                 input_grads[0] = Some(layers::activation_backward(*a, x(0), &tape.values[id], dy));
             }
-            Op::Affine { scale, .. } => input_grads[0] = Some(map(&dy, |v| v * scale)),
+            Op::Affine { scale, .. } => input_grads[0] = Some(layers::scaled(&dy, *scale)),
             Op::MaxPool2x2 => {
                 let Cache::MaxPool(arg) = &tape.caches[id] else {
                     return Err(missing(node));
@@ -358,11 +356,12 @@ pub fn backward(graph: &Graph, tape: &Tape, seeds: &[(NodeId, Tensor)]) -> Resul
                 for (k, &i) in node.inputs.iter().enumerate() {
                     let c = tape.values[i].c();
                     if want(k) {
-                        let mut part = Vec::with_capacity(n * c * h * w);
-                        for b in 0..n {
-                            part.extend_from_slice(&dy.data()[b * total + off..][..c * h * w]);
-                        }
-                        input_grads[k] = Some(Tensor::new([n, c, h, w], part)?);
+                        let mut part = zeroed([n, c, h, w]);
+                        part.data_mut()
+                            .par_chunks_mut(c * h * w)
+                            .zip(dy.data().par_chunks(total))
+                            .for_each(|(dst, src)| dst.copy_from_slice(&src[off..][..c * h * w]));
+                        input_grads[k] = Some(part);
                     }
                     off += c * h * w;
                 }
@@ -489,11 +488,7 @@ fn through_epilogue(act: Activation, cache: &Cache, y: &Tensor, dy: Tensor) -> T
 
 fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
     match slot {
-        Some(acc) => {
-            for (a, b) in acc.data_mut().iter_mut().zip(g.data()) {
-                *a += b;
-            }
-        }
+        Some(acc) => layers::add_assign(acc, &g),
         None => *slot = Some(g),
     }
 }

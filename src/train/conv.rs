@@ -1,14 +1,57 @@
 //! Reverse-mode gradients of convolution and transposed convolution, lowered to matrix
 //! products with `im2col` / `col2im` (PyTorch semantics, zero padding). The forward passes are
-//! the CPU backend's.
+//! the CPU backend's kernels ([`conv2d`], [`conv_transpose2d`]), run with a scratch kept across
+//! calls.
 
-use crate::backend::cpu::conv::{im2col_tile, Patches};
+use super::zeroed::{zeroed, zeroed_vec};
+use crate::backend::cpu::conv::{
+    conv2d_into, conv_transpose2d_into, im2col_tile, ConvScratch, Patches,
+};
 use crate::backend::cpu::gemm::{matmul, sgemm, Layout, Strided, Threads};
 use crate::backend::cpu::ops;
 use crate::backend::cpu::phases::{self, Phases};
+use crate::error::Result;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Tensor;
 use rayon::prelude::*;
+use std::cell::RefCell;
+
+thread_local! {
+    /// The backend's conv scratch of this thread with the thread count it was sized for, kept
+    /// across calls: a fresh one per conv (what `ops::conv2d` does) is grown and zeroed on the
+    /// calling thread every time.
+    static SCRATCH: RefCell<(usize, ConvScratch)> = RefCell::new((0, ConvScratch::default()));
+}
+
+/// Runs `f` with this thread's kept scratch (a fresh one if it is in use further up the stack,
+/// as when rayon runs another job on this thread while a conv waits).
+fn with_scratch<T>(f: impl FnOnce(&mut ConvScratch) -> T) -> T {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut kept) => {
+            let threads = rayon::current_num_threads();
+            if kept.0 != threads {
+                *kept = (threads, ConvScratch::new());
+            }
+            f(&mut kept.1)
+        }
+        Err(_) => f(&mut ConvScratch::new()),
+    })
+}
+
+/// The CPU backend's convolution (`ops::conv2d`: same checks, same kernel) with the kept
+/// scratch and an output zeroed in parallel.
+pub(crate) fn conv2d(x: &Tensor, conv: &Conv2d) -> Result<Tensor> {
+    let mut out = zeroed(ops::conv2d_output_shape(x.shape(), conv)?);
+    with_scratch(|s| conv2d_into(x.data(), x.shape(), conv, out.data_mut(), s));
+    Ok(out)
+}
+
+/// The CPU backend's transposed convolution (`ops::conv_transpose2d`), as [`conv2d`].
+pub(crate) fn conv_transpose2d(x: &Tensor, conv: &ConvTranspose2d) -> Result<Tensor> {
+    let mut out = zeroed(ops::conv_transpose2d_output_shape(x.shape(), conv)?);
+    with_scratch(|s| conv_transpose2d_into(x.data(), x.shape(), conv, out.data_mut(), s));
+    Ok(out)
+}
 
 /// Geometry of one sliding-window lowering: a `c×h×w` image read by a `kh×kw` window with
 /// `stride` and `pad` at `oh×ow` positions.
@@ -152,7 +195,7 @@ fn pointwise_input_grad(conv: &Conv2d, xs: [usize; 4], dy: &Tensor) -> Tensor {
     let [n, cin, h, w] = xs;
     let oc = dy.c();
     let p = h * w;
-    let mut dx = Tensor::zeros(xs);
+    let mut dx = zeroed(xs);
     for b in 0..n {
         matmul(
             cin,
@@ -191,12 +234,12 @@ fn dense_input_grad(conv: &Conv2d, xs: [usize; 4], dy: &Tensor) -> Option<Tensor
         output_padding: pad,
         activation: Activation::None,
     };
-    let full = ops::conv_transpose2d(dy, &adjoint).ok()?;
+    let full = conv_transpose2d(dy, &adjoint).ok()?;
     let [_, _, fh, fw] = full.shape();
     if (fh, fw) == (h, w) {
         return Some(full);
     }
-    let mut dx = Tensor::zeros(xs);
+    let mut dx = zeroed(xs);
     dx.data_mut()
         .par_chunks_mut(h * w)
         .zip(full.data().par_chunks(fh * fw))
@@ -254,7 +297,7 @@ fn grouped_backward(
             );
         }
     }
-    let mut dx = want_dx.then(|| Tensor::zeros(x.shape()));
+    let mut dx = want_dx.then(|| zeroed(x.shape()));
     let mut cols = vec![0.0; if want_dx { k * p } else { 0 }];
     let wdata = conv.weight.data();
     for b in 0..n {
@@ -332,7 +375,7 @@ fn add_patch_products(
     } else {
         0
     };
-    let mut split_buf = vec![0.0f32; blocks.len() * split_len];
+    let mut split_buf = zeroed_vec(blocks.len() * split_len);
     if split {
         split_buf
             .par_chunks_mut(split_len)
@@ -379,11 +422,18 @@ fn add_patch_products(
             acc
         })
         .collect();
-    for part in &partials {
-        for (d, v) in dw[..m * k].iter_mut().zip(part) {
-            *d += v;
-        }
-    }
+    // Element chunks in parallel; each element adds the parts in their fixed order.
+    const CHUNK: usize = 16 * 1024;
+    dw[..m * k]
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(ci, d)| {
+            for part in &partials {
+                for (d, v) in d.iter_mut().zip(&part[ci * CHUNK..]) {
+                    *d += v;
+                }
+            }
+        });
 }
 
 /// The `[lo, hi)` output positions `o < n_out` whose source `o·s + k − p` lies in `[0, n_in)`.
@@ -476,13 +526,14 @@ fn depthwise_backward(
         }
     }
     want_dx.then(|| {
-        let mut dx = Tensor::zeros(x.shape());
-        for (gi, (dxg, _)) in per_channel.iter().enumerate() {
-            for b in 0..n {
-                dx.data_mut()[(b * cin + gi) * h * w..][..h * w]
-                    .copy_from_slice(&dxg[b * h * w..][..h * w]);
-            }
-        }
+        let mut dx = zeroed(x.shape());
+        dx.data_mut()
+            .par_chunks_mut(h * w)
+            .enumerate()
+            .for_each(|(plane, dst)| {
+                let (b, gi) = (plane / cin, plane % cin);
+                dst.copy_from_slice(&per_channel[gi].0[b * h * w..][..h * w]);
+            });
         dx
     })
 }
@@ -571,7 +622,7 @@ pub(crate) fn conv_transpose2d_backward(
             activation: Activation::None,
             dilation: 1,
         };
-        let dx = ops::conv2d(dy, &adjoint).expect("the adjoint of a valid transposed conv fits");
+        let dx = conv2d(dy, &adjoint).expect("the adjoint of a valid transposed conv fits");
         debug_assert_eq!(dx.shape(), x.shape());
         dx
     })

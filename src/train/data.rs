@@ -1,10 +1,12 @@
 //! In-memory training sets: samples of one or more input tensors and a target, grouped (a
 //! video or a trip) so that train/validation splits never share a group.
 
-use super::augment::{AugmentConfig, Transform};
+use super::augment::{AugmentConfig, ModalityDropout, Transform};
+use super::zeroed::zeroed;
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use rand::{Rng, RngCore};
+use rayon::prelude::*;
 
 /// One training example.
 #[derive(Clone, Debug, PartialEq)]
@@ -91,51 +93,65 @@ impl Dataset {
         augment: Option<(&AugmentConfig, &mut dyn RngCore)>,
     ) -> (Vec<Tensor>, Tensor) {
         let s0 = &self.samples[idx[0]];
-        let mut inputs: Vec<Vec<f32>> = vec![Vec::new(); s0.inputs.len()];
-        let mut target = Vec::new();
         let (h, w) = (s0.target.h(), s0.target.w());
         let mut augment = augment;
-        for &i in idx {
-            let s = &self.samples[i];
-            let (t, blank) = match augment.as_mut() {
+        // One random stream, drawn in sample order: per sample its transform, then (only when
+        // configured, so the seeds' recipes keep their streams) whether a sensor is blanked.
+        let drawn: Vec<(Transform, Option<ModalityDropout>)> = idx
+            .iter()
+            .map(|_| match augment.as_mut() {
                 Some((cfg, rng)) => {
                     let t = Transform::random(cfg, w, h, &mut **rng);
-                    // Drawn after the transform, and only when configured, so the seeds'
-                    // recipes keep their random streams.
                     let blank = cfg
                         .modality_dropout
                         .filter(|md| md.prob > 0.0 && rng.random::<f32>() < md.prob);
                     (t, blank)
                 }
                 None => (Transform::identity(), None),
-            };
-            let mut moved = Vec::with_capacity(s.inputs.len());
-            for (k, x) in s.inputs.iter().enumerate() {
-                let mut y = t.apply(x, true);
-                if let Some(md) = blank.filter(|md| md.input == k) {
-                    y.data_mut()[md.channels.0 * h * w..md.channels.1 * h * w].fill(0.0);
-                }
-                inputs[k].extend_from_slice(y.data());
-                moved.push(y);
-            }
-            // An auto-encoder's target is its input: resampled the same way, it is the
-            // resampled input (no second pass).
-            let same = (!self.target_is_mask)
-                .then(|| s.inputs.iter().position(|x| *x == s.target))
-                .flatten();
-            match same {
-                Some(k) => target.extend_from_slice(moved[k].data()),
-                None => target.extend_from_slice(t.apply(&s.target, !self.target_is_mask).data()),
-            }
-        }
+            })
+            .collect();
         let b = idx.len();
-        let inputs = s0
+        // Samples in parallel, each resampled straight into its place in the batch.
+        let inputs: Vec<Tensor> = s0
             .inputs
             .iter()
-            .zip(inputs)
-            .map(|(x, d)| Tensor::new([b, x.c(), h, w], d).expect("stacked shape"))
+            .enumerate()
+            .map(|(k, x0)| {
+                let mut stacked = zeroed([b, x0.c(), h, w]);
+                stacked
+                    .data_mut()
+                    .par_chunks_mut(x0.len())
+                    .zip(idx)
+                    .zip(&drawn)
+                    .for_each(|((dst, &i), (t, blank))| {
+                        t.apply_into(&self.samples[i].inputs[k], true, dst);
+                        if let Some(md) = blank.filter(|md| md.input == k) {
+                            dst[md.channels.0 * h * w..md.channels.1 * h * w].fill(0.0);
+                        }
+                    });
+                stacked
+            })
             .collect();
-        let target = Tensor::new([b, s0.target.c(), h, w], target).expect("stacked shape");
+        let per = s0.target.len();
+        let mut target = zeroed([b, s0.target.c(), h, w]);
+        target
+            .data_mut()
+            .par_chunks_mut(per)
+            .enumerate()
+            .zip(idx)
+            .zip(&drawn)
+            .for_each(|(((j, dst), &i), (t, _))| {
+                let s = &self.samples[i];
+                // An auto-encoder's target is its input: resampled the same way, it is the
+                // resampled input (no second pass).
+                let same = (!self.target_is_mask)
+                    .then(|| s.inputs.iter().position(|x| *x == s.target))
+                    .flatten();
+                match same {
+                    Some(k) => dst.copy_from_slice(&inputs[k].data()[j * per..][..per]),
+                    None => t.apply_into(&s.target, !self.target_is_mask, dst),
+                }
+            });
         (inputs, target)
     }
 

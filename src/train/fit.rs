@@ -135,11 +135,7 @@ fn objective_loss(objective: &Objective, y: &Tensor, target: &Tensor) -> Result<
     match *objective {
         Objective::SoftmaxL2 { .. } => loss::l2(y, &one_hot_at(target, y)?),
         Objective::Reconstruction { scale, shift } => {
-            let t = Tensor::new(
-                target.shape(),
-                target.data().iter().map(|v| scale * v + shift).collect(),
-            )?;
-            loss::l2(y, &t)
+            loss::l2(y, &super::layers::affine(target, scale, shift))
         }
         Objective::BceLogits { .. } => loss::bce_with_logits(y, target),
     }

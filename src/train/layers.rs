@@ -3,6 +3,7 @@
 //! training has: BatchNorm with batch statistics, dropout masks. Every other forward is the CPU
 //! backend's (`crate::backend::cpu::ops`, and its `pool::max_pool2d` with the argmax).
 
+use super::zeroed::{zeroed, zeroed_vec};
 use crate::backend::cpu::ops;
 use crate::nn::graph::{Activation, BatchNorm, ResizeMode};
 use crate::tensor::Tensor;
@@ -11,6 +12,33 @@ use rayon::prelude::*;
 
 /// Elements per rayon task for element-wise work.
 const CHUNK: usize = 16 * 1024;
+
+/// The backend's point-wise activation (`ops::activation`) into an output zeroed in parallel.
+pub(crate) fn activation(x: &Tensor, a: Activation) -> Tensor {
+    let mut y = zeroed(x.shape());
+    ops::activation_into(x.data(), a, y.data_mut());
+    y
+}
+
+/// The backend's `scale·x + shift` (`ops::affine`) into an output zeroed in parallel.
+pub(crate) fn affine(x: &Tensor, scale: f32, shift: f32) -> Tensor {
+    let mut y = zeroed(x.shape());
+    ops::affine_into(x.data(), scale, shift, y.data_mut());
+    y
+}
+
+/// `scale·x`, chunks in parallel (the gradient of an affine map).
+pub(crate) fn scaled(x: &Tensor, scale: f32) -> Tensor {
+    affine(x, scale, 0.0)
+}
+
+/// `acc += g` element-wise, chunks in parallel.
+pub(crate) fn add_assign(acc: &mut Tensor, g: &Tensor) {
+    acc.data_mut()
+        .par_chunks_mut(CHUNK)
+        .zip(g.data().par_chunks(CHUNK))
+        .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+}
 
 /// What a training-mode BatchNorm keeps for its backward pass.
 #[derive(Clone, Debug)]
@@ -70,8 +98,8 @@ pub(crate) fn batch_norm_forward(
             inv_std[ch] = 1.0 / (bn.running_var[ch] + bn.eps).sqrt();
         }
     }
-    let mut y = Tensor::zeros(x.shape());
-    let mut xhat = vec![0.0f32; x.len()];
+    let mut y = zeroed(x.shape());
+    let mut xhat = zeroed_vec(x.len());
     y.data_mut()
         .par_chunks_mut(hw)
         .zip(xhat.par_chunks_mut(hw))
@@ -164,7 +192,7 @@ pub(crate) fn batch_norm_backward(
             dbeta[ch] += sdy as f32;
         }
     }
-    let mut dx = Tensor::zeros(dy.shape());
+    let mut dx = zeroed(dy.shape());
     dx.data_mut()
         .par_chunks_mut(hw)
         .zip(dy.data().par_chunks(hw))
@@ -217,7 +245,7 @@ pub(crate) fn activation_backward(
 pub(crate) fn max_pool_backward(arg: &[u32], dy: &Tensor, x_shape: [usize; 4]) -> Tensor {
     let [_, _, h, w] = x_shape;
     let [_, _, oh, ow] = dy.shape();
-    let mut dx = Tensor::zeros(x_shape);
+    let mut dx = zeroed(x_shape);
     // Every argmax of an output plane lies in the matching input plane.
     dx.data_mut()
         .par_chunks_mut(h * w)
@@ -254,7 +282,7 @@ pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]
     let [_, _, oh, ow] = dy.shape();
     let ty = resize_taps(mode, h, oh);
     let tx = resize_taps(mode, w, ow);
-    let mut dx = Tensor::zeros(x_shape);
+    let mut dx = zeroed(x_shape);
     debug_assert_eq!(dx.len(), n * c * h * w);
     let planes = dx
         .data_mut()
@@ -277,18 +305,22 @@ pub(crate) fn resize_backward(mode: ResizeMode, dy: &Tensor, x_shape: [usize; 4]
 
 /// Softmax gradient `dx_c = y_c · (dy_c − Σ_k y_k·dy_k)`.
 pub(crate) fn softmax_backward(y: &Tensor, dy: &Tensor) -> Tensor {
-    let [n, c, h, w] = y.shape();
+    let [_, c, h, w] = y.shape();
     let hw = h * w;
-    let mut dx = Tensor::zeros(y.shape());
-    for b in 0..n {
-        for i in 0..hw {
-            let at = |ch: usize| (b * c + ch) * hw + i;
-            let dot: f32 = (0..c).map(|ch| y.data()[at(ch)] * dy.data()[at(ch)]).sum();
-            for ch in 0..c {
-                dx.data_mut()[at(ch)] = y.data()[at(ch)] * (dy.data()[at(ch)] - dot);
+    let mut dx = zeroed(y.shape());
+    // Images in parallel: each pixel's channels lie in its own image.
+    dx.data_mut()
+        .par_chunks_mut(c * hw)
+        .zip(y.data().par_chunks(c * hw))
+        .zip(dy.data().par_chunks(c * hw))
+        .for_each(|((dxb, yb), dyb)| {
+            for i in 0..hw {
+                let dot: f32 = (0..c).map(|ch| yb[ch * hw + i] * dyb[ch * hw + i]).sum();
+                for ch in 0..c {
+                    dxb[ch * hw + i] = yb[ch * hw + i] * (dyb[ch * hw + i] - dot);
+                }
             }
-        }
-    }
+        });
     dx
 }
 
@@ -309,8 +341,17 @@ pub(crate) fn dropout_mask(len: usize, keep: f32, seed: u64) -> Vec<f32> {
 
 /// Element-wise product of a tensor with a mask of the same length.
 pub(crate) fn mul_mask(x: &Tensor, mask: &[f32]) -> Tensor {
-    let data = x.data().iter().zip(mask).map(|(a, b)| a * b).collect();
-    Tensor::new(x.shape(), data).expect("same shape")
+    let mut y = zeroed(x.shape());
+    y.data_mut()
+        .par_chunks_mut(CHUNK)
+        .zip(x.data().par_chunks(CHUNK))
+        .zip(mask.par_chunks(CHUNK))
+        .for_each(|((d, a), m)| {
+            for ((d, a), m) in d.iter_mut().zip(a).zip(m) {
+                *d = a * m;
+            }
+        });
+    y
 }
 
 #[cfg(test)]

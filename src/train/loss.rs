@@ -1,8 +1,40 @@
 //! Training losses, each returning the loss value and its gradient with respect to the
 //! prediction.
 
+use super::zeroed::zeroed;
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
+use rayon::prelude::*;
+
+/// Elements per partial sum of an element-wise loss: a fixed count (not the thread count), so
+/// the loss is the same sum in the same order on every machine and thread count.
+const LOSS_CHUNK: usize = 16 * 1024;
+
+/// `Σ_i term(p_i, t_i)` in f64 and `grad_i = ∂term/∂p_i` for element-wise losses: chunks of
+/// [`LOSS_CHUNK`] in parallel, their partial sums added in chunk order.
+fn elementwise(
+    pred: &Tensor,
+    target: &Tensor,
+    term: impl Fn(f32, f32) -> (f64, f32) + Sync,
+) -> (f64, Tensor) {
+    let mut grad = zeroed(pred.shape());
+    let partials: Vec<f64> = grad
+        .data_mut()
+        .par_chunks_mut(LOSS_CHUNK)
+        .zip(pred.data().par_chunks(LOSS_CHUNK))
+        .zip(target.data().par_chunks(LOSS_CHUNK))
+        .map(|((g, p), t)| {
+            let mut sum = 0.0f64;
+            for ((g, &p), &t) in g.iter_mut().zip(p).zip(t) {
+                let (v, d) = term(p, t);
+                sum += v;
+                *g = d;
+            }
+            sum
+        })
+        .collect();
+    (partials.iter().sum(), grad)
+}
 
 fn same_shape(what: &str, pred: &Tensor, target: &Tensor) -> Result<()> {
     if pred.shape() == target.shape() {
@@ -22,18 +54,11 @@ fn same_shape(what: &str, pred: &Tensor, target: &Tensor) -> Result<()> {
 pub fn l2(pred: &Tensor, target: &Tensor) -> Result<(f32, Tensor)> {
     same_shape("l2 loss", pred, target)?;
     let n = pred.len() as f64;
-    let mut sum = 0.0f64;
-    let grad = pred
-        .data()
-        .iter()
-        .zip(target.data())
-        .map(|(&p, &t)| {
-            let d = p - t;
-            sum += (d as f64) * (d as f64);
-            (2.0 * d as f64 / n) as f32
-        })
-        .collect();
-    Ok(((sum / n) as f32, Tensor::new(pred.shape(), grad)?))
+    let (sum, grad) = elementwise(pred, target, |p, t| {
+        let d = p - t;
+        ((d as f64) * (d as f64), (2.0 * d as f64 / n) as f32)
+    });
+    Ok(((sum / n) as f32, grad))
 }
 
 /// Binary cross-entropy with logits (seed 001 §4.1.1), mean over elements, computed stably as
@@ -41,18 +66,14 @@ pub fn l2(pred: &Tensor, target: &Tensor) -> Result<(f32, Tensor)> {
 pub fn bce_with_logits(logits: &Tensor, target: &Tensor) -> Result<(f32, Tensor)> {
     same_shape("bce loss", logits, target)?;
     let n = logits.len() as f64;
-    let mut sum = 0.0f64;
-    let grad = logits
-        .data()
-        .iter()
-        .zip(target.data())
-        .map(|(&x, &t)| {
-            let (x, t) = (x as f64, t as f64);
-            sum += x.max(0.0) - x * t + (-x.abs()).exp().ln_1p();
-            ((1.0 / (1.0 + (-x).exp()) - t) / n) as f32
-        })
-        .collect();
-    Ok(((sum / n) as f32, Tensor::new(logits.shape(), grad)?))
+    let (sum, grad) = elementwise(logits, target, |x, t| {
+        let (x, t) = (x as f64, t as f64);
+        (
+            x.max(0.0) - x * t + (-x.abs()).exp().ln_1p(),
+            ((1.0 / (1.0 + (-x).exp()) - t) / n) as f32,
+        )
+    });
+    Ok(((sum / n) as f32, grad))
 }
 
 /// Lovász hinge loss (Berman et al., used for GMNet in seed 001 §4.1.4) on binary logits,

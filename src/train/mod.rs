@@ -24,6 +24,7 @@ pub mod toolnet;
 pub mod toolnet_h;
 pub mod wnet;
 mod zero_pad;
+mod zeroed;
 
 pub use autograd::{backward, forward, Backward, ForwardOptions, Tape};
 pub use params::Gradients;

@@ -4,7 +4,11 @@
 use super::params::{param_name, slots_mut, Gradients};
 use crate::error::{Error, Result};
 use crate::nn::graph::{Graph, NodeId, Op};
+use rayon::prelude::*;
 use std::collections::BTreeMap;
+
+/// Parameters per rayon task of an update.
+const CHUNK: usize = 16 * 1024;
 
 /// Which optimiser, with its hyper-parameters.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -88,24 +92,35 @@ impl Optimizer {
                         g.len()
                     )));
                 }
+                // Element-wise updates, chunks in parallel.
+                let chunks = values
+                    .par_chunks_mut(CHUNK)
+                    .zip(m.par_chunks_mut(CHUNK))
+                    .zip(g.par_chunks(CHUNK));
                 match self.kind {
                     OptimizerKind::Adam { beta1, beta2, eps } => {
                         let v = self.v.entry(name).or_insert_with(|| vec![0.0; g.len()]);
                         let c1 = 1.0 - beta1.powi(t);
                         let c2 = 1.0 - beta2.powi(t);
-                        for i in 0..g.len() {
-                            m[i] = beta1 * m[i] + (1.0 - beta1) * g[i];
-                            v[i] = beta2 * v[i] + (1.0 - beta2) * g[i] * g[i];
-                            let mh = m[i] / c1;
-                            let vh = v[i] / c2;
-                            values[i] -= lr * mh / (vh.sqrt() + eps);
-                        }
+                        chunks
+                            .zip(v.par_chunks_mut(CHUNK))
+                            .for_each(|(((values, m), g), v)| {
+                                for i in 0..g.len() {
+                                    m[i] = beta1 * m[i] + (1.0 - beta1) * g[i];
+                                    v[i] = beta2 * v[i] + (1.0 - beta2) * g[i] * g[i];
+                                    let mh = m[i] / c1;
+                                    let vh = v[i] / c2;
+                                    values[i] -= lr * mh / (vh.sqrt() + eps);
+                                }
+                            });
                     }
                     OptimizerKind::Sgd { momentum } => {
-                        for i in 0..g.len() {
-                            m[i] = momentum * m[i] + g[i];
-                            values[i] -= lr * m[i];
-                        }
+                        chunks.for_each(|((values, m), g)| {
+                            for i in 0..g.len() {
+                                m[i] = momentum * m[i] + g[i];
+                                values[i] -= lr * m[i];
+                            }
+                        });
                     }
                 }
             }
@@ -154,13 +169,13 @@ pub fn apply_max_norm(graph: &mut Graph, id: NodeId, c: f32) -> Result<()> {
     };
     let oc = w.shape()[0];
     let per = w.len() / oc;
-    for f in w.data_mut().chunks_mut(per) {
+    w.data_mut().par_chunks_mut(per).for_each(|f| {
         let norm = f.iter().map(|v| v * v).sum::<f32>().sqrt();
         if norm > c {
             let k = c / norm;
             f.iter_mut().for_each(|v| *v *= k);
         }
-    }
+    });
     Ok(())
 }
 
