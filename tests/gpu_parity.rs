@@ -7,7 +7,7 @@
 //! is set (CI installs lavapipe, so they run there).
 
 use fusionseg::backend::cpu::CpuBackend;
-use fusionseg::backend::gpu::{ConvPath, GpuBackend, GpuContext, Tiling};
+use fusionseg::backend::gpu::{ConvPath, DepthwiseTile, GemmTile, GpuBackend, GpuContext, Tiling};
 use fusionseg::backend::{Backend, Plan};
 use fusionseg::nn::graph::{
     Activation, BatchNorm, Conv2d, ConvTranspose2d, Graph, NodeId, Op, ResizeMode, SizeRef,
@@ -115,6 +115,7 @@ fn conv2d_every_path_matches_cpu() {
         ),
         (3, 9, 5, 2, 2, 1, [1, 3, 17, 23], None, ConvPath::Dense),
         (6, 10, 3, 1, 0, 1, [1, 6, 8, 7], Sigmoid, ConvPath::Dense),
+        (13, 70, 3, 1, 1, 1, [1, 13, 9, 11], Relu, ConvPath::Dense),
         (5, 7, 1, 1, 0, 1, [2, 5, 9, 31], None, ConvPath::Pointwise),
         (13, 37, 1, 1, 0, 1, [1, 13, 5, 7], Relu, ConvPath::Pointwise),
         (
@@ -154,25 +155,51 @@ fn conv2d_every_path_matches_cpu() {
         ),
         (6, 3, 3, 1, 1, 3, [2, 6, 7, 9], Relu, ConvPath::Generic),
     ];
+    // Each path forced by its tiling (whatever the adapter's tuning picks), then the tuned one.
+    let register_blocked = gpu.clone().with_tiling(Tiling::default()).unwrap();
+    let tilings = [
+        ("other tiling", other_tiling(), false),
+        ("workgroup tiles", workgroup_tiling(), true),
+        ("other workgroup tiles", other_workgroup_tiling(), true),
+    ];
     for (i, &(ic, oc, k, s, p, g, shape, act, path)) in cases.iter().enumerate() {
         let c = conv(ic, oc, k, s, p, g, act, 10 + i as u64);
         let graph = single(Op::Conv2d(c), &[ic]);
         let x = [Tensor::random(shape, 100 + i as u64, -1.0, 1.0)];
         let name = format!("conv2d {k}×{k} s{s} p{p} g{g} {ic}→{oc} {act:?}");
-        assert_eq!(check(&name, &gpu, &graph, &x), vec![path], "{name}: kernel");
+        assert_eq!(
+            check(&name, &register_blocked, &graph, &x),
+            vec![path],
+            "{name}: kernel"
+        );
         let generic = gpu.clone().with_generic_convs(true);
         let generic_name = format!("{name} (generic kernel)");
         assert_eq!(
             check(&generic_name, &generic, &graph, &x),
             vec![ConvPath::Generic]
         );
-        // Another tiling (as a real GPU might prefer) computes the same thing.
-        let tiled = gpu.clone().with_tiling(other_tiling()).unwrap();
-        check(&format!("{name} (other tiling)"), &tiled, &graph, &x);
+        // Other tilings (as a real GPU might prefer) compute the same thing.
+        for (what, tiling, tiled) in tilings {
+            let backend = gpu.clone().with_tiling(tiling).unwrap();
+            let want = if tiled { tiled_path(path) } else { path };
+            let got = check(&format!("{name} ({what})"), &backend, &graph, &x);
+            assert_eq!(got, vec![want], "{name} ({what}): kernel");
+        }
+        check(&format!("{name} (tuned tiling)"), &gpu, &graph, &x);
     }
 }
 
-/// A tiling unlike the lavapipe defaults in every field.
+/// The workgroup-memory twin of a register-blocked path.
+fn tiled_path(path: ConvPath) -> ConvPath {
+    match path {
+        ConvPath::Dense => ConvPath::DenseTiled,
+        ConvPath::Pointwise => ConvPath::PointwiseTiled,
+        ConvPath::Depthwise => ConvPath::DepthwiseTiled,
+        other => other,
+    }
+}
+
+/// A tiling unlike the lavapipe defaults in every field of the register-blocked kernels.
 fn other_tiling() -> Tiling {
     Tiling {
         wg_1d: 32,
@@ -184,6 +211,56 @@ fn other_tiling() -> Tiling {
         pw_wg: 32,
         dw_xb: 3,
         dw_wg: (16, 2),
+        ..Tiling::default()
+    }
+}
+
+/// Every fast conv on the workgroup-memory kernels, with tiles a real GPU might use.
+fn workgroup_tiling() -> Tiling {
+    let gemm = GemmTile {
+        bm: 64,
+        bn: 64,
+        bk: 16,
+        tm: 4,
+        tn: 4,
+    };
+    Tiling {
+        dense_gemm: Some(gemm),
+        pw_gemm: Some(GemmTile {
+            bm: 32,
+            bn: 128,
+            bk: 8,
+            tm: 4,
+            tn: 8,
+        }),
+        dw_tile: Some(DepthwiseTile {
+            wg: (8, 8),
+            xb: 4,
+            yb: 2,
+        }),
+        ..Tiling::default()
+    }
+}
+
+/// Small, odd workgroup tiles: many tiles per conv, ragged edges in every dimension, a tap
+/// count that is not a multiple of the step (the weights' zero rows are read).
+fn other_workgroup_tiling() -> Tiling {
+    let gemm = GemmTile {
+        bm: 8,
+        bn: 16,
+        bk: 5,
+        tm: 4,
+        tn: 4,
+    };
+    Tiling {
+        dense_gemm: Some(gemm),
+        pw_gemm: Some(GemmTile { bk: 3, ..gemm }),
+        dw_tile: Some(DepthwiseTile {
+            wg: (4, 2),
+            xb: 3,
+            yb: 2,
+        }),
+        ..other_tiling()
     }
 }
 
@@ -413,9 +490,20 @@ fn multi_node_plan_matches_cpu_and_reuses_buffers() {
         Tensor::random([1, 3, 19, 27], 400, 0.0, 1.0),
         Tensor::random([1, 1, 10, 14], 401, 0.0, 1.0),
     ];
-    let paths = check("multi-node plan", &gpu, &g, &inputs);
+    let register_blocked = gpu.clone().with_tiling(Tiling::default()).unwrap();
+    let paths = check("multi-node plan", &register_blocked, &g, &inputs);
     assert!(paths.contains(&ConvPath::Depthwise) && paths.contains(&ConvPath::Pointwise));
     assert!(paths.contains(&ConvPath::Dense));
+    let tiled = gpu.clone().with_tiling(workgroup_tiling()).unwrap();
+    let paths = check("multi-node plan (workgroup tiles)", &tiled, &g, &inputs);
+    for p in [
+        ConvPath::DepthwiseTiled,
+        ConvPath::PointwiseTiled,
+        ConvPath::DenseTiled,
+    ] {
+        assert!(paths.contains(&p), "{p:?} missing from {paths:?}");
+    }
+    check("multi-node plan (tuned tiling)", &gpu, &g, &inputs);
     let shapes: Vec<Shape> = inputs.iter().map(Tensor::shape).collect();
     let plan = gpu.compile_gpu(&g, &shapes).unwrap();
     let nodes = g.fold_for_inference().unwrap().nodes.len();

@@ -51,6 +51,10 @@ kernels! {
     ConvPointwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_pointwise.wgsl" => ConvParams;
     /// Direct depthwise conv.
     ConvDepthwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise.wgsl" => ConvParams;
+    /// Dense / pointwise conv as an implicit GEMM tiled in workgroup memory.
+    ConvGemmTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_gemm_tiled.wgsl" => ConvParams;
+    /// Depthwise conv with its input window in workgroup memory.
+    ConvDepthwiseTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise_tiled.wgsl" => ConvParams;
     /// Transposed conv.
     ConvTranspose: ["activate.wgsl", "conv_params.wgsl"] "conv_transpose2d.wgsl" => ConvParams;
     /// LayerNorm over each token's channels.
@@ -96,8 +100,9 @@ pub const SINKHORN_WG: u32 = 64;
 pub const SINKHORN_TX: usize = 16;
 
 /// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
-/// vec4 weight loads, no shared memory); real GPUs may prefer others. Values are substituted
-/// into the shaders' `const` declarations before compilation.
+/// vec4 weight loads, no shared memory); real GPUs may prefer others, and
+/// [`super::autotune::tuned_tiling`] picks per adapter among candidates. Values are
+/// substituted into the shaders' `const` declarations before compilation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Tiling {
     /// Threads per workgroup of the 1-D kernels (element-wise, pool, resize, generic conv).
@@ -118,6 +123,15 @@ pub struct Tiling {
     pub dw_xb: u32,
     /// Depthwise conv: workgroup size (x, y).
     pub dw_wg: (u32, u32),
+    /// Dense convs on the workgroup-tiled implicit GEMM with this tile ([`ConvPath::DenseTiled`]);
+    /// `None`: the register-blocked kernel of the `dense_*` fields.
+    pub dense_gemm: Option<GemmTile>,
+    /// Pointwise convs on the workgroup-tiled implicit GEMM with this tile
+    /// ([`ConvPath::PointwiseTiled`]); `None`: the register-blocked GEMM of the `pw_*` fields.
+    pub pw_gemm: Option<GemmTile>,
+    /// Depthwise convs on the workgroup-memory kernel with this tile
+    /// ([`ConvPath::DepthwiseTiled`]); `None`: the direct kernel of the `dw_*` fields.
+    pub dw_tile: Option<DepthwiseTile>,
 }
 
 impl Default for Tiling {
@@ -132,7 +146,94 @@ impl Default for Tiling {
             pw_wg: 64,
             dw_xb: 8,
             dw_wg: (8, 8),
+            dense_gemm: None,
+            pw_gemm: None,
+            dw_tile: None,
         }
+    }
+}
+
+/// Workgroup memory every WebGPU device offers a compute shader (bytes); the tiles are held
+/// to it so a tiling valid on one adapter is valid on all.
+pub const MIN_WORKGROUP_STORAGE: u32 = 16384;
+/// Invocations per workgroup every WebGPU device allows.
+pub const MIN_WORKGROUP_INVOCATIONS: u32 = 256;
+
+/// The tile of the implicit-GEMM conv kernel (`shaders/conv2d_gemm_tiled.wgsl`): a workgroup
+/// computes `bm` output channels × `bn` output pixels, staging `bk` taps of weights and inputs
+/// per step in workgroup memory; each of its `(bn / tn) · (bm / tm)` threads computes `tm × tn`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GemmTile {
+    /// Output channels per workgroup (multiple of `tm`).
+    pub bm: u32,
+    /// Output pixels per workgroup (multiple of `tn`).
+    pub bn: u32,
+    /// Taps (input channel × kernel position) per workgroup-memory step.
+    pub bk: u32,
+    /// Output channels per thread (multiple of 4).
+    pub tm: u32,
+    /// Output pixels per thread (multiple of 4).
+    pub tn: u32,
+}
+
+impl GemmTile {
+    /// Threads per workgroup.
+    pub fn threads(&self) -> u32 {
+        (self.bn / self.tn) * (self.bm / self.tm)
+    }
+
+    /// Checks the constraints the shader relies on.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str| Err(Error::Invalid(format!("GEMM tile: {what} ({self:?})")));
+        if self.tm == 0 || self.tn == 0 || !self.tm.is_multiple_of(4) || !self.tn.is_multiple_of(4)
+        {
+            return bad("tm and tn must be positive multiples of 4");
+        }
+        if self.bk == 0 || !self.bm.is_multiple_of(self.tm) || !self.bn.is_multiple_of(self.tn) {
+            return bad("bk must be positive, bm a multiple of tm and bn one of tn");
+        }
+        let threads = self.threads();
+        if threads > MIN_WORKGROUP_INVOCATIONS || !threads.is_multiple_of(self.bn / 4) {
+            return bad(
+                "the (bn / tn)·(bm / tm) threads must be at most 256 and a multiple of bn / 4",
+            );
+        }
+        if (self.bm + self.bn) * self.bk * 4 > MIN_WORKGROUP_STORAGE {
+            return bad("the (bm + bn)·bk tiles must fit 16 KiB of workgroup memory");
+        }
+        Ok(())
+    }
+}
+
+/// The tile of the workgroup-memory depthwise kernel (`shaders/conv2d_depthwise_tiled.wgsl`):
+/// `wg` threads, each computing `xb × yb` adjacent outputs of one channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DepthwiseTile {
+    /// Workgroup size (x, y).
+    pub wg: (u32, u32),
+    /// Horizontally adjacent outputs per thread.
+    pub xb: u32,
+    /// Vertically adjacent outputs per thread.
+    pub yb: u32,
+}
+
+impl DepthwiseTile {
+    /// Bytes of workgroup memory the input window of a `kh × kw` stride-`stride` conv takes.
+    pub fn window_bytes(&self, (kh, kw): (usize, usize), stride: usize) -> u64 {
+        let span = |outs: u32, k: usize| (u64::from(outs) - 1) * stride as u64 + k as u64;
+        span(self.wg.0 * self.xb, kw) * span(self.wg.1 * self.yb, kh) * 4
+    }
+
+    /// Checks the constraints the shader relies on.
+    pub fn validate(&self) -> Result<()> {
+        if [self.wg.0, self.wg.1, self.xb, self.yb].contains(&0)
+            || self.wg.0 * self.wg.1 > MIN_WORKGROUP_INVOCATIONS
+        {
+            return Err(Error::Invalid(format!(
+                "depthwise tile: sizes must be positive, at most 256 threads ({self:?})"
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -157,6 +258,12 @@ impl Tiling {
         {
             return bad("sizes must be positive");
         }
+        for g in self.dense_gemm.iter().chain(&self.pw_gemm) {
+            g.validate()?;
+        }
+        if let Some(d) = &self.dw_tile {
+            d.validate()?;
+        }
         Ok(())
     }
 }
@@ -178,6 +285,14 @@ pub enum ConvPath {
     Pointwise,
     /// groups = in = out channels, same kernel and stride bounds as [`ConvPath::Dense`].
     Depthwise,
+    /// [`ConvPath::Dense`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).
+    DenseTiled,
+    /// [`ConvPath::Pointwise`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).
+    PointwiseTiled,
+    /// [`ConvPath::Depthwise`]'s convs with the input window in workgroup memory
+    /// ([`DepthwiseTile`]), when the window fits the device's workgroup memory and the kernel
+    /// height is within [`DENSE_MAX_KW`].
+    DepthwiseTiled,
 }
 
 /// A shader source with its `const NAME: u32 = …u;` declarations replaced by `values`; errors
@@ -274,6 +389,46 @@ mod tests {
         assert!(s.starts_with("const OCB: u32 = 4u; // x"), "{s}");
         assert!(specialise("t", "fn f() {}", &[("OCB", 4)]).is_err());
         assert!(specialise("dense", ConvDense::SOURCE, &[("OCB", 8), ("XB", 4)]).is_ok());
+    }
+
+    #[test]
+    fn workgroup_tiles_are_checked() {
+        let g = GemmTile {
+            bm: 64,
+            bn: 64,
+            bk: 16,
+            tm: 4,
+            tn: 4,
+        };
+        g.validate().unwrap();
+        assert_eq!(g.threads(), 256);
+        // 512 threads; tn not a multiple of 4; tiles over 16 KiB; 16 threads, bn / 4 = 32.
+        assert!(GemmTile { bm: 128, ..g }.validate().is_err());
+        assert!(GemmTile { tn: 2, ..g }.validate().is_err());
+        assert!(GemmTile { bk: 64, ..g }.validate().is_err());
+        assert!(GemmTile {
+            bm: 4,
+            bn: 128,
+            tn: 8,
+            ..g
+        }
+        .validate()
+        .is_err());
+        let d = DepthwiseTile {
+            wg: (8, 8),
+            xb: 4,
+            yb: 2,
+        };
+        d.validate().unwrap();
+        // (32 − 1)·1 + 3 by (16 − 1)·1 + 3 floats.
+        assert_eq!(d.window_bytes((3, 3), 1), 34 * 18 * 4);
+        assert_eq!(d.window_bytes((5, 5), 2), 67 * 35 * 4);
+        assert!(DepthwiseTile { wg: (32, 16), ..d }.validate().is_err());
+        let t = Tiling {
+            pw_gemm: Some(GemmTile { tm: 3, ..g }),
+            ..Tiling::default()
+        };
+        assert!(t.validate().is_err());
     }
 
     #[test]

@@ -7,17 +7,20 @@
 //!   with one submission; outputs can stay on the GPU ([`GpuPlan::run_on_device`]).
 //! * [`kernels`]: every WGSL kernel as a marker type tied to its uniform struct
 //!   ([`kernels::Kernel`]), and the [`Tiling`] that parameterises them.
+//! * [`tuned_tiling`]: the [`Tiling`] timed best on an adapter, chosen once per process.
 //! * [`uniforms`]: each kernel's uniform block as a `#[repr(C)]` Pod struct.
 
+mod autotune;
 mod context;
 mod kernel;
 pub mod kernels;
 mod plan;
 pub mod uniforms;
 
+pub use autotune::tuned_tiling;
 pub use context::{
     choose_adapter, instance_backends, list_adapters, requested_limits, AdapterSummary, GpuContext,
     PoolStats, ADAPTER_ENV,
 };
-pub use kernels::{ConvPath, Tiling};
+pub use kernels::{ConvPath, DepthwiseTile, GemmTile, Tiling};
 pub use plan::{relayout_oc_last, GpuBackend, GpuPlan};

@@ -2,6 +2,7 @@
 //! bind group created once; a run is one upload per input, one command submission for the whole
 //! graph, and a readback of the outputs only.
 
+use super::autotune;
 use super::context::GpuContext;
 use super::kernel::{pipeline_of, Kernel, KernelPipeline, UniformSlot};
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
@@ -20,7 +21,8 @@ use std::sync::Arc;
 #[derive(Clone, Debug)]
 pub struct GpuBackend {
     ctx: GpuContext,
-    tiling: Tiling,
+    /// `None`: the adapter's tuned tiling ([`autotune::tuned_tiling`]), resolved at compile.
+    tiling: Option<Tiling>,
     generic_convs: bool,
 }
 
@@ -34,16 +36,24 @@ impl GpuBackend {
     pub fn from_context(ctx: GpuContext) -> Self {
         Self {
             ctx,
-            tiling: Tiling::default(),
+            tiling: None,
             generic_convs: false,
         }
     }
 
-    /// Uses `tiling` for the conv kernels of plans compiled from now on.
+    /// Uses `tiling` for the conv kernels of plans compiled from now on (instead of the
+    /// adapter's tuned one; tests force each conv path this way).
     pub fn with_tiling(mut self, tiling: Tiling) -> Result<Self> {
         tiling.validate()?;
-        self.tiling = tiling;
+        self.tiling = Some(tiling);
         Ok(self)
+    }
+
+    /// The tiling plans compile with: the one given to [`GpuBackend::with_tiling`], else the
+    /// adapter's, tuned on the first call in this process ([`autotune::tuned_tiling`]).
+    pub fn tiling(&self) -> Tiling {
+        self.tiling
+            .unwrap_or_else(|| autotune::tuned_tiling(&self.ctx))
     }
 
     /// Runs every conv on the generic one-output-per-thread kernel (tests compare the fast
@@ -256,6 +266,7 @@ fn numel(s: &Shape) -> usize {
 /// Builds a [`GpuPlan`] node by node.
 struct Compiler<'a> {
     backend: &'a GpuBackend,
+    tiling: Tiling,
     ctx: &'a GpuContext,
     max_dim: u32,
     bufs: Vec<wgpu::Buffer>,
@@ -271,10 +282,12 @@ type Binding<'b> = (u32, &'b wgpu::Buffer, u64);
 
 impl<'a> Compiler<'a> {
     fn new(backend: &'a GpuBackend) -> Result<Self> {
-        backend.tiling.validate()?;
+        let tiling = backend.tiling();
+        tiling.validate()?;
         let ctx = &backend.ctx;
         Ok(Self {
             backend,
+            tiling,
             ctx,
             max_dim: ctx.limits().max_compute_workgroups_per_dimension,
             bufs: Vec::new(),
@@ -443,7 +456,7 @@ impl<'a> Compiler<'a> {
     }
 
     fn grid(&self, threads: usize) -> Result<(u32, u32, u32)> {
-        grid_1d(threads as u64, self.backend.tiling.wg_1d, self.max_dim)
+        grid_1d(threads as u64, self.tiling.wg_1d, self.max_dim)
     }
 
     /// Records the dispatches of node `id`.
@@ -455,7 +468,7 @@ impl<'a> Compiler<'a> {
         ins: &[(usize, Shape)],
         out: (usize, Shape),
     ) -> Result<()> {
-        let wg = self.backend.tiling.wg_1d;
+        let wg = self.tiling.wg_1d;
         let (ob, oshape) = out;
         let len = numel(&oshape);
         let [_, c, h, w] = oshape;
@@ -886,8 +899,8 @@ impl<'a> Compiler<'a> {
             alpha,
             ..ElementwiseParams::over(shape)
         });
-        let p = self
-            .pipeline::<kernels::Elementwise>("activation", &[("WG", self.backend.tiling.wg_1d)])?;
+        let p =
+            self.pipeline::<kernels::Elementwise>("activation", &[("WG", self.tiling.wg_1d)])?;
         let grid = self.grid(len)?;
         self.step(what, p, u, &[], &[(1, src, len), (2, dst, len)], grid)
     }
@@ -900,27 +913,35 @@ impl<'a> Compiler<'a> {
         (ib, ishape): (usize, Shape),
         (ob, oshape): (usize, Shape),
     ) -> Result<()> {
-        let t = self.backend.tiling;
+        let t = self.tiling;
         let [n, ic, _, _] = ishape;
         let [_, oc, oh, ow] = oshape;
         let (kh, kw) = conv.kernel();
         let groups = conv.groups;
         // Dilated convs (DeepLab's atrous ones) run on the generic kernel only.
+        let bounded = kw <= kernels::DENSE_MAX_KW && conv.stride <= kernels::DENSE_MAX_STRIDE;
         let path = if self.backend.generic_convs || conv.dilation > 1 {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
-            ConvPath::Pointwise
-        } else if groups == ic
-            && groups == oc
-            && kw <= kernels::DENSE_MAX_KW
-            && conv.stride <= kernels::DENSE_MAX_STRIDE
-        {
-            ConvPath::Depthwise
-        } else if groups == 1
-            && kw <= kernels::DENSE_MAX_KW
-            && conv.stride <= kernels::DENSE_MAX_STRIDE
-        {
-            ConvPath::Dense
+            match t.pw_gemm {
+                Some(_) => ConvPath::PointwiseTiled,
+                None => ConvPath::Pointwise,
+            }
+        } else if groups == ic && groups == oc && bounded {
+            let window_fits = |d: &kernels::DepthwiseTile| {
+                kh <= kernels::DENSE_MAX_KW
+                    && d.window_bytes((kh, kw), conv.stride)
+                        <= u64::from(self.ctx.limits().max_compute_workgroup_storage_size)
+            };
+            match t.dw_tile {
+                Some(d) if window_fits(&d) => ConvPath::DepthwiseTiled,
+                _ => ConvPath::Depthwise,
+            }
+        } else if groups == 1 && bounded {
+            match t.dense_gemm {
+                Some(_) => ConvPath::DenseTiled,
+                None => ConvPath::Dense,
+            }
         } else {
             ConvPath::Generic
         };
@@ -991,6 +1012,54 @@ impl<'a> Compiler<'a> {
                 let gy = oh.div_ceil(t.dw_wg.1 as usize);
                 (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
             }
+            ConvPath::DenseTiled | ConvPath::PointwiseTiled => {
+                let g = match path {
+                    ConvPath::DenseTiled => t.dense_gemm,
+                    _ => t.pw_gemm,
+                }
+                .expect("a tiled GEMM path has its tile");
+                let mut wt = relayout_oc_last(conv, g.bm as usize);
+                // Zero rows up to a whole number of bk-tap steps: the shader reads them unguarded.
+                let ocp = oc.div_ceil(g.bm as usize) * g.bm as usize;
+                let taps = ic * kh * kw;
+                wt.resize(taps.div_ceil(g.bk as usize) * g.bk as usize * ocp, 0.0);
+                let wk = self.constant(&format!("{what} weight"), &wt);
+                let p = self.pipeline::<kernels::ConvGemmTiled>(
+                    "conv2d_gemm_tiled",
+                    &[
+                        ("BM", g.bm),
+                        ("BN", g.bn),
+                        ("BK", g.bk),
+                        ("TM", g.tm),
+                        ("TN", g.tn),
+                        ("KH", kh as u32),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
+                    ],
+                )?;
+                let gx = (n * oh * ow).div_ceil(g.bn as usize);
+                let gy = oc.div_ceil(g.bm as usize);
+                (wk, p, (gx as u32, gy as u32, 1))
+            }
+            ConvPath::DepthwiseTiled => {
+                let d = t.dw_tile.expect("the tiled depthwise path has its tile");
+                let wk = self.constant(&format!("{what} weight"), conv.weight.data());
+                let p = self.pipeline::<kernels::ConvDepthwiseTiled>(
+                    "conv2d_depthwise_tiled",
+                    &[
+                        ("WGX", d.wg.0),
+                        ("WGY", d.wg.1),
+                        ("XB", d.xb),
+                        ("YB", d.yb),
+                        ("KH", kh as u32),
+                        ("KW", kw as u32),
+                        ("SX", conv.stride as u32),
+                    ],
+                )?;
+                let gx = ow.div_ceil((d.wg.0 * d.xb) as usize);
+                let gy = oh.div_ceil((d.wg.1 * d.yb) as usize);
+                (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
+            }
         };
         let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
         self.step(what, pipeline, u, &[(2, wk), (3, bk)], &acts, grid)
@@ -1016,10 +1085,8 @@ impl<'a> Compiler<'a> {
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
         let wk = self.constant(&format!("{what} weight"), conv.weight.data());
-        let p = self.pipeline::<kernels::ConvTranspose>(
-            "conv_transpose2d",
-            &[("WG", self.backend.tiling.wg_1d)],
-        )?;
+        let p = self
+            .pipeline::<kernels::ConvTranspose>("conv_transpose2d", &[("WG", self.tiling.wg_1d)])?;
         let grid = self.grid(numel(&oshape))?;
         let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
         self.step(what, p, u, &[(2, wk), (3, bk)], &acts, grid)

@@ -1,0 +1,206 @@
+//! The conv kernels' [`Tiling`] chosen per adapter: for each fast conv path (dense 3×3,
+//! pointwise, depthwise 3×3) a few candidate kernels and tiles — the register-blocked lavapipe
+//! defaults among them — are timed on a representative probe conv, and the fastest is kept.
+//! The result is cached in-process by adapter (name, backend, driver), so only the first plan
+//! compiled on an adapter pays for the tuning (about a second on lavapipe, less on a GPU).
+//!
+//! With `FUSIONSEG_GPU_TUNE_LOG=1` every candidate's time is printed to stderr.
+
+use super::context::GpuContext;
+use super::kernels::{DepthwiseTile, GemmTile, Tiling};
+use super::plan::GpuBackend;
+use crate::backend::Plan;
+use crate::error::Result;
+use crate::nn::graph::{Activation, Conv2d, Graph, Op};
+use crate::tensor::{Shape, Tensor};
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+use std::time::Instant;
+
+/// Timed runs per candidate (after one warm-up run); the median is compared.
+const RUNS: usize = 3;
+
+/// The tiling for the adapter of `ctx`: tuned on the first call for that adapter in this
+/// process, then taken from the cache.
+pub fn tuned_tiling(ctx: &GpuContext) -> Tiling {
+    static CACHE: OnceLock<Mutex<HashMap<String, Tiling>>> = OnceLock::new();
+    let info = ctx.info();
+    let key = format!(
+        "{} ({:?}, {} {})",
+        info.name, info.backend, info.driver, info.driver_info
+    );
+    // Held while tuning, so concurrent first compiles tune once.
+    let mut cache = CACHE
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    if let Some(t) = cache.get(&key) {
+        return *t;
+    }
+    let tiling = tune(ctx);
+    cache.insert(key, tiling);
+    tiling
+}
+
+/// A conv path the tuner chooses a kernel for.
+#[derive(Clone, Copy, Debug)]
+enum Probe {
+    Dense,
+    Pointwise,
+    Depthwise,
+}
+
+impl Probe {
+    /// `(in channels, out channels, kernel, groups)` of the probe conv.
+    fn conv(self) -> (usize, usize, usize, usize) {
+        match self {
+            Probe::Dense => (32, 32, 3, 1),
+            Probe::Pointwise => (32, 64, 1, 1),
+            Probe::Depthwise => (32, 32, 3, 32),
+        }
+    }
+
+    /// The probe graph, `chain` identical convs in a row (so one dispatch's launch cost does
+    /// not dominate on a fast GPU), and its input shape; spatial size `wh`.
+    fn graph(self, chain: usize, wh: (usize, usize)) -> (Graph, Shape) {
+        let (ic, oc, k, groups) = self.conv();
+        let mut g = Graph::new();
+        let mut x = g.input("x", ic);
+        for i in 0..chain {
+            let cin = if i == 0 { ic } else { oc };
+            let conv = Conv2d {
+                weight: Tensor::random([oc, cin / groups, k, k], 11 + i as u64, -0.1, 0.1),
+                bias: Some(vec![0.01; oc]),
+                stride: 1,
+                padding: k / 2,
+                groups,
+                activation: Activation::Relu,
+                dilation: 1,
+            };
+            x = g.push(&format!("probe{i}"), Op::Conv2d(conv), vec![x]);
+        }
+        g.output(x);
+        (g, [1, ic, wh.1, wh.0])
+    }
+
+    /// The candidates: `base` with this path's kernel and tile fields varied.
+    fn candidates(self, base: Tiling) -> Vec<Tiling> {
+        let gemm = |bm, bn, bk, tm, tn| GemmTile { bm, bn, bk, tm, tn };
+        let dw = |wg, xb, yb| DepthwiseTile { wg, xb, yb };
+        match self {
+            Probe::Dense => [
+                None,
+                Some(gemm(64, 64, 16, 4, 4)),
+                Some(gemm(32, 64, 16, 4, 4)),
+                Some(gemm(64, 128, 8, 8, 8)),
+            ]
+            .map(|dense_gemm| Tiling { dense_gemm, ..base })
+            .to_vec(),
+            Probe::Pointwise => [
+                None,
+                Some(gemm(64, 64, 16, 4, 4)),
+                Some(gemm(32, 64, 16, 4, 4)),
+                Some(gemm(64, 128, 8, 8, 8)),
+            ]
+            .map(|pw_gemm| Tiling { pw_gemm, ..base })
+            .to_vec(),
+            Probe::Depthwise => [
+                None,
+                Some(dw((8, 8), 4, 2)),
+                Some(dw((8, 8), 4, 4)),
+                Some(dw((16, 8), 2, 2)),
+            ]
+            .map(|dw_tile| Tiling { dw_tile, ..base })
+            .to_vec(),
+        }
+    }
+
+    /// Copies this path's fields from `from` into `into`.
+    fn adopt(self, into: &mut Tiling, from: &Tiling) {
+        match self {
+            Probe::Dense => {
+                into.dense_ocb = from.dense_ocb;
+                into.dense_xb = from.dense_xb;
+                into.dense_wg = from.dense_wg;
+                into.dense_gemm = from.dense_gemm;
+            }
+            Probe::Pointwise => {
+                into.pw_ocb = from.pw_ocb;
+                into.pw_pb = from.pw_pb;
+                into.pw_wg = from.pw_wg;
+                into.pw_gemm = from.pw_gemm;
+            }
+            Probe::Depthwise => {
+                into.dw_xb = from.dw_xb;
+                into.dw_wg = from.dw_wg;
+                into.dw_tile = from.dw_tile;
+            }
+        }
+    }
+}
+
+/// Times every candidate of every path and combines the fastest of each. A candidate that
+/// fails to compile on this adapter (a limit lower than the shaders assume) is skipped; the
+/// defaults always remain.
+fn tune(ctx: &GpuContext) -> Tiling {
+    let log = std::env::var("FUSIONSEG_GPU_TUNE_LOG").is_ok_and(|v| v == "1");
+    let software = ctx.info().device_type == wgpu::DeviceType::Cpu;
+    // A software rasterizer gets a probe it runs in milliseconds; a GPU a bigger chain.
+    let (chain, wh) = if software {
+        (1, (64, 48))
+    } else {
+        (8, (160, 128))
+    };
+    let mut best = Tiling::default();
+    for probe in [Probe::Dense, Probe::Pointwise, Probe::Depthwise] {
+        let (g, shape) = probe.graph(chain, wh);
+        let x = Tensor::random(shape, 5, -1.0, 1.0);
+        let mut fastest: Option<(f64, Tiling)> = None;
+        for cand in probe.candidates(best) {
+            let ms = match time_candidate(ctx, cand, &g, shape, &x) {
+                Ok(ms) => ms,
+                Err(e) => {
+                    if log {
+                        eprintln!("gpu tune {probe:?}: {cand:?} skipped: {e}");
+                    }
+                    continue;
+                }
+            };
+            if log {
+                eprintln!("gpu tune {probe:?}: {ms:.3} ms {cand:?}");
+            }
+            if fastest.is_none_or(|(f, _)| ms < f) {
+                fastest = Some((ms, cand));
+            }
+        }
+        if let Some((_, t)) = fastest {
+            probe.adopt(&mut best, &t);
+        }
+    }
+    if log {
+        eprintln!("gpu tune: {} -> {best:?}", ctx.describe());
+    }
+    best
+}
+
+/// Median milliseconds of a run of the probe `g` compiled with `tiling`.
+fn time_candidate(
+    ctx: &GpuContext,
+    tiling: Tiling,
+    g: &Graph,
+    shape: Shape,
+    x: &Tensor,
+) -> Result<f64> {
+    let backend = GpuBackend::from_context(ctx.clone()).with_tiling(tiling)?;
+    let mut plan = backend.compile_gpu(g, &[shape])?;
+    plan.run(&[x])?;
+    let mut times = Vec::with_capacity(RUNS);
+    for _ in 0..RUNS {
+        let t0 = Instant::now();
+        plan.run_on_device(&[x])?;
+        ctx.wait_idle()?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[RUNS / 2])
+}
