@@ -8,7 +8,7 @@
 
 use super::context::GpuContext;
 use super::kernels::{DepthwiseTile, GemmTile, Tiling};
-use super::plan::GpuBackend;
+use super::plan::{GpuBackend, GpuPlan};
 use crate::backend::Plan;
 use crate::error::Result;
 use crate::nn::graph::{Activation, Conv2d, Graph, Op};
@@ -18,7 +18,7 @@ use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
 /// Timed runs per candidate (after one warm-up run); the median is compared.
-const RUNS: usize = 3;
+const RUNS: usize = 5;
 
 /// The tiling for the adapter of `ctx`: tuned on the first call for that adapter in this
 /// process, then taken from the cache.
@@ -85,33 +85,60 @@ impl Probe {
 
     /// The candidates: `base` with this path's kernel and tile fields varied.
     fn candidates(self, base: Tiling) -> Vec<Tiling> {
-        let gemm = |bm, bn, bk, tm, tn| GemmTile { bm, bn, bk, tm, tn };
-        let dw = |wg, xb, yb| DepthwiseTile { wg, xb, yb };
+        let gemm = |bm, bn, bk, tm, tn| Some(GemmTile { bm, bn, bk, tm, tn });
+        // Workgroup tiles for GPUs: small and square, mid-size, big register blocks.
+        let gemms = [
+            gemm(32, 32, 32, 8, 4),
+            gemm(64, 64, 16, 4, 4),
+            gemm(64, 128, 8, 8, 8),
+        ];
+        let dw = |wg, xb, yb| Some(DepthwiseTile { wg, xb, yb });
         match self {
-            Probe::Dense => [
-                None,
-                Some(gemm(64, 64, 16, 4, 4)),
-                Some(gemm(32, 64, 16, 4, 4)),
-                Some(gemm(64, 128, 8, 8, 8)),
-            ]
-            .map(|dense_gemm| Tiling { dense_gemm, ..base })
-            .to_vec(),
-            Probe::Pointwise => [
-                None,
-                Some(gemm(64, 64, 16, 4, 4)),
-                Some(gemm(32, 64, 16, 4, 4)),
-                Some(gemm(64, 128, 8, 8, 8)),
-            ]
-            .map(|pw_gemm| Tiling { pw_gemm, ..base })
-            .to_vec(),
-            Probe::Depthwise => [
-                None,
-                Some(dw((8, 8), 4, 2)),
-                Some(dw((8, 8), 4, 4)),
-                Some(dw((16, 8), 2, 2)),
-            ]
-            .map(|dw_tile| Tiling { dw_tile, ..base })
-            .to_vec(),
+            Probe::Dense => {
+                // Register blocks of (channels, pixels) per thread; (4, 8) is lavapipe's best.
+                let blocked = [
+                    (8, 4, (8, 8)),
+                    (4, 8, (8, 8)),
+                    (4, 8, (16, 4)),
+                    (4, 4, (8, 8)),
+                ];
+                let blocked = blocked.map(|(ocb, xb, wg)| Tiling {
+                    dense_ocb: ocb,
+                    dense_xb: xb,
+                    dense_wg: wg,
+                    dense_gemm: None,
+                    ..base
+                });
+                let tiled = gemms.map(|dense_gemm| Tiling { dense_gemm, ..base });
+                blocked.into_iter().chain(tiled).collect()
+            }
+            Probe::Pointwise => {
+                let blocked = [(32, 4, 64), (16, 4, 64), (32, 4, 128), (16, 4, 128)];
+                let blocked = blocked.map(|(ocb, pb, wg)| Tiling {
+                    pw_ocb: ocb,
+                    pw_pb: pb,
+                    pw_wg: wg,
+                    pw_gemm: None,
+                    ..base
+                });
+                let tiled = gemms.map(|pw_gemm| Tiling { pw_gemm, ..base });
+                blocked.into_iter().chain(tiled).collect()
+            }
+            Probe::Depthwise => {
+                let direct = [8, 4].map(|xb| Tiling {
+                    dw_xb: xb,
+                    dw_tile: None,
+                    ..base
+                });
+                let tiles = [
+                    dw((8, 8), 4, 2),
+                    dw((16, 4), 4, 2),
+                    dw((8, 8), 8, 2),
+                    dw((16, 16), 2, 2),
+                ];
+                let tiled = tiles.map(|dw_tile| Tiling { dw_tile, ..base });
+                direct.into_iter().chain(tiled).collect()
+            }
         }
     }
 
@@ -140,8 +167,8 @@ impl Probe {
 }
 
 /// Times every candidate of every path and combines the fastest of each. A candidate that
-/// fails to compile on this adapter (a limit lower than the shaders assume) is skipped; the
-/// defaults always remain.
+/// fails to compile or run on this adapter (a limit lower than the shaders assume) is
+/// skipped; with none left a path keeps the defaults.
 fn tune(ctx: &GpuContext) -> Tiling {
     let log = std::env::var("FUSIONSEG_GPU_TUNE_LOG").is_ok_and(|v| v == "1");
     let software = ctx.info().device_type == wgpu::DeviceType::Cpu;
@@ -151,21 +178,39 @@ fn tune(ctx: &GpuContext) -> Tiling {
     } else {
         (8, (160, 128))
     };
+    let started = Instant::now();
     let mut best = Tiling::default();
     for probe in [Probe::Dense, Probe::Pointwise, Probe::Depthwise] {
         let (g, shape) = probe.graph(chain, wh);
         let x = Tensor::random(shape, 5, -1.0, 1.0);
-        let mut fastest: Option<(f64, Tiling)> = None;
+        let mut timed: Vec<(Tiling, GpuPlan, Vec<f64>)> = Vec::new();
         for cand in probe.candidates(best) {
-            let ms = match time_candidate(ctx, cand, &g, shape, &x) {
-                Ok(ms) => ms,
-                Err(e) => {
-                    if log {
-                        eprintln!("gpu tune {probe:?}: {cand:?} skipped: {e}");
-                    }
-                    continue;
+            match warm_plan(ctx, cand, &g, shape, &x) {
+                Ok(plan) => timed.push((cand, plan, Vec::with_capacity(RUNS))),
+                Err(e) if log => eprintln!("gpu tune {probe:?}: {cand:?} skipped: {e}"),
+                Err(_) => {}
+            }
+        }
+        // Round-robin, so a slow spell of a shared machine hits every candidate alike.
+        for _ in 0..RUNS {
+            for (_, plan, times) in &mut timed {
+                let t0 = Instant::now();
+                if plan
+                    .run_on_device(&[&x])
+                    .and_then(|()| ctx.wait_idle())
+                    .is_ok()
+                {
+                    times.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
-            };
+            }
+        }
+        let mut fastest: Option<(f64, Tiling)> = None;
+        for (cand, _, mut times) in timed {
+            if times.len() < RUNS {
+                continue;
+            }
+            times.sort_by(f64::total_cmp);
+            let ms = times[RUNS / 2];
             if log {
                 eprintln!("gpu tune {probe:?}: {ms:.3} ms {cand:?}");
             }
@@ -178,29 +223,22 @@ fn tune(ctx: &GpuContext) -> Tiling {
         }
     }
     if log {
-        eprintln!("gpu tune: {} -> {best:?}", ctx.describe());
+        let s = started.elapsed().as_secs_f64();
+        eprintln!("gpu tune: {} -> {best:?} in {s:.1} s", ctx.describe());
     }
     best
 }
 
-/// Median milliseconds of a run of the probe `g` compiled with `tiling`.
-fn time_candidate(
+/// The probe `g` compiled with `tiling` and run once (pipelines built, buffers touched).
+fn warm_plan(
     ctx: &GpuContext,
     tiling: Tiling,
     g: &Graph,
     shape: Shape,
     x: &Tensor,
-) -> Result<f64> {
+) -> Result<GpuPlan> {
     let backend = GpuBackend::from_context(ctx.clone()).with_tiling(tiling)?;
     let mut plan = backend.compile_gpu(g, &[shape])?;
     plan.run(&[x])?;
-    let mut times = Vec::with_capacity(RUNS);
-    for _ in 0..RUNS {
-        let t0 = Instant::now();
-        plan.run_on_device(&[x])?;
-        ctx.wait_idle()?;
-        times.push(t0.elapsed().as_secs_f64() * 1e3);
-    }
-    times.sort_by(f64::total_cmp);
-    Ok(times[RUNS / 2])
+    Ok(plan)
 }
