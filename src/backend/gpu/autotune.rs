@@ -17,8 +17,13 @@ use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
-/// Timed runs per candidate (after one warm-up run); the median is compared.
+/// Timed runs per candidate (after one warm-up run); the fastest run is compared (on a
+/// shared machine the noise only ever adds time).
 const RUNS: usize = 5;
+
+/// A later candidate replaces the fastest so far only when it is at least this much faster
+/// (the register-blocked defaults come first), so timing noise does not flip the choice.
+const MARGIN: f64 = 0.9;
 
 /// The tiling for the adapter of `ctx`: tuned on the first call for that adapter in this
 /// process, then taken from the cache.
@@ -51,19 +56,23 @@ enum Probe {
 }
 
 impl Probe {
-    /// `(in channels, out channels, kernel, groups)` of the probe conv.
-    fn conv(self) -> (usize, usize, usize, usize) {
+    /// `(in channels, out channels, kernel, groups)` of the probe conv, and its spatial size
+    /// on a software adapter (about 50 MFLOP, or, for the depthwise conv, a few MB of input:
+    /// big enough to rank the kernels as the models' sizes do, small enough to tune in seconds).
+    fn conv(self) -> ((usize, usize, usize, usize), (usize, usize)) {
         match self {
-            Probe::Dense => (32, 32, 3, 1),
-            Probe::Pointwise => (32, 64, 1, 1),
-            Probe::Depthwise => (32, 32, 3, 32),
+            Probe::Dense => ((32, 32, 3, 1), (64, 48)),
+            Probe::Pointwise => ((64, 128, 1, 1), (64, 48)),
+            Probe::Depthwise => ((64, 64, 3, 64), (128, 96)),
         }
     }
 
     /// The probe graph, `chain` identical convs in a row (so one dispatch's launch cost does
-    /// not dominate on a fast GPU), and its input shape; spatial size `wh`.
-    fn graph(self, chain: usize, wh: (usize, usize)) -> (Graph, Shape) {
-        let (ic, oc, k, groups) = self.conv();
+    /// not dominate on a fast GPU), and its input shape; spatial size `wh`, or the software
+    /// size of [`Probe::conv`] when `None`.
+    fn graph(self, chain: usize, wh: Option<(usize, usize)>) -> (Graph, Shape) {
+        let ((ic, oc, k, groups), small) = self.conv();
+        let wh = wh.unwrap_or(small);
         let mut g = Graph::new();
         let mut x = g.input("x", ic);
         for i in 0..chain {
@@ -113,7 +122,7 @@ impl Probe {
                 blocked.into_iter().chain(tiled).collect()
             }
             Probe::Pointwise => {
-                let blocked = [(32, 4, 64), (16, 4, 64), (32, 4, 128), (16, 4, 128)];
+                let blocked = [(32, 4, 64), (32, 4, 128), (16, 4, 128)];
                 let blocked = blocked.map(|(ocb, pb, wg)| Tiling {
                     pw_ocb: ocb,
                     pw_pb: pb,
@@ -174,9 +183,9 @@ fn tune(ctx: &GpuContext) -> Tiling {
     let software = ctx.info().device_type == wgpu::DeviceType::Cpu;
     // A software rasterizer gets a probe it runs in milliseconds; a GPU a bigger chain.
     let (chain, wh) = if software {
-        (1, (64, 48))
+        (1, None)
     } else {
-        (8, (160, 128))
+        (8, Some((160, 128)))
     };
     let started = Instant::now();
     let mut best = Tiling::default();
@@ -205,16 +214,15 @@ fn tune(ctx: &GpuContext) -> Tiling {
             }
         }
         let mut fastest: Option<(f64, Tiling)> = None;
-        for (cand, _, mut times) in timed {
+        for (cand, _, times) in timed {
             if times.len() < RUNS {
                 continue;
             }
-            times.sort_by(f64::total_cmp);
-            let ms = times[RUNS / 2];
+            let ms = times.iter().copied().fold(f64::INFINITY, f64::min);
             if log {
                 eprintln!("gpu tune {probe:?}: {ms:.3} ms {cand:?}");
             }
-            if fastest.is_none_or(|(f, _)| ms < f) {
+            if fastest.is_none_or(|(f, _)| ms < MARGIN * f) {
                 fastest = Some((ms, cand));
             }
         }
