@@ -99,10 +99,11 @@ pub const SINKHORN_WG: u32 = 64;
 /// Columns per workgroup of the Sinkhorn column pass (`TX` there).
 pub const SINKHORN_TX: usize = 16;
 
-/// Every tiling choice of the conv kernels. The defaults suit lavapipe (wide register blocks,
-/// vec4 weight loads, no shared memory); real GPUs may prefer others, and
-/// [`super::autotune::tuned_tiling`] picks per adapter among candidates. Values are
-/// substituted into the shaders' `const` declarations before compilation.
+/// Every tiling choice of the conv kernels. The defaults are the register-blocked kernels'
+/// original lavapipe tiles (wide register blocks, vec4 weight loads, no workgroup memory);
+/// [`super::autotune::tuned_tiling`] picks per adapter among candidates around them and the
+/// workgroup-tiled kernels. Values are substituted into the shaders' `const` declarations
+/// before compilation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Tiling {
     /// Threads per workgroup of the 1-D kernels (element-wise, pool, resize, generic conv).
