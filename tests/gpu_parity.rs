@@ -185,7 +185,11 @@ fn conv2d_every_path_matches_cpu() {
             let got = check(&format!("{name} ({what})"), &backend, &graph, &x);
             assert_eq!(got, vec![want], "{name} ({what}): kernel");
         }
-        check(&format!("{name} (tuned tiling)"), &gpu, &graph, &x);
+        let tuned = gpu
+            .clone()
+            .with_tiling(fusionseg::backend::gpu::tuned_tiling(gpu.context()))
+            .unwrap();
+        check(&format!("{name} (tuned tiling)"), &tuned, &graph, &x);
     }
 }
 
