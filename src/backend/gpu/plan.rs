@@ -49,18 +49,11 @@ impl GpuBackend {
         Ok(self)
     }
 
-    /// The tiling plans compile with: the one given to [`GpuBackend::with_tiling`]; else, when
-    /// the environment sets `FUSIONSEG_GPU_AUTOTUNE=1`, the adapter's, tuned on the first call
-    /// in this process ([`autotune::tuned_tiling`]); else [`Tiling::default`]. The tuner is
-    /// opt-in until its choice has been measured on whole models on a real GPU.
+    /// The tiling plans compile with: the one given to [`GpuBackend::with_tiling`], else the
+    /// adapter's, tuned on the first call in this process ([`autotune::tuned_tiling`]).
     pub fn tiling(&self) -> Tiling {
-        self.tiling.unwrap_or_else(|| {
-            if std::env::var("FUSIONSEG_GPU_AUTOTUNE").is_ok_and(|v| v == "1") {
-                autotune::tuned_tiling(&self.ctx)
-            } else {
-                Tiling::default()
-            }
-        })
+        self.tiling
+            .unwrap_or_else(|| autotune::tuned_tiling(&self.ctx))
     }
 
     /// Runs every conv on the generic one-output-per-thread kernel (tests compare the fast
