@@ -4,12 +4,11 @@
 //! * for any cloud, the Akl–Toussaint heuristic drops the points strictly inside the octagon of
 //!   extreme points;
 //! * for a cloud close to one seen before (the particle filter projects the same ring points
-//!   for thousands of nearby poses), a [`HullHint`] names the earlier hull's vertices, the
-//!   *anchors*: their hull at the new positions lies inside the new hull, so every point
-//!   strictly inside it is dropped, and the rest are sorted by insertion from the earlier
-//!   x-order, which is nearly sorted already. Each point is first tested in the triangle of the
-//!   anchors' fan that held it before (three cross products), by bisection over the fan only
-//!   when it has left that triangle or the anchors' hull changed shape.
+//!   for thousands of nearby poses), a [`HullHint`] remembers, for each point strictly inside
+//!   the earlier hull, the triangle of that hull's fan which held it. At the new positions the
+//!   triangle's corners are still points of the cloud, so a point strictly inside its triangle
+//!   is strictly inside the new hull and is dropped (three cross products); the rest are
+//!   sorted by insertion from the earlier x-order, which is nearly sorted already.
 //!
 //! Either way the hull is the same: the chain runs over a superset of its vertices.
 
@@ -28,12 +27,11 @@ pub struct HullScratch {
 /// What one cloud's hull says about the hulls of the same points moved a little.
 #[derive(Clone, Debug)]
 pub struct HullHint {
-    /// The other points in (x, y) order, each with the `i` of the fan triangle
-    /// (ring[0], ring[i], ring[i + 1]) that held it strictly, or 0 for none.
-    others: Vec<(u32, u32)>,
-    /// The anchors (the cloud's hull vertices) in (x, y) order.
-    anchors: Vec<u32>,
-    /// The anchors in hull order, counter-clockwise from the first.
+    /// Every point index in (x, y) order, each with the `i` of the fan triangle
+    /// (ring[0], ring[i], ring[i + 1]) of the cloud's hull that held it strictly, or 0 for none
+    /// (the hull's vertices among them).
+    order: Vec<(u32, u32)>,
+    /// The hull's vertices, counter-clockwise from the first.
     ring: Vec<u32>,
 }
 
@@ -42,17 +40,15 @@ impl HullHint {
     pub fn new(points: &[DVec2]) -> Self {
         let mut order: Vec<u32> = (0..points.len() as u32).collect();
         order.sort_unstable_by(|&a, &b| by_x_then_y(&points[a as usize], &points[b as usize]));
-        let finite: Vec<u32> = order
+        let mut finite: Vec<u32> = order
             .iter()
             .copied()
             .filter(|&i| points[i as usize].is_finite())
             .collect();
-        let mut finite = finite;
         let mut ring = Vec::new();
         monotone_chain(&mut finite, |i| points[i as usize], &mut ring);
-        let (anchors, others): (Vec<u32>, Vec<u32>) = order.iter().partition(|i| ring.contains(i));
         let hull: Vec<DVec2> = ring.iter().map(|&i| points[i as usize]).collect();
-        let others = others
+        let order = order
             .into_iter()
             .map(|i| {
                 (
@@ -61,15 +57,7 @@ impl HullHint {
                 )
             })
             .collect();
-        Self {
-            others,
-            anchors,
-            ring,
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.others.len() + self.anchors.len()
+        Self { order, ring }
     }
 }
 
@@ -100,31 +88,23 @@ pub fn convex_hull_into<'s>(
     let at = |i: u32| points[i as usize];
     hull.clear();
     match hint {
-        Some(hint) if hint.len() == points.len() => {
-            // The anchors' hull at the new positions (inside the new hull).
-            indices.clear();
-            indices.extend(hint.anchors.iter().copied().filter(|&i| at(i).is_finite()));
-            insertion_sort(indices, at);
-            monotone_chain(indices, at, ring);
-            let anchors = indices.len();
-            sorted.clear();
-            sorted.extend(ring.iter().map(|&i| at(i)));
-            let inner = &sorted[..];
+        Some(hint) if hint.order.len() == points.len() => {
+            // A point strictly inside the triangle of the old hull's fan that held it, taken at
+            // the new positions, is strictly inside the new hull: the triangle's corners are
+            // points of the cloud.
             fan.clear();
             fan.extend(hint.ring.iter().map(|&i| at(i)));
-            let apex = fan[0];
-            for &(i, t) in &hint.others {
-                let p = points[i as usize];
+            indices.clear();
+            for &(i, t) in &hint.order {
+                let p = at(i);
                 let t = t as usize;
-                let in_old_triangle = t > 0 && strictly_in_triangle(apex, fan[t], fan[t + 1], p);
-                if p.is_finite() && !in_old_triangle && fan_triangle(inner, p).is_none() {
+                let inside = t > 0 && strictly_in_triangle(fan[0], fan[t], fan[t + 1], p);
+                if p.is_finite() && !inside {
                     indices.push(i);
                 }
             }
-            if indices.len() > anchors {
-                insertion_sort(indices, at);
-                monotone_chain(indices, at, ring);
-            }
+            insertion_sort(indices, at);
+            monotone_chain(indices, at, ring);
             hull.extend(ring.iter().map(|&i| at(i)));
         }
         _ => {
@@ -429,6 +409,21 @@ mod tests {
                 convex_hull_into(&moved, Some(&hint), &mut scratch),
                 want.as_slice(),
                 "case {case}, hint of another length"
+            );
+        }
+        // Hints from clouds with no hull (no finite point, two points) are harmless.
+        let cloud: Vec<DVec2> = (0..20)
+            .map(|j| DVec2::new(j as f64, (j * j % 7) as f64))
+            .collect();
+        for base in [vec![DVec2::NAN; 20], {
+            let mut b = vec![DVec2::ONE; 20];
+            b[3] = DVec2::ZERO;
+            b
+        }] {
+            let hint = HullHint::new(&base);
+            assert_eq!(
+                convex_hull_into(&cloud, Some(&hint), &mut scratch),
+                convex_hull(&cloud).as_slice()
             );
         }
     }
