@@ -87,12 +87,7 @@ fn tracker_runs_on_the_gpu_evaluator() {
     let Some(ctx) = gpu_context(module_path!()) else {
         return;
     };
-    let mut cam = Camera::pinhole(96, 72, 84.0, 84.0, 47.5, 35.5);
-    cam.fov = Some(FieldOfView {
-        cx: 47.5,
-        cy: 35.5,
-        radius: 35.0,
-    });
+    let cam = small_camera();
     let ins = Instrument::debrider();
     let pose = RigidTransform::new(
         DMat3::from_quat(DQuat::from_rotation_y(0.9)),
@@ -322,12 +317,7 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
         return;
     }
     let ctx = GpuContext::new().unwrap();
-    let mut cam = Camera::pinhole(96, 72, 84.0, 84.0, 47.5, 35.5);
-    cam.fov = Some(FieldOfView {
-        cx: 47.5,
-        cy: 35.5,
-        radius: 35.0,
-    });
+    let cam = small_camera();
     let ins = Instrument::debrider();
     let mut plan = GpuBackend::from_context(ctx.clone())
         .compile_gpu(&red_at_half_size(), &[[1, 3, 72, 96]])
@@ -452,4 +442,15 @@ fn device_resident_map_tracks_exactly_like_the_host_map_in_one_submission() {
     assert!(e.contains("GPU likelihood"), "{e}");
     let small = fusionseg::Tensor::zeros([1, 3, 8, 8]);
     assert!(DeviceMap::new(&plan, &small).is_err());
+}
+
+/// The 96 × 72 endoscope camera (circular field of view) of the tracker tests.
+fn small_camera() -> Camera {
+    let mut cam = Camera::pinhole(96, 72, 84.0, 84.0, 47.5, 35.5);
+    cam.fov = Some(FieldOfView {
+        cx: 47.5,
+        cy: 35.5,
+        radius: 35.0,
+    });
+    cam
 }
