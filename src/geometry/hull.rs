@@ -19,8 +19,6 @@ use glam::DVec2;
 pub struct HullScratch {
     sorted: Vec<DVec2>,
     fan: Vec<DVec2>,
-    indices: Vec<u32>,
-    ring: Vec<u32>,
     hull: Vec<DVec2>,
 }
 
@@ -78,15 +76,10 @@ pub fn convex_hull_into<'s>(
     hint: Option<&HullHint>,
     scratch: &'s mut HullScratch,
 ) -> &'s [DVec2] {
-    let HullScratch {
-        sorted,
-        fan,
-        indices,
-        ring,
-        hull,
-    } = scratch;
+    let HullScratch { sorted, fan, hull } = scratch;
     let at = |i: u32| points[i as usize];
     hull.clear();
+    sorted.clear();
     match hint {
         Some(hint) if hint.order.len() == points.len() => {
             // A point strictly inside the triangle of the old hull's fan that held it, taken at
@@ -94,29 +87,25 @@ pub fn convex_hull_into<'s>(
             // points of the cloud.
             fan.clear();
             fan.extend(hint.ring.iter().map(|&i| at(i)));
-            indices.clear();
             for &(i, t) in &hint.order {
                 let p = at(i);
                 let t = t as usize;
                 let inside = t > 0 && strictly_in_triangle(fan[0], fan[t], fan[t + 1], p);
                 if p.is_finite() && !inside {
-                    indices.push(i);
+                    sorted.push(p);
                 }
             }
-            insertion_sort(indices, at);
-            monotone_chain(indices, at, ring);
-            hull.extend(ring.iter().map(|&i| at(i)));
+            insertion_sort(sorted);
         }
         _ => {
             let octagon = Octagon::of(points);
-            sorted.clear();
             sorted.extend(points.iter().copied().filter(|p| {
                 p.is_finite() && !octagon.as_ref().is_some_and(|o| o.strictly_inside(p))
             }));
             sorted.sort_unstable_by(by_x_then_y);
-            monotone_chain(sorted, |p| p, hull);
         }
     }
+    monotone_chain(sorted, |p| p, hull);
     hull
 }
 
@@ -185,21 +174,21 @@ fn by_x_then_y(a: &DVec2, b: &DVec2) -> std::cmp::Ordering {
     a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y))
 }
 
-/// Sorts nearly sorted items by their points' (x, y): insertion sort while the shifts stay
-/// within a few per item, the general sort past that.
-fn insertion_sort<T: Copy>(v: &mut [T], at: impl Fn(T) -> DVec2) {
+/// Sorts nearly sorted points by (x, y): insertion sort while the shifts stay within a few per
+/// point, the general sort past that.
+fn insertion_sort(v: &mut [DVec2]) {
     let mut budget = 8 * v.len();
     for i in 1..v.len() {
         let x = v[i];
         let mut j = i;
-        while j > 0 && by_x_then_y(&at(v[j - 1]), &at(x)).is_gt() {
+        while j > 0 && by_x_then_y(&v[j - 1], &x).is_gt() {
             v[j] = v[j - 1];
             j -= 1;
         }
         v[j] = x;
         budget = budget.saturating_sub(i - j);
         if budget == 0 {
-            v.sort_unstable_by(|&a, &b| by_x_then_y(&at(a), &at(b)));
+            v.sort_unstable_by(by_x_then_y);
             return;
         }
     }

@@ -27,4 +27,4 @@ pub use pnp::{solve_pnp, Correspondence, PnpResult};
 pub use pose::{PoseInput, RigidTransform};
 pub use poses_file::{load_poses, PoseSequence};
 pub use projection::{project_silhouette, Silhouette};
-pub use raster::{Mask, RowSpans};
+pub use raster::{Mask, RowSpans, SpanBand};

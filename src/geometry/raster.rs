@@ -50,47 +50,58 @@ pub fn convex_crossings(poly: &[DVec2], y: f64) -> Option<(f64, f64)> {
 fn ceil_clamped(x: f64, w: f64) -> i32 {
     let t = x.clamp(-1.0, w) as i64;
     let c = if (t as f64) < x { t + 1 } else { t };
-    (c.max(0) as f64).min(w) as i32
+    c.clamp(0, w as i64) as i32
 }
 
-impl RowSpans {
-    /// No pixels.
-    pub fn empty(width: u32, height: u32) -> Self {
-        Self {
-            width,
-            height,
-            spans: vec![(0, 0); height as usize],
-        }
-    }
+/// The row spans of a shape over a band of consecutive rows, every row outside the band
+/// empty: a convex polygon's raster with no work on the rows it misses (the particle path of
+/// eq. (4) rasterises one per particle).
+#[derive(Clone, Debug, Default)]
+pub struct SpanBand {
+    /// The band's first row.
+    pub first: usize,
+    /// One span per row from `first` (empty when `start >= end`).
+    pub spans: Vec<(i32, i32)>,
+    /// Per polygon vertex, `⌈y⌉` clamped to the image (`None` for a NaN y).
+    vertex_rows: Vec<Option<usize>>,
+}
 
-    /// Rasterises a convex polygon (any orientation), clipped to the image.
-    pub fn from_convex_polygon(poly: &[DVec2], width: u32, height: u32) -> Self {
-        let mut out = Self::empty(width, height);
-        out.fill_convex_polygon(poly);
-        out
-    }
-
-    /// [`RowSpans::from_convex_polygon`] in place (same size; no allocation).
-    pub fn fill_convex_polygon(&mut self, poly: &[DVec2]) {
+impl SpanBand {
+    /// Rasterises a convex polygon (any orientation), clipped to a `width × height` image, by
+    /// the rule of [`RowSpans::from_convex_polygon`]; reuses the buffers.
+    pub fn fill_convex_polygon(&mut self, poly: &[DVec2], width: u32, height: u32) {
+        self.first = 0;
+        self.spans.clear();
         let n = poly.len();
         if n < 3 {
-            self.spans.fill((0, 0));
             return;
         }
         // Edge by edge (O(edges + rows)): each edge crosses the rows y with min y ≤ y < max y
         // at the x of [`convex_crossings`]; ⌈·⌉ and the clamp are monotone, so the span ends are
         // the min / max of the clamped ⌈x⌉ of the crossings.
-        let (w, h) = (self.width as f64, self.height as f64);
-        self.spans.fill((i32::MAX, i32::MIN));
+        let (w, h) = (width as f64, height as f64);
+        self.vertex_rows.clear();
+        self.vertex_rows.extend(
+            poly.iter()
+                .map(|p| (!p.y.is_nan()).then(|| ceil_clamped(p.y, h) as usize)),
+        );
+        let rows = self.vertex_rows.iter().flatten();
+        let (Some(&top), Some(&bottom)) = (rows.clone().min(), rows.max()) else {
+            return;
+        };
+        self.first = top;
+        self.spans.resize(bottom - top, (i32::MAX, i32::MIN));
         for i in 0..n {
-            let (a, b) = (poly[i], poly[(i + 1) % n]);
-            let (p, q) = if a.y <= b.y { (a, b) } else { (b, a) };
-            if p.y.is_nan() || q.y.is_nan() {
+            let j = if i + 1 == n { 0 } else { i + 1 };
+            let (Some(ra), Some(rb)) = (self.vertex_rows[i], self.vertex_rows[j]) else {
                 continue;
-            }
-            let y0 = ceil_clamped(p.y, h) as usize;
-            let y1 = ceil_clamped(q.y, h) as usize;
-            for (y, span) in self.spans.iter_mut().enumerate().take(y1).skip(y0) {
+            };
+            let (p, q, y0, y1) = if poly[i].y <= poly[j].y {
+                (poly[i], poly[j], ra, rb)
+            } else {
+                (poly[j], poly[i], rb, ra)
+            };
+            for (y, span) in (y0..y1).zip(&mut self.spans[y0 - top..y1 - top]) {
                 let x = p.x + (y as f64 - p.y) * (q.x - p.x) / (q.y - p.y);
                 if x.is_nan() {
                     continue;
@@ -105,6 +116,26 @@ impl RowSpans {
                 *span = (0, 0);
             }
         }
+    }
+}
+
+impl RowSpans {
+    /// No pixels.
+    pub fn empty(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            spans: vec![(0, 0); height as usize],
+        }
+    }
+
+    /// Rasterises a convex polygon (any orientation), clipped to the image.
+    pub fn from_convex_polygon(poly: &[DVec2], width: u32, height: u32) -> Self {
+        let mut band = SpanBand::default();
+        band.fill_convex_polygon(poly, width, height);
+        let mut out = Self::empty(width, height);
+        out.spans[band.first..band.first + band.spans.len()].copy_from_slice(&band.spans);
+        out
     }
 
     /// Row-wise intersection with another span set of the same size (e.g. M_c).

@@ -25,7 +25,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::hull::HullHint;
 use crate::geometry::projection::{PosedInstrument, SilhouetteScratch};
-use crate::geometry::{Camera, Mask, RowSpans};
+use crate::geometry::{Camera, Mask, RowSpans, SpanBand};
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -222,13 +222,25 @@ impl LikelihoodContext {
     /// [`LikelihoodContext::terms`] with its per-row arrays in `scratch` (reused across
     /// particles, so scoring allocates nothing).
     pub fn terms_in(&self, raw: &RowSpans, scratch: &mut TermsScratch) -> LikelihoodTerms {
+        self.rows_terms(0, &raw.spans, scratch)
+    }
+
+    /// eq. (4)'s sums for a silhouette given as a raw (unclipped) [`SpanBand`].
+    pub fn band_terms_in(&self, band: &SpanBand, scratch: &mut TermsScratch) -> LikelihoodTerms {
+        self.rows_terms(band.first, &band.spans, scratch)
+    }
+
+    /// eq. (4)'s sums for raw spans of the rows from `band_first` on, every other row empty.
+    fn rows_terms(
+        &self,
+        band_first: usize,
+        raw: &[(i32, i32)],
+        scratch: &mut TermsScratch,
+    ) -> LikelihoodTerms {
         let h = self.height as usize;
         let w = self.width as i32;
         let r = self.kernel / 2;
         let mut t = LikelihoodTerms::default();
-        // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them.
-        let mut first = usize::MAX;
-        let mut last = 0;
         let TermsScratch {
             ms,
             me,
@@ -236,13 +248,20 @@ impl LikelihoodContext {
             prefix,
             suffix,
         } = scratch;
-        ms.clear();
         ms.resize(h, i32::MAX);
-        me.clear();
         me.resize(h, i32::MIN);
-        for y in 0..h {
-            let (a, b) = raw.spans[y];
-            let (c, d) = self.fov[y];
+        let raw = &raw[..raw.len().min(h.saturating_sub(band_first))];
+        // M = raw ∩ M_c; empty rows get (i32::MAX, i32::MIN) so min/max ignore them. Only the
+        // band and 2r rows on either side are ever read (the ring's rows and their windows).
+        let (lo, hi) = (
+            band_first.saturating_sub(2 * r),
+            (band_first + raw.len() + 2 * r).min(h),
+        );
+        ms[lo..hi].fill(i32::MAX);
+        me[lo..hi].fill(i32::MIN);
+        let mut first = usize::MAX;
+        let mut last = 0;
+        for (y, (&(a, b), &(c, d))) in (band_first..).zip(raw.iter().zip(&self.fov[band_first..])) {
             let (s, e) = (a.max(c), b.min(d));
             if e > s {
                 ms[y] = s;
@@ -441,7 +460,7 @@ pub struct ParticleScene {
 /// Per-thread buffers of [`ParticleScene::likelihoods`].
 struct ParticleScratch {
     outline: SilhouetteScratch,
-    spans: RowSpans,
+    spans: SpanBand,
     terms: TermsScratch,
 }
 
@@ -477,7 +496,7 @@ impl ParticleScene {
             .map_init(
                 || ParticleScratch {
                     outline: SilhouetteScratch::default(),
-                    spans: RowSpans::empty(w, h),
+                    spans: SpanBand::default(),
                     terms: TermsScratch::default(),
                 },
                 |s, &e| {
@@ -487,8 +506,10 @@ impl ParticleScene {
                         Some(&self.hull_hint),
                         &mut s.outline,
                     );
-                    s.spans.fill_convex_polygon(outline.polygon);
-                    self.context.terms_in(&s.spans, &mut s.terms).likelihood()
+                    s.spans.fill_convex_polygon(outline.polygon, w, h);
+                    self.context
+                        .band_terms_in(&s.spans, &mut s.terms)
+                        .likelihood()
                 },
             )
             .collect()
