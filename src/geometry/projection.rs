@@ -38,7 +38,9 @@ impl Silhouette {
 #[derive(Clone, Debug)]
 pub struct PosedInstrument {
     rings: Vec<Vec<DVec3>>,
-    /// Every ring point, ring after ring (the order of [`PosedInstrument::hull_hint`]).
+    /// Every distinct ring point, ring after ring (the order of [`PosedInstrument::hull_hint`]);
+    /// exact duplicates, such as the points of a pointed apex's ring, once: they cannot change
+    /// a hull.
     points: Vec<DVec3>,
     /// Smallest depth of any ring point: offsets with `min_z + offset.z ≥ near` cut nothing.
     min_z: f64,
@@ -62,7 +64,13 @@ impl PosedInstrument {
             .flatten()
             .map(|p| p.z)
             .fold(f64::INFINITY, f64::min);
-        let points = rings.iter().flatten().copied().collect();
+        let mut seen = std::collections::HashSet::new();
+        let points = rings
+            .iter()
+            .flatten()
+            .copied()
+            .filter(|p| seen.insert(p.to_array().map(f64::to_bits)))
+            .collect();
         Self {
             rings,
             points,
@@ -163,7 +171,7 @@ impl PosedInstrument {
         }
     }
 
-    /// Every ring point shifted by `offset`, projected (in ring order), into `out`.
+    /// Every distinct ring point shifted by `offset`, projected (in ring order), into `out`.
     fn project_all(&self, camera: &Camera, offset: DVec3, out: &mut Vec<DVec2>) {
         out.clear();
         let shifted = |p: &DVec3| {

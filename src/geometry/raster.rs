@@ -81,14 +81,18 @@ impl SpanBand {
         // the min / max of the clamped ⌈x⌉ of the crossings.
         let (w, h) = (width as f64, height as f64);
         self.vertex_rows.clear();
-        self.vertex_rows.extend(
-            poly.iter()
-                .map(|p| (!p.y.is_nan()).then(|| ceil_clamped(p.y, h) as usize)),
-        );
-        let rows = self.vertex_rows.iter().flatten();
-        let (Some(&top), Some(&bottom)) = (rows.clone().min(), rows.max()) else {
+        let (mut top, mut bottom) = (usize::MAX, 0);
+        for p in poly {
+            let row = (!p.y.is_nan()).then(|| ceil_clamped(p.y, h) as usize);
+            if let Some(y) = row {
+                top = top.min(y);
+                bottom = bottom.max(y);
+            }
+            self.vertex_rows.push(row);
+        }
+        if top >= bottom {
             return;
-        };
+        }
         self.first = top;
         self.spans.resize(bottom - top, (i32::MAX, i32::MIN));
         for i in 0..n {

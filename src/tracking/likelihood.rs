@@ -244,7 +244,6 @@ impl LikelihoodContext {
         let TermsScratch {
             ms,
             me,
-            extents,
             prefix,
             suffix,
         } = scratch;
@@ -284,17 +283,16 @@ impl LikelihoodContext {
             }
             return t;
         }
-        let y0 = first.saturating_sub(r);
-        let y1 = window_extents(ms, me, first, last, r, [extents, prefix, suffix]);
-        for (y, &(ds, de)) in (y0..=y1).zip(extents.iter()) {
+        let fov = &self.fov;
+        window_extents(ms, me, first, last, r, [prefix, suffix], |y, ds, de| {
             if de <= ds {
-                continue;
+                return;
             }
-            let (fs, fe) = self.fov[y];
+            let (fs, fe) = fov[y];
             let s = (ds - r as i32).max(0).max(fs);
             let e = (de + r as i32).min(w).min(fe);
             if e <= s {
-                continue;
+                return;
             }
             let mut sum = self.row_sum(y, s, e);
             let mut cnt = (e - s) as u64;
@@ -304,7 +302,7 @@ impl LikelihoodContext {
             }
             t.sum_ring += sum;
             t.count_ring += cnt;
-        }
+        });
         t
     }
 
@@ -360,15 +358,14 @@ pub(crate) fn widened_runs_chain(ms: &[i32], me: &[i32], r: i32) -> bool {
 pub struct TermsScratch {
     ms: Vec<i32>,
     me: Vec<i32>,
-    extents: Vec<(i32, i32)>,
     prefix: Vec<(i32, i32)>,
     suffix: Vec<(i32, i32)>,
 }
 
-/// For the rows y = first − r … last + r (clipped to the image), the smallest start and the
-/// largest end of M's spans (`ms`, `me`; empty rows `(i32::MAX, i32::MIN)`) over the rows
-/// [y − r, y + r], into `out` from row max(first − r, 0); returns the last row. `prefix` and
-/// `suffix` are the running extremes' buffers.
+/// For each row y = first − r … last + r (clipped to the image), in order, calls
+/// `emit(y, start, end)` with the smallest start and the largest end of M's spans (`ms`, `me`;
+/// empty rows `(i32::MAX, i32::MIN)`) over the rows [y − r, y + r]. `prefix` and `suffix` are
+/// the running extremes' buffers.
 ///
 /// M is convex, so its starts usually fall then rise with y and its ends rise then fall; then
 /// the window's extreme is at the window's point nearest the overall extreme, O(1) a row. When
@@ -380,20 +377,20 @@ fn window_extents(
     first: usize,
     last: usize,
     r: usize,
-    [out, prefix, suffix]: [&mut Vec<(i32, i32)>; 3],
-) -> usize {
+    [prefix, suffix]: [&mut Vec<(i32, i32)>; 2],
+    mut emit: impl FnMut(usize, i32, i32),
+) {
     let h = ms.len();
     let (y0, y1) = (first.saturating_sub(r), (last + r).min(h - 1));
-    out.clear();
     let starts = &ms[first..=last];
     let ends = &me[first..=last];
     if let (Some(low), Some(high)) = (valley(starts, |a, b| a <= b), valley(ends, |a, b| a >= b)) {
-        out.extend((y0..=y1).map(|y| {
+        for y in y0..=y1 {
             let lo = y.saturating_sub(r).max(first) - first;
             let hi = (y + r).min(last) - first;
-            (starts[low.clamp(lo, hi)], ends[high.clamp(lo, hi)])
-        }));
-        return y1;
+            emit(y, starts[low.clamp(lo, hi)], ends[high.clamp(lo, hi)]);
+        }
+        return;
     }
     // Padded index i ↦ row y0 − r + i; blocks of k rows, prefix and suffix extremes.
     let k = 2 * r + 1;
@@ -426,8 +423,10 @@ fn window_extents(
             join(suffix[i + 1], v)
         };
     }
-    out.extend((0..=y1 - y0).map(|i| join(suffix[i], prefix[i + 2 * r])));
-    y1
+    for i in 0..=y1 - y0 {
+        let (s, e) = join(suffix[i], prefix[i + 2 * r]);
+        emit(y0 + i, s, e);
+    }
 }
 
 /// The index of the first extreme of `v` (`better(a, b)`: a is at least as extreme as b) when
