@@ -284,7 +284,10 @@ def check(model, weights, widths, path, fusionseg):
         out = os.path.join(d, "out.npy")
         primary = "thermal" if model in ("unet-s", "lnseg-s") else "rgb"
         cmd = [fusionseg, "infer", "--model", model, "--weights", path, "--backend", "cpu"]
-        cmd += ["--input", files[primary], "--out", out, "--logits"]
+        cmd += ["--input", files[primary], "--out", out]
+        if model != "toolnet-c":
+            # The UNet family's graphs end in the logit; ToolNet-C's in its softmax.
+            cmd.append("--logits")
         if model == "wnet-s":
             cmd += ["--thermal", files["thermal"]]
         subprocess.run(cmd, check=True, capture_output=True)

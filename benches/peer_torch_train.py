@@ -59,7 +59,12 @@ class GraphModule(nn.Module):
             if node["op"] == "conv2d":
                 oc, icg, kh, kw = a["weight"]
                 self.layers[key] = nn.Conv2d(icg * a["groups"], oc, (kh, kw), a["stride"],
-                                             a["padding"], groups=a["groups"], bias=a["bias"])
+                                             a["padding"], a.get("dilation", 1),
+                                             groups=a["groups"], bias=a["bias"])
+            elif node["op"] == "linear":
+                # Held as the engine holds it: a 1×1 conv over the tokens of the NCHW tensor.
+                oc, ic = a["weight"]
+                self.layers[key] = nn.Conv2d(ic, oc, 1, bias=a["bias"])
             elif node["op"] == "conv_transpose2d":
                 ic, oc, kh, kw = a["weight"]
                 self.layers[key] = nn.ConvTranspose2d(ic, oc, (kh, kw), a["stride"], a["padding"],
@@ -78,6 +83,8 @@ class GraphModule(nn.Module):
             xs = [values[i] for i in node["inputs"]]
             if op == "input":
                 y = inputs[self.desc["inputs"].index(idx)]
+            elif op == "linear":
+                y = self.layers[self.key(node)](xs[0])
             elif op in ("conv2d", "conv_transpose2d"):
                 y = activation(self.layers[self.key(node)](xs[0]), a["activation"])
             elif op == "batch_norm":
@@ -88,6 +95,18 @@ class GraphModule(nn.Module):
                 y = xs[0] * a["scale"] + a["shift"]
             elif op == "max_pool2x2":
                 y = F.max_pool2d(xs[0], 2)
+            elif op == "max_pool2d":
+                y = F.max_pool2d(xs[0], a["kernel"], a["stride"], a["padding"])
+            elif op == "global_avg_pool":
+                y = xs[0].mean((2, 3), keepdim=True)
+            elif op == "global_max_pool":
+                y = xs[0].amax((2, 3), keepdim=True)
+            elif op == "broadcast_mul":
+                y = xs[0] * xs[1]
+            elif op == "broadcast_add":
+                y = xs[0] + xs[1]
+            elif op == "slice":
+                y = xs[0][:, a["start"]:a["start"] + a["len"]]
             elif op == "resize":
                 size = a["size"]
                 if "fixed" in size:
@@ -96,8 +115,11 @@ class GraphModule(nn.Module):
                     hw = tuple(values[size["like"]].shape[2:])
                 else:
                     hw = (xs[0].shape[2] * size["scale"], xs[0].shape[3] * size["scale"])
-                kw = {"align_corners": False} if a["mode"] == "bilinear" else {}
-                y = F.interpolate(xs[0], size=hw, mode=a["mode"], **kw)
+                if a["mode"] == "nearest":
+                    y = F.interpolate(xs[0], size=hw, mode="nearest")
+                else:
+                    corners = a["mode"] == "bilinear_align_corners"
+                    y = F.interpolate(xs[0], size=hw, mode="bilinear", align_corners=corners)
             elif op == "concat":
                 y = torch.cat(xs, 1)
             elif op == "add":

@@ -123,6 +123,44 @@ pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row>
     })
 }
 
+/// Writes, for each of `cases` (the table's: [`cases`]), `<k>.json` into `dir` (the case's label, graph structure
+/// ([`crate::nn::Graph::describe`]), input shapes and value range) and, once per model,
+/// `<model>.safetensors` (the seeded weights the case runs): what the PyTorch inference peer
+/// (`benches/peer_torch_infer.py`) needs to time the same networks on the same weights.
+pub fn describe_cases(dir: &std::path::Path, cases: &[Case]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    for (k, case) in cases.iter().enumerate() {
+        let graph = case.kind.build(&ModelConfig::seeded(1))?;
+        let weights = format!("{}.safetensors", case.kind.name());
+        let shapes: Vec<[usize; 4]> = case
+            .kind
+            .input_channels()
+            .iter()
+            .map(|&c| [case.batch, c, case.height, case.width])
+            .collect();
+        let value = serde_json::json!({
+            "name": case_label(case),
+            "graph": graph.describe(),
+            "weights": weights,
+            "input_shapes": shapes,
+            "input_max": case.kind.input_max(),
+        });
+        let path = dir.join(format!("{k}.json"));
+        let text = serde_json::to_string_pretty(&value).expect("case description serialises");
+        crate::io::write_atomic(&path, text.as_bytes())?;
+        let weights = dir.join(weights);
+        if !weights.exists() {
+            crate::nn::weights::save(
+                &graph,
+                &weights,
+                &Default::default(),
+                crate::nn::weights::Precision::F32,
+            )?;
+        }
+    }
+    Ok(())
+}
+
 /// Runs the `models` benchmarks and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
     let backends: Vec<(Box<dyn Backend>, usize)> = super::backends(opts, "bench models")?
@@ -184,6 +222,31 @@ mod tests {
             batch: 8
         }));
         assert_eq!(onnxruntime_reference_ms(&c[2]), Some(93.0));
+    }
+
+    #[test]
+    fn described_cases_carry_graph_shapes_and_loadable_weights() {
+        let dir = std::env::temp_dir().join(format!("fusionseg-describe-{}", std::process::id()));
+        let case = Case {
+            kind: ModelKind::LNSegS,
+            height: 32,
+            width: 48,
+            batch: 2,
+        };
+        describe_cases(&dir, &[case, Case { batch: 1, ..case }]).unwrap();
+        let text = std::fs::read_to_string(dir.join("1.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["name"], "LNSeg-S 48×32 b1");
+        assert_eq!(v["input_shapes"], serde_json::json!([[1, 1, 32, 48]]));
+        let graph = ModelKind::LNSegS.build(&ModelConfig::seeded(1)).unwrap();
+        let nodes = v["graph"]["nodes"].as_array().unwrap();
+        assert_eq!(nodes.len(), graph.nodes.len());
+        // The weights load into a differently seeded graph and give back the seeded values.
+        let mut other = ModelKind::LNSegS.build(&ModelConfig::seeded(2)).unwrap();
+        crate::nn::weights::load(&mut other, dir.join("lnseg-s.safetensors")).unwrap();
+        let params = crate::nn::weights::named_tensors;
+        assert_eq!(params(&other), params(&graph));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

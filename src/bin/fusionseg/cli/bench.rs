@@ -16,8 +16,8 @@ pub struct Args {
 enum Which {
     /// Single ops: conv2d 3×3, depthwise, pointwise, 5×5 stride 2.
     Ops(BenchOptions),
-    /// Whole models: ToolNet-C, WNet-S, UNet-S, LNSeg-S.
-    Models(BenchOptions),
+    /// Whole models: ToolNet-C, WNet-S, UNet-S, LNSeg-S, RTFNet18, CMX-B0, SAGate18.
+    Models(ModelsArgs),
     /// Particle likelihoods and filter steps.
     Fusion(BenchOptions),
     /// CPU training steps of the `train` jobs, extrapolated to whole runs, with peak memory.
@@ -42,6 +42,17 @@ pub struct TrainArgs {
     describe: Option<std::path::PathBuf>,
 }
 
+/// Arguments of `bench models`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelsArgs {
+    #[command(flatten)]
+    options: BenchOptions,
+    /// Instead of timing, write each case's graph, shapes and weights into this folder (the
+    /// input of `benches/peer_torch_infer.py`).
+    #[arg(long)]
+    describe: Option<std::path::PathBuf>,
+}
+
 /// Runs `fusionseg bench`.
 pub fn run(args: Args) -> Result<()> {
     let (opts, rows) = match args.which {
@@ -49,7 +60,11 @@ pub fn run(args: Args) -> Result<()> {
             let r = bench::ops::run(&o)?;
             (o, r)
         }
-        Which::Models(o) => {
+        Which::Models(ModelsArgs {
+            describe: Some(dir),
+            ..
+        }) => return bench::models::describe_cases(&dir, &bench::models::cases()),
+        Which::Models(ModelsArgs { options: o, .. }) => {
             let r = bench::models::run(&o)?;
             (o, r)
         }
