@@ -254,6 +254,9 @@ pub struct WnetJob {
     pub lr: f32,
     /// Probability of blanking a sample's RGB ([`wnet::rgb_dropout`]; 0 in the seed's recipe).
     pub modality_dropout: f32,
+    /// Probability of veiling a sample's RGB with fog, glare or night ([`wnet::rgb_weather`];
+    /// 0 in the seed's recipe).
+    pub rgb_weather: f32,
     /// Seed.
     pub seed: u64,
 }
@@ -318,6 +321,7 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         job.seed,
     );
     cfg.augment.modality_dropout = wnet::rgb_dropout(kind, job.modality_dropout)?;
+    cfg.augment.rgb_weather = wnet::rgb_weather(kind, job.rgb_weather)?;
     let outcome = super::fit::fit(graph, &train, Some(&val), &cfg, &o.io)?;
     let mut best = outcome.best.clone();
     let test_metric = if test.is_empty() {

@@ -1,7 +1,7 @@
 //! In-memory training sets: samples of one or more input tensors and a target, grouped (a
 //! video or a trip) so that train/validation splits never share a group.
 
-use super::augment::{AugmentConfig, ModalityDropout, Transform};
+use super::augment::{AugmentConfig, ModalityDropout, RgbWeather, Transform, Veil};
 use super::zeroed::zeroed;
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
@@ -96,8 +96,14 @@ impl Dataset {
         let (h, w) = (s0.target.h(), s0.target.w());
         let mut augment = augment;
         // One random stream, drawn in sample order: per sample its transform, then (only when
-        // configured, so the seeds' recipes keep their streams) whether a sensor is blanked.
-        let drawn: Vec<(Transform, Option<ModalityDropout>)> = idx
+        // configured, so the seeds' recipes keep their streams) whether a sensor is blanked and
+        // whether and how its RGB is veiled.
+        type Drawn = (
+            Transform,
+            Option<ModalityDropout>,
+            Option<(RgbWeather, Veil)>,
+        );
+        let drawn: Vec<Drawn> = idx
             .iter()
             .map(|_| match augment.as_mut() {
                 Some((cfg, rng)) => {
@@ -105,9 +111,13 @@ impl Dataset {
                     let blank = cfg
                         .modality_dropout
                         .filter(|md| md.prob > 0.0 && rng.random::<f32>() < md.prob);
-                    (t, blank)
+                    let veil = cfg
+                        .rgb_weather
+                        .filter(|rw| rw.prob > 0.0 && rng.random::<f32>() < rw.prob)
+                        .map(|rw| (rw, Veil::random(&mut **rng)));
+                    (t, blank, veil)
                 }
-                None => (Transform::identity(), None),
+                None => (Transform::identity(), None, None),
             })
             .collect();
         let b = idx.len();
@@ -123,8 +133,11 @@ impl Dataset {
                     .par_chunks_mut(x0.len())
                     .zip(idx)
                     .zip(&drawn)
-                    .for_each(|((dst, &i), (t, blank))| {
+                    .for_each(|((dst, &i), (t, blank, veil))| {
                         t.apply_into(&self.samples[i].inputs[k], true, dst);
+                        if let Some((rw, v)) = veil.filter(|(rw, _)| rw.input == k) {
+                            v.apply(&mut dst[rw.first_channel * h * w..][..3 * h * w], w, h);
+                        }
                         if let Some(md) = blank.filter(|md| md.input == k) {
                             dst[md.channels.0 * h * w..md.channels.1 * h * w].fill(0.0);
                         }
@@ -140,7 +153,7 @@ impl Dataset {
             .enumerate()
             .zip(idx)
             .zip(&drawn)
-            .for_each(|(((j, dst), &i), (t, _))| {
+            .for_each(|(((j, dst), &i), (t, _, _))| {
                 let s = &self.samples[i];
                 // An auto-encoder's target is its input: resampled the same way, it is the
                 // resampled input (no second pass).
@@ -258,6 +271,55 @@ mod tests {
         assert!(
             (40..80).contains(&blanked),
             "{blanked} of 200 blanked at p = 0.3"
+        );
+    }
+
+    /// RGB weather veils the three configured channels of about `prob` of the samples and
+    /// leaves the thermal input and the other samples as without it.
+    #[test]
+    fn rgb_weather_veils_the_rgb_of_some_samples() {
+        use crate::train::augment::{AugmentConfig, RgbWeather};
+        use rand::SeedableRng;
+        let (h, w) = (5, 7);
+        let samples: Vec<Sample> = (0..200)
+            .map(|i| Sample {
+                inputs: vec![
+                    Tensor::random([1, 1, h, w], 2 * i, 0.2, 0.8),
+                    Tensor::random([1, 3, h, w], 2 * i + 1, 0.2, 0.8),
+                ],
+                target: Tensor::zeros([1, 1, h, w]),
+                group: 0,
+            })
+            .collect();
+        let d = Dataset::new("two sensors", samples, true).unwrap();
+        let idx: Vec<usize> = (0..200).collect();
+        let plain = AugmentConfig::none();
+        let veiling = AugmentConfig {
+            rgb_weather: Some(RgbWeather {
+                prob: 0.4,
+                input: 1,
+                first_channel: 0,
+            }),
+            ..plain
+        };
+        let rng = || rand::rngs::StdRng::seed_from_u64(5);
+        let (want, want_t) = d.batch(&idx, Some((&plain, &mut rng())));
+        let (got, got_t) = d.batch(&idx, Some((&veiling, &mut rng())));
+        assert_eq!(
+            (&got[0], &got_t),
+            (&want[0], &want_t),
+            "thermal and mask untouched"
+        );
+        let per = 3 * h * w;
+        let veiled = got[1]
+            .data()
+            .chunks(per)
+            .zip(want[1].data().chunks(per))
+            .filter(|(g, x)| g != x)
+            .count();
+        assert!(
+            (55..105).contains(&veiled),
+            "{veiled} of 200 veiled at p = 0.4"
         );
     }
 

@@ -3,7 +3,7 @@
 //! train/validation split by whole trips. The single-modality baselines (UNet-S thermal,
 //! UNet-S3 RGB, UNet-S4 four-channel input fusion) train the same way.
 
-use super::augment::{AugmentConfig, ModalityDropout};
+use super::augment::{AugmentConfig, ModalityDropout, RgbWeather};
 use super::data::{Dataset, Sample};
 use super::fit::{FitConfig, Objective, OutputLoss};
 use super::optim::{MultiStepLr, OptimizerKind};
@@ -62,6 +62,28 @@ pub fn rgb_dropout(kind: ModelKind, prob: f32) -> Result<Option<ModalityDropout>
         prob,
         input,
         channels,
+    }))
+}
+
+/// RGB weather for `kind` with probability `prob` (0: none, the seed's recipe): drawn fog,
+/// glare or night on input `rgb` of the two-stream and RGB-only models, on channels R, G, B of
+/// the four-channel ones. Models without RGB have nothing to veil and train as without it (the
+/// same recipe, so a table can compare every model trained with one `prob`).
+pub fn rgb_weather(kind: ModelKind, prob: f32) -> Result<Option<RgbWeather>> {
+    if !(0.0..=1.0).contains(&prob) {
+        return Err(Error::Invalid(format!(
+            "--rgb-weather must be in [0, 1], got {prob}"
+        )));
+    }
+    let (input, first_channel) = match kind.input_names() {
+        ["thermal", "rgb"] => (1, 0),
+        ["rgbt"] | ["rgb"] => (0, 0),
+        _ => return Ok(None),
+    };
+    Ok((prob > 0.0).then_some(RgbWeather {
+        prob,
+        input,
+        first_channel,
     }))
 }
 
@@ -177,6 +199,20 @@ mod tests {
             let e = rgb_dropout(kind, p).unwrap_err().to_string();
             assert!(e.contains("--modality-dropout"), "{e}");
         }
+    }
+
+    #[test]
+    fn rgb_weather_veils_the_rgb_of_models_that_have_it() {
+        let two = rgb_weather(ModelKind::WNetS, 0.4).unwrap().unwrap();
+        assert_eq!((two.input, two.first_channel, two.prob), (1, 0, 0.4));
+        for kind in [ModelKind::UNetS4, ModelKind::UNetS3] {
+            let one = rgb_weather(kind, 0.4).unwrap().unwrap();
+            assert_eq!((one.input, one.first_channel), (0, 0));
+        }
+        assert_eq!(rgb_weather(ModelKind::UNetS, 0.4).unwrap(), None);
+        assert_eq!(rgb_weather(ModelKind::WNetS, 0.0).unwrap(), None);
+        let e = rgb_weather(ModelKind::WNetS, -0.1).unwrap_err().to_string();
+        assert!(e.contains("--rgb-weather"), "{e}");
     }
 
     #[test]

@@ -163,6 +163,10 @@ struct WnetArgs {
     /// also learns to segment from thermal alone; 0 is the seed's recipe.
     #[arg(long, default_value_t = 0.0)]
     modality_dropout: f32,
+    /// Probability of veiling a training sample's RGB with drawn fog, sun glare or night, so a
+    /// fusion model learns to fall back on thermal where RGB is blind; 0 is the seed's recipe.
+    #[arg(long, default_value_t = 0.0)]
+    rgb_weather: f32,
 }
 
 pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -285,6 +289,7 @@ pub fn run(args: Args) -> Result<()> {
                 batch: a.batch,
                 lr: a.lr,
                 modality_dropout: a.modality_dropout,
+                rgb_weather: a.rgb_weather,
                 seed: a.common.seed,
             };
             (commands::run_wnet(&job, &o)?, a.common.json)
