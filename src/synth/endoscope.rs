@@ -104,6 +104,8 @@ pub struct EndoscopeGenerator {
     reflection: Wave,
     smoke: (Wave, Wave),
     noise_seed: u64,
+    /// Diffuse colour of the instrument's steel, tinted by the tissue's light (`metal_tint`).
+    steel: [f64; 3],
 }
 
 impl EndoscopeGenerator {
@@ -123,6 +125,7 @@ impl EndoscopeGenerator {
         // The canvas is magnified 2× into the image: one field of view spans w/2 × h/2 of it.
         let distractors = Distractors {
             grey_patches: k.grey_patches,
+            bar_share: k.bar_share,
             blood: k.blood,
             view_area: (w * h) as f64 / 4.0,
         };
@@ -154,6 +157,7 @@ impl EndoscopeGenerator {
                 Wave::random(&mut rng, &[0.3], (0.05, 0.2)),
             ),
             noise_seed: seq_seed ^ 0x4015E,
+            steel: tinted_steel(&tissue, k.metal_tint),
             config,
         })
     }
@@ -233,6 +237,7 @@ impl EndoscopeGenerator {
                         &pose,
                         (x as f64, y as f64),
                         (k.blood, self.noise_seed),
+                        self.steel,
                     );
                     for ch in 0..3 {
                         inst_rgb[i][ch] += c[ch];
@@ -402,16 +407,30 @@ impl EndoscopeGenerator {
     }
 }
 
+/// Neutral steel's diffuse colour.
+const STEEL: [f64; 3] = [0.55, 0.57, 0.6];
+
+/// Steel's diffuse colour with the share `tint` replaced by the tissue's light colour at the
+/// steel's brightness: the cavity's light reflected off the tissue onto the instrument.
+fn tinted_steel(tissue: &TissueSample, tint: f64) -> [f64; 3] {
+    let light = tissue.base.1;
+    let scale = STEEL.iter().sum::<f64>() / light.iter().sum::<f64>().max(1e-6);
+    let t = tint.clamp(0.0, 1.0);
+    std::array::from_fn(|i| STEEL[i] * (1.0 - t) + light[i] * scale * t)
+}
+
 /// Metallic shading of the instrument at pixel (x, y) for pose ᶜT_I: ray-cast against the
 /// shaft cylinder and the tip cap; light from the scope (co-located with the camera), Blinn
 /// specular, a darker cutting window near the tip, and 1/depth falloff of the scope light.
-/// `blood` = (strength, seed) of blood smears fixed on the instrument's surface.
+/// `blood` = (strength, seed) of blood smears fixed on the instrument's surface; `steel` the
+/// diffuse colour of the metal.
 fn shade_instrument(
     cam: &Camera,
     ins: &Instrument,
     pose: &RigidTransform,
     (x, y): (f64, f64),
     blood: (f64, u64),
+    steel: [f64; 3],
 ) -> [f64; 3] {
     let n2 = cam.pixel_to_normalised(DVec2::new(x, y));
     let d = DVec3::new(n2.x, n2.y, 1.0).normalize();
@@ -461,11 +480,7 @@ fn shade_instrument(
     let uy = pose.rotation.col(1);
     let around = n.dot(uy).atan2(n.dot(ux));
     let window = z < 4.5 && z > 0.5 && around.abs() < 0.9;
-    let base = if window {
-        [0.08, 0.07, 0.07]
-    } else {
-        [0.55, 0.57, 0.6]
-    };
+    let base = if window { [0.08, 0.07, 0.07] } else { steel };
     // Brushed-metal streaks along the axis.
     let streak = 0.9 + 0.1 * (around * 23.0).sin();
     let spec = ndv.powi(40) * 1.6 + ndv.powi(6) * 0.2;

@@ -95,6 +95,12 @@ pub struct Knobs {
     pub specular: f64,
     /// Grey or bright tissue patches (bone, cartilage, fibrin, mucus) per field of view.
     pub grey_patches: f64,
+    /// Share of the grey patches shaped and shaded like a cylinder (bone or cartilage ridges:
+    /// bar-like, glossy, without the instrument's brushed-metal lines).
+    pub bar_share: f64,
+    /// Share of the instrument's diffuse colour that is the cavity's light reflected off the
+    /// tissue (inter-reflection: the steel takes the tissue's hue), 0 = neutral steel.
+    pub metal_tint: f64,
     /// Blood: pools on the tissue and smears on the instrument.
     pub blood: f64,
     /// Peak density of smoke / mist episodes.
@@ -115,6 +121,8 @@ impl Difficulty {
             occlusion_wave: 0.0,
             specular: 1.2,
             grey_patches: 0.0,
+            bar_share: 0.0,
+            metal_tint: 0.0,
             blood: 0.0,
             smoke: 0.0,
             falloff: 0.45,
@@ -140,6 +148,8 @@ impl Difficulty {
                 },
                 specular: 3.0,
                 grey_patches: 4.0,
+                bar_share: 0.5,
+                metal_tint: 0.45,
                 blood: 1.0,
                 smoke: 0.9,
                 falloff: 0.8,
@@ -156,6 +166,8 @@ impl Difficulty {
                 },
                 specular: 3.5,
                 grey_patches: 6.0,
+                bar_share: 0.5,
+                metal_tint: 0.6,
                 blood: 1.3,
                 smoke: 1.0,
                 falloff: 0.85,

@@ -75,6 +75,8 @@ impl TissueSample {
 pub struct Distractors {
     /// Grey or bright patches per `view_area` of canvas.
     pub grey_patches: f64,
+    /// Share of the grey patches that are cylinder-shaded bars.
+    pub bar_share: f64,
     /// Blood pools per `view_area` of canvas (and their darkness).
     pub blood: f64,
     /// Canvas area one field of view covers (canvas pixels²).
@@ -118,18 +120,15 @@ impl Blob {
     }
 
     /// The patch colour at short-axis position `v`: bars get a cylinder's diffuse fall-off and
-    /// a specular streak along their axis.
+    /// a specular streak along their axis (but not the instrument's brushed-metal lines).
     fn shade(&self, v: f64) -> ([f64; 3], f64) {
         if !self.bar {
             return (self.colour, 0.0);
         }
         let n = (1.0 - v.clamp(-1.0, 1.0).powi(2)).sqrt();
         let streak = (-((v - 0.3) / 0.18).powi(2)).exp();
-        // Brushed-metal lines along the axis, as on the instrument.
-        let brushed = 0.9 + 0.1 * (v.clamp(-1.0, 1.0).asin() * 23.0).sin();
         (
-            self.colour
-                .map(|c| c * (0.12 + 0.75 * n) * brushed + 0.5 * streak),
+            self.colour.map(|c| c * (0.12 + 0.75 * n) + 0.5 * streak),
             streak,
         )
     }
@@ -145,8 +144,8 @@ fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
         let r = |k: u64| unit(hash4(seed, i, k, 0xB10B));
         let grey = i < n_grey;
         let centre = (r(0) * width as f64, r(1) * height as f64);
-        // Most grey patches are metal-like bars, long against the CNN's receptive field.
-        let bar = grey && r(10) < 0.7;
+        // Bars (bone or cartilage ridges) are long against the CNN's receptive field.
+        let bar = grey && r(10) < d.bar_share;
         let long = side
             * match (grey, bar) {
                 (true, true) => 0.12 + 0.15 * r(2),
@@ -159,9 +158,9 @@ fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
             _ => 1.0 + r(3),
         };
         let colour = if grey {
-            // Metallic grey to bone white, nearly unsaturated.
+            // Grey to bone white, nearly unsaturated, a little warm.
             let l = 0.4 + 0.45 * r(4);
-            [l * (1.0 + 0.06 * r(5)), l, l * (0.97 + 0.06 * r(6))]
+            [l * (1.0 + 0.06 * r(5)), l, l * (0.9 + 0.06 * r(6))]
         } else {
             let k = 0.12 + 0.12 * r(4);
             [k, k * 0.06, k * 0.06]
