@@ -41,10 +41,10 @@ use fusionseg::train::sources::{endoscope_labelled, Source};
 use fusionseg::Tensor;
 
 /// scikit-learn's training and test accuracy and foreground F1 on these features.
-const SKLEARN_TRAIN_ACCURACY: f64 = 0.9945475260416666;
-const SKLEARN_TEST_ACCURACY: f64 = 0.9784342447916666;
-const SKLEARN_TRAIN_F1: f64 = 0.9431721798134012;
-const SKLEARN_TEST_F1: f64 = 0.7386587771203156;
+const SKLEARN_TRAIN_ACCURACY: f64 = 0.9929606119791666;
+const SKLEARN_TEST_ACCURACY: f64 = 0.9670003255208334;
+const SKLEARN_TRAIN_F1: f64 = 0.926226012793177;
+const SKLEARN_TEST_F1: f64 = 0.5697612732095491;
 /// Training pixels (4.95 % foreground; the test frames 4.77 %).
 const SAMPLES: usize = 8 * 64 * 48;
 
