@@ -18,8 +18,8 @@ pub enum Difficulty {
     /// reflections, long occlusion waves, few distractors, 2–3 mm pose errors.
     Clean,
     /// Seed-calibrated (the default): wet specular highlights, grey and bright tissue patches,
-    /// blood, smoke, motion blur, light fall-off, bounded occlusion spells, navigation-sized
-    /// pose errors.
+    /// steel tinted by the tissue's light, blood, smoke, motion blur, light fall-off, bounded
+    /// occlusion spells, navigation-sized pose errors.
     Normal,
     /// Normal with every failure mode stronger and larger pose errors.
     Hard,
