@@ -236,7 +236,7 @@ impl EndoscopeGenerator {
                         &self.config.instrument,
                         &pose,
                         (x as f64, y as f64),
-                        (k.blood, self.noise_seed),
+                        (k.smears, self.noise_seed),
                         self.steel,
                     );
                     for ch in 0..3 {
@@ -499,4 +499,25 @@ fn shade_instrument(
         c[i] = (metal * (1.0 - smear) + red * smear + spec * gloss) * falloff;
     }
     c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tinted_steel_keeps_the_brightness_and_takes_the_tissue_hue() {
+        let tissue = TissueSample::preset(0);
+        assert_eq!(tinted_steel(&tissue, 0.0), STEEL);
+        let sum = |c: [f64; 3]| c.iter().sum::<f64>();
+        let full = tinted_steel(&tissue, 1.0);
+        assert!((sum(full) - sum(STEEL)).abs() < 1e-9);
+        // Fully tinted, the steel has the tissue light's chromaticity.
+        let light = tissue.base.1;
+        for i in 0..3 {
+            assert!((full[i] / sum(full) - light[i] / sum(light)).abs() < 1e-9);
+        }
+        let half = tinted_steel(&tissue, 0.5);
+        assert!(half[0] > STEEL[0] && half[2] < STEEL[2], "{half:?}");
+    }
 }

@@ -101,8 +101,10 @@ pub struct Knobs {
     /// Share of the instrument's diffuse colour that is the cavity's light reflected off the
     /// tissue (inter-reflection: the steel takes the tissue's hue), 0 = neutral steel.
     pub metal_tint: f64,
-    /// Blood: pools on the tissue and smears on the instrument.
+    /// Blood pools on the tissue.
     pub blood: f64,
+    /// Blood smears on the instrument.
+    pub smears: f64,
     /// Peak density of smoke / mist episodes.
     pub smoke: f64,
     /// Light fall-off towards the border of the field of view (vignetting, 1 − a·r²).
@@ -124,6 +126,7 @@ impl Difficulty {
             bar_share: 0.0,
             metal_tint: 0.0,
             blood: 0.0,
+            smears: 0.0,
             smoke: 0.0,
             falloff: 0.45,
         };
@@ -151,6 +154,7 @@ impl Difficulty {
                 bar_share: 0.5,
                 metal_tint: 0.45,
                 blood: 1.0,
+                smears: 0.5,
                 smoke: 0.9,
                 falloff: 0.8,
                 ..base
@@ -169,6 +173,7 @@ impl Difficulty {
                 bar_share: 0.5,
                 metal_tint: 0.6,
                 blood: 1.3,
+                smears: 1.3,
                 smoke: 1.0,
                 falloff: 0.85,
                 ..base
