@@ -13,7 +13,7 @@
 //! frames, 0…3 gave accuracy 0.9859–0.9940, F1 0.835–0.935), hence the F1 tolerance. On video 2 (another tissue) the
 //! ties decide much more: scikit-learn scores 0.949–0.958 there, ours 0.975.
 //!
-//! The reference accuracies were produced once (scikit-learn 1.x, /work/venv) by dumping the
+//! The reference accuracies were produced once (scikit-learn 1.9.1) by dumping the
 //! features with the ignored test below and running:
 //!
 //! ```text
@@ -41,10 +41,10 @@ use fusionseg::train::sources::{endoscope_labelled, Source};
 use fusionseg::Tensor;
 
 /// scikit-learn's training and test accuracy and foreground F1 on these features.
-const SKLEARN_TRAIN_ACCURACY: f64 = 0.9929606119791666;
-const SKLEARN_TEST_ACCURACY: f64 = 0.9670003255208334;
-const SKLEARN_TRAIN_F1: f64 = 0.926226012793177;
-const SKLEARN_TEST_F1: f64 = 0.5697612732095491;
+const SKLEARN_TRAIN_ACCURACY: f64 = 0.9927164713541666;
+const SKLEARN_TEST_ACCURACY: f64 = 0.9876302083333334;
+const SKLEARN_TRAIN_F1: f64 = 0.9218681798341336;
+const SKLEARN_TEST_F1: f64 = 0.860036832412523;
 /// Training pixels (4.95 % foreground; the test frames 4.77 %).
 const SAMPLES: usize = 8 * 64 * 48;
 
