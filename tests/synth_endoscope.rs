@@ -192,9 +192,9 @@ fn distractors_are_painted_on_the_tissue() {
     });
     let some = count(&Distractors {
         grey_patches: 1.5,
+        bar_share: 0.5,
         blood: 0.6,
         view_area,
-        ..Default::default()
     });
     assert_eq!(none.0, 0, "grey tissue without patches");
     assert!(
