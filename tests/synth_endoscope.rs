@@ -192,6 +192,7 @@ fn distractors_are_painted_on_the_tissue() {
     });
     let some = count(&Distractors {
         grey_patches: 1.5,
+        bar_share: 0.5,
         blood: 0.6,
         view_area,
     });

@@ -18,8 +18,8 @@ pub enum Difficulty {
     /// reflections, long occlusion waves, few distractors, 2–3 mm pose errors.
     Clean,
     /// Seed-calibrated (the default): wet specular highlights, grey and bright tissue patches,
-    /// blood, smoke, motion blur, light fall-off, bounded occlusion spells, navigation-sized
-    /// pose errors.
+    /// steel tinted by the tissue's light, blood, smoke, motion blur, light fall-off, bounded
+    /// occlusion spells, navigation-sized pose errors.
     Normal,
     /// Normal with every failure mode stronger and larger pose errors.
     Hard,
@@ -95,8 +95,16 @@ pub struct Knobs {
     pub specular: f64,
     /// Grey or bright tissue patches (bone, cartilage, fibrin, mucus) per field of view.
     pub grey_patches: f64,
-    /// Blood: pools on the tissue and smears on the instrument.
+    /// Share of the grey patches shaped and shaded like a cylinder (bone or cartilage ridges:
+    /// bar-like, glossy, without the instrument's brushed-metal lines).
+    pub bar_share: f64,
+    /// Share of the instrument's diffuse colour that is the cavity's light reflected off the
+    /// tissue (inter-reflection: the steel takes the tissue's hue), 0 = neutral steel.
+    pub metal_tint: f64,
+    /// Blood pools on the tissue.
     pub blood: f64,
+    /// Blood smears on the instrument.
+    pub smears: f64,
     /// Peak density of smoke / mist episodes.
     pub smoke: f64,
     /// Light fall-off towards the border of the field of view (vignetting, 1 − a·r²).
@@ -115,7 +123,10 @@ impl Difficulty {
             occlusion_wave: 0.0,
             specular: 1.2,
             grey_patches: 0.0,
+            bar_share: 0.0,
+            metal_tint: 0.0,
             blood: 0.0,
+            smears: 0.0,
             smoke: 0.0,
             falloff: 0.45,
         };
@@ -140,7 +151,10 @@ impl Difficulty {
                 },
                 specular: 3.0,
                 grey_patches: 4.0,
+                bar_share: 0.5,
+                metal_tint: 0.45,
                 blood: 1.0,
+                smears: 0.5,
                 smoke: 0.9,
                 falloff: 0.8,
                 ..base
@@ -156,7 +170,10 @@ impl Difficulty {
                 },
                 specular: 3.5,
                 grey_patches: 6.0,
+                bar_share: 0.5,
+                metal_tint: 0.6,
                 blood: 1.3,
+                smears: 1.3,
                 smoke: 1.0,
                 falloff: 0.85,
                 ..base
