@@ -7,6 +7,7 @@ use super::zeroed::{zeroed, zeroed_vec};
 use crate::backend::cpu::conv::{
     conv2d_into, conv_transpose2d_into, im2col_tile, ConvScratch, Patches,
 };
+use crate::backend::cpu::dot_gemm::{self, add_dot_products, Rows};
 use crate::backend::cpu::gemm::{matmul, sgemm, Layout, Strided, Threads};
 use crate::backend::cpu::ops;
 use crate::backend::cpu::phases::{self, Phases};
@@ -400,6 +401,31 @@ fn add_patch_products(
             for &(b, c0, len) in part {
                 let src = blocks[b].0;
                 im2col_tile(&source(b), images.patches, c0, len, &mut cols[..k * len]);
+                if dot_gemm::available() {
+                    // SAFETY: AVX-512F checked; `a` is columns `c0 .. c0 + len` of the `m×p`
+                    // block `src` (rows p apart), `b` the `k×len` tile, `c` this part's own
+                    // `m×k` sum.
+                    unsafe {
+                        add_dot_products(
+                            m,
+                            k,
+                            len,
+                            Rows {
+                                ptr: src[c0..].as_ptr(),
+                                stride: p,
+                            },
+                            Rows {
+                                ptr: cols.as_ptr(),
+                                stride: len,
+                            },
+                            Rows {
+                                ptr: acc.as_mut_ptr(),
+                                stride: k,
+                            },
+                        );
+                    }
+                    continue;
+                }
                 // SAFETY: lhs is columns `c0 .. c0 + len` of the `m×p` block `src` (rows p
                 // apart), rhs the `k×len` tile read transposed, dst this part's own `m×k` sum.
                 unsafe {

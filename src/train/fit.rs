@@ -233,6 +233,7 @@ pub fn fit(
             cfg.epochs
         )));
     }
+    super::heap::keep_freed_buffers();
     let mut graph = graph;
     let shapes: Vec<_> = train.input_shapes();
     graph.infer_shapes(&shapes).map_err(|e| {

@@ -14,6 +14,7 @@ pub mod dcgan_job;
 pub mod fcae;
 pub mod fit;
 mod gating;
+mod heap;
 mod layers;
 pub mod loss;
 pub mod optim;

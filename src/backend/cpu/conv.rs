@@ -445,6 +445,7 @@ fn conv2d_with(
             if direct_product {
                 let product = EpilogueGemm {
                     w: &wt[gi * ocg * k..(gi + 1) * ocg * k],
+                    w_strides: (k, 1),
                     m: ocg,
                     k,
                     bias: conv.bias.as_deref().map(|bv| &bv[gi * ocg..(gi + 1) * ocg]),
@@ -454,7 +455,7 @@ fn conv2d_with(
                 // SAFETY: `direct_product` is only set where AVX-512F is available; tile t
                 // alone writes columns col0..col0+cols of the ocg output planes of image b,
                 // group gi (at stride ohw from `first`), inside `out`; col is [k × cols].
-                unsafe { product.run(col, cols, out_ptr.get().add(first), ohw) };
+                unsafe { product.run(col, cols, cols, out_ptr.get().add(first), ohw) };
                 continue;
             }
             let stage = &mut stage[..ocg * cols];
@@ -729,6 +730,7 @@ fn separable_with(
         if direct {
             let product = EpilogueGemm {
                 w: pwt,
+                w_strides: (c, 1),
                 m: oc,
                 k: c,
                 bias: pw.bias.as_deref(),
@@ -738,7 +740,7 @@ fn separable_with(
             // SAFETY: `direct` is only set where AVX-512F is available; band t alone writes
             // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
             // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
-            unsafe { product.run(mid, cols, out_ptr.get().add(first), ohw) };
+            unsafe { product.run(mid, cols, cols, out_ptr.get().add(first), ohw) };
             continue;
         }
         let stage = &mut stage[..oc * cols];
@@ -1070,24 +1072,28 @@ impl TransposeImage<'_> {
             let y1 = (y0 + self.band).min(h);
             let cols = (y1 - y0) * w;
             let col = &mut col_buf[..rows * cols];
-            // col[rows × cols] = Wᵀ · x_b[:, y0..y1], W viewed as [ic × rows] row-major.
-            // SAFETY: col holds rows·cols floats, the weight ic·rows, and x_b's band ic rows
-            // of `cols` values at stride h·w; no overlap.
-            unsafe {
-                sgemm(
-                    rows,
-                    cols,
-                    ic,
-                    Strided::rows(col.as_mut_ptr(), cols),
-                    false,
-                    Strided {
-                        ptr: conv.weight.data().as_ptr(),
-                        rs: 1,
-                        cs: rows,
-                    },
-                    Strided::rows(xb[y0 * w..].as_ptr(), h * w),
-                    threads,
-                );
+            if epilogue_gemm::available() {
+                transposed_product(conv, &xb[y0 * w..], h * w, cols, col, threads);
+            } else {
+                // col[rows × cols] = Wᵀ · x_b[:, y0..y1], W viewed as [ic × rows] row-major.
+                // SAFETY: col holds rows·cols floats, the weight ic·rows, and x_b's band ic rows
+                // of `cols` values at stride h·w; no overlap.
+                unsafe {
+                    sgemm(
+                        rows,
+                        cols,
+                        ic,
+                        Strided::rows(col.as_mut_ptr(), cols),
+                        false,
+                        Strided {
+                            ptr: conv.weight.data().as_ptr(),
+                            rs: 1,
+                            cs: rows,
+                        },
+                        Strided::rows(xb[y0 * w..].as_ptr(), h * w),
+                        threads,
+                    );
+                }
             }
             let col = &*col;
             for_each_chunk(gather, per_channel, threads, |o, planes| {
@@ -1126,6 +1132,52 @@ impl TransposeImage<'_> {
             }
             epilogue(dst, bias(o), conv.activation);
         });
+    }
+}
+
+/// `col[rows × cols] = Wᵀ · x` for a transposed conv's weight `W` (`[ic × rows]`, read
+/// transposed) and the `[ic × cols]` input band `x` (rows `x_stride` apart), on the AVX-512
+/// [`EpilogueGemm`]; with `Threads::Auto` the rows are shared out over rayon's threads.
+fn transposed_product(
+    conv: &ConvTranspose2d,
+    x: &[f32],
+    x_stride: usize,
+    cols: usize,
+    col: &mut [f32],
+    threads: Threads,
+) {
+    assert!(
+        epilogue_gemm::available(),
+        "transposed_product needs AVX-512F"
+    );
+    let [ic, oc, kh, kw] = conv.weight.shape();
+    let rows = oc * kh * kw;
+    let parts = match threads {
+        Threads::One => 1,
+        Threads::Auto => 2 * rayon::current_num_threads(),
+    };
+    let step = rows.div_ceil(parts).next_multiple_of(8);
+    let col_ptr = SharedMut(col.as_mut_ptr());
+    let part = |r0: usize| {
+        let product = EpilogueGemm {
+            w: &conv.weight.data()[r0..],
+            w_strides: (1, rows),
+            m: step.min(rows - r0),
+            k: ic,
+            bias: None,
+            act: Activation::None,
+        };
+        // SAFETY: AVX-512F is available (asserted above); weight (r, i) of the
+        // part is `w[r0 + r + i·rows]`, inside the `ic·rows` weights; `x` holds `ic` rows of
+        // `cols` values `x_stride` apart; this part alone writes rows `r0 ..` of `col`
+        // (`rows × cols`, `cols` apart), which overlaps neither.
+        unsafe { product.run(x, x_stride, cols, col_ptr.get().add(r0 * cols), cols) };
+    };
+    match threads {
+        Threads::One => (0..rows).step_by(step).for_each(part),
+        Threads::Auto => (0..rows.div_ceil(step))
+            .into_par_iter()
+            .for_each(|p| part(p * step)),
     }
 }
 

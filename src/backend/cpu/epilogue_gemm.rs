@@ -15,12 +15,15 @@ const MR: usize = 8;
 /// Columns per register block (two 16-lane vectors).
 const NR: usize = 32;
 
-/// The left operand and epilogue of a product: `m` outputs of `k` weights each (row-major),
-/// an optional bias per output and the activation.
+/// The left operand and epilogue of a product: `m` outputs of `k` weights each, an optional
+/// bias per output and the activation.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct EpilogueGemm<'a> {
-    /// `[m × k]` row-major weights.
+    /// `[m × k]` weights: weight `(o, kk)` is `w[o·w_strides.0 + kk·w_strides.1]` (`(k, 1)`
+    /// row-major; `(1, m)` a `[k × m]` matrix read transposed, as a transposed conv's).
     pub w: &'a [f32],
+    /// Distances between the weights of consecutive outputs and of consecutive inner indices.
+    pub w_strides: (usize, usize),
     /// Outputs.
     pub m: usize,
     /// Inner dimension.
@@ -44,19 +47,31 @@ pub(crate) fn available() -> bool {
 }
 
 impl EpilogueGemm<'_> {
-    /// Writes `act(w · rhs + bias)` for the `[k × cols]` row-major `rhs`: output `o`'s `cols`
-    /// values go to `out + o·out_stride`.
+    /// Writes `act(w · rhs + bias)` for the `[k × cols]` `rhs` (row `kk` at
+    /// `rhs[kk·rhs_stride..]`): output `o`'s `cols` values go to `out + o·out_stride`.
     ///
     /// # Safety
-    /// [`available`] must be true; `w` and `bias` must hold `m·k` and `m` values, `rhs`
-    /// `k·cols`; every output row `out + o·out_stride .. + cols` (`o < m`) must be valid for
-    /// writes, not overlap `rhs`, `w` or another row, and be accessed by nobody else meanwhile.
+    /// [`available`] must be true; `w` must hold every weight its strides address, `bias`
+    /// `m` values, `rhs` `(k − 1)·rhs_stride + cols`; every output row
+    /// `out + o·out_stride .. + cols` (`o < m`) must be valid for writes, not overlap `rhs`,
+    /// `w` or another row, and be accessed by nobody else meanwhile.
     #[cfg(target_arch = "x86_64")]
-    pub unsafe fn run(&self, rhs: &[f32], cols: usize, out: *mut f32, out_stride: usize) {
-        debug_assert!(self.w.len() >= self.m * self.k && rhs.len() >= self.k * cols);
+    pub unsafe fn run(
+        &self,
+        rhs: &[f32],
+        rhs_stride: usize,
+        cols: usize,
+        out: *mut f32,
+        out_stride: usize,
+    ) {
+        let (rs, cs) = self.w_strides;
+        debug_assert!(
+            self.m == 0 || self.k == 0 || self.w.len() > (self.m - 1) * rs + (self.k - 1) * cs
+        );
+        debug_assert!(self.k == 0 || rhs.len() >= (self.k - 1) * rhs_stride + cols);
         debug_assert!(self.bias.is_none_or(|b| b.len() >= self.m));
         // SAFETY: forwarded from the caller's contract.
-        unsafe { self.run_avx512(rhs, cols, out, out_stride) }
+        unsafe { self.run_avx512(rhs, rhs_stride, cols, out, out_stride) }
     }
 
     /// Unreachable without AVX-512 ([`available`] is false).
@@ -64,14 +79,29 @@ impl EpilogueGemm<'_> {
     /// # Safety
     /// Never callable: [`available`] is false on this architecture.
     #[cfg(not(target_arch = "x86_64"))]
-    pub unsafe fn run(&self, _rhs: &[f32], _cols: usize, _out: *mut f32, _out_stride: usize) {
+    pub unsafe fn run(
+        &self,
+        _rhs: &[f32],
+        _rhs_stride: usize,
+        _cols: usize,
+        _out: *mut f32,
+        _out_stride: usize,
+    ) {
         unreachable!("EpilogueGemm::run without AVX-512")
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn run_avx512(&self, rhs: &[f32], cols: usize, out: *mut f32, out_stride: usize) {
+    unsafe fn run_avx512(
+        &self,
+        rhs: &[f32],
+        rhs_stride: usize,
+        cols: usize,
+        out: *mut f32,
+        out_stride: usize,
+    ) {
         let full = self.m / MR * MR;
+        let rhs = (rhs, rhs_stride);
         for j in (0..cols).step_by(NR) {
             let mut o = 0;
             while o < full {
@@ -102,7 +132,7 @@ impl EpilogueGemm<'_> {
     unsafe fn block<const R: usize>(
         &self,
         o0: usize,
-        rhs: &[f32],
+        (rhs, rhs_stride): (&[f32], usize),
         cols: usize,
         j: usize,
         out: *mut f32,
@@ -113,6 +143,7 @@ impl EpilogueGemm<'_> {
         let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
         let (m0, m1) = (lanes(left), lanes(left.saturating_sub(16)));
         let k = self.k;
+        let (w_rs, w_cs) = self.w_strides;
         let w = self.w.as_ptr();
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
         let mut src = rhs.as_ptr().wrapping_add(j);
@@ -126,12 +157,12 @@ impl EpilogueGemm<'_> {
                 )
             };
             for (r, a) in acc.iter_mut().enumerate() {
-                // SAFETY: o0 + r < m and kk < k, inside the m·k weights.
-                let wv = _mm512_set1_ps(unsafe { *w.add((o0 + r) * k + kk) });
+                // SAFETY: o0 + r < m and kk < k, a weight the strides address.
+                let wv = _mm512_set1_ps(unsafe { *w.add((o0 + r) * w_rs + kk * w_cs) });
                 a[0] = _mm512_fmadd_ps(wv, b0, a[0]);
                 a[1] = _mm512_fmadd_ps(wv, b1, a[1]);
             }
-            src = src.wrapping_add(cols);
+            src = src.wrapping_add(rhs_stride);
         }
         let zero = _mm512_setzero_ps();
         for (r, a) in acc.iter().enumerate() {
@@ -168,8 +199,9 @@ mod tests {
     use super::*;
 
     /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70), each
-    /// activation, against a plain f64 product with the same epilogue; output rows at a stride
-    /// larger than `cols`, whose gaps must stay untouched.
+    /// activation, weights row-major and read transposed, `rhs` rows packed and spaced apart,
+    /// against a plain f64 product with the same epilogue; output rows at a stride larger than
+    /// `cols`, whose gaps must stay untouched.
     #[test]
     fn matches_an_f64_product_on_every_block_remainder() {
         if !available() {
@@ -193,19 +225,24 @@ mod tests {
                 let k = 1 + (m * 7 + ci * 3) % 40;
                 let act = acts[(m + ci) % acts.len()];
                 let w: Vec<f32> = (0..m * k).map(|_| next()).collect();
-                let rhs: Vec<f32> = (0..k * cols).map(|_| next()).collect();
+                // Odd cases: weights stored `[k × m]`, `rhs` rows 3 floats apart from each other.
+                let odd = (m + ci) % 2 == 1;
+                let w_strides = if odd { (1, m) } else { (k, 1) };
+                let rhs_stride = cols + if odd { 3 } else { 0 };
+                let rhs: Vec<f32> = (0..k * rhs_stride).map(|_| next()).collect();
                 let bias: Vec<f32> = (0..m).map(|_| next()).collect();
                 let stride = cols + 5;
                 let mut out = vec![f32::NAN; m * stride];
                 let g = EpilogueGemm {
                     w: &w,
+                    w_strides,
                     m,
                     k,
                     bias: (m % 2 == 0).then_some(&bias[..]),
                     act,
                 };
                 // SAFETY: AVX-512F checked; out holds m rows of `stride ≥ cols` values.
-                unsafe { g.run(&rhs, cols, out.as_mut_ptr(), stride) };
+                unsafe { g.run(&rhs, rhs_stride, cols, out.as_mut_ptr(), stride) };
                 for o in 0..m {
                     for j in 0..stride {
                         let got = out[o * stride + j];
@@ -214,7 +251,10 @@ mod tests {
                             continue;
                         }
                         let dot: f64 = (0..k)
-                            .map(|kk| w[o * k + kk] as f64 * rhs[kk * cols + j] as f64)
+                            .map(|kk| {
+                                let wv = w[o * w_strides.0 + kk * w_strides.1];
+                                wv as f64 * rhs[kk * rhs_stride + j] as f64
+                            })
                             .sum();
                         let b = g.bias.map_or(0.0, |b| b[o] as f64);
                         let want = act.apply((dot + b) as f32) as f64;

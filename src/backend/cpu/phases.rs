@@ -58,7 +58,8 @@ pub(crate) fn split_len(c: usize, h: usize, w: usize, s: usize) -> usize {
 }
 
 /// Splits `c` planes of `h×w` (`x`) into their stride-`s` phases, written into
-/// `out[..split_len(c, h, w, s)]`.
+/// `out[..split_len(c, h, w, s)]`. Each source row is read once and dealt out to the `s`
+/// phases of its row parity (stride 2: one de-interleaving pass the compiler vectorises).
 pub(crate) fn split<'a>(
     x: &[f32],
     c: usize,
@@ -67,19 +68,45 @@ pub(crate) fn split<'a>(
     out: &'a mut [f32],
 ) -> Phases<'a> {
     let (hh, ww) = (h.div_ceil(s), w.div_ceil(s));
+    let len = hh * ww;
     let out = &mut out[..split_len(c, h, w, s)];
-    for (pi, phase) in out.chunks_exact_mut(c * hh * ww).enumerate() {
-        let (ry, rx) = (pi / s, pi % s);
-        let cols = (w - rx.min(w)).div_ceil(s);
-        for (ci, plane) in phase.chunks_exact_mut(hh * ww).enumerate() {
-            for (yy, dst) in plane.chunks_exact_mut(ww).enumerate() {
-                let y = yy * s + ry;
-                if y >= h {
-                    dst.fill(0.0);
-                    continue;
+    // Rows `yy` of phase row `ry` with `yy·s + ry ≥ h` lie past the bottom edge: zero.
+    for ry in 0..s {
+        for yy in (0..hh).filter(|yy| yy * s + ry >= h) {
+            for rx in 0..s {
+                for ci in 0..c {
+                    out[((ry * s + rx) * c + ci) * len + yy * ww..][..ww].fill(0.0);
                 }
-                let src = &x[(ci * h + y) * w..][..w];
-                for (d, v) in dst[..cols].iter_mut().zip(src[rx..].iter().step_by(s)) {
+            }
+        }
+    }
+    for ci in 0..c {
+        for y in 0..h {
+            let (yy, ry) = (y / s, y % s);
+            let src = &x[(ci * h + y) * w..][..w];
+            let row = |rx: usize| ((ry * s + rx) * c + ci) * len + yy * ww;
+            if s == 2 {
+                // Phase 1's rows all come after phase 0's: split there for two rows at once.
+                let (first, second) = out.split_at_mut(row(1));
+                let even = &mut first[row(0)..][..ww];
+                let odd = &mut second[..ww];
+                for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
+                    *e = pair[0];
+                    *o = pair[1];
+                }
+                if w % 2 == 1 {
+                    even[ww - 1] = src[w - 1];
+                    odd[ww - 1] = 0.0;
+                }
+                continue;
+            }
+            for rx in 0..s {
+                let dst = &mut out[row(rx)..][..ww];
+                let cols = (w - rx.min(w)).div_ceil(s);
+                for (d, v) in dst[..cols]
+                    .iter_mut()
+                    .zip(src[rx.min(w)..].iter().step_by(s))
+                {
                     *d = *v;
                 }
                 dst[cols..].fill(0.0);
@@ -139,7 +166,14 @@ mod tests {
     /// phases gives the planes back, on odd sizes and strides 1–3.
     #[test]
     fn split_then_merge_round_trips() {
-        for (c, h, w, s) in [(3, 7, 9, 2), (2, 5, 4, 3), (1, 6, 6, 2), (2, 3, 5, 1)] {
+        for (c, h, w, s) in [
+            (3, 7, 9, 2),
+            (2, 5, 4, 3),
+            (1, 6, 6, 2),
+            (2, 3, 5, 1),
+            (2, 1, 1, 2),
+            (1, 4, 35, 2),
+        ] {
             let x = Tensor::random([1, c, h, w], 5, -1.0, 1.0).into_data();
             let mut buf = vec![f32::NAN; split_len(c, h, w, s)];
             let ph = split(&x, c, (h, w), s, &mut buf);
