@@ -349,9 +349,10 @@ struct Images {
 
 /// `dw (m×k) += Σ_b lhs_b · colsᵀ(img_b)` over the `(lhs_b, img_b)` pairs of `blocks`, where
 /// `lhs_b` is `m×p` and `cols(img_b)` the `k×p` im2col matrix of `img_b` (`images`; the CPU
-/// backend's im2col tiles, on the images split by the stride first). Column tiles of every
-/// block are shared out over [`WEIGHT_GRAD_PARTS`] partial sums that run in parallel and are
-/// added in a fixed order.
+/// backend's im2col tiles, on the images split by the stride first), each tile's product on
+/// the AVX-512 dot-product kernel (`backend::cpu::dot_gemm`; the `gemm` crate elsewhere).
+/// Column tiles of every block are shared out over [`WEIGHT_GRAD_PARTS`] partial sums that run
+/// in parallel and are added in a fixed order.
 fn add_patch_products(
     m: usize,
     k: usize,

@@ -10,8 +10,9 @@
 //!   im2col row is a contiguous copy.
 //! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
 //!   dilated ones (no model has them) take the im2col path, which handles any dilation.
-//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`) followed by a gathering col2im (per
-//!   stride phase of the output, so the adds are contiguous, then interleaved).
+//! * Transposed convolutions are a GEMM (`col = Wᵀ · x`: on AVX-512 the [`EpilogueGemm`]
+//!   reading `W` transposed, else the `gemm` crate) followed by a gathering col2im (per stride
+//!   phase of the output, so the adds are contiguous, then interleaved).
 //!
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
