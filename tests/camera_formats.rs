@@ -57,8 +57,8 @@ fn calibrations() -> Vec<(&'static str, Calibration)> {
     ]
 }
 
-/// The fixture of a saved file loaded and saved once more (serde_json's float parsing is not
-/// exactly round-trip, so this can differ from the first save in the last digit).
+/// The fixture of a saved file loaded and saved once more (serde_json parses floats exactly,
+/// with its `float_roundtrip` feature, so this equals the first save).
 fn resaved(name: &str) -> String {
     name.replace(".saved.json", ".resaved.json")
 }
