@@ -7,6 +7,7 @@ use super::zeroed::{zeroed, zeroed_vec};
 use crate::backend::cpu::conv::{
     conv2d_into, conv_transpose2d_into, im2col_tile, ConvScratch, Patches,
 };
+use crate::backend::cpu::dot_gemm::{self, add_dot_products, Rows};
 use crate::backend::cpu::gemm::{matmul, sgemm, Layout, Strided, Threads};
 use crate::backend::cpu::ops;
 use crate::backend::cpu::phases::{self, Phases};
@@ -348,9 +349,10 @@ struct Images {
 
 /// `dw (m×k) += Σ_b lhs_b · colsᵀ(img_b)` over the `(lhs_b, img_b)` pairs of `blocks`, where
 /// `lhs_b` is `m×p` and `cols(img_b)` the `k×p` im2col matrix of `img_b` (`images`; the CPU
-/// backend's im2col tiles, on the images split by the stride first). Column tiles of every
-/// block are shared out over [`WEIGHT_GRAD_PARTS`] partial sums that run in parallel and are
-/// added in a fixed order.
+/// backend's im2col tiles, on the images split by the stride first), each tile's product on
+/// the AVX-512 dot-product kernel (`backend::cpu::dot_gemm`; the `gemm` crate elsewhere).
+/// Column tiles of every block are shared out over [`WEIGHT_GRAD_PARTS`] partial sums that run
+/// in parallel and are added in a fixed order.
 fn add_patch_products(
     m: usize,
     k: usize,
@@ -400,6 +402,31 @@ fn add_patch_products(
             for &(b, c0, len) in part {
                 let src = blocks[b].0;
                 im2col_tile(&source(b), images.patches, c0, len, &mut cols[..k * len]);
+                if dot_gemm::available() {
+                    // SAFETY: AVX-512F checked; `a` is columns `c0 .. c0 + len` of the `m×p`
+                    // block `src` (rows p apart), `b` the `k×len` tile, `c` this part's own
+                    // `m×k` sum.
+                    unsafe {
+                        add_dot_products(
+                            m,
+                            k,
+                            len,
+                            Rows {
+                                ptr: src[c0..].as_ptr(),
+                                stride: p,
+                            },
+                            Rows {
+                                ptr: cols.as_ptr(),
+                                stride: len,
+                            },
+                            Rows {
+                                ptr: acc.as_mut_ptr(),
+                                stride: k,
+                            },
+                        );
+                    }
+                    continue;
+                }
                 // SAFETY: lhs is columns `c0 .. c0 + len` of the `m×p` block `src` (rows p
                 // apart), rhs the `k×len` tile read transposed, dst this part's own `m×k` sum.
                 unsafe {
