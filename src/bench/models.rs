@@ -3,9 +3,9 @@
 //! Cases: ToolNet-C at 320×240 and WNet-S, UNet-S, LNSeg-S at 640×512, each at batch 1 and 8,
 //! then the ResNet baseline RTFNet18 and SAGate18 at 640×512, batch 1, on every requested backend. Each case compiles one plan (seeded random weights and inputs,
 //! default widths), then reports the median of `--runs` timed runs after one warm-up; GFLOP/s
-//! counts 2 FLOPs per convolution multiply-accumulate ([`crate::nn::Graph::flops`]). The note
-//! column carries the onnxruntime reference measured on this project's 2-core CPU for the
-//! CPU rows (WNet-S-like 640×512: 93 ms; ToolNet-C-like 320×240: 35 ms; batch 1).
+//! counts 2 FLOPs per convolution multiply-accumulate ([`crate::nn::Graph::flops`]). Peers on
+//! the same graphs and weights: `benches/peer_onnxruntime.py` and `benches/peer_torch_infer.py`
+//! (`--engine-json` takes this command's `--json` output and prints the ratios).
 //!
 //! On a software adapter (lavapipe: device type `Cpu`) the GPU rows use at most 3 timed runs
 //! so the table finishes in minutes; the note says so.
@@ -69,15 +69,6 @@ pub fn cases() -> Vec<Case> {
         batch: 1,
     });
     out
-}
-
-/// onnxruntime (2 threads) reference in ms for a case on this project's CPU, where measured.
-pub fn onnxruntime_reference_ms(case: &Case) -> Option<f64> {
-    match (case.kind, case.batch) {
-        (ModelKind::WNetS, 1) => Some(93.0),
-        (ModelKind::ToolNetC, 1) => Some(35.0),
-        _ => None,
-    }
 }
 
 /// `WNet-S 640×512 b8`.
@@ -188,12 +179,6 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
                 row.note
                     .push_str(&format!("; software adapter: {runs} runs"));
             }
-            if backend.name().starts_with("cpu") {
-                if let Some(r) = onnxruntime_reference_ms(&case) {
-                    row.note
-                        .push_str(&format!("; onnxruntime {r} ms → ×{:.2}", row.median_ms / r));
-                }
-            }
             rows.push(row);
         }
     }
@@ -221,7 +206,6 @@ mod tests {
             width: 320,
             batch: 8
         }));
-        assert_eq!(onnxruntime_reference_ms(&c[2]), Some(93.0));
     }
 
     #[test]
