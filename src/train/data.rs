@@ -218,6 +218,22 @@ mod tests {
         }
     }
 
+    /// 200 samples of a one-channel thermal input and a `channels`-channel second input, values
+    /// uniform in `range`.
+    fn two_sensors(h: usize, w: usize, channels: usize, (lo, hi): (f32, f32)) -> Dataset {
+        let samples: Vec<Sample> = (0..200)
+            .map(|i| Sample {
+                inputs: vec![
+                    Tensor::random([1, 1, h, w], 2 * i, lo, hi),
+                    Tensor::random([1, channels, h, w], 2 * i + 1, lo, hi),
+                ],
+                target: Tensor::zeros([1, 1, h, w]),
+                group: 0,
+            })
+            .collect();
+        Dataset::new("two sensors", samples, true).unwrap()
+    }
+
     /// Modality dropout blanks exactly the configured channels of the configured input, for
     /// about `prob` of the samples, and leaves the rest of the batch as without it.
     #[test]
@@ -225,17 +241,7 @@ mod tests {
         use crate::train::augment::{AugmentConfig, ModalityDropout};
         use rand::SeedableRng;
         let (h, w) = (5, 7);
-        let samples: Vec<Sample> = (0..200)
-            .map(|i| Sample {
-                inputs: vec![
-                    Tensor::random([1, 1, h, w], 2 * i, 0.5, 1.0),
-                    Tensor::random([1, 4, h, w], 2 * i + 1, 0.5, 1.0),
-                ],
-                target: Tensor::zeros([1, 1, h, w]),
-                group: 0,
-            })
-            .collect();
-        let d = Dataset::new("two sensors", samples, true).unwrap();
+        let d = two_sensors(h, w, 4, (0.5, 1.0));
         let idx: Vec<usize> = (0..200).collect();
         let plain = AugmentConfig::none();
         let dropping = AugmentConfig {
@@ -281,17 +287,7 @@ mod tests {
         use crate::train::augment::{AugmentConfig, RgbWeather};
         use rand::SeedableRng;
         let (h, w) = (5, 7);
-        let samples: Vec<Sample> = (0..200)
-            .map(|i| Sample {
-                inputs: vec![
-                    Tensor::random([1, 1, h, w], 2 * i, 0.2, 0.8),
-                    Tensor::random([1, 3, h, w], 2 * i + 1, 0.2, 0.8),
-                ],
-                target: Tensor::zeros([1, 1, h, w]),
-                group: 0,
-            })
-            .collect();
-        let d = Dataset::new("two sensors", samples, true).unwrap();
+        let d = two_sensors(h, w, 3, (0.2, 0.8));
         let idx: Vec<usize> = (0..200).collect();
         let plain = AugmentConfig::none();
         let veiling = AugmentConfig {
