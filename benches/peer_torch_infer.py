@@ -170,7 +170,6 @@ def main():
         if args.only and not any(s in case["name"] for s in args.only.split(",")):
             continue
         try:
-            GraphModule(case["graph"])
             if args.check and case["weights"] not in checked:
                 checked.add(case["weights"])
                 diff, scale = check(args.cases, case, args.fusionseg)
