@@ -129,7 +129,50 @@ fn conv2d_every_path_matches_cpu() {
             LeakyRelu(0.2),
             ConvPath::Dense,
         ),
-        (6, 6, 3, 1, 1, 6, [2, 6, 9, 31], Relu, ConvPath::Depthwise),
+        (
+            6,
+            6,
+            3,
+            1,
+            1,
+            6,
+            [2, 6, 9, 31],
+            Relu,
+            ConvPath::Depthwise3x3,
+        ),
+        (
+            5,
+            5,
+            3,
+            1,
+            0,
+            5,
+            [2, 5, 13, 21],
+            LeakyRelu(0.1),
+            ConvPath::Depthwise3x3,
+        ),
+        (
+            9,
+            9,
+            3,
+            1,
+            1,
+            9,
+            [1, 9, 7, 3],
+            Sigmoid,
+            ConvPath::Depthwise3x3,
+        ),
+        (
+            4,
+            4,
+            3,
+            1,
+            2,
+            4,
+            [1, 4, 5, 17],
+            None,
+            ConvPath::Depthwise3x3,
+        ),
         (
             5,
             5,
@@ -181,6 +224,7 @@ fn conv2d_every_path_matches_cpu() {
         // Other tilings (as a real GPU might prefer) compute the same thing.
         for (what, tiling, tiled) in tilings {
             let backend = gpu.clone().with_tiling(tiling).unwrap();
+            let path = without_unrolled_3x3(path);
             let want = if tiled { tiled_path(path) } else { path };
             let got = check(&format!("{name} ({what})"), &backend, &graph, &x);
             assert_eq!(got, vec![want], "{name} ({what}): kernel");
@@ -190,6 +234,14 @@ fn conv2d_every_path_matches_cpu() {
             .with_tiling(fusionseg::backend::gpu::tuned_tiling(gpu.context()))
             .unwrap();
         check(&format!("{name} (tuned tiling)"), &tuned, &graph, &x);
+    }
+}
+
+/// The path a conv takes when the tiling turns the unrolled depthwise 3×3 kernel off.
+fn without_unrolled_3x3(path: ConvPath) -> ConvPath {
+    match path {
+        ConvPath::Depthwise3x3 => ConvPath::Depthwise,
+        other => other,
     }
 }
 
@@ -215,6 +267,7 @@ fn other_tiling() -> Tiling {
         pw_wg: 32,
         dw_xb: 3,
         dw_wg: (16, 2),
+        dw_3x3: false,
         ..Tiling::default()
     }
 }
@@ -242,6 +295,7 @@ fn workgroup_tiling() -> Tiling {
             xb: 4,
             yb: 2,
         }),
+        dw_3x3: false,
         ..Tiling::default()
     }
 }
@@ -496,7 +550,7 @@ fn multi_node_plan_matches_cpu_and_reuses_buffers() {
     ];
     let register_blocked = gpu.clone().with_tiling(Tiling::default()).unwrap();
     let paths = check("multi-node plan", &register_blocked, &g, &inputs);
-    assert!(paths.contains(&ConvPath::Depthwise) && paths.contains(&ConvPath::Pointwise));
+    assert!(paths.contains(&ConvPath::Depthwise3x3) && paths.contains(&ConvPath::Pointwise));
     assert!(paths.contains(&ConvPath::Dense));
     let tiled = gpu.clone().with_tiling(workgroup_tiling()).unwrap();
     let paths = check("multi-node plan (workgroup tiles)", &tiled, &g, &inputs);

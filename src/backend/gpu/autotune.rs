@@ -134,8 +134,14 @@ impl Probe {
                 blocked.into_iter().chain(tiled).collect()
             }
             Probe::Depthwise => {
+                let unrolled = Tiling {
+                    dw_3x3: true,
+                    dw_tile: None,
+                    ..base
+                };
                 let direct = [8, 4].map(|xb| Tiling {
                     dw_xb: xb,
+                    dw_3x3: false,
                     dw_tile: None,
                     ..base
                 });
@@ -145,8 +151,15 @@ impl Probe {
                     dw((8, 8), 8, 2),
                     dw((16, 16), 2, 2),
                 ];
-                let tiled = tiles.map(|dw_tile| Tiling { dw_tile, ..base });
-                direct.into_iter().chain(tiled).collect()
+                let tiled = tiles.map(|dw_tile| Tiling {
+                    dw_3x3: false,
+                    dw_tile,
+                    ..base
+                });
+                std::iter::once(unrolled)
+                    .chain(direct)
+                    .chain(tiled)
+                    .collect()
             }
         }
     }
@@ -169,6 +182,7 @@ impl Probe {
             Probe::Depthwise => {
                 into.dw_xb = from.dw_xb;
                 into.dw_wg = from.dw_wg;
+                into.dw_3x3 = from.dw_3x3;
                 into.dw_tile = from.dw_tile;
             }
         }

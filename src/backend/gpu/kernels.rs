@@ -53,6 +53,8 @@ kernels! {
     ConvDepthwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise.wgsl" => ConvParams;
     /// Dense / pointwise conv as an implicit GEMM tiled in workgroup memory.
     ConvGemmTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_gemm_tiled.wgsl" => ConvParams;
+    /// Depthwise 3×3 stride-1 conv, unrolled over an 8 × 2 block per thread.
+    ConvDepthwise3x3: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise3x3.wgsl" => ConvParams;
     /// Depthwise conv with its input window in workgroup memory.
     ConvDepthwiseTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise_tiled.wgsl" => ConvParams;
     /// Transposed conv.
@@ -122,8 +124,11 @@ pub struct Tiling {
     pub pw_wg: u32,
     /// Depthwise conv: horizontally adjacent outputs per thread.
     pub dw_xb: u32,
-    /// Depthwise conv: workgroup size (x, y).
+    /// Depthwise conv: workgroup size (x, y) of the direct and the unrolled 3×3 kernels.
     pub dw_wg: (u32, u32),
+    /// Depthwise 3×3 stride-1 convs on the unrolled kernel ([`ConvPath::Depthwise3x3`]); the
+    /// other depthwise convs, and these when `false`, take the `dw_tile` or direct path.
+    pub dw_3x3: bool,
     /// Dense convs on the workgroup-tiled implicit GEMM with this tile ([`ConvPath::DenseTiled`]);
     /// `None`: the register-blocked kernel of the `dense_*` fields.
     pub dense_gemm: Option<GemmTile>,
@@ -147,6 +152,7 @@ impl Default for Tiling {
             pw_wg: 64,
             dw_xb: 8,
             dw_wg: (8, 8),
+            dw_3x3: true,
             dense_gemm: None,
             pw_gemm: None,
             dw_tile: None,
@@ -286,6 +292,8 @@ pub enum ConvPath {
     Pointwise,
     /// groups = in = out channels, same kernel and stride bounds as [`ConvPath::Dense`].
     Depthwise,
+    /// [`ConvPath::Depthwise`]'s 3×3 stride-1 convs on the unrolled 8 × 2-per-thread kernel.
+    Depthwise3x3,
     /// [`ConvPath::Dense`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).
     DenseTiled,
     /// [`ConvPath::Pointwise`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).

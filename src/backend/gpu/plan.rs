@@ -941,6 +941,7 @@ impl<'a> Compiler<'a> {
                         <= u64::from(self.ctx.limits().max_compute_workgroup_storage_size)
             };
             match t.dw_tile {
+                _ if t.dw_3x3 && (kh, kw, conv.stride) == (3, 3, 1) => ConvPath::Depthwise3x3,
                 Some(d) if window_fits(&d) => ConvPath::DepthwiseTiled,
                 _ => ConvPath::Depthwise,
             }
@@ -1017,6 +1018,16 @@ impl<'a> Compiler<'a> {
                 )?;
                 let gx = ow.div_ceil(t.dw_xb as usize).div_ceil(t.dw_wg.0 as usize);
                 let gy = oh.div_ceil(t.dw_wg.1 as usize);
+                (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
+            }
+            ConvPath::Depthwise3x3 => {
+                let wk = self.constant(&format!("{what} weight"), conv.weight.data());
+                let p = self.pipeline::<kernels::ConvDepthwise3x3>(
+                    "conv2d_depthwise3x3",
+                    &[("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
+                )?;
+                let gx = ow.div_ceil(8).div_ceil(t.dw_wg.0 as usize);
+                let gy = oh.div_ceil(2).div_ceil(t.dw_wg.1 as usize);
                 (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
             }
             ConvPath::DenseTiled | ConvPath::PointwiseTiled => {
