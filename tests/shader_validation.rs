@@ -72,12 +72,24 @@ fn composed_source(file: &str) -> String {
 fn parse_and_validate(name: &str, src: &str) -> Result<naga::Module, String> {
     let module = naga::front::wgsl::parse_str(src)
         .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::default(),
-    )
-    .validate(&module)
-    .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
+    // Subgroup operations only in `*_subgroup.wgsl` kernels, which the host compiles only on
+    // devices with wgpu's SUBGROUP feature; any other file using them fails validation.
+    let subgroups = name.ends_with("_subgroup.wgsl");
+    let capabilities = if subgroups {
+        naga::valid::Capabilities::default() | naga::valid::Capabilities::SUBGROUP
+    } else {
+        naga::valid::Capabilities::default()
+    };
+    let mut validator =
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), capabilities);
+    if subgroups {
+        validator
+            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all());
+    }
+    validator
+        .validate(&module)
+        .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
     Ok(module)
 }
 
@@ -211,14 +223,15 @@ fn every_uniform_matches_its_rust_struct() {
     for k in kernels::ALL {
         failures.extend(uniform_mismatches(k.file, k.source, &declared_layout(k)));
     }
-    // Every shader with a uniform block is a declared kernel.
+    // Every shader with a uniform block is a declared kernel, or a prelude of some (its block
+    // is then checked above, in the sources of the kernels that compose it).
     for file in all_shaders() {
         let module = parse_and_validate(&file, &composed_source(&file)).expect("validated");
         let has_uniform = module
             .global_variables
             .iter()
             .any(|(_, g)| g.space == naga::AddressSpace::Uniform);
-        if has_uniform && kernel(&file).is_none() {
+        if has_uniform && kernel(&file).is_none() && !is_prelude(&file) {
             failures.push(format!("{file}: uniform block without a declared kernel"));
         }
     }

@@ -1,8 +1,11 @@
-//! GPU eq. (4) kernel parity: `shaders/likelihood.wgsl` vs its CPU twin and vs the fast CPU path
-//! on random poses and maps of odd sizes, with the output poisoned (NaN) before each dispatch and
+//! GPU eq. (4) kernel parity: `shaders/likelihood.wgsl` (and its subgroup twin
+//! `likelihood_subgroup.wgsl` where the adapter has subgroups) vs its CPU twin and vs the fast CPU
+//! path on random poses and maps of odd sizes, with the output poisoned (NaN) before each dispatch and
 //! the map read from channel 1 of an NCHW buffer (as the CNN plan leaves it). Skips with a message
 //! when no adapter exists unless `FUSIONSEG_REQUIRE_GPU` is set.
 
+use fusionseg::backend::gpu::kernels::WorkgroupReduction;
+use fusionseg::backend::gpu::GpuContext;
 use fusionseg::geometry::projection::PosedInstrument;
 use fusionseg::geometry::{Camera, FieldOfView, Instrument, PoseInput, RigidTransform};
 use fusionseg::tracking::gpu_likelihood::{
@@ -21,7 +24,26 @@ fn gpu_likelihood_matches_twin_and_fast_cpu() {
     let Some(ctx) = gpu_context(module_path!()) else {
         return;
     };
-    let mut gpu = GpuLikelihood::new(ctx.clone()).unwrap();
+    let mut reductions = vec![WorkgroupReduction::Tree];
+    if ctx.has_subgroups() {
+        reductions.push(WorkgroupReduction::Subgroup);
+    } else {
+        eprintln!(
+            "{}: no subgroups on this adapter, tree reduction only",
+            ctx.describe()
+        );
+    }
+    for reduction in reductions {
+        let gpu = GpuLikelihood::with_reduction(ctx.clone(), reduction).unwrap();
+        likelihoods_match_twin_and_fast_cpu(&ctx, gpu, reduction);
+    }
+}
+
+fn likelihoods_match_twin_and_fast_cpu(
+    ctx: &GpuContext,
+    mut gpu: GpuLikelihood,
+    reduction: WorkgroupReduction,
+) {
     gpu.poison = Some(f32::NAN);
     let grid = Instrument::debrider().surface_grid();
     let mut nonempty = 0;
@@ -53,16 +75,16 @@ fn gpu_likelihood_matches_twin_and_fast_cpu() {
             let twin = gpu_twin_likelihood(&poly, &map, sc.context.fov_spans(), kernel);
             assert!(
                 g[i].is_finite(),
-                "likelihood {w}×{h} particle {i}: unwritten (NaN)"
+                "{reduction:?} likelihood {w}×{h} particle {i}: unwritten (NaN)"
             );
             assert!(
                 (g[i] - twin).abs() <= 1e-4 + 1e-4 * twin.abs(),
-                "{w}×{h} k{kernel} particle {i}: gpu {} twin {twin}",
+                "{reduction:?} {w}×{h} k{kernel} particle {i}: gpu {} twin {twin}",
                 g[i]
             );
             assert!(
                 (g[i] - fast[i]).abs() < 1e-3,
-                "{w}×{h} k{kernel} particle {i}: gpu {} fast {}",
+                "{reduction:?} {w}×{h} k{kernel} particle {i}: gpu {} fast {}",
                 g[i],
                 fast[i]
             );

@@ -11,7 +11,9 @@
 
 use super::likelihood::{ConfidenceMap, ParticleScene};
 use super::tracker::LikelihoodEvaluator;
-use crate::backend::gpu::kernels::{grid_1d, specialise, uniform_bytes, Kernel, Likelihood};
+use crate::backend::gpu::kernels::{
+    grid_1d, specialise, uniform_bytes, Kernel, Likelihood, LikelihoodSubgroup, WorkgroupReduction,
+};
 use crate::backend::gpu::uniforms::LikelihoodParams;
 use crate::backend::gpu::GpuContext;
 use crate::error::{Error, Result};
@@ -138,14 +140,32 @@ fn grow(
 }
 
 impl GpuLikelihood {
-    /// Compiles the kernel on `ctx`.
+    /// Compiles the kernel on `ctx`, with the fastest workgroup reduction its device runs.
     pub fn new(ctx: GpuContext) -> Result<Self> {
-        let src = specialise(
-            Likelihood::name(),
-            Likelihood::SOURCE,
-            &[("WG", WORKGROUP), ("MAX_ROWS", MAX_ROWS)],
-        )?;
-        let pipeline = ctx.pipeline(Likelihood::name(), &src, "main")?;
+        let reduction = WorkgroupReduction::best_for(&ctx);
+        Self::with_reduction(ctx, reduction)
+    }
+
+    /// Compiles the kernel on `ctx` with the given reduction of its per-thread sums (the
+    /// parity tests run both); [`WorkgroupReduction::Subgroup`] on a device without subgroups
+    /// is an error.
+    pub fn with_reduction(ctx: GpuContext, reduction: WorkgroupReduction) -> Result<Self> {
+        let consts = [("WG", WORKGROUP), ("MAX_ROWS", MAX_ROWS)];
+        let (name, src) = match reduction {
+            WorkgroupReduction::Tree => (Likelihood::name(), Likelihood::SOURCE),
+            WorkgroupReduction::Subgroup if ctx.has_subgroups() => {
+                (LikelihoodSubgroup::name(), LikelihoodSubgroup::SOURCE)
+            }
+            WorkgroupReduction::Subgroup => {
+                return Err(Error::Gpu(format!(
+                    "GPU likelihood: the subgroup reduction needs subgroup operations, which '{}' \
+                     was not opened with",
+                    ctx.info().name
+                )))
+            }
+        };
+        let src = specialise(name, src, &consts)?;
+        let pipeline = ctx.pipeline(name, &src, "main")?;
         let params = ctx.buffer_init(
             "likelihood params",
             &[0u8; std::mem::size_of::<LikelihoodParams>()],

@@ -251,7 +251,8 @@ impl GpuContext {
         let limits = requested_limits(&adapter.limits());
         let desc = wgpu::DeviceDescriptor {
             label: Some("fusionseg"),
-            required_features: wgpu::Features::empty(),
+            // Subgroup operations where the adapter has them (kernels check `has_subgroups`).
+            required_features: adapter.features() & wgpu::Features::SUBGROUP,
             required_limits: limits,
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -314,6 +315,10 @@ impl GpuContext {
     /// The adapter's description.
     pub fn info(&self) -> &wgpu::AdapterInfo {
         &self.inner.info
+    }
+    /// Whether the device runs kernels with subgroup operations (`wgpu::Features::SUBGROUP`).
+    pub fn has_subgroups(&self) -> bool {
+        self.device().features().contains(wgpu::Features::SUBGROUP)
     }
     /// The limits the device was opened with.
     pub fn limits(&self) -> wgpu::Limits {

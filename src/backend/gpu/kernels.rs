@@ -83,8 +83,32 @@ kernels! {
     Sinkhorn: [] "sinkhorn.wgsl" => SinkhornParams;
     /// The Gabor filter bank of the GBDT features (`crate::gbdt::gpu`).
     Gabor: [] "gabor.wgsl" => GaborParams;
-    /// The particle filter's shape-matching likelihood (`crate::tracking::gpu_likelihood`).
-    Likelihood: [] "likelihood.wgsl" => LikelihoodParams;
+    /// The particle filter's shape-matching likelihood (`crate::tracking::gpu_likelihood`),
+    /// its sums reduced by a workgroup-memory tree.
+    Likelihood: ["likelihood_terms.wgsl"] "likelihood.wgsl" => LikelihoodParams;
+    /// The same likelihood reduced with subgroup operations (devices with
+    /// `wgpu::Features::SUBGROUP`).
+    LikelihoodSubgroup: ["likelihood_terms.wgsl"] "likelihood_subgroup.wgsl" => LikelihoodParams;
+}
+
+/// How a kernel adds its threads' partial results within a workgroup.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WorkgroupReduction {
+    /// A tree in workgroup memory, a barrier per level: runs everywhere.
+    Tree,
+    /// Subgroup adds in registers, then one barrier: needs `wgpu::Features::SUBGROUP`.
+    Subgroup,
+}
+
+impl WorkgroupReduction {
+    /// The fastest reduction the device of `ctx` runs.
+    pub fn best_for(ctx: &super::GpuContext) -> Self {
+        if ctx.has_subgroups() {
+            Self::Subgroup
+        } else {
+            Self::Tree
+        }
+    }
 }
 
 /// Largest head size the attention kernel is specialised for (its accumulator lives in
