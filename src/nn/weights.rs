@@ -35,6 +35,8 @@ pub enum Precision {
 pub const META_MODEL: &str = "model";
 /// Metadata key holding the comma-separated widths.
 pub const META_WIDTHS: &str = "widths";
+/// Metadata key holding a WNet's output resolution (`full`; absent or `half`: the seed's).
+pub const META_OUTPUT_RESOLUTION: &str = "output_resolution";
 
 /// One named parameter tensor of a graph.
 #[derive(Clone, Debug, PartialEq)]

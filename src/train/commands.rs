@@ -10,7 +10,7 @@ use super::toolnet;
 use super::wnet;
 use crate::error::{Error, Result};
 use crate::nn::graph::Graph;
-use crate::nn::models::{ModelConfig, ModelKind};
+use crate::nn::models::{ModelConfig, ModelKind, OutputResolution};
 use crate::nn::weights::{self, Precision};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -257,6 +257,12 @@ pub struct WnetJob {
     /// Probability of veiling a sample's RGB with fog, glare or night ([`wnet::rgb_weather`];
     /// 0 in the seed's recipe).
     pub rgb_weather: f32,
+    /// Where a WNet's decoder ends ([`OutputResolution::Half`]: the seed's; `Full` is an
+    /// error for the other models).
+    pub output_resolution: OutputResolution,
+    /// A trained thermal UNet-S to start the model's thermal encoder and decoder from
+    /// ([`super::thermal_init`]; `None`: random, the seed's recipe).
+    pub init_thermal: Option<PathBuf>,
     /// Seed.
     pub seed: u64,
 }
@@ -308,10 +314,24 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
         widths: job.widths.clone(),
         seed: job.seed,
     })?;
-    let graph = kind.build(&ModelConfig {
-        widths: Some(widths.clone()),
-        seed: job.seed,
-    })?;
+    let mut graph = kind.build_with_output(
+        &ModelConfig {
+            widths: Some(widths.clone()),
+            seed: job.seed,
+        },
+        job.output_resolution,
+    )?;
+    if let Some(path) = &job.init_thermal {
+        let (_, mut unet) = crate::nn::models::load_model(path, Some(ModelKind::UNetS))?;
+        let r = super::thermal_init::init_from_thermal_unet(&mut graph, &mut unet, &train)?;
+        eprintln!(
+            "--init-thermal {}: {} tensors copied, {} identity units, {} UNet-S tensors without a counterpart",
+            path.display(),
+            r.copied.len(),
+            r.identity.len(),
+            r.skipped.len()
+        );
+    }
     let mut cfg = wnet::config(
         kind,
         job.epochs,
@@ -349,7 +369,13 @@ pub fn run_wnet(job: &WnetJob, o: &JobOutput) -> Result<JobReport> {
             .cloned();
         Some(serde_json::json!({"frames": test.len(), "best": best_row, "sweep": rows}))
     };
-    let meta = weights::model_metadata(kind.name(), &widths);
-    let extra = serde_json::json!({"source": job.source.describe(), "trips": job.trips, "test_trips": job.test_trips, "frames_per_trip": job.frames, "train_frames": train.len(), "val_frames": val.len(), "size": [job.size.0, job.size.1]});
+    let mut meta = weights::model_metadata(kind.name(), &widths);
+    if job.output_resolution != OutputResolution::Half {
+        meta.insert(
+            weights::META_OUTPUT_RESOLUTION.to_string(),
+            job.output_resolution.name().to_string(),
+        );
+    }
+    let extra = serde_json::json!({"source": job.source.describe(), "trips": job.trips, "test_trips": job.test_trips, "frames_per_trip": job.frames, "init_thermal": job.init_thermal.as_ref().map(|p| p.display().to_string()), "train_frames": train.len(), "val_frames": val.len(), "size": [job.size.0, job.size.1]});
     finish(&best, meta, &cfg, &outcome, extra, test_metric, o)
 }

@@ -20,6 +20,7 @@ pub mod loss;
 pub mod optim;
 pub mod params;
 pub mod sources;
+pub mod thermal_init;
 mod token_layers;
 pub mod toolnet;
 pub mod toolnet_h;

@@ -49,6 +49,7 @@ pub mod gmnet_blocks;
 pub mod superglue;
 
 pub use receptive_field::receptive_field;
+pub use wnet::OutputResolution;
 
 use crate::error::{Error, Result};
 use crate::nn::graph::Activation;
@@ -485,6 +486,33 @@ impl ModelKind {
             ModelKind::GMNet34 => gmnet::build(resnet::ResNetDepth::R34, &w, true, seed),
         })
     }
+
+    /// [`Self::build`] with the decoder ending at `resolution`: [`OutputResolution::Half`] is
+    /// the seed's graph of every model; [`OutputResolution::Full`] keeps the last upsampling
+    /// block of WNet-S, WNet-NS and WNet-S-DP and is an error for the other models.
+    pub fn build_with_output(
+        self,
+        cfg: &ModelConfig,
+        resolution: OutputResolution,
+    ) -> Result<Graph> {
+        if resolution == OutputResolution::Half {
+            return self.build(cfg);
+        }
+        let conv = match self {
+            ModelKind::WNetS | ModelKind::WNetSDP => ConvKind::Separable,
+            ModelKind::WNetNS => ConvKind::Normal,
+            _ => return Err(Error::Invalid(format!(
+                "{}: a full-resolution output is an option of wnet-s, wnet-ns and wnet-s-dp only",
+                self.name()
+            ))),
+        };
+        Ok(wnet::build_with(
+            conv,
+            &self.widths(cfg)?,
+            resolution,
+            cfg.seed,
+        ))
+    }
 }
 
 /// Builds the graph of the model stored in the weight file `path` and loads its weights.
@@ -542,7 +570,19 @@ pub fn load_model_bytes(
         None => width_inference::infer_widths(kind, bytes)?,
     };
     let widths = Some(widths);
-    let mut graph = kind.build(&ModelConfig { widths, seed: 0 })?;
+    let resolution = match meta.get(weights::META_OUTPUT_RESOLUTION) {
+        None => OutputResolution::Half,
+        Some(v) => OutputResolution::parse(v).ok_or_else(|| {
+            Error::format(
+                origin,
+                format!(
+                    "metadata '{}' is '{v}'; expected 'half' or 'full'",
+                    weights::META_OUTPUT_RESOLUTION
+                ),
+            )
+        })?,
+    };
+    let mut graph = kind.build_with_output(&ModelConfig { widths, seed: 0 }, resolution)?;
     weights::load_bytes(&mut graph, bytes)?;
     Ok((kind, graph))
 }
@@ -627,6 +667,70 @@ mod tests {
             receptive_field(&g, id0, &[[1, 3, 256, 256]]).unwrap().0,
             9.0
         );
+    }
+
+    #[test]
+    fn full_resolution_output_is_a_wnet_option_only() {
+        let cfg = ModelConfig::seeded(2);
+        for k in ModelKind::ALL {
+            let half = k.build_with_output(&cfg, OutputResolution::Half).unwrap();
+            assert_eq!(half, k.build(&cfg).unwrap(), "{}", k.name());
+            let full = k.build_with_output(&cfg, OutputResolution::Full);
+            match k {
+                ModelKind::WNetS | ModelKind::WNetNS | ModelKind::WNetSDP => {
+                    let g = full.unwrap();
+                    assert!(g.parameter_count() > half.parameter_count(), "{}", k.name());
+                    let r = k.reference_params_m().unwrap();
+                    let p = g.parameter_count() as f64 / 1e6;
+                    assert!((p - r).abs() <= 0.1 * r, "{}: {p:.3}M", k.name());
+                }
+                _ => {
+                    let e = full.unwrap_err().to_string();
+                    assert!(e.contains(k.name()) && e.contains("full-resolution"), "{e}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn weight_files_carry_the_output_resolution() {
+        use crate::nn::weights::{self, Precision, META_OUTPUT_RESOLUTION};
+        let cfg = ModelConfig {
+            widths: Some(vec![4, 4, 8, 8, 8]),
+            seed: 3,
+        };
+        let kind = ModelKind::WNetS;
+        let full = kind
+            .build_with_output(&cfg, OutputResolution::Full)
+            .unwrap();
+        let mut meta = weights::model_metadata(kind.name(), &[4, 4, 8, 8, 8]);
+        meta.insert(META_OUTPUT_RESOLUTION.into(), "full".into());
+        let bytes = weights::to_bytes(&full, &meta, Precision::F32).unwrap();
+        let origin = Path::new("w.safetensors");
+        let (k, loaded) = load_model_bytes(&bytes, origin, None).unwrap();
+        assert_eq!((k, &loaded), (kind, &full));
+        // Without the key the file is read as the seed's graph, whose tensors differ.
+        meta.remove(META_OUTPUT_RESOLUTION);
+        let bytes = weights::to_bytes(&full, &meta, Precision::F32).unwrap();
+        assert!(load_model_bytes(&bytes, origin, None).is_err());
+        meta.insert(META_OUTPUT_RESOLUTION.into(), "quarter".into());
+        let bytes = weights::to_bytes(&full, &meta, Precision::F32).unwrap();
+        let e = load_model_bytes(&bytes, origin, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(META_OUTPUT_RESOLUTION) && e.contains("quarter"),
+            "{e}"
+        );
+        // A UNet file asking for a full-resolution output names the model.
+        let unet = ModelKind::UNetS.build(&cfg).unwrap();
+        let mut meta = weights::model_metadata("unet-s", &[4, 4, 8, 8, 8]);
+        meta.insert(META_OUTPUT_RESOLUTION.into(), "full".into());
+        let bytes = weights::to_bytes(&unet, &meta, Precision::F32).unwrap();
+        let e = load_model_bytes(&bytes, origin, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unet-s"), "{e}");
     }
 
     #[test]

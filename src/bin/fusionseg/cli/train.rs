@@ -5,7 +5,7 @@
 //! checkpoint after every epoch that `--resume` continues from.
 
 use fusionseg::error::{Error, Result};
-use fusionseg::nn::models::ModelKind;
+use fusionseg::nn::models::{ModelKind, OutputResolution};
 use fusionseg::nn::weights::Precision;
 use fusionseg::train::commands::{self, FcaeJob, JobOutput, JobReport, SegmentorJob, WnetJob};
 use fusionseg::train::fit::FitIo;
@@ -167,6 +167,16 @@ struct WnetArgs {
     /// fusion model learns to fall back on thermal where RGB is blind; 0 is the seed's recipe.
     #[arg(long, default_value_t = 0.0)]
     rgb_weather: f32,
+    /// WNet-S / WNet-NS / WNet-S-DP: keep the decoder's last upsampling block, so the logit is
+    /// at the input's resolution as in UNet-S (the seed omits it; docs/models.md). Written to
+    /// the weight file's metadata, so `infer`, `detect` and the demo build the same graph.
+    #[arg(long)]
+    full_resolution: bool,
+    /// A trained thermal UNet-S weight file to start the thermal encoder and the decoder from
+    /// (WNet-S; its third unit per level starts as the identity); random when absent, the
+    /// seed's recipe.
+    #[arg(long)]
+    init_thermal: Option<PathBuf>,
 }
 
 pub(super) fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -290,6 +300,12 @@ pub fn run(args: Args) -> Result<()> {
                 lr: a.lr,
                 modality_dropout: a.modality_dropout,
                 rgb_weather: a.rgb_weather,
+                output_resolution: if a.full_resolution {
+                    OutputResolution::Full
+                } else {
+                    OutputResolution::Half
+                },
+                init_thermal: a.init_thermal.clone(),
                 seed: a.common.seed,
             };
             (commands::run_wnet(&job, &o)?, a.common.json)
