@@ -135,3 +135,79 @@ fn wnet_s_and_unet_s4_losses_fall() {
         assert!(h.iter().all(|r| (0.0..=1.0).contains(&r.val_miou)));
     }
 }
+
+/// `train wnet --init-thermal UNET --full-resolution` end to end on tiny synthetic trips: the
+/// written WNet-S records its full-resolution output, loads back into that graph, and starts
+/// from the UNet-S (its decoder's last block equals the UNet-S one until training moves it).
+#[test]
+fn full_resolution_wnet_s_starts_from_a_unet_s_and_its_file_loads_back() {
+    use fusionseg::nn::models::{load_model, OutputResolution};
+    use fusionseg::nn::weights::{self, Precision, META_OUTPUT_RESOLUTION};
+    use fusionseg::train::commands::{run_wnet, JobOutput, WnetJob};
+    use fusionseg::train::sources::Source;
+    let dir = std::env::temp_dir().join(format!("fusionseg-wnet-init-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let widths = vec![4, 4, 8, 8, 8];
+    let unet = ModelKind::UNetS
+        .build(&ModelConfig {
+            widths: Some(widths.clone()),
+            seed: 6,
+        })
+        .unwrap();
+    let unet_path = dir.join("unet-s.safetensors");
+    weights::save(
+        &unet,
+        &unet_path,
+        &weights::model_metadata("unet-s", &widths),
+        Precision::F32,
+    )
+    .unwrap();
+    let job = WnetJob {
+        source: Source::Synth { seed: 5 },
+        model: ModelKind::WNetS,
+        widths: Some(widths.clone()),
+        size: (32, 32),
+        trips: 4,
+        test_trips: 1,
+        frames: 1,
+        epochs: 1,
+        batch: 2,
+        lr: 0.0,
+        modality_dropout: 0.0,
+        rgb_weather: 0.0,
+        output_resolution: OutputResolution::Full,
+        init_thermal: Some(unet_path),
+        seed: 1,
+    };
+    let out = dir.join("wnet-s.safetensors");
+    let o = JobOutput {
+        out: out.clone(),
+        precision: Precision::F32,
+        curves: None,
+        io: FitIo::default(),
+        command: "test".into(),
+    };
+    run_wnet(&job, &o).unwrap();
+    let meta = weights::read_metadata(&out).unwrap();
+    assert_eq!(meta[META_OUTPUT_RESOLUTION], "full");
+    let (kind, g) = load_model(&out, None).unwrap();
+    assert_eq!(kind, ModelKind::WNetS);
+    assert!(g.nodes.iter().any(|n| n.name == "dec.3.cat"));
+    // At learning rate 0 the decoder and head are UNet-S's (BatchNorm statistics aside).
+    let param = |g: &fusionseg::nn::Graph, name: &str| {
+        weights::named_tensors(g)
+            .into_iter()
+            .find(|t| t.name == name)
+            .unwrap()
+            .data
+    };
+    for name in [
+        "head.weight",
+        "dec.3.convs.1.pw.weight",
+        "enc_t.2.convs.0.dw.weight",
+    ] {
+        let src = name.replace("enc_t.", "enc.");
+        assert_eq!(param(&g, name), param(&unet, &src), "{name}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
