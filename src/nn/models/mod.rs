@@ -501,10 +501,12 @@ impl ModelKind {
         let conv = match self {
             ModelKind::WNetS | ModelKind::WNetSDP => ConvKind::Separable,
             ModelKind::WNetNS => ConvKind::Normal,
-            _ => return Err(Error::Invalid(format!(
+            _ => {
+                return Err(Error::Invalid(format!(
                 "{}: a full-resolution output is an option of wnet-s, wnet-ns and wnet-s-dp only",
                 self.name()
-            ))),
+            )))
+            }
         };
         Ok(wnet::build_with(
             conv,
