@@ -303,25 +303,35 @@ pub(crate) fn affine_into(x: &[f32], scale: f32, shift: f32, out: &mut [f32]) {
         });
 }
 
-/// 2×2 max-pool of `x` (shape `xs`) into `out`.
+/// 2×2 max-pool of `x` (shape `xs`) into `out`. Each output row reads its two source rows as
+/// column pairs (no indexing, so the loop vectorises).
 pub(crate) fn max_pool2x2_into(x: &[f32], xs: Shape, out: &mut [f32]) {
     let [_, _, h, w] = xs;
     let (oh, ow) = (h / 2, w / 2);
     out.par_chunks_mut(oh * ow)
         .zip(x.par_chunks(h * w))
         .for_each(|(o, p)| {
-            for oy in 0..oh {
-                let r0 = &p[2 * oy * w..2 * oy * w + w];
-                let r1 = &p[(2 * oy + 1) * w..(2 * oy + 1) * w + w];
-                for (ox, d) in o[oy * ow..(oy + 1) * ow].iter_mut().enumerate() {
-                    let (a, b) = (2 * ox, 2 * ox + 1);
-                    *d = r0[a].max(r0[b]).max(r1[a].max(r1[b]));
+            for (oy, orow) in o.chunks_exact_mut(ow).enumerate() {
+                let r0 = &p[2 * oy * w..][..2 * ow];
+                let r1 = &p[(2 * oy + 1) * w..][..2 * ow];
+                for ((d, a), b) in orow
+                    .iter_mut()
+                    .zip(r0.chunks_exact(2))
+                    .zip(r1.chunks_exact(2))
+                {
+                    *d = a[0].max(a[1]).max(b[0].max(b[1]));
                 }
             }
         });
 }
 
-/// Resize of `x` (shape `xs`) into `out` (shape `os`).
+/// Resize of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes.
+///
+/// Nearest: an output row is gathered once and copied to the following rows with the same
+/// source row. Bilinear is separable: each source row is interpolated horizontally once
+/// (`(1 − λx)·x[x0] + λx·x[x1]`), then every output row blends its two interpolated rows
+/// (`(1 − λy)·top + λy·bottom`); the same products and sums as interpolating each output
+/// pixel from its four taps, so the result is bit-identical to it.
 pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32], os: Shape) {
     let [_, _, h, w] = xs;
     let [_, _, oh, ow] = os;
@@ -333,6 +343,10 @@ pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32
                 .zip(x.par_chunks(h * w))
                 .for_each(|(o, p)| {
                     for (oy, &sy) in ys.iter().enumerate() {
+                        if oy > 0 && ys[oy - 1] == sy {
+                            o.copy_within((oy - 1) * ow..oy * ow, oy * ow);
+                            continue;
+                        }
                         let src = &p[sy * w..(sy + 1) * w];
                         for (d, &sx) in o[oy * ow..(oy + 1) * ow].iter_mut().zip(&xs_) {
                             *d = src[sx];
@@ -345,25 +359,42 @@ pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32
                 (0..oh).map(|d| bilinear_taps(mode, d, h, oh)).collect();
             let xs_: Vec<(usize, usize, f32)> =
                 (0..ow).map(|d| bilinear_taps(mode, d, w, ow)).collect();
+            // Source rows some output row reads: `lo..hi`.
+            let lo = ys.iter().map(|t| t.0.min(t.1)).min().unwrap_or(0);
+            let hi = ys.iter().map(|t| t.0.max(t.1) + 1).max().unwrap_or(0);
             out.par_chunks_mut(oh * ow)
                 .zip(x.par_chunks(h * w))
-                .for_each(|(o, p)| {
-                    for (oy, &(y0, y1, ly)) in ys.iter().enumerate() {
-                        let r0 = &p[y0 * w..(y0 + 1) * w];
-                        let r1 = &p[y1 * w..(y1 + 1) * w];
-                        for (d, &(x0, x1, lx)) in o[oy * ow..(oy + 1) * ow].iter_mut().zip(&xs_) {
-                            let top = (1.0 - lx) * r0[x0] + lx * r0[x1];
-                            let bot = (1.0 - lx) * r1[x0] + lx * r1[x1];
-                            *d = (1.0 - ly) * top + ly * bot;
+                .for_each_init(
+                    || vec![0.0f32; (hi - lo) * ow],
+                    |rows, (o, p)| {
+                        for (y, hrow) in (lo..hi).zip(rows.chunks_exact_mut(ow)) {
+                            let r = &p[y * w..(y + 1) * w];
+                            for (d, &(x0, x1, lx)) in hrow.iter_mut().zip(&xs_) {
+                                *d = (1.0 - lx) * r[x0] + lx * r[x1];
+                            }
                         }
-                    }
-                });
+                        for (orow, &(y0, y1, ly)) in o.chunks_exact_mut(ow).zip(&ys) {
+                            let top = &rows[(y0 - lo) * ow..][..ow];
+                            let bot = &rows[(y1 - lo) * ow..][..ow];
+                            for ((d, &t), &b) in orow.iter_mut().zip(top).zip(bot) {
+                                *d = (1.0 - ly) * t + ly * b;
+                            }
+                        }
+                    },
+                );
         }
     }
 }
 
 /// Channel concatenation of `parts` (data, shape) into `out`, in parallel over output planes.
 pub(crate) fn concat_into(parts: &[(&[f32], Shape)], out: &mut [f32]) {
+    let parts: Vec<(Option<&[f32]>, Shape)> = parts.iter().map(|&(d, s)| (Some(d), s)).collect();
+    concat_unplaced_into(&parts, out);
+}
+
+/// [`concat_into`] where a part without data (`None`) is already in its block of `out` and
+/// is left as it is.
+pub(crate) fn concat_unplaced_into(parts: &[(Option<&[f32]>, Shape)], out: &mut [f32]) {
     let [_, _, h, w] = parts[0].1;
     let plane = h * w;
     let total_c: usize = parts.iter().map(|p| p.1[1]).sum();
@@ -376,9 +407,10 @@ pub(crate) fn concat_into(parts: &[(&[f32], Shape)], out: &mut [f32]) {
     out.par_chunks_mut(plane).enumerate().for_each(|(i, o)| {
         let (b, ch) = (i / total_c, i % total_c);
         let (k, c) = source[ch];
-        let (data, s) = parts[k];
-        let start = (b * s[1] + c) * plane;
-        o.copy_from_slice(&data[start..start + plane]);
+        if let (Some(data), s) = parts[k] {
+            let start = (b * s[1] + c) * plane;
+            o.copy_from_slice(&data[start..start + plane]);
+        }
     });
 }
 

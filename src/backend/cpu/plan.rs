@@ -8,6 +8,15 @@
 //! Every slot and the convolution scratch are allocated once, at compile time. Graph outputs
 //! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
 //! inputs are read in place.
+//!
+//! At batch 1 a concat's channel blocks are contiguous, so the values it joins are computed
+//! straight into their block of the concat's slot ([`concat_homes`]): the concat itself only
+//! copies the inputs that could not be placed there (graph inputs and outputs, a value already
+//! placed in another concat, one listed twice).
+//!
+//! An `Add` whose operand is a conv read by nothing else runs that conv with the other operand
+//! as a residual ([`residual_convs`], `conv::conv2d_add_into`): the sum is formed per tile,
+//! and the conv's own output is never stored.
 
 use super::channel_max;
 use super::conv::{self, ConvScratch};
@@ -39,6 +48,14 @@ pub struct CpuPlan {
     /// For a pointwise conv fused with the depthwise conv feeding it (`conv::separable_into`):
     /// that depthwise node, which is then never run on its own.
     fused_depthwise: Vec<Option<usize>>,
+    /// For an `Add` fused with a conv operand ([`residual_convs`]): that conv, which is then
+    /// never run on its own.
+    fused_conv: Vec<Option<usize>>,
+    /// Nodes run inside their reader (a fused depthwise or residual conv).
+    absorbed: Vec<bool>,
+    /// For each node computed straight into a concat's slot: that concat and the offset (in
+    /// `f32`s) of its block ([`concat_homes`]).
+    homes: Vec<Option<(usize, usize)>>,
 }
 
 /// Where a node's value lives during a run.
@@ -46,8 +63,9 @@ pub struct CpuPlan {
 enum Storage {
     /// Graph input `k`, read in place from the caller's tensor.
     Input(usize),
-    /// Intermediate buffer slot `s`, shared over time with other nodes.
-    Slot(usize),
+    /// `f32`s from `offset` on in intermediate buffer slot `slot`, shared over time with other
+    /// nodes (`offset` is non-zero for a value placed in its block of a concat's slot).
+    Slot { slot: usize, offset: usize },
     /// Graph output: a fresh buffer per run (index `j`), handed to the caller.
     Output(usize),
 }
@@ -61,18 +79,34 @@ impl CpuPlan {
         let shapes = graph.infer_shapes(input_shapes)?;
         let n = graph.nodes.len();
         let fused_depthwise = separable_pairs(&graph);
-        let absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
-        // What node `id` reads: its inputs, and a fused depthwise node's input.
-        let reads = |id: usize| -> Vec<usize> {
+        let fused_conv = residual_convs(&graph);
+        let absorbed: Vec<bool> = (0..n)
+            .map(|i| fused_depthwise.contains(&Some(i)) || fused_conv.contains(&Some(i)))
+            .collect();
+        // What a conv reads: its input, and a fused depthwise node's input.
+        let conv_reads = |id: usize| -> Vec<usize> {
             let mut r = graph.nodes[id].inputs.clone();
             r.extend(fused_depthwise[id].map(|d| graph.nodes[d].inputs[0]));
             r
         };
+        // What node `id` reads: its inputs and those of the nodes it runs (fused convs).
+        let reads = |id: usize| -> Vec<usize> {
+            let mut r = conv_reads(id);
+            if let Some(c) = fused_conv[id] {
+                r.extend(conv_reads(c));
+            }
+            r
+        };
         let liveness = Liveness::with_reads(&graph, false, reads);
+        let homes = concat_homes(&graph, &shapes, &absorbed);
         let mut storage: Vec<Storage> = Vec::with_capacity(n);
         let mut fresh_count = 0;
         let mut sizes: Vec<usize> = Vec::new();
         let mut free: Vec<usize> = Vec::new();
+        // Live values held by each slot (a concat's slot holds the concat and its placed inputs).
+        let mut holders: Vec<usize> = Vec::new();
+        // The slot of each concat, taken when its first placed input is computed.
+        let mut concat_slot: Vec<Option<usize>> = vec![None; n];
         for (id, node) in graph.nodes.iter().enumerate() {
             if matches!(node.op, Op::Input { .. }) {
                 let k = graph.inputs.iter().position(|&i| i == id).ok_or_else(|| {
@@ -83,34 +117,39 @@ impl CpuPlan {
                 storage.push(Storage::Output(fresh_count));
                 fresh_count += 1;
             } else {
-                // An absorbed depthwise node is never written: its slot needs no room.
-                let need: usize = if absorbed[id] {
-                    0
-                } else {
-                    shapes[id].iter().product()
-                };
-                // Best fit: the smallest free slot that is large enough, else the largest.
-                let pick = free
-                    .iter()
-                    .enumerate()
-                    .filter(|&(_, &s)| sizes[s] >= need)
-                    .min_by_key(|&(_, &s)| sizes[s])
-                    .or_else(|| free.iter().enumerate().max_by_key(|&(_, &s)| sizes[s]))
-                    .map(|(k, _)| k);
-                let s = match pick {
-                    Some(k) => free.swap_remove(k),
+                // A placed value lives in its concat's slot; the concat reuses the slot its
+                // first placed input took.
+                let (owner, offset) = homes[id].unwrap_or((id, 0));
+                let slot = match concat_slot[owner] {
+                    Some(s) => s,
                     None => {
-                        sizes.push(0);
-                        sizes.len() - 1
+                        // An absorbed node is never written: its slot needs no room.
+                        let need: usize = if absorbed[id] {
+                            0
+                        } else {
+                            shapes[owner].iter().product()
+                        };
+                        let s = take_slot(&mut free, &mut sizes, need);
+                        if holders.len() < sizes.len() {
+                            holders.resize(sizes.len(), 0);
+                        }
+                        if owner != id {
+                            concat_slot[owner] = Some(s);
+                        }
+                        s
                     }
                 };
-                sizes[s] = sizes[s].max(need);
-                storage.push(Storage::Slot(s));
+                holders[slot] += 1;
+                storage.push(Storage::Slot { slot, offset });
             }
-            // Release the slots whose last reader is this node (and dead values at once).
+            // Release the slots whose last reader is this node (and dead values at once): a
+            // slot is free once no live value is held in it.
             for &j in liveness.released_after(id) {
-                if let Storage::Slot(s) = storage[j] {
-                    free.push(s);
+                if let Storage::Slot { slot, .. } = storage[j] {
+                    holders[slot] -= 1;
+                    if holders[slot] == 0 {
+                        free.push(slot);
+                    }
                 }
             }
         }
@@ -141,6 +180,9 @@ impl CpuPlan {
             buffers,
             scratch,
             fused_depthwise,
+            fused_conv,
+            absorbed,
+            homes,
         })
     }
 
@@ -163,6 +205,72 @@ impl CpuPlan {
     pub fn scratch_floats(&self) -> usize {
         self.scratch.capacity()
     }
+}
+
+/// A free slot of at least `need` floats, best fit (the smallest that is large enough, else the
+/// largest free one, grown), or a new slot.
+fn take_slot(free: &mut Vec<usize>, sizes: &mut Vec<usize>, need: usize) -> usize {
+    let pick = free
+        .iter()
+        .enumerate()
+        .filter(|&(_, &s)| sizes[s] >= need)
+        .min_by_key(|&(_, &s)| sizes[s])
+        .or_else(|| free.iter().enumerate().max_by_key(|&(_, &s)| sizes[s]))
+        .map(|(k, _)| k);
+    let s = match pick {
+        Some(k) => free.swap_remove(k),
+        None => {
+            sizes.push(0);
+            sizes.len() - 1
+        }
+    };
+    sizes[s] = sizes[s].max(need);
+    s
+}
+
+/// For each node, the concat whose slot it is computed into and the offset of its block there
+/// (in `f32`s): an input of a batch-1 concat that is an intermediate value (not a graph input
+/// or output, not itself a concat, not an absorbed depthwise conv), listed once among that
+/// concat's inputs and placed in no earlier concat. The concat must be an intermediate too.
+fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Option<(usize, usize)>> {
+    let mut homes: Vec<Option<(usize, usize)>> = vec![None; graph.nodes.len()];
+    for (c, node) in graph.nodes.iter().enumerate() {
+        if !matches!(node.op, Op::Concat) || shapes[c][0] != 1 || graph.outputs.contains(&c) {
+            continue;
+        }
+        let mut offset = 0;
+        for &i in &node.inputs {
+            let placeable = !matches!(graph.nodes[i].op, Op::Input { .. } | Op::Concat)
+                && !graph.outputs.contains(&i)
+                && !absorbed[i]
+                && homes[i].is_none()
+                && node.inputs.iter().filter(|&&j| j == i).count() == 1;
+            if placeable {
+                homes[i] = Some((c, offset));
+            }
+            offset += shapes[i].iter().product::<usize>();
+        }
+    }
+    homes
+}
+
+/// For each `Add`, the conv operand it runs with the other operand as residual: a `Conv2d`
+/// read by nothing else and not a graph output (the first such operand; none when both
+/// operands are the same node).
+fn residual_convs(graph: &Graph) -> Vec<Option<usize>> {
+    let readers = graph.reader_counts();
+    graph
+        .nodes
+        .iter()
+        .map(|node| match (&node.op, node.inputs.as_slice()) {
+            (Op::Add, &[a, b]) if a != b => [a, b].into_iter().find(|&c| {
+                matches!(graph.nodes[c].op, Op::Conv2d(_))
+                    && readers[c] == 1
+                    && !graph.outputs.contains(&c)
+            }),
+            _ => None,
+        })
+        .collect()
 }
 
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
@@ -216,29 +324,37 @@ impl Plan for CpuPlan {
             }
         }
         let mut scratch = std::mem::take(&mut self.scratch);
+        // The slots are read and written through their base pointers only, so a node can
+        // write its block of a concat's slot while it reads other blocks of the same slot.
+        let mut buffers = std::mem::take(&mut self.buffers);
+        let slots = Slots(buffers.iter_mut().map(|b| b.as_mut_ptr()).collect());
         let mut fresh: Vec<Vec<f32>> = Vec::with_capacity(self.fresh_count);
         for id in 0..self.graph.nodes.len() {
-            if self.fused_depthwise.contains(&Some(id)) {
+            if self.absorbed[id] {
                 continue;
             }
             let len: usize = self.shapes[id].iter().product();
             match self.storage[id] {
                 Storage::Input(_) => {}
-                Storage::Slot(s) => {
-                    // The slot is taken out so the node can read the other slots meanwhile;
-                    // liveness guarantees it is none of the node's inputs.
-                    let mut out = std::mem::take(&mut self.buffers[s]);
-                    self.exec(id, inputs, &fresh, &mut out[..len], &mut scratch);
-                    self.buffers[s] = out;
+                Storage::Slot { slot, offset } => {
+                    // SAFETY: the slot holds `offset + len` floats (sized at compile time), and
+                    // no value the node reads overlaps this range: a value in the same slot is
+                    // either dead (released before this node's slot was taken) or another
+                    // block of the same concat (`concat_homes`: disjoint channel ranges).
+                    let out =
+                        unsafe { std::slice::from_raw_parts_mut(slots.0[slot].add(offset), len) };
+                    self.exec(id, inputs, &slots, &fresh, out, &mut scratch);
                 }
                 Storage::Output(j) => {
                     debug_assert_eq!(j, fresh.len());
                     let mut out = vec![0.0f32; len];
-                    self.exec(id, inputs, &fresh, &mut out, &mut scratch);
+                    self.exec(id, inputs, &slots, &fresh, &mut out, &mut scratch);
                     fresh.push(out);
                 }
             }
         }
+        drop(slots);
+        self.buffers = buffers;
         self.scratch = scratch;
         let mut fresh: Vec<Option<Vec<f32>>> = fresh.into_iter().map(Some).collect();
         let mut result = Vec::with_capacity(self.graph.outputs.len());
@@ -254,7 +370,7 @@ impl Plan for CpuPlan {
                         .map(|(t, _): (&Tensor, _)| t.data().to_vec())
                         .expect("an earlier output holds this node"),
                 },
-                _ => self.value(o, inputs, &[]).to_vec(),
+                _ => self.value(o, inputs, &Slots(Vec::new()), &[]).to_vec(),
             };
             result.push(Tensor::new(self.shapes[o], data)?);
         }
@@ -262,42 +378,80 @@ impl Plan for CpuPlan {
     }
 }
 
+/// Base pointers of a plan's slots during one run (see [`CpuPlan::run`]).
+struct Slots(Vec<*mut f32>);
+
 impl CpuPlan {
-    /// The current value of node `id` (a graph input or an intermediate buffer).
-    fn value<'a>(&'a self, id: usize, inputs: &[&'a Tensor], fresh: &'a [Vec<f32>]) -> &'a [f32] {
+    /// The current value of node `id` (a graph input, its range of a slot, or an output).
+    fn value<'a>(
+        &'a self,
+        id: usize,
+        inputs: &[&'a Tensor],
+        slots: &'a Slots,
+        fresh: &'a [Vec<f32>],
+    ) -> &'a [f32] {
         let len: usize = self.shapes[id].iter().product();
         match self.storage[id] {
             Storage::Input(k) => inputs[k].data(),
-            Storage::Slot(s) => &self.buffers[s][..len],
+            // SAFETY: the range lies in the slot (sized at compile time) and is only written by
+            // the node that computes it, which runs before every reader.
+            Storage::Slot { slot, offset } => unsafe {
+                std::slice::from_raw_parts(slots.0[slot].add(offset), len)
+            },
             Storage::Output(j) => &fresh[j],
         }
     }
 
-    /// Runs node `id` into `out` (its output buffer, taken out of `self.buffers`).
+    /// Runs conv node `id` (with the depthwise conv it absorbs, if any) into `out`, adding
+    /// `residual` to the result.
+    fn conv_into<'a>(
+        &self,
+        id: usize,
+        value: &impl Fn(usize) -> &'a [f32],
+        residual: Option<&[f32]>,
+        out: &mut [f32],
+        scratch: &mut ConvScratch,
+    ) {
+        let node = &self.graph.nodes[id];
+        let Op::Conv2d(c) = &node.op else {
+            unreachable!("conv_into: node {id} is a conv (plan compiler)");
+        };
+        match self.fused_depthwise[id].map(|d| &self.graph.nodes[d]) {
+            Some(d) => {
+                if let Op::Conv2d(dw) = &d.op {
+                    let x = d.inputs[0];
+                    let xs = self.shapes[x];
+                    conv::separable_into(value(x), xs, (dw, c), residual, out, scratch);
+                }
+            }
+            None => {
+                let x = node.inputs[0];
+                conv::conv2d_add_into(value(x), self.shapes[x], c, residual, out, scratch);
+            }
+        }
+    }
+
+    /// Runs node `id` into `out` (its range of a slot, or a fresh output buffer).
     fn exec(
         &self,
         id: usize,
         inputs: &[&Tensor],
+        slots: &Slots,
         fresh: &[Vec<f32>],
         out: &mut [f32],
         scratch: &mut ConvScratch,
     ) {
-        let value = |i: usize| self.value(i, inputs, fresh);
+        let value = |i: usize| self.value(i, inputs, slots, fresh);
         let node = &self.graph.nodes[id];
         let src = node.inputs.first().copied();
         let xs = src.map(|i| self.shapes[i]);
         match &node.op {
             Op::Input { .. } => {}
-            Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
-                let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
-                if let Op::Conv2d(dw) = &d.op {
-                    let x = d.inputs[0];
-                    conv::separable_into(value(x), self.shapes[x], dw, pw, out, scratch);
-                }
-            }
-            Op::Conv2d(c) => {
-                let x = value(src.unwrap());
-                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
+            Op::Conv2d(_) => self.conv_into(id, &value, None, out, scratch),
+            Op::Add if self.fused_conv[id].is_some() => {
+                let c = self.fused_conv[id].unwrap_or_default();
+                let other = node.inputs.iter().copied().find(|&i| i != c).unwrap_or(c);
+                self.conv_into(c, &value, Some(value(other)), out, scratch);
             }
             Op::ConvTranspose2d(c) => {
                 let x = value(src.unwrap());
@@ -314,12 +468,17 @@ impl CpuPlan {
                 ops::resize_into(value(src.unwrap()), xs.unwrap(), *mode, out, os)
             }
             Op::Concat => {
-                let parts: Vec<(&[f32], Shape)> = node
+                // The inputs computed into their blocks are in place already (and not read:
+                // their ranges are part of `out`).
+                let parts: Vec<(Option<&[f32]>, Shape)> = node
                     .inputs
                     .iter()
-                    .map(|&i| (value(i), self.shapes[i]))
+                    .map(|&i| {
+                        let placed = self.homes[i].is_some_and(|(c, _)| c == id);
+                        ((!placed).then(|| value(i)), self.shapes[i])
+                    })
                     .collect();
-                ops::concat_into(&parts, out);
+                ops::concat_unplaced_into(&parts, out);
             }
             Op::Add => {
                 let a = value(node.inputs[0]);
@@ -400,6 +559,147 @@ impl CpuPlan {
                 let (sa, sb) = (self.shapes[a], self.shapes[b]);
                 optimal_transport::optimal_transport_into(value(a), sa, value(b), sb, ot, out);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::compare::compare;
+    use crate::nn::graph::{Activation, Conv2d, ResizeMode, SizeRef};
+
+    fn conv(ic: usize, oc: usize, k: usize, seed: u64, activation: Activation) -> Op {
+        grouped_conv(ic, oc, k, 1, seed, activation)
+    }
+
+    fn grouped_conv(ic: usize, oc: usize, k: usize, groups: usize, seed: u64, a: Activation) -> Op {
+        Op::Conv2d(Conv2d {
+            weight: Tensor::random([oc, ic / groups, k, k], seed, -0.5, 0.5),
+            bias: Some((0..oc).map(|o| o as f32 * 0.03 - 0.1).collect()),
+            stride: 1,
+            padding: k / 2,
+            groups,
+            activation: a,
+            dilation: 1,
+        })
+    }
+
+    /// Every node of `plan`'s folded graph run alone with the checked ops: the unfused result.
+    fn reference(plan: &CpuPlan, inputs: &[&Tensor]) -> Vec<Tensor> {
+        let g = plan.graph();
+        let mut vals: Vec<Tensor> = Vec::new();
+        for (id, node) in g.nodes.iter().enumerate() {
+            let x = |k: usize| &vals[node.inputs[k]];
+            let v = match &node.op {
+                Op::Input { .. } => inputs[g.inputs.iter().position(|&i| i == id).unwrap()].clone(),
+                Op::Conv2d(c) => ops::conv2d(x(0), c).unwrap(),
+                Op::MaxPool2x2 => ops::max_pool2x2(x(0)).unwrap(),
+                Op::Resize { mode, .. } => {
+                    let [_, _, h, w] = plan.shapes[id];
+                    ops::resize(x(0), *mode, h, w).unwrap()
+                }
+                Op::Concat => {
+                    let parts: Vec<&Tensor> = node.inputs.iter().map(|&i| &vals[i]).collect();
+                    ops::concat(&parts).unwrap()
+                }
+                Op::Add => ops::add(x(0), x(1)).unwrap(),
+                op => panic!("reference: {} not covered", op.kind()),
+            };
+            vals.push(v);
+        }
+        g.outputs.iter().map(|&o| vals[o].clone()).collect()
+    }
+
+    /// Runs `plan` with every slot NaN-filled first (a block the run forgets to write shows)
+    /// and checks each output against the unfused reference (the tolerance of the separable
+    /// conv's own test: the fused depthwise → pointwise product sums in another order).
+    fn assert_matches_reference(plan: &mut CpuPlan, inputs: &[&Tensor]) {
+        for b in &mut plan.buffers {
+            b.fill(f32::NAN);
+        }
+        let want = reference(plan, inputs);
+        let got = plan.run(inputs).unwrap();
+        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g.shape(), w.shape(), "output {k}");
+            compare(
+                &format!("output {k}"),
+                &w.shape(),
+                g.data(),
+                w.data(),
+                1e-5,
+                1e-4,
+            )
+            .unwrap();
+        }
+    }
+
+    /// Concat inputs computed straight into their blocks: a conv reading another block of the
+    /// same concat, a pooled-and-resized branch, a graph input (copied), a block read again
+    /// after the concat, a value listed twice and a concat of a concat (both copied), on odd
+    /// sizes; at batch 2 nothing is placed and the result is the same.
+    #[test]
+    fn concat_blocks_computed_in_place_match_reference() {
+        let relu = Activation::Relu;
+        let mut g = Graph::new();
+        let x = g.input("x", 3);
+        let a = g.push("a", conv(3, 5, 3, 1, relu), vec![x]);
+        let b = g.push("b", conv(5, 4, 1, 2, Activation::None), vec![a]);
+        let p = g.push("p", Op::MaxPool2x2, vec![b]);
+        let resize = Op::Resize {
+            mode: ResizeMode::Bilinear,
+            size: SizeRef::Like(a),
+        };
+        let r = g.push("r", resize, vec![p]);
+        let cat1 = g.push("cat1", Op::Concat, vec![a, b, r, x]);
+        let d = g.push("d", conv(16, 5, 3, 3, relu), vec![cat1]);
+        let e = g.push("e", Op::Add, vec![d, a]);
+        let cat2 = g.push("cat2", Op::Concat, vec![e, cat1, e]);
+        let out = g.push("out", conv(26, 3, 1, 4, Activation::None), vec![cat2]);
+        g.output(out);
+        for (n, placed) in [(1, 3), (2, 0)] {
+            let xt = Tensor::random([n, 3, 13, 11], 9, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            // a, b, r in cat1 (x is a graph input; cat2's inputs are all copied).
+            assert_eq!(plan.homes.iter().flatten().count(), placed, "batch {n}");
+            assert_matches_reference(&mut plan, &[&xt]);
+        }
+    }
+
+    /// `Add`s run as a conv with a residual: a dense 3×3 conv (tiled or whole-plane GEMM,
+    /// depending on the thread count), a pointwise conv, a separable pair, a depthwise conv,
+    /// the conv as either operand, a sum placed in a concat, against an `Add` whose conv is
+    /// read twice (not fused), on odd sizes at batch 1 and 3.
+    #[test]
+    fn adds_fused_into_convs_match_reference() {
+        let (relu, none) = (Activation::Relu, Activation::None);
+        let mut g = Graph::new();
+        let x = g.input("x", 4);
+        let a = g.push("a", conv(4, 6, 3, 1, relu), vec![x]);
+        let b = g.push("b", conv(6, 6, 3, 2, none), vec![a]);
+        let s1 = g.push("s1", Op::Add, vec![b, a]);
+        let dw = g.push("dw", grouped_conv(6, 6, 3, 6, 3, relu), vec![s1]);
+        let pw = g.push("pw", conv(6, 6, 1, 4, relu), vec![dw]);
+        let s2 = g.push("s2", Op::Add, vec![s1, pw]);
+        let d = g.push("d", grouped_conv(6, 6, 3, 6, 5, none), vec![s2]);
+        let s3 = g.push("s3", Op::Add, vec![d, a]);
+        let p = g.push("p", conv(6, 6, 1, 6, none), vec![s3]);
+        let twice = g.push("twice", Op::Add, vec![p, s2]);
+        let q = g.push("q", conv(6, 6, 1, 7, relu), vec![p]);
+        let s4 = g.push("s4", Op::Add, vec![q, twice]);
+        let cat = g.push("cat", Op::Concat, vec![s4, s1]);
+        let out = g.push("out", conv(12, 3, 3, 8, none), vec![cat]);
+        g.output(out);
+        for n in [1, 3] {
+            let xt = Tensor::random([n, 4, 21, 17], 11, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            let fused: Vec<Option<usize>> = [s1, s2, s3, twice, s4]
+                .iter()
+                .map(|&i| plan.fused_conv[i])
+                .collect();
+            assert_eq!(fused, [Some(b), Some(pw), Some(d), None, Some(q)]);
+            assert_eq!(plan.fused_depthwise[pw], Some(dw));
+            assert_matches_reference(&mut plan, &[&xt]);
         }
     }
 }
