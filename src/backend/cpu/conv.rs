@@ -8,6 +8,8 @@
 //!   its own im2col buffer, so the patches of a tile are still in cache when the GEMM reads them.
 //!   A strided conv first splits its input into stride phases ([`super::phases`]), so every
 //!   im2col row is a contiguous copy.
+//! * Dense stride-1 convs with at most [`narrow_conv::MAX_OUTPUTS`] outputs and a kernel larger
+//!   than 1×1 are direct too ([`narrow_conv`]): their im2col would dwarf the product.
 //! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
 //!   dilated ones (no model has them) take the im2col path, which handles any dilation.
 //! * Transposed convolutions are a GEMM (`col = Wᵀ · x`: on AVX-512 the [`EpilogueGemm`]
@@ -20,6 +22,7 @@
 
 use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
+use super::narrow_conv;
 use super::phases::{self, shifted_range, tap_phase, Phases};
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
@@ -63,7 +66,7 @@ impl ConvScratch {
     fn reserve_strategy(&mut self, xs: Shape, conv: &Conv2d, strategy: Strategy) {
         let need = strategy.scratch_floats();
         let workers = match strategy {
-            Strategy::Gemm { tiled: true, .. } => self.bufs.len(),
+            Strategy::Gemm { tiled: true, .. } | Strategy::Narrow { .. } => self.bufs.len(),
             _ => 1,
         };
         for b in &mut self.bufs[..workers] {
@@ -125,6 +128,8 @@ fn grow(b: &mut Vec<f32>, need: usize) {
 enum Strategy {
     /// One input channel per group: direct loop.
     Depthwise,
+    /// Few outputs, dense, stride 1 ([`narrow_conv`]): bands of `rows` output rows.
+    Narrow { rows: usize, oc: usize, ow: usize },
     /// im2col + GEMM.
     Gemm {
         /// 1×1, stride 1, unpadded: the input planes are the im2col matrix.
@@ -154,6 +159,10 @@ impl Strategy {
             return Strategy::Depthwise;
         }
         let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
+        if narrow_conv::applies(conv) {
+            let rows = narrow_conv::band_rows(oc, ow, oh);
+            return Strategy::Narrow { rows, oc, ow };
+        }
         let ohw = oh * ow;
         let k = icg * kh * kw;
         let m = oc / conv.groups.max(1);
@@ -180,6 +189,7 @@ impl Strategy {
     fn scratch_floats(&self) -> usize {
         match *self {
             Strategy::Depthwise => 0,
+            Strategy::Narrow { rows, oc, ow } => rows * oc * ow,
             Strategy::Gemm {
                 tiled: true,
                 direct_product: true,
@@ -416,6 +426,11 @@ fn conv2d_with(
             }
             return;
         }
+        Strategy::Narrow { rows, .. } => {
+            scratch.reserve_strategy(xs, conv, strategy);
+            narrow_into(x, xs, conv, (oh, ow), rows, residual, out, scratch);
+            return;
+        }
         Strategy::Gemm {
             direct,
             tile,
@@ -573,15 +588,61 @@ fn conv2d_with(
     }
 }
 
+/// [`narrow_conv`] over bands of `band` output rows, shared out to the workers, each with its
+/// scratch band copied out to the output planes (plus `residual` where given).
+#[allow(clippy::too_many_arguments)]
+fn narrow_into(
+    x: &[f32],
+    xs: Shape,
+    conv: &Conv2d,
+    (oh, ow): (usize, usize),
+    band: usize,
+    residual: Option<&[f32]>,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+) {
+    let [n, ic, h, w] = xs;
+    let oc = conv.out_channels();
+    let ohw = oh * ow;
+    let bands = oh.div_ceil(band);
+    let total = n * bands;
+    let simd = Simd::detect();
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    let next = AtomicUsize::new(0);
+    scratch.bufs.par_iter_mut().for_each(|buf| loop {
+        let t = next.fetch_add(1, Ordering::Relaxed);
+        if t >= total {
+            break;
+        }
+        let (b, bi) = (t / bands, t % bands);
+        let rows = bi * band..((bi + 1) * band).min(oh);
+        let cols = rows.len() * ow;
+        let xb = &x[b * ic * h * w..(b + 1) * ic * h * w];
+        narrow_conv::band(simd, xb, xs, conv, ow, rows.clone(), buf);
+        for (o, src) in buf[..oc * cols].chunks_exact(cols).enumerate() {
+            let off = (b * oc + o) * ohw + rows.start * ow;
+            // SAFETY: band t alone writes rows `rows` of image b's output planes; the range
+            // lies inside `out`.
+            let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
+            dst.copy_from_slice(src);
+        }
+        if let Some(r) = residual {
+            let first = b * oc * ohw + rows.start * ow;
+            // SAFETY: the runs just written; `r` is shaped like `out`.
+            unsafe { add_residual(out_ptr, r, (first, ohw), oc, cols) };
+        }
+    });
+}
+
 /// Multiply-add flavour a SIMD-dispatched kernel is instantiated with: fused (one rounding,
 /// an FMA instruction where the kernel is compiled with FMA) or separate multiply and add.
-trait MulAdd {
+pub(crate) trait MulAdd {
     /// `a·b + c`.
     fn madd(a: f32, b: f32, c: f32) -> f32;
 }
 
 /// `a.mul_add(b, c)`: only used in kernels compiled with FMA (else it is a libm call).
-struct Fused;
+pub(crate) struct Fused;
 impl MulAdd for Fused {
     #[inline(always)]
     fn madd(a: f32, b: f32, c: f32) -> f32 {
@@ -590,7 +651,7 @@ impl MulAdd for Fused {
 }
 
 /// `a·b + c` with two roundings, for CPUs without FMA.
-struct Separate;
+pub(crate) struct Separate;
 impl MulAdd for Separate {
     #[inline(always)]
     fn madd(a: f32, b: f32, c: f32) -> f32 {
@@ -601,7 +662,7 @@ impl MulAdd for Separate {
 /// The instruction sets the CPU kernels are compiled for, best first; picked at run time
 /// (the crate is built for baseline x86-64, so without this the loops get SSE2 only).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Simd {
+pub(crate) enum Simd {
     /// AVX-512F (16 lanes, FMA).
     Avx512,
     /// AVX2 + FMA (8 lanes).
@@ -1455,7 +1516,7 @@ mod tests {
                     tiled,
                     direct_product: false,
                 },
-                Strategy::Depthwise => unreachable!("a grouped conv"),
+                Strategy::Depthwise | Strategy::Narrow { .. } => unreachable!("a grouped conv"),
             };
             let runs = [
                 (tiled, Strategy::of(xs, &conv, 1)),
@@ -1477,6 +1538,75 @@ mod tests {
                 let what = format!("conv2d tiled vs {name}");
                 compare(&what, &os, &outs[0], other, 1e-5, 1e-4).unwrap();
             }
+        }
+    }
+
+    /// The direct path of few-output convs equals an f64 sum over every tap (zero padding),
+    /// with bias, activation and a residual, on odd sizes, kernels 3 and 5, paddings 0–2,
+    /// one to four outputs, a band or many, into NaN-filled outputs.
+    #[test]
+    fn narrow_convs_equal_the_tap_sum() {
+        // (input, oc, k, padding)
+        let cases: [(Shape, usize, usize, usize); 5] = [
+            ([2, 7, 23, 19], 2, 3, 1),
+            ([1, 5, 9, 31], 1, 5, 2),
+            ([1, 3, 17, 13], 4, 3, 0),
+            ([3, 2, 5, 4], 3, 5, 1),
+            ([1, 33, 130, 97], 2, 3, 1),
+        ];
+        for (i, (xs, oc, k, p)) in cases.into_iter().enumerate() {
+            let x = Tensor::random(xs, 60 + i as u64, -1.0, 1.0);
+            let conv = Conv2d {
+                weight: Tensor::random([oc, xs[1], k, k], 70 + i as u64, -1.0, 1.0),
+                bias: Some((0..oc).map(|o| o as f32 * 0.1 - 0.1).collect()),
+                stride: 1,
+                padding: p,
+                groups: 1,
+                activation: Activation::LeakyRelu(0.1),
+                dilation: 1,
+            };
+            assert!(matches!(
+                Strategy::of(xs, &conv, 2),
+                Strategy::Narrow { .. }
+            ));
+            let [n, ic, h, w] = xs;
+            let (oh, ow) = conv.output_hw(h, w).unwrap();
+            let os = [n, oc, oh, ow];
+            let r = Tensor::random(os, 80 + i as u64, -1.0, 1.0);
+            let wt = conv.weight.data();
+            let mut want = vec![0.0f32; os.iter().product()];
+            for (j, v) in want.iter_mut().enumerate() {
+                let (b, o, oy, ox) = (j / (oc * oh * ow), j / (oh * ow) % oc, j / ow % oh, j % ow);
+                let mut acc = conv.bias.as_ref().unwrap()[o] as f64;
+                for ci in 0..ic {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let (iy, ix) = (
+                                (oy + ky) as isize - p as isize,
+                                (ox + kx) as isize - p as isize,
+                            );
+                            if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
+                                continue;
+                            }
+                            let xv = x.data()[((b * ic + ci) * h + iy as usize) * w + ix as usize];
+                            acc += wt[((o * ic + ci) * k + ky) * k + kx] as f64 * xv as f64;
+                        }
+                    }
+                }
+                *v = conv.activation.apply(acc as f32) + r.data()[j];
+            }
+            let mut scratch = ConvScratch::new();
+            let mut got = vec![f32::NAN; want.len()];
+            conv2d_add_into(x.data(), xs, &conv, Some(r.data()), &mut got, &mut scratch);
+            compare(
+                &format!("narrow conv case {i}"),
+                &os,
+                &got,
+                &want,
+                1e-5,
+                1e-4,
+            )
+            .unwrap();
         }
     }
 }

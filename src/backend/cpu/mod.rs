@@ -12,6 +12,7 @@ pub(crate) mod dot_gemm;
 pub(crate) mod epilogue_gemm;
 pub mod gating;
 pub(crate) mod gemm;
+pub(crate) mod narrow_conv;
 pub mod ops;
 pub mod optimal_transport;
 pub(crate) mod phases;

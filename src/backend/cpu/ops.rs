@@ -477,3 +477,67 @@ pub(crate) fn softmax_channels_into(x: &[f32], xs: Shape, out: &mut [f32]) {
             }
         });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The separable bilinear and row-copying nearest resizes give, bit for bit, each output
+    /// pixel interpolated from its own taps; the pair-wise max-pool the four-way maximum; on
+    /// odd sizes, up and down, into NaN-filled outputs.
+    #[test]
+    fn resize_and_pool_equal_the_per_pixel_formulas() {
+        let modes = [
+            ResizeMode::Nearest,
+            ResizeMode::Bilinear,
+            ResizeMode::BilinearAlignCorners,
+        ];
+        for (xs, (oh, ow)) in [
+            ([2, 3, 7, 9], (15, 19)),
+            ([1, 2, 13, 11], (5, 4)),
+            ([1, 1, 1, 5], (3, 1)),
+            ([1, 4, 16, 20], (32, 40)),
+        ] {
+            let x = Tensor::random(xs, 3, -1.0, 1.0);
+            let [n, c, h, w] = xs;
+            let p = |i: usize, y: usize, xc: usize| x.data()[(i * h + y) * w + xc];
+            for mode in modes {
+                let os = [n, c, oh, ow];
+                let mut got = vec![f32::NAN; os.iter().product()];
+                resize_into(x.data(), xs, mode, &mut got, os);
+                for (k, &g) in got.iter().enumerate() {
+                    let (i, oy, ox) = (k / (oh * ow), k / ow % oh, k % ow);
+                    let want = if mode == ResizeMode::Nearest {
+                        p(i, nearest_source(oy, h, oh), nearest_source(ox, w, ow))
+                    } else {
+                        let (y0, y1, ly) = bilinear_taps(mode, oy, h, oh);
+                        let (x0, x1, lx) = bilinear_taps(mode, ox, w, ow);
+                        let top = (1.0 - lx) * p(i, y0, x0) + lx * p(i, y0, x1);
+                        let bot = (1.0 - lx) * p(i, y1, x0) + lx * p(i, y1, x1);
+                        (1.0 - ly) * top + ly * bot
+                    };
+                    assert_eq!(
+                        g.to_bits(),
+                        want.to_bits(),
+                        "{mode:?} {xs:?} → {oh}×{ow} at {k}"
+                    );
+                }
+            }
+            let (ph, pw) = (h / 2, w / 2);
+            if ph == 0 {
+                continue;
+            }
+            let mut got = vec![f32::NAN; n * c * ph * pw];
+            max_pool2x2_into(x.data(), xs, &mut got);
+            for (k, &g) in got.iter().enumerate() {
+                let (i, oy, ox) = (k / (ph * pw), k / pw % ph, k % pw);
+                let (y, xc) = (2 * oy, 2 * ox);
+                let want =
+                    p(i, y, xc)
+                        .max(p(i, y, xc + 1))
+                        .max(p(i, y + 1, xc).max(p(i, y + 1, xc + 1)));
+                assert_eq!(g.to_bits(), want.to_bits(), "max-pool {xs:?} at {k}");
+            }
+        }
+    }
+}
