@@ -230,7 +230,7 @@ fn take_slot(free: &mut Vec<usize>, sizes: &mut Vec<usize>, need: usize) -> usiz
 
 /// For each node, the concat whose slot it is computed into and the offset of its block there
 /// (in `f32`s): an input of a batch-1 concat that is an intermediate value (not a graph input
-/// or output, not itself a concat, not an absorbed depthwise conv), listed once among that
+/// or output, not itself a concat, not a conv run inside its reader), listed once among that
 /// concat's inputs and placed in no earlier concat. The concat must be an intermediate too.
 fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Option<(usize, usize)>> {
     let mut homes: Vec<Option<(usize, usize)>> = vec![None; graph.nodes.len()];
