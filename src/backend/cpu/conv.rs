@@ -16,9 +16,8 @@
 //!   reading `W` transposed, else the `gemm` crate) followed by a gathering col2im (per stride
 //!   phase of the output, so the adds are contiguous, then interleaved).
 //!
-//! Bias and the fused activation are applied as an epilogue while the tile is hot, and so is
-//! a residual (the other operand of an `Add` the plan fused into the conv: `act(conv) + r`).
-//! Shapes are validated by the callers (`ops.rs`); these kernels assume consistent arguments.
+//! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
+//! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
 use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
@@ -349,49 +348,8 @@ pub fn conv2d_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    conv2d_add_into(x, xs, conv, None, out, scratch);
-}
-
-/// [`conv2d_into`] followed by `out += residual` (`residual` shaped like `out`), added per
-/// tile while it is in cache.
-pub fn conv2d_add_into(
-    x: &[f32],
-    xs: Shape,
-    conv: &Conv2d,
-    residual: Option<&[f32]>,
-    out: &mut [f32],
-    scratch: &mut ConvScratch,
-) {
     let strategy = Strategy::of(xs, conv, scratch.bufs.len());
-    conv2d_with(x, xs, conv, residual, out, scratch, strategy);
-}
-
-/// Adds `residual` to the `rows` runs of `cols` floats at `first`, `first + stride`, … of the
-/// buffer at `out` (the same offsets of `residual`).
-///
-/// # Safety
-/// Every run lies inside both buffers, and no other thread touches the runs of `out`.
-unsafe fn add_residual(
-    out: SharedMut,
-    residual: &[f32],
-    (first, stride): (usize, usize),
-    rows: usize,
-    cols: usize,
-) {
-    for r in 0..rows {
-        let off = first + r * stride;
-        let dst = std::slice::from_raw_parts_mut(out.get().add(off), cols);
-        for (d, &v) in dst.iter_mut().zip(&residual[off..off + cols]) {
-            *d += v;
-        }
-    }
-}
-
-/// `out += residual`, in parallel.
-fn add_residual_all(out: &mut [f32], residual: &[f32]) {
-    out.par_chunks_mut(16 * 1024)
-        .zip(residual.par_chunks(16 * 1024))
-        .for_each(|(o, r)| o.iter_mut().zip(r).for_each(|(d, &v)| *d += v));
+    conv2d_with(x, xs, conv, out, scratch, strategy);
 }
 
 /// [`conv2d_into`] executed with `strategy`.
@@ -399,7 +357,6 @@ fn conv2d_with(
     x: &[f32],
     xs: Shape,
     conv: &Conv2d,
-    residual: Option<&[f32]>,
     out: &mut [f32],
     scratch: &mut ConvScratch,
     strategy: Strategy,
@@ -421,14 +378,11 @@ fn conv2d_with(
     let (direct, tile, k, tiled, direct_product) = match strategy {
         Strategy::Depthwise => {
             depthwise_into(x, xs, conv, (oh, ow), out);
-            if let Some(r) = residual {
-                add_residual_all(out, r);
-            }
             return;
         }
         Strategy::Narrow { rows, .. } => {
             scratch.reserve_strategy(xs, conv, strategy);
-            narrow_into(x, xs, conv, (oh, ow), rows, residual, out, scratch);
+            narrow_into(x, xs, conv, (oh, ow), rows, out, scratch);
             return;
         }
         Strategy::Gemm {
@@ -518,10 +472,6 @@ fn conv2d_with(
                 // alone writes columns col0..col0+cols of the ocg output planes of image b,
                 // group gi (at stride ohw from `first`), inside `out`; col is [k × cols].
                 unsafe { product.run(col, cols, cols, out_ptr.get().add(first), ohw) };
-                if let Some(r) = residual {
-                    // SAFETY: the same runs the product just wrote; `r` is shaped like `out`.
-                    unsafe { add_residual(out_ptr, r, (first, ohw), ocg, cols) };
-                }
                 continue;
             }
             let stage = &mut stage[..ocg * cols];
@@ -546,11 +496,6 @@ fn conv2d_with(
                 // image b, group gi; the range lies inside `out`.
                 let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
                 epilogue_copy(dst, src, bias(oc_idx), act);
-            }
-            if let Some(r) = residual {
-                let first = (b * oc + gi * ocg) * ohw + col0;
-                // SAFETY: the runs the epilogue just wrote; `r` is shaped like `out`.
-                unsafe { add_residual(out_ptr, r, (first, ohw), ocg, cols) };
             }
         });
     } else {
@@ -582,14 +527,11 @@ fn conv2d_with(
                 epilogue(row, bias(gi * ocg + o), act);
             }
         }
-        if let Some(r) = residual {
-            add_residual_all(out, r);
-        }
     }
 }
 
 /// [`narrow_conv`] over bands of `band` output rows, shared out to the workers, each with its
-/// scratch band copied out to the output planes (plus `residual` where given).
+/// scratch band copied out to the output planes.
 #[allow(clippy::too_many_arguments)]
 fn narrow_into(
     x: &[f32],
@@ -597,7 +539,6 @@ fn narrow_into(
     conv: &Conv2d,
     (oh, ow): (usize, usize),
     band: usize,
-    residual: Option<&[f32]>,
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
@@ -625,11 +566,6 @@ fn narrow_into(
             // lies inside `out`.
             let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
             dst.copy_from_slice(src);
-        }
-        if let Some(r) = residual {
-            let first = b * oc * ohw + rows.start * ow;
-            // SAFETY: the runs just written; `r` is shaped like `out`.
-            unsafe { add_residual(out_ptr, r, (first, ohw), oc, cols) };
         }
     });
 }
@@ -787,18 +723,16 @@ impl SeparableBands {
 /// depthwise output: per band of output rows, a worker computes the band's depthwise rows of
 /// every channel into its scratch (bias and activation of `dw` applied), multiplies them by the
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
-/// the band with `pw`'s bias and activation, then adds the band of `residual` (shaped like
-/// `out`) if one is given.
+/// the band with `pw`'s bias and activation.
 pub fn separable_into(
     x: &[f32],
     xs: Shape,
-    (dw, pw): (&Conv2d, &Conv2d),
-    residual: Option<&[f32]>,
+    dw: &Conv2d,
+    pw: &Conv2d,
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    let direct = epilogue_gemm::available();
-    separable_with(x, xs, (dw, pw), residual, out, scratch, direct);
+    separable_with(x, xs, dw, pw, out, scratch, epilogue_gemm::available());
 }
 
 /// [`separable_into`]; `direct`: the band's product is an [`EpilogueGemm`] writing the output
@@ -807,8 +741,8 @@ pub fn separable_into(
 fn separable_with(
     x: &[f32],
     xs: Shape,
-    (dw, pw): (&Conv2d, &Conv2d),
-    residual: Option<&[f32]>,
+    dw: &Conv2d,
+    pw: &Conv2d,
     out: &mut [f32],
     scratch: &mut ConvScratch,
     direct: bool,
@@ -863,10 +797,6 @@ fn separable_with(
             // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
             // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
             unsafe { product.run(mid, cols, cols, out_ptr.get().add(first), ohw) };
-            if let Some(r) = residual {
-                // SAFETY: the runs the product just wrote; `r` is shaped like `out`.
-                unsafe { add_residual(out_ptr, r, (first, ohw), oc, cols) };
-            }
             continue;
         }
         let stage = &mut stage[..oc * cols];
@@ -895,11 +825,6 @@ fn separable_with(
                 pw.bias.as_ref().map_or(0.0, |bv| bv[o]),
                 pw.activation,
             );
-        }
-        if let Some(r) = residual {
-            let first = b * oc * ohw + rows.start * ow;
-            // SAFETY: the runs the epilogue just wrote; `r` is shaped like `out`.
-            unsafe { add_residual(out_ptr, r, (first, ohw), oc, cols) };
         }
     });
 }
@@ -1378,15 +1303,7 @@ mod tests {
             conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
             for direct in [false, epilogue_gemm::available()] {
                 let mut fused = vec![f32::NAN; os.iter().product()];
-                separable_with(
-                    x.data(),
-                    xs,
-                    (&dw, &pw),
-                    None,
-                    &mut fused,
-                    &mut scratch,
-                    direct,
-                );
+                separable_with(x.data(), xs, &dw, &pw, &mut fused, &mut scratch, direct);
                 compare(
                     &format!("separable fused (direct product: {direct}) vs two convs"),
                     &os,
@@ -1531,7 +1448,7 @@ mod tests {
             ];
             for (mut scratch, strategy) in runs {
                 let mut out = vec![f32::NAN; os.iter().product()];
-                conv2d_with(x.data(), xs, &conv, None, &mut out, &mut scratch, strategy);
+                conv2d_with(x.data(), xs, &conv, &mut out, &mut scratch, strategy);
                 outs.push(out);
             }
             for (name, other) in [("staged", &outs[1]), ("whole", &outs[2])] {
@@ -1542,7 +1459,7 @@ mod tests {
     }
 
     /// The direct path of few-output convs equals an f64 sum over every tap (zero padding),
-    /// with bias, activation and a residual, on odd sizes, kernels 3 and 5, paddings 0–2,
+    /// with bias and activation, on odd sizes, kernels 3 and 5, paddings 0–2,
     /// one to four outputs, a band or many, into NaN-filled outputs.
     #[test]
     fn narrow_convs_equal_the_tap_sum() {
@@ -1572,7 +1489,6 @@ mod tests {
             let [n, ic, h, w] = xs;
             let (oh, ow) = conv.output_hw(h, w).unwrap();
             let os = [n, oc, oh, ow];
-            let r = Tensor::random(os, 80 + i as u64, -1.0, 1.0);
             let wt = conv.weight.data();
             let mut want = vec![0.0f32; os.iter().product()];
             for (j, v) in want.iter_mut().enumerate() {
@@ -1593,11 +1509,11 @@ mod tests {
                         }
                     }
                 }
-                *v = conv.activation.apply(acc as f32) + r.data()[j];
+                *v = conv.activation.apply(acc as f32);
             }
             let mut scratch = ConvScratch::new();
             let mut got = vec![f32::NAN; want.len()];
-            conv2d_add_into(x.data(), xs, &conv, Some(r.data()), &mut got, &mut scratch);
+            conv2d_into(x.data(), xs, &conv, &mut got, &mut scratch);
             compare(
                 &format!("narrow conv case {i}"),
                 &os,

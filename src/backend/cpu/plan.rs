@@ -13,10 +13,6 @@
 //! straight into their block of the concat's slot ([`concat_homes`]): the concat itself only
 //! copies the inputs that could not be placed there (graph inputs and outputs, a value already
 //! placed in another concat, one listed twice).
-//!
-//! An `Add` whose operand is a conv read by nothing else runs that conv with the other operand
-//! as a residual ([`residual_convs`], `conv::conv2d_add_into`): the sum is formed per tile,
-//! and the conv's own output is never stored.
 
 use super::channel_max;
 use super::conv::{self, ConvScratch};
@@ -48,10 +44,7 @@ pub struct CpuPlan {
     /// For a pointwise conv fused with the depthwise conv feeding it (`conv::separable_into`):
     /// that depthwise node, which is then never run on its own.
     fused_depthwise: Vec<Option<usize>>,
-    /// For an `Add` fused with a conv operand ([`residual_convs`]): that conv, which is then
-    /// never run on its own.
-    fused_conv: Vec<Option<usize>>,
-    /// Nodes run inside their reader (a fused depthwise or residual conv).
+    /// Depthwise nodes run inside the pointwise conv that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -79,22 +72,11 @@ impl CpuPlan {
         let shapes = graph.infer_shapes(input_shapes)?;
         let n = graph.nodes.len();
         let fused_depthwise = separable_pairs(&graph);
-        let fused_conv = residual_convs(&graph);
-        let absorbed: Vec<bool> = (0..n)
-            .map(|i| fused_depthwise.contains(&Some(i)) || fused_conv.contains(&Some(i)))
-            .collect();
-        // What a conv reads: its input, and a fused depthwise node's input.
-        let conv_reads = |id: usize| -> Vec<usize> {
+        let absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
+        // What node `id` reads: its inputs, and a fused depthwise node's input.
+        let reads = |id: usize| -> Vec<usize> {
             let mut r = graph.nodes[id].inputs.clone();
             r.extend(fused_depthwise[id].map(|d| graph.nodes[d].inputs[0]));
-            r
-        };
-        // What node `id` reads: its inputs and those of the nodes it runs (fused convs).
-        let reads = |id: usize| -> Vec<usize> {
-            let mut r = conv_reads(id);
-            if let Some(c) = fused_conv[id] {
-                r.extend(conv_reads(c));
-            }
             r
         };
         let liveness = Liveness::with_reads(&graph, false, reads);
@@ -123,7 +105,7 @@ impl CpuPlan {
                 let slot = match concat_slot[owner] {
                     Some(s) => s,
                     None => {
-                        // An absorbed node is never written: its slot needs no room.
+                        // An absorbed depthwise node is never written: its slot needs no room.
                         let need: usize = if absorbed[id] {
                             0
                         } else {
@@ -180,7 +162,6 @@ impl CpuPlan {
             buffers,
             scratch,
             fused_depthwise,
-            fused_conv,
             absorbed,
             homes,
         })
@@ -230,7 +211,7 @@ fn take_slot(free: &mut Vec<usize>, sizes: &mut Vec<usize>, need: usize) -> usiz
 
 /// For each node, the concat whose slot it is computed into and the offset of its block there
 /// (in `f32`s): an input of a batch-1 concat that is an intermediate value (not a graph input
-/// or output, not itself a concat, not a conv run inside its reader), listed once among that
+/// or output, not itself a concat, not an absorbed depthwise conv), listed once among that
 /// concat's inputs and placed in no earlier concat. The concat must be an intermediate too.
 fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Option<(usize, usize)>> {
     let mut homes: Vec<Option<(usize, usize)>> = vec![None; graph.nodes.len()];
@@ -252,25 +233,6 @@ fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Optio
         }
     }
     homes
-}
-
-/// For each `Add`, the conv operand it runs with the other operand as residual: a `Conv2d`
-/// read by nothing else and not a graph output (the first such operand; none when both
-/// operands are the same node).
-fn residual_convs(graph: &Graph) -> Vec<Option<usize>> {
-    let readers = graph.reader_counts();
-    graph
-        .nodes
-        .iter()
-        .map(|node| match (&node.op, node.inputs.as_slice()) {
-            (Op::Add, &[a, b]) if a != b => [a, b].into_iter().find(|&c| {
-                matches!(graph.nodes[c].op, Op::Conv2d(_))
-                    && readers[c] == 1
-                    && !graph.outputs.contains(&c)
-            }),
-            _ => None,
-        })
-        .collect()
 }
 
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
@@ -402,35 +364,6 @@ impl CpuPlan {
         }
     }
 
-    /// Runs conv node `id` (with the depthwise conv it absorbs, if any) into `out`, adding
-    /// `residual` to the result.
-    fn conv_into<'a>(
-        &self,
-        id: usize,
-        value: &impl Fn(usize) -> &'a [f32],
-        residual: Option<&[f32]>,
-        out: &mut [f32],
-        scratch: &mut ConvScratch,
-    ) {
-        let node = &self.graph.nodes[id];
-        let Op::Conv2d(c) = &node.op else {
-            unreachable!("conv_into: node {id} is a conv (plan compiler)");
-        };
-        match self.fused_depthwise[id].map(|d| &self.graph.nodes[d]) {
-            Some(d) => {
-                if let Op::Conv2d(dw) = &d.op {
-                    let x = d.inputs[0];
-                    let xs = self.shapes[x];
-                    conv::separable_into(value(x), xs, (dw, c), residual, out, scratch);
-                }
-            }
-            None => {
-                let x = node.inputs[0];
-                conv::conv2d_add_into(value(x), self.shapes[x], c, residual, out, scratch);
-            }
-        }
-    }
-
     /// Runs node `id` into `out` (its range of a slot, or a fresh output buffer).
     fn exec(
         &self,
@@ -447,11 +380,16 @@ impl CpuPlan {
         let xs = src.map(|i| self.shapes[i]);
         match &node.op {
             Op::Input { .. } => {}
-            Op::Conv2d(_) => self.conv_into(id, &value, None, out, scratch),
-            Op::Add if self.fused_conv[id].is_some() => {
-                let c = self.fused_conv[id].unwrap_or_default();
-                let other = node.inputs.iter().copied().find(|&i| i != c).unwrap_or(c);
-                self.conv_into(c, &value, Some(value(other)), out, scratch);
+            Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
+                let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
+                if let Op::Conv2d(dw) = &d.op {
+                    let x = d.inputs[0];
+                    conv::separable_into(value(x), self.shapes[x], dw, pw, out, scratch);
+                }
+            }
+            Op::Conv2d(c) => {
+                let x = value(src.unwrap());
+                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
             }
             Op::ConvTranspose2d(c) => {
                 let x = value(src.unwrap());
@@ -635,9 +573,10 @@ mod tests {
     }
 
     /// Concat inputs computed straight into their blocks: a conv reading another block of the
-    /// same concat, a pooled-and-resized branch, a graph input (copied), a block read again
-    /// after the concat, a value listed twice and a concat of a concat (both copied), on odd
-    /// sizes; at batch 2 nothing is placed and the result is the same.
+    /// same concat, a separable (depthwise → pointwise) conv, a pooled-and-resized branch, a
+    /// graph input (copied), a block read again after the concat, a value listed twice and a
+    /// concat of a concat (both copied), on odd sizes; at batch 2 nothing is placed and the
+    /// result is the same.
     #[test]
     fn concat_blocks_computed_in_place_match_reference() {
         let relu = Activation::Relu;
@@ -651,54 +590,20 @@ mod tests {
             size: SizeRef::Like(a),
         };
         let r = g.push("r", resize, vec![p]);
-        let cat1 = g.push("cat1", Op::Concat, vec![a, b, r, x]);
-        let d = g.push("d", conv(16, 5, 3, 3, relu), vec![cat1]);
+        let dw = g.push("dw", grouped_conv(5, 5, 3, 5, 5, relu), vec![a]);
+        let pw = g.push("pw", conv(5, 3, 1, 6, relu), vec![dw]);
+        let cat1 = g.push("cat1", Op::Concat, vec![a, pw, b, r, x]);
+        let d = g.push("d", conv(19, 5, 3, 3, relu), vec![cat1]);
         let e = g.push("e", Op::Add, vec![d, a]);
         let cat2 = g.push("cat2", Op::Concat, vec![e, cat1, e]);
-        let out = g.push("out", conv(26, 3, 1, 4, Activation::None), vec![cat2]);
+        let out = g.push("out", conv(29, 3, 1, 4, Activation::None), vec![cat2]);
         g.output(out);
-        for (n, placed) in [(1, 3), (2, 0)] {
+        for (n, placed) in [(1, 4), (2, 0)] {
             let xt = Tensor::random([n, 3, 13, 11], 9, -1.0, 1.0);
             let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
-            // a, b, r in cat1 (x is a graph input; cat2's inputs are all copied).
-            assert_eq!(plan.homes.iter().flatten().count(), placed, "batch {n}");
-            assert_matches_reference(&mut plan, &[&xt]);
-        }
-    }
-
-    /// `Add`s run as a conv with a residual: a dense 3×3 conv (tiled or whole-plane GEMM,
-    /// depending on the thread count), a pointwise conv, a separable pair, a depthwise conv,
-    /// the conv as either operand, a sum placed in a concat, against an `Add` whose conv is
-    /// read twice (not fused), on odd sizes at batch 1 and 3.
-    #[test]
-    fn adds_fused_into_convs_match_reference() {
-        let (relu, none) = (Activation::Relu, Activation::None);
-        let mut g = Graph::new();
-        let x = g.input("x", 4);
-        let a = g.push("a", conv(4, 6, 3, 1, relu), vec![x]);
-        let b = g.push("b", conv(6, 6, 3, 2, none), vec![a]);
-        let s1 = g.push("s1", Op::Add, vec![b, a]);
-        let dw = g.push("dw", grouped_conv(6, 6, 3, 6, 3, relu), vec![s1]);
-        let pw = g.push("pw", conv(6, 6, 1, 4, relu), vec![dw]);
-        let s2 = g.push("s2", Op::Add, vec![s1, pw]);
-        let d = g.push("d", grouped_conv(6, 6, 3, 6, 5, none), vec![s2]);
-        let s3 = g.push("s3", Op::Add, vec![d, a]);
-        let p = g.push("p", conv(6, 6, 1, 6, none), vec![s3]);
-        let twice = g.push("twice", Op::Add, vec![p, s2]);
-        let q = g.push("q", conv(6, 6, 1, 7, relu), vec![p]);
-        let s4 = g.push("s4", Op::Add, vec![q, twice]);
-        let cat = g.push("cat", Op::Concat, vec![s4, s1]);
-        let out = g.push("out", conv(12, 3, 3, 8, none), vec![cat]);
-        g.output(out);
-        for n in [1, 3] {
-            let xt = Tensor::random([n, 4, 21, 17], 11, -1.0, 1.0);
-            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
-            let fused: Vec<Option<usize>> = [s1, s2, s3, twice, s4]
-                .iter()
-                .map(|&i| plan.fused_conv[i])
-                .collect();
-            assert_eq!(fused, [Some(b), Some(pw), Some(d), None, Some(q)]);
+            // a, pw, b, r in cat1 (x is a graph input; cat2's inputs are all copied).
             assert_eq!(plan.fused_depthwise[pw], Some(dw));
+            assert_eq!(plan.homes.iter().flatten().count(), placed, "batch {n}");
             assert_matches_reference(&mut plan, &[&xt]);
         }
     }
