@@ -332,7 +332,10 @@ impl Plan for CpuPlan {
                         .map(|(t, _): (&Tensor, _)| t.data().to_vec())
                         .expect("an earlier output holds this node"),
                 },
-                _ => self.value(o, inputs, &Slots(Vec::new()), &[]).to_vec(),
+                // A graph input passed through; outputs never live in a slot (compile gives
+                // every non-input output its own `Storage::Output`).
+                Storage::Input(k) => inputs[k].data().to_vec(),
+                Storage::Slot { .. } => unreachable!("graph output {o} placed in a slot"),
             };
             result.push(Tensor::new(self.shapes[o], data)?);
         }
