@@ -13,7 +13,7 @@
 use super::{try_median_ms, Row};
 use crate::error::Result;
 use crate::nn::graph::Graph;
-use crate::nn::models::{ModelConfig, ModelKind};
+use crate::nn::models::{ModelConfig, ModelKind, OutputResolution};
 use crate::tensor::Tensor;
 use crate::train::data::{Dataset, Sample};
 use crate::train::fit::{evaluate, fit, FitConfig, FitIo};
@@ -106,9 +106,12 @@ fn jobs() -> Result<Vec<Job>> {
     };
     let toolnet_graph = ModelKind::ToolNetC.build(&small)?;
     let fcae_graph = fcae::build(&toolnet_graph, 0)?;
-    let wnet_graph = ModelKind::WNetS.build(&ModelConfig::seeded(0))?;
-    // WNet-S on the default weights' trips: 8 trips × 10 frames, ~75 % for training.
-    let wnet_train = 60usize;
+    // The shipped WNet-S keeps its last decoder block (`train wnet --full-resolution`).
+    let wnet_graph =
+        ModelKind::WNetS.build_with_output(&ModelConfig::seeded(0), OutputResolution::Full)?;
+    // The default weights' recipe (docs/training.md): 84 trips × 4 pairs, 63 trips for
+    // training and 21 for validation.
+    let (wnet_train, wnet_val) = (252usize, 84usize);
     Ok(vec![
         Job {
             name: "segmentor step 320×240 b1 (𝔽 frozen)".into(),
@@ -127,9 +130,9 @@ fn jobs() -> Result<Vec<Job>> {
             config: toolnet::fcae_config(1, 8, 2e-3, 0),
             sample: frame_320,
             target_is_mask: false,
-            run_steps: 96usize.div_ceil(8) * 3,
+            run_steps: 3200usize.div_ceil(8) * 8,
             run_val_samples: 0,
-            run: "96 frames × 3 epochs",
+            run: "3200 frames × 8 epochs (as b8 steps; the recipe's are b16)",
             budget_min: 30.0,
         },
         Job {
@@ -138,9 +141,9 @@ fn jobs() -> Result<Vec<Job>> {
             config: wnet::config(ModelKind::UNetS, 1, 4, 2e-3, vec![], 0),
             sample: thermal_160,
             target_is_mask: true,
-            run_steps: wnet_train.div_ceil(4) * 30,
-            run_val_samples: 20 * 30,
-            run: "60 frames × 30 epochs, 20 val",
+            run_steps: wnet_train.div_ceil(4) * 20,
+            run_val_samples: wnet_val * 20,
+            run: "252 frames × 20 epochs, 84 val",
             budget_min: 60.0,
         },
         Job {
@@ -149,9 +152,9 @@ fn jobs() -> Result<Vec<Job>> {
             config: wnet::config(ModelKind::WNetS, 1, 4, 2e-3, vec![], 0),
             sample: pair_160,
             target_is_mask: true,
-            run_steps: wnet_train.div_ceil(4) * 30,
-            run_val_samples: 20 * 30,
-            run: "60 pairs × 30 epochs, 20 val",
+            run_steps: wnet_train.div_ceil(4) * 10,
+            run_val_samples: wnet_val * 10,
+            run: "252 pairs × 10 epochs after a 10-epoch UNet-S, 84 val",
             budget_min: 60.0,
         },
     ])
