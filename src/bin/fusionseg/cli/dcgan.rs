@@ -15,7 +15,8 @@ use std::path::PathBuf;
 pub struct Args {
     #[command(flatten)]
     common: Common,
-    /// Unlabelled frames.
+    /// Unlabelled frames, spread evenly over video 1 (with `--data-seed`: its 1800 frames;
+    /// more than that draws frames again, each time with its own augmentation).
     #[arg(long, default_value_t = 200)]
     frames: usize,
     /// Frame size WIDTHxHEIGHT (the segmentor must use the same).
