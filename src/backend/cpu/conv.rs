@@ -438,12 +438,7 @@ fn conv2d_with(
 
     if tiled {
         let out_ptr = SharedMut(out.as_mut_ptr());
-        let next = AtomicUsize::new(0);
-        scratch.bufs.par_iter_mut().for_each(|buf| loop {
-            let t = next.fetch_add(1, Ordering::Relaxed);
-            if t >= total {
-                break;
-            }
+        for_each_task(&mut scratch.bufs, total, |buf, t| {
             let (ng, ti) = (t / tiles_per_plane, t % tiles_per_plane);
             let (b, gi) = (ng / g, ng % g);
             let col0 = ti * tile;
@@ -472,7 +467,7 @@ fn conv2d_with(
                 // alone writes columns col0..col0+cols of the ocg output planes of image b,
                 // group gi (at stride ohw from `first`), inside `out`; col is [k × cols].
                 unsafe { product.run(col, cols, cols, out_ptr.get().add(first), ohw) };
-                continue;
+                return;
             }
             let stage = &mut stage[..ocg * cols];
             // SAFETY: lhs is the group's [ocg × k] weight block, rhs the [k × cols] tile,
@@ -530,6 +525,21 @@ fn conv2d_with(
     }
 }
 
+/// Runs `task(buf, t)` for every task index `t` in `0..total` on the rayon workers, each
+/// holding one of `bufs` as its scratch and pulling the next index from a shared counter (the
+/// tiles are claimed dynamically, so uneven tiles balance). Which buffer a task gets depends on
+/// scheduling: a task must not read what an earlier task left in it.
+fn for_each_task(bufs: &mut [Vec<f32>], total: usize, task: impl Fn(&mut Vec<f32>, usize) + Sync) {
+    let next = AtomicUsize::new(0);
+    bufs.par_iter_mut().for_each(|buf| loop {
+        let t = next.fetch_add(1, Ordering::Relaxed);
+        if t >= total {
+            break;
+        }
+        task(buf, t);
+    });
+}
+
 /// [`narrow_conv`] over bands of `band` output rows, shared out to the workers, each with its
 /// scratch band copied out to the output planes.
 #[allow(clippy::too_many_arguments)]
@@ -549,12 +559,7 @@ fn narrow_into(
     let total = n * bands;
     let simd = Simd::detect();
     let out_ptr = SharedMut(out.as_mut_ptr());
-    let next = AtomicUsize::new(0);
-    scratch.bufs.par_iter_mut().for_each(|buf| loop {
-        let t = next.fetch_add(1, Ordering::Relaxed);
-        if t >= total {
-            break;
-        }
+    for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
         let cols = rows.len() * ow;
@@ -766,12 +771,7 @@ fn separable_with(
     }
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let out_ptr = SharedMut(out.as_mut_ptr());
-    let next = AtomicUsize::new(0);
-    scratch.bufs.par_iter_mut().for_each(|buf| loop {
-        let t = next.fetch_add(1, Ordering::Relaxed);
-        if t >= total {
-            break;
-        }
+    for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
         let cols = rows.len() * ow;
@@ -797,7 +797,7 @@ fn separable_with(
             // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
             // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
             unsafe { product.run(mid, cols, cols, out_ptr.get().add(first), ohw) };
-            continue;
+            return;
         }
         let stage = &mut stage[..oc * cols];
         // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
@@ -1049,12 +1049,7 @@ pub fn conv_transpose2d_into(
     };
     if images_in_parallel(n, scratch.bufs.len()) {
         let out_ptr = SharedMut(out.as_mut_ptr());
-        let next = AtomicUsize::new(0);
-        scratch.bufs.par_iter_mut().for_each(|buf| loop {
-            let b = next.fetch_add(1, Ordering::Relaxed);
-            if b >= n {
-                break;
-            }
+        for_each_task(&mut scratch.bufs, n, |buf, b| {
             // SAFETY: image b alone writes its `out_len` outputs, inside `out`.
             let ob =
                 unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(b * out_len), out_len) };
