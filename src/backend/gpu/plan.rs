@@ -940,10 +940,13 @@ impl<'a> Compiler<'a> {
                     && d.window_bytes((kh, kw), conv.stride)
                         <= u64::from(self.ctx.limits().max_compute_workgroup_storage_size)
             };
-            match t.dw_tile {
-                _ if t.dw_3x3 && (kh, kw, conv.stride) == (3, 3, 1) => ConvPath::Depthwise3x3,
-                Some(d) if window_fits(&d) => ConvPath::DepthwiseTiled,
-                _ => ConvPath::Depthwise,
+            if t.dw_3x3 && (kh, kw, conv.stride) == (3, 3, 1) {
+                ConvPath::Depthwise3x3
+            } else {
+                match t.dw_tile {
+                    Some(d) if window_fits(&d) => ConvPath::DepthwiseTiled,
+                    _ => ConvPath::Depthwise,
+                }
             }
         } else if groups == 1 && bounded {
             match t.dense_gemm {

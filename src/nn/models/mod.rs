@@ -467,8 +467,10 @@ impl ModelKind {
             ModelKind::LNSegOri => lnseg::build("thermal16", 1, &w, seed),
             ModelKind::LNSegS3 => lnseg::build("rgb", 3, &w, seed),
             ModelKind::LNSegS4 => lnseg::build("rgbt", 4, &w, seed),
-            ModelKind::WNetS | ModelKind::WNetSDP => wnet::build(ConvKind::Separable, &w, seed),
-            ModelKind::WNetNS => wnet::build(ConvKind::Normal, &w, seed),
+            ModelKind::WNetS | ModelKind::WNetSDP | ModelKind::WNetNS => {
+                let conv = self.wnet_conv().expect("a WNet");
+                wnet::build(conv, &w, seed)
+            }
             ModelKind::RTFNet18 => rtfnet::build(resnet::ResNetDepth::R18, &w, seed),
             ModelKind::WNetS2L => wnet_s2l::build(&w, seed),
             ModelKind::CmxB0 => cmx::build(&mit::MIT_B0, &w, seed),
@@ -498,22 +500,27 @@ impl ModelKind {
         if resolution == OutputResolution::Half {
             return self.build(cfg);
         }
-        let conv = match self {
-            ModelKind::WNetS | ModelKind::WNetSDP => ConvKind::Separable,
-            ModelKind::WNetNS => ConvKind::Normal,
-            _ => {
-                return Err(Error::Invalid(format!(
+        let conv = self.wnet_conv().ok_or_else(|| {
+            Error::Invalid(format!(
                 "{}: a full-resolution output is an option of wnet-s, wnet-ns and wnet-s-dp only",
                 self.name()
-            )))
-            }
-        };
+            ))
+        })?;
         Ok(wnet::build_with(
             conv,
             &self.widths(cfg)?,
             resolution,
             cfg.seed,
         ))
+    }
+
+    /// The conv kind of the plain WNet variants built by `wnet.rs` (`None` for other models).
+    fn wnet_conv(self) -> Option<ConvKind> {
+        match self {
+            ModelKind::WNetS | ModelKind::WNetSDP => Some(ConvKind::Separable),
+            ModelKind::WNetNS => Some(ConvKind::Normal),
+            _ => None,
+        }
     }
 }
 
