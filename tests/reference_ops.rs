@@ -712,6 +712,38 @@ fn cpu_plan_folds_and_reuses_buffers() {
     assert!(cpu_plan.buffer_floats() < all_floats);
 }
 
+#[test]
+fn cpu_plan_profile_times_every_executed_node() {
+    use fusionseg::backend::Plan;
+    let mut g = Graph::new();
+    let x = g.input("x", 4);
+    let dw = make_conv(4, 4, (3, 3), 1, 1, 4, false, Activation::None, 3);
+    let pw = make_conv(6, 4, (1, 1), 1, 0, 1, true, Activation::Relu, 5);
+    let d = g.push("dw", Op::Conv2d(dw), vec![x]);
+    let p = g.push("pw", Op::Conv2d(pw), vec![d]);
+    let pool = g.push("pool", Op::MaxPool2x2, vec![p]);
+    g.output(pool);
+    let xs: Shape = [1, 4, 13, 11];
+    let input = Tensor::random(xs, 9, -1.0, 1.0);
+    let mut plan = CpuPlan::new(&g, &[xs]).unwrap();
+    let want = plan.run(&[&input]).unwrap();
+    let profile = plan.profile(&[&input], 3).unwrap();
+    let rows: Vec<(&str, &str, Shape)> = profile
+        .iter()
+        .map(|n| (n.name.as_str(), n.op.as_str(), n.shape))
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            ("dw+pw", "depthwise 3×3/1 + pointwise 4→6", [1, 6, 13, 11]),
+            ("pool", "max_pool2x2", [1, 6, 6, 5]),
+        ]
+    );
+    assert!(profile.iter().all(|n| n.ms.is_finite() && n.ms >= 0.0));
+    // Profiling leaves the plan as it was: the next run gives the same output.
+    assert_eq!(plan.run(&[&input]).unwrap()[0].data(), want[0].data());
+}
+
 /// A plan with a strided conv and a transposed conv;
 /// an output that later nodes also read, and one node listed twice among the outputs.
 fn plan_runs_transposed_conv_with_repeated_outputs(backend: &TestBackend) {

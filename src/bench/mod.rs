@@ -110,12 +110,18 @@ pub fn median_ms(warmup: usize, runs: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64() * 1e3
         })
         .collect();
-    times.sort_by(f64::total_cmp);
-    let m = times.len() / 2;
-    if times.len() % 2 == 1 {
-        times[m]
-    } else {
-        0.5 * (times[m - 1] + times[m])
+    median(&mut times)
+}
+
+/// The median of `values` (sorted in place; the mean of the two middle values for an even
+/// count, NaN for none).
+pub fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let m = values.len() / 2;
+    match values.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => values[m],
+        _ => 0.5 * (values[m - 1] + values[m]),
     }
 }
 

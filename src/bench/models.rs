@@ -11,6 +11,7 @@
 //! so the table finishes in minutes; the note says so.
 
 use super::Row;
+use crate::backend::cpu::{CpuPlan, NodeProfile};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::nn::models::{ModelConfig, ModelKind};
@@ -29,6 +30,19 @@ pub struct Case {
     pub width: usize,
     /// Batch size.
     pub batch: usize,
+}
+
+impl Case {
+    /// The table label, e.g. `WNet-S 640×512 b8`.
+    pub fn label(&self) -> String {
+        format!(
+            "{} {}×{} b{}",
+            self.kind.display_name(),
+            self.width,
+            self.height,
+            self.batch
+        )
+    }
 }
 
 /// The cases `bench models` runs, in table order.
@@ -71,22 +85,9 @@ pub fn cases() -> Vec<Case> {
     out
 }
 
-/// `WNet-S 640×512 b8`.
-fn case_label(case: &Case) -> String {
-    format!(
-        "{} {}×{} b{}",
-        case.kind.display_name(),
-        case.width,
-        case.height,
-        case.batch
-    )
-}
-
-/// Times one case on `backend`, with `runs` timed runs.
-pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row> {
-    let graph = case.kind.build(&ModelConfig::seeded(1))?;
-    let inputs: Vec<Tensor> = case
-        .kind
+/// The seeded random inputs of `case`, one per graph input.
+fn case_inputs(case: &Case) -> Vec<Tensor> {
+    case.kind
         .input_channels()
         .iter()
         .enumerate()
@@ -98,7 +99,13 @@ pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row>
                 case.kind.input_max(),
             )
         })
-        .collect();
+        .collect()
+}
+
+/// Times one case on `backend`, with `runs` timed runs.
+pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row> {
+    let graph = case.kind.build(&ModelConfig::seeded(1))?;
+    let inputs = case_inputs(case);
     let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
     let flops = graph.flops(&shapes)?;
     let mut plan = backend.compile(&graph, &shapes)?;
@@ -106,12 +113,51 @@ pub fn time_case(backend: &dyn Backend, case: &Case, runs: usize) -> Result<Row>
     let ms = super::try_median_ms(1, runs, || plan.run(&refs).map(drop))?;
     Ok(Row {
         group: "models".into(),
-        name: case_label(case),
+        name: case.label(),
         backend: backend.name(),
         median_ms: ms,
         gflops: Some(flops as f64 / 1e9 / (ms / 1e3)),
         note: format!("{:.2} GFLOP", flops as f64 / 1e9),
     })
+}
+
+/// Where the time of `case` goes on the CPU backend: every executed node of its plan with its
+/// median milliseconds over `runs` runs ([`CpuPlan::profile`]), in execution order.
+pub fn profile_case(case: &Case, runs: usize) -> Result<Vec<NodeProfile>> {
+    let graph = case.kind.build(&ModelConfig::seeded(1))?;
+    let inputs = case_inputs(case);
+    let shapes: Vec<_> = inputs.iter().map(Tensor::shape).collect();
+    let mut plan = CpuPlan::new(&graph, &shapes)?;
+    plan.profile(&inputs.iter().collect::<Vec<_>>(), runs)
+}
+
+/// Prints, for each case, its `top` slowest nodes with their share of the summed node times.
+pub fn print_profiles(profiles: &[(Case, Vec<NodeProfile>)], top: usize) {
+    for (case, nodes) in profiles {
+        let total: f64 = nodes.iter().map(|n| n.ms).sum();
+        println!(
+            "{} — {} nodes, {total:.3} ms summed",
+            case.label(),
+            nodes.len()
+        );
+        println!(
+            "  {:>8}  {:>6}  {:<36} {:<18} op",
+            "ms", "share", "node", "shape"
+        );
+        let mut order: Vec<&NodeProfile> = nodes.iter().collect();
+        order.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+        for n in order.into_iter().take(top) {
+            let shape = format!("{:?}", n.shape);
+            println!(
+                "  {:>8.3}  {:>5.1}%  {:<36} {:<18} {}",
+                n.ms,
+                100.0 * n.ms / total,
+                n.name,
+                shape,
+                n.op
+            );
+        }
+    }
 }
 
 /// Writes, for each of `cases` (the table's: [`cases`]), `<k>.json` into `dir` (the case's label, graph structure
@@ -130,7 +176,7 @@ pub fn describe_cases(dir: &std::path::Path, cases: &[Case]) -> Result<()> {
             .map(|&c| [case.batch, c, case.height, case.width])
             .collect();
         let value = serde_json::json!({
-            "name": case_label(case),
+            "name": case.label(),
             "graph": graph.describe(),
             "weights": weights,
             "input_shapes": shapes,
@@ -168,7 +214,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
                 Err(e @ Error::Gpu(_)) => {
                     eprintln!(
                         "bench models: {} skipped on {}: {e}",
-                        case_label(&case),
+                        case.label(),
                         backend.name()
                     );
                     continue;

@@ -22,7 +22,7 @@ pub mod transformer;
 pub mod zero_pad;
 
 pub use conv::ConvScratch;
-pub use plan::CpuPlan;
+pub use plan::{CpuPlan, NodeProfile};
 
 use crate::backend::{Backend, Plan};
 use crate::error::Result;

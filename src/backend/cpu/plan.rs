@@ -268,6 +268,68 @@ impl Plan for CpuPlan {
     }
 
     fn run(&mut self, inputs: &[&Tensor]) -> Result<Vec<Tensor>> {
+        self.run_timed(inputs, None)
+    }
+}
+
+/// One node's share of a profiled run ([`CpuPlan::profile`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct NodeProfile {
+    /// The node's name in the folded graph (a fused separable pair: the pointwise conv's, with
+    /// the depthwise conv's name before a `+`).
+    pub name: String,
+    /// What the node computes, e.g. `conv2d 5×5/2 64→128` or `resize`.
+    pub op: String,
+    /// Its output shape.
+    pub shape: Shape,
+    /// Median wall milliseconds over the profiled runs.
+    pub ms: f64,
+}
+
+impl CpuPlan {
+    /// Runs the plan `runs` times (after one untimed run) timing every node it executes, and
+    /// returns the nodes in execution order with their median milliseconds: where a model's time
+    /// goes (`fusionseg bench models --profile`).
+    pub fn profile(&mut self, inputs: &[&Tensor], runs: usize) -> Result<Vec<NodeProfile>> {
+        self.run_timed(inputs, None)?;
+        let executed: Vec<usize> = (0..self.graph.nodes.len())
+            .filter(|&id| !self.absorbed[id] && !matches!(self.storage[id], Storage::Input(_)))
+            .collect();
+        let mut samples = vec![Vec::with_capacity(runs); self.graph.nodes.len()];
+        for _ in 0..runs.max(1) {
+            let mut times = vec![0.0; self.graph.nodes.len()];
+            self.run_timed(inputs, Some(&mut times))?;
+            for &id in &executed {
+                samples[id].push(times[id]);
+            }
+        }
+        Ok(executed
+            .into_iter()
+            .map(|id| {
+                let node = &self.graph.nodes[id];
+                let name = match self.fused_depthwise[id] {
+                    Some(d) => format!("{}+{}", self.graph.nodes[d].name, node.name),
+                    None => node.name.clone(),
+                };
+                NodeProfile {
+                    name,
+                    op: op_label(
+                        &node.op,
+                        self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
+                    ),
+                    shape: self.shapes[id],
+                    ms: crate::bench::median(&mut samples[id]),
+                }
+            })
+            .collect())
+    }
+
+    /// [`Plan::run`], adding each executed node's wall milliseconds to `times[id]` when given.
+    fn run_timed(
+        &mut self,
+        inputs: &[&Tensor],
+        mut times: Option<&mut Vec<f64>>,
+    ) -> Result<Vec<Tensor>> {
         if inputs.len() != self.input_shapes.len() {
             return Err(Error::Shape(format!(
                 "plan run: {} inputs given, the plan was compiled for {} ({:?})",
@@ -296,6 +358,7 @@ impl Plan for CpuPlan {
                 continue;
             }
             let len: usize = self.shapes[id].iter().product();
+            let start = times.is_some().then(std::time::Instant::now);
             match self.storage[id] {
                 Storage::Input(_) => {}
                 Storage::Slot { slot, offset } => {
@@ -313,6 +376,9 @@ impl Plan for CpuPlan {
                     self.exec(id, inputs, &slots, &fresh, &mut out, &mut scratch);
                     fresh.push(out);
                 }
+            }
+            if let (Some(times), Some(start)) = (times.as_deref_mut(), start) {
+                times[id] += start.elapsed().as_secs_f64() * 1e3;
             }
         }
         drop(slots);
@@ -340,6 +406,32 @@ impl Plan for CpuPlan {
             result.push(Tensor::new(self.shapes[o], data)?);
         }
         Ok(result)
+    }
+}
+
+/// [`NodeProfile::op`]: the op's kind, and for a convolution its kernel, stride and channels
+/// (`depthwise` is the depthwise conv a pointwise conv absorbed).
+fn op_label(op: &Op, depthwise: Option<&Op>) -> String {
+    let conv = |c: &crate::nn::graph::Conv2d| {
+        let [oc, icg, kh, kw] = c.weight.shape();
+        (
+            format!("{kh}×{kw}/{}", c.stride),
+            icg * c.groups,
+            oc,
+            icg == 1 && c.groups > 1,
+        )
+    };
+    match (op, depthwise) {
+        (Op::Conv2d(pw), Some(Op::Conv2d(dw))) => {
+            let ((k, ..), (_, ic, oc, _)) = (conv(dw), conv(pw));
+            format!("depthwise {k} + pointwise {ic}→{oc}")
+        }
+        (Op::Conv2d(c), _) => {
+            let (k, ic, oc, depthwise) = conv(c);
+            let kind = if depthwise { "depthwise" } else { "conv2d" };
+            format!("{kind} {k} {ic}→{oc}")
+        }
+        (other, _) => other.kind().to_string(),
     }
 }
 

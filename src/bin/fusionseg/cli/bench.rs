@@ -51,6 +51,10 @@ pub struct ModelsArgs {
     /// input of `benches/peer_torch_infer.py`).
     #[arg(long)]
     describe: Option<std::path::PathBuf>,
+    /// Instead of timing whole models, time every node of each case's CPU plan and print the
+    /// PROFILE slowest per case (`--runs` runs, medians; `--json` prints every node).
+    #[arg(long, value_name = "PROFILE")]
+    profile: Option<usize>,
 }
 
 /// Runs `fusionseg bench`.
@@ -64,6 +68,31 @@ pub fn run(args: Args) -> Result<()> {
             describe: Some(dir),
             ..
         }) => return bench::models::describe_cases(&dir, &bench::models::cases()),
+        Which::Models(ModelsArgs {
+            options: o,
+            profile: Some(top),
+            ..
+        }) => {
+            let mut profiles = Vec::new();
+            for case in bench::models::cases() {
+                profiles.push((case, bench::models::profile_case(&case, o.runs)?));
+            }
+            if o.json {
+                let value: Vec<_> = profiles
+                    .iter()
+                    .map(
+                        |(case, nodes)| serde_json::json!({ "case": case.label(), "nodes": nodes }),
+                    )
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&value).expect("profiles serialise")
+                );
+            } else {
+                bench::models::print_profiles(&profiles, top);
+            }
+            return Ok(());
+        }
         Which::Models(ModelsArgs { options: o, .. }) => {
             let r = bench::models::run(&o)?;
             (o, r)
