@@ -10,8 +10,12 @@
 //!   im2col row is a contiguous copy.
 //! * Dense stride-1 convs with at most [`narrow_conv::MAX_OUTPUTS`] outputs and a kernel larger
 //!   than 1×1 are direct too ([`narrow_conv`]): their im2col would dwarf the product.
-//! * Depthwise convolutions (one input channel per group) are a direct loop over output planes;
-//!   dilated ones (no model has them) take the im2col path, which handles any dilation.
+//! * Depthwise convolutions (one input channel per group, several groups) are a direct loop over
+//!   output planes; dilated ones (no model has them) take the im2col path, which handles any
+//!   dilation. A one-channel input with one group (a thermal stem) is a dense conv: its output
+//!   channels share every input load in the GEMM.
+//! * When a conv has fewer column tiles than four per worker, their width is chosen so they end
+//!   evenly over the workers ([`balanced_tile`]).
 //! * Transposed convolutions are a GEMM (`col = Wᵀ · x`: on AVX-512 the [`EpilogueGemm`]
 //!   reading `W` transposed, else the `gemm` crate) followed by a gathering col2im (per stride
 //!   phase of the output, so the adds are contiguous, then interleaved).
@@ -34,6 +38,8 @@ const TILE_FLOATS: usize = 96 * 1024;
 /// Smallest and largest column-tile widths.
 const MIN_TILE_COLS: usize = 64;
 const MAX_TILE_COLS: usize = 2048;
+/// What one more tile costs, in columns of work ([`balanced_tile`]).
+const TILE_OVERHEAD_COLS: usize = 16;
 /// Largest im2col matrix (in `f32`s) of the one-GEMM-per-plane path.
 const WHOLE_MAX: usize = 4 << 20;
 
@@ -154,7 +160,7 @@ impl Strategy {
     fn of(xs: Shape, conv: &Conv2d, workers: usize) -> Self {
         let [n, _, _, _] = xs;
         let [oc, icg, kh, kw] = conv.weight.shape();
-        if icg == 1 && conv.dilation == 1 {
+        if icg == 1 && conv.groups > 1 && conv.dilation == 1 {
             return Strategy::Depthwise;
         }
         let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
@@ -174,9 +180,14 @@ impl Strategy {
         // Whole-plane GEMMs only pay off with too few tiles to feed every worker, and only
         // while their im2col matrix stays modest.
         let tiled = tiles >= 2 * workers || workers == 1 || (!direct && k * ohw > WHOLE_MAX);
+        let tile = if tiled {
+            balanced_tile(ohw, n * conv.groups, tile, workers).min(ohw)
+        } else {
+            ohw
+        };
         Strategy::Gemm {
             direct,
-            tile: if tiled { tile.min(ohw) } else { ohw },
+            tile,
             k,
             m,
             tiled,
@@ -214,6 +225,32 @@ impl Strategy {
             }
         }
     }
+}
+
+/// The column-tile width for `planes` output planes of `ohw` columns, near `tile`: with fewer
+/// tiles than four per worker, the one (a multiple of 16 wide) whose tiles end most evenly over
+/// the workers (five tiles on two workers leave one idle for a fifth of the time; two or four
+/// do not), counting each tile as [`TILE_OVERHEAD_COLS`] columns more than it has (its pass
+/// over the weights).
+fn balanced_tile(ohw: usize, planes: usize, tile: usize, workers: usize) -> usize {
+    let tiles = planes * ohw.div_ceil(tile);
+    if workers <= 1 || tiles >= 4 * workers || tiles % workers == 0 {
+        return tile;
+    }
+    // Work of the busiest worker when tiles of width `t` are claimed in turn.
+    let makespan = |t: usize| {
+        let per_plane = ohw.div_ceil(t);
+        let widths = (0..planes * per_plane).map(|i| t.min(ohw - (i % per_plane) * t));
+        let mut load = vec![0; workers];
+        for w in widths {
+            *load.iter_mut().min().expect("workers > 1") += w + TILE_OVERHEAD_COLS;
+        }
+        load.into_iter().max().unwrap_or(0)
+    };
+    (1..=2 * tiles.div_ceil(planes))
+        .map(|p| ohw.div_ceil(p).next_multiple_of(16).max(16))
+        .min_by_key(|&t| (makespan(t), std::cmp::Reverse(t)))
+        .unwrap_or(tile)
 }
 
 /// Raw pointer shared by workers that write disjoint parts of one buffer.
@@ -1254,6 +1291,58 @@ mod tests {
     use super::*;
     use crate::backend::compare::compare;
     use crate::tensor::Tensor;
+
+    /// Five 64-column tiles on two workers become a width whose tiles end evenly; a conv run on
+    /// those tiles (a deep inner dimension: several slices of the product's) equals the same
+    /// conv as one whole-plane GEMM.
+    #[test]
+    fn balanced_tiles_end_evenly_and_compute_the_same() {
+        let t = balanced_tile(300, 1, 64, 2);
+        assert!(t % 16 == 0 && 300usize.div_ceil(t) % 2 == 0, "tile {t}");
+        assert_eq!(balanced_tile(300, 1, 64, 1), 64);
+        assert_eq!(balanced_tile(4800, 1, 64, 2), 64);
+        assert_eq!(balanced_tile(300, 2, 64, 2), 64);
+
+        let xs = [1, 64, 15, 21];
+        let x = Tensor::random(xs, 5, -1.0, 1.0);
+        let conv = Conv2d {
+            weight: Tensor::random([24, 64, 5, 5], 6, -0.2, 0.2),
+            bias: Some((0..24).map(|o| o as f32 * 0.01).collect()),
+            stride: 1,
+            padding: 2,
+            groups: 1,
+            activation: Activation::LeakyRelu(0.2),
+            dilation: 1,
+        };
+        let os = [1, 24, 15, 21];
+        let mut scratch = ConvScratch::new();
+        let mut whole = vec![f32::NAN; os.iter().product()];
+        let mut tiled = vec![f32::NAN; os.iter().product()];
+        let balanced = Strategy::of(xs, &conv, 2);
+        let Strategy::Gemm { tile, k, m, .. } = balanced else {
+            panic!("{balanced:?}: expected the GEMM path");
+        };
+        assert!(315usize.div_ceil(tile) % 2 == 0, "{balanced:?}");
+        let one = Strategy::Gemm {
+            direct: false,
+            tile: 315,
+            k,
+            m,
+            tiled: false,
+            direct_product: false,
+        };
+        conv2d_with(x.data(), xs, &conv, &mut tiled, &mut scratch, balanced);
+        conv2d_with(x.data(), xs, &conv, &mut whole, &mut scratch, one);
+        compare(
+            "balanced tiles vs one GEMM",
+            &os,
+            &tiled,
+            &whole,
+            1e-5,
+            1e-4,
+        )
+        .unwrap();
+    }
 
     /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
     /// sizes, strides 1 and 2, with biases and activations on both, one band or many.

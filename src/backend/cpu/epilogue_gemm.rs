@@ -15,6 +15,23 @@ const MR: usize = 8;
 /// Columns per register block (two 16-lane vectors).
 const NR: usize = 32;
 
+/// Inner indices per slice: one column block's slice of `rhs` (`KC × NR` floats, 32 KiB)
+/// stays in L1 while every output block reads it.
+const KC: usize = 256;
+
+/// Where one register block works: the right operand, its column block, the slice of the inner
+/// dimension, and the output rows.
+#[derive(Clone)]
+struct Block<'a> {
+    rhs: (&'a [f32], usize),
+    cols: usize,
+    j: usize,
+    inner: std::ops::Range<usize>,
+    last: bool,
+    out: *mut f32,
+    out_stride: usize,
+}
+
 /// The left operand and epilogue of a product: `m` outputs of `k` weights each, an optional
 /// bias per output and the activation.
 #[derive(Clone, Copy, Debug)]
@@ -102,52 +119,84 @@ impl EpilogueGemm<'_> {
     ) {
         let full = self.m / MR * MR;
         let rhs = (rhs, rhs_stride);
-        for j in (0..cols).step_by(NR) {
-            let mut o = 0;
-            while o < full {
-                // SAFETY: rows o..o+MR exist; columns j.. are masked to `cols`.
-                unsafe { self.block::<MR>(o, rhs, cols, j, out, out_stride) };
-                o += MR;
-            }
-            // SAFETY: as above, for the last `m − full` rows.
-            unsafe {
-                match self.m - full {
-                    0 => {}
-                    1 => self.block::<1>(o, rhs, cols, j, out, out_stride),
-                    2 => self.block::<2>(o, rhs, cols, j, out, out_stride),
-                    3 => self.block::<3>(o, rhs, cols, j, out, out_stride),
-                    4 => self.block::<4>(o, rhs, cols, j, out, out_stride),
-                    5 => self.block::<5>(o, rhs, cols, j, out, out_stride),
-                    6 => self.block::<6>(o, rhs, cols, j, out, out_stride),
-                    _ => self.block::<7>(o, rhs, cols, j, out, out_stride),
+        let mut k0 = 0;
+        loop {
+            let inner = k0..(k0 + KC).min(self.k);
+            let last = inner.end == self.k;
+            for j in (0..cols).step_by(NR) {
+                let at = Block {
+                    rhs,
+                    cols,
+                    j,
+                    inner: inner.clone(),
+                    last,
+                    out,
+                    out_stride,
+                };
+                let mut o = 0;
+                while o < full {
+                    // SAFETY: rows o..o+MR exist; columns j.. are masked to `cols`.
+                    unsafe { self.block::<MR>(o, &at) };
+                    o += MR;
+                }
+                // SAFETY: as above, for the last `m − full` rows.
+                unsafe {
+                    match self.m - full {
+                        0 => {}
+                        1 => self.block::<1>(o, &at),
+                        2 => self.block::<2>(o, &at),
+                        3 => self.block::<3>(o, &at),
+                        4 => self.block::<4>(o, &at),
+                        5 => self.block::<5>(o, &at),
+                        6 => self.block::<6>(o, &at),
+                        _ => self.block::<7>(o, &at),
+                    }
                 }
             }
+            if last {
+                break;
+            }
+            k0 = inner.end;
         }
     }
 
-    /// Outputs `o0 .. o0 + R`, columns `j .. min(j + NR, cols)`.
+    /// Outputs `o0 .. o0 + R`, columns `at.j .. min(at.j + NR, at.cols)`, inner indices
+    /// `at.inner`: the sums start from zero on the first slice of the inner dimension and from
+    /// the partial sums stored in the output on the later ones; the last slice applies bias and
+    /// activation.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[inline]
-    unsafe fn block<const R: usize>(
-        &self,
-        o0: usize,
-        (rhs, rhs_stride): (&[f32], usize),
-        cols: usize,
-        j: usize,
-        out: *mut f32,
-        out_stride: usize,
-    ) {
+    unsafe fn block<const R: usize>(&self, o0: usize, at: &Block<'_>) {
         use std::arch::x86_64::*;
+        let Block {
+            rhs: (rhs, rhs_stride),
+            cols,
+            j,
+            ref inner,
+            last,
+            out,
+            out_stride,
+        } = *at;
         let left = cols - j;
         let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
         let (m0, m1) = (lanes(left), lanes(left.saturating_sub(16)));
-        let k = self.k;
         let (w_rs, w_cs) = self.w_strides;
         let w = self.w.as_ptr();
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
-        let mut src = rhs.as_ptr().wrapping_add(j);
-        for kk in 0..k {
+        if inner.start > 0 {
+            for (r, a) in acc.iter_mut().enumerate() {
+                let row = out.wrapping_add((o0 + r) * out_stride + j);
+                // SAFETY: the partial sums an earlier slice stored in row o0 + r, columns
+                // j..cols (masked).
+                unsafe {
+                    a[0] = _mm512_maskz_loadu_ps(m0, row);
+                    a[1] = _mm512_maskz_loadu_ps(m1, row.wrapping_add(16));
+                }
+            }
+        }
+        let mut src = rhs.as_ptr().wrapping_add(j + inner.start * rhs_stride);
+        for kk in inner.clone() {
             // SAFETY: the masks keep the loads inside row kk's columns j..cols (masked-off
             // lanes are not accessed).
             let (b0, b1) = unsafe {
@@ -163,6 +212,17 @@ impl EpilogueGemm<'_> {
                 a[1] = _mm512_fmadd_ps(wv, b1, a[1]);
             }
             src = src.wrapping_add(rhs_stride);
+        }
+        if !last {
+            for (r, a) in acc.iter().enumerate() {
+                let row = out.wrapping_add((o0 + r) * out_stride + j);
+                // SAFETY: the masks keep the stores inside output row o0 + r's columns j..cols.
+                unsafe {
+                    _mm512_mask_storeu_ps(row, m0, a[0]);
+                    _mm512_mask_storeu_ps(row.wrapping_add(16), m1, a[1]);
+                }
+            }
+            return;
         }
         let zero = _mm512_setzero_ps();
         for (r, a) in acc.iter().enumerate() {
@@ -198,8 +258,8 @@ impl EpilogueGemm<'_> {
 mod tests {
     use super::*;
 
-    /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70), each
-    /// activation, weights row-major and read transposed, `rhs` rows packed and spaced apart,
+    /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70), inner
+    /// dimensions of one and of three slices, each activation, weights row-major and read transposed, `rhs` rows packed and spaced apart,
     /// against a plain f64 product with the same epilogue; output rows at a stride larger than
     /// `cols`, whose gaps must stay untouched.
     #[test]
@@ -222,7 +282,8 @@ mod tests {
         };
         for m in 1..=17 {
             for (ci, cols) in [1, 16, 31, 33, 70].into_iter().enumerate() {
-                let k = 1 + (m * 7 + ci * 3) % 40;
+                // Every fifth row count also spans three slices of the inner dimension.
+                let k = 1 + (m * 7 + ci * 3) % 40 + if m % 5 == 0 { 2 * KC } else { 0 };
                 let act = acts[(m + ci) % acts.len()];
                 let w: Vec<f32> = (0..m * k).map(|_| next()).collect();
                 // Odd cases: weights stored `[k × m]`, `rhs` rows 3 floats apart from each other.
