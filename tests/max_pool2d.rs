@@ -6,6 +6,8 @@
 //! `FUSIONSEG_REQUIRE_GPU` is set (CI installs lavapipe, so it runs there).
 
 use fusionseg::backend::cpu::pool::{max_pool2d, PoolWindow};
+use fusionseg::backend::cpu::CpuPlan;
+use fusionseg::backend::Plan;
 use fusionseg::nn::graph::Graph;
 use fusionseg::{Shape, Tensor};
 
@@ -67,6 +69,10 @@ fn max_pool2d_matches_f64_reference() {
         let (got, _) = max_pool2d(&x, win(k, s, p)).unwrap();
         let what = format!("max_pool2d {k}/{s}/{p} {shape:?}");
         Tolerance::CPU.check_f64(&what, &got, os, &want);
+        // A plan runs the pool without the argmax (a separate path).
+        let g = common::one_op_graph(win(k, s, p).op(), &[shape[1]]);
+        let planned = CpuPlan::new(&g, &[shape]).unwrap().run(&[&x]).unwrap();
+        Tolerance::CPU.check_f64(&format!("{what} in a plan"), &planned[0], os, &want);
     }
 }
 

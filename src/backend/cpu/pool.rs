@@ -95,16 +95,90 @@ pub(crate) fn max_pool2d_into(
             .zip(arg.par_chunks_mut(oh * ow))
             .enumerate()
             .for_each(|(q, (o, a))| plane(q, o, Some(a))),
-        None => out
-            .par_chunks_mut(oh * ow)
-            .enumerate()
-            .for_each(|(q, o)| plane(q, o, None)),
+        None => out.par_chunks_mut(oh * ow).enumerate().for_each_init(
+            || vec![0.0f32; h * ow],
+            |rows, (q, o)| {
+                separable_plane(&x[q * h * w..(q + 1) * h * w], (h, w, ow), win, rows, o)
+            },
+        ),
+    }
+}
+
+/// One plane's max-pool without the argmax, as two passes: each input row's window maxima at
+/// the output columns into `rows` (`h × ow`), then each output row the element-wise maximum of
+/// its window's rows. The result is the argmax path's value bit for bit: the first of equal
+/// maxima in row-major order (signed zeros), NaNs skipped, and NaN where one opens the window.
+fn separable_plane(
+    src: &[f32],
+    (h, w, ow): (usize, usize, usize),
+    win: PoolWindow,
+    rows: &mut [f32],
+    out: &mut [f32],
+) {
+    let PoolWindow {
+        kernel: k,
+        stride: s,
+        padding: p,
+    } = win;
+    // The later value only when greater, or when the running maximum is NaN.
+    let keep_first = |a: f32, b: f32| if b > a || a.is_nan() { b } else { a };
+    let cols = |o: usize| (o * s).saturating_sub(p)..(o * s + k - p).min(w);
+    for (row, maxima) in src.chunks_exact(w).zip(rows.chunks_exact_mut(ow)) {
+        for (ox, m) in maxima.iter_mut().enumerate() {
+            let span = cols(ox);
+            *m = row[span.clone()]
+                .iter()
+                .copied()
+                .fold(row[span.start], keep_first);
+        }
+    }
+    for (oy, o) in out.chunks_exact_mut(ow).enumerate() {
+        let y0 = (oy * s).saturating_sub(p);
+        let y1 = (oy * s + k - p).min(h);
+        o.copy_from_slice(&rows[y0 * ow..(y0 + 1) * ow]);
+        for y in y0 + 1..y1 {
+            for (a, &b) in o.iter_mut().zip(&rows[y * ow..(y + 1) * ow]) {
+                *a = keep_first(*a, b);
+            }
+        }
+        for (ox, a) in o.iter_mut().enumerate() {
+            let opening = src[y0 * w + cols(ox).start];
+            if opening.is_nan() {
+                *a = opening;
+            }
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Without the argmax (a plan's path) the pool gives the argmax path's values bit for bit,
+    /// NaNs included, on odd shapes and every window of the models.
+    #[test]
+    fn separable_path_equals_the_argmax_path() {
+        for (i, (k, s, p)) in [(3, 2, 1), (2, 2, 0), (3, 1, 1), (5, 3, 2)]
+            .into_iter()
+            .enumerate()
+        {
+            let xs = [2, 3, 13, 17];
+            let mut x = Tensor::random(xs, 60 + i as u64, -1.0, 1.0);
+            for j in (0..x.len()).step_by(37) {
+                x.data_mut()[j] = f32::NAN;
+            }
+            let win = PoolWindow {
+                kernel: k,
+                stride: s,
+                padding: p,
+            };
+            let (want, _) = max_pool2d(&x, win).unwrap();
+            let mut got = vec![0.5f32; want.len()];
+            max_pool2d_into(x.data(), xs, win, &mut got, None, want.shape());
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(want.data()), "window {k}/{s}/{p}");
+        }
+    }
 
     #[test]
     fn resnet_stem_window_halves_rounding_up_and_pads_with_minus_infinity() {
