@@ -116,6 +116,15 @@ impl ConvScratch {
         }
     }
 
+    /// Every worker's buffer, each grown to at least `need` floats (for kernels outside this
+    /// module that share the workers' scratch).
+    pub(crate) fn worker_buffers(&mut self, need: usize) -> &mut [Vec<f32>] {
+        for b in &mut self.bufs {
+            grow(b, need);
+        }
+        &mut self.bufs
+    }
+
     /// Floats held across all buffers.
     pub fn capacity(&self) -> usize {
         self.bufs.iter().map(Vec::len).sum::<usize>() + self.phases.len()
@@ -255,14 +264,14 @@ fn balanced_tile(ohw: usize, planes: usize, tile: usize, workers: usize) -> usiz
 
 /// Raw pointer shared by workers that write disjoint parts of one buffer.
 #[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
+pub(super) struct SharedMut(pub(super) *mut f32);
 // SAFETY: every user writes a region no other worker touches (documented at each use).
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
 impl SharedMut {
     /// The pointer (a method, so closures capture the whole `Sync` wrapper).
-    fn get(self) -> *mut f32 {
+    pub(super) fn get(self) -> *mut f32 {
         self.0
     }
 }
@@ -288,7 +297,7 @@ fn valid_range(n_out: usize, n_in: usize, stride: usize, k: usize, pad: usize) -
 
 /// Applies bias and activation to `row` (one output channel's slice).
 #[inline]
-fn epilogue(row: &mut [f32], bias: f32, act: Activation) {
+pub(super) fn epilogue(row: &mut [f32], bias: f32, act: Activation) {
     match act {
         Activation::None => row.iter_mut().for_each(|v| *v += bias),
         Activation::Relu => row.iter_mut().for_each(|v| *v = (*v + bias).max(0.0)),
@@ -566,7 +575,11 @@ fn conv2d_with(
 /// holding one of `bufs` as its scratch and pulling the next index from a shared counter (the
 /// tiles are claimed dynamically, so uneven tiles balance). Which buffer a task gets depends on
 /// scheduling: a task must not read what an earlier task left in it.
-fn for_each_task(bufs: &mut [Vec<f32>], total: usize, task: impl Fn(&mut Vec<f32>, usize) + Sync) {
+pub(super) fn for_each_task(
+    bufs: &mut [Vec<f32>],
+    total: usize,
+    task: impl Fn(&mut Vec<f32>, usize) + Sync,
+) {
     let next = AtomicUsize::new(0);
     bufs.par_iter_mut().for_each(|buf| loop {
         let t = next.fetch_add(1, Ordering::Relaxed);

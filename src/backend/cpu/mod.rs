@@ -19,6 +19,7 @@ pub(crate) mod phases;
 mod plan;
 pub mod pool;
 pub mod transformer;
+pub(crate) mod winograd;
 pub mod zero_pad;
 
 pub use conv::ConvScratch;

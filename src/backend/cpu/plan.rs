@@ -21,6 +21,7 @@ use super::ops;
 use super::optimal_transport;
 use super::pool;
 use super::transformer;
+use super::winograd;
 use super::zero_pad;
 use crate::backend::Plan;
 use crate::error::{Error, Result};
@@ -49,6 +50,9 @@ pub struct CpuPlan {
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
     homes: Vec<Option<(usize, usize)>>,
+    /// For a conv run as Winograd F(2×2, 3×3): its transformed weights
+    /// ([`winograd::transform_weights`]).
+    winograd: Vec<Option<Vec<f32>>>,
 }
 
 /// Where a node's value lives during a run.
@@ -137,9 +141,16 @@ impl CpuPlan {
         }
         let buffers = sizes.iter().map(|&s| vec![0.0f32; s]).collect();
         let mut scratch = ConvScratch::new();
+        let mut winograd = vec![None; n];
         for (id, node) in graph.nodes.iter().enumerate() {
             let xs = node.inputs.first().map(|&i| shapes[i]);
             match (&node.op, xs) {
+                (Op::Conv2d(c), Some(xs))
+                    if fused_depthwise[id].is_none() && winograd::applies(c) =>
+                {
+                    scratch.worker_buffers(winograd::Blocks::of(xs, c).scratch_floats());
+                    winograd[id] = Some(winograd::transform_weights(c));
+                }
                 (Op::Conv2d(pw), Some(_)) if fused_depthwise[id].is_some() => {
                     let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
                     if let Op::Conv2d(dw) = &d.op {
@@ -164,6 +175,7 @@ impl CpuPlan {
             fused_depthwise,
             absorbed,
             homes,
+            winograd,
         })
     }
 
@@ -484,7 +496,10 @@ impl CpuPlan {
             }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
-                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
+                match &self.winograd[id] {
+                    Some(u) => winograd::conv2d_into(x, xs.unwrap(), c, u, out, scratch),
+                    None => conv::conv2d_into(x, xs.unwrap(), c, out, scratch),
+                }
             }
             Op::ConvTranspose2d(c) => {
                 let x = value(src.unwrap());
