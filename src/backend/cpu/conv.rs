@@ -243,7 +243,7 @@ impl Strategy {
 /// over the weights).
 fn balanced_tile(ohw: usize, planes: usize, tile: usize, workers: usize) -> usize {
     let tiles = planes * ohw.div_ceil(tile);
-    if workers <= 1 || tiles >= 4 * workers || tiles % workers == 0 {
+    if workers <= 1 || tiles >= 4 * workers || tiles.is_multiple_of(workers) {
         return tile;
     }
     // Work of the busiest worker when tiles of width `t` are claimed in turn.
@@ -1311,7 +1311,10 @@ mod tests {
     #[test]
     fn balanced_tiles_end_evenly_and_compute_the_same() {
         let t = balanced_tile(300, 1, 64, 2);
-        assert!(t % 16 == 0 && 300usize.div_ceil(t) % 2 == 0, "tile {t}");
+        assert!(
+            t.is_multiple_of(16) && 300usize.div_ceil(t).is_multiple_of(2),
+            "tile {t}"
+        );
         assert_eq!(balanced_tile(300, 1, 64, 1), 64);
         assert_eq!(balanced_tile(4800, 1, 64, 2), 64);
         assert_eq!(balanced_tile(300, 2, 64, 2), 64);
@@ -1335,7 +1338,7 @@ mod tests {
         let Strategy::Gemm { tile, k, m, .. } = balanced else {
             panic!("{balanced:?}: expected the GEMM path");
         };
-        assert!(315usize.div_ceil(tile) % 2 == 0, "{balanced:?}");
+        assert!(315usize.div_ceil(tile).is_multiple_of(2), "{balanced:?}");
         let one = Strategy::Gemm {
             direct: false,
             tile: 315,
