@@ -9,6 +9,9 @@
 //! are computed straight into the tensors `run` returns (no copy out of a slot), and graph
 //! inputs are read in place.
 //!
+//! Dense 3×3 stride-1 convs with enough channels run as Winograd F(2×2, 3×3) ([`winograd`]):
+//! their weights are transformed once, here.
+//!
 //! At batch 1 a concat's channel blocks are contiguous, so the values it joins are computed
 //! straight into their block of the concat's slot ([`concat_homes`]): the concat itself only
 //! copies the inputs that could not be placed there (graph inputs and outputs, a value already
@@ -323,12 +326,16 @@ impl CpuPlan {
                     Some(d) => format!("{}+{}", self.graph.nodes[d].name, node.name),
                     None => node.name.clone(),
                 };
+                let mut op = op_label(
+                    &node.op,
+                    self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
+                );
+                if self.winograd[id].is_some() {
+                    op.push_str(" (Winograd)");
+                }
                 NodeProfile {
                     name,
-                    op: op_label(
-                        &node.op,
-                        self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
-                    ),
+                    op,
                     shape: self.shapes[id],
                     ms: crate::bench::median(&mut samples[id]),
                 }
