@@ -23,6 +23,7 @@ use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
 use super::narrow_conv;
 use super::phases::{self, shifted_range, tap_phase, Phases};
+use super::resize_rows::ResizeRows;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
 use rayon::prelude::*;
@@ -80,9 +81,17 @@ impl ConvScratch {
         }
     }
 
-    /// Grows every buffer so [`separable_into`] on `xs` allocates nothing.
-    pub fn reserve_separable(&mut self, xs: Shape, dw: &Conv2d, pw: &Conv2d) {
-        let need = SeparableBands::of(xs, dw, pw, epilogue_gemm::available()).buffer_floats();
+    /// Grows every buffer so [`separable_into`] on an input of shape `xs` (the resized shape
+    /// when the unit reads through `resize`) allocates nothing.
+    pub(crate) fn reserve_separable(
+        &mut self,
+        xs: Shape,
+        resize: Option<&ResizeRows>,
+        dw: &Conv2d,
+        pw: &Conv2d,
+    ) {
+        let bands = SeparableBands::of(xs, dw, pw, epilogue_gemm::available(), resize);
+        let need = bands.buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
         }
@@ -669,7 +678,7 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
             let src = &x[(b * ic + ci) * h * w..(b * ic + ci + 1) * h * w];
             let wo = &wt[o * kh * kw..(o + 1) * kh * kw];
             let bias = conv.bias.as_ref().map_or(0.0, |bv| bv[o]);
-            depthwise_rows(simd, dst, src, wo, bias, &geom, 0..oh);
+            depthwise_rows(simd, dst, PlaneRows::whole(src), wo, bias, &geom, 0..oh);
         });
 }
 
@@ -698,60 +707,93 @@ struct SeparableBands {
     staged: usize,
     /// Output columns.
     ow: usize,
+    /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
+    /// unit reads its input as it is).
+    window: usize,
 }
 
 impl SeparableBands {
     /// The bands for input shape `xs`; `direct`: the product writes the output planes itself
     /// ([`EpilogueGemm`]), so only the band's depthwise output needs scratch. Either way the
-    /// band's scratch stays within one tile of L2.
-    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool) -> Self {
+    /// band's scratch stays within one tile of L2. `resize`: the unit reads its input through
+    /// it, one channel's input rows of a band at a time.
+    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool, resize: Option<&ResizeRows>) -> Self {
         let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let c = dw.out_channels();
         let staged = if direct { 0 } else { pw.out_channels() };
         let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
+        let window = resize.map_or(0, |r| {
+            let in_rows = band_input_rows(rows, dw);
+            in_rows * xs[3] + r.buffer_floats(in_rows)
+        });
         Self {
             rows,
             c,
             staged,
             ow,
+            window,
         }
     }
 
     /// Floats of scratch one worker needs.
     fn buffer_floats(&self) -> usize {
-        (self.c + self.staged) * self.rows * self.ow
+        (self.c + self.staged) * self.rows * self.ow + self.window
     }
 }
 
-/// A depthwise conv `dw` followed by the pointwise conv `pw` (a [`separable_pair`]) of `x`
-/// (shape `xs`, validated) into `out` (`[n, pw.oc, oh, ow]`), without materialising the
-/// depthwise output: per band of output rows, a worker computes the band's depthwise rows of
-/// every channel into its scratch (bias and activation of `dw` applied), multiplies them by the
+/// Most input rows a band of `rows` output rows of the depthwise conv `dw` reads.
+fn band_input_rows(rows: usize, dw: &Conv2d) -> usize {
+    (rows - 1) * dw.stride + dw.kernel().0
+}
+
+/// What [`separable_into`] reads: a tensor, or a resize of it that each band computes for
+/// itself (the resized tensor is never written).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SeparableInput<'a> {
+    /// The tensor.
+    pub x: &'a [f32],
+    /// Its shape.
+    pub xs: Shape,
+    /// The resize the depthwise conv reads the tensor through, with the resized shape.
+    pub resize: Option<(&'a ResizeRows, Shape)>,
+}
+
+impl SeparableInput<'_> {
+    /// The shape the depthwise conv reads (the resized one, if any).
+    fn conv_shape(&self) -> Shape {
+        self.resize.map_or(self.xs, |(_, s)| s)
+    }
+}
+
+/// A depthwise conv `dw` followed by the pointwise conv `pw` (a [`separable_pair`]) of `input`
+/// (shapes validated) into `out` (`[n, pw.oc, oh, ow]`), without materialising the depthwise
+/// output: per band of output rows, a worker computes the band's depthwise rows of every
+/// channel into its scratch (bias and activation of `dw` applied), multiplies them by the
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
-/// the band with `pw`'s bias and activation.
-pub fn separable_into(
-    x: &[f32],
-    xs: Shape,
+/// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
+/// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor.
+pub(crate) fn separable_into(
+    input: SeparableInput,
     dw: &Conv2d,
     pw: &Conv2d,
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    separable_with(x, xs, dw, pw, out, scratch, epilogue_gemm::available());
+    separable_with(input, dw, pw, out, scratch, epilogue_gemm::available());
 }
 
 /// [`separable_into`]; `direct`: the band's product is an [`EpilogueGemm`] writing the output
 /// planes (AVX-512 only), else a `gemm` crate product into a staging band copied out by
 /// [`epilogue_copy`].
 fn separable_with(
-    x: &[f32],
-    xs: Shape,
+    input: SeparableInput,
     dw: &Conv2d,
     pw: &Conv2d,
     out: &mut [f32],
     scratch: &mut ConvScratch,
     direct: bool,
 ) {
+    let xs = input.conv_shape();
     let [n, c, h, w] = xs;
     let (oh, ow) = dw
         .output_hw(h, w)
@@ -762,23 +804,40 @@ fn separable_with(
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
-    let layout = SeparableBands::of(xs, dw, pw, direct);
+    let resize = input.resize.map(|(r, _)| r);
+    let layout = SeparableBands::of(xs, dw, pw, direct, resize);
     let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
     for b in &mut scratch.bufs {
         grow(b, layout.buffer_floats());
     }
+    let [_, _, xh, xw] = input.xs;
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
+    let (s, p, kh) = (dw.stride, dw.padding, dw.kernel().0);
     let out_ptr = SharedMut(out.as_mut_ptr());
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
         let cols = rows.len() * ow;
-        let (mid, stage) = buf.split_at_mut(c * band * ow);
+        let (mid, rest) = buf.split_at_mut(c * band * ow);
+        let (stage, window) = rest.split_at_mut(layout.staged * band * ow);
         let mid = &mut mid[..c * cols];
+        // The input rows the band reads (through a resize: the ones it computes).
+        let first = (rows.start * s).saturating_sub(p);
+        let last = ((rows.end - 1) * s + kh).saturating_sub(p).min(h);
+        let win_len = resize.map_or(0, |_| band_input_rows(band, dw) * w);
+        let (win, resize_buf) = window.split_at_mut(win_len);
         for (ch, dst) in mid.chunks_exact_mut(cols).enumerate() {
-            let src = &x[(b * c + ch) * h * w..(b * c + ch + 1) * h * w];
+            let plane = &input.x[(b * c + ch) * xh * xw..(b * c + ch + 1) * xh * xw];
+            let src = match resize {
+                Some(r) => {
+                    let win = &mut win[..(last - first) * w];
+                    r.rows_into(plane, first..last, win, resize_buf);
+                    PlaneRows { data: &*win, first }
+                }
+                None => PlaneRows::whole(plane),
+            };
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
             depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
@@ -829,6 +888,27 @@ fn separable_with(
     });
 }
 
+/// Consecutive rows of one depthwise input plane, from row `first` on (the whole plane, or a
+/// band's rows computed into scratch).
+#[derive(Clone, Copy)]
+struct PlaneRows<'a> {
+    data: &'a [f32],
+    first: usize,
+}
+
+impl<'a> PlaneRows<'a> {
+    /// A whole plane.
+    fn whole(data: &'a [f32]) -> Self {
+        Self { data, first: 0 }
+    }
+
+    /// Input rows `y .. y + count` (`w` values each), which must be among the rows held.
+    #[inline(always)]
+    fn rows(&self, y: usize, count: usize, w: usize) -> &'a [f32] {
+        &self.data[(y - self.first) * w..(y - self.first + count) * w]
+    }
+}
+
 /// The valid output-column range of each kernel column of `conv` (input width `w`).
 fn tap_ranges(conv: &Conv2d, w: usize, ow: usize) -> Vec<(usize, usize)> {
     let kw = conv.kernel().1;
@@ -865,7 +945,7 @@ impl<'a> DepthwiseGeometry<'a> {
 fn depthwise_rows(
     simd: Simd,
     dst: &mut [f32],
-    src: &[f32],
+    src: PlaneRows,
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
@@ -889,7 +969,7 @@ fn depthwise_rows(
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn depthwise_rows_avx512(
     dst: &mut [f32],
-    src: &[f32],
+    src: PlaneRows,
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
@@ -906,7 +986,7 @@ unsafe fn depthwise_rows_avx512(
 #[target_feature(enable = "avx2,fma")]
 unsafe fn depthwise_rows_avx2(
     dst: &mut [f32],
-    src: &[f32],
+    src: PlaneRows,
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
@@ -915,12 +995,12 @@ unsafe fn depthwise_rows_avx2(
     depthwise_rows_generic::<Fused>(dst, src, wk, bias, g, rows)
 }
 
-/// Output rows `rows` of one depthwise plane (`dst` holds just those rows) from its input
-/// plane `src` and `kh·kw` taps, bias and activation applied.
+/// Output rows `rows` of one depthwise plane (`dst` holds just those rows) from the rows of
+/// its input plane that they read (`src`) and `kh·kw` taps, bias and activation applied.
 #[inline(always)]
 fn depthwise_rows_generic<M: MulAdd>(
     dst: &mut [f32],
-    src: &[f32],
+    src: PlaneRows,
     wk: &[f32],
     bias: f32,
     g: &DepthwiseGeometry,
@@ -933,7 +1013,7 @@ fn depthwise_rows_generic<M: MulAdd>(
         let iy0 = (oy * s) as isize - p as isize;
         if g.fast3 && iy0 >= 0 && iy0 + 2 < h as isize {
             let iy0 = iy0 as usize;
-            depthwise3_row::<M>(drow, &src[iy0 * w..(iy0 + 3) * w], w, wk, p, g.inner);
+            depthwise3_row::<M>(drow, src.rows(iy0, 3, w), w, wk, p, g.inner);
         } else {
             drow.fill(0.0);
             for ky in 0..g.kh {
@@ -941,7 +1021,7 @@ fn depthwise_rows_generic<M: MulAdd>(
                 if iy < 0 || iy >= h as isize {
                     continue;
                 }
-                let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                let srow = src.rows(iy as usize, 1, w);
                 for (kx, &(lo, hi)) in g.ranges.iter().enumerate() {
                     let wv = wk[ky * kw + kx];
                     let base = kx as isize - p as isize;
@@ -1253,10 +1333,13 @@ fn for_each_chunk(
 mod tests {
     use super::*;
     use crate::backend::compare::compare;
+    use crate::nn::graph::ResizeMode;
     use crate::tensor::Tensor;
 
     /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
-    /// sizes, strides 1 and 2, with biases and activations on both, one band or many.
+    /// sizes, strides 1 and 2, with biases and activations on both, one band or many; reading
+    /// the input as it is, or through a nearest or bilinear resize from about half its size
+    /// (equal to resizing first), into NaN-filled outputs.
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
         // (input, oc, stride)
@@ -1266,9 +1349,31 @@ mod tests {
             ([1, 5, 3, 4], 6, 1),
             ([3, 9, 65, 203], 13, 1),
         ];
-        for (i, (xs, oc, stride)) in cases.into_iter().enumerate() {
-            let c = xs[1];
-            let x = Tensor::random(xs, 30 + i as u64, -1.0, 1.0);
+        let sources = [None, Some(ResizeMode::Nearest), Some(ResizeMode::Bilinear)];
+        for (i, ((xs, oc, stride), mode)) in cases
+            .into_iter()
+            .flat_map(|case| sources.map(|m| (case, m)))
+            .enumerate()
+        {
+            let [n, c, h, w] = xs;
+            let low_shape = [n, c, h.div_ceil(2), w.div_ceil(2)];
+            let low = Tensor::random(low_shape, 30 + i as u64, -1.0, 1.0);
+            // What the depthwise conv reads, and what the fused unit is given.
+            let (x, input_shape) = match mode {
+                None => (Tensor::random(xs, 30 + i as u64, -1.0, 1.0), xs),
+                Some(m) => {
+                    let mut x = Tensor::zeros(xs);
+                    crate::backend::cpu::ops::resize_into(
+                        low.data(),
+                        low_shape,
+                        m,
+                        x.data_mut(),
+                        xs,
+                    );
+                    (x, low_shape)
+                }
+            };
+            let rows = mode.map(|m| ResizeRows::new(m, (low_shape[2], low_shape[3]), (h, w)));
             let dw = Conv2d {
                 weight: Tensor::random([c, 1, 3, 3], 40 + i as u64, -1.0, 1.0),
                 bias: Some((0..c).map(|o| o as f32 * 0.05 - 0.2).collect()),
@@ -1288,9 +1393,9 @@ mod tests {
                 dilation: 1,
             };
             assert!(separable_pair(&dw, &pw) && !separable_pair(&pw, &dw));
-            let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap();
-            let mid_shape = [xs[0], c, oh, ow];
-            let os = [xs[0], oc, oh, ow];
+            let (oh, ow) = dw.output_hw(h, w).unwrap();
+            let mid_shape = [n, c, oh, ow];
+            let os = [n, oc, oh, ow];
             let mut scratch = ConvScratch::new();
             let mut mid = vec![f32::NAN; mid_shape.iter().product()];
             conv2d_into(x.data(), xs, &dw, &mut mid, &mut scratch);
@@ -1298,9 +1403,14 @@ mod tests {
             conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
             for direct in [false, epilogue_gemm::available()] {
                 let mut fused = vec![f32::NAN; os.iter().product()];
-                separable_with(x.data(), xs, &dw, &pw, &mut fused, &mut scratch, direct);
+                let input = SeparableInput {
+                    x: if mode.is_some() { low.data() } else { x.data() },
+                    xs: input_shape,
+                    resize: rows.as_ref().map(|r| (r, xs)),
+                };
+                separable_with(input, &dw, &pw, &mut fused, &mut scratch, direct);
                 compare(
-                    &format!("separable fused (direct product: {direct}) vs two convs"),
+                    &format!("separable fused ({mode:?}, direct product: {direct}) vs two convs"),
                     &os,
                     &fused,
                     &two,

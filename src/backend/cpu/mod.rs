@@ -18,6 +18,7 @@ pub mod optimal_transport;
 pub(crate) mod phases;
 mod plan;
 pub mod pool;
+pub(crate) mod resize_rows;
 pub mod transformer;
 pub mod zero_pad;
 

@@ -6,6 +6,7 @@
 //! time). Semantics follow PyTorch; the GPU backend implements the same ones.
 
 use super::conv::{self, ConvScratch};
+use super::resize_rows::ResizeRows;
 use crate::error::{Error, Result};
 use crate::nn::graph::{
     Activation, Arity, BatchNorm, Conv2d, ConvTranspose2d, Op, ResizeMode, SizeRef,
@@ -325,65 +326,20 @@ pub(crate) fn max_pool2x2_into(x: &[f32], xs: Shape, out: &mut [f32]) {
         });
 }
 
-/// Resize of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes.
-///
-/// Nearest: an output row is gathered once and copied to the following rows with the same
-/// source row. Bilinear is separable: each source row is interpolated horizontally once
-/// (`(1 − λx)·x[x0] + λx·x[x1]`), then every output row blends its two interpolated rows
-/// (`(1 − λy)·top + λy·bottom`); the same products and sums as interpolating each output
-/// pixel from its four taps, so the result is bit-identical to it.
+/// Resize of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes, each plane's
+/// rows computed by [`ResizeRows`] (nearest: gathered, repeated rows copied; bilinear:
+/// separable, bit-identical to interpolating each output pixel from its four taps).
 pub(crate) fn resize_into(x: &[f32], xs: Shape, mode: ResizeMode, out: &mut [f32], os: Shape) {
     let [_, _, h, w] = xs;
     let [_, _, oh, ow] = os;
-    match mode {
-        ResizeMode::Nearest => {
-            let ys: Vec<usize> = (0..oh).map(|d| nearest_source(d, h, oh)).collect();
-            let xs_: Vec<usize> = (0..ow).map(|d| nearest_source(d, w, ow)).collect();
-            out.par_chunks_mut(oh * ow)
-                .zip(x.par_chunks(h * w))
-                .for_each(|(o, p)| {
-                    for (oy, &sy) in ys.iter().enumerate() {
-                        if oy > 0 && ys[oy - 1] == sy {
-                            o.copy_within((oy - 1) * ow..oy * ow, oy * ow);
-                            continue;
-                        }
-                        let src = &p[sy * w..(sy + 1) * w];
-                        for (d, &sx) in o[oy * ow..(oy + 1) * ow].iter_mut().zip(&xs_) {
-                            *d = src[sx];
-                        }
-                    }
-                });
-        }
-        ResizeMode::Bilinear | ResizeMode::BilinearAlignCorners => {
-            let ys: Vec<(usize, usize, f32)> =
-                (0..oh).map(|d| bilinear_taps(mode, d, h, oh)).collect();
-            let xs_: Vec<(usize, usize, f32)> =
-                (0..ow).map(|d| bilinear_taps(mode, d, w, ow)).collect();
-            // Source rows some output row reads: `lo..hi`.
-            let lo = ys.iter().map(|t| t.0.min(t.1)).min().unwrap_or(0);
-            let hi = ys.iter().map(|t| t.0.max(t.1) + 1).max().unwrap_or(0);
-            out.par_chunks_mut(oh * ow)
-                .zip(x.par_chunks(h * w))
-                .for_each_init(
-                    || vec![0.0f32; (hi - lo) * ow],
-                    |rows, (o, p)| {
-                        for (y, hrow) in (lo..hi).zip(rows.chunks_exact_mut(ow)) {
-                            let r = &p[y * w..(y + 1) * w];
-                            for (d, &(x0, x1, lx)) in hrow.iter_mut().zip(&xs_) {
-                                *d = (1.0 - lx) * r[x0] + lx * r[x1];
-                            }
-                        }
-                        for (orow, &(y0, y1, ly)) in o.chunks_exact_mut(ow).zip(&ys) {
-                            let top = &rows[(y0 - lo) * ow..][..ow];
-                            let bot = &rows[(y1 - lo) * ow..][..ow];
-                            for ((d, &t), &b) in orow.iter_mut().zip(top).zip(bot) {
-                                *d = (1.0 - ly) * t + ly * b;
-                            }
-                        }
-                    },
-                );
-        }
-    }
+    let rows = ResizeRows::new(mode, (h, w), (oh, ow));
+    let need = rows.buffer_floats(oh);
+    out.par_chunks_mut(oh * ow)
+        .zip(x.par_chunks(h * w))
+        .for_each_init(
+            || vec![0.0f32; need],
+            |buf, (o, p)| rows.rows_into(p, 0..oh, o, buf),
+        );
 }
 
 /// Channel concatenation of `parts` (data, shape) into `out`, in parallel over output planes.

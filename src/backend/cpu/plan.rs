@@ -13,13 +13,19 @@
 //! straight into their block of the concat's slot ([`concat_homes`]): the concat itself only
 //! copies the inputs that could not be placed there (graph inputs and outputs, a value already
 //! placed in another concat, one listed twice).
+//!
+//! A pointwise conv runs fused with the depthwise conv feeding it ([`separable_pairs`]), and
+//! with the resize feeding that ([`separable_resizes`]): the unit's bands compute their
+//! resized input rows from the unresized tensor, so neither the resized tensor nor the
+//! depthwise output is ever written.
 
 use super::channel_max;
-use super::conv::{self, ConvScratch};
+use super::conv::{self, ConvScratch, SeparableInput};
 use super::gating;
 use super::ops;
 use super::optimal_transport;
 use super::pool;
+use super::resize_rows::ResizeRows;
 use super::transformer;
 use super::zero_pad;
 use crate::backend::Plan;
@@ -44,7 +50,10 @@ pub struct CpuPlan {
     /// For a pointwise conv fused with the depthwise conv feeding it (`conv::separable_into`):
     /// that depthwise node, which is then never run on its own.
     fused_depthwise: Vec<Option<usize>>,
-    /// Depthwise nodes run inside the pointwise conv that reads them.
+    /// For a pointwise conv in `fused_depthwise` whose depthwise conv reads a resize: that
+    /// resize node and its taps; the resize is then never run on its own.
+    fused_resize: Vec<Option<(usize, ResizeRows)>>,
+    /// Depthwise and resize nodes run inside the pointwise conv that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -72,11 +81,20 @@ impl CpuPlan {
         let shapes = graph.infer_shapes(input_shapes)?;
         let n = graph.nodes.len();
         let fused_depthwise = separable_pairs(&graph);
-        let absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
-        // What node `id` reads: its inputs, and a fused depthwise node's input.
+        let fused_resize = separable_resizes(&graph, &shapes, &fused_depthwise);
+        let mut absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
+        for &(r, _) in fused_resize.iter().flatten() {
+            absorbed[r] = true;
+        }
+        // What node `id` reads: its inputs, and a fused unit's input.
         let reads = |id: usize| -> Vec<usize> {
             let mut r = graph.nodes[id].inputs.clone();
-            r.extend(fused_depthwise[id].map(|d| graph.nodes[d].inputs[0]));
+            r.extend(fused_depthwise[id].map(|d| {
+                let x = graph.nodes[d].inputs[0];
+                fused_resize[id]
+                    .as_ref()
+                    .map_or(x, |&(rs, _)| graph.nodes[rs].inputs[0])
+            }));
             r
         };
         let liveness = Liveness::with_reads(&graph, false, reads);
@@ -105,7 +123,7 @@ impl CpuPlan {
                 let slot = match concat_slot[owner] {
                     Some(s) => s,
                     None => {
-                        // An absorbed depthwise node is never written: its slot needs no room.
+                        // An absorbed node is never written: its slot needs no room.
                         let need: usize = if absorbed[id] {
                             0
                         } else {
@@ -143,7 +161,8 @@ impl CpuPlan {
                 (Op::Conv2d(pw), Some(_)) if fused_depthwise[id].is_some() => {
                     let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
                     if let Op::Conv2d(dw) = &d.op {
-                        scratch.reserve_separable(shapes[d.inputs[0]], dw, pw);
+                        let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
+                        scratch.reserve_separable(shapes[d.inputs[0]], resize, dw, pw);
                     }
                 }
                 (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
@@ -162,6 +181,7 @@ impl CpuPlan {
             buffers,
             scratch,
             fused_depthwise,
+            fused_resize,
             absorbed,
             homes,
         })
@@ -235,6 +255,29 @@ fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Optio
     homes
 }
 
+/// For each pointwise conv of `fused_depthwise`, the resize it absorbs with its taps: the
+/// depthwise conv's input when that is a resize read by nothing else and not a graph output.
+fn separable_resizes(
+    graph: &Graph,
+    shapes: &[Shape],
+    fused_depthwise: &[Option<usize>],
+) -> Vec<Option<(usize, ResizeRows)>> {
+    let readers = graph.reader_counts();
+    fused_depthwise
+        .iter()
+        .map(|d| {
+            let r = graph.nodes[(*d)?].inputs[0];
+            match &graph.nodes[r].op {
+                Op::Resize { mode, .. } if readers[r] == 1 && !graph.outputs.contains(&r) => {
+                    let ([.., h, w], [.., oh, ow]) = (shapes[graph.nodes[r].inputs[0]], shapes[r]);
+                    Some((r, ResizeRows::new(*mode, (h, w), (oh, ow))))
+                }
+                _ => None,
+            }
+        })
+        .collect()
+}
+
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
 /// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
 fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
@@ -276,9 +319,10 @@ impl Plan for CpuPlan {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct NodeProfile {
     /// The node's name in the folded graph (a fused separable pair: the pointwise conv's, with
-    /// the depthwise conv's name before a `+`).
+    /// the depthwise conv's name and that of a fused resize before it, joined by `+`).
     pub name: String,
-    /// What the node computes, e.g. `conv2d 5×5/2 64→128` or `resize`.
+    /// What the node computes, e.g. `conv2d 5×5/2 64→128`, `resize` or
+    /// `resize + depthwise 3×3/1 + pointwise 64→32`.
     pub op: String,
     /// Its output shape.
     pub shape: Shape,
@@ -307,16 +351,21 @@ impl CpuPlan {
             .into_iter()
             .map(|id| {
                 let node = &self.graph.nodes[id];
-                let name = match self.fused_depthwise[id] {
+                let mut name = match self.fused_depthwise[id] {
                     Some(d) => format!("{}+{}", self.graph.nodes[d].name, node.name),
                     None => node.name.clone(),
                 };
+                let mut op = op_label(
+                    &node.op,
+                    self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
+                );
+                if let Some((r, _)) = &self.fused_resize[id] {
+                    name = format!("{}+{name}", self.graph.nodes[*r].name);
+                    op = format!("resize + {op}");
+                }
                 NodeProfile {
                     name,
-                    op: op_label(
-                        &node.op,
-                        self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
-                    ),
+                    op,
                     shape: self.shapes[id],
                     ms: crate::bench::median(&mut samples[id]),
                 }
@@ -478,8 +527,25 @@ impl CpuPlan {
             Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
                 let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
                 if let Op::Conv2d(dw) = &d.op {
-                    let x = d.inputs[0];
-                    conv::separable_into(value(x), self.shapes[x], dw, pw, out, scratch);
+                    let input = match &self.fused_resize[id] {
+                        Some((r, rows)) => {
+                            let x = self.graph.nodes[*r].inputs[0];
+                            SeparableInput {
+                                x: value(x),
+                                xs: self.shapes[x],
+                                resize: Some((rows, self.shapes[*r])),
+                            }
+                        }
+                        None => {
+                            let x = d.inputs[0];
+                            SeparableInput {
+                                x: value(x),
+                                xs: self.shapes[x],
+                                resize: None,
+                            }
+                        }
+                    };
+                    conv::separable_into(input, dw, pw, out, scratch);
                 }
             }
             Op::Conv2d(c) => {
@@ -664,6 +730,76 @@ mod tests {
                 1e-4,
             )
             .unwrap();
+        }
+    }
+
+    /// Resizes computed band by band inside the separable unit that reads them, on odd sizes:
+    /// bilinear to a skip's size (not quite ×2) from a max-pooled map, nearest ×2 into a
+    /// stride-2 depthwise conv, align-corners bilinear of a graph input to a fixed size, a
+    /// downscale; a resize that another node reads too and one feeding a dense conv stay
+    /// unfused. Batch 1 (outputs placed in a concat) and 3.
+    #[test]
+    fn resizes_fused_into_separable_units_match_reference() {
+        let relu = Activation::Relu;
+        let strided = |c: usize, seed: u64| match grouped_conv(c, c, 3, c, seed, relu) {
+            Op::Conv2d(conv) => Op::Conv2d(Conv2d { stride: 2, ..conv }),
+            _ => unreachable!(),
+        };
+        let resize = |mode, size| Op::Resize { mode, size };
+        let mut g = Graph::new();
+        let x = g.input("x", 3);
+        let a = g.push("a", conv(3, 6, 3, 1, relu), vec![x]);
+        let lo = g.push("lo", Op::MaxPool2x2, vec![a]);
+        let r1 = g.push(
+            "r1",
+            resize(ResizeMode::Bilinear, SizeRef::Like(a)),
+            vec![lo],
+        );
+        let dw1 = g.push("dw1", grouped_conv(6, 6, 3, 6, 2, relu), vec![r1]);
+        let pw1 = g.push("pw1", conv(6, 4, 1, 3, relu), vec![dw1]);
+        let r2 = g.push(
+            "r2",
+            resize(ResizeMode::Nearest, SizeRef::Scale(2)),
+            vec![lo],
+        );
+        let dw2 = g.push("dw2", strided(6, 4), vec![r2]);
+        let pw2 = g.push("pw2", conv(6, 5, 1, 5, Activation::None), vec![dw2]);
+        let fixed = SizeRef::Fixed(13, 11);
+        let r3 = g.push(
+            "r3",
+            resize(ResizeMode::BilinearAlignCorners, fixed),
+            vec![x],
+        );
+        let dw3 = g.push("dw3", grouped_conv(3, 3, 3, 3, 6, relu), vec![r3]);
+        let pw3 = g.push("pw3", conv(3, 2, 1, 7, relu), vec![dw3]);
+        let r4 = g.push("r4", resize(ResizeMode::Bilinear, fixed), vec![lo]);
+        let dw4 = g.push("dw4", grouped_conv(6, 6, 3, 6, 8, relu), vec![r4]);
+        let pw4 = g.push("pw4", conv(6, 3, 1, 9, relu), vec![dw4]);
+        let r5 = g.push(
+            "r5",
+            resize(ResizeMode::Bilinear, SizeRef::Fixed(5, 4)),
+            vec![a],
+        );
+        let dw5 = g.push("dw5", grouped_conv(6, 6, 3, 6, 10, relu), vec![r5]);
+        let pw5 = g.push("pw5", conv(6, 2, 1, 11, relu), vec![dw5]);
+        let r6 = g.push(
+            "r6",
+            resize(ResizeMode::Nearest, SizeRef::Like(a)),
+            vec![lo],
+        );
+        let d6 = g.push("d6", conv(6, 3, 3, 12, relu), vec![r6]);
+        let cat = g.push("cat", Op::Concat, vec![pw1, pw3, pw4, r4, d6]);
+        let out = g.push("out", conv(18, 3, 1, 13, Activation::None), vec![cat]);
+        g.output(out);
+        g.output(pw2);
+        g.output(pw5);
+        for n in [1, 3] {
+            let xt = Tensor::random([n, 3, 13, 11], 14, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            let fused: Vec<usize> = plan.fused_resize.iter().flatten().map(|f| f.0).collect();
+            assert_eq!(fused, [r1, r2, r3, r5], "batch {n}");
+            assert!(plan.absorbed[r1] && !plan.absorbed[r4] && !plan.absorbed[r6]);
+            assert_matches_reference(&mut plan, &[&xt]);
         }
     }
 
