@@ -279,6 +279,28 @@ fn conv2d_matches_reference(backend: &TestBackend) {
             lr,
         ),
         (
+            "depthwise 5x5 s2 odd",
+            [1, 4, 19, 27],
+            4,
+            (5, 5),
+            2,
+            2,
+            4,
+            true,
+            Activation::Relu,
+        ),
+        (
+            "depthwise 3x3 s3",
+            [1, 3, 14, 29],
+            3,
+            (3, 3),
+            3,
+            1,
+            3,
+            true,
+            lr,
+        ),
+        (
             "depthwise 5x5",
             [1, 5, 17, 23],
             5,
@@ -722,7 +744,14 @@ fn cpu_plan_profile_times_every_executed_node() {
     let d = g.push("dw", Op::Conv2d(dw), vec![x]);
     let p = g.push("pw", Op::Conv2d(pw), vec![d]);
     let pool = g.push("pool", Op::MaxPool2x2, vec![p]);
+    // A resize fused into the separable unit that reads it.
+    let up = g.push("up", resize(ResizeMode::Bilinear, 12, 10), vec![pool]);
+    let dw2 = make_conv(6, 6, (3, 3), 1, 1, 6, false, Activation::None, 7);
+    let pw2 = make_conv(2, 6, (1, 1), 1, 0, 1, true, Activation::None, 9);
+    let d2 = g.push("dw2", Op::Conv2d(dw2), vec![up]);
+    let p2 = g.push("pw2", Op::Conv2d(pw2), vec![d2]);
     g.output(pool);
+    g.output(p2);
     let xs: Shape = [1, 4, 13, 11];
     let input = Tensor::random(xs, 9, -1.0, 1.0);
     let mut plan = CpuPlan::new(&g, &[xs]).unwrap();
@@ -737,11 +766,18 @@ fn cpu_plan_profile_times_every_executed_node() {
         [
             ("dw+pw", "depthwise 3×3/1 + pointwise 4→6", [1, 6, 13, 11]),
             ("pool", "max_pool2x2", [1, 6, 6, 5]),
+            (
+                "up+dw2+pw2",
+                "resize + depthwise 3×3/1 + pointwise 6→2",
+                [1, 2, 12, 10]
+            ),
         ]
     );
     assert!(profile.iter().all(|n| n.ms.is_finite() && n.ms >= 0.0));
     // Profiling leaves the plan as it was: the next run gives the same output.
-    assert_eq!(plan.run(&[&input]).unwrap()[0].data(), want[0].data());
+    let again = plan.run(&[&input]).unwrap();
+    assert_eq!(again[0].data(), want[0].data());
+    assert_eq!(again[1].data(), want[1].data());
 }
 
 /// A plan with a strided conv and a transposed conv;

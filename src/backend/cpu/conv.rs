@@ -1008,6 +1008,14 @@ fn depthwise_rows_generic<M: MulAdd>(
 ) {
     let (h, w, ow, kw, s, p) = (g.h, g.w, g.ow, g.kw, g.stride, g.pad);
     let first = rows.start;
+    // With a stride, each source row is split into its stride phases first (phase r holds
+    // columns r, r + s, …), so every tap reads a contiguous run of one phase.
+    let phase_len = w.div_ceil(s);
+    let mut phases = if s > 1 {
+        vec![0.0f32; s * phase_len]
+    } else {
+        Vec::new()
+    };
     for oy in rows {
         let drow = &mut dst[(oy - first) * ow..(oy - first + 1) * ow];
         let iy0 = (oy * s) as isize - p as isize;
@@ -1021,25 +1029,47 @@ fn depthwise_rows_generic<M: MulAdd>(
                 if iy < 0 || iy >= h as isize {
                     continue;
                 }
-                let srow = src.rows(iy as usize, 1, w);
+                let mut srow = src.rows(iy as usize, 1, w);
+                if s > 1 {
+                    split_row(srow, s, &mut phases);
+                    srow = &phases;
+                }
                 for (kx, &(lo, hi)) in g.ranges.iter().enumerate() {
                     let wv = wk[ky * kw + kx];
-                    let base = kx as isize - p as isize;
-                    if s == 1 {
-                        let s0 = (lo as isize + base) as usize;
-                        for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo]) {
-                            *d = M::madd(wv, v, *d);
-                        }
-                    } else {
-                        for (i, d) in drow[lo..hi].iter_mut().enumerate() {
-                            let v = srow[(((lo + i) * s) as isize + base) as usize];
-                            *d = M::madd(wv, v, *d);
-                        }
+                    // Output column o reads source column s·o + kx − p: column o + q of
+                    // phase r.
+                    let (r, q) = tap_phase(kx as isize - p as isize, s);
+                    let s0 = r * phase_len + (lo as isize + q) as usize;
+                    for (d, &v) in drow[lo..hi].iter_mut().zip(&srow[s0..s0 + hi - lo]) {
+                        *d = M::madd(wv, v, *d);
                     }
                 }
             }
         }
         epilogue(drow, bias, g.act);
+    }
+}
+
+/// Splits `row` into its `s` stride phases: `phases[r·⌈w/s⌉ + j] = row[s·j + r]`.
+#[inline(always)]
+fn split_row(row: &[f32], s: usize, phases: &mut [f32]) {
+    let len = row.len().div_ceil(s);
+    if s == 2 {
+        let (even, odd) = phases.split_at_mut(len);
+        for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(row.chunks_exact(2)) {
+            *e = pair[0];
+            *o = pair[1];
+        }
+        if row.len() % 2 == 1 {
+            even[len - 1] = row[row.len() - 1];
+        }
+    } else {
+        for r in 0..s.min(row.len()) {
+            let dst = &mut phases[r * len..(r + 1) * len];
+            for (d, &v) in dst.iter_mut().zip(row[r..].iter().step_by(s)) {
+                *d = v;
+            }
+        }
     }
 }
 
