@@ -622,7 +622,7 @@ pub(crate) enum Simd {
 }
 
 impl Simd {
-    fn detect() -> Self {
+    pub(crate) fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {

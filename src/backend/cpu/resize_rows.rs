@@ -8,8 +8,11 @@
 //! interpolated horizontally once (`(1 − λx)·x[x0] + λx·x[x1]`), then every output row blends its
 //! two interpolated rows (`(1 − λy)·top + λy·bottom`); the same products and sums as
 //! interpolating each output pixel from its four taps, so any range gives, bit for bit, the rows
-//! of the whole-plane resize.
+//! of the whole-plane resize. Exact ×2 widths (the models' upsamplings) fill their columns in
+//! pairs from contiguous source runs instead of gathering each tap, and the loops are compiled
+//! for AVX-512 / AVX2 and picked at run time ([`Simd`]).
 
+use super::conv::Simd;
 use super::ops::{bilinear_taps, nearest_source};
 use crate::nn::graph::ResizeMode;
 use std::ops::Range;
@@ -22,6 +25,11 @@ pub(crate) struct ResizeRows {
     /// Output columns.
     ow: usize,
     taps: Taps,
+    /// Exactly twice the source width with the ×2 tap pattern: nearest, column `2j` and
+    /// `2j + 1` read `j`; bilinear, the `(λ1)` of even and of odd interior columns (column `2j`
+    /// blends `j − 1, j`, column `2j + 1` blends `j, j + 1`).
+    double: Option<(f32, f32)>,
+    simd: Simd,
 }
 
 /// Source taps of every output row (`ys`) and column (`xs`).
@@ -49,7 +57,14 @@ impl ResizeRows {
                 xs: (0..ow).map(|d| bilinear_taps(mode, d, w, ow)).collect(),
             },
         };
-        Self { w, ow, taps }
+        let double = double_pattern(&taps, w, ow);
+        Self {
+            w,
+            ow,
+            taps,
+            double,
+            simd: Simd::detect(),
+        }
     }
 
     /// Output rows.
@@ -88,6 +103,51 @@ impl ResizeRows {
     /// Output rows `rows` of the resized `plane` (one source plane, `h·w` values) into `dst`
     /// (`rows.len()·ow` values); `buf` holds at least [`Self::buffer_floats`]`(rows.len())`.
     pub fn rows_into(&self, plane: &[f32], rows: Range<usize>, dst: &mut [f32], buf: &mut [f32]) {
+        match self.simd {
+            // SAFETY: `Simd::detect` found the features these variants are compiled for.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.rows_avx512(plane, rows, dst, buf) },
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.rows_avx2(plane, rows, dst, buf) },
+            _ => self.rows_generic(plane, rows, dst, buf),
+        }
+    }
+
+    /// [`Self::rows_generic`] compiled for AVX-512F.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn rows_avx512(
+        &self,
+        plane: &[f32],
+        rows: Range<usize>,
+        dst: &mut [f32],
+        buf: &mut [f32],
+    ) {
+        self.rows_generic(plane, rows, dst, buf)
+    }
+
+    /// [`Self::rows_generic`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn rows_avx2(
+        &self,
+        plane: &[f32],
+        rows: Range<usize>,
+        dst: &mut [f32],
+        buf: &mut [f32],
+    ) {
+        self.rows_generic(plane, rows, dst, buf)
+    }
+
+    /// [`Self::rows_into`] for whatever instruction set the caller is compiled for.
+    #[inline(always)]
+    fn rows_generic(&self, plane: &[f32], rows: Range<usize>, dst: &mut [f32], buf: &mut [f32]) {
         let (w, ow) = (self.w, self.ow);
         match &self.taps {
             Taps::Nearest { ys, xs } => {
@@ -98,8 +158,16 @@ impl ResizeRows {
                         continue;
                     }
                     let src = &plane[sy * w..(sy + 1) * w];
-                    for (d, &sx) in dst[k * ow..(k + 1) * ow].iter_mut().zip(xs) {
-                        *d = src[sx];
+                    let drow = &mut dst[k * ow..(k + 1) * ow];
+                    if self.double.is_some() {
+                        for (d, &v) in drow.chunks_exact_mut(2).zip(src) {
+                            d[0] = v;
+                            d[1] = v;
+                        }
+                    } else {
+                        for (d, &sx) in drow.iter_mut().zip(xs) {
+                            *d = src[sx];
+                        }
                     }
                 }
             }
@@ -108,8 +176,28 @@ impl ResizeRows {
                 let lo = span.start;
                 for (y, hrow) in span.zip(buf.chunks_exact_mut(ow)) {
                     let r = &plane[y * w..(y + 1) * w];
-                    for (d, &(x0, x1, lx)) in hrow.iter_mut().zip(xs) {
-                        *d = (1.0 - lx) * r[x0] + lx * r[x1];
+                    let tap = |c: usize| {
+                        let (x0, x1, lx) = xs[c];
+                        (1.0 - lx) * r[x0] + lx * r[x1]
+                    };
+                    match self.double {
+                        Some((even, odd)) => {
+                            // Interior pairs from contiguous runs; the two columns at each
+                            // edge from their own taps.
+                            let (ke, ko) = (1.0 - even, 1.0 - odd);
+                            for (d, s) in hrow[2..ow - 2].chunks_exact_mut(2).zip(r.windows(3)) {
+                                d[0] = ke * s[0] + even * s[1];
+                                d[1] = ko * s[1] + odd * s[2];
+                            }
+                            for c in [0, 1, ow - 2, ow - 1] {
+                                hrow[c] = tap(c);
+                            }
+                        }
+                        None => {
+                            for (c, d) in hrow.iter_mut().enumerate() {
+                                *d = tap(c);
+                            }
+                        }
                     }
                 }
                 for (orow, &(y0, y1, ly)) in dst.chunks_exact_mut(ow).zip(&ys[rows]) {
@@ -121,6 +209,27 @@ impl ResizeRows {
                 }
             }
         }
+    }
+}
+
+/// [`ResizeRows::double`] of `taps` from `w` to `ow` columns.
+fn double_pattern(taps: &Taps, w: usize, ow: usize) -> Option<(f32, f32)> {
+    if ow != 2 * w {
+        return None;
+    }
+    match taps {
+        Taps::Nearest { xs, .. } => xs
+            .iter()
+            .enumerate()
+            .all(|(c, &sx)| sx == c / 2)
+            .then_some((0.0, 0.0)),
+        Taps::Bilinear { xs, .. } if w >= 3 => {
+            let (even, odd) = (xs[2].2, xs[3].2);
+            (1..w - 1)
+                .all(|j| xs[2 * j] == (j - 1, j, even) && xs[2 * j + 1] == (j, j + 1, odd))
+                .then_some((even, odd))
+        }
+        Taps::Bilinear { .. } => None,
     }
 }
 
@@ -138,11 +247,22 @@ mod tests {
             ResizeMode::Bilinear,
             ResizeMode::BilinearAlignCorners,
         ];
-        for (hw, ohw) in [((7, 9), (15, 19)), ((13, 11), (5, 4)), ((8, 10), (16, 20))] {
+        for (hw, ohw) in [
+            ((7, 9), (15, 19)),
+            ((13, 11), (5, 4)),
+            ((8, 10), (16, 20)),
+            ((5, 3), (10, 6)),
+            ((3, 2), (6, 4)),
+            ((4, 37), (9, 74)),
+        ] {
             let plane = Tensor::random([1, 1, hw.0, hw.1], 5, -1.0, 1.0);
             for mode in modes {
                 let rr = ResizeRows::new(mode, hw, ohw);
                 let (oh, ow) = ohw;
+                let doubled = ow == 2 * hw.1 && (mode == ResizeMode::Nearest || hw.1 >= 3);
+                if mode != ResizeMode::BilinearAlignCorners {
+                    assert_eq!(rr.double.is_some(), doubled, "{mode:?} {hw:?} → {ohw:?}");
+                }
                 let mut whole = vec![f32::NAN; oh * ow];
                 let mut buf = vec![f32::NAN; rr.buffer_floats(oh)];
                 rr.rows_into(plane.data(), 0..oh, &mut whole, &mut buf);
