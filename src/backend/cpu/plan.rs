@@ -272,15 +272,21 @@ fn separable_sources(
             if readers[r] != 1 || graph.outputs.contains(&r) {
                 return None;
             }
-            let ([.., h, w], [.., oh, ow]) = (shapes[graph.nodes[r].inputs[0]], shapes[r]);
-            match &graph.nodes[r].op {
-                Op::Resize { mode, .. } => Some((
-                    r,
-                    RowSource::Resize(ResizeRows::new(*mode, (h, w), (oh, ow))),
-                )),
-                Op::MaxPool2x2 => Some((r, RowSource::MaxPool2x2 { w })),
-                _ => None,
-            }
+            let node = &graph.nodes[r];
+            // The op's input and output planes (an op with no input is neither kind).
+            let planes = || {
+                let ([.., h, w], [.., oh, ow]) = (shapes[node.inputs[0]], shapes[r]);
+                ((h, w), (oh, ow))
+            };
+            let source = match &node.op {
+                Op::Resize { mode, .. } => {
+                    let (hw, ohw) = planes();
+                    RowSource::Resize(ResizeRows::new(*mode, hw, ohw))
+                }
+                Op::MaxPool2x2 => RowSource::MaxPool2x2 { w: planes().0 .1 },
+                _ => return None,
+            };
+            Some((r, source))
         })
         .collect()
 }
