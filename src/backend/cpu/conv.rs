@@ -23,7 +23,7 @@ use super::epilogue_gemm::{self, EpilogueGemm};
 use super::gemm::{sgemm, Strided, Threads};
 use super::narrow_conv;
 use super::phases::{self, shifted_range, tap_phase, Phases};
-use super::row_source::RowSource;
+use super::resize_rows::ResizeRows;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
 use rayon::prelude::*;
@@ -81,16 +81,16 @@ impl ConvScratch {
         }
     }
 
-    /// Grows every buffer so [`separable_into`] on an input of shape `xs` (the shape `through`
-    /// gives, when the unit reads through an op) allocates nothing.
+    /// Grows every buffer so [`separable_into`] on an input of shape `xs` (the resized shape
+    /// when the unit reads through `resize`) allocates nothing.
     pub(crate) fn reserve_separable(
         &mut self,
         xs: Shape,
-        through: Option<&RowSource>,
+        resize: Option<&ResizeRows>,
         dw: &Conv2d,
         pw: &Conv2d,
     ) {
-        let bands = SeparableBands::of(xs, dw, pw, epilogue_gemm::available(), through);
+        let bands = SeparableBands::of(xs, dw, pw, epilogue_gemm::available(), resize);
         let need = bands.buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
@@ -707,22 +707,22 @@ struct SeparableBands {
     staged: usize,
     /// Output columns.
     ow: usize,
-    /// Floats of one channel's input rows computed through an op and of the op's own buffer
-    /// (0 when the unit reads its input as it is).
+    /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
+    /// unit reads its input as it is).
     window: usize,
 }
 
 impl SeparableBands {
     /// The bands for input shape `xs`; `direct`: the product writes the output planes itself
     /// ([`EpilogueGemm`]), so only the band's depthwise output needs scratch. Either way the
-    /// band's scratch stays within one tile of L2. `through`: the unit reads its input through
-    /// that op, one channel's input rows of a band at a time.
-    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool, through: Option<&RowSource>) -> Self {
+    /// band's scratch stays within one tile of L2. `resize`: the unit reads its input through
+    /// it, one channel's input rows of a band at a time.
+    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool, resize: Option<&ResizeRows>) -> Self {
         let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let c = dw.out_channels();
         let staged = if direct { 0 } else { pw.out_channels() };
         let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
-        let window = through.map_or(0, |r| {
+        let window = resize.map_or(0, |r| {
             let in_rows = band_input_rows(rows, dw);
             in_rows * xs[3] + r.buffer_floats(in_rows)
         });
@@ -746,22 +746,22 @@ fn band_input_rows(rows: usize, dw: &Conv2d) -> usize {
     (rows - 1) * dw.stride + dw.kernel().0
 }
 
-/// What [`separable_into`] reads: a tensor, or an op's output (a resize or max-pool of the
-/// tensor) that each band computes for itself, so the op's output is never written.
+/// What [`separable_into`] reads: a tensor, or a resize of it that each band computes for
+/// itself (the resized tensor is never written).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct SeparableInput<'a> {
     /// The tensor.
     pub x: &'a [f32],
     /// Its shape.
     pub xs: Shape,
-    /// The op the depthwise conv reads the tensor through, with the op's output shape.
-    pub through: Option<(&'a RowSource, Shape)>,
+    /// The resize the depthwise conv reads the tensor through, with the resized shape.
+    pub resize: Option<(&'a ResizeRows, Shape)>,
 }
 
 impl SeparableInput<'_> {
-    /// The shape the depthwise conv reads (the op's output, if any).
+    /// The shape the depthwise conv reads (the resized one, if any).
     fn conv_shape(&self) -> Shape {
-        self.through.map_or(self.xs, |(_, s)| s)
+        self.resize.map_or(self.xs, |(_, s)| s)
     }
 }
 
@@ -770,8 +770,8 @@ impl SeparableInput<'_> {
 /// output: per band of output rows, a worker computes the band's depthwise rows of every
 /// channel into its scratch (bias and activation of `dw` applied), multiplies them by the
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
-/// the band with `pw`'s bias and activation. Through an op, each channel's input rows of the
-/// band are computed into the scratch first ([`RowSource`]), from the op's input.
+/// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
+/// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor.
 pub(crate) fn separable_into(
     input: SeparableInput,
     dw: &Conv2d,
@@ -804,8 +804,8 @@ fn separable_with(
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
-    let through = input.through.map(|(r, _)| r);
-    let layout = SeparableBands::of(xs, dw, pw, direct, through);
+    let resize = input.resize.map(|(r, _)| r);
+    let layout = SeparableBands::of(xs, dw, pw, direct, resize);
     let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
@@ -823,17 +823,17 @@ fn separable_with(
         let (mid, rest) = buf.split_at_mut(c * band * ow);
         let (stage, window) = rest.split_at_mut(layout.staged * band * ow);
         let mid = &mut mid[..c * cols];
-        // The input rows the band reads (through an op: the ones it computes).
+        // The input rows the band reads (through a resize: the ones it computes).
         let first = (rows.start * s).saturating_sub(p);
         let last = ((rows.end - 1) * s + kh).saturating_sub(p).min(h);
-        let win_len = through.map_or(0, |_| band_input_rows(band, dw) * w);
-        let (win, op_buf) = window.split_at_mut(win_len);
+        let win_len = resize.map_or(0, |_| band_input_rows(band, dw) * w);
+        let (win, resize_buf) = window.split_at_mut(win_len);
         for (ch, dst) in mid.chunks_exact_mut(cols).enumerate() {
             let plane = &input.x[(b * c + ch) * xh * xw..(b * c + ch + 1) * xh * xw];
-            let src = match through {
+            let src = match resize {
                 Some(r) => {
                     let win = &mut win[..(last - first) * w];
-                    r.rows_into(plane, first..last, win, op_buf);
+                    r.rows_into(plane, first..last, win, resize_buf);
                     PlaneRows { data: &*win, first }
                 }
                 None => PlaneRows::whole(plane),
@@ -1363,18 +1363,15 @@ fn for_each_chunk(
 mod tests {
     use super::*;
     use crate::backend::compare::compare;
-    use crate::backend::cpu::resize_rows::ResizeRows;
     use crate::nn::graph::ResizeMode;
     use crate::tensor::Tensor;
 
     /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
     /// sizes, strides 1 and 2, with biases and activations on both, one band or many; reading
-    /// the input as it is, through a nearest or bilinear resize from about half its size, or
-    /// through a 2×2 max-pool of an input with an odd extra row (equal to running the op
-    /// first), into NaN-filled outputs.
+    /// the input as it is, or through a nearest or bilinear resize from about half its size
+    /// (equal to resizing first), into NaN-filled outputs.
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
-        use crate::backend::cpu::ops::{max_pool2x2_into, resize_into};
         // (input, oc, stride)
         let cases: [(Shape, usize, usize); 4] = [
             ([2, 7, 37, 53], 11, 1),
@@ -1382,46 +1379,31 @@ mod tests {
             ([1, 5, 3, 4], 6, 1),
             ([3, 9, 65, 203], 13, 1),
         ];
-        // The op the unit reads through: none, a resize (`Some(mode)`), or a max-pool (`None`).
-        let sources = [
-            None,
-            Some(Some(ResizeMode::Nearest)),
-            Some(Some(ResizeMode::Bilinear)),
-            Some(None),
-        ];
-        for (i, ((xs, oc, stride), source)) in cases
+        let sources = [None, Some(ResizeMode::Nearest), Some(ResizeMode::Bilinear)];
+        for (i, ((xs, oc, stride), mode)) in cases
             .into_iter()
             .flat_map(|case| sources.map(|m| (case, m)))
             .enumerate()
         {
             let [n, c, h, w] = xs;
-            // What the depthwise conv reads (`x`), and what the fused unit is given.
-            let (x, input, through) = match source {
-                None => (Tensor::random(xs, 30 + i as u64, -1.0, 1.0), None, None),
-                Some(mode) => {
-                    let low_shape = match mode {
-                        Some(_) => [n, c, h.div_ceil(2), w.div_ceil(2)],
-                        None => [n, c, 2 * h + 1, 2 * w],
-                    };
-                    let low = Tensor::random(low_shape, 30 + i as u64, -1.0, 1.0);
+            let low_shape = [n, c, h.div_ceil(2), w.div_ceil(2)];
+            let low = Tensor::random(low_shape, 30 + i as u64, -1.0, 1.0);
+            // What the depthwise conv reads, and what the fused unit is given.
+            let (x, input_shape) = match mode {
+                None => (Tensor::random(xs, 30 + i as u64, -1.0, 1.0), xs),
+                Some(m) => {
                     let mut x = Tensor::zeros(xs);
-                    let through = match mode {
-                        Some(m) => {
-                            resize_into(low.data(), low_shape, m, x.data_mut(), xs);
-                            RowSource::Resize(ResizeRows::new(
-                                m,
-                                (low_shape[2], low_shape[3]),
-                                (h, w),
-                            ))
-                        }
-                        None => {
-                            max_pool2x2_into(low.data(), low_shape, x.data_mut());
-                            RowSource::MaxPool2x2 { w: 2 * w }
-                        }
-                    };
-                    (x, Some(low), Some(through))
+                    crate::backend::cpu::ops::resize_into(
+                        low.data(),
+                        low_shape,
+                        m,
+                        x.data_mut(),
+                        xs,
+                    );
+                    (x, low_shape)
                 }
             };
+            let rows = mode.map(|m| ResizeRows::new(m, (low_shape[2], low_shape[3]), (h, w)));
             let dw = Conv2d {
                 weight: Tensor::random([c, 1, 3, 3], 40 + i as u64, -1.0, 1.0),
                 bias: Some((0..c).map(|o| o as f32 * 0.05 - 0.2).collect()),
@@ -1452,13 +1434,13 @@ mod tests {
             for direct in [false, epilogue_gemm::available()] {
                 let mut fused = vec![f32::NAN; os.iter().product()];
                 let input = SeparableInput {
-                    x: input.as_ref().unwrap_or(&x).data(),
-                    xs: input.as_ref().unwrap_or(&x).shape(),
-                    through: through.as_ref().map(|r| (r, xs)),
+                    x: if mode.is_some() { low.data() } else { x.data() },
+                    xs: input_shape,
+                    resize: rows.as_ref().map(|r| (r, xs)),
                 };
                 separable_with(input, &dw, &pw, &mut fused, &mut scratch, direct);
                 compare(
-                    &format!("separable fused ({source:?}, direct product: {direct}) vs two convs"),
+                    &format!("separable fused ({mode:?}, direct product: {direct}) vs two convs"),
                     &os,
                     &fused,
                     &two,

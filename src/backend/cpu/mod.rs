@@ -19,7 +19,6 @@ pub(crate) mod phases;
 mod plan;
 pub mod pool;
 pub(crate) mod resize_rows;
-pub(crate) mod row_source;
 pub mod transformer;
 pub mod zero_pad;
 

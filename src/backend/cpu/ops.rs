@@ -315,21 +315,15 @@ pub(crate) fn max_pool2x2_into(x: &[f32], xs: Shape, out: &mut [f32]) {
             for (oy, orow) in o.chunks_exact_mut(ow).enumerate() {
                 let r0 = &p[2 * oy * w..][..2 * ow];
                 let r1 = &p[(2 * oy + 1) * w..][..2 * ow];
-                max_pool2x2_row(r0, r1, orow);
+                for ((d, a), b) in orow
+                    .iter_mut()
+                    .zip(r0.chunks_exact(2))
+                    .zip(r1.chunks_exact(2))
+                {
+                    *d = a[0].max(a[1]).max(b[0].max(b[1]));
+                }
             }
         });
-}
-
-/// One 2×2 max-pooled row `orow` from its two source rows (`2·orow.len()` values each).
-#[inline]
-pub(crate) fn max_pool2x2_row(r0: &[f32], r1: &[f32], orow: &mut [f32]) {
-    for ((d, a), b) in orow
-        .iter_mut()
-        .zip(r0.chunks_exact(2))
-        .zip(r1.chunks_exact(2))
-    {
-        *d = a[0].max(a[1]).max(b[0].max(b[1]));
-    }
 }
 
 /// Resize of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes, each plane's

@@ -15,8 +15,8 @@
 //! placed in another concat, one listed twice).
 //!
 //! A pointwise conv runs fused with the depthwise conv feeding it ([`separable_pairs`]), and
-//! with the resize or 2×2 max-pool feeding that ([`separable_sources`]): the unit's bands
-//! compute their input rows from that op's input, so neither the op's output nor the
+//! with the resize feeding that ([`separable_resizes`]): the unit's bands compute their
+//! resized input rows from the unresized tensor, so neither the resized tensor nor the
 //! depthwise output is ever written.
 
 use super::channel_max;
@@ -26,7 +26,6 @@ use super::ops;
 use super::optimal_transport;
 use super::pool;
 use super::resize_rows::ResizeRows;
-use super::row_source::RowSource;
 use super::transformer;
 use super::zero_pad;
 use crate::backend::Plan;
@@ -51,10 +50,10 @@ pub struct CpuPlan {
     /// For a pointwise conv fused with the depthwise conv feeding it (`conv::separable_into`):
     /// that depthwise node, which is then never run on its own.
     fused_depthwise: Vec<Option<usize>>,
-    /// For a pointwise conv in `fused_depthwise` whose depthwise conv reads a resize or a
-    /// 2×2 max-pool: that node and how to compute its rows; it is then never run on its own.
-    fused_source: Vec<Option<(usize, RowSource)>>,
-    /// Depthwise, resize and max-pool nodes run inside the pointwise conv that reads them.
+    /// For a pointwise conv in `fused_depthwise` whose depthwise conv reads a resize: that
+    /// resize node and its taps; the resize is then never run on its own.
+    fused_resize: Vec<Option<(usize, ResizeRows)>>,
+    /// Depthwise and resize nodes run inside the pointwise conv that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -82,9 +81,9 @@ impl CpuPlan {
         let shapes = graph.infer_shapes(input_shapes)?;
         let n = graph.nodes.len();
         let fused_depthwise = separable_pairs(&graph);
-        let fused_source = separable_sources(&graph, &shapes, &fused_depthwise);
+        let fused_resize = separable_resizes(&graph, &shapes, &fused_depthwise);
         let mut absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
-        for &(r, _) in fused_source.iter().flatten() {
+        for &(r, _) in fused_resize.iter().flatten() {
             absorbed[r] = true;
         }
         // What node `id` reads: its inputs, and a fused unit's input.
@@ -92,7 +91,7 @@ impl CpuPlan {
             let mut r = graph.nodes[id].inputs.clone();
             r.extend(fused_depthwise[id].map(|d| {
                 let x = graph.nodes[d].inputs[0];
-                fused_source[id]
+                fused_resize[id]
                     .as_ref()
                     .map_or(x, |&(rs, _)| graph.nodes[rs].inputs[0])
             }));
@@ -162,8 +161,8 @@ impl CpuPlan {
                 (Op::Conv2d(pw), Some(_)) if fused_depthwise[id].is_some() => {
                     let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
                     if let Op::Conv2d(dw) = &d.op {
-                        let through = fused_source[id].as_ref().map(|(_, rows)| rows);
-                        scratch.reserve_separable(shapes[d.inputs[0]], through, dw, pw);
+                        let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
+                        scratch.reserve_separable(shapes[d.inputs[0]], resize, dw, pw);
                     }
                 }
                 (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
@@ -182,7 +181,7 @@ impl CpuPlan {
             buffers,
             scratch,
             fused_depthwise,
-            fused_source,
+            fused_resize,
             absorbed,
             homes,
         })
@@ -256,37 +255,25 @@ fn concat_homes(graph: &Graph, shapes: &[Shape], absorbed: &[bool]) -> Vec<Optio
     homes
 }
 
-/// For each pointwise conv of `fused_depthwise`, the op it absorbs with how to compute its
-/// rows: the depthwise conv's input when that is a resize or a 2×2 max-pool read by nothing
-/// else and not a graph output.
-fn separable_sources(
+/// For each pointwise conv of `fused_depthwise`, the resize it absorbs with its taps: the
+/// depthwise conv's input when that is a resize read by nothing else and not a graph output.
+fn separable_resizes(
     graph: &Graph,
     shapes: &[Shape],
     fused_depthwise: &[Option<usize>],
-) -> Vec<Option<(usize, RowSource)>> {
+) -> Vec<Option<(usize, ResizeRows)>> {
     let readers = graph.reader_counts();
     fused_depthwise
         .iter()
         .map(|d| {
             let r = graph.nodes[(*d)?].inputs[0];
-            if readers[r] != 1 || graph.outputs.contains(&r) {
-                return None;
-            }
-            let node = &graph.nodes[r];
-            // The op's input and output planes (an op with no input is neither kind).
-            let planes = || {
-                let ([.., h, w], [.., oh, ow]) = (shapes[node.inputs[0]], shapes[r]);
-                ((h, w), (oh, ow))
-            };
-            let source = match &node.op {
-                Op::Resize { mode, .. } => {
-                    let (hw, ohw) = planes();
-                    RowSource::Resize(ResizeRows::new(*mode, hw, ohw))
+            match &graph.nodes[r].op {
+                Op::Resize { mode, .. } if readers[r] == 1 && !graph.outputs.contains(&r) => {
+                    let ([.., h, w], [.., oh, ow]) = (shapes[graph.nodes[r].inputs[0]], shapes[r]);
+                    Some((r, ResizeRows::new(*mode, (h, w), (oh, ow))))
                 }
-                Op::MaxPool2x2 => RowSource::MaxPool2x2 { w: planes().0 .1 },
-                _ => return None,
-            };
-            Some((r, source))
+                _ => None,
+            }
         })
         .collect()
 }
@@ -332,8 +319,7 @@ impl Plan for CpuPlan {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct NodeProfile {
     /// The node's name in the folded graph (a fused separable pair: the pointwise conv's, with
-    /// the depthwise conv's name and that of a fused resize or max-pool before it, joined by
-    /// `+`).
+    /// the depthwise conv's name and that of a fused resize before it, joined by `+`).
     pub name: String,
     /// What the node computes, e.g. `conv2d 5×5/2 64→128`, `resize` or
     /// `resize + depthwise 3×3/1 + pointwise 64→32`.
@@ -373,10 +359,9 @@ impl CpuPlan {
                     &node.op,
                     self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
                 );
-                if let Some((r, _)) = &self.fused_source[id] {
-                    let r = &self.graph.nodes[*r];
-                    name = format!("{}+{name}", r.name);
-                    op = format!("{} + {op}", r.op.kind());
+                if let Some((r, _)) = &self.fused_resize[id] {
+                    name = format!("{}+{name}", self.graph.nodes[*r].name);
+                    op = format!("resize + {op}");
                 }
                 NodeProfile {
                     name,
@@ -542,13 +527,13 @@ impl CpuPlan {
             Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
                 let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
                 if let Op::Conv2d(dw) = &d.op {
-                    let input = match &self.fused_source[id] {
+                    let input = match &self.fused_resize[id] {
                         Some((r, rows)) => {
                             let x = self.graph.nodes[*r].inputs[0];
                             SeparableInput {
                                 x: value(x),
                                 xs: self.shapes[x],
-                                through: Some((rows, self.shapes[*r])),
+                                resize: Some((rows, self.shapes[*r])),
                             }
                         }
                         None => {
@@ -556,7 +541,7 @@ impl CpuPlan {
                             SeparableInput {
                                 x: value(x),
                                 xs: self.shapes[x],
-                                through: None,
+                                resize: None,
                             }
                         }
                     };
@@ -752,10 +737,9 @@ mod tests {
     /// bilinear to a skip's size (not quite ×2) from a max-pooled map, nearest ×2 into a
     /// stride-2 depthwise conv, align-corners bilinear of a graph input to a fixed size, a
     /// downscale; a resize that another node reads too and one feeding a dense conv stay
-    /// unfused; a max-pool of an odd-sized map fused likewise. Batch 1 (outputs placed in a
-    /// concat) and 3.
+    /// unfused. Batch 1 (outputs placed in a concat) and 3.
     #[test]
-    fn resizes_and_pools_fused_into_separable_units_match_reference() {
+    fn resizes_fused_into_separable_units_match_reference() {
         let relu = Activation::Relu;
         let strided = |c: usize, seed: u64| match grouped_conv(c, c, 3, c, seed, relu) {
             Op::Conv2d(conv) => Op::Conv2d(Conv2d { stride: 2, ..conv }),
@@ -804,20 +788,16 @@ mod tests {
             vec![lo],
         );
         let d6 = g.push("d6", conv(6, 3, 3, 12, relu), vec![r6]);
-        let p7 = g.push("p7", Op::MaxPool2x2, vec![a]);
-        let dw7 = g.push("dw7", grouped_conv(6, 6, 3, 6, 15, relu), vec![p7]);
-        let pw7 = g.push("pw7", conv(6, 4, 1, 16, relu), vec![dw7]);
         let cat = g.push("cat", Op::Concat, vec![pw1, pw3, pw4, r4, d6]);
         let out = g.push("out", conv(18, 3, 1, 13, Activation::None), vec![cat]);
         g.output(out);
         g.output(pw2);
         g.output(pw5);
-        g.output(pw7);
         for n in [1, 3] {
             let xt = Tensor::random([n, 3, 13, 11], 14, -1.0, 1.0);
             let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
-            let fused: Vec<usize> = plan.fused_source.iter().flatten().map(|f| f.0).collect();
-            assert_eq!(fused, [r1, r2, r3, r5, p7], "batch {n}");
+            let fused: Vec<usize> = plan.fused_resize.iter().flatten().map(|f| f.0).collect();
+            assert_eq!(fused, [r1, r2, r3, r5], "batch {n}");
             assert!(plan.absorbed[r1] && !plan.absorbed[r4] && !plan.absorbed[r6]);
             assert_matches_reference(&mut plan, &[&xt]);
         }
