@@ -122,27 +122,27 @@ fn separable_plane(
     } = win;
     // The later value only when greater, or when the running maximum is NaN.
     let keep_first = |a: f32, b: f32| if b > a || a.is_nan() { b } else { a };
-    let cols = |o: usize| (o * s).saturating_sub(p)..(o * s + k - p).min(w);
+    // The input rows or columns (of `n`) under output position `o`'s window.
+    let span = |o: usize, n: usize| (o * s).saturating_sub(p)..(o * s + k - p).min(n);
     for (row, maxima) in src.chunks_exact(w).zip(rows.chunks_exact_mut(ow)) {
         for (ox, m) in maxima.iter_mut().enumerate() {
-            let span = cols(ox);
-            *m = row[span.clone()]
+            let cols = span(ox, w);
+            *m = row[cols.start + 1..cols.end]
                 .iter()
                 .copied()
-                .fold(row[span.start], keep_first);
+                .fold(row[cols.start], keep_first);
         }
     }
     for (oy, o) in out.chunks_exact_mut(ow).enumerate() {
-        let y0 = (oy * s).saturating_sub(p);
-        let y1 = (oy * s + k - p).min(h);
+        let y0 = span(oy, h).start;
         o.copy_from_slice(&rows[y0 * ow..(y0 + 1) * ow]);
-        for y in y0 + 1..y1 {
+        for y in y0 + 1..span(oy, h).end {
             for (a, &b) in o.iter_mut().zip(&rows[y * ow..(y + 1) * ow]) {
                 *a = keep_first(*a, b);
             }
         }
         for (ox, a) in o.iter_mut().enumerate() {
-            let opening = src[y0 * w + cols(ox).start];
+            let opening = src[y0 * w + span(ox, w).start];
             if opening.is_nan() {
                 *a = opening;
             }
