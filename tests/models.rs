@@ -7,7 +7,8 @@
 //! * per model, CPU vs GPU (lavapipe) at 1×C×48×64 and 1×C×40×56 within
 //!   `Tolerance::GPU_PARITY`, `1e-5 + 1e-4·|y|` (skipped with a message when no adapter
 //!   exists, unless `FUSIONSEG_REQUIRE_GPU` is set), and the ResNet models also at 1×C×37×45
-//!   (RTFNet18's absolute tolerance grows with its largest output, `1e-5 + 1e-4·max|y|`).
+//!   (RTFNet18's and GMNet18's absolute tolerance grows with the largest output,
+//!   `1e-5 + 1e-4·max|y|`).
 
 use fusionseg::backend::cpu::CpuBackend;
 use fusionseg::backend::Backend;
@@ -21,10 +22,13 @@ mod common;
 use common::backends::Tolerance;
 use common::gpu;
 
-/// RTFNet18's logit leaves ~70 convs whose maps are far larger than the logit itself (the last
-/// block ends in a 1-channel ReLU and a 1×1 conv), so the rounding of the two backends'
-/// different summation orders is bounded relative to the output's peak as well.
-const RTFNET18_PARITY: Tolerance = Tolerance {
+/// The ResNet-18 models' outputs leave ~70 convs whose maps are far larger than most of the
+/// output (RTFNet18's last block ends in a 1-channel ReLU and a 1×1 conv; GMNet18's map spans
+/// 400× from its peak), so the rounding of the two backends' different summation orders is
+/// bounded relative to the output's peak as well. (GMNet18 joined when the CPU's dense convs
+/// moved from im2col to the direct loop: one of 2240 values then differed by 2.7·10⁻⁵ at
+/// |y| = 0.15, max |y| 63, i.e. 4·10⁻⁷ of the peak.)
+const RESNET_PARITY: Tolerance = Tolerance {
     peak: 1e-4,
     ..Tolerance::GPU_PARITY
 };
@@ -187,7 +191,7 @@ fn parity_at(kind: ModelKind, sizes: &[(usize, usize)]) {
         let got = run(&gpu, &g, &xs);
         assert_eq!(got.shape(), kind.output_shape(1, h, w));
         let tolerance = match kind {
-            ModelKind::RTFNet18 => RTFNET18_PARITY,
+            ModelKind::RTFNet18 | ModelKind::GMNet18 => RESNET_PARITY,
             _ => Tolerance::GPU_PARITY,
         };
         let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs()));

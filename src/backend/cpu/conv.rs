@@ -134,6 +134,13 @@ impl ConvScratch {
         &mut self.bufs
     }
 
+    /// The buffer one conv's workers share (a strided conv's stride phases, a direct conv's
+    /// padded input), grown to at least `need` floats.
+    pub(crate) fn shared_buffer(&mut self, need: usize) -> &mut [f32] {
+        grow(&mut self.phases, need);
+        &mut self.phases[..need]
+    }
+
     /// Floats held across all buffers.
     pub fn capacity(&self) -> usize {
         self.bufs.iter().map(Vec::len).sum::<usize>() + self.phases.len()
@@ -288,7 +295,13 @@ impl SharedMut {
 /// The `[lo, hi)` range of output positions `o` (of `n_out`) for which
 /// `o·stride + k − pad` falls inside `[0, n_in)`.
 #[inline]
-fn valid_range(n_out: usize, n_in: usize, stride: usize, k: usize, pad: usize) -> (usize, usize) {
+pub(super) fn valid_range(
+    n_out: usize,
+    n_in: usize,
+    stride: usize,
+    k: usize,
+    pad: usize,
+) -> (usize, usize) {
     // o·s + k ≥ pad  ⇔  o ≥ ceil((pad − k)/s)
     let lo = if pad > k {
         (pad - k).div_ceil(stride)
@@ -1102,7 +1115,7 @@ fn depthwise_rows_generic<M: MulAdd>(
 
 /// Splits `row` into its `s` stride phases: `phases[r·⌈w/s⌉ + j] = row[s·j + r]`.
 #[inline(always)]
-fn split_row(row: &[f32], s: usize, phases: &mut [f32]) {
+pub(super) fn split_row(row: &[f32], s: usize, phases: &mut [f32]) {
     let len = row.len().div_ceil(s);
     if s == 2 {
         let (even, odd) = phases.split_at_mut(len);

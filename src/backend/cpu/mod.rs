@@ -8,6 +8,7 @@
 pub(crate) mod attention_heads;
 pub mod channel_max;
 pub(crate) mod conv;
+pub(crate) mod direct_conv;
 pub(crate) mod dot_gemm;
 pub(crate) mod epilogue_gemm;
 pub mod gating;

@@ -24,6 +24,7 @@
 
 use super::channel_max;
 use super::conv::{self, ConvScratch, SeparableInput};
+use super::direct_conv;
 use super::gating;
 use super::ops;
 use super::optimal_transport;
@@ -65,6 +66,9 @@ pub struct CpuPlan {
     /// For a conv run as Winograd F(2×2, 3×3): its transformed weights
     /// ([`winograd::transform_weights`]).
     winograd: Vec<Option<Vec<f32>>>,
+    /// For a dense conv run without im2col: its packed weights
+    /// ([`direct_conv::pack_weights`]).
+    direct: Vec<Option<Vec<f32>>>,
 }
 
 /// Where a node's value lives during a run.
@@ -163,11 +167,14 @@ impl CpuPlan {
         let buffers = sizes.iter().map(|&s| vec![0.0f32; s]).collect();
         let mut scratch = ConvScratch::new();
         let mut winograd = vec![None; n];
+        let mut direct = vec![None; n];
         for (id, node) in graph.nodes.iter().enumerate() {
             let xs = node.inputs.first().map(|&i| shapes[i]);
             match (&node.op, xs) {
                 (Op::Conv2d(c), Some(xs))
-                    if fused_depthwise[id].is_none() && winograd::applies(c) =>
+                    if fused_depthwise[id].is_none()
+                        && winograd::applies(c)
+                        && (winograd::beats_direct(c) || !direct_conv::applies(c)) =>
                 {
                     scratch.worker_buffers(winograd::Blocks::of(xs, c).scratch_floats());
                     winograd[id] = Some(winograd::transform_weights(c));
@@ -178,6 +185,10 @@ impl CpuPlan {
                         let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
                         scratch.reserve_separable(shapes[d.inputs[0]], resize, dw, pw);
                     }
+                }
+                (Op::Conv2d(c), Some(xs)) if direct_conv::applies(c) => {
+                    scratch.shared_buffer(direct_conv::padded_floats(xs, c));
+                    direct[id] = Some(direct_conv::pack_weights(c));
                 }
                 (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
                 (Op::ConvTranspose2d(c), Some(xs)) => scratch.reserve_conv_transpose2d(xs, c),
@@ -199,6 +210,7 @@ impl CpuPlan {
             absorbed,
             homes,
             winograd,
+            direct,
         })
     }
 
@@ -376,6 +388,8 @@ impl CpuPlan {
                 );
                 if self.winograd[id].is_some() {
                     op.push_str(" (Winograd)");
+                } else if self.direct[id].is_some() {
+                    op.push_str(" (direct)");
                 }
                 if let Some((r, _)) = &self.fused_resize[id] {
                     name = format!("{}+{name}", self.graph.nodes[*r].name);
@@ -568,9 +582,14 @@ impl CpuPlan {
             }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
-                match &self.winograd[id] {
-                    Some(u) => winograd::conv2d_into(x, xs.unwrap(), c, u, out, scratch),
-                    None => conv::conv2d_into(x, xs.unwrap(), c, out, scratch),
+                let xs = xs.unwrap();
+                match (&self.winograd[id], &self.direct[id]) {
+                    (Some(u), _) => winograd::conv2d_into(x, xs, c, u, out, scratch),
+                    (None, Some(packed)) => {
+                        let padded = scratch.shared_buffer(direct_conv::padded_floats(xs, c));
+                        direct_conv::conv2d_into(x, xs, c, packed, padded, out)
+                    }
+                    (None, None) => conv::conv2d_into(x, xs, c, out, scratch),
                 }
             }
             Op::ConvTranspose2d(c) => {

@@ -2,6 +2,8 @@
 //! square window, stride and −∞ padding, PyTorch floor mode). GPU twin:
 //! `shaders/max_pool2d.wgsl`.
 
+use super::conv;
+use super::phases::tap_phase;
 use crate::error::{Error, Result};
 use crate::nn::graph::Op;
 use crate::tensor::{Shape, Tensor};
@@ -96,23 +98,82 @@ pub(crate) fn max_pool2d_into(
             .enumerate()
             .for_each(|(q, (o, a))| plane(q, o, Some(a))),
         None => out.par_chunks_mut(oh * ow).enumerate().for_each_init(
-            || vec![0.0f32; h * ow],
-            |rows, (q, o)| {
-                separable_plane(&x[q * h * w..(q + 1) * h * w], (h, w, ow), win, rows, o)
+            || vec![0.0f32; h * ow + w.next_multiple_of(s)],
+            |buf, (q, o)| {
+                let (rows, phases) = buf.split_at_mut(h * ow);
+                let src = &x[q * h * w..(q + 1) * h * w];
+                separable_plane(src, (h, w, ow), win, (rows, phases), o)
             },
         ),
     }
 }
 
+/// The later value only when greater, or when the running maximum is NaN: folded from a
+/// window's first value, the first of equal maxima in row-major order, NaNs skipped.
+#[inline(always)]
+fn keep_first(a: f32, b: f32) -> f32 {
+    if b > a || a.is_nan() {
+        b
+    } else {
+        a
+    }
+}
+
+/// One input row's window maxima at the `maxima.len()` output columns, each folded with
+/// [`keep_first`] from its window's first column on. The columns whose window lies inside the
+/// row run as one vector pass per tap over the row split into its stride phases (`phases`, at
+/// least `row.len()` rounded up to the stride); the few at the borders one by one.
+fn row_maxima(row: &[f32], win: PoolWindow, phases: &mut [f32], maxima: &mut [f32]) {
+    let PoolWindow {
+        kernel: k,
+        stride: s,
+        padding: p,
+    } = win;
+    let (w, ow) = (row.len(), maxima.len());
+    let span = |o: usize| (o * s).saturating_sub(p)..(o * s + k - p).min(w);
+    // Output columns whose every tap falls inside the row.
+    let (lo, hi) = (0..k)
+        .map(|t| conv::valid_range(ow, w, s, t, p))
+        .fold((0, ow), |(lo, hi), (l, h)| (lo.max(l), hi.min(h)));
+    let (lo, hi) = (lo.min(ow), hi.max(lo.min(ow)));
+    for ox in (0..lo).chain(hi..ow) {
+        let cols = span(ox);
+        maxima[ox] = row[cols.start + 1..cols.end]
+            .iter()
+            .copied()
+            .fold(row[cols.start], keep_first);
+    }
+    if lo == hi {
+        return;
+    }
+    conv::split_row(row, s, phases);
+    let len = w.div_ceil(s);
+    // Tap t of output column ox reads input column s·ox − p + t: phase (t − p) mod s, at
+    // index ox + ⌊(t − p) / s⌋.
+    let tap = |t: usize| {
+        let (r, q) = tap_phase(t as isize - p as isize, s);
+        let start = (lo as isize + q) as usize;
+        &phases[r * len + start..r * len + start + (hi - lo)]
+    };
+    let interior = &mut maxima[lo..hi];
+    interior.copy_from_slice(tap(0));
+    for t in 1..k {
+        for (m, &v) in interior.iter_mut().zip(tap(t)) {
+            *m = keep_first(*m, v);
+        }
+    }
+}
+
 /// One plane's max-pool without the argmax, as two passes: each input row's window maxima at
-/// the output columns into `rows` (`h × ow`), then each output row the element-wise maximum of
-/// its window's rows. The result is the argmax path's value bit for bit: the first of equal
-/// maxima in row-major order (signed zeros), NaNs skipped, and NaN where one opens the window.
+/// the output columns into `rows` (`h × ow`, [`row_maxima`]), then each output row the
+/// element-wise maximum of its window's rows. The result is the argmax path's value bit for
+/// bit: the first of equal maxima in row-major order (signed zeros), NaNs skipped, and NaN
+/// where one opens the window.
 fn separable_plane(
     src: &[f32],
     (h, w, ow): (usize, usize, usize),
     win: PoolWindow,
-    rows: &mut [f32],
+    (rows, phases): (&mut [f32], &mut [f32]),
     out: &mut [f32],
 ) {
     let PoolWindow {
@@ -120,18 +181,10 @@ fn separable_plane(
         stride: s,
         padding: p,
     } = win;
-    // The later value only when greater, or when the running maximum is NaN.
-    let keep_first = |a: f32, b: f32| if b > a || a.is_nan() { b } else { a };
     // The input rows or columns (of `n`) under output position `o`'s window.
     let span = |o: usize, n: usize| (o * s).saturating_sub(p)..(o * s + k - p).min(n);
     for (row, maxima) in src.chunks_exact(w).zip(rows.chunks_exact_mut(ow)) {
-        for (ox, m) in maxima.iter_mut().enumerate() {
-            let cols = span(ox, w);
-            *m = row[cols.start + 1..cols.end]
-                .iter()
-                .copied()
-                .fold(row[cols.start], keep_first);
-        }
+        row_maxima(row, win, phases, maxima);
     }
     for (oy, o) in out.chunks_exact_mut(ow).enumerate() {
         let y0 = span(oy, h).start;
@@ -162,7 +215,11 @@ mod tests {
             .into_iter()
             .enumerate()
         {
-            let xs = [2, 3, 13, 17];
+            let xs = if i % 2 == 0 {
+                [2, 3, 13, 17]
+            } else {
+                [1, 2, 9, 70]
+            };
             let mut x = Tensor::random(xs, 60 + i as u64, -1.0, 1.0);
             for j in (0..x.len()).step_by(37) {
                 x.data_mut()[j] = f32::NAN;

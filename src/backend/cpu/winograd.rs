@@ -27,6 +27,18 @@ const BLOCK_FLOATS: usize = 192 * 1024;
 /// Fewest tiles per block (the products' width).
 const MIN_BLOCK_TILES: usize = 64;
 
+/// Fewest input and output channels for which the transforms beat the direct conv
+/// ([`direct_conv`](super::direct_conv), single-thread CPU time: 256→256 at 40×32 −20 %,
+/// 64→64 at 160×128 −6 %; 32→32 at 320×256 +20 %, 64→32 at 160×120 +10 %, 512→32 at 20×15
+/// twice as slow).
+const MIN_CHANNELS_OVER_DIRECT: usize = 64;
+
+/// Whether `conv` (one [`applies`] accepts) runs faster as Winograd than as a direct conv.
+pub(crate) fn beats_direct(conv: &Conv2d) -> bool {
+    let [oc, icg, _, _] = conv.weight.shape();
+    icg >= MIN_CHANNELS_OVER_DIRECT && oc >= MIN_CHANNELS_OVER_DIRECT
+}
+
 /// Whether `conv` runs as Winograd F(2×2, 3×3): dense (one group), 3×3, stride 1, undilated,
 /// with at least [`MIN_CHANNELS`] input and output channels.
 pub(crate) fn applies(conv: &Conv2d) -> bool {
