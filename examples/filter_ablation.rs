@@ -1,52 +1,50 @@
-//! The particle-filter ablation of docs/tracking.md: every step from Algorithm 1 to the default
-//! configuration, on the synthetic endoscope test videos, with the CNN run once per frame.
+//! The particle-filter ablation of docs/tracking.md: filter configurations from Algorithm 1 to
+//! the default and beyond, on the synthetic endoscope test videos, each fused with any of the
+//! four default seed-000 maps (the maps computed once per frame), next to each map alone and
+//! template matching [21]. Per configuration and map: mDSC / mDSC*, the image-plane tip error
+//! (kinematic → refined, share of frames lowered, on the frames with and without tissue hiding
+//! part of the instrument), its mean |along| / |across| parts relative to the projected shaft,
+//! and the mean |depth error|.
 //!
 //! ```text
-//! cargo run --release --example filter_ablation -- [WEIGHTS|-] [SEEDS] [FRAMES] [DIFFICULTY]
-//! cargo run --release --example filter_ablation -- - 1,2 300 normal
+//! cargo run --release --example filter_ablation -- [--maps all|dcgan,fcae,toolneth,gbdt]
+//!     [--seeds 1,2] [--frames 300] [--difficulty normal] [--variants all|NAME,…]
+//!     [--per-frame FILE.csv]
+//! cargo run --release --example filter_ablation -- --maps all --seeds 1,2,3,4,5,6 --frames 40
 //! ```
-//! `-` (the default) takes the embedded ToolNet-C; SEEDS defaults to 1,2 and FRAMES to 300.
+//! `--variants list` prints the configuration names. `--per-frame` writes one CSV row per frame,
+//! configuration and map (tip errors split along / across the shaft, depth, occlusion, held).
+//! Choose configurations on calibration seeds (1–6) only.
 
 use fusionseg::backend::select::select_with_reason;
-use fusionseg::demo::segmenter::Segmenter;
-use fusionseg::demo::tracking::{run, Method, Source};
-use fusionseg::nn::models::ModelKind;
+use fusionseg::demo::tracking::{default_sources, run, Method, TipErrors, TipSample};
 use fusionseg::synth::Difficulty;
-use fusionseg::tracking::filter::{CovarianceFrame, FilterConfig};
+use fusionseg::tracking::filter::{CovarianceFrame, Estimate, FilterConfig};
 use fusionseg::tracking::occlusion::{OcclusionConfig, OcclusionPolicy};
 use fusionseg::tracking::tracker::{Mode, TrackerConfig};
 use glam::{DMat3, DVec3};
+use std::fmt::Write;
 
-fn main() -> fusionseg::error::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let arg = |i: usize, d: &str| args.get(i).cloned().unwrap_or_else(|| d.to_string());
-    let weights = arg(0, "-");
-    let seeds: Vec<u64> = arg(1, "1,2")
-        .split(',')
-        .map(|s| s.parse().expect("seeds: comma-separated integers"))
-        .collect();
-    let frames: u64 = arg(2, "300").parse().expect("frames: an integer");
-    let difficulty = match arg(3, "normal").as_str() {
-        "easy" => Difficulty::Easy,
-        "clean" => Difficulty::Clean,
-        "hard" => Difficulty::Hard,
-        _ => Difficulty::Normal,
-    };
-    let toolnet = if weights == "-" {
-        fusionseg::demo::embedded::load(ModelKind::ToolNetC)?
-    } else {
-        fusionseg::nn::models::load_model(
-            std::path::Path::new(&weights),
-            Some(ModelKind::ToolNetC),
-        )?
-        .1
-    };
-    let sel = select_with_reason("cpu")?;
+/// The default with C = diag(`along`, 0.1, 0.01) mm² in the shaft frame (along the shaft's
+/// image direction, across it, along the viewing ray), `policy` and `estimate`.
+fn shaft(along: f64, policy: OcclusionPolicy, estimate: Estimate) -> TrackerConfig {
+    TrackerConfig {
+        filter: FilterConfig {
+            covariance: DMat3::from_diagonal(DVec3::new(along, 0.1, 0.01)),
+            covariance_frame: CovarianceFrame::Shaft,
+            estimate,
+            ..FilterConfig::default()
+        },
+        occlusion: OcclusionConfig {
+            policy,
+            ..OcclusionConfig::default()
+        },
+        ..TrackerConfig::default()
+    }
+}
 
-    let plain = |mode| TrackerConfig {
-        mode,
-        ..Default::default()
-    };
+/// The configurations, in ablation order.
+fn variants() -> Vec<(&'static str, TrackerConfig)> {
     let a1 = TrackerConfig::algorithm1(Mode::Pf);
     let with = |f: FilterConfig, policy: OcclusionPolicy| TrackerConfig {
         filter: f,
@@ -69,87 +67,264 @@ fn main() -> fusionseg::error::Result<()> {
         max_error_mm: Some(4.0),
         ..persistent.clone()
     };
-    let m = |name: &str, config| Method {
-        name: name.into(),
-        source: 0,
-        config,
-    };
-    let methods = vec![
-        m("ToolNet-C (CNN only)", plain(Mode::Cnn)),
-        m("Silhouette projection", plain(Mode::Silhouette)),
-        m("Algorithm 1", a1.clone()),
-        m(
-            "+ hold on occlusion",
+    vec![
+        ("alg1", a1.clone()),
+        (
+            "alg1+hold",
             with(FilterConfig::algorithm1(), OcclusionPolicy::Hold),
         ),
-        m(
-            "ray C (0.1,0.1,0.01)",
-            with(ray.clone(), OcclusionPolicy::Ignore),
-        ),
-        m(
-            "ray C + rho 0.98",
-            with(persistent.clone(), OcclusionPolicy::Ignore),
-        ),
-        m(
-            "ray C + rho + bound 4",
+        ("ray", with(ray, OcclusionPolicy::Ignore)),
+        ("ray+rho", with(persistent, OcclusionPolicy::Ignore)),
+        (
+            "ray+rho+bound",
             with(bounded.clone(), OcclusionPolicy::Ignore),
         ),
-        m(
-            "... + shaft on occl.",
+        (
+            "ray+rho+bound+shaft",
             with(bounded.clone(), OcclusionPolicy::Shaft),
         ),
-        m(
-            "... + hold on occl.",
-            with(bounded.clone(), OcclusionPolicy::Hold),
+        ("ray+rho+bound+hold", with(bounded, OcclusionPolicy::Hold)),
+        ("default", TrackerConfig::default()),
+        ("shaft.01", shaft(0.01, OcclusionPolicy::Hold, Estimate::Mean)),
+        ("shaft.03", shaft(0.03, OcclusionPolicy::Hold, Estimate::Mean)),
+        ("shaft.003", shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean)),
+        (
+            "shaft.01+ignore",
+            shaft(0.01, OcclusionPolicy::Ignore, Estimate::Mean),
         ),
-        m("default", plain(Mode::Pf)),
-    ];
-    let sources = [Source {
-        name: "ToolNet-C".into(),
-        segmenter: Segmenter::Cnn {
-            kind: ModelKind::ToolNetC,
-            graph: toolnet,
-        },
+        ("shaft.01+best", shaft(0.01, OcclusionPolicy::Hold, Estimate::Best)),
+        (
+            "default+best",
+            TrackerConfig {
+                filter: FilterConfig {
+                    estimate: Estimate::Best,
+                    ..FilterConfig::default()
+                },
+                ..TrackerConfig::default()
+            },
+        ),
+    ]
+}
+
+struct Args {
+    maps: Vec<String>,
+    seeds: Vec<u64>,
+    frames: u64,
+    difficulty: Difficulty,
+    variants: Vec<String>,
+    per_frame: Option<String>,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        maps: vec!["all".into()],
+        seeds: vec![1, 2],
+        frames: 300,
+        difficulty: Difficulty::Normal,
+        variants: vec!["all".into()],
+        per_frame: None,
+    };
+    let list = |v: &str| v.split(',').map(str::to_string).collect::<Vec<_>>();
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let v = it
+            .next()
+            .ok_or_else(|| format!("{flag} needs a value"))?;
+        match flag.as_str() {
+            "--maps" => a.maps = list(&v),
+            "--seeds" => {
+                a.seeds = v
+                    .split(',')
+                    .map(|s| s.parse().map_err(|_| format!("--seeds: bad seed {s:?}")))
+                    .collect::<Result<_, _>>()?
+            }
+            "--frames" => a.frames = v.parse().map_err(|_| format!("--frames: bad {v:?}"))?,
+            "--difficulty" => {
+                a.difficulty = match v.as_str() {
+                    "easy" => Difficulty::Easy,
+                    "clean" => Difficulty::Clean,
+                    "hard" => Difficulty::Hard,
+                    "normal" => Difficulty::Normal,
+                    _ => return Err(format!("--difficulty: unknown {v:?}")),
+                }
+            }
+            "--variants" => a.variants = list(&v),
+            "--per-frame" => a.per_frame = Some(v),
+            _ => return Err(format!("unknown flag {flag}")),
+        }
+    }
+    Ok(a)
+}
+
+/// The map names `--maps` takes, in the order of [`default_sources`].
+const MAP_NAMES: [&str; 4] = ["dcgan", "fcae", "toolneth", "gbdt"];
+
+fn main() -> fusionseg::error::Result<()> {
+    let args = parse_args().map_err(fusionseg::error::Error::Invalid)?;
+    let all = variants();
+    if args.variants == ["list"] {
+        for (name, _) in &all {
+            println!("{name}");
+        }
+        return Ok(());
+    }
+    let chosen: Vec<(&str, TrackerConfig)> = if args.variants == ["all"] {
+        all
+    } else {
+        args.variants
+            .iter()
+            .map(|v| {
+                all.iter().find(|(n, _)| n == v).cloned().ok_or_else(|| {
+                    fusionseg::error::Error::Invalid(format!(
+                        "unknown variant {v:?} (--variants list)"
+                    ))
+                })
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let wanted: Vec<usize> = if args.maps == ["all"] {
+        (0..4).collect()
+    } else {
+        args.maps
+            .iter()
+            .map(|m| {
+                MAP_NAMES.iter().position(|n| n == m).ok_or_else(|| {
+                    fusionseg::error::Error::Invalid(format!(
+                        "unknown map {m:?} (one of {MAP_NAMES:?})"
+                    ))
+                })
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let mut sources = default_sources(None)?;
+    let mut kept = Vec::new();
+    for (i, s) in sources.drain(..).enumerate() {
+        if wanted.contains(&i) {
+            kept.push(s);
+        }
+    }
+    let sources = kept;
+    let sel = select_with_reason("cpu")?;
+
+    let plain = |mode| TrackerConfig {
+        mode,
+        ..Default::default()
+    };
+    let mut methods = vec![Method {
+        name: "silhouette".into(),
+        source: 0,
+        config: plain(Mode::Silhouette),
     }];
+    for (k, s) in sources.iter().enumerate() {
+        let m = |name: String, config| Method {
+            name,
+            source: k,
+            config,
+        };
+        methods.push(m(format!("{} alone", s.name), plain(Mode::Cnn)));
+        methods.push(m(format!("TM | {}", s.name), plain(Mode::Template)));
+        for (v, cfg) in &chosen {
+            methods.push(m(format!("{v} | {}", s.name), cfg.clone()));
+        }
+    }
     let report = run(
         sel.backend.as_ref(),
         None,
         &sources,
         &methods,
-        frames,
-        &seeds,
-        difficulty,
+        args.frames,
+        &args.seeds,
+        args.difficulty,
         None,
         &|| {},
     )?;
     println!(
-        "{} frames (seeds {:?}, {:?}), tip occluded in {}",
-        report.frames, seeds, difficulty, report.occluded_frames
+        "{} frames (seeds {:?}, {:?}), part of the instrument hidden in {}",
+        report.frames, args.seeds, args.difficulty, report.occluded_frames
     );
     println!(
-        "{:<24} {:>6} {:>6} {:>6} {:>7} {:>7} {:>6} {:>7}",
-        "method", "mDSC", "mDSC*", "mIoU", "tip px", "kin px", "lower", "dz mm"
+        "{:<44} {:>6} {:>6} {:>12} {:>5} {:>5} {:>5} {:>11} {:>11} {:>5}",
+        "method | map",
+        "mDSC",
+        "mDSC*",
+        "tip kin→px",
+        "lower",
+        "occl",
+        "vis",
+        "|along|",
+        "|across|",
+        "dz"
     );
-    let rows = report.single_sources.iter().chain(&report.fusion);
-    for r in rows {
-        let tip = report.tips.iter().find(|(n, _)| *n == r.method);
-        match tip {
-            Some((_, e)) => println!(
-                "{:<24} {:>6.2} {:>6.2} {:>6.2} {:>7.2} {:>7.2} {:>5.0}% {:>7.2}",
+    let tip_of = |name: &str| report.tips.iter().find(|(n, _)| n == name).map(|(_, e)| e);
+    for r in report.single_sources.iter().chain(&report.fusion) {
+        match tip_of(&r.method) {
+            Some(e) => println!(
+                "{:<44} {:>6.2} {:>6.2} {}",
                 r.method,
                 r.dsc,
                 r.dsc_star,
-                r.iou,
-                e.refined_px,
-                e.kinematic_px,
-                100.0 * e.improved_share,
-                e.refined_depth_mm
+                tip_columns(e)
             ),
-            None => println!(
-                "{:<24} {:>6.2} {:>6.2} {:>6.2}",
-                r.method, r.dsc, r.dsc_star, r.iou
-            ),
+            None => println!("{:<44} {:>6.2} {:>6.2}", r.method, r.dsc, r.dsc_star),
         }
     }
+    if let Some(path) = &args.per_frame {
+        let mut f = String::new();
+        writeln!(
+            f,
+            "method,seed,frame,occluded,judged_occluded,held,unreliable,kin_px,kin_along_px,kin_across_px,kin_dz_mm,ref_px,ref_along_px,ref_across_px,ref_dz_mm"
+        )
+        .expect("writing to a String");
+        for (name, e) in &report.tips {
+            for s in &e.samples {
+                let (k, r) = (s.kinematic, s.refined);
+                writeln!(
+                    f,
+                    "{name},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+                    s.seed,
+                    s.frame,
+                    s.occluded as u8,
+                    s.judged_occluded as u8,
+                    s.held as u8,
+                    s.unreliable as u8,
+                    k.px,
+                    k.along_px,
+                    k.across_px,
+                    k.depth_mm,
+                    r.px,
+                    r.along_px,
+                    r.across_px,
+                    r.depth_mm
+                )
+                .expect("writing to a String");
+            }
+        }
+        std::fs::write(path, f).map_err(|e| fusionseg::error::Error::io(path, e))?;
+        println!("per-frame tip errors written to {path}");
+    }
     Ok(())
+}
+
+/// The tip columns of one particle-filter row.
+fn tip_columns(e: &TipErrors) -> String {
+    let lower = |f: &dyn Fn(&TipSample) -> bool| {
+        let s: Vec<&TipSample> = e.samples.iter().filter(|s| f(s)).collect();
+        let n = s.len().max(1) as f64;
+        100.0 * s.iter().filter(|s| s.refined.px < s.kinematic.px).count() as f64 / n
+    };
+    let n = e.samples.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&TipSample) -> f64| e.samples.iter().map(f).sum::<f64>() / n;
+    format!(
+        "{:>5.2}→{:>5.2} {:>4.0}% {:>4.0}% {:>4.0}% {:>5.2}→{:>4.2} {:>5.2}→{:>4.2} {:>5.2}",
+        e.kinematic_px,
+        e.refined_px,
+        100.0 * e.improved_share,
+        lower(&|s| s.occluded),
+        lower(&|s| !s.occluded),
+        mean(&|s| s.kinematic.along_px.abs()),
+        mean(&|s| s.refined.along_px.abs()),
+        mean(&|s| s.kinematic.across_px.abs()),
+        mean(&|s| s.refined.across_px.abs()),
+        e.refined_depth_mm
+    )
 }

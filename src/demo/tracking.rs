@@ -60,38 +60,112 @@ pub struct TipErrors {
     pub kinematic_depth_mm: f64,
     /// Mean |depth error| after the filter (mm).
     pub refined_depth_mm: f64,
+    /// Every frame's errors, in frame order (not serialised: the means above are the report).
+    #[serde(skip)]
+    pub samples: Vec<TipSample>,
+}
+
+/// One pose's tip error on one frame, split along the instrument's projected shaft.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct TipOffset {
+    /// Image-plane distance to the true tip (px).
+    pub px: f64,
+    /// Image-plane error along the true shaft's projection, positive towards the handle
+    /// (a silhouette pulled back along the shaft) (px).
+    pub along_px: f64,
+    /// Image-plane error across the shaft's projection (px, signed).
+    pub across_px: f64,
+    /// Depth error along the optical axis (mm, signed: positive = farther than the truth).
+    pub depth_mm: f64,
+}
+
+impl TipOffset {
+    /// The error of tip position `p` against the true pose (tip at its origin, shaft along +z
+    /// towards the handle), seen by `camera`; `None` where either projects nowhere.
+    pub fn of(
+        camera: &crate::geometry::Camera,
+        truth: &crate::geometry::RigidTransform,
+        p: DVec3,
+    ) -> Option<Self> {
+        let t = camera.project(truth.translation)?;
+        let handle = camera.project(truth.translation + truth.rotation.col(2) * 10.0)?;
+        let r = camera.project(p)?;
+        let axis = (handle - t).normalize_or_zero();
+        let off = r - t;
+        Some(Self {
+            px: off.length(),
+            along_px: off.dot(axis),
+            across_px: off.perp_dot(axis),
+            depth_mm: p.z - truth.translation.z,
+        })
+    }
+}
+
+/// One frame's tip errors for one particle-filter configuration.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct TipSample {
+    /// Seed of the test video.
+    pub seed: u64,
+    /// Frame index in the video.
+    pub frame: u64,
+    /// The generator hid part of the instrument behind tissue on this frame (ground truth).
+    pub occluded: bool,
+    /// The tracker judged the tip occluded.
+    pub judged_occluded: bool,
+    /// The filter was held on this frame.
+    pub held: bool,
+    /// The observation was unreliable (max weight < τ).
+    pub unreliable: bool,
+    /// The kinematic pose's error.
+    pub kinematic: TipOffset,
+    /// The refined pose's error.
+    pub refined: TipOffset,
 }
 
 /// Tip error accumulator of one particle-filter configuration.
 #[derive(Default)]
 struct TipAccumulator {
-    sums: [f64; 4],
-    improved: usize,
-    frames: usize,
+    samples: Vec<TipSample>,
 }
 
 impl TipAccumulator {
-    fn add(&mut self, camera: &crate::geometry::Camera, truth: DVec3, kin: DVec3, refined: DVec3) {
-        let px = |p: DVec3| camera.project(p);
-        let (Some(t), Some(k), Some(r)) = (px(truth), px(kin), px(refined)) else {
+    fn add(
+        &mut self,
+        camera: &crate::geometry::Camera,
+        frame: &EndoscopeFrame,
+        seed: u64,
+        record: &crate::tracking::tracker::FrameRecord,
+    ) {
+        let truth = &frame.true_pose;
+        let at = |p: DVec3| TipOffset::of(camera, truth, p);
+        let (Some(kinematic), Some(refined)) = (
+            at(frame.measured_pose.translation),
+            at(DVec3::from_array(record.position_mm)),
+        ) else {
             return;
         };
-        let (ek, er) = ((k - t).length(), (r - t).length());
-        self.sums[0] += ek;
-        self.sums[1] += er;
-        self.sums[2] += (kin.z - truth.z).abs();
-        self.sums[3] += (refined.z - truth.z).abs();
-        self.improved += (er < ek) as usize;
-        self.frames += 1;
+        let f = record.filter.as_ref();
+        self.samples.push(TipSample {
+            seed,
+            frame: frame.index,
+            occluded: frame.occluded,
+            judged_occluded: record.tip.is_some_and(|t| t.occluded),
+            held: f.is_some_and(|f| f.held),
+            unreliable: f.is_some_and(|f| f.unreliable),
+            kinematic,
+            refined,
+        });
     }
-    fn finish(&self) -> TipErrors {
-        let n = self.frames.max(1) as f64;
+    fn finish(self) -> TipErrors {
+        let n = self.samples.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&TipSample) -> f64| self.samples.iter().map(f).sum::<f64>() / n;
         TipErrors {
-            kinematic_px: self.sums[0] / n,
-            refined_px: self.sums[1] / n,
-            improved_share: self.improved as f64 / n,
-            kinematic_depth_mm: self.sums[2] / n,
-            refined_depth_mm: self.sums[3] / n,
+            kinematic_px: mean(&|s| s.kinematic.px),
+            refined_px: mean(&|s| s.refined.px),
+            improved_share: mean(&|s| (s.refined.px < s.kinematic.px) as u8 as f64),
+            kinematic_depth_mm: mean(&|s| s.kinematic.depth_mm.abs()),
+            refined_depth_mm: mean(&|s| s.refined.depth_mm.abs()),
+            samples: self.samples,
         }
     }
 }
@@ -366,12 +440,7 @@ pub fn run(
                         }
                         tip_occluded += record.tip.is_some_and(|t| t.occluded) as usize;
                     }
-                    tips[i].add(
-                        &camera,
-                        frame.true_pose.translation,
-                        frame.measured_pose.translation,
-                        DVec3::from_array(record.position_mm),
-                    );
+                    tips[i].add(&camera, frame, seed, &record);
                 }
                 masks.push(mask);
             }
@@ -419,7 +488,7 @@ pub fn run(
         tip_occluded,
         tips: methods
             .iter()
-            .zip(&tips)
+            .zip(tips)
             .filter(|(m, _)| m.config.mode == Mode::Pf)
             .map(|(m, t)| (m.name.clone(), t.finish()))
             .collect(),

@@ -15,7 +15,11 @@
 //! Beyond the seed (each off in [`FilterConfig::algorithm1`], the reproduction):
 //! * **per-axis proposal covariance** in the frame of the viewing ray through the instrument
 //!   tip ([`CovarianceFrame::ViewingRay`]): eq. (4) barely sees depth, so C can be small along
-//!   the ray and larger across it;
+//!   the ray and larger across it; or in that frame turned about the ray so that its first axis
+//!   follows the shaft's image direction ([`CovarianceFrame::Shaft`]): eq. (4) barely sees a
+//!   slide along the shaft either;
+//! * **the estimate** ([`FilterConfig::estimate`]): the suppressed-weight posterior mean of
+//!   Algorithm 1, or the particle of the highest eq. (4) score;
 //! * **bounded error model**: ρ < 1 ([`FilterConfig::persistence`]) and a hard bound on ‖eᵢ‖
 //!   ([`FilterConfig::max_error_mm`], the navigation system's accuracy);
 //! * **hold** ([`ParticleFilter::hold`]): a frame whose observation the caller judges unusable
@@ -38,6 +42,65 @@ pub enum CovarianceFrame {
     /// (across the ray in the image's x direction, across it in y, along the viewing ray through
     /// the instrument tip at the kinematic pose), re-oriented every frame.
     ViewingRay,
+    /// (along the shaft's image direction — the shaft axis with its component along the ray
+    /// removed —, across the shaft in the image, along the viewing ray through the tip),
+    /// re-oriented every frame; the viewing-ray frame when the shaft lies along the ray.
+    Shaft,
+}
+
+impl std::str::FromStr for CovarianceFrame {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "camera" => Ok(Self::Camera),
+            "ray" => Ok(Self::ViewingRay),
+            "shaft" => Ok(Self::Shaft),
+            _ => Err(Error::Invalid(format!(
+                "unknown covariance frame {s:?} (camera, ray, shaft)"
+            ))),
+        }
+    }
+}
+
+/// What a reliable update frame outputs as e*.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimate {
+    /// Σ wᵢ eᵢ with the suppressed, normalised weights of eq. (5) (Algorithm 1).
+    Mean,
+    /// The particle with the highest eq. (4) score (the first on a tie): the most likely state
+    /// among draws from the error model's prior.
+    Best,
+}
+
+impl std::str::FromStr for Estimate {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "mean" => Ok(Self::Mean),
+            "best" => Ok(Self::Best),
+            _ => Err(Error::Invalid(format!(
+                "unknown estimate {s:?} (mean, best)"
+            ))),
+        }
+    }
+}
+
+/// The directions (camera frame) a step orients the proposal covariance by.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepDirections {
+    /// The viewing ray through the instrument tip.
+    pub ray: DVec3,
+    /// The instrument's shaft axis (towards the handle).
+    pub shaft: DVec3,
+}
+
+impl StepDirections {
+    /// Along the optical axis, the shaft across it: the directions of a plain [`ParticleFilter::step`].
+    pub const CAMERA: Self = Self {
+        ray: DVec3::Z,
+        shaft: DVec3::X,
+    };
 }
 
 /// Filter parameters. [`FilterConfig::algorithm1`] is seed 000 §VI.E exactly; the default is
@@ -62,6 +125,8 @@ pub struct FilterConfig {
     /// ρ < 1 is a first-order Gauss–Markov error model whose stationary spread is
     /// √(C / (1 − ρ²)) per axis: the kinematic error is assumed bounded.
     pub persistence: f64,
+    /// What a reliable frame outputs (Algorithm 1: [`Estimate::Mean`]).
+    pub estimate: Estimate,
     /// Seed of the particle RNG.
     pub seed: u64,
 }
@@ -90,6 +155,7 @@ impl FilterConfig {
             covariance_frame: CovarianceFrame::Camera,
             max_error_mm: None,
             persistence: 1.0,
+            estimate: Estimate::Mean,
             seed: 0,
         }
     }
@@ -224,11 +290,12 @@ impl ParticleFilter {
         gaussian(&mut self.rng, &self.chol, axes)
     }
 
-    /// The axes of C for a step along `ray`.
-    fn axes(&self, ray: DVec3) -> DMat3 {
+    /// The axes of C for a step along `dirs`.
+    fn axes(&self, dirs: StepDirections) -> DMat3 {
         match self.cfg.covariance_frame {
             CovarianceFrame::Camera => DMat3::IDENTITY,
-            CovarianceFrame::ViewingRay => ray_axes(ray),
+            CovarianceFrame::ViewingRay => ray_axes(dirs.ray),
+            CovarianceFrame::Shaft => shaft_axes(dirs.ray, dirs.shaft),
         }
     }
 
@@ -240,13 +307,13 @@ impl ParticleFilter {
             .collect()
     }
 
-    /// The particles the next [`Self::step_on_ray`] along `ray` will hand its likelihood (the
+    /// The particles the next [`Self::step_on_ray`] along `dirs` will hand its likelihood (the
     /// same draws: they come from a copy of the RNG), or `None` when that step initialises
     /// instead and scores nothing. Lets a caller score them before the step (the GPU frame
     /// records the CNN and these likelihoods in one submission).
-    pub fn proposal(&self, ray: DVec3) -> Option<Vec<DVec3>> {
+    pub fn proposal(&self, dirs: StepDirections) -> Option<Vec<DVec3>> {
         self.initialised
-            .then(|| self.propagated(&mut self.rng.clone(), &self.axes(ray)))
+            .then(|| self.propagated(&mut self.rng.clone(), &self.axes(dirs)))
     }
 
     /// Pulls `e` back onto the error bound.
@@ -278,18 +345,19 @@ impl ParticleFilter {
         &mut self,
         likelihood: impl FnOnce(&[DVec3]) -> Result<Vec<f64>>,
     ) -> Result<FrameEstimate> {
-        self.step_on_ray(DVec3::Z, likelihood)
+        self.step_on_ray(StepDirections::CAMERA, likelihood)
     }
 
-    /// One step of Algorithm 1. `ray` is the viewing ray through the instrument tip (camera
-    /// frame; used with [`CovarianceFrame::ViewingRay`]). `likelihood` scores particle offsets
-    /// (eq. (4) on any backend, or a variant) and must return one finite value per particle.
+    /// One step of Algorithm 1. `dirs` are the viewing ray through the instrument tip and the
+    /// shaft axis (camera frame; used with [`CovarianceFrame::ViewingRay`] and
+    /// [`CovarianceFrame::Shaft`]). `likelihood` scores particle offsets (eq. (4) on any
+    /// backend, or a variant) and must return one finite value per particle.
     pub fn step_on_ray(
         &mut self,
-        ray: DVec3,
+        dirs: StepDirections,
         likelihood: impl FnOnce(&[DVec3]) -> Result<Vec<f64>>,
     ) -> Result<FrameEstimate> {
-        let axes = self.axes(ray);
+        let axes = self.axes(dirs);
         let t = self.t;
         self.t += 1;
         if !self.initialised {
@@ -340,7 +408,10 @@ impl ParticleFilter {
             });
         }
         let norm = suppress_and_normalise(&w);
-        self.estimate = self.particles.iter().zip(&norm).map(|(p, w)| *p * *w).sum();
+        self.estimate = match self.cfg.estimate {
+            Estimate::Mean => self.particles.iter().zip(&norm).map(|(p, w)| *p * *w).sum(),
+            Estimate::Best => self.particles[w.iter().position(|&v| v == max_w).unwrap_or(0)],
+        };
         let ess = 1.0 / norm.iter().map(|w| w * w).sum::<f64>();
         let u0: f64 = self.rng.random_range(0.0..1.0);
         let idx = systematic_resample(&norm, u0);
@@ -380,6 +451,18 @@ pub fn ray_axes(ray: DVec3) -> DMat3 {
     DMat3::from_cols(x, y, z)
 }
 
+/// Rotation camera ← shaft frame: columns (along the shaft's image direction, across it,
+/// along the ray). The shaft's direction is `shaft` less its component along `ray`; where that
+/// vanishes (the shaft along the ray) the viewing-ray frame [`ray_axes`].
+pub fn shaft_axes(ray: DVec3, shaft: DVec3) -> DMat3 {
+    let z = ray.normalize_or_zero();
+    let x = (shaft - z * shaft.dot(z)).normalize_or_zero();
+    if z == DVec3::ZERO || x == DVec3::ZERO {
+        return ray_axes(ray);
+    }
+    DMat3::from_cols(x, z.cross(x), z)
+}
+
 /// Weight suppression eq. (5), wᵢ* = max(0, wᵢ − mean w), then normalisation to sum 1
 /// (uniform when every wᵢ* is 0).
 pub fn suppress_and_normalise(w: &[f64]) -> Vec<f64> {
@@ -414,6 +497,13 @@ pub fn systematic_resample(weights: &[f64], u0: f64) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn dirs(ray: DVec3) -> StepDirections {
+        StepDirections {
+            ray,
+            shaft: DVec3::X,
+        }
+    }
 
     #[test]
     fn suppression_and_resampling() {
@@ -547,7 +637,7 @@ mod tests {
             ..FilterConfig::algorithm1()
         })
         .unwrap();
-        f.step_on_ray(ray, |_| unreachable!()).unwrap();
+        f.step_on_ray(dirs(ray), |_| unreachable!()).unwrap();
         let n = f.particles().len() as f64;
         let along = (f
             .particles()
@@ -572,7 +662,7 @@ mod tests {
             "{across}"
         );
         for _ in 0..30 {
-            f.step_on_ray(ray, |ps| Ok(vec![1.0; ps.len()])).unwrap();
+            f.step_on_ray(dirs(ray), |ps| Ok(vec![1.0; ps.len()])).unwrap();
         }
         assert!(f.particles().iter().all(|p| p.length() <= 1.0 + 1e-12));
         let (before, parts) = (f.estimate(), f.particles().to_vec());
@@ -603,19 +693,19 @@ mod tests {
         })
         .unwrap();
         let mut twin = ParticleFilter::new(f.config().clone()).unwrap();
-        assert_eq!(f.proposal(ray), None);
+        assert_eq!(f.proposal(dirs(ray)), None);
         for t in 0..6 {
-            let want = f.proposal(ray);
+            let want = f.proposal(dirs(ray));
             let w = |ps: &[DVec3]| Ok(ps.iter().map(|p| 1.0 - p.length()).collect());
             let mut seen = None;
             let est = f
-                .step_on_ray(ray, |ps| {
+                .step_on_ray(dirs(ray), |ps| {
                     seen = Some(ps.to_vec());
                     w(ps)
                 })
                 .unwrap();
             assert_eq!(seen, want, "frame {t}");
-            assert_eq!(est, twin.step_on_ray(ray, w).unwrap(), "frame {t}");
+            assert_eq!(est, twin.step_on_ray(dirs(ray), w).unwrap(), "frame {t}");
             assert_eq!(f.particles(), twin.particles());
         }
     }

@@ -5,7 +5,7 @@
 //! the particle filter scores in place (see [`FrameMap`]).
 
 use super::device_map::DeviceMap;
-use super::filter::{FilterConfig, FrameEstimate, ParticleFilter};
+use super::filter::{FilterConfig, FrameEstimate, ParticleFilter, StepDirections};
 use super::gpu_likelihood::{silhouettes, GpuLikelihood};
 use super::likelihood::{ConfidenceMap, LikelihoodContext, ParticleScene, DEFAULT_KERNEL};
 use super::occlusion::{check_tip, InstrumentParts, OcclusionConfig, OcclusionPolicy, TipCheck};
@@ -371,7 +371,7 @@ impl Tracker {
         map: &ConfidenceMap,
     ) -> Result<(FrameEstimate, Option<TipCheck>)> {
         let prior = self.filter.estimate();
-        let ray = c_t_i.translation + prior;
+        let dirs = step_directions(c_t_i, prior);
         let oc = self.cfg.occlusion;
         let mut posed = posed_full.clone();
         let mut hold = false;
@@ -401,7 +401,7 @@ impl Tracker {
             let scene = ParticleScene::new(map_cam.clone(), posed, map, self.cfg.kernel)?;
             let ev = &mut self.evaluator;
             self.filter
-                .step_on_ray(ray, |offsets| ev.evaluate(&scene, map, offsets))?
+                .step_on_ray(dirs, |offsets| ev.evaluate(&scene, map, offsets))?
         };
         Ok((est, tip))
     }
@@ -427,7 +427,7 @@ impl Tracker {
             )));
         }
         let prior = self.filter.estimate();
-        let ray = c_t_i.translation + prior;
+        let dirs = step_directions(c_t_i, prior);
         let oc = self.cfg.occlusion;
         let checking = oc.policy != OcclusionPolicy::Ignore;
         let (distal, shaft) = (self.parts.distal(c_t_i), self.parts.shaft(c_t_i));
@@ -436,7 +436,7 @@ impl Tracker {
         } else {
             0..0
         };
-        let proposal = self.filter.proposal(ray);
+        let proposal = self.filter.proposal(dirs);
         let mut polygons = Vec::new();
         if let Some(p) = &proposal {
             polygons = silhouettes(map_cam, posed_full, p);
@@ -474,7 +474,7 @@ impl Tracker {
             } else {
                 &got.scores[..n]
             };
-            self.filter.step_on_ray(ray, |offsets| {
+            self.filter.step_on_ray(dirs, |offsets| {
                 if Some(offsets) != proposal.as_deref() {
                     return Err(Error::Invalid(format!(
                         "frame {frame}: the particle filter drew other particles than it proposed"
@@ -484,6 +484,14 @@ impl Tracker {
             })?
         };
         Ok((est, tip))
+    }
+}
+
+/// The viewing ray through the tip at the kinematic pose plus `e`, and the shaft's axis.
+fn step_directions(c_t_i: &RigidTransform, e: DVec3) -> StepDirections {
+    StepDirections {
+        ray: c_t_i.translation + e,
+        shaft: c_t_i.rotation.col(2),
     }
 }
 
