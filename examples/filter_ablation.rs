@@ -26,13 +26,26 @@ use glam::{DMat3, DVec3};
 use std::fmt::Write;
 
 /// The default with C = diag(`along`, 0.1, 0.01) mm² in the shaft frame (along the shaft's
-/// image direction, across it, along the viewing ray), `policy` and `estimate`.
-fn shaft(along: f64, policy: OcclusionPolicy, estimate: Estimate) -> TrackerConfig {
+/// image direction, across it, along the viewing ray), `policy`, `estimate` and τ.
+fn shaft(along: f64, policy: OcclusionPolicy, estimate: Estimate, tau: f64) -> TrackerConfig {
+    shaft_start(along, policy, estimate, tau, false)
+}
+
+/// [`shaft`], initialisation frames drawing from the stationary spread when `stationary`.
+fn shaft_start(
+    along: f64,
+    policy: OcclusionPolicy,
+    estimate: Estimate,
+    tau: f64,
+    stationary: bool,
+) -> TrackerConfig {
     TrackerConfig {
         filter: FilterConfig {
+            stationary_start: stationary,
             covariance: DMat3::from_diagonal(DVec3::new(along, 0.1, 0.01)),
             covariance_frame: CovarianceFrame::Shaft,
             estimate,
+            threshold: tau,
             ..FilterConfig::default()
         },
         occlusion: OcclusionConfig {
@@ -85,14 +98,70 @@ fn variants() -> Vec<(&'static str, TrackerConfig)> {
         ),
         ("ray+rho+bound+hold", with(bounded, OcclusionPolicy::Hold)),
         ("default", TrackerConfig::default()),
-        ("shaft.01", shaft(0.01, OcclusionPolicy::Hold, Estimate::Mean)),
-        ("shaft.03", shaft(0.03, OcclusionPolicy::Hold, Estimate::Mean)),
-        ("shaft.003", shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean)),
+        (
+            "shaft.01",
+            shaft(0.01, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+        ),
+        (
+            "shaft.03",
+            shaft(0.03, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+        ),
+        (
+            "shaft.003",
+            shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+        ),
         (
             "shaft.01+ignore",
-            shaft(0.01, OcclusionPolicy::Ignore, Estimate::Mean),
+            shaft(0.01, OcclusionPolicy::Ignore, Estimate::Mean, 0.3),
         ),
-        ("shaft.01+best", shaft(0.01, OcclusionPolicy::Hold, Estimate::Best)),
+        (
+            "shaft.01+best",
+            shaft(0.01, OcclusionPolicy::Hold, Estimate::Best, 0.3),
+        ),
+        (
+            "shaft.003+shaftocc",
+            shaft(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.3),
+        ),
+        (
+            "shaft.01+shaftocc",
+            shaft(0.01, OcclusionPolicy::Shaft, Estimate::Mean, 0.3),
+        ),
+        (
+            "shaft.003+tau.15",
+            shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.15),
+        ),
+        (
+            "shaft.003+shaftocc+tau.15",
+            shaft(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.15),
+        ),
+        (
+            "shaft.003+best",
+            shaft(0.003, OcclusionPolicy::Hold, Estimate::Best, 0.3),
+        ),
+        (
+            "shaft.003+ignore",
+            shaft(0.003, OcclusionPolicy::Ignore, Estimate::Mean, 0.3),
+        ),
+        (
+            "shaft.003+shaftocc+tau.15+start",
+            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.15, true),
+        ),
+        (
+            "shaft.003+shaftocc+start",
+            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.3, true),
+        ),
+        (
+            "shaft.003+hold+tau.15+start",
+            shaft_start(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.15, true),
+        ),
+        (
+            "shaft.003+shaftocc+tau.15+start+best",
+            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Best, 0.15, true),
+        ),
+        (
+            "shaft.01+shaftocc+tau.15+start",
+            shaft_start(0.01, OcclusionPolicy::Shaft, Estimate::Mean, 0.15, true),
+        ),
         (
             "default+best",
             TrackerConfig {
@@ -127,9 +196,7 @@ fn parse_args() -> Result<Args, String> {
     let list = |v: &str| v.split(',').map(str::to_string).collect::<Vec<_>>();
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
-        let v = it
-            .next()
-            .ok_or_else(|| format!("{flag} needs a value"))?;
+        let v = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
         match flag.as_str() {
             "--maps" => a.maps = list(&v),
             "--seeds" => {

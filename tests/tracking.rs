@@ -3,6 +3,7 @@
 
 use fusionseg::geometry::projection::PosedInstrument;
 use fusionseg::geometry::{Camera, FieldOfView, Instrument, PoseInput, RigidTransform};
+use fusionseg::tracking::filter::{CovarianceFrame, FilterConfig};
 use fusionseg::tracking::likelihood::ConfidenceMap;
 use fusionseg::tracking::tracker::{CpuEvaluator, Mode, Tracker, TrackerConfig};
 use glam::{DMat3, DQuat, DVec3};
@@ -106,14 +107,59 @@ fn run_with(cfg: TrackerConfig, seed: u64, frames: usize) -> Vec<(DVec3, DVec3)>
 /// displacement, in pixels, of the instrument's tip and of a shaft point 15 mm behind it between
 /// the true pose and the refined one, relative to that displacement at the raw kinematic pose;
 /// plus the lateral (x, y) residual in mm. Algorithm 1 (a random walk) follows the growing drift
-/// closely; the default's bounded error model (ρ = 0.98 pulls towards the kinematic pose) lags
-/// it a little.
+/// closely; the bounded error model (ρ = 0.98 pulls towards the kinematic pose) lags it a
+/// little. The default's shaft-frame covariance moves little along the shaft's image direction
+/// (the real maps' eq. (4) prefers a silhouette pulled back there, docs/tracking.md), so it is
+/// checked across the shaft, where it must converge as well, and must not be worse than the
+/// kinematic pose overall.
 #[test]
 fn filter_converges_on_injected_bias_and_drift() {
+    let ray_frame = TrackerConfig {
+        filter: FilterConfig {
+            covariance: DMat3::from_diagonal(DVec3::new(0.1, 0.1, 0.01)),
+            covariance_frame: CovarianceFrame::ViewingRay,
+            threshold: 0.3,
+            ..FilterConfig::default()
+        },
+        ..TrackerConfig::default()
+    };
     for seed in [11, 12, 13] {
         check_convergence(seed, TrackerConfig::algorithm1(Mode::Pf), 0.2);
-        check_convergence(seed, TrackerConfig::default(), 0.3);
+        check_convergence(seed, ray_frame.clone(), 0.3);
+        check_across_shaft(seed, TrackerConfig::default(), 0.1);
     }
+}
+
+/// The tip's image-plane error across the shaft's projection after 30 frames, relative to the
+/// kinematic pose's, below `bound`; the whole image-plane residual below 1.
+fn check_across_shaft(seed: u64, cfg: TrackerConfig, bound: f64) {
+    let cam = camera();
+    let out = run_with(cfg, seed, 40);
+    let (mut across, mut whole) = (Vec::new(), Vec::new());
+    for (t, (e, b)) in out.iter().enumerate().skip(30) {
+        let truth = true_pose(t);
+        let at = cam.project(truth.translation).unwrap();
+        let axis = (cam
+            .project(truth.apply(DVec3::new(0.0, 0.0, 10.0)))
+            .unwrap()
+            - at)
+            .normalize();
+        let off = |shift: DVec3| cam.project(truth.translation + shift).unwrap() - at;
+        let (raw, refined) = (off(*b), off(*b + *e));
+        across.push(refined.perp_dot(axis).abs() / raw.perp_dot(axis).abs());
+        whole.push(refined.length() / raw.length());
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    eprintln!(
+        "seed {seed}: across the shaft {:.3}, whole {:.3}",
+        mean(&across),
+        mean(&whole)
+    );
+    assert!(
+        mean(&across) < bound,
+        "across-shaft residuals after 30 frames: {across:?}"
+    );
+    assert!(mean(&whole) < 1.0, "image-plane residuals: {whole:?}");
 }
 
 fn check_convergence(seed: u64, cfg: TrackerConfig, bound: f64) {

@@ -18,6 +18,8 @@
 //!   the ray and larger across it; or in that frame turned about the ray so that its first axis
 //!   follows the shaft's image direction ([`CovarianceFrame::Shaft`]): eq. (4) barely sees a
 //!   slide along the shaft either;
+//! * **stationary start** ([`FilterConfig::stationary_start`]): initialisation frames draw from
+//!   the error model's stationary spread instead of N(0, C);
 //! * **the estimate** ([`FilterConfig::estimate`]): the suppressed-weight posterior mean of
 //!   Algorithm 1, or the particle of the highest eq. (4) score;
 //! * **bounded error model**: ρ < 1 ([`FilterConfig::persistence`]) and a hard bound on ‖eᵢ‖
@@ -127,17 +129,26 @@ pub struct FilterConfig {
     pub persistence: f64,
     /// What a reliable frame outputs (Algorithm 1: [`Estimate::Mean`]).
     pub estimate: Estimate,
+    /// Initialisation frames draw eᵢ from the error model's stationary distribution
+    /// N(0, C / (1 − ρ²)) instead of N(0, C) (Algorithm 1, false). N(0, C) puts every particle
+    /// within a few tenths of a millimetre of the kinematic pose, so an error of 1–2 mm is only
+    /// reached over several reliable frames, and where those frames fail τ the filter
+    /// re-initialises at the kinematic pose again and again. Needs ρ < 1.
+    pub stationary_start: bool,
     /// Seed of the particle RNG.
     pub seed: u64,
 }
 
 impl Default for FilterConfig {
+    /// C = diag(0.003, 0.1, 0.01) mm² in the shaft frame, ρ = 0.98, ‖e‖ ≤ 4 mm, τ = 0.15 (see
+    /// docs/tracking.md for the measurements behind each).
     fn default() -> Self {
         Self {
-            covariance: DMat3::from_diagonal(DVec3::new(0.1, 0.1, 0.01)),
-            covariance_frame: CovarianceFrame::ViewingRay,
+            covariance: DMat3::from_diagonal(DVec3::new(0.003, 0.1, 0.01)),
+            covariance_frame: CovarianceFrame::Shaft,
             persistence: 0.98,
             max_error_mm: Some(4.0),
+            threshold: 0.15,
             ..Self::algorithm1()
         }
     }
@@ -156,6 +167,7 @@ impl FilterConfig {
             max_error_mm: None,
             persistence: 1.0,
             estimate: Estimate::Mean,
+            stationary_start: false,
             seed: 0,
         }
     }
@@ -178,6 +190,11 @@ impl FilterConfig {
                 "particle filter: persistence ρ must be in (0, 1], got {}",
                 self.persistence
             )));
+        }
+        if self.stationary_start && self.persistence >= 1.0 {
+            return Err(Error::Invalid(
+                "particle filter: a start from the stationary distribution needs persistence ρ < 1 (a random walk has none)".into(),
+            ));
         }
         if let Some(b) = self.max_error_mm {
             if !(b.is_finite() && b > 0.0) {
@@ -361,8 +378,13 @@ impl ParticleFilter {
         let t = self.t;
         self.t += 1;
         if !self.initialised {
+            let spread = if self.cfg.stationary_start {
+                1.0 / (1.0 - self.cfg.persistence * self.cfg.persistence).sqrt()
+            } else {
+                1.0
+            };
             for i in 0..self.particles.len() {
-                let g = self.gaussian(&axes);
+                let g = self.gaussian(&axes) * spread;
                 self.particles[i] = self.bounded(g);
             }
             self.initialised = true;
@@ -453,13 +475,14 @@ pub fn ray_axes(ray: DVec3) -> DMat3 {
 
 /// Rotation camera ← shaft frame: columns (along the shaft's image direction, across it,
 /// along the ray). The shaft's direction is `shaft` less its component along `ray`; where that
-/// vanishes (the shaft along the ray) the viewing-ray frame [`ray_axes`].
+/// vanishes (the shaft along the ray, or no shaft) the viewing-ray frame [`ray_axes`].
 pub fn shaft_axes(ray: DVec3, shaft: DVec3) -> DMat3 {
     let z = ray.normalize_or_zero();
-    let x = (shaft - z * shaft.dot(z)).normalize_or_zero();
-    if z == DVec3::ZERO || x == DVec3::ZERO {
+    let across_ray = shaft - z * shaft.dot(z);
+    if z == DVec3::ZERO || across_ray.length() <= 1e-9 * shaft.length() {
         return ray_axes(ray);
     }
+    let x = across_ray.normalize();
     DMat3::from_cols(x, z.cross(x), z)
 }
 
@@ -662,7 +685,8 @@ mod tests {
             "{across}"
         );
         for _ in 0..30 {
-            f.step_on_ray(dirs(ray), |ps| Ok(vec![1.0; ps.len()])).unwrap();
+            f.step_on_ray(dirs(ray), |ps| Ok(vec![1.0; ps.len()]))
+                .unwrap();
         }
         assert!(f.particles().iter().all(|p| p.length() <= 1.0 + 1e-12));
         let (before, parts) = (f.estimate(), f.particles().to_vec());
@@ -708,6 +732,110 @@ mod tests {
             assert_eq!(est, twin.step_on_ray(dirs(ray), w).unwrap(), "frame {t}");
             assert_eq!(f.particles(), twin.particles());
         }
+    }
+
+    /// The shaft frame: its first axis is the shaft less its ray component, its third the ray;
+    /// the initial spread along each follows C's diagonal; a shaft along the ray gives the
+    /// viewing-ray frame.
+    #[test]
+    fn shaft_frame_covariance() {
+        let ray = DVec3::new(0.2, -0.1, 1.0).normalize();
+        let shaft = DVec3::new(0.8, 0.3, -0.5).normalize();
+        let a = shaft_axes(ray, shaft);
+        assert!((a.transpose() * a - DMat3::IDENTITY)
+            .to_cols_array()
+            .iter()
+            .all(|v| v.abs() < 1e-12));
+        let along = (shaft - ray * shaft.dot(ray)).normalize();
+        assert!((a.col(0) - along).length() < 1e-12 && (a.col(2) - ray).length() < 1e-12);
+        assert_eq!(a.determinant().signum(), 1.0);
+        assert_eq!(shaft_axes(ray, ray * 3.0), ray_axes(ray));
+        let mut f = ParticleFilter::new(FilterConfig {
+            particles: 4000,
+            covariance: DMat3::from_diagonal(DVec3::new(0.004, 0.2, 0.01)),
+            covariance_frame: CovarianceFrame::Shaft,
+            ..FilterConfig::algorithm1()
+        })
+        .unwrap();
+        f.step_on_ray(StepDirections { ray, shaft }, |_| unreachable!())
+            .unwrap();
+        let n = f.particles().len() as f64;
+        let rms =
+            |d: DVec3| (f.particles().iter().map(|p| p.dot(d).powi(2)).sum::<f64>() / n).sqrt();
+        for (axis, c) in [(a.col(0), 0.004f64), (a.col(1), 0.2), (a.col(2), 0.01)] {
+            assert!(
+                (rms(axis) - c.sqrt()).abs() < 0.05 * c.sqrt(),
+                "{axis:?}: {}",
+                rms(axis)
+            );
+        }
+        assert_eq!(
+            "shaft".parse::<CovarianceFrame>().unwrap(),
+            CovarianceFrame::Shaft
+        );
+        assert!("sideways".parse::<CovarianceFrame>().is_err());
+    }
+
+    /// `Best` outputs exactly the highest-scoring particle, `Mean` the suppressed-weight mean.
+    #[test]
+    fn best_estimate_is_the_top_particle() {
+        let run = |estimate| {
+            let mut f = ParticleFilter::new(FilterConfig {
+                estimate,
+                ..FilterConfig::algorithm1()
+            })
+            .unwrap();
+            f.step(|_| unreachable!()).unwrap();
+            let mut seen = Vec::new();
+            let score = |p: &DVec3| 1.0 - (*p - DVec3::new(0.3, 0.1, 0.0)).length();
+            let est = f
+                .step(|ps| {
+                    seen = ps.to_vec();
+                    Ok(ps.iter().map(score).collect())
+                })
+                .unwrap();
+            let w: Vec<f64> = seen.iter().map(score).collect();
+            (DVec3::from_array(est.error_mm), seen, w)
+        };
+        let (best, ps, w) = run(Estimate::Best);
+        let top = (0..w.len()).max_by(|&i, &j| w[i].total_cmp(&w[j])).unwrap();
+        assert_eq!(best, ps[top]);
+        let (mean, ps, w) = run(Estimate::Mean);
+        let norm = suppress_and_normalise(&w);
+        let want: DVec3 = ps.iter().zip(&norm).map(|(p, w)| *p * *w).sum();
+        assert_eq!(mean, want);
+        assert_ne!(mean, best);
+        assert_eq!("best".parse::<Estimate>().unwrap(), Estimate::Best);
+        assert!("median".parse::<Estimate>().is_err());
+    }
+
+    /// A stationary start spreads the first particles by √(C / (1 − ρ²)); it needs ρ < 1.
+    #[test]
+    fn stationary_start_spread() {
+        let rho: f64 = 0.9;
+        let mut f = ParticleFilter::new(FilterConfig {
+            particles: 4000,
+            persistence: rho,
+            stationary_start: true,
+            ..FilterConfig::algorithm1()
+        })
+        .unwrap();
+        f.step(|_| unreachable!()).unwrap();
+        let n = f.particles().len() as f64;
+        let rms = (f
+            .particles()
+            .iter()
+            .map(|p| p.length_squared())
+            .sum::<f64>()
+            / (3.0 * n))
+            .sqrt();
+        let want = (0.1 / (1.0 - rho * rho)).sqrt();
+        assert!((rms - want).abs() < 0.05 * want, "{rms} vs {want}");
+        assert!(ParticleFilter::new(FilterConfig {
+            stationary_start: true,
+            ..FilterConfig::algorithm1()
+        })
+        .is_err());
     }
 
     #[test]

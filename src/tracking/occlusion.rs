@@ -54,7 +54,7 @@ pub struct OcclusionConfig {
 impl Default for OcclusionConfig {
     fn default() -> Self {
         Self {
-            policy: OcclusionPolicy::Hold,
+            policy: OcclusionPolicy::Shaft,
             distal_mm: 2.0,
             ratio: 0.6,
         }

@@ -70,14 +70,27 @@ pub struct Args {
     /// σ, discount on unreliable frames (default 0.7).
     #[arg(long)]
     discount: Option<f64>,
-    /// τ, max-weight threshold (default 0.3).
+    /// τ, max-weight threshold (default 0.15; `--algorithm1`: 0.3).
     #[arg(long)]
     threshold: Option<f64>,
     /// Proposal covariance C (mm²): one value = diag(c) in camera axes (Algorithm 1); three
-    /// values `a,b,c` = diag in the viewing-ray frame (across the ray in x, in y, along the ray).
-    /// Default 0.1,0.1,0.01 (`--algorithm1`: 0.1).
+    /// values `a,b,c` = diag in the frame of `--covariance-frame`.
+    /// Default 0.003,0.1,0.01 in the shaft frame (`--algorithm1`: 0.1).
     #[arg(long)]
     covariance: Option<String>,
+    /// The axes of a three-value `--covariance`: `ray` (across the viewing ray in x, in y,
+    /// along the ray) or `shaft` (along the shaft's image direction, across it, along the ray).
+    /// Default: the starting configuration's frame (`shaft`; with `--algorithm1`, `ray`).
+    #[arg(long)]
+    covariance_frame: Option<String>,
+    /// What a reliable frame outputs: `mean` (the suppressed-weight posterior mean, Algorithm 1;
+    /// the default) or `best` (the particle with the highest eq. (4) score).
+    #[arg(long)]
+    estimate: Option<String>,
+    /// Where initialisation frames draw the particles: `proposal` (N(0, C), Algorithm 1) or
+    /// `stationary` (N(0, C / (1 − ρ²)), the error model's spread; needs ρ < 1). Default `proposal`.
+    #[arg(long)]
+    start: Option<String>,
     /// ρ, persistence of the error model: 1 = Algorithm 1's random walk, < 1 = a bounded,
     /// stationary kinematic error (default 0.98; see docs/tracking.md).
     #[arg(long)]
@@ -87,7 +100,7 @@ pub struct Args {
     #[arg(long)]
     max_error: Option<String>,
     /// What to do when the tip is occluded at the current estimate: `ignore` (Algorithm 1),
-    /// `hold` (keep the estimate; the default) or `shaft` (score the shaft only).
+    /// `hold` (keep the estimate) or `shaft` (score the shaft only; the default).
     #[arg(long)]
     occlusion: Option<String>,
     /// κ size (odd).
@@ -247,8 +260,8 @@ pub fn run(args: Args) -> Result<()> {
     }
 }
 
-/// `--covariance`: one value (camera axes) or three (viewing-ray frame).
-fn parse_covariance(text: &str) -> Result<(DMat3, CovarianceFrame)> {
+/// `--covariance`: one value (camera axes) or three (in `frame`, which must not be the camera's).
+fn parse_covariance(text: &str, frame: CovarianceFrame) -> Result<(DMat3, CovarianceFrame)> {
     let vals: Vec<f64> = text
         .split(',')
         .map(|v| v.trim().parse::<f64>())
@@ -260,10 +273,7 @@ fn parse_covariance(text: &str) -> Result<(DMat3, CovarianceFrame)> {
             DMat3::from_diagonal(DVec3::splat(*c)),
             CovarianceFrame::Camera,
         )),
-        [a, b, c] if ok(&vals) => Ok((
-            DMat3::from_diagonal(DVec3::new(*a, *b, *c)),
-            CovarianceFrame::ViewingRay,
-        )),
+        [a, b, c] if ok(&vals) => Ok((DMat3::from_diagonal(DVec3::new(*a, *b, *c)), frame)),
         _ => Err(Error::Invalid(format!(
             "--covariance {text:?}: expected one value or three comma-separated values, each > 0 (mm²)"
         ))),
@@ -283,8 +293,40 @@ fn apply_filter_flags(args: &Args, cfg: &mut TrackerConfig) -> Result<()> {
     if let Some(v) = args.threshold {
         f.threshold = v;
     }
-    if let Some(c) = &args.covariance {
-        (f.covariance, f.covariance_frame) = parse_covariance(c)?;
+    let frame =
+        match args.covariance_frame.as_deref() {
+            Some(v) => match v.parse()? {
+                CovarianceFrame::Camera => return Err(Error::Invalid(
+                    "--covariance-frame: `camera` is the one-value --covariance; use ray or shaft"
+                        .into(),
+                )),
+                frame => frame,
+            },
+            None if f.covariance_frame == CovarianceFrame::Camera => CovarianceFrame::ViewingRay,
+            None => f.covariance_frame,
+        };
+    match &args.covariance {
+        Some(c) => (f.covariance, f.covariance_frame) = parse_covariance(c, frame)?,
+        None if args.covariance_frame.is_some() => {
+            return Err(Error::Invalid(
+                "--covariance-frame needs a three-value --covariance".into(),
+            ))
+        }
+        None => {}
+    }
+    if let Some(v) = &args.estimate {
+        f.estimate = v.parse()?;
+    }
+    if let Some(v) = &args.start {
+        f.stationary_start = match v.as_str() {
+            "proposal" => false,
+            "stationary" => true,
+            _ => {
+                return Err(Error::Invalid(format!(
+                    "--start {v:?}: expected proposal or stationary"
+                )))
+            }
+        };
     }
     if let Some(v) = args.persistence {
         f.persistence = v;
