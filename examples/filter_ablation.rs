@@ -25,14 +25,10 @@ use fusionseg::tracking::tracker::{Mode, TrackerConfig};
 use glam::{DMat3, DVec3};
 use std::fmt::Write;
 
-/// The default with C = diag(`along`, 0.1, 0.01) mm² in the shaft frame (along the shaft's
-/// image direction, across it, along the viewing ray), `policy`, `estimate` and τ.
-fn shaft(along: f64, policy: OcclusionPolicy, estimate: Estimate, tau: f64) -> TrackerConfig {
-    shaft_start(along, policy, estimate, tau, false)
-}
-
-/// [`shaft`], initialisation frames drawing from the stationary spread when `stationary`.
-fn shaft_start(
+/// C = diag(`along`, 0.1, 0.01) mm² in the shaft frame (along the shaft's image direction,
+/// across it, along the viewing ray), ρ 0.98, bound 4 mm, with `policy`, `estimate`, τ and
+/// (`stationary`) initialisation from the error model's stationary spread.
+fn shaft(
     along: f64,
     policy: OcclusionPolicy,
     estimate: Estimate,
@@ -41,12 +37,14 @@ fn shaft_start(
 ) -> TrackerConfig {
     TrackerConfig {
         filter: FilterConfig {
-            stationary_start: stationary,
             covariance: DMat3::from_diagonal(DVec3::new(along, 0.1, 0.01)),
             covariance_frame: CovarianceFrame::Shaft,
-            estimate,
+            persistence: 0.98,
+            max_error_mm: Some(4.0),
             threshold: tau,
-            ..FilterConfig::default()
+            estimate,
+            stationary_start: stationary,
+            ..FilterConfig::algorithm1()
         },
         occlusion: OcclusionConfig {
             policy,
@@ -56,8 +54,10 @@ fn shaft_start(
     }
 }
 
-/// The configurations, in ablation order.
-fn variants() -> Vec<(&'static str, TrackerConfig)> {
+/// The configurations, in ablation order: `(name, description, configuration)`.
+fn variants() -> Vec<(&'static str, &'static str, TrackerConfig)> {
+    use Estimate::{Best, Mean};
+    use OcclusionPolicy::{Hold, Ignore, Shaft};
     let a1 = TrackerConfig::algorithm1(Mode::Pf);
     let with = |f: FilterConfig, policy: OcclusionPolicy| TrackerConfig {
         filter: f,
@@ -80,97 +80,127 @@ fn variants() -> Vec<(&'static str, TrackerConfig)> {
         max_error_mm: Some(4.0),
         ..persistent.clone()
     };
+    let bounded_best = FilterConfig {
+        estimate: Best,
+        ..bounded.clone()
+    };
     vec![
-        ("alg1", a1.clone()),
+        ("alg1", "Algorithm 1 (§VI.E)", a1.clone()),
         (
             "alg1+hold",
-            with(FilterConfig::algorithm1(), OcclusionPolicy::Hold),
+            "Algorithm 1, hold on occlusion",
+            with(FilterConfig::algorithm1(), Hold),
         ),
-        ("ray", with(ray, OcclusionPolicy::Ignore)),
-        ("ray+rho", with(persistent, OcclusionPolicy::Ignore)),
+        (
+            "ray",
+            "C (0.1, 0.1, 0.01) in the viewing-ray frame",
+            with(ray, Ignore),
+        ),
+        ("ray+rho", "… + ρ 0.98", with(persistent, Ignore)),
         (
             "ray+rho+bound",
-            with(bounded.clone(), OcclusionPolicy::Ignore),
+            "… + bound 4 mm",
+            with(bounded.clone(), Ignore),
         ),
         (
             "ray+rho+bound+shaft",
-            with(bounded.clone(), OcclusionPolicy::Shaft),
+            "… + shaft on occlusion",
+            with(bounded.clone(), Shaft),
         ),
-        ("ray+rho+bound+hold", with(bounded, OcclusionPolicy::Hold)),
-        ("default", TrackerConfig::default()),
         (
-            "shaft.01",
-            shaft(0.01, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+            "ray+rho+bound+hold",
+            "… + hold on occlusion (the default before 2026-12-24)",
+            with(bounded, Hold),
+        ),
+        (
+            "ray+rho+bound+hold+best",
+            "… + the best particle as the estimate",
+            with(bounded_best, Hold),
         ),
         (
             "shaft.03",
-            shaft(0.03, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+            "C (0.03, 0.1, 0.01) in the shaft frame, ρ 0.98, bound 4, hold",
+            shaft(0.03, Hold, Mean, 0.3, false),
         ),
         (
-            "shaft.003",
-            shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.3),
+            "shaft.01",
+            "C (0.01, 0.1, 0.01) in the shaft frame, hold",
+            shaft(0.01, Hold, Mean, 0.3, false),
         ),
         (
             "shaft.01+ignore",
-            shaft(0.01, OcclusionPolicy::Ignore, Estimate::Mean, 0.3),
-        ),
-        (
-            "shaft.01+best",
-            shaft(0.01, OcclusionPolicy::Hold, Estimate::Best, 0.3),
-        ),
-        (
-            "shaft.003+shaftocc",
-            shaft(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.3),
+            "shaft C 0.01, ignore occlusion",
+            shaft(0.01, Ignore, Mean, 0.3, false),
         ),
         (
             "shaft.01+shaftocc",
-            shaft(0.01, OcclusionPolicy::Shaft, Estimate::Mean, 0.3),
+            "shaft C 0.01, shaft on occlusion",
+            shaft(0.01, Shaft, Mean, 0.3, false),
         ),
         (
-            "shaft.003+tau.15",
-            shaft(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.15),
+            "shaft.01+best",
+            "shaft C 0.01, hold, best particle",
+            shaft(0.01, Hold, Best, 0.3, false),
         ),
         (
-            "shaft.003+shaftocc+tau.15",
-            shaft(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.15),
-        ),
-        (
-            "shaft.003+best",
-            shaft(0.003, OcclusionPolicy::Hold, Estimate::Best, 0.3),
+            "shaft.003",
+            "C (0.003, 0.1, 0.01) in the shaft frame, hold",
+            shaft(0.003, Hold, Mean, 0.3, false),
         ),
         (
             "shaft.003+ignore",
-            shaft(0.003, OcclusionPolicy::Ignore, Estimate::Mean, 0.3),
+            "shaft C 0.003, ignore occlusion",
+            shaft(0.003, Ignore, Mean, 0.3, false),
         ),
         (
-            "shaft.003+shaftocc+tau.15+start",
-            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.15, true),
+            "shaft.003+shaftocc",
+            "shaft C 0.003, shaft on occlusion",
+            shaft(0.003, Shaft, Mean, 0.3, false),
         ),
         (
-            "shaft.003+shaftocc+start",
-            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Mean, 0.3, true),
+            "shaft.003+best",
+            "shaft C 0.003, hold, best particle",
+            shaft(0.003, Hold, Best, 0.3, false),
+        ),
+        (
+            "shaft.003+tau.15",
+            "shaft C 0.003, hold, τ 0.15",
+            shaft(0.003, Hold, Mean, 0.15, false),
+        ),
+        (
+            "shaft.003+shaftocc+tau.15",
+            "shaft C 0.003, shaft on occlusion, τ 0.15 (= default)",
+            shaft(0.003, Shaft, Mean, 0.15, false),
         ),
         (
             "shaft.003+hold+tau.15+start",
-            shaft_start(0.003, OcclusionPolicy::Hold, Estimate::Mean, 0.15, true),
+            "shaft C 0.003, hold, τ 0.15, stationary start",
+            shaft(0.003, Hold, Mean, 0.15, true),
+        ),
+        (
+            "shaft.003+shaftocc+start",
+            "shaft C 0.003, shaft on occlusion, stationary start",
+            shaft(0.003, Shaft, Mean, 0.3, true),
+        ),
+        (
+            "shaft.003+shaftocc+tau.15+start",
+            "shaft C 0.003, shaft on occlusion, τ 0.15, stationary start",
+            shaft(0.003, Shaft, Mean, 0.15, true),
         ),
         (
             "shaft.003+shaftocc+tau.15+start+best",
-            shaft_start(0.003, OcclusionPolicy::Shaft, Estimate::Best, 0.15, true),
+            "… + best particle",
+            shaft(0.003, Shaft, Best, 0.15, true),
         ),
         (
             "shaft.01+shaftocc+tau.15+start",
-            shaft_start(0.01, OcclusionPolicy::Shaft, Estimate::Mean, 0.15, true),
+            "shaft C 0.01, shaft on occlusion, τ 0.15, stationary start",
+            shaft(0.01, Shaft, Mean, 0.15, true),
         ),
         (
-            "default+best",
-            TrackerConfig {
-                filter: FilterConfig {
-                    estimate: Estimate::Best,
-                    ..FilterConfig::default()
-                },
-                ..TrackerConfig::default()
-            },
+            "default",
+            "TrackerConfig::default()",
+            TrackerConfig::default(),
         ),
     ]
 }
@@ -230,11 +260,12 @@ fn main() -> fusionseg::error::Result<()> {
     let args = parse_args().map_err(fusionseg::error::Error::Invalid)?;
     let all = variants();
     if args.variants == ["list"] {
-        for (name, _) in &all {
-            println!("{name}");
+        for (name, what, _) in &all {
+            println!("{name:<38} {what}");
         }
         return Ok(());
     }
+    let all: Vec<(&str, TrackerConfig)> = all.into_iter().map(|(n, _, c)| (n, c)).collect();
     let chosen: Vec<(&str, TrackerConfig)> = if args.variants == ["all"] {
         all
     } else {

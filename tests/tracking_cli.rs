@@ -150,6 +150,17 @@ fn track_writes_outputs_and_skips_bad_frames() {
             "--occlusion",
             "ignore",
         ],
+        &[
+            "--covariance",
+            "0.01,0.1,0.01",
+            "--covariance-frame",
+            "shaft",
+            "--estimate",
+            "best",
+            "--start",
+            "stationary",
+        ],
+        &["--covariance", "0.1,0.1,0.01", "--covariance-frame", "ray"],
     ] {
         let r = flags_run(ok);
         assert!(
@@ -163,6 +174,19 @@ fn track_writes_outputs_and_skips_bad_frames() {
         (&["--covariance", "0.1,-1,0.1"], "--covariance"),
         (&["--max-error", "far"], "--max-error"),
         (&["--occlusion", "peek"], "occlusion"),
+        (
+            &[
+                "--covariance",
+                "0.1,0.1,0.1",
+                "--covariance-frame",
+                "camera",
+            ],
+            "--covariance-frame",
+        ),
+        (&["--covariance-frame", "shaft"], "--covariance-frame"),
+        (&["--estimate", "median"], "estimate"),
+        (&["--start", "anywhere"], "--start"),
+        (&["--algorithm1", "--start", "stationary"], "stationary"),
     ] {
         let r = flags_run(bad);
         let err = String::from_utf8_lossy(&r.stderr);
