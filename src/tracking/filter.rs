@@ -122,7 +122,7 @@ pub struct FilterConfig {
     /// Bound on ‖eᵢ‖ (mm): particles drawn farther are pulled back onto the sphere of this
     /// radius (None: unbounded, Algorithm 1).
     pub max_error_mm: Option<f64>,
-    /// ρ in eᵢₜ ~ N(ρ·eᵢₜ₋₁, C). 1 (the default) is Algorithm 1 exactly: a random walk, which
+    /// ρ in eᵢₜ ~ N(ρ·eᵢₜ₋₁, C). 1 is Algorithm 1 exactly (the default is 0.98): a random walk, which
     /// drifts without bound along directions eq. (4) barely observes (depth, the shaft axis).
     /// ρ < 1 is a first-order Gauss–Markov error model whose stationary spread is
     /// √(C / (1 − ρ²)) per axis: the kinematic error is assumed bounded.
