@@ -47,7 +47,7 @@ enum Command {
     /// Run a model on `.npy` tensors or images.
     Infer(infer::Args),
     /// Instrument tracking over a frame sequence (seed 000).
-    Track(track::Args),
+    Track(Box<track::Args>),
     /// Camera calibration (PnP).
     Calibrate(calibrate::Args),
     /// Synthetic data sets with ground truth.
@@ -98,7 +98,7 @@ pub fn main() -> ExitCode {
         Command::Models(a) => models::run(a),
         Command::Weights(a) => weights::run(a),
         Command::Infer(a) => infer::run(a),
-        Command::Track(a) => track::run(a),
+        Command::Track(a) => track::run(*a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Eval(a) => eval::run(a),
