@@ -131,7 +131,7 @@ fn filter_converges_on_injected_bias_and_drift() {
 }
 
 /// The tip's image-plane error across the shaft's projection after 30 frames, relative to the
-/// kinematic pose's, below `bound`; the whole image-plane residual below 1.
+/// kinematic pose's, below `bound`; the whole image-plane residual below 0.6 (0.40–0.49 measured).
 fn check_across_shaft(seed: u64, cfg: TrackerConfig, bound: f64) {
     let cam = camera();
     let out = run_with(cfg, seed, 40);
@@ -159,7 +159,7 @@ fn check_across_shaft(seed: u64, cfg: TrackerConfig, bound: f64) {
         mean(&across) < bound,
         "across-shaft residuals after 30 frames: {across:?}"
     );
-    assert!(mean(&whole) < 1.0, "image-plane residuals: {whole:?}");
+    assert!(mean(&whole) < 0.6, "image-plane residuals: {whole:?}");
 }
 
 fn check_convergence(seed: u64, cfg: TrackerConfig, bound: f64) {
