@@ -27,18 +27,24 @@ const MAX_POSITIONS: usize = 12;
 /// Fewest output positions one task computes (a few rows of a narrow plane).
 const TASK_POSITIONS: usize = 256;
 /// Fewest output channels for which the direct loop pays (single-thread CPU time against
-/// the im2col GEMM: 3→64 7×7/2 at 640×512 −23 %, 64→128 3×3/2 −22 %, 16→32 3×3/1 −20 %,
-/// 1→32 3×3/1 −18 %; 16→16 3×3/1, half of each register block idle, +10 %).
+/// the im2col GEMM: 3→64 7×7/2 at 640×512 −23 %, 64→128 3×3/2 −22 %, 16→32 3×3/1 −20 %;
+/// 16→16 3×3/1, half of each register block idle, +10 %).
 const MIN_OUTPUTS: usize = OC_BLOCK;
+/// Fewest terms per output (`ic·kh·kw`) for which the direct loop pays: a block's transposing
+/// store costs about as much as a few dozen of its multiply-adds (2 threads, `bench models
+/// --profile`: the 1→32 and 3→32 3×3 stems of the UNet/WNet/LNSeg models at 640×512 were
+/// 0–50 % slower than im2col, ToolNet-C's 3→64 5×5/2 stem (75 terms) 40 % faster).
+const MIN_TERMS: usize = 48;
 
-/// Whether `conv` runs here: dense (one group), undilated, a kernel larger than 1×1 and at
-/// least [`MIN_OUTPUTS`] output channels, on a CPU with AVX-512F.
+/// Whether `conv` runs here: dense (one group), undilated, a kernel larger than 1×1, at least
+/// [`MIN_OUTPUTS`] output channels and [`MIN_TERMS`] terms per output, on a CPU with AVX-512F.
 pub(crate) fn applies(conv: &Conv2d) -> bool {
-    let [oc, _, kh, kw] = conv.weight.shape();
+    let [oc, icg, kh, kw] = conv.weight.shape();
     conv.groups == 1
         && conv.dilation == 1
         && kh * kw > 1
         && oc >= MIN_OUTPUTS
+        && icg * kh * kw >= MIN_TERMS
         && epilogue_gemm::available()
 }
 
@@ -298,7 +304,7 @@ mod tests {
         }
         // (input, oc, kernel, stride, padding, activation)
         type Case = (Shape, usize, (usize, usize), usize, usize, Activation);
-        let cases: [Case; 7] = [
+        let cases: [Case; 8] = [
             (
                 [1, 64, 23, 31],
                 33,
@@ -310,6 +316,7 @@ mod tests {
             ([2, 24, 17, 13], 32, (3, 3), 1, 1, Activation::Relu),
             ([1, 9, 29, 37], 70, (5, 5), 2, 0, Activation::None),
             ([1, 1, 19, 21], 48, (7, 7), 2, 3, Activation::Relu),
+            ([1, 3, 21, 18], 64, (5, 5), 2, 2, Activation::LeakyRelu(0.2)),
             ([1, 30, 11, 9], 45, (3, 3), 3, 1, Activation::Sigmoid),
             ([2, 40, 7, 15], 32, (2, 3), 1, 2, Activation::Tanh),
             ([1, 80, 3, 5], 64, (3, 3), 2, 1, Activation::None),
@@ -354,7 +361,7 @@ mod tests {
     }
 
     #[test]
-    fn applies_to_dense_convs_with_enough_outputs_only() {
+    fn applies_to_dense_convs_with_enough_outputs_and_terms_only() {
         let conv = |oc: usize, ic: usize, k: usize, groups: usize| Conv2d {
             weight: Tensor::zeros([oc, ic / groups, k, k]),
             bias: None,
@@ -366,8 +373,9 @@ mod tests {
         };
         if epilogue_gemm::available() {
             assert!(applies(&conv(64, 64, 5, 1)));
-            assert!(applies(&conv(32, 1, 3, 1)));
+            assert!(applies(&conv(64, 3, 5, 1)));
         }
+        assert!(!applies(&conv(32, 3, 3, 1)), "too few terms per output");
         assert!(
             !applies(&conv(64, 64, 1, 1)),
             "a 1×1 conv is a plain product"
