@@ -901,11 +901,13 @@ fn separable_with(
                 }
                 None => PlaneRows::whole(plane),
             };
-            // The next channel's band rows load while this channel's are computed (single
-            // thread, 640×512: UNet-S −6 %, LNSeg-S −9 %, WNet-S −8 %).
-            if resize.is_none() && ch + 1 < c {
+            // The next channel's band rows (through a resize: their source rows) load while
+            // this channel's are computed (single thread, 640×512: UNet-S −6 %, LNSeg-S −9 %,
+            // WNet-S −8 %; through the resizes another −1 to −3 %).
+            if ch + 1 < c {
                 let next = (b * c + ch + 1) * xh * xw;
-                prefetch(&input.x[next + first * w..next + last * w]);
+                let src_rows = resize.map_or(first..last, |r| r.source_rows(first..last));
+                prefetch(&input.x[next + src_rows.start * xw..next + src_rows.end * xw]);
             }
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);

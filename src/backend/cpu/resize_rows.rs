@@ -89,6 +89,18 @@ impl ResizeRows {
         }
     }
 
+    /// Every source row that output rows `rows` read (nearest or bilinear).
+    pub(crate) fn source_rows(&self, rows: Range<usize>) -> Range<usize> {
+        match &self.taps {
+            Taps::Nearest { ys, .. } => {
+                let taps = &ys[rows];
+                let lo = taps.iter().copied().min().unwrap_or(0);
+                lo..taps.iter().map(|&t| t + 1).max().unwrap_or(lo)
+            }
+            Taps::Bilinear { .. } => self.source_span(rows),
+        }
+    }
+
     /// Floats of the buffer [`Self::rows_into`] needs for any `count` consecutive output rows.
     pub fn buffer_floats(&self, count: usize) -> usize {
         let n = self.out_rows();
