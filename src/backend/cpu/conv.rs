@@ -48,8 +48,9 @@ const WHOLE_MAX: usize = 4 << 20;
 #[derive(Debug, Default)]
 pub struct ConvScratch {
     bufs: Vec<Vec<f32>>,
-    /// A strided conv's input split into stride phases (see `phases`).
-    phases: Vec<f32>,
+    /// The buffer one conv's workers share: a strided conv's input split into stride phases
+    /// (see `phases`), a direct conv's padded input ([`Self::shared_buffer`]).
+    shared: Vec<f32>,
 }
 
 impl ConvScratch {
@@ -59,7 +60,7 @@ impl ConvScratch {
             bufs: (0..rayon::current_num_threads().max(1))
                 .map(|_| Vec::new())
                 .collect(),
-            phases: Vec::new(),
+            shared: Vec::new(),
         }
     }
 
@@ -82,7 +83,7 @@ impl ConvScratch {
             if conv.stride > 1 {
                 let g = conv.groups;
                 let split = phases::split_len(xs[1] / g, xs[2], xs[3], conv.stride);
-                grow(&mut self.phases, xs[0] * g * split);
+                grow(&mut self.shared, xs[0] * g * split);
             }
         }
     }
@@ -137,13 +138,13 @@ impl ConvScratch {
     /// The buffer one conv's workers share (a strided conv's stride phases, a direct conv's
     /// padded input), grown to at least `need` floats.
     pub(crate) fn shared_buffer(&mut self, need: usize) -> &mut [f32] {
-        grow(&mut self.phases, need);
-        &mut self.phases[..need]
+        grow(&mut self.shared, need);
+        &mut self.shared[..need]
     }
 
     /// Floats held across all buffers.
     pub fn capacity(&self) -> usize {
-        self.bufs.iter().map(Vec::len).sum::<usize>() + self.phases.len()
+        self.bufs.iter().map(Vec::len).sum::<usize>() + self.shared.len()
     }
 }
 
@@ -483,14 +484,14 @@ fn conv2d_with(
         0
     };
     if split {
-        scratch.phases[..n * g * group_len]
+        scratch.shared[..n * g * group_len]
             .par_chunks_mut(group_len)
             .enumerate()
             .for_each(|(ng, dst)| {
                 phases::split(group_input(ng / g, ng % g), icg, (h, w), s, dst);
             });
     }
-    let split_buf = &scratch.phases;
+    let split_buf = &scratch.shared;
     let group_phases = |b: usize, gi: usize| {
         if split {
             Phases::from_split(
@@ -891,6 +892,8 @@ fn separable_with(
         let last = ((rows.end - 1) * s + kh).saturating_sub(p).min(h);
         let win_len = resize.map_or(0, |_| band_input_rows(band, dw) * w);
         let (win, resize_buf) = window.split_at_mut(win_len);
+        // The rows of each channel's input plane the band reads (through a resize: its sources).
+        let src_rows = resize.map_or(first..last, |r| r.source_rows(first..last));
         for (ch, dst) in mid.chunks_exact_mut(cols).enumerate() {
             let plane = &input.x[(b * c + ch) * xh * xw..(b * c + ch + 1) * xh * xw];
             let src = match resize {
@@ -906,7 +909,6 @@ fn separable_with(
             // WNet-S −8 %; through the resizes another −1 to −3 %).
             if ch + 1 < c {
                 let next = (b * c + ch + 1) * xh * xw;
-                let src_rows = resize.map_or(first..last, |r| r.source_rows(first..last));
                 prefetch(&input.x[next + src_rows.start * xw..next + src_rows.end * xw]);
             }
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
@@ -1626,7 +1628,7 @@ mod tests {
                 .map(|workers| {
                     let mut scratch = ConvScratch {
                         bufs: vec![Vec::new(); workers],
-                        phases: Vec::new(),
+                        shared: Vec::new(),
                     };
                     let mut out = vec![f32::NAN; xs[0] * oc * oh * ow];
                     conv_transpose2d_into(x.data(), xs, &conv, &mut out, &mut scratch);
@@ -1677,11 +1679,11 @@ mod tests {
             };
             let tiled = ConvScratch {
                 bufs: vec![Vec::new()],
-                phases: Vec::new(),
+                shared: Vec::new(),
             };
             let whole = ConvScratch {
                 bufs: vec![Vec::new(); 1 << 12],
-                phases: Vec::new(),
+                shared: Vec::new(),
             };
             assert!(matches!(
                 Strategy::of(xs, &conv, 1),
@@ -1719,7 +1721,7 @@ mod tests {
                 (
                     ConvScratch {
                         bufs: vec![Vec::new()],
-                        phases: Vec::new(),
+                        shared: Vec::new(),
                     },
                     staged,
                 ),
