@@ -28,7 +28,9 @@ pub struct DemoConfig {
     /// Seed of the maritime data (seed 001 part).
     pub seed: u64,
     /// Seeds of the endoscope test videos (seed 000 part); keep them apart from the seeds the
-    /// data was calibrated and the weights trained on (0–3, docs/tracking.md).
+    /// weights were trained on (0) and the data and filter calibrated on (1–6,
+    /// docs/tracking.md). The default, five videos of 100 frames, matches the 500 frames of
+    /// the seed's test set 𝔻_T.
     pub tracking_seeds: Vec<u64>,
     /// Endoscope test frames per video.
     pub tracking_frames: u64,
@@ -57,7 +59,7 @@ impl Default for DemoConfig {
             out_dir: PathBuf::from("out/demo"),
             backend: "auto".into(),
             seed: 7,
-            tracking_seeds: vec![7, 8],
+            tracking_seeds: vec![7, 8, 9, 10, 11],
             tracking_frames: 100,
             difficulty: crate::synth::Difficulty::Normal,
             toolnet: None,

@@ -126,14 +126,24 @@ pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
                 .join("; ")
         ),
     ];
-    if let (Some(pf), Some(tm)) = (pf_of(best_cnn), tm_of(best_cnn)) {
+    // The seed compares its best fused result with the best single source (§VI.E: "compared
+    // to the best performances without data fusion").
+    let best_pf = t
+        .fusion
+        .iter()
+        .filter(|r| r.mode == Mode::Pf)
+        .max_by(|a, b| a.dsc.total_cmp(&b.dsc));
+    if let Some(best_pf) = best_pf {
         lines.push(format!(
-            "Table II, the particle filter ≥ the best single source + 5 (seed: +9.0): {} — {:.1} vs {:.1} ({:+.1})",
-            verdict(pf.dsc >= best_single + 5.0),
-            pf.dsc,
+            "Table II, the best particle-filter row ≥ the best single source + 5 (seed: +9.0): {} — {} {:.1} vs {:.1} ({:+.1})",
+            verdict(best_pf.dsc >= best_single + 5.0),
+            best_pf.method,
+            best_pf.dsc,
             best_single,
-            pf.dsc - best_single
+            best_pf.dsc - best_single
         ));
+    }
+    if let (Some(pf), Some(tm)) = (pf_of(best_cnn), tm_of(best_cnn)) {
         lines.push(format!(
             "Table II, template matching above the best single source and below the filter (seed: 90.3 between 85.6 and 94.6): {} — {:.1}",
             verdict(tm.dsc > best_single && tm.dsc < pf.dsc),

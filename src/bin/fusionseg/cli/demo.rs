@@ -17,8 +17,9 @@ pub struct Args {
     #[arg(long, default_value_t = 7)]
     seed: u64,
     /// Seeds of the endoscope test videos, comma-separated (keep them apart from the
-    /// calibration and training seeds 0–3).
-    #[arg(long, default_value = "7,8", value_delimiter = ',')]
+    /// training seed 0 and the calibration seeds 1–6); the default's 500 frames match the
+    /// seed's test set.
+    #[arg(long, default_value = "7,8,9,10,11", value_delimiter = ',')]
     tracking_seeds: Vec<u64>,
     /// Endoscope test frames per video.
     #[arg(long, default_value_t = 100)]
