@@ -5,8 +5,12 @@
 //! The `gemm` crate (stable Rust) stops at AVX2, and its result goes through a staging tile
 //! that a second pass copies out with bias and activation. For the convs' short products
 //! (pointwise convs, a separable band, an im2col tile of a few hundred rows) this kernel keeps
-//! an 8-output × 32-column block of sums in registers over the whole `k` loop, reads each
-//! `rhs` column block once per 8 outputs from L1, and stores the finished values once.
+//! an 8-output × 32-column block of sums in registers over the whole `k` loop and stores the
+//! finished values once. Each group of 8 outputs sweeps a chunk of `rhs` columns held in L2
+//! before the next group, so the stores run along 8 output rows, and asks for the output's
+//! cache lines a few blocks ahead: on planes too large for the caches the stores otherwise
+//! wait on each line's read for ownership (a 32→32 separable unit at 640×512, one thread:
+//! 14.5 → 7.9 ms).
 
 use crate::nn::graph::Activation;
 
@@ -15,9 +19,18 @@ const MR: usize = 8;
 /// Columns per register block (two 16-lane vectors).
 const NR: usize = 32;
 
-/// Inner indices per slice: one column block's slice of `rhs` (`KC × NR` floats, 32 KiB)
-/// stays in L1 while every output block reads it.
+/// Inner indices per slice (a longer inner dimension keeps its partial sums in the output
+/// between slices): one block's slice of `rhs` (`KC × NR` floats, 32 KiB) fits L1.
 const KC: usize = 256;
+
+/// Floats of `rhs` (one slice of the inner dimension × a chunk of columns) that every output
+/// block sweeps in turn before the next chunk: within L2, so each output block writes its rows
+/// in runs of the chunk's width instead of one register block at a time over every row.
+const CHUNK_FLOATS: usize = 64 * 1024;
+
+/// How far ahead of its block (in columns of the same output rows) a block asks for the
+/// output's cache lines.
+const PREFETCH_COLS: usize = 8 * NR;
 
 /// Where one register block works: the right operand, its column block, the slice of the inner
 /// dimension, and the output rows.
@@ -117,40 +130,41 @@ impl EpilogueGemm<'_> {
         out: *mut f32,
         out_stride: usize,
     ) {
-        let full = self.m / MR * MR;
         let rhs = (rhs, rhs_stride);
         let mut k0 = 0;
         loop {
             let inner = k0..(k0 + KC).min(self.k);
             let last = inner.end == self.k;
-            for j in (0..cols).step_by(NR) {
-                let at = Block {
-                    rhs,
-                    cols,
-                    j,
-                    inner: inner.clone(),
-                    last,
-                    out,
-                    out_stride,
-                };
+            let chunk = (CHUNK_FLOATS / inner.len() / NR * NR).max(NR);
+            for j0 in (0..cols).step_by(chunk) {
+                let j1 = (j0 + chunk).min(cols);
                 let mut o = 0;
-                while o < full {
-                    // SAFETY: rows o..o+MR exist; columns j.. are masked to `cols`.
-                    unsafe { self.block::<MR>(o, &at) };
-                    o += MR;
-                }
-                // SAFETY: as above, for the last `m − full` rows.
-                unsafe {
-                    match self.m - full {
-                        0 => {}
-                        1 => self.block::<1>(o, &at),
-                        2 => self.block::<2>(o, &at),
-                        3 => self.block::<3>(o, &at),
-                        4 => self.block::<4>(o, &at),
-                        5 => self.block::<5>(o, &at),
-                        6 => self.block::<6>(o, &at),
-                        _ => self.block::<7>(o, &at),
+                while o < self.m {
+                    for j in (j0..j1).step_by(NR) {
+                        let at = Block {
+                            rhs,
+                            cols,
+                            j,
+                            inner: inner.clone(),
+                            last,
+                            out,
+                            out_stride,
+                        };
+                        // SAFETY: rows o..o+R exist; columns j.. are masked to `cols`.
+                        unsafe {
+                            match (self.m - o).min(MR) {
+                                MR => self.block::<MR>(o, &at),
+                                1 => self.block::<1>(o, &at),
+                                2 => self.block::<2>(o, &at),
+                                3 => self.block::<3>(o, &at),
+                                4 => self.block::<4>(o, &at),
+                                5 => self.block::<5>(o, &at),
+                                6 => self.block::<6>(o, &at),
+                                _ => self.block::<7>(o, &at),
+                            }
+                        }
                     }
+                    o += MR;
                 }
             }
             if last {
@@ -183,6 +197,15 @@ impl EpilogueGemm<'_> {
         let (m0, m1) = (lanes(left), lanes(left.saturating_sub(16)));
         let (w_rs, w_cs) = self.w_strides;
         let w = self.w.as_ptr();
+        // The output lines a few blocks ahead start their read-for-ownership now: the stores of
+        // the finished block would otherwise wait on memory.
+        if j + PREFETCH_COLS < cols {
+            for r in 0..R {
+                let ahead = out.wrapping_add((o0 + r) * out_stride + j + PREFETCH_COLS);
+                _mm_prefetch::<_MM_HINT_ET0>(ahead.cast());
+                _mm_prefetch::<_MM_HINT_ET0>(ahead.wrapping_add(16).cast());
+            }
+        }
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
         if inner.start > 0 {
             for (r, a) in acc.iter_mut().enumerate() {
@@ -258,8 +281,10 @@ impl EpilogueGemm<'_> {
 mod tests {
     use super::*;
 
-    /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70), inner
-    /// dimensions of one and of three slices, each activation, weights row-major and read transposed, `rhs` rows packed and spaced apart,
+    /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70, and 300:
+    /// output prefetches ahead, and with three slices two column chunks), inner dimensions of
+    /// one and of three slices, each activation, weights row-major and read transposed, `rhs`
+    /// rows packed and spaced apart,
     /// against a plain f64 product with the same epilogue; output rows at a stride larger than
     /// `cols`, whose gaps must stay untouched.
     #[test]
@@ -281,7 +306,7 @@ mod tests {
             (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
         };
         for m in 1..=17 {
-            for (ci, cols) in [1, 16, 31, 33, 70].into_iter().enumerate() {
+            for (ci, cols) in [1, 16, 31, 33, 70, 300].into_iter().enumerate() {
                 // Every fifth row count also spans three slices of the inner dimension.
                 let k = 1 + (m * 7 + ci * 3) % 40 + if m % 5 == 0 { 2 * KC } else { 0 };
                 let act = acts[(m + ci) % acts.len()];
