@@ -19,6 +19,7 @@ pub mod optimal_transport;
 pub(crate) mod phases;
 mod plan;
 pub mod pool;
+pub(crate) mod pool2x2;
 pub(crate) mod resize_rows;
 pub mod transformer;
 pub(crate) mod winograd;

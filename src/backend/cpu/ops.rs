@@ -6,6 +6,7 @@
 //! time). Semantics follow PyTorch; the GPU backend implements the same ones.
 
 use super::conv::{self, ConvScratch};
+use super::pool2x2;
 use super::resize_rows::ResizeRows;
 use crate::error::{Error, Result};
 use crate::nn::graph::{
@@ -304,26 +305,12 @@ pub(crate) fn affine_into(x: &[f32], scale: f32, shift: f32, out: &mut [f32]) {
         });
 }
 
-/// 2×2 max-pool of `x` (shape `xs`) into `out`. Each output row reads its two source rows as
-/// column pairs (no indexing, so the loop vectorises).
+/// 2×2 max-pool of `x` (shape `xs`) into `out`, in parallel over planes ([`pool2x2::plane`]).
 pub(crate) fn max_pool2x2_into(x: &[f32], xs: Shape, out: &mut [f32]) {
     let [_, _, h, w] = xs;
-    let (oh, ow) = (h / 2, w / 2);
-    out.par_chunks_mut(oh * ow)
+    out.par_chunks_mut((h / 2) * (w / 2))
         .zip(x.par_chunks(h * w))
-        .for_each(|(o, p)| {
-            for (oy, orow) in o.chunks_exact_mut(ow).enumerate() {
-                let r0 = &p[2 * oy * w..][..2 * ow];
-                let r1 = &p[(2 * oy + 1) * w..][..2 * ow];
-                for ((d, a), b) in orow
-                    .iter_mut()
-                    .zip(r0.chunks_exact(2))
-                    .zip(r1.chunks_exact(2))
-                {
-                    *d = a[0].max(a[1]).max(b[0].max(b[1]));
-                }
-            }
-        });
+        .for_each(|(o, p)| pool2x2::plane(p, (h, w), o));
 }
 
 /// Resize of `x` (shape `xs`) into `out` (shape `os`), in parallel over planes, each plane's
