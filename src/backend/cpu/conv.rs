@@ -23,7 +23,7 @@
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
-use super::epilogue_gemm::{self, EpilogueGemm};
+use super::epilogue_gemm::{self, EpilogueGemm, STREAM_FLOATS};
 use super::gemm::{sgemm, Strided, Threads};
 use super::narrow_conv;
 use super::phases::{self, shifted_range, tap_phase, Phases};
@@ -530,6 +530,7 @@ fn conv2d_with(
                     k,
                     bias: conv.bias.as_deref().map(|bv| &bv[gi * ocg..(gi + 1) * ocg]),
                     act,
+                    stream: oc * ohw >= STREAM_FLOATS,
                 };
                 let first = (b * oc + gi * ocg) * ohw + col0;
                 // SAFETY: `direct_product` is only set where AVX-512F is available; tile t
@@ -923,6 +924,7 @@ fn separable_with(
                 k: c,
                 bias: pw.bias.as_deref(),
                 act: pw.activation,
+                stream: oc * ohw >= STREAM_FLOATS,
             };
             let first = b * oc * ohw + rows.start * ow;
             // SAFETY: `direct` is only set where AVX-512F is available; band t alone writes
@@ -1418,6 +1420,7 @@ fn transposed_product(
             k: ic,
             bias: None,
             act: Activation::None,
+            stream: false,
         };
         // SAFETY: AVX-512F is available (asserted above); weight (r, i) of the
         // part is `w[r0 + r + i·rows]`, inside the `ic·rows` weights; `x` holds `ic` rows of

@@ -62,7 +62,16 @@ pub(crate) struct EpilogueGemm<'a> {
     pub bias: Option<&'a [f32]>,
     /// Activation after the bias.
     pub act: Activation,
+    /// Store the finished values with non-temporal stores, past the caches (for an output far
+    /// larger than them, which nothing reads before it is evicted anyway): no read for
+    /// ownership, and the caches keep the operands. Only whole, line-aligned 16-lane runs are
+    /// streamed; the rest is stored as usual.
+    pub stream: bool,
 }
+
+/// Output floats (of one image) from which a conv streams its output ([`EpilogueGemm::stream`]):
+/// 16 MiB, half the L3 of the machines the engine is tuned on.
+pub(crate) const STREAM_FLOATS: usize = 4 << 20;
 
 /// Whether this CPU runs [`EpilogueGemm::run`] (AVX-512F).
 pub(crate) fn available() -> bool {
@@ -172,6 +181,10 @@ impl EpilogueGemm<'_> {
             }
             k0 = inner.end;
         }
+        if self.stream {
+            // Non-temporal stores are weakly ordered: done before anyone reads the output.
+            std::arch::x86_64::_mm_sfence();
+        }
     }
 
     /// Outputs `o0 .. o0 + R`, columns `at.j .. min(at.j + NR, at.cols)`, inner indices
@@ -199,7 +212,7 @@ impl EpilogueGemm<'_> {
         let w = self.w.as_ptr();
         // The output lines a few blocks ahead start their read-for-ownership now: the stores of
         // the finished block would otherwise wait on memory.
-        if j + PREFETCH_COLS < cols {
+        if !self.stream && j + PREFETCH_COLS < cols {
             for r in 0..R {
                 let ahead = out.wrapping_add((o0 + r) * out_stride + j + PREFETCH_COLS);
                 _mm_prefetch::<_MM_HINT_ET0>(ahead.cast());
@@ -248,6 +261,8 @@ impl EpilogueGemm<'_> {
             return;
         }
         let zero = _mm512_setzero_ps();
+        // Sigmoid and tanh read their values back: those stay in the cache.
+        let streamed = self.stream && !matches!(self.act, Activation::Sigmoid | Activation::Tanh);
         for (r, a) in acc.iter().enumerate() {
             let o = o0 + r;
             let b = _mm512_set1_ps(self.bias.map_or(0.0, |bv| bv[o]));
@@ -264,8 +279,14 @@ impl EpilogueGemm<'_> {
                     Activation::Sigmoid | Activation::Tanh => t,
                 };
                 let d = dst.wrapping_add(16 * h);
-                // SAFETY: the mask keeps the store inside output row o's columns j..cols.
-                unsafe { _mm512_mask_storeu_ps(d, mask, y) };
+                if streamed && mask == u16::MAX && d.align_offset(64) == 0 {
+                    // SAFETY: all 16 lanes lie inside output row o's columns j..cols, and `d`
+                    // is 64-byte aligned.
+                    unsafe { _mm512_stream_ps(d, y) };
+                } else {
+                    // SAFETY: the mask keeps the store inside output row o's columns j..cols.
+                    unsafe { _mm512_mask_storeu_ps(d, mask, y) };
+                }
                 if matches!(self.act, Activation::Sigmoid | Activation::Tanh) {
                     let n = left.saturating_sub(16 * h).min(16);
                     // SAFETY: the n values just stored, inside row o.
@@ -284,7 +305,7 @@ mod tests {
     /// Every row-block remainder (m = 1..=17) and column tail (cols = 1, 16, 31, 33, 70, and 300:
     /// output prefetches ahead, and with three slices two column chunks), inner dimensions of
     /// one and of three slices, each activation, weights row-major and read transposed, `rhs`
-    /// rows packed and spaced apart,
+    /// rows packed and spaced apart, outputs stored and streamed,
     /// against a plain f64 product with the same epilogue; output rows at a stride larger than
     /// `cols`, whose gaps must stay untouched.
     #[test]
@@ -317,8 +338,17 @@ mod tests {
                 let rhs_stride = cols + if odd { 3 } else { 0 };
                 let rhs: Vec<f32> = (0..k * rhs_stride).map(|_| next()).collect();
                 let bias: Vec<f32> = (0..m).map(|_| next()).collect();
-                let stride = cols + 5;
-                let mut out = vec![f32::NAN; m * stride];
+                // Every third case streams its output: rows of whole lines from a 64-byte
+                // boundary (the non-temporal stores), the row tails stored as usual.
+                let stream = (m + ci) % 3 == 0;
+                let stride = if stream {
+                    cols.next_multiple_of(16) + 16
+                } else {
+                    cols + 5
+                };
+                let mut buf = vec![f32::NAN; m * stride + 16];
+                let skip = buf.as_ptr().align_offset(64).min(16);
+                let out = &mut buf[skip..skip + m * stride];
                 let g = EpilogueGemm {
                     w: &w,
                     w_strides,
@@ -326,6 +356,7 @@ mod tests {
                     k,
                     bias: (m % 2 == 0).then_some(&bias[..]),
                     act,
+                    stream,
                 };
                 // SAFETY: AVX-512F checked; out holds m rows of `stride ≥ cols` values.
                 unsafe { g.run(&rhs, rhs_stride, cols, out.as_mut_ptr(), stride) };

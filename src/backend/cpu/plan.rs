@@ -164,7 +164,11 @@ impl CpuPlan {
                 }
             }
         }
-        let buffers = sizes.iter().map(|&s| vec![0.0f32; s]).collect();
+        // One cache line more than asked, so each slot can start on a line (`slot_base`).
+        let buffers = sizes
+            .iter()
+            .map(|&s| vec![0.0f32; s + LINE_FLOATS])
+            .collect();
         let mut scratch = ConvScratch::new();
         let mut winograd = vec![None; n];
         let mut direct = vec![None; n];
@@ -432,7 +436,7 @@ impl CpuPlan {
         // The slots are read and written through their base pointers only, so a node can
         // write its block of a concat's slot while it reads other blocks of the same slot.
         let mut buffers = std::mem::take(&mut self.buffers);
-        let slots = Slots(buffers.iter_mut().map(|b| b.as_mut_ptr()).collect());
+        let slots = Slots(buffers.iter_mut().map(|b| slot_base(b)).collect());
         let mut fresh: Vec<Vec<f32>> = Vec::with_capacity(self.fresh_count);
         for id in 0..self.graph.nodes.len() {
             if self.absorbed[id] {
@@ -518,6 +522,17 @@ fn op_label(op: &Op, depthwise: Option<&Op>) -> String {
 
 /// Base pointers of a plan's slots during one run (see [`CpuPlan::run`]).
 struct Slots(Vec<*mut f32>);
+
+/// `f32`s per 64-byte cache line.
+const LINE_FLOATS: usize = 16;
+
+/// Where a slot's values start in its buffer (allocated [`LINE_FLOATS`] longer): the first
+/// cache-line boundary, so the values of planes whose size is a multiple of a line start on
+/// one (the convs' non-temporal stores need that).
+fn slot_base(buffer: &mut [f32]) -> *mut f32 {
+    let skip = buffer.as_ptr().align_offset(64).min(LINE_FLOATS);
+    buffer[skip..].as_mut_ptr()
+}
 
 impl CpuPlan {
     /// The current value of node `id` (a graph input, its range of a slot, or an output).

@@ -178,6 +178,7 @@ fn product(
             k: ic,
             bias: None,
             act: Activation::None,
+            stream: false,
         };
         // SAFETY: AVX-512F checked by the caller (`direct`); v holds ic rows of nb ≥ used
         // columns, m oc rows of nb.
