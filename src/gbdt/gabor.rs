@@ -9,8 +9,8 @@
 //! at pixel (x, y) is `|Σ_{u,v} g(u, v) · I(x + u, y + v)|` with clamp-to-edge addressing.
 //! `shaders/gabor.wgsl` is the GPU twin of [`filter_cpu`].
 
+use super::gabor_fft::GaborFft;
 use crate::error::{Error, Result};
-use rayon::prelude::*;
 
 /// The filter bank's parameters (stored in GBDT model files).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -149,56 +149,101 @@ impl GaborBank {
 }
 
 /// Responses of every kernel on the `width × height` grey image `grey` (row-major): one
-/// `width × height` plane per kernel. CPU twin of `shaders/gabor.wgsl`.
+/// `width × height` plane per kernel. CPU twin of `shaders/gabor.wgsl`, computed by FFT
+/// convolution ([`GaborFft`]; equal to the direct taps up to rounding).
 pub fn filter_cpu(
     grey: &[f32],
     width: usize,
     height: usize,
     kernels: &[GaborKernel],
 ) -> Vec<Vec<f32>> {
-    assert_eq!(grey.len(), width * height, "grey plane is width × height");
-    kernels
-        .par_iter()
-        .map(|k| {
-            let mut out = vec![0.0f32; width * height];
-            out.par_chunks_mut(width.max(1))
-                .enumerate()
-                .for_each(|(y, row)| filter_row(grey, width, height, k, y, row));
-            out
-        })
-        .collect()
-}
-
-fn filter_row(
-    grey: &[f32],
-    width: usize,
-    height: usize,
-    k: &GaborKernel,
-    y: usize,
-    row: &mut [f32],
-) {
-    let r = k.radius as i64;
-    let side = 2 * k.radius + 1;
-    let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
-    for (x, out) in row.iter_mut().enumerate() {
-        let (mut sr, mut si) = (0.0f32, 0.0f32);
-        for dv in -r..=r {
-            let src = &grey[clamp(y as i64 + dv, height) * width..][..width];
-            let taps = ((dv + r) as usize) * side;
-            let (kr, ki) = (&k.re[taps..taps + side], &k.im[taps..taps + side]);
-            for (j, du) in (-r..=r).enumerate() {
-                let p = src[clamp(x as i64 + du, width)];
-                sr += kr[j] * p;
-                si += ki[j] * p;
-            }
-        }
-        *out = (sr * sr + si * si).sqrt();
-    }
+    GaborFft::new(kernels, width, height).filter(grey)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tensor::Tensor;
+
+    /// The definition: direct taps with clamp-to-edge addressing (the GPU kernel's way).
+    fn filter_direct(
+        grey: &[f32],
+        width: usize,
+        height: usize,
+        kernels: &[GaborKernel],
+    ) -> Vec<Vec<f32>> {
+        assert_eq!(grey.len(), width * height, "grey plane is width × height");
+        kernels
+            .iter()
+            .map(|k| {
+                let mut out = vec![0.0f32; width * height];
+                out.chunks_mut(width.max(1))
+                    .enumerate()
+                    .for_each(|(y, row)| filter_row(grey, width, height, k, y, row));
+                out
+            })
+            .collect()
+    }
+
+    fn filter_row(
+        grey: &[f32],
+        width: usize,
+        height: usize,
+        k: &GaborKernel,
+        y: usize,
+        row: &mut [f32],
+    ) {
+        let r = k.radius as i64;
+        let side = 2 * k.radius + 1;
+        let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
+        for (x, out) in row.iter_mut().enumerate() {
+            let (mut sr, mut si) = (0.0f32, 0.0f32);
+            for dv in -r..=r {
+                let src = &grey[clamp(y as i64 + dv, height) * width..][..width];
+                let taps = ((dv + r) as usize) * side;
+                let (kr, ki) = (&k.re[taps..taps + side], &k.im[taps..taps + side]);
+                for (j, du) in (-r..=r).enumerate() {
+                    let p = src[clamp(x as i64 + du, width)];
+                    sr += kr[j] * p;
+                    si += ki[j] * p;
+                }
+            }
+            *out = (sr * sr + si * si).sqrt();
+        }
+    }
+
+    #[test]
+    fn fft_filtering_matches_the_direct_taps() {
+        let small = GaborBank {
+            wavelengths: vec![2.0, 6.5],
+            orientations: 3,
+            ..GaborBank::default()
+        };
+        // Odd and prime sizes, and images smaller than the radius (21 px at λ = 12) so the
+        // padding replicates a few pixels many times.
+        let cases = [(37usize, 23usize), (5, 3), (1, 1), (3, 41), (61, 45)];
+        for (i, (w, h)) in cases.into_iter().enumerate() {
+            let grey = Tensor::random([1, 1, h, w], 40 + i as u64, 0.0, 1.0).into_data();
+            let kernels = if i % 2 == 1 {
+                small.kernels()
+            } else {
+                GaborBank::default().kernels()
+            };
+            let fast = filter_cpu(&grey, w, h, &kernels);
+            let direct = filter_direct(&grey, w, h, &kernels);
+            assert_eq!(fast.len(), direct.len());
+            for (f, (a, b)) in fast.iter().zip(&direct).enumerate() {
+                assert_eq!(a.len(), w * h);
+                for (p, (a, b)) in a.iter().zip(b).enumerate() {
+                    // Measured: at most 1.4e-7 (responses are O(1) on a [0, 1] image).
+                    assert!(
+                        (a - b).abs() <= 1e-6,
+                        "{w}×{h} filter {f} pixel {p}: fft {a} direct {b}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn default_bank_has_the_seeds_32_responses() {

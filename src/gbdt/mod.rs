@@ -13,6 +13,7 @@
 pub mod boost;
 pub mod features;
 pub mod gabor;
+pub mod gabor_fft;
 pub mod gpu;
 pub mod job;
 pub mod model;
