@@ -11,7 +11,6 @@
 
 use super::tree::{fit_tree, BinnedData, Tree};
 use crate::error::{Error, Result};
-use rayon::prelude::*;
 
 /// Hyper-parameters.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,20 +50,10 @@ pub struct Ensemble {
 }
 
 impl Ensemble {
-    /// Raw score `F` of one sample; `x(f)` is its value of feature `f`.
-    pub fn raw(&self, x: impl Fn(usize) -> f32 + Copy) -> f64 {
-        self.init
-            + self.learning_rate as f64
-                * self.trees.iter().map(|t| t.predict(x) as f64).sum::<f64>()
-    }
-
-    /// Foreground probability `σ(2F)` of every sample of `columns` (one column per feature).
+    /// Foreground probability `σ(2F)` of every sample of `columns` (one column per feature),
+    /// evaluated in blocks of samples ([`super::predict`]).
     pub fn probabilities(&self, columns: &[Vec<f32>]) -> Vec<f32> {
-        let n = columns.first().map_or(0, Vec::len);
-        (0..n)
-            .into_par_iter()
-            .map(|i| probability(self.raw(|f| columns[f][i])))
-            .collect()
+        super::predict::probabilities(self, columns)
     }
 }
 

@@ -150,14 +150,15 @@ impl GaborBank {
 
 /// Responses of every kernel on the `width × height` grey image `grey` (row-major): one
 /// `width × height` plane per kernel. CPU twin of `shaders/gabor.wgsl`, computed by FFT
-/// convolution ([`GaborFft`]; equal to the direct taps up to rounding).
+/// convolution ([`GaborFft`], the plan for this bank and size reused across calls; equal to the
+/// direct taps up to rounding).
 pub fn filter_cpu(
     grey: &[f32],
     width: usize,
     height: usize,
     kernels: &[GaborKernel],
 ) -> Vec<Vec<f32>> {
-    GaborFft::new(kernels, width, height).filter(grey)
+    GaborFft::shared(kernels, width, height).filter(grey)
 }
 
 #[cfg(test)]

@@ -10,7 +10,8 @@
 //!
 //! One forward FFT of the padded image is shared by all filters; each filter's spectrum (the
 //! flipped kernel's, so the product is a correlation, with the inverse's `1/(nx·ny)` folded in)
-//! is computed when the plan is made. Spectra are kept column-major (`[kx][ky]`), the layout
+//! is computed when the plan is made, and [`GaborFft::shared`] keeps the last plans made, so a
+//! video's frames (one size, one bank) compute them once. Spectra are kept column-major (`[kx][ky]`), the layout
 //! the forward transform leaves, so the inverse runs along `ky` first and then only over the
 //! `h` rows it needs. Filters run in parallel (rayon).
 
@@ -18,10 +19,17 @@ use super::gabor::GaborKernel;
 use rayon::prelude::*;
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+
+/// Plans kept by [`GaborFft::shared`] (about 9 MB each for the default bank at 160 × 120).
+const KEPT_PLANS: usize = 2;
+
+/// The plans [`GaborFft::shared`] reuses, most recently used first.
+static PLANS: Mutex<Vec<Arc<GaborFft>>> = Mutex::new(Vec::new());
 
 /// The bank's spectra for one image size: `filter` gives the responses of every kernel.
 pub struct GaborFft {
+    kernels: Vec<GaborKernel>,
     width: usize,
     height: usize,
     /// Padding on every side (the largest kernel radius).
@@ -74,6 +82,7 @@ impl GaborFft {
         let (nx, ny) = (smooth_len(width + 2 * pad), smooth_len(height + 2 * pad));
         let mut planner = FftPlanner::<f32>::new();
         let mut plan = Self {
+            kernels: kernels.to_vec(),
             width,
             height,
             pad,
@@ -86,6 +95,24 @@ impl GaborFft {
             y_inverse: planner.plan_fft_inverse(ny),
         };
         plan.spectra = kernels.par_iter().map(|k| plan.spectrum(k)).collect();
+        plan
+    }
+
+    /// The plan for `kernels` and `width × height`: one made earlier when it is among the last
+    /// [`KEPT_PLANS`] used, else a new one (then kept).
+    pub fn shared(kernels: &[GaborKernel], width: usize, height: usize) -> Arc<Self> {
+        let same = |p: &GaborFft| p.width == width && p.height == height && p.kernels == kernels;
+        let mut plans = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = plans.iter().position(|p| same(p)) {
+            let plan = plans.remove(i);
+            plans.insert(0, plan.clone());
+            return plan;
+        }
+        drop(plans); // other threads filter on while this one computes the spectra
+        let plan = Arc::new(Self::new(kernels, width, height));
+        let mut plans = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+        plans.insert(0, plan.clone());
+        plans.truncate(KEPT_PLANS);
         plan
     }
 
