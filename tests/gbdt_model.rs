@@ -105,7 +105,7 @@ fn gabor_gpu_matches_cpu_on_odd_sizes() {
     gpu.poison = Some(f32::NAN);
     for (i, (w, h)) in [(37usize, 23usize), (5, 41)].into_iter().enumerate() {
         let grey = Tensor::random([1, 1, h, w], 30 + i as u64, 0.0, 1.0).into_data();
-        let want = filter_cpu(&grey, w, h, &kernels);
+        let want = filter_cpu(&grey, w, h, &bank);
         let got = gpu.filter(&grey, w, h).unwrap();
         assert_eq!(got.len(), want.len());
         for (f, (g, c)) in got.iter().zip(&want).enumerate() {

@@ -160,8 +160,7 @@ pub fn extract_with(
 
 /// [`extract_with`] with the Gabor responses computed on the CPU.
 pub fn extract(spec: &FeatureSpec, rgb: &Tensor) -> Result<PixelFeatures> {
-    let kernels = spec.gabor.kernels();
-    extract_with(spec, rgb, |g, w, h| Ok(filter_cpu(g, w, h, &kernels)))
+    extract_with(spec, rgb, |g, w, h| Ok(filter_cpu(g, w, h, &spec.gabor)))
 }
 
 #[cfg(test)]

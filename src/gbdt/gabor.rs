@@ -148,17 +148,12 @@ impl GaborBank {
     }
 }
 
-/// Responses of every kernel on the `width × height` grey image `grey` (row-major): one
-/// `width × height` plane per kernel. CPU twin of `shaders/gabor.wgsl`, computed by FFT
-/// convolution ([`GaborFft`], the plan for this bank and size reused across calls; equal to the
-/// direct taps up to rounding).
-pub fn filter_cpu(
-    grey: &[f32],
-    width: usize,
-    height: usize,
-    kernels: &[GaborKernel],
-) -> Vec<Vec<f32>> {
-    GaborFft::shared(kernels, width, height).filter(grey)
+/// Responses of every kernel of `bank` ([`GaborBank::kernels`]) on the `width × height` grey
+/// image `grey` (row-major): one `width × height` plane per kernel. CPU twin of
+/// `shaders/gabor.wgsl`, computed by FFT convolution ([`GaborFft`], the plan for this bank and
+/// size reused across calls; equal to the direct taps up to rounding).
+pub fn filter_cpu(grey: &[f32], width: usize, height: usize, bank: &GaborBank) -> Vec<Vec<f32>> {
+    GaborFft::shared(bank, width, height).filter(grey)
 }
 
 #[cfg(test)]
@@ -225,13 +220,13 @@ mod tests {
         let cases = [(37usize, 23usize), (5, 3), (1, 1), (3, 41), (61, 45)];
         for (i, (w, h)) in cases.into_iter().enumerate() {
             let grey = Tensor::random([1, 1, h, w], 40 + i as u64, 0.0, 1.0).into_data();
-            let kernels = if i % 2 == 1 {
-                small.kernels()
+            let bank = if i % 2 == 1 {
+                small.clone()
             } else {
-                GaborBank::default().kernels()
+                GaborBank::default()
             };
-            let fast = filter_cpu(&grey, w, h, &kernels);
-            let direct = filter_direct(&grey, w, h, &kernels);
+            let fast = filter_cpu(&grey, w, h, &bank);
+            let direct = filter_direct(&grey, w, h, &bank.kernels());
             assert_eq!(fast.len(), direct.len());
             for (f, (a, b)) in fast.iter().zip(&direct).enumerate() {
                 assert_eq!(a.len(), w * h);
@@ -262,10 +257,9 @@ mod tests {
             orientations: 4,
             ..GaborBank::default()
         };
-        let k = b.kernels();
         let (w, h) = (40, 40);
         let flat = vec![0.7f32; w * h];
-        for plane in filter_cpu(&flat, w, h, &k) {
+        for plane in filter_cpu(&flat, w, h, &b) {
             assert!(
                 plane.iter().all(|v| v.abs() < 1e-5),
                 "flat response {:?}",
@@ -276,7 +270,7 @@ mod tests {
         let stripes: Vec<f32> = (0..w * h)
             .map(|i| 0.5 + 0.5 * (2.0 * std::f32::consts::PI * (i % w) as f32 / 6.0).sin())
             .collect();
-        let r = filter_cpu(&stripes, w, h, &k);
+        let r = filter_cpu(&stripes, w, h, &b);
         let centre = 20 * w + 20;
         let best = (0..4)
             .max_by(|&a, &b| r[a][centre].total_cmp(&r[b][centre]))

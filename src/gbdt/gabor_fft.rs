@@ -15,7 +15,7 @@
 //! the forward transform leaves, so the inverse runs along `ky` first and then only over the
 //! `h` rows it needs. Filters run in parallel (rayon).
 
-use super::gabor::GaborKernel;
+use super::gabor::{GaborBank, GaborKernel};
 use rayon::prelude::*;
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
@@ -29,7 +29,7 @@ static PLANS: Mutex<Vec<Arc<GaborFft>>> = Mutex::new(Vec::new());
 
 /// The bank's spectra for one image size: `filter` gives the responses of every kernel.
 pub struct GaborFft {
-    kernels: Vec<GaborKernel>,
+    bank: GaborBank,
     width: usize,
     height: usize,
     /// Padding on every side (the largest kernel radius).
@@ -75,14 +75,15 @@ fn transpose(src: &[Complex32], dst: &mut [Complex32], rows: usize, cols: usize)
 }
 
 impl GaborFft {
-    /// Plans the filtering of `width × height` images by `kernels` (their spectra are computed
-    /// here, once).
-    pub fn new(kernels: &[GaborKernel], width: usize, height: usize) -> Self {
+    /// Plans the filtering of `width × height` images by the kernels of `bank` (their spectra
+    /// are computed here, once).
+    pub fn new(bank: &GaborBank, width: usize, height: usize) -> Self {
+        let kernels = bank.kernels();
         let pad = kernels.iter().map(|k| k.radius).max().unwrap_or(0);
         let (nx, ny) = (smooth_len(width + 2 * pad), smooth_len(height + 2 * pad));
         let mut planner = FftPlanner::<f32>::new();
         let mut plan = Self {
-            kernels: kernels.to_vec(),
+            bank: bank.clone(),
             width,
             height,
             pad,
@@ -98,10 +99,10 @@ impl GaborFft {
         plan
     }
 
-    /// The plan for `kernels` and `width × height`: one made earlier when it is among the last
+    /// The plan for `bank` and `width × height`: one made earlier when it is among the last
     /// [`KEPT_PLANS`] used, else a new one (then kept).
-    pub fn shared(kernels: &[GaborKernel], width: usize, height: usize) -> Arc<Self> {
-        let same = |p: &GaborFft| p.width == width && p.height == height && p.kernels == kernels;
+    pub fn shared(bank: &GaborBank, width: usize, height: usize) -> Arc<Self> {
+        let same = |p: &GaborFft| p.width == width && p.height == height && p.bank == *bank;
         let mut plans = PLANS.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(i) = plans.iter().position(|p| same(p)) {
             let plan = plans.remove(i);
@@ -109,7 +110,7 @@ impl GaborFft {
             return plan;
         }
         drop(plans); // other threads filter on while this one computes the spectra
-        let plan = Arc::new(Self::new(kernels, width, height));
+        let plan = Arc::new(Self::new(bank, width, height));
         let mut plans = PLANS.lock().unwrap_or_else(|e| e.into_inner());
         plans.insert(0, plan.clone());
         plans.truncate(KEPT_PLANS);
