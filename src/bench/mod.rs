@@ -3,6 +3,7 @@
 
 pub mod e2e;
 pub mod fusion;
+pub mod gbdt;
 pub mod models;
 pub mod ops;
 pub mod train;

@@ -10,7 +10,7 @@
 //! On a software adapter (lavapipe: device type `Cpu`) the GPU rows use at most 3 timed runs
 //! so the table finishes in minutes; the note says so.
 
-use super::Row;
+use super::{BenchBackend, Row};
 use crate::backend::cpu::{CpuPlan, NodeProfile};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
@@ -198,15 +198,12 @@ pub fn describe_cases(dir: &std::path::Path, cases: &[Case]) -> Result<()> {
     Ok(())
 }
 
-/// Runs the `models` benchmarks and returns their rows.
+/// Runs the `models` benchmarks and returns their rows (the GBDT map's last, [`super::gbdt`]).
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
-    let backends: Vec<(Box<dyn Backend>, usize)> = super::backends(opts, "bench models")?
-        .into_iter()
-        .map(|b| (b.backend, b.runs))
-        .collect();
+    let available = super::backends(opts, "bench models")?;
     let mut rows = Vec::new();
     for case in cases() {
-        for (backend, runs) in &backends {
+        for BenchBackend { backend, runs, .. } in &available {
             let mut row = match time_case(backend.as_ref(), &case, *runs) {
                 Ok(row) => row,
                 // A case too large for this device (e.g. lavapipe's 128 MiB storage binding
@@ -228,6 +225,7 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             rows.push(row);
         }
     }
+    rows.extend(super::gbdt::run(&available, opts.runs)?);
     Ok(rows)
 }
 

@@ -16,7 +16,7 @@ pub struct Args {
 enum Which {
     /// Single ops: conv2d 3×3, depthwise, pointwise, 5×5 stride 2.
     Ops(BenchOptions),
-    /// Whole models: ToolNet-C, WNet-S, UNet-S, LNSeg-S, RTFNet18, CMX-B0, SAGate18.
+    /// Whole models: ToolNet-C, WNet-S, UNet-S, LNSeg-S, RTFNet18, CMX-B0, SAGate18; the GBDT map.
     Models(ModelsArgs),
     /// Particle likelihoods and filter steps.
     Fusion(BenchOptions),
