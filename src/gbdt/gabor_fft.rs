@@ -1,19 +1,19 @@
 //! The Gabor bank's CPU filtering by FFT convolution: the direct definition of
 //! [`super::gabor`] (`|Σ_{u,v} g(u, v) · I(x + u, y + v)|`, clamp-to-edge) computed as one
-//! circular convolution per filter on the image padded by edge replication.
+//! circular correlation per filter on the image padded by edge replication.
 //!
 //! Padding every side by the bank's largest radius `R` (replicating the edge rows and columns,
 //! so the padded pixel at `(x + R + u, y + R + v)` *is* the clamped `I(x + u, y + v)` for every
 //! tap) and taking FFTs of at least `(w + 2R) × (h + 2R)` points, the circular correlation read
-//! at `(x + R, y + R)` never wraps: it equals the clamped sum exactly, up to rounding (f32 FFTs:
-//! about 1e-6 of the image's range; `tests` below bound it against the direct taps).
+//! at `(x + R, y + R)` never wraps: it equals the clamped sum up to rounding (f32 FFTs; against
+//! the direct taps at most 1.4e-7 on a [0, 1] image, bounded by 1e-6 in `gabor`'s tests).
 //!
 //! One forward FFT of the padded image is shared by all filters; each filter's spectrum (the
 //! flipped kernel's, so the product is a correlation, with the inverse's `1/(nx·ny)` folded in)
 //! is computed when the plan is made, and [`GaborFft::shared`] keeps the last plans made, so a
-//! video's frames (one size, one bank) compute them once. Spectra are kept column-major (`[kx][ky]`), the layout
-//! the forward transform leaves, so the inverse runs along `ky` first and then only over the
-//! `h` rows it needs. Filters run in parallel (rayon).
+//! video's frames (one size, one bank) compute them once. Spectra are kept column-major
+//! (`[kx][ky]`), the layout the forward transform leaves, so the inverse runs along `ky` first
+//! and then along `kx` only for the `h` rows it keeps. Filters run in parallel (rayon).
 
 use super::gabor::{GaborBank, GaborKernel};
 use rayon::prelude::*;
@@ -100,7 +100,7 @@ impl GaborFft {
     }
 
     /// The plan for `bank` and `width × height`: one made earlier when it is among the last
-    /// [`KEPT_PLANS`] used, else a new one (then kept).
+    /// `KEPT_PLANS` (2) used, else a new one (then kept).
     pub fn shared(bank: &GaborBank, width: usize, height: usize) -> Arc<Self> {
         let same = |p: &GaborFft| p.width == width && p.height == height && p.bank == *bank;
         let mut plans = PLANS.lock().unwrap_or_else(|e| e.into_inner());

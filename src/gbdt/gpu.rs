@@ -1,6 +1,7 @@
 //! The Gabor filter bank on the GPU: `shaders/gabor.wgsl`, one dispatch for every filter, the
-//! GPU twin of [`super::gabor::filter_cpu`] (same taps, same clamp-to-edge addressing; the
-//! parity test in `tests/gbdt_gabor_gpu.rs` compares them on odd sizes with poisoned outputs).
+//! GPU twin of [`super::gabor::filter_cpu`] (same taps, same clamp-to-edge addressing, summed
+//! directly where the CPU uses FFTs; the parity test in `tests/gbdt_model.rs` compares them on
+//! odd sizes with poisoned outputs).
 
 use super::gabor::GaborKernel;
 use crate::backend::gpu::kernels::{specialise, uniform_bytes, Gabor, Kernel};
