@@ -84,7 +84,8 @@ pub fn probabilities(e: &Ensemble, columns: &[Vec<f32>]) -> Vec<f32> {
                     let n = t.nodes[*k as usize];
                     // `x ≤ threshold` goes left, anything else (NaN too) right, as
                     // `Tree::leaf`.
-                    *k = n.next[usize::from(!(x[n.feature as usize] <= n.threshold))];
+                    let left = x[n.feature as usize] <= n.threshold;
+                    *k = n.next[usize::from(!left)];
                 }
             }
             for (s, &k) in sum.iter_mut().zip(node.iter()) {
@@ -136,7 +137,7 @@ mod tests {
         };
         let mut e = fit(&cols, &labels, &cfg).unwrap();
         let depths: Vec<usize> = e.trees.iter().map(Tree::depth).collect();
-        assert!(depths.iter().any(|&d| d == 6), "{depths:?}");
+        assert!(depths.contains(&6), "{depths:?}");
         // A lone leaf as a stage too.
         e.trees.push(Tree {
             feature: vec![LEAF],
