@@ -120,7 +120,7 @@ pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
             cnns.iter()
                 .map(|r| {
                     let v = |f: Option<&MethodScores>| f.map_or(f64::NAN, |f| f.dsc);
-                    format!("{} {:.1} vs {:.1}", r.method, v(pf_of(r)), v(tm_of(r)))
+                    format!("{} {:.2} vs {:.2}", r.method, v(pf_of(r)), v(tm_of(r)))
                 })
                 .collect::<Vec<_>>()
                 .join("; ")
@@ -157,7 +157,7 @@ pub fn tracking_patterns(t: &TrackingReport) -> Vec<String> {
             .map(|(_, e)| e)
             .unwrap_or(&no_tip);
         lines.push(format!(
-            "The filter refines the kinematic pose (tip error lower on average and on ≥ 80 % of frames): {} — {:.2} → {:.2} px, lower on {:.0} % of frames",
+            "The filter refines the kinematic pose (tip error lower on average and on ≥ 80 % of frames): {} — {:.2} → {:.2} px, lower on {:.1} % of frames",
             verdict(tip.refined_px < tip.kinematic_px && tip.improved_share >= 0.8),
             tip.kinematic_px,
             tip.refined_px,
