@@ -1,12 +1,12 @@
 // Depthwise 3×3 stride-1 convolution (groups = ic = oc), unrolled: each thread computes an
-// 8 × 2 block of one channel's outputs, held as four vec4 accumulators. Each of the block's
-// four input rows is loaded once (ten values) and its three shifted 8-wide windows serve every
-// kernel row and output row that use it. No arrays and no loops: on a software adapter (one
+// 8 × 4 block of one channel's outputs, held as eight vec4 accumulators. Each of the block's
+// six input rows is loaded once (ten values: 60 loads for 32 outputs) and its three shifted
+// 8-wide windows serve every kernel row and output row that use it. No arrays and no loops: on a software adapter (one
 // SIMD lane per invocation, every load a gather) local arrays are spilled and loop nests left
 // rolled, which made the generic direct kernel ~1.6× slower here. Bias and activation fused.
 // CPU twin: backend::cpu::ops::conv2d.
 //
-// Dispatch: x = ceil(ceil(ow / 8) / WGX), y = ceil(ceil(oh / 2) / WGY), z = n · c.
+// Dispatch: x = ceil(ceil(ow / 8) / WGX), y = ceil(ceil(oh / 4) / WGY), z = n · c.
 
 const WGX: u32 = 8u;
 const WGY: u32 = 8u;
@@ -74,7 +74,7 @@ fn store4(plane: u32, oy: u32, ox0: u32, v: vec4<f32>) {
 fn conv2d_depthwise3x3(@builtin(global_invocation_id) gid: vec3<u32>,
                        @builtin(workgroup_id) wid: vec3<u32>) {
     let ox0 = gid.x * 8u;
-    let oy0 = gid.y * 2u;
+    let oy0 = gid.y * 4u;
     // Channel and batch from the workgroup id (1 deep in z): uniform weight addresses.
     let c = wid.z % p.oc;
     let b = wid.z / p.oc;
@@ -87,7 +87,7 @@ fn conv2d_depthwise3x3(@builtin(global_invocation_id) gid: vec3<u32>,
     let iplane = (b * p.ic + c) * p.ih;
     let ix0 = i32(ox0) - i32(p.pad);
     let iy0 = i32(oy0) - i32(p.pad);
-    // Input rows iy0 … iy0 + 3: row r is kernel row r of output row 0 and r − 1 of output row 1.
+    // Input rows iy0 … iy0 + 5: row r is kernel row r − j of output row j (0 ≤ r − j ≤ 2).
     var r = windows(iplane, iy0, ix0);
     var lo0 = row_lo(bc, r, k0);
     var hi0 = row_hi(bc, r, k0);
@@ -101,12 +101,30 @@ fn conv2d_depthwise3x3(@builtin(global_invocation_id) gid: vec3<u32>,
     hi0 = row_hi(hi0, r, k2);
     lo1 = row_lo(lo1, r, k1);
     hi1 = row_hi(hi1, r, k1);
-    r = windows(iplane, iy0 + 3, ix0);
-    lo1 = row_lo(lo1, r, k2);
-    hi1 = row_hi(hi1, r, k2);
+    var lo2 = row_lo(bc, r, k0);
+    var hi2 = row_hi(bc, r, k0);
     let oplane = (b * p.oc + c) * p.oh;
     store4(oplane, oy0, ox0, lo0);
     store4(oplane, oy0, ox0 + 4u, hi0);
+    r = windows(iplane, iy0 + 3, ix0);
+    lo1 = row_lo(lo1, r, k2);
+    hi1 = row_hi(hi1, r, k2);
+    lo2 = row_lo(lo2, r, k1);
+    hi2 = row_hi(hi2, r, k1);
+    var lo3 = row_lo(bc, r, k0);
+    var hi3 = row_hi(bc, r, k0);
     store4(oplane, oy0 + 1u, ox0, lo1);
     store4(oplane, oy0 + 1u, ox0 + 4u, hi1);
+    r = windows(iplane, iy0 + 4, ix0);
+    lo2 = row_lo(lo2, r, k2);
+    hi2 = row_hi(hi2, r, k2);
+    lo3 = row_lo(lo3, r, k1);
+    hi3 = row_hi(hi3, r, k1);
+    store4(oplane, oy0 + 2u, ox0, lo2);
+    store4(oplane, oy0 + 2u, ox0 + 4u, hi2);
+    r = windows(iplane, iy0 + 5, ix0);
+    lo3 = row_lo(lo3, r, k2);
+    hi3 = row_hi(hi3, r, k2);
+    store4(oplane, oy0 + 3u, ox0, lo3);
+    store4(oplane, oy0 + 3u, ox0 + 4u, hi3);
 }

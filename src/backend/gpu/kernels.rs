@@ -53,7 +53,7 @@ kernels! {
     ConvDepthwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise.wgsl" => ConvParams;
     /// Dense / pointwise conv as an implicit GEMM tiled in workgroup memory.
     ConvGemmTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_gemm_tiled.wgsl" => ConvParams;
-    /// Depthwise 3×3 stride-1 conv, unrolled over an 8 × 2 block per thread.
+    /// Depthwise 3×3 stride-1 conv, unrolled over an 8 × 4 block per thread.
     ConvDepthwise3x3: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise3x3.wgsl" => ConvParams;
     /// Depthwise conv with its input window in workgroup memory.
     ConvDepthwiseTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise_tiled.wgsl" => ConvParams;
@@ -316,7 +316,7 @@ pub enum ConvPath {
     Pointwise,
     /// groups = in = out channels, same kernel and stride bounds as [`ConvPath::Dense`].
     Depthwise,
-    /// [`ConvPath::Depthwise`]'s 3×3 stride-1 convs on the unrolled 8 × 2-per-thread kernel.
+    /// [`ConvPath::Depthwise`]'s 3×3 stride-1 convs on the unrolled 8 × 4-per-thread kernel.
     Depthwise3x3,
     /// [`ConvPath::Dense`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).
     DenseTiled,

@@ -1030,7 +1030,7 @@ impl<'a> Compiler<'a> {
                     &[("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
                 )?;
                 let gx = ow.div_ceil(8).div_ceil(t.dw_wg.0 as usize);
-                let gy = oh.div_ceil(2).div_ceil(t.dw_wg.1 as usize);
+                let gy = oh.div_ceil(4).div_ceil(t.dw_wg.1 as usize);
                 (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
             }
             ConvPath::DenseTiled | ConvPath::PointwiseTiled => {
