@@ -18,6 +18,10 @@ Not part of CI (Python is only for peer measurements here). Usage, from the repo
 cpu` on the same random input and prints the largest difference (the ONNX rebuild must agree
 with the engine, or the timings compare different graphs). `--engine-json` (the output of
 `bench models --json`) adds the engine's medians and the ratio engine / onnxruntime.
+`--profile K` prints each case's K slowest nodes instead (onnxruntime's profiler, median over
+`--runs`), to set beside `fusionseg bench models --profile K`: a conv keeps its weights'
+prefix in the name (`extractor.1.conv_5+LeakyRelu_nchwc`: fused with its activation, run in
+the NCHWc layout).
 """
 
 import argparse
@@ -108,6 +112,7 @@ class Net:
                 "Conv",
                 [x, self.const(y + ".w", w), self.const(y + ".b", b)],
                 [y],
+                name=y,
                 kernel_shape=[k, k],
                 strides=[stride, stride],
                 pads=[p, p, p, p],
@@ -121,9 +126,11 @@ class Net:
     def act(self, x, kind):
         if kind is None:
             return x
-        y = self.fresh(kind)
+        # Named after its input: onnxruntime names a conv fused with its activation after the
+        # activation's output, and the profile should still show the conv's prefix.
+        y = f"{x}+{kind}"
         attrs = {"alpha": LEAKY_SLOPE} if kind == "LeakyRelu" else {}
-        self.nodes.append(helper.make_node(kind, [x], [y], **attrs))
+        self.nodes.append(helper.make_node(kind, [x], [y], name=y, **attrs))
         self.shape[y] = self.shape[x]
         return y
 
@@ -137,7 +144,7 @@ class Net:
 
     def op(self, kind, xs, shape, **attrs):
         y = self.fresh(kind)
-        self.nodes.append(helper.make_node(kind, xs, [y], **attrs))
+        self.nodes.append(helper.make_node(kind, xs, [y], name=y, **attrs))
         self.shape[y] = shape
         return y
 
@@ -254,8 +261,9 @@ def build(model, weights, widths, batch, height, width):
     return net.finish(out, model)
 
 
-def session(model, threads):
+def session(model, threads, profile=False):
     opts = ort.SessionOptions()
+    opts.enable_profiling = profile
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
@@ -307,6 +315,13 @@ def main():
     ap.add_argument("--check", action="store_true", help="compare with `fusionseg infer` first")
     ap.add_argument("--fusionseg", default="target/release/fusionseg")
     ap.add_argument("--engine-json", help="`fusionseg bench models --json` output to compare with")
+    ap.add_argument(
+        "--profile",
+        type=int,
+        metavar="K",
+        help="instead of timing whole models, print each case's K slowest nodes (median over --runs, "
+        "onnxruntime's profiler; node names are the weights' prefixes, as `bench models --profile`)",
+    )
     args = ap.parse_args()
     wanted = args.models.split(",")
     tmp = tempfile.TemporaryDirectory()
@@ -326,8 +341,9 @@ def main():
                 if row.get("group") == "models":
                     engine[row["name"]] = row["median_ms"]
     print(f"onnxruntime {ort.__version__}, {args.threads} threads, median of {args.runs} runs")
-    print("| case | onnxruntime ms | engine ms | engine / onnxruntime |")
-    print("|---|---:|---:|---:|")
+    if args.profile is None:
+        print("| case | onnxruntime ms | engine ms | engine / onnxruntime |")
+        print("|---|---:|---:|---:|")
     for model, height, width in CASES:
         if model not in wanted:
             continue
@@ -337,8 +353,13 @@ def main():
             diff, scale = check(model, weights, widths, paths[model], args.fusionseg)
             print(f"check {model}: max |onnxruntime − engine| = {diff:.2e} (outputs up to {scale:.2f})", file=sys.stderr)
         for batch in [int(b) for b in args.batches.split(",")]:
-            sess = session(build(model, weights, widths, batch, height, width), args.threads)
+            label = f"{DISPLAY[model]} {width}×{height} b{batch}"
+            graph = build(model, weights, widths, batch, height, width)
             feeds = random_inputs(model, batch, height, width, 100)
+            if args.profile is not None:
+                print_profile(label, graph, feeds, args)
+                continue
+            sess = session(graph, args.threads)
             sess.run(None, feeds)
             times = []
             for _ in range(args.runs):
@@ -346,11 +367,35 @@ def main():
                 sess.run(None, feeds)
                 times.append((time.perf_counter() - t0) * 1e3)
             ms = statistics.median(times)
-            label = f"{DISPLAY[model]} {width}×{height} b{batch}"
             e = engine.get(label)
             ratio = f"×{e / ms:.2f}" if e else "–"
             e = f"{e:.1f}" if e else "–"
             print(f"| {label} | {ms:.1f} | {e} | {ratio} |", flush=True)
+
+
+def print_profile(label, graph, feeds, args):
+    """The `args.profile` slowest nodes of one case: median kernel time over `args.runs` runs."""
+    sess = session(graph, args.threads, profile=True)
+    sess.run(None, feeds)
+    for _ in range(args.runs):
+        sess.run(None, feeds)
+    path = sess.end_profiling()
+    with open(path) as f:
+        events = json.load(f)
+    os.remove(path)
+    per_node = {}
+    for ev in events:
+        name = ev.get("name", "")
+        if ev.get("cat") == "Node" and name.endswith("_kernel_time"):
+            op = ev.get("args", {}).get("op_name", "?")
+            per_node.setdefault((name[: -len("_kernel_time")], op), []).append(ev["dur"] / 1e3)
+    # The first run of each node is the warm-up.
+    rows = [(statistics.median(d[1:] or d), n, op) for (n, op), d in per_node.items()]
+    rows.sort(reverse=True)
+    total = sum(r[0] for r in rows)
+    print(f"{label}: {total:.1f} ms summed over {len(rows)} nodes")
+    for ms, name, op in rows[: args.profile]:
+        print(f"  {ms:8.3f}  {name:48s} {op}")
 
 
 if __name__ == "__main__":
