@@ -7,7 +7,12 @@
 //!   output columns are cut into tiles that the worker threads take one at a time, each with
 //!   its own im2col buffer, so the patches of a tile are still in cache when the GEMM reads them.
 //!   A strided conv first splits its input into stride phases ([`super::phases`]), so every
-//!   im2col row is a contiguous copy.
+//!   im2col row is a contiguous copy. A tile's product is an [`EpilogueGemm`] on AVX-512 and
+//!   a [`PanelGemm`] on AVX2 + FMA (inner dimension ≤ [`PANEL_MAX_K`]), both writing the output
+//!   planes with bias and activation; otherwise the `gemm` crate's into a staging tile.
+//! * A depthwise conv followed by a pointwise one is fused ([`separable_into`]): per band of
+//!   rows, the depthwise output stays in cache for the product (on AVX2 a 3×3 stride-1
+//!   depthwise conv writes it straight into the product's panels, [`depthwise_panels`]).
 //! * Dense stride-1 convs with at most [`narrow_conv::MAX_OUTPUTS`] outputs and a kernel larger
 //!   than 1×1 are direct too ([`narrow_conv`]): their im2col would dwarf the product.
 //! * Depthwise convolutions (one input channel per group, several groups) are a direct loop over
@@ -23,9 +28,11 @@
 //! Bias and the fused activation are applied as an epilogue while the tile is hot. Shapes are
 //! validated by the callers (`ops.rs`); these kernels assume consistent arguments.
 
+use super::depthwise_panels::{self, PanelRow};
 use super::epilogue_gemm::{self, EpilogueGemm, STREAM_FLOATS};
 use super::gemm::{sgemm, Strided, Threads};
 use super::narrow_conv;
+use super::panel_gemm::{self, PackedWeights, PanelGemm};
 use super::phases::{self, shifted_range, tap_phase, Phases};
 use super::resize_rows::ResizeRows;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
@@ -41,6 +48,11 @@ const MIN_TILE_COLS: usize = 64;
 const MAX_TILE_COLS: usize = 2048;
 /// What one more tile costs, in columns of work ([`balanced_tile`]).
 const TILE_OVERHEAD_COLS: usize = 16;
+/// Deepest product (im2col rows) a tiled conv computes with a [`PanelGemm`]; deeper ones keep
+/// the `gemm` crate, whose blocking of the inner dimension wins there (one thread, Zen 3, paired
+/// runs: 5×5/2 64→128 at 120×160, k 1600, 2 % faster in panels; 128→256, k 3200, even;
+/// 256→512, k 6400, 10 % slower).
+const PANEL_MAX_K: usize = 2048;
 /// Largest im2col matrix (in `f32`s) of the one-GEMM-per-plane path.
 const WHOLE_MAX: usize = 4 << 20;
 
@@ -97,7 +109,7 @@ impl ConvScratch {
         dw: &Conv2d,
         pw: &Conv2d,
     ) {
-        let bands = SeparableBands::of(xs, dw, pw, epilogue_gemm::available(), resize);
+        let bands = SeparableBands::of(xs, dw, pw, BandProduct::best(), resize);
         let need = bands.buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
@@ -179,6 +191,9 @@ enum Strategy {
         /// Tiled, and the tile's product is an [`EpilogueGemm`] writing the output planes
         /// (AVX-512): no staging tile.
         direct_product: bool,
+        /// Tiled, and the tile's product is a [`PanelGemm`] writing the output planes (AVX2 +
+        /// FMA): the tile is laid out in panels instead of a staging tile.
+        panel_product: bool,
     },
 }
 
@@ -218,6 +233,10 @@ impl Strategy {
             m,
             tiled,
             direct_product: tiled && epilogue_gemm::available(),
+            panel_product: tiled
+                && k <= PANEL_MAX_K
+                && !epilogue_gemm::available()
+                && panel_gemm::available(),
         }
     }
 
@@ -233,6 +252,13 @@ impl Strategy {
                 k,
                 ..
             } => k * tile,
+            Strategy::Gemm {
+                tiled: true,
+                panel_product: true,
+                tile,
+                k,
+                ..
+            } => k * tile + panel_gemm::panel_floats(k, tile),
             Strategy::Gemm {
                 tiled: true,
                 tile,
@@ -444,7 +470,7 @@ fn conv2d_with(
     let act = conv.activation;
     debug_assert_eq!(out.len(), n * oc * ohw);
 
-    let (direct, tile, k, tiled, direct_product) = match strategy {
+    let (direct, tile, k, tiled, direct_product, panel_product) = match strategy {
         Strategy::Depthwise => {
             depthwise_into(x, xs, conv, (oh, ow), out);
             return;
@@ -460,8 +486,9 @@ fn conv2d_with(
             k,
             tiled,
             direct_product,
+            panel_product,
             ..
-        } => (direct, tile, k, tiled, direct_product),
+        } => (direct, tile, k, tiled, direct_product, panel_product),
     };
     scratch.reserve_strategy(xs, conv, strategy);
     let tiles_per_plane = ohw.div_ceil(tile);
@@ -505,6 +532,13 @@ fn conv2d_with(
         }
     };
 
+    let packed: Vec<PackedWeights> = if panel_product {
+        (0..g)
+            .map(|gi| PackedWeights::new(&wt[gi * ocg * k..(gi + 1) * ocg * k], ocg, k))
+            .collect()
+    } else {
+        Vec::new()
+    };
     if tiled {
         let out_ptr = SharedMut(out.as_mut_ptr());
         for_each_task(&mut scratch.bufs, total, |buf, t| {
@@ -515,6 +549,32 @@ fn conv2d_with(
             let xg = group_input(b, gi);
             let (col, stage) = buf.split_at_mut(k * tile);
             let col = &mut col[..k * cols];
+            if panel_product {
+                let panels = &mut stage[..panel_gemm::panel_floats(k, cols)];
+                if direct {
+                    for ci in 0..k {
+                        let row = &xg[ci * h * w + col0..ci * h * w + col0 + cols];
+                        panel_gemm::pack_row(row, ci, k, panels);
+                    }
+                } else {
+                    im2col_tile(&group_phases(b, gi), patches, col0, cols, col);
+                    for (kk, row) in col.chunks_exact(cols).enumerate() {
+                        panel_gemm::pack_row(row, kk, k, panels);
+                    }
+                }
+                let product = PanelGemm {
+                    w: &packed[gi],
+                    bias: conv.bias.as_deref().map(|bv| &bv[gi * ocg..(gi + 1) * ocg]),
+                    act,
+                };
+                let first = (b * oc + gi * ocg) * ohw + col0;
+                // SAFETY: `panel_product` is only set where AVX2 and FMA are available; tile
+                // t alone writes columns col0..col0+cols of the ocg output planes of image b,
+                // group gi (at stride ohw from `first`), inside `out`; panels holds the
+                // tile's [k × cols] panels.
+                unsafe { product.run(panels, cols, out_ptr.get().add(first), ohw) };
+                return;
+            }
             if direct {
                 for (ci, row) in col.chunks_exact_mut(cols).enumerate() {
                     row.copy_from_slice(&xg[ci * h * w + col0..ci * h * w + col0 + cols]);
@@ -761,6 +821,31 @@ pub fn separable_pair(dw: &Conv2d, pw: &Conv2d) -> bool {
         && pw.in_channels() == c
 }
 
+/// How a separable band's pointwise product is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BandProduct {
+    /// An [`EpilogueGemm`] writing the output planes (AVX-512).
+    Epilogue,
+    /// A [`PanelGemm`] writing the output planes from the band's depthwise rows laid out in
+    /// panels (AVX2 + FMA).
+    Panels,
+    /// A `gemm` crate product into a staging band copied out by [`epilogue_copy`].
+    Staged,
+}
+
+impl BandProduct {
+    /// The fastest this CPU runs.
+    fn best() -> Self {
+        if epilogue_gemm::available() {
+            BandProduct::Epilogue
+        } else if panel_gemm::available() {
+            BandProduct::Panels
+        } else {
+            BandProduct::Staged
+        }
+    }
+}
+
 /// How [`separable_into`] cuts its output into bands of rows.
 #[derive(Clone, Copy, Debug)]
 struct SeparableBands {
@@ -770,6 +855,8 @@ struct SeparableBands {
     c: usize,
     /// Output channels of the staging band (0 when the product writes the output directly).
     staged: usize,
+    /// The band's product.
+    product: BandProduct,
     /// Output columns.
     ow: usize,
     /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
@@ -778,14 +865,23 @@ struct SeparableBands {
 }
 
 impl SeparableBands {
-    /// The bands for input shape `xs`; `direct`: the product writes the output planes itself
-    /// ([`EpilogueGemm`]), so only the band's depthwise output needs scratch. Either way the
+    /// The bands for input shape `xs` and the band `product`: one that writes the output
+    /// planes itself needs scratch for the band's depthwise output only. Either way the
     /// band's scratch stays within one tile of L2. `resize`: the unit reads its input through
     /// it, one channel's input rows of a band at a time.
-    fn of(xs: Shape, dw: &Conv2d, pw: &Conv2d, direct: bool, resize: Option<&ResizeRows>) -> Self {
+    fn of(
+        xs: Shape,
+        dw: &Conv2d,
+        pw: &Conv2d,
+        product: BandProduct,
+        resize: Option<&ResizeRows>,
+    ) -> Self {
         let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let c = dw.out_channels();
-        let staged = if direct { 0 } else { pw.out_channels() };
+        let staged = match product {
+            BandProduct::Staged => pw.out_channels(),
+            BandProduct::Epilogue | BandProduct::Panels => 0,
+        };
         let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
         let window = resize.map_or(0, |r| {
             let in_rows = band_input_rows(rows, dw);
@@ -795,14 +891,29 @@ impl SeparableBands {
             rows,
             c,
             staged,
+            product,
             ow,
             window,
         }
     }
 
+    /// Floats of the band's depthwise output: `[c × cols]`, or in panels, followed by one
+    /// channel's rows before they are laid out (or its bordered source rows,
+    /// [`depthwise_panels`]).
+    fn mid_floats(&self) -> usize {
+        let cols = self.rows * self.ow;
+        match self.product {
+            BandProduct::Panels => {
+                let rows = cols.max(depthwise_panels::border_floats(self.rows, self.ow));
+                panel_gemm::panel_floats(self.c, cols) + rows
+            }
+            BandProduct::Epilogue | BandProduct::Staged => self.c * cols,
+        }
+    }
+
     /// Floats of scratch one worker needs.
     fn buffer_floats(&self) -> usize {
-        (self.c + self.staged) * self.rows * self.ow + self.window
+        self.mid_floats() + self.staged * self.rows * self.ow + self.window
     }
 }
 
@@ -844,19 +955,17 @@ pub(crate) fn separable_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    separable_with(input, dw, pw, out, scratch, epilogue_gemm::available());
+    separable_with(input, dw, pw, out, scratch, BandProduct::best());
 }
 
-/// [`separable_into`]; `direct`: the band's product is an [`EpilogueGemm`] writing the output
-/// planes (AVX-512 only), else a `gemm` crate product into a staging band copied out by
-/// [`epilogue_copy`].
+/// [`separable_into`] with the band's `product`.
 fn separable_with(
     input: SeparableInput,
     dw: &Conv2d,
     pw: &Conv2d,
     out: &mut [f32],
     scratch: &mut ConvScratch,
-    direct: bool,
+    product: BandProduct,
 ) {
     let xs = input.conv_shape();
     let [n, c, h, w] = xs;
@@ -870,7 +979,7 @@ fn separable_with(
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
     let resize = input.resize.map(|(r, _)| r);
-    let layout = SeparableBands::of(xs, dw, pw, direct, resize);
+    let layout = SeparableBands::of(xs, dw, pw, product, resize);
     let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
@@ -880,14 +989,25 @@ fn separable_with(
     let [_, _, xh, xw] = input.xs;
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let (s, p, kh) = (dw.stride, dw.padding, dw.kernel().0);
+    let packed = (product == BandProduct::Panels).then(|| PackedWeights::new(pwt, oc, c));
+    let panels_direct = product == BandProduct::Panels
+        && ow == w
+        && depthwise_panels::applies(dw.kernel(), s, p, ow);
     let out_ptr = SharedMut(out.as_mut_ptr());
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
         let cols = rows.len() * ow;
-        let (mid, rest) = buf.split_at_mut(c * band * ow);
+        let (mid, rest) = buf.split_at_mut(layout.mid_floats());
         let (stage, window) = rest.split_at_mut(layout.staged * band * ow);
-        let mid = &mut mid[..c * cols];
+        // In panels, each channel's rows are computed apart first (`row_buf`).
+        let (mid, row_buf) = match product {
+            BandProduct::Panels => {
+                let (panels, rows) = mid.split_at_mut(panel_gemm::panel_floats(c, cols));
+                (panels, rows)
+            }
+            BandProduct::Epilogue | BandProduct::Staged => (&mut mid[..c * cols], &mut [][..]),
+        };
         // The input rows the band reads (through a resize: the ones it computes).
         let first = (rows.start * s).saturating_sub(p);
         let last = ((rows.end - 1) * s + kh).saturating_sub(p).min(h);
@@ -895,7 +1015,7 @@ fn separable_with(
         let (win, resize_buf) = window.split_at_mut(win_len);
         // The rows of each channel's input plane the band reads (through a resize: its sources).
         let src_rows = resize.map_or(first..last, |r| r.source_rows(first..last));
-        for (ch, dst) in mid.chunks_exact_mut(cols).enumerate() {
+        for ch in 0..c {
             let plane = &input.x[(b * c + ch) * xh * xw..(b * c + ch + 1) * xh * xw];
             let src = match resize {
                 Some(r) => {
@@ -914,9 +1034,47 @@ fn separable_with(
             }
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
-            depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
+            if panels_direct {
+                let at = PanelRow { ch, c };
+                // SAFETY: `panels_direct` checked `depthwise_panels::applies`; mid holds the
+                // band's panels of c rows.
+                unsafe {
+                    depthwise_panels::channel_rows(
+                        |iy| src.rows(iy, 1, w),
+                        h,
+                        w,
+                        rows.clone(),
+                        wk,
+                        bias,
+                        dw.activation,
+                        row_buf,
+                        mid,
+                        at,
+                    )
+                };
+            } else if product == BandProduct::Panels {
+                let row_buf = &mut row_buf[..cols];
+                depthwise_rows(simd, row_buf, src, wk, bias, &geom, rows.clone());
+                panel_gemm::pack_row(row_buf, ch, c, mid);
+            } else {
+                let dst = &mut mid[ch * cols..(ch + 1) * cols];
+                depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
+            }
         }
-        if direct {
+        if let Some(w) = &packed {
+            let product = PanelGemm {
+                w,
+                bias: pw.bias.as_deref(),
+                act: pw.activation,
+            };
+            let first = b * oc * ohw + rows.start * ow;
+            // SAFETY: `packed` is only built where AVX2 and FMA are available; band t alone
+            // writes rows `rows` of image b's `oc` output planes (`cols` values from `first`,
+            // at stride ohw), inside `out`; mid holds the band's [c × cols] panels.
+            unsafe { product.run(mid, cols, out_ptr.get().add(first), ohw) };
+            return;
+        }
+        if product == BandProduct::Epilogue {
             let product = EpilogueGemm {
                 w: pwt,
                 w_strides: (c, 1),
@@ -927,7 +1085,7 @@ fn separable_with(
                 stream: oc * ohw >= STREAM_FLOATS,
             };
             let first = b * oc * ohw + rows.start * ow;
-            // SAFETY: `direct` is only set where AVX-512F is available; band t alone writes
+            // SAFETY: `Epilogue` is only chosen where AVX-512F is available; band t alone writes
             // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
             // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
             unsafe { product.run(mid, cols, cols, out_ptr.get().add(first), ohw) };
@@ -1501,6 +1659,7 @@ mod tests {
             m,
             tiled: false,
             direct_product: false,
+            panel_product: false,
         };
         conv2d_with(x.data(), xs, &conv, &mut tiled, &mut scratch, balanced);
         conv2d_with(x.data(), xs, &conv, &mut whole, &mut scratch, one);
@@ -1522,11 +1681,14 @@ mod tests {
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
         // (input, oc, stride)
-        let cases: [(Shape, usize, usize); 4] = [
+        // (Widths of whole 16-column panels take the AVX2 depthwise-into-panels path.)
+        let cases: [(Shape, usize, usize); 6] = [
             ([2, 7, 37, 53], 11, 1),
             ([1, 16, 29, 31], 8, 2),
             ([1, 5, 3, 4], 6, 1),
             ([3, 9, 65, 203], 13, 1),
+            ([2, 6, 11, 32], 9, 1),
+            ([1, 3, 1, 16], 5, 1),
         ];
         let sources = [None, Some(ResizeMode::Nearest), Some(ResizeMode::Bilinear)];
         for (i, ((xs, oc, stride), mode)) in cases
@@ -1580,16 +1742,21 @@ mod tests {
             conv2d_into(x.data(), xs, &dw, &mut mid, &mut scratch);
             let mut two = vec![f32::NAN; os.iter().product()];
             conv2d_into(&mid, mid_shape, &pw, &mut two, &mut scratch);
-            for direct in [false, epilogue_gemm::available()] {
+            let products = [
+                (BandProduct::Staged, true),
+                (BandProduct::Panels, panel_gemm::available()),
+                (BandProduct::Epilogue, epilogue_gemm::available()),
+            ];
+            for product in products.into_iter().filter_map(|(p, ok)| ok.then_some(p)) {
                 let mut fused = vec![f32::NAN; os.iter().product()];
                 let input = SeparableInput {
                     x: if mode.is_some() { low.data() } else { x.data() },
                     xs: input_shape,
                     resize: rows.as_ref().map(|r| (r, xs)),
                 };
-                separable_with(input, &dw, &pw, &mut fused, &mut scratch, direct);
+                separable_with(input, &dw, &pw, &mut fused, &mut scratch, product);
                 compare(
-                    &format!("separable fused ({mode:?}, direct product: {direct}) vs two convs"),
+                    &format!("separable fused ({mode:?}, {product:?}) vs two convs"),
                     &os,
                     &fused,
                     &two,
@@ -1657,9 +1824,10 @@ mod tests {
         );
     }
 
-    /// The tiled path (forced by a one-worker scratch), with its default product and with the
-    /// staged `gemm` crate one, and the one-GEMM-per-plane path (forced by a scratch with more
-    /// workers than tiles) agree, whatever the machine's thread count.
+    /// The tiled path (forced by a one-worker scratch), with its default product (AVX-512:
+    /// epilogue, AVX2: panels) and with the staged `gemm` crate one, and the one-GEMM-per-plane
+    /// path (forced by a scratch with more workers than tiles) agree, whatever the machine's
+    /// thread count.
     #[test]
     fn tiled_and_whole_plane_gemm_paths_agree() {
         // (input, oc, k, stride, padding, groups)
@@ -1699,8 +1867,8 @@ mod tests {
             let (oh, ow) = conv.output_hw(xs[2], xs[3]).unwrap();
             let os = [xs[0], oc, oh, ow];
             let mut outs = Vec::new();
-            // The tiled path with its default product (the direct one on AVX-512), the tiled
-            // path with a staged `gemm` crate product, and the whole-plane path.
+            // The tiled path with its default product (epilogue on AVX-512, panels on AVX2),
+            // the tiled path with a staged `gemm` crate product, and the whole-plane path.
             let staged = match Strategy::of(xs, &conv, 1) {
                 Strategy::Gemm {
                     direct,
@@ -1716,6 +1884,7 @@ mod tests {
                     m,
                     tiled,
                     direct_product: false,
+                    panel_product: false,
                 },
                 Strategy::Depthwise | Strategy::Narrow { .. } => unreachable!("a grouped conv"),
             };

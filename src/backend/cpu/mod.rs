@@ -8,6 +8,7 @@
 pub(crate) mod attention_heads;
 pub mod channel_max;
 pub(crate) mod conv;
+pub(crate) mod depthwise_panels;
 pub(crate) mod direct_conv;
 pub(crate) mod dot_gemm;
 pub(crate) mod epilogue_gemm;
@@ -16,6 +17,7 @@ pub(crate) mod gemm;
 pub(crate) mod narrow_conv;
 pub mod ops;
 pub mod optimal_transport;
+pub(crate) mod panel_gemm;
 pub(crate) mod phases;
 mod plan;
 pub mod pool;
