@@ -187,7 +187,7 @@ pub fn tracking_tables(t: &TrackingReport) -> String {
     for (name, e) in &t.tips {
         let _ = writeln!(
             s,
-            "  tip error, {name}: image plane {:.2} px → {:.2} px (lower on {:.0} % of frames); depth {:.2} mm → {:.2} mm",
+            "  tip error, {name}: image plane {:.2} px → {:.2} px (lower on {:.1} % of frames); depth {:.2} mm → {:.2} mm",
             e.kinematic_px,
             e.refined_px,
             100.0 * e.improved_share,
