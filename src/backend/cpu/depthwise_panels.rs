@@ -125,3 +125,24 @@ pub(crate) unsafe fn channel_rows<'a>(
         }
     }
 }
+
+/// Unreachable without AVX2 ([`applies`] is false).
+///
+/// # Safety
+/// Never callable: [`applies`] is false on this architecture.
+#[allow(clippy::too_many_arguments)]
+#[cfg(not(target_arch = "x86_64"))]
+pub(crate) unsafe fn channel_rows<'a>(
+    _source: impl Fn(usize) -> &'a [f32],
+    _h: usize,
+    _w: usize,
+    _rows: std::ops::Range<usize>,
+    _wk: &[f32],
+    _bias: f32,
+    _act: Activation,
+    _border: &mut [f32],
+    _panels: &mut [f32],
+    _at: PanelRow,
+) {
+    unreachable!("depthwise_panels::channel_rows without AVX2")
+}

@@ -6,7 +6,7 @@
 //! The `gemm` crate packs its operands itself and writes a staging tile that a second pass
 //! copies out with bias and activation. A separable unit computes its band's depthwise rows
 //! anyway, so it writes them in the panel layout ([`pack_row`]); the weights are packed once
-//! per conv ([`PackedWeights`]) in blocks of [`MR`] outputs. Each register block keeps
+//! per conv run ([`PackedWeights`]) in blocks of [`MR`] outputs. Each register block keeps
 //! 6 outputs × 16 columns of sums in twelve registers over the whole inner dimension, reading
 //! its panel and its weights as two sequential streams, and stores the finished values once.
 
@@ -227,6 +227,7 @@ impl PanelGemm<'_> {
 
 /// Where one register block works: its panel, its block of packed weights, its first column
 /// and the output rows.
+#[cfg(target_arch = "x86_64")]
 struct Block<'a> {
     panel: &'a [f32],
     weights: &'a [f32],
