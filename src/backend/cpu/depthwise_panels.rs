@@ -7,6 +7,8 @@
 //! case), and each 16 outputs are summed in six independent chains (three rows × two vectors),
 //! biased and activated in registers, and stored once into their panel.
 
+#[cfg(target_arch = "x86_64")]
+use super::panel_gemm::activate;
 use super::panel_gemm::PANEL;
 use crate::nn::graph::Activation;
 
@@ -102,15 +104,7 @@ pub(crate) unsafe fn channel_rows<'a>(
                     *a = _mm256_fmadd_ps(k[3 * d + 2], l2, *a);
                 }
                 let t = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], b));
-                *o = match act {
-                    Activation::None => t,
-                    Activation::Relu => _mm256_max_ps(t, zero),
-                    Activation::LeakyRelu(alpha) => {
-                        let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(t, zero);
-                        _mm256_blendv_ps(t, _mm256_mul_ps(t, _mm256_set1_ps(alpha)), neg)
-                    }
-                    Activation::Sigmoid | Activation::Tanh => t,
-                };
+                *o = activate(t, act);
             }
             let p = r * per_row + q;
             let dst = &mut panels[(p * at.c + at.ch) * PANEL..][..PANEL];

@@ -169,22 +169,7 @@ impl PanelGemm<'_> {
             src = src.wrapping_add(PANEL);
             wp = wp.wrapping_add(MR);
         }
-        let zero = _mm256_setzero_ps();
-        let alpha = match self.act {
-            Activation::LeakyRelu(a) => _mm256_set1_ps(a),
-            _ => zero,
-        };
-        let finish = |v: __m256, b: __m256| {
-            let t = _mm256_add_ps(v, b);
-            match self.act {
-                Activation::None | Activation::Sigmoid | Activation::Tanh => t,
-                Activation::Relu => _mm256_max_ps(t, zero),
-                Activation::LeakyRelu(_) => {
-                    let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(t, zero);
-                    _mm256_blendv_ps(t, _mm256_mul_ps(t, alpha), neg)
-                }
-            }
-        };
+        let finish = |v: __m256, b: __m256| activate(_mm256_add_ps(v, b), self.act);
         let bias = |o: usize| _mm256_set1_ps(self.bias.map_or(0.0, |bv| bv[o]));
         if left >= PANEL {
             for (r, a) in acc.iter().enumerate() {
@@ -221,6 +206,24 @@ impl PanelGemm<'_> {
                 let vals = unsafe { std::slice::from_raw_parts_mut(d, left.min(PANEL)) };
                 vals.iter_mut().for_each(|x| *x = self.act.apply(*x));
             }
+        }
+    }
+}
+
+/// `act` of 8 lanes; sigmoid and tanh pass through (the callers apply them to the stored
+/// values).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) fn activate(t: std::arch::x86_64::__m256, act: Activation) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let zero = _mm256_setzero_ps();
+    match act {
+        Activation::None | Activation::Sigmoid | Activation::Tanh => t,
+        Activation::Relu => _mm256_max_ps(t, zero),
+        Activation::LeakyRelu(alpha) => {
+            let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(t, zero);
+            _mm256_blendv_ps(t, _mm256_mul_ps(t, _mm256_set1_ps(alpha)), neg)
         }
     }
 }
