@@ -61,7 +61,7 @@ const WHOLE_MAX: usize = 4 << 20;
 pub struct ConvScratch {
     bufs: Vec<Vec<f32>>,
     /// The buffer one conv's workers share: a strided conv's input split into stride phases
-    /// (see `phases`), a direct conv's padded input ([`Self::shared_buffer`]).
+    /// (see `phases`), a direct conv's padded input ([`Self::shared_and_workers`]).
     shared: Vec<f32>,
 }
 
@@ -147,11 +147,18 @@ impl ConvScratch {
         &mut self.bufs
     }
 
-    /// The buffer one conv's workers share (a strided conv's stride phases, a direct conv's
-    /// padded input), grown to at least `need` floats.
-    pub(crate) fn shared_buffer(&mut self, need: usize) -> &mut [f32] {
-        grow(&mut self.shared, need);
-        &mut self.shared[..need]
+    /// The buffer one conv's workers share (a direct conv's padded input), grown to at least
+    /// `shared` floats, and every worker's buffer, each grown to at least `worker` floats.
+    pub(crate) fn shared_and_workers(
+        &mut self,
+        shared: usize,
+        worker: usize,
+    ) -> (&mut [f32], &mut [Vec<f32>]) {
+        grow(&mut self.shared, shared);
+        for b in &mut self.bufs {
+            grow(b, worker);
+        }
+        (&mut self.shared[..shared], &mut self.bufs)
     }
 
     /// Floats held across all buffers.

@@ -191,7 +191,7 @@ impl CpuPlan {
                     }
                 }
                 (Op::Conv2d(c), Some(xs)) if direct_conv::applies(c) => {
-                    scratch.shared_buffer(direct_conv::padded_floats(xs, c));
+                    direct_conv::reserve(xs, c, &mut scratch);
                     direct[id] = Some(direct_conv::pack_weights(c));
                 }
                 (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
@@ -601,8 +601,7 @@ impl CpuPlan {
                 match (&self.winograd[id], &self.direct[id]) {
                     (Some(u), _) => winograd::conv2d_into(x, xs, c, u, out, scratch),
                     (None, Some(packed)) => {
-                        let padded = scratch.shared_buffer(direct_conv::padded_floats(xs, c));
-                        direct_conv::conv2d_into(x, xs, c, packed, padded, out)
+                        direct_conv::conv2d_into(x, xs, c, packed, scratch, out)
                     }
                     (None, None) => conv::conv2d_into(x, xs, c, out, scratch),
                 }
