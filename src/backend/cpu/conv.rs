@@ -866,6 +866,8 @@ struct SeparableBands {
     product: BandProduct,
     /// Output columns.
     ow: usize,
+    /// The depthwise conv's stride.
+    stride: usize,
     /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
     /// unit reads its input as it is).
     window: usize,
@@ -900,6 +902,7 @@ impl SeparableBands {
             staged,
             product,
             ow,
+            stride: dw.stride,
             window,
         }
     }
@@ -911,7 +914,11 @@ impl SeparableBands {
         let cols = self.rows * self.ow;
         match self.product {
             BandProduct::Panels => {
-                let rows = cols.max(depthwise_panels::border_floats(self.rows, self.ow));
+                let rows = cols.max(depthwise_panels::border_floats(
+                    self.rows,
+                    self.ow,
+                    self.stride,
+                ));
                 panel_gemm::panel_floats(self.c, cols) + rows
             }
             BandProduct::Epilogue | BandProduct::Staged => self.c * cols,
@@ -997,9 +1004,8 @@ fn separable_with(
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let (s, p, kh) = (dw.stride, dw.padding, dw.kernel().0);
     let packed = (product == BandProduct::Panels).then(|| PackedWeights::new(pwt, oc, c));
-    let panels_direct = product == BandProduct::Panels
-        && ow == w
-        && depthwise_panels::applies(dw.kernel(), s, p, ow);
+    let panels_direct =
+        product == BandProduct::Panels && depthwise_panels::applies(dw.kernel(), s, p, (w, ow));
     let out_ptr = SharedMut(out.as_mut_ptr());
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
@@ -1048,8 +1054,8 @@ fn separable_with(
                 unsafe {
                     depthwise_panels::channel_rows(
                         |iy| src.rows(iy, 1, w),
-                        h,
-                        w,
+                        (h, w),
+                        (ow, s),
                         rows.clone(),
                         wk,
                         bias,
@@ -1688,14 +1694,17 @@ mod tests {
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
         // (input, oc, stride)
-        // (Widths of whole 16-column panels take the AVX2 depthwise-into-panels path.)
-        let cases: [(Shape, usize, usize); 6] = [
+        // (Output widths of whole 16-column panels take the AVX2 depthwise-into-panels path,
+        // stride 1 or 2.)
+        let cases: [(Shape, usize, usize); 8] = [
             ([2, 7, 37, 53], 11, 1),
             ([1, 16, 29, 31], 8, 2),
             ([1, 5, 3, 4], 6, 1),
             ([3, 9, 65, 203], 13, 1),
             ([2, 6, 11, 32], 9, 1),
             ([1, 3, 1, 16], 5, 1),
+            ([1, 5, 21, 64], 7, 2),
+            ([2, 4, 8, 31], 3, 2),
         ];
         let sources = [None, Some(ResizeMode::Nearest), Some(ResizeMode::Bilinear)];
         for (i, ((xs, oc, stride), mode)) in cases

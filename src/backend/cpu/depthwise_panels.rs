@@ -1,31 +1,54 @@
-//! A separable unit's 3×3 stride-1 depthwise rows written straight into the panels of its
-//! pointwise product ([`super::panel_gemm`]), for AVX2 + FMA CPUs.
+//! A separable unit's 3×3 depthwise rows (stride 1 or 2, padding 1) written straight into the
+//! panels of its pointwise product ([`super::panel_gemm`]), for AVX2 + FMA CPUs.
 //!
 //! The general path computes a channel's band rows into a row buffer (the taps in one chain
-//! per output, then a pass for bias and activation) and copies them into the panels. Here the
-//! band's source rows are first copied into a zero-bordered buffer (so no column needs an edge
-//! case), and each 16 outputs are summed in six independent chains (three rows × two vectors),
-//! biased and activated in registers, and stored once into their panel.
+//! per output, then a pass for bias and activation; with stride 2 each source row split into
+//! its even and odd columns once per tap row) and copies them into the panels. Here the band's
+//! source rows are first copied into a zero-bordered buffer, so no column needs an edge case
+//! and every tap is a contiguous run: with stride 1 the row between two zeros; with stride 2
+//! its even columns, then a zero and its odd columns (output x reads odd column x − 1, even
+//! column x and odd column x). Each 16 outputs are summed in six independent chains (three
+//! rows × two vectors), biased and activated in registers, and stored once into their panel.
 
 #[cfg(target_arch = "x86_64")]
 use super::panel_gemm::activate;
 use super::panel_gemm::PANEL;
 use crate::nn::graph::Activation;
 
-/// Whether [`channel_rows`] computes this unit: a 3×3 stride-1 depthwise conv padded by 1
-/// whose output rows are whole panels (so no panel spans two rows), on AVX2 + FMA.
-pub(crate) fn applies(kernel: (usize, usize), stride: usize, padding: usize, ow: usize) -> bool {
+/// Whether [`channel_rows`] computes this unit: a 3×3 depthwise conv of stride 1 or 2 padded
+/// by 1, output width `ow` from input width `w`, whose output rows are whole panels (so no
+/// panel spans two rows), on AVX2 + FMA.
+pub(crate) fn applies(
+    kernel: (usize, usize),
+    stride: usize,
+    padding: usize,
+    (w, ow): (usize, usize),
+) -> bool {
     kernel == (3, 3)
-        && stride == 1
+        && (stride == 1 || stride == 2)
         && padding == 1
+        && ow == w.div_ceil(stride)
         && ow > 0
         && ow.is_multiple_of(PANEL)
         && super::panel_gemm::available()
 }
 
-/// Floats of the bordered source rows of a band of `rows` output rows of width `w`.
-pub(crate) fn border_floats(rows: usize, w: usize) -> usize {
-    (rows + 2) * (w + 2)
+/// Floats of one bordered source row of output width `ow` (`stride` 1 or 2).
+fn border_row_floats(ow: usize, stride: usize) -> usize {
+    match stride {
+        1 => ow + 2,
+        _ => 2 * ow + 1,
+    }
+}
+
+/// Source rows of a band of `rows` output rows.
+fn band_source_rows(rows: usize, stride: usize) -> usize {
+    (rows - 1) * stride + 3
+}
+
+/// Floats of the bordered source rows of a band of `rows` output rows of width `ow`.
+pub(crate) fn border_floats(rows: usize, ow: usize, stride: usize) -> usize {
+    band_source_rows(rows.max(1), stride) * border_row_floats(ow, stride)
 }
 
 /// Where one channel's band goes: its channel index among the panels' `c` rows.
@@ -37,9 +60,9 @@ pub(crate) struct PanelRow {
     pub c: usize,
 }
 
-/// Output rows `rows` of one channel's depthwise plane (width `w` = output width, height `h`)
-/// into `panels`: `source(iy)` gives input row `iy` (`w` values), `border` is scratch of
-/// [`border_floats`]; `wk` the nine taps, then `bias` and `act`.
+/// Output rows `rows` of one channel's depthwise plane of stride `stride` (input `h × w`,
+/// output width `ow`) into `panels`: `source(iy)` gives input row `iy` (`w` values), `border`
+/// is scratch of [`border_floats`]; `wk` the nine taps, then `bias` and `act`.
 ///
 /// # Safety
 /// [`applies`] must hold; `panels` must hold the band's `rows.len() · w / 16` panels of
@@ -49,8 +72,8 @@ pub(crate) struct PanelRow {
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn channel_rows<'a>(
     source: impl Fn(usize) -> &'a [f32],
-    h: usize,
-    w: usize,
+    (h, w): (usize, usize),
+    (ow, stride): (usize, usize),
     rows: std::ops::Range<usize>,
     wk: &[f32],
     bias: f32,
@@ -60,30 +83,50 @@ pub(crate) unsafe fn channel_rows<'a>(
     at: PanelRow,
 ) {
     use std::arch::x86_64::*;
-    let bw = w + 2;
+    let bw = border_row_floats(ow, stride);
     let first = rows.start;
-    // Bordered rows: row i holds input row first − 1 + i between two zeros (zeros outside the
-    // plane).
-    for (i, brow) in border[..(rows.len() + 2) * bw]
+    // Bordered row i holds input row first·stride − 1 + i (zeros outside the plane).
+    for (i, brow) in border[..band_source_rows(rows.len(), stride) * bw]
         .chunks_exact_mut(bw)
         .enumerate()
     {
-        let iy = (first + i).checked_sub(1).filter(|&iy| iy < h);
-        match iy {
-            Some(iy) => {
-                brow[0] = 0.0;
-                brow[1..=w].copy_from_slice(&source(iy)[..w]);
-                brow[w + 1] = 0.0;
+        let iy = (first * stride + i).checked_sub(1).filter(|&iy| iy < h);
+        let Some(iy) = iy else {
+            brow.fill(0.0);
+            continue;
+        };
+        let row = &source(iy)[..w];
+        if stride == 1 {
+            brow[0] = 0.0;
+            brow[1..=w].copy_from_slice(row);
+            brow[w + 1] = 0.0;
+        } else {
+            // Even columns, then a zero and the odd columns (zero past the row's end).
+            let (even, odd) = brow.split_at_mut(ow);
+            let (odd_first, odd) = odd.split_at_mut(1);
+            odd_first[0] = 0.0;
+            let pairs = row.chunks_exact(2);
+            if let [last] = pairs.remainder() {
+                even[ow - 1] = *last;
+                odd[ow - 1] = 0.0;
             }
-            None => brow.fill(0.0),
+            for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(pairs) {
+                *e = pair[0];
+                *o = pair[1];
+            }
         }
     }
+    // Each tap column's run within a bordered row.
+    let tap_at = match stride {
+        1 => [0, 1, 2],
+        _ => [ow, 0, ow + 1],
+    };
     let k: [__m256; 9] = std::array::from_fn(|t| _mm256_set1_ps(wk[t]));
     let (b, zero) = (_mm256_set1_ps(bias), _mm256_setzero_ps());
-    let per_row = w / PANEL;
+    let per_row = ow / PANEL;
     let base = border.as_ptr();
     for r in 0..rows.len() {
-        let src = [0, 1, 2].map(|d| base.wrapping_add((r + d) * bw));
+        let src = [0, 1, 2].map(|d| base.wrapping_add((r * stride + d) * bw));
         for q in 0..per_row {
             let x = q * PANEL;
             let mut out = [zero; 2];
@@ -91,12 +134,13 @@ pub(crate) unsafe fn channel_rows<'a>(
                 let xv = x + 8 * hv;
                 let mut acc = [zero; 3];
                 for (d, a) in acc.iter_mut().enumerate() {
-                    // SAFETY: bordered row r + d holds w + 2 values; xv + 2 + 7 ≤ w + 1.
+                    // SAFETY: bordered row r·stride + d holds bw values; each tap's run of
+                    // ow values starts at tap_at[k] ≤ bw − ow, and xv + 8 ≤ ow.
                     let (l0, l1, l2) = unsafe {
                         (
-                            _mm256_loadu_ps(src[d].add(xv)),
-                            _mm256_loadu_ps(src[d].add(xv + 1)),
-                            _mm256_loadu_ps(src[d].add(xv + 2)),
+                            _mm256_loadu_ps(src[d].add(tap_at[0] + xv)),
+                            _mm256_loadu_ps(src[d].add(tap_at[1] + xv)),
+                            _mm256_loadu_ps(src[d].add(tap_at[2] + xv)),
                         )
                     };
                     *a = _mm256_mul_ps(k[3 * d], l0);
@@ -128,8 +172,8 @@ pub(crate) unsafe fn channel_rows<'a>(
 #[cfg(not(target_arch = "x86_64"))]
 pub(crate) unsafe fn channel_rows<'a>(
     _source: impl Fn(usize) -> &'a [f32],
-    _h: usize,
-    _w: usize,
+    _hw: (usize, usize),
+    _ow_stride: (usize, usize),
     _rows: std::ops::Range<usize>,
     _wk: &[f32],
     _bias: f32,
