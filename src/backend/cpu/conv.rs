@@ -450,15 +450,54 @@ pub fn conv2d_into(
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
-    conv2d_with(x, xs, conv, out, scratch, strategy);
+    conv2d_packed_into(x, xs, conv, None, out, scratch);
 }
 
-/// [`conv2d_into`] executed with `strategy`.
+/// `conv`'s weights packed for its [`PanelGemm`] products (one block per group), where its
+/// product on `xs` runs on panels (AVX2 + FMA), for a plan to pack once at compile.
+pub(crate) fn panel_weights(
+    xs: Shape,
+    conv: &Conv2d,
+    scratch: &ConvScratch,
+) -> Option<Vec<PackedWeights>> {
+    match Strategy::of(xs, conv, scratch.bufs.len()) {
+        Strategy::Gemm {
+            panel_product: true,
+            k,
+            m,
+            ..
+        } => {
+            let wt = conv.weight.data();
+            Some(
+                (0..conv.groups)
+                    .map(|gi| PackedWeights::new(&wt[gi * m * k..(gi + 1) * m * k], m, k))
+                    .collect(),
+            )
+        }
+        _ => None,
+    }
+}
+
+/// [`conv2d_into`] with the [`panel_weights`] packed beforehand, if any (else they are packed
+/// here when needed).
+pub(crate) fn conv2d_packed_into(
+    x: &[f32],
+    xs: Shape,
+    conv: &Conv2d,
+    packed: Option<&[PackedWeights]>,
+    out: &mut [f32],
+    scratch: &mut ConvScratch,
+) {
+    let strategy = Strategy::of(xs, conv, scratch.bufs.len());
+    conv2d_with(x, xs, conv, packed, out, scratch, strategy);
+}
+
+/// [`conv2d_packed_into`] executed with `strategy`.
 fn conv2d_with(
     x: &[f32],
     xs: Shape,
     conv: &Conv2d,
+    prepacked: Option<&[PackedWeights]>,
     out: &mut [f32],
     scratch: &mut ConvScratch,
     strategy: Strategy,
@@ -539,12 +578,16 @@ fn conv2d_with(
         }
     };
 
-    let packed: Vec<PackedWeights> = if panel_product {
-        (0..g)
-            .map(|gi| PackedWeights::new(&wt[gi * ocg * k..(gi + 1) * ocg * k], ocg, k))
-            .collect()
-    } else {
-        Vec::new()
+    let packed_here: Vec<PackedWeights>;
+    let packed: &[PackedWeights] = match prepacked {
+        Some(p) if panel_product => p,
+        _ if panel_product => {
+            packed_here = (0..g)
+                .map(|gi| PackedWeights::new(&wt[gi * ocg * k..(gi + 1) * ocg * k], ocg, k))
+                .collect();
+            &packed_here
+        }
+        _ => &[],
     };
     if tiled {
         let out_ptr = SharedMut(out.as_mut_ptr());
@@ -962,21 +1005,32 @@ impl SeparableInput<'_> {
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
 /// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
 /// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor.
+///
+/// `packed`: [`separable_weights`] packed beforehand, if any (else they are packed here when
+/// needed).
 pub(crate) fn separable_into(
     input: SeparableInput,
-    dw: &Conv2d,
-    pw: &Conv2d,
+    (dw, pw): (&Conv2d, &Conv2d),
+    packed: Option<&PackedWeights>,
     out: &mut [f32],
     scratch: &mut ConvScratch,
 ) {
-    separable_with(input, dw, pw, out, scratch, BandProduct::best());
+    separable_with(input, (dw, pw), packed, out, scratch, BandProduct::best());
+}
+
+/// The pointwise weights of a separable unit packed for its [`PanelGemm`] product, where its
+/// bands' products run on panels (AVX2 + FMA), for a plan to pack once at compile.
+pub(crate) fn separable_weights(pw: &Conv2d) -> Option<PackedWeights> {
+    let [oc, c, _, _] = pw.weight.shape();
+    (BandProduct::best() == BandProduct::Panels)
+        .then(|| PackedWeights::new(pw.weight.data(), oc, c))
 }
 
 /// [`separable_into`] with the band's `product`.
 fn separable_with(
     input: SeparableInput,
-    dw: &Conv2d,
-    pw: &Conv2d,
+    (dw, pw): (&Conv2d, &Conv2d),
+    prepacked: Option<&PackedWeights>,
     out: &mut [f32],
     scratch: &mut ConvScratch,
     product: BandProduct,
@@ -1003,7 +1057,15 @@ fn separable_with(
     let [_, _, xh, xw] = input.xs;
     let (dk, pwt) = (dw.kernel().0 * dw.kernel().1, pw.weight.data());
     let (s, p, kh) = (dw.stride, dw.padding, dw.kernel().0);
-    let packed = (product == BandProduct::Panels).then(|| PackedWeights::new(pwt, oc, c));
+    let packed_here: PackedWeights;
+    let packed: Option<&PackedWeights> = match prepacked {
+        Some(p) if product == BandProduct::Panels => Some(p),
+        _ if product == BandProduct::Panels => {
+            packed_here = PackedWeights::new(pwt, oc, c);
+            Some(&packed_here)
+        }
+        _ => None,
+    };
     let panels_direct =
         product == BandProduct::Panels && depthwise_panels::applies(dw.kernel(), s, p, (w, ow));
     let out_ptr = SharedMut(out.as_mut_ptr());
@@ -1074,7 +1136,7 @@ fn separable_with(
                 depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
             }
         }
-        if let Some(w) = &packed {
+        if let Some(w) = packed {
             let product = PanelGemm {
                 w,
                 bias: pw.bias.as_deref(),
@@ -1674,8 +1736,16 @@ mod tests {
             direct_product: false,
             panel_product: false,
         };
-        conv2d_with(x.data(), xs, &conv, &mut tiled, &mut scratch, balanced);
-        conv2d_with(x.data(), xs, &conv, &mut whole, &mut scratch, one);
+        conv2d_with(
+            x.data(),
+            xs,
+            &conv,
+            None,
+            &mut tiled,
+            &mut scratch,
+            balanced,
+        );
+        conv2d_with(x.data(), xs, &conv, None, &mut whole, &mut scratch, one);
         compare(
             "balanced tiles vs one GEMM",
             &os,
@@ -1763,16 +1833,34 @@ mod tests {
                 (BandProduct::Panels, panel_gemm::available()),
                 (BandProduct::Epilogue, epilogue_gemm::available()),
             ];
-            for product in products.into_iter().filter_map(|(p, ok)| ok.then_some(p)) {
+            let packed = PackedWeights::new(pw.weight.data(), oc, c);
+            let runs = products
+                .into_iter()
+                .filter_map(|(p, ok)| ok.then_some(p))
+                .flat_map(|p| [(p, None), (p, Some(&packed))])
+                .filter(|&(p, w)| w.is_none() || p == BandProduct::Panels);
+            for (product, prepacked) in runs {
                 let mut fused = vec![f32::NAN; os.iter().product()];
                 let input = SeparableInput {
                     x: if mode.is_some() { low.data() } else { x.data() },
                     xs: input_shape,
                     resize: rows.as_ref().map(|r| (r, xs)),
                 };
-                separable_with(input, &dw, &pw, &mut fused, &mut scratch, product);
+                separable_with(
+                    input,
+                    (&dw, &pw),
+                    prepacked,
+                    &mut fused,
+                    &mut scratch,
+                    product,
+                );
+                let packing = if prepacked.is_some() {
+                    ", packed at compile"
+                } else {
+                    ""
+                };
                 compare(
-                    &format!("separable fused ({mode:?}, {product:?}) vs two convs"),
+                    &format!("separable fused ({mode:?}, {product:?}{packing}) vs two convs"),
                     &os,
                     &fused,
                     &two,
@@ -1917,7 +2005,7 @@ mod tests {
             ];
             for (mut scratch, strategy) in runs {
                 let mut out = vec![f32::NAN; os.iter().product()];
-                conv2d_with(x.data(), xs, &conv, &mut out, &mut scratch, strategy);
+                conv2d_with(x.data(), xs, &conv, None, &mut out, &mut scratch, strategy);
                 outs.push(out);
             }
             for (name, other) in [("staged", &outs[1]), ("whole", &outs[2])] {

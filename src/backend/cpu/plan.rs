@@ -28,6 +28,7 @@ use super::direct_conv;
 use super::gating;
 use super::ops;
 use super::optimal_transport;
+use super::panel_gemm::PackedWeights;
 use super::pool;
 use super::resize_rows::ResizeRows;
 use super::transformer;
@@ -69,6 +70,9 @@ pub struct CpuPlan {
     /// For a dense conv run without im2col: its packed weights
     /// ([`direct_conv::pack_weights`]).
     direct: Vec<Option<Vec<f32>>>,
+    /// For a conv (or a separable unit's pointwise conv) whose products run on panels (AVX2 +
+    /// FMA): its weights packed once ([`conv::panel_weights`], [`conv::separable_weights`]).
+    panels: Vec<Option<Vec<PackedWeights>>>,
 }
 
 /// Where a node's value lives during a run.
@@ -172,6 +176,7 @@ impl CpuPlan {
         let mut scratch = ConvScratch::new();
         let mut winograd = vec![None; n];
         let mut direct = vec![None; n];
+        let mut panels = vec![None; n];
         for (id, node) in graph.nodes.iter().enumerate() {
             let xs = node.inputs.first().map(|&i| shapes[i]);
             match (&node.op, xs) {
@@ -188,13 +193,17 @@ impl CpuPlan {
                     if let Op::Conv2d(dw) = &d.op {
                         let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
                         scratch.reserve_separable(shapes[d.inputs[0]], resize, dw, pw);
+                        panels[id] = conv::separable_weights(pw).map(|w| vec![w]);
                     }
                 }
                 (Op::Conv2d(c), Some(xs)) if direct_conv::applies(c) => {
                     direct_conv::reserve(xs, c, &mut scratch);
                     direct[id] = Some(direct_conv::pack_weights(c));
                 }
-                (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => scratch.reserve_conv2d(xs, c),
+                (Op::Conv2d(c) | Op::Linear(c), Some(xs)) => {
+                    scratch.reserve_conv2d(xs, c);
+                    panels[id] = conv::panel_weights(xs, c, &scratch);
+                }
                 (Op::ConvTranspose2d(c), Some(xs)) => scratch.reserve_conv_transpose2d(xs, c),
                 _ => {}
             }
@@ -215,6 +224,7 @@ impl CpuPlan {
             homes,
             winograd,
             direct,
+            panels,
         })
     }
 
@@ -592,7 +602,8 @@ impl CpuPlan {
                             }
                         }
                     };
-                    conv::separable_into(input, dw, pw, out, scratch);
+                    let packed = self.panels[id].as_deref().and_then(<[_]>::first);
+                    conv::separable_into(input, (dw, pw), packed, out, scratch);
                 }
             }
             Op::Conv2d(c) => {
@@ -603,7 +614,10 @@ impl CpuPlan {
                     (None, Some(packed)) => {
                         direct_conv::conv2d_into(x, xs, c, packed, scratch, out)
                     }
-                    (None, None) => conv::conv2d_into(x, xs, c, out, scratch),
+                    (None, None) => {
+                        let packed = self.panels[id].as_deref();
+                        conv::conv2d_packed_into(x, xs, c, packed, out, scratch)
+                    }
                 }
             }
             Op::ConvTranspose2d(c) => {
@@ -642,7 +656,8 @@ impl CpuPlan {
             Op::Dropout { .. } => out.copy_from_slice(value(src.unwrap())),
             Op::Linear(c) => {
                 let x = value(src.unwrap());
-                conv::conv2d_into(x, xs.unwrap(), c, out, scratch);
+                let packed = self.panels[id].as_deref();
+                conv::conv2d_packed_into(x, xs.unwrap(), c, packed, out, scratch);
             }
             Op::LayerNorm(ln) => {
                 transformer::layer_norm_into(value(src.unwrap()), xs.unwrap(), ln, out)
