@@ -1,6 +1,6 @@
 //! CPU backend: the op set on the host, multi-threaded with rayon; convolution products on
-//! kernels of our own for AVX-512 ([`epilogue_gemm`]) and AVX2 + FMA ([`panel_gemm`]), deep
-//! dense convs without im2col on either ([`direct_conv`]), else on the `gemm` crate. It needs
+//! kernels of our own for AVX-512 (`epilogue_gemm`) and AVX2 + FMA (`panel_gemm`), deep
+//! dense convs without im2col on either (`direct_conv`), else on the `gemm` crate. It needs
 //! no adapter, and it is the reference the GPU backend is tested against.
 //!
 //! [`CpuBackend::compile`] folds a graph for inference, infers its shapes and returns a
