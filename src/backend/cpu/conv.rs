@@ -466,16 +466,17 @@ pub(crate) fn panel_weights(
             k,
             m,
             ..
-        } => {
-            let wt = conv.weight.data();
-            Some(
-                (0..conv.groups)
-                    .map(|gi| PackedWeights::new(&wt[gi * m * k..(gi + 1) * m * k], m, k))
-                    .collect(),
-            )
-        }
+        } => Some(pack_groups(conv, m, k)),
         _ => None,
     }
+}
+
+/// Each group's `[m × k]` block of `conv`'s weights, packed for a [`PanelGemm`].
+fn pack_groups(conv: &Conv2d, m: usize, k: usize) -> Vec<PackedWeights> {
+    let wt = conv.weight.data();
+    (0..conv.groups)
+        .map(|gi| PackedWeights::new(&wt[gi * m * k..(gi + 1) * m * k], m, k))
+        .collect()
 }
 
 /// [`conv2d_into`] with the [`panel_weights`] packed beforehand, if any (else they are packed
@@ -582,9 +583,7 @@ fn conv2d_with(
     let packed: &[PackedWeights] = match prepacked {
         Some(p) if panel_product => p,
         _ if panel_product => {
-            packed_here = (0..g)
-                .map(|gi| PackedWeights::new(&wt[gi * ocg * k..(gi + 1) * ocg * k], ocg, k))
-                .collect();
+            packed_here = pack_groups(conv, ocg, k);
             &packed_here
         }
         _ => &[],
