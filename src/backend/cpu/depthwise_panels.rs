@@ -65,7 +65,7 @@ pub(crate) struct PanelRow {
 /// is scratch of [`border_floats`]; `wk` the nine taps, then `bias` and `act`.
 ///
 /// # Safety
-/// [`applies`] must hold; `panels` must hold the band's `rows.len() · w / 16` panels of
+/// [`applies`] must hold; `panels` must hold the band's `rows.len() · ow / 16` panels of
 /// `at.c` rows.
 #[allow(clippy::too_many_arguments)]
 #[cfg(target_arch = "x86_64")]
