@@ -8,7 +8,8 @@
 //!
 //! ```text
 //! cargo run --release --example filter_ablation -- [--maps all|dcgan,fcae,toolneth,gbdt]
-//!     [--seeds 1,2] [--frames 300] [--difficulty normal] [--variants all|NAME,…]
+//!     [--seeds 1,2] [--frames 300] [--difficulty normal] [--pose-error X]
+//!     [--variants all|NAME,…]
 //!     [--per-frame FILE.csv]
 //! cargo run --release --example filter_ablation -- --maps all --seeds 1,2,3,4,5,6 --frames 40
 //! ```
@@ -18,7 +19,7 @@
 
 use fusionseg::backend::select::select_with_reason;
 use fusionseg::demo::tracking::{default_sources, run, Method, TipErrors, TipSample};
-use fusionseg::synth::Difficulty;
+use fusionseg::synth::{Difficulty, KnobOverrides};
 use fusionseg::tracking::filter::{CovarianceFrame, Estimate, FilterConfig};
 use fusionseg::tracking::occlusion::{OcclusionConfig, OcclusionPolicy};
 use fusionseg::tracking::tracker::{Mode, TrackerConfig};
@@ -210,6 +211,7 @@ struct Args {
     seeds: Vec<u64>,
     frames: u64,
     difficulty: Difficulty,
+    overrides: KnobOverrides,
     variants: Vec<String>,
     per_frame: Option<String>,
 }
@@ -220,6 +222,7 @@ fn parse_args() -> Result<Args, String> {
         seeds: vec![1, 2],
         frames: 300,
         difficulty: Difficulty::Normal,
+        overrides: KnobOverrides::default(),
         variants: vec!["all".into()],
         per_frame: None,
     };
@@ -244,6 +247,10 @@ fn parse_args() -> Result<Args, String> {
                     "normal" => Difficulty::Normal,
                     _ => return Err(format!("--difficulty: unknown {v:?}")),
                 }
+            }
+            "--pose-error" => {
+                a.overrides.pose_error =
+                    Some(v.parse().map_err(|_| format!("--pose-error: bad {v:?}"))?)
             }
             "--variants" => a.variants = list(&v),
             "--per-frame" => a.per_frame = Some(v),
@@ -333,6 +340,7 @@ fn main() -> fusionseg::error::Result<()> {
         args.frames,
         &args.seeds,
         args.difficulty,
+        &args.overrides,
         None,
         &|| {},
     )?;

@@ -13,7 +13,7 @@ use fusionseg::backend::select::select_with_reason;
 use fusionseg::demo::segmenter::Segmenter;
 use fusionseg::geometry::PoseInput;
 use fusionseg::metrics::segmentation::{mean_scores, seed000_image, SegImage};
-use fusionseg::synth::{endoscope_sequence, Difficulty};
+use fusionseg::synth::{endoscope_sequence, Difficulty, KnobOverrides};
 use fusionseg::tracking::likelihood::ConfidenceMap;
 use fusionseg::tracking::tracker::{CpuEvaluator, FrameMap, Mode, Tracker, TrackerConfig};
 
@@ -47,7 +47,13 @@ fn main() -> fusionseg::error::Result<()> {
         let (mut scores, mut tp, mut fnn, mut near, mut far, mut far_frames, mut n) =
             (Vec::new(), 0usize, 0usize, 0usize, 0usize, 0usize, 0usize);
         for &seed in &seeds {
-            let (gen, seq) = endoscope_sequence(seed, 1, frames, Difficulty::Normal)?;
+            let (gen, seq) = endoscope_sequence(
+                seed,
+                1,
+                frames,
+                Difficulty::Normal,
+                &KnobOverrides::default(),
+            )?;
             let cam = gen.config.camera.clone();
             let (w, h) = (cam.width as usize, cam.height as usize);
             let mut c = seg.compile(sel.backend.as_ref(), None, w, h)?;

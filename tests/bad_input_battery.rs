@@ -1125,6 +1125,30 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
             &["--frames"],
         ),
         case(
+            args![
+                "synth",
+                "endoscope",
+                "--pose-error",
+                "-1",
+                "--out",
+                d.join("pe")
+            ],
+            &["--pose-error -1"],
+        )
+        .absent(&d.join("pe")),
+        case(
+            args![
+                "demo",
+                "--tracking-only",
+                "--pose-error",
+                "nan",
+                "--out",
+                d.join("pd")
+            ],
+            &["--pose-error NaN"],
+        )
+        .absent(&d.join("pd")),
+        case(
             args!["synth", "maritime", "--scale", "0", "--out", d.join("m")],
             &["scale"],
         ),

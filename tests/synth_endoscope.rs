@@ -2,19 +2,21 @@
 //! geometry's silhouette, pose error model, data-set layout.
 
 use fusionseg::geometry::project_silhouette;
-use fusionseg::synth::{endoscope_sequence, Difficulty, EndoscopeConfig, EndoscopeGenerator};
+use fusionseg::synth::{
+    endoscope_sequence, Difficulty, EndoscopeConfig, EndoscopeGenerator, KnobOverrides,
+};
 use glam::DVec3;
 
 #[test]
 fn same_seed_same_frames() {
-    let (_, a) = endoscope_sequence(4, 1, 3, Difficulty::Hard).unwrap();
-    let (_, b) = endoscope_sequence(4, 1, 3, Difficulty::Hard).unwrap();
+    let (_, a) = endoscope_sequence(4, 1, 3, Difficulty::Hard, &KnobOverrides::default()).unwrap();
+    let (_, b) = endoscope_sequence(4, 1, 3, Difficulty::Hard, &KnobOverrides::default()).unwrap();
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(x.image, y.image);
         assert_eq!(x.mask, y.mask);
         assert_eq!(x.measured_pose, y.measured_pose);
     }
-    let (_, c) = endoscope_sequence(5, 1, 1, Difficulty::Hard).unwrap();
+    let (_, c) = endoscope_sequence(5, 1, 1, Difficulty::Hard, &KnobOverrides::default()).unwrap();
     assert_ne!(a[0].image, c[0].image);
 }
 
@@ -93,7 +95,8 @@ fn measured_poses_carry_bias_lag_and_jitter() {
 
 #[test]
 fn hard_sequences_contain_the_difficulties() {
-    let (g, frames) = endoscope_sequence(1, 0, 90, Difficulty::Hard).unwrap();
+    let (g, frames) =
+        endoscope_sequence(1, 0, 90, Difficulty::Hard, &KnobOverrides::default()).unwrap();
     let spell = (0..900).find(|&f| g.occlusion_spell(f).is_some()).unwrap();
     assert!(
         (spell..spell + 30).step_by(6).any(|f| g.render(f).occluded),
@@ -115,8 +118,16 @@ fn hard_sequences_contain_the_difficulties() {
 fn dataset_layout_on_disk() {
     let dir = std::env::temp_dir().join(format!("fusionseg-endo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    fusionseg::synth::write_endoscope_dataset(9, 60, 8, Difficulty::Easy, None, &dir, &|| {})
-        .unwrap();
+    fusionseg::synth::write_endoscope_dataset(
+        9,
+        60,
+        8,
+        Difficulty::Easy,
+        &KnobOverrides::default(),
+        &dir,
+        &|| {},
+    )
+    .unwrap();
     let count = |p: &str| std::fs::read_dir(dir.join(p)).unwrap().count();
     assert_eq!(count("unlabelled/images"), 60);
     assert_eq!(count("labelled/train/images"), 30);
@@ -201,4 +212,31 @@ fn distractors_are_painted_on_the_tissue() {
         some.0 > 1000 && some.1 > none.1 + 300,
         "{none:?} → {some:?}"
     );
+}
+
+#[test]
+fn pose_error_override_scales_the_kinematic_errors_and_keeps_the_images() {
+    let overrides = |e| KnobOverrides {
+        pose_error: Some(e),
+        ..KnobOverrides::default()
+    };
+    let (_, base) = endoscope_sequence(3, 1, 4, Difficulty::Normal, &overrides(0.45)).unwrap();
+    let (_, wide) = endoscope_sequence(3, 1, 4, Difficulty::Normal, &overrides(0.9)).unwrap();
+    let (_, none) = endoscope_sequence(3, 1, 4, Difficulty::Normal, &overrides(0.0)).unwrap();
+    for ((b, w), n) in base.iter().zip(&wide).zip(&none) {
+        assert_eq!(
+            b.image, w.image,
+            "frame {}: the images must not change",
+            b.index
+        );
+        assert_eq!(b.mask, w.mask);
+        assert_eq!(b.true_pose.translation, w.true_pose.translation);
+        // With no error the measured pose is the true pose a lag of 2–4 frames earlier.
+        let eb = b.measured_pose.translation - n.measured_pose.translation;
+        let ew = w.measured_pose.translation - n.measured_pose.translation;
+        assert!(eb.length() > 0.1, "frame {}: error {eb:?}", b.index);
+        assert!((ew - 2.0 * eb).length() < 1e-9, "{ew:?} vs 2 × {eb:?}");
+    }
+    let err = endoscope_sequence(3, 1, 1, Difficulty::Normal, &overrides(f64::NAN)).unwrap_err();
+    assert!(err.to_string().contains("--pose-error"), "{err}");
 }

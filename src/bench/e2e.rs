@@ -18,8 +18,8 @@ use crate::error::Result;
 use crate::geometry::PoseInput;
 use crate::nn::models::ModelKind;
 use crate::synth::{
-    endoscope_sequence, Difficulty, EndoscopeFrame, EndoscopeGenerator, MaritimeConfig,
-    MaritimeGenerator,
+    endoscope_sequence, Difficulty, EndoscopeFrame, EndoscopeGenerator, KnobOverrides,
+    MaritimeConfig, MaritimeGenerator,
 };
 use crate::tensor::Tensor;
 use crate::tracking::device_map::DeviceMap;
@@ -33,7 +33,8 @@ use super::Options;
 
 /// Runs the end-to-end benchmarks and returns their rows.
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
-    let (gen, frames) = endoscope_sequence(11, 1, 8, Difficulty::Normal)?;
+    let (gen, frames) =
+        endoscope_sequence(11, 1, 8, Difficulty::Normal, &KnobOverrides::default())?;
     let toolnet = embedded::load(ModelKind::ToolNetC)?;
     let wnet = embedded::load(ModelKind::WNetS)?;
     let mgen = MaritimeGenerator::new(MaritimeConfig {

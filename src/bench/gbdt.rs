@@ -10,7 +10,7 @@ use crate::gbdt::features::{extract, grey, half_resolution};
 use crate::gbdt::gabor::filter_cpu;
 use crate::gbdt::gpu::GpuGabor;
 use crate::gbdt::GbdtModel;
-use crate::synth::{endoscope_sequence, Difficulty};
+use crate::synth::{endoscope_sequence, Difficulty, KnobOverrides};
 use std::path::Path;
 
 /// The rows for each backend of `backends` (the CPU's three, a GPU's one); `runs` is the
@@ -19,7 +19,7 @@ pub fn run(backends: &[BenchBackend], runs: usize) -> Result<Vec<Row>> {
     let path = Path::new("assets/models/gbdt.json");
     let model = GbdtModel::from_bytes(include_bytes!("../../assets/models/gbdt.json"))
         .map_err(|msg| Error::format(path, msg))?;
-    let (_, frames) = endoscope_sequence(11, 1, 1, Difficulty::Normal)?;
+    let (_, frames) = endoscope_sequence(11, 1, 1, Difficulty::Normal, &KnobOverrides::default())?;
     let rgb = rgb_tensor(&frames[0].image);
     let what = format!("GBDT [10] {}×{}", rgb.w(), rgb.h());
     let row = |name: String, backend: String, ms: f64, note: String| Row {

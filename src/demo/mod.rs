@@ -36,6 +36,8 @@ pub struct DemoConfig {
     pub tracking_frames: u64,
     /// Difficulty of the endoscope videos.
     pub difficulty: crate::synth::Difficulty,
+    /// Single knobs of the endoscope videos set over the difficulty's (e.g. `--pose-error`).
+    pub knob_overrides: crate::synth::KnobOverrides,
     /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (any
     /// instrument segmentation model `track --weights` accepts).
     pub toolnet: Option<PathBuf>,
@@ -62,6 +64,7 @@ impl Default for DemoConfig {
             tracking_seeds: vec![7, 8, 9, 10, 11],
             tracking_frames: 100,
             difficulty: crate::synth::Difficulty::Normal,
+            knob_overrides: crate::synth::KnobOverrides::default(),
             toolnet: None,
             tracking: true,
             detection: true,
@@ -136,6 +139,7 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
             "demo: tracking frames, tracking seeds, trips and frames per trip must all be at least 1".into(),
         ));
     }
+    cfg.knob_overrides.apply(cfg.difficulty.knobs())?;
     std::fs::create_dir_all(&cfg.out_dir).map_err(|e| Error::io(&cfg.out_dir, e))?;
     let selection = select_with_reason(&cfg.backend)?;
     let backend_line = format!("{} ({})", selection.backend.name(), selection.reason);
@@ -195,6 +199,7 @@ pub fn run(cfg: &DemoConfig) -> Result<DemoReport> {
             cfg.tracking_frames,
             &cfg.tracking_seeds,
             cfg.difficulty,
+            &cfg.knob_overrides,
             Some(&cfg.out_dir),
             &tick,
         )?)

@@ -13,7 +13,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::PoseInput;
 use crate::metrics::segmentation::{mean_scores, seed000_image, SegImage};
-use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame};
+use crate::synth::{endoscope_sequence, Difficulty, EndoscopeFrame, KnobOverrides};
 use crate::tensor::Tensor;
 use crate::tracking::likelihood::ConfidenceMap;
 use crate::tracking::tracker::{
@@ -328,6 +328,7 @@ pub fn run(
     frames: u64,
     seeds: &[u64],
     difficulty: Difficulty,
+    overrides: &KnobOverrides,
     out: Option<&Path>,
     tick: &dyn Fn(),
 ) -> Result<TrackingReport> {
@@ -358,7 +359,7 @@ pub fn run(
     let mut total = 0usize;
     for (v, &seed) in seeds.iter().enumerate() {
         // Sequence 1 is the test video; the default weights were trained on other seeds.
-        let (gen, seq) = endoscope_sequence(seed, 1, frames, difficulty)?;
+        let (gen, seq) = endoscope_sequence(seed, 1, frames, difficulty, overrides)?;
         let camera = gen.config.camera.clone();
         let instrument = gen.config.instrument.clone();
         let (w, h) = (camera.width as usize, camera.height as usize);

@@ -10,7 +10,7 @@
 //! the mask when the instrument covers it in at least half of the sub-exposures — exactly the
 //! pixels whose colour is more instrument than tissue.
 
-pub use super::endoscope_difficulty::{Difficulty, Knobs, OcclusionSpells};
+pub use super::endoscope_difficulty::{Difficulty, KnobOverrides, Knobs, OcclusionSpells};
 use super::endoscope_kinematics::{PoseErrorModel, Trajectory, Wave};
 use super::endoscope_tissue::{Distractors, TissueCanvas, TissueSample, TISSUE_SAMPLES};
 use super::noise::{fbm, gauss, hash4, mix64, unit, value_noise};
@@ -59,6 +59,18 @@ impl EndoscopeConfig {
             camera,
             instrument: Instrument::debrider(),
         })
+    }
+
+    /// [`EndoscopeConfig::new`] with single knobs overridden.
+    pub fn with_overrides(
+        seed: u64,
+        sequence: u32,
+        difficulty: Difficulty,
+        overrides: &KnobOverrides,
+    ) -> Result<Self> {
+        let mut c = Self::new(seed, sequence, difficulty)?;
+        c.knobs = overrides.apply(c.knobs)?;
+        Ok(c)
     }
 }
 

@@ -4,7 +4,7 @@
 //! `docs/datasets.md`.
 
 use super::endoscope::{
-    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, OcclusionSpells, ENDOSCOPE_FPS,
+    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, KnobOverrides, ENDOSCOPE_FPS,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{PoseInput, PoseSequence};
@@ -23,14 +23,14 @@ pub fn labelled_frames(frames: u64) -> Vec<u64> {
         .collect()
 }
 
-/// Writes the three sets for `seed` into `dir`; `occlusion` overrides the difficulty's
-/// occlusion spells; `progress` is called once per rendered frame.
+/// Writes the three sets for `seed` into `dir`; `overrides` replace single knobs of the
+/// difficulty's; `progress` is called once per rendered frame.
 pub fn write_endoscope_dataset(
     seed: u64,
     frames: u64,
     test_frames: u64,
     difficulty: Difficulty,
-    occlusion: Option<OcclusionSpells>,
+    overrides: &KnobOverrides,
     dir: &Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<()> {
@@ -39,13 +39,7 @@ pub fn write_endoscope_dataset(
             "endoscope: --frames must be at least 1".into(),
         ));
     }
-    let config = |sequence| -> Result<EndoscopeConfig> {
-        let mut c = EndoscopeConfig::new(seed, sequence, difficulty)?;
-        if let Some(o) = occlusion {
-            c.knobs.occlusion = o;
-        }
-        Ok(c)
-    };
+    let config = |sequence| EndoscopeConfig::with_overrides(seed, sequence, difficulty, overrides);
     let video1 = EndoscopeGenerator::new(config(0)?)?;
     let video2 = EndoscopeGenerator::new(config(1)?)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -158,14 +152,18 @@ fn write_sequence(
 }
 
 /// A small labelled sequence in memory (for the demo and tests): frames `0..frames` of the
-/// given sequence, each with image, mask, true and measured pose. Nothing touches the disk.
+/// given sequence, each with image, mask, true and measured pose; `overrides` replace single
+/// knobs of the difficulty's. Nothing touches the disk.
 pub fn endoscope_sequence(
     seed: u64,
     sequence: u32,
     frames: u64,
     difficulty: Difficulty,
+    overrides: &KnobOverrides,
 ) -> Result<(EndoscopeGenerator, Vec<EndoscopeFrame>)> {
-    let g = EndoscopeGenerator::new(EndoscopeConfig::new(seed, sequence, difficulty)?)?;
+    let g = EndoscopeGenerator::new(EndoscopeConfig::with_overrides(
+        seed, sequence, difficulty, overrides,
+    )?)?;
     let f = g.render_range(0..frames);
     Ok((g, f))
 }

@@ -75,6 +75,36 @@ impl OcclusionSpells {
     }
 }
 
+/// Single knobs a user sets over a difficulty level's: `--occlusion-share` /
+/// `--occlusion-max-s` and `--pose-error` (the size of the navigation system's errors).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct KnobOverrides {
+    /// Occlusion spells in place of the level's.
+    pub occlusion: Option<OcclusionSpells>,
+    /// Magnitude of the kinematic error model in place of the level's ([`Knobs::pose_error`]).
+    pub pose_error: Option<f64>,
+}
+
+impl KnobOverrides {
+    /// The level's knobs with these overrides; an out-of-range override is an error naming it.
+    pub fn apply(&self, mut knobs: Knobs) -> crate::error::Result<Knobs> {
+        if let Some(o) = self.occlusion {
+            o.validate("--occlusion-share/--occlusion-max-s")?;
+            knobs.occlusion = o;
+        }
+        if let Some(e) = self.pose_error {
+            if !(e.is_finite() && e >= 0.0) {
+                return Err(crate::error::Error::Invalid(format!(
+                    "--pose-error {e}: expected a finite magnitude ≥ 0 (1 = bias 2 mm, drift 1 mm, \
+                     jitter 0.2 mm)"
+                )));
+            }
+            knobs.pose_error = e;
+        }
+        Ok(knobs)
+    }
+}
+
 /// Every knob of one level (dimensionless strengths unless a unit is named).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Knobs {
@@ -143,7 +173,7 @@ impl Difficulty {
             Difficulty::Normal => Knobs {
                 fast_motion: 1.0,
                 brightness_swing: 0.35,
-                pose_error: 0.45,
+                pose_error: 0.65,
                 reflections: 0.5,
                 occlusion: OcclusionSpells {
                     share: 0.3,

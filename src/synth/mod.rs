@@ -14,6 +14,8 @@ pub mod maritime_scene;
 pub mod maritime_weather;
 pub mod noise;
 
-pub use endoscope::{Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator};
+pub use endoscope::{
+    Difficulty, EndoscopeConfig, EndoscopeFrame, EndoscopeGenerator, KnobOverrides,
+};
 pub use endoscope_dataset::{endoscope_sequence, write_endoscope_dataset};
 pub use maritime::{MaritimeConfig, MaritimeFrame, MaritimeGenerator};

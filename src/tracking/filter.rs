@@ -140,8 +140,9 @@ pub struct FilterConfig {
 }
 
 impl Default for FilterConfig {
-    /// C = diag(0.003, 0.1, 0.01) mm² in the shaft frame, ρ = 0.98, ‖e‖ ≤ 4 mm, τ = 0.15 (see
-    /// docs/tracking.md for the measurements behind each).
+    /// C = diag(0.003, 0.1, 0.01) mm² in the shaft frame, ρ = 0.98, ‖e‖ ≤ 4 mm, τ = 0.15, the
+    /// stationary start and the best particle as the estimate (see docs/tracking.md for the
+    /// measurements behind each).
     fn default() -> Self {
         Self {
             covariance: DMat3::from_diagonal(DVec3::new(0.003, 0.1, 0.01)),
@@ -149,6 +150,8 @@ impl Default for FilterConfig {
             persistence: 0.98,
             max_error_mm: Some(4.0),
             threshold: 0.15,
+            estimate: Estimate::Best,
+            stationary_start: true,
             ..Self::algorithm1()
         }
     }

@@ -27,6 +27,10 @@ pub struct Args {
     /// Difficulty of the endoscope videos.
     #[arg(long, value_enum, default_value = "normal")]
     difficulty: fusionseg::synth::Difficulty,
+    /// Magnitude of the endoscope videos' kinematic errors (as `synth endoscope
+    /// --pose-error`; default: the difficulty's, 0.65 for normal).
+    #[arg(long)]
+    pose_error: Option<f64>,
     /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (ToolNet-C,
     /// ToolNet-H or a GBDT model file).
     #[arg(long)]
@@ -58,6 +62,10 @@ pub fn run(a: Args) -> Result<()> {
         tracking_seeds: a.tracking_seeds,
         tracking_frames: a.frames,
         difficulty: a.difficulty,
+        knob_overrides: fusionseg::synth::KnobOverrides {
+            pose_error: a.pose_error,
+            ..Default::default()
+        },
         toolnet: a.toolnet,
         tracking: !a.detection_only,
         detection: !a.tracking_only,

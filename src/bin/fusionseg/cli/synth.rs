@@ -2,7 +2,7 @@
 
 use clap::Subcommand;
 use fusionseg::error::{Error, Result};
-use fusionseg::synth::endoscope::OcclusionSpells;
+use fusionseg::synth::endoscope::{KnobOverrides, OcclusionSpells};
 use fusionseg::synth::{write_endoscope_dataset, Difficulty, MaritimeConfig, MaritimeGenerator};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -80,6 +80,11 @@ struct EndoscopeArgs {
     /// Longest occlusion spell in seconds (default: the difficulty's, 2 for normal).
     #[arg(long)]
     occlusion_max_s: Option<f64>,
+    /// Magnitude of the kinematic (navigation) errors: bias 2·X mm, drift 1·X mm, jitter
+    /// 0.2·X mm, rotation bias 0.012·X rad, with a lag of 2–4 frames (default: the
+    /// difficulty's, 0.65 for normal). The images do not change with it.
+    #[arg(long)]
+    pose_error: Option<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -103,24 +108,26 @@ pub fn run(args: Args) -> Result<()> {
                 (None, None) => None,
                 (share, max) => {
                     let d = a.difficulty.knobs().occlusion;
-                    let o = OcclusionSpells {
+                    Some(OcclusionSpells {
                         share: share.unwrap_or(d.share),
                         max_spell_s: max.unwrap_or(if d.max_spell_s > 0.0 {
                             d.max_spell_s
                         } else {
                             2.0
                         }),
-                    };
-                    o.validate("--occlusion-share/--occlusion-max-s")?;
-                    Some(o)
+                    })
                 }
+            };
+            let overrides = KnobOverrides {
+                occlusion,
+                pose_error: a.pose_error,
             };
             write_endoscope_dataset(
                 a.seed,
                 a.frames,
                 test,
                 a.difficulty,
-                occlusion,
+                &overrides,
                 &a.out,
                 &|| pb.inc(1),
             )?;

@@ -83,12 +83,12 @@ pub struct Args {
     /// Default: the starting configuration's frame (`shaft`; with `--algorithm1`, `ray`).
     #[arg(long)]
     covariance_frame: Option<String>,
-    /// What a reliable frame outputs: `mean` (the suppressed-weight posterior mean, Algorithm 1;
-    /// the default) or `best` (the particle with the highest eq. (4) score).
+    /// What a reliable frame outputs: `mean` (the suppressed-weight posterior mean, Algorithm 1)
+    /// or `best` (the particle with the highest eq. (4) score; the default).
     #[arg(long)]
     estimate: Option<String>,
     /// Where initialisation frames draw the particles: `proposal` (N(0, C), Algorithm 1) or
-    /// `stationary` (N(0, C / (1 − ρ²)), the error model's spread; needs ρ < 1). Default `proposal`.
+    /// `stationary` (N(0, C / (1 − ρ²)), the error model's spread; needs ρ < 1; the default).
     #[arg(long)]
     start: Option<String>,
     /// ρ, persistence of the error model: 1 = Algorithm 1's random walk, < 1 = a bounded,
