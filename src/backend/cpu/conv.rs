@@ -988,6 +988,9 @@ pub(crate) struct SeparableInput<'a> {
     pub xs: Shape,
     /// The resize the depthwise conv reads the tensor through, with the resized shape.
     pub resize: Option<(&'a ResizeRows, Shape)>,
+    /// A tensor of the output's shape added to the unit's output after `pw`'s activation (a
+    /// skip connection), band by band while the band is in cache.
+    pub skip: Option<&'a [f32]>,
 }
 
 impl SeparableInput<'_> {
@@ -1003,7 +1006,8 @@ impl SeparableInput<'_> {
 /// channel into its scratch (bias and activation of `dw` applied), multiplies them by the
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
 /// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
-/// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor.
+/// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor. With
+/// `input.skip`, each band then adds its rows of that tensor.
 ///
 /// `packed`: [`separable_weights`] packed beforehand, if any (else they are packed here when
 /// needed).
@@ -1042,6 +1046,7 @@ fn separable_with(
     let oc = pw.out_channels();
     let ohw = oh * ow;
     debug_assert_eq!(out.len(), n * oc * ohw);
+    debug_assert!(input.skip.is_none_or(|k| k.len() == out.len()));
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
@@ -1135,20 +1140,18 @@ fn separable_with(
                 depthwise_rows(simd, dst, src, wk, bias, &geom, rows.clone());
             }
         }
+        let out_at = b * oc * ohw + rows.start * ow;
         if let Some(w) = packed {
             let product = PanelGemm {
                 w,
                 bias: pw.bias.as_deref(),
                 act: pw.activation,
             };
-            let first = b * oc * ohw + rows.start * ow;
             // SAFETY: `packed` is only built where AVX2 and FMA are available; band t alone
-            // writes rows `rows` of image b's `oc` output planes (`cols` values from `first`,
+            // writes rows `rows` of image b's `oc` output planes (`cols` values from `out_at`,
             // at stride ohw), inside `out`; mid holds the band's [c × cols] panels.
-            unsafe { product.run(mid, cols, out_ptr.get().add(first), ohw) };
-            return;
-        }
-        if product == BandProduct::Epilogue {
+            unsafe { product.run(mid, cols, out_ptr.get().add(out_at), ohw) };
+        } else if product == BandProduct::Epilogue {
             let product = EpilogueGemm {
                 w: pwt,
                 w_strides: (c, 1),
@@ -1158,39 +1161,49 @@ fn separable_with(
                 act: pw.activation,
                 stream: oc * ohw >= STREAM_FLOATS,
             };
-            let first = b * oc * ohw + rows.start * ow;
             // SAFETY: `Epilogue` is only chosen where AVX-512F is available; band t alone writes
-            // rows `rows` of image b's `oc` output planes (`cols` values from `first`, at
+            // rows `rows` of image b's `oc` output planes (`cols` values from `out_at`, at
             // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
-            unsafe { product.run(mid, cols, cols, out_ptr.get().add(first), ohw) };
-            return;
+            unsafe { product.run(mid, cols, cols, out_ptr.get().add(out_at), ohw) };
+        } else {
+            let stage = &mut stage[..oc * cols];
+            // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
+            // [oc × cols] staging band; all in bounds and disjoint.
+            unsafe {
+                sgemm(
+                    oc,
+                    cols,
+                    c,
+                    Strided::rows(stage.as_mut_ptr(), cols),
+                    false,
+                    Strided::rows(pwt.as_ptr(), c),
+                    Strided::rows(mid.as_ptr(), cols),
+                    Threads::One,
+                );
+            }
+            for (o, src) in stage.chunks_exact(cols).enumerate() {
+                // SAFETY: band t alone writes rows `rows` of image b's output planes; the
+                // range lies inside `out`.
+                let dst = unsafe {
+                    std::slice::from_raw_parts_mut(out_ptr.get().add(out_at + o * ohw), cols)
+                };
+                epilogue_copy(
+                    dst,
+                    src,
+                    pw.bias.as_ref().map_or(0.0, |bv| bv[o]),
+                    pw.activation,
+                );
+            }
         }
-        let stage = &mut stage[..oc * cols];
-        // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
-        // [oc × cols] staging band; all in bounds and disjoint.
-        unsafe {
-            sgemm(
-                oc,
-                cols,
-                c,
-                Strided::rows(stage.as_mut_ptr(), cols),
-                false,
-                Strided::rows(pwt.as_ptr(), c),
-                Strided::rows(mid.as_ptr(), cols),
-                Threads::One,
-            );
-        }
-        for (o, src) in stage.chunks_exact(cols).enumerate() {
-            let off = (b * oc + o) * ohw + rows.start * ow;
-            // SAFETY: band t alone writes rows `rows` of image b's output planes; the range
-            // lies inside `out`.
-            let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), cols) };
-            epilogue_copy(
-                dst,
-                src,
-                pw.bias.as_ref().map_or(0.0, |bv| bv[o]),
-                pw.activation,
-            );
+        if let Some(skip) = input.skip {
+            for o in 0..oc {
+                let at = out_at + o * ohw;
+                // SAFETY: as above, band t alone writes these `cols` values of output plane o.
+                let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(at), cols) };
+                for (d, &v) in dst.iter_mut().zip(&skip[at..at + cols]) {
+                    *d += v;
+                }
+            }
         }
     });
 }
@@ -1838,12 +1851,20 @@ mod tests {
                 .filter_map(|(p, ok)| ok.then_some(p))
                 .flat_map(|p| [(p, None), (p, Some(&packed))])
                 .filter(|&(p, w)| w.is_none() || p == BandProduct::Panels);
+            // Every other case adds a skip tensor to the unit's output.
+            let skip = (i % 2 == 1).then(|| Tensor::random(os, 60 + i as u64, -1.0, 1.0));
+            if let Some(k) = &skip {
+                for (t, &v) in two.iter_mut().zip(k.data()) {
+                    *t += v;
+                }
+            }
             for (product, prepacked) in runs {
                 let mut fused = vec![f32::NAN; os.iter().product()];
                 let input = SeparableInput {
                     x: if mode.is_some() { low.data() } else { x.data() },
                     xs: input_shape,
                     resize: rows.as_ref().map(|r| (r, xs)),
+                    skip: skip.as_ref().map(Tensor::data),
                 };
                 separable_with(
                     input,
@@ -1859,7 +1880,10 @@ mod tests {
                     ""
                 };
                 compare(
-                    &format!("separable fused ({mode:?}, {product:?}{packing}) vs two convs"),
+                    &format!(
+                        "separable fused ({mode:?}, {product:?}{packing}, skip {}) vs two convs",
+                        skip.is_some()
+                    ),
                     &os,
                     &fused,
                     &two,

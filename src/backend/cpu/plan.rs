@@ -20,7 +20,9 @@
 //! A pointwise conv runs fused with the depthwise conv feeding it ([`separable_pairs`]), and
 //! with the resize feeding that ([`separable_resizes`]): the unit's bands compute their
 //! resized input rows from the unresized tensor, so neither the resized tensor nor the
-//! depthwise output is ever written.
+//! depthwise output is ever written. An add of such a unit's output and another value (a skip
+//! connection) runs inside the unit ([`separable_skips`]): each band adds its rows of the other
+//! value while they are in cache, so the unit's own output is never written either.
 
 use super::channel_max;
 use super::conv::{self, ConvScratch, SeparableInput};
@@ -59,7 +61,11 @@ pub struct CpuPlan {
     /// For a pointwise conv in `fused_depthwise` whose depthwise conv reads a resize: that
     /// resize node and its taps; the resize is then never run on its own.
     fused_resize: Vec<Option<(usize, ResizeRows)>>,
-    /// Depthwise and resize nodes run inside the pointwise conv that reads them.
+    /// For an add of a fused separable unit's output and another value: that unit's pointwise
+    /// node and the other value ([`separable_skips`]); the unit then runs inside the add.
+    fused_skip: Vec<Option<(usize, usize)>>,
+    /// Depthwise and resize nodes run inside the pointwise conv that reads them, and fused
+    /// units inside the add that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -97,19 +103,31 @@ impl CpuPlan {
         let n = graph.nodes.len();
         let fused_depthwise = separable_pairs(&graph);
         let fused_resize = separable_resizes(&graph, &shapes, &fused_depthwise);
+        let fused_skip = separable_skips(&graph, &shapes, &fused_depthwise);
         let mut absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
         for &(r, _) in fused_resize.iter().flatten() {
             absorbed[r] = true;
         }
-        // What node `id` reads: its inputs, and a fused unit's input.
-        let reads = |id: usize| -> Vec<usize> {
-            let mut r = graph.nodes[id].inputs.clone();
-            r.extend(fused_depthwise[id].map(|d| {
+        for &(u, _) in fused_skip.iter().flatten() {
+            absorbed[u] = true;
+        }
+        // The input a fused unit's depthwise conv reads (through a fused resize: its input).
+        let unit_input = |id: usize| {
+            fused_depthwise[id].map(|d| {
                 let x = graph.nodes[d].inputs[0];
                 fused_resize[id]
                     .as_ref()
                     .map_or(x, |&(rs, _)| graph.nodes[rs].inputs[0])
-            }));
+            })
+        };
+        // What node `id` reads: its inputs and a fused unit's input; an add with a fused unit,
+        // the other value and the unit's input.
+        let reads = |id: usize| -> Vec<usize> {
+            let (mut r, unit) = match fused_skip[id] {
+                Some((u, k)) => (vec![k], u),
+                None => (graph.nodes[id].inputs.clone(), id),
+            };
+            r.extend(unit_input(unit));
             r
         };
         let liveness = Liveness::with_reads(&graph, false, reads);
@@ -220,6 +238,7 @@ impl CpuPlan {
             scratch,
             fused_depthwise,
             fused_resize,
+            fused_skip,
             absorbed,
             homes,
             winograd,
@@ -319,6 +338,36 @@ fn separable_resizes(
         .collect()
 }
 
+/// For each add, the separable unit it absorbs and the value it adds to the unit's output: one
+/// input of the add is a fused unit's pointwise conv ([`separable_pairs`]) read by nothing else
+/// and not a graph output, the other is another value of the same shape.
+fn separable_skips(
+    graph: &Graph,
+    shapes: &[Shape],
+    fused_depthwise: &[Option<usize>],
+) -> Vec<Option<(usize, usize)>> {
+    let readers = graph.reader_counts();
+    let unit =
+        |u: usize| fused_depthwise[u].is_some() && readers[u] == 1 && !graph.outputs.contains(&u);
+    graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(id, node)| match (&node.op, node.inputs.as_slice()) {
+            (Op::Add, &[a, b]) if a != b && shapes[a] == shapes[id] && shapes[b] == shapes[id] => {
+                if unit(a) {
+                    Some((a, b))
+                } else if unit(b) {
+                    Some((b, a))
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
 /// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
 fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
@@ -360,7 +409,8 @@ impl Plan for CpuPlan {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct NodeProfile {
     /// The node's name in the folded graph (a fused separable pair: the pointwise conv's, with
-    /// the depthwise conv's name and that of a fused resize before it, joined by `+`).
+    /// the depthwise conv's name and that of a fused resize before it, and that of an add it
+    /// runs inside after it, joined by `+`).
     pub name: String,
     /// What the node computes, e.g. `conv2d 5×5/2 64→128`, `resize` or
     /// `resize + depthwise 3×3/1 + pointwise 64→32`.
@@ -391,24 +441,16 @@ impl CpuPlan {
         Ok(executed
             .into_iter()
             .map(|id| {
-                let node = &self.graph.nodes[id];
-                let mut name = match self.fused_depthwise[id] {
-                    Some(d) => format!("{}+{}", self.graph.nodes[d].name, node.name),
-                    None => node.name.clone(),
+                let (name, op) = match self.fused_skip[id] {
+                    Some((unit, _)) => {
+                        let (name, op) = self.label(unit);
+                        (
+                            format!("{name}+{}", self.graph.nodes[id].name),
+                            op + " + add",
+                        )
+                    }
+                    None => self.label(id),
                 };
-                let mut op = op_label(
-                    &node.op,
-                    self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
-                );
-                if self.winograd[id].is_some() {
-                    op.push_str(" (Winograd)");
-                } else if self.direct[id].is_some() {
-                    op.push_str(" (direct)");
-                }
-                if let Some((r, _)) = &self.fused_resize[id] {
-                    name = format!("{}+{name}", self.graph.nodes[*r].name);
-                    op = format!("resize + {op}");
-                }
                 NodeProfile {
                     name,
                     op,
@@ -417,6 +459,29 @@ impl CpuPlan {
                 }
             })
             .collect())
+    }
+
+    /// Node `id`'s name and what it computes, with the nodes it absorbs ([`NodeProfile`]).
+    fn label(&self, id: usize) -> (String, String) {
+        let node = &self.graph.nodes[id];
+        let mut name = match self.fused_depthwise[id] {
+            Some(d) => format!("{}+{}", self.graph.nodes[d].name, node.name),
+            None => node.name.clone(),
+        };
+        let mut op = op_label(
+            &node.op,
+            self.fused_depthwise[id].map(|d| &self.graph.nodes[d].op),
+        );
+        if self.winograd[id].is_some() {
+            op.push_str(" (Winograd)");
+        } else if self.direct[id].is_some() {
+            op.push_str(" (direct)");
+        }
+        if let Some((r, _)) = &self.fused_resize[id] {
+            name = format!("{}+{name}", self.graph.nodes[*r].name);
+            op = format!("resize + {op}");
+        }
+        (name, op)
     }
 
     /// [`Plan::run`], adding each executed node's wall milliseconds to `times[id]` when given.
@@ -565,6 +630,36 @@ impl CpuPlan {
         }
     }
 
+    /// Runs the fused separable unit of pointwise node `id` into `out`, adding `skip` if any.
+    fn exec_separable<'a>(
+        &'a self,
+        id: usize,
+        skip: Option<&'a [f32]>,
+        value: &dyn Fn(usize) -> &'a [f32],
+        out: &mut [f32],
+        scratch: &mut ConvScratch,
+    ) {
+        let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
+        let (Op::Conv2d(dw), Op::Conv2d(pw)) = (&d.op, &self.graph.nodes[id].op) else {
+            return;
+        };
+        let (x, resize) = match &self.fused_resize[id] {
+            Some((r, rows)) => (
+                self.graph.nodes[*r].inputs[0],
+                Some((rows, self.shapes[*r])),
+            ),
+            None => (d.inputs[0], None),
+        };
+        let input = SeparableInput {
+            x: value(x),
+            xs: self.shapes[x],
+            resize,
+            skip,
+        };
+        let packed = self.panels[id].as_deref().and_then(<[_]>::first);
+        conv::separable_into(input, (dw, pw), packed, out, scratch);
+    }
+
     /// Runs node `id` into `out` (its range of a slot, or a fresh output buffer).
     fn exec(
         &self,
@@ -581,30 +676,12 @@ impl CpuPlan {
         let xs = src.map(|i| self.shapes[i]);
         match &node.op {
             Op::Input { .. } => {}
-            Op::Conv2d(pw) if self.fused_depthwise[id].is_some() => {
-                let d = &self.graph.nodes[self.fused_depthwise[id].unwrap_or_default()];
-                if let Op::Conv2d(dw) = &d.op {
-                    let input = match &self.fused_resize[id] {
-                        Some((r, rows)) => {
-                            let x = self.graph.nodes[*r].inputs[0];
-                            SeparableInput {
-                                x: value(x),
-                                xs: self.shapes[x],
-                                resize: Some((rows, self.shapes[*r])),
-                            }
-                        }
-                        None => {
-                            let x = d.inputs[0];
-                            SeparableInput {
-                                x: value(x),
-                                xs: self.shapes[x],
-                                resize: None,
-                            }
-                        }
-                    };
-                    let packed = self.panels[id].as_deref().and_then(<[_]>::first);
-                    conv::separable_into(input, (dw, pw), packed, out, scratch);
-                }
+            Op::Conv2d(_) if self.fused_depthwise[id].is_some() => {
+                self.exec_separable(id, None, &value, out, scratch)
+            }
+            Op::Add if self.fused_skip[id].is_some() => {
+                let (unit, skip) = self.fused_skip[id].unwrap_or_default();
+                self.exec_separable(unit, Some(value(skip)), &value, out, scratch)
             }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
@@ -868,6 +945,49 @@ mod tests {
             let fused: Vec<usize> = plan.fused_resize.iter().flatten().map(|f| f.0).collect();
             assert_eq!(fused, [r1, r2, r3, r5], "batch {n}");
             assert!(plan.absorbed[r1] && !plan.absorbed[r4] && !plan.absorbed[r6]);
+            assert_matches_reference(&mut plan, &[&xt]);
+        }
+    }
+
+    /// Adds of a separable unit and another value run inside the unit (a skip connection, as
+    /// in LNSeg's decoder), with the unit on either side of the add, through a fused resize, on
+    /// odd sizes; an add whose unit is also read elsewhere, or of two units' outputs where one
+    /// is a graph output, keeps its own node.
+    #[test]
+    fn adds_of_a_separable_unit_run_inside_it_and_match_reference() {
+        let relu = Activation::Relu;
+        let mut g = Graph::new();
+        let x = g.input("x", 4);
+        let a = g.push("a", conv(4, 6, 3, 1, relu), vec![x]);
+        let dw1 = g.push("dw1", grouped_conv(6, 6, 3, 6, 2, relu), vec![a]);
+        let pw1 = g.push("pw1", conv(6, 6, 1, 3, relu), vec![dw1]);
+        let add1 = g.push("add1", Op::Add, vec![pw1, a]);
+        let lo = g.push("lo", Op::MaxPool2x2, vec![add1]);
+        let resize = Op::Resize {
+            mode: ResizeMode::Bilinear,
+            size: SizeRef::Like(a),
+        };
+        let r = g.push("r", resize, vec![lo]);
+        let dw2 = g.push("dw2", grouped_conv(6, 6, 3, 6, 4, relu), vec![r]);
+        let pw2 = g.push("pw2", conv(6, 6, 1, 5, Activation::None), vec![dw2]);
+        let add2 = g.push("add2", Op::Add, vec![add1, pw2]);
+        let dw3 = g.push("dw3", grouped_conv(6, 6, 3, 6, 6, relu), vec![add2]);
+        let pw3 = g.push("pw3", conv(6, 6, 1, 7, relu), vec![dw3]);
+        let add3 = g.push("add3", Op::Add, vec![pw3, add2]);
+        let twice = g.push("twice", Op::Add, vec![pw3, add3]);
+        g.output(twice);
+        for n in [1, 2] {
+            let xt = Tensor::random([n, 4, 13, 11], 8, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            assert_eq!(plan.fused_skip[add1], Some((pw1, a)));
+            assert_eq!(plan.fused_skip[add2], Some((pw2, add1)));
+            assert_eq!(plan.fused_resize[pw2].as_ref().map(|f| f.0), Some(r));
+            // pw3 is read by add3 and by twice: neither add absorbs it.
+            assert_eq!(
+                (plan.fused_skip[add3], plan.fused_skip[twice]),
+                (None, None)
+            );
+            assert!(plan.absorbed[pw1] && plan.absorbed[pw2] && !plan.absorbed[pw3]);
             assert_matches_reference(&mut plan, &[&xt]);
         }
     }
