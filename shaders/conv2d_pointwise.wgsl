@@ -1,9 +1,11 @@
 // Pointwise (1×1, stride 1, no padding, groups = 1) convolution as a register-blocked GEMM:
 // Y[b] (oc × hw) = Wᵀ (oc × ic) · X[b] (ic × hw). Each thread computes OCB output channels ×
-// PB pixels, weights re-laid out on the host as [ic, oc_padded] and read as vec4s, pixels
-// accumulated in vec4s. Bias and activation fused. CPU twin: backend::cpu::ops::conv2d.
+// PB pixels, weights re-laid out on the host as [ic, w_ocv · 4] (a window of channels from
+// w_oc0, padded to OCB; conv_weights.wgsl's or conv_weights_uniform.wgsl's binding) and read
+// as vec4s, pixels accumulated in vec4s. Bias and activation fused.
+// CPU twin: backend::cpu::ops::conv2d.
 //
-// Dispatch: x = ceil(ceil(hw / PB) / WG), y = ceil(oc / OCB), z = n.
+// Dispatch: x = ceil(ceil(hw / PB) / WG), y = the window's blocks (w_ocv · 4 / OCB), z = n.
 
 const OCB: u32 = 32u;  // output channels per thread (multiple of 4)
 const PB: u32 = 4u;    // pixels per thread (multiple of 4)
@@ -13,7 +15,6 @@ const PV: u32 = PB / 4u;
 
 @group(0) @binding(0) var<uniform> p: ConvParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;  // [ic, ocp / 4]
 @group(0) @binding(3) var<storage, read> bias: array<f32>;     // [oc]
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
 
@@ -24,11 +25,11 @@ fn conv2d_pointwise(@builtin(global_invocation_id) gid: vec3<u32>,
     let p0 = gid.x * PB;
     // Channel block and batch from the workgroup id (the workgroup is 1 × 1 in y, z): uniform
     // weight addresses, so scalar loads rather than gathers.
-    let oc0 = wid.y * OCB;
+    let vbase = wid.y * OCV;
+    let oc0 = p.w_oc0 + wid.y * OCB;
     let b = wid.z;
     if p0 >= hw || oc0 >= p.oc || b >= p.n { return; }
-    let ocv_total = ((p.oc + OCB - 1u) / OCB) * OCV;
-    let vbase = oc0 / 4u;
+    let ocv_total = p.w_ocv;
     let full = p0 + PB <= hw;
 
     // acc[o * PV + v][lane] = output channel oc0 + o, pixel p0 + 4v + lane.

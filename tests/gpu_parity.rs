@@ -200,10 +200,19 @@ fn conv2d_every_path_matches_cpu() {
     ];
     // Each path forced by its tiling (whatever the adapter's tuning picks), then the tuned one.
     let register_blocked = gpu.clone().with_tiling(Tiling::default()).unwrap();
-    let tilings = [
-        ("other tiling", other_tiling(), false),
-        ("workgroup tiles", workgroup_tiling(), true),
-        ("other workgroup tiles", other_workgroup_tiling(), true),
+    let tilings: [(&str, Tiling, PathOf); 4] = [
+        ("other tiling", other_tiling(), without_unrolled_3x3),
+        ("workgroup tiles", workgroup_tiling(), tiled_path),
+        (
+            "other workgroup tiles",
+            other_workgroup_tiling(),
+            tiled_path,
+        ),
+        (
+            "uniform weight windows",
+            uniform_window_tiling(),
+            uniform_path,
+        ),
     ];
     for (i, &(ic, oc, k, s, p, g, shape, act, path)) in cases.iter().enumerate() {
         let c = conv(ic, oc, k, s, p, g, act, 10 + i as u64);
@@ -222,10 +231,9 @@ fn conv2d_every_path_matches_cpu() {
             vec![ConvPath::Generic]
         );
         // Other tilings (as a real GPU might prefer) compute the same thing.
-        for (what, tiling, tiled) in tilings {
+        for (what, tiling, path_of) in tilings {
             let backend = gpu.clone().with_tiling(tiling).unwrap();
-            let path = without_unrolled_3x3(path);
-            let want = if tiled { tiled_path(path) } else { path };
+            let want = path_of(path);
             let got = check(&format!("{name} ({what})"), &backend, &graph, &x);
             assert_eq!(got, vec![want], "{name} ({what}): kernel");
         }
@@ -237,6 +245,9 @@ fn conv2d_every_path_matches_cpu() {
     }
 }
 
+/// The path a conv takes under some tiling, from its path under the defaults.
+type PathOf = fn(ConvPath) -> ConvPath;
+
 /// The path a conv takes when the tiling turns the unrolled depthwise 3×3 kernel off.
 fn without_unrolled_3x3(path: ConvPath) -> ConvPath {
     match path {
@@ -245,13 +256,32 @@ fn without_unrolled_3x3(path: ConvPath) -> ConvPath {
     }
 }
 
-/// The workgroup-memory twin of a register-blocked path.
+/// The workgroup-memory twin of a register-blocked path (the unrolled depthwise 3×3 off).
 fn tiled_path(path: ConvPath) -> ConvPath {
-    match path {
+    match without_unrolled_3x3(path) {
         ConvPath::Dense => ConvPath::DenseTiled,
         ConvPath::Pointwise => ConvPath::PointwiseTiled,
         ConvPath::Depthwise => ConvPath::DepthwiseTiled,
         other => other,
+    }
+}
+
+/// The path a conv takes with [`uniform_window_tiling`].
+fn uniform_path(path: ConvPath) -> ConvPath {
+    match without_unrolled_3x3(path) {
+        ConvPath::Pointwise => ConvPath::PointwiseUniform,
+        other => other,
+    }
+}
+
+/// The pointwise GEMM with its weights in small uniform windows: 60 vec4s hold two blocks of
+/// 8 channels of a 13-channel input, so 13→37 takes windows of 2, 2 and 1 blocks, the last
+/// block ragged.
+fn uniform_window_tiling() -> Tiling {
+    Tiling {
+        pw_ocb: 8,
+        pw_window: Some(60),
+        ..other_tiling()
     }
 }
 

@@ -1,6 +1,7 @@
 //! Every `.wgsl` under `shaders/` is parsed and validated by naga, composed as at run time: each
 //! kernel of `backend::gpu::kernels::ALL` gets its declared preludes prepended from the files
-//! (checked against the source the engine compiles), every other file is validated as it is.
+//! (checked against the source the engine compiles; a file that several kernels compose with
+//! different preludes is validated in each composition), every other file is validated as it is.
 //! Every kernel's uniform block is then compared with the Rust struct its `Kernel` impl names
 //! (the one the GPU plan can bind to it): same struct name, field names, types, offsets and
 //! size as naga's layouter computes them. Both tables come from the kernels' declarations. The
@@ -9,9 +10,9 @@
 use fusionseg::backend::gpu::kernels::{self, Kernel, KernelInfo};
 use std::path::{Path, PathBuf};
 
-/// The declaration of the kernel in `file`, if one is declared.
-fn kernel(file: &str) -> Option<&'static KernelInfo> {
-    kernels::ALL.iter().find(|k| k.file == file)
+/// The declarations of the kernels built from `file`.
+fn kernels_of(file: &str) -> Vec<&'static KernelInfo> {
+    kernels::ALL.iter().filter(|k| k.file == file).collect()
 }
 
 /// Files some kernel composes in front of itself (preludes have no entry point).
@@ -57,16 +58,21 @@ fn all_shaders() -> Vec<String> {
     names
 }
 
-/// `file` as the engine compiles it, composed from the files: with its declared preludes
-/// when it has some.
-fn composed_source(file: &str) -> String {
-    let mut src: String = kernel(file)
-        .map_or(&[][..], |k| k.preludes)
-        .iter()
-        .map(|p| read(p))
-        .collect();
+/// `file` composed from the files behind `preludes`, as the engine compiles a kernel.
+fn compose(preludes: &[&str], file: &str) -> String {
+    let mut src: String = preludes.iter().map(|p| read(p)).collect();
     src.push_str(&read(file));
     src
+}
+
+/// `file` as the engine compiles it: once per kernel built from it, with that kernel's
+/// preludes, or as it is when no kernel is.
+fn compositions(file: &str) -> Vec<String> {
+    let kernels = kernels_of(file);
+    if kernels.is_empty() {
+        return vec![read(file)];
+    }
+    kernels.iter().map(|k| compose(k.preludes, file)).collect()
 }
 
 fn parse_and_validate(name: &str, src: &str) -> Result<naga::Module, String> {
@@ -99,12 +105,14 @@ fn every_shader_parses_and_validates() {
     let mut failures = Vec::new();
     for file in &files {
         let is_prelude = is_prelude(file);
-        match parse_and_validate(file, &composed_source(file)) {
-            Ok(module) if module.entry_points.is_empty() != is_prelude => failures.push(format!(
-                "{file}: a prelude must have no entry point, a kernel at least one"
-            )),
-            Ok(_) => {}
-            Err(e) => failures.push(e),
+        for src in compositions(file) {
+            match parse_and_validate(file, &src) {
+                Ok(module) if module.entry_points.is_empty() != is_prelude => failures.push(
+                    format!("{file}: a prelude must have no entry point, a kernel at least one"),
+                ),
+                Ok(_) => {}
+                Err(e) => failures.push(e),
+            }
         }
     }
     assert!(
@@ -119,7 +127,7 @@ fn every_shader_parses_and_validates() {
             "{}: no such shader",
             k.file
         );
-        assert_eq!(k.source, composed_source(k.file), "{}", k.file);
+        assert_eq!(k.source, compose(k.preludes, k.file), "{}", k.file);
     }
     eprintln!("validated {} shaders", files.len());
 }
@@ -157,20 +165,21 @@ fn wgsl_type(module: &naga::Module, ty: naga::Handle<naga::Type>) -> String {
     }
 }
 
-/// The uniform block of `module`, as a [`Layout`]; an error unless there is
-/// exactly one and it is a struct.
+/// The uniform block of `module` (its one uniform struct), as a [`Layout`]; an error unless
+/// there is exactly one. Uniform arrays (the pointwise GEMM's weight windows) hold data.
 fn wgsl_uniform(module: &naga::Module) -> Result<Layout, String> {
+    let is_struct = |ty| matches!(module.types[ty].inner, naga::TypeInner::Struct { .. });
     let uniforms: Vec<_> = module
         .global_variables
         .iter()
-        .filter(|(_, g)| g.space == naga::AddressSpace::Uniform)
+        .filter(|(_, g)| g.space == naga::AddressSpace::Uniform && is_struct(g.ty))
         .collect();
     let [(_, global)] = uniforms[..] else {
-        return Err(format!("{} uniform bindings, expected 1", uniforms.len()));
+        return Err(format!("{} uniform structs, expected 1", uniforms.len()));
     };
     let ty = &module.types[global.ty];
     let naga::TypeInner::Struct { members, .. } = &ty.inner else {
-        return Err(format!("the uniform is not a struct: {:?}", ty.inner));
+        unreachable!("filtered to structs");
     };
     let mut layouter = naga::proc::Layouter::default();
     layouter
@@ -226,12 +235,12 @@ fn every_uniform_matches_its_rust_struct() {
     // Every shader with a uniform block is a declared kernel, or a prelude of some (its block
     // is then checked above, in the sources of the kernels that compose it).
     for file in all_shaders() {
-        let module = parse_and_validate(&file, &composed_source(&file)).expect("validated");
+        let module = parse_and_validate(&file, &compositions(&file)[0]).expect("validated");
         let has_uniform = module
             .global_variables
             .iter()
             .any(|(_, g)| g.space == naga::AddressSpace::Uniform);
-        if has_uniform && kernel(&file).is_none() && !is_prelude(&file) {
+        if has_uniform && kernels_of(&file).is_empty() && !is_prelude(&file) {
             failures.push(format!("{file}: uniform block without a declared kernel"));
         }
     }

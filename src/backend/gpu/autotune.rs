@@ -1,6 +1,7 @@
 //! The conv kernels' [`Tiling`] chosen per adapter: for each fast conv path (dense 3×3,
 //! pointwise, depthwise 3×3) a few candidate kernels and tiles — the register-blocked lavapipe
-//! defaults among them — are timed on a representative probe conv, and the fastest is kept.
+//! defaults among them, the pointwise GEMM with its weights in storage or in uniform windows —
+//! are timed on a representative probe conv, and the fastest is kept.
 //! The result is cached in-process by adapter (name, backend, driver), so only the first plan
 //! compiled on an adapter pays for the tuning (about a second on lavapipe, less on a GPU).
 //!
@@ -24,6 +25,10 @@ const RUNS: usize = 5;
 /// A later candidate replaces the fastest so far only when it is at least this much faster
 /// (the register-blocked defaults come first), so timing noise does not flip the choice.
 const MARGIN: f64 = 0.9;
+
+/// Uniform weight windows of the pointwise candidates that take them (vec4s): 64 KiB, the
+/// uniform binding every WebGPU device allows.
+const WINDOW: u32 = 4096;
 
 /// The tiling for the adapter of `ctx`: tuned on the first call for that adapter in this
 /// process, then taken from the cache.
@@ -122,11 +127,18 @@ impl Probe {
                 blocked.into_iter().chain(tiled).collect()
             }
             Probe::Pointwise => {
-                let blocked = [(32, 4, 64), (32, 4, 128), (16, 4, 128)];
-                let blocked = blocked.map(|(ocb, pb, wg)| Tiling {
+                let blocked = [
+                    (32, 4, 64, None),
+                    (32, 4, 128, None),
+                    (16, 4, 128, None),
+                    (32, 4, 64, Some(WINDOW)),
+                    (32, 4, 128, Some(WINDOW)),
+                ];
+                let blocked = blocked.map(|(ocb, pb, wg, window)| Tiling {
                     pw_ocb: ocb,
                     pw_pb: pb,
                     pw_wg: wg,
+                    pw_window: window,
                     pw_gemm: None,
                     ..base
                 });
@@ -177,6 +189,7 @@ impl Probe {
                 into.pw_ocb = from.pw_ocb;
                 into.pw_pb = from.pw_pb;
                 into.pw_wg = from.pw_wg;
+                into.pw_window = from.pw_window;
                 into.pw_gemm = from.pw_gemm;
             }
             Probe::Depthwise => {

@@ -85,6 +85,15 @@ pub(crate) struct KernelPipeline<U> {
     uniform: PhantomData<fn() -> U>,
 }
 
+impl<U> Clone for KernelPipeline<U> {
+    fn clone(&self) -> Self {
+        Self {
+            pipeline: self.pipeline.clone(),
+            uniform: PhantomData,
+        }
+    }
+}
+
 /// Tags a pipeline compiled from kernel `K` with `K`'s uniform struct.
 pub(crate) fn pipeline_of<K: Kernel>(
     pipeline: Arc<wgpu::ComputePipeline>,

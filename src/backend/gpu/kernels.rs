@@ -48,7 +48,9 @@ kernels! {
     /// Register-blocked dense conv.
     ConvDense: ["activate.wgsl", "conv_params.wgsl"] "conv2d_dense.wgsl" => ConvParams;
     /// Register-blocked pointwise conv / GEMM.
-    ConvPointwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_pointwise.wgsl" => ConvParams;
+    ConvPointwise: ["activate.wgsl", "conv_params.wgsl", "conv_weights.wgsl"] "conv2d_pointwise.wgsl" => ConvParams;
+    /// Register-blocked pointwise conv / GEMM, weights in uniform-buffer windows.
+    ConvPointwiseUniform: ["activate.wgsl", "conv_params.wgsl", "conv_weights_uniform.wgsl"] "conv2d_pointwise.wgsl" => ConvParams;
     /// Direct depthwise conv.
     ConvDepthwise: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise.wgsl" => ConvParams;
     /// Dense / pointwise conv as an implicit GEMM tiled in workgroup memory.
@@ -146,6 +148,11 @@ pub struct Tiling {
     pub pw_pb: u32,
     /// Pointwise conv: workgroup size.
     pub pw_wg: u32,
+    /// Pointwise convs on the register-blocked GEMM read their weights from uniform buffers
+    /// of at most this many vec4s (one dispatch per window of whole `pw_ocb` channel blocks;
+    /// [`ConvPath::PointwiseUniform`]), when one block fits it and the device's uniform
+    /// binding limit; `None`: from one storage buffer.
+    pub pw_window: Option<u32>,
     /// Depthwise conv: horizontally adjacent outputs per thread.
     pub dw_xb: u32,
     /// Depthwise conv: workgroup size (x, y) of the direct and the unrolled 3×3 kernels.
@@ -174,6 +181,7 @@ impl Default for Tiling {
             pw_ocb: 32,
             pw_pb: 4,
             pw_wg: 64,
+            pw_window: None,
             dw_xb: 8,
             dw_wg: (8, 8),
             dw_3x3: true,
@@ -289,6 +297,9 @@ impl Tiling {
         {
             return bad("sizes must be positive");
         }
+        if self.pw_window == Some(0) {
+            return bad("pw_window must hold at least one vec4");
+        }
         for g in self.dense_gemm.iter().chain(&self.pw_gemm) {
             g.validate()?;
         }
@@ -314,6 +325,8 @@ pub enum ConvPath {
     Dense,
     /// 1×1 stride 1 no padding groups = 1, as a GEMM.
     Pointwise,
+    /// [`ConvPath::Pointwise`] with the weights in uniform-buffer windows ([`Tiling::pw_window`]).
+    PointwiseUniform,
     /// groups = in = out channels, same kernel and stride bounds as [`ConvPath::Dense`].
     Depthwise,
     /// [`ConvPath::Depthwise`]'s 3×3 stride-1 convs on the unrolled 8 × 4-per-thread kernel.
@@ -469,6 +482,11 @@ mod tests {
         Tiling::default().validate().unwrap();
         let t = Tiling {
             dense_ocb: 6,
+            ..Tiling::default()
+        };
+        assert!(t.validate().is_err());
+        let t = Tiling {
+            pw_window: Some(0),
             ..Tiling::default()
         };
         assert!(t.validate().is_err());

@@ -270,6 +270,16 @@ fn numel(s: &Shape) -> usize {
     s.iter().product()
 }
 
+/// What the uniform-weight windows of one pointwise conv share (`Compiler::pointwise_windows`):
+/// the conv, its uniform (the window fields aside), its bias constant and its input and output
+/// bindings.
+struct Windows<'c> {
+    conv: &'c Conv2d,
+    params: ConvParams,
+    bias: usize,
+    acts: [(u32, usize, usize); 2],
+}
+
 /// Builds a [`GpuPlan`] node by node.
 struct Compiler<'a> {
     backend: &'a GpuBackend,
@@ -930,9 +940,10 @@ impl<'a> Compiler<'a> {
         let path = if self.backend.generic_convs || conv.dilation > 1 {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
-            match t.pw_gemm {
-                Some(_) => ConvPath::PointwiseTiled,
-                None => ConvPath::Pointwise,
+            match (t.pw_gemm, self.window_blocks(t.pw_window, ic, t.pw_ocb)) {
+                (Some(_), _) => ConvPath::PointwiseTiled,
+                (None, Some(_)) => ConvPath::PointwiseUniform,
+                (None, None) => ConvPath::Pointwise,
             }
         } else if groups == ic && groups == oc && bounded {
             let window_fits = |d: &kernels::DepthwiseTile| {
@@ -957,15 +968,35 @@ impl<'a> Compiler<'a> {
             ConvPath::Generic
         };
         self.conv_paths.push((name.to_string(), path));
-        let u = self.uniform(&ConvParams::new(
+        let params = ConvParams::new(
             ishape,
             oshape,
             [kh, kw],
             [conv.stride, conv.padding, groups, conv.dilation],
             conv.activation,
-        ));
+        );
         let bias = conv.bias.clone().unwrap_or_else(|| vec![0.0; oc]);
         let bk = self.constant(&format!("{what} bias"), &bias);
+        let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
+        if path == ConvPath::PointwiseUniform {
+            let blocks = self.window_blocks(t.pw_window, ic, t.pw_ocb);
+            let window = Windows {
+                conv,
+                params,
+                bias: bk,
+                acts,
+            };
+            let blocks = blocks.expect("the uniform path has its window");
+            return self.pointwise_windows(what, &window, blocks);
+        }
+        // The storage-weight GEMM: one window of every channel block.
+        let u = self.uniform(&match path {
+            ConvPath::Pointwise => ConvParams {
+                w_ocv: (oc.div_ceil(t.pw_ocb as usize) * t.pw_ocb as usize / 4) as u32,
+                ..params
+            },
+            _ => params,
+        });
         let (wk, pipeline, grid) = match path {
             ConvPath::Generic => {
                 let wk = self.constant(&format!("{what} weight"), conv.weight.data());
@@ -1081,9 +1112,73 @@ impl<'a> Compiler<'a> {
                 let gy = oh.div_ceil((d.wg.1 * d.yb) as usize);
                 (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
             }
+            ConvPath::PointwiseUniform => unreachable!("recorded above"),
         };
-        let acts = [(1, ib, numel(&ishape)), (4, ob, numel(&oshape))];
         self.step(what, pipeline, u, &[(2, wk), (3, bk)], &acts, grid)
+    }
+
+    /// Blocks of `ocb` output channels per uniform weight window of at most `cap` vec4s (and
+    /// the device's uniform binding limit) for a conv of `taps` taps per output channel;
+    /// `None` without a window or when one block does not fit.
+    fn window_blocks(&self, cap: Option<u32>, taps: usize, ocb: u32) -> Option<usize> {
+        let limit = self.ctx.limits().max_uniform_buffer_binding_size / 16;
+        let cap = u64::from(cap?).min(limit);
+        let block = (taps * ocb as usize / 4) as u64;
+        (block <= cap).then_some((cap / block) as usize)
+    }
+
+    /// Records a pointwise conv on the uniform-weight GEMM: one dispatch per window of at most
+    /// `max_blocks` blocks of `pw_ocb` output channels, each with its weights
+    /// ([`weight_window`], zero-padded to the window size the pipeline declares) and its
+    /// uniform.
+    fn pointwise_windows(&mut self, what: &str, win: &Windows, max_blocks: usize) -> Result<()> {
+        let t = self.tiling;
+        let ocb = t.pw_ocb as usize;
+        let [oc, ic, _, _] = win.conv.weight.shape();
+        let total = oc.div_ceil(ocb);
+        let windows = total.div_ceil(max_blocks);
+        // Blocks spread evenly, so the last window is not a sliver.
+        let per = total.div_ceil(windows);
+        let cap = ic * per * ocb / 4;
+        let values = [
+            ("OCB", t.pw_ocb),
+            ("PB", t.pw_pb),
+            ("WG", t.pw_wg),
+            ("WCAP", cap as u32),
+        ];
+        let pipeline =
+            self.pipeline::<kernels::ConvPointwiseUniform>("conv2d_pointwise", &values)?;
+        let hw = win.params.oh * win.params.ow;
+        let gx = hw.div_ceil(t.pw_pb).div_ceil(t.pw_wg);
+        for first in (0..total).step_by(per) {
+            let blocks = per.min(total - first);
+            let ocw = blocks * ocb;
+            let mut wt = weight_window(win.conv, first * ocb, ocw);
+            wt.resize(cap * 4, 0.0);
+            let label = format!("{what} weight window {}", first / per);
+            let wb = self.ctx.buffer_init(
+                &label,
+                bytemuck::cast_slice(&wt),
+                wgpu::BufferUsages::UNIFORM,
+            );
+            self.constants.push(wb);
+            let wk = self.constants.len() - 1;
+            let u = self.uniform(&ConvParams {
+                w_oc0: (first * ocb) as u32,
+                w_ocv: (ocw / 4) as u32,
+                ..win.params
+            });
+            let p = pipeline.clone();
+            self.step(
+                what,
+                p,
+                u,
+                &[(2, wk), (3, win.bias)],
+                &win.acts,
+                (gx, blocks as u32, win.params.n),
+            )?;
+        }
+        Ok(())
     }
 
     fn conv_transpose(
@@ -1118,14 +1213,21 @@ impl<'a> Compiler<'a> {
 /// output channels padded with zeros to a multiple of `ocb`, so a thread reads its `ocb`
 /// weights of one tap as `ocb / 4` vec4s.
 pub fn relayout_oc_last(conv: &Conv2d, ocb: usize) -> Vec<f32> {
+    let oc = conv.weight.shape()[0];
+    weight_window(conv, 0, oc.div_ceil(ocb) * ocb)
+}
+
+/// The weights of output channels `oc0 .. oc0 + ocw` as `[ic, kh, kw, ocw]` (channels
+/// fastest, zeros for channels past the conv's), the layout of the pointwise kernel's weight
+/// window.
+pub fn weight_window(conv: &Conv2d, oc0: usize, ocw: usize) -> Vec<f32> {
     let [oc, ic, kh, kw] = conv.weight.shape();
-    let ocp = oc.div_ceil(ocb) * ocb;
     let src = conv.weight.data();
-    let mut out = vec![0.0; ic * kh * kw * ocp];
-    for o in 0..oc {
+    let mut out = vec![0.0; ic * kh * kw * ocw];
+    for o in oc0..oc.min(oc0 + ocw) {
         for ci in 0..ic {
             for k in 0..kh * kw {
-                out[(ci * kh * kw + k) * ocp + o] = src[(o * ic + ci) * kh * kw + k];
+                out[(ci * kh * kw + k) * ocw + o - oc0] = src[(o * ic + ci) * kh * kw + k];
             }
         }
     }
@@ -1155,5 +1257,8 @@ mod tests {
         assert_eq!(&r[..4], &[0.0, 4.0, 8.0, 0.0]);
         // [ci=1,k=1]: w[o,1,0,1] = o·4 + 3.
         assert_eq!(&r[12..16], &[3.0, 7.0, 11.0, 0.0]);
+        // A window of channels 2 … 3: channel 2, then zeros past the conv's 3.
+        let w = weight_window(&conv, 2, 2);
+        assert_eq!(w, vec![8.0, 0.0, 9.0, 0.0, 10.0, 0.0, 11.0, 0.0]);
     }
 }

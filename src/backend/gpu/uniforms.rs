@@ -67,13 +67,15 @@ uniform!(
 
 uniform!(
     /// `shaders/conv_params.wgsl`: every conv kernel (generic, dense, pointwise, depthwise,
-    /// transposed). `act`/`alpha` as [`super::kernels::activation_code`] encodes them.
+    /// transposed). `act`/`alpha` as [`super::kernels::activation_code`] encodes them;
+    /// `w_oc0`, `w_ocv`: the pointwise kernel's weight window (first output channel, vec4s
+    /// per input channel), set by the plan.
     ConvParams {
         n: u32, ic: u32, ih: u32, iw: u32,
         oc: u32, oh: u32, ow: u32, kh: u32,
         kw: u32, stride: u32, pad: u32, groups: u32,
         icg: u32, ocg: u32, act: u32, alpha: f32,
-        dil: u32, _p0: u32, _p1: u32, _p2: u32,
+        dil: u32, w_oc0: u32, w_ocv: u32, _p2: u32,
     }
 );
 
@@ -107,8 +109,8 @@ impl ConvParams {
             act,
             alpha,
             dil: u(dil),
-            _p0: 0,
-            _p1: 0,
+            w_oc0: 0,
+            w_ocv: 0,
             _p2: 0,
         }
     }
