@@ -1681,6 +1681,8 @@ fn dcgan_and_gbdt_files_refuse_truncation_other_models_and_non_finite_values() {
     dcgan_file(&nan, true);
     let toolnet = d.join("toolnet.safetensors");
     tiny_weights(&toolnet, ModelKind::ToolNetC, 4);
+    let unet = d.join("unet.safetensors");
+    tiny_weights(&unet, ModelKind::UNetS, 4);
     let seg_out = d.join("seg.safetensors");
     let segmentor = |w: &Path| {
         args![
@@ -1784,8 +1786,11 @@ fn dcgan_and_gbdt_files_refuse_truncation_other_models_and_non_finite_values() {
             case(segmentor(&truncated), &["dcgan-truncated.safetensors"]).absent(&seg_out),
             case(segmentor(&nan), &["dcgan-nan.safetensors", "non-finite"]).absent(&seg_out),
             case(
-                segmentor(&toolnet),
-                &["toolnet.safetensors", "neither an FCAE nor a DCGAN"],
+                segmentor(&unet),
+                &[
+                    "unet.safetensors",
+                    "neither an FCAE, a DCGAN nor a ToolNet-C",
+                ],
             )
             .absent(&seg_out),
             case(resume(&ckpt_truncated, &[]), &["truncated.ckpt"]).absent(&gan_out),

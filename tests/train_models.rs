@@ -91,6 +91,52 @@ fn fcae_then_segmentor_losses_fall_with_the_extractor_frozen() {
 }
 
 #[test]
+fn a_trained_toolnet_c_file_lends_its_extractor_to_a_new_segmentor() {
+    use fusionseg::nn::weights::{self, Precision};
+    use fusionseg::train::dcgan_job::load_feature_model;
+    let dir = std::env::temp_dir().join(format!("fusionseg-reuse-f-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("toolnet-c.safetensors");
+    let widths = vec![4, 6, 8, 8];
+    let donor = small_toolnet(7);
+    weights::save(
+        &donor,
+        &path,
+        &weights::model_metadata(ModelKind::ToolNetC.name(), &widths),
+        Precision::F32,
+    )
+    .unwrap();
+    let (features, read_widths) = load_feature_model(&path).unwrap();
+    assert_eq!(read_widths, widths);
+    let lab: Vec<_> = (30..34).map(|i| frame(i, 24, 24)).collect();
+    let val: Vec<_> = (40..42).map(|i| frame(i, 24, 24)).collect();
+    let train = toolnet::labelled("train", lab).unwrap();
+    let val = toolnet::labelled("val", val).unwrap();
+    let cfg = toolnet::segmentor_config(2, 3e-3, 3);
+    let out = toolnet::train_segmentor(
+        small_toolnet(9),
+        &features,
+        &train,
+        &val,
+        &cfg,
+        &FitIo::default(),
+    )
+    .unwrap();
+    let extractor: Vec<_> = out
+        .last
+        .nodes
+        .iter()
+        .filter(|n| n.name.starts_with(EXTRACTOR))
+        .collect();
+    assert!(!extractor.is_empty());
+    for n in extractor {
+        let src = donor.nodes.iter().find(|m| m.name == n.name).unwrap();
+        assert_eq!(n.op, src.op, "{} is not the donor's", n.name);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn wnet_s_and_unet_s4_losses_fall() {
     let pairs: Vec<AlignedPair> = (0..8)
         .map(|i| {

@@ -268,17 +268,29 @@ pub fn load_dcgan(path: &Path) -> Result<(Graph, Vec<usize>)> {
     Ok((both, widths))
 }
 
-/// The feature-learning model of a weight file for `train segmentor`: an FCAE or a DCGAN, as
-/// the file's metadata says; returns the graph holding `extractor.*` and the widths.
+/// The feature-learning model of a weight file for `train segmentor`: an FCAE, a DCGAN or a
+/// trained ToolNet-C (whose frozen 𝔽 a new segmentor then reuses), as the file's metadata
+/// says; returns the graph holding `extractor.*` and the widths.
 pub fn load_feature_model(path: &Path) -> Result<(Graph, Vec<usize>)> {
     let meta = weights::read_metadata(path)?;
+    let toolnet_c = ModelKind::ToolNetC.name();
     match meta.get(weights::META_MODEL).map(String::as_str) {
         Some(DCGAN_MODEL) => load_dcgan(path),
         Some(super::commands::FCAE_MODEL) => super::commands::load_fcae(path),
+        Some(m) if m == toolnet_c => {
+            let widths = weights::parse_widths(meta_value(path, &meta, weights::META_WIDTHS)?)
+                .map_err(|e| Error::format(path, e.to_string()))?;
+            let mut g = ModelKind::ToolNetC.build(&ModelConfig {
+                widths: Some(widths.clone()),
+                seed: 0,
+            })?;
+            weights::load(&mut g, path)?;
+            Ok((g, widths))
+        }
         other => Err(Error::format(
             path,
             format!(
-                "neither an FCAE nor a DCGAN weight file (metadata 'model' is {other:?}; write one with `fusionseg train fcae` or `fusionseg train dcgan`)"
+                "neither an FCAE, a DCGAN nor a ToolNet-C weight file (metadata 'model' is {other:?}; write one with `fusionseg train fcae` or `fusionseg train dcgan`)"
             ),
         )),
     }

@@ -104,8 +104,9 @@ struct FcaeArgs {
 struct SegmentorArgs {
     #[command(flatten)]
     common: Common,
-    /// Feature-learning weights, from `fusionseg train fcae` or `fusionseg train dcgan` (the
-    /// frozen extractor and its widths; the file's metadata says which).
+    /// Feature-learning weights, from `fusionseg train fcae` or `fusionseg train dcgan`, or a
+    /// trained ToolNet-C whose 𝔽 to reuse (the frozen extractor and its widths; the file's
+    /// metadata says which).
     #[arg(long, visible_alias = "dcgan")]
     fcae: PathBuf,
     /// Labelled training frames (seed 000: 30).
