@@ -8,7 +8,7 @@
 //!
 //! ```text
 //! cargo run --release --example filter_ablation -- [--maps all|dcgan,fcae,toolneth,gbdt]
-//!     [--seeds 1,2] [--frames 300] [--difficulty normal] [--pose-error X]
+//!     [--seeds 1,2] [--frames 300] [--difficulty normal] [--pose-error X] [--scene-variety V]
 //!     [--variants all|NAME,…]
 //!     [--per-frame FILE.csv]
 //! cargo run --release --example filter_ablation -- --maps all --seeds 1,2,3,4,5,6 --frames 40
@@ -251,6 +251,12 @@ fn parse_args() -> Result<Args, String> {
             "--pose-error" => {
                 a.overrides.pose_error =
                     Some(v.parse().map_err(|_| format!("--pose-error: bad {v:?}"))?)
+            }
+            "--scene-variety" => {
+                a.overrides.scene_variety = Some(
+                    v.parse()
+                        .map_err(|_| format!("--scene-variety: bad {v:?}"))?,
+                )
             }
             "--variants" => a.variants = list(&v),
             "--per-frame" => a.per_frame = Some(v),

@@ -1149,6 +1149,18 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
         )
         .absent(&d.join("pd")),
         case(
+            args![
+                "synth",
+                "endoscope",
+                "--scene-variety",
+                "-0.5",
+                "--out",
+                d.join("sv")
+            ],
+            &["--scene-variety -0.5"],
+        )
+        .absent(&d.join("sv")),
+        case(
             args!["synth", "maritime", "--scale", "0", "--out", d.join("m")],
             &["scale"],
         ),

@@ -206,6 +206,7 @@ fn distractors_are_painted_on_the_tissue() {
         bar_share: 0.5,
         blood: 0.6,
         view_area,
+        ..Default::default()
     });
     assert_eq!(none.0, 0, "grey tissue without patches");
     assert!(
@@ -239,4 +240,28 @@ fn pose_error_override_scales_the_kinematic_errors_and_keeps_the_images() {
     }
     let err = endoscope_sequence(3, 1, 1, Difficulty::Normal, &overrides(f64::NAN)).unwrap_err();
     assert!(err.to_string().contains("--pose-error"), "{err}");
+}
+
+#[test]
+fn scene_variety_changes_each_videos_look_and_nothing_else() {
+    let overrides = |v| KnobOverrides {
+        scene_variety: Some(v),
+        ..KnobOverrides::default()
+    };
+    let (alike, a) = endoscope_sequence(3, 1, 3, Difficulty::Normal, &overrides(0.0)).unwrap();
+    let (varied, b) = endoscope_sequence(3, 1, 3, Difficulty::Normal, &overrides(1.0)).unwrap();
+    assert_eq!(alike.scene.patch_metal, 0.0);
+    assert_eq!(alike.scene.white_balance, [1.0; 3]);
+    assert_ne!(varied.scene, alike.scene);
+    for (x, y) in a.iter().zip(&b) {
+        assert_ne!(x.image, y.image, "frame {}: the look must change", x.index);
+        assert_eq!(x.mask, y.mask);
+        assert_eq!(x.true_pose.translation, y.true_pose.translation);
+        assert_eq!(x.measured_pose.translation, y.measured_pose.translation);
+    }
+    // Each video draws its own look.
+    let (other, _) = endoscope_sequence(4, 1, 1, Difficulty::Normal, &overrides(1.0)).unwrap();
+    assert_ne!(other.scene, varied.scene);
+    let err = endoscope_sequence(3, 1, 1, Difficulty::Normal, &overrides(-1.0)).unwrap_err();
+    assert!(err.to_string().contains("--scene-variety"), "{err}");
 }

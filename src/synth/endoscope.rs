@@ -12,6 +12,7 @@
 
 pub use super::endoscope_difficulty::{Difficulty, KnobOverrides, Knobs, OcclusionSpells};
 use super::endoscope_kinematics::{PoseErrorModel, Trajectory, Wave};
+use super::endoscope_scene::SceneLook;
 use super::endoscope_tissue::{Distractors, TissueCanvas, TissueSample, TISSUE_SAMPLES};
 use super::noise::{fbm, gauss, hash4, mix64, unit, value_noise};
 use crate::error::{Error, Result};
@@ -101,6 +102,8 @@ pub struct EndoscopeGenerator {
     pub config: EndoscopeConfig,
     /// The tissue sample of this sequence.
     pub tissue: TissueSample,
+    /// This video's draw of the scene look (patches, white balance).
+    pub scene: SceneLook,
     /// The true trajectory.
     pub trajectory: Trajectory,
     /// The kinematic error model.
@@ -134,12 +137,16 @@ impl EndoscopeGenerator {
             (mix64(config.seed) as usize + config.sequence as usize * 2) % TISSUE_SAMPLES;
         let tissue = TissueSample::preset(tissue_id);
         let (w, h) = (config.camera.width as usize, config.camera.height as usize);
+        let scene = SceneLook::draw(seq_seed ^ 0x5CE4E, k.scene_variety, k.bar_share);
+        let steel = tinted_steel(&tissue, k.metal_tint);
         // The canvas is magnified 2× into the image: one field of view spans w/2 × h/2 of it.
         let distractors = Distractors {
-            grey_patches: k.grey_patches,
-            bar_share: k.bar_share,
+            grey_patches: k.grey_patches * scene.patch_count,
+            bar_share: scene.bar_share,
             blood: k.blood,
             view_area: (w * h) as f64 / 4.0,
+            metal: scene.patch_metal,
+            steel,
         };
         let canvas = TissueCanvas::new(&tissue, seq_seed ^ 0x7155, w * 2, h * 2, &distractors);
         let trajectory = Trajectory::random(&mut rng, fast, 14.0);
@@ -148,6 +155,7 @@ impl EndoscopeGenerator {
             grid: config.instrument.surface_grid(),
             fov_spans: config.camera.fov_spans(),
             tissue,
+            scene,
             trajectory,
             errors,
             canvas,
@@ -169,7 +177,7 @@ impl EndoscopeGenerator {
                 Wave::random(&mut rng, &[0.3], (0.05, 0.2)),
             ),
             noise_seed: seq_seed ^ 0x4015E,
-            steel: tinted_steel(&tissue, k.metal_tint),
+            steel,
             config,
         })
     }
@@ -363,7 +371,7 @@ impl EndoscopeGenerator {
                 };
                 let mut px = [0u8; 3];
                 for ch in 0..3 {
-                    let lin = (col[ch] * gain * vig).max(0.0);
+                    let lin = (col[ch] * gain * vig * self.scene.white_balance[ch]).max(0.0);
                     let srgb = 255.0 * (lin / (1.0 + 0.25 * lin)).powf(1.0 / 2.2);
                     let noise = 2.0
                         * gauss(hash4(

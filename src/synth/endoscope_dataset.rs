@@ -91,6 +91,7 @@ pub fn write_endoscope_dataset(
         "labelled_val": lab.difference(&train).collect::<Vec<_>>(),
         "test_frames": test_frames,
         "tissue": [video1.tissue, video2.tissue],
+        "scene": [video1.scene, video2.scene],
         "pose_errors": [video1.errors, video2.errors],
     });
     let text = serde_json::to_string_pretty(&summary)

@@ -76,13 +76,16 @@ impl OcclusionSpells {
 }
 
 /// Single knobs a user sets over a difficulty level's: `--occlusion-share` /
-/// `--occlusion-max-s` and `--pose-error` (the size of the navigation system's errors).
+/// `--occlusion-max-s`, `--pose-error` (the size of the navigation system's errors) and
+/// `--scene-variety` (how far one video's look differs from another's).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct KnobOverrides {
     /// Occlusion spells in place of the level's.
     pub occlusion: Option<OcclusionSpells>,
     /// Magnitude of the kinematic error model in place of the level's ([`Knobs::pose_error`]).
     pub pose_error: Option<f64>,
+    /// Variety of the videos' looks in place of the level's ([`Knobs::scene_variety`]).
+    pub scene_variety: Option<f64>,
 }
 
 impl KnobOverrides {
@@ -100,6 +103,15 @@ impl KnobOverrides {
                 )));
             }
             knobs.pose_error = e;
+        }
+        if let Some(v) = self.scene_variety {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(crate::error::Error::Invalid(format!(
+                    "--scene-variety {v}: expected a finite value ≥ 0 (0 = every video alike, \
+                     1 = normal's)"
+                )));
+            }
+            knobs.scene_variety = v;
         }
         Ok(knobs)
     }
@@ -139,6 +151,9 @@ pub struct Knobs {
     pub smoke: f64,
     /// Light fall-off towards the border of the field of view (vignetting, 1 − a·r²).
     pub falloff: f64,
+    /// How far one video's look differs from another's (`SceneLook::draw`: the grey patches'
+    /// metal likeness, count and bar share, the white balance); 0 = every video alike.
+    pub scene_variety: f64,
 }
 
 impl Difficulty {
@@ -159,6 +174,7 @@ impl Difficulty {
             smears: 0.0,
             smoke: 0.0,
             falloff: 0.45,
+            scene_variety: 0.0,
         };
         match self {
             Difficulty::Easy => base,
@@ -187,6 +203,7 @@ impl Difficulty {
                 smears: 0.5,
                 smoke: 0.9,
                 falloff: 0.8,
+                scene_variety: 1.0,
                 ..base
             },
             Difficulty::Hard => Knobs {
@@ -206,6 +223,7 @@ impl Difficulty {
                 smears: 1.3,
                 smoke: 1.0,
                 falloff: 0.85,
+                scene_variety: 1.0,
                 ..base
             },
         }

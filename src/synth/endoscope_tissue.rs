@@ -81,6 +81,10 @@ pub struct Distractors {
     pub blood: f64,
     /// Canvas area one field of view covers (canvas pixels²).
     pub view_area: f64,
+    /// How metal-like the grey patches are (0 = warm bone white, 1 = `steel`'s colour).
+    pub metal: f64,
+    /// The instrument steel's diffuse colour in this video.
+    pub steel: [f64; 3],
 }
 
 /// One elliptical, noise-edged blob on the canvas.
@@ -158,9 +162,13 @@ fn blobs(seed: u64, d: &Distractors, width: usize, height: usize) -> Vec<Blob> {
             _ => 1.0 + r(3),
         };
         let colour = if grey {
-            // Grey to bone white, nearly unsaturated, a little warm.
+            // Grey to bone white, nearly unsaturated, a little warm; towards the steel's hue
+            // as the video's patches are more metal-like.
             let l = 0.4 + 0.45 * r(4);
-            [l * (1.0 + 0.06 * r(5)), l, l * (0.9 + 0.06 * r(6))]
+            let bone = [l * (1.0 + 0.06 * r(5)), l, l * (0.9 + 0.06 * r(6))];
+            let mean = d.steel.iter().sum::<f64>() / 3.0;
+            let m = d.metal.clamp(0.0, 1.0);
+            std::array::from_fn(|c| bone[c] * (1.0 - m) + d.steel[c] * l / mean.max(1e-6) * m)
         } else {
             let k = 0.12 + 0.12 * r(4);
             [k, k * 0.06, k * 0.06]

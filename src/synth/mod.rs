@@ -6,6 +6,7 @@ pub mod endoscope;
 pub mod endoscope_dataset;
 pub mod endoscope_difficulty;
 pub mod endoscope_kinematics;
+pub mod endoscope_scene;
 pub mod endoscope_tissue;
 pub mod maritime;
 pub mod maritime_calib;

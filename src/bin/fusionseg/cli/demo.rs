@@ -31,6 +31,10 @@ pub struct Args {
     /// --pose-error`; default: the difficulty's, 0.65 for normal).
     #[arg(long)]
     pose_error: Option<f64>,
+    /// How far one endoscope video's look differs from another's (as `synth endoscope
+    /// --scene-variety`; default: the difficulty's).
+    #[arg(long)]
+    scene_variety: Option<f64>,
     /// Weights for the "ToolNet-C with DCGAN" row instead of the embedded default (ToolNet-C,
     /// ToolNet-H or a GBDT model file).
     #[arg(long)]
@@ -64,6 +68,7 @@ pub fn run(a: Args) -> Result<()> {
         difficulty: a.difficulty,
         knob_overrides: fusionseg::synth::KnobOverrides {
             pose_error: a.pose_error,
+            scene_variety: a.scene_variety,
             ..Default::default()
         },
         toolnet: a.toolnet,

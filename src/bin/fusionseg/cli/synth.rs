@@ -85,6 +85,11 @@ struct EndoscopeArgs {
     /// difficulty's, 0.65 for normal). The images do not change with it.
     #[arg(long)]
     pose_error: Option<f64>,
+    /// How far one video's look differs from another's: the grey patches' likeness to metal,
+    /// their number and shape, the camera's white balance, drawn per video (0 = every video
+    /// alike; default: the difficulty's). The motion and the kinematic errors do not change.
+    #[arg(long)]
+    scene_variety: Option<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -121,6 +126,7 @@ pub fn run(args: Args) -> Result<()> {
             let overrides = KnobOverrides {
                 occlusion,
                 pose_error: a.pose_error,
+                scene_variety: a.scene_variety,
             };
             write_endoscope_dataset(
                 a.seed,
