@@ -21,7 +21,8 @@ pub enum Difficulty {
     /// steel tinted by the tissue's light, blood, smoke, motion blur, light fall-off, bounded
     /// occlusion spells, navigation-sized pose errors.
     Normal,
-    /// Normal with every failure mode stronger and larger pose errors.
+    /// Normal with every failure mode stronger, larger pose errors and each video its own look
+    /// (`--scene-variety 1`).
     Hard,
 }
 
@@ -152,7 +153,8 @@ pub struct Knobs {
     /// Light fall-off towards the border of the field of view (vignetting, 1 − a·r²).
     pub falloff: f64,
     /// How far one video's look differs from another's (`SceneLook::draw`: the grey patches'
-    /// metal likeness, count and bar share, the white balance); 0 = every video alike.
+    /// metal likeness, count and bar share, the white balance); 0 = every video alike (every
+    /// level but `hard`; round 8 of docs/tracking.md did not meet its criterion for `normal`).
     pub scene_variety: f64,
 }
 
@@ -203,7 +205,6 @@ impl Difficulty {
                 smears: 0.5,
                 smoke: 0.9,
                 falloff: 0.8,
-                scene_variety: 1.0,
                 ..base
             },
             Difficulty::Hard => Knobs {

@@ -2,8 +2,8 @@
 //! tissue's grey and bright patches (from warm bone to the instrument's own steel grey: bone,
 //! fibrin, mucus, titanium clips), how many of them there are, how many are bar-shaped, and the
 //! camera's white balance. The labelled frames come from one video, so a model trained on them
-//! meets in other videos distractors its labels never covered (seed 000's far outliers,
-//! docs/tracking.md "Round 8").
+//! meets in other videos distractors its labels never covered. `hard` and `--scene-variety`
+//! turn it on; docs/tracking.md "Round 8" measured it against seed 000's far outliers.
 
 use super::noise::{hash4, unit};
 
