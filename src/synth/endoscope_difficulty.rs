@@ -109,7 +109,7 @@ impl KnobOverrides {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(crate::error::Error::Invalid(format!(
                     "--scene-variety {v}: expected a finite value ≥ 0 (0 = every video alike, \
-                     1 = normal's)"
+                     1 = hard's)"
                 )));
             }
             knobs.scene_variety = v;

@@ -236,14 +236,15 @@ fn print(report: &JobReport, json: bool) -> Result<()> {
         let s = serde_json::to_string_pretty(report).map_err(|e| Error::Invalid(e.to_string()))?;
         println!("{s}");
     } else {
+        // GBDT reports no training loss (NaN): say nothing rather than "NaN".
+        let loss = if report.final_train_loss.is_finite() {
+            format!("; final train loss {:.5}", report.final_train_loss)
+        } else {
+            String::new()
+        };
         println!(
-            "{}: {} epochs in {:.1} s; best epoch {} (score {:.4}); final train loss {:.5}",
-            report.task,
-            report.epochs,
-            report.seconds,
-            report.best_epoch,
-            report.best_score,
-            report.final_train_loss
+            "{}: {} epochs in {:.1} s; best epoch {} (score {:.4}){loss}",
+            report.task, report.epochs, report.seconds, report.best_epoch, report.best_score,
         );
         if let Some(t) = &report.test {
             println!("test: {t}");
