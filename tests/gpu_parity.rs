@@ -245,6 +245,199 @@ fn conv2d_every_path_matches_cpu() {
     }
 }
 
+/// A tiling with every texel kernel on ([`ConvPath::DenseTexel`], [`ConvPath::PointwiseTexel`],
+/// [`ConvPath::Depthwise3x3Texel`]), register blocks unlike the defaults.
+fn texel_tiling() -> Tiling {
+    Tiling {
+        dense_ocb: 4,
+        dense_xb: 8,
+        pw_ocb: 8,
+        pw_pb: 8,
+        dense_texel: true,
+        pw_texel: true,
+        dw_texel: true,
+        ..Tiling::default()
+    }
+}
+
+#[test]
+fn conv2d_texel_paths_match_cpu() {
+    let Some(gpu) = gpu("conv2d texel paths") else {
+        return;
+    };
+    use Activation::*;
+    // Widths a multiple of 4 (plane sizes for the pointwise GEMM) take the texel kernels:
+    // odd heights, channel counts and batch, ragged blocks at the right and bottom edges,
+    // strides 1 and 2, pads 0 to 3; the others fall back to the storage kernels.
+    let cases: &[ConvCase] = &[
+        (3, 5, 3, 1, 1, 1, [1, 3, 17, 20], Relu, ConvPath::DenseTexel),
+        (
+            5,
+            7,
+            3,
+            2,
+            1,
+            1,
+            [2, 5, 9, 28],
+            LeakyRelu(0.1),
+            ConvPath::DenseTexel,
+        ),
+        (3, 9, 5, 2, 2, 1, [1, 3, 17, 36], None, ConvPath::DenseTexel),
+        (
+            6,
+            10,
+            3,
+            1,
+            0,
+            1,
+            [1, 6, 8, 12],
+            Sigmoid,
+            ConvPath::DenseTexel,
+        ),
+        (3, 6, 7, 2, 3, 1, [1, 3, 13, 24], Relu, ConvPath::DenseTexel),
+        (13, 11, 3, 1, 1, 1, [1, 13, 9, 11], Relu, ConvPath::Dense),
+        (
+            5,
+            7,
+            1,
+            1,
+            0,
+            1,
+            [2, 5, 9, 12],
+            None,
+            ConvPath::PointwiseTexel,
+        ),
+        (
+            13,
+            37,
+            1,
+            1,
+            0,
+            1,
+            [1, 13, 5, 4],
+            Relu,
+            ConvPath::PointwiseTexel,
+        ),
+        (13, 37, 1, 1, 0, 1, [1, 13, 3, 7], Relu, ConvPath::Pointwise),
+        (
+            6,
+            6,
+            3,
+            1,
+            1,
+            6,
+            [2, 6, 9, 32],
+            Relu,
+            ConvPath::Depthwise3x3Texel,
+        ),
+        (
+            9,
+            9,
+            3,
+            1,
+            1,
+            9,
+            [1, 9, 7, 4],
+            Sigmoid,
+            ConvPath::Depthwise3x3Texel,
+        ),
+        (
+            5,
+            5,
+            3,
+            1,
+            1,
+            5,
+            [1, 5, 13, 20],
+            LeakyRelu(0.1),
+            ConvPath::Depthwise3x3Texel,
+        ),
+        (
+            5,
+            5,
+            3,
+            1,
+            0,
+            5,
+            [2, 5, 13, 20],
+            None,
+            ConvPath::Depthwise3x3,
+        ),
+        (
+            6,
+            6,
+            3,
+            1,
+            1,
+            6,
+            [1, 6, 9, 30],
+            Relu,
+            ConvPath::Depthwise3x3,
+        ),
+    ];
+    let texel = gpu.clone().with_tiling(texel_tiling()).unwrap();
+    for (i, &(ic, oc, k, s, p, g, shape, act, path)) in cases.iter().enumerate() {
+        let c = conv(ic, oc, k, s, p, g, act, 40 + i as u64);
+        let graph = single(Op::Conv2d(c), &[ic]);
+        let x = [Tensor::random(shape, 140 + i as u64, -1.0, 1.0)];
+        let name = format!("conv2d {k}×{k} s{s} p{p} g{g} {ic}→{oc} {shape:?} (texels)");
+        assert_eq!(
+            check(&name, &texel, &graph, &x),
+            vec![path],
+            "{name}: kernel"
+        );
+    }
+}
+
+/// Several texel convs in one plan share input textures, each filled just before its conv:
+/// a chain whose later convs read tensors the earlier ones' copies no longer hold.
+#[test]
+fn texel_convs_in_one_plan_match_cpu() {
+    let Some(gpu) = gpu("texel plan") else { return };
+    let mut g = Graph::new();
+    let x = g.input("x", 3);
+    let a = g.push(
+        "a",
+        Op::Conv2d(conv(3, 8, 3, 1, 1, 1, Activation::Relu, 70)),
+        vec![x],
+    );
+    let b = g.push(
+        "b",
+        Op::Conv2d(conv(8, 8, 3, 1, 1, 8, Activation::None, 71)),
+        vec![a],
+    );
+    let c = g.push(
+        "c",
+        Op::Conv2d(conv(8, 6, 1, 1, 0, 1, Activation::Relu, 72)),
+        vec![b],
+    );
+    let d = g.push(
+        "d",
+        Op::Conv2d(conv(8, 6, 3, 2, 1, 1, Activation::None, 73)),
+        vec![a],
+    );
+    let e = g.push(
+        "e",
+        Op::Conv2d(conv(6, 4, 1, 1, 0, 1, Activation::Sigmoid, 74)),
+        vec![c],
+    );
+    g.output(e);
+    g.output(d);
+    let texel = gpu.clone().with_tiling(texel_tiling()).unwrap();
+    let inputs = [Tensor::random([2, 3, 11, 16], 75, -1.0, 1.0)];
+    let paths = check("texel plan", &texel, &g, &inputs);
+    assert_eq!(
+        paths,
+        vec![
+            ConvPath::DenseTexel,
+            ConvPath::Depthwise3x3Texel,
+            ConvPath::PointwiseTexel,
+            ConvPath::DenseTexel,
+            ConvPath::PointwiseTexel,
+        ]
+    );
+}
+
 /// The path a conv takes under some tiling, from its path under the defaults.
 type PathOf = fn(ConvPath) -> ConvPath;
 

@@ -1,9 +1,10 @@
 //! The conv kernels' [`Tiling`] chosen per adapter: for each fast conv path (dense 3×3,
 //! pointwise, depthwise 3×3) a few candidate kernels and tiles — the register-blocked lavapipe
-//! defaults among them, the pointwise GEMM with its weights in storage or in uniform windows —
+//! defaults among them, the pointwise GEMM with its weights in storage or in uniform windows,
+//! the register-blocked kernels reading texels (`super::texels`) —
 //! are timed on a representative probe conv, and the fastest is kept.
 //! The result is cached in-process by adapter (name, backend, driver), so only the first plan
-//! compiled on an adapter pays for the tuning (about a second on lavapipe, less on a GPU).
+//! compiled on an adapter pays for the tuning (about five seconds on lavapipe, less on a GPU).
 //!
 //! With `FUSIONSEG_GPU_TUNE_LOG=1` every candidate's time is printed to stderr.
 
@@ -62,11 +63,13 @@ enum Probe {
 
 impl Probe {
     /// `(in channels, out channels, kernel, groups)` of the probe conv, and its spatial size
-    /// on a software adapter (about 50 MFLOP, or, for the depthwise conv, a few MB of input:
-    /// big enough to rank the kernels as the models' sizes do, small enough to tune in seconds).
+    /// on a software adapter (50 MFLOP pointwise, 450 MFLOP dense — with fewer than the models'
+    /// 64 channels the wider texel blocks rank last on lavapipe although they win on the models —
+    /// and a few MB of depthwise input: big enough to rank the kernels as the models' sizes do,
+    /// small enough to tune in seconds).
     fn conv(self) -> ((usize, usize, usize, usize), (usize, usize)) {
         match self {
-            Probe::Dense => ((32, 32, 3, 1), (64, 48)),
+            Probe::Dense => ((64, 64, 3, 1), (96, 64)),
             Probe::Pointwise => ((64, 128, 1, 1), (64, 48)),
             Probe::Depthwise => ((64, 64, 3, 64), (128, 96)),
         }
@@ -121,10 +124,22 @@ impl Probe {
                     dense_xb: xb,
                     dense_wg: wg,
                     dense_gemm: None,
+                    dense_texel: false,
+                    ..base
+                });
+                // The same kernel reading texels: input fetches are cheap there, so wider
+                // blocks pay off the weight fetches.
+                let texel = [(4, 8, (8, 8)), (4, 12, (8, 8))];
+                let texel = texel.map(|(ocb, xb, wg)| Tiling {
+                    dense_ocb: ocb,
+                    dense_xb: xb,
+                    dense_wg: wg,
+                    dense_gemm: None,
+                    dense_texel: true,
                     ..base
                 });
                 let tiled = gemms.map(|dense_gemm| Tiling { dense_gemm, ..base });
-                blocked.into_iter().chain(tiled).collect()
+                blocked.into_iter().chain(texel).chain(tiled).collect()
             }
             Probe::Pointwise => {
                 let blocked = [
@@ -140,16 +155,32 @@ impl Probe {
                     pw_wg: wg,
                     pw_window: window,
                     pw_gemm: None,
+                    pw_texel: false,
+                    ..base
+                });
+                let texel = [(32, 4, 64), (32, 4, 128)];
+                let texel = texel.map(|(ocb, pb, wg)| Tiling {
+                    pw_ocb: ocb,
+                    pw_pb: pb,
+                    pw_wg: wg,
+                    pw_window: None,
+                    pw_gemm: None,
+                    pw_texel: true,
                     ..base
                 });
                 let tiled = gemms.map(|pw_gemm| Tiling { pw_gemm, ..base });
-                blocked.into_iter().chain(tiled).collect()
+                blocked.into_iter().chain(texel).chain(tiled).collect()
             }
             Probe::Depthwise => {
                 let unrolled = Tiling {
                     dw_3x3: true,
                     dw_tile: None,
+                    dw_texel: false,
                     ..base
+                };
+                let unrolled_texel = Tiling {
+                    dw_texel: true,
+                    ..unrolled
                 };
                 let direct = [8, 4].map(|xb| Tiling {
                     dw_xb: xb,
@@ -168,7 +199,8 @@ impl Probe {
                     dw_tile,
                     ..base
                 });
-                std::iter::once(unrolled)
+                [unrolled, unrolled_texel]
+                    .into_iter()
                     .chain(direct)
                     .chain(tiled)
                     .collect()
@@ -184,6 +216,7 @@ impl Probe {
                 into.dense_xb = from.dense_xb;
                 into.dense_wg = from.dense_wg;
                 into.dense_gemm = from.dense_gemm;
+                into.dense_texel = from.dense_texel;
             }
             Probe::Pointwise => {
                 into.pw_ocb = from.pw_ocb;
@@ -191,12 +224,14 @@ impl Probe {
                 into.pw_wg = from.pw_wg;
                 into.pw_window = from.pw_window;
                 into.pw_gemm = from.pw_gemm;
+                into.pw_texel = from.pw_texel;
             }
             Probe::Depthwise => {
                 into.dw_xb = from.dw_xb;
                 into.dw_wg = from.dw_wg;
                 into.dw_3x3 = from.dw_3x3;
                 into.dw_tile = from.dw_tile;
+                into.dw_texel = from.dw_texel;
             }
         }
     }

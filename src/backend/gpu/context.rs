@@ -160,6 +160,7 @@ pub fn requested_limits(adapter: &wgpu::Limits) -> wgpu::Limits {
     l.max_buffer_size = adapter.max_buffer_size;
     l.max_storage_buffers_per_shader_stage = adapter.max_storage_buffers_per_shader_stage;
     l.max_uniform_buffer_binding_size = adapter.max_uniform_buffer_binding_size;
+    l.max_texture_dimension_2d = adapter.max_texture_dimension_2d;
     l.max_bindings_per_bind_group = adapter.max_bindings_per_bind_group;
     l.max_compute_workgroup_storage_size = adapter.max_compute_workgroup_storage_size;
     l.max_compute_invocations_per_workgroup = adapter.max_compute_invocations_per_workgroup;

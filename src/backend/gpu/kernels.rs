@@ -59,6 +59,12 @@ kernels! {
     ConvDepthwise3x3: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise3x3.wgsl" => ConvParams;
     /// Depthwise conv with its input window in workgroup memory.
     ConvDepthwiseTiled: ["activate.wgsl", "conv_params.wgsl"] "conv2d_depthwise_tiled.wgsl" => ConvParams;
+    /// Register-blocked dense conv reading its input and weights as texels.
+    ConvDenseTexel: ["activate.wgsl", "conv_params.wgsl", "conv_texels.wgsl"] "conv2d_dense_texel.wgsl" => ConvParams;
+    /// Register-blocked pointwise conv / GEMM reading its input and weights as texels.
+    ConvPointwiseTexel: ["activate.wgsl", "conv_params.wgsl", "conv_texels.wgsl"] "conv2d_pointwise_texel.wgsl" => ConvParams;
+    /// Unrolled depthwise 3×3 conv reading its input and weights as texels.
+    ConvDepthwise3x3Texel: ["activate.wgsl", "conv_params.wgsl", "conv_texels.wgsl"] "conv2d_depthwise3x3_texel.wgsl" => ConvParams;
     /// Transposed conv.
     ConvTranspose: ["activate.wgsl", "conv_params.wgsl"] "conv_transpose2d.wgsl" => ConvParams;
     /// LayerNorm over each token's channels.
@@ -169,6 +175,15 @@ pub struct Tiling {
     /// Depthwise convs on the workgroup-memory kernel with this tile
     /// ([`ConvPath::DepthwiseTiled`]); `None`: the direct kernel of the `dw_*` fields.
     pub dw_tile: Option<DepthwiseTile>,
+    /// Register-blocked dense convs read their input and weights as texels
+    /// ([`ConvPath::DenseTexel`]) where the input fits a texture ([`super::texels`]).
+    pub dense_texel: bool,
+    /// Register-blocked pointwise convs read their input and weights as texels
+    /// ([`ConvPath::PointwiseTexel`]) where the input fits a texture.
+    pub pw_texel: bool,
+    /// Unrolled depthwise 3×3 convs read their input and weights as texels
+    /// ([`ConvPath::Depthwise3x3Texel`]) where the input fits a texture.
+    pub dw_texel: bool,
 }
 
 impl Default for Tiling {
@@ -188,6 +203,9 @@ impl Default for Tiling {
             dense_gemm: None,
             pw_gemm: None,
             dw_tile: None,
+            dense_texel: false,
+            pw_texel: false,
+            dw_texel: false,
         }
     }
 }
@@ -300,6 +318,9 @@ impl Tiling {
         if self.pw_window == Some(0) {
             return bad("pw_window must hold at least one vec4");
         }
+        if self.dense_texel && !self.dense_xb.is_multiple_of(4) {
+            return bad("dense_texel needs dense_xb a multiple of 4");
+        }
         for g in self.dense_gemm.iter().chain(&self.pw_gemm) {
             g.validate()?;
         }
@@ -335,6 +356,15 @@ pub enum ConvPath {
     DenseTiled,
     /// [`ConvPath::Pointwise`]'s convs on the workgroup-tiled implicit GEMM ([`GemmTile`]).
     PointwiseTiled,
+    /// [`ConvPath::Dense`]'s convs with the input and weights read as texels
+    /// ([`Tiling::dense_texel`]; `dense_xb` a multiple of 4, the input width too).
+    DenseTexel,
+    /// [`ConvPath::Pointwise`]'s convs with the input and weights read as texels
+    /// ([`Tiling::pw_texel`]; the input width a multiple of 4).
+    PointwiseTexel,
+    /// [`ConvPath::Depthwise3x3`]'s convs with padding 1, the input and weights read as texels
+    /// ([`Tiling::dw_texel`]; the input width a multiple of 4).
+    Depthwise3x3Texel,
     /// [`ConvPath::Depthwise`]'s convs with the input window in workgroup memory
     /// ([`DepthwiseTile`]), when the window fits the device's workgroup memory and the kernel
     /// height is within [`DENSE_MAX_KW`].

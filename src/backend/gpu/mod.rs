@@ -11,12 +11,15 @@
 //!   ([`kernels::Kernel`]), and the [`Tiling`] that parameterises them.
 //! * [`tuned_tiling`]: the [`Tiling`] timed best on an adapter, chosen once per process.
 //! * [`uniforms`]: each kernel's uniform block as a `#[repr(C)]` Pod struct.
+//! * `texels`: buffers of floats held in `Rgba32Float` textures, which the texel conv kernels
+//!   read (on lavapipe a texel fetch is far cheaper than a storage-buffer load).
 
 mod autotune;
 mod context;
 mod kernel;
 pub mod kernels;
 mod plan;
+mod texels;
 pub mod uniforms;
 
 pub use autotune::tuned_tiling;

@@ -6,6 +6,7 @@ use super::autotune;
 use super::context::GpuContext;
 use super::kernel::{pipeline_of, Kernel, KernelPipeline, UniformSlot};
 use super::kernels::{self, activation_code, check_grid, grid_1d, specialise, ConvPath, Tiling};
+use super::texels;
 use super::uniforms::*;
 use crate::backend::cpu::gating::broadcast_strides;
 use crate::backend::cpu::ops::{align_corners_scale, resize_scale};
@@ -85,10 +86,23 @@ impl Backend for GpuBackend {
 }
 
 /// One dispatch of the plan.
+#[derive(Clone)]
 struct Step {
     pipeline: Arc<wgpu::ComputePipeline>,
     bind_group: wgpu::BindGroup,
     grid: (u32, u32, u32),
+}
+
+/// One command of the plan, in recording order.
+enum Command {
+    Dispatch(Step),
+    /// Copies the first `floats` floats of activation buffer `buf` into input texture
+    /// `texture` (read by the next texel conv, [`texels`]).
+    Texels {
+        buf: usize,
+        texture: usize,
+        floats: usize,
+    },
 }
 
 /// A graph compiled for the GPU. Dropping it returns its buffers to the context's pool.
@@ -107,9 +121,13 @@ pub struct GpuPlan {
     output_bufs: Vec<usize>,
     /// Readback buffers, one per output.
     staging: Vec<wgpu::Buffer>,
-    steps: Vec<Step>,
+    steps: Vec<Command>,
+    /// The texel convs' input textures, filled by [`Command::Texels`].
+    input_textures: Vec<wgpu::Texture>,
     /// Weights, biases and uniforms (kept alive with the bind groups that use them).
     _constants: Vec<wgpu::Buffer>,
+    /// The texel convs' weights.
+    _weight_textures: Vec<wgpu::Texture>,
     conv_paths: Vec<(String, ConvPath)>,
 }
 
@@ -118,7 +136,7 @@ impl std::fmt::Debug for GpuPlan {
         f.debug_struct("GpuPlan")
             .field("inputs", &self.input_shapes)
             .field("outputs", &self.output_shapes)
-            .field("dispatches", &self.steps.len())
+            .field("dispatches", &self.dispatch_count())
             .field("buffers", &self.bufs.len())
             .finish()
     }
@@ -132,7 +150,10 @@ impl GpuPlan {
 
     /// Number of compute dispatches per run.
     pub fn dispatch_count(&self) -> usize {
-        self.steps.len()
+        self.steps
+            .iter()
+            .filter(|c| matches!(c, Command::Dispatch(_)))
+            .count()
     }
 
     /// Number of activation buffers the plan holds (intermediates share buffers).
@@ -166,8 +187,8 @@ impl GpuPlan {
         self.submit(inputs, false)
     }
 
-    /// Uploads `inputs` and records the whole graph into the caller's `encoder` (one compute
-    /// pass), so other GPU work that reads [`GpuPlan::output_buffer`] can follow it in the same
+    /// Uploads `inputs` and records the whole graph into the caller's `encoder` (compute
+    /// passes, and the texel convs' input copies between them), so other GPU work that reads [`GpuPlan::output_buffer`] can follow it in the same
     /// submission. Nothing runs until the caller submits the encoder on this plan's queue.
     pub fn record(&self, encoder: &mut wgpu::CommandEncoder, inputs: &[&Tensor]) -> Result<()> {
         if inputs.len() != self.input_shapes.len() {
@@ -194,14 +215,30 @@ impl GpuPlan {
         for (t, &b) in inputs.iter().zip(&self.input_bufs) {
             self.ctx.upload_f32(&self.bufs[b], t.data());
         }
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("plan"),
-            timestamp_writes: None,
-        });
-        for s in &self.steps {
-            pass.set_pipeline(&s.pipeline);
-            pass.set_bind_group(0, &s.bind_group, &[]);
-            pass.dispatch_workgroups(s.grid.0, s.grid.1, s.grid.2);
+        let mut next = 0;
+        while next < self.steps.len() {
+            if let Command::Texels {
+                buf,
+                texture,
+                floats,
+            } = self.steps[next]
+            {
+                let texture = &self.input_textures[texture];
+                texels::record_copy(encoder, &self.bufs[buf], texture, floats);
+                next += 1;
+                continue;
+            }
+            // The dispatches up to the next copy share one pass.
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("plan"),
+                timestamp_writes: None,
+            });
+            while let Some(Command::Dispatch(s)) = self.steps.get(next) {
+                pass.set_pipeline(&s.pipeline);
+                pass.set_bind_group(0, &s.bind_group, &[]);
+                pass.dispatch_workgroups(s.grid.0, s.grid.1, s.grid.2);
+                next += 1;
+            }
         }
         Ok(())
     }
@@ -289,8 +326,12 @@ struct Compiler<'a> {
     bufs: Vec<wgpu::Buffer>,
     /// `bufs` indices free for reuse by later nodes of this plan.
     free: Vec<usize>,
-    steps: Vec<Step>,
+    steps: Vec<Command>,
     constants: Vec<wgpu::Buffer>,
+    /// Input textures of the texel convs, shared by every conv whose input fits one (the
+    /// copy into it comes just before each conv's dispatch), and their row counts.
+    input_textures: Vec<(wgpu::Texture, u32)>,
+    weight_textures: Vec<wgpu::Texture>,
     conv_paths: Vec<(String, ConvPath)>,
 }
 
@@ -311,6 +352,8 @@ impl<'a> Compiler<'a> {
             free: Vec::new(),
             steps: Vec::new(),
             constants: Vec::new(),
+            input_textures: Vec::new(),
+            weight_textures: Vec::new(),
             conv_paths: Vec::new(),
         })
     }
@@ -370,7 +413,9 @@ impl<'a> Compiler<'a> {
             output_bufs,
             staging,
             steps: std::mem::take(&mut self.steps),
+            input_textures: self.input_textures.drain(..).map(|(t, _)| t).collect(),
             _constants: std::mem::take(&mut self.constants),
+            _weight_textures: std::mem::take(&mut self.weight_textures),
             conv_paths: std::mem::take(&mut self.conv_paths),
         })
     }
@@ -434,6 +479,21 @@ impl<'a> Compiler<'a> {
         acts: &[(u32, usize, usize)],
         grid: (u32, u32, u32),
     ) -> Result<()> {
+        self.step_with_textures(what, pipeline, uniform, consts, acts, &[], grid)
+    }
+
+    /// [`Compiler::step`] with texture views bound too (binding, view).
+    #[allow(clippy::too_many_arguments)]
+    fn step_with_textures<U: Uniform>(
+        &mut self,
+        what: &str,
+        pipeline: KernelPipeline<U>,
+        uniform: UniformSlot<U>,
+        consts: &[(u32, usize)],
+        acts: &[(u32, usize, usize)],
+        textures: &[(u32, wgpu::TextureView)],
+        grid: (u32, u32, u32),
+    ) -> Result<()> {
         let grid = check_grid(what, grid, self.max_dim)?;
         let mut entries: Vec<Binding> = vec![(0, &self.constants[uniform.index], 0)];
         for &(binding, c) in consts {
@@ -445,7 +505,7 @@ impl<'a> Compiler<'a> {
         let pipeline = pipeline.pipeline;
         let layout = pipeline.get_bind_group_layout(0);
         let bind_group = self.ctx.scoped(&format!("bind group for {what}"), || {
-            let e: Vec<wgpu::BindGroupEntry> = entries
+            let buffers = entries
                 .iter()
                 .map(|&(binding, buffer, bytes)| wgpu::BindGroupEntry {
                     binding,
@@ -454,8 +514,12 @@ impl<'a> Compiler<'a> {
                         offset: 0,
                         size: NonZeroU64::new(bytes),
                     }),
-                })
-                .collect();
+                });
+            let views = textures.iter().map(|(binding, view)| wgpu::BindGroupEntry {
+                binding: *binding,
+                resource: wgpu::BindingResource::TextureView(view),
+            });
+            let e: Vec<wgpu::BindGroupEntry> = buffers.chain(views).collect();
             self.ctx
                 .device()
                 .create_bind_group(&wgpu::BindGroupDescriptor {
@@ -464,11 +528,11 @@ impl<'a> Compiler<'a> {
                     entries: &e,
                 })
         })?;
-        self.steps.push(Step {
+        self.steps.push(Command::Dispatch(Step {
             pipeline,
             bind_group,
             grid,
-        });
+        }));
         Ok(())
     }
 
@@ -883,13 +947,10 @@ impl<'a> Compiler<'a> {
         }
         for _ in 1..ot.iterations {
             for k in first..first + 2 {
-                let s = &self.steps[k];
-                let repeat = Step {
-                    pipeline: s.pipeline.clone(),
-                    bind_group: s.bind_group.clone(),
-                    grid: s.grid,
-                };
-                self.steps.push(repeat);
+                if let Command::Dispatch(s) = &self.steps[k] {
+                    let repeat = Command::Dispatch(s.clone());
+                    self.steps.push(repeat);
+                }
             }
         }
         let p = self.pipeline::<kernels::Sinkhorn>("finish", &consts)?;
@@ -937,13 +998,29 @@ impl<'a> Compiler<'a> {
         let groups = conv.groups;
         // Dilated convs (DeepLab's atrous ones) run on the generic kernel only.
         let bounded = kw <= kernels::DENSE_MAX_KW && conv.stride <= kernels::DENSE_MAX_STRIDE;
+        // The texel kernels read the input 4 floats at a time from the start of a row (of a
+        // plane for the pointwise GEMM), and the input and weights must fit a texture.
+        let limits = self.ctx.limits();
+        let texel_input = |aligned: usize, weights: usize| {
+            aligned.is_multiple_of(4)
+                && texels::fits(&limits, numel(&ishape))
+                && texels::fits(&limits, weights)
+        };
+        let [_, _, ih, iw] = ishape;
         let path = if self.backend.generic_convs || conv.dilation > 1 {
             ConvPath::Generic
         } else if groups == 1 && kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
-            match (t.pw_gemm, self.window_blocks(t.pw_window, ic, t.pw_ocb)) {
-                (Some(_), _) => ConvPath::PointwiseTiled,
-                (None, Some(_)) => ConvPath::PointwiseUniform,
-                (None, None) => ConvPath::Pointwise,
+            let pw_weights = ic * oc.div_ceil(t.pw_ocb as usize) * t.pw_ocb as usize;
+            let texel = t.pw_texel && texel_input(ih * iw, pw_weights);
+            match (
+                t.pw_gemm,
+                texel,
+                self.window_blocks(t.pw_window, ic, t.pw_ocb),
+            ) {
+                (Some(_), _, _) => ConvPath::PointwiseTiled,
+                (None, true, _) => ConvPath::PointwiseTexel,
+                (None, false, Some(_)) => ConvPath::PointwiseUniform,
+                (None, false, None) => ConvPath::Pointwise,
             }
         } else if groups == ic && groups == oc && bounded {
             let window_fits = |d: &kernels::DepthwiseTile| {
@@ -952,7 +1029,11 @@ impl<'a> Compiler<'a> {
                         <= u64::from(self.ctx.limits().max_compute_workgroup_storage_size)
             };
             if t.dw_3x3 && (kh, kw, conv.stride) == (3, 3, 1) {
-                ConvPath::Depthwise3x3
+                if t.dw_texel && conv.padding == 1 && texel_input(iw, 12 * oc) {
+                    ConvPath::Depthwise3x3Texel
+                } else {
+                    ConvPath::Depthwise3x3
+                }
             } else {
                 match t.dw_tile {
                     Some(d) if window_fits(&d) => ConvPath::DepthwiseTiled,
@@ -960,8 +1041,11 @@ impl<'a> Compiler<'a> {
                 }
             }
         } else if groups == 1 && bounded {
+            let dense_weights =
+                ic * kh * kw * oc.div_ceil(t.dense_ocb as usize) * t.dense_ocb as usize;
             match t.dense_gemm {
                 Some(_) => ConvPath::DenseTiled,
+                None if t.dense_texel && texel_input(iw, dense_weights) => ConvPath::DenseTexel,
                 None => ConvPath::Dense,
             }
         } else {
@@ -988,6 +1072,13 @@ impl<'a> Compiler<'a> {
             };
             let blocks = blocks.expect("the uniform path has its window");
             return self.pointwise_windows(what, &window, blocks);
+        }
+        if matches!(
+            path,
+            ConvPath::DenseTexel | ConvPath::PointwiseTexel | ConvPath::Depthwise3x3Texel
+        ) {
+            let input = (ib, numel(&ishape));
+            return self.texel_conv(what, conv, path, params, bk, input, acts[1]);
         }
         // The storage-weight GEMM: one window of every channel block.
         let u = self.uniform(&match path {
@@ -1112,9 +1203,141 @@ impl<'a> Compiler<'a> {
                 let gy = oh.div_ceil((d.wg.1 * d.yb) as usize);
                 (wk, p, (gx as u32, gy as u32, (n * oc) as u32))
             }
-            ConvPath::PointwiseUniform => unreachable!("recorded above"),
+            ConvPath::PointwiseUniform
+            | ConvPath::DenseTexel
+            | ConvPath::PointwiseTexel
+            | ConvPath::Depthwise3x3Texel => unreachable!("recorded above"),
         };
         self.step(what, pipeline, u, &[(2, wk), (3, bk)], &acts, grid)
+    }
+
+    /// Records a conv on a texel kernel ([`texels`]): the copy of its input `(buffer, floats)`
+    /// into an input texture of the plan, then the dispatch, which writes `output`
+    /// (binding, buffer, floats).
+    #[allow(clippy::too_many_arguments)]
+    fn texel_conv(
+        &mut self,
+        what: &str,
+        conv: &Conv2d,
+        path: ConvPath,
+        params: ConvParams,
+        bias: usize,
+        (ib, floats): (usize, usize),
+        output: (u32, usize, usize),
+    ) -> Result<()> {
+        let t = self.tiling;
+        let (n, oc, oh, ow) = (
+            params.n as usize,
+            params.oc as usize,
+            params.oh as usize,
+            params.ow as usize,
+        );
+        let (weights, uniform, pipeline, grid) = match path {
+            ConvPath::DenseTexel => {
+                let p = self.pipeline::<kernels::ConvDenseTexel>(
+                    "conv2d_dense_texel",
+                    &[
+                        ("OCB", t.dense_ocb),
+                        ("XB", t.dense_xb),
+                        ("WGX", t.dense_wg.0),
+                        ("WGY", t.dense_wg.1),
+                        ("KW", params.kw),
+                        ("SX", params.stride),
+                        ("PAD", params.pad),
+                    ],
+                )?;
+                let gx = ow
+                    .div_ceil(t.dense_xb as usize)
+                    .div_ceil(t.dense_wg.0 as usize);
+                let gy = oh.div_ceil(t.dense_wg.1 as usize);
+                let gz = n * oc.div_ceil(t.dense_ocb as usize);
+                let w = relayout_oc_last(conv, t.dense_ocb as usize);
+                (
+                    w,
+                    self.uniform(&params),
+                    p,
+                    (gx as u32, gy as u32, gz as u32),
+                )
+            }
+            ConvPath::PointwiseTexel => {
+                let p = self.pipeline::<kernels::ConvPointwiseTexel>(
+                    "conv2d_pointwise_texel",
+                    &[("OCB", t.pw_ocb), ("PB", t.pw_pb), ("WG", t.pw_wg)],
+                )?;
+                let gx = (oh * ow)
+                    .div_ceil(t.pw_pb as usize)
+                    .div_ceil(t.pw_wg as usize);
+                let gy = oc.div_ceil(t.pw_ocb as usize);
+                let u = self.uniform(&ConvParams {
+                    w_ocv: (gy * t.pw_ocb as usize / 4) as u32,
+                    ..params
+                });
+                let w = relayout_oc_last(conv, t.pw_ocb as usize);
+                (w, u, p, (gx as u32, gy as u32, n as u32))
+            }
+            ConvPath::Depthwise3x3Texel => {
+                let p = self.pipeline::<kernels::ConvDepthwise3x3Texel>(
+                    "conv2d_depthwise3x3_texel",
+                    &[("WGX", t.dw_wg.0), ("WGY", t.dw_wg.1)],
+                )?;
+                let gx = ow.div_ceil(8).div_ceil(t.dw_wg.0 as usize);
+                let gy = oh.div_ceil(4).div_ceil(t.dw_wg.1 as usize);
+                // One texel per kernel row: [w0, w1, w2, 0].
+                let w: Vec<f32> = conv
+                    .weight
+                    .data()
+                    .chunks(3)
+                    .flat_map(|row| [row[0], row[1], row[2], 0.0])
+                    .collect();
+                (
+                    w,
+                    self.uniform(&params),
+                    p,
+                    (gx as u32, gy as u32, (n * oc) as u32),
+                )
+            }
+            other => unreachable!("{other:?} is not a texel path"),
+        };
+        let w_texture = texels::with_data(self.ctx, &format!("{what} weight texels"), &weights);
+        let w_view = w_texture.create_view(&Default::default());
+        self.weight_textures.push(w_texture);
+        let x_view = self.input_texels(what, ib, floats);
+        let views = [(1, x_view), (2, w_view)];
+        self.step_with_textures(
+            what,
+            pipeline,
+            uniform,
+            &[(3, bias)],
+            &[output],
+            &views,
+            grid,
+        )
+    }
+
+    /// Records the copy of the first `floats` floats of activation buffer `buf` into an input
+    /// texture (the smallest of the plan's with room, else a new one) and returns its view.
+    fn input_texels(&mut self, what: &str, buf: usize, floats: usize) -> wgpu::TextureView {
+        let rows = texels::rows(floats);
+        let roomy = self
+            .input_textures
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, r))| *r >= rows)
+            .min_by_key(|(_, (_, r))| *r)
+            .map(|(k, _)| k);
+        let texture = roomy.unwrap_or_else(|| {
+            let t = texels::create(self.ctx, &format!("{what} input texels"), rows);
+            self.input_textures.push((t, rows));
+            self.input_textures.len() - 1
+        });
+        self.steps.push(Command::Texels {
+            buf,
+            texture,
+            floats,
+        });
+        self.input_textures[texture]
+            .0
+            .create_view(&Default::default())
     }
 
     /// Blocks of `ocb` output channels per uniform weight window of at most `cap` vec4s (and
