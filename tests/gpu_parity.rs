@@ -376,6 +376,19 @@ fn conv2d_texel_paths_match_cpu() {
         ),
     ];
     let texel = gpu.clone().with_tiling(texel_tiling()).unwrap();
+    // The dense kernel's other register block among the tuner's candidates (lavapipe's pick).
+    let dense_blocks = [(4, 12)].map(|(dense_ocb, dense_xb)| {
+        let tiling = Tiling {
+            dense_ocb,
+            dense_xb,
+            ..texel_tiling()
+        };
+        (
+            dense_ocb,
+            dense_xb,
+            gpu.clone().with_tiling(tiling).unwrap(),
+        )
+    });
     for (i, &(ic, oc, k, s, p, g, shape, act, path)) in cases.iter().enumerate() {
         let c = conv(ic, oc, k, s, p, g, act, 40 + i as u64);
         let graph = single(Op::Conv2d(c), &[ic]);
@@ -386,6 +399,17 @@ fn conv2d_texel_paths_match_cpu() {
             vec![path],
             "{name}: kernel"
         );
+        if path != ConvPath::DenseTexel {
+            continue;
+        }
+        for (ocb, xb, backend) in &dense_blocks {
+            let name = format!("{name}, {ocb} channels × {xb} pixels");
+            assert_eq!(
+                check(&name, backend, &graph, &x),
+                vec![path],
+                "{name}: kernel"
+            );
+        }
     }
 }
 

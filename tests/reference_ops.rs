@@ -777,8 +777,9 @@ fn cpu_plan_profile_times_every_executed_node() {
     let pw = make_conv(6, 4, (1, 1), 1, 0, 1, true, Activation::Relu, 5);
     let d = g.push("dw", Op::Conv2d(dw), vec![x]);
     let p = g.push("pw", Op::Conv2d(pw), vec![d]);
+    // A pool that runs the separable unit it reads, and a resize fused into the unit that
+    // reads it.
     let pool = g.push("pool", Op::MaxPool2x2, vec![p]);
-    // A resize fused into the separable unit that reads it.
     let up = g.push("up", resize(ResizeMode::Bilinear, 12, 10), vec![pool]);
     let dw2 = make_conv(6, 6, (3, 3), 1, 1, 6, false, Activation::None, 7);
     let pw2 = make_conv(2, 6, (1, 1), 1, 0, 1, true, Activation::None, 9);
@@ -798,8 +799,11 @@ fn cpu_plan_profile_times_every_executed_node() {
     assert_eq!(
         rows,
         [
-            ("dw+pw", "depthwise 3×3/1 + pointwise 4→6", [1, 6, 13, 11]),
-            ("pool", "max_pool2x2", [1, 6, 6, 5]),
+            (
+                "dw+pw+pool",
+                "depthwise 3×3/1 + pointwise 4→6 + max_pool2x2",
+                [1, 6, 6, 5]
+            ),
             (
                 "up+dw2+pw2",
                 "resize + depthwise 3×3/1 + pointwise 6→2",

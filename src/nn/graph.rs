@@ -198,16 +198,29 @@ impl Graph {
 
     /// The inference form of the graph: BatchNorm folded into the conv before it (eq.
     /// `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`), activations fused into the conv
-    /// epilogue when the conv output has no other reader, dropout removed. Node ids change;
-    /// inputs and outputs are remapped. Runs [`Graph::validate`] first; a BatchNorm whose
-    /// channel count differs from its conv's is an error, not a partial fold.
+    /// epilogue when the conv output has no other reader, dropout removed, and nodes no graph
+    /// output depends on ([`Graph::needed_nodes`]) dropped. Node ids change; inputs and outputs
+    /// are remapped. Runs [`Graph::validate`] first; a BatchNorm whose channel count differs
+    /// from its conv's is an error, not a partial fold.
     pub fn fold_for_inference(&self) -> Result<Graph> {
         self.validate()?;
-        let readers = self.reader_counts();
+        let needed = self.needed_nodes();
+        // Readers among the needed nodes only: a conv whose other reader is dropped still
+        // takes its activation.
+        let mut readers = vec![0; self.nodes.len()];
+        for (n, _) in self.nodes.iter().zip(&needed).filter(|(_, &k)| k) {
+            for &i in &n.inputs {
+                readers[i] += 1;
+            }
+        }
         let mut out = Graph::new();
-        // map[old] = new id that now produces old's value.
+        // map[old] = new id that now produces old's value (unused for a dropped node).
         let mut map: Vec<NodeId> = Vec::with_capacity(self.nodes.len());
-        for node in &self.nodes {
+        for (node, &needed) in self.nodes.iter().zip(&needed) {
+            if !needed {
+                map.push(NodeId::MAX);
+                continue;
+            }
             let inputs: Vec<NodeId> = node.inputs.iter().map(|&i| map[i]).collect();
             // The conv (in the folded graph) this node can merge into, if any.
             let fuse_target = match (&node.op, inputs.first()) {
@@ -262,6 +275,31 @@ impl Graph {
         }
         out.outputs = self.outputs.iter().map(|&o| map[o]).collect();
         Ok(out)
+    }
+
+    /// Which nodes a graph output depends on, through inputs or a resize's size reference;
+    /// graph inputs always count (their positions are part of the plan's signature).
+    pub fn needed_nodes(&self) -> Vec<bool> {
+        let mut needed = vec![false; self.nodes.len()];
+        for &i in self.outputs.iter().chain(&self.inputs) {
+            needed[i] = true;
+        }
+        for (id, node) in self.nodes.iter().enumerate().rev() {
+            if !needed[id] {
+                continue;
+            }
+            for &i in &node.inputs {
+                needed[i] = true;
+            }
+            if let Op::Resize {
+                size: SizeRef::Like(other),
+                ..
+            } = node.op
+            {
+                needed[other] = true;
+            }
+        }
+        needed
     }
 
     /// How many nodes read each node's output (resize-size references excluded).
@@ -371,6 +409,42 @@ mod tests {
         }
         assert_eq!(f.outputs, vec![1]);
         assert_eq!(g.parameter_count(), 4 * 2 * 9 + 8);
+    }
+
+    #[test]
+    fn folding_drops_nodes_no_output_depends_on() {
+        // WNet's half-resolution form has such a node: the full-resolution fusion add.
+        let mut g = Graph::new();
+        let x = g.input("x", 2);
+        g.input("unused", 1);
+        let c = g.push("c", conv(4, 2, 3, 1, 1), vec![x]);
+        let dead = g.push("dead", Op::Add, vec![c, c]);
+        g.push("dead_too", Op::MaxPool2x2, vec![dead]);
+        let shape_only = g.push("shape_only", conv(3, 2, 1, 1, 0), vec![x]);
+        let a = g.push("a", Op::Activation(Activation::Relu), vec![c]);
+        let r = g.push(
+            "r",
+            Op::Resize {
+                mode: ResizeMode::Nearest,
+                size: SizeRef::Like(shape_only),
+            },
+            vec![a],
+        );
+        g.output(r);
+        assert_eq!(
+            g.needed_nodes(),
+            [true, true, true, false, false, true, true, true]
+        );
+        let f = g.fold_for_inference().unwrap();
+        let names: Vec<&str> = f.nodes.iter().map(|n| n.name.as_str()).collect();
+        // The relu fuses into `c`: its dropped reader `dead` does not count.
+        assert_eq!(names, ["x", "unused", "c", "shape_only", "r"]);
+        assert!(matches!(&f.nodes[2].op, Op::Conv2d(c) if c.activation == Activation::Relu));
+        assert_eq!(f.nodes[4].inputs, [2]);
+        assert_eq!(f.inputs, [0, 1]);
+        assert_eq!(f.outputs, [4]);
+        let shapes = f.infer_shapes(&[[1, 2, 9, 7], [1, 1, 9, 7]]).unwrap();
+        assert_eq!(shapes[4], [1, 4, 9, 7]);
     }
 
     fn bn(channels: usize) -> Op {

@@ -34,6 +34,7 @@ use super::gemm::{sgemm, Strided, Threads};
 use super::narrow_conv;
 use super::panel_gemm::{self, PackedWeights, PanelGemm};
 use super::phases::{self, shifted_range, tap_phase, Phases};
+use super::pool2x2;
 use super::resize_rows::ResizeRows;
 use crate::nn::graph::{Activation, Conv2d, ConvTranspose2d};
 use crate::tensor::Shape;
@@ -101,15 +102,15 @@ impl ConvScratch {
     }
 
     /// Grows every buffer so [`separable_into`] on an input of shape `xs` (the resized shape
-    /// when the unit reads through `resize`) allocates nothing.
+    /// when the unit reads through `resize`), pooling its output or not, allocates nothing.
     pub(crate) fn reserve_separable(
         &mut self,
         xs: Shape,
         resize: Option<&ResizeRows>,
-        dw: &Conv2d,
-        pw: &Conv2d,
+        (dw, pw): (&Conv2d, &Conv2d),
+        pool: bool,
     ) {
-        let bands = SeparableBands::of(xs, dw, pw, BandProduct::best(), resize);
+        let bands = SeparableBands::of(xs, (dw, pw), BandProduct::best(), resize, pool);
         let need = bands.buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
@@ -913,19 +914,23 @@ struct SeparableBands {
     /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
     /// unit reads its input as it is).
     window: usize,
+    /// Floats of the band's own output before it is pooled (0 when it is not).
+    unpooled: usize,
 }
 
 impl SeparableBands {
     /// The bands for input shape `xs` and the band `product`: one that writes the output
     /// planes itself needs scratch for the band's depthwise output only. Either way the
     /// band's scratch stays within one tile of L2. `resize`: the unit reads its input through
-    /// it, one channel's input rows of a band at a time.
+    /// it, one channel's input rows of a band at a time. `pool`: the band's output is pooled
+    /// 2×2 before it is written, so a band holds an even number of rows (but for an odd last
+    /// row) and its output is staged.
     fn of(
         xs: Shape,
-        dw: &Conv2d,
-        pw: &Conv2d,
+        (dw, pw): (&Conv2d, &Conv2d),
         product: BandProduct,
         resize: Option<&ResizeRows>,
+        pool: bool,
     ) -> Self {
         let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let c = dw.out_channels();
@@ -934,6 +939,7 @@ impl SeparableBands {
             BandProduct::Epilogue | BandProduct::Panels => 0,
         };
         let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
+        let rows = if pool { (rows / 2 * 2).max(2) } else { rows };
         let window = resize.map_or(0, |r| {
             let in_rows = band_input_rows(rows, dw);
             in_rows * xs[3] + r.buffer_floats(in_rows)
@@ -946,6 +952,11 @@ impl SeparableBands {
             ow,
             stride: dw.stride,
             window,
+            unpooled: if pool {
+                pw.out_channels() * rows * ow
+            } else {
+                0
+            },
         }
     }
 
@@ -969,7 +980,7 @@ impl SeparableBands {
 
     /// Floats of scratch one worker needs.
     fn buffer_floats(&self) -> usize {
-        self.mid_floats() + self.staged * self.rows * self.ow + self.window
+        self.mid_floats() + self.staged * self.rows * self.ow + self.window + self.unpooled
     }
 }
 
@@ -991,6 +1002,9 @@ pub(crate) struct SeparableInput<'a> {
     /// A tensor of the output's shape added to the unit's output after `pw`'s activation (a
     /// skip connection), band by band while the band is in cache.
     pub skip: Option<&'a [f32]>,
+    /// The unit's output 2×2 max-pooled band by band (`Op::MaxPool2x2`, [`pool2x2::plane`]):
+    /// only the pooled tensor is written. Not together with `skip`.
+    pub pool: bool,
 }
 
 impl SeparableInput<'_> {
@@ -1007,7 +1021,8 @@ impl SeparableInput<'_> {
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
 /// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
 /// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor. With
-/// `input.skip`, each band then adds its rows of that tensor.
+/// `input.skip`, each band then adds its rows of that tensor; with `input.pool`, the band's
+/// rows are pooled from the worker's scratch into `out` (`[n, pw.oc, ⌊oh/2⌋, ⌊ow/2⌋]`).
 ///
 /// `packed`: [`separable_weights`] packed beforehand, if any (else they are packed here when
 /// needed).
@@ -1045,13 +1060,16 @@ fn separable_with(
         .expect("separable_into: shapes validated by the caller");
     let oc = pw.out_channels();
     let ohw = oh * ow;
-    debug_assert_eq!(out.len(), n * oc * ohw);
-    debug_assert!(input.skip.is_none_or(|k| k.len() == out.len()));
+    let pooled_hw = (oh / 2) * (ow / 2);
+    debug_assert_eq!(out.len(), n * oc * if input.pool { pooled_hw } else { ohw });
+    debug_assert!(input
+        .skip
+        .is_none_or(|k| k.len() == out.len() && !input.pool));
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
     let resize = input.resize.map(|(r, _)| r);
-    let layout = SeparableBands::of(xs, dw, pw, product, resize);
+    let layout = SeparableBands::of(xs, (dw, pw), product, resize, input.pool);
     let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
@@ -1076,9 +1094,13 @@ fn separable_with(
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
+        if input.pool && rows.len() < 2 {
+            return; // An odd last row, which the pool drops.
+        }
         let cols = rows.len() * ow;
         let (mid, rest) = buf.split_at_mut(layout.mid_floats());
-        let (stage, window) = rest.split_at_mut(layout.staged * band * ow);
+        let (stage, rest) = rest.split_at_mut(layout.staged * band * ow);
+        let (window, unpooled) = rest.split_at_mut(layout.window);
         // In panels, each channel's rows are computed apart first (`row_buf`).
         let (mid, row_buf) = match product {
             BandProduct::Panels => {
@@ -1141,16 +1163,25 @@ fn separable_with(
             }
         }
         let out_at = b * oc * ohw + rows.start * ow;
+        // Where the product goes, and its planes' stride: the output, or the band's own
+        // planes in the worker's scratch when they are pooled afterwards.
+        let (dst, dst_stride) = if input.pool {
+            (unpooled.as_mut_ptr(), cols)
+        } else {
+            // SAFETY: band t alone writes rows `rows` of image b's `oc` output planes (`cols`
+            // values from `out_at`, at stride ohw), inside `out`.
+            (unsafe { out_ptr.get().add(out_at) }, ohw)
+        };
         if let Some(w) = packed {
             let product = PanelGemm {
                 w,
                 bias: pw.bias.as_deref(),
                 act: pw.activation,
             };
-            // SAFETY: `packed` is only built where AVX2 and FMA are available; band t alone
-            // writes rows `rows` of image b's `oc` output planes (`cols` values from `out_at`,
-            // at stride ohw), inside `out`; mid holds the band's [c × cols] panels.
-            unsafe { product.run(mid, cols, out_ptr.get().add(out_at), ohw) };
+            // SAFETY: `packed` is only built where AVX2 and FMA are available; `dst` holds `oc`
+            // planes of `cols` values at stride `dst_stride` this band alone writes; mid holds
+            // the band's [c × cols] panels.
+            unsafe { product.run(mid, cols, dst, dst_stride) };
         } else if product == BandProduct::Epilogue {
             let product = EpilogueGemm {
                 w: pwt,
@@ -1159,12 +1190,12 @@ fn separable_with(
                 k: c,
                 bias: pw.bias.as_deref(),
                 act: pw.activation,
-                stream: oc * ohw >= STREAM_FLOATS,
+                stream: !input.pool && oc * ohw >= STREAM_FLOATS,
             };
-            // SAFETY: `Epilogue` is only chosen where AVX-512F is available; band t alone writes
-            // rows `rows` of image b's `oc` output planes (`cols` values from `out_at`, at
-            // stride ohw), inside `out`; mid is the [c × cols] band, pwt the [oc × c] weight.
-            unsafe { product.run(mid, cols, cols, out_ptr.get().add(out_at), ohw) };
+            // SAFETY: `Epilogue` is only chosen where AVX-512F is available; `dst` holds `oc`
+            // planes of `cols` values at stride `dst_stride` this band alone writes; mid is the
+            // [c × cols] band, pwt the [oc × c] weight.
+            unsafe { product.run(mid, cols, cols, dst, dst_stride) };
         } else {
             let stage = &mut stage[..oc * cols];
             // SAFETY: lhs is the [oc × c] pointwise weight, rhs the [c × cols] band, dst the
@@ -1182,11 +1213,9 @@ fn separable_with(
                 );
             }
             for (o, src) in stage.chunks_exact(cols).enumerate() {
-                // SAFETY: band t alone writes rows `rows` of image b's output planes; the
-                // range lies inside `out`.
-                let dst = unsafe {
-                    std::slice::from_raw_parts_mut(out_ptr.get().add(out_at + o * ohw), cols)
-                };
+                // SAFETY: as above, `cols` values of plane o of `dst`, which this band alone
+                // writes.
+                let dst = unsafe { std::slice::from_raw_parts_mut(dst.add(o * dst_stride), cols) };
                 epilogue_copy(
                     dst,
                     src,
@@ -1203,6 +1232,18 @@ fn separable_with(
                 for (d, &v) in dst.iter_mut().zip(&skip[at..at + cols]) {
                     *d += v;
                 }
+            }
+        }
+        if input.pool {
+            let (prows, pw_cols) = (rows.len() / 2, ow / 2);
+            for (o, plane) in unpooled.chunks_exact(cols).take(oc).enumerate() {
+                let at = (b * oc + o) * pooled_hw + rows.start / 2 * pw_cols;
+                // SAFETY: bands start on even rows, so band t alone writes pooled rows
+                // rows.start/2 .. + prows of image b's pooled plane o, inside `out`.
+                let dst = unsafe {
+                    std::slice::from_raw_parts_mut(out_ptr.get().add(at), prows * pw_cols)
+                };
+                pool2x2::plane(plane, (rows.len(), ow), dst);
             }
         }
     });
@@ -1772,7 +1813,8 @@ mod tests {
     /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
     /// sizes, strides 1 and 2, with biases and activations on both, one band or many; reading
     /// the input as it is, or through a nearest or bilinear resize from about half its size
-    /// (equal to resizing first), into NaN-filled outputs.
+    /// (equal to resizing first), into NaN-filled outputs; every other case adds a skip tensor,
+    /// the others are also pooled 2×2 (equal to pooling the two convs' output).
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
         // (input, oc, stride)
@@ -1851,13 +1893,22 @@ mod tests {
                 .filter_map(|(p, ok)| ok.then_some(p))
                 .flat_map(|p| [(p, None), (p, Some(&packed))])
                 .filter(|&(p, w)| w.is_none() || p == BandProduct::Panels);
-            // Every other case adds a skip tensor to the unit's output.
             let skip = (i % 2 == 1).then(|| Tensor::random(os, 60 + i as u64, -1.0, 1.0));
             if let Some(k) = &skip {
                 for (t, &v) in two.iter_mut().zip(k.data()) {
                     *t += v;
                 }
             }
+            let pool = skip.is_none() && oh >= 2 && ow >= 2;
+            let os = if pool {
+                let ps = [n, oc, oh / 2, ow / 2];
+                let mut pooled = vec![f32::NAN; ps.iter().product()];
+                crate::backend::cpu::ops::max_pool2x2_into(&two, os, &mut pooled);
+                two = pooled;
+                ps
+            } else {
+                os
+            };
             for (product, prepacked) in runs {
                 let mut fused = vec![f32::NAN; os.iter().product()];
                 let input = SeparableInput {
@@ -1865,6 +1916,7 @@ mod tests {
                     xs: input_shape,
                     resize: rows.as_ref().map(|r| (r, xs)),
                     skip: skip.as_ref().map(Tensor::data),
+                    pool,
                 };
                 separable_with(
                     input,
@@ -1881,7 +1933,8 @@ mod tests {
                 };
                 compare(
                     &format!(
-                        "separable fused ({mode:?}, {product:?}{packing}, skip {}) vs two convs",
+                        "separable fused ({mode:?}, {product:?}{packing}, skip {}, pool {pool}) vs \
+                         two convs",
                         skip.is_some()
                     ),
                     &os,

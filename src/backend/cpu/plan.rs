@@ -64,8 +64,11 @@ pub struct CpuPlan {
     /// For an add of a fused separable unit's output and another value: that unit's pointwise
     /// node and the other value ([`separable_skips`]); the unit then runs inside the add.
     fused_skip: Vec<Option<(usize, usize)>>,
+    /// For a 2×2 max-pool of a fused separable unit's output: that unit's pointwise node
+    /// ([`separable_pools`]); the unit then runs inside the pool, its output never written.
+    fused_pool: Vec<Option<usize>>,
     /// Depthwise and resize nodes run inside the pointwise conv that reads them, and fused
-    /// units inside the add that reads them.
+    /// units inside the add or pool that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -104,11 +107,17 @@ impl CpuPlan {
         let fused_depthwise = separable_pairs(&graph);
         let fused_resize = separable_resizes(&graph, &shapes, &fused_depthwise);
         let fused_skip = separable_skips(&graph, &shapes, &fused_depthwise);
+        let fused_pool = separable_pools(&graph, &fused_depthwise);
         let mut absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
         for &(r, _) in fused_resize.iter().flatten() {
             absorbed[r] = true;
         }
-        for &(u, _) in fused_skip.iter().flatten() {
+        for u in fused_skip
+            .iter()
+            .flatten()
+            .map(|&(u, _)| u)
+            .chain(fused_pool.iter().flatten().copied())
+        {
             absorbed[u] = true;
         }
         // The input a fused unit's depthwise conv reads (through a fused resize: its input).
@@ -121,11 +130,12 @@ impl CpuPlan {
             })
         };
         // What node `id` reads: its inputs and a fused unit's input; an add with a fused unit,
-        // the other value and the unit's input.
+        // the other value and the unit's input; a pool with a fused unit, the unit's input.
         let reads = |id: usize| -> Vec<usize> {
-            let (mut r, unit) = match fused_skip[id] {
-                Some((u, k)) => (vec![k], u),
-                None => (graph.nodes[id].inputs.clone(), id),
+            let (mut r, unit) = match (fused_skip[id], fused_pool[id]) {
+                (Some((u, k)), _) => (vec![k], u),
+                (None, Some(u)) => (vec![], u),
+                (None, None) => (graph.nodes[id].inputs.clone(), id),
             };
             r.extend(unit_input(unit));
             r
@@ -210,7 +220,8 @@ impl CpuPlan {
                     let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
                     if let Op::Conv2d(dw) = &d.op {
                         let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
-                        scratch.reserve_separable(shapes[d.inputs[0]], resize, dw, pw);
+                        let pooled = fused_pool.contains(&Some(id));
+                        scratch.reserve_separable(shapes[d.inputs[0]], resize, (dw, pw), pooled);
                         panels[id] = conv::separable_weights(pw).map(|w| vec![w]);
                     }
                 }
@@ -239,6 +250,7 @@ impl CpuPlan {
             fused_depthwise,
             fused_resize,
             fused_skip,
+            fused_pool,
             absorbed,
             homes,
             winograd,
@@ -368,6 +380,27 @@ fn separable_skips(
         .collect()
 }
 
+/// For each 2×2 max-pool, the separable unit it absorbs: its input is a fused unit's pointwise
+/// conv ([`separable_pairs`]) read by nothing else and not a graph output (WNet's encoder levels
+/// at full resolution, where that output would be written and read back only to be pooled).
+fn separable_pools(graph: &Graph, fused_depthwise: &[Option<usize>]) -> Vec<Option<usize>> {
+    let readers = graph.reader_counts();
+    graph
+        .nodes
+        .iter()
+        .map(|node| match (&node.op, node.inputs.as_slice()) {
+            (Op::MaxPool2x2, &[u])
+                if fused_depthwise[u].is_some()
+                    && readers[u] == 1
+                    && !graph.outputs.contains(&u) =>
+            {
+                Some(u)
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
 /// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
 fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
@@ -441,12 +474,14 @@ impl CpuPlan {
         Ok(executed
             .into_iter()
             .map(|id| {
-                let (name, op) = match self.fused_skip[id] {
-                    Some((unit, _)) => {
+                let unit = self.fused_skip[id].map(|(u, _)| u).or(self.fused_pool[id]);
+                let (name, op) = match unit {
+                    Some(unit) => {
                         let (name, op) = self.label(unit);
+                        let node = &self.graph.nodes[id];
                         (
-                            format!("{name}+{}", self.graph.nodes[id].name),
-                            op + " + add",
+                            format!("{name}+{}", node.name),
+                            format!("{op} + {}", node.op.kind()),
                         )
                     }
                     None => self.label(id),
@@ -630,11 +665,12 @@ impl CpuPlan {
         }
     }
 
-    /// Runs the fused separable unit of pointwise node `id` into `out`, adding `skip` if any.
+    /// Runs the fused separable unit of pointwise node `id` into `out`, adding `skip` if any,
+    /// or 2×2 max-pooled when `pool`.
     fn exec_separable<'a>(
         &'a self,
         id: usize,
-        skip: Option<&'a [f32]>,
+        (skip, pool): (Option<&'a [f32]>, bool),
         value: &dyn Fn(usize) -> &'a [f32],
         out: &mut [f32],
         scratch: &mut ConvScratch,
@@ -655,6 +691,7 @@ impl CpuPlan {
             xs: self.shapes[x],
             resize,
             skip,
+            pool,
         };
         let packed = self.panels[id].as_deref().and_then(<[_]>::first);
         conv::separable_into(input, (dw, pw), packed, out, scratch);
@@ -677,11 +714,15 @@ impl CpuPlan {
         match &node.op {
             Op::Input { .. } => {}
             Op::Conv2d(_) if self.fused_depthwise[id].is_some() => {
-                self.exec_separable(id, None, &value, out, scratch)
+                self.exec_separable(id, (None, false), &value, out, scratch)
             }
             Op::Add if self.fused_skip[id].is_some() => {
                 let (unit, skip) = self.fused_skip[id].unwrap_or_default();
-                self.exec_separable(unit, Some(value(skip)), &value, out, scratch)
+                self.exec_separable(unit, (Some(value(skip)), false), &value, out, scratch)
+            }
+            Op::MaxPool2x2 if self.fused_pool[id].is_some() => {
+                let unit = self.fused_pool[id].unwrap_or_default();
+                self.exec_separable(unit, (None, true), &value, out, scratch)
             }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
@@ -985,6 +1026,53 @@ mod tests {
             // pw3 is read by add3 and by twice: neither add absorbs it.
             assert_eq!(
                 (plan.fused_skip[add3], plan.fused_skip[twice]),
+                (None, None)
+            );
+            assert!(plan.absorbed[pw1] && plan.absorbed[pw2] && !plan.absorbed[pw3]);
+            assert_matches_reference(&mut plan, &[&xt]);
+        }
+    }
+
+    /// 2×2 max-pools of a separable unit run inside the unit (WNet's encoders), through a
+    /// fused resize and on odd sizes (the odd last row and column dropped); a pool whose unit
+    /// is also read elsewhere, or is a graph output, keeps its own node.
+    #[test]
+    fn pools_of_a_separable_unit_run_inside_it_and_match_reference() {
+        let relu = Activation::Relu;
+        let mut g = Graph::new();
+        let x = g.input("x", 4);
+        let a = g.push("a", conv(4, 6, 3, 1, relu), vec![x]);
+        let dw1 = g.push("dw1", grouped_conv(6, 6, 3, 6, 2, relu), vec![a]);
+        let pw1 = g.push("pw1", conv(6, 7, 1, 3, relu), vec![dw1]);
+        let pool1 = g.push("pool1", Op::MaxPool2x2, vec![pw1]);
+        let resize = Op::Resize {
+            mode: ResizeMode::Nearest,
+            size: SizeRef::Like(a),
+        };
+        let r = g.push("r", resize, vec![pool1]);
+        let dw2 = g.push("dw2", grouped_conv(7, 7, 3, 7, 4, relu), vec![r]);
+        let pw2 = g.push("pw2", conv(7, 5, 1, 5, Activation::None), vec![dw2]);
+        let pool2 = g.push("pool2", Op::MaxPool2x2, vec![pw2]);
+        let dw3 = g.push("dw3", grouped_conv(5, 5, 3, 5, 6, relu), vec![pool2]);
+        let pw3 = g.push("pw3", conv(5, 5, 1, 7, relu), vec![dw3]);
+        let pool3 = g.push("pool3", Op::MaxPool2x2, vec![pw3]);
+        let dw4 = g.push("dw4", grouped_conv(5, 5, 3, 5, 8, relu), vec![pool3]);
+        let pw4 = g.push("pw4", conv(5, 5, 1, 9, relu), vec![dw4]);
+        let pool4 = g.push("pool4", Op::MaxPool2x2, vec![pw4]);
+        let twice = g.push("twice", Op::Add, vec![pw3, pw3]);
+        g.output(pool3);
+        g.output(twice);
+        g.output(pool4);
+        g.output(pw4);
+        for (n, h, w) in [(1, 27, 21), (2, 36, 16)] {
+            let xt = Tensor::random([n, 4, h, w], 8, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            assert_eq!(plan.fused_pool[pool1], Some(pw1));
+            assert_eq!(plan.fused_pool[pool2], Some(pw2));
+            assert_eq!(plan.fused_resize[pw2].as_ref().map(|f| f.0), Some(r));
+            // pw3 is read twice, pw4 is a graph output.
+            assert_eq!(
+                (plan.fused_pool[pool3], plan.fused_pool[pool4]),
                 (None, None)
             );
             assert!(plan.absorbed[pw1] && plan.absorbed[pw2] && !plan.absorbed[pw3]);
