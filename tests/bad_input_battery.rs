@@ -1170,6 +1170,14 @@ fn warp_models_train_and_synth_refuse_bad_sizes_before_writing() {
         ),
     ];
     cases.push(case(args!["bench", "ops", "--backend", "tpu"], &["tpu"]));
+    cases.push(case(
+        args!["bench", "models", "--case", "resnet", "--backend", "cpu"],
+        &["--case 'resnet' matches no case"],
+    ));
+    cases.push(case(
+        args!["bench", "models", "--case", "gbdt", "--profile", "3"],
+        &["--case picks only the GBDT map"],
+    ));
     check_all(&d, cases);
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -21,7 +21,7 @@ pub fn run(backends: &[BenchBackend], runs: usize) -> Result<Vec<Row>> {
         .map_err(|msg| Error::format(path, msg))?;
     let (_, frames) = endoscope_sequence(11, 1, 1, Difficulty::Normal, &KnobOverrides::default())?;
     let rgb = rgb_tensor(&frames[0].image);
-    let what = format!("GBDT [10] {}×{}", rgb.w(), rgb.h());
+    let what = format!("{} {}×{}", super::models::GBDT_NAME, rgb.w(), rgb.h());
     let row = |name: String, backend: String, ms: f64, note: String| Row {
         group: "models".into(),
         name,

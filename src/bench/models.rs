@@ -198,11 +198,40 @@ pub fn describe_cases(dir: &std::path::Path, cases: &[Case]) -> Result<()> {
     Ok(())
 }
 
+/// The GBDT map's rows' name ([`super::gbdt`]), for [`matching`].
+pub(super) const GBDT_NAME: &str = "GBDT [10]";
+
+/// The cases whose label contains `only` (ignoring case), and whether the GBDT rows do; all of
+/// them without a filter. A filter that matches nothing is an error listing the cases.
+pub fn matching(only: Option<&str>) -> Result<(Vec<Case>, bool)> {
+    let Some(only) = only else {
+        return Ok((cases(), true));
+    };
+    let want = only.to_lowercase();
+    let hit = |label: &str| label.to_lowercase().contains(&want);
+    let picked: Vec<Case> = cases().into_iter().filter(|c| hit(&c.label())).collect();
+    let gbdt = hit(GBDT_NAME);
+    if picked.is_empty() && !gbdt {
+        let names: Vec<String> = cases().iter().map(Case::label).collect();
+        return Err(Error::Invalid(format!(
+            "--case '{only}' matches no case; the cases are {}, and {GBDT_NAME}",
+            names.join(", ")
+        )));
+    }
+    Ok((picked, gbdt))
+}
+
 /// Runs the `models` benchmarks and returns their rows (the GBDT map's last, [`super::gbdt`]).
 pub fn run(opts: &Options) -> Result<Vec<Row>> {
+    run_matching(opts, None)
+}
+
+/// [`run`] for the cases [`matching`] `only`.
+pub fn run_matching(opts: &Options, only: Option<&str>) -> Result<Vec<Row>> {
+    let (picked, gbdt) = matching(only)?;
     let available = super::backends(opts, "bench models")?;
     let mut rows = Vec::new();
-    for case in cases() {
+    for case in picked {
         for BenchBackend { backend, runs, .. } in &available {
             let mut row = match time_case(backend.as_ref(), &case, *runs) {
                 Ok(row) => row,
@@ -225,7 +254,9 @@ pub fn run(opts: &Options) -> Result<Vec<Row>> {
             rows.push(row);
         }
     }
-    rows.extend(super::gbdt::run(&available, opts.runs)?);
+    if gbdt {
+        rows.extend(super::gbdt::run(&available, opts.runs)?);
+    }
     Ok(rows)
 }
 
@@ -250,6 +281,23 @@ mod tests {
             width: 320,
             batch: 8
         }));
+    }
+
+    #[test]
+    fn a_case_filter_picks_by_label_ignoring_case() {
+        let (picked, gbdt) = matching(Some("wnet-s 640×512 B1")).unwrap();
+        assert_eq!(picked.len(), 1);
+        assert_eq!(picked[0].label(), "WNet-S 640×512 b1");
+        assert!(!gbdt);
+        let (picked, gbdt) = matching(Some("gbdt")).unwrap();
+        assert!(picked.is_empty() && gbdt);
+        let (picked, gbdt) = matching(None).unwrap();
+        assert_eq!((picked.len(), gbdt), (cases().len(), true));
+        let e = matching(Some("resnet")).unwrap_err().to_string();
+        assert!(
+            e.contains("--case 'resnet' matches no case") && e.contains("LNSeg-S 640×512 b8"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -55,6 +55,10 @@ pub struct ModelsArgs {
     /// PROFILE slowest per case (`--runs` runs, medians; `--json` prints every node).
     #[arg(long, value_name = "PROFILE")]
     profile: Option<usize>,
+    /// Only the cases whose name contains this text, ignoring case (e.g. `WNet-S`,
+    /// `640×512 b1`, `GBDT`); every case without it.
+    #[arg(long, value_name = "TEXT")]
+    case: Option<String>,
 }
 
 /// Runs `fusionseg bench`.
@@ -66,15 +70,27 @@ pub fn run(args: Args) -> Result<()> {
         }
         Which::Models(ModelsArgs {
             describe: Some(dir),
+            case,
             ..
-        }) => return bench::models::describe_cases(&dir, &bench::models::cases()),
+        }) => {
+            let (cases, _) = bench::models::matching(case.as_deref())?;
+            return bench::models::describe_cases(&dir, &cases);
+        }
         Which::Models(ModelsArgs {
             options: o,
             profile: Some(top),
+            case,
             ..
         }) => {
+            let (cases, _) = bench::models::matching(case.as_deref())?;
+            if cases.is_empty() {
+                return Err(fusionseg::error::Error::Invalid(
+                    "--profile times the nodes of network plans; --case picks only the GBDT map"
+                        .into(),
+                ));
+            }
             let mut profiles = Vec::new();
-            for case in bench::models::cases() {
+            for case in cases {
                 profiles.push((case, bench::models::profile_case(&case, o.runs)?));
             }
             if o.json {
@@ -93,8 +109,10 @@ pub fn run(args: Args) -> Result<()> {
             }
             return Ok(());
         }
-        Which::Models(ModelsArgs { options: o, .. }) => {
-            let r = bench::models::run(&o)?;
+        Which::Models(ModelsArgs {
+            options: o, case, ..
+        }) => {
+            let r = bench::models::run_matching(&o, case.as_deref())?;
             (o, r)
         }
         Which::Fusion(o) => {
