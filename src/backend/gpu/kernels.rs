@@ -295,6 +295,32 @@ impl DepthwiseTile {
 }
 
 impl Tiling {
+    /// Workgroups of the register-blocked dense kernels (storage or texel input) for an
+    /// output of `n` images, `oc` channels, `oh × ow`.
+    pub(crate) fn dense_grid(
+        &self,
+        n: usize,
+        oc: usize,
+        (oh, ow): (usize, usize),
+    ) -> (u32, u32, u32) {
+        let gx = ow
+            .div_ceil(self.dense_xb as usize)
+            .div_ceil(self.dense_wg.0 as usize);
+        let gy = oh.div_ceil(self.dense_wg.1 as usize);
+        let gz = n * oc.div_ceil(self.dense_ocb as usize);
+        (gx as u32, gy as u32, gz as u32)
+    }
+
+    /// Workgroups of the register-blocked pointwise kernels (storage or texel input) for an
+    /// output of `n` images, `oc` channels, `hw` pixels each.
+    pub(crate) fn pointwise_grid(&self, n: usize, oc: usize, hw: usize) -> (u32, u32, u32) {
+        let gx = hw
+            .div_ceil(self.pw_pb as usize)
+            .div_ceil(self.pw_wg as usize);
+        let gy = oc.div_ceil(self.pw_ocb as usize);
+        (gx as u32, gy as u32, n as u32)
+    }
+
     /// Checks the constraints the shaders rely on.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str| Err(Error::Invalid(format!("tiling: {what} ({self:?})")));

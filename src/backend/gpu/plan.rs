@@ -1109,12 +1109,7 @@ impl<'a> Compiler<'a> {
                         ("SX", conv.stride as u32),
                     ],
                 )?;
-                let gx = ow
-                    .div_ceil(t.dense_xb as usize)
-                    .div_ceil(t.dense_wg.0 as usize);
-                let gy = oh.div_ceil(t.dense_wg.1 as usize);
-                let gz = n * oc.div_ceil(t.dense_ocb as usize);
-                (wk, p, (gx as u32, gy as u32, gz as u32))
+                (wk, p, t.dense_grid(n, oc, (oh, ow)))
             }
             ConvPath::Pointwise => {
                 let wt = relayout_oc_last(conv, t.pw_ocb as usize);
@@ -1123,11 +1118,7 @@ impl<'a> Compiler<'a> {
                     "conv2d_pointwise",
                     &[("OCB", t.pw_ocb), ("PB", t.pw_pb), ("WG", t.pw_wg)],
                 )?;
-                let gx = (oh * ow)
-                    .div_ceil(t.pw_pb as usize)
-                    .div_ceil(t.pw_wg as usize);
-                let gy = oc.div_ceil(t.pw_ocb as usize);
-                (wk, p, (gx as u32, gy as u32, n as u32))
+                (wk, p, t.pointwise_grid(n, oc, oh * ow))
             }
             ConvPath::Depthwise => {
                 let wk = self.constant(&format!("{what} weight"), conv.weight.data());
@@ -1246,34 +1237,20 @@ impl<'a> Compiler<'a> {
                         ("PAD", params.pad),
                     ],
                 )?;
-                let gx = ow
-                    .div_ceil(t.dense_xb as usize)
-                    .div_ceil(t.dense_wg.0 as usize);
-                let gy = oh.div_ceil(t.dense_wg.1 as usize);
-                let gz = n * oc.div_ceil(t.dense_ocb as usize);
                 let w = relayout_oc_last(conv, t.dense_ocb as usize);
-                (
-                    w,
-                    self.uniform(&params),
-                    p,
-                    (gx as u32, gy as u32, gz as u32),
-                )
+                (w, self.uniform(&params), p, t.dense_grid(n, oc, (oh, ow)))
             }
             ConvPath::PointwiseTexel => {
                 let p = self.pipeline::<kernels::ConvPointwiseTexel>(
                     "conv2d_pointwise_texel",
                     &[("OCB", t.pw_ocb), ("PB", t.pw_pb), ("WG", t.pw_wg)],
                 )?;
-                let gx = (oh * ow)
-                    .div_ceil(t.pw_pb as usize)
-                    .div_ceil(t.pw_wg as usize);
-                let gy = oc.div_ceil(t.pw_ocb as usize);
                 let u = self.uniform(&ConvParams {
-                    w_ocv: (gy * t.pw_ocb as usize / 4) as u32,
+                    w_ocv: (oc.div_ceil(t.pw_ocb as usize) * t.pw_ocb as usize / 4) as u32,
                     ..params
                 });
                 let w = relayout_oc_last(conv, t.pw_ocb as usize);
-                (w, u, p, (gx as u32, gy as u32, n as u32))
+                (w, u, p, t.pointwise_grid(n, oc, oh * ow))
             }
             ConvPath::Depthwise3x3Texel => {
                 let p = self.pipeline::<kernels::ConvDepthwise3x3Texel>(
