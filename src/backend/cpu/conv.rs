@@ -1128,10 +1128,17 @@ fn separable_with(
             };
             // The next channel's band rows (through a resize: their source rows) load while
             // this channel's are computed (single thread, 640×512: UNet-S −6 %, LNSeg-S −9 %,
-            // WNet-S −8 %; through the resizes another −1 to −3 %).
-            if ch + 1 < c {
+            // WNet-S −8 %; through the resizes another −1 to −3 %). Into panels, the prefetches
+            // are spread over the channel's outputs (`channel_rows`): issued all at once they
+            // stall on the line-fill buffers (the full-resolution units another −5 to −11 %).
+            let next: &[f32] = if ch + 1 < c {
                 let next = (b * c + ch + 1) * xh * xw;
-                prefetch(&input.x[next + src_rows.start * xw..next + src_rows.end * xw]);
+                &input.x[next + src_rows.start * xw..next + src_rows.end * xw]
+            } else {
+                &[]
+            };
+            if !panels_direct {
+                prefetch(next);
             }
             let wk = &dw.weight.data()[ch * dk..(ch + 1) * dk];
             let bias = dw.bias.as_ref().map_or(0.0, |bv| bv[ch]);
@@ -1151,6 +1158,7 @@ fn separable_with(
                         row_buf,
                         mid,
                         at,
+                        next,
                     )
                 };
             } else if product == BandProduct::Panels {

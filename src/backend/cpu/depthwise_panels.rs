@@ -62,7 +62,10 @@ pub(crate) struct PanelRow {
 
 /// Output rows `rows` of one channel's depthwise plane of stride `stride` (input `h × w`,
 /// output width `ow`) into `panels`: `source(iy)` gives input row `iy` (`w` values), `border`
-/// is scratch of [`border_floats`]; `wk` the nine taps, then `bias` and `act`.
+/// is scratch of [`border_floats`]; `wk` the nine taps, then `bias` and `act`. The cache lines
+/// of `next` (the rows the next call reads) are prefetched along the way, a few per 16
+/// outputs, so their loads overlap the arithmetic instead of stalling on the line-fill buffers
+/// all at once.
 ///
 /// # Safety
 /// [`applies`] must hold; `panels` must hold the band's `rows.len() · ow / 16` panels of
@@ -81,6 +84,7 @@ pub(crate) unsafe fn channel_rows<'a>(
     border: &mut [f32],
     panels: &mut [f32],
     at: PanelRow,
+    next: &[f32],
 ) {
     use std::arch::x86_64::*;
     let bw = border_row_floats(ow, stride);
@@ -125,9 +129,18 @@ pub(crate) unsafe fn channel_rows<'a>(
     let (b, zero) = (_mm256_set1_ps(bias), _mm256_setzero_ps());
     let per_row = ow / PANEL;
     let base = border.as_ptr();
+    const LINE_FLOATS: usize = 16;
+    let lines = next.len().div_ceil(LINE_FLOATS);
+    let per_chunk = lines.div_ceil((rows.len() * per_row).max(1));
+    let mut line = 0;
     for r in 0..rows.len() {
         let src = [0, 1, 2].map(|d| base.wrapping_add((r * stride + d) * bw));
         for q in 0..per_row {
+            for _ in 0..per_chunk.min(lines - line) {
+                // Inside `next` (line < lines); a prefetch never faults or writes anyway.
+                _mm_prefetch::<_MM_HINT_T0>(next.as_ptr().wrapping_add(line * LINE_FLOATS).cast());
+                line += 1;
+            }
             let x = q * PANEL;
             let mut out = [zero; 2];
             for (hv, o) in out.iter_mut().enumerate() {
@@ -181,6 +194,7 @@ pub(crate) unsafe fn channel_rows<'a>(
     _border: &mut [f32],
     _panels: &mut [f32],
     _at: PanelRow,
+    _next: &[f32],
 ) {
     unreachable!("depthwise_panels::channel_rows without AVX2")
 }
