@@ -22,6 +22,12 @@ with the engine, or the timings compare different graphs). `--engine-json` (the 
 `--runs`), to set beside `fusionseg bench models --profile K`: a conv keeps its weights'
 prefix in the name (`extractor.1.conv_5+LeakyRelu_nchwc`: fused with its activation, run in
 the NCHWc layout).
+
+`--alternate N` times the engine and onnxruntime in turn instead, N rounds: each round runs
+`fusionseg bench models --backend cpu --case LABEL --json` (with `RAYON_NUM_THREADS` set to
+`--threads`) and then onnxruntime on the same case, so both see the same machine load. It
+prints every round's two medians and the median of the per-round ratios; on a shared machine
+whose speed swings between runs, that ratio is the one to quote.
 """
 
 import argparse
@@ -322,6 +328,13 @@ def main():
         help="instead of timing whole models, print each case's K slowest nodes (median over --runs, "
         "onnxruntime's profiler; node names are the weights' prefixes, as `bench models --profile`)",
     )
+    ap.add_argument(
+        "--alternate",
+        type=int,
+        metavar="N",
+        help="time the engine (`bench models --case`) and onnxruntime in turn, N rounds, and print "
+        "the median of the per-round ratios",
+    )
     args = ap.parse_args()
     wanted = args.models.split(",")
     tmp = tempfile.TemporaryDirectory()
@@ -340,6 +353,9 @@ def main():
             for row in json.load(f):
                 if row.get("group") == "models":
                     engine[row["name"]] = row["median_ms"]
+    if args.alternate:
+        alternate(args, wanted, paths)
+        return
     print(f"onnxruntime {ort.__version__}, {args.threads} threads, median of {args.runs} runs")
     if args.profile is None:
         print("| case | onnxruntime ms | engine ms | engine / onnxruntime |")
@@ -359,18 +375,63 @@ def main():
             if args.profile is not None:
                 print_profile(label, graph, feeds, args)
                 continue
-            sess = session(graph, args.threads)
-            sess.run(None, feeds)
-            times = []
-            for _ in range(args.runs):
-                t0 = time.perf_counter()
-                sess.run(None, feeds)
-                times.append((time.perf_counter() - t0) * 1e3)
-            ms = statistics.median(times)
+            ms = median_ms(session(graph, args.threads), feeds, args.runs)
             e = engine.get(label)
             ratio = f"×{e / ms:.2f}" if e else "–"
             e = f"{e:.1f}" if e else "–"
             print(f"| {label} | {ms:.1f} | {e} | {ratio} |", flush=True)
+
+
+def median_ms(sess, feeds, runs):
+    """Median wall milliseconds of `runs` runs of `sess` after one warm-up run."""
+    sess.run(None, feeds)
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        sess.run(None, feeds)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def engine_ms(args, label):
+    """The engine's median for one `bench models` case, with `args.threads` worker threads."""
+    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
+    cmd = [args.fusionseg, "bench", "models", "--backend", "cpu", "--runs", str(args.runs)]
+    out = subprocess.run(cmd + ["--case", label, "--json"], env=env, check=True, capture_output=True, text=True)
+    rows = [r for r in json.loads(out.stdout) if r.get("group") == "models" and r["name"] == label]
+    if len(rows) != 1:
+        raise SystemExit(f"`bench models --case '{label}'` gave {len(rows)} rows")
+    return rows[0]["median_ms"]
+
+
+def alternate(args, wanted, paths):
+    """`--alternate`: engine and onnxruntime in turn on every case, `args.alternate` rounds."""
+    cases = []
+    for model, height, width in CASES:
+        if model not in wanted:
+            continue
+        weights, meta = read_safetensors(paths[model])
+        widths = [int(v) for v in meta["widths"].split(",")] if "widths" in meta else DEFAULT_WIDTHS[model]
+        for batch in [int(b) for b in args.batches.split(",")]:
+            label = f"{DISPLAY[model]} {width}×{height} b{batch}"
+            graph = build(model, weights, widths, batch, height, width)
+            cases.append((label, session(graph, args.threads), random_inputs(model, batch, height, width, 100)))
+    rounds = {label: [] for label, _, _ in cases}
+    for _ in range(args.alternate):
+        for label, sess, feeds in cases:
+            rounds[label].append((engine_ms(args, label), median_ms(sess, feeds, args.runs)))
+    print(
+        f"onnxruntime {ort.__version__}, {args.threads} threads, {args.alternate} alternating rounds, "
+        f"medians of {args.runs} runs each"
+    )
+    print("| case | engine ms per round | onnxruntime ms per round | engine / onnxruntime (median) |")
+    print("|---|---|---|---:|")
+    for label, _, _ in cases:
+        pairs = rounds[label]
+        ratio = statistics.median(e / o for e, o in pairs)
+        eng = ", ".join(f"{e:.1f}" for e, _ in pairs)
+        onx = ", ".join(f"{o:.1f}" for _, o in pairs)
+        print(f"| {label} | {eng} | {onx} | ×{ratio:.2f} |", flush=True)
 
 
 def print_profile(label, graph, feeds, args):

@@ -41,9 +41,11 @@ pub struct ConvCase {
     pub wh: (usize, usize),
 }
 
-/// The four kernel shapes the seed models are bound by: conv 3×3 64→64 at 160×128, depthwise 3×3 64 at 320×256, pointwise
-/// 64→128 at 160×128, 5×5 stride 2 3→64 at 320×240.
-pub const CASES: [ConvCase; 4] = [
+/// The kernel shapes the seed models are bound by: conv 3×3 64→64 at 160×128, depthwise 3×3 64
+/// at 320×256, pointwise 64→128 at 160×128 and 32→32 at 320×256 (the product of the 640×512
+/// models' full-resolution separable units, on a quarter of their area: a 640×512 output, 42 MB,
+/// would time the allocator's fresh pages more than the product), 5×5 stride 2 3→64 at 320×240.
+pub const CASES: [ConvCase; 5] = [
     ConvCase {
         name: "conv3x3 64→64 160×128",
         ic: 64,
@@ -73,6 +75,16 @@ pub const CASES: [ConvCase; 4] = [
         padding: 0,
         groups: 1,
         wh: (160, 128),
+    },
+    ConvCase {
+        name: "pointwise 32→32 320×256",
+        ic: 32,
+        oc: 32,
+        k: 1,
+        stride: 1,
+        padding: 0,
+        groups: 1,
+        wh: (320, 256),
     },
     ConvCase {
         name: "conv5x5/2 3→64 320×240",
@@ -247,7 +259,7 @@ mod tests {
     fn cases_have_their_flop_counts() {
         let (g, s) = CASES[0].graph();
         assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 64 * 9 * 160 * 128);
-        let (g, s) = CASES[3].graph();
+        let (g, s) = CASES[4].graph();
         assert_eq!(g.flops(&[s]).unwrap(), 2 * 64 * 3 * 25 * 160 * 120);
     }
 

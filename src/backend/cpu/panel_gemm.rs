@@ -6,7 +6,7 @@
 //! The `gemm` crate packs its operands itself and writes a staging tile that a second pass
 //! copies out with bias and activation. A separable unit computes its band's depthwise rows
 //! anyway, so it writes them in the panel layout ([`pack_row`]); the weights are packed once
-//! per conv run ([`PackedWeights`]) in blocks of [`MR`] outputs. Each register block keeps
+//! per conv run ([`PackedWeights`]) in blocks of up to [`MR`] outputs. Each register block keeps
 //! 6 outputs × 16 columns of sums in twelve registers over the whole inner dimension, reading
 //! its panel and its weights as two sequential streams, and stores the finished values once.
 
@@ -53,8 +53,8 @@ pub(crate) fn pack_row(row: &[f32], kk: usize, k: usize, panels: &mut [f32]) {
     }
 }
 
-/// A `[m × k]` weight matrix in blocks of [`MR`] outputs: block `b` holds, inner index after
-/// inner index, the weights of outputs `6b .. 6b + 6` (zero past `m`).
+/// A `[m × k]` weight matrix in register blocks of outputs (`blocks`): the block of outputs
+/// `o .. o + r` holds, from `o·k` on, inner index after inner index, their `r` weights.
 #[derive(Clone, Debug)]
 pub(crate) struct PackedWeights {
     data: Vec<f32>,
@@ -66,15 +66,39 @@ impl PackedWeights {
     /// Packs the row-major `[m × k]` matrix `w`.
     pub(crate) fn new(w: &[f32], m: usize, k: usize) -> Self {
         debug_assert!(w.len() >= m * k);
-        let mut data = vec![0.0; m.div_ceil(MR) * MR * k];
-        for (o, row) in w.chunks_exact(k).take(m).enumerate() {
-            let block = &mut data[(o / MR) * MR * k..];
-            for (kk, &v) in row.iter().enumerate() {
-                block[kk * MR + o % MR] = v;
+        let mut data = vec![0.0; m * k];
+        for (o0, r) in blocks(m) {
+            let block = &mut data[o0 * k..(o0 + r) * k];
+            for (o, row) in w[o0 * k..(o0 + r) * k].chunks_exact(k).enumerate() {
+                for (kk, &v) in row.iter().enumerate() {
+                    block[kk * r + o] = v;
+                }
             }
         }
         Self { data, m, k }
     }
+}
+
+/// The register blocks of `m` outputs, as (first output, outputs): [`MR`] each, but for a
+/// remainder of one or two, which the last full block shares instead (6 + 2 = 4 + 4): a block
+/// of one or two outputs has too few independent sums to keep both FMA pipes busy. (Single
+/// thread, 32 outputs, four paired rounds of `bench ops` pointwise 32→32 320×256: 4.5–5.7 →
+/// 4.0–4.6 ms.)
+fn blocks(m: usize) -> impl Iterator<Item = (usize, usize)> {
+    let full = m / MR;
+    let rest = m % MR;
+    let (plain, tail) = if full > 0 && rest > 0 && rest <= 2 {
+        let pair = MR + rest;
+        (full - 1, [pair / 2, pair - pair / 2])
+    } else {
+        (full, [rest, 0])
+    };
+    let sizes = std::iter::repeat_n(MR, plain).chain(tail.into_iter().filter(|&r| r > 0));
+    sizes.scan(0, |o, r| {
+        let at = *o;
+        *o += r;
+        Some((at, r))
+    })
 }
 
 /// The left operand and epilogue of a product: packed weights, an optional bias per output and
@@ -119,8 +143,8 @@ impl PanelGemm<'_> {
     unsafe fn run_avx2(&self, panels: &[f32], cols: usize, out: *mut f32, out_stride: usize) {
         let (m, k) = (self.w.m, self.w.k);
         let panel_count = cols.div_ceil(PANEL);
-        for o in (0..m).step_by(MR) {
-            let weights = &self.w.data[o * k..(o + MR) * k];
+        for (o, r) in blocks(m) {
+            let weights = &self.w.data[o * k..(o + r) * k];
             for p in 0..panel_count {
                 let at = Block {
                     panel: &panels[p * k * PANEL..(p + 1) * k * PANEL],
@@ -132,7 +156,7 @@ impl PanelGemm<'_> {
                 };
                 // SAFETY: rows o..o+R exist; the stores are masked to `cols`.
                 unsafe {
-                    match (m - o).min(MR) {
+                    match r {
                         MR => self.block::<MR>(o, &at),
                         1 => self.block::<1>(o, &at),
                         2 => self.block::<2>(o, &at),
@@ -157,7 +181,7 @@ impl PanelGemm<'_> {
         let mut src = at.panel.as_ptr();
         let mut wp = at.weights.as_ptr();
         for _ in 0..self.w.k {
-            // SAFETY: the panel holds k rows of 16 values and the block k × MR weights; src and
+            // SAFETY: the panel holds k rows of 16 values and the block k × R weights; src and
             // wp step through them row by row.
             let (b0, b1) = unsafe { (_mm256_loadu_ps(src), _mm256_loadu_ps(src.add(8))) };
             for (r, a) in acc.iter_mut().enumerate() {
@@ -167,7 +191,7 @@ impl PanelGemm<'_> {
                 a[1] = _mm256_fmadd_ps(wv, b1, a[1]);
             }
             src = src.wrapping_add(PANEL);
-            wp = wp.wrapping_add(MR);
+            wp = wp.wrapping_add(R);
         }
         let finish = |v: __m256, b: __m256| activate(_mm256_add_ps(v, b), self.act);
         let bias = |o: usize| _mm256_set1_ps(self.bias.map_or(0.0, |bv| bv[o]));
@@ -244,6 +268,24 @@ struct Block<'a> {
 mod tests {
     use super::*;
     use crate::tensor::Tensor;
+
+    /// Every output in exactly one block, in order; no block of one or two outputs once there
+    /// are six or more.
+    #[test]
+    fn register_blocks_cover_every_output_once_without_tiny_tails() {
+        for m in 1..40 {
+            let blocks: Vec<_> = blocks(m).collect();
+            let mut next = 0;
+            for &(o, r) in &blocks {
+                assert_eq!(o, next, "m {m}: {blocks:?}");
+                assert!((1..=MR).contains(&r), "m {m}: {blocks:?}");
+                assert!(m < MR || r > 2, "m {m}: {blocks:?}");
+                next += r;
+            }
+            assert_eq!(next, m, "m {m}: {blocks:?}");
+        }
+        assert_eq!(blocks(32).collect::<Vec<_>>().last(), Some(&(28, 4)));
+    }
 
     /// Against the plain triple loop, on odd sizes (partial panels and output blocks), every
     /// activation, outputs poisoned beforehand and rows wider than the columns written.
