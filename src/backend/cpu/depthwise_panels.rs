@@ -15,6 +15,10 @@ use super::panel_gemm::activate;
 use super::panel_gemm::PANEL;
 use crate::nn::graph::Activation;
 
+/// `f32`s per 64-byte cache line (the step of [`channel_rows`]' prefetches).
+#[cfg(target_arch = "x86_64")]
+const LINE_FLOATS: usize = 16;
+
 /// Whether [`channel_rows`] computes this unit: a 3×3 depthwise conv of stride 1 or 2 padded
 /// by 1, output width `ow` from input width `w`, whose output rows are whole panels (so no
 /// panel spans two rows), on AVX2 + FMA.
@@ -129,7 +133,6 @@ pub(crate) unsafe fn channel_rows<'a>(
     let (b, zero) = (_mm256_set1_ps(bias), _mm256_setzero_ps());
     let per_row = ow / PANEL;
     let base = border.as_ptr();
-    const LINE_FLOATS: usize = 16;
     let lines = next.len().div_ceil(LINE_FLOATS);
     let per_chunk = lines.div_ceil((rows.len() * per_row).max(1));
     let mut line = 0;
