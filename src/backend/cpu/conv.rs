@@ -1819,7 +1819,8 @@ mod tests {
     }
 
     /// The fused depthwise → pointwise path equals the two convs run one after the other, on odd
-    /// sizes, strides 1 and 2, with biases and activations on both, one band or many; reading
+    /// sizes, strides 1 and 2, with biases and activations on both (every kind on the depthwise
+    /// conv), one band or many; reading
     /// the input as it is, or through a nearest or bilinear resize from about half its size
     /// (equal to resizing first), into NaN-filled outputs; every other case adds a skip tensor,
     /// the others are also pooled 2×2 (equal to pooling the two convs' output).
@@ -1839,6 +1840,14 @@ mod tests {
             ([2, 4, 8, 31], 3, 2),
         ];
         let sources = [None, Some(ResizeMode::Nearest), Some(ResizeMode::Bilinear)];
+        // Each activation runs in its own loop of the depthwise-into-panels path.
+        let depthwise_activations = [
+            Activation::LeakyRelu(0.1),
+            Activation::Relu,
+            Activation::None,
+            Activation::Sigmoid,
+            Activation::Tanh,
+        ];
         for (i, ((xs, oc, stride), mode)) in cases
             .into_iter()
             .flat_map(|case| sources.map(|m| (case, m)))
@@ -1869,7 +1878,7 @@ mod tests {
                 stride,
                 padding: 1,
                 groups: c,
-                activation: Activation::LeakyRelu(0.1),
+                activation: depthwise_activations[i % depthwise_activations.len()],
                 dilation: 1,
             };
             let pw = Conv2d {

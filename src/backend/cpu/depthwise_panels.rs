@@ -129,52 +129,117 @@ pub(crate) unsafe fn channel_rows<'a>(
         1 => [0, 1, 2],
         _ => [ow, 0, ow + 1],
     };
-    let k: [__m256; 9] = std::array::from_fn(|t| _mm256_set1_ps(wk[t]));
-    let (b, zero) = (_mm256_set1_ps(bias), _mm256_setzero_ps());
-    let per_row = ow / PANEL;
-    let base = border.as_ptr();
-    let lines = next.len().div_ceil(LINE_FLOATS);
-    let per_chunk = lines.div_ceil((rows.len() * per_row).max(1));
-    let mut line = 0;
-    for r in 0..rows.len() {
-        let src = [0, 1, 2].map(|d| base.wrapping_add((r * stride + d) * bw));
-        for q in 0..per_row {
-            for _ in 0..per_chunk.min(lines - line) {
-                // Inside `next` (line < lines); a prefetch never faults or writes anyway.
-                _mm_prefetch::<_MM_HINT_T0>(next.as_ptr().wrapping_add(line * LINE_FLOATS).cast());
-                line += 1;
-            }
-            let x = q * PANEL;
-            let mut out = [zero; 2];
-            for (hv, o) in out.iter_mut().enumerate() {
-                let xv = x + 8 * hv;
-                let mut acc = [zero; 3];
-                for (d, a) in acc.iter_mut().enumerate() {
-                    // SAFETY: bordered row r·stride + d holds bw values; each tap's run of
-                    // ow values starts at tap_at[k] ≤ bw − ow, and xv + 8 ≤ ow.
-                    let (l0, l1, l2) = unsafe {
-                        (
-                            _mm256_loadu_ps(src[d].add(tap_at[0] + xv)),
-                            _mm256_loadu_ps(src[d].add(tap_at[1] + xv)),
-                            _mm256_loadu_ps(src[d].add(tap_at[2] + xv)),
-                        )
-                    };
-                    *a = _mm256_mul_ps(k[3 * d], l0);
-                    *a = _mm256_fmadd_ps(k[3 * d + 1], l1, *a);
-                    *a = _mm256_fmadd_ps(k[3 * d + 2], l2, *a);
+    let taps = Taps {
+        border,
+        bw,
+        stride,
+        ow,
+        rows: rows.len(),
+        tap_at,
+    };
+    // The activation is chosen once, outside the loops (a `match` per 16 outputs compiled to
+    // an indirect jump and spilled the row pointers).
+    // SAFETY: forwarded from this function's contract.
+    unsafe {
+        match act {
+            Activation::Relu => taps.into_panels(wk, bias, panels, at, next, |t| {
+                _mm256_max_ps(t, _mm256_setzero_ps())
+            }),
+            Activation::None => taps.into_panels(wk, bias, panels, at, next, |t| t),
+            _ => {
+                taps.into_panels(wk, bias, panels, at, next, |t| activate(t, act));
+                if matches!(act, Activation::Sigmoid | Activation::Tanh) {
+                    for p in 0..taps.rows * ow / PANEL {
+                        let row = &mut panels[(p * at.c + at.ch) * PANEL..][..PANEL];
+                        row.iter_mut().for_each(|v| *v = act.apply(*v));
+                    }
                 }
-                let t = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], b));
-                *o = activate(t, act);
             }
-            let p = r * per_row + q;
-            let dst = &mut panels[(p * at.c + at.ch) * PANEL..][..PANEL];
-            // SAFETY: dst holds 16 values.
-            unsafe {
-                _mm256_storeu_ps(dst.as_mut_ptr(), out[0]);
-                _mm256_storeu_ps(dst.as_mut_ptr().add(8), out[1]);
-            }
-            if matches!(act, Activation::Sigmoid | Activation::Tanh) {
-                dst.iter_mut().for_each(|v| *v = act.apply(*v));
+        }
+    }
+}
+
+/// A band's bordered source rows and where each tap reads in them.
+#[cfg(target_arch = "x86_64")]
+struct Taps<'a> {
+    border: &'a [f32],
+    /// Floats per bordered row.
+    bw: usize,
+    stride: usize,
+    ow: usize,
+    /// Output rows of the band.
+    rows: usize,
+    /// Each tap column's run within a bordered row.
+    tap_at: [usize; 3],
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Taps<'_> {
+    /// The band's outputs for one channel, `act` applied in registers, into `panels` (see
+    /// [`channel_rows`]).
+    ///
+    /// # Safety
+    /// As [`channel_rows`].
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn into_panels(
+        &self,
+        wk: &[f32],
+        bias: f32,
+        panels: &mut [f32],
+        at: PanelRow,
+        next: &[f32],
+        act: impl Fn(std::arch::x86_64::__m256) -> std::arch::x86_64::__m256,
+    ) {
+        use std::arch::x86_64::*;
+        let (bw, tap_at) = (self.bw, self.tap_at);
+        let k: [__m256; 9] = std::array::from_fn(|t| _mm256_set1_ps(wk[t]));
+        let (b, zero) = (_mm256_set1_ps(bias), _mm256_setzero_ps());
+        let per_row = self.ow / PANEL;
+        let total = self.rows * per_row;
+        let base = self.border.as_ptr();
+        let lines = next.len().div_ceil(LINE_FLOATS);
+        let per_chunk = lines.div_ceil(total.max(1));
+        let mut line = 0;
+        for r in 0..self.rows {
+            let src = [0, 1, 2].map(|d| base.wrapping_add((r * self.stride + d) * bw));
+            for q in 0..per_row {
+                let p = r * per_row + q;
+                for _ in 0..per_chunk.min(lines - line) {
+                    // Inside `next` (line < lines); a prefetch never faults or writes anyway.
+                    _mm_prefetch::<_MM_HINT_T0>(
+                        next.as_ptr().wrapping_add(line * LINE_FLOATS).cast(),
+                    );
+                    line += 1;
+                }
+                let x = q * PANEL;
+                let mut v = [zero; 2];
+                for (hv, o) in v.iter_mut().enumerate() {
+                    let xv = x + 8 * hv;
+                    let mut acc = [zero; 3];
+                    for (d, a) in acc.iter_mut().enumerate() {
+                        // SAFETY: bordered row r·stride + d holds bw values; each tap's run of
+                        // ow values starts at tap_at[k] ≤ bw − ow, and xv + 8 ≤ ow.
+                        let (l0, l1, l2) = unsafe {
+                            (
+                                _mm256_loadu_ps(src[d].add(tap_at[0] + xv)),
+                                _mm256_loadu_ps(src[d].add(tap_at[1] + xv)),
+                                _mm256_loadu_ps(src[d].add(tap_at[2] + xv)),
+                            )
+                        };
+                        *a = _mm256_mul_ps(k[3 * d], l0);
+                        *a = _mm256_fmadd_ps(k[3 * d + 1], l1, *a);
+                        *a = _mm256_fmadd_ps(k[3 * d + 2], l2, *a);
+                    }
+                    let t = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], b));
+                    *o = act(t);
+                }
+                let dst = &mut panels[(p * at.c + at.ch) * PANEL..][..PANEL];
+                // SAFETY: dst holds 16 values.
+                unsafe {
+                    _mm256_storeu_ps(dst.as_mut_ptr(), v[0]);
+                    _mm256_storeu_ps(dst.as_mut_ptr().add(8), v[1]);
+                }
             }
         }
     }
