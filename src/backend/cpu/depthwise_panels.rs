@@ -142,12 +142,12 @@ pub(crate) unsafe fn channel_rows<'a>(
     // SAFETY: forwarded from this function's contract.
     unsafe {
         match act {
-            Activation::Relu => taps.into_panels(wk, bias, panels, at, next, |t| {
+            Activation::Relu => taps.write_panels(wk, bias, panels, at, next, |t| {
                 _mm256_max_ps(t, _mm256_setzero_ps())
             }),
-            Activation::None => taps.into_panels(wk, bias, panels, at, next, |t| t),
+            Activation::None => taps.write_panels(wk, bias, panels, at, next, |t| t),
             _ => {
-                taps.into_panels(wk, bias, panels, at, next, |t| activate(t, act));
+                taps.write_panels(wk, bias, panels, at, next, |t| activate(t, act));
                 if matches!(act, Activation::Sigmoid | Activation::Tanh) {
                     for p in 0..taps.rows * ow / PANEL {
                         let row = &mut panels[(p * at.c + at.ch) * PANEL..][..PANEL];
@@ -182,7 +182,7 @@ impl Taps<'_> {
     /// As [`channel_rows`].
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn into_panels(
+    unsafe fn write_panels(
         &self,
         wk: &[f32],
         bias: f32,
