@@ -314,17 +314,23 @@ unsafe fn run_row(
     partial: *mut f32,
     out: *mut f32,
 ) {
-    let most = g.lanes.positions();
-    let per_block = g.ow.div_ceil(g.ow.div_ceil(most));
+    // As few blocks as the unit's positions allow, their sizes at most one apart (80 = 10·6 +
+    // 4·5, not 13·6 + 2: a block of two positions has four accumulators, too few to hide the
+    // multiply-add latency).
+    let blocks = g.ow.div_ceil(g.lanes.positions());
+    if blocks == 0 {
+        return;
+    }
+    let (base, longer) = (g.ow / blocks, g.ow % blocks);
     let mut x0 = 0;
-    while x0 < g.ow {
+    for i in 0..blocks {
+        let count = base + usize::from(i < longer);
         let at = Tile {
             oy,
             x0,
             pass,
             partial: partial.wrapping_add(x0 * g.lanes.channels()),
         };
-        let count = per_block.min(g.ow - x0);
         // SAFETY: forwarded from the caller; the tile's positions lie in the row, and
         // `count` ≤ the unit's positions.
         unsafe {
@@ -349,7 +355,7 @@ unsafe fn run_row(
                 (Lanes::Avx512, _) => tile_avx512::<12>(g, image, block, at, out),
             }
         }
-        x0 += per_block;
+        x0 += count;
     }
 }
 
