@@ -393,9 +393,10 @@ def median_ms(sess, feeds, runs):
     return statistics.median(times)
 
 
-def engine_ms(args, label):
-    """The engine's median for one `bench models` case, with `args.threads` worker threads."""
-    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
+def engine_ms(args, label, base_env=None):
+    """The engine's median for one `bench models` case, with `args.threads` worker threads
+    (in `base_env`, by default this process's environment)."""
+    env = dict(os.environ if base_env is None else base_env, RAYON_NUM_THREADS=str(args.threads))
     cmd = [args.fusionseg, "bench", "models", "--backend", "cpu", "--runs", str(args.runs)]
     out = subprocess.run(cmd + ["--case", label, "--json"], env=env, check=True, capture_output=True, text=True)
     rows = [r for r in json.loads(out.stdout) if r.get("group") == "models" and r["name"] == label]

@@ -21,6 +21,10 @@ note. `--check` first runs each model once at 64×48 through PyTorch and `fusion
 --backend cpu` on the same random input and prints the largest difference (the rebuild must
 agree with the engine, or the timings compare different graphs). `--engine-json` (the output of
 `bench models --json`) adds the engine's medians and the ratio engine / best PyTorch.
+`--alternate N` instead runs the engine's `bench models --case` (with `RAYON_NUM_THREADS` set to
+`--threads`), PyTorch eager and PyTorch compiled in turn, N rounds over every case, and prints
+each round's three medians and the median of the per-round ratios engine / best PyTorch: on a
+shared machine whose speed swings between runs, that ratio is the one to quote.
 
 Not part of CI (PyTorch is a measuring peer only). From the repository root:
 
@@ -44,7 +48,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from peer_onnxruntime import read_safetensors  # noqa: E402
+from peer_onnxruntime import engine_ms, read_safetensors  # noqa: E402
 from peer_torch_train import GraphModule  # noqa: E402
 
 
@@ -111,28 +115,78 @@ def check(case_dir, case, fusionseg):
     return float(np.abs(engine - ours).max()), float(np.abs(engine).max())
 
 
-def time_case(case_dir, case, runs, warmup):
+def prepare_case(case_dir, case, warmup):
+    """The case's eager and compiled runs as callables, and whether inductor froze the graph.
+
+    The compiled module is built (and warmed up) here, so its compile time stays out of every
+    timing; `compiled` is None when torch.compile failed both with and without freezing.
+    """
     model = load_case(case_dir, case)
     xs = inputs_of(case, case["input_shapes"], 100)
-    with torch.inference_mode():
-        eager = median_ms(lambda: model(*xs), runs, warmup)
-    model = model.to(memory_format=torch.channels_last)
+
+    def eager():
+        with torch.inference_mode():
+            model(*xs)
+
+    cl_model = load_case(case_dir, case).to(memory_format=torch.channels_last)
     cl = [x.contiguous(memory_format=torch.channels_last) for x in xs]
     # Freezing folds BatchNorm into the convs; inductor's folding fails on some graphs (a
-    # transposed conv followed by BatchNorm), which then compile without it.
+    # transposed conv followed by BatchNorm), which then compile without it. Static shapes:
+    # every case's module shares one `forward`, and a second case's shapes would otherwise
+    # recompile the earlier cases' graphs with dynamic sizes.
     for freezing in (True, False):
-        torch._dynamo.reset()
         torch._inductor.config.freezing = freezing
-        compiled = torch.compile(model)
-        try:
+        module = torch.compile(cl_model, dynamic=False)
+
+        def compiled(module=module):
             with torch.inference_mode():
-                comp = median_ms(lambda: compiled(*cl), runs, max(warmup, 2))
-            return eager, comp, freezing
+                module(*cl)
+
+        try:
+            for _ in range(max(warmup, 2)):
+                compiled()
+            return eager, compiled, freezing
         except torch._dynamo.exc.BackendCompilerFailed as e:
             print(f"{case['name']}: torch.compile with freezing={freezing} failed: "
                   f"{str(e).splitlines()[1] if len(str(e).splitlines()) > 1 else e}",
                   file=sys.stderr)
-    return eager, float("nan"), False
+            torch._dynamo.reset()
+    return eager, None, False
+
+
+def time_case(case_dir, case, runs, warmup):
+    """Median eager and compiled milliseconds (NaN where compiling failed), and freezing."""
+    eager, compiled, frozen = prepare_case(case_dir, case, warmup)
+    comp = median_ms(compiled, runs, 0) if compiled else float("nan")
+    return median_ms(eager, runs, warmup), comp, frozen
+
+
+def alternate(args, cases):
+    """`--alternate`: the engine's `bench models` case, PyTorch eager and PyTorch compiled in
+    turn, `args.alternate` rounds over every case, so all three see the same machine load."""
+    prepared = []
+    for case in cases:
+        try:
+            prepared.append((case["name"], *prepare_case(args.cases, case, args.warmup)))
+        except ValueError as e:
+            print(f"{case['name']}: skipped: {e}", file=sys.stderr)
+    rounds = {name: [] for name, *_ in prepared}
+    # The engine runs with the malloc its users have, not the one tuned here for PyTorch.
+    plain = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    for _ in range(args.alternate):
+        for name, eager, compiled, _ in prepared:
+            e = engine_ms(args, name, plain)
+            ea = median_ms(eager, args.runs, args.warmup)
+            co = median_ms(compiled, args.runs, 0) if compiled else float("nan")
+            rounds[name].append((e, ea, co))
+    print("| case | engine ms per round | PyTorch eager ms per round | PyTorch compiled ms per round "
+          "| engine / best PyTorch (median) |")
+    print("|---|---|---|---|---:|")
+    for name, *_ in prepared:
+        got = rounds[name]
+        ratio = statistics.median(e / min(ea, co) if co == co else e / ea for e, ea, co in got)
+        cols = [", ".join(f"{r[i]:.1f}" for r in got) for i in range(3)]
+        print(f"| {name} | {cols[0]} | {cols[1]} | {cols[2]} | ×{ratio:.2f} |", flush=True)
 
 
 def main():
@@ -146,6 +200,8 @@ def main():
     ap.add_argument("--fusionseg", default="target/release/fusionseg")
     ap.add_argument("--engine-json", help="`fusionseg bench models --json` output to compare with")
     ap.add_argument("--plain-malloc", action="store_true", help="keep glibc's default malloc")
+    ap.add_argument("--alternate", type=int, metavar="N",
+                    help="N rounds of engine, eager and compiled in turn (see the module doc)")
     args = ap.parse_args()
     if not args.plain_malloc and "MALLOC_MMAP_MAX_" not in os.environ:
         env = dict(os.environ, MALLOC_MMAP_MAX_="0", MALLOC_TRIM_THRESHOLD_=str(1 << 40))
@@ -161,14 +217,19 @@ def main():
     malloc = "glibc default malloc" if args.plain_malloc else "malloc keeping its heap"
     print(f"PyTorch {torch.__version__}, {args.threads} threads, {malloc}, "
           f"median of {args.runs} runs")
-    print("| case | PyTorch eager ms | PyTorch compiled ms | engine ms | engine / best PyTorch |")
-    print("|---|---:|---:|---:|---:|")
-    checked = set()
+    cases = []
     for path in paths:
         with open(path) as f:
             case = json.load(f)
-        if args.only and not any(s in case["name"] for s in args.only.split(",")):
-            continue
+        if not args.only or any(s in case["name"] for s in args.only.split(",")):
+            cases.append(case)
+    if args.alternate:
+        alternate(args, cases)
+        return
+    print("| case | PyTorch eager ms | PyTorch compiled ms | engine ms | engine / best PyTorch |")
+    print("|---|---:|---:|---:|---:|")
+    checked = set()
+    for case in cases:
         try:
             if args.check and case["weights"] not in checked:
                 checked.add(case["weights"])
