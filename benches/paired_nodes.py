@@ -58,10 +58,17 @@ def main():
         print(f"summed nodes, {name}: {sums} ms")
     print("| node | " + " | ".join(names) + " |")
     print("|---|" + "---:|" * len(names))
-    for node in rounds[args.binaries[0]][0]:
-        meds = [statistics.median(r.get(node, 0.0) for r in rounds[b]) for b in args.binaries]
-        if max(meds) >= args.min_ms:
-            print(f"| {node} | " + " | ".join(f"{m:.2f}" for m in meds) + " |")
+    # Every binary's nodes, in the first one's order, then those only others have (a node
+    # fused in one binary has another name there); "–" where a binary has no such node.
+    nodes = list(dict.fromkeys(n for b in args.binaries for n in rounds[b][0]))
+    for node in nodes:
+        meds = [
+            statistics.median(r[node] for r in rounds[b]) if node in rounds[b][0] else None
+            for b in args.binaries
+        ]
+        if max(m for m in meds if m is not None) >= args.min_ms:
+            cells = ["–" if m is None else f"{m:.2f}" for m in meds]
+            print(f"| {node} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

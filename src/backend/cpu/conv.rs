@@ -102,15 +102,15 @@ impl ConvScratch {
     }
 
     /// Grows every buffer so [`separable_into`] on an input of shape `xs` (the resized shape
-    /// when the unit reads through `resize`), pooling its output or not, allocates nothing.
+    /// when the unit reads through `resize`), its bands going to `output`, allocates nothing.
     pub(crate) fn reserve_separable(
         &mut self,
         xs: Shape,
         resize: Option<&ResizeRows>,
         (dw, pw): (&Conv2d, &Conv2d),
-        pool: bool,
+        output: UnitOutput,
     ) {
-        let bands = SeparableBands::of(xs, (dw, pw), BandProduct::best(), resize, pool);
+        let bands = SeparableBands::of(xs, (dw, pw), BandProduct::best(), resize, output);
         let need = bands.buffer_floats();
         for b in &mut self.bufs {
             grow(b, need);
@@ -914,23 +914,24 @@ struct SeparableBands {
     /// Floats of one channel's resized input rows and of the resize's own buffer (0 when the
     /// unit reads its input as it is).
     window: usize,
-    /// Floats of the band's own output before it is pooled (0 when it is not).
-    unpooled: usize,
+    /// Floats of the band's own output before it is pooled or goes through a head (0 when it
+    /// is written as it is).
+    held: usize,
 }
 
 impl SeparableBands {
     /// The bands for input shape `xs` and the band `product`: one that writes the output
     /// planes itself needs scratch for the band's depthwise output only. Either way the
     /// band's scratch stays within one tile of L2. `resize`: the unit reads its input through
-    /// it, one channel's input rows of a band at a time. `pool`: the band's output is pooled
-    /// 2×2 before it is written, so a band holds an even number of rows (but for an odd last
-    /// row) and its output is staged.
+    /// it, one channel's input rows of a band at a time. `output`: pooled 2×2 before it is
+    /// written, a band holds an even number of rows (but for an odd last row); pooled or
+    /// through a head, the band's output is held in the scratch.
     fn of(
         xs: Shape,
         (dw, pw): (&Conv2d, &Conv2d),
         product: BandProduct,
         resize: Option<&ResizeRows>,
-        pool: bool,
+        output: UnitOutput,
     ) -> Self {
         let (oh, ow) = dw.output_hw(xs[2], xs[3]).unwrap_or((1, 1));
         let c = dw.out_channels();
@@ -939,7 +940,10 @@ impl SeparableBands {
             BandProduct::Epilogue | BandProduct::Panels => 0,
         };
         let rows = (TILE_FLOATS / (ow * (c + staged)).max(1)).clamp(1, oh.max(1));
-        let rows = if pool { (rows / 2 * 2).max(2) } else { rows };
+        let rows = match output {
+            UnitOutput::Pooled => (rows / 2 * 2).max(2),
+            UnitOutput::Written | UnitOutput::Head(_) => rows,
+        };
         let window = resize.map_or(0, |r| {
             let in_rows = band_input_rows(rows, dw);
             in_rows * xs[3] + r.buffer_floats(in_rows)
@@ -952,10 +956,9 @@ impl SeparableBands {
             ow,
             stride: dw.stride,
             window,
-            unpooled: if pool {
-                pw.out_channels() * rows * ow
-            } else {
-                0
+            held: match output {
+                UnitOutput::Written => 0,
+                UnitOutput::Pooled | UnitOutput::Head(_) => pw.out_channels() * rows * ow,
             },
         }
     }
@@ -980,7 +983,7 @@ impl SeparableBands {
 
     /// Floats of scratch one worker needs.
     fn buffer_floats(&self) -> usize {
-        self.mid_floats() + self.staged * self.rows * self.ow + self.window + self.unpooled
+        self.mid_floats() + self.staged * self.rows * self.ow + self.window + self.held
     }
 }
 
@@ -1000,11 +1003,63 @@ pub(crate) struct SeparableInput<'a> {
     /// The resize the depthwise conv reads the tensor through, with the resized shape.
     pub resize: Option<(&'a ResizeRows, Shape)>,
     /// A tensor of the output's shape added to the unit's output after `pw`'s activation (a
-    /// skip connection), band by band while the band is in cache.
+    /// skip connection), band by band while the band is in cache. Only when the output is
+    /// [`UnitOutput::Written`].
     pub skip: Option<&'a [f32]>,
-    /// The unit's output 2×2 max-pooled band by band (`Op::MaxPool2x2`, [`pool2x2::plane`]):
-    /// only the pooled tensor is written. Not together with `skip`.
-    pub pool: bool,
+    /// What each band of the unit's output goes through before it is written.
+    pub output: UnitOutput<'a>,
+}
+
+/// What [`separable_into`] writes of each band of its output.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum UnitOutput<'a> {
+    /// The band itself.
+    Written,
+    /// The band 2×2 max-pooled (`Op::MaxPool2x2`, [`pool2x2::plane`]): only the pooled tensor
+    /// is written.
+    Pooled,
+    /// The band through a 1×1 conv ([`head_applies`], a segmentation head): only the conv's
+    /// output is written.
+    Head(&'a Conv2d),
+}
+
+/// Whether the 1×1 conv `head` can run on a separable unit's bands ([`UnitOutput::Head`]): one
+/// unpadded, ungrouped 1×1 conv with at most [`HEAD_CHANNELS`] outputs, which on its own would
+/// read the unit's whole output back from memory for a few multiply-adds per value.
+pub(crate) fn head_applies(head: &Conv2d) -> bool {
+    head.kernel() == (1, 1)
+        && head.stride == 1
+        && head.padding == 0
+        && head.groups == 1
+        && head.dilation == 1
+        && head.out_channels() <= HEAD_CHANNELS
+}
+
+/// Most outputs of a head run on a separable unit's bands.
+const HEAD_CHANNELS: usize = 4;
+
+/// Rows of a band's head output (`cols` values per output channel, into `out`, whose channel
+/// planes are `out_stride` apart) from the band's `c` channel rows `band` (`cols` each).
+///
+/// # Safety
+/// `cols` values from `out` in each of the head's output planes must be valid for writes and
+/// written by nobody else meanwhile.
+unsafe fn head_rows(band: &[f32], cols: usize, head: &Conv2d, out: *mut f32, out_stride: usize) {
+    let c = head.in_channels();
+    for (o, w) in head.weight.data().chunks_exact(c).enumerate() {
+        // SAFETY: the caller's contract, for plane o.
+        let dst = unsafe { std::slice::from_raw_parts_mut(out.add(o * out_stride), cols) };
+        dst.fill(0.0);
+        for (&wk, row) in w.iter().zip(band.chunks_exact(cols)) {
+            for (d, &v) in dst.iter_mut().zip(row) {
+                *d += wk * v;
+            }
+        }
+        let b = head.bias.as_ref().map_or(0.0, |bv| bv[o]);
+        for d in dst.iter_mut() {
+            *d = head.activation.apply(*d + b);
+        }
+    }
 }
 
 impl SeparableInput<'_> {
@@ -1021,8 +1076,10 @@ impl SeparableInput<'_> {
 /// pointwise weights with one single-threaded GEMM while they are still in cache, and writes
 /// the band with `pw`'s bias and activation. Through a resize, each channel's input rows of the
 /// band are resized into the scratch first ([`ResizeRows`]), from the unresized tensor. With
-/// `input.skip`, each band then adds its rows of that tensor; with `input.pool`, the band's
-/// rows are pooled from the worker's scratch into `out` (`[n, pw.oc, ⌊oh/2⌋, ⌊ow/2⌋]`).
+/// `input.skip`, each band then adds its rows of that tensor; with [`UnitOutput::Pooled`], the
+/// band's rows are pooled from the worker's scratch into `out` (`[n, pw.oc, ⌊oh/2⌋, ⌊ow/2⌋]`);
+/// with [`UnitOutput::Head`], they go through the head from the worker's scratch into `out`
+/// (`[n, head.oc, oh, ow]`).
 ///
 /// `packed`: [`separable_weights`] packed beforehand, if any (else they are packed here when
 /// needed).
@@ -1061,15 +1118,22 @@ fn separable_with(
     let oc = pw.out_channels();
     let ohw = oh * ow;
     let pooled_hw = (oh / 2) * (ow / 2);
-    debug_assert_eq!(out.len(), n * oc * if input.pool { pooled_hw } else { ohw });
+    debug_assert_eq!(
+        out.len(),
+        n * match input.output {
+            UnitOutput::Written => oc * ohw,
+            UnitOutput::Pooled => oc * pooled_hw,
+            UnitOutput::Head(head) => head.out_channels() * ohw,
+        }
+    );
     debug_assert!(input
         .skip
-        .is_none_or(|k| k.len() == out.len() && !input.pool));
+        .is_none_or(|k| k.len() == out.len() && matches!(input.output, UnitOutput::Written)));
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
     let simd = Simd::detect();
     let resize = input.resize.map(|(r, _)| r);
-    let layout = SeparableBands::of(xs, (dw, pw), product, resize, input.pool);
+    let layout = SeparableBands::of(xs, (dw, pw), product, resize, input.output);
     let band = layout.rows;
     let bands = oh.div_ceil(band);
     let total = n * bands;
@@ -1094,13 +1158,13 @@ fn separable_with(
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
         let rows = bi * band..((bi + 1) * band).min(oh);
-        if input.pool && rows.len() < 2 {
+        if matches!(input.output, UnitOutput::Pooled) && rows.len() < 2 {
             return; // An odd last row, which the pool drops.
         }
         let cols = rows.len() * ow;
         let (mid, rest) = buf.split_at_mut(layout.mid_floats());
         let (stage, rest) = rest.split_at_mut(layout.staged * band * ow);
-        let (window, unpooled) = rest.split_at_mut(layout.window);
+        let (window, held) = rest.split_at_mut(layout.window);
         // In panels, each channel's rows are computed apart first (`row_buf`).
         let (mid, row_buf) = match product {
             BandProduct::Panels => {
@@ -1172,13 +1236,12 @@ fn separable_with(
         }
         let out_at = b * oc * ohw + rows.start * ow;
         // Where the product goes, and its planes' stride: the output, or the band's own
-        // planes in the worker's scratch when they are pooled afterwards.
-        let (dst, dst_stride) = if input.pool {
-            (unpooled.as_mut_ptr(), cols)
-        } else {
+        // planes in the worker's scratch when they are pooled or go through a head afterwards.
+        let (dst, dst_stride) = match input.output {
+            UnitOutput::Pooled | UnitOutput::Head(_) => (held.as_mut_ptr(), cols),
             // SAFETY: band t alone writes rows `rows` of image b's `oc` output planes (`cols`
             // values from `out_at`, at stride ohw), inside `out`.
-            (unsafe { out_ptr.get().add(out_at) }, ohw)
+            UnitOutput::Written => (unsafe { out_ptr.get().add(out_at) }, ohw),
         };
         if let Some(w) = packed {
             let product = PanelGemm {
@@ -1198,7 +1261,7 @@ fn separable_with(
                 k: c,
                 bias: pw.bias.as_deref(),
                 act: pw.activation,
-                stream: !input.pool && oc * ohw >= STREAM_FLOATS,
+                stream: matches!(input.output, UnitOutput::Written) && oc * ohw >= STREAM_FLOATS,
             };
             // SAFETY: `Epilogue` is only chosen where AVX-512F is available; `dst` holds `oc`
             // planes of `cols` values at stride `dst_stride` this band alone writes; mid is the
@@ -1242,9 +1305,14 @@ fn separable_with(
                 }
             }
         }
-        if input.pool {
+        if let UnitOutput::Head(head) = input.output {
+            let at = b * head.out_channels() * ohw + rows.start * ow;
+            // SAFETY: band t alone writes rows `rows` of image b's head planes, inside `out`.
+            unsafe { head_rows(&held[..oc * cols], cols, head, out_ptr.get().add(at), ohw) };
+        }
+        if matches!(input.output, UnitOutput::Pooled) {
             let (prows, pw_cols) = (rows.len() / 2, ow / 2);
-            for (o, plane) in unpooled.chunks_exact(cols).take(oc).enumerate() {
+            for (o, plane) in held.chunks_exact(cols).take(oc).enumerate() {
                 let at = (b * oc + o) * pooled_hw + rows.start / 2 * pw_cols;
                 // SAFETY: bands start on even rows, so band t alone writes pooled rows
                 // rows.start/2 .. + prows of image b's pooled plane o, inside `out`.
@@ -1823,7 +1891,8 @@ mod tests {
     /// conv), one band or many; reading
     /// the input as it is, or through a nearest or bilinear resize from about half its size
     /// (equal to resizing first), into NaN-filled outputs; every other case adds a skip tensor,
-    /// the others are also pooled 2×2 (equal to pooling the two convs' output).
+    /// of the others half are also pooled 2×2 (equal to pooling the two convs' output) and half
+    /// go through a 1×1 head of 1–4 outputs (equal to that conv on the two convs' output).
     #[test]
     fn separable_equals_depthwise_then_pointwise() {
         // (input, oc, stride)
@@ -1916,15 +1985,39 @@ mod tests {
                     *t += v;
                 }
             }
-            let pool = skip.is_none() && oh >= 2 && ow >= 2;
-            let os = if pool {
-                let ps = [n, oc, oh / 2, ow / 2];
-                let mut pooled = vec![f32::NAN; ps.iter().product()];
-                crate::backend::cpu::ops::max_pool2x2_into(&two, os, &mut pooled);
-                two = pooled;
-                ps
-            } else {
-                os
+            // Without a skip, every other case is pooled and the others go through a head.
+            let pool = skip.is_none() && i % 4 == 0 && oh >= 2 && ow >= 2;
+            let head = (skip.is_none() && !pool).then(|| Conv2d {
+                weight: Tensor::random(
+                    [1 + (i / 4) % HEAD_CHANNELS, oc, 1, 1],
+                    70 + i as u64,
+                    -1.0,
+                    1.0,
+                ),
+                bias: Some(vec![0.3, -0.2, 0.1, 0.0][..1 + (i / 4) % HEAD_CHANNELS].to_vec()),
+                stride: 1,
+                padding: 0,
+                groups: 1,
+                activation: Activation::Sigmoid,
+                dilation: 1,
+            });
+            let (os, output) = match &head {
+                _ if pool => {
+                    let ps = [n, oc, oh / 2, ow / 2];
+                    let mut pooled = vec![f32::NAN; ps.iter().product()];
+                    crate::backend::cpu::ops::max_pool2x2_into(&two, os, &mut pooled);
+                    two = pooled;
+                    (ps, UnitOutput::Pooled)
+                }
+                Some(head) => {
+                    assert!(head_applies(head));
+                    let hs = [n, head.out_channels(), oh, ow];
+                    let mut headed = vec![f32::NAN; hs.iter().product()];
+                    conv2d_into(&two, os, head, &mut headed, &mut scratch);
+                    two = headed;
+                    (hs, UnitOutput::Head(head))
+                }
+                None => (os, UnitOutput::Written),
             };
             for (product, prepacked) in runs {
                 let mut fused = vec![f32::NAN; os.iter().product()];
@@ -1933,7 +2026,7 @@ mod tests {
                     xs: input_shape,
                     resize: rows.as_ref().map(|r| (r, xs)),
                     skip: skip.as_ref().map(Tensor::data),
-                    pool,
+                    output,
                 };
                 separable_with(
                     input,
@@ -1950,9 +2043,14 @@ mod tests {
                 };
                 compare(
                     &format!(
-                        "separable fused ({mode:?}, {product:?}{packing}, skip {}, pool {pool}) vs \
-                         two convs",
-                        skip.is_some()
+                        "separable fused ({mode:?}, {product:?}{packing}, skip {}, {}) vs two \
+                         convs",
+                        skip.is_some(),
+                        match output {
+                            UnitOutput::Written => "written".to_string(),
+                            UnitOutput::Pooled => "pooled".to_string(),
+                            UnitOutput::Head(h) => format!("head of {}", h.out_channels()),
+                        }
                     ),
                     &os,
                     &fused,

@@ -22,10 +22,13 @@
 //! resized input rows from the unresized tensor, so neither the resized tensor nor the
 //! depthwise output is ever written. An add of such a unit's output and another value (a skip
 //! connection) runs inside the unit ([`separable_skips`]): each band adds its rows of the other
-//! value while they are in cache, so the unit's own output is never written either.
+//! value while they are in cache, so the unit's own output is never written either. So does a
+//! 2×2 max-pool of a unit's output ([`separable_pools`]) and a 1×1 head with a few outputs
+//! reading it ([`separable_heads`]): each band is pooled, or goes through the head, from the
+//! worker's scratch.
 
 use super::channel_max;
-use super::conv::{self, ConvScratch, SeparableInput};
+use super::conv::{self, ConvScratch, SeparableInput, UnitOutput};
 use super::direct_conv;
 use super::gating;
 use super::ops;
@@ -67,8 +70,11 @@ pub struct CpuPlan {
     /// For a 2×2 max-pool of a fused separable unit's output: that unit's pointwise node
     /// ([`separable_pools`]); the unit then runs inside the pool, its output never written.
     fused_pool: Vec<Option<usize>>,
+    /// For a 1×1 head conv of a fused separable unit's output: that unit's pointwise node
+    /// ([`separable_heads`]); the unit then runs inside the head, its output never written.
+    fused_head: Vec<Option<usize>>,
     /// Depthwise and resize nodes run inside the pointwise conv that reads them, and fused
-    /// units inside the add or pool that reads them.
+    /// units inside the add, pool or head that reads them.
     absorbed: Vec<bool>,
     /// For each node computed straight into a concat's slot: that concat and the offset (in
     /// `f32`s) of its block ([`concat_homes`]).
@@ -108,6 +114,7 @@ impl CpuPlan {
         let fused_resize = separable_resizes(&graph, &shapes, &fused_depthwise);
         let fused_skip = separable_skips(&graph, &shapes, &fused_depthwise);
         let fused_pool = separable_pools(&graph, &fused_depthwise);
+        let fused_head = separable_heads(&graph, &fused_depthwise);
         let mut absorbed: Vec<bool> = (0..n).map(|i| fused_depthwise.contains(&Some(i))).collect();
         for &(r, _) in fused_resize.iter().flatten() {
             absorbed[r] = true;
@@ -117,6 +124,7 @@ impl CpuPlan {
             .flatten()
             .map(|&(u, _)| u)
             .chain(fused_pool.iter().flatten().copied())
+            .chain(fused_head.iter().flatten().copied())
         {
             absorbed[u] = true;
         }
@@ -130,9 +138,10 @@ impl CpuPlan {
             })
         };
         // What node `id` reads: its inputs and a fused unit's input; an add with a fused unit,
-        // the other value and the unit's input; a pool with a fused unit, the unit's input.
+        // the other value and the unit's input; a pool or head with a fused unit, the unit's
+        // input.
         let reads = |id: usize| -> Vec<usize> {
-            let (mut r, unit) = match (fused_skip[id], fused_pool[id]) {
+            let (mut r, unit) = match (fused_skip[id], fused_pool[id].or(fused_head[id])) {
                 (Some((u, k)), _) => (vec![k], u),
                 (None, Some(u)) => (vec![], u),
                 (None, None) => (graph.nodes[id].inputs.clone(), id),
@@ -220,8 +229,13 @@ impl CpuPlan {
                     let d = &graph.nodes[fused_depthwise[id].unwrap_or_default()];
                     if let Op::Conv2d(dw) = &d.op {
                         let resize = fused_resize[id].as_ref().map(|(_, rows)| rows);
-                        let pooled = fused_pool.contains(&Some(id));
-                        scratch.reserve_separable(shapes[d.inputs[0]], resize, (dw, pw), pooled);
+                        let head = fused_head.iter().position(|&u| u == Some(id));
+                        let output = match head.map(|h| &graph.nodes[h].op) {
+                            Some(Op::Conv2d(head)) => UnitOutput::Head(head),
+                            _ if fused_pool.contains(&Some(id)) => UnitOutput::Pooled,
+                            _ => UnitOutput::Written,
+                        };
+                        scratch.reserve_separable(shapes[d.inputs[0]], resize, (dw, pw), output);
                         panels[id] = conv::separable_weights(pw).map(|w| vec![w]);
                     }
                 }
@@ -251,6 +265,7 @@ impl CpuPlan {
             fused_resize,
             fused_skip,
             fused_pool,
+            fused_head,
             absorbed,
             homes,
             winograd,
@@ -401,6 +416,30 @@ fn separable_pools(graph: &Graph, fused_depthwise: &[Option<usize>]) -> Vec<Opti
         .collect()
 }
 
+/// For each 1×1 conv with a few outputs ([`conv::head_applies`]), the separable unit it absorbs:
+/// its input is a fused unit's pointwise conv read by nothing else and not a graph output (the
+/// UNet, WNet and LNSeg heads, which on their own read the unit's whole output back from memory).
+fn separable_heads(graph: &Graph, fused_depthwise: &[Option<usize>]) -> Vec<Option<usize>> {
+    let readers = graph.reader_counts();
+    graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(id, node)| match (&node.op, node.inputs.as_slice()) {
+            (Op::Conv2d(head), &[u])
+                if fused_depthwise[id].is_none()
+                    && conv::head_applies(head)
+                    && fused_depthwise[u].is_some()
+                    && readers[u] == 1
+                    && !graph.outputs.contains(&u) =>
+            {
+                Some(u)
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 /// For each node, the depthwise conv it absorbs: a pointwise conv whose only input is a
 /// depthwise conv read by nothing else and not a graph output ([`conv::separable_pair`]).
 fn separable_pairs(graph: &Graph) -> Vec<Option<usize>> {
@@ -474,7 +513,10 @@ impl CpuPlan {
         Ok(executed
             .into_iter()
             .map(|id| {
-                let unit = self.fused_skip[id].map(|(u, _)| u).or(self.fused_pool[id]);
+                let unit = self.fused_skip[id]
+                    .map(|(u, _)| u)
+                    .or(self.fused_pool[id])
+                    .or(self.fused_head[id]);
                 let (name, op) = match unit {
                     Some(unit) => {
                         let (name, op) = self.label(unit);
@@ -666,11 +708,11 @@ impl CpuPlan {
     }
 
     /// Runs the fused separable unit of pointwise node `id` into `out`, adding `skip` if any,
-    /// or 2×2 max-pooled when `pool`.
+    /// its bands going to `output`.
     fn exec_separable<'a>(
         &'a self,
         id: usize,
-        (skip, pool): (Option<&'a [f32]>, bool),
+        (skip, output): (Option<&'a [f32]>, UnitOutput<'a>),
         value: &dyn Fn(usize) -> &'a [f32],
         out: &mut [f32],
         scratch: &mut ConvScratch,
@@ -691,7 +733,7 @@ impl CpuPlan {
             xs: self.shapes[x],
             resize,
             skip,
-            pool,
+            output,
         };
         let packed = self.panels[id].as_deref().and_then(<[_]>::first);
         conv::separable_into(input, (dw, pw), packed, out, scratch);
@@ -714,15 +756,21 @@ impl CpuPlan {
         match &node.op {
             Op::Input { .. } => {}
             Op::Conv2d(_) if self.fused_depthwise[id].is_some() => {
-                self.exec_separable(id, (None, false), &value, out, scratch)
+                self.exec_separable(id, (None, UnitOutput::Written), &value, out, scratch)
+            }
+            Op::Conv2d(head) if self.fused_head[id].is_some() => {
+                let unit = self.fused_head[id].unwrap_or_default();
+                let output = UnitOutput::Head(head);
+                self.exec_separable(unit, (None, output), &value, out, scratch)
             }
             Op::Add if self.fused_skip[id].is_some() => {
                 let (unit, skip) = self.fused_skip[id].unwrap_or_default();
-                self.exec_separable(unit, (Some(value(skip)), false), &value, out, scratch)
+                let output = UnitOutput::Written;
+                self.exec_separable(unit, (Some(value(skip)), output), &value, out, scratch)
             }
             Op::MaxPool2x2 if self.fused_pool[id].is_some() => {
                 let unit = self.fused_pool[id].unwrap_or_default();
-                self.exec_separable(unit, (None, true), &value, out, scratch)
+                self.exec_separable(unit, (None, UnitOutput::Pooled), &value, out, scratch)
             }
             Op::Conv2d(c) => {
                 let x = value(src.unwrap());
@@ -1076,6 +1124,55 @@ mod tests {
                 (None, None)
             );
             assert!(plan.absorbed[pw1] && plan.absorbed[pw2] && !plan.absorbed[pw3]);
+            assert_matches_reference(&mut plan, &[&xt]);
+        }
+    }
+
+    /// 1×1 heads of up to four outputs run inside the separable unit they read (the UNet, WNet
+    /// and LNSeg heads), through a fused resize too, on odd sizes and batch 2; a head whose
+    /// unit is also read elsewhere or is a graph output, and one with five outputs, keep their
+    /// own nodes.
+    #[test]
+    fn heads_of_a_separable_unit_run_inside_it_and_match_reference() {
+        let relu = Activation::Relu;
+        let mut g = Graph::new();
+        let x = g.input("x", 3);
+        let a = g.push("a", conv(3, 6, 3, 1, relu), vec![x]);
+        let dw1 = g.push("dw1", grouped_conv(6, 6, 3, 6, 2, relu), vec![a]);
+        let pw1 = g.push("pw1", conv(6, 8, 1, 3, relu), vec![dw1]);
+        let head1 = g.push("head1", conv(8, 1, 1, 4, Activation::Sigmoid), vec![pw1]);
+        let pool = g.push("pool", Op::MaxPool2x2, vec![a]);
+        let resize = Op::Resize {
+            mode: ResizeMode::Bilinear,
+            size: SizeRef::Like(a),
+        };
+        let r = g.push("r", resize, vec![pool]);
+        let dw2 = g.push("dw2", grouped_conv(6, 6, 3, 6, 5, relu), vec![r]);
+        let pw2 = g.push("pw2", conv(6, 7, 1, 6, relu), vec![dw2]);
+        let head2 = g.push("head2", conv(7, 4, 1, 7, Activation::None), vec![pw2]);
+        let dw3 = g.push("dw3", grouped_conv(6, 6, 3, 6, 8, relu), vec![a]);
+        let pw3 = g.push("pw3", conv(6, 5, 1, 9, relu), vec![dw3]);
+        let head3 = g.push("head3", conv(5, 2, 1, 10, Activation::None), vec![pw3]);
+        let twice = g.push("twice", Op::Add, vec![pw3, pw3]);
+        let dw4 = g.push("dw4", grouped_conv(6, 6, 3, 6, 11, relu), vec![a]);
+        let pw4 = g.push("pw4", conv(6, 5, 1, 12, relu), vec![dw4]);
+        let head4 = g.push("head4", conv(5, 1, 1, 13, Activation::None), vec![pw4]);
+        let dw5 = g.push("dw5", grouped_conv(6, 6, 3, 6, 14, relu), vec![a]);
+        let pw5 = g.push("pw5", conv(6, 5, 1, 15, relu), vec![dw5]);
+        let head5 = g.push("head5", conv(5, 5, 1, 16, Activation::None), vec![pw5]);
+        for out in [head1, head2, head3, twice, head4, pw4, head5] {
+            g.output(out);
+        }
+        for (n, h, w) in [(1, 27, 21), (2, 16, 32)] {
+            let xt = Tensor::random([n, 3, h, w], 17, -1.0, 1.0);
+            let mut plan = CpuPlan::new(&g, &[xt.shape()]).unwrap();
+            assert_eq!(plan.fused_head[head1], Some(pw1));
+            assert_eq!(plan.fused_head[head2], Some(pw2));
+            assert_eq!(plan.fused_resize[pw2].as_ref().map(|f| f.0), Some(r));
+            // pw3 is read twice, pw4 is a graph output, head5 has five outputs.
+            let kept = [head3, head4, head5].map(|h| plan.fused_head[h]);
+            assert_eq!(kept, [None, None, None]);
+            assert!(plan.absorbed[pw1] && plan.absorbed[pw2] && !plan.absorbed[pw5]);
             assert_matches_reference(&mut plan, &[&xt]);
         }
     }
