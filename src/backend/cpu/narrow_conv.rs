@@ -4,7 +4,9 @@
 //!
 //! Per band of output rows, every output channel accumulates `w[o, ci, ky, kx] · x[ci]` tap by
 //! tap over each tap's valid column range (one shifted contiguous run per row), in the order
-//! `ci, ky, kx` for every output whatever the thread count; then bias and activation.
+//! `ci, ky, kx` for every output whatever the thread count; then bias and activation. On AVX2
+//! the same sums are kept in registers, a block of columns × every output at a time
+//! ([`band_avx2`]), for the same bits.
 
 use super::conv::{Fused, MulAdd, Separate, Simd};
 use crate::nn::graph::{Activation, Conv2d};
@@ -75,11 +77,10 @@ unsafe fn band_avx512(
 /// vectors of columns × every output channel (`O` · `V` = 8 or 9 accumulators, the rest of
 /// the sixteen ymm registers for the block's input vectors and one broadcast weight), summed
 /// over a chunk of input channels at a time ([`CHUNK_CHANNELS`]) and carried in memory from one
-/// chunk to the next. Columns whose taps all lie inside the row take
-/// the blocks (a last block overlapping the one before it where the run is not a whole number
-/// of blocks); the `padding` columns at each end are summed one by one. Every output is summed
-/// in [`band_generic`]'s order with the same fused multiply-adds, so the band is bit for bit
-/// the same.
+/// chunk to the next. Columns whose taps all lie inside the row take the blocks (a last block
+/// overlapping the one before it where the run is not a whole number of blocks); the `padding`
+/// columns at each end are summed one by one. Every output is summed in [`band_generic`]'s
+/// order with the same fused multiply-adds, so the band is bit for bit the same.
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
@@ -100,7 +101,8 @@ unsafe fn band_avx2(
             1 => band_blocked::<1, 8>(xb, &geometry, conv, rows, dst),
             2 => band_blocked::<2, 4>(xb, &geometry, conv, rows, dst),
             3 => band_blocked::<3, 3>(xb, &geometry, conv, rows, dst),
-            _ => band_blocked::<4, 2>(xb, &geometry, conv, rows, dst),
+            4 => band_blocked::<4, 2>(xb, &geometry, conv, rows, dst),
+            _ => band_generic::<Fused>(xb, xs, conv, ow, rows, dst),
         }
     }
 }
