@@ -109,7 +109,11 @@ pub(crate) fn applies(conv: &Conv2d) -> bool {
 /// [`applies`] accepts): block `b` holds output channels `b·c ..` as `[ic][ky][kx][c]`, `c` =
 /// [`Lanes::channels`].
 pub(crate) fn pack_weights(conv: &Conv2d) -> Vec<f32> {
-    let width = Lanes::detect().map_or(MAX_CHANNELS, Lanes::channels);
+    pack_weights_for(conv, Lanes::detect().map_or(MAX_CHANNELS, Lanes::channels))
+}
+
+/// [`pack_weights`] for register blocks of `width` output channels.
+fn pack_weights_for(conv: &Conv2d, width: usize) -> Vec<f32> {
     let [oc, ic, kh, kw] = conv.weight.shape();
     let terms = ic * kh * kw;
     let w = conv.weight.data();
@@ -203,11 +207,24 @@ pub(crate) fn conv2d_into(
     scratch: &mut ConvScratch,
     out: &mut [f32],
 ) {
+    let lanes = Lanes::detect().expect("direct conv: applies() checked the CPU");
+    conv2d_on(lanes, x, xs, conv, packed, scratch, out);
+}
+
+/// [`conv2d_into`] on `lanes` (which this CPU has; `packed` for its width).
+fn conv2d_on(
+    lanes: Lanes,
+    x: &[f32],
+    xs: Shape,
+    conv: &Conv2d,
+    packed: &[f32],
+    scratch: &mut ConvScratch,
+    out: &mut [f32],
+) {
     let [n, ic, h, w] = xs;
     let (oh, ow) = conv
         .output_hw(h, w)
         .expect("direct conv: shapes validated by the caller");
-    let lanes = Lanes::detect().expect("direct conv: applies() checked the CPU");
     let width = lanes.channels();
     let p = conv.padding;
     let (hp, wp) = (h + 2 * p, w + 2 * p);
@@ -586,7 +603,15 @@ mod tests {
     /// pick them for the shape.
     #[test]
     fn matches_the_im2col_conv() {
-        if Lanes::detect().is_none() {
+        // Every unit this CPU has: an AVX-512 machine runs the AVX2 blocks too.
+        let units: Vec<Lanes> = [
+            (Lanes::Avx512, epilogue_gemm::available()),
+            (Lanes::Avx2, panel_gemm::available()),
+        ]
+        .into_iter()
+        .filter_map(|(lanes, has)| has.then_some(lanes))
+        .collect();
+        if units.is_empty() {
             eprintln!("skipped: neither AVX-512F nor AVX2 + FMA");
             return;
         }
@@ -635,31 +660,27 @@ mod tests {
             let len = xs[0] * oc * oh * ow;
             let mut want = vec![f32::NAN; len];
             im2col_conv2d_into(x.data(), xs, &conv, &mut want, &mut ConvScratch::new());
-            let mut got = vec![f32::NAN; len];
-            let mut scratch = ConvScratch::new();
-            let width = Lanes::detect().map_or(MAX_CHANNELS, Lanes::channels);
-            let (padded, bufs) = scratch
-                .shared_and_workers(padded_floats(xs, &conv), partial_floats(xs, &conv, width));
-            padded.fill(f32::NAN);
-            bufs.iter_mut().for_each(|b| b.fill(f32::NAN));
-            conv2d_into(
-                x.data(),
-                xs,
-                &conv,
-                &pack_weights(&conv),
-                &mut scratch,
-                &mut got,
-            );
-            let os = [xs[0], oc, oh, ow];
-            compare(
-                &format!("direct conv case {i}"),
-                &os,
-                &got,
-                &want,
-                1e-4,
-                1e-4,
-            )
-            .unwrap();
+            for &lanes in &units {
+                let mut got = vec![f32::NAN; len];
+                let mut scratch = ConvScratch::new();
+                let width = lanes.channels();
+                let (padded, bufs) = scratch
+                    .shared_and_workers(padded_floats(xs, &conv), partial_floats(xs, &conv, width));
+                padded.fill(f32::NAN);
+                bufs.iter_mut().for_each(|b| b.fill(f32::NAN));
+                let packed = pack_weights_for(&conv, width);
+                conv2d_on(lanes, x.data(), xs, &conv, &packed, &mut scratch, &mut got);
+                let os = [xs[0], oc, oh, ow];
+                compare(
+                    &format!("direct conv case {i} on {lanes:?}"),
+                    &os,
+                    &got,
+                    &want,
+                    1e-4,
+                    1e-4,
+                )
+                .unwrap();
+            }
         }
     }
 
