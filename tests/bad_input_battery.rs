@@ -1853,3 +1853,31 @@ fn dcgan_and_gbdt_files_refuse_truncation_other_models_and_non_finite_values() {
     assert_eq!(n, 14);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A misspelt `FUSIONSEG_CPU_ISA` stops a command before it starts, naming the variable and
+/// the accepted values; a valid cap runs and `info` reports it.
+#[test]
+fn a_bad_cpu_isa_cap_is_refused_at_start_up() {
+    let info = |isa: &str| {
+        Command::new(env!("CARGO_BIN_EXE_fusionseg"))
+            .arg("info")
+            .env("FUSIONSEG_CPU_ISA", isa)
+            .output()
+            .expect("the binary runs")
+    };
+    let bad = info("sse9");
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success(), "a bad cap must fail");
+    assert!(
+        err.contains("FUSIONSEG_CPU_ISA") && err.contains("\"sse9\"") && err.contains("avx2"),
+        "{err}"
+    );
+    let good = info("baseline");
+    let out = String::from_utf8_lossy(&good.stdout);
+    assert!(
+        good.status.success(),
+        "{}",
+        String::from_utf8_lossy(&good.stderr)
+    );
+    assert!(out.contains("CPU backend kernels: Baseline"), "{out}");
+}

@@ -797,19 +797,13 @@ pub(crate) enum Simd {
 }
 
 impl Simd {
+    /// The variant [`isa::level`](super::isa::level) allows.
     pub(crate) fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return Simd::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return Simd::Avx2;
-            }
+        match super::isa::level() {
+            super::isa::Isa::Avx512 => Simd::Avx512,
+            super::isa::Isa::Avx2 => Simd::Avx2,
+            super::isa::Isa::Baseline => Simd::Baseline,
         }
-        Simd::Baseline
     }
 }
 

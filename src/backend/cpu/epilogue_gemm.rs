@@ -12,6 +12,7 @@
 //! wait on each line's read for ownership (a 32→32 separable unit at 640×512, one thread:
 //! 14.5 → 7.9 ms).
 
+use super::isa::{self, Isa};
 use crate::nn::graph::Activation;
 
 /// Outputs (rows of `w`) per register block.
@@ -73,16 +74,9 @@ pub(crate) struct EpilogueGemm<'a> {
 /// 16 MiB, half the L3 of the machines the engine is tuned on.
 pub(crate) const STREAM_FLOATS: usize = 4 << 20;
 
-/// Whether this CPU runs [`EpilogueGemm::run`] (AVX-512F).
+/// Whether this CPU runs [`EpilogueGemm::run`] (AVX-512F, not capped off: [`isa::level`]).
 pub(crate) fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    isa::level() >= Isa::Avx512
 }
 
 impl EpilogueGemm<'_> {

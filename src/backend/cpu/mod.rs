@@ -16,6 +16,7 @@ pub(crate) mod dot_gemm;
 pub(crate) mod epilogue_gemm;
 pub mod gating;
 pub(crate) mod gemm;
+pub mod isa;
 pub(crate) mod narrow_conv;
 pub mod ops;
 pub mod optimal_transport;

@@ -10,6 +10,7 @@
 //! 6 outputs × 16 columns of sums in twelve registers over the whole inner dimension, reading
 //! its panel and its weights as two sequential streams, and stores the finished values once.
 
+use super::isa::{self, Isa};
 use crate::nn::graph::Activation;
 
 /// Columns per panel (two 8-lane vectors).
@@ -17,16 +18,9 @@ pub(crate) const PANEL: usize = 16;
 /// Outputs per register block.
 pub(crate) const MR: usize = 6;
 
-/// Whether this CPU runs [`PanelGemm::run`] (AVX2 and FMA).
+/// Whether this CPU runs [`PanelGemm::run`] (AVX2 and FMA, not capped off: [`isa::level`]).
 pub(crate) fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    isa::level() >= Isa::Avx2
 }
 
 /// Floats of the panels of a `[k × cols]` right operand (the last panel zero-padded).

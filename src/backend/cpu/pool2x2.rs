@@ -13,13 +13,13 @@ pub(crate) fn plane(src: &[f32], (h, w): (usize, usize), out: &mut [f32]) {
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if super::isa::level() >= super::isa::Isa::Avx512 {
         // SAFETY: AVX-512F is available; the rows are in bounds (checked above).
         unsafe { plane_avx512(src, w, out) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if super::isa::level() >= super::isa::Isa::Avx2 {
         // SAFETY: AVX2 is available; the rows are in bounds (checked above).
         unsafe { plane_avx2(src, w, out) };
         return;

@@ -1,5 +1,7 @@
-//! `fusionseg info`: the GPU adapters wgpu finds and the one the GPU backend would use.
+//! `fusionseg info`: the GPU adapters wgpu finds and the one the GPU backend would use, and
+//! the vector instructions the CPU backend's kernels use.
 
+use fusionseg::backend::cpu::isa;
 use fusionseg::backend::gpu::{self, AdapterSummary};
 use fusionseg::error::Result;
 
@@ -21,6 +23,9 @@ struct Report {
     error: Option<String>,
     /// The `FUSIONSEG_ADAPTER` value in effect.
     adapter_env: Option<String>,
+    /// The instruction set the CPU kernels use ([`isa::level`]) and the widest this CPU has.
+    cpu_isa: isa::Isa,
+    cpu_isa_detected: isa::Isa,
 }
 
 /// Runs `fusionseg info`.
@@ -36,6 +41,8 @@ pub fn run(args: Args) -> Result<()> {
         selected,
         error,
         adapter_env,
+        cpu_isa: isa::level(),
+        cpu_isa_detected: isa::Isa::detected(),
     };
     if args.json {
         println!(
@@ -66,6 +73,16 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(v) = &report.adapter_env {
         println!("({} = '{v}')", gpu::ADAPTER_ENV);
+    }
+    if report.cpu_isa == report.cpu_isa_detected {
+        println!("CPU backend kernels: {:?}", report.cpu_isa);
+    } else {
+        println!(
+            "CPU backend kernels: {:?} (capped by {}; this CPU has {:?})",
+            report.cpu_isa,
+            isa::CPU_ISA_VAR,
+            report.cpu_isa_detected
+        );
     }
     Ok(())
 }

@@ -92,6 +92,11 @@ pub fn main() -> ExitCode {
     }
     let matches = with_negative_numbers(Cli::command()).get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    // A misspelt cap would otherwise only warn from deep inside the first CPU kernel.
+    if let Err(e) = fusionseg::backend::cpu::isa::requested() {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a),
