@@ -32,7 +32,7 @@ pub(crate) enum Lanes {
 }
 
 impl Lanes {
-    /// The widest unit this CPU has, if any.
+    /// The widest unit this CPU has and [`isa::level`](super::isa::level) allows, if any.
     pub(crate) fn detect() -> Option<Self> {
         if epilogue_gemm::available() {
             Some(Lanes::Avx512)
