@@ -562,7 +562,21 @@ impl CpuPlan {
     }
 
     /// [`Plan::run`], adding each executed node's wall milliseconds to `times[id]` when given.
+    ///
+    /// The nodes run on one of rayon's workers ([`rayon::scope`]), so each node's parallel loop
+    /// starts on a worker. From any other thread, every loop would wake the pool from outside
+    /// and put the calling thread to sleep until the loop ends: two context switches per loop,
+    /// a long tail on a busy machine.
     fn run_timed(
+        &mut self,
+        inputs: &[&Tensor],
+        times: Option<&mut Vec<f64>>,
+    ) -> Result<Vec<Tensor>> {
+        rayon::scope(|_| self.run_nodes(inputs, times))
+    }
+
+    /// [`Self::run_timed`] on the current thread.
+    fn run_nodes(
         &mut self,
         inputs: &[&Tensor],
         mut times: Option<&mut Vec<f64>>,
