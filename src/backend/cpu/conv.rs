@@ -31,6 +31,7 @@
 use super::depthwise_panels::{self, PanelRow};
 use super::epilogue_gemm::{self, EpilogueGemm, STREAM_FLOATS};
 use super::gemm::{sgemm, Strided, Threads};
+use super::isa::{self, Isa};
 use super::narrow_conv;
 use super::panel_gemm::{self, PackedWeights, PanelGemm};
 use super::phases::{self, shifted_range, tap_phase, Phases};
@@ -741,7 +742,7 @@ fn narrow_into(
     let ohw = oh * ow;
     let bands = oh.div_ceil(band);
     let total = n * bands;
-    let simd = Simd::detect();
+    let simd = isa::level();
     let out_ptr = SharedMut(out.as_mut_ptr());
     for_each_task(&mut scratch.bufs, total, |buf, t| {
         let (b, bi) = (t / bands, t % bands);
@@ -784,29 +785,6 @@ impl MulAdd for Separate {
     }
 }
 
-/// The instruction sets the CPU kernels are compiled for, best first; picked at run time
-/// (the crate is built for baseline x86-64, so without this the loops get SSE2 only).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Simd {
-    /// AVX-512F (16 lanes, FMA).
-    Avx512,
-    /// AVX2 + FMA (8 lanes).
-    Avx2,
-    /// Whatever the build targets.
-    Baseline,
-}
-
-impl Simd {
-    /// The variant [`isa::level`](super::isa::level) allows.
-    pub(crate) fn detect() -> Self {
-        match super::isa::level() {
-            super::isa::Isa::Avx512 => Simd::Avx512,
-            super::isa::Isa::Avx2 => Simd::Avx2,
-            super::isa::Isa::Baseline => Simd::Baseline,
-        }
-    }
-}
-
 /// Geometry shared by every output plane of one depthwise convolution.
 struct DepthwiseGeometry<'a> {
     h: usize,
@@ -829,7 +807,7 @@ struct DepthwiseGeometry<'a> {
 /// output row at a time (the row stays in L1 through accumulation and epilogue). Rows of a
 /// 3×3 stride-1 conv whose three source rows all exist take a fused 9-tap path over their
 /// interior columns; everything else accumulates tap by tap over each tap's valid range. The
-/// plane loop is compiled for AVX-512 and AVX2+FMA and picked at run time ([`Simd`]).
+/// plane loop is compiled for AVX-512 and AVX2+FMA and picked at run time ([`isa::level`]).
 fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize), out: &mut [f32]) {
     let [_, ic, h, w] = xs;
     let oc = conv.out_channels();
@@ -838,7 +816,7 @@ fn depthwise_into(x: &[f32], xs: Shape, conv: &Conv2d, (oh, ow): (usize, usize),
     let wt = conv.weight.data();
     let ranges = tap_ranges(conv, w, ow);
     let geom = DepthwiseGeometry::new(xs, conv, ow, &ranges);
-    let simd = Simd::detect();
+    let simd = isa::level();
     out.par_chunks_mut(oh * ow)
         .enumerate()
         .for_each(|(plane_idx, dst)| {
@@ -1125,7 +1103,7 @@ fn separable_with(
         .is_none_or(|k| k.len() == out.len() && matches!(input.output, UnitOutput::Written)));
     let ranges = tap_ranges(dw, w, ow);
     let geom = DepthwiseGeometry::new(xs, dw, ow, &ranges);
-    let simd = Simd::detect();
+    let simd = isa::level();
     let resize = input.resize.map(|(r, _)| r);
     let layout = SeparableBands::of(xs, (dw, pw), product, resize, input.output);
     let band = layout.rows;
@@ -1392,7 +1370,7 @@ impl<'a> DepthwiseGeometry<'a> {
 /// Output rows `rows` of one depthwise plane into `dst` (`rows.len() · ow` values), with the
 /// variant of [`depthwise_rows_generic`] compiled for `simd`.
 fn depthwise_rows(
-    simd: Simd,
+    simd: Isa,
     dst: &mut [f32],
     src: PlaneRows,
     wk: &[f32],
@@ -1401,11 +1379,11 @@ fn depthwise_rows(
     rows: std::ops::Range<usize>,
 ) {
     match simd {
-        // SAFETY: `Simd::detect` found the features these variants are compiled for.
+        // SAFETY: `isa::level` found the features these variants are compiled for.
         #[cfg(target_arch = "x86_64")]
-        Simd::Avx512 => unsafe { depthwise_rows_avx512(dst, src, wk, bias, g, rows) },
+        Isa::Avx512 => unsafe { depthwise_rows_avx512(dst, src, wk, bias, g, rows) },
         #[cfg(target_arch = "x86_64")]
-        Simd::Avx2 => unsafe { depthwise_rows_avx2(dst, src, wk, bias, g, rows) },
+        Isa::Avx2 => unsafe { depthwise_rows_avx2(dst, src, wk, bias, g, rows) },
         _ => depthwise_rows_generic::<Separate>(dst, src, wk, bias, g, rows),
     }
 }

@@ -8,7 +8,8 @@
 //! the same sums are kept in registers, a block of columns × every output at a time
 //! ([`band_avx2`]), for the same bits.
 
-use super::conv::{Fused, MulAdd, Separate, Simd};
+use super::conv::{Fused, MulAdd, Separate};
+use super::isa::Isa;
 use crate::nn::graph::{Activation, Conv2d};
 use crate::tensor::Shape;
 
@@ -38,7 +39,7 @@ pub(crate) fn band_rows(oc: usize, ow: usize, oh: usize) -> usize {
 /// into `dst` (`[oc][rows.len() · ow]`, one output channel's rows consecutive), bias and
 /// activation applied, with the variant compiled for `simd`.
 pub(crate) fn band(
-    simd: Simd,
+    simd: Isa,
     xb: &[f32],
     xs: Shape,
     conv: &Conv2d,
@@ -47,11 +48,11 @@ pub(crate) fn band(
     dst: &mut [f32],
 ) {
     match simd {
-        // SAFETY: `Simd::detect` found the features these variants are compiled for.
+        // SAFETY: `isa::level` found the features these variants are compiled for.
         #[cfg(target_arch = "x86_64")]
-        Simd::Avx512 => unsafe { band_avx512(xb, xs, conv, ow, rows, dst) },
+        Isa::Avx512 => unsafe { band_avx512(xb, xs, conv, ow, rows, dst) },
         #[cfg(target_arch = "x86_64")]
-        Simd::Avx2 => unsafe { band_avx2(xb, xs, conv, ow, rows, dst) },
+        Isa::Avx2 => unsafe { band_avx2(xb, xs, conv, ow, rows, dst) },
         _ => band_generic::<Separate>(xb, xs, conv, ow, rows, dst),
     }
 }

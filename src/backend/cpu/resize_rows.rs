@@ -10,9 +10,9 @@
 //! interpolating each output pixel from its four taps, so any range gives, bit for bit, the rows
 //! of the whole-plane resize. Exact ×2 widths (the models' upsamplings) fill their columns in
 //! pairs from contiguous source runs instead of gathering each tap, and the loops are compiled
-//! for AVX-512 / AVX2 and picked at run time ([`Simd`]).
+//! for AVX-512 / AVX2 and picked at run time ([`isa::level`]).
 
-use super::conv::Simd;
+use super::isa::{self, Isa};
 use super::ops::{bilinear_taps, nearest_source};
 use crate::nn::graph::ResizeMode;
 use std::ops::Range;
@@ -29,7 +29,7 @@ pub(crate) struct ResizeRows {
     /// `2j + 1` read `j`; bilinear, the `(λ1)` of even and of odd interior columns (column `2j`
     /// blends `j − 1, j`, column `2j + 1` blends `j, j + 1`).
     double: Option<(f32, f32)>,
-    simd: Simd,
+    simd: Isa,
 }
 
 /// Source taps of every output row (`ys`) and column (`xs`).
@@ -63,7 +63,7 @@ impl ResizeRows {
             ow,
             taps,
             double,
-            simd: Simd::detect(),
+            simd: isa::level(),
         }
     }
 
@@ -116,11 +116,11 @@ impl ResizeRows {
     /// (`rows.len()·ow` values); `buf` holds at least [`Self::buffer_floats`]`(rows.len())`.
     pub fn rows_into(&self, plane: &[f32], rows: Range<usize>, dst: &mut [f32], buf: &mut [f32]) {
         match self.simd {
-            // SAFETY: `Simd::detect` found the features these variants are compiled for.
+            // SAFETY: `isa::level` found the features these variants are compiled for.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => unsafe { self.rows_avx512(plane, rows, dst, buf) },
+            Isa::Avx512 => unsafe { self.rows_avx512(plane, rows, dst, buf) },
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { self.rows_avx2(plane, rows, dst, buf) },
+            Isa::Avx2 => unsafe { self.rows_avx2(plane, rows, dst, buf) },
             _ => self.rows_generic(plane, rows, dst, buf),
         }
     }
